@@ -1,0 +1,129 @@
+"""The ``swarmshape`` command: one thin subcommand per use.
+
+Exit status: 0 on success, 2 on bad input (one line on stderr, no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from collections.abc import Sequence
+from typing import NoReturn
+
+import symbolic
+from symbolic import SwarmshapeError
+from symbolic.display import display_terms
+
+from .scenario import BUILTIN_SCENARIOS, load_scenario
+
+
+class UsageError(SwarmshapeError, ValueError):
+    """The command line itself was malformed."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def _shapes(_: argparse.Namespace) -> int:
+    out = ["Built-in shapes (use as [region] shape = NAME, with these parameters):"]
+    for shape in symbolic.SHAPES.values():
+        params = ", ".join(f"{k} = {v}" for k, v in shape.parameters.items())
+        out.append(f"  {shape.name:<13} {shape.dimension}D  {params}")
+        out.append(f"  {'':<13}     {shape.doc}")
+    out.append("")
+    out.append("Built-in robot models (use as [robots] model = NAME, or 'custom' with a [model] table):")
+    for name, build in symbolic.MODELS.items():
+        m = build(2)
+        params = ", ".join(f"{p} = {v:g}" for p, v in zip(m.parameters, m.true_values))
+        out.append(f"  {name:<20} {params}")
+    out.append("")
+    out.append("Built-in scenarios (use wherever a SCENARIO is taken):")
+    for name in BUILTIN_SCENARIOS:
+        out.append(f"  {name:<21} {load_scenario(name).description}")
+    print("\n".join(out))
+    return 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    sc = load_scenario(args.scenario, args.set)
+    ctrl = sc.controller
+    latex = args.latex
+    lines = [f"Scenario {sc.name} ({sc.source}): {sc.description}".rstrip(": "), ""]
+    lines.append(f"Region (dimension {sc.dimension}), body coordinates z_l = A(t)(x_i - x_o(t)) - c_l:")
+    for l, obj in enumerate(sc.region.objectives):
+        lines.append(f"  f_{l + 1} [{obj.label}]: {obj.expr} <= 0   k_{l + 1} = {obj.k:g}, offset c_{l + 1} = {list(obj.offset)}")
+    lines.append("  " + symbolic.geometry(sc.region).summary())
+    lines.append(
+        f"Path x_o(t) = {list(sc.path.coordinates)}, velocity {list(sc.path.velocity)}, acceleration {list(sc.path.acceleration)}"
+    )
+    if sc.motion.is_static:
+        lines.append("Motion: none (A(t) = I)")
+    else:
+        lines.append(f"Motion (33): angle(t) = {sc.motion.angle}, scale(t) = {sc.motion.scale}")
+    m = sc.model
+    lines.append(
+        f"Robot model {m.name}: theta = {list(m.parameters)}, true values {list(m.true_values)}, estimate(0) = {list(sc.estimate)}"
+    )
+    for key in ("M", "C", "D", "g"):
+        lines.append(f"  {key} = {getattr(m, key).tolist()}")
+    for prop in m.properties():
+        lines.append(f"  {prop.name}: {prop.status} ({prop.detail})")
+    values = ctrl.values(sc.gains)
+    lines.append(
+        "Gains: "
+        + ", ".join(f"{k} = {v:g}" for k, v in values.items())
+        + f", alpha_i = {sc.gains.alpha[0]:g}"
+        + (" (per robot)" if len(sc.gains.alpha) > 1 else "")
+        + f", r_N = {sc.gains.rN:g}"
+    )
+    lines.append(
+        f"Robots: {sc.count}, initial {sc.initial if isinstance(sc.initial, str) else 'from CSV'}, "
+        f"initial velocity {sc.initial_velocity}, seed {sc.seed}; duration {sc.duration:g} s"
+    )
+    lines.append("")
+    lines.append("Derived terms for robot i" + (" (LaTeX)" if latex else "") + ":")
+    for name, text in display_terms(ctrl, latex=latex):
+        if latex:
+            lines.append(f"% {name}\n{text}\n")
+        else:
+            body = text.splitlines()
+            lines.append(f"{name}:")
+            lines.extend("    " + b for b in body)
+    print("\n".join(lines))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="swarmshape", description="Region-based shape control for robot swarms (Cheah, Hou & Slotine 2009).")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    p = sub.add_parser("shapes", help="list built-in shapes, robot models and scenarios")
+    p.set_defaults(run=_shapes)
+    p = sub.add_parser("show", help="print a scenario's objectives and every derived controller term")
+    p.add_argument("scenario", help="built-in scenario name or path to a .toml file")
+    p.add_argument("--latex", action="store_true", help="print the terms as LaTeX")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
+    p.set_defaults(run=_show)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    try:
+        args = build_parser().parse_args(argv)
+        with warnings.catch_warnings():
+            warnings.simplefilter("always")
+            warnings.showwarning = _one_line_warning  # type: ignore[assignment]
+            return int(args.run(args))
+    except SwarmshapeError as exc:
+        print(f"swarmshape: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("swarmshape: interrupted", file=sys.stderr)
+        return 130
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"swarmshape: warning: {message}", file=sys.stderr)

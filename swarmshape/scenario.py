@@ -1,0 +1,569 @@
+"""Scenario files (TOML): the user-facing description of a design.
+
+A scenario is a built-in name (``paper-circle`` ...) or a path to a ``.toml`` file.
+:func:`load_scenario` parses it in one validation pass: every key is checked for
+spelling, type and range before anything is built, and every error is one line naming
+the key, what was expected and what was given.  Expression strings go through
+:func:`symbolic.parse_expression`, never ``eval`` or ``sympify``.
+"""
+
+from __future__ import annotations
+
+import csv
+import difflib
+import keyword
+import math
+import re
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from importlib import resources
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+import sympy as sp
+
+import symbolic
+from symbolic import (
+    Controller,
+    Gains,
+    Motion,
+    Path,
+    Region,
+    RobotModel,
+    SwarmshapeError,
+    body_symbols,
+    parse_expression,
+    robot_symbols,
+)
+from symbolic.expr import CONSTANTS, FUNCTIONS, TIME
+
+MAX_FILE_BYTES = 1_000_000
+
+
+class ScenarioError(SwarmshapeError, ValueError):
+    """A scenario file or name was refused; the message names the key."""
+
+
+BUILTIN_SCENARIOS = ("paper-circle", "paper-circle-outside", "paper-ring", "paper-fine-ring", "paper-crescent")
+
+TOP_KEYS = {
+    "name",
+    "description",
+    "dimension",
+    "path",
+    "constants",
+    "objective",
+    "region",
+    "motion",
+    "robots",
+    "model",
+    "controller",
+    "simulation",
+}
+TABLE_KEYS = {
+    "path": {"x"},
+    "objective": {"expr", "k", "offset", "label"},
+    "motion": {"angle", "scale", "axis"},
+    "robots": {"count", "model", "mass", "damping", "parameters", "estimate", "initial", "initial_velocity", "seed"},
+    "model": {"name", "parameters", "M", "C", "D", "g"},
+    "controller": {"Ks", "kp", "kij", "gamma", "alpha", "L", "r", "rN"},
+    "simulation": {"duration"},
+}
+#: The paper's gains for the circle (SPEC.md Section 8); every scenario starts from them.
+DEFAULT_CONTROLLER = {"Ks": 30.0, "kp": 1.0, "kij": 1.0, "gamma": 150.0, "alpha": 70.0, "L": 0.05, "r": 0.3, "rN": 0.6}
+DEFAULT_ROBOTS = {"count": 100, "model": "mass-damper", "initial": "inside", "initial_velocity": "zero", "seed": 0}
+DEFAULT_DURATION = 20.0
+
+
+def _suggest(word: str, options: Sequence[str]) -> str:
+    close = difflib.get_close_matches(word, list(options), n=3, cutoff=0.6)
+    return f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A parsed, validated scenario: the whole design and the run's settings.
+
+    ``raw`` is the TOML table it came from (after overrides), kept so that a run can
+    record exactly what it was given.
+    """
+
+    name: str
+    description: str
+    dimension: int
+    region: Region
+    path: Path
+    motion: Motion
+    model: RobotModel
+    gains: Gains
+    count: int
+    estimate: tuple[float, ...]
+    initial: str | np.ndarray = field(compare=False)
+    initial_velocity: str
+    seed: int
+    duration: float
+    source: str
+    raw: Mapping[str, Any] = field(compare=False, repr=False)
+
+    @cached_property
+    def controller(self) -> Controller:
+        """The derived controller terms (Sections 2–6) for this design."""
+        return symbolic.derive(self.region, self.path, self.motion, self.model)
+
+    @property
+    def alpha(self) -> np.ndarray:
+        """α_i for every robot (13)."""
+        a = np.asarray(self.gains.alpha, dtype=float)
+        return np.full(self.count, a[0]) if a.size == 1 else a
+
+
+class _Reader:
+    """One validation pass over the raw TOML table, with field-named errors."""
+
+    def __init__(self, source: str, base_dir: FsPath | None) -> None:
+        self.source = source
+        self.base_dir = base_dir
+
+    def fail(self, key: str, expected: str, given: object) -> ScenarioError:
+        shown = given if isinstance(given, str) and given.startswith("<") else repr(given)
+        return ScenarioError(f"{self.source}: {key}: expected {expected}, got {shown}")
+
+    def table(self, raw: object, key: str, allowed: set[str]) -> dict[str, Any]:
+        if not isinstance(raw, dict):
+            raise self.fail(key, "a table", f"<{type(raw).__name__}>")
+        for k in raw:
+            if k not in allowed:
+                raise ScenarioError(f"{self.source}: unknown key '{key + '.' if key else ''}{k}'{_suggest(k, sorted(allowed))}")
+        return raw
+
+    def number(self, value: object, key: str, *, positive: bool = False, nonneg: bool = False) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(key, "a number", value if not isinstance(value, (dict, list)) else f"<{type(value).__name__}>")
+        if not math.isfinite(value):
+            raise self.fail(key, "a finite number", value)
+        if positive and value <= 0:
+            raise self.fail(key, "a number > 0", value)
+        if nonneg and value < 0:
+            raise self.fail(key, "a number >= 0", value)
+        return float(value)
+
+    def integer(self, value: object, key: str, lo: int, hi: int | None = None) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(key, "an integer", value if not isinstance(value, (dict, list)) else f"<{type(value).__name__}>")
+        if value < lo or (hi is not None and value > hi):
+            raise self.fail(key, f"an integer >= {lo}" + (f" and <= {hi}" if hi is not None else ""), value)
+        return value
+
+    def string(self, value: object, key: str, choices: Sequence[str] | None = None) -> str:
+        if not isinstance(value, str):
+            raise self.fail(key, "a string", value if not isinstance(value, (dict, list)) else f"<{type(value).__name__}>")
+        if choices is not None and value not in choices:
+            raise ScenarioError(
+                f"{self.source}: {key}: expected one of {', '.join(map(repr, choices))}, got {value!r}{_suggest(value, choices)}"
+            )
+        return value
+
+    def vector(
+        self, value: object, key: str, n: int | None, *, positive: bool = False, scalar_ok: bool = False
+    ) -> tuple[float, ...]:
+        if scalar_ok and not isinstance(value, list):
+            return (self.number(value, key, positive=positive),)
+        if not isinstance(value, list):
+            raise self.fail(key, f"a list of {n} numbers" if n else "a list of numbers", value)
+        if n is not None and len(value) != n:
+            raise self.fail(key, f"{'1 number or ' if scalar_ok else ''}a list of {n} numbers", value)
+        return tuple(self.number(v, f"{key}[{i}]", positive=positive) for i, v in enumerate(value))
+
+    def expression(self, value: object, key: str, names: Mapping[str, sp.Expr]) -> sp.Expr:
+        try:
+            return parse_expression(value, names, field=key)
+        except SwarmshapeError as exc:
+            raise ScenarioError(f"{self.source}: {exc}") from None
+
+
+def _read_toml(spec: str) -> tuple[dict[str, Any], str, FsPath | None]:
+    if spec in BUILTIN_SCENARIOS:
+        text = resources.files("swarmshape").joinpath("scenarios", f"{spec}.toml").read_text(encoding="utf-8")
+        return tomllib.loads(text), spec, None
+    path = FsPath(spec)
+    if path.suffix != ".toml":
+        raise ScenarioError(
+            f"scenario: expected a built-in name ({', '.join(BUILTIN_SCENARIOS)}) or a .toml file, got {spec!r}"
+            f"{_suggest(spec, BUILTIN_SCENARIOS)}"
+        )
+    try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ScenarioError(f"{spec}: expected a file of at most {MAX_FILE_BYTES} bytes, got {size}")
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(f"scenario: cannot read {spec!r}: {exc.strerror or exc}") from None
+    try:
+        return tomllib.loads(data.decode("utf-8")), spec, path.resolve().parent
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{spec}: expected UTF-8 text, got an undecodable byte at offset {exc.start}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{spec}: invalid TOML: {exc}") from None
+
+
+_KEY_PART = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$|^[0-9]+$")
+
+
+def apply_override(raw: dict[str, Any], assignment: str) -> None:
+    """Apply one ``KEY=VALUE`` override (``controller.alpha=50``) to a raw scenario table.
+
+    VALUE is read as a TOML value (number, string, list, boolean); anything that is
+    not valid TOML is taken as a string.  Array entries are addressed 1-based:
+    ``objective.2.k=0.5``.  The result is validated with the rest of the file.
+    """
+    if "=" not in assignment:
+        raise ScenarioError(f"--set: expected KEY=VALUE, got {assignment!r}")
+    key, text = assignment.split("=", 1)
+    parts = key.strip().split(".")
+    if not all(_KEY_PART.match(p) for p in parts):
+        raise ScenarioError(f"--set: expected a dotted key such as controller.alpha, got {key!r}")
+    try:
+        value = tomllib.loads(f"v = {text.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text.strip()
+    node: Any = raw
+    for depth, part in enumerate(parts[:-1]):
+        here = ".".join(parts[: depth + 1])
+        if isinstance(node, list):
+            idx = int(part) - 1 if part.isdigit() else -1
+            if not 0 <= idx < len(node):
+                raise ScenarioError(f"--set {key}: expected an index 1..{len(node)} at {here}, got {part!r}")
+            node = node[idx]
+        else:
+            node = node.setdefault(part, {})
+        if not isinstance(node, (dict, list)):
+            raise ScenarioError(f"--set {key}: {here} is a value, not a table")
+    last = parts[-1]
+    if isinstance(node, list):
+        raise ScenarioError(f"--set {key}: expected a key inside an entry of {'.'.join(parts[:-1])}, got an index")
+    node[last] = value
+
+
+def load_scenario(spec: str, overrides: Sequence[str] = ()) -> Scenario:
+    """Load and validate a scenario by built-in name or ``.toml`` path.
+
+    Parameters
+    ----------
+    spec
+        ``paper-circle``, ``paper-circle-outside``, ``paper-ring``, ``paper-fine-ring``,
+        ``paper-crescent``, or a path to a TOML file in the format of the README.
+    overrides
+        ``KEY=VALUE`` strings applied before validation (``--set``).
+
+    Raises
+    ------
+    ScenarioError
+        On the first malformed key, naming it.
+    """
+    raw, source, base = _read_toml(spec)
+    for assignment in overrides:
+        apply_override(raw, assignment)
+    return parse_scenario(raw, source=source, base_dir=base)
+
+
+def parse_scenario(raw: dict[str, Any], source: str = "scenario", base_dir: FsPath | None = None) -> Scenario:
+    """Validate a raw TOML table and build the :class:`Scenario` (see :func:`load_scenario`)."""
+    rd = _Reader(source, base_dir)
+    rd.table(raw, "", TOP_KEYS)
+    if "dimension" not in raw:
+        raise ScenarioError(f"{source}: dimension: required key missing (expected 2 or 3)")
+    n = rd.integer(raw["dimension"], "dimension", 2, 3)
+    name = rd.string(raw.get("name", FsPath(source).stem), "name")
+    description = rd.string(raw.get("description", ""), "description")
+
+    constants = _constants(rd, raw.get("constants", {}), n)
+    region = _region(rd, raw, n, constants)
+    path = _path(rd, raw.get("path", {}), n, constants)
+    motion = _motion(rd, raw.get("motion", {}), n, constants)
+
+    robots = rd.table(raw.get("robots", {}), "robots", TABLE_KEYS["robots"])
+    robots = {**DEFAULT_ROBOTS, **robots}
+    count = rd.integer(robots["count"], "robots.count", 1, 1_000_000)
+    model = _model(rd, raw, robots, n, constants)
+    p = len(model.parameters)
+    if "estimate" in robots:
+        estimate = rd.vector(robots["estimate"], "robots.estimate", p)
+    else:
+        estimate = (0.5, 0.0) if model.name == "mass-damper" else (0.0,) * p
+    initial = _initial(rd, robots["initial"], n, count)
+    initial_velocity = rd.string(robots["initial_velocity"], "robots.initial_velocity", ("zero", "path"))
+    seed = rd.integer(robots["seed"], "robots.seed", 0, 2**63 - 1)
+
+    ctl = rd.table(raw.get("controller", {}), "controller", TABLE_KEYS["controller"])
+    ctl = {**DEFAULT_CONTROLLER, **ctl}
+    Ks = rd.vector(ctl["Ks"], "controller.Ks", n, positive=True, scalar_ok=True)
+    L = rd.vector(ctl["L"], "controller.L", p, positive=True, scalar_ok=True)
+    alpha = rd.vector(ctl["alpha"], "controller.alpha", count, positive=True, scalar_ok=True)
+    scalars = {k: rd.number(ctl[k], f"controller.{k}", positive=True) for k in ("kp", "kij", "gamma", "r", "rN")}
+    if scalars["rN"] <= scalars["r"]:
+        raise rd.fail("controller.rN", f"a number > controller.r = {scalars['r']:g}", scalars["rN"])
+    gains = Gains(Ks=Ks, L=L, alpha=alpha, **scalars)
+
+    sim = rd.table(raw.get("simulation", {}), "simulation", TABLE_KEYS["simulation"])
+    duration = rd.number(sim.get("duration", DEFAULT_DURATION), "simulation.duration", positive=True)
+
+    return Scenario(
+        name,
+        description,
+        n,
+        region,
+        path,
+        motion,
+        model,
+        gains,
+        count,
+        estimate,
+        initial,
+        initial_velocity,
+        seed,
+        duration,
+        source,
+        raw,
+    )
+
+
+_RESERVED = set(FUNCTIONS) | set(CONSTANTS) | {"t"}
+
+
+def _identifier(rd: _Reader, name: str, key: str, n: int) -> None:
+    reserved = _RESERVED | {f"x{k + 1}" for k in range(n)} | {f"v{k + 1}" for k in range(n)}
+    if not (name.isascii() and name.isidentifier()) or keyword.iskeyword(name):
+        raise rd.fail(key, "an ASCII identifier that is not a Python keyword", name)
+    if name in reserved:
+        raise rd.fail(key, "a name other than t, x1.., v1.., pi and the function names", name)
+
+
+def _constants(rd: _Reader, raw: object, n: int) -> dict[str, sp.Expr]:
+    if not isinstance(raw, dict):
+        raise rd.fail("constants", "a table of name = number", f"<{type(raw).__name__}>")
+    out = {}
+    for name, value in raw.items():
+        _identifier(rd, name, f"constants.{name}", n)
+        out[name] = symbolic.region.exact(rd.number(value, f"constants.{name}"))
+    return out
+
+
+_SHAPE_FN_NAMES = {"half-plane": "half_plane"}
+
+
+def _region(rd: _Reader, raw: dict[str, Any], n: int, constants: dict[str, sp.Expr]) -> Region:
+    objectives: list[symbolic.Objective] = []
+    regions = raw.get("region", [])
+    regions = [regions] if isinstance(regions, dict) else regions
+    if not isinstance(regions, list):
+        raise rd.fail("region", "a table", f"<{type(regions).__name__}>")
+    for idx, entry in enumerate(regions):
+        key = "region" if len(regions) == 1 else f"region[{idx + 1}]"
+        if not isinstance(entry, dict):
+            raise rd.fail(key, "a table", f"<{type(entry).__name__}>")
+        if "shape" not in entry:
+            raise ScenarioError(f"{rd.source}: {key}.shape: required key missing (expected one of {', '.join(symbolic.SHAPES)})")
+        shape_name = rd.string(entry["shape"], f"{key}.shape", tuple(symbolic.SHAPES))
+        shape = symbolic.SHAPES[shape_name]
+        rd.table(entry, key, {"shape", *shape.parameters})
+        params = {k: v for k, v in entry.items() if k != "shape"}
+        for k, v in params.items():
+            default = shape.parameters[k]
+            if isinstance(default, list):
+                if not isinstance(v, list):
+                    raise rd.fail(f"{key}.{k}", "a list", v)
+                if default and isinstance(default[0], list):
+                    params[k] = [list(rd.vector(row, f"{key}.{k}[{i}]", len(default[0]))) for i, row in enumerate(v)]
+                else:
+                    params[k] = list(rd.vector(v, f"{key}.{k}", None))
+            else:
+                params[k] = rd.number(v, f"{key}.{k}", positive=(k != "angle" and k != "distance"))
+        try:
+            reg = shape.build(**params)
+        except SwarmshapeError as exc:
+            fn = _SHAPE_FN_NAMES.get(shape_name, shape_name)
+            raise ScenarioError(f"{rd.source}: {str(exc).replace(f'{fn}.', f'{key}.', 1)}") from None
+        if reg.dimension != n:
+            raise rd.fail(f"{key}.shape", f"a shape of dimension {n}", f"{shape_name} (dimension {reg.dimension})")
+        objectives.extend(reg.objectives)
+    objs = raw.get("objective", [])
+    if not isinstance(objs, list):
+        raise rd.fail("objective", "an array of tables [[objective]]", f"<{type(objs).__name__}>")
+    names = {**dict(zip((f"x{k + 1}" for k in range(n)), body_symbols(n))), **constants}
+    for idx, entry in enumerate(objs):
+        key = f"objective[{idx + 1}]"
+        rd.table(entry, key, TABLE_KEYS["objective"])
+        if "expr" not in entry:
+            raise ScenarioError(f"{rd.source}: {key}.expr: required key missing (expected an expression in x1..x{n})")
+        expr = rd.expression(entry["expr"], f"{key}.expr", names)
+        k = rd.number(entry.get("k", 1.0), f"{key}.k", positive=True)
+        offset = rd.vector(entry.get("offset", [0.0] * n), f"{key}.offset", n)
+        label = rd.string(entry.get("label", f"f{len(objectives) + 1}"), f"{key}.label")
+        try:
+            objectives.append(symbolic.Objective(expr, n, k, offset, label))
+        except SwarmshapeError as exc:
+            raise ScenarioError(f"{rd.source}: {str(exc).replace('objective.', f'{key}.', 1)}") from None
+    if not objectives:
+        raise ScenarioError(f"{rd.source}: region: required key missing (expected [region] or at least one [[objective]])")
+    region = Region(tuple(objectives), name=str(raw.get("name", "region")))
+    try:
+        symbolic.check_smoothness(region)
+        symbolic.geometry(region)
+    except SwarmshapeError as exc:
+        raise ScenarioError(f"{rd.source}: {exc}") from None
+    return region
+
+
+def _path(rd: _Reader, raw: object, n: int, constants: dict[str, sp.Expr]) -> Path:
+    table = rd.table(raw, "path", TABLE_KEYS["path"])
+    if "x" not in table:
+        return Path.paper(n)
+    xs = table["x"]
+    if not isinstance(xs, list) or len(xs) != n:
+        raise rd.fail("path.x", f"a list of {n} expressions in t", xs)
+    names = {"t": TIME, **constants}
+    return Path(tuple(rd.expression(e, f"path.x[{i}]", names) for i, e in enumerate(xs)))
+
+
+def _motion(rd: _Reader, raw: object, n: int, constants: dict[str, sp.Expr]) -> Motion:
+    table = rd.table(raw, "motion", TABLE_KEYS["motion"])
+    names = {"t": TIME, **constants}
+    angle = rd.expression(table.get("angle", 0), "motion.angle", names)
+    scale = rd.expression(table.get("scale", 1), "motion.scale", names)
+    if scale.is_number and not scale > 0:
+        raise rd.fail("motion.scale", "a positive scale", str(scale))
+    if "axis" in table and n == 2:
+        raise rd.fail("motion.axis", "no axis in 2D (rotation is in the plane)", table["axis"])
+    axis = rd.vector(table.get("axis", [0.0, 0.0, 1.0]), "motion.axis", 3)
+    if all(a == 0 for a in axis):
+        raise rd.fail("motion.axis", "a non-zero vector", list(axis))
+    return Motion(n, angle, scale, axis)
+
+
+def _model(rd: _Reader, raw: dict[str, Any], robots: dict[str, Any], n: int, constants: dict[str, sp.Expr]) -> RobotModel:
+    choices = (*symbolic.MODELS, "custom")
+    kind = rd.string(robots["model"], "robots.model", choices)
+    overrides = rd.table(robots.get("parameters", {}), "robots.parameters", set(robots.get("parameters", {})))
+    if kind != "mass-damper":
+        for k in ("mass", "damping"):
+            if k in robots:
+                raise rd.fail(f"robots.{k}", "no mass/damping for this model (use robots.parameters)", robots[k])
+    if kind == "custom":
+        if "model" not in raw:
+            raise ScenarioError(f"{rd.source}: model: required key missing (robots.model = 'custom' needs a [model] table)")
+        model = _custom_model(rd, raw["model"], n, constants)
+    else:
+        if "model" in raw:
+            raise rd.fail("model", f"no [model] table with robots.model = {kind!r} (set robots.model = 'custom')", "<table>")
+        if kind == "mass-damper":
+            model = symbolic.mass_damper(
+                n,
+                rd.number(robots.get("mass", 1.0), "robots.mass", positive=True),
+                rd.number(robots.get("damping", 0.5), "robots.damping", positive=True),
+            )
+        else:
+            model = symbolic.MODELS[kind](n)
+    if overrides:
+        names = [str(s) for s in model.parameters]
+        values = dict(zip(names, model.true_values))
+        for k, v in overrides.items():
+            if k not in values:
+                raise ScenarioError(
+                    f"{rd.source}: unknown key 'robots.parameters.{k}' (model {model.name} has {', '.join(names)}){_suggest(k, names)}"
+                )
+            values[k] = rd.number(v, f"robots.parameters.{k}")
+        model = RobotModel(model.name, n, model.parameters, tuple(values.values()), model.M, model.C, model.D, model.g)
+    return model
+
+
+def _custom_model(rd: _Reader, raw: object, n: int, constants: dict[str, sp.Expr]) -> RobotModel:
+    table = rd.table(raw, "model", TABLE_KEYS["model"])
+    for req in ("parameters", "M", "D"):
+        if req not in table:
+            raise ScenarioError(f"{rd.source}: model.{req}: required key missing")
+    params = table["parameters"]
+    if not isinstance(params, dict) or not params:
+        raise rd.fail("model.parameters", "a non-empty table of name = true value", params)
+    values = {}
+    for k, v in params.items():
+        _identifier(rd, k, f"model.parameters.{k}", n)
+        if k in constants:
+            raise rd.fail(f"model.parameters.{k}", "a name not also declared under [constants]", k)
+        values[k] = rd.number(v, f"model.parameters.{k}")
+    x, v = robot_symbols(n)
+    names: dict[str, sp.Expr] = {**constants}
+    names.update({f"x{k + 1}": x[k] for k in range(n)})
+    names.update({f"v{k + 1}": v[k] for k in range(n)})
+    names.update({k: sp.Symbol(k, real=True) for k in values})
+
+    def matrix(key: str, rows: int, cols: int) -> sp.Matrix:
+        val = table[key]
+        if cols == 1:
+            if not isinstance(val, list) or len(val) != rows:
+                raise rd.fail(f"model.{key}", f"a list of {rows} expressions", val)
+            return sp.Matrix([rd.expression(e, f"model.{key}[{i}]", names) for i, e in enumerate(val)])
+        if not isinstance(val, list) or len(val) != rows or not all(isinstance(r, list) and len(r) == cols for r in val):
+            raise rd.fail(f"model.{key}", f"a {rows}x{cols} list of lists of expressions", val)
+        return sp.Matrix(
+            [[rd.expression(e, f"model.{key}[{i}][{j}]", names) for j, e in enumerate(row)] for i, row in enumerate(val)]
+        )
+
+    M = matrix("M", n, n)
+    D = matrix("D", n, n)
+    g = matrix("g", n, 1) if "g" in table else sp.zeros(n, 1)
+    C = matrix("C", n, n) if "C" in table else None
+    name = rd.string(table.get("name", "custom"), "model.name")
+    try:
+        return symbolic.model_from_matrices(name, n, values, M, D, g, C)
+    except SwarmshapeError as exc:
+        raise ScenarioError(f"{rd.source}: {exc}") from None
+
+
+def _initial(rd: _Reader, value: object, n: int, count: int) -> str | np.ndarray:
+    text = rd.string(value, "robots.initial")
+    if text in ("inside", "outside"):
+        return text
+    if not text.endswith(".csv"):
+        raise rd.fail("robots.initial", "'inside', 'outside' or a .csv file", text)
+    path = FsPath(text)
+    if not path.is_absolute() and rd.base_dir is not None:
+        path = rd.base_dir / path
+    return read_positions_csv(path, n, count, key=f"{rd.source}: robots.initial")
+
+
+def read_positions_csv(path: FsPath, n: int, count: int | None, key: str = "initial") -> np.ndarray:
+    """Read ``count`` rows of ``x1,..,xn`` (an optional header row of names is skipped)."""
+    try:
+        if path.stat().st_size > 50_000_000:
+            raise ScenarioError(f"{key}: expected a CSV of at most 50 MB, got {path.stat().st_size} bytes")
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = [r for r in csv.reader(fh) if r and not r[0].lstrip().startswith("#")]
+    except OSError as exc:
+        raise ScenarioError(f"{key}: cannot read {str(path)!r}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{key}: expected UTF-8 text in {str(path)!r}") from None
+    if rows and [c.strip() for c in rows[0]] == [f"x{k + 1}" for k in range(n)]:
+        rows = rows[1:]
+    if count is not None and len(rows) != count:
+        raise ScenarioError(f"{key}: expected {count} rows of {n} numbers in {path.name}, got {len(rows)} rows")
+    if not rows:
+        raise ScenarioError(f"{key}: expected rows of {n} numbers in {path.name}, got none")
+    out = np.empty((len(rows), n))
+    for i, row in enumerate(rows):
+        if len(row) != n:
+            raise ScenarioError(f"{key}: expected {n} columns in {path.name} row {i + 1}, got {len(row)}")
+        for j, cell in enumerate(row):
+            try:
+                out[i, j] = float(cell)
+            except ValueError:
+                raise ScenarioError(
+                    f"{key}: expected a number in {path.name} row {i + 1} column {j + 1}, got {cell.strip()!r}"
+                ) from None
+            if not math.isfinite(out[i, j]):
+                raise ScenarioError(
+                    f"{key}: expected a finite number in {path.name} row {i + 1} column {j + 1}, got {cell.strip()!r}"
+                )
+    return out

@@ -1,0 +1,83 @@
+"""swarmshape's symbolic design layer: regions, paths, robot models, derived controller.
+
+The design is declared here once and consumed by ``codegen``, ``sim`` and ``verify``;
+this package imports none of them.  Equation numbers refer to Cheah, Hou and Slotine,
+*Region-based shape control for a swarm of robots*, Automatica 45 (2009).
+"""
+
+from .checks import Geometry, RegionWarning, check_smoothness, geometry
+from .controller import Controller, Gains, PairTerms, derive
+from .errors import DesignError, ExpressionError, ModelError, RegionError, SwarmshapeError
+from .expr import TIME, body_symbols, parse_expression
+from .model import (
+    MODELS,
+    RobotModel,
+    added_mass,
+    anisotropic_gravity,
+    christoffel,
+    mass_damper,
+    model_from_matrices,
+    robot_symbols,
+)
+from .motion import Motion, Path
+from .region import (
+    SHAPES,
+    Objective,
+    Region,
+    ball,
+    circle,
+    crescent,
+    ellipse,
+    ellipsoid,
+    half_plane,
+    polygon,
+    ring,
+    shell,
+    square,
+    superellipse,
+    triangle,
+)
+
+__all__ = [
+    "MODELS",
+    "SHAPES",
+    "TIME",
+    "Controller",
+    "DesignError",
+    "ExpressionError",
+    "Gains",
+    "Geometry",
+    "ModelError",
+    "Motion",
+    "Objective",
+    "PairTerms",
+    "Path",
+    "Region",
+    "RegionError",
+    "RegionWarning",
+    "RobotModel",
+    "SwarmshapeError",
+    "added_mass",
+    "anisotropic_gravity",
+    "ball",
+    "body_symbols",
+    "check_smoothness",
+    "christoffel",
+    "circle",
+    "crescent",
+    "derive",
+    "ellipse",
+    "ellipsoid",
+    "geometry",
+    "half_plane",
+    "mass_damper",
+    "model_from_matrices",
+    "parse_expression",
+    "polygon",
+    "ring",
+    "robot_symbols",
+    "shell",
+    "square",
+    "superellipse",
+    "triangle",
+]

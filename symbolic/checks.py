@@ -1,0 +1,284 @@
+"""Definition-time checks of a region against the paper's requirements (Section 2).
+
+* :func:`smoothness_issues`: each ``f_l`` must have continuous first partials.  The
+  places where a first partial can fail to be continuous are the zero sets of the
+  arguments of non-smooth atoms (``Abs``, ``Min``/``Max``, fractional powers, ``log``,
+  ``atan2``).  Points on those sets are found by Newton projection and the gradient is
+  compared on both sides; a jump that does not shrink with the offset, or a
+  non-finite gradient, is a discontinuity.
+* :func:`geometry`: the region has an interior point, is bounded, and which of
+  ``|f_l| → ∞`` (per objective) and ``P_G → ∞`` (summed potential (4)) hold.
+
+Both are numeric: they sample, and say so in what they report.
+"""
+
+from __future__ import annotations
+
+import itertools
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import sympy as sp
+from scipy.optimize import minimize
+
+from .errors import RegionError
+from .region import Objective, Region
+
+
+class RegionWarning(UserWarning):
+    """A region that works but departs from a premise of the paper."""
+
+
+def _lambdify(expr: sp.Expr, symbols: tuple[sp.Symbol, ...]):
+    """A scalar expression as a numpy function of points ``z`` of shape (..., n)."""
+    fn = sp.lambdify(symbols, expr, modules="numpy")
+
+    def call(z: np.ndarray) -> np.ndarray:
+        z = np.asarray(z, dtype=float)
+        with np.errstate(all="ignore"):
+            out = fn(*np.moveaxis(z, -1, 0))
+        return np.broadcast_to(np.asarray(out, dtype=float), z.shape[:-1])
+
+    return call
+
+
+def _kink_arguments(expr: sp.Expr) -> list[sp.Expr]:
+    """Expressions whose zero set may carry a discontinuity of ∇f."""
+    args: list[sp.Expr] = []
+    for node in sp.preorder_traversal(expr):
+        if isinstance(node, sp.Abs):
+            args.append(node.args[0])
+        elif isinstance(node, (sp.Min, sp.Max)):
+            args.extend(a - b for a, b in itertools.combinations(node.args, 2))
+        elif isinstance(node, sp.Pow) and node.exp.is_number and not node.exp.is_integer:
+            args.append(node.base)
+        elif isinstance(node, sp.Pow) and node.exp.is_number and node.exp.is_negative:
+            args.append(node.base)
+        elif isinstance(node, sp.log):
+            args.append(node.args[0])
+        elif isinstance(node, sp.atan2):
+            args.append(node.args[0])
+            args.append(node.args[0] ** 2 + node.args[1] ** 2)
+    return [a for a in args if a.free_symbols]
+
+
+def smoothness_issues(
+    obj: Objective, *, box: float = 3.0, samples: int = 64, seed: int = 0
+) -> list[tuple[str, np.ndarray, bool]]:
+    """Points where ∇f_l is not continuous, found by sampling the kink sets.
+
+    Returns
+    -------
+    list of (description, point, masked)
+        ``masked`` is True when f < 0 there, so ``max(0, f)`` hides the kink from
+        Δξ (7); the paper's premise is still broken.
+    """
+    z = obj.symbols
+    grad = sp.Matrix([obj.expr]).jacobian(z)
+    f_num = _lambdify(obj.expr, z)
+    g_fn = sp.lambdify(z, grad, modules="numpy")
+    rng = np.random.default_rng(seed)
+    issues = []
+    for u in _kink_arguments(obj.expr):
+        u_fn = sp.lambdify(z, u, modules="numpy")
+        du_fn = sp.lambdify(z, sp.Matrix([u]).jacobian(z), modules="numpy")
+        for p in rng.uniform(-box, box, size=(samples, len(z))):
+            with np.errstate(all="ignore"):
+                for _ in range(80):
+                    uv = float(u_fn(*p))
+                    du = np.asarray(du_fn(*p), dtype=float).ravel()
+                    nd = float(du @ du)
+                    if not np.isfinite(uv) or nd == 0 or abs(uv) < 1e-13:
+                        break
+                    p = p - uv * du / nd
+                uv = float(u_fn(*p))
+            if not np.isfinite(uv) or abs(uv) > 1e-9:
+                continue
+            normal = du / np.sqrt(nd) if nd > 0 and np.all(np.isfinite(du)) else rng.normal(size=len(z))
+            normal = normal / np.linalg.norm(normal)
+            jumps = []
+            finite = True
+            for eps in (1e-4, 1e-6):
+                with np.errstate(all="ignore"):
+                    ga = np.asarray(g_fn(*(p + eps * normal)), dtype=float).ravel()
+                    gb = np.asarray(g_fn(*(p - eps * normal)), dtype=float).ravel()
+                if not (np.all(np.isfinite(ga)) and np.all(np.isfinite(gb))):
+                    finite = False
+                    break
+                jumps.append(np.linalg.norm(ga - gb) / (1.0 + np.linalg.norm(ga) + np.linalg.norm(gb)))
+            if finite and (jumps[1] < 1e-3 or jumps[1] < 0.05 * jumps[0]):
+                continue
+            what = "is not finite" if not finite else f"jumps by {jumps[1]:.3g} (relative)"
+            masked = bool(float(f_num(p)) < -1e-9)
+            issues.append((f"the gradient of {obj.label or 'f'} {what} where {u} = 0", p, masked))
+            break
+    return issues
+
+
+def check_smoothness(region: Region, *, strict: bool = True) -> None:
+    """Refuse (or warn on) objectives whose first partials are not continuous (Section 2).
+
+    Raises
+    ------
+    RegionError
+        When ``strict`` and a discontinuity lies where f ≥ 0 (where it reaches Δξ).
+    """
+    for l, obj in enumerate(region.objectives):
+        for desc, point, masked in smoothness_issues(obj):
+            where = "[" + ", ".join(f"{v:.4g}" for v in point) + "]"
+            msg = f"objective[{l + 1}].expr: expected continuous first partials (C¹), but {desc}, e.g. at body point {where}"
+            if strict and not masked:
+                raise RegionError(msg)
+            warnings.warn(msg + (" (inside, where max(0, f) masks it)" if masked else ""), RegionWarning, stacklevel=2)
+
+
+def _directions(n: int, count: int) -> np.ndarray:
+    if n == 2:
+        a = np.linspace(0, 2 * np.pi, count, endpoint=False)
+        return np.stack([np.cos(a), np.sin(a)], axis=1)
+    i = np.arange(count) + 0.5
+    phi = np.arccos(1 - 2 * i / count)
+    th = np.pi * (1 + 5**0.5) * i
+    return np.stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)], axis=1)
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """What :func:`geometry` found about a region (all numeric, by sampling)."""
+
+    interior_point: np.ndarray  # body frame, max_l f_l < 0 there
+    interior_margin: float  # -max_l f_l at that point
+    bounding_radius: float  # max distance from the interior point to the boundary, sampled
+    objective_unbounded: tuple[bool, ...]  # |f_l| -> infinity along every sampled ray
+    potential_unbounded: bool  # P_G -> infinity along every sampled ray
+    area: float  # Monte Carlo area (2D) or volume (3D) of the region
+
+    def summary(self) -> str:
+        each = (
+            "each objective"
+            if all(self.objective_unbounded)
+            else (
+                "not each objective ("
+                + ", ".join(str(i + 1) for i, u in enumerate(self.objective_unbounded) if not u)
+                + " stay bounded on some ray)"
+            )
+        )
+        return (
+            f"interior point {np.round(self.interior_point, 4).tolist()} (margin {self.interior_margin:.3g}), "
+            f"bounded within {self.bounding_radius:.3g} of it, |f_l| -> inf for {each}, "
+            f"summed potential radially unbounded: {'yes' if self.potential_unbounded else 'no'}, "
+            f"{'area' if len(self.interior_point) == 2 else 'volume'} ~ {self.area:.4g}"
+        )
+
+
+def _world_values(region: Region):
+    """Vectorised f_l(z - c_l) for all objectives, on body points z (... , n)."""
+    fns = [(_lambdify(o.expr, o.symbols), np.asarray(o.offset)) for o in region.objectives]
+
+    def values(z: np.ndarray) -> np.ndarray:
+        return np.stack([fn(z - c) for fn, c in fns], axis=-1)
+
+    return values
+
+
+def geometry(region: Region, *, seed: int = 0, r_max: float = 1e6) -> Geometry:
+    """Interior, boundedness and radial unboundedness of a region (Section 2), sampled.
+
+    Raises
+    ------
+    RegionError
+        If no interior point is found (empty region) or some sampled ray never leaves
+        the region up to ``r_max`` (unbounded region).
+    """
+    n = region.dimension
+    values = _world_values(region)
+    rng = np.random.default_rng(seed)
+    scale = 1.0 + max(float(np.linalg.norm(o.offset)) for o in region.objectives)
+
+    def worst(z: np.ndarray) -> float:
+        v = values(z[None, :])[0]
+        return float(np.max(v)) if np.all(np.isfinite(v)) else 1e300
+
+    starts = [np.zeros(n)] + [np.asarray(o.offset) for o in region.objectives]
+    starts += list(rng.normal(scale=scale, size=(24, n)))
+    grid = rng.uniform(-4 * scale, 4 * scale, size=(4000, n))
+    with np.errstate(all="ignore"):
+        gv = np.max(values(grid), axis=1)
+    gv = np.where(np.isfinite(gv), gv, np.inf)
+    starts += list(grid[np.argsort(gv)[:8]])
+    best_z, best = None, np.inf
+    # The box keeps the search finite on unbounded regions, which the ray test reports.
+    bounds = [(-1e3 * scale, 1e3 * scale)] * n
+
+    def search(z0: np.ndarray):
+        with np.errstate(all="ignore"):
+            return minimize(
+                worst, z0, method="Nelder-Mead", bounds=bounds, options={"xatol": 1e-10, "fatol": 1e-12, "maxiter": 4000}
+            )
+
+    for z0 in starts:
+        res = search(z0)
+        if res.fun < best:
+            best_z, best = np.asarray(res.x), float(res.fun)
+        if best < 0:
+            break
+    if best_z is None or not best < 0:
+        raise RegionError(
+            f"region: expected a non-empty interior (some point with every f_l < 0), "
+            f"got max_l f_l >= {best:.4g} at best point found"
+        )
+    # Move to the most interior point so rays start well inside.
+    res = search(best_z)
+    if res.fun < best:
+        best_z, best = np.asarray(res.x), float(res.fun)
+
+    dirs = _directions(n, 720 if n == 2 else 2000)
+    radii = np.geomspace(1e-3, r_max, 400)
+
+    def exit_radius(d: np.ndarray) -> np.ndarray:
+        pts = best_z + radii[None, :, None] * d[:, None, :]
+        with np.errstate(all="ignore"):
+            out = np.max(values(pts), axis=-1) > 0
+        first = np.where(out.any(axis=1), out.argmax(axis=1), -1)
+        return np.where(first >= 0, radii[np.maximum(first, 0)], np.inf)
+
+    ex = exit_radius(dirs)
+    # Refine around the directions that reach farthest: a thin unbounded strip is found
+    # by climbing the exit radius, which grows without bound towards the strip's axis.
+    for idx in np.argsort(-ex)[:6]:
+        d = dirs[idx]
+        step = 2 * np.pi / len(dirs)
+        for _ in range(60):
+            cand = d + rng.normal(scale=step, size=(32, n))
+            cand /= np.linalg.norm(cand, axis=1, keepdims=True)
+            ec = exit_radius(cand)
+            j = int(np.argmax(ec))
+            if ec[j] >= exit_radius(d[None])[0]:
+                d = cand[j]
+            step *= 0.8
+        ex = np.append(ex, exit_radius(d[None]))
+        dirs = np.vstack([dirs, d])
+    if not np.all(np.isfinite(ex)):
+        d = dirs[int(np.argmax(ex))]
+        raise RegionError(
+            f"region: expected a bounded region, got one that extends beyond {r_max:g} along direction "
+            f"{np.round(d, 4).tolist()} from {np.round(best_z, 4).tolist()}"
+        )
+    bound = float(np.max(ex))
+
+    far = np.array([10.0, 100.0]) * max(bound, scale)
+    pts = best_z + far[None, :, None] * dirs[:, None, :]
+    with np.errstate(all="ignore"):
+        fv = np.abs(values(pts))  # (dirs, 2, M)
+        ks = np.array([o.k for o in region.objectives])
+        pot = np.sum(ks / 2 * np.maximum(0, values(pts)) ** 2, axis=-1)
+    obj_unb = tuple(bool(np.min(fv[:, 1, l]) > 5 * np.min(fv[:, 0, l]) + 1e-12) for l in range(len(region.objectives)))
+    pot_unb = bool(np.min(pot[:, 0]) > 0 and np.min(pot[:, 1]) > 5 * np.min(pot[:, 0]))
+
+    box = bound * 1.05
+    mc = best_z + rng.uniform(-box, box, size=(200_000, n))
+    with np.errstate(all="ignore"):
+        inside = np.all(values(mc) <= 0, axis=1)
+    area = float(inside.mean() * (2 * box) ** n)
+    return Geometry(best_z, -best, bound, obj_unb, pot_unb, area)

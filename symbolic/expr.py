@@ -1,0 +1,234 @@
+"""Safe parsing of expression strings into SymPy trees.
+
+User strings never reach ``eval``, ``sympify`` or ``parse_expr`` (each of them runs
+Python code).  A string is parsed with :mod:`ast` and every node is checked against an
+allowlist: numbers, declared names, ``+ - * / **``, unary minus and calls to a fixed set
+of functions.  The SymPy tree is then built node by node.  Size limits (length, nesting
+depth, exponent magnitude) are checked before any work that could grow with them.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+from collections.abc import Mapping
+
+import sympy as sp
+
+from .errors import ExpressionError
+
+MAX_LENGTH = 4000
+MAX_DEPTH = 60
+MAX_NODES = 2000
+#: Largest |exponent| allowed as a literal power, and the largest number of decimal
+#: digits a constant power may produce (``10**1000`` is refused, ``x1**100`` allowed).
+MAX_EXPONENT = 100
+MAX_CONSTANT_DIGITS = 400
+
+FUNCTIONS: dict[str, object] = {
+    "sin": sp.sin,
+    "cos": sp.cos,
+    "tan": sp.tan,
+    "asin": sp.asin,
+    "acos": sp.acos,
+    "atan": sp.atan,
+    "atan2": sp.atan2,
+    "sinh": sp.sinh,
+    "cosh": sp.cosh,
+    "tanh": sp.tanh,
+    "exp": sp.exp,
+    "log": sp.log,
+    "sqrt": sp.sqrt,
+    "Abs": sp.Abs,
+    "abs": sp.Abs,
+    "Min": sp.Min,
+    "Max": sp.Max,
+    "min": sp.Min,
+    "max": sp.Max,
+}
+ARITY: dict[str, tuple[int, int | None]] = {name: (1, 1) for name in FUNCTIONS}
+ARITY.update({"atan2": (2, 2), "Min": (2, None), "Max": (2, None), "min": (2, None), "max": (2, None)})
+CONSTANTS: dict[str, sp.Expr] = {"pi": sp.pi}
+
+_BINOPS = {
+    ast.Add: lambda a, b: a + b,
+    ast.Sub: lambda a, b: a - b,
+    ast.Mult: lambda a, b: a * b,
+    ast.Div: lambda a, b: a / b,
+}
+
+
+def _nesting_depth(text: str) -> int:
+    depth = best = 0
+    for ch in text:
+        if ch in "([":
+            depth += 1
+            best = max(best, depth)
+        elif ch in ")]":
+            depth -= 1
+    return best
+
+
+def parse_expression(
+    text: object,
+    names: Mapping[str, sp.Expr],
+    *,
+    field: str = "expression",
+) -> sp.Expr:
+    """Parse ``text`` into a SymPy expression using only ``names`` and the allowlist.
+
+    Parameters
+    ----------
+    text
+        The expression, e.g. ``"x1**2/a**2 + x2**2 - 1"``.  A plain int or float is
+        accepted too and becomes an exact rational.
+    names
+        The declared names and what they stand for (symbols or numbers).  Only these,
+        ``pi`` and the functions in :data:`FUNCTIONS` may appear.
+    field
+        What the expression is, for error messages (e.g. ``"objective[1].expr"``).
+
+    Returns
+    -------
+    sympy.Expr
+        The expression tree, built node by node (never by ``sympify``).
+
+    Raises
+    ------
+    ExpressionError
+        For anything outside the grammar, naming the field and the offending part.
+    """
+    if isinstance(text, bool):
+        raise ExpressionError(f"{field}: expected an expression string or a number, got {text!r}")
+    if isinstance(text, (int, float)):
+        return _number(text, field)
+    if not isinstance(text, str):
+        raise ExpressionError(f"{field}: expected an expression string or a number, got {type(text).__name__}")
+    if len(text) > MAX_LENGTH:
+        raise ExpressionError(f"{field}: expected at most {MAX_LENGTH} characters, got {len(text)}")
+    if not text.isascii():
+        bad = next(ch for ch in text if not ch.isascii())
+        raise ExpressionError(f"{field}: expected ASCII characters only, got {bad!r} (U+{ord(bad):04X})")
+    if not text.strip():
+        raise ExpressionError(f"{field}: expected an expression, got an empty string")
+    depth = _nesting_depth(text)
+    if depth > MAX_DEPTH:
+        raise ExpressionError(f"{field}: expected nesting depth at most {MAX_DEPTH}, got {depth}")
+    try:
+        tree = ast.parse(text.strip(), mode="eval")
+    except (SyntaxError, ValueError, MemoryError, RecursionError) as exc:
+        msg = exc.msg if isinstance(exc, SyntaxError) else type(exc).__name__
+        raise ExpressionError(f"{field}: expected a valid expression, got {text!r} ({msg})") from None
+    count = sum(1 for _ in ast.walk(tree))
+    if count > MAX_NODES:
+        raise ExpressionError(f"{field}: expected at most {MAX_NODES} syntax nodes, got {count}")
+    result = _Builder(names, field).build(tree.body, 0)
+    if result.has(sp.I, sp.zoo, sp.nan, sp.oo, -sp.oo):
+        raise ExpressionError(f"{field}: expected a real, finite expression, got {result}")
+    return result
+
+
+def _number(value: int | float, field: str) -> sp.Expr:
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ExpressionError(f"{field}: expected a finite number, got {value!r}")
+        # repr gives the shortest string that round-trips, so 1.5 -> 3/2 and 0.3 -> 3/10:
+        # literals stay exact and symbolic identities can be proved, not just sampled.
+        return sp.Rational(repr(value))
+    if abs(value) >= 10**MAX_CONSTANT_DIGITS:
+        raise ExpressionError(
+            f"{field}: expected a number below 1e{MAX_CONSTANT_DIGITS}, got an integer with {len(str(abs(value)))} digits"
+        )
+    return sp.Integer(value)
+
+
+class _Builder:
+    def __init__(self, names: Mapping[str, sp.Expr], field: str) -> None:
+        self.names = names
+        self.field = field
+
+    def fail(self, node: ast.AST, what: str) -> ExpressionError:
+        return ExpressionError(f"{self.field}: {what} is not allowed (col {getattr(node, 'col_offset', 0) + 1})")
+
+    def build(self, node: ast.AST, depth: int) -> sp.Expr:
+        if depth > MAX_DEPTH:
+            raise ExpressionError(f"{self.field}: expected nesting depth at most {MAX_DEPTH}")
+        if isinstance(node, ast.Constant):
+            if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
+                raise self.fail(node, f"the literal {node.value!r}")
+            return _number(node.value, self.field)
+        if isinstance(node, ast.Name):
+            return self.name(node)
+        if isinstance(node, ast.UnaryOp):
+            operand = self.build(node.operand, depth + 1)
+            if isinstance(node.op, ast.USub):
+                return -operand
+            if isinstance(node.op, ast.UAdd):
+                return operand
+            raise self.fail(node, f"the operator {type(node.op).__name__}")
+        if isinstance(node, ast.BinOp):
+            left = self.build(node.left, depth + 1)
+            right = self.build(node.right, depth + 1)
+            if isinstance(node.op, ast.Pow):
+                return self.power(node, left, right)
+            op = _BINOPS.get(type(node.op))
+            if op is None:
+                raise self.fail(node, f"the operator {type(node.op).__name__}")
+            if isinstance(node.op, ast.Div) and right == 0:
+                raise ExpressionError(f"{self.field}: division by zero")
+            return op(left, right)
+        if isinstance(node, ast.Call):
+            return self.call(node, depth)
+        raise self.fail(node, f"{type(node).__name__} syntax")
+
+    def name(self, node: ast.Name) -> sp.Expr:
+        ident = node.id
+        if ident in self.names:
+            return self.names[ident]
+        if ident in CONSTANTS:
+            return CONSTANTS[ident]
+        if ident in FUNCTIONS:
+            raise ExpressionError(f"{self.field}: function {ident!r} must be called, got it as a name")
+        known = sorted(set(self.names) | set(CONSTANTS))
+        raise ExpressionError(
+            f"{self.field}: unknown name {ident!r}; expected one of {', '.join(known)} (declare it under [constants])"
+        )
+
+    def power(self, node: ast.AST, base: sp.Expr, exponent: sp.Expr) -> sp.Expr:
+        if exponent.is_number:
+            value = complex(sp.N(exponent, 15))
+            if abs(value) > MAX_EXPONENT:
+                raise ExpressionError(f"{self.field}: expected an exponent of magnitude at most {MAX_EXPONENT}, got {exponent}")
+            if base.is_number:
+                magnitude = abs(complex(sp.N(base, 15)))
+                digits = abs(value.real) * math.log10(magnitude) if magnitude > 0 else 0.0
+                if abs(digits) > MAX_CONSTANT_DIGITS:
+                    raise ExpressionError(f"{self.field}: constant power {base}**{exponent} exceeds 1e{MAX_CONSTANT_DIGITS}")
+                if magnitude == 0 and value.real < 0:
+                    raise ExpressionError(f"{self.field}: division by zero in {base}**{exponent}")
+        return sp.Pow(base, exponent)
+
+    def call(self, node: ast.Call, depth: int) -> sp.Expr:
+        if not isinstance(node.func, ast.Name):
+            raise self.fail(node, "a call of anything but a listed function")
+        fname = node.func.id
+        if fname not in FUNCTIONS:
+            raise ExpressionError(f"{self.field}: unknown function {fname!r}; expected one of {', '.join(sorted(FUNCTIONS))}")
+        if node.keywords:
+            raise self.fail(node, "a keyword argument")
+        if any(isinstance(a, ast.Starred) for a in node.args):
+            raise self.fail(node, "a starred argument")
+        lo, hi = ARITY[fname]
+        if len(node.args) < lo or (hi is not None and len(node.args) > hi):
+            want = f"{lo}" if lo == hi else f"at least {lo}"
+            raise ExpressionError(f"{self.field}: {fname} takes {want} argument(s), got {len(node.args)}")
+        args = [self.build(a, depth + 1) for a in node.args]
+        return FUNCTIONS[fname](*args)  # type: ignore[operator]
+
+
+def body_symbols(dimension: int) -> tuple[sp.Symbol, ...]:
+    """Body-frame coordinates ``x1..xn`` in which objectives f_l are written (2)."""
+    return tuple(sp.Symbol(f"x{k + 1}", real=True) for k in range(dimension))
+
+
+TIME = sp.Symbol("t", real=True)

@@ -1,0 +1,134 @@
+"""The moving reference: path ``x_o(t)`` (2) and the region's rotation and scaling (33).
+
+Body coordinates of robot i for objective l are
+
+    z_il = A(t) (x_i − x_o(t)) − c_l,     A(t) = R(t)ᵀ / s(t),
+
+with R(t) the region's rotation (angle(t) about the axis) and s(t) its scale.  This is
+the paper's ``Δx_Ri = R S Δx_i`` of remark (33) with R = R(t)ᵀ and S = 1/s(t): the
+region turns by +angle(t) and grows by s(t) in the world.  Without motion A = I and
+z_il = x_i − x_ol, the paper's Δx_il.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import sympy as sp
+
+from .errors import DesignError
+from .expr import TIME
+
+
+def _time_function(expr: sp.Expr, field: str) -> sp.Expr:
+    if not isinstance(expr, sp.Expr):
+        raise DesignError(f"{field}: expected a SymPy expression in t, got {type(expr).__name__}")
+    extra = expr.free_symbols - {TIME}
+    if extra:
+        raise DesignError(f"{field}: expected an expression in t only, got also {', '.join(sorted(map(str, extra)))}")
+    return expr
+
+
+@dataclass(frozen=True)
+class Path:
+    """Reference path ``x_o(t)``; ẋ_o and ẍ_o are exact derivatives (13)–(15).
+
+    Parameters
+    ----------
+    coordinates
+        One SymPy expression in ``t`` per coordinate.
+    """
+
+    coordinates: tuple[sp.Expr, ...]
+
+    def __post_init__(self) -> None:
+        coords = tuple(self.coordinates)
+        if len(coords) not in (2, 3):
+            raise DesignError(f"path.x: expected 2 or 3 expressions, got {len(coords)}")
+        object.__setattr__(self, "coordinates", tuple(_time_function(c, f"path.x[{i}]") for i, c in enumerate(coords)))
+
+    @property
+    def dimension(self) -> int:
+        return len(self.coordinates)
+
+    @property
+    def position(self) -> sp.Matrix:
+        return sp.Matrix(self.coordinates)
+
+    @property
+    def velocity(self) -> sp.Matrix:
+        return self.position.diff(TIME)
+
+    @property
+    def acceleration(self) -> sp.Matrix:
+        return self.position.diff(TIME, 2)
+
+    @classmethod
+    def paper(cls, dimension: int = 2) -> Path:
+        """The paper's path (t, 2 sin t) of Section 3 (0 in a third coordinate)."""
+        coords = [TIME, 2 * sp.sin(TIME)] + [sp.Integer(0)] * (dimension - 2)
+        return cls(tuple(coords))
+
+
+def _rotation(dimension: int, angle: sp.Expr, axis: Sequence[float]) -> sp.Matrix:
+    c, s = sp.cos(angle), sp.sin(angle)
+    if dimension == 2:
+        return sp.Matrix([[c, -s], [s, c]])
+    ax = [float(a) for a in axis]
+    norm = math.sqrt(sum(a * a for a in ax))
+    if len(ax) != 3 or norm == 0 or not all(math.isfinite(a) for a in ax):
+        raise DesignError(f"motion.axis: expected 3 finite numbers, not all zero, got {list(axis)!r}")
+    k = sp.Matrix([sp.Rational(repr(a / norm)) for a in ax])
+    K = sp.Matrix([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    # Rodrigues' formula.
+    return sp.eye(3) + s * K + (1 - c) * K * K
+
+
+def _as_expr(value: object, field: str) -> sp.Expr:
+    if isinstance(value, sp.Expr):
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise DesignError(f"{field}: expected a finite number or a SymPy expression, got {value!r}")
+    return sp.Integer(value) if isinstance(value, int) else sp.Rational(repr(value))
+
+
+@dataclass(frozen=True)
+class Motion:
+    """Rotation angle(t) (about ``axis`` in 3D) and scale(t) of the region, remark (33)."""
+
+    dimension: int
+    angle: sp.Expr = sp.Integer(0)  # noqa: RUF009 (immutable)
+    scale: sp.Expr = sp.Integer(1)  # noqa: RUF009 (immutable)
+    axis: tuple[float, ...] = (0.0, 0.0, 1.0)
+
+    def __post_init__(self) -> None:
+        if self.dimension not in (2, 3):
+            raise DesignError(f"motion.dimension: expected 2 or 3, got {self.dimension!r}")
+        object.__setattr__(self, "angle", _time_function(_as_expr(self.angle, "motion.angle"), "motion.angle"))
+        object.__setattr__(self, "scale", _time_function(_as_expr(self.scale, "motion.scale"), "motion.scale"))
+        if self.scale.is_number and not self.scale > 0:
+            raise DesignError(f"motion.scale: expected a positive scale, got {self.scale}")
+        object.__setattr__(self, "axis", tuple(self.axis))
+        _rotation(self.dimension, sp.Integer(0), self.axis)
+
+    @property
+    def is_static(self) -> bool:
+        """True when the region neither rotates nor scales (A(t) = I)."""
+        return self.angle == 0 and self.scale == 1
+
+    @property
+    def rotates(self) -> bool:
+        return not self.angle.is_number
+
+    @property
+    def scales(self) -> bool:
+        return not self.scale.is_number
+
+    @property
+    def body_map(self) -> sp.Matrix:
+        """A(t) = R(t)ᵀ / s(t), mapping world offsets to body coordinates (33)."""
+        if self.is_static:
+            return sp.eye(self.dimension)
+        return _rotation(self.dimension, self.angle, self.axis).T / self.scale

@@ -1,0 +1,329 @@
+"""Regions: lists of objectives ``f_l(Δx_il) ≤ 0`` in body coordinates, (2)–(3).
+
+An :class:`Objective` is one inequality ``f_l(z) ≤ 0`` written in body coordinates
+``x1..xn`` with its weight ``k_l`` of the potential (4) and its reference-point offset
+``c_l`` (so ``x_ol = x_o + c_l``).  A :class:`Region` is the intersection of its
+objectives; ``a & b`` intersects two regions.  The built-in shapes are in
+:data:`SHAPES`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import sympy as sp
+
+from .errors import RegionError
+from .expr import body_symbols
+
+
+def exact(value: float | int | sp.Expr, field_name: str = "value") -> sp.Expr:
+    """A finite float or int as an exact SymPy rational (1.5 -> 3/2)."""
+    if isinstance(value, sp.Expr):
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise RegionError(f"{field_name}: expected a number, got {value!r}")
+    if not math.isfinite(value):
+        raise RegionError(f"{field_name}: expected a finite number, got {value!r}")
+    return sp.Integer(value) if isinstance(value, int) else sp.Rational(repr(float(value)))
+
+
+def _positive(value: object, field_name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise RegionError(f"{field_name}: expected a finite number > 0, got {value!r}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class Objective:
+    """One objective ``f(z) ≤ 0`` in body coordinates, with weight and offset (2), (4).
+
+    Parameters
+    ----------
+    expr
+        ``f`` as a SymPy expression in :func:`~symbolic.expr.body_symbols`.
+    dimension
+        2 or 3.
+    k
+        Weight ``k_l > 0`` of ``(k_l/2) max(0, f_l)²`` in the potential (4).
+    offset
+        ``c_l``: the objective's reference point is ``x_o(t) + c_l`` (body frame).
+    label
+        A short name shown in reports.
+    """
+
+    expr: sp.Expr
+    dimension: int
+    k: float = 1.0
+    offset: tuple[float, ...] = ()
+    label: str = ""
+
+    def __post_init__(self) -> None:
+        if self.dimension not in (2, 3):
+            raise RegionError(f"objective.dimension: expected 2 or 3, got {self.dimension!r}")
+        if not isinstance(self.expr, sp.Expr):
+            raise RegionError(f"objective.expr: expected a SymPy expression, got {type(self.expr).__name__}")
+        object.__setattr__(self, "k", _positive(self.k, "objective.k"))
+        offset = tuple(self.offset) if self.offset else (0.0,) * self.dimension
+        if len(offset) != self.dimension:
+            raise RegionError(f"objective.offset: expected {self.dimension} numbers, got {len(offset)} ({list(offset)!r})")
+        for c in offset:
+            if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c):
+                raise RegionError(f"objective.offset: expected finite numbers, got {list(offset)!r}")
+        object.__setattr__(self, "offset", tuple(float(c) for c in offset))
+        allowed = set(body_symbols(self.dimension))
+        extra = self.expr.free_symbols - allowed
+        if extra:
+            names = ", ".join(sorted(str(s) for s in extra))
+            raise RegionError(
+                f"objective.expr: expected only body coordinates {', '.join(map(str, sorted(allowed, key=str)))}"
+                f", got also {names} (time dependence goes in the path or motion)"
+            )
+        if not self.expr.free_symbols:
+            raise RegionError(f"objective.expr: expected a function of the body coordinates, got the constant {self.expr}")
+
+    @property
+    def symbols(self) -> tuple[sp.Symbol, ...]:
+        return body_symbols(self.dimension)
+
+
+@dataclass(frozen=True)
+class Region:
+    """The desired region: the intersection of its objectives, (2).
+
+    Build one from the shape functions in this module (:func:`circle`, :func:`ring`,
+    ...) or from :class:`Objective` instances; ``a & b`` is the intersection.
+    """
+
+    objectives: tuple[Objective, ...]
+    name: str = "region"
+
+    def __post_init__(self) -> None:
+        objectives = tuple(self.objectives)
+        if not objectives:
+            raise RegionError("region.objectives: expected at least one objective, got none")
+        dims = {o.dimension for o in objectives}
+        if len(dims) != 1:
+            raise RegionError(f"region.objectives: expected one dimension, got {sorted(dims)}")
+        object.__setattr__(self, "objectives", objectives)
+
+    @property
+    def dimension(self) -> int:
+        return self.objectives[0].dimension
+
+    def __and__(self, other: Region) -> Region:
+        if not isinstance(other, Region):
+            return NotImplemented
+        return Region(self.objectives + other.objectives, name=f"{self.name} & {other.name}")
+
+    def __len__(self) -> int:
+        return len(self.objectives)
+
+
+# ---------------------------------------------------------------------------
+# Built-in shapes
+
+
+def _sq(z: Sequence[sp.Expr]) -> sp.Expr:
+    return sum((zi**2 for zi in z), sp.Integer(0))
+
+
+def _vector(value: Sequence[float], n: int, field_name: str) -> tuple[float, ...]:
+    vals = tuple(value)
+    if len(vals) != n:
+        raise RegionError(f"{field_name}: expected {n} numbers, got {len(vals)} ({list(vals)!r})")
+    for v in vals:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise RegionError(f"{field_name}: expected finite numbers, got {list(vals)!r}")
+    return tuple(float(v) for v in vals)
+
+
+def circle(radius: float = 1.5, k: float = 1.0, center: Sequence[float] = (0.0, 0.0)) -> Region:
+    """Disk ``‖Δx‖² − R² ≤ 0``, the paper's circle (36)."""
+    R = exact(_positive(radius, "circle.radius"))
+    z = body_symbols(2)
+    return Region((Objective(_sq(z) - R**2, 2, k, _vector(center, 2, "circle.center"), "circle"),), "circle")
+
+
+def ellipse(a: float = 2.0, b: float = 1.0, angle: float = 0.0, k: float = 1.0) -> Region:
+    """Ellipse ``u²/a² + w²/b² − 1 ≤ 0`` with (u, w) the body axes turned by ``angle``."""
+    a_, b_ = exact(_positive(a, "ellipse.a")), exact(_positive(b, "ellipse.b"))
+    x1, x2 = body_symbols(2)
+    th = exact(angle, "ellipse.angle")
+    c, s = (sp.Integer(1), sp.Integer(0)) if th == 0 else (sp.cos(th), sp.sin(th))
+    u, w = c * x1 + s * x2, -s * x1 + c * x2
+    return Region((Objective(u**2 / a_**2 + w**2 / b_**2 - 1, 2, k, (), "ellipse"),), "ellipse")
+
+
+def ring(inner: float = 0.8, outer: float = 1.7, k: float = 0.1) -> Region:
+    """Annulus (3): ``r₁² − ‖Δx‖² ≤ 0`` and ``‖Δx‖² − r₂² ≤ 0`` with r₁ < r₂."""
+    r1, r2 = _positive(inner, "ring.inner"), _positive(outer, "ring.outer")
+    if r1 >= r2:
+        raise RegionError(f"ring.inner: expected a number < ring.outer = {r2}, got {r1}")
+    z = body_symbols(2)
+    return Region(
+        (
+            Objective(exact(r1) ** 2 - _sq(z), 2, k, (), "inner"),
+            Objective(_sq(z) - exact(r2) ** 2, 2, k, (), "outer"),
+        ),
+        "ring",
+    )
+
+
+def crescent(outer: float = 1.75, inner: float = 1.1, shift: Sequence[float] = (-0.8, -0.8), k: float = 0.1) -> Region:
+    """Crescent (Section 3.3): inside a circle of radius ``outer`` about x_o1 and outside
+    a circle of radius ``inner`` about ``x_o2 = x_o1 + shift``."""
+    R1, R2 = exact(_positive(outer, "crescent.outer")), exact(_positive(inner, "crescent.inner"))
+    z = body_symbols(2)
+    return Region(
+        (
+            Objective(_sq(z) - R1**2, 2, k, (), "outer"),
+            Objective(R2**2 - _sq(z), 2, k, _vector(shift, 2, "crescent.shift"), "inner"),
+        ),
+        "crescent",
+    )
+
+
+def half_plane(normal: Sequence[float] = (1.0, 0.0), distance: float = 1.0, k: float = 1.0) -> Region:
+    """Half-space ``n·Δx − d ≤ 0`` (n normalised; dimension from ``len(normal)``).
+
+    A half-plane alone is unbounded; intersect it with other shapes.
+    """
+    n = _vector(normal, len(tuple(normal)), "half_plane.normal")
+    if len(n) not in (2, 3):
+        raise RegionError(f"half_plane.normal: expected 2 or 3 numbers, got {len(n)}")
+    norm = math.sqrt(sum(v * v for v in n))
+    if norm == 0:
+        raise RegionError("half_plane.normal: expected a non-zero vector, got zeros")
+    z = body_symbols(len(n))
+    lin = sum((exact(v) * zi for v, zi in zip(n, z)), sp.Integer(0)) / exact(norm)
+    return Region((Objective(lin - exact(distance, "half_plane.distance"), len(n), k, (), "half-plane"),), "half-plane")
+
+
+def polygon(vertices: Sequence[Sequence[float]], k: float = 1.0) -> Region:
+    """Convex polygon from its vertices: one half-plane objective per edge.
+
+    Vertices may be given in either orientation; the polygon must be convex and
+    non-degenerate.  Each edge is ``n_e·(Δx − v_e) ≤ 0`` with the outward unit normal
+    ``n_e``: no edge potential is radially unbounded on its own, their sum is.
+    """
+    pts = [_vector(v, 2, f"polygon.vertices[{i}]") for i, v in enumerate(vertices)]
+    if len(pts) < 3:
+        raise RegionError(f"polygon.vertices: expected at least 3 vertices, got {len(pts)}")
+    m = len(pts)
+    crosses = []
+    for i in range(m):
+        (ax, ay), (bx, by), (cx, cy) = pts[i], pts[(i + 1) % m], pts[(i + 2) % m]
+        crosses.append((bx - ax) * (cy - by) - (by - ay) * (cx - bx))
+    if all(c > 0 for c in crosses):
+        orientation = 1.0
+    elif all(c < 0 for c in crosses):
+        orientation = -1.0
+    else:
+        raise RegionError(f"polygon.vertices: expected a convex polygon without repeated or collinear vertices, got {pts}")
+    z = body_symbols(2)
+    objectives = []
+    for i in range(m):
+        (ax, ay), (bx, by) = pts[i], pts[(i + 1) % m]
+        ex, ey = bx - ax, by - ay
+        length = math.hypot(ex, ey)
+        # Outward normal of a counter-clockwise edge (ex, ey) is (ey, -ex).
+        nx, ny = orientation * ey / length, -orientation * ex / length
+        f = exact(nx) * (z[0] - exact(ax)) + exact(ny) * (z[1] - exact(ay))
+        objectives.append(Objective(sp.expand(f), 2, k, (), f"edge{i + 1}"))
+    return Region(tuple(objectives), "polygon")
+
+
+def triangle(circumradius: float = 1.5, k: float = 1.0) -> Region:
+    """Equilateral triangle with the given circumradius, apex up (Fig. 1)."""
+    R = _positive(circumradius, "triangle.circumradius")
+    verts = [(R * math.cos(math.pi / 2 + 2 * math.pi * i / 3), R * math.sin(math.pi / 2 + 2 * math.pi * i / 3)) for i in range(3)]
+    reg = polygon(verts, k)
+    return Region(reg.objectives, "triangle")
+
+
+def square(side: float = 2.5, k: float = 1.0) -> Region:
+    """Axis-aligned square of the given side (Fig. 1)."""
+    h = _positive(side, "square.side") / 2
+    reg = polygon([(-h, -h), (h, -h), (h, h), (-h, h)], k)
+    return Region(reg.objectives, "square")
+
+
+def superellipse(a: float = 1.5, b: float = 1.5, p: float = 4.0, k: float = 1.0) -> Region:
+    """Rounded square ``|x1/a|^p + |x2/b|^p − 1 ≤ 0`` with p > 1 (C¹ for p > 1).
+
+    An even integer p gives a polynomial; any other p uses ``Abs`` (still C¹).
+    """
+    a_, b_ = exact(_positive(a, "superellipse.a")), exact(_positive(b, "superellipse.b"))
+    p_ = _positive(p, "superellipse.p")
+    if p_ <= 1:
+        raise RegionError(f"superellipse.p: expected a number > 1 (C¹ boundary), got {p}")
+    x1, x2 = body_symbols(2)
+    pe = exact(p_)
+    if p_.is_integer() and int(p_) % 2 == 0:
+        f = (x1 / a_) ** pe + (x2 / b_) ** pe - 1
+    else:
+        f = sp.Abs(x1 / a_) ** pe + sp.Abs(x2 / b_) ** pe - 1
+    return Region((Objective(f, 2, k, (), "superellipse"),), "superellipse")
+
+
+def ball(radius: float = 1.5, k: float = 1.0) -> Region:
+    """3D ball ``‖Δx‖² − R² ≤ 0``."""
+    R = exact(_positive(radius, "ball.radius"))
+    return Region((Objective(_sq(body_symbols(3)) - R**2, 3, k, (), "ball"),), "ball")
+
+
+def shell(inner: float = 1.0, outer: float = 1.5, k: float = 0.1) -> Region:
+    """3D spherical shell, the ring (3) in three dimensions."""
+    r1, r2 = _positive(inner, "shell.inner"), _positive(outer, "shell.outer")
+    if r1 >= r2:
+        raise RegionError(f"shell.inner: expected a number < shell.outer = {r2}, got {r1}")
+    z = body_symbols(3)
+    return Region(
+        (Objective(exact(r1) ** 2 - _sq(z), 3, k, (), "inner"), Objective(_sq(z) - exact(r2) ** 2, 3, k, (), "outer")),
+        "shell",
+    )
+
+
+def ellipsoid(a: float = 2.0, b: float = 1.5, c: float = 1.0, k: float = 1.0) -> Region:
+    """3D axis-aligned ellipsoid ``x1²/a² + x2²/b² + x3²/c² − 1 ≤ 0``."""
+    ax = [exact(_positive(v, f"ellipsoid.{n}")) for v, n in ((a, "a"), (b, "b"), (c, "c"))]
+    z = body_symbols(3)
+    f = sum((zi**2 / ai**2 for zi, ai in zip(z, ax)), sp.Integer(0)) - 1
+    return Region((Objective(f, 3, k, (), "ellipsoid"),), "ellipsoid")
+
+
+@dataclass(frozen=True)
+class Shape:
+    """A built-in shape: its constructor, dimension, and named parameters with defaults."""
+
+    name: str
+    build: Callable[..., Region]
+    dimension: int
+    parameters: dict[str, object] = field(default_factory=dict)
+    doc: str = ""
+
+
+def _shape(name: str, fn: Callable[..., Region], dim: int, **params: object) -> Shape:
+    return Shape(name, fn, dim, params, (fn.__doc__ or "").strip().splitlines()[0])
+
+
+SHAPES: dict[str, Shape] = {
+    s.name: s
+    for s in (
+        _shape("circle", circle, 2, radius=1.5, k=1.0, center=[0.0, 0.0]),
+        _shape("ellipse", ellipse, 2, a=2.0, b=1.0, angle=0.0, k=1.0),
+        _shape("ring", ring, 2, inner=0.8, outer=1.7, k=0.1),
+        _shape("crescent", crescent, 2, outer=1.75, inner=1.1, shift=[-0.8, -0.8], k=0.1),
+        _shape("half-plane", half_plane, 2, normal=[1.0, 0.0], distance=1.0, k=1.0),
+        _shape("polygon", polygon, 2, vertices=[[-1.0, -1.0], [1.0, -1.0], [0.0, 1.0]], k=1.0),
+        _shape("triangle", triangle, 2, circumradius=1.5, k=1.0),
+        _shape("square", square, 2, side=2.5, k=1.0),
+        _shape("superellipse", superellipse, 2, a=1.5, b=1.5, p=4.0, k=1.0),
+        _shape("ball", ball, 3, radius=1.5, k=1.0),
+        _shape("shell", shell, 3, inner=1.0, outer=1.5, k=0.1),
+        _shape("ellipsoid", ellipsoid, 3, a=2.0, b=1.5, c=1.0, k=1.0),
+    )
+}
