@@ -133,6 +133,12 @@ def check_smoothness(region: Region, *, strict: bool = True) -> None:
             warnings.warn(msg + (" (inside, where max(0, f) masks it)" if masked else ""), RegionWarning, stacklevel=2)
 
 
+def _is_affine(expr: sp.Expr, z: tuple[sp.Symbol, ...]) -> bool:
+    """An affine f stays constant along its level lines: |f| does not grow there."""
+    poly = sp.Poly(expr, *z) if expr.is_polynomial(*z) else None
+    return poly is not None and poly.total_degree() <= 1
+
+
 def _directions(n: int, count: int) -> np.ndarray:
     if n == 2:
         a = np.linspace(0, 2 * np.pi, count, endpoint=False)
@@ -267,14 +273,21 @@ def geometry(region: Region, *, seed: int = 0, r_max: float = 1e6) -> Geometry:
         )
     bound = float(np.max(ex))
 
+    # |f_l| -> inf and P_G -> inf along every ray: the value at 100 b must exceed twice
+    # the value at 10 b on every sampled direction (a quadratic gains 100x, a linear
+    # f 10x except along its level lines, where it stays constant).
     far = np.array([10.0, 100.0]) * max(bound, scale)
     pts = best_z + far[None, :, None] * dirs[:, None, :]
     with np.errstate(all="ignore"):
-        fv = np.abs(values(pts))  # (dirs, 2, M)
+        vals = values(pts)  # (dirs, 2, M)
+        fv = np.abs(vals)
         ks = np.array([o.k for o in region.objectives])
-        pot = np.sum(ks / 2 * np.maximum(0, values(pts)) ** 2, axis=-1)
-    obj_unb = tuple(bool(np.min(fv[:, 1, l]) > 5 * np.min(fv[:, 0, l]) + 1e-12) for l in range(len(region.objectives)))
-    pot_unb = bool(np.min(pot[:, 0]) > 0 and np.min(pot[:, 1]) > 5 * np.min(pot[:, 0]))
+        pot = np.sum(ks / 2 * np.maximum(0, vals) ** 2, axis=-1)
+        obj_unb = tuple(
+            bool(np.all(fv[:, 1, l] > 2 * fv[:, 0, l])) and not _is_affine(o.expr, o.symbols)
+            for l, o in enumerate(region.objectives)
+        )
+        pot_unb = bool(np.all(pot[:, 0] > 0) and np.all(pot[:, 1] > 2 * pot[:, 0]))
 
     box = bound * 1.05
     mc = best_z + rng.uniform(-box, box, size=(200_000, n))

@@ -59,14 +59,24 @@ _BINOPS = {
 
 
 def _nesting_depth(text: str) -> int:
-    depth = best = 0
+    """Deepest bracket nesting, or longest run of prefix operators (``---x``)."""
+    depth = best = run = 0
     for ch in text:
         if ch in "([":
             depth += 1
             best = max(best, depth)
         elif ch in ")]":
             depth -= 1
+        if ch in "+-~":
+            run += 1
+            best = max(best, run)
+        elif not ch.isspace():
+            run = 0
     return best
+
+
+def _shorten(text: str, limit: int = 60) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def parse_expression(
@@ -118,7 +128,7 @@ def parse_expression(
         tree = ast.parse(text.strip(), mode="eval")
     except (SyntaxError, ValueError, MemoryError, RecursionError) as exc:
         msg = exc.msg if isinstance(exc, SyntaxError) else type(exc).__name__
-        raise ExpressionError(f"{field}: expected a valid expression, got {text!r} ({msg})") from None
+        raise ExpressionError(f"{field}: expected a valid expression, got {_shorten(text)!r} ({msg})") from None
     count = sum(1 for _ in ast.walk(tree))
     if count > MAX_NODES:
         raise ExpressionError(f"{field}: expected at most {MAX_NODES} syntax nodes, got {count}")

@@ -1,0 +1,208 @@
+"""The derived controller (4)–(29): hand-derived references and the V̇ identity."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import sympy as sp
+
+import symbolic as S
+
+T = S.TIME
+
+
+def _max0(e):
+    return sp.Max(0, e)
+
+
+def test_circle_terms_equal_hand_derivation():
+    # f = ‖Δx‖² − R² with Δx = x_i − x_o(t), x_o = (t, 2 sin t): ∂f/∂x = 2Δxᵀ, so (7)
+    # gives Δξ = 2k max(0, ‖Δx‖² − R²) Δx, and (13) ẋ_r = ẋ_o − αΔξ − γΔρ.
+    c = S.derive(S.circle(1.5))
+    dx = c.x - sp.Matrix([T, 2 * sp.sin(T)])
+    f = (dx.T * dx)[0] - sp.Rational(9, 4)
+    k = c.k[0]
+    assert sp.simplify(c.xi - 2 * k * _max0(f) * dx) == sp.zeros(2, 1)
+    assert sp.simplify(c.xr_dot - (sp.Matrix([1, 2 * sp.cos(T)]) - c.alpha * 2 * k * _max0(f) * dx - c.gamma * c.rho)) == sp.zeros(
+        2, 1
+    )
+    # s = ẋ − ẋ_r (16) and the mass–damper regressor Y = [ẍ_r, ẋ_r] (34).
+    assert sp.simplify(c.s - (c.v - c.xr_dot)) == sp.zeros(2, 1)
+    assert sp.simplify(c.Y - sp.Matrix.hstack(c.xr_ddot, c.xr_dot)) == sp.zeros(2, 2)
+    # (20)–(21) with Y θ̂ = M̂ ẍ_r + β̂ ẋ_r.
+    Mh, bh = c.theta_hat
+    u = -sp.diag(*c.Ks) * c.s - c.kp * c.Delta + Mh * c.xr_ddot + bh * c.xr_dot
+    assert sp.simplify(c.u - u) == sp.zeros(2, 1)
+    assert sp.simplify(c.theta_hat_dot - (-sp.diag(*c.L) * c.Y.T * c.s)) == sp.zeros(2, 1)
+
+
+def test_ring_terms_equal_hand_derivation():
+    # f1 = r1² − ‖Δx‖² has ∂f1/∂x = −2Δxᵀ, f2 = ‖Δx‖² − r2² has 2Δxᵀ:
+    # Δξ = −2k1 max(0, f1) Δx + 2k2 max(0, f2) Δx.
+    c = S.derive(S.ring(0.8, 1.7))
+    dx = c.x - sp.Matrix([T, 2 * sp.sin(T)])
+    q = (dx.T * dx)[0]
+    f1, f2 = sp.Rational(16, 25) - q, q - sp.Rational(289, 100)
+    k1, k2 = c.k
+    assert sp.simplify(c.xi - (-2 * k1 * _max0(f1) * dx + 2 * k2 * _max0(f2) * dx)) == sp.zeros(2, 1)
+    assert sp.simplify(c.potential - (k1 / 2 * _max0(f1) ** 2 + k2 / 2 * _max0(f2) ** 2)) == 0
+
+
+def test_pair_terms_equal_hand_derivation_and_are_antisymmetric():
+    # (8) g = r² − ‖Δx_ij‖², (12) Δρ_ij = k_ij max(0, g)(−2Δx_ij); (9)–(10): swapping i
+    # and j keeps g and flips the force.
+    c = S.derive(S.circle())
+    p = c.pair
+    dx = p.xi - p.xj
+    g = c.r**2 - (dx.T * dx)[0]
+    assert sp.simplify(p.force - c.kij * _max0(g) * (-2 * dx)) == sp.zeros(2, 1)
+    swap = {**dict(zip(p.xi, p.xj)), **dict(zip(p.xj, p.xi)), **dict(zip(p.vi, p.vj)), **dict(zip(p.vj, p.vi))}
+    assert sp.simplify(p.g.xreplace(swap) - p.g) == 0
+    assert sp.simplify(p.force.xreplace(swap) + p.force) == sp.zeros(2, 1)
+    assert sp.simplify(p.force_dot.xreplace(swap) + p.force_dot) == sp.zeros(2, 1)
+
+
+def _numeric(expr, symbols):
+    return sp.lambdify(symbols, expr, modules="numpy")
+
+
+@pytest.mark.parametrize("region", [S.circle(1.5), S.crescent(), S.ellipse(2.0, 1.0, 0.3)])
+def test_xi_dot_is_the_time_derivative_of_xi(region):
+    """d/dt Δξ along a straight motion x(t) = x0 + v t matches a central difference."""
+    c = S.derive(region)
+    syms = [c.t, *c.x, *c.v, *c.k]
+    xi, xi_dot = _numeric(c.xi, syms), _numeric(c.xi_dot, syms)
+    rng = np.random.default_rng(1)
+    checked = 0
+    for _ in range(40):
+        t0, x0, v0 = rng.uniform(0, 3), rng.normal(scale=2.0, size=2), rng.normal(size=2)
+        x0 = x0 + np.array([t0, 2 * np.sin(t0)])
+        k = rng.uniform(0.1, 2, size=len(region))
+        h = 1e-6
+        fd = (np.array(xi(t0 + h, *(x0 + h * v0), *v0, *k)) - np.array(xi(t0 - h, *(x0 - h * v0), *v0, *k))) / (2 * h)
+        exact = np.array(xi_dot(t0, *x0, *v0, *k), dtype=float)
+        if np.linalg.norm(exact) > 1e-3:
+            checked += 1
+        assert np.allclose(fd, exact, rtol=1e-5, atol=1e-5)
+    assert checked > 5
+
+
+def _two_robot_vdot(c: S.Controller, values: dict, rng: np.random.Generator, states: int = 12):
+    """dV/dt of the whole two-robot V (23) along the closed loop, minus the closed form (29).
+
+    Robot 2 is robot i with j = 1; Δρ_i and Δρ̇_i are the pair terms.  V is
+    V_1 + V_2 + γ k_p Q_12 (each unordered pair once: (23) counts pairs twice and halves).
+    Returns the residuals, the closed-form values and the per-state 'moving-region' term
+    Σ_i α k_p Σ_l k_l max(0, f_l)(∂f_l/∂t + ∇f_l·ẋ_o).
+    """
+    n = c.dimension
+    p = c.pair
+    robots = []
+    for idx in (1, 2):
+        X = sp.Matrix(sp.symbols(f"X{idx}_1:{n + 1}", real=True))
+        Vv = sp.Matrix(sp.symbols(f"V{idx}_1:{n + 1}", real=True))
+        H = sp.Matrix(sp.symbols(f"H{idx}_1:{len(c.theta_hat) + 1}", real=True))
+        robots.append((X, Vv, H))
+    exprs = []
+    for i, j in ((0, 1), (1, 0)):
+        Xi, Vi, Hi = robots[i]
+        Xj, Vj, _ = robots[j]
+        pair_sub = {**dict(zip(p.xi, Xi)), **dict(zip(p.xj, Xj)), **dict(zip(p.vi, Vi)), **dict(zip(p.vj, Vj))}
+        F, Fd = p.force.xreplace(pair_sub), p.force_dot.xreplace(pair_sub)
+        sub = {**dict(zip(c.x, Xi)), **dict(zip(c.v, Vi)), **dict(zip(c.theta_hat, Hi)), **dict(zip(c.rho, F)), **dict(zip(c.rho_dot, Fd))}
+        exprs.append({k: getattr(c, k).xreplace(sub) for k in ("V", "Vdot", "plant_force", "plant_M", "theta_hat_dot", "f")})
+        exprs[-1]["grad"] = [g.xreplace(sub) for g in c.grad_f]
+    pair_sub = {**dict(zip(p.xi, robots[0][0])), **dict(zip(p.xj, robots[1][0]))}
+    V = exprs[0]["V"] + exprs[1]["V"] + c.gamma * c.kp * p.potential.xreplace(pair_sub)
+    state = [s for X, Vv, H in robots for s in (*X, *Vv, *H)]
+    field = []
+    for (X, Vv, H), e in zip(robots, exprs):
+        field += [*Vv, *(e["plant_M"].inv() * e["plant_force"]), *e["theta_hat_dot"]]
+    dV = sp.diff(V, c.t) + sum(sp.diff(V, s) * f for s, f in zip(state, field))
+    closed = exprs[0]["Vdot"] + exprs[1]["Vdot"]
+    xo_dot = c.path.velocity
+    moving = sum(
+        c.alpha * c.kp * sum(c.k[l] * sp.Max(0, e["f"][l]) * (sp.diff(e["f"][l], c.t) + (e["grad"][l].T * xo_dot)[0]) for l in range(len(c.k)))
+        for e in exprs
+    )
+    args = [c.t, *state, *c.gain_symbols, c.alpha, *c.theta]
+    fns = [_numeric(e.xreplace({}), args) for e in (dV, closed, moving)]
+    out = []
+    gains = [values[s] for s in c.gain_symbols]
+    for _ in range(states):
+        t0 = rng.uniform(0, 5)
+        xo = np.array([float(v) for v in c.path.position.subs(c.t, t0)])
+        # Robot 1 a little outside the region, robot 2 within r of it.
+        x1 = xo + rng.normal(scale=1.2, size=n)
+        x2 = x1 + rng.normal(scale=0.3, size=n)
+        st = []
+        for x in (x1, x2):
+            st += [*x, *rng.normal(size=n), *rng.uniform(0, 2, size=len(c.theta_hat))]
+        a = [t0, *st, *gains, 3.0, *c.model.true_values]
+        out.append([float(fn(*a)) for fn in fns])
+    return np.array(out)
+
+
+@pytest.mark.parametrize(
+    ("region", "model"),
+    [(S.circle(1.5), S.mass_damper()), (S.crescent(), S.added_mass()), (S.ring(0.8, 1.7), S.anisotropic_gravity())],
+)
+def test_vdot_identity_29_holds_for_two_robots(region, model):
+    """(29): along the closed loop (22), dV/dt = −Σ sᵀK s − Σ sᵀD s − k_p Σ ΔᵀΔ."""
+    c = S.derive(region, model=model)
+    values = dict(zip(c.gain_symbols, [3.0] * len(c.gain_symbols)))
+    values[c.r] = 1.0  # a wide minimum distance so that the pair force is active
+    res = _two_robot_vdot(c, values, np.random.default_rng(0))
+    dV, closed = res[:, 0], res[:, 1]
+    assert np.all(closed <= 0)
+    assert np.max(np.abs(dV - closed) / (1 + np.abs(closed))) < 1e-9
+
+
+def test_rotating_region_leaves_the_moving_region_term():
+    """With rotation (33) the identity fails by α k_p Σ k_l max(0, f_l)(∂f_l/∂t + ∇f_l·ẋ_o)."""
+    c = S.derive(S.ellipse(2.0, 1.0), motion=S.Motion(2, angle=sp.Rational(1, 2) * T))
+    values = dict(zip(c.gain_symbols, [3.0] * len(c.gain_symbols)))
+    values[c.r] = 1.0
+    res = _two_robot_vdot(c, values, np.random.default_rng(2))
+    dV, closed, moving = res.T
+    assert np.max(np.abs(moving)) > 1e-2  # the left-over term is really there
+    assert np.max(np.abs(dV - closed - moving) / (1 + np.abs(closed))) < 1e-9
+
+
+def test_static_motion_is_identity_and_scaling_maps_body():
+    assert S.Motion(2).body_map == sp.eye(2)
+    m = S.Motion(2, angle=T, scale=1 + T)
+    A = m.body_map.subs(T, 0)
+    assert A == sp.eye(2)
+    # At t = π/2 the region has turned by +90°: the world point (0, 1) is on the body x1 axis.
+    A = m.body_map.subs(T, sp.pi / 2)
+    assert sp.simplify(A * sp.Matrix([0, 1 + sp.pi / 2]) - sp.Matrix([1, 0])) == sp.zeros(2, 1)
+
+
+def test_3d_derivation_and_rotation_axis():
+    c = S.derive(S.ball(1.0), motion=S.Motion(3, angle=T, axis=(0.0, 0.0, 2.0)))
+    assert c.xi.shape == (3, 1) and c.Y.shape == (3, 2)
+    A = c.motion.body_map
+    assert sp.simplify(A.T * A) == sp.eye(3)
+    with pytest.raises(S.DesignError, match="motion.axis"):
+        S.Motion(3, angle=T, axis=(0.0, 0.0, 0.0))
+
+
+def test_dimension_mismatch_is_refused():
+    with pytest.raises(S.DesignError, match="model.dimension: expected 2"):
+        S.derive(S.circle(), model=S.mass_damper(3))
+    with pytest.raises(S.DesignError, match="path.dimension: expected 3"):
+        S.derive(S.ball(), path=S.Path.paper(2))
+
+
+def test_gains_validation():
+    good = dict(Ks=(30.0,), kp=1.0, kij=1.0, gamma=150.0, alpha=(70.0,), L=(0.05,), r=0.3, rN=0.6)
+    S.Gains(**good)
+    for key, bad, match in [
+        ("kp", 0.0, "controller.kp: expected a finite number > 0"),
+        ("gamma", float("nan"), "controller.gamma"),
+        ("Ks", (30.0, -1.0), "controller.Ks"),
+        ("rN", 0.3, "controller.rN: expected a number > controller.r"),
+    ]:
+        with pytest.raises(S.DesignError, match=match):
+            S.Gains(**{**good, key: bad})

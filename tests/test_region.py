@@ -1,0 +1,179 @@
+"""Regions: built-in shapes, intersection, and the definition-time checks (Section 2)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import sympy as sp
+
+import symbolic as S
+
+X1, X2 = S.body_symbols(2)
+
+
+def test_circle_objective_is_36():
+    reg = S.circle(1.5, k=2.0)
+    (obj,) = reg.objectives
+    assert sp.expand(obj.expr - (X1**2 + X2**2 - sp.Rational(9, 4))) == 0
+    assert obj.k == 2.0 and obj.offset == (0.0, 0.0)
+
+
+def test_ring_objectives_are_3():
+    f1, f2 = S.ring(0.8, 1.7).objectives
+    assert sp.expand(f1.expr - (sp.Rational(16, 25) - X1**2 - X2**2)) == 0
+    assert sp.expand(f2.expr - (X1**2 + X2**2 - sp.Rational(289, 100))) == 0
+
+
+def test_crescent_offsets_second_centre():
+    outer, inner = S.crescent().objectives
+    assert inner.offset == (-0.8, -0.8)
+    assert sp.expand(inner.expr - (sp.Rational(121, 100) - X1**2 - X2**2)) == 0
+
+
+def test_intersection_concatenates():
+    reg = S.circle() & S.half_plane((1.0, 0.0), 0.5)
+    assert len(reg) == 2 and reg.dimension == 2
+    with pytest.raises(S.RegionError, match="one dimension"):
+        _ = S.circle() & S.ball()
+
+
+def test_polygon_orientation_and_convexity():
+    ccw = S.polygon([(0, 0), (1, 0), (0, 1)])
+    cw = S.polygon([(0, 0), (0, 1), (1, 0)])
+    # The point (0.2, 0.2) is inside both: every edge objective is negative there.
+    for reg in (ccw, cw):
+        assert all(float(o.expr.subs({X1: 0.2, X2: 0.2})) < 0 for o in reg.objectives)
+        assert any(float(o.expr.subs({X1: 2, X2: 2})) > 0 for o in reg.objectives)
+    with pytest.raises(S.RegionError, match="convex polygon"):
+        S.polygon([(0, 0), (2, 0), (1, 0.2), (1, 2)])  # reflex vertex
+    with pytest.raises(S.RegionError, match="at least 3 vertices"):
+        S.polygon([(0, 0), (1, 0)])
+    with pytest.raises(S.RegionError, match=r"polygon.vertices\[1\]: expected 2 numbers"):
+        S.polygon([(0, 0), (1, 0, 0), (0, 1)])
+
+
+@pytest.mark.parametrize(
+    ("build", "kwargs", "match"),
+    [
+        (S.circle, {"radius": -1}, "circle.radius: expected a finite number > 0"),
+        (S.circle, {"radius": float("nan")}, "circle.radius"),
+        (S.ring, {"inner": 2.0, "outer": 1.0}, "ring.inner: expected a number < ring.outer"),
+        (S.superellipse, {"p": 1.0}, r"superellipse.p: expected a number > 1"),
+        (S.half_plane, {"normal": (0.0, 0.0)}, "non-zero vector"),
+        (S.circle, {"k": 0}, "objective.k"),
+        (S.circle, {"center": (0.0, 0.0, 1.0)}, "circle.center: expected 2 numbers"),
+    ],
+)
+def test_bad_shape_parameters(build, kwargs, match):
+    with pytest.raises(S.RegionError, match=match):
+        build(**kwargs)
+
+
+def test_objective_refuses_foreign_symbols():
+    with pytest.raises(S.RegionError, match="time dependence goes in the path"):
+        S.Objective(X1**2 + S.TIME, 2)
+    with pytest.raises(S.RegionError, match="constant"):
+        S.Objective(sp.Integer(3), 2)
+    with pytest.raises(S.RegionError, match="offset: expected 2 numbers"):
+        S.Objective(X1**2 + X2**2 - 1, 2, offset=(1.0,))
+
+
+@pytest.mark.parametrize(
+    ("region", "area"),
+    [
+        (S.circle(1.5), math.pi * 1.5**2),
+        (S.ring(0.8, 1.7), math.pi * (1.7**2 - 0.8**2)),
+        (S.square(2.5), 2.5**2),
+        (S.ellipse(2.0, 1.0, angle=0.4), math.pi * 2.0),
+        (S.triangle(1.5), 3 * math.sqrt(3) / 4 * 1.5**2),  # equilateral: side = R√3
+        (S.ball(1.0), 4 / 3 * math.pi),
+    ],
+)
+def test_geometry_area_matches_closed_form(region, area):
+    geo = S.geometry(region)
+    # Monte Carlo with 200,000 samples in the bounding box: relative error ~ 1/sqrt(n p) < 1 %.
+    assert geo.area == pytest.approx(area, rel=0.03)
+    assert geo.interior_margin > 0
+    assert geo.potential_unbounded
+
+
+def test_crescent_area():
+    # Disk of radius 1.75 minus the part of the disk of radius 1.1 centred at (-0.8, -0.8)
+    # that lies inside it.  Lens area by the two-circle intersection formula.
+    R, r, d = 1.75, 1.1, math.hypot(0.8, 0.8)
+    lens = (
+        r**2 * math.acos((d**2 + r**2 - R**2) / (2 * d * r))
+        + R**2 * math.acos((d**2 + R**2 - r**2) / (2 * d * R))
+        - 0.5 * math.sqrt((-d + r + R) * (d + r - R) * (d - r + R) * (d + r + R))
+    )
+    assert S.geometry(S.crescent()).area == pytest.approx(math.pi * R**2 - lens, rel=0.03)
+
+
+def test_polygon_edges_not_each_radially_unbounded_but_their_sum_is():
+    geo = S.geometry(S.square(2.0))
+    assert geo.objective_unbounded == (False, False, False, False)
+    assert geo.potential_unbounded
+    assert "not each objective" in geo.summary()
+
+
+def test_bounded_f_violates_radial_unboundedness():
+    # tanh(‖x‖²) - 1/2 <= 0 is a disk, but |f| stays below 1: the paper's premise fails.
+    geo = S.geometry(S.Region((S.Objective(sp.tanh(X1**2 + X2**2) - sp.Rational(1, 2), 2),)))
+    assert geo.objective_unbounded == (False,)
+    assert not geo.potential_unbounded
+
+
+def test_empty_region_is_refused():
+    with pytest.raises(S.RegionError, match="non-empty interior"):
+        S.geometry(S.Region((S.Objective(X1**2 + 1, 2),)))
+    with pytest.raises(S.RegionError, match="non-empty interior"):
+        S.geometry(S.circle(1.0) & S.Region((S.Objective(4 - X1**2 - X2**2, 2),)))
+
+
+def test_unbounded_regions_are_refused():
+    with pytest.raises(S.RegionError, match="bounded region"):
+        S.geometry(S.half_plane())
+    # A half-strip along a direction that is not on the sampling grid.
+    th = 0.123
+    c, s = math.cos(th), math.sin(th)
+    u, w = c * X1 + s * X2, -s * X1 + c * X2
+    strip = S.Region((S.Objective(w - 1, 2), S.Objective(-w - 1, 2), S.Objective(-u, 2)))
+    with pytest.raises(S.RegionError, match="bounded region"):
+        S.geometry(strip)
+
+
+def test_smoothness_kink_outside_is_refused():
+    reg = S.Region((S.Objective(sp.Abs(X1) + X2**2 - 1, 2),))
+    with pytest.raises(S.RegionError, match=r"objective\[1\].expr: expected continuous first partials"):
+        S.check_smoothness(reg)
+
+
+def test_smoothness_masked_kink_warns():
+    # ‖x‖ - 1: the gradient x/‖x‖ is discontinuous only at the origin, where f < 0.
+    reg = S.Region((S.Objective(sp.sqrt(X1**2 + X2**2) - 1, 2),))
+    with pytest.warns(S.RegionWarning, match="masks it"):
+        S.check_smoothness(reg)
+
+
+@pytest.mark.parametrize("region", [S.superellipse(p=3.0), S.superellipse(p=4.0), S.circle(), S.crescent(), S.square()])
+def test_smooth_shapes_pass(region, recwarn):
+    S.check_smoothness(region)
+    assert not [w for w in recwarn if issubclass(w.category, S.RegionWarning)]
+
+
+def test_smoothness_min_max_kink():
+    reg = S.Region((S.Objective(sp.Max(X1**2 + X2**2 - 1, X1), 2),))
+    with pytest.raises(S.RegionError, match="continuous first partials"):
+        S.check_smoothness(reg)
+
+
+def test_every_builtin_shape_is_nonempty_bounded_and_smooth():
+    for shape in S.SHAPES.values():
+        reg = shape.build(**shape.parameters)
+        assert reg.dimension == shape.dimension
+        S.check_smoothness(reg)
+        if shape.name != "half-plane":
+            geo = S.geometry(reg)
+            assert np.isfinite(geo.bounding_radius) and geo.potential_unbounded
