@@ -273,21 +273,23 @@ def geometry(region: Region, *, seed: int = 0, r_max: float = 1e6) -> Geometry:
         )
     bound = float(np.max(ex))
 
-    # |f_l| -> inf and P_G -> inf along every ray: the value at 100 b must exceed twice
-    # the value at 10 b on every sampled direction (a quadratic gains 100x, a linear
-    # f 10x except along its level lines, where it stays constant).
-    far = np.array([10.0, 100.0]) * max(bound, scale)
+    # |f_l| -> inf and P_G -> inf along every ray: on every sampled direction the value
+    # at 10^6 b must exceed twice the values at 10 b and 100 b (a linear f stays
+    # constant along its level lines; f = x1² + x2² e^{x1} first dips, then grows).
+    # NaN there comes from overflow (0 * inf) and counts as large.
+    far = np.array([10.0, 100.0, 1e6]) * max(bound, scale)
     pts = best_z + far[None, :, None] * dirs[:, None, :]
     with np.errstate(all="ignore"):
-        vals = values(pts)  # (dirs, 2, M)
+        vals = values(pts)  # (dirs, radii, M)
+        vals[:, 2] = np.where(np.isnan(vals[:, 2]), np.inf, vals[:, 2])
         fv = np.abs(vals)
         ks = np.array([o.k for o in region.objectives])
         pot = np.sum(ks / 2 * np.maximum(0, vals) ** 2, axis=-1)
         obj_unb = tuple(
-            bool(np.all(fv[:, 1, l] > 2 * fv[:, 0, l])) and not _is_affine(o.expr, o.symbols)
+            bool(np.all(fv[:, 2, l] > 2 * np.maximum(fv[:, 0, l], fv[:, 1, l]))) and not _is_affine(o.expr, o.symbols)
             for l, o in enumerate(region.objectives)
         )
-        pot_unb = bool(np.all(pot[:, 0] > 0) and np.all(pot[:, 1] > 2 * pot[:, 0]))
+        pot_unb = bool(np.all(pot[:, 0] > 0) and np.all(pot[:, 2] > 2 * np.maximum(pot[:, 0], pot[:, 1])))
 
     box = bound * 1.05
     mc = best_z + rng.uniform(-box, box, size=(200_000, n))

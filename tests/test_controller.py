@@ -23,9 +23,9 @@ def test_circle_terms_equal_hand_derivation():
     f = (dx.T * dx)[0] - sp.Rational(9, 4)
     k = c.k[0]
     assert sp.simplify(c.xi - 2 * k * _max0(f) * dx) == sp.zeros(2, 1)
-    assert sp.simplify(c.xr_dot - (sp.Matrix([1, 2 * sp.cos(T)]) - c.alpha * 2 * k * _max0(f) * dx - c.gamma * c.rho)) == sp.zeros(
-        2, 1
-    )
+    assert sp.simplify(
+        c.xr_dot - (sp.Matrix([1, 2 * sp.cos(T)]) - c.alpha * 2 * k * _max0(f) * dx - c.gamma * c.rho)
+    ) == sp.zeros(2, 1)
     # s = ẋ − ẋ_r (16) and the mass–damper regressor Y = [ẍ_r, ẋ_r] (34).
     assert sp.simplify(c.s - (c.v - c.xr_dot)) == sp.zeros(2, 1)
     assert sp.simplify(c.Y - sp.Matrix.hstack(c.xr_ddot, c.xr_dot)) == sp.zeros(2, 2)
@@ -109,20 +109,28 @@ def _two_robot_vdot(c: S.Controller, values: dict, rng: np.random.Generator, sta
         Xj, Vj, _ = robots[j]
         pair_sub = {**dict(zip(p.xi, Xi)), **dict(zip(p.xj, Xj)), **dict(zip(p.vi, Vi)), **dict(zip(p.vj, Vj))}
         F, Fd = p.force.xreplace(pair_sub), p.force_dot.xreplace(pair_sub)
-        sub = {**dict(zip(c.x, Xi)), **dict(zip(c.v, Vi)), **dict(zip(c.theta_hat, Hi)), **dict(zip(c.rho, F)), **dict(zip(c.rho_dot, Fd))}
+        sub = {
+            **dict(zip(c.x, Xi)),
+            **dict(zip(c.v, Vi)),
+            **dict(zip(c.theta_hat, Hi)),
+            **dict(zip(c.rho, F)),
+            **dict(zip(c.rho_dot, Fd)),
+        }
         exprs.append({k: getattr(c, k).xreplace(sub) for k in ("V", "Vdot", "plant_force", "plant_M", "theta_hat_dot", "f")})
         exprs[-1]["grad"] = [g.xreplace(sub) for g in c.grad_f]
     pair_sub = {**dict(zip(p.xi, robots[0][0])), **dict(zip(p.xj, robots[1][0]))}
     V = exprs[0]["V"] + exprs[1]["V"] + c.gamma * c.kp * p.potential.xreplace(pair_sub)
     state = [s for X, Vv, H in robots for s in (*X, *Vv, *H)]
     field = []
-    for (X, Vv, H), e in zip(robots, exprs):
+    for (_, Vv, _), e in zip(robots, exprs):
         field += [*Vv, *(e["plant_M"].inv() * e["plant_force"]), *e["theta_hat_dot"]]
     dV = sp.diff(V, c.t) + sum(sp.diff(V, s) * f for s, f in zip(state, field))
     closed = exprs[0]["Vdot"] + exprs[1]["Vdot"]
     xo_dot = c.path.velocity
     moving = sum(
-        c.alpha * c.kp * sum(c.k[l] * sp.Max(0, e["f"][l]) * (sp.diff(e["f"][l], c.t) + (e["grad"][l].T * xo_dot)[0]) for l in range(len(c.k)))
+        c.alpha
+        * c.kp
+        * sum(c.k[l] * sp.Max(0, e["f"][l]) * (sp.diff(e["f"][l], c.t) + (e["grad"][l].T * xo_dot)[0]) for l in range(len(c.k)))
         for e in exprs
     )
     args = [c.t, *state, *c.gain_symbols, c.alpha, *c.theta]

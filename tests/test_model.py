@@ -37,7 +37,7 @@ def test_structural_properties_proved_for_shipped_models():
 
 
 def _toy(M=None, C=None, D=None, g=None, params=("m", "b"), values=(1.0, 0.5)):
-    x, v = S.robot_symbols(2)
+    _x, _v = S.robot_symbols(2)
     th = [sp.Symbol(p, real=True) for p in params]
     m, b = th[0], th[1]
     return S.RobotModel(
@@ -69,7 +69,7 @@ def test_parameter_free_term_is_refused():
 
 
 def test_non_skew_C_is_reported_failed():
-    x, v = S.robot_symbols(2)
+    _x, v = S.robot_symbols(2)
     m = sp.Symbol("m", real=True)
     # M constant, so Ṁ − 2C = −2C; C = m·[[0, ẋ1], [ẋ1, 0]] is symmetric, not skew.
     C = m * sp.Matrix([[0, v[0]], [v[0], 0]])
@@ -89,7 +89,7 @@ def test_christoffel_C_makes_skew_for_varying_inertia():
 
 def test_indefinite_M_and_asymmetric_M_are_reported():
     m = sp.Symbol("m", real=True)
-    x, _ = S.robot_symbols(2)
+    _x, _ = S.robot_symbols(2)
     props = {p.name: p.status for p in _toy(M=sp.Matrix([[m, m], [0, m]])).properties()}
     assert props["M symmetric"] == "failed"
     props = {p.name: p.status for p in _toy(M=sp.Matrix([[m, 0], [0, -m]])).properties()}

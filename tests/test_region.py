@@ -27,7 +27,7 @@ def test_ring_objectives_are_3():
 
 
 def test_crescent_offsets_second_centre():
-    outer, inner = S.crescent().objectives
+    _outer, inner = S.crescent().objectives
     assert inner.offset == (-0.8, -0.8)
     assert sp.expand(inner.expr - (sp.Rational(121, 100) - X1**2 - X2**2)) == 0
 

@@ -1,0 +1,103 @@
+"""The swarmshape command: output, exit status, one-line errors without tracebacks."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from swarmshape.cli import main
+
+
+def run(*args: str, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "swarmshape", *args], capture_output=True, text=True, cwd=cwd, timeout=300, env={**os.environ}
+    )
+
+
+def test_shapes_lists_everything(capsys):
+    assert main(["shapes"]) == 0
+    out = capsys.readouterr().out
+    for name in (
+        "circle",
+        "ring",
+        "crescent",
+        "polygon",
+        "superellipse",
+        "ellipsoid",
+        "mass-damper",
+        "added-mass",
+        "paper-fine-ring",
+    ):
+        assert name in out
+
+
+def test_show_prints_objectives_and_derived_terms(capsys):
+    assert main(["show", "paper-ring"]) == 0
+    out = capsys.readouterr().out
+    for heading in (
+        "f_1 [inner]",
+        "Delta xi (7)",
+        "xddot_r (15)",
+        "Y (19)",
+        "u (20)",
+        "thetahat_dot (21)",
+        "V_i (23)",
+        "Vdot_i (29)",
+    ):
+        assert heading in out
+    assert "Mdot - 2C skew-symmetric: proved" in out
+    assert "summed potential radially unbounded: yes" in out
+
+
+def test_show_latex(capsys):
+    assert main(["show", "paper-circle", "--latex"]) == 0
+    out = capsys.readouterr().out
+    assert r"\max\left(0, f_{1}\right)" in out and r"\hat{M}" in out and r"\Delta x_{i1}" in out
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (["show", "paper-circel"], "did you mean 'paper-circle'"),
+        (["show", "paper-circle", "--set", "controller.kp=-1"], "controller.kp: expected a number > 0, got -1"),
+        (["show", "paper-circle", "--set", "controller.rN=0.2"], "controller.rN: expected a number > controller.r"),
+        (["show", "nosuch.toml"], "cannot read 'nosuch.toml'"),
+        (["bogus"], "invalid choice: 'bogus'"),
+        (["show"], "the following arguments are required: scenario"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2(args, fragment):
+    proc = run(*args)
+    assert proc.returncode == 2
+    assert proc.stdout == ""
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("swarmshape: error: ")
+    assert fragment in lines[0]
+    assert "Traceback" not in proc.stderr
+
+
+def test_injection_in_a_scenario_runs_nothing_and_writes_nothing(tmp_path):
+    marker = tmp_path / "pwned"
+    scenario = tmp_path / "evil.toml"
+    scenario.write_text(
+        f"""dimension = 2
+[[objective]]
+expr = "__import__('os').system('touch {marker}')"
+"""
+    )
+    before = sorted(p.name for p in tmp_path.iterdir())
+    proc = run("show", str(scenario), cwd=tmp_path)
+    assert proc.returncode == 2 and "objective[1].expr" in proc.stderr and "Traceback" not in proc.stderr
+    assert not marker.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_console_script_entry_point():
+    # The installed console script is the same main().
+    from importlib.metadata import entry_points
+
+    (ep,) = [e for e in entry_points(group="console_scripts") if e.name == "swarmshape"]
+    assert ep.value == "swarmshape.cli:main"
