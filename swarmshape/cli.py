@@ -9,6 +9,7 @@ import argparse
 import sys
 import warnings
 from collections.abc import Sequence
+from pathlib import Path
 from typing import NoReturn
 
 import symbolic
@@ -96,6 +97,18 @@ def _show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _codegen(args: argparse.Namespace) -> int:
+    import codegen
+    from codegen.export import export_controller
+
+    sc = load_scenario(args.scenario, args.set)
+    design = codegen.build(sc.controller, sc.gains)
+    written = export_controller(design, Path(args.out), args.neighbours, sc.name)
+    print(f"wrote {len(written)} files to {args.out}: " + ", ".join(p.name for p in written))
+    print(f"build and run the example with: make -C {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="swarmshape", description="Region-based shape control for robot swarms (Cheah, Hou & Slotine 2009).")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -106,6 +119,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--latex", action="store_true", help="print the terms as LaTeX")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     p.set_defaults(run=_show)
+    p = sub.add_parser("codegen", help="write a C99 controller for one robot, with an example and a Makefile")
+    p.add_argument("scenario", help="built-in scenario name or path to a .toml file")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (created or updated)")
+    p.add_argument("--neighbours", type=int, default=12, metavar="K", help="largest number of neighbours per call (default 12)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
+    p.set_defaults(run=_codegen)
     return parser
 
 

@@ -1,0 +1,334 @@
+"""Whole-swarm evaluation of a design on three interchangeable backends.
+
+* ``compiled``: the robot and pair functions generated as C by CasADi, with a small C
+  driver that sums the pair terms over the neighbour list and runs every robot, in one
+  call from Python (ctypes); built once per design into the cache (:mod:`.cache`).
+* ``casadi``: the same functions on CasADi's virtual machine, batched with ``map``.
+* ``numpy``: SymPy ``lambdify`` of the same expressions, vectorised over robots; an
+  independent path used to cross-check the other two.
+
+All take the swarm as arrays ``X, V`` of shape (N, n), ``H`` (N, p) for θ̂, and ordered
+pairs ``(pi, pj)``: robot ``pj[k]`` is a neighbour of robot ``pi[k]`` (list both (i, j)
+and (j, i) for a symmetric neighbour relation).
+"""
+
+from __future__ import annotations
+
+import ctypes
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+import sympy as sp
+
+from .cache import Library, compile_shared, find_compiler, warn_no_compiler
+from .functions import PAIR_OUTPUTS, ROBOT_OUTPUTS, Design, robot_expressions
+from .translate import CodegenError
+
+BACKENDS = ("compiled", "casadi", "numpy")
+# numpy's binary maximum/minimum for SymPy's Max/Min; Heaviside with SymPy's h0 argument.
+_LAMBDIFY_MODULES = ({"Max": np.maximum, "Min": np.minimum, "Heaviside": lambda x, h0=0.5: np.heaviside(x, h0)}, "numpy")
+
+
+@dataclass
+class Swarm:
+    """Per-robot inputs that do not change during a run: α_i and the true θ_i."""
+
+    alpha: np.ndarray  # (N,)
+    theta: np.ndarray  # (N, p)
+
+
+def _scatter(index: np.ndarray, values: np.ndarray, N: int) -> np.ndarray:
+    """Σ over pairs of ``values`` grouped by ``index``: (P, n) -> (N, n)."""
+    out = np.zeros((N, values.shape[1]))
+    for d in range(values.shape[1]):
+        out[:, d] = np.bincount(index, weights=values[:, d], minlength=N)
+    return out
+
+
+class Backend:
+    """Common interface; see the module docstring for the array layout."""
+
+    name = "base"
+
+    def __init__(self, design: Design) -> None:
+        self.design = design
+
+    def pair_terms(self, X: np.ndarray, V: np.ndarray, pi: np.ndarray, pj: np.ndarray) -> dict[str, np.ndarray]:
+        raise NotImplementedError
+
+    def robot_terms(self, t: float, X, V, H, rho, rhod, swarm: Swarm) -> dict[str, np.ndarray]:
+        raise NotImplementedError
+
+    def interactions(self, X, V, pi, pj) -> tuple[np.ndarray, np.ndarray]:
+        """Δρ_i (12) and Δρ̇_i for every robot from the ordered pair list."""
+        pt = self.pair_terms(X, V, pi, pj)
+        N = X.shape[0]
+        return _scatter(pi, pt["force"], N), _scatter(pi, pt["force_dot"], N)
+
+    def rhs(self, t: float, X, V, H, pi, pj, swarm: Swarm) -> tuple[np.ndarray, np.ndarray]:
+        """(ẍ, θ̂̇) of every robot under the closed loop (1), (20), (21)."""
+        rho, rhod = self.interactions(X, V, pi, pj)
+        out = self.robot_terms(t, X, V, H, rho, rhod, swarm)
+        return out["acc"], out["thetahat_dot"]
+
+    def all_terms(self, t: float, X, V, H, pi, pj, swarm: Swarm) -> dict[str, np.ndarray]:
+        """Every robot output plus Δρ, Δρ̇ and the pair potentials, for metrics."""
+        pt = self.pair_terms(X, V, pi, pj)
+        N = X.shape[0]
+        rho, rhod = _scatter(pi, pt["force"], N), _scatter(pi, pt["force_dot"], N)
+        out = self.robot_terms(t, X, V, H, rho, rhod, swarm)
+        out.update(rho=rho, rhodot=rhod, pair_Q=pt["Q"])
+        return out
+
+
+class CasadiBackend(Backend):
+    """CasADi virtual machine, batched with ``Function.map`` (or a compiled external)."""
+
+    name = "casadi"
+
+    def __init__(self, design: Design, robot: ca.Function | None = None, pair: ca.Function | None = None) -> None:
+        super().__init__(design)
+        self.robot = robot if robot is not None else design.robot
+        self.pair = pair if pair is not None else design.pair
+        self._robot_maps: dict[int, ca.Function] = {}
+        self._pair_maps: dict[int, ca.Function] = {}
+
+    def _mapped(self, cache: dict[int, ca.Function], fn: ca.Function, count: int) -> ca.Function:
+        if count not in cache:
+            cache[count] = fn.map(count, "serial")
+        return cache[count]
+
+    def pair_terms(self, X, V, pi, pj):
+        P = len(pi)
+        if P == 0:
+            n = X.shape[1]
+            return {"force": np.zeros((0, n)), "force_dot": np.zeros((0, n)), "Q": np.zeros(0)}
+        # Pad to a power of two with self-pairs (0, 0), whose Δx = Δv = 0 give zero force.
+        cap = 1 << (P - 1).bit_length()
+        ii = np.concatenate([pi, np.zeros(cap - P, dtype=pi.dtype)])
+        jj = np.concatenate([pj, np.zeros(cap - P, dtype=pj.dtype)])
+        fn = self._mapped(self._pair_maps, self.pair, cap)
+        res = fn(X[ii].T, X[jj].T, V[ii].T, V[jj].T)
+        return {k: np.asarray(r).T[:P] if k != "Q" else np.asarray(r).ravel()[:P] for k, r in zip(PAIR_OUTPUTS, res)}
+
+    def robot_terms(self, t, X, V, H, rho, rhod, swarm):
+        N = X.shape[0]
+        fn = self._mapped(self._robot_maps, self.robot, N)
+        res = fn(np.full((1, N), t), X.T, V.T, H.T, rho.T, rhod.T, swarm.alpha[None, :], swarm.theta.T)
+        out = {}
+        for k, r in zip(ROBOT_OUTPUTS, res):
+            a = np.asarray(r)
+            out[k] = a.ravel() if a.shape[0] == 1 and k in ("V", "Vdot") else a.T
+        return out
+
+
+class NumpyBackend(Backend):
+    """SymPy ``lambdify`` of the derived expressions, vectorised over robots."""
+
+    name = "numpy"
+
+    @cached_property
+    def _robot_fns(self) -> dict[str, list[Callable]]:
+        c = self.design.controller
+        values = c.values(self.design.gains)
+        args = [c.t, *c.x, *c.v, *c.theta_hat, *c.rho, *c.rho_dot, c.alpha, *c.theta]
+        return {k: _entrywise(args, e, values) for k, e in robot_expressions(c).items()}
+
+    @cached_property
+    def _pair_fns(self) -> dict[str, list[Callable]]:
+        c = self.design.controller
+        pt = c.pair
+        values = c.values(self.design.gains)
+        args = [*pt.xi, *pt.xj, *pt.vi, *pt.vj]
+        return {k: _entrywise(args, e, values) for k, e in zip(PAIR_OUTPUTS, (pt.force, pt.force_dot, pt.potential))}
+
+    def pair_terms(self, X, V, pi, pj):
+        args = [*X[pi].T, *X[pj].T, *V[pi].T, *V[pj].T]
+        out = {k: _evaluate(fns, args, len(pi)) for k, fns in self._pair_fns.items()}
+        out["Q"] = out["Q"][:, 0]
+        return out
+
+    def robot_terms(self, t, X, V, H, rho, rhod, swarm):
+        N = X.shape[0]
+        args = [np.full(N, float(t)), *X.T, *V.T, *H.T, *rho.T, *rhod.T, swarm.alpha, *swarm.theta.T]
+        out = {k: _evaluate(fns, args, N) for k, fns in self._robot_fns.items()}
+        out["V"], out["Vdot"] = out["V"][:, 0], out["Vdot"][:, 0]
+        return out
+
+
+def _entrywise(args: list[sp.Symbol], expr: sp.Expr | sp.Matrix, values: dict) -> list[Callable]:
+    """One lambdified function per matrix entry (row-major), gains substituted."""
+    entries = list(expr) if isinstance(expr, sp.MatrixBase) else [expr]
+    return [sp.lambdify(args, e.xreplace(values), modules=_LAMBDIFY_MODULES) for e in entries]
+
+
+def _evaluate(fns: list[Callable], args: list, count: int) -> np.ndarray:
+    """Evaluate entry functions on per-robot (or per-pair) arrays: (count, entries)."""
+    out = np.empty((count, len(fns)))
+    with np.errstate(all="ignore"):
+        for k, fn in enumerate(fns):
+            out[:, k] = np.broadcast_to(np.asarray(fn(*args), dtype=float), (count,))
+    return out
+
+
+_DRIVER = r"""
+/* ---- swarmshape driver: sums pair terms over the neighbour list, runs every robot ---- */
+#include <string.h>
+#define SS_N {n}
+#define SS_P {p}
+#define SS_R2 {r2!r}
+
+/* y = [X (N x n), V (N x n), H (N x p)] row-major; dy = [V, acc, thetahat_dot].
+   pairs = [pi (P), pj (P)]; work holds rho and rhodot (2 N n).  A pair at distance >= r
+   has g = r^2 - |dx|^2 <= 0, so max(0, g) = H(g) = 0 and its force and force_dot are 0:
+   it is skipped without evaluating it. */
+CASADI_SYMBOL_EXPORT int ss_swarm_rhs(double t, long long N, const double* y, long long P, const long long* pairs,
+                                      const double* alpha, const double* theta, double* work, double* dy) {{
+  const casadi_real* arg[{sz_arg}];
+  casadi_real* res[{sz_res}];
+  casadi_int iw[{sz_iw}];
+  casadi_real w[{sz_w}];
+  const double* X = y;
+  const double* V = y + N * SS_N;
+  const double* H = y + 2 * N * SS_N;
+  double* rho = work;
+  double* rhod = work + N * SS_N;
+  double f[SS_N], fd[SS_N], dd, d2;
+  long long k, i, j;
+  int d, flag;
+  memset(work, 0, (size_t)(2 * N * SS_N) * sizeof(double));
+  for (k = 0; k < P; ++k) {{
+    i = pairs[k];
+    j = pairs[P + k];
+    d2 = 0.0;
+    for (d = 0; d < SS_N; ++d) {{
+      dd = X[i * SS_N + d] - X[j * SS_N + d];
+      d2 += dd * dd;
+    }}
+    if (!(d2 < SS_R2)) continue;
+    arg[0] = X + i * SS_N; arg[1] = X + j * SS_N; arg[2] = V + i * SS_N; arg[3] = V + j * SS_N;
+    res[0] = f; res[1] = fd; res[2] = 0;
+    flag = ss_pair(arg, res, iw, w, 0);
+    if (flag) return flag;
+    for (d = 0; d < SS_N; ++d) {{
+      rho[i * SS_N + d] += f[d];
+      rhod[i * SS_N + d] += fd[d];
+    }}
+  }}
+  memcpy(dy, V, (size_t)(N * SS_N) * sizeof(double));
+  for (i = 0; i < N; ++i) {{
+    arg[0] = &t; arg[1] = X + i * SS_N; arg[2] = V + i * SS_N; arg[3] = H + i * SS_P;
+    arg[4] = rho + i * SS_N; arg[5] = rhod + i * SS_N; arg[6] = alpha + i; arg[7] = theta + i * SS_P;
+    res[0] = dy + N * SS_N + i * SS_N; res[1] = dy + 2 * N * SS_N + i * SS_P;
+    for (d = 2; d < {n_out}; ++d) res[d] = 0;
+    flag = ss_robot(arg, res, iw, w, 0);
+    if (flag) return flag;
+  }}
+  return 0;
+}}
+"""
+
+
+def generate_source(design: Design) -> str:
+    """C source of the design's robot and pair functions plus the swarm driver."""
+    cg = ca.CodeGenerator("ss_design", {"with_header": False, "casadi_int": "long long int"})
+    cg.add(design.robot)
+    cg.add(design.pair)
+    body = cg.dump()
+    sizes = {
+        "sz_arg": max(design.robot.sz_arg(), design.pair.sz_arg()),
+        "sz_res": max(design.robot.sz_res(), design.pair.sz_res()),
+        "sz_iw": max(design.robot.sz_iw(), design.pair.sz_iw(), 1),
+        "sz_w": max(design.robot.sz_w(), design.pair.sz_w(), 1),
+    }
+    driver = _DRIVER.format(n=design.n, p=design.p, r2=float(design.gains.r) ** 2, n_out=design.robot.n_out(), **sizes)
+    return f"/* swarmshape design {design.key}: generated, do not edit */\n" + body + driver
+
+
+class CompiledBackend(CasadiBackend):
+    """Generated C, compiled and loaded; the swarm RHS is one ctypes call.
+
+    The robot and pair functions are also loaded as CasADi externals, so every
+    method of :class:`CasadiBackend` runs compiled code too.
+    """
+
+    name = "compiled"
+
+    def __init__(self, design: Design) -> None:
+        self.library: Library = compile_shared(generate_source(design), f"ss_{design.key}")
+        path = str(self.library.path)
+        super().__init__(design, ca.external("ss_robot", path), ca.external("ss_pair", path))
+        self._lib = ctypes.CDLL(path)
+        fn = self._lib.ss_swarm_rhs
+        vp = ctypes.c_void_p
+        fn.argtypes = [ctypes.c_double, ctypes.c_longlong, vp, ctypes.c_longlong, vp, vp, vp, vp, vp]
+        fn.restype = ctypes.c_int
+        self._c_rhs = fn
+
+    def bind(self, swarm: Swarm) -> FlatRHS:
+        """A right-hand side on the flat state ``y = [X, V, H]`` for the simulator."""
+        return FlatRHS(self, swarm)
+
+    def rhs(self, t, X, V, H, pi, pj, swarm):
+        N, n = X.shape
+        flat = self.bind(swarm)
+        flat.set_pairs(pi, pj)
+        dy = flat(t, np.concatenate([X.ravel(), V.ravel(), H.ravel()]))
+        return dy[N * n : 2 * N * n].reshape(N, n), dy[2 * N * n :].reshape(N, -1)
+
+
+class FlatRHS:
+    """``dy = f(t, y)`` over persistent buffers: the hot path is one copy and one C call.
+
+    Counts its evaluations in :attr:`evaluations`.
+    """
+
+    def __init__(self, backend: CompiledBackend, swarm: Swarm) -> None:
+        self.backend = backend
+        self.N = len(swarm.alpha)
+        n, p = backend.design.n, backend.design.p
+        self.size = self.N * (2 * n + p)
+        self._alpha = np.ascontiguousarray(swarm.alpha, dtype=float)
+        self._theta = np.ascontiguousarray(swarm.theta, dtype=float)
+        self._y = np.zeros(self.size)
+        self._dy = np.zeros(self.size)
+        self._work = np.zeros(2 * self.N * n)
+        self._pairs = np.zeros((2, 0), dtype=np.int64)
+        self._addr = [a.ctypes.data for a in (self._y, self._alpha, self._theta, self._work, self._dy)]
+        self._pairs_addr = self._pairs.ctypes.data
+        self.evaluations = 0
+
+    def set_pairs(self, pi: np.ndarray, pj: np.ndarray) -> None:
+        """Replace the ordered neighbour pairs (robot pj[k] acts on robot pi[k])."""
+        self._pairs = np.ascontiguousarray(np.stack([pi, pj]), dtype=np.int64)
+        if self._pairs.size and (self._pairs.min() < 0 or self._pairs.max() >= self.N):
+            raise CodegenError(f"pairs: expected robot indices 0..{self.N - 1}, got {self._pairs.min()}..{self._pairs.max()}")
+        self._pairs_addr = self._pairs.ctypes.data
+
+    def __call__(self, t: float, y: np.ndarray) -> np.ndarray:
+        np.copyto(self._y, y)
+        y_addr, alpha_addr, theta_addr, work_addr, dy_addr = self._addr
+        flag = self.backend._c_rhs(
+            t, self.N, y_addr, self._pairs.shape[1], self._pairs_addr, alpha_addr, theta_addr, work_addr, dy_addr
+        )
+        if flag:
+            raise CodegenError(f"compiled right-hand side returned error {flag}")
+        self.evaluations += 1
+        return self._dy.copy()
+
+
+def make_backend(design: Design, name: str = "compiled") -> Backend:
+    """A backend by name; ``compiled`` falls back to ``casadi`` (said once) without a compiler."""
+    if name not in BACKENDS:
+        raise CodegenError(f"backend: expected one of {', '.join(BACKENDS)}, got {name!r}")
+    if name == "compiled":
+        if find_compiler() is None:
+            warn_no_compiler()
+            return CasadiBackend(design)
+        return CompiledBackend(design)
+    if name == "casadi":
+        return CasadiBackend(design)
+    return NumpyBackend(design)

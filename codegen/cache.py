@@ -1,0 +1,130 @@
+"""Compile generated C into a content-addressed cache, atomically.
+
+Three steps, kept apart (as PyDy does): the caller produces source text; :func:`compile`
+writes it into a fresh temporary directory and runs the compiler there; the shared
+library is moved into the cache under a name that hashes the source, the compiler's
+identity and the flags.  A library is only ever loaded after its recorded SHA-256 digest
+matches the bytes on disk, so a truncated or corrupt file is rebuilt, never loaded;
+two processes building the same design at once each compile privately and the last
+``os.replace`` wins with identical bytes.
+
+The cache is ``$SWARMSHAPE_CACHE``, else ``$XDG_CACHE_HOME/swarmshape``, else
+``~/.cache/swarmshape``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+from .translate import CodegenError
+
+CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
+
+
+class CompilerWarning(UserWarning):
+    """No C compiler: the CasADi virtual machine is used instead."""
+
+
+def cache_dir() -> Path:
+    """The cache directory (created on first use)."""
+    env = os.environ.get("SWARMSHAPE_CACHE")
+    if env:
+        base = Path(env)
+    else:
+        xdg = os.environ.get("XDG_CACHE_HOME")
+        base = (Path(xdg) if xdg else Path.home() / ".cache") / "swarmshape"
+    return base
+
+
+def find_compiler() -> str | None:
+    """The C compiler to use: ``$CC`` if set, else ``gcc`` or ``cc`` on PATH."""
+    cc = os.environ.get("CC")
+    if cc:
+        return shutil.which(cc)
+    return shutil.which("gcc") or shutil.which("cc")
+
+
+@lru_cache(maxsize=8)
+def _compiler_identity(cc: str) -> str:
+    try:
+        out = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30, check=False)
+    except OSError as exc:
+        raise CodegenError(f"compiler {cc!r} cannot be run: {exc}") from None
+    return f"{os.path.realpath(cc)}\n{out.stdout.splitlines()[0] if out.stdout else ''}"
+
+
+_warned = False
+
+
+def warn_no_compiler() -> None:
+    """Say once per process that the VM is used for want of a compiler."""
+    global _warned
+    if not _warned:
+        _warned = True
+        warnings.warn(
+            "no C compiler found (gcc, cc or $CC): using CasADi's virtual machine, which is slower",
+            CompilerWarning,
+            stacklevel=3,
+        )
+
+
+@dataclass(frozen=True)
+class Library:
+    """A compiled shared library in the cache, and whether this call built it."""
+
+    path: Path
+    built: bool
+    key: str
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def compile_shared(source: str, name: str, extra_flags: tuple[str, ...] = ()) -> Library:
+    """Compile ``source`` into ``<cache>/<name>-<hash>.so`` unless a verified copy exists.
+
+    Raises
+    ------
+    CodegenError
+        When no compiler is found, or with the compiler's own message when it fails.
+    """
+    cc = find_compiler()
+    if cc is None:
+        raise CodegenError("no C compiler found (gcc, cc or $CC)")
+    flags = CFLAGS + tuple(extra_flags)
+    key = hashlib.sha256("\0".join([source, _compiler_identity(cc), *flags]).encode()).hexdigest()[:24]
+    root = cache_dir()
+    lib = root / f"{name}-{key}.so"
+    digest_file = lib.with_suffix(".sha256")
+    if lib.exists() and digest_file.exists():
+        try:
+            if digest_file.read_text().strip() == _digest(lib):
+                return Library(lib, False, key)
+        except OSError:
+            pass
+    root.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="swarmshape-build-") as tmp:
+        src = Path(tmp) / f"{name}.c"
+        src.write_text(source, encoding="utf-8")
+        out = Path(tmp) / f"{name}.so"
+        proc = subprocess.run([cc, *flags, "-o", str(out), str(src), "-lm"], capture_output=True, text=True, check=False)
+        if proc.returncode != 0:
+            msg = (proc.stderr or proc.stdout).strip()
+            raise CodegenError(f"compiler {os.path.basename(cc)} failed (exit {proc.returncode}): {msg[-4000:]}")
+        digest = _digest(out)
+        staged = root / f".{lib.name}.{os.getpid()}.tmp"
+        shutil.copyfile(out, staged)
+        os.replace(staged, lib)
+        staged_digest = root / f".{digest_file.name}.{os.getpid()}.tmp"
+        staged_digest.write_text(digest + "\n")
+        os.replace(staged_digest, digest_file)
+    return Library(lib, True, key)

@@ -1,0 +1,159 @@
+"""Numeric functions of a design: per-robot and per-pair CasADi functions.
+
+:func:`build` turns a :class:`symbolic.Controller` and its :class:`symbolic.Gains` into
+a :class:`Design` holding two CasADi functions, the only graphs ever built:
+
+* ``robot(t, x, v, thetahat, rho, rhodot, alpha, theta)`` →
+  ``(acc, thetahat_dot, u, Delta, s, V, Vdot, f, xi)``: the closed loop of one robot,
+  (1) with (13)–(21), its share of V (23) and of the closed form (29), its objective
+  values and Δξ (7).  ``acc`` solves ``M(x; θ) ẍ = u − C ẋ − D ẋ − g`` with the true θ.
+* ``pair(xi, xj, vi, vj)`` → ``(force, force_dot, Q)``: robot j's contribution to Δρ_i
+  (12), its time derivative, and the pair potential (11).
+
+The swarm is assembled from a neighbour list of ordered pairs (i, j): Δρ_i is the sum
+of ``force`` over the pairs whose first index is i.  Gains are numbers in the graph;
+α_i and θ_i are inputs so that robots may differ.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import casadi as ca
+import sympy as sp
+
+from symbolic import Controller, Gains
+
+from .translate import Translator
+
+ROBOT_INPUTS = ("t", "x", "v", "thetahat", "rho", "rhodot", "alpha", "theta")
+ROBOT_OUTPUTS = ("acc", "thetahat_dot", "u", "Delta", "s", "V", "Vdot", "f", "xi")
+PAIR_INPUTS = ("xi", "xj", "vi", "vj")
+PAIR_OUTPUTS = ("force", "force_dot", "Q")
+
+
+@dataclass(frozen=True, eq=False)
+class Design:
+    """CasADi functions of one design (controller + gains), with a content key.
+
+    ``key`` hashes the serialised functions, so two designs share compiled code only
+    when their numeric functions are identical.
+    """
+
+    controller: Controller = field(repr=False)
+    gains: Gains
+    robot: ca.Function = field(repr=False)
+    pair: ca.Function = field(repr=False)
+    key: str
+
+    @property
+    def n(self) -> int:
+        return self.controller.dimension
+
+    @property
+    def p(self) -> int:
+        return len(self.controller.model.parameters)
+
+    @property
+    def m(self) -> int:
+        return len(self.controller.region)
+
+    @cached_property
+    def robot_jacobian(self) -> ca.Function:
+        """∂(acc, θ̂̇)/∂(x, v, θ̂, Δρ, Δρ̇) of one robot, exact (CasADi AD)."""
+        ins = self.robot.sx_in()
+        outs = self.robot.call(ins)
+        y = ca.vertcat(outs[0], outs[1])
+        z = ca.vertcat(*ins[1:6])
+        return ca.Function("ss_robot_jac", ins, [ca.jacobian(y, z)], list(ROBOT_INPUTS), ["jac"])
+
+    @cached_property
+    def pair_jacobian(self) -> ca.Function:
+        """∂(force, force_dot)/∂(xi, xj, vi, vj) of one pair, exact (CasADi AD)."""
+        ins = self.pair.sx_in()
+        outs = self.pair.call(ins)
+        return ca.Function(
+            "ss_pair_jac", ins, [ca.jacobian(ca.vertcat(outs[0], outs[1]), ca.vertcat(*ins))], list(PAIR_INPUTS), ["jac"]
+        )
+
+
+def _sx(name: str, rows: int) -> ca.SX:
+    return ca.SX.sym(name, rows)
+
+
+def robot_expressions(ctrl: Controller) -> dict[str, sp.Expr | sp.Matrix]:
+    """The SymPy expressions behind each output of the robot function."""
+    return {
+        "acc": ctrl.plant_M.LUsolve(ctrl.plant_force),
+        "thetahat_dot": ctrl.theta_hat_dot,
+        "u": ctrl.u,
+        "Delta": ctrl.Delta,
+        "s": ctrl.s,
+        "V": ctrl.V,
+        "Vdot": ctrl.Vdot,
+        "f": ctrl.f,
+        "xi": ctrl.xi,
+    }
+
+
+def build(ctrl: Controller, gains: Gains) -> Design:
+    """CasADi functions for ``ctrl`` with the numbers of ``gains`` (Sections 2–6).
+
+    Parameters
+    ----------
+    ctrl
+        A derived controller (:func:`symbolic.derive`).
+    gains
+        The numeric gains; α is an input of the robot function (one value per robot).
+
+    Returns
+    -------
+    Design
+    """
+    n, p = ctrl.dimension, len(ctrl.model.parameters)
+    t, x, v, th = _sx("t", 1), _sx("x", n), _sx("v", n), _sx("thetahat", p)
+    rho, rhod, alpha, theta = _sx("rho", n), _sx("rhodot", n), _sx("alpha", 1), _sx("theta", p)
+    mapping: dict[sp.Symbol, ca.SX] = {ctrl.t: t, ctrl.alpha: alpha}
+    for syms, sx in ((ctrl.x, x), (ctrl.v, v), (ctrl.theta_hat, th), (ctrl.rho, rho), (ctrl.rho_dot, rhod), (ctrl.theta, theta)):
+        mapping.update({s: sx[k] for k, s in enumerate(syms)})
+    mapping.update({s: ca.SX(val) for s, val in ctrl.values(gains).items()})
+    tr = Translator(mapping)
+    M = ca.sparsify(tr(ctrl.plant_M))
+    acc = ca.solve(M, tr(ctrl.plant_force))
+    outs = [acc] + [tr(e) for k, e in robot_expressions(ctrl).items() if k != "acc"]
+    robot = ca.Function("ss_robot", [t, x, v, th, rho, rhod, alpha, theta], outs, list(ROBOT_INPUTS), list(ROBOT_OUTPUTS))
+
+    pt = ctrl.pair
+    xi, xj, vi, vj = _sx("xi", n), _sx("xj", n), _sx("vi", n), _sx("vj", n)
+    pmap: dict[sp.Symbol, ca.SX] = {}
+    for syms, sx in ((pt.xi, xi), (pt.xj, xj), (pt.vi, vi), (pt.vj, vj)):
+        pmap.update({s: sx[k] for k, s in enumerate(syms)})
+    pmap.update({s: ca.SX(val) for s, val in ctrl.values(gains).items()})
+    ptr = Translator(pmap)
+    pair = ca.Function(
+        "ss_pair",
+        [xi, xj, vi, vj],
+        [ptr(pt.force), ptr(pt.force_dot), ptr(pt.potential)],
+        list(PAIR_INPUTS),
+        list(PAIR_OUTPUTS),
+    )
+    key = hashlib.sha256((robot.serialize() + pair.serialize()).encode()).hexdigest()[:20]
+    return Design(ctrl, gains, robot, pair, key)
+
+
+def controller_functions(design: Design) -> tuple[ca.Function, ca.Function]:
+    """The on-robot functions: control (20)–(21) and region terms (2), (7).
+
+    ``ss_control(t, x, v, thetahat, rho, rhodot, alpha) -> (u, thetahat_dot)`` needs
+    nothing a robot cannot know (no true θ: CasADi refuses a free input otherwise);
+    ``ss_region(t, x) -> (f, xi)``.
+    """
+    ins = design.robot.sx_in()
+    named = dict(zip(ROBOT_OUTPUTS, design.robot.call(ins)))
+    control = ca.Function(
+        "ss_control", ins[:7], [named["u"], named["thetahat_dot"]], list(ROBOT_INPUTS[:7]), ["u", "thetahat_dot"]
+    )
+    region = ca.Function("ss_region", ins[:2], [named["f"], named["xi"]], ["t", "x"], ["f", "xi"])
+    return control, region

@@ -1,0 +1,138 @@
+"""SymPy to CasADi translation, node by node.
+
+Every construct the symbolic layer produces has an explicit rule here; anything else
+is a :class:`CodegenError` naming it, never a silent wrong result.  Shared
+subexpressions are translated once (the walk is memoised on the SymPy node).
+
+Switching conventions, identical in every backend: ``Max(0, f)`` is ``fmax(0, f)``;
+``Heaviside(f, h0)`` is 1 for f > 0, h0 at f = 0 and 0 for f < 0 (the symbolic layer
+uses h0 = 0); ``Piecewise`` is a chain of ``if_else`` taken in order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from functools import reduce
+
+import casadi as ca
+import sympy as sp
+
+from symbolic.errors import SwarmshapeError
+
+
+class CodegenError(SwarmshapeError, ValueError):
+    """A construct that cannot be translated, or a failed build."""
+
+
+_UNARY = {
+    sp.sin: ca.sin,
+    sp.cos: ca.cos,
+    sp.tan: ca.tan,
+    sp.asin: ca.asin,
+    sp.acos: ca.acos,
+    sp.atan: ca.atan,
+    sp.sinh: ca.sinh,
+    sp.cosh: ca.cosh,
+    sp.tanh: ca.tanh,
+    sp.exp: ca.exp,
+    sp.log: ca.log,
+    sp.Abs: ca.fabs,
+    sp.sign: ca.sign,
+}
+_RELATIONS = {
+    sp.StrictGreaterThan: lambda a, b: a > b,
+    sp.StrictLessThan: lambda a, b: a < b,
+    sp.GreaterThan: lambda a, b: a >= b,
+    sp.LessThan: lambda a, b: a <= b,
+    sp.Equality: lambda a, b: a == b,
+    sp.Unequality: lambda a, b: a != b,
+}
+
+
+class Translator:
+    """Translate SymPy expressions over a fixed symbol-to-SX mapping."""
+
+    def __init__(self, mapping: Mapping[sp.Symbol, ca.SX]) -> None:
+        self.mapping = dict(mapping)
+        self.memo: dict[sp.Basic, ca.SX] = {}
+
+    def __call__(self, expr: sp.Basic) -> ca.SX:
+        if isinstance(expr, sp.MatrixBase):
+            rows = [[self(expr[i, j]) for j in range(expr.cols)] for i in range(expr.rows)]
+            return ca.vertcat(*[ca.horzcat(*r) for r in rows]) if expr.rows and expr.cols else ca.SX(expr.rows, expr.cols)
+        hit = self.memo.get(expr)
+        if hit is None:
+            hit = self.memo[expr] = self._node(expr)
+        return hit
+
+    def _node(self, e: sp.Basic) -> ca.SX:
+        if e.is_Symbol:
+            if e not in self.mapping:
+                raise CodegenError(f"codegen: free symbol {e} is not among the declared inputs")
+            return self.mapping[e]
+        if e.is_Number or e is sp.pi or e is sp.E:
+            if e in (sp.nan, sp.zoo, sp.oo, -sp.oo) or not e.is_real:
+                raise CodegenError(f"codegen: expected a finite real number, got {e}")
+            return ca.SX(float(e))
+        if isinstance(e, sp.Add):
+            return reduce(lambda a, b: a + b, (self(a) for a in e.args))
+        if isinstance(e, sp.Mul):
+            return reduce(lambda a, b: a * b, (self(a) for a in e.args))
+        if isinstance(e, sp.Pow):
+            base, ex = e.args
+            b = self(base)
+            if ex == sp.Rational(1, 2):
+                return ca.sqrt(b)
+            if ex == -1:
+                return 1 / b
+            if ex.is_Integer and 0 < int(ex) <= 4:
+                return reduce(lambda a, c: a * c, [b] * int(ex))
+            if ex.is_Integer:
+                return ca.constpow(b, float(ex))
+            return ca.power(b, self(ex)) if not ex.is_Number else ca.power(b, float(ex))
+        func = e.func
+        if func in _UNARY:
+            return _UNARY[func](self(e.args[0]))
+        if func is sp.atan2:
+            return ca.atan2(self(e.args[0]), self(e.args[1]))
+        if func is sp.Max:
+            return reduce(ca.fmax, (self(a) for a in e.args))
+        if func is sp.Min:
+            return reduce(ca.fmin, (self(a) for a in e.args))
+        if func is sp.Heaviside:
+            arg = self(e.args[0])
+            h0 = float(e.args[1]) if len(e.args) > 1 else 0.5
+            return ca.if_else(arg > 0, 1.0, ca.if_else(arg == 0, h0, 0.0))
+        if isinstance(e, sp.Piecewise):
+            out = None
+            for value, cond in reversed(e.args):
+                v = self(value)
+                if cond is sp.true:
+                    out = v
+                elif out is None:
+                    # No catch-all branch: SymPy leaves such a Piecewise undefined there.
+                    raise CodegenError(f"codegen: Piecewise without a final True branch: {e}")
+                else:
+                    out = ca.if_else(self._condition(cond), v, out)
+            return out
+        raise CodegenError(f"codegen: no CasADi translation for {func.__name__} (in {e})")
+
+    def _condition(self, c: sp.Basic) -> ca.SX:
+        if c is sp.true:
+            return ca.SX(1)
+        if c is sp.false:
+            return ca.SX(0)
+        if type(c) in _RELATIONS:
+            return _RELATIONS[type(c)](self(c.lhs), self(c.rhs))
+        if isinstance(c, sp.And):
+            return reduce(ca.logic_and, (self._condition(a) for a in c.args))
+        if isinstance(c, sp.Or):
+            return reduce(ca.logic_or, (self._condition(a) for a in c.args))
+        if isinstance(c, sp.Not):
+            return ca.logic_not(self._condition(c.args[0]))
+        raise CodegenError(f"codegen: no CasADi translation for the condition {c}")
+
+
+def to_casadi(expr: sp.Basic, mapping: Mapping[sp.Symbol, ca.SX]) -> ca.SX:
+    """Translate one SymPy expression or matrix to CasADi SX."""
+    return Translator(mapping)(expr)

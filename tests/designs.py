@@ -1,0 +1,46 @@
+"""A small library of canonical designs shared by the tests (like PyDy's models)."""
+
+from __future__ import annotations
+
+import sympy as sp
+
+import symbolic as S
+
+X1, X2 = S.body_symbols(2)
+
+
+def gains(n_alpha: int = 1, r: float = 0.3) -> S.Gains:
+    """The paper's circle gains, with a chosen minimum distance."""
+    return S.Gains(Ks=(30.0,), kp=1.0, kij=1.0, gamma=150.0, alpha=(70.0,) * n_alpha, L=(0.05,), r=r, rN=2 * r)
+
+
+def egg() -> S.Region:
+    """A user-defined shape, not built in: x1²/1.8² + x2² exp(0.4 x1) − 1 ≤ 0."""
+    return S.Region((S.Objective(X1**2 / sp.Rational(81, 25) + X2**2 * sp.exp(sp.Rational(2, 5) * X1) - 1, 2, 0.5),), "egg")
+
+
+def all_designs() -> list[tuple[str, S.Controller]]:
+    """Every built-in shape with the mass–damper, plus the egg, other models and motion."""
+    out = []
+    for shape in S.SHAPES.values():
+        if shape.name == "half-plane":
+            reg = S.half_plane((1.0, 0.0), 1.0) & S.circle(2.0)  # alone it is unbounded
+        else:
+            reg = shape.build(**shape.parameters)
+        out.append((shape.name, S.derive(reg)))
+    out.append(("egg", S.derive(egg())))
+    out.append(("egg-rotating-scaling", S.derive(egg(), motion=S.Motion(2, angle=S.TIME / 5, scale=1 + S.TIME / 10))))
+    out.append(("ring-added-mass", S.derive(S.ring(), model=S.added_mass(2))))
+    out.append(("crescent-gravity", S.derive(S.crescent(), model=S.anisotropic_gravity(2))))
+    out.append(
+        (
+            "shell-3d-added-mass-helix",
+            S.derive(
+                S.shell(),
+                path=S.Path((sp.cos(S.TIME), sp.sin(S.TIME), S.TIME / 3)),
+                motion=S.Motion(3, angle=S.TIME / 4, axis=(1.0, 1.0, 0.0)),
+                model=S.added_mass(3),
+            ),
+        )
+    )
+    return out

@@ -1,0 +1,260 @@
+"""Generated code: backends agree, switching surfaces, cache reuse, faults, C export."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import warnings
+
+import numpy as np
+import pytest
+import sympy as sp
+from designs import all_designs, gains
+
+import codegen as cg
+import symbolic as S
+from codegen.functions import controller_functions
+
+DESIGNS = all_designs()
+
+
+def _states(ctrl: S.Controller, N: int, rng: np.random.Generator):
+    """Robots inside and outside the region, some pairs overlapping, some separated."""
+    n, p = ctrl.dimension, len(ctrl.theta_hat)
+    t = float(rng.uniform(0, 4))
+    xo = np.array([float(e) for e in ctrl.path.position.subs(ctrl.t, t)])
+    X = xo + rng.normal(scale=1.6, size=(N, n))
+    X[N // 2 :: 3] = X[N // 2 - 1 :: 3][: len(X[N // 2 :: 3])] + rng.normal(scale=0.1, size=(len(X[N // 2 :: 3]), n))
+    V = rng.normal(size=(N, n))
+    H = rng.uniform(0, 2, size=(N, p))
+    ii, jj = np.triu_indices(N, 1)
+    close = np.linalg.norm(X[ii] - X[jj], axis=1) < 0.6
+    pi = np.concatenate([ii[close], jj[close]])
+    pj = np.concatenate([jj[close], ii[close]])
+    swarm = cg.Swarm(rng.uniform(10, 80, size=N), np.tile(ctrl.model.true_values, (N, 1)))
+    return t, X, V, H, pi, pj, swarm
+
+
+def _close(a: np.ndarray, b: np.ndarray) -> bool:
+    """1e-12 relative, or 1e-12 absolute near zero (scaled by the term's size)."""
+    scale = max(1.0, float(np.max(np.abs(b))))
+    return bool(np.all(np.abs(a - b) <= 1e-12 * np.maximum(np.abs(b), scale)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("name", "ctrl"), DESIGNS, ids=[d[0] for d in DESIGNS])
+def test_backends_agree_on_random_states(name, ctrl, rng):
+    design = cg.build(ctrl, gains())
+    backends = {b: cg.make_backend(design, b) for b in cg.BACKENDS}
+    for _ in range(2):
+        t, X, V, H, pi, pj, swarm = _states(ctrl, 24, rng)
+        assert len(pi) > 0
+        terms = {b: be.all_terms(t, X, V, H, pi, pj, swarm) for b, be in backends.items()}
+        ref = terms["numpy"]
+        f = ref["f"]
+        assert (f > 0).any() and (f < 0).any(), "states must have robots inside and outside"
+        for b in ("casadi", "compiled"):
+            for key, val in terms[b].items():
+                assert np.all(np.isfinite(val)), (b, key)
+                assert _close(val, ref[key]), (name, b, key, np.max(np.abs(val - ref[key])))
+        rhs = {b: be.rhs(t, X, V, H, pi, pj, swarm) for b, be in backends.items()}
+        for b in ("casadi", "compiled"):
+            assert _close(rhs[b][0], rhs["numpy"][0]) and _close(rhs[b][1], rhs["numpy"][1]), (name, b)
+
+
+def test_generated_code_matches_the_hand_written_circle(rng):
+    """The generated right-hand side equals sim.reference, derived by hand, for the circle."""
+    from sim.reference import CircleGains, circle_rhs
+
+    ctrl = S.derive(S.circle(1.5))
+    design = cg.build(ctrl, gains())
+    be = cg.make_backend(design, "compiled")
+    t, X, V, H, pi, pj, swarm = _states(ctrl, 60, rng)
+    swarm = cg.Swarm(np.full(60, 70.0), swarm.theta)
+    a, h = circle_rhs(t, X, V, H, pi, pj, CircleGains())
+    b, k = be.rhs(t, X, V, H, pi, pj, swarm)
+    assert _close(b, a) and _close(k, h)
+
+
+def test_switching_surfaces_are_defined_and_agree():
+    # Circle of radius 1.5 at t = 0 (x_o = 0): x = (1.5, 0) has f = 2.25 − 2.25 = 0 exactly
+    # in floating point; r = 0.5 and Δx = (0.5, 0) give g = 0.25 − 0.25 = 0 exactly.
+    ctrl = S.derive(S.circle(1.5))
+    design = cg.build(ctrl, gains(r=0.5))
+    X = np.array([[1.5, 0.0], [2.0, 0.0], [0.0, 0.0]])
+    V = np.array([[0.3, -0.2], [0.1, 0.4], [0.0, 0.0]])
+    H = np.array([[0.5, 0.0]] * 3)
+    pi, pj = np.array([0, 1]), np.array([1, 0])
+    swarm = cg.Swarm(np.full(3, 70.0), np.tile([1.0, 0.5], (3, 1)))
+    terms = {b: cg.make_backend(design, b).all_terms(0.0, X, V, H, pi, pj, swarm) for b in cg.BACKENDS}
+    assert terms["numpy"]["f"][0, 0] == 0.0
+    for b, out in terms.items():
+        for key, val in out.items():
+            assert np.all(np.isfinite(val)), (b, key)
+            np.testing.assert_array_equal(val, terms["numpy"][key])
+    # On the switching surface max(0, f) = 0 and H(0) = 0: no region force, no Δξ̇ jump term.
+    assert np.all(terms["compiled"]["xi"][0] == 0.0)
+    assert np.all(terms["compiled"]["rho"] == 0.0)
+
+
+def test_cache_reuses_same_design_and_rebuilds_changed_or_corrupt(tmp_path, monkeypatch):
+    monkeypatch.setenv("SWARMSHAPE_CACHE", str(tmp_path))
+    ctrl = S.derive(S.ring())
+    first = cg.CompiledBackend(cg.build(ctrl, gains()))
+    again = cg.CompiledBackend(cg.build(S.derive(S.ring()), gains()))
+    assert first.library.built and not again.library.built
+    assert first.library.path == again.library.path
+    changed = cg.CompiledBackend(cg.build(ctrl, gains(r=0.4)))
+    assert changed.library.built and changed.library.path != first.library.path
+    # Truncate a cached library (one this process has not loaded: writing into a mapped
+    # library would crash it): it is detected by its digest and rebuilt, not loaded.
+    source = cg.generate_source(cg.build(ctrl, gains(r=0.35)))
+    lib = cg.compile_shared(source, "ss_truncated").path
+    size = lib.stat().st_size
+    lib.write_bytes(lib.read_bytes()[:1000])
+    rebuilt = cg.compile_shared(source, "ss_truncated")
+    assert rebuilt.built and rebuilt.path == lib and lib.stat().st_size == size
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")], "no temporary files left behind"
+    assert not list(tmp_path.glob("*.c")), "sources are compiled in a temporary directory"
+
+
+def test_no_compiler_falls_back_to_the_vm_once(monkeypatch):
+    monkeypatch.setenv("PATH", "/nonexistent")
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.setattr(cg.cache, "_warned", False)
+    design = cg.build(S.derive(S.circle()), gains())
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        first = cg.make_backend(design, "compiled")
+        second = cg.make_backend(design, "compiled")
+    assert isinstance(first, cg.CasadiBackend) and not isinstance(first, cg.CompiledBackend)
+    assert isinstance(second, cg.CasadiBackend)
+    msgs = [w for w in caught if issubclass(w.category, cg.CompilerWarning)]
+    assert len(msgs) == 1 and "no C compiler found" in str(msgs[0].message)
+
+
+def test_compiler_failure_shows_the_compilers_message(tmp_path, monkeypatch):
+    monkeypatch.setenv("SWARMSHAPE_CACHE", str(tmp_path))
+    with pytest.raises(cg.CodegenError, match=r"(?s)compiler gcc failed \(exit 1\): .*error: expected expression"):
+        cg.compile_shared("int main(void) { return ; + }\n", "broken")
+    assert not list(tmp_path.glob("broken*"))
+
+
+def _parse(stdout: str) -> dict[str, np.ndarray]:
+    out = {}
+    keys = {"t", "x", "v", "theta_hat", "alpha", "count", "neighbour_x", "neighbour_v", "f", "xi", "u", "theta_hat_dot"}
+    for line in stdout.splitlines():
+        key, _, values = line.partition(":")
+        if key not in keys:
+            continue
+        out[key] = np.array([float(v) for v in values.split()]) if values.strip() else np.zeros(0)
+    return out
+
+
+@pytest.mark.parametrize("scenario", ["paper-crescent", "../examples/ball3d.toml"])
+def test_exported_controller_compiles_cleanly_and_matches(tmp_path, scenario):
+    from swarmshape import load_scenario
+    from swarmshape.cli import main
+
+    here = os.path.dirname(__file__)
+    spec = os.path.join(here, scenario) if scenario.endswith(".toml") else scenario
+    out = tmp_path / "ctrl"
+    assert main(["codegen", spec, "--out", str(out), "--neighbours", "12"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["Makefile", "main.c", "swarmshape_controller.c", "swarmshape_controller.h"]
+    header = (out / "swarmshape_controller.h").read_text()
+    assert "#define SS_MAX_NEIGHBOURS 12" in header
+    proc = subprocess.run(["make", "-C", str(out)], capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert "warning" not in proc.stderr.lower()
+    assert "-std=c99 -Wall -Wextra -Werror -O2" in proc.stdout
+    assert not re.search(r"\bmalloc|calloc|realloc\b", (out / "swarmshape_controller.c").read_text())
+    got = _parse(proc.stdout)
+    sc = load_scenario(spec)
+    design = cg.build(sc.controller, sc.gains)
+    control, region = controller_functions(design)
+    n, p, k = design.n, design.p, int(got["count"][0])
+    X = np.vstack([got["x"], got["neighbour_x"].reshape(k, n)])
+    V = np.vstack([got["v"], got["neighbour_v"].reshape(k, n)])
+    rho, rhod = cg.CasadiBackend(design).interactions(X, V, np.zeros(k, dtype=np.int64), np.arange(1, k + 1))
+    u, thd = control(got["t"][0], got["x"], got["v"], got["theta_hat"], rho[0], rhod[0], got["alpha"][0])
+    np.testing.assert_allclose(got["u"], np.asarray(u).ravel(), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got["theta_hat_dot"], np.asarray(thd).ravel(), rtol=1e-12, atol=1e-12)
+    f, xi = region(got["t"][0], got["x"])
+    np.testing.assert_allclose(got["f"], np.asarray(f).ravel(), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got["xi"], np.asarray(xi).ravel(), rtol=1e-12, atol=1e-12)
+    assert len(got["theta_hat"]) == p
+
+
+def test_export_updates_an_existing_directory_and_refuses_a_file(tmp_path):
+    from swarmshape.cli import main
+
+    out = tmp_path / "ctrl"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "main.c").write_text("old")
+    assert main(["codegen", "paper-circle", "--out", str(out), "--neighbours", "4"]) == 0
+    assert (out / "notes.txt").read_text() == "mine"
+    assert "swarmshape_control(" in (out / "main.c").read_text()
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]
+    afile = tmp_path / "file"
+    afile.write_text("x")
+    assert main(["codegen", "paper-circle", "--out", str(afile)]) == 2
+    assert main(["codegen", "paper-circle", "--out", str(out), "--neighbours", "0"]) == 2
+
+
+def test_jacobians_are_exact(rng):
+    """The AD Jacobian of the robot function equals central differences of it."""
+    ctrl = S.derive(S.crescent(), model=S.added_mass(2))
+    design = cg.build(ctrl, gains())
+    J = design.robot_jacobian
+    args = [0.7, [1.9, 0.4], [0.3, -0.2], [1.0, 0.2, 0.4], [0.5, -0.1], [0.2, 0.3], 50.0, [1.0, 0.2, 0.5]]
+    jac = np.asarray(J(*args))
+    z0 = np.concatenate([np.ravel(a) for a in args[1:6]])
+    sizes = [2, 2, 3, 2, 2]
+
+    def out(z):
+        parts = np.split(z, np.cumsum(sizes)[:-1])
+        res = design.robot(args[0], *parts, args[6], args[7])
+        return np.concatenate([np.asarray(res[0]).ravel(), np.asarray(res[1]).ravel()])
+
+    h = 1e-6
+    fd = np.stack([(out(z0 + h * e) - out(z0 - h * e)) / (2 * h) for e in np.eye(len(z0))], axis=1)
+    np.testing.assert_allclose(jac, fd, rtol=1e-6, atol=1e-6)
+    assert design.pair_jacobian.size1_out(0) == 4
+
+
+def test_free_symbol_in_a_design_is_refused():
+    ctrl = S.derive(S.circle())
+    q = sp.Symbol("q")
+    bad = S.Region((S.Objective(S.body_symbols(2)[0] ** 2 + S.body_symbols(2)[1] ** 2 - 1, 2),))
+    assert cg.build(S.derive(bad), gains()).n == 2
+    with pytest.raises(cg.CodegenError, match="free symbol q"):
+        cg.to_casadi(ctrl.xi[0] + q, {})
+
+
+def test_two_processes_building_the_same_design_at_once(tmp_path):
+    """Both succeed, and the cache holds one verified library, no torn or temporary file."""
+    import sys
+
+    code = (
+        "import codegen as cg, symbolic as S, numpy as np\n"
+        "from designs import gains\n"
+        "be = cg.make_backend(cg.build(S.derive(S.crescent()), gains(r=0.45)), 'compiled')\n"
+        "print(be.library.path)\n"
+    )
+    env = {**os.environ, "SWARMSHAPE_CACHE": str(tmp_path), "PYTHONPATH": os.path.dirname(__file__)}
+    procs = [
+        subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for _ in range(2)
+    ]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [o[1] for o in outs]
+    paths = {o[0].strip() for o in outs}
+    assert len(paths) == 1
+    (lib,) = paths
+    import hashlib
+    from pathlib import Path
+
+    assert (Path(lib).with_suffix(".sha256").read_text().strip()) == hashlib.sha256(Path(lib).read_bytes()).hexdigest()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
