@@ -6,7 +6,17 @@ CasADi-VM or numpy backend; :func:`export_controller` writes a self-contained C9
 controller for a robot.
 """
 
-from .backends import BACKENDS, Backend, CasadiBackend, CompiledBackend, NumpyBackend, Swarm, generate_source, make_backend
+from .backends import (
+    BACKENDS,
+    Backend,
+    CasadiBackend,
+    CompiledBackend,
+    FlatRHS,
+    NumpyBackend,
+    Swarm,
+    generate_source,
+    make_backend,
+)
 from .cache import CompilerWarning, cache_dir, compile_shared, find_compiler
 from .functions import PAIR_INPUTS, PAIR_OUTPUTS, ROBOT_INPUTS, ROBOT_OUTPUTS, Design, build
 from .translate import CodegenError, Translator, to_casadi
@@ -23,6 +33,7 @@ __all__ = [
     "CompiledBackend",
     "CompilerWarning",
     "Design",
+    "FlatRHS",
     "NumpyBackend",
     "Swarm",
     "Translator",

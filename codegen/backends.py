@@ -176,17 +176,25 @@ def _evaluate(fns: list[Callable], args: list, count: int) -> np.ndarray:
 
 _DRIVER = r"""
 /* ---- swarmshape driver: sums pair terms over the neighbour list, runs every robot ---- */
+#include <math.h>
 #include <string.h>
 #define SS_N {n}
 #define SS_P {p}
+#define SS_M {m}
 #define SS_R2 {r2!r}
 
 /* y = [X (N x n), V (N x n), H (N x p)] row-major; dy = [V, acc, thetahat_dot].
    pairs = [pi (P), pj (P)]; work holds rho and rhodot (2 N n).  A pair at distance >= r
    has g = r^2 - |dx|^2 <= 0, so max(0, g) = H(g) = 0 and its force and force_dot are 0:
-   it is skipped without evaluating it. */
+   it is skipped without evaluating it.
+   X0 are the positions the pair list was built at: if any robot has moved by
+   max_disp2 (squared) or more since, the list may miss a pair within r and the call
+   returns 1 without computing anything (the caller rebuilds the list).
+   Returns 2 + i when robot i's objective values f_l are not finite: max(0, f) would
+   silently map NaN to 0 (C's fmax), so an undefined region is reported, not hidden. */
 CASADI_SYMBOL_EXPORT int ss_swarm_rhs(double t, long long N, const double* y, long long P, const long long* pairs,
-                                      const double* alpha, const double* theta, double* work, double* dy) {{
+                                      const double* alpha, const double* theta, double* work, double* dy,
+                                      const double* X0, double max_disp2) {{
   const casadi_real* arg[{sz_arg}];
   casadi_real* res[{sz_res}];
   casadi_int iw[{sz_iw}];
@@ -196,9 +204,19 @@ CASADI_SYMBOL_EXPORT int ss_swarm_rhs(double t, long long N, const double* y, lo
   const double* H = y + 2 * N * SS_N;
   double* rho = work;
   double* rhod = work + N * SS_N;
-  double f[SS_N], fd[SS_N], dd, d2;
+  double f[SS_N], fd[SS_N], fv[SS_M], dd, d2;
   long long k, i, j;
   int d, flag;
+  if (X0) {{
+    for (i = 0; i < N; ++i) {{
+      d2 = 0.0;
+      for (d = 0; d < SS_N; ++d) {{
+        dd = X[i * SS_N + d] - X0[i * SS_N + d];
+        d2 += dd * dd;
+      }}
+      if (!(d2 < max_disp2)) return 1;
+    }}
+  }}
   memset(work, 0, (size_t)(2 * N * SS_N) * sizeof(double));
   for (k = 0; k < P; ++k) {{
     i = pairs[k];
@@ -224,8 +242,10 @@ CASADI_SYMBOL_EXPORT int ss_swarm_rhs(double t, long long N, const double* y, lo
     arg[4] = rho + i * SS_N; arg[5] = rhod + i * SS_N; arg[6] = alpha + i; arg[7] = theta + i * SS_P;
     res[0] = dy + N * SS_N + i * SS_N; res[1] = dy + 2 * N * SS_N + i * SS_P;
     for (d = 2; d < {n_out}; ++d) res[d] = 0;
+    res[{f_index}] = fv;
     flag = ss_robot(arg, res, iw, w, 0);
-    if (flag) return flag;
+    if (flag) return -flag;
+    for (d = 0; d < SS_M; ++d) if (!isfinite(fv[d])) return (int)(2 + i);
   }}
   return 0;
 }}
@@ -244,7 +264,10 @@ def generate_source(design: Design) -> str:
         "sz_iw": max(design.robot.sz_iw(), design.pair.sz_iw(), 1),
         "sz_w": max(design.robot.sz_w(), design.pair.sz_w(), 1),
     }
-    driver = _DRIVER.format(n=design.n, p=design.p, r2=float(design.gains.r) ** 2, n_out=design.robot.n_out(), **sizes)
+    driver = _DRIVER.format(
+        n=design.n, p=design.p, m=design.m, r2=float(design.gains.r) ** 2, n_out=design.robot.n_out(),
+        f_index=ROBOT_OUTPUTS.index("f"), **sizes,
+    )  # fmt: skip
     return f"/* swarmshape design {design.key}: generated, do not edit */\n" + body + driver
 
 
@@ -264,60 +287,103 @@ class CompiledBackend(CasadiBackend):
         self._lib = ctypes.CDLL(path)
         fn = self._lib.ss_swarm_rhs
         vp = ctypes.c_void_p
-        fn.argtypes = [ctypes.c_double, ctypes.c_longlong, vp, ctypes.c_longlong, vp, vp, vp, vp, vp]
+        fn.argtypes = [ctypes.c_double, ctypes.c_longlong, vp, ctypes.c_longlong, vp, vp, vp, vp, vp, vp, ctypes.c_double]
         fn.restype = ctypes.c_int
         self._c_rhs = fn
 
-    def bind(self, swarm: Swarm) -> FlatRHS:
-        """A right-hand side on the flat state ``y = [X, V, H]`` for the simulator."""
-        return FlatRHS(self, swarm)
-
     def rhs(self, t, X, V, H, pi, pj, swarm):
         N, n = X.shape
-        flat = self.bind(swarm)
-        flat.set_pairs(pi, pj)
+        flat = FlatRHS(self, swarm, lambda _: (pi, pj), np.inf)
         dy = flat(t, np.concatenate([X.ravel(), V.ravel(), H.ravel()]))
         return dy[N * n : 2 * N * n].reshape(N, n), dy[2 * N * n :].reshape(N, -1)
 
 
 class FlatRHS:
-    """``dy = f(t, y)`` over persistent buffers: the hot path is one copy and one C call.
+    """``dy = f(t, y)`` on the flat state ``y = [X, V, H]``, over persistent buffers.
 
-    Counts its evaluations in :attr:`evaluations`.
+    The pair list comes from ``neighbours(X) -> (pi, pj)``; it is rebuilt whenever a
+    robot has moved ``max_displacement`` or more since the list was built (the caller
+    chooses that bound so the list stays exact; see :mod:`sim.neighbours`).  The
+    compiled hot path is one copy and one C call, which does the displacement check
+    too.  Counts evaluations and list rebuilds.
     """
 
-    def __init__(self, backend: CompiledBackend, swarm: Swarm) -> None:
+    def __init__(self, backend: Backend, swarm: Swarm, neighbours: Callable, max_displacement: float) -> None:
         self.backend = backend
+        self.swarm = swarm
         self.N = len(swarm.alpha)
-        n, p = backend.design.n, backend.design.p
-        self.size = self.N * (2 * n + p)
+        self.n, self.p = backend.design.n, backend.design.p
+        self.size = self.N * (2 * self.n + self.p)
+        self.neighbours = neighbours
+        self.max_disp2 = float(max_displacement) ** 2
         self._alpha = np.ascontiguousarray(swarm.alpha, dtype=float)
         self._theta = np.ascontiguousarray(swarm.theta, dtype=float)
         self._y = np.zeros(self.size)
         self._dy = np.zeros(self.size)
-        self._work = np.zeros(2 * self.N * n)
+        self._work = np.zeros(2 * self.N * self.n)
+        self._X0 = np.full((self.N, self.n), np.inf)
         self._pairs = np.zeros((2, 0), dtype=np.int64)
-        self._addr = [a.ctypes.data for a in (self._y, self._alpha, self._theta, self._work, self._dy)]
-        self._pairs_addr = self._pairs.ctypes.data
+        self._addr = [a.ctypes.data for a in (self._y, self._alpha, self._theta, self._work, self._dy, self._X0)]
         self.evaluations = 0
+        self.rebuilds = 0
+        self.nonfinite_robot: int | None = None
 
-    def set_pairs(self, pi: np.ndarray, pj: np.ndarray) -> None:
-        """Replace the ordered neighbour pairs (robot pj[k] acts on robot pi[k])."""
-        self._pairs = np.ascontiguousarray(np.stack([pi, pj]), dtype=np.int64)
-        if self._pairs.size and (self._pairs.min() < 0 or self._pairs.max() >= self.N):
-            raise CodegenError(f"pairs: expected robot indices 0..{self.N - 1}, got {self._pairs.min()}..{self._pairs.max()}")
-        self._pairs_addr = self._pairs.ctypes.data
+    @property
+    def pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._pairs[0], self._pairs[1]
+
+    def rebuild(self, X: np.ndarray) -> None:
+        """Rebuild the pair list at positions X (N, n)."""
+        pi, pj = self.neighbours(X)
+        pairs = np.ascontiguousarray(np.stack([pi, pj]), dtype=np.int64)
+        if pairs.size and (pairs.min() < 0 or pairs.max() >= self.N):
+            raise CodegenError(f"pairs: expected robot indices 0..{self.N - 1}, got {pairs.min()}..{pairs.max()}")
+        self._pairs = pairs
+        np.copyto(self._X0, X)
+        self.rebuilds += 1
+
+    def _stale(self, X: np.ndarray) -> bool:
+        d2 = np.einsum("ij,ij->i", X - self._X0, X - self._X0)
+        return not bool(np.all(d2 < self.max_disp2)) and not np.array_equal(X, self._X0)
 
     def __call__(self, t: float, y: np.ndarray) -> np.ndarray:
         np.copyto(self._y, y)
-        y_addr, alpha_addr, theta_addr, work_addr, dy_addr = self._addr
-        flag = self.backend._c_rhs(
-            t, self.N, y_addr, self._pairs.shape[1], self._pairs_addr, alpha_addr, theta_addr, work_addr, dy_addr
-        )
-        if flag:
-            raise CodegenError(f"compiled right-hand side returned error {flag}")
         self.evaluations += 1
-        return self._dy.copy()
+        if isinstance(self.backend, CompiledBackend):
+            y_addr, alpha_addr, theta_addr, work_addr, dy_addr, x0_addr = self._addr
+
+            def call(x0, bound):
+                P = self._pairs.shape[1]
+                return self.backend._c_rhs(
+                    t, self.N, y_addr, P, self._pairs.ctypes.data, alpha_addr, theta_addr, work_addr, dy_addr, x0, bound
+                )
+
+            flag = call(x0_addr, self.max_disp2)
+            if flag == 1:
+                # Rebuilt at exactly these positions, the list is exact: no check needed.
+                self.rebuild(self._y[: self.N * self.n].reshape(self.N, self.n))
+                flag = call(None, 0.0)
+            if flag >= 2:
+                self.nonfinite_robot = flag - 2
+                return np.full(self.size, np.nan)
+            if flag:
+                raise CodegenError(f"compiled right-hand side returned error {flag}")
+            return self._dy.copy()
+        Nn = self.N * self.n
+        X, V, H = (
+            self._y[:Nn].reshape(self.N, self.n),
+            self._y[Nn : 2 * Nn].reshape(self.N, self.n),
+            self._y[2 * Nn :].reshape(self.N, self.p),
+        )
+        if self._stale(X):  # rebuilt at exactly these positions, the list is exact
+            self.rebuild(X)
+        rho, rhod = self.backend.interactions(X, V, self._pairs[0], self._pairs[1])
+        out = self.backend.robot_terms(t, X, V, H, rho, rhod, self.swarm)
+        bad = ~np.all(np.isfinite(out["f"]), axis=1)
+        if bad.any():
+            self.nonfinite_robot = int(np.argmax(bad))
+            return np.full(self.size, np.nan)
+        return np.concatenate([V.ravel(), out["acc"].ravel(), out["thetahat_dot"].ravel()])
 
 
 def make_backend(design: Design, name: str = "compiled") -> Backend:

@@ -1,1 +1,22 @@
-"""swarmshape's swarm simulator (issue 4); :mod:`sim.reference` holds a hand-written numpy baseline."""
+"""swarmshape's swarm simulator: the paper's scenarios, fast, with metrics and plots.
+
+Sits on ``symbolic`` and ``codegen``.  :func:`simulate` integrates a :class:`Setup`
+(``Scenario.setup()`` builds one) and returns a :class:`Result`; :func:`write_outputs`
+writes ``result.json``, ``trajectory.npz`` and the figures atomically.
+:mod:`sim.reference` is a hand-written numpy baseline of the paper's circle.
+"""
+
+from .neighbours import NeighbourList, min_pair_distance, pairs_within
+from .simulate import Result, Settings, Setup, initial_state, sample_metrics, simulate
+
+__all__ = [
+    "NeighbourList",
+    "Result",
+    "Settings",
+    "Setup",
+    "initial_state",
+    "min_pair_distance",
+    "pairs_within",
+    "sample_metrics",
+    "simulate",
+]

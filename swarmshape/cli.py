@@ -109,6 +109,69 @@ def _codegen(args: argparse.Namespace) -> int:
     return 0
 
 
+def _simulate(args: argparse.Namespace) -> int:
+    import sim
+    from sim.output import write_outputs
+
+    overrides = list(args.set)
+    if args.robots is not None:
+        overrides.append(f"robots.count={args.robots}")
+    if args.duration is not None:
+        overrides.append(f"simulation.duration={args.duration!r}")
+    if args.seed is not None:
+        overrides.append(f"robots.seed={args.seed}")
+    if args.initial is not None:
+        overrides.append(f"robots.initial={str(Path(args.initial).resolve())!r}")
+    sc = load_scenario(args.scenario, overrides)
+    out = Path(args.out) if args.out else Path("out") / sc.name
+    sim.output.prepare_directory(out)  # refuse a bad DIR before minutes of work
+    setup = sc.setup()
+    bar = _progress(setup.settings.duration, f"{sc.name} ({sc.count} robots)")
+    try:
+        result = sim.simulate(setup, progress=bar.update if bar else None)
+    finally:
+        if bar:
+            bar.close()
+    written = write_outputs(result, out, animate=args.animate, scenario_raw=dict(sc.raw))
+    m = result.metrics()
+
+    def num(key: str, spec: str = ".3g") -> str:
+        return "n/a" if m[key] is None else format(m[key], spec)
+
+    print(
+        f"{sc.name}: {m['status']} ({m['reason']}); {m['robots']} robots, t = {num('t_end', 'g')} s; "
+        f"inside {num('fraction_inside', '.0%')}, max violation {num('max_region_violation')}, "
+        f"min distance {num('min_pair_distance')} m, velocity error {num('max_velocity_error')} m/s; "
+        f"V {num('lyapunov_initial', '.4g')} -> {num('lyapunov_final', '.4g')}; "
+        f"{m['rhs_evaluations']} RHS evaluations, integration {num('integration_wall_s', '.2f')} s"
+    )
+    print(f"wrote {', '.join(p.name for p in written)} to {out}")
+    return {"ok": 0, "interrupted": 130}.get(result.status, 3)
+
+
+class _Bar:
+    """A tqdm bar over simulated time, shown only on a terminal."""
+
+    def __init__(self, total: float, label: str) -> None:
+        from tqdm import tqdm
+
+        self._bar = tqdm(
+            total=total, desc=label, unit="s", bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s [{elapsed}<{remaining}]"
+        )
+        self._last = 0.0
+
+    def update(self, t: float) -> None:
+        self._bar.update(t - self._last)
+        self._last = t
+
+    def close(self) -> None:
+        self._bar.close()
+
+
+def _progress(total: float, label: str) -> _Bar | None:
+    return _Bar(total, label) if sys.stderr.isatty() else None
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="swarmshape", description="Region-based shape control for robot swarms (Cheah, Hou & Slotine 2009).")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -125,6 +188,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--neighbours", type=int, default=12, metavar="K", help="largest number of neighbours per call (default 12)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     p.set_defaults(run=_codegen)
+    p = sub.add_parser("simulate", help="simulate a scenario and write results, figures and (optionally) an animation")
+    p.add_argument("scenario", help="built-in scenario name or path to a .toml file")
+    p.add_argument("--robots", type=int, metavar="N", help="number of robots (robots.count)")
+    p.add_argument("--duration", type=float, metavar="T", help="simulated time in s (simulation.duration)")
+    p.add_argument("--seed", type=int, metavar="S", help="seed of the initial positions (robots.seed)")
+    p.add_argument("--initial", metavar="FILE.csv", help="initial positions, one row x1,..,xn per robot")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
+    p.add_argument("--out", metavar="DIR", help="output directory (default out/<scenario name>)")
+    p.add_argument("--animate", action="store_true", help="also write animation.gif")
+    p.set_defaults(run=_simulate)
     return parser
 
 

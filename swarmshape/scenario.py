@@ -26,6 +26,8 @@ import numpy as np
 import sympy as sp
 
 import symbolic
+from codegen import BACKENDS
+from sim import Settings, Setup
 from symbolic import (
     Controller,
     Gains,
@@ -70,7 +72,7 @@ TABLE_KEYS = {
     "robots": {"count", "model", "mass", "damping", "parameters", "estimate", "initial", "initial_velocity", "seed"},
     "model": {"name", "parameters", "M", "C", "D", "g"},
     "controller": {"Ks", "kp", "kij", "gamma", "alpha", "L", "r", "rN"},
-    "simulation": {"duration"},
+    "simulation": {"duration", "output_step", "rtol", "atol", "max_steps", "min_step", "backend"},
 }
 #: The paper's gains for the circle (SPEC.md Section 8); every scenario starts from them.
 DEFAULT_CONTROLLER = {"Ks": 30.0, "kp": 1.0, "kij": 1.0, "gamma": 150.0, "alpha": 70.0, "L": 0.05, "r": 0.3, "rN": 0.6}
@@ -104,7 +106,7 @@ class Scenario:
     initial: str | np.ndarray = field(compare=False)
     initial_velocity: str
     seed: int
-    duration: float
+    settings: Settings
     source: str
     raw: Mapping[str, Any] = field(compare=False, repr=False)
 
@@ -112,6 +114,18 @@ class Scenario:
     def controller(self) -> Controller:
         """The derived controller terms (Sections 2–6) for this design."""
         return symbolic.derive(self.region, self.path, self.motion, self.model)
+
+    @property
+    def duration(self) -> float:
+        """Simulated time, s (``simulation.duration``)."""
+        return self.settings.duration
+
+    def setup(self) -> Setup:
+        """What :func:`sim.simulate` needs to run this scenario."""
+        return Setup(
+            self.name, self.controller, self.gains, self.count, self.estimate, self.initial, self.initial_velocity,
+            self.seed, self.alpha, self.settings,
+        )  # fmt: skip
 
     @property
     def alpha(self) -> np.ndarray:
@@ -309,25 +323,26 @@ def parse_scenario(raw: dict[str, Any], source: str = "scenario", base_dir: FsPa
 
     sim = rd.table(raw.get("simulation", {}), "simulation", TABLE_KEYS["simulation"])
     duration = rd.number(sim.get("duration", DEFAULT_DURATION), "simulation.duration", positive=True)
+    defaults = Settings()
+    output_step = rd.number(sim.get("output_step", min(defaults.output_step, duration)), "simulation.output_step", positive=True)
+    if output_step > duration:
+        raise rd.fail("simulation.output_step", f"a number <= simulation.duration = {duration:g}", output_step)
+    if duration / output_step > 1_000_000:
+        raise rd.fail("simulation.output_step", "at most 1,000,000 samples per run", output_step)
+    settings = Settings(
+        duration=duration,
+        output_step=output_step,
+        rtol=rd.number(sim.get("rtol", defaults.rtol), "simulation.rtol", positive=True),
+        atol=rd.number(sim.get("atol", defaults.atol), "simulation.atol", positive=True),
+        max_steps=rd.integer(sim.get("max_steps", defaults.max_steps), "simulation.max_steps", 1),
+        min_step=rd.number(sim.get("min_step", defaults.min_step), "simulation.min_step", positive=True),
+        backend=rd.string(sim.get("backend", defaults.backend), "simulation.backend", BACKENDS),
+    )
 
     return Scenario(
-        name,
-        description,
-        n,
-        region,
-        path,
-        motion,
-        model,
-        gains,
-        count,
-        estimate,
-        initial,
-        initial_velocity,
-        seed,
-        duration,
-        source,
-        raw,
-    )
+        name, description, n, region, path, motion, model, gains, count, estimate, initial, initial_velocity, seed,
+        settings, source, raw,
+    )  # fmt: skip
 
 
 _RESERVED = set(FUNCTIONS) | set(CONSTANTS) | {"t"}

@@ -99,18 +99,27 @@ def smoothness_issues(
             normal = normal / np.linalg.norm(normal)
             jumps = []
             finite = True
+            domain_edge = False
             for eps in (1e-4, 1e-6):
                 with np.errstate(all="ignore"):
                     ga = np.asarray(g_fn(*(p + eps * normal)), dtype=float).ravel()
                     gb = np.asarray(g_fn(*(p - eps * normal)), dtype=float).ravel()
+                    fa, fb = float(f_num(p + eps * normal)), float(f_num(p - eps * normal))
+                if np.any(np.isnan(ga)) != np.any(np.isnan(gb)) or np.isnan(fa) != np.isnan(fb):
+                    domain_edge = True  # f is defined on one side only (log, sqrt of a negative)
+                    break
                 if not (np.all(np.isfinite(ga)) and np.all(np.isfinite(gb))):
                     finite = False
                     break
                 jumps.append(np.linalg.norm(ga - gb) / (1.0 + np.linalg.norm(ga) + np.linalg.norm(gb)))
+            if domain_edge:
+                issues.append((f"{obj.label or 'f'} is not defined beyond {u} = 0 (robots there make a run diverge)", p, True))
+                break
             if finite and (jumps[1] < 1e-3 or jumps[1] < 0.05 * jumps[0]):
                 continue
             what = "is not finite" if not finite else f"jumps by {jumps[1]:.3g} (relative)"
-            masked = bool(float(f_num(p)) < -1e-9)
+            with np.errstate(all="ignore"):
+                masked = bool(float(f_num(p)) < -1e-9)
             issues.append((f"the gradient of {obj.label or 'f'} {what} where {u} = 0", p, masked))
             break
     return issues
@@ -130,7 +139,8 @@ def check_smoothness(region: Region, *, strict: bool = True) -> None:
             msg = f"objective[{l + 1}].expr: expected continuous first partials (C¹), but {desc}, e.g. at body point {where}"
             if strict and not masked:
                 raise RegionError(msg)
-            warnings.warn(msg + (" (inside, where max(0, f) masks it)" if masked else ""), RegionWarning, stacklevel=2)
+            note = "" if "not defined" in desc else " (inside, where max(0, f) masks it)" if masked else ""
+            warnings.warn(msg + note, RegionWarning, stacklevel=2)
 
 
 def _is_affine(expr: sp.Expr, z: tuple[sp.Symbol, ...]) -> bool:
@@ -147,6 +157,33 @@ def _directions(n: int, count: int) -> np.ndarray:
     phi = np.arccos(1 - 2 * i / count)
     th = np.pi * (1 + 5**0.5) * i
     return np.stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)], axis=1)
+
+
+def _far_extent(values, centre: np.ndarray, dirs: np.ndarray, radii: np.ndarray) -> float:
+    """Largest distance from ``centre`` at which a sampled ray is still inside the region.
+
+    A ray may leave and re-enter a non-convex region (a ring seen from inside its
+    wall), and a thin wall can fall between coarse samples.  Beyond the radius from
+    which the potential P_G grows monotonically on every coarse ray there is no more
+    region; up to it the rays are sampled densely (spacing 1/3000 of that radius).
+    """
+    with np.errstate(all="ignore"):
+        pts = centre + radii[None, :, None] * dirs[:, None, :]
+        v = values(pts)
+        pot = np.sum(np.maximum(0, v) ** 2, axis=-1)
+        rising = np.all(np.diff(pot, axis=1) > 0, axis=0)  # per radius step, on every ray
+        outside = np.all(~np.all(v <= 0, axis=-1), axis=0)
+    ok = rising & outside[1:]
+    # The first coarse radius from which every later step is outside and rising.
+    tail = np.flip(np.cumprod(np.flip(ok)))
+    start = int(np.argmax(tail > 0)) if tail.any() else len(radii) - 2
+    r_far = float(radii[start + 1])
+    dense = np.linspace(0, r_far, 3000)
+    sub = dirs[:: max(1, len(dirs) // 360)]
+    with np.errstate(all="ignore"):
+        inside = np.all(values(centre + dense[None, :, None] * sub[:, None, :]) <= 0, axis=-1)
+    last = np.where(inside.any(axis=1), inside.shape[1] - 1 - np.argmax(inside[:, ::-1], axis=1), 0)
+    return float(dense[min(int(last.max()) + 1, len(dense) - 1)])
 
 
 @dataclass(frozen=True)
@@ -245,7 +282,7 @@ def geometry(region: Region, *, seed: int = 0, r_max: float = 1e6) -> Geometry:
     def exit_radius(d: np.ndarray) -> np.ndarray:
         pts = best_z + radii[None, :, None] * d[:, None, :]
         with np.errstate(all="ignore"):
-            out = np.max(values(pts), axis=-1) > 0
+            out = ~np.all(values(pts) <= 0, axis=-1)  # NaN (f undefined) is outside
         first = np.where(out.any(axis=1), out.argmax(axis=1), -1)
         return np.where(first >= 0, radii[np.maximum(first, 0)], np.inf)
 
@@ -271,7 +308,7 @@ def geometry(region: Region, *, seed: int = 0, r_max: float = 1e6) -> Geometry:
             f"region: expected a bounded region, got one that extends beyond {r_max:g} along direction "
             f"{np.round(d, 4).tolist()} from {np.round(best_z, 4).tolist()}"
         )
-    bound = float(np.max(ex))
+    bound = _far_extent(values, best_z, dirs, radii)
 
     # |f_l| -> inf and P_G -> inf along every ray: on every sampled direction the value
     # at 10^6 b must exceed twice the values at 10 b and 100 b (a linear f stays

@@ -1,0 +1,248 @@
+"""Writing a run: ``result.json``, ``trajectory.npz``, figures and an animation.
+
+Each file is written to a temporary name in the output directory and moved into
+place with ``os.replace``, so an interrupted or failed write never leaves a
+half-written file, and an earlier good result elsewhere is never touched.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import sympy as sp
+
+from symbolic import SwarmshapeError
+
+from .simulate import Result
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_FILE_MODE = 0o666 & ~_umask()
+
+
+class OutputError(SwarmshapeError, OSError):
+    """The output directory cannot be written."""
+
+
+def _atomic(directory: Path, name: str, write: Callable[[Path], None]) -> Path:
+    # The temporary name keeps the real extension last: writers infer formats from it.
+    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=f".tmp{Path(name).suffix}", dir=directory)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        write(tmp_path)
+        os.chmod(tmp_path, _FILE_MODE)  # mkstemp makes 0600; results are ordinary files
+        os.replace(tmp_path, directory / name)
+    except BaseException:
+        tmp_path.unlink(missing_ok=True)
+        raise
+    return directory / name
+
+
+def prepare_directory(out_dir: Path) -> Path:
+    """Create ``out_dir`` (or accept an existing directory); refuse a file or a read-only place."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OutputError(f"--out: expected a directory, got the file {str(out_dir)!r}")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"--out: cannot create {str(out_dir)!r}: {exc.strerror or exc}") from None
+    if not os.access(out_dir, os.W_OK | os.X_OK):
+        raise OutputError(f"--out: cannot write to {str(out_dir)!r}: permission denied")
+    return out_dir
+
+
+def _region_grid(result: Result, t: float, centre: np.ndarray, half: float, res: int = 220):
+    """max_l f_l on a grid around ``centre`` in the x1–x2 plane (through x_o(t) in 3D)."""
+    ctrl = result.controller
+    n = ctrl.dimension
+    g1 = np.linspace(centre[0] - half, centre[0] + half, res)
+    g2 = np.linspace(centre[1] - half, centre[1] + half, res)
+    G1, G2 = np.meshgrid(g1, g2)
+    fn = _region_function(result)
+    pts = np.zeros((res * res, n))
+    pts[:, 0], pts[:, 1] = G1.ravel(), G2.ravel()
+    if n == 3:
+        pts[:, 2] = centre[2]
+    vals = fn(t, pts)
+    return G1, G2, np.max(vals, axis=1).reshape(res, res)
+
+
+def _view(result: Result, k: int) -> tuple[np.ndarray, float]:
+    """Centre and half-width of a view holding the region at sample k and the swarm."""
+    ctrl = result.controller
+    t = float(result.times[k])
+    geo = _geometry(result)
+    A = np.array(ctrl.motion.body_map.subs(ctrl.t, t).evalf(), dtype=float)
+    xo = np.array([float(e) for e in ctrl.path.position.subs(ctrl.t, t)])
+    centre_region = xo + np.linalg.solve(A, geo.interior_point)
+    reach = geo.bounding_radius * float(np.linalg.norm(np.linalg.inv(A), 2))
+    X = result.X[k]
+    lo = np.minimum(X.min(axis=0), centre_region - reach)
+    hi = np.maximum(X.max(axis=0), centre_region + reach)
+    centre = (lo + hi) / 2
+    if ctrl.dimension == 3:
+        centre[2] = np.median(X[:, 2])
+    return centre, float(np.max(hi[:2] - lo[:2]) / 2 * 1.08 + 0.05)
+
+
+def _geometry(result: Result):
+    geo = getattr(result, "_geometry", None)
+    if geo is None:
+        from symbolic import geometry
+
+        geo = result._geometry = geometry(result.controller.region)
+    return geo
+
+
+def _region_function(result: Result):
+    ctrl = result.controller
+    cached = getattr(result, "_region_fn", None)
+    if cached is None:
+        fl = sp.lambdify([ctrl.t, *ctrl.x], list(ctrl.f), modules="numpy")
+
+        def cached(t: float, pts: np.ndarray) -> np.ndarray:
+            with np.errstate(all="ignore"):
+                vals = fl(t, *pts.T)
+            return np.stack([np.broadcast_to(np.asarray(v, dtype=float), (len(pts),)) for v in vals], axis=1)
+
+        result._region_fn = cached
+    return cached
+
+
+def _path_points(result: Result, t0: float, t1: float) -> np.ndarray:
+    ctrl = result.controller
+    ts = np.linspace(t0, t1, 400)
+    fn = sp.lambdify(ctrl.t, list(ctrl.path.position), modules="numpy")
+    return np.stack([np.broadcast_to(np.asarray(c, dtype=float), ts.shape) for c in fn(ts)], axis=1)
+
+
+def snapshots_figure(result: Result, count: int = 6) -> plt.Figure:
+    """The swarm at several times along the path with the region's outline (Figs. 4–8)."""
+    S = len(result.times)
+    idx = sorted({round(k) for k in np.linspace(0, S - 1, min(count, S))})
+    fig, ax = plt.subplots(figsize=(11, 4.8), constrained_layout=True)
+    path = _path_points(result, 0.0, float(result.times[-1]) if S else 0.0)
+    ax.plot(path[:, 0], path[:, 1], color="0.7", lw=1, zorder=0, label="path $x_o(t)$")
+    colors = plt.cm.viridis(np.linspace(0, 0.9, len(idx)))
+    for c, k in zip(colors, idx):
+        t = float(result.times[k])
+        X = result.X[k]
+        centre, half = _view(result, k)
+        G1, G2, F = _region_grid(result, t, centre, half)
+        if np.nanmin(F) <= 0 <= np.nanmax(F):
+            ax.contour(G1, G2, F, levels=[0.0], colors=[c], linewidths=1.2)
+        ax.scatter(X[:, 0], X[:, 1], s=6, color=c, label=f"t = {t:.3g} s")
+    ax.set_aspect("equal")
+    ax.set_xlabel("$x_1$ (m)")
+    ax.set_ylabel("$x_2$ (m)")
+    title = f"{result.name}: {result.X.shape[1]} robots, status {result.status}"
+    if result.controller.dimension == 3:
+        title += " (projection on $x_1$–$x_2$; outline: section through the swarm's median)"
+    ax.set_title(title)
+    ax.legend(loc="upper left", fontsize=8, ncol=2, bbox_to_anchor=(1.01, 1.0))
+    return fig
+
+
+def lyapunov_figure(result: Result) -> plt.Figure:
+    """V(t) of (23) and the closed form of V̇ (29) along the run."""
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True, constrained_layout=True)
+    a1.semilogy(result.times, np.maximum(result.lyapunov, 1e-300), color="C0")
+    a1.set_ylabel("V (23)")
+    a1.set_title(f"{result.name}: Lyapunov-like function (status {result.status})")
+    a2.plot(result.times, result.vdot, color="C3")
+    a2.set_yscale("symlog", linthresh=1e-3)
+    a2.set_ylabel("closed-form V̇ (29)")
+    a2.set_xlabel("t (s)")
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    return fig
+
+
+def animation_gif(result: Result, path: Path, frames: int = 120) -> None:
+    """An animation of the whole run with the moving region (Pillow GIF)."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    S = len(result.times)
+    idx = np.unique(np.linspace(0, S - 1, min(frames, S)).astype(int))
+    X = result.X
+    fig, ax = plt.subplots(figsize=(6, 6))
+    half = max(_view(result, int(k))[1] for k in idx)
+
+    def draw(k: int):
+        ax.clear()
+        t = float(result.times[k])
+        centre, _ = _view(result, k)
+        h = half
+        G1, G2, F = _region_grid(result, t, centre, h, res=120)
+        if np.nanmin(F) <= 0 <= np.nanmax(F):
+            ax.contour(G1, G2, F, levels=[0.0], colors=["C1"])
+        ax.scatter(X[k][:, 0], X[k][:, 1], s=8, color="C0")
+        ax.set_xlim(centre[0] - h, centre[0] + h)
+        ax.set_ylim(centre[1] - h, centre[1] + h)
+        ax.set_aspect("equal")
+        ax.set_title(f"{result.name}  t = {t:.2f} s")
+        return []
+
+    anim = FuncAnimation(fig, draw, frames=list(idx), blit=False)
+    anim.save(str(path), writer=PillowWriter(fps=15))
+    plt.close(fig)
+
+
+def write_outputs(result: Result, out_dir: Path, animate: bool = False, scenario_raw: dict | None = None) -> list[Path]:
+    """Write every output of a run into ``out_dir`` (each file atomically)."""
+    out_dir = prepare_directory(out_dir)
+    written = []
+    metrics = result.metrics()
+
+    def save_json(p: Path) -> None:
+        payload = dict(metrics)
+        if scenario_raw is not None:
+            payload["scenario_table"] = scenario_raw
+        p.write_text(json.dumps(payload, indent=2, default=float, allow_nan=False) + "\n", encoding="utf-8")
+
+    def save_npz(p: Path) -> None:
+        with open(p, "wb") as fh:
+            np.savez_compressed(
+                fh, times=result.times, positions=result.X, velocities=result.V, estimates=result.H,
+                lyapunov=result.lyapunov, vdot_closed_form=result.vdot, force_sum=result.force_sum,
+                min_pair_distance=result.min_distance,
+            )  # fmt: skip
+
+    def save_fig(make) -> Callable[[Path], None]:
+        def write(p: Path) -> None:
+            fig = make(result)
+            try:
+                fig.savefig(p, format="png", dpi=110)
+            finally:
+                plt.close(fig)
+
+        return write
+
+    try:
+        written.append(_atomic(out_dir, "trajectory.npz", save_npz))
+        if len(result.times):
+            written.append(_atomic(out_dir, "snapshots.png", save_fig(snapshots_figure)))
+            written.append(_atomic(out_dir, "lyapunov.png", save_fig(lyapunov_figure)))
+            if animate:
+                written.append(_atomic(out_dir, "animation.gif", lambda p: animation_gif(result, p)))
+        # result.json last: its presence says the rest of the run's files are complete.
+        written.append(_atomic(out_dir, "result.json", save_json))
+    except OSError as exc:
+        raise OutputError(f"--out: cannot write to {str(out_dir)!r}: {exc.strerror or exc}") from None
+    return written
