@@ -172,6 +172,52 @@ def _progress(total: float, label: str) -> _Bar | None:
     return _Bar(total, label) if sys.stderr.isatty() else None
 
 
+def _verify(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    import verify
+    from swarmshape.scenario import read_positions_csv
+
+    overrides = list(args.set)
+    if args.robots is not None:
+        overrides.append(f"robots.count={args.robots}")
+    sc = load_scenario(args.scenario, overrides)
+    out = Path(args.out) if args.out else Path("out") / f"{sc.name}-verify"
+    import sim.output
+
+    sim.output.prepare_directory(out)
+    config = read_positions_csv(Path(args.configuration), sc.dimension, None, "--configuration") if args.configuration else None
+    if args.states < 1:
+        raise UsageError(f"swarmshape verify: --states: expected an integer >= 1, got {args.states}")
+    setup = sc.setup()
+    # The trajectory checks need V resolved in time: at most 5 s, sampled every 2 ms.
+    st = setup.settings
+    setup = replace(setup, settings=replace(st, duration=min(st.duration, 5.0), output_step=min(st.output_step, 0.002)))
+    ctx = verify.Context(
+        sc.name, sc.controller, sc.gains, sc.count, sc.alpha, setup, states=args.states, configuration=config,
+        symbolic_robots=tuple(args.symbolic_robots),
+    )  # fmt: skip
+    bar = _Bar(len(verify.REGISTRY), f"verify {sc.name}") if sys.stderr.isatty() else None
+    done = [0]
+
+    def step(name: str) -> None:
+        if bar:
+            bar.update(done[0] + 1)
+            bar._bar.set_postfix_str(name)
+        done[0] += 1
+
+    try:
+        checks = verify.run_checks(ctx, progress=step)
+    finally:
+        if bar:
+            bar.close()
+    verify.write_report(ctx, checks, out)
+    print(verify.markdown_table(checks))
+    ok = verify.passed(checks)
+    print(f"{sc.name}: {'passed' if ok else 'FAILED'}; wrote report.json, report.md, report.html to {out}")
+    return 0 if ok else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="swarmshape", description="Region-based shape control for robot swarms (Cheah, Hou & Slotine 2009).")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -198,6 +244,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="output directory (default out/<scenario name>)")
     p.add_argument("--animate", action="store_true", help="also write animation.gif")
     p.set_defaults(run=_simulate)
+    p = sub.add_parser("verify", help="check the paper's stability argument on a design and write a report")
+    p.add_argument("scenario", help="built-in scenario name or path to a .toml file")
+    p.add_argument("--out", metavar="DIR", help="output directory (default out/<scenario name>-verify)")
+    p.add_argument("--states", type=int, default=200, metavar="K", help="random states for the numeric identities (default 200)")
+    p.add_argument("--robots", type=int, metavar="N", help="number of robots (robots.count)")
+    p.add_argument("--configuration", metavar="FILE.csv", help="a configuration for cancellation_certificate")
+    p.add_argument(
+        "--symbolic-robots",
+        type=int,
+        nargs="+",
+        default=[2],
+        choices=[2, 3],
+        metavar="N",
+        help="swarm sizes for symbolic_vdot_identity (default 2; 3 takes minutes)",
+    )
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
+    p.set_defaults(run=_verify)
     return parser
 
 

@@ -173,11 +173,19 @@ def _far_extent(values, centre: np.ndarray, dirs: np.ndarray, radii: np.ndarray)
         pot = np.sum(np.maximum(0, v) ** 2, axis=-1)
         rising = np.all(np.diff(pot, axis=1) > 0, axis=0)  # per radius step, on every ray
         outside = np.all(~np.all(v <= 0, axis=-1), axis=0)
-    ok = rising & outside[1:]
-    # The first coarse radius from which every later step is outside and rising.
-    tail = np.flip(np.cumprod(np.flip(ok)))
-    start = int(np.argmax(tail > 0)) if tail.any() else len(radii) - 2
-    r_far = float(radii[start + 1])
+
+    def first_from(mask: np.ndarray) -> int:
+        """First index from which ``mask`` holds to the end (len - 1 if nowhere)."""
+        tail = np.flip(np.cumprod(np.flip(mask)))
+        return int(np.argmax(tail > 0)) if tail.any() else len(mask) - 1
+
+    # Every coarse sample outside from r_out on; P rising from r_rise on.  A thin wall
+    # re-entered beyond r_out (the fine ring) lies below r_rise; a potential that dips
+    # far out without re-entering (f = x1² + x2² e^{x1}) would push r_rise to the end
+    # of the grid, so the dense search stops at 100 r_out.
+    r_out = float(radii[first_from(outside[1:]) + 1])
+    r_rise = float(radii[first_from(rising & outside[1:]) + 1])
+    r_far = min(r_rise, 100 * r_out)
     dense = np.linspace(0, r_far, 3000)
     sub = dirs[:: max(1, len(dirs) // 360)]
     with np.errstate(all="ignore"):

@@ -215,7 +215,13 @@ def _broadcast(vals: Sequence[float], n: int, field: str) -> tuple[float, ...]:
     return vals
 
 
-def derive(region: Region, path: Path | None = None, motion: Motion | None = None, model: RobotModel | None = None) -> Controller:
+def derive(
+    region: Region,
+    path: Path | None = None,
+    motion: Motion | None = None,
+    model: RobotModel | None = None,
+    moving_offsets: dict[int, sp.Matrix] | None = None,
+) -> Controller:
     """Derive every controller term for ``region`` along ``path`` (Sections 2–6).
 
     Parameters
@@ -228,6 +234,9 @@ def derive(region: Region, path: Path | None = None, motion: Motion | None = Non
         Rotation and scaling of the region, remark (33); default none.
     model
         Robot model (1); default the mass–damper (34).
+    moving_offsets
+        Time-dependent extra offsets c_l(t) by objective index.  They break the premise
+        ẋ_ol = ẋ_o of (24)–(29); the verifier uses them to show that it notices.
 
     Returns
     -------
@@ -261,6 +270,8 @@ def derive(region: Region, path: Path | None = None, motion: Motion | None = Non
     bodies, fs, grads = [], [], []
     for obj in region.objectives:
         z = rel - sp.Matrix(obj.offset).applyfunc(lambda c: sp.Rational(repr(c)))
+        if moving_offsets and len(bodies) in moving_offsets:
+            z = z - sp.Matrix(moving_offsets[len(bodies)])
         fl = obj.expr.subs(dict(zip(zsym, z)), simultaneous=True)
         bodies.append(z)
         fs.append(fl)

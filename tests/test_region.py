@@ -177,3 +177,12 @@ def test_every_builtin_shape_is_nonempty_bounded_and_smooth():
         if shape.name != "half-plane":
             geo = S.geometry(reg)
             assert np.isfinite(geo.bounding_radius) and geo.potential_unbounded
+
+
+def test_far_extent_of_thin_and_dipping_regions():
+    # The fine ring (width 1 cm, radius 4.78) seen from a point in its wall: rays leave the
+    # wall at once and re-enter 9.5 m away; the bound must be the far crossing.
+    assert 9.4 < S.geometry(S.ring(4.77, 4.78)).bounding_radius < 9.7
+    # The egg x1²/1.8² + x2² e^{0.4 x1} ≤ 1: P dips far out along x2 but never re-enters.
+    egg = S.Region((S.Objective(X1**2 / sp.Rational(81, 25) + X2**2 * sp.exp(sp.Rational(2, 5) * X1) - 1, 2),))
+    assert 1.7 < S.geometry(egg).bounding_radius < 2.0

@@ -1,0 +1,157 @@
+"""Verification checks pass on sound designs and fail, far above tolerance, on broken ones."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import sympy as sp
+from designs import gains
+
+import symbolic as S
+import verify
+from swarmshape.cli import main
+
+IDENTITIES = ["regressor_identity", "skew_symmetry", "vdot_identity", "pair_antisymmetry", "force_cancellation"]
+
+
+def ctx_for(ctrl: S.Controller, states: int = 30, **kw) -> verify.Context:
+    g = gains()
+    return verify.Context("test", ctrl, g, 20, np.full(20, 70.0), None, states=states, robots=12, **kw)
+
+
+def statuses(ctx, names) -> dict[str, verify.Check]:
+    return {c.name: c for c in verify.run_checks(ctx, only=names)}
+
+
+@pytest.mark.parametrize(
+    "ctrl",
+    [
+        S.derive(S.circle()),
+        S.derive(S.crescent(), model=S.added_mass(2)),
+        S.derive(S.shell(), path=S.Path.paper(3), model=S.anisotropic_gravity(3)),
+    ],
+    ids=["circle", "crescent-added-mass", "shell-3d"],
+)
+def test_identities_pass_on_sound_designs(ctrl):
+    got = statuses(ctx_for(ctrl), IDENTITIES)
+    for name in IDENTITIES:
+        assert got[name].status == "passed", (name, got[name].detail)
+    assert got["vdot_identity"].value < 1e-12
+
+
+def _fails(ctrl, name: str, factor: float = 1e3):
+    c = statuses(ctx_for(ctrl), [name])[name]
+    assert c.status == "failed", c.detail
+    if c.value is not None and c.tolerance:
+        assert c.value > factor * c.tolerance, c.detail
+    return c
+
+
+def test_sign_flipped_adaptation_law_fails_vdot():
+    ctrl = S.derive(S.circle())
+    _fails(replace(ctrl, theta_hat_dot=-ctrl.theta_hat_dot), "vdot_identity")
+
+
+def test_regressor_missing_a_column_fails():
+    model = S.mass_damper(2)
+    Y = model.regressor.as_mutable()
+    Y[:, 1] = sp.zeros(2, 1)
+    model.__dict__["regressor"] = sp.ImmutableMatrix(Y)  # break the cached regressor (19)
+    ctrl = S.derive(S.circle(), model=model)
+    _fails(ctrl, "regressor_identity")
+    _fails(ctrl, "vdot_identity")
+
+
+def test_non_skew_C_fails():
+    m, b = sp.symbols("m b", real=True)
+    _, v = S.robot_symbols(2)
+    C = m * sp.Matrix([[0, v[0]], [v[0], 0]])  # symmetric: Ṁ − 2C = −2C is not skew
+    model = S.RobotModel("non-skew", 2, (m, b), (1.0, 0.5), m * sp.eye(2), C, b * sp.eye(2), sp.zeros(2, 1))
+    ctrl = S.derive(S.circle(), model=model)
+    _fails(ctrl, "skew_symmetry")
+    _fails(ctrl, "vdot_identity")
+
+
+def test_asymmetric_pair_gain_fails():
+    ctrl = S.derive(S.circle())
+    p = ctrl.pair
+    k = 1 + sp.tanh(p.xi[0] - p.xj[0]) / 2  # k_ij != k_ji
+    broken = replace(p, force=k * p.force, force_dot=k * p.force_dot)
+    ctrl = replace(ctrl, pair=broken)
+    _fails(ctrl, "pair_antisymmetry")
+    _fails(ctrl, "vdot_identity")
+    _fails(ctrl, "force_cancellation")
+
+
+def test_moving_reference_offset_fails_vdot():
+    ctrl = S.derive(S.crescent(), moving_offsets={1: sp.Matrix([2 * sp.sin(3 * S.TIME), 0])})
+    _fails(ctrl, "vdot_identity")
+
+
+@pytest.mark.parametrize(
+    "motion",
+    [S.Motion(2, angle=S.TIME / 2), S.Motion(2, scale=1 + S.TIME / 5)],
+    ids=["rotating", "scaling"],
+)
+def test_moving_region_gets_a_computed_verdict(motion):
+    ctrl = S.derive(S.ellipse(2.0, 1.0), motion=motion)
+    c = statuses(ctx_for(ctrl), ["moving_region_identity"])["moving_region_identity"]
+    assert c.status == "failed" and "does not hold" in c.detail
+    # The named left-over term explains the whole residual.
+    explained = float(c.detail.split("explains the residual to ")[1].split()[0].rstrip(";"))
+    assert explained < 1e-9 and c.value > 1e-6
+
+
+def test_moving_region_identity_not_applicable_without_motion():
+    c = statuses(ctx_for(S.derive(S.circle())), ["moving_region_identity"])["moving_region_identity"]
+    assert c.status == "not applicable"
+
+
+def test_symbolic_vdot_identity_proves_the_circle_and_catches_a_flip():
+    ctrl = S.derive(S.circle())
+    c = statuses(ctx_for(ctrl), ["symbolic_vdot_identity"])["symbolic_vdot_identity"]
+    assert c.status == "passed" and "all 8 activation cases proved" in c.detail
+    bad = replace(ctrl, theta_hat_dot=-ctrl.theta_hat_dot)
+    c = statuses(ctx_for(bad), ["symbolic_vdot_identity"])["symbolic_vdot_identity"]
+    assert c.status == "failed" and "leave a remainder" in c.detail
+
+
+def test_cancellation_certificate_separates_or_balances():
+    ctrl = S.derive(S.circle(1.0))
+    # One robot outside, at (2, 0): Δξ points along +x1, w = (1, 0) separates.
+    one = np.array([[2.0, 0.0], [0.0, 0.0]])
+    c = statuses(ctx_for(ctrl, configuration=one), ["cancellation_certificate"])["cancellation_certificate"]
+    assert c.status == "passed" and "holds" in c.detail
+    # Two robots outside on opposite sides: their region forces balance (λ = ½, ½).
+    two = np.array([[2.0, 0.0], [-2.0, 0.0], [0.0, 0.0]])
+    c = statuses(ctx_for(ctrl, configuration=two), ["cancellation_certificate"])["cancellation_certificate"]
+    assert c.status == "warning" and "[0, 1] can balance" in c.detail
+
+
+def test_capacity_numbers():
+    # Circle of radius 1.5, r = 0.3: π 1.5² / (√3/2 · 0.09) ≈ 90.7 robots by hexagonal packing.
+    c = statuses(ctx_for(S.derive(S.circle(1.5))), ["capacity"])["capacity"]
+    low = float(c.detail.split("holds about ")[1].split()[0])
+    assert 86 <= low <= 95
+    assert c.status == "passed"  # 20 robots
+    ctx = ctx_for(S.derive(S.circle(1.5)))
+    ctx.count = 150
+    assert statuses(ctx, ["capacity"])["capacity"].detail.startswith("infeasible")
+
+
+@pytest.mark.slow
+def test_verify_cli_writes_reports(tmp_path):
+    out = tmp_path / "v"
+    code = main(["verify", "paper-circle", "--states", "50", "--out", str(out), "--set", "simulation.duration=1"])
+    report = json.loads((out / "report.json").read_text())
+    assert code == (0 if report["passed"] else 1)
+    names = [c["name"] for c in report["checks"]]
+    assert names == [n for n, _ in verify.REGISTRY]
+    for name in [*IDENTITIES, "symbolic_vdot_identity", "vdot_nonpositive_trajectory"]:
+        assert next(c for c in report["checks"] if c["name"] == name)["status"] == "passed", name
+    assert (out / "report.md").read_text().startswith("# Verification of paper-circle")
+    page = (out / "report.html").read_text()
+    assert "data:image/png;base64," in page and "\\max" in page

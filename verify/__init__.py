@@ -1,0 +1,11 @@
+"""swarmshape's verification: does the paper's stability argument apply to a design?
+
+Sits on top of the other layers (it runs ``sim`` for the trajectory checks).  Checks are
+small named functions in :data:`verify.checks.REGISTRY`; :func:`run_checks` walks them
+and :func:`write_report` writes ``report.json``, ``report.md`` and ``report.html``.
+"""
+
+from .checks import REGISTRY, Check, Context
+from .report import markdown_table, passed, run_checks, write_report
+
+__all__ = ["REGISTRY", "Check", "Context", "markdown_table", "passed", "run_checks", "write_report"]

@@ -1,0 +1,683 @@
+"""The verification checks: small named functions of a design, walked by the report.
+
+Each check returns a :class:`Check` with status ``passed``, ``failed``, ``warning`` or
+``not applicable``, the measured value, its tolerance and a one-paragraph detail.  The
+numeric V̇ identity differentiates V (23) along the closed-loop vector field by
+automatic differentiation (CasADi), robot by robot and pair by pair, and compares it
+with the closed form (29): nothing of (24)–(29) is assumed.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+import sympy as sp
+
+import codegen
+import sim
+from symbolic import Controller, Gains, RegionError, geometry
+from symbolic.checks import _world_values, smoothness_issues
+from symbolic.model import reference_symbols
+
+VDOT_TOL = 1e-9
+ROUNDING_TOL = 1e-12
+
+
+@dataclass
+class Check:
+    """One line of the report."""
+
+    name: str
+    status: str  # "passed", "failed", "warning", "not applicable"
+    value: float | None
+    tolerance: float | None
+    detail: str
+    data: dict = field(default_factory=dict, repr=False)  # arrays for the report's plots
+
+    def as_json(self) -> dict:
+        v = None if self.value is None or not math.isfinite(self.value) else float(self.value)
+        return {"name": self.name, "status": self.status, "value": v, "tolerance": self.tolerance, "detail": self.detail}
+
+
+@dataclass
+class Context:
+    """What the checks look at: the design, sampled states, and (lazily) a trajectory."""
+
+    name: str
+    controller: Controller
+    gains: Gains
+    count: int
+    alpha: np.ndarray
+    setup: sim.Setup | None
+    states: int = 200
+    robots: int = 20
+    seed: int = 0
+    configuration: np.ndarray | None = None
+    progress: Callable[[str], None] | None = None
+    symbolic_robots: tuple[int, ...] = (2,)
+    _design: codegen.Design | None = None
+    _backend: codegen.Backend | None = None
+    _trajectory: sim.Result | None = None
+
+    @property
+    def design(self) -> codegen.Design:
+        if self._design is None:
+            self._design = codegen.build(self.controller, self.gains)
+        return self._design
+
+    @property
+    def backend(self) -> codegen.Backend:
+        if self._backend is None:
+            self._backend = codegen.make_backend(self.design, "compiled")
+        return self._backend
+
+    @property
+    def geometry(self):
+        if getattr(self, "_geometry", None) is None:
+            self._geometry = geometry(self.controller.region)
+        return self._geometry
+
+    @property
+    def trajectory(self) -> sim.Result | None:
+        if self._trajectory is None and self.setup is not None:
+            self._trajectory = sim.simulate(self.setup)
+        return self._trajectory
+
+
+REGISTRY: list[tuple[str, Callable[[Context], Check]]] = []
+
+
+def check(name: str):
+    def register(fn: Callable[[Context], Check]):
+        REGISTRY.append((name, fn))
+        return fn
+
+    return register
+
+
+def _rng(ctx: Context, salt: int) -> np.random.Generator:
+    return np.random.default_rng([ctx.seed, salt])
+
+
+# ----------------------------------------------------------------------------- model
+
+
+@check("regressor_identity")
+def regressor_identity(ctx: Context) -> Check:
+    """Y θ = M ẍ_r + C ẋ_r + D ẋ_r + g (19), symbolically and at random points."""
+    m = ctx.controller.model
+    n = m.dimension
+    w, a = (sp.Matrix(s) for s in reference_symbols(n))
+    diff = m.regressor * sp.Matrix(m.parameters) - (m.M * a + m.C * w + m.D * w + m.g)
+    symbolic_zero = sp.simplify(diff) == sp.zeros(n, 1)
+    x, v = m.state_symbols
+    args = [*x, *v, *w, *a, *m.parameters]
+    fn = sp.lambdify(args, diff, modules="numpy")
+    rng = _rng(ctx, 1)
+    worst = 0.0
+    for _ in range(50):
+        pt = rng.uniform(-3, 3, size=len(args))
+        worst = max(worst, float(np.max(np.abs(np.asarray(fn(*pt), dtype=float)))))
+    ok = symbolic_zero and worst <= 1e-9
+    detail = (
+        "symbolically zero; " if symbolic_zero else f"symbolic remainder {list(sp.simplify(diff))}; "
+    ) + f"max |Yθ − (Mẍ_r + Cẋ_r + Dẋ_r + g)| = {worst:.2e} at 50 random points"
+    return Check("regressor_identity", "passed" if ok else "failed", worst, 1e-9, detail)
+
+
+@check("skew_symmetry")
+def skew_symmetry(ctx: Context) -> Check:
+    """Ṁ − 2C skew-symmetric (Section 1): proved symbolically, or checked numerically."""
+    prop = {p.name: p for p in ctx.controller.model.properties(samples=30, seed=ctx.seed)}["Mdot - 2C skew-symmetric"]
+    status = {"proved": "passed", "numeric": "passed", "failed": "failed"}[prop.status]
+    how = {
+        "proved": "proved symbolically",
+        "numeric": "symbolic simplification inconclusive; holds numerically",
+        "failed": "fails",
+    }[prop.status]
+    return Check("skew_symmetry", status, None, 1e-10, f"{how}: {prop.detail}")
+
+
+# ----------------------------------------------------------------------------- region
+
+
+@check("objective_conditions")
+def objective_conditions(ctx: Context) -> Check:
+    """C¹ objectives, radially unbounded potential, bounded f ⇒ bounded ∇f, ∇²f (Section 2)."""
+    region = ctx.controller.region
+    notes, failed, warn = [], False, False
+    for l, obj in enumerate(region.objectives):
+        for desc, _, masked in smoothness_issues(obj):
+            (notes.append(f"objective {l + 1}: {desc}" + (" (masked: f < 0 there)" if masked else "")))
+            failed |= not masked
+            warn |= masked
+    try:
+        geo = geometry(region)
+    except RegionError as exc:
+        return Check("objective_conditions", "failed", None, None, str(exc))
+    if not geo.potential_unbounded:
+        failed = True
+        notes.append("the summed potential P_G is not radially unbounded")
+    if not all(geo.objective_unbounded):
+        notes.append(
+            "not every |f_l| -> inf ("
+            + ", ".join(str(i + 1) for i, u in enumerate(geo.objective_unbounded) if not u)
+            + "), but their summed potential is"
+            if geo.potential_unbounded
+            else ""
+        )
+    # Bounded f ⇒ bounded derivatives, on a box of twice the region's extent.
+    worst_g = worst_h = 0.0
+    rng = _rng(ctx, 2)
+    for obj in region.objectives:
+        z = obj.symbols
+        grad = sp.Matrix([obj.expr]).jacobian(z)
+        hess = sp.hessian(obj.expr, z)
+        fn = sp.lambdify(z, [obj.expr, grad, hess], modules="numpy")
+        pts = geo.interior_point + rng.uniform(-2, 2, size=(2000, len(z))) * geo.bounding_radius + np.asarray(obj.offset)
+        for p in pts:
+            with np.errstate(all="ignore"):
+                f, g, h = fn(*p)
+            if np.isfinite(f) and abs(f) <= 10:
+                worst_g = max(worst_g, float(np.linalg.norm(np.asarray(g, dtype=float))))
+                worst_h = max(worst_h, float(np.linalg.norm(np.asarray(h, dtype=float))))
+    bounded = math.isfinite(worst_g) and math.isfinite(worst_h)
+    failed |= not bounded
+    notes.append(f"where |f_l| <= 10 on a box of twice the region's extent: max |∇f| = {worst_g:.3g}, max |∇²f| = {worst_h:.3g}")
+    status = "failed" if failed else "warning" if warn else "passed"
+    return Check("objective_conditions", status, worst_g, None, "; ".join(n for n in notes if n))
+
+
+@check("region_nonempty_bounded")
+def region_nonempty_bounded(ctx: Context) -> Check:
+    try:
+        geo = geometry(ctx.controller.region)
+    except RegionError as exc:
+        return Check("region_nonempty_bounded", "failed", None, None, str(exc))
+    return Check("region_nonempty_bounded", "passed", geo.bounding_radius, None, geo.summary())
+
+
+def _dilated_area(ctx: Context, radius: float) -> tuple[float, float]:
+    """Area (volume) of the region and of the region grown by ``radius`` (Monte Carlo)."""
+    from scipy.spatial import cKDTree
+
+    region = ctx.controller.region
+    geo = geometry(region)
+    values = _world_values(region)
+    n = region.dimension
+    rng = _rng(ctx, 3)
+    inside_pts = sim.initial.inside(region, 4000 if n == 2 else 8000, 1e-6, rng).points
+    b = geo.bounding_radius + radius
+    box = rng.uniform(-b, b, size=(400_000, n)) + geo.interior_point
+    with np.errstate(all="ignore"):
+        inside = np.all(values(box) <= 0, axis=1)
+    d, _ = cKDTree(inside_pts).query(box[~inside], k=1, distance_upper_bound=radius)
+    near = np.isfinite(d)
+    vol = (2 * b) ** n
+    return float(inside.mean() * vol), float((inside.sum() + near.sum()) / len(box) * vol)
+
+
+@check("capacity")
+def capacity(ctx: Context) -> Check:
+    """Can N robots keep pairwise distance r in the region? (hexagonal / FCC packing bound)"""
+    r, n, N = ctx.gains.r, ctx.controller.dimension, ctx.count
+    cell = math.sqrt(3) / 2 * r**2 if n == 2 else r**3 / math.sqrt(2)  # area (volume) per robot in the densest packing
+    area, grown = _dilated_area(ctx, r / 2)
+    low, high = area / cell, grown / cell
+    what = "area" if n == 2 else "volume"
+    detail = (
+        f"{N} robots at distance >= {r:g} m; {what} {area:.4g} holds about {low:.0f} by {'hexagonal' if n == 2 else 'FCC'} packing "
+        f"of the centres, {high:.0f} counting the half-distance margin around it"
+    )
+    if N > high:
+        return Check("capacity", "warning", N / high, 1.0, f"infeasible: {detail}; the robots cannot all keep r")
+    if N > 0.9 * low:
+        return Check("capacity", "warning", N / low, 0.9, f"tight: {detail}")
+    return Check("capacity", "passed", N / low, 0.9, detail)
+
+
+# ----------------------------------------------------------------------------- V̇ identity
+
+
+class _VdotEvaluator:
+    """dV/dt along the closed loop by AD, robot by robot and pair by pair, and (29)."""
+
+    def __init__(self, ctx: Context) -> None:
+        d = ctx.design
+        self.ctx, self.design = ctx, d
+        ins = d.robot.sx_in()
+        outs = dict(zip(codegen.ROBOT_OUTPUTS, d.robot.call(ins)))
+        t, x, v, th, rho = ins[:5]
+        Vi = outs["V"]
+        grads = [ca.gradient(Vi, z) for z in (t, x, v, th, rho)]
+        self.robot = ca.Function("vdot_robot", ins, [outs["acc"], outs["thetahat_dot"], outs["Vdot"], Vi, *grads])
+        pin = d.pair.sx_in()
+        pout = d.pair.call(pin)
+        Q = pout[2]
+        self.pair = ca.Function(
+            "vdot_pair",
+            pin,
+            [
+                pout[0],
+                pout[1],
+                ca.gradient(Q, pin[0]),
+                ca.gradient(Q, pin[1]),
+                ca.jacobian(pout[0], pin[0]),
+                ca.jacobian(pout[0], pin[1]),
+            ],
+        )
+        self._rmap: dict[int, ca.Function] = {}
+        self._pmap: dict[int, ca.Function] = {}
+
+    def __call__(self, t: float, X, V, H, alpha, theta, pi, pj) -> tuple[float, float, float]:
+        """(dV/dt by AD, closed form (29), V) at one state of the swarm."""
+        N, n = X.shape
+        g = self.ctx.gains
+        P = len(pi)
+        if P:
+            cap = 1 << (P - 1).bit_length()
+            ii = np.concatenate([pi, np.zeros(cap - P, dtype=np.int64)])
+            jj = np.concatenate([pj, np.zeros(cap - P, dtype=np.int64)])
+            fm = self._pmap.setdefault(cap, self.pair.map(cap, "serial"))
+            F, Fd, dQi, dQj, Ji, Jj = (np.asarray(o) for o in fm(X[ii].T, X[jj].T, V[ii].T, V[jj].T))
+            F, Fd, dQi, dQj = F.T[:P], Fd.T[:P], dQi.T[:P], dQj.T[:P]
+            # Mapped n x n Jacobians come side by side, (n, n * cap): block k is pair k.
+            Ji = Ji.reshape(n, cap, n).transpose(1, 0, 2)[:P]
+            Jj = Jj.reshape(n, cap, n).transpose(1, 0, 2)[:P]
+        else:
+            F = Fd = dQi = dQj = np.zeros((0, n))
+            Ji = Jj = np.zeros((0, n, n))
+        rho = np.zeros((N, n))
+        rhod = np.zeros((N, n))
+        np.add.at(rho, pi, F)
+        np.add.at(rhod, pi, Fd)
+        rm = self._rmap.setdefault(N, self.robot.map(N, "serial"))
+        acc, thd, vdot, Vi, dt, dx, dv, dth, drho = (
+            np.asarray(o) for o in rm(np.full((1, N), t), X.T, V.T, H.T, rho.T, rhod.T, alpha[None, :], theta.T)
+        )
+        acc, thd, dx, dv, dth, drho = acc.T, thd.T, dx.T, dv.T, dth.T, drho.T
+        # True time derivative of ρ_i along the motion, from the AD Jacobians of the force.
+        rho_true = np.zeros((N, n))
+        if P:
+            np.add.at(rho_true, pi, np.einsum("kab,kb->ka", Ji, V[pi]) + np.einsum("kab,kb->ka", Jj, V[pj]))
+        dV = float(np.sum(dt) + np.sum(dx * V) + np.sum(dv * acc) + np.sum(dth * thd) + np.sum(drho * rho_true))
+        # Pair part of (23): ½ γ k_p Σ over ordered pairs of Q_ij.
+        half = 0.5 * g.gamma * g.kp
+        dV += half * float(np.sum(dQi * V[pi]) + np.sum(dQj * V[pj]))
+        Vtot = float(np.sum(Vi))
+        return dV, float(np.sum(vdot)), Vtot
+
+
+def _random_state(ctx: Context, rng: np.random.Generator, N: int):
+    """Random t, robots in and out of the region, some pairs closer than r, random v, θ̂."""
+    c = ctx.controller
+    n, p = c.dimension, len(c.theta_hat)
+    t = float(rng.uniform(0, 10))
+    geo = ctx.geometry
+    A = np.array(c.motion.body_map.subs(c.t, t).evalf(), dtype=float)
+    xo = np.array([float(e) for e in c.path.position.subs(c.t, t)])
+    Z = geo.interior_point + rng.normal(scale=0.8 * geo.bounding_radius, size=(N, n))
+    X = xo + np.linalg.solve(A, Z.T).T
+    k = max(1, N // 4)
+    X[:k] = X[k : 2 * k] + rng.normal(scale=0.5 * ctx.gains.r, size=(k, n))  # pairs closer than r
+    V = np.array([float(e) for e in c.path.velocity.subs(c.t, t)]) + rng.normal(size=(N, n))
+    H = np.asarray(c.model.true_values) * rng.uniform(0, 2, size=(N, p)) + rng.normal(scale=0.1, size=(N, p))
+    alpha = rng.uniform(0.5, 1.5, size=N) * float(np.mean(ctx.gains.alpha))
+    theta = np.tile(c.model.true_values, (N, 1))
+    nl = sim.NeighbourList(ctx.gains.r, ctx.gains.rN)
+    pi, pj = nl(X)
+    return t, X, V, H, alpha, theta, pi, pj
+
+
+def _vdot_residuals(ctx: Context, K: int, salt: int):
+    ev = _VdotEvaluator(ctx)
+    rng = _rng(ctx, salt)
+    res, dvs, cls = [], [], []
+    for k in range(K):
+        t, X, V, H, alpha, theta, pi, pj = _random_state(ctx, rng, ctx.robots)
+        dV, closed, _ = ev(t, X, V, H, alpha, theta, pi, pj)
+        res.append(abs(dV - closed) / max(abs(closed), abs(dV), 1.0))
+        dvs.append(dV)
+        cls.append(closed)
+        if ctx.progress and k % 50 == 0:
+            ctx.progress(f"vdot_identity {k}/{K}")
+    return np.array(res), np.array(dvs), np.array(cls)
+
+
+@check("vdot_identity")
+def vdot_identity(ctx: Context) -> Check:
+    """dV/dt along the closed loop (AD, including ∂V/∂t) equals the closed form (29)."""
+    res, dv, closed = _vdot_residuals(ctx, ctx.states, 10)
+    worst = float(np.max(res))
+    status = "passed" if worst <= VDOT_TOL else "failed"
+    detail = (
+        f"{ctx.states} random states of {ctx.robots} robots (t random; robots in and out of the region, pairs closer "
+        f"than r, random velocities and estimates): largest relative residual {worst:.2e}"
+    )
+    return Check("vdot_identity", status, worst, VDOT_TOL, detail, {"residuals": res, "numeric": dv, "closed": closed})
+
+
+@check("force_cancellation")
+def force_cancellation(ctx: Context) -> Check:
+    """Σ_i Δρ_i = 0 (the interaction forces cancel in pairs), at random states and along the run."""
+    rng = _rng(ctx, 11)
+    be = ctx.backend
+    worst = 0.0
+    for _ in range(max(10, ctx.states // 10)):
+        _, X, V, _, _, _, pi, pj = _random_state(ctx, rng, ctx.robots)
+        rho, _ = be.interactions(X, V, pi, pj)
+        worst = max(worst, float(np.linalg.norm(rho.sum(axis=0)) / max(np.abs(rho).sum(), 1e-300)))
+    traj = ctx.trajectory
+    along = float(np.max(traj.force_sum)) if traj is not None and len(traj.times) else float("nan")
+    status = "passed" if worst <= ROUNDING_TOL and (not math.isfinite(along) or along <= 1e-9) else "failed"
+    detail = f"max ‖Σ Δρ_i‖ / Σ‖Δρ_i‖ = {worst:.2e} at random states; max ‖Σ Δρ_i‖ along the trajectory {along:.2e}"
+    return Check(
+        "force_cancellation", status, worst, ROUNDING_TOL, detail, {"force_sum": None if traj is None else traj.force_sum}
+    )
+
+
+@check("pair_antisymmetry")
+def pair_antisymmetry(ctx: Context) -> Check:
+    """(9)–(10) for the generated pair term: g_ij = g_ji and the forces are opposite."""
+    rng = _rng(ctx, 12)
+    n = ctx.controller.dimension
+    P = 512
+    xi = rng.normal(scale=ctx.gains.r, size=(P, n))
+    xj = xi + rng.normal(scale=0.6 * ctx.gains.r, size=(P, n))
+    vi, vj = rng.normal(size=(P, n)), rng.normal(size=(P, n))
+    fm = ctx.design.pair.map(P, "serial")
+    a = [np.asarray(o) for o in fm(xi.T, xj.T, vi.T, vj.T)]
+    b = [np.asarray(o) for o in fm(xj.T, xi.T, vj.T, vi.T)]
+    scale = max(float(np.max(np.abs(a[0]))), 1e-300)
+    worst = max(
+        float(np.max(np.abs(a[0] + b[0]))) / scale, float(np.max(np.abs(a[2] - b[2]))) / max(float(np.max(np.abs(a[2]))), 1e-300)
+    )
+    status = "passed" if worst <= ROUNDING_TOL else "failed"
+    return Check(
+        "pair_antisymmetry",
+        status,
+        worst,
+        ROUNDING_TOL,
+        f"{P} random pairs, {int(np.sum(np.linalg.norm(xi - xj, axis=1) < ctx.gains.r))} closer than r: max |Δρ_ij + Δρ_ji| and |Q_ij − Q_ji| relative {worst:.2e}",
+    )
+
+
+# ----------------------------------------------------------------------------- symbolic V̇
+
+
+def _symbolic_case_remainders(ctx: Context, N: int) -> list[tuple[str, sp.Expr]]:
+    """V̇ − (29) for N robots, with every max(0, ·) active or not: one remainder per case."""
+    c = ctx.controller
+    n = c.dimension
+    # Exact gains: a float would leave rounding remainders that are not zero symbolically.
+    values = {k: sp.Rational(repr(float(v))) for k, v in c.values(ctx.gains).items()}
+    p = c.pair
+    robots = []
+    for i in range(N):
+        X = sp.Matrix(sp.symbols(f"X{i}_1:{n + 1}", real=True))
+        Vv = sp.Matrix(sp.symbols(f"V{i}_1:{n + 1}", real=True))
+        H = sp.Matrix(sp.symbols(f"H{i}_1:{len(c.theta_hat) + 1}", real=True))
+        robots.append((X, Vv, H))
+    act_f = [[sp.Symbol(f"a{i}_{l}") for l in range(len(c.k))] for i in range(N)]
+    act_g = {(i, j): sp.Symbol(f"b{i}_{j}") for i, j in itertools.combinations(range(N), 2)}
+
+    def activate(expr, acts: list[tuple[sp.Expr, sp.Symbol]]):
+        rep = {}
+        for node in sp.preorder_traversal(expr):
+            if isinstance(node, (sp.Max, sp.Heaviside)):
+                arg = node.args[1] if isinstance(node, sp.Max) else node.args[0]
+                for val, sym in acts:
+                    if sp.expand(arg - val) == 0:
+                        rep[node] = sym * arg if isinstance(node, sp.Max) else sym
+        return expr.xreplace(rep)
+
+    exprs = []
+    for i in range(N):
+        Xi, Vi, Hi = robots[i]
+        F = sp.zeros(n, 1)
+        Fd = sp.zeros(n, 1)
+        for j in range(N):
+            if j == i:
+                continue
+            Xj, Vj, _ = robots[j]
+            sub = {**dict(zip(p.xi, Xi)), **dict(zip(p.xj, Xj)), **dict(zip(p.vi, Vi)), **dict(zip(p.vj, Vj))}
+            key = act_g[(min(i, j), max(i, j))]
+            gval = p.g.xreplace(sub)
+            F += activate(p.force.xreplace(sub), [(gval, key)])
+            Fd += activate(p.force_dot.xreplace(sub), [(gval, key)])
+        sub = {
+            **dict(zip(c.x, Xi)),
+            **dict(zip(c.v, Vi)),
+            **dict(zip(c.theta_hat, Hi)),
+            **dict(zip(c.rho, F)),
+            **dict(zip(c.rho_dot, Fd)),
+        }
+        fvals = [fl.xreplace(sub) for fl in c.f]
+        acts = list(zip(fvals, act_f[i]))
+        e = {
+            k: activate(getattr(c, k).xreplace(sub).xreplace(values), acts) for k in ("V", "Vdot", "plant_force", "theta_hat_dot")
+        }
+        e["M"] = c.plant_M.xreplace(sub).xreplace(values)
+        exprs.append(e)
+    V = sum((e["V"] for e in exprs), sp.Integer(0))
+    for (i, j), key in act_g.items():
+        sub = {**dict(zip(p.xi, robots[i][0])), **dict(zip(p.xj, robots[j][0]))}
+        gval = p.g.xreplace(sub).xreplace(values)
+        V += activate((values[c.gamma] * values[c.kp] * p.potential.xreplace(sub)).xreplace(values), [(gval, key)])
+    state = [s for X, Vv, H in robots for s in (*X, *Vv, *H)]
+    field_ = []
+    for (_, Vv, _), e in zip(robots, exprs):
+        field_ += [*Vv, *(e["M"].LUsolve(e["plant_force"])), *e["theta_hat_dot"]]
+    alpha_vals = {c.alpha: sp.Rational(repr(float(np.mean(ctx.gains.alpha))))}
+    theta_vals = dict(zip(c.theta, c.model.true_values))
+    dV = sp.diff(V, c.t) + sum(sp.diff(V, s) * f for s, f in zip(state, field_))
+    closed = sum((e["Vdot"] for e in exprs), sp.Integer(0))
+    diff = (dV - closed).xreplace({**alpha_vals, **{k: sp.Rational(repr(v)) for k, v in theta_vals.items()}})
+    acts_all = [a for row in act_f for a in row] + list(act_g.values())
+    out = []
+    for case in itertools.product((0, 1), repeat=len(acts_all)):
+        rem = sp.expand(diff.xreplace(dict(zip(acts_all, case))))
+        label = ",".join(f"{a}={v}" for a, v in zip(acts_all, case))
+        out.append((label, rem))
+    return out
+
+
+@check("symbolic_vdot_identity")
+def symbolic_vdot_identity(ctx: Context) -> Check:
+    """For N = 2 and 3 robots, V̇ − (29) is identically zero in every activation case."""
+    c = ctx.controller
+    lines, worst_cases, total = [], 0, 0
+    for N in (2, 3):
+        if N not in ctx.symbolic_robots:
+            terms = len(c.k) * N + N * (N - 1) // 2
+            lines.append(f"N = {N}: not run ({2**terms} activation cases; minutes of SymPy: ask with --symbolic-robots {N})")
+            continue
+        cases = _symbolic_case_remainders(ctx, N)
+        bad = [(lab, rem) for lab, rem in cases if rem != 0]
+        total += len(cases)
+        worst_cases += len(bad)
+        if bad:
+            lab, rem = bad[0]
+            lines.append(f"N = {N}: {len(bad)} of {len(cases)} cases leave a remainder, e.g. [{lab}]: {sp.sstr(rem)[:300]}")
+        else:
+            lines.append(f"N = {N}: all {len(cases)} activation cases proved (remainder expands to 0)")
+        if ctx.progress:
+            ctx.progress(f"symbolic_vdot_identity N={N}")
+    status = "passed" if worst_cases == 0 and total else "failed" if worst_cases else "not applicable"
+    return Check("symbolic_vdot_identity", status, float(worst_cases), 0.0, "; ".join(lines))
+
+
+# ----------------------------------------------------------------------------- trajectory
+
+
+@check("vdot_nonpositive_trajectory")
+def vdot_nonpositive_trajectory(ctx: Context) -> Check:
+    """Along a simulated run V never increases, and finite-difference dV/dt matches (29)."""
+    traj = ctx.trajectory
+    if traj is None or len(traj.times) < 3:
+        return Check("vdot_nonpositive_trajectory", "not applicable", None, None, "no trajectory")
+    V, t, closed = traj.lyapunov, traj.times, traj.vdot
+    incr = float(max(0.0, np.max(np.diff(V) / np.maximum(np.abs(V[:-1]), 1e-300))))
+    fd = np.gradient(V, t)
+    # Compare where the sampling resolves V: the first transient (robots pulled in at up
+    # to 10^2-10^4 m/s, θ̂ jumping) lasts about 0.1 s; skip 0.25 s or 5 % of the run.
+    keep = t >= t[0] + max(0.25, 0.05 * (t[-1] - t[0]))
+    scale = max(float(np.max(np.abs(closed[keep]))), 1e-300)
+    fd_err = float(np.max(np.abs(fd[keep] - closed[keep])) / scale)
+    status = "passed" if incr <= 1e-6 and fd_err <= 0.05 else "failed"
+    detail = (
+        f"{len(t)} samples over {t[-1]:.3g} s (status {traj.status}): largest relative increase of V {incr:.2e} (tolerance 1e-6); "
+        f"finite-difference dV/dt against (29): max difference {fd_err:.2e} of max |V̇| after the first transient (tolerance 0.05)"
+    )
+    return Check("vdot_nonpositive_trajectory", status, incr, 1e-6, detail, {"t": t, "V": V, "fd": fd, "closed": closed})
+
+
+@check("cancellation_certificate")
+def cancellation_certificate(ctx: Context) -> Check:
+    """Can the region forces of the robots outside balance, Σ λ_i Δξ_i = 0 (31)–(32)? An LP decides."""
+    import cvxpy as cp
+
+    if ctx.configuration is not None:
+        X, t, where = ctx.configuration, 0.0, "the given configuration at t = 0"
+    else:
+        traj = ctx.trajectory
+        if traj is None or not len(traj.times):
+            return Check("cancellation_certificate", "not applicable", None, None, "no configuration")
+        X, t, where = traj.X[-1], float(traj.times[-1]), f"the final state (t = {float(traj.times[-1]):g} s)"
+    N, n = X.shape
+    be = ctx.backend
+    zeros = np.zeros((N, n))
+    out = be.robot_terms(
+        t,
+        X,
+        zeros,
+        np.zeros((N, ctx.design.p)),
+        zeros,
+        zeros,
+        codegen.Swarm(np.ones(N), np.tile(ctx.controller.model.true_values, (N, 1))),
+    )
+    xi = out["xi"]
+    outside = np.where(np.linalg.norm(xi, axis=1) > 0)[0]
+    if len(outside) == 0:
+        return Check(
+            "cancellation_certificate", "passed", 0.0, None, f"{where}: no robot outside the region, so every Δξ_i = 0 already"
+        )
+    G = xi[outside] / np.linalg.norm(xi[outside], axis=1, keepdims=True)
+    w = cp.Variable(n)
+    sep = cp.Problem(cp.Minimize(0), [G @ w >= 1])
+    sep.solve()
+    if sep.status in ("optimal", "optimal_inaccurate"):
+        wv = w.value / np.linalg.norm(w.value)
+        margin = float(np.min(G @ wv))
+        return Check(
+            "cancellation_certificate", "passed", margin, 0.0,
+            f"{where}: {len(outside)} robots outside; direction w = {np.round(wv, 4).tolist()} has wᵀΔξ_i >= {margin:.3g}|Δξ_i| > 0 "
+            "for all of them, so Σ α_i Δξ_i ≠ 0 for any α > 0: the step from (32) to Δξ_i = 0 holds",
+        )  # fmt: skip
+    lam = cp.Variable(len(outside))
+    bal = cp.Problem(cp.Minimize(0), [lam >= 0, cp.sum(lam) == 1, G.T @ lam == 0])
+    bal.solve()
+    lv = np.maximum(lam.value, 0)
+    support = outside[lv > 1e-8]
+    return Check(
+        "cancellation_certificate", "warning", float(np.linalg.norm(G.T @ lv)), 1e-8,
+        f"{where}: the region forces of robots {support.tolist()} can balance (weights {np.round(lv[lv > 1e-8], 4).tolist()} on unit forces); "
+        "the paper's step to 'every Δξ_i = 0' fails for such a configuration unless the α_i are reweighted (e.g. raise α for one of these robots)",
+    )  # fmt: skip
+
+
+@check("steady_state")
+def steady_state(ctx: Context) -> Check:
+    """The theorem's conclusions at the end of the run, each with the robots that violate it."""
+    traj = ctx.trajectory
+    if traj is None or not len(traj.times):
+        return Check("steady_state", "not applicable", None, None, "no trajectory")
+    k = len(traj.times) - 1
+    t = float(traj.times[k])
+    X, V, H = traj.X[k], traj.V[k], traj.H[k]
+    N, _n = X.shape
+    pairs = sim.pairs_within(X, ctx.gains.r)
+    pi = np.concatenate([pairs[:, 0], pairs[:, 1]]).astype(np.int64)
+    pj = np.concatenate([pairs[:, 1], pairs[:, 0]]).astype(np.int64)
+    sw = codegen.Swarm(np.asarray(ctx.alpha, dtype=float), np.tile(ctx.controller.model.true_values, (N, 1)))
+    out = ctx.backend.all_terms(t, X, V, H, pi, pj, sw)
+    xo_dot = np.array([float(e) for e in ctx.controller.path.velocity.subs(ctx.controller.t, t)])
+    delta = np.linalg.norm(out["Delta"], axis=1)
+    verr = np.linalg.norm(V - xo_dot, axis=1)
+    fmax = np.max(out["f"], axis=1)
+    dists = np.linalg.norm(X[pairs[:, 0]] - X[pairs[:, 1]], axis=1) if len(pairs) else np.zeros(0)
+    zero_force_close = int(np.sum(dists < 1e-3 * ctx.gains.r))
+    drift = np.max(np.abs(H - np.asarray(ctx.setup.estimate if ctx.setup else H[0])), axis=0)
+    parts = [
+        ("Δ_i → 0", float(np.max(delta)), 0.05, np.where(delta > 0.05)[0]),
+        ("Δẋ_i → 0", float(np.max(verr)), 0.1, np.where(verr > 0.1)[0]),
+        ("inside (f_l <= 0)", float(np.max(fmax)), 0.0, np.where(fmax > 0)[0]),
+        ("pairs at distance >= r", float(len(pairs)), 0.0, pairs[:10].tolist()),
+    ]
+    lines, met = [], True
+    for name, val, tol, who in parts:
+        ok = val <= tol
+        met &= ok
+        shown = who[:10].tolist() if isinstance(who, np.ndarray) else who
+        lines.append(f"{name}: {'met' if ok else 'NOT met'} (max {val:.3g}, tolerance {tol:g}{'' if ok else f'; e.g. {shown}'})")
+    lines.append(
+        f"pairs at distance < 1e-3 r, where Δρ_ij ≈ 0 although g_ij > 0 (the proof's step from Δρ_i = 0 to 'distance r' misses them): {zero_force_close}"
+    )
+    lines.append(f"θ̂ bounded: drift from θ̂(0) up to {np.round(drift, 4).tolist()}")
+    cap = capacity(ctx)
+    lines.append(f"capacity: {cap.detail}")
+    status = "passed" if met else "warning"
+    return Check("steady_state", status, float(np.max(delta)), 0.05, f"at t = {t:g} s: " + "; ".join(lines))
+
+
+@check("moving_region_identity")
+def moving_region_identity(ctx: Context) -> Check:
+    """Rotation/scaling (33): does (29) still hold?  If not, the left-over term and its size."""
+    c = ctx.controller
+    if c.motion.is_static:
+        return Check("moving_region_identity", "not applicable", None, None, "the region neither rotates nor scales")
+    # Predicted left-over: α k_p Σ_l k_l max(0, f_l)(∂f_l/∂t + ∇f_l·ẋ_o), per robot.
+    left = sum(
+        (
+            c.alpha * c.kp * c.k[l] * sp.Max(0, c.f[l]) * (sp.diff(c.f[l], c.t) + (c.grad_f[l].T * c.path.velocity)[0])
+            for l in range(len(c.k))
+        ),
+        sp.Integer(0),
+    )
+    fn = sp.lambdify([c.t, *c.x, c.alpha, *c.gain_symbols], left, modules=[{"Max": np.maximum}, "numpy"])
+    gains = [ctx.design.controller.values(ctx.gains)[s] for s in c.gain_symbols]
+    ev = _VdotEvaluator(ctx)
+    rng = _rng(ctx, 20)
+    resid, unexplained, sizes = [], [], []
+    for _ in range(max(20, ctx.states // 10)):
+        t, X, V, H, alpha, theta, pi, pj = _random_state(ctx, rng, ctx.robots)
+        dV, closed, _ = ev(t, X, V, H, alpha, theta, pi, pj)
+        L = float(np.sum(np.broadcast_to(fn(t, *X.T, alpha, *gains), (len(X),))))
+        scale = max(abs(closed), abs(dV), 1.0)
+        resid.append(abs(dV - closed) / scale)
+        unexplained.append(abs(dV - closed - L) / scale)
+        sizes.append(abs(L))
+    r, u = float(np.max(resid)), float(np.max(unexplained))
+    if r <= VDOT_TOL:
+        return Check(
+            "moving_region_identity", "passed", r, VDOT_TOL, f"computed: (29) still holds (largest relative residual {r:.2e})"
+        )
+    verdict = (
+        f"computed: (29) does not hold. V̇ = (29) + Σ_i α_i k_p Σ_l k_l max(0, f_l)(∂f_l/∂t + ∇f_l·ẋ_o), a term of either sign "
+        f"that vanishes only when ∂f_l/∂t = −∇f_l·ẋ_o (pure translation). At {len(resid)} random states it reaches {max(sizes):.3g} "
+        f"(relative residual of (29) up to {r:.2e}); the named term explains the residual to {u:.2e}"
+    )
+    traj = ctx.trajectory
+    if traj is not None and len(traj.times):
+        along = []
+        for k in range(0, len(traj.times), max(1, len(traj.times) // 50)):
+            along.append(
+                abs(float(np.sum(np.broadcast_to(fn(float(traj.times[k]), *traj.X[k].T, ctx.alpha, *gains), (traj.X.shape[1],)))))
+            )
+        verdict += f"; along the trajectory its size reaches {max(along):.3g}"
+    return Check("moving_region_identity", "failed", r, VDOT_TOL, verdict)

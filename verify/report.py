@@ -1,0 +1,123 @@
+"""Verification reports: ``report.json``, ``report.md`` and a self-contained ``report.html``."""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from sim.output import _atomic, prepare_directory
+from symbolic.display import display_terms
+
+from .checks import REGISTRY, Check, Context
+
+
+def run_checks(ctx: Context, only: list[str] | None = None, progress: Callable[[str], None] | None = None) -> list[Check]:
+    """Run every registered check (or those named in ``only``), in the registry's order."""
+    out = []
+    for name, fn in REGISTRY:
+        if only and name not in only:
+            continue
+        if progress:
+            progress(name)
+        out.append(fn(ctx))
+    return out
+
+
+def passed(checks: list[Check]) -> bool:
+    """True when no check failed (warnings and non-applicable checks do not fail a design)."""
+    return not any(c.status == "failed" for c in checks)
+
+
+def markdown_table(checks: list[Check]) -> str:
+    rows = ["| check | status | value | tolerance | detail |", "|---|---|---|---|---|"]
+    for c in checks:
+        v = "" if c.value is None or not math.isfinite(c.value) else f"{c.value:.3g}"
+        tol = "" if c.tolerance is None else f"{c.tolerance:g}"
+        rows.append(f"| `{c.name}` | {c.status} | {v} | {tol} | {c.detail.replace('|', chr(92) + '|')} |")
+    return "\n".join(rows)
+
+
+def _png(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    return base64.b64encode(buf.getvalue()).decode()
+
+
+def _figures(ctx: Context, checks: list[Check]) -> list[tuple[str, str]]:
+    figs = []
+    by = {c.name: c for c in checks}
+    traj = ctx._trajectory
+    if traj is not None and len(traj.times) > 1:
+        fig, (a, b, c) = plt.subplots(3, 1, figsize=(7, 8), sharex=True, constrained_layout=True)
+        a.semilogy(traj.times, np.maximum(traj.lyapunov, 1e-300))
+        a.set_ylabel("V (23)")
+        fd = np.gradient(traj.lyapunov, traj.times)
+        b.plot(traj.times, fd, label="finite-difference dV/dt")
+        b.plot(traj.times, traj.vdot, "--", label="closed form (29)")
+        b.set_yscale("symlog", linthresh=1e-3)
+        b.legend()
+        c.semilogy(traj.times, np.maximum(traj.force_sum, 1e-300))
+        c.set_ylabel("‖Σ Δρ_i‖")
+        c.set_xlabel("t (s)")
+        figs.append(("V(t), numeric against closed-form V̇, and ‖Σ Δρ_i‖ along the trajectory", _png(fig)))
+        from sim.output import snapshots_figure
+
+        figs.append(("Final configuration with the region", _png(snapshots_figure(traj, count=2))))
+    vd = by.get("vdot_identity")
+    if vd is not None and "residuals" in vd.data:
+        fig, ax = plt.subplots(figsize=(6, 3.5), constrained_layout=True)
+        r = np.maximum(vd.data["residuals"], 1e-18)
+        ax.hist(np.log10(r), bins=40)
+        ax.set_xlabel("log10 relative residual of the V̇ identity")
+        ax.set_ylabel("states")
+        figs.append(("Residuals of the V̇ identity at random states", _png(fig)))
+    return figs
+
+
+def write_report(ctx: Context, checks: list[Check], out_dir: Path) -> list[Path]:
+    """Write report.json, report.md and report.html into ``out_dir`` (atomically)."""
+    out_dir = prepare_directory(Path(out_dir))
+    ok = passed(checks)
+    payload = {"scenario": ctx.name, "passed": ok, "checks": [c.as_json() for c in checks]}
+    table = markdown_table(checks)
+    md = f"# Verification of {ctx.name}: {'passed' if ok else 'FAILED'}\n\n{table}\n"
+    figs = _figures(ctx, checks)
+    terms = display_terms(ctx.controller, latex=True)
+    rows = "".join(
+        f"<tr class='{html.escape(c.status.replace(' ', '-'))}'><td><code>{html.escape(c.name)}</code></td><td>{html.escape(c.status)}</td>"
+        f"<td>{'' if c.value is None or not math.isfinite(c.value) else f'{c.value:.3g}'}</td>"
+        f"<td>{'' if c.tolerance is None else f'{c.tolerance:g}'}</td><td>{html.escape(c.detail)}</td></tr>"
+        for c in checks
+    )
+    images = "".join(f"<h2>{html.escape(t)}</h2><img alt='{html.escape(t)}' src='data:image/png;base64,{b}'>" for t, b in figs)
+    eqs = "".join(f"<p><b>{html.escape(n)}</b></p><p>$$ {html.escape(tex)} $$</p>" for n, tex in terms)
+    page = f"""<!DOCTYPE html><html><head><meta charset="utf-8"><title>swarmshape verification: {html.escape(ctx.name)}</title>
+<script>window.MathJax = {{tex: {{inlineMath: [['$', '$']]}}}};</script>
+<script async src="https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-chtml.js"></script>
+<style>body{{font-family:sans-serif;max-width:1100px;margin:auto}} td{{border-top:1px solid #ccc;padding:4px;vertical-align:top}}
+tr.failed td:nth-child(2){{color:#b00;font-weight:bold}} tr.passed td:nth-child(2){{color:#070}} tr.warning td:nth-child(2){{color:#a60}}</style>
+</head><body><h1>Verification of {html.escape(ctx.name)}: {"passed" if ok else "FAILED"}</h1>
+<table><tr><th>check</th><th>status</th><th>value</th><th>tolerance</th><th>detail</th></tr>{rows}</table>
+{images}<h2>Derived equations (robot i)</h2><p>Rendered by MathJax when online; the LaTeX source is readable as is.</p>{eqs}</body></html>
+"""
+    return [
+        _atomic(
+            out_dir,
+            "report.json",
+            lambda p: p.write_text(json.dumps(payload, indent=2, allow_nan=False) + "\n", encoding="utf-8"),
+        ),
+        _atomic(out_dir, "report.md", lambda p: p.write_text(md, encoding="utf-8")),
+        _atomic(out_dir, "report.html", lambda p: p.write_text(page, encoding="utf-8")),
+    ]
