@@ -15,9 +15,9 @@ import time
 
 os.environ.setdefault("SWARMSHAPE_CACHE", tempfile.mkdtemp(prefix="swarmshape-bench-"))
 
-import verify  # noqa: E402
-from swarmshape import load_scenario  # noqa: E402
-from verify.checks import vdot_identity  # noqa: E402
+import verify
+from swarmshape import load_scenario
+from verify.checks import vdot_identity
 
 
 def main() -> None:
@@ -28,7 +28,9 @@ def main() -> None:
         t0 = time.perf_counter()
         c = vdot_identity(ctx)
         wall = time.perf_counter() - t0
-        print(f"{name}: vdot_identity, K = 1000 states of N = 100 robots: {wall:.2f} s; {c.status}, largest relative residual {c.value:.2e}")
+        print(
+            f"{name}: vdot_identity, K = 1000 states of N = 100 robots: {wall:.2f} s; {c.status}, largest relative residual {c.value:.2e}"
+        )
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from symbolic import Region, geometry
-from symbolic.checks import _world_values
+from symbolic.checks import region_values
 
 
 @dataclass(frozen=True)
@@ -69,7 +69,7 @@ def _spread(sample, count: int, r: float, n: int) -> tuple[np.ndarray, float]:
 def inside(region: Region, count: int, r: float, rng: np.random.Generator) -> Placement:
     """``count`` points uniform in the region, at least the reported spacing apart."""
     geo = geometry(region)
-    values = _world_values(region)
+    values = region_values(region)
     n = region.dimension
     c, b = geo.interior_point, geo.bounding_radius * 1.01
     # Proposal: the cells of a grid over the bounding box that hold part of the region,
@@ -101,7 +101,7 @@ def inside(region: Region, count: int, r: float, rng: np.random.Generator) -> Pl
 def outside(region: Region, count: int, r: float, rng: np.random.Generator) -> Placement:
     """A cluster behind the region (−x1 side), every robot outside it, as in Fig. 5."""
     geo = geometry(region)
-    values = _world_values(region)
+    values = region_values(region)
     n = region.dimension
     unit = math.pi if n == 2 else 4 * math.pi / 3
     radius = (count * r**n / (0.5 * unit)) ** (1 / n) / 1.5 + r

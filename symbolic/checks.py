@@ -223,7 +223,7 @@ class Geometry:
         )
 
 
-def _world_values(region: Region):
+def region_values(region: Region):
     """Vectorised f_l(z - c_l) for all objectives, on body points z (... , n)."""
     fns = [(_lambdify(o.expr, o.symbols), np.asarray(o.offset)) for o in region.objectives]
 
@@ -243,7 +243,7 @@ def geometry(region: Region, *, seed: int = 0, r_max: float = 1e6) -> Geometry:
         the region up to ``r_max`` (unbounded region).
     """
     n = region.dimension
-    values = _world_values(region)
+    values = region_values(region)
     rng = np.random.default_rng(seed)
     scale = 1.0 + max(float(np.linalg.norm(o.offset)) for o in region.objectives)
 

@@ -21,14 +21,13 @@ form (29) is ``Σ_i V̇_i``.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 
 import sympy as sp
 
-from .errors import DesignError
+from .errors import DesignError, positive_number
 from .expr import TIME, body_symbols
 from .model import RobotModel, mass_damper, reference_symbols, robot_symbols
 from .motion import Motion, Path
@@ -81,9 +80,7 @@ class Gains:
 
 
 def _check_positive(v: object, field: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-        raise DesignError(f"{field}: expected a finite number > 0, got {v!r}")
-    return float(v)
+    return positive_number(v, field, DesignError)
 
 
 @dataclass(frozen=True)

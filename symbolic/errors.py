@@ -28,6 +28,15 @@ class DesignError(SwarmshapeError, ValueError):
     """A controller design (gains, path, motion) is malformed."""
 
 
+def positive_number(value: object, field: str, cls: type[SwarmshapeError]) -> float:
+    """``value`` as a float if it is a finite number > 0, else ``cls`` naming ``field``."""
+    import math
+
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise cls(f"{field}: expected a finite number > 0, got {value!r}")
+    return float(value)
+
+
 def field_error(cls: type[SwarmshapeError], field: str, expected: str, given: object) -> SwarmshapeError:
     """Build ``cls`` with the house message format: field, expected, given."""
     return cls(f"{field}: expected {expected}, got {given!r}")

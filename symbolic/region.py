@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import sympy as sp
 
-from .errors import RegionError
+from .errors import RegionError, positive_number
 from .expr import body_symbols
 
 
@@ -31,9 +31,7 @@ def exact(value: float | int | sp.Expr, field_name: str = "value") -> sp.Expr:
 
 
 def _positive(value: object, field_name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise RegionError(f"{field_name}: expected a finite number > 0, got {value!r}")
-    return float(value)
+    return positive_number(value, field_name, RegionError)
 
 
 @dataclass(frozen=True)
@@ -157,19 +155,20 @@ def ellipse(a: float = 2.0, b: float = 1.0, angle: float = 0.0, k: float = 1.0) 
     return Region((Objective(u**2 / a_**2 + w**2 / b_**2 - 1, 2, k, (), "ellipse"),), "ellipse")
 
 
+def _annulus(inner: float, outer: float, k: float, n: int, name: str) -> Region:
+    r1, r2 = _positive(inner, f"{name}.inner"), _positive(outer, f"{name}.outer")
+    if r1 >= r2:
+        raise RegionError(f"{name}.inner: expected a number < {name}.outer = {r2}, got {r1}")
+    z = body_symbols(n)
+    return Region(
+        (Objective(exact(r1) ** 2 - _sq(z), n, k, (), "inner"), Objective(_sq(z) - exact(r2) ** 2, n, k, (), "outer")),
+        name,
+    )
+
+
 def ring(inner: float = 0.8, outer: float = 1.7, k: float = 0.1) -> Region:
     """Annulus (3): ``r₁² − ‖Δx‖² ≤ 0`` and ``‖Δx‖² − r₂² ≤ 0`` with r₁ < r₂."""
-    r1, r2 = _positive(inner, "ring.inner"), _positive(outer, "ring.outer")
-    if r1 >= r2:
-        raise RegionError(f"ring.inner: expected a number < ring.outer = {r2}, got {r1}")
-    z = body_symbols(2)
-    return Region(
-        (
-            Objective(exact(r1) ** 2 - _sq(z), 2, k, (), "inner"),
-            Objective(_sq(z) - exact(r2) ** 2, 2, k, (), "outer"),
-        ),
-        "ring",
-    )
+    return _annulus(inner, outer, k, 2, "ring")
 
 
 def crescent(outer: float = 1.75, inner: float = 1.1, shift: Sequence[float] = (-0.8, -0.8), k: float = 0.1) -> Region:
@@ -277,14 +276,7 @@ def ball(radius: float = 1.5, k: float = 1.0) -> Region:
 
 def shell(inner: float = 1.0, outer: float = 1.5, k: float = 0.1) -> Region:
     """3D spherical shell, the ring (3) in three dimensions."""
-    r1, r2 = _positive(inner, "shell.inner"), _positive(outer, "shell.outer")
-    if r1 >= r2:
-        raise RegionError(f"shell.inner: expected a number < shell.outer = {r2}, got {r1}")
-    z = body_symbols(3)
-    return Region(
-        (Objective(exact(r1) ** 2 - _sq(z), 3, k, (), "inner"), Objective(_sq(z) - exact(r2) ** 2, 3, k, (), "outer")),
-        "shell",
-    )
+    return _annulus(inner, outer, k, 3, "shell")
 
 
 def ellipsoid(a: float = 2.0, b: float = 1.5, c: float = 1.0, k: float = 1.0) -> Region:

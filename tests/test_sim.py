@@ -21,7 +21,7 @@ import symbolic as S
 from sim.initial import inside, outside
 from swarmshape import load_scenario
 from swarmshape.cli import main
-from symbolic.checks import _world_values
+from symbolic.checks import region_values
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -59,7 +59,7 @@ def test_neighbour_list_can_miss_pairs_beyond_the_bound():
 @pytest.mark.parametrize("region", [S.circle(1.5), S.ring(4.77, 4.78), S.crescent(), S.ball(1.5)])
 def test_inside_placement_is_in_the_region_and_spaced(region):
     p = inside(region, 100 if region.dimension == 2 else 60, 0.3, np.random.default_rng(3))
-    vals = _world_values(region)(p.points)
+    vals = region_values(region)(p.points)
     assert np.all(vals <= 0)
     assert np.min(pdist(p.points)) >= p.spacing - 1e-12
     assert 0.15 < p.spacing <= 0.3
@@ -67,7 +67,7 @@ def test_inside_placement_is_in_the_region_and_spaced(region):
 
 def test_outside_placement_is_outside():
     p = outside(S.circle(1.5), 100, 0.3, np.random.default_rng(0))
-    assert np.all(np.max(_world_values(S.circle(1.5))(p.points), axis=1) > 0)
+    assert np.all(np.max(region_values(S.circle(1.5))(p.points), axis=1) > 0)
     assert np.min(pdist(p.points)) >= p.spacing - 1e-12
 
 
@@ -150,7 +150,7 @@ def test_paper_circle_outside_states_what_is_reached():
     res = sim.simulate(load_scenario("paper-circle-outside").setup())
     m = res.metrics()
     assert m["status"] == "ok"
-    assert np.all(np.max(_world_values(S.circle(1.5))(res.X[0] - np.array([0.0, 0.0])), axis=1) > 0), "starts outside"
+    assert np.all(np.max(region_values(S.circle(1.5))(res.X[0] - np.array([0.0, 0.0])), axis=1) > 0), "starts outside"
     assert m["max_region_violation"] <= 0.05
     assert m["lyapunov_max_increase"] <= 1e-6
     assert m["max_force_sum"] <= 1e-12

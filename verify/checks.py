@@ -21,7 +21,7 @@ import sympy as sp
 import codegen
 import sim
 from symbolic import Controller, Gains, RegionError, geometry
-from symbolic.checks import _world_values, smoothness_issues
+from symbolic.checks import region_values, smoothness_issues
 from symbolic.model import reference_symbols
 
 VDOT_TOL = 1e-9
@@ -208,7 +208,7 @@ def _dilated_area(ctx: Context, radius: float) -> tuple[float, float]:
 
     region = ctx.controller.region
     geo = geometry(region)
-    values = _world_values(region)
+    values = region_values(region)
     n = region.dimension
     rng = _rng(ctx, 3)
     inside_pts = sim.initial.inside(region, 4000 if n == 2 else 8000, 1e-6, rng).points
