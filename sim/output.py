@@ -102,12 +102,9 @@ def _view(result: Result, k: int) -> tuple[np.ndarray, float]:
 
 
 def _geometry(result: Result):
-    geo = getattr(result, "_geometry", None)
-    if geo is None:
-        from symbolic import geometry
+    from symbolic import geometry
 
-        geo = result._geometry = geometry(result.controller.region)
-    return geo
+    return geometry(result.controller.region)
 
 
 def _region_function(result: Result):

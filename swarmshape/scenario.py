@@ -153,15 +153,13 @@ class _Reader:
                 raise ScenarioError(f"{self.source}: unknown key '{key + '.' if key else ''}{k}'{_suggest(k, sorted(allowed))}")
         return raw
 
-    def number(self, value: object, key: str, *, positive: bool = False, nonneg: bool = False) -> float:
+    def number(self, value: object, key: str, *, positive: bool = False) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.fail(key, "a number", value if not isinstance(value, (dict, list)) else f"<{type(value).__name__}>")
         if not math.isfinite(value):
             raise self.fail(key, "a finite number", value)
         if positive and value <= 0:
             raise self.fail(key, "a number > 0", value)
-        if nonneg and value < 0:
-            raise self.fail(key, "a number >= 0", value)
         return float(value)
 
     def integer(self, value: object, key: str, lo: int, hi: int | None = None) -> int:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import itertools
 import warnings
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import sympy as sp
@@ -233,8 +234,12 @@ def region_values(region: Region):
     return values
 
 
+@lru_cache(maxsize=64)
 def geometry(region: Region, *, seed: int = 0, r_max: float = 1e6) -> Geometry:
     """Interior, boundedness and radial unboundedness of a region (Section 2), sampled.
+
+    Deterministic for a region and seed, so it is computed once per region and cached
+    (scenario loading, initial placement, plots and reports all ask for it).
 
     Raises
     ------

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from functools import cached_property
 
 import sympy as sp
 
@@ -178,29 +177,6 @@ class Controller:
         L = _broadcast(gains.L, p, "controller.L")
         nums = [*Ks, gains.kp, gains.gamma, *L, *(o.k for o in self.region.objectives), gains.r, gains.kij]
         return dict(zip(self.gain_symbols, nums))
-
-    @cached_property
-    def terms(self) -> dict[str, sp.Expr | sp.Matrix]:
-        """The derived terms by name, in the paper's order, with their equation numbers."""
-        return {
-            "f (2)": self.f,
-            "P_G (4)": self.potential,
-            "Delta xi (7)": self.xi,
-            "d/dt Delta xi": self.xi_dot,
-            "Delta (13)": self.Delta,
-            "xdot_r (13)": self.xr_dot,
-            "xddot_r (15)": self.xr_ddot,
-            "s (16)": self.s,
-            "Y (19)": self.Y,
-            "u (20)": self.u,
-            "thetahat_dot (21)": self.theta_hat_dot,
-            "V_i (23)": self.V,
-            "Vdot_i (29)": self.Vdot,
-            "g_ij (8)": self.pair.g,
-            "Delta rho_ij (12)": self.pair.force,
-            "d/dt Delta rho_ij": self.pair.force_dot,
-            "Q_ij (11)": self.pair.potential,
-        }
 
 
 def _broadcast(vals: Sequence[float], n: int, field: str) -> tuple[float, ...]:

@@ -35,8 +35,3 @@ def positive_number(value: object, field: str, cls: type[SwarmshapeError]) -> fl
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
         raise cls(f"{field}: expected a finite number > 0, got {value!r}")
     return float(value)
-
-
-def field_error(cls: type[SwarmshapeError], field: str, expected: str, given: object) -> SwarmshapeError:
-    """Build ``cls`` with the house message format: field, expected, given."""
-    return cls(f"{field}: expected {expected}, got {given!r}")

@@ -78,9 +78,7 @@ class Context:
 
     @property
     def geometry(self):
-        if getattr(self, "_geometry", None) is None:
-            self._geometry = geometry(self.controller.region)
-        return self._geometry
+        return geometry(self.controller.region)
 
     @property
     def trajectory(self) -> sim.Result | None:
