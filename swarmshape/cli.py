@@ -254,10 +254,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--symbolic-robots",
         type=int,
         nargs="+",
-        default=[2],
+        default=[2, 3],
         choices=[2, 3],
         metavar="N",
-        help="swarm sizes for symbolic_vdot_identity (default 2; 3 takes minutes)",
+        help="swarm sizes for symbolic_vdot_identity (default 2 3)",
     )
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     p.set_defaults(run=_verify)

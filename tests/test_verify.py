@@ -114,9 +114,12 @@ def test_symbolic_vdot_identity_proves_the_circle_and_catches_a_flip():
     ctrl = S.derive(S.circle())
     c = statuses(ctx_for(ctrl), ["symbolic_vdot_identity"])["symbolic_vdot_identity"]
     assert c.status == "passed" and "all 8 activation cases proved" in c.detail
+    assert "N = 3: all 64 activation cases proved" in c.detail
+    # The flipped law leaves remainders in most cases; N = 2 suffices to show it (a
+    # non-zero remainder is a large polynomial, so N = 3 would take minutes).
     bad = replace(ctrl, theta_hat_dot=-ctrl.theta_hat_dot)
-    c = statuses(ctx_for(bad), ["symbolic_vdot_identity"])["symbolic_vdot_identity"]
-    assert c.status == "failed" and "leave a remainder" in c.detail
+    c = statuses(ctx_for(bad, symbolic_robots=(2,)), ["symbolic_vdot_identity"])["symbolic_vdot_identity"]
+    assert c.status == "failed" and "leave a remainder" in c.detail and "N = 3: not run" in c.detail
 
 
 def test_cancellation_certificate_separates_or_balances():

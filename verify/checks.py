@@ -59,7 +59,7 @@ class Context:
     seed: int = 0
     configuration: np.ndarray | None = None
     progress: Callable[[str], None] | None = None
-    symbolic_robots: tuple[int, ...] = (2,)
+    symbolic_robots: tuple[int, ...] = (2, 3)
     _design: codegen.Design | None = None
     _backend: codegen.Backend | None = None
     _trajectory: sim.Result | None = None
@@ -477,9 +477,12 @@ def _symbolic_case_remainders(ctx: Context, N: int) -> list[tuple[str, sp.Expr]]
     closed = sum((e["Vdot"] for e in exprs), sp.Integer(0))
     diff = (dV - closed).xreplace({**alpha_vals, **{k: sp.Rational(repr(v)) for k, v in theta_vals.items()}})
     acts_all = [a for row in act_f for a in row] + list(act_g.values())
+    # Expand once, with the activations as symbols; each case is then a substitution of
+    # 0s and 1s into a polynomial, whose like terms SymPy combines as it substitutes.
+    poly = sp.expand(diff)
     out = []
     for case in itertools.product((0, 1), repeat=len(acts_all)):
-        rem = sp.expand(diff.xreplace(dict(zip(acts_all, case))))
+        rem = sp.expand(poly.xreplace(dict(zip(acts_all, case))))
         label = ",".join(f"{a}={v}" for a, v in zip(acts_all, case))
         out.append((label, rem))
     return out
@@ -493,7 +496,7 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
     for N in (2, 3):
         if N not in ctx.symbolic_robots:
             terms = len(c.k) * N + N * (N - 1) // 2
-            lines.append(f"N = {N}: not run ({2**terms} activation cases; minutes of SymPy: ask with --symbolic-robots {N})")
+            lines.append(f"N = {N}: not run ({2**terms} activation cases; ask with --symbolic-robots 2 3)")
             continue
         cases = _symbolic_case_remainders(ctx, N)
         bad = [(lab, rem) for lab, rem in cases if rem != 0]
