@@ -1,0 +1,59 @@
+"""Property tests (hypothesis, derandomised): force cancellation, the V̇ identity and
+relabelling invariance hold on random swarm states of sound designs."""
+
+from __future__ import annotations
+
+import numpy as np
+from designs import gains
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import codegen as cg
+import symbolic as S
+import verify
+from verify.checks import _random_state, _VdotEvaluator
+
+CTRL = S.derive(S.crescent(), model=S.added_mass(2))
+DESIGN = cg.build(CTRL, gains())
+BACKEND = cg.make_backend(DESIGN, "compiled")
+CTX = verify.Context("prop", CTRL, gains(), 20, np.full(20, 70.0), None, robots=16)
+EVAL = _VdotEvaluator(CTX)
+
+
+def _state(seed: int, N: int):
+    return _random_state(CTX, np.random.default_rng(seed), N)
+
+
+@settings(max_examples=40)
+@given(seed=st.integers(0, 2**32 - 1), N=st.integers(2, 40))
+def test_interaction_forces_cancel(seed, N):
+    """Property: Σ_i Δρ_i = 0 and Σ_i dΔρ_i/dt = 0 for any state (pairs cancel, (10))."""
+    _, X, V, _, _, _, pi, pj = _state(seed, N)
+    rho, rhod = BACKEND.interactions(X, V, pi, pj)
+    scale = max(float(np.abs(rho).sum()), 1e-300)
+    assert np.linalg.norm(rho.sum(axis=0)) <= 1e-12 * scale
+    assert np.linalg.norm(rhod.sum(axis=0)) <= 1e-12 * max(float(np.abs(rhod).sum()), 1e-300)
+
+
+@settings(max_examples=40)
+@given(seed=st.integers(0, 2**32 - 1), N=st.integers(2, 30))
+def test_vdot_identity_on_random_states(seed, N):
+    """Property: dV/dt along the closed loop (AD) equals the closed form (29) and is ≤ 0."""
+    t, X, V, H, alpha, theta, pi, pj = _state(seed, N)
+    dV, closed, _ = EVAL(t, X, V, H, alpha, theta, pi, pj)
+    assert closed <= 0
+    assert abs(dV - closed) <= 1e-9 * max(abs(closed), 1.0)
+
+
+@settings(max_examples=30)
+@given(seed=st.integers(0, 2**32 - 1), N=st.integers(2, 30), perm_seed=st.integers(0, 1000))
+def test_right_hand_side_is_invariant_to_relabelling(seed, N, perm_seed):
+    """Property: permuting the robots permutes (ẍ, θ̂̇) the same way: robots are anonymous."""
+    t, X, V, H, alpha, theta, pi, pj = _state(seed, N)
+    swarm = cg.Swarm(alpha, theta)
+    A, Hd = BACKEND.rhs(t, X, V, H, pi, pj, swarm)
+    perm = np.random.default_rng(perm_seed).permutation(N)
+    inv = np.argsort(perm)
+    A2, Hd2 = BACKEND.rhs(t, X[perm], V[perm], H[perm], inv[pi], inv[pj], cg.Swarm(alpha[perm], theta[perm]))
+    np.testing.assert_allclose(A2, A[perm], rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(A).max())))
+    np.testing.assert_allclose(Hd2, Hd[perm], rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(Hd).max())))
