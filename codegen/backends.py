@@ -40,6 +40,18 @@ class Swarm:
     theta: np.ndarray  # (N, p)
 
 
+def pad_pairs(pi: np.ndarray, pj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pad a pair list to a power of two with self-pairs (0, 0) for a mapped CasADi call.
+
+    A self-pair has Δx = Δv = 0, so its force and force_dot are 0; its Q is not, so
+    callers keep only the first len(pi) results.
+    """
+    P = len(pi)
+    cap = 1 << (P - 1).bit_length()
+    pad = np.zeros(cap - P, dtype=np.int64)
+    return np.concatenate([pi.astype(np.int64), pad]), np.concatenate([pj.astype(np.int64), pad])
+
+
 def _scatter(index: np.ndarray, values: np.ndarray, N: int) -> np.ndarray:
     """Σ over pairs of ``values`` grouped by ``index``: (P, n) -> (N, n)."""
     out = np.zeros((N, values.shape[1]))
@@ -106,11 +118,8 @@ class CasadiBackend(Backend):
         if P == 0:
             n = X.shape[1]
             return {"force": np.zeros((0, n)), "force_dot": np.zeros((0, n)), "Q": np.zeros(0)}
-        # Pad to a power of two with self-pairs (0, 0), whose Δx = Δv = 0 give zero force.
-        cap = 1 << (P - 1).bit_length()
-        ii = np.concatenate([pi, np.zeros(cap - P, dtype=pi.dtype)])
-        jj = np.concatenate([pj, np.zeros(cap - P, dtype=pj.dtype)])
-        fn = self._mapped(self._pair_maps, self.pair, cap)
+        ii, jj = pad_pairs(pi, pj)
+        fn = self._mapped(self._pair_maps, self.pair, len(ii))
         res = fn(X[ii].T, X[jj].T, V[ii].T, V[jj].T)
         return {k: np.asarray(r).T[:P] if k != "Q" else np.asarray(r).ravel()[:P] for k, r in zip(PAIR_OUTPUTS, res)}
 

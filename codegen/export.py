@@ -235,7 +235,7 @@ def export_sources(design: Design, neighbours: int, name: str, seed: int = 0) ->
     )  # fmt: skip
     rng = np.random.default_rng(seed)
     t = 0.5
-    xo = np.array([float(e) for e in c.path.position.subs(c.t, t)])
+    xo = c.path.at(t)[0]
     x = xo + rng.normal(scale=1.5, size=design.n)
     count = min(neighbours, 3)
     nx = x + rng.normal(scale=0.2, size=(count, design.n))

@@ -88,8 +88,8 @@ def _view(result: Result, k: int) -> tuple[np.ndarray, float]:
     ctrl = result.controller
     t = float(result.times[k])
     geo = _geometry(result)
-    A = np.array(ctrl.motion.body_map.subs(ctrl.t, t).evalf(), dtype=float)
-    xo = np.array([float(e) for e in ctrl.path.position.subs(ctrl.t, t)])
+    A = ctrl.motion.body_map_at(t)
+    xo = ctrl.path.at(t)[0]
     centre_region = xo + np.linalg.solve(A, geo.interior_point)
     reach = geo.bounding_radius * float(np.linalg.norm(np.linalg.inv(A), 2))
     X = result.X[k]

@@ -93,7 +93,7 @@ class Result:
     def _metrics(self) -> dict[str, object]:
         S = len(self.times)
         last = S - 1
-        xo_dot = _path_velocity(self.controller, float(self.times[last])) if S else None
+        xo_dot = self.controller.path.at(float(self.times[last]))[1] if S else None
         vel_err = float(np.max(np.linalg.norm(self.V[last] - xo_dot, axis=1))) if S else float("nan")
         incr = np.diff(self.lyapunov) / np.maximum(np.abs(self.lyapunov[:-1]), 1e-300) if S > 1 else np.zeros(0)
         names = [str(p) for p in self.controller.model.parameters] if self.controller else []
@@ -133,18 +133,9 @@ def _finite(value: object) -> object:
     return value
 
 
-def _path_velocity(ctrl: Controller, t: float) -> np.ndarray:
-    return np.array([float(e) for e in ctrl.path.velocity.subs(ctrl.t, t)])
-
-
-def _path_position(ctrl: Controller, t: float) -> np.ndarray:
-    return np.array([float(e) for e in ctrl.path.position.subs(ctrl.t, t)])
-
-
 def _to_world(ctrl: Controller, t: float, z: np.ndarray) -> np.ndarray:
     """World positions from frame z = A(t)(x − x_o(t)) (33)."""
-    A = np.array(ctrl.motion.body_map.subs(ctrl.t, t).evalf(), dtype=float)
-    return _path_position(ctrl, t) + np.linalg.solve(A, z.T).T
+    return ctrl.path.at(t)[0] + np.linalg.solve(ctrl.motion.body_map_at(t), z.T).T
 
 
 def initial_state(setup: Setup) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -161,7 +152,7 @@ def initial_state(setup: Setup) -> tuple[np.ndarray, np.ndarray, np.ndarray, flo
         place: Placement = (inside if setup.initial == "inside" else outside)(ctrl.region, N, setup.gains.r, rng)
         X = _to_world(ctrl, 0.0, place.points)
         spacing = place.spacing
-    V = np.tile(_path_velocity(ctrl, 0.0), (N, 1)) if setup.initial_velocity == "path" else np.zeros((N, n))
+    V = np.tile(ctrl.path.at(0.0)[1], (N, 1)) if setup.initial_velocity == "path" else np.zeros((N, n))
     H = np.tile(np.asarray(setup.estimate, dtype=float), (N, 1))
     return X, V, H, spacing
 

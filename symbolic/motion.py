@@ -15,7 +15,9 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
+import numpy as np
 import sympy as sp
 
 from .errors import DesignError
@@ -64,6 +66,14 @@ class Path:
     @property
     def acceleration(self) -> sp.Matrix:
         return self.position.diff(TIME, 2)
+
+    @cached_property
+    def _numeric(self):
+        return sp.lambdify(TIME, [list(self.position), list(self.velocity), list(self.acceleration)], modules="numpy")
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """x_o(t), ẋ_o(t), ẍ_o(t) as float arrays."""
+        return tuple(np.array(v, dtype=float) for v in self._numeric(float(t)))  # type: ignore[return-value]
 
     @classmethod
     def paper(cls, dimension: int = 2) -> Path:
@@ -132,3 +142,11 @@ class Motion:
         if self.is_static:
             return sp.eye(self.dimension)
         return _rotation(self.dimension, self.angle, self.axis).T / self.scale
+
+    @cached_property
+    def _numeric_map(self):
+        return sp.lambdify(TIME, self.body_map, modules="numpy")
+
+    def body_map_at(self, t: float) -> np.ndarray:
+        """A(t) as a float array."""
+        return np.array(self._numeric_map(float(t)), dtype=float)

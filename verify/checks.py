@@ -151,7 +151,7 @@ def objective_conditions(ctx: Context) -> Check:
     notes, failed, warn = [], False, False
     for l, obj in enumerate(region.objectives):
         for desc, _, masked in smoothness_issues(obj):
-            (notes.append(f"objective {l + 1}: {desc}" + (" (masked: f < 0 there)" if masked else "")))
+            notes.append(f"objective {l + 1}: {desc}" + (" (masked: f < 0 there)" if masked else ""))
             failed |= not masked
             warn |= masked
     try:
@@ -161,14 +161,9 @@ def objective_conditions(ctx: Context) -> Check:
     if not geo.potential_unbounded:
         failed = True
         notes.append("the summed potential P_G is not radially unbounded")
-    if not all(geo.objective_unbounded):
-        notes.append(
-            "not every |f_l| -> inf ("
-            + ", ".join(str(i + 1) for i, u in enumerate(geo.objective_unbounded) if not u)
-            + "), but their summed potential is"
-            if geo.potential_unbounded
-            else ""
-        )
+    if geo.potential_unbounded and not all(geo.objective_unbounded):
+        bounded = ", ".join(str(i + 1) for i, u in enumerate(geo.objective_unbounded) if not u)
+        notes.append(f"not every |f_l| -> inf ({bounded}), but their summed potential is")
     # Bounded f ⇒ bounded derivatives, on a box of twice the region's extent.
     worst_g = worst_h = 0.0
     rng = _rng(ctx, 2)
@@ -188,7 +183,7 @@ def objective_conditions(ctx: Context) -> Check:
     failed |= not bounded
     notes.append(f"where |f_l| <= 10 on a box of twice the region's extent: max |∇f| = {worst_g:.3g}, max |∇²f| = {worst_h:.3g}")
     status = "failed" if failed else "warning" if warn else "passed"
-    return Check("objective_conditions", status, worst_g, None, "; ".join(n for n in notes if n))
+    return Check("objective_conditions", status, worst_g, None, "; ".join(notes))
 
 
 @check("region_nonempty_bounded")
@@ -278,10 +273,11 @@ class _VdotEvaluator:
         g = self.ctx.gains
         P = len(pi)
         if P:
-            cap = 1 << (P - 1).bit_length()
-            ii = np.concatenate([pi, np.zeros(cap - P, dtype=np.int64)])
-            jj = np.concatenate([pj, np.zeros(cap - P, dtype=np.int64)])
-            fm = self._pmap.setdefault(cap, self.pair.map(cap, "serial"))
+            ii, jj = codegen.backends.pad_pairs(pi, pj)
+            cap = len(ii)
+            if cap not in self._pmap:
+                self._pmap[cap] = self.pair.map(cap, "serial")
+            fm = self._pmap[cap]
             F, Fd, dQi, dQj, Ji, Jj = (np.asarray(o) for o in fm(X[ii].T, X[jj].T, V[ii].T, V[jj].T))
             F, Fd, dQi, dQj = F.T[:P], Fd.T[:P], dQi.T[:P], dQj.T[:P]
             # Mapped n x n Jacobians come side by side, (n, n * cap): block k is pair k.
@@ -294,7 +290,9 @@ class _VdotEvaluator:
         rhod = np.zeros((N, n))
         np.add.at(rho, pi, F)
         np.add.at(rhod, pi, Fd)
-        rm = self._rmap.setdefault(N, self.robot.map(N, "serial"))
+        if N not in self._rmap:
+            self._rmap[N] = self.robot.map(N, "serial")
+        rm = self._rmap[N]
         acc, thd, vdot, Vi, dt, dx, dv, dth, drho = (
             np.asarray(o) for o in rm(np.full((1, N), t), X.T, V.T, H.T, rho.T, rhod.T, alpha[None, :], theta.T)
         )
@@ -317,13 +315,13 @@ def _random_state(ctx: Context, rng: np.random.Generator, N: int):
     n, p = c.dimension, len(c.theta_hat)
     t = float(rng.uniform(0, 10))
     geo = ctx.geometry
-    A = np.array(c.motion.body_map.subs(c.t, t).evalf(), dtype=float)
-    xo = np.array([float(e) for e in c.path.position.subs(c.t, t)])
+    A = c.motion.body_map_at(t)
+    xo, vo, _ = c.path.at(t)
     Z = geo.interior_point + rng.normal(scale=0.8 * geo.bounding_radius, size=(N, n))
     X = xo + np.linalg.solve(A, Z.T).T
     k = max(1, N // 4)
     X[:k] = X[k : 2 * k] + rng.normal(scale=0.5 * ctx.gains.r, size=(k, n))  # pairs closer than r
-    V = np.array([float(e) for e in c.path.velocity.subs(c.t, t)]) + rng.normal(size=(N, n))
+    V = vo + rng.normal(size=(N, n))
     H = np.asarray(c.model.true_values) * rng.uniform(0, 2, size=(N, p)) + rng.normal(scale=0.1, size=(N, p))
     alpha = rng.uniform(0.5, 1.5, size=N) * float(np.mean(ctx.gains.alpha))
     theta = np.tile(c.model.true_values, (N, 1))
@@ -607,7 +605,7 @@ def steady_state(ctx: Context) -> Check:
     pj = np.concatenate([pairs[:, 1], pairs[:, 0]]).astype(np.int64)
     sw = codegen.Swarm(np.asarray(ctx.alpha, dtype=float), np.tile(ctx.controller.model.true_values, (N, 1)))
     out = ctx.backend.all_terms(t, X, V, H, pi, pj, sw)
-    xo_dot = np.array([float(e) for e in ctx.controller.path.velocity.subs(ctx.controller.t, t)])
+    xo_dot = ctx.controller.path.at(t)[1]
     delta = np.linalg.norm(out["Delta"], axis=1)
     verr = np.linalg.norm(V - xo_dot, axis=1)
     fmax = np.max(out["f"], axis=1)
