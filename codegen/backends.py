@@ -15,6 +15,7 @@ and (j, i) for a symmetric neighbour relation).
 from __future__ import annotations
 
 import ctypes
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
@@ -193,7 +194,8 @@ _DRIVER = r"""
 #define SS_R2 {r2!r}
 
 /* y = [X (N x n), V (N x n), H (N x p)] row-major; dy = [V, acc, thetahat_dot].
-   pairs = [pi (P), pj (P)]; work holds rho and rhodot (2 N n).  A pair at distance >= r
+   pairs = [pi (P), pj (P)]; work holds rho and rhodot (2 N n) and then the sum over
+   robots of the closed-form Vdot (29), which the robot function computes anyway.  A pair at distance >= r
    has g = r^2 - |dx|^2 <= 0, so max(0, g) = H(g) = 0 and its force and force_dot are 0:
    it is skipped without evaluating it.
    X0 are the positions the pair list was built at: if any robot has moved by
@@ -213,7 +215,7 @@ CASADI_SYMBOL_EXPORT int ss_swarm_rhs(double t, long long N, const double* y, lo
   const double* H = y + 2 * N * SS_N;
   double* rho = work;
   double* rhod = work + N * SS_N;
-  double f[SS_N], fd[SS_N], fv[SS_M], dd, d2;
+  double f[SS_N], fd[SS_N], fv[SS_M], vd, vdot = 0.0, dd, d2;
   long long k, i, j;
   int d, flag;
   if (X0) {{
@@ -252,10 +254,13 @@ CASADI_SYMBOL_EXPORT int ss_swarm_rhs(double t, long long N, const double* y, lo
     res[0] = dy + N * SS_N + i * SS_N; res[1] = dy + 2 * N * SS_N + i * SS_P;
     for (d = 2; d < {n_out}; ++d) res[d] = 0;
     res[{f_index}] = fv;
+    res[{vdot_index}] = &vd;
     flag = ss_robot(arg, res, iw, w, 0);
     if (flag) return -flag;
     for (d = 0; d < SS_M; ++d) if (!isfinite(fv[d])) return (int)(2 + i);
+    vdot += vd;
   }}
+  work[2 * N * SS_N] = vdot;
   return 0;
 }}
 """
@@ -275,7 +280,7 @@ def generate_source(design: Design) -> str:
     }
     driver = _DRIVER.format(
         n=design.n, p=design.p, m=design.m, r2=float(design.gains.r) ** 2, n_out=design.robot.n_out(),
-        f_index=ROBOT_OUTPUTS.index("f"), **sizes,
+        f_index=ROBOT_OUTPUTS.index("f"), vdot_index=ROBOT_OUTPUTS.index("Vdot"), **sizes,
     )  # fmt: skip
     return f"/* swarmshape design {design.key}: generated, do not edit */\n" + body + driver
 
@@ -314,7 +319,9 @@ class FlatRHS:
     robot has moved ``max_displacement`` or more since the list was built (the caller
     chooses that bound so the list stays exact; see :mod:`sim.neighbours`).  The
     compiled hot path is one copy and one C call, which does the displacement check
-    too.  Counts evaluations and list rebuilds.
+    too.  Counts evaluations and list rebuilds.  After each call ``vdot`` holds the
+    closed-form V̇ (29) summed over robots at that state (for :func:`sim.simulate`'s
+    quadrature of V̇).
     """
 
     def __init__(self, backend: Backend, swarm: Swarm, neighbours: Callable, max_displacement: float) -> None:
@@ -329,13 +336,14 @@ class FlatRHS:
         self._theta = np.ascontiguousarray(swarm.theta, dtype=float)
         self._y = np.zeros(self.size)
         self._dy = np.zeros(self.size)
-        self._work = np.zeros(2 * self.N * self.n)
+        self._work = np.zeros(2 * self.N * self.n + 1)
         self._X0 = np.full((self.N, self.n), np.inf)
         self._pairs = np.zeros((2, 0), dtype=np.int64)
         self._addr = [a.ctypes.data for a in (self._y, self._alpha, self._theta, self._work, self._dy, self._X0)]
         self.evaluations = 0
         self.rebuilds = 0
         self.nonfinite_robot: int | None = None
+        self.vdot = math.nan
 
     @property
     def pairs(self) -> tuple[np.ndarray, np.ndarray]:
@@ -377,6 +385,7 @@ class FlatRHS:
                 return np.full(self.size, np.nan)
             if flag:
                 raise CodegenError(f"compiled right-hand side returned error {flag}")
+            self.vdot = float(self._work[-1])
             return self._dy.copy()
         Nn = self.N * self.n
         X, V, H = (
@@ -392,6 +401,7 @@ class FlatRHS:
         if bad.any():
             self.nonfinite_robot = int(np.argmax(bad))
             return np.full(self.size, np.nan)
+        self.vdot = float(np.sum(out["Vdot"]))
         return np.concatenate([V.ravel(), out["acc"].ravel(), out["thetahat_dot"].ravel()])
 
 

@@ -82,7 +82,11 @@ def inside(region: Region, count: int, r: float, rng: np.random.Generator) -> Pl
     probe = rng.uniform(-b, b, size=(400_000, n)) + c
     with np.errstate(all="ignore"):
         hit = np.all(values(probe) <= 0, axis=1)
-    cells = np.unique(np.floor((probe[hit] - lo) / h).astype(int), axis=0)
+    # Cell indices are in 0..m: encoded base m + 1 they sort as the rows do, and a 1-D
+    # unique is ~10x faster than np.unique(axis=0) on 400,000 rows (same cells, same order).
+    idx = np.floor((probe[hit] - lo) / h).astype(np.int64)
+    code = np.unique(idx @ ((m + 1) ** np.arange(n - 1, -1, -1, dtype=np.int64)))
+    cells = np.stack([(code // (m + 1) ** k) % (m + 1) for k in range(n - 1, -1, -1)], axis=1)
 
     def sample(k: int) -> np.ndarray:
         out, got = [], 0

@@ -85,6 +85,7 @@ class Result:
     controller: Controller | None = field(default=None, repr=False)
     gains: Gains | None = field(default=None, repr=False)
     stiff_restarts: int = 0  # times DOPRI5's stiffness test fired and the run went on
+    vdot_integral: np.ndarray | None = None  # ∫₀ᵗ V̇ (29) dt integrated with the state, if asked for
 
     def metrics(self) -> dict[str, object]:
         """The keys of ``result.json`` (see the README); a non-finite value is None."""
@@ -177,7 +178,7 @@ class _Interrupt:
             signal.signal(signal.SIGINT, self._old)
 
 
-def simulate(setup: Setup, progress: Callable[[float], None] | None = None) -> Result:
+def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot_integral: bool = False) -> Result:
     """Integrate the closed loop (1), (20), (21) of every robot from t = 0 to the duration.
 
     Parameters
@@ -186,6 +187,10 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None) -> R
         Design, swarm and settings (``Scenario.setup()`` builds one from a scenario).
     progress
         Called with the simulated time after every saved sample.
+    vdot_integral
+        Also integrate q̇ = V̇ (29), the closed form summed over robots, as one more
+        state under the same error control, so that V(t) − V(0) can be compared with
+        q(t) at every saved time (``Result.vdot_integral``) however fast V changes.
 
     Returns
     -------
@@ -201,8 +206,12 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None) -> R
     nl = NeighbourList(gains.r, gains.rN)
     flat = codegen.FlatRHS(backend, swarm, nl, nl.max_displacement)
     X0, V0, H0, spacing = initial_state(setup)
-    y0 = np.concatenate([X0.ravel(), V0.ravel(), H0.ravel()])
+    y0 = np.concatenate([X0.ravel(), V0.ravel(), H0.ravel(), [0.0] if vdot_integral else []])
     Nn = N * n
+    size = flat.size
+    # q is integrated in units of V(0): V̇ can start at 10^12 and more (robots metres
+    # outside), which in absolute units would make DOPRI5's first step collapse.
+    q_unit = max(abs(sample_metrics(backend, swarm, gains, 0.0, X0, V0, H0)["V"]), 1.0) if vdot_integral else 1.0
 
     bad = {"t": None, "error": None, "what": "non-finite right-hand side"}
 
@@ -210,7 +219,9 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None) -> R
         # An exception must not cross the Fortran integrator: record it and stop at the
         # next step boundary (solout).
         try:
-            dy = flat(t, y)
+            dy = flat(t, y[:size])
+            if vdot_integral:
+                dy = np.append(dy, flat.vdot / q_unit)
         except Exception as exc:  # noqa: BLE001
             bad["error"] = bad["error"] or f"{type(exc).__name__}: {exc}"
             return np.zeros_like(y)
@@ -304,7 +315,7 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None) -> R
 
     times = np.array([s[0] for s in samples])
     Y = np.stack([s[1] for s in samples])
-    X, V, H = Y[:, :Nn].reshape(-1, N, n), Y[:, Nn : 2 * Nn].reshape(-1, N, n), Y[:, 2 * Nn :].reshape(-1, N, p)
+    X, V, H = Y[:, :Nn].reshape(-1, N, n), Y[:, Nn : 2 * Nn].reshape(-1, N, n), Y[:, 2 * Nn : size].reshape(-1, N, p)
     lyap, vdot, fsum, mind, frac, viol = (np.zeros(len(times)) for _ in range(6))
     for k, t in enumerate(times):
         m = sample_metrics(backend, swarm, gains, float(t), X[k], V[k], H[k])
@@ -314,7 +325,7 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None) -> R
     return Result(
         setup.name, counters["status"], counters["reason"] or "completed", t_end, times, X, V, H, lyap, vdot, fsum, mind,
         frac, viol, spacing, flat.evaluations, counters["steps"], flat.rebuilds, integration,
-        time.perf_counter() - wall0, ctrl, gains, stiff_restarts,
+        time.perf_counter() - wall0, ctrl, gains, stiff_restarts, q_unit * Y[:, size] if vdot_integral else None,
     )  # fmt: skip
 
 

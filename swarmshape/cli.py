@@ -6,6 +6,7 @@ Exit status: 0 on success, 2 on bad input (one line on stderr, no traceback).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import warnings
 from collections.abc import Sequence
@@ -218,6 +219,61 @@ def _verify(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+def _campaign(args: argparse.Namespace) -> int:
+    from swarmshape import campaign as cp
+
+    overrides = list(args.set)
+    if args.robots is not None:
+        overrides.append(f"robots.count={args.robots}")
+    if args.duration is not None:
+        overrides.append(f"simulation.duration={args.duration!r}")
+    if args.workers is not None and (args.workers < 1 or args.scheduler):
+        raise UsageError(f"swarmshape campaign: --workers: expected an integer >= 1 and no --scheduler, got {args.workers}")
+    if args.scheduler:
+        cp.check_scheduler(args.scheduler)
+    c = cp.load_campaign(args.scenario, overrides, args.runs, args.vary, args.verify, args.states)
+    name = c.source.scenario().name
+    out = Path(args.out) if args.out else Path("out") / f"{name}-campaign"
+    done = cp.prepare(c, out, args.resume)
+    w = args.workers or os.cpu_count() or 1
+    where = args.scheduler or f"a local Dask cluster of {w} worker{'s' if w > 1 else ''}"
+    print(f"{name}: {len(c.runs)} runs ({len(done)} already done), on {where}; rows go to {out / cp.JOURNAL}", flush=True)
+    bar = None
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(c.runs), initial=len(done), desc=f"campaign {name}", unit="run")
+    bad = [0]
+
+    def row_done(row: dict) -> None:
+        bad[0] += row.get("status") != "ok"
+        if bar:
+            bar.update(1)
+            bar.set_postfix_str(f"not ok {bad[0]}")
+
+    rows, facts, interrupted = list(done), {"scenario": c.spec, "varied": c.varied, "verify": c.check}, False
+    try:
+        rows, facts = cp.execute(c, out, done, scheduler=args.scheduler, workers=args.workers, on_row=row_done)
+    except KeyboardInterrupt:
+        interrupted = True
+        rows = cp.read_journal(out)
+    finally:
+        if bar:
+            bar.close()
+    facts["interrupted"] = interrupted
+    written = cp.write_outputs(rows, out, c.varied, len(c.runs), facts)
+    ok = sum(r.get("status") == "ok" for r in rows)
+    rate = facts.get("runs_per_minute")
+    speed = f", {rate:.1f} runs/min" if rate else ""
+    print(
+        f"{name}: {len(rows)} of {len(c.runs)} runs done, {ok} ok, {len(rows) - ok} not ok{speed}; wrote {', '.join(p.name for p in written)} to {out}"
+    )
+    if interrupted:
+        print(f"swarmshape: interrupted; {len(c.runs) - len(rows)} runs left, continue with --resume", file=sys.stderr)
+        return 130
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="swarmshape", description="Region-based shape control for robot swarms (Cheah, Hou & Slotine 2009).")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -261,6 +317,28 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     p.set_defaults(run=_verify)
+    p = sub.add_parser("campaign", help="run many simulations (and verifications) of a scenario on Dask")
+    p.add_argument("scenario", help="built-in scenario name or path to a .toml file")
+    p.add_argument("--runs", type=int, default=1, metavar="N", help="runs per point of the --vary grid (default 1)")
+    p.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="KEY=SPEC",
+        help="seed (seed + k for repetition k), KEY=V1,V2,... or KEY=START:STOP:STEP (STOP included); repeat for a grid",
+    )
+    p.add_argument("--verify", action="store_true", help="also run every verification check on each run")
+    p.add_argument("--states", type=int, default=100, metavar="K", help="random states for the numeric identities with --verify")
+    p.add_argument(
+        "--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, tcp://HOST:PORT (default: a local cluster)"
+    )
+    p.add_argument("--workers", type=int, metavar="W", help="workers of the local cluster (default: one per core)")
+    p.add_argument("--robots", type=int, metavar="N", help="number of robots (robots.count)")
+    p.add_argument("--duration", type=float, metavar="T", help="simulated time in s (simulation.duration)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
+    p.add_argument("--out", metavar="DIR", help="output directory (default out/<scenario name>-campaign)")
+    p.add_argument("--resume", action="store_true", help="continue the campaign in DIR: run only what is not done yet")
+    p.set_defaults(run=_campaign)
     return parser
 
 

@@ -61,6 +61,12 @@ def test_backends_agree_on_random_states(name, ctrl, rng):
         rhs = {b: be.rhs(t, X, V, H, pi, pj, swarm) for b, be in backends.items()}
         for b in ("casadi", "compiled"):
             assert _close(rhs[b][0], rhs["numpy"][0]) and _close(rhs[b][1], rhs["numpy"][1]), (name, b)
+        # The whole-swarm RHS also returns Σ_i V̇_i (29), for the simulator's quadrature of V̇.
+        y = np.concatenate([X.ravel(), V.ravel(), H.ravel()])
+        for b in ("compiled", "numpy"):
+            flat = cg.FlatRHS(backends[b], swarm, lambda _, pairs=(pi, pj): pairs, np.inf)
+            flat(t, y)
+            assert _close(np.array([flat.vdot]), np.array([np.sum(ref["Vdot"])])), (name, b)
 
 
 def test_generated_code_matches_the_hand_written_circle(rng):

@@ -6,6 +6,8 @@ import re
 import tomllib
 from pathlib import Path
 
+import pytest
+
 from swarmshape import load_scenario, parse_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,3 +41,22 @@ def test_readme_opens_with_two_commands():
     assert "pytest" in commands[1]
     ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
     assert commands[1] in ci
+
+
+@pytest.mark.slow
+def test_campaign_command_runs_as_written(tmp_path, monkeypatch):
+    import shlex
+
+    from swarmshape import campaign as cp
+    from swarmshape.cli import main
+
+    (command,) = [b.strip() for b in _blocks("sh") if "swarmshape campaign" in b]
+    argv = shlex.split(command)
+    assert argv[0] == ".venv/bin/swarmshape"
+    monkeypatch.chdir(tmp_path)  # the default DIR is out/<name>-campaign under the working directory
+    assert main(argv[1:]) == 0
+    out = tmp_path / "out" / "paper-circle-campaign"
+    rows = cp.read_journal(out)
+    assert sorted(r["seed"] for r in rows) == list(range(8)) and all(r["status"] == "ok" for r in rows)
+    for name in ("campaign.parquet", "summary.json", "summary.png"):
+        assert (out / name).stat().st_size > 0

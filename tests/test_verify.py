@@ -10,6 +10,7 @@ import pytest
 import sympy as sp
 from designs import gains
 
+import sim
 import symbolic as S
 import verify
 from swarmshape.cli import main
@@ -89,6 +90,24 @@ def test_asymmetric_pair_gain_fails():
 def test_moving_reference_offset_fails_vdot():
     ctrl = S.derive(S.crescent(), moving_offsets={1: sp.Matrix([2 * sp.sin(3 * S.TIME), 0])})
     _fails(ctrl, "vdot_identity")
+
+
+def _trajectory_check(ctrl: S.Controller) -> verify.Check:
+    g = gains()
+    settings = sim.Settings(duration=2.0, output_step=0.01)
+    setup = sim.Setup("t", ctrl, g, 20, (0.5, 0.0), "inside", "zero", 0, np.full(20, 70.0), settings)
+    ctx = verify.Context("t", ctrl, g, 20, np.full(20, 70.0), setup)
+    return statuses(ctx, ["vdot_nonpositive_trajectory"])["vdot_nonpositive_trajectory"]
+
+
+def test_trajectory_integral_of_vdot_matches_v_and_catches_a_flip():
+    ctrl = S.derive(S.circle(1.5))
+    good = _trajectory_check(ctrl)
+    assert good.status == "passed" and good.value < 1e-4, good.detail
+    # With the adaptation law's sign flipped, (29) no longer is dV/dt: the integral of the
+    # closed form drifts from V by about the whole change of V (measured 1.98).
+    bad = _trajectory_check(replace(ctrl, theta_hat_dot=-ctrl.theta_hat_dot))
+    assert bad.status == "failed" and bad.value > 100 * bad.tolerance, bad.detail
 
 
 @pytest.mark.parametrize(

@@ -83,11 +83,25 @@ class Context:
     @property
     def trajectory(self) -> sim.Result | None:
         if self._trajectory is None and self.setup is not None:
-            self._trajectory = sim.simulate(self.setup)
+            self._trajectory = sim.simulate(self.setup, vdot_integral=True)
         return self._trajectory
 
 
 REGISTRY: list[tuple[str, Callable[[Context], Check]]] = []
+#: Checks that depend only on the design (controller and gains) and the Context's
+#: sampling settings (states, robots, seed, symbolic_robots), not on the swarm size,
+#: the setup or the trajectory: a campaign runs them once per design and worker.
+DESIGN_ONLY = frozenset(
+    {
+        "regressor_identity",
+        "skew_symmetry",
+        "objective_conditions",
+        "region_nonempty_bounded",
+        "vdot_identity",
+        "pair_antisymmetry",
+        "symbolic_vdot_identity",
+    }
+)
 
 
 def check(name: str):
@@ -516,24 +530,42 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
 
 @check("vdot_nonpositive_trajectory")
 def vdot_nonpositive_trajectory(ctx: Context) -> Check:
-    """Along a simulated run V never increases, and finite-difference dV/dt matches (29)."""
+    """Along a simulated run V never increases, and V(t) − V(t_s) = ∫ V̇ dt with V̇ from (29).
+
+    The integral q(t) of the closed form (29) is integrated with the state under the same
+    error control (``simulate(..., vdot_integral=True)``), so the identity is checked at
+    every saved time rather than by differencing V between samples.  The verdict is on
+    t ≥ t_s, after the first transient (0.25 s or 5 % of the run): while robots metres
+    outside are pulled in at 10^3–10^4 m/s, DOPRI5 takes ~10^5 stability-limited steps
+    in a few milliseconds and its global error, not the identity, dominates the gap
+    (measured on paper-circle-outside: 1.3e-2 of V(0) at rtol 1e-5, 5e-4 at 1e-6). The
+    gap over the whole run is stated too; the identity at such states is what
+    ``vdot_identity`` checks exactly.
+    """
     traj = ctx.trajectory
-    if traj is None or len(traj.times) < 3:
+    if traj is None or len(traj.times) < 3 or traj.vdot_integral is None:
         return Check("vdot_nonpositive_trajectory", "not applicable", None, None, "no trajectory")
-    V, t, closed = traj.lyapunov, traj.times, traj.vdot
+    V, t, closed, q = traj.lyapunov, traj.times, traj.vdot, traj.vdot_integral
     incr = float(max(0.0, np.max(np.diff(V) / np.maximum(np.abs(V[:-1]), 1e-300))))
-    fd = np.gradient(V, t)
-    # Compare where the sampling resolves V: the first transient (robots pulled in at up
-    # to 10^2-10^4 m/s, θ̂ jumping) lasts about 0.1 s; skip 0.25 s or 5 % of the run.
-    keep = t >= t[0] + max(0.25, 0.05 * (t[-1] - t[0]))
-    scale = max(float(np.max(np.abs(closed[keep]))), 1e-300)
-    fd_err = float(np.max(np.abs(fd[keep] - closed[keep])) / scale)
-    status = "passed" if incr <= 1e-6 and fd_err <= 0.05 else "failed"
+    s = int(np.searchsorted(t, t[0] + max(0.25, 0.05 * (t[-1] - t[0]))))
+    if len(t) - s < 3:
+        s = 0
+    drop, integral = V[s:] - V[s], q[s:] - q[s]
+    scale = max(float(np.max(np.abs(drop))), float(np.max(np.abs(integral))), 1e-300)
+    k = int(np.argmax(np.abs(drop - integral)))
+    gap = float(abs(drop[k] - integral[k]) / scale)
+    whole = float(np.max(np.abs(V - V[0] - q)) / max(abs(float(V[0])), 1e-300))
+    # DOPRI5 at rtol 1e-6 leaves up to 1e-4 of the change (measured on the five paper
+    # scenarios and ball3d; fine ring worst); a sign-flipped adaptation law gives ~2.
+    tol_gap = 1e-3
+    status = "passed" if incr <= 1e-6 and gap <= tol_gap else "failed"
     detail = (
         f"{len(t)} samples over {t[-1]:.3g} s (status {traj.status}): largest relative increase of V {incr:.2e} (tolerance 1e-6); "
-        f"finite-difference dV/dt against (29): max difference {fd_err:.2e} of max |V̇| after the first transient (tolerance 0.05)"
+        f"from t_s = {t[s]:.3g} s, V(t) − V(t_s) against ∫ V̇ (29) dt: max difference {gap:.2e} of the change {scale:.3g} "
+        f"(tolerance {tol_gap:g}), worst at t = {t[s + k]:.3g} s; from t = 0: {whole:.2e} of V(0) = {V[0]:.3g}"
     )
-    return Check("vdot_nonpositive_trajectory", status, incr, 1e-6, detail, {"t": t, "V": V, "fd": fd, "closed": closed})
+    data = {"t": t, "V": V, "fd": np.gradient(V, t), "closed": closed, "integral": q}
+    return Check("vdot_nonpositive_trajectory", status, gap, tol_gap, detail, data)
 
 
 @check("cancellation_certificate")

@@ -63,15 +63,18 @@ def _figures(ctx: Context, checks: list[Check]) -> list[tuple[str, str]]:
         fig, (a, b, c) = plt.subplots(3, 1, figsize=(7, 8), sharex=True, constrained_layout=True)
         a.semilogy(traj.times, np.maximum(traj.lyapunov, 1e-300))
         a.set_ylabel("V (23)")
-        fd = np.gradient(traj.lyapunov, traj.times)
-        b.plot(traj.times, fd, label="finite-difference dV/dt")
-        b.plot(traj.times, traj.vdot, "--", label="closed form (29)")
+        if traj.vdot_integral is not None:
+            b.plot(traj.times, traj.lyapunov - traj.lyapunov[0], label="V(t) − V(0)")
+            b.plot(traj.times, traj.vdot_integral, "--", label="∫ V̇ dt, V̇ from (29)")
+        else:
+            b.plot(traj.times, np.gradient(traj.lyapunov, traj.times), label="finite-difference dV/dt")
+            b.plot(traj.times, traj.vdot, "--", label="closed form (29)")
         b.set_yscale("symlog", linthresh=1e-3)
         b.legend()
         c.semilogy(traj.times, np.maximum(traj.force_sum, 1e-300))
         c.set_ylabel("‖Σ Δρ_i‖")
         c.set_xlabel("t (s)")
-        figs.append(("V(t), numeric against closed-form V̇, and ‖Σ Δρ_i‖ along the trajectory", _png(fig)))
+        figs.append(("V(t), its change against the integral of the closed-form V̇, and ‖Σ Δρ_i‖ along the trajectory", _png(fig)))
         from sim.output import snapshots_figure
 
         figs.append(("Final configuration with the region", _png(snapshots_figure(traj, count=2))))

@@ -1,0 +1,625 @@
+"""Campaigns: many runs of one scenario over varied keys and seeds, on Dask.
+
+A campaign is a grid, the Cartesian product of the ``--vary KEY=...`` lists and ranges,
+times ``--runs`` repetitions of each point; ``--vary seed`` gives repetition k the
+seed ``robots.seed + k``, so every grid point sees the same initial positions
+(common random numbers: a difference between points is the varied key's, not the
+seed's).  Each run is one Dask task (:func:`run_one`) that simulates, and with
+``verify`` checks, one scenario and returns a flat row of its metrics.  A run that
+diverges or raises is a row with that status and reason; a worker that dies has its
+task rescheduled by the Dask scheduler.
+
+Nothing is lost: the client appends every finished row to ``runs.jsonl`` (flushed and
+fsynced) as it arrives, so ``--resume`` reruns only what is missing;
+``campaign.parquet`` (CSV without pyarrow), ``summary.json`` and ``summary.png`` are
+rewritten atomically from the journal at the end, also after an interruption.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import hashlib
+import itertools
+import json
+import math
+import os
+import re
+import socket
+import time
+import tomllib
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from symbolic import SwarmshapeError
+
+from .scenario import ScenarioError, _read_toml, apply_override, parse_scenario
+
+JOURNAL = "runs.jsonl"
+SPEC = "campaign.json"
+MAX_RUNS = 100_000
+#: Metrics plotted against each varied key in summary.png.
+KEY_METRICS = ("max_region_violation", "min_pair_distance", "max_velocity_error", "lyapunov_final", "integration_wall_s")
+
+
+class CampaignError(SwarmshapeError, ValueError):
+    """A malformed campaign request (``--runs``, ``--vary``, ``--resume``, ``--scheduler``)."""
+
+
+@dataclass(frozen=True)
+class Vary:
+    """One ``--vary``: a scenario key and its values, or ``seed`` (``values`` None)."""
+
+    key: str
+    values: tuple[tuple[str, Any], ...] | None  # (TOML text for --set, parsed value)
+
+
+_NUMBER = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
+
+
+def _toml_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def parse_vary(spec: str) -> Vary:
+    """Parse ``seed``, ``KEY=V1,V2,...`` or ``KEY=START:STOP:STEP`` (STOP included).
+
+    Raises
+    ------
+    CampaignError
+        Naming the ``--vary`` and what was expected.
+    """
+    spec = spec.strip()
+    if spec == "seed":
+        return Vary("seed", None)
+    if "=" not in spec:
+        raise CampaignError(f"--vary: expected seed, KEY=V1,V2,... or KEY=START:STOP:STEP, got {spec!r}")
+    key, text = (s.strip() for s in spec.split("=", 1))
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(\.([A-Za-z_][A-Za-z0-9_]*|[0-9]+))*", key):
+        raise CampaignError(f"--vary: expected a dotted key such as controller.alpha, got {key!r}")
+    if ":" in text and "," not in text:
+        parts = text.split(":")
+        if len(parts) != 3 or not all(_NUMBER.match(p.strip()) for p in parts):
+            raise CampaignError(f"--vary {key}: expected a range START:STOP:STEP of three numbers, got {text!r}")
+        start, stop, step = (float(p) for p in parts)
+        if not step > 0 or stop < start:
+            raise CampaignError(f"--vary {key}: expected STEP > 0 and STOP >= START, got {text!r}")
+        count = math.floor((stop - start) / step + 1e-9) + 1
+        if count > MAX_RUNS:
+            raise CampaignError(f"--vary {key}: expected at most {MAX_RUNS} values, got {count}")
+        integral = all(re.fullmatch(r"[+-]?\d+", p.strip()) for p in parts)
+        values = [int(start) + k * int(step) if integral else start + k * step for k in range(count)]
+        return Vary(key, tuple((repr(v), v) for v in values))
+    items = [s.strip() for s in text.split(",")]
+    if not items or any(not s for s in items):
+        raise CampaignError(f"--vary {key}: expected a comma-separated list of values, got {text!r}")
+    if len(set(items)) != len(items):
+        raise CampaignError(f"--vary {key}: expected distinct values, got {text!r}")
+    return Vary(key, tuple((s, _toml_value(s)) for s in items))
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run of a campaign: its index, repetition, varied values and ``--set`` overrides."""
+
+    index: int
+    repetition: int
+    values: dict[str, Any]
+    overrides: tuple[str, ...]
+
+
+def plan(runs: int, varies: Sequence[Vary], base_seed: int) -> list[Run]:
+    """Every run of the campaign, in a fixed order (see the module docstring)."""
+    if not isinstance(runs, int) or runs < 1:
+        raise CampaignError(f"--runs: expected an integer >= 1, got {runs!r}")
+    keys = [v.key for v in varies]
+    dup = {k for k in keys if keys.count(k) > 1}
+    if dup:
+        raise CampaignError(f"--vary: expected each key once, got {sorted(dup)[0]!r} more than once")
+    seeded = "seed" in keys
+    if seeded and "robots.seed" in keys:
+        raise CampaignError("--vary: expected either seed or robots.seed, got both")
+    if runs > 1 and not seeded:
+        raise CampaignError(
+            f"--runs: {runs} repetitions of a point without --vary seed would be {runs} identical runs "
+            "(a run is deterministic); add --vary seed"
+        )
+    grid_keys = [v for v in varies if v.values is not None]
+    points = list(itertools.product(*(v.values for v in grid_keys)))
+    total = len(points) * runs
+    if total > MAX_RUNS:
+        raise CampaignError(f"--runs: expected at most {MAX_RUNS} runs in all, got {total}")
+    out = []
+    for point in points:
+        for rep in range(runs):
+            values = {v.key: val for v, (_, val) in zip(grid_keys, point)}
+            overrides = [f"{v.key}={text}" for v, (text, _) in zip(grid_keys, point)]
+            if seeded:
+                values["seed"] = base_seed + rep
+                overrides.append(f"robots.seed={base_seed + rep}")
+            out.append(Run(len(out), rep, values, tuple(overrides)))
+    return out
+
+
+@dataclass(frozen=True)
+class Source:
+    """The scenario as parsed TOML (picklable, so a remote worker needs no files)."""
+
+    raw: dict[str, Any]
+    name: str
+    base_dir: str | None
+
+    @classmethod
+    def load(cls, spec: str, overrides: Sequence[str]) -> Source:
+        raw, source, base = _read_toml(spec)
+        for assignment in overrides:
+            apply_override(raw, assignment)
+        return cls(raw, source, str(base) if base else None)
+
+    def scenario(self, overrides: Sequence[str] = ()):
+        raw = copy.deepcopy(self.raw)
+        for assignment in overrides:
+            apply_override(raw, assignment)
+        return parse_scenario(raw, source=self.name, base_dir=Path(self.base_dir) if self.base_dir else None)
+
+    def fingerprint(self) -> str:
+        return hashlib.sha256(json.dumps(self.raw, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _flatten(prefix: str, value: Any, out: dict[str, Any]) -> None:
+    if isinstance(value, dict):
+        for k, v in value.items():
+            _flatten(f"{prefix}.{k}" if prefix else str(k), v, out)
+    else:
+        out[prefix] = value
+
+
+# Design-only checks already run on this worker: they depend on the design and the
+# sampling settings, not on the run, so a campaign computes each once per worker.
+_DESIGN_MEMO: dict[tuple, list] = {}
+
+
+def _verify(setup, result, states: int) -> dict[str, str]:
+    import verify
+    from verify.checks import DESIGN_ONLY
+
+    ctx = verify.Context(
+        setup.name, setup.controller, setup.gains, setup.count, setup.alpha, setup, states=states, symbolic_robots=(2,)
+    )
+    ctx._trajectory = result
+    key = (ctx.design.key, np.asarray(setup.gains.alpha, dtype=float).tobytes(), states, ctx.robots, ctx.seed, (2,))
+    if key not in _DESIGN_MEMO:
+        _DESIGN_MEMO[key] = verify.run_checks(ctx, only=sorted(DESIGN_ONLY))
+    rest = verify.run_checks(ctx, only=[n for n, _ in verify.REGISTRY if n not in DESIGN_ONLY])
+    by = {c.name: c.status for c in [*_DESIGN_MEMO[key], *rest]}
+    return {f"check.{n}": by[n] for n, _ in verify.REGISTRY}
+
+
+def run_one(source: Source, run: Run, check: bool = False, states: int = 100) -> dict[str, Any]:
+    """Simulate (and with ``check`` verify) one run; never raises for a bad run.
+
+    Returns
+    -------
+    dict
+        ``run``, ``repetition``, the varied values, every metric of ``result.json``
+        (nested ones flattened: ``theta_hat_mean.M``), ``check.<name>`` statuses with
+        ``check``, ``wall_s`` and ``worker``.  A run that raised has status "failed"
+        and the exception as its reason.
+    """
+    import sim
+
+    wall0 = time.perf_counter()
+    row: dict[str, Any] = {"run": run.index, "repetition": run.repetition, **run.values}
+    try:
+        setup = source.scenario(run.overrides).setup()
+        result = sim.simulate(setup, vdot_integral=check)
+        _flatten("", result.metrics(), row)
+        if check:
+            row.update(_verify(setup, result, states))
+    except Exception as exc:  # noqa: BLE001 - a bad run is a row, not a crashed campaign
+        row.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
+    row["wall_s"] = time.perf_counter() - wall0
+    row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
+    return row
+
+
+# ----------------------------------------------------------------------------- journal
+
+
+def read_journal(out: Path) -> list[dict[str, Any]]:
+    """Rows persisted so far; a torn last line (a crash mid-write) is ignored."""
+    path = out / JOURNAL
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(row, dict) and isinstance(row.get("run"), int):
+            rows.append(row)
+    return rows
+
+
+class Journal:
+    """Append-only ``runs.jsonl``: one JSON row per finished run, flushed and fsynced."""
+
+    def __init__(self, out: Path) -> None:
+        self.path = out / JOURNAL
+        # A torn last line from a crash would glue onto the next row: end it first.
+        if self.path.exists() and self.path.stat().st_size:
+            with open(self.path, "rb") as fh:
+                fh.seek(-1, os.SEEK_END)
+                torn = fh.read(1) != b"\n"
+            if torn:
+                with open(self.path, "ab") as fh:
+                    fh.write(b"\n")
+        self._fh = open(self.path, "a", encoding="utf-8")  # closed in close()
+
+    def append(self, row: dict[str, Any]) -> None:
+        self._fh.write(json.dumps(_json_safe(row), sort_keys=True) + "\n")
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, np.generic):
+        return _json_safe(value.item())
+    return value
+
+
+# ----------------------------------------------------------------------------- outputs
+
+
+def _columns(rows: list[dict[str, Any]]) -> list[str]:
+    first = ["run", "repetition"]
+    seen = dict.fromkeys(first)
+    for r in rows:
+        seen.update(dict.fromkeys(r))
+    return [c for c in seen if any(c in r for r in rows)]
+
+
+def write_table(rows: list[dict[str, Any]], out: Path) -> Path:
+    """``campaign.parquet`` (pyarrow) or ``campaign.csv``, one row per run, atomically."""
+    from sim.output import _atomic
+
+    rows = sorted(rows, key=lambda r: r["run"])
+    cols = _columns(rows)
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        import csv
+
+        def write_csv(tmp: Path) -> None:
+            with open(tmp, "w", newline="", encoding="utf-8") as fh:
+                w = csv.DictWriter(fh, fieldnames=cols)
+                w.writeheader()
+                for r in rows:
+                    w.writerow({c: "" if r.get(c) is None else r.get(c) for c in cols})
+
+        return _atomic(out, "campaign.csv", write_csv)
+
+    def column(c: str) -> list:
+        vals = [r.get(c) for r in rows]
+        kinds = {type(v) for v in vals if v is not None}
+        if kinds <= {int, float} and float in kinds:
+            return [None if v is None else float(v) for v in vals]
+        if len(kinds) > 1:  # a varied key with numbers and strings: keep it as text
+            return [None if v is None else str(v) for v in vals]
+        return vals
+
+    table = pa.table({c: column(c) for c in cols})
+    return _atomic(out, "campaign.parquet", lambda tmp: pq.write_table(table, tmp))
+
+
+def _order(value: Any) -> tuple:
+    """Numbers first, in numeric order, then everything else as text."""
+    return (0, value, "") if isinstance(value, (int, float)) and not isinstance(value, bool) else (1, 0, str(value))
+
+
+def success(row: dict[str, Any]) -> bool:
+    """A run succeeded: status ok and, with --verify, no check failed."""
+    return row.get("status") == "ok" and not any(v == "failed" for k, v in row.items() if k.startswith("check."))
+
+
+def summarise(rows: list[dict[str, Any]], varied: Sequence[str], planned: int, extra: dict[str, Any]) -> dict[str, Any]:
+    """Counts by status, success rate overall and per varied value, key metric statistics."""
+
+    ok = success
+    statuses: dict[str, int] = {}
+    for r in rows:
+        statuses[str(r.get("status"))] = statuses.get(str(r.get("status")), 0) + 1
+    per_key = {}
+    for key in varied:
+        groups: dict[str, list[dict[str, Any]]] = {}
+        for r in rows:
+            groups.setdefault(json.dumps(r.get(key)), []).append(r)
+        order = sorted(groups, key=lambda v: _order(json.loads(v)))
+        per_key[key] = [
+            {"value": json.loads(v), "runs": len(groups[v]), "success_rate": sum(map(ok, groups[v])) / len(groups[v])}
+            for v in order
+        ]
+    metrics = {}
+    for m in KEY_METRICS:
+        vals = [float(r[m]) for r in rows if isinstance(r.get(m), (int, float))]
+        if vals:
+            metrics[m] = {"min": min(vals), "mean": float(np.mean(vals)), "max": max(vals)}
+    checks = sorted({k for r in rows for k in r if k.startswith("check.")})
+    return {
+        "planned_runs": planned,
+        "completed_runs": len(rows),
+        "statuses": statuses,
+        "success_rate": sum(map(ok, rows)) / len(rows) if rows else None,
+        "success": "status ok and, with --verify, no check failed",
+        "by_varied_key": per_key,
+        "metrics": metrics,
+        "checks_failed": {c[6:]: sum(r.get(c) == "failed" for r in rows) for c in checks},
+        **extra,
+    }
+
+
+def summary_figure(rows: list[dict[str, Any]], varied: Sequence[str]):
+    """Success rate and the key metrics against each varied key (one column per key)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = list(varied) or ["run"]
+    panels = ["success rate", *KEY_METRICS[:4]]
+    fig, axes = plt.subplots(len(panels), len(keys), figsize=(4.2 * len(keys), 2.1 * len(panels)), squeeze=False)
+    fig.set_layout_engine("constrained")
+    for j, key in enumerate(keys):
+        xs = sorted({r.get(key) for r in rows if r.get(key) is not None}, key=_order)
+        numeric = all(isinstance(v, (int, float)) for v in xs)
+        pos = {v: (v if numeric else k) for k, v in enumerate(xs)}
+        for i, panel in enumerate(panels):
+            ax = axes[i][j]
+            if panel == "success rate":
+                rate = []
+                for v in xs:
+                    g = [r for r in rows if r.get(key) == v]
+                    rate.append(sum(map(success, g)) / len(g))
+                ax.plot([pos[v] for v in xs], rate, "o-")
+                ax.set_ylim(-0.05, 1.05)
+            else:
+                pts = [(pos[r[key]], r[panel]) for r in rows if r.get(key) in pos and isinstance(r.get(panel), (int, float))]
+                bad = [
+                    (pos[r[key]], r[panel])
+                    for r in rows
+                    if r.get(key) in pos and not success(r) and isinstance(r.get(panel), (int, float))
+                ]
+                if pts:
+                    ax.plot(*zip(*pts), "o", alpha=0.6, label="run")
+                if bad:
+                    ax.plot(*zip(*bad), "x", color="C3", label="not ok")
+            ax.set_ylabel(panel, fontsize=8)
+            if not numeric:
+                ax.set_xticks(list(pos.values()), [str(v) for v in xs], fontsize=7)
+            elif all(isinstance(v, int) for v in xs):
+                ax.xaxis.get_major_locator().set_params(integer=True)
+            if i == len(panels) - 1:
+                ax.set_xlabel(key)
+    fig.suptitle(f"campaign: {len(rows)} runs")
+    return fig
+
+
+def write_outputs(
+    rows: list[dict[str, Any]], out: Path, varied: Sequence[str], planned: int, extra: dict[str, Any]
+) -> list[Path]:
+    """The table, ``summary.json`` and ``summary.png`` from the journal's rows (atomically)."""
+    import matplotlib.pyplot as plt
+
+    from sim.output import _atomic
+
+    written = []
+    if rows:
+        written.append(write_table(rows, out))
+    summary = summarise(rows, varied, planned, extra)
+    text = json.dumps(_json_safe(summary), indent=2) + "\n"
+    written.append(_atomic(out, "summary.json", lambda tmp: tmp.write_text(text, encoding="utf-8")))
+    if rows:
+        fig = summary_figure(rows, varied)
+        try:
+            written.append(_atomic(out, "summary.png", lambda tmp: fig.savefig(tmp, dpi=100)))
+        finally:
+            plt.close(fig)
+    return written
+
+
+# ----------------------------------------------------------------------------- running
+
+
+@dataclass
+class Campaign:
+    """What ``swarmshape campaign`` runs: the scenario, the plan and the settings."""
+
+    spec: str
+    source: Source
+    runs: list[Run]
+    varies: list[Vary]
+    check: bool = False
+    states: int = 100
+
+    @property
+    def varied(self) -> list[str]:
+        return [v.key for v in self.varies]
+
+    def fingerprint(self) -> dict[str, Any]:
+        """What must match for ``--resume`` to continue this campaign."""
+        return {
+            "scenario": self.spec,
+            "scenario_sha256": self.source.fingerprint(),
+            "runs": len(self.runs),
+            "plan": [list(r.overrides) for r in self.runs],
+            "verify": self.check,
+            "states": self.states,
+        }
+
+
+def prepare(campaign: Campaign, out: Path, resume: bool) -> list[dict[str, Any]]:
+    """Create or reopen DIR; return the rows already done (only with ``resume``)."""
+    from sim.output import _atomic, prepare_directory
+
+    prepare_directory(out)
+    spec_path = out / SPEC
+    mine = campaign.fingerprint()
+    if spec_path.exists() or (out / JOURNAL).exists():
+        if not resume:
+            raise CampaignError(
+                f"--out: {str(out)!r} already holds a campaign; pass --resume to continue it or choose another DIR"
+            )
+        try:
+            theirs = json.loads(spec_path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError):
+            theirs = None
+        if theirs != mine:
+            what = "no readable campaign.json" if theirs is None else "a different campaign (scenario, plan or --verify differ)"
+            raise CampaignError(f"--resume: {str(out)!r} holds {what}; rerun with its original arguments or choose another DIR")
+        done = {r["run"]: r for r in read_journal(out) if 0 <= r["run"] < len(campaign.runs)}
+        return list(done.values())
+    text = json.dumps(mine, indent=1) + "\n"
+    _atomic(out, SPEC, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+    return []
+
+
+def check_scheduler(address: str) -> str:
+    """Refuse what is not a Dask scheduler address before anything is written."""
+    if not re.fullmatch(r"(tcp|tls|inproc|ucx|ws|wss)://[^\s/]+(:\d+)?/?", address):
+        raise CampaignError(f"--scheduler: expected an address such as tcp://HOST:8786, got {address!r}")
+    return address
+
+
+@contextlib.contextmanager
+def _client(scheduler: str | None, workers: int | None):
+    """A Dask client of the given scheduler, or of a local cluster (closed afterwards)."""
+    import logging
+
+    # Dask's INFO and WARNING lines (a cancelled task on interrupt, ...) would bury the
+    # progress bar; local workers inherit the setting through the environment.
+    os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
+    from dask.distributed import Client, LocalCluster
+
+    for name in ("distributed", "tornado", "asyncio"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+    if scheduler:
+        check_scheduler(scheduler)
+        try:
+            client = Client(scheduler, timeout="15s")
+        except OSError as exc:
+            raise CampaignError(f"--scheduler: cannot reach {scheduler}: {exc}") from None
+        with client:
+            yield client
+        return
+    n = workers or os.cpu_count() or 1
+    with (
+        LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        Client(cluster) as client,
+    ):
+        yield client
+
+
+def execute(
+    campaign: Campaign,
+    out: Path,
+    done: list[dict[str, Any]],
+    scheduler: str | None = None,
+    workers: int | None = None,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Run what is not done yet on Dask, journalling each row as it finishes.
+
+    Returns the rows (done before and now) and run facts for summary.json; on
+    KeyboardInterrupt the journal keeps every finished row and the exception propagates.
+    """
+    from dask.distributed import as_completed
+
+    rows = list(done)
+    todo = [r for r in campaign.runs if r.index not in {d["run"] for d in done}]
+    wall0 = time.perf_counter()  # reset once the cluster is up: start-up is not throughput
+    facts: dict[str, Any] = {"scenario": campaign.spec, "varied": campaign.varied, "verify": campaign.check}
+    journal = Journal(out)
+    try:
+        if todo:
+            with _client(scheduler, workers) as client:
+                facts["workers"] = len(client.scheduler_info().get("workers", {}))
+                facts["scheduler"] = scheduler or "local"
+                wall0 = time.perf_counter()
+                token = hashlib.sha256(f"{out.resolve()}{time.time_ns()}".encode()).hexdigest()[:12]
+                futures = [
+                    client.submit(
+                        run_one,
+                        campaign.source,
+                        run,
+                        campaign.check,
+                        campaign.states,
+                        key=f"swarmshape-{token}-{run.index}",
+                        pure=False,
+                    )
+                    for run in todo
+                ]
+                by_key = {f.key: run for f, run in zip(futures, todo)}
+                try:
+                    for fut in as_completed(futures):
+                        run = by_key[fut.key]
+                        try:
+                            row = fut.result()
+                        except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker after repeated worker deaths
+                            row = {"run": run.index, "repetition": run.repetition, **run.values}
+                            row.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
+                        journal.append(row)
+                        rows.append(row)
+                        if on_row:
+                            on_row(row)
+                finally:
+                    client.cancel(futures)
+    finally:
+        journal.close()
+        elapsed = time.perf_counter() - wall0
+        facts["wall_s"] = elapsed
+        new = len(rows) - len(done)
+        facts["runs_per_minute"] = 60.0 * new / elapsed if new and elapsed > 0 else None
+    return rows, facts
+
+
+def load_campaign(spec: str, overrides: Iterable[str], runs: int, varies: Sequence[str], check: bool, states: int) -> Campaign:
+    """Parse and validate a whole campaign before any run starts.
+
+    Every grid point's scenario is validated here, so a bad ``--vary`` value is an
+    error naming it (exit 2), not a column of failed runs.
+    """
+    if states < 1:
+        raise CampaignError(f"--states: expected an integer >= 1, got {states}")
+    source = Source.load(spec, list(overrides))
+    base = source.scenario()
+    vs = [parse_vary(v) for v in varies]
+    runs_ = plan(runs, vs, base.seed)
+    seen: set[tuple[str, ...]] = set()
+    for r in runs_:
+        point = tuple(o for o in r.overrides if not o.startswith("robots.seed="))
+        if point in seen:
+            continue
+        seen.add(point)
+        try:
+            source.scenario(point)
+        except ScenarioError as exc:
+            raise CampaignError(f"--vary: {exc}") from None
+    return Campaign(spec, source, runs_, vs, check, states)
