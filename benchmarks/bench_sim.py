@@ -7,9 +7,11 @@ Run:  python benchmarks/bench_sim.py [--skip-100k]
    the hand-written numpy right-hand side (sim.reference) with a KD-tree neighbour list
    built at every evaluation, integrated by scipy's solve_ivp RK45 at the same
    tolerances.  Prints integration wall time, right-hand-side evaluations and V(T).
-2. Scaling: a circle with the paper's density (radius 1.5 sqrt(N/100) m), N = 1,000,
-   10,000 and 100,000, T = 1 s: wall time per simulated second and the growth per
-   doubling of N.
+2. Scaling: a circle with the paper's density (radius 1.5 sqrt(N/100) m), N = 1,000
+   and 10,000 for T = 1 s and 100,000 for T = 0.1 s (the first, most expensive part of
+   the second): wall time per simulated second and the growth per doubling of N, for
+   the paper's f = ‖Δx‖² − R² (1,000 and 10,000 only) and for the same disk written
+   with |∇f| = 1 on the boundary.
 
 All figures come from one run on this machine (shared: compare ratios).
 """
@@ -33,6 +35,7 @@ import codegen
 import sim
 from sim.reference import CircleGains, circle_rhs
 from swarmshape import load_scenario
+from swarmshape.scenario import _read_toml, apply_override, parse_scenario
 
 
 def baseline(setup: sim.Setup, X0, V0, H0) -> tuple[float, int, np.ndarray]:
@@ -88,33 +91,54 @@ def paper_circle() -> None:
     print(f"(swarmshape total wall incl. code generation and metrics at 401 samples: {ours.total_wall_s:.2f} s)")
 
 
-def scaling(sizes: list[int]) -> None:
+def _scaled_circle(N: int, T: float, normalised: bool) -> sim.Setup:
+    """The paper's circle at the paper's density, radius R = 1.5 sqrt(N/100) m.
+
+    ``normalised`` writes the same disk as (‖Δx‖² − R²)/(2R) ≤ 0, whose gradient has
+    norm 1 on the boundary instead of 2R: the paper's f makes the region term's
+    stiffness α k_p |∇f|² grow like R² ∝ N.
+    """
+    R = 1.5 * math.sqrt(N / 100)
+    sets = [f"robots.count={N}", f"simulation.duration={T!r}", f"simulation.output_step={T / 4!r}"]
+    if not normalised:
+        return load_scenario("paper-circle", [f"region.radius={R!r}", *sets]).setup()
+    raw, _, _ = _read_toml("paper-circle")
+    del raw["region"]
+    raw["constants"] = {"R": R}
+    raw["objective"] = [{"expr": "(x1**2 + x2**2 - R**2)/(2*R)", "k": 1}]
+    for o in sets:
+        apply_override(raw, o)
+    return parse_scenario(raw, "scaled-circle").setup()
+
+
+def scaling(sizes: list[tuple[int, float]], paper_sizes: list[tuple[int, float]]) -> None:
     print()
-    print("Scaling: circle of radius 1.5 sqrt(N/100) m (the paper's density), T = 1 s, output every 0.25 s:")
-    print(f"{'N':>8}{'setup':>10}{'integration':>14}{'per sim. s':>12}{'RHS evals':>11}{'per eval':>11}{'growth/doubling':>17}")
-    prev = None
-    for N in sizes:
-        R = 1.5 * math.sqrt(N / 100)
-        t0 = time.perf_counter()
-        sc = load_scenario(
-            "paper-circle",
-            [f"region.radius={R!r}", f"robots.count={N}", "simulation.duration=1.0", "simulation.output_step=0.25"],
-        )
-        setup = sc.setup()
-        X0, _, _, _ = sim.initial_state(setup)
-        setup = replace(setup, initial=X0)
-        t_setup = time.perf_counter() - t0
-        res = sim.simulate(setup)
-        if res.status != "ok":
-            print(f"{N:>8}  {res.status}: {res.reason}")
-            continue
-        per = res.integration_wall_s / 1.0
-        growth = "" if prev is None else f"{(per / prev[1]) ** (math.log(2) / math.log(N / prev[0])):.2f}x"
-        print(
-            f"{N:>8}{t_setup:>8.1f} s{res.integration_wall_s:>12.2f} s{per:>10.2f} s{res.rhs_evaluations:>11d}"
-            f"{res.integration_wall_s / res.rhs_evaluations * 1e3:>9.3f} ms{growth:>17}"
-        )
-        prev = (N, per)
+    print("Scaling: circle of radius 1.5 sqrt(N/100) m (the paper's density), output every T/4:")
+    print(
+        f"{'objective':>22}{'N':>8}{'T':>6}{'setup':>9}{'integration':>13}{'per sim. s':>12}{'steps':>8}{'RHS evals':>11}"
+        f"{'per eval':>11}{'growth/doubling':>17}"
+    )
+    for normalised in (False, True):
+        label = "(|x|^2 - R^2)/(2R)" if normalised else "|x|^2 - R^2 (paper)"
+        prev = None
+        for N, T in sizes if normalised else paper_sizes:
+            t0 = time.perf_counter()
+            setup = _scaled_circle(N, T, normalised)
+            X0, _, _, _ = sim.initial_state(setup)
+            setup = replace(setup, initial=X0)
+            t_setup = time.perf_counter() - t0
+            res = sim.simulate(setup)
+            if res.status != "ok":
+                print(f"{label:>22}{N:>8}  {res.status}: {res.reason}")
+                continue
+            per = res.integration_wall_s / T
+            growth = "" if prev is None else f"{(per / prev[1]) ** (math.log(2) / math.log(N / prev[0])):.2f}x"
+            print(
+                f"{label:>22}{N:>8}{T:>6g}{t_setup:>7.1f} s{res.integration_wall_s:>11.2f} s{per:>10.2f} s{res.steps:>8d}"
+                f"{res.rhs_evaluations:>11d}{res.integration_wall_s / res.rhs_evaluations * 1e3:>9.3f} ms{growth:>17}",
+                flush=True,
+            )
+            prev = (N, per)
 
 
 def main() -> None:
@@ -122,7 +146,10 @@ def main() -> None:
     ap.add_argument("--skip-100k", action="store_true", help="stop at 10,000 robots")
     args = ap.parse_args()
     paper_circle()
-    scaling([1_000, 10_000] if args.skip_100k else [1_000, 10_000, 100_000])
+    sizes = [(1_000, 1.0), (10_000, 1.0)]
+    # The paper's f at N = 100,000 (R = 47 m, boundary stiffness ~ 6e5 1/s) would take
+    # hours even for 0.1 s: it is not run; its trend is clear from 1,000 and 10,000.
+    scaling(sizes if args.skip_100k else [*sizes, (100_000, 0.1)], sizes)
 
 
 if __name__ == "__main__":

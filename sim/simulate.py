@@ -26,7 +26,7 @@ import codegen
 from symbolic import Controller, Gains
 
 from .initial import Placement, inside, outside
-from .neighbours import NeighbourList, min_pair_distance, pairs_within
+from .neighbours import NeighbourList, min_pair_distance, pairs_within, spatial_order
 
 
 @dataclass(frozen=True)
@@ -202,10 +202,15 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
     n, p, N = ctrl.dimension, len(ctrl.model.parameters), setup.count
     design = codegen.build(ctrl, gains)
     backend = codegen.make_backend(design, st.backend)
-    swarm = codegen.Swarm(np.asarray(setup.alpha, dtype=float), np.tile(ctrl.model.true_values, (N, 1)))
+    X0, V0, H0, spacing = initial_state(setup)
+    # Robots are integrated in Morton order of their initial cells (memory locality of
+    # neighbours); the results are put back in the caller's order below.
+    perm = spatial_order(X0, gains.rN)
+    X0, V0, H0 = X0[perm], V0[perm], H0[perm]
+    alpha = np.broadcast_to(np.asarray(setup.alpha, dtype=float), (N,))[perm]
+    swarm = codegen.Swarm(alpha, np.tile(ctrl.model.true_values, (N, 1)))
     nl = NeighbourList(gains.r, gains.rN)
     flat = codegen.FlatRHS(backend, swarm, nl, nl.max_displacement)
-    X0, V0, H0, spacing = initial_state(setup)
     y0 = np.concatenate([X0.ravel(), V0.ravel(), H0.ravel(), [0.0] if vdot_integral else []])
     Nn = N * n
     size = flat.size
@@ -229,7 +234,7 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
             if bad["t"] is None:
                 bad["t"] = t
                 if flat.nonfinite_robot is not None:
-                    bad["what"] = f"objective values of robot {flat.nonfinite_robot} not finite"
+                    bad["what"] = f"objective values of robot {int(perm[flat.nonfinite_robot])} not finite"
             return np.zeros_like(dy)  # the run stops at the next step boundary
         return dy
 
@@ -316,6 +321,9 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
     times = np.array([s[0] for s in samples])
     Y = np.stack([s[1] for s in samples])
     X, V, H = Y[:, :Nn].reshape(-1, N, n), Y[:, Nn : 2 * Nn].reshape(-1, N, n), Y[:, 2 * Nn : size].reshape(-1, N, p)
+    inv = np.argsort(perm)
+    X, V, H = X[:, inv], V[:, inv], H[:, inv]
+    swarm = codegen.Swarm(alpha[inv], swarm.theta[inv])
     lyap, vdot, fsum, mind, frac, viol = (np.zeros(len(times)) for _ in range(6))
     for k, t in enumerate(times):
         m = sample_metrics(backend, swarm, gains, float(t), X[k], V[k], H[k])

@@ -186,10 +186,10 @@ def _verify(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("out") / f"{sc.name}-verify"
     import sim.output
 
-    sim.output.prepare_directory(out)
     config = read_positions_csv(Path(args.configuration), sc.dimension, None, "--configuration") if args.configuration else None
     if args.states < 1:
         raise UsageError(f"swarmshape verify: --states: expected an integer >= 1, got {args.states}")
+    sim.output.prepare_directory(out)  # only once every input is known good: nothing written otherwise
     setup = sc.setup()
     # The trajectory checks need V resolved in time: at most 5 s, sampled every 2 ms.
     st = setup.settings

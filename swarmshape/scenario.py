@@ -187,7 +187,7 @@ class _Reader:
             raise self.fail(key, f"a list of {n} numbers" if n else "a list of numbers", value)
         if n is not None and len(value) != n:
             raise self.fail(key, f"{'1 number or ' if scalar_ok else ''}a list of {n} numbers", value)
-        return tuple(self.number(v, f"{key}[{i}]", positive=positive) for i, v in enumerate(value))
+        return tuple(self.number(v, f"{key}[{i}]", positive=positive) for i, v in enumerate(value, 1))
 
     def expression(self, value: object, key: str, names: Mapping[str, sp.Expr]) -> sp.Expr:
         try:
@@ -389,7 +389,7 @@ def _region(rd: _Reader, raw: dict[str, Any], n: int, constants: dict[str, sp.Ex
                 if not isinstance(v, list):
                     raise rd.fail(f"{key}.{k}", "a list", v)
                 if default and isinstance(default[0], list):
-                    params[k] = [list(rd.vector(row, f"{key}.{k}[{i}]", len(default[0]))) for i, row in enumerate(v)]
+                    params[k] = [list(rd.vector(row, f"{key}.{k}[{i}]", len(default[0]))) for i, row in enumerate(v, 1)]
                 else:
                     params[k] = list(rd.vector(v, f"{key}.{k}", None))
             else:
@@ -438,7 +438,7 @@ def _path(rd: _Reader, raw: object, n: int, constants: dict[str, sp.Expr]) -> Pa
     if not isinstance(xs, list) or len(xs) != n:
         raise rd.fail("path.x", f"a list of {n} expressions in t", xs)
     names = {"t": TIME, **constants}
-    return Path(tuple(rd.expression(e, f"path.x[{i}]", names) for i, e in enumerate(xs)))
+    return Path(tuple(rd.expression(e, f"path.x[{i}]", names) for i, e in enumerate(xs, 1)))
 
 
 def _motion(rd: _Reader, raw: object, n: int, constants: dict[str, sp.Expr]) -> Motion:
@@ -517,11 +517,11 @@ def _custom_model(rd: _Reader, raw: object, n: int, constants: dict[str, sp.Expr
         if cols == 1:
             if not isinstance(val, list) or len(val) != rows:
                 raise rd.fail(f"model.{key}", f"a list of {rows} expressions", val)
-            return sp.Matrix([rd.expression(e, f"model.{key}[{i}]", names) for i, e in enumerate(val)])
+            return sp.Matrix([rd.expression(e, f"model.{key}[{i}]", names) for i, e in enumerate(val, 1)])
         if not isinstance(val, list) or len(val) != rows or not all(isinstance(r, list) and len(r) == cols for r in val):
             raise rd.fail(f"model.{key}", f"a {rows}x{cols} list of lists of expressions", val)
         return sp.Matrix(
-            [[rd.expression(e, f"model.{key}[{i}][{j}]", names) for j, e in enumerate(row)] for i, row in enumerate(val)]
+            [[rd.expression(e, f"model.{key}[{i}][{j}]", names) for j, e in enumerate(row, 1)] for i, row in enumerate(val, 1)]
         )
 
     M = matrix("M", n, n)

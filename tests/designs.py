@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import numpy as np
 import sympy as sp
 
+import codegen as cg
 import symbolic as S
 
 X1, X2 = S.body_symbols(2)
@@ -44,3 +46,26 @@ def all_designs() -> list[tuple[str, S.Controller]]:
         )
     )
     return out
+
+
+def random_states(ctrl: S.Controller, N: int, rng: np.random.Generator):
+    """Robots inside and outside the region, some pairs overlapping, some separated."""
+    n, p = ctrl.dimension, len(ctrl.theta_hat)
+    t = float(rng.uniform(0, 4))
+    xo = np.array([float(e) for e in ctrl.path.position.subs(ctrl.t, t)])
+    X = xo + rng.normal(scale=1.6, size=(N, n))
+    X[N // 2 :: 3] = X[N // 2 - 1 :: 3][: len(X[N // 2 :: 3])] + rng.normal(scale=0.1, size=(len(X[N // 2 :: 3]), n))
+    V = rng.normal(size=(N, n))
+    H = rng.uniform(0, 2, size=(N, p))
+    ii, jj = np.triu_indices(N, 1)
+    near = np.linalg.norm(X[ii] - X[jj], axis=1) < 0.6
+    pi = np.concatenate([ii[near], jj[near]])
+    pj = np.concatenate([jj[near], ii[near]])
+    swarm = cg.Swarm(rng.uniform(10, 80, size=N), np.tile(ctrl.model.true_values, (N, 1)))
+    return t, X, V, H, pi, pj, swarm
+
+
+def close(a: np.ndarray, b: np.ndarray) -> bool:
+    """1e-12 relative, or 1e-12 absolute near zero (scaled by the term's size)."""
+    scale = max(1.0, float(np.max(np.abs(b))))
+    return bool(np.all(np.abs(a - b) <= 1e-12 * np.maximum(np.abs(b), scale)))

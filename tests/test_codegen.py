@@ -11,35 +11,14 @@ import numpy as np
 import pytest
 import sympy as sp
 from designs import all_designs, gains
+from designs import close as _close
+from designs import random_states as _states
 
 import codegen as cg
 import symbolic as S
 from codegen.functions import controller_functions
 
 DESIGNS = all_designs()
-
-
-def _states(ctrl: S.Controller, N: int, rng: np.random.Generator):
-    """Robots inside and outside the region, some pairs overlapping, some separated."""
-    n, p = ctrl.dimension, len(ctrl.theta_hat)
-    t = float(rng.uniform(0, 4))
-    xo = np.array([float(e) for e in ctrl.path.position.subs(ctrl.t, t)])
-    X = xo + rng.normal(scale=1.6, size=(N, n))
-    X[N // 2 :: 3] = X[N // 2 - 1 :: 3][: len(X[N // 2 :: 3])] + rng.normal(scale=0.1, size=(len(X[N // 2 :: 3]), n))
-    V = rng.normal(size=(N, n))
-    H = rng.uniform(0, 2, size=(N, p))
-    ii, jj = np.triu_indices(N, 1)
-    close = np.linalg.norm(X[ii] - X[jj], axis=1) < 0.6
-    pi = np.concatenate([ii[close], jj[close]])
-    pj = np.concatenate([jj[close], ii[close]])
-    swarm = cg.Swarm(rng.uniform(10, 80, size=N), np.tile(ctrl.model.true_values, (N, 1)))
-    return t, X, V, H, pi, pj, swarm
-
-
-def _close(a: np.ndarray, b: np.ndarray) -> bool:
-    """1e-12 relative, or 1e-12 absolute near zero (scaled by the term's size)."""
-    scale = max(1.0, float(np.max(np.abs(b))))
-    return bool(np.all(np.abs(a - b) <= 1e-12 * np.maximum(np.abs(b), scale)))
 
 
 @pytest.mark.slow

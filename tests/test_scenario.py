@@ -178,7 +178,7 @@ MALFORMED = [
         r"objective\[1\].expr: a call of anything but a listed function is not allowed",
     ),
     ("path.x", ["t"], r"path.x: expected a list of 2 expressions in t"),
-    ("path.x", ["t", "x1"], r"path.x\[1\]: unknown name 'x1'"),
+    ("path.x", ["t", "x1"], r"path.x\[2\]: unknown name 'x1'"),
     ("motion.angle", "E*t", r"motion.angle: unknown name 'E'"),
     ("motion.scale", "-1", r"motion.scale: expected a positive scale"),
     ("motion.axis", [0, 0, 1], r"motion.axis: expected no axis in 2D"),
