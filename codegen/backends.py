@@ -202,10 +202,13 @@ _DRIVER = r"""
    max_disp2 (squared) or more since, the list may miss a pair within r and the call
    returns 1 without computing anything (the caller rebuilds the list).
    Returns 2 + i when robot i's objective values f_l are not finite: max(0, f) would
-   silently map NaN to 0 (C's fmax), so an undefined region is reported, not hidden. */
+   silently map NaN to 0 (C's fmax), so an undefined region is reported, not hidden.
+   half != 0: the list holds each unordered pair once and the design's pair terms are
+   antisymmetric (proved in codegen.functions.pair_antisymmetric), so robot j gets
+   minus robot i's contribution: one evaluation per pair instead of two. */
 CASADI_SYMBOL_EXPORT int ss_swarm_rhs(double t, long long N, const double* y, long long P, const long long* pairs,
                                       const double* alpha, const double* theta, double* work, double* dy,
-                                      const double* X0, double max_disp2) {{
+                                      const double* X0, double max_disp2, int half) {{
   const casadi_real* arg[{sz_arg}];
   casadi_real* res[{sz_res}];
   casadi_int iw[{sz_iw}];
@@ -245,6 +248,12 @@ CASADI_SYMBOL_EXPORT int ss_swarm_rhs(double t, long long N, const double* y, lo
     for (d = 0; d < SS_N; ++d) {{
       rho[i * SS_N + d] += f[d];
       rhod[i * SS_N + d] += fd[d];
+    }}
+    if (half) {{
+      for (d = 0; d < SS_N; ++d) {{
+        rho[j * SS_N + d] -= f[d];
+        rhod[j * SS_N + d] -= fd[d];
+      }}
     }}
   }}
   memcpy(dy, V, (size_t)(N * SS_N) * sizeof(double));
@@ -301,7 +310,8 @@ class CompiledBackend(CasadiBackend):
         self._lib = ctypes.CDLL(path)
         fn = self._lib.ss_swarm_rhs
         vp = ctypes.c_void_p
-        fn.argtypes = [ctypes.c_double, ctypes.c_longlong, vp, ctypes.c_longlong, vp, vp, vp, vp, vp, vp, ctypes.c_double]
+        # (t, N, y, P, pairs, alpha, theta, work, dy, X0, max_disp2, half)
+        fn.argtypes = [ctypes.c_double, ctypes.c_longlong, vp, ctypes.c_longlong, *[vp] * 6, ctypes.c_double, ctypes.c_int]
         fn.restype = ctypes.c_int
         self._c_rhs = fn
 
@@ -324,7 +334,9 @@ class FlatRHS:
     quadrature of V̇).
     """
 
-    def __init__(self, backend: Backend, swarm: Swarm, neighbours: Callable, max_displacement: float) -> None:
+    def __init__(
+        self, backend: Backend, swarm: Swarm, neighbours: Callable, max_displacement: float, symmetric: bool = False
+    ) -> None:
         self.backend = backend
         self.swarm = swarm
         self.N = len(swarm.alpha)
@@ -332,6 +344,9 @@ class FlatRHS:
         self.size = self.N * (2 * self.n + self.p)
         self.neighbours = neighbours
         self.max_disp2 = float(max_displacement) ** 2
+        # A symmetric neighbour relation (both (i, j) and (j, i) listed) with antisymmetric
+        # pair terms: the compiled driver takes each pair once (see the driver's comment).
+        self.half = bool(symmetric and backend.design.antisymmetric and isinstance(backend, CompiledBackend))
         self._alpha = np.ascontiguousarray(swarm.alpha, dtype=float)
         self._theta = np.ascontiguousarray(swarm.theta, dtype=float)
         self._y = np.zeros(self.size)
@@ -352,6 +367,9 @@ class FlatRHS:
     def rebuild(self, X: np.ndarray) -> None:
         """Rebuild the pair list at positions X (N, n)."""
         pi, pj = self.neighbours(X)
+        if self.half:
+            keep = pi < pj
+            pi, pj = pi[keep], pj[keep]
         pairs = np.ascontiguousarray(np.stack([pi, pj]), dtype=np.int64)
         if pairs.size and (pairs.min() < 0 or pairs.max() >= self.N):
             raise CodegenError(f"pairs: expected robot indices 0..{self.N - 1}, got {pairs.min()}..{pairs.max()}")
@@ -371,8 +389,9 @@ class FlatRHS:
 
             def call(x0, bound):
                 P = self._pairs.shape[1]
+                pairs = self._pairs.ctypes.data
                 return self.backend._c_rhs(
-                    t, self.N, y_addr, P, self._pairs.ctypes.data, alpha_addr, theta_addr, work_addr, dy_addr, x0, bound
+                    t, self.N, y_addr, P, pairs, alpha_addr, theta_addr, work_addr, dy_addr, x0, bound, self.half
                 )
 
             flag = call(x0_addr, self.max_disp2)

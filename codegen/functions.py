@@ -47,6 +47,7 @@ class Design:
     robot: ca.Function = field(repr=False)
     pair: ca.Function = field(repr=False)
     key: str
+    antisymmetric: bool = False  # force and force_dot of (j, i) are minus those of (i, j), proved
 
     @property
     def n(self) -> int:
@@ -140,7 +141,21 @@ def build(ctrl: Controller, gains: Gains) -> Design:
         list(PAIR_OUTPUTS),
     )
     key = hashlib.sha256((robot.serialize() + pair.serialize()).encode()).hexdigest()[:20]
-    return Design(ctrl, gains, robot, pair, key)
+    return Design(ctrl, gains, robot, pair, key, pair_antisymmetric(pt))
+
+
+def pair_antisymmetric(pt) -> bool:
+    """Whether Δρ_ji = −Δρ_ij and its time derivative too, proved symbolically ((9)–(10)).
+
+    Swapping (x_i, ẋ_i) with (x_j, ẋ_j) and adding must expand to zero entry by entry.
+    When it does, the swarm driver evaluates each unordered pair once and scatters ±.
+    """
+    swap = {**dict(zip(pt.xi, pt.xj)), **dict(zip(pt.xj, pt.xi)), **dict(zip(pt.vi, pt.vj)), **dict(zip(pt.vj, pt.vi))}
+    for term in (pt.force, pt.force_dot):
+        for e in term:
+            if sp.expand(e + e.xreplace(swap)) != 0:
+                return False
+    return True
 
 
 def controller_functions(design: Design) -> tuple[ca.Function, ca.Function]:

@@ -210,7 +210,7 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
     alpha = np.broadcast_to(np.asarray(setup.alpha, dtype=float), (N,))[perm]
     swarm = codegen.Swarm(alpha, np.tile(ctrl.model.true_values, (N, 1)))
     nl = NeighbourList(gains.r, gains.rN)
-    flat = codegen.FlatRHS(backend, swarm, nl, nl.max_displacement)
+    flat = codegen.FlatRHS(backend, swarm, nl, nl.max_displacement, symmetric=True)
     y0 = np.concatenate([X0.ravel(), V0.ravel(), H0.ravel(), [0.0] if vdot_integral else []])
     Nn = N * n
     size = flat.size

@@ -44,8 +44,14 @@ def test_backends_agree_on_random_states(name, ctrl, rng):
         y = np.concatenate([X.ravel(), V.ravel(), H.ravel()])
         for b in ("compiled", "numpy"):
             flat = cg.FlatRHS(backends[b], swarm, lambda _, pairs=(pi, pj): pairs, np.inf)
-            flat(t, y)
+            full = flat(t, y)
             assert _close(np.array([flat.vdot]), np.array([np.sum(ref["Vdot"])])), (name, b)
+        # The pair list is symmetric, so the driver may take each pair once and scatter ±.
+        assert design.antisymmetric, name
+        half = cg.FlatRHS(backends["compiled"], swarm, lambda _, pairs=(pi, pj): pairs, np.inf, symmetric=True)
+        assert half.half
+        assert _close(half(t, y), full), name
+        assert half.pairs[0].size == len(pi) // 2
 
 
 def test_generated_code_matches_the_hand_written_circle(rng):

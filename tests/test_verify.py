@@ -10,6 +10,7 @@ import pytest
 import sympy as sp
 from designs import gains
 
+import codegen
 import sim
 import symbolic as S
 import verify
@@ -82,6 +83,8 @@ def test_asymmetric_pair_gain_fails():
     k = 1 + sp.tanh(p.xi[0] - p.xj[0]) / 2  # k_ij != k_ji
     broken = replace(p, force=k * p.force, force_dot=k * p.force_dot)
     ctrl = replace(ctrl, pair=broken)
+    # Not proved antisymmetric, so the simulator's driver keeps evaluating both orders.
+    assert not codegen.build(ctrl, gains()).antisymmetric
     _fails(ctrl, "pair_antisymmetry")
     _fails(ctrl, "vdot_identity")
     _fails(ctrl, "force_cancellation")
