@@ -63,7 +63,10 @@ def main() -> None:
     rows.append(("CasADi VM (map)", best(lambda: vm.rhs(t, X, V, H, pi, pj, swarm), 20)))
     flat = cg.FlatRHS(compiled, swarm, lambda _: (pi, pj), np.inf)
     y = np.concatenate([X.ravel(), V.ravel(), H.ravel()])
-    rows.append(("compiled C (bound, as sim uses)", best(lambda: flat(t, y), 5000)))
+    rows.append(("compiled C (bound, ordered pairs)", best(lambda: flat(t, y), 5000)))
+    half = cg.FlatRHS(compiled, swarm, lambda _: (pi, pj), np.inf, symmetric=True)
+    rows.append(("compiled C (bound, each pair once: sim)", best(lambda: half(t, y), 5000)))
+    assert half.half and np.allclose(half(t, y), flat(t, y), rtol=1e-12, atol=1e-12)
     rows.append(("compiled C (unbound arrays API)", best(lambda: compiled.rhs(t, X, V, H, pi, pj, swarm), 2000)))
     rows.append(("plain numpy (sim.reference)", best(lambda: circle_rhs(t, X, V, H, pi, pj, gains), 500)))
     ref = circle_rhs(t, X, V, H, pi, pj, gains)
@@ -71,9 +74,9 @@ def main() -> None:
     err = max(float(np.max(np.abs(a - b)) / np.max(np.abs(b))) for a, b in zip(got, ref))
     base = rows[1][1]
     print(f"One right-hand side, paper-circle, N = {N}, {len(pi)} ordered neighbour pairs (r_N = {sc.gains.rN}):")
-    print(f"{'backend':<32}{'time':>12}{'vs compiled':>14}")
+    print(f"{'backend':<42}{'time':>12}{'vs compiled':>14}")
     for name, sec in rows:
-        print(f"{name:<32}{sec * 1e6:>10.1f} us{sec / base:>13.1f}x")
+        print(f"{name:<42}{sec * 1e6:>10.1f} us{sec / base:>13.1f}x")
     print(f"compiled vs numpy: max relative difference {err:.1e}")
 
     print()
