@@ -110,20 +110,25 @@ def _codegen(args: argparse.Namespace) -> int:
     return 0
 
 
+def _overrides(args: argparse.Namespace) -> list[str]:
+    """``--set`` plus the command's shorthands (--robots, --duration, --seed, --initial) as overrides."""
+    out = list(args.set)
+    if getattr(args, "robots", None) is not None:
+        out.append(f"robots.count={args.robots}")
+    if getattr(args, "duration", None) is not None:
+        out.append(f"simulation.duration={args.duration!r}")
+    if getattr(args, "seed", None) is not None:
+        out.append(f"robots.seed={args.seed}")
+    if getattr(args, "initial", None) is not None:
+        out.append(f"robots.initial={str(Path(args.initial).resolve())!r}")
+    return out
+
+
 def _simulate(args: argparse.Namespace) -> int:
     import sim
     from sim.output import write_outputs
 
-    overrides = list(args.set)
-    if args.robots is not None:
-        overrides.append(f"robots.count={args.robots}")
-    if args.duration is not None:
-        overrides.append(f"simulation.duration={args.duration!r}")
-    if args.seed is not None:
-        overrides.append(f"robots.seed={args.seed}")
-    if args.initial is not None:
-        overrides.append(f"robots.initial={str(Path(args.initial).resolve())!r}")
-    sc = load_scenario(args.scenario, overrides)
+    sc = load_scenario(args.scenario, _overrides(args))
     out = Path(args.out) if args.out else Path("out") / sc.name
     sim.output.prepare_directory(out)  # refuse a bad DIR before minutes of work
     setup = sc.setup()
@@ -179,9 +184,7 @@ def _verify(args: argparse.Namespace) -> int:
     import verify
     from swarmshape.scenario import read_positions_csv
 
-    overrides = list(args.set)
-    if args.robots is not None:
-        overrides.append(f"robots.count={args.robots}")
+    overrides = _overrides(args)
     sc = load_scenario(args.scenario, overrides)
     out = Path(args.out) if args.out else Path("out") / f"{sc.name}-verify"
     import sim.output
@@ -222,11 +225,7 @@ def _verify(args: argparse.Namespace) -> int:
 def _campaign(args: argparse.Namespace) -> int:
     from swarmshape import campaign as cp
 
-    overrides = list(args.set)
-    if args.robots is not None:
-        overrides.append(f"robots.count={args.robots}")
-    if args.duration is not None:
-        overrides.append(f"simulation.duration={args.duration!r}")
+    overrides = _overrides(args)
     if args.workers is not None and (args.workers < 1 or args.scheduler):
         raise UsageError(f"swarmshape campaign: --workers: expected an integer >= 1 and no --scheduler, got {args.workers}")
     if args.scheduler:
