@@ -104,6 +104,26 @@ def test_local_cluster_of_two_workers(tmp_path, capsys):
     assert "--resume" in capsys.readouterr().err
 
 
+@pytest.mark.slow
+def test_campaign_with_verify_has_a_verdict_per_check(tmp_path):
+    import verify
+
+    out = tmp_path / "c"
+    argv = ["campaign", "paper-circle", "--runs", "2", "--vary", "seed", *SMALL, "--verify", "--states", "20", "--workers", "1"]
+    assert main([*argv, "--out", str(out)]) == 0
+    rows = cp.read_journal(out)
+    assert len(rows) == 2
+    names = [n for n, _ in verify.REGISTRY]
+    for row in rows:
+        assert {k[6:] for k in row if k.startswith("check.")} == set(names)
+        assert row["check.vdot_identity"] == row["check.vdot_nonpositive_trajectory"] == "passed"
+        assert row["check.moving_region_identity"] == "not applicable"
+    # Design-only checks ran once on the worker; the second run reuses their verdicts.
+    assert all(rows[0][f"check.{n}"] == rows[1][f"check.{n}"] for n in verify.checks.DESIGN_ONLY)
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["checks_failed"]) == set(names) and summary["success_rate"] == 1.0
+
+
 def test_csv_table_when_pyarrow_is_absent(tmp_path, monkeypatch):
     import builtins
 
