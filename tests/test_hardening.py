@@ -279,3 +279,28 @@ def test_permission_denied_on_write_is_a_clear_error(tmp_path):
     (line,) = proc.stderr.strip().splitlines()
     assert line.startswith(f"swarmshape: error: --out: cannot write to {str(out)!r}: ") and "ermission denied" in line, line
     assert _snapshot(out) == before
+
+
+@pytest.mark.parametrize(
+    "text",
+    ["x1+" * 200_000, "(" * 200 + "x1" + ")" * 200, "x1**99999999 - 1", "9**9**9**9", "1" + "0" * 500 + "*x1", "-" * 3000 + "x1"],
+    ids=["600k-chars", "nesting", "exponent", "tower", "integer", "unary-chain"],
+)
+def test_oversize_expressions_are_refused_in_bounded_memory(text):
+    """The limits act on the text and the syntax tree before SymPy builds anything: the
+    refusal allocates (traced) under 1 MB whatever the input asks for (measured: ~10 kB,
+    about a millisecond)."""
+    import tracemalloc
+
+    import symbolic as S
+    from symbolic.expr import parse_expression
+
+    names = {str(s): s for s in S.body_symbols(2)}
+    tracemalloc.start()
+    try:
+        with pytest.raises(S.ExpressionError):
+            parse_expression(text, names, field="objective[1].expr")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 1_000_000
