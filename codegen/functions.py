@@ -25,6 +25,7 @@ import casadi as ca
 import sympy as sp
 
 from symbolic import Controller, Gains
+from symbolic.controller import PairTerms
 
 from .translate import Translator
 
@@ -144,7 +145,7 @@ def build(ctrl: Controller, gains: Gains) -> Design:
     return Design(ctrl, gains, robot, pair, key, pair_antisymmetric(pt))
 
 
-def pair_antisymmetric(pt) -> bool:
+def pair_antisymmetric(pt: PairTerms) -> bool:
     """Whether Δρ_ji = −Δρ_ij and its time derivative too, proved symbolically ((9)–(10)).
 
     Swapping (x_i, ẋ_i) with (x_j, ẋ_j) and adding must expand to zero entry by entry.

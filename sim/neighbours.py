@@ -55,8 +55,8 @@ def spatial_order(X: np.ndarray, cell: float) -> np.ndarray:
     """A permutation putting robots in Morton (Z-curve) order of cells of size ``cell``.
 
     Robots that are neighbours in space then sit near each other in memory, so the pair
-    loop reads X[j] from cache: measured 1.3 to 1.45x fewer ns per robot and evaluation
-    at N = 10,000 and 100,000 than a random order.
+    loop reads X[j] from cache: measured 1.15x and 1.45x fewer ns per robot and
+    evaluation than a random order at N = 10,000 and 100,000.
     """
     N, n = X.shape
     if N == 0:
