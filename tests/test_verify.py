@@ -180,3 +180,33 @@ def test_verify_cli_writes_reports(tmp_path):
     assert (out / "report.md").read_text().startswith("# Verification of paper-circle")
     page = (out / "report.html").read_text()
     assert "data:image/png;base64," in page and "\\max" in page
+
+
+def test_region_checks_fail_on_a_kink_and_on_an_unbounded_region():
+    x1, x2 = S.body_symbols(2)
+    # |x1| has a kink on x1 = 0 inside the region: not C¹ where the controller needs it.
+    kinked = S.Region((S.Objective(sp.Abs(x1) + x2**2 - 1, 2),), "kinked")
+    c = _fails(S.derive(kinked), "objective_conditions")
+    assert "objective 1" in c.detail
+    # A half-plane alone: its potential is not radially unbounded and the region has no bound.
+    half = S.derive(S.half_plane((1.0, 0.0), 1.0))
+    assert "expected a bounded region" in _fails(half, "objective_conditions").detail
+    _fails(half, "region_nonempty_bounded")
+    assert statuses(ctx_for(S.derive(S.circle())), ["region_nonempty_bounded"])["region_nonempty_bounded"].status == "passed"
+
+
+@pytest.mark.slow
+def test_steady_state_is_met_when_settled_and_says_what_is_not():
+    # 5 robots in a disk that holds ~90: after 20 s every conclusion of the theorem holds.
+    ctrl = S.derive(S.circle(1.5))
+    g = gains()
+
+    def run(duration: float) -> verify.Check:
+        setup = sim.Setup("t", ctrl, g, 5, (0.5, 0.0), "inside", "zero", 0, np.full(5, 70.0), sim.Settings(duration=duration))
+        ctx = verify.Context("t", ctrl, g, 5, np.full(5, 70.0), setup)
+        return statuses(ctx, ["steady_state"])["steady_state"]
+
+    settled = run(20.0)
+    assert settled.status == "passed" and "NOT met" not in settled.detail, settled.detail
+    early = run(0.02)  # still accelerating towards ẋ_o (K_s = 30: a time constant of ~0.03 s)
+    assert early.status == "warning" and "Δẋ_i → 0: NOT met" in early.detail, early.detail

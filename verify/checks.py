@@ -163,11 +163,14 @@ def objective_conditions(ctx: Context) -> Check:
     """C¹ objectives, radially unbounded potential, bounded f ⇒ bounded ∇f, ∇²f (Section 2)."""
     region = ctx.controller.region
     notes, failed, warn = [], False, False
+    kinked = set()
     for l, obj in enumerate(region.objectives):
         for desc, _, masked in smoothness_issues(obj):
             notes.append(f"objective {l + 1}: {desc}" + (" (masked: f < 0 there)" if masked else ""))
             failed |= not masked
             warn |= masked
+            if not masked:
+                kinked.add(l)
     try:
         geo = geometry(region)
     except RegionError as exc:
@@ -181,7 +184,10 @@ def objective_conditions(ctx: Context) -> Check:
     # Bounded f ⇒ bounded derivatives, on a box of twice the region's extent.
     worst_g = worst_h = 0.0
     rng = _rng(ctx, 2)
-    for obj in region.objectives:
+    for l, obj in enumerate(region.objectives):
+        if l in kinked:  # its Hessian has DiracDelta terms: no finite bound to sample
+            notes.append(f"objective {l + 1}: derivative bounds not sampled (not C¹)")
+            continue
         z = obj.symbols
         grad = sp.Matrix([obj.expr]).jacobian(z)
         hess = sp.hessian(obj.expr, z)
@@ -622,6 +628,27 @@ def cancellation_certificate(ctx: Context) -> Check:
     )  # fmt: skip
 
 
+INSIDE_TOL = 1e-3  # m: the theorem gives f_l -> 0 from outside, so "inside" is a limit
+
+
+def _distance_outside(ctx: Context, t: float, X: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """First-order distance outside the region, max_l f_l / |∇_x f_l| for f_l > 0, else 0."""
+    c = ctx.controller
+    A = c.motion.body_map_at(t)
+    Z = (X - c.path.at(t)[0]) @ A.T
+    values = region_values(c.region)
+    h = 1e-6 * max(1.0, ctx.geometry.bounding_radius)
+    grads = []
+    for d in range(Z.shape[1]):
+        e = np.zeros(Z.shape[1])
+        e[d] = h
+        with np.errstate(all="ignore"):
+            grads.append((values(Z + e) - values(Z - e)) / (2 * h))
+    G = np.stack(grads, axis=-1) @ A  # (N, m, n): ∇_x f_l = Aᵀ ∇_z f_l, as rows
+    norm = np.maximum(np.linalg.norm(G, axis=-1), 1e-300)
+    return np.max(np.where(f > 0, f / norm, 0.0), axis=1)
+
+
 @check("steady_state")
 def steady_state(ctx: Context) -> Check:
     """The theorem's conclusions at the end of the run, each with the robots that violate it."""
@@ -641,13 +668,19 @@ def steady_state(ctx: Context) -> Check:
     delta = np.linalg.norm(out["Delta"], axis=1)
     verr = np.linalg.norm(V - xo_dot, axis=1)
     fmax = np.max(out["f"], axis=1)
+    outside = _distance_outside(ctx, t, X, out["f"])
     dists = np.linalg.norm(X[pairs[:, 0]] - X[pairs[:, 1]], axis=1) if len(pairs) else np.zeros(0)
     zero_force_close = int(np.sum(dists < 1e-3 * ctx.gains.r))
     drift = np.max(np.abs(H - np.asarray(ctx.setup.estimate if ctx.setup else H[0])), axis=0)
     parts = [
         ("Δ_i → 0", float(np.max(delta)), 0.05, np.where(delta > 0.05)[0]),
         ("Δẋ_i → 0", float(np.max(verr)), 0.1, np.where(verr > 0.1)[0]),
-        ("inside (f_l <= 0)", float(np.max(fmax)), 0.0, np.where(fmax > 0)[0]),
+        (
+            f"inside, to {INSIDE_TOL * 1e3:g} mm (distance outside ≈ f_l/|∇f_l|; max f_l {np.max(fmax):.3g})",
+            float(np.max(outside)),
+            INSIDE_TOL,
+            np.where(outside > INSIDE_TOL)[0],
+        ),
         ("pairs at distance >= r", float(len(pairs)), 0.0, pairs[:10].tolist()),
     ]
     lines, met = [], True
