@@ -408,7 +408,9 @@ def summary_figure(rows: list[dict[str, Any]], varied: Sequence[str]):
                     if r.get(key) in pos and not success(r) and isinstance(r.get(panel), (int, float))
                 ]
                 if pts:
-                    ax.plot(*zip(*pts), "o", alpha=0.6, label="run")
+                    ax.plot(*zip(*pts), "o", alpha=0.5, label="run")
+                    means = [(x, float(np.mean([y for px, y in pts if px == x]))) for x in sorted({px for px, _ in pts})]
+                    ax.plot(*zip(*means), "-", color="C1", label="mean")
                 if bad:
                     ax.plot(*zip(*bad), "x", color="C3", label="not ok")
             ax.set_ylabel(panel, fontsize=8)
