@@ -264,3 +264,16 @@ def test_sigint_keeps_partial_results(tmp_path):
     assert m["status"] == "interrupted" and "SIGINT" in m["reason"]
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
     assert os.path.getsize(out / "trajectory.npz") > 0
+
+
+def test_spatial_order_is_a_permutation_that_keeps_cells_together():
+    from sim.neighbours import spatial_order
+
+    rng = np.random.default_rng(3)
+    X = rng.uniform(0, 10, size=(2000, 2))
+    perm = spatial_order(X, 0.5)
+    assert sorted(perm.tolist()) == list(range(2000))
+    # Consecutive robots in the order are close: far closer on average than in a random order.
+    step = np.linalg.norm(np.diff(X[perm], axis=0), axis=1)
+    assert np.median(step) < 0.1 * np.median(np.linalg.norm(np.diff(X, axis=0), axis=1))
+    assert len(spatial_order(np.zeros((0, 3)), 1.0)) == 0

@@ -210,3 +210,18 @@ def test_steady_state_is_met_when_settled_and_says_what_is_not():
     assert settled.status == "passed" and "NOT met" not in settled.detail, settled.detail
     early = run(0.02)  # still accelerating towards ẋ_o (K_s = 30: a time constant of ~0.03 s)
     assert early.status == "warning" and "Δẋ_i → 0: NOT met" in early.detail, early.detail
+
+
+def test_distance_outside_is_f_over_grad_f():
+    from verify.checks import _distance_outside
+
+    ctrl = S.derive(S.circle(1.5))
+    ctx = ctx_for(ctrl)
+    t = 0.7
+    xo = ctrl.path.at(t)[0]
+    # Robots at distance d from the centre: f = d² − R², |∇f| = 2d, so the estimate is
+    # (d² − R²)/(2d): 0.0301/3.02 = 0.0099669 for d = 1.51, and 0 inside (d = 1.0).
+    X = xo + np.array([[1.51, 0.0], [0.0, 1.0]])
+    f = (np.linalg.norm(X - xo, axis=1) ** 2 - 1.5**2)[:, None]
+    got = _distance_outside(ctx, t, X, f)
+    np.testing.assert_allclose(got, [0.0301 / 3.02, 0.0], rtol=1e-7, atol=1e-12)
