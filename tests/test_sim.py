@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.distance import pdist, squareform
 
@@ -75,11 +75,13 @@ def _short(name: str, *overrides: str):
     return load_scenario(name, list(overrides)).setup()
 
 
-def test_relabelling_robots_relabels_the_result(tmp_path):
-    """Robots are anonymous: permuting the initial rows permutes the trajectory."""
+@settings(max_examples=6)
+@given(perm_seed=st.integers(0, 2**32 - 1))
+def test_relabelling_robots_relabels_the_result(perm_seed):
+    """Property: robots are anonymous, so permuting the initial rows permutes the trajectory."""
     setup = _short("paper-ring", "robots.count=30", "simulation.duration=1.0", "simulation.output_step=0.5")
     X0, _, _, _ = sim.initial_state(setup)
-    perm = np.random.default_rng(0).permutation(30)
+    perm = np.random.default_rng(perm_seed).permutation(30)
     a = sim.simulate(_replace_initial(setup, X0))
     b = sim.simulate(_replace_initial(setup, X0[perm]))
     assert a.status == b.status == "ok"
