@@ -44,8 +44,7 @@ class NeighbourList:
         if pairs.size == 0:
             empty = np.zeros(0, dtype=np.int64)
             return empty, empty
-        pi = np.concatenate([pairs[:, 0], pairs[:, 1]]).astype(np.int64)
-        pj = np.concatenate([pairs[:, 1], pairs[:, 0]]).astype(np.int64)
+        pi, pj = both_orders(pairs)
         # Grouped by robot, so the driver accumulates Δρ_i into one place at a time.
         order = np.lexsort((pj, pi))
         return pi[order], pj[order]
@@ -69,6 +68,13 @@ def spatial_order(X: np.ndarray, cell: float) -> np.ndarray:
         for d in range(n):
             code |= ((c[:, d] >> b) & 1) << (b * n + d)
     return np.argsort(code, kind="stable")
+
+
+def both_orders(pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ordered pairs (pi, pj) listing each unordered pair (P, 2) as (i, j) and (j, i)."""
+    pi = np.concatenate([pairs[:, 0], pairs[:, 1]]).astype(np.int64)
+    pj = np.concatenate([pairs[:, 1], pairs[:, 0]]).astype(np.int64)
+    return pi, pj
 
 
 def pairs_within(X: np.ndarray, radius: float) -> np.ndarray:

@@ -38,7 +38,11 @@ class OutputError(SwarmshapeError, OSError):
     """The output directory cannot be written."""
 
 
-def _atomic(directory: Path, name: str, write: Callable[[Path], None]) -> Path:
+def atomic_write(directory: Path, name: str, write: Callable[[Path], None]) -> Path:
+    """Write ``directory/name`` through ``write(temporary path)``, then move it into place.
+
+    On any failure the temporary file is removed and an existing ``name`` is untouched.
+    """
     # The temporary name keeps the real extension last: writers infer formats from it.
     fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=f".tmp{Path(name).suffix}", dir=directory)
     os.close(fd)
@@ -232,14 +236,14 @@ def write_outputs(result: Result, out_dir: Path, animate: bool = False, scenario
         return write
 
     try:
-        written.append(_atomic(out_dir, "trajectory.npz", save_npz))
+        written.append(atomic_write(out_dir, "trajectory.npz", save_npz))
         if len(result.times):
-            written.append(_atomic(out_dir, "snapshots.png", save_fig(snapshots_figure)))
-            written.append(_atomic(out_dir, "lyapunov.png", save_fig(lyapunov_figure)))
+            written.append(atomic_write(out_dir, "snapshots.png", save_fig(snapshots_figure)))
+            written.append(atomic_write(out_dir, "lyapunov.png", save_fig(lyapunov_figure)))
             if animate:
-                written.append(_atomic(out_dir, "animation.gif", lambda p: animation_gif(result, p)))
+                written.append(atomic_write(out_dir, "animation.gif", lambda p: animation_gif(result, p)))
         # result.json last: its presence says the rest of the run's files are complete.
-        written.append(_atomic(out_dir, "result.json", save_json))
+        written.append(atomic_write(out_dir, "result.json", save_json))
     except OSError as exc:
         raise OutputError(f"--out: cannot write to {str(out_dir)!r}: {exc.strerror or exc}") from None
     return written

@@ -26,7 +26,7 @@ import codegen
 from symbolic import Controller, Gains
 
 from .initial import Placement, inside, outside
-from .neighbours import NeighbourList, min_pair_distance, pairs_within, spatial_order
+from .neighbours import NeighbourList, both_orders, min_pair_distance, pairs_within, spatial_order
 
 
 @dataclass(frozen=True)
@@ -89,7 +89,7 @@ class Result:
 
     def metrics(self) -> dict[str, object]:
         """The keys of ``result.json`` (see the README); a non-finite value is None."""
-        return _finite(self._metrics())
+        return finite_or_none(self._metrics())
 
     def _metrics(self) -> dict[str, object]:
         S = len(self.times)
@@ -125,10 +125,15 @@ class Result:
         }
 
 
-def _finite(value: object) -> object:
-    """Replace non-finite numbers by None: a NaN is never reported as a result."""
+def finite_or_none(value: object) -> object:
+    """Replace non-finite numbers by None, in nested dicts and lists too, and numpy
+    scalars by Python ones: a NaN is never reported as a result, and JSON can hold it."""
     if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
+        return {k: finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_or_none(v) for v in value]
+    if isinstance(value, np.generic):
+        return finite_or_none(value.item())
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
@@ -343,9 +348,7 @@ def sample_metrics(backend: codegen.Backend, swarm: codegen.Swarm, gains: Gains,
     The pair list is every ordered pair closer than r (the only pairs that interact);
     V's pair part is ½ γ k_p Σ_i Σ_j Q_ij over ordered pairs, i.e. each pair once.
     """
-    pairs = pairs_within(X, gains.r)
-    pi = np.concatenate([pairs[:, 0], pairs[:, 1]]).astype(np.int64)
-    pj = np.concatenate([pairs[:, 1], pairs[:, 0]]).astype(np.int64)
+    pi, pj = both_orders(pairs_within(X, gains.r))
     out = backend.all_terms(t, X, V, H, pi, pj, swarm)
     f = out["f"]
     return {

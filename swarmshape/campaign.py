@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from sim.simulate import finite_or_none
 from symbolic import SwarmshapeError
 
 from .scenario import ScenarioError, _read_toml, apply_override, parse_scenario
@@ -265,24 +266,12 @@ class Journal:
         self._fh = open(self.path, "a", encoding="utf-8")  # closed in close()
 
     def append(self, row: dict[str, Any]) -> None:
-        self._fh.write(json.dumps(_json_safe(row), sort_keys=True) + "\n")
+        self._fh.write(json.dumps(finite_or_none(row), sort_keys=True) + "\n")
         self._fh.flush()
         os.fsync(self._fh.fileno())
 
     def close(self) -> None:
         self._fh.close()
-
-
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, np.generic):
-        return _json_safe(value.item())
-    return value
 
 
 # ----------------------------------------------------------------------------- outputs
@@ -298,7 +287,7 @@ def _columns(rows: list[dict[str, Any]]) -> list[str]:
 
 def write_table(rows: list[dict[str, Any]], out: Path) -> Path:
     """``campaign.parquet`` (pyarrow) or ``campaign.csv``, one row per run, atomically."""
-    from sim.output import _atomic
+    from sim.output import atomic_write
 
     rows = sorted(rows, key=lambda r: r["run"])
     cols = _columns(rows)
@@ -315,7 +304,7 @@ def write_table(rows: list[dict[str, Any]], out: Path) -> Path:
                 for r in rows:
                     w.writerow({c: "" if r.get(c) is None else r.get(c) for c in cols})
 
-        return _atomic(out, "campaign.csv", write_csv)
+        return atomic_write(out, "campaign.csv", write_csv)
 
     def column(c: str) -> list:
         vals = [r.get(c) for r in rows]
@@ -327,7 +316,7 @@ def write_table(rows: list[dict[str, Any]], out: Path) -> Path:
         return vals
 
     table = pa.table({c: column(c) for c in cols})
-    return _atomic(out, "campaign.parquet", lambda tmp: pq.write_table(table, tmp))
+    return atomic_write(out, "campaign.parquet", lambda tmp: pq.write_table(table, tmp))
 
 
 def _order(value: Any) -> tuple:
@@ -430,18 +419,18 @@ def write_outputs(
     """The table, ``summary.json`` and ``summary.png`` from the journal's rows (atomically)."""
     import matplotlib.pyplot as plt
 
-    from sim.output import _atomic
+    from sim.output import atomic_write
 
     written = []
     if rows:
         written.append(write_table(rows, out))
     summary = summarise(rows, varied, planned, extra)
-    text = json.dumps(_json_safe(summary), indent=2) + "\n"
-    written.append(_atomic(out, "summary.json", lambda tmp: tmp.write_text(text, encoding="utf-8")))
+    text = json.dumps(finite_or_none(summary), indent=2) + "\n"
+    written.append(atomic_write(out, "summary.json", lambda tmp: tmp.write_text(text, encoding="utf-8")))
     if rows:
         fig = summary_figure(rows, varied)
         try:
-            written.append(_atomic(out, "summary.png", lambda tmp: fig.savefig(tmp, dpi=100)))
+            written.append(atomic_write(out, "summary.png", lambda tmp: fig.savefig(tmp, dpi=100)))
         finally:
             plt.close(fig)
     return written
@@ -455,6 +444,7 @@ class Campaign:
     """What ``swarmshape campaign`` runs: the scenario, the plan and the settings."""
 
     spec: str
+    name: str  # the scenario's name
     source: Source
     runs: list[Run]
     varies: list[Vary]
@@ -479,7 +469,7 @@ class Campaign:
 
 def prepare(campaign: Campaign, out: Path, resume: bool) -> list[dict[str, Any]]:
     """Create or reopen DIR; return the rows already done (only with ``resume``)."""
-    from sim.output import _atomic, prepare_directory
+    from sim.output import atomic_write, prepare_directory
 
     prepare_directory(out)
     spec_path = out / SPEC
@@ -499,7 +489,7 @@ def prepare(campaign: Campaign, out: Path, resume: bool) -> list[dict[str, Any]]
         done = {r["run"]: r for r in read_journal(out) if 0 <= r["run"] < len(campaign.runs)}
         return list(done.values())
     text = json.dumps(mine, indent=1) + "\n"
-    _atomic(out, SPEC, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+    atomic_write(out, SPEC, lambda tmp: tmp.write_text(text, encoding="utf-8"))
     return []
 
 
@@ -624,4 +614,4 @@ def load_campaign(spec: str, overrides: Iterable[str], runs: int, varies: Sequen
             source.scenario(point)
         except ScenarioError as exc:
             raise CampaignError(f"--vary: {exc}") from None
-    return Campaign(spec, source, runs_, vs, check, states)
+    return Campaign(spec, base.name, source, runs_, vs, check, states)

@@ -231,7 +231,7 @@ def _campaign(args: argparse.Namespace) -> int:
     if args.scheduler:
         cp.check_scheduler(args.scheduler)
     c = cp.load_campaign(args.scenario, overrides, args.runs, args.vary, args.verify, args.states)
-    name = c.source.scenario().name
+    name = c.name
     out = Path(args.out) if args.out else Path("out") / f"{name}-campaign"
     done = cp.prepare(c, out, args.resume)
     w = args.workers or os.cpu_count() or 1

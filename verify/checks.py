@@ -20,6 +20,7 @@ import sympy as sp
 
 import codegen
 import sim
+from sim.neighbours import both_orders
 from symbolic import Controller, Gains, RegionError, geometry
 from symbolic.checks import region_values, smoothness_issues
 from symbolic.model import reference_symbols
@@ -660,8 +661,7 @@ def steady_state(ctx: Context) -> Check:
     X, V, H = traj.X[k], traj.V[k], traj.H[k]
     N, _n = X.shape
     pairs = sim.pairs_within(X, ctx.gains.r)
-    pi = np.concatenate([pairs[:, 0], pairs[:, 1]]).astype(np.int64)
-    pj = np.concatenate([pairs[:, 1], pairs[:, 0]]).astype(np.int64)
+    pi, pj = both_orders(pairs)
     sw = codegen.Swarm(np.asarray(ctx.alpha, dtype=float), np.tile(ctx.controller.model.true_values, (N, 1)))
     out = ctx.backend.all_terms(t, X, V, H, pi, pj, sw)
     xo_dot = ctx.controller.path.at(t)[1]

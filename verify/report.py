@@ -16,7 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sim.output import _atomic, prepare_directory
+from sim.output import atomic_write, prepare_directory
 from symbolic.display import display_terms
 
 from .checks import REGISTRY, Check, Context
@@ -116,11 +116,11 @@ tr.failed td:nth-child(2){{color:#b00;font-weight:bold}} tr.passed td:nth-child(
 {images}<h2>Derived equations (robot i)</h2><p>Rendered by MathJax when online; the LaTeX source is readable as is.</p>{eqs}</body></html>
 """
     return [
-        _atomic(
+        atomic_write(
             out_dir,
             "report.json",
             lambda p: p.write_text(json.dumps(payload, indent=2, allow_nan=False) + "\n", encoding="utf-8"),
         ),
-        _atomic(out_dir, "report.md", lambda p: p.write_text(md, encoding="utf-8")),
-        _atomic(out_dir, "report.html", lambda p: p.write_text(page, encoding="utf-8")),
+        atomic_write(out_dir, "report.md", lambda p: p.write_text(md, encoding="utf-8")),
+        atomic_write(out_dir, "report.html", lambda p: p.write_text(page, encoding="utf-8")),
     ]
