@@ -8,12 +8,18 @@ potential, M constant, pairs symmetric; the rotation fed forward keeps (29), doc
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 import swarmshape.symbolic as S
 from designs import cylinder, gains, stadium_abs, stadium_max
 
 from swarmshape import sim, verify
+from swarmshape.cli import main
 
 DESIGNS = {
     "stadium-max": lambda: S.derive(stadium_max()),
@@ -21,7 +27,7 @@ DESIGNS = {
     "stadium-rotating": lambda: S.derive(stadium_max(), motion=S.Motion(2, angle=S.TIME / 5, feedforward=True)),
     "cylinder-3d": lambda: S.derive(cylinder(), path=S.Path.paper(3)),
 }
-#: The verdict of every check but the symbolic identity (tested below) on each design.
+#: The verdict of every check but the symbolic identity and the moving region's on each design.
 EXPECTED = {
     "regressor_identity": "passed",
     "skew_symmetry": "passed",
@@ -47,13 +53,19 @@ def _context(name: str) -> verify.Context:
     return verify.Context.from_setup(setup, states=20, symbolic_robots=(2,))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(DESIGNS))
 def test_no_check_fails_on_a_sound_kinked_design(name):
     ctx = _context(name)
-    checks = {c.name: c for c in verify.run_checks(ctx, skip=["symbolic_vdot_identity"])}
+    checks = {c.name: c for c in verify.run_checks(ctx)}
     moving = "passed" if name == "stadium-rotating" else "not applicable"
     got = {k: str(c.status) for k, c in checks.items()}
-    assert got == {**EXPECTED, "moving_region_identity": moving}, {k: c.detail for k, c in checks.items()}
+    expected = {**EXPECTED, "moving_region_identity": moving, "symbolic_vdot_identity": "passed"}
+    assert got == expected, {k: c.detail for k, c in checks.items()}
+    # Max, Abs and Heaviside written as steps (exact off the kinks), the rotation's sin² + cos²
+    # reduced: V̇ − (29) reduces to 0 in every activation case (two robots' objectives, one pair)
+    cases = 2 ** (2 * len(ctx.controller.k) + 1)
+    assert f"N = 2: all {cases} activation cases proved" in checks["symbolic_vdot_identity"].detail
     assert ctx.run is not None and ctx.run.status == sim.Status.OK
 
 
@@ -68,25 +80,41 @@ def test_the_unfed_rotation_fails_only_where_its_premise_breaks():
     assert "feedforward" in verify.moving_region_note(list(checks.values()))
 
 
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+ROTATION = '\n[motion]\nangle = "t/5"\nfeedforward = true\n'
+
+
+def _toml(name: str, tmp_path: Path) -> Path:
+    """The four designs as a user writes them: the two shipped examples and two variants of the stadium."""
+    if name in ("stadium", "cylinder"):
+        return EXAMPLES / f"{name}.toml"
+    text = (EXAMPLES / "stadium.toml").read_text()
+    if name == "stadium-abs":
+        text = text.replace('expr = "Max(x1 - a, 0)**2 + Max(-x1 - a, 0)**2', 'expr = "Max(Abs(x1) - a, 0)**2')
+    else:
+        text = text.replace("\n[robots]", ROTATION + "\n[robots]")
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text.replace('name = "stadium"', f'name = "{name}"'))
+    return path
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["stadium-max", "cylinder-3d"])
-def test_symbolic_identity_is_inconclusive_not_failed_on_max_terms(name):
-    """SymPy does not expand Max(·, 0) and Heaviside branches to 0, but every remainder is
-    exactly 0 at random rational points: inconclusive with that reason, never failed."""
-    (check,) = verify.run_checks(_context(name), only=["symbolic_vdot_identity"])
-    assert check.status == "inconclusive", check.detail
-    assert "evaluates to exactly 0" in check.detail and "cases proved" in check.detail
-
-
-def test_verify_command_on_the_stadium(tmp_path):
-    """From the CLI: no check fails on the C¹ stadium (the symbolic identity skipped here, above)."""
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    toml = Path(__file__).resolve().parents[1] / "examples" / "stadium.toml"
-    cmd = [sys.executable, "-m", "swarmshape", "verify", str(toml), "--robots", "8", "--states", "10"]
-    cmd += ["--skip", "symbolic_vdot_identity", "--set", "simulation.duration=1", "--out", str(tmp_path)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+@pytest.mark.parametrize("name", ["stadium", "stadium-abs", "stadium-rotating", "cylinder"])
+def test_user_designs_simulate_export_and_verify_from_the_cli(name, tmp_path):
+    """From TOML and the CLI alone: each backend simulates, the C controller exports, and
+    ``verify`` finds no failed check (the symbolic identity, ~15 s each, is proved in Python above)."""
+    toml = str(_toml(name, tmp_path))
+    short = ["--robots", "8", "--duration", "0.5"]
+    for backend in ("compiled", "casadi", "numpy"):
+        out = tmp_path / backend
+        assert main(["simulate", toml, *short, "--set", f"simulation.backend={backend}", "--out", str(out)]) == 0, backend
+        assert json.loads((out / "result.json").read_text())["status"] == "ok"
+    assert main(["codegen", toml, "--out", str(tmp_path / "ctrl")]) == 0
+    assert (tmp_path / "ctrl" / "swarmshape_controller.c").exists()
+    cmd = [sys.executable, "-m", "swarmshape", "verify", toml, "--robots", "8", "--states", "10"]
+    cmd += ["--skip", "symbolic_vdot_identity", "--set", "simulation.duration=1", "--out", str(tmp_path / "v")]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "| failed |" not in proc.stdout and (tmp_path / "report.json").exists()
+    checks = {c["name"]: c["status"] for c in json.loads((tmp_path / "v" / "report.json").read_text())["checks"]}
+    assert "failed" not in checks.values() and "error" not in checks.values(), checks
+    assert checks["moving_region_identity"] == ("passed" if name == "stadium-rotating" else "not applicable"), checks

@@ -133,10 +133,10 @@ def test_symbolic_identity_fails_only_on_a_remainder_shown_non_zero(tmp_path):
 
 def test_symbolic_identity_is_inconclusive_on_a_zero_sympy_cannot_see(monkeypatch):
     x = sp.Symbol("X0_1", real=True)
-    zero = sp.sin(2 * x) - 2 * sp.sin(x) * sp.cos(x)  # 0, but expand (trig=False) leaves it
+    zero = sp.sin(2 * x) - 2 * sp.sin(x) * sp.cos(x)  # 0, but sin(2x) is an atom of its own to the reduction
     monkeypatch.setattr(checks, "symbolic_difference", lambda ctx, N: (zero, []))
     c = _symbolic(ctx_for(S.derive(S.circle()), symbolic_robots=(2,)))
-    assert c.status == "inconclusive" and "SymPy could not reduce the remainder of 1 to 0" in c.detail, c.detail
+    assert c.status == "inconclusive" and "the reduction left a remainder in 1 that evaluates to 0" in c.detail, c.detail
     assert "at 50 digits at 3 random rational points" in c.detail
     # sin² + cos² − 1, which a rotating region brings, is rewritten exactly: proved
     pyth = sp.sin(x) ** 2 + sp.cos(x) ** 2 - 1

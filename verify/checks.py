@@ -25,7 +25,7 @@ from swarmshape.symbolic.model import reference_symbols
 
 from swarmshape import codegen, sim
 
-from .remainder import judge_remainder, reduce_pythagorean, screen_cases, shorten_expression
+from .remainder import identity_normal_form, judge_remainder, screen_cases, shorten_expression
 from .verdict import Verdict
 
 VDOT_TOL = 1e-9
@@ -621,18 +621,6 @@ def _case_label(acts: list[sp.Symbol], case: tuple[int, ...]) -> str:
     return ",".join(f"{a}={v}" for a, v in zip(acts, case))
 
 
-def _expanded_cases(diff: sp.Expr, acts: list[sp.Symbol], cases: list[tuple[int, ...]]) -> dict[tuple[int, ...], sp.Expr]:
-    """Each case's remainder, expanded.  Expanded once with the activations as symbols; each
-    case is then a substitution of 0s and 1s, whose like terms SymPy combines as it substitutes.
-    A remainder left with sin(u) and cos(u) of one argument is reduced by sin² u = 1 − cos² u."""
-    poly = sp.expand(diff)
-    out = {}
-    for case in cases:
-        rem = sp.expand(poly.xreplace(dict(zip(acts, case))))
-        out[case] = rem if rem == 0 else reduce_pythagorean(rem)
-    return out
-
-
 def _symbolic_for(ctx: Context, N: int, rng: np.random.Generator) -> tuple[str, int, int, dict[str, str]]:
     """One swarm size of ``symbolic_vdot_identity``: (line, cases shown non-zero, cases left undecided, files)."""
     diff, acts = symbolic_difference(ctx, N)
@@ -649,20 +637,23 @@ def _symbolic_for(ctx: Context, N: int, rng: np.random.Generator) -> tuple[str, 
             f"the remainder (unexpanded, in {name}): {shorten_expression(sp.sstr(rem), 200)}"
         )
         return line, len(shown), 0, {name: text}
-    rems = _expanded_cases(diff, acts, [case for case, _ in screened])
+    normal = identity_normal_form(diff, acts)
+    if normal == 0:
+        return f"N = {N}: all {total} activation cases proved (V̇ − (29) reduces to 0)", 0, 0, {}
+    rems = {case: sp.expand(normal.xreplace(dict(zip(acts, case)))) for case, _ in screened}
     left = [(case, rem) for case, rem in rems.items() if rem != 0]
     if not left:
-        return f"N = {N}: all {total} activation cases proved (remainder expands to 0)", 0, 0, {}
+        return f"N = {N}: all {total} activation cases proved (V̇ − (29) reduces to 0 in each)", 0, 0, {}
     judged = [(case, rem, judge_remainder(rem, rng, SYMBOLIC_POINTS)) for case, rem in left]
     bad = [x for x in judged if x[2].nonzero]
     case, rem, j = (bad or judged)[0]
     name = f"symbolic_remainder_N{N}_" + _case_label(acts, case).replace(",", "_").replace("=", "-") + ".txt"
-    files = {name: f"# V̇ − (29), N = {N}, case [{_case_label(acts, case)}], expanded ({j.describe()})\n{sp.sstr(rem)}\n"}
+    files = {name: f"# V̇ − (29), N = {N}, case [{_case_label(acts, case)}], reduced ({j.describe()})\n{sp.sstr(rem)}\n"}
     quote = f"e.g. [{_case_label(acts, case)}]: {j.describe()}; remainder (in {name}): {shorten_expression(sp.sstr(rem), 200)}"
     if bad:
         return f"N = {N}: {len(bad)} of {total} cases leave a remainder shown non-zero, {quote}", len(bad), 0, files
     return (
-        f"N = {N}: {total - len(left)} of {total} cases proved; SymPy could not reduce the remainder of {len(left)} to 0, {quote}",
+        f"N = {N}: {total - len(left)} of {total} cases proved; the reduction left a remainder in {len(left)} that evaluates to 0 (a zero it cannot see), {quote}",
         0,
         len(left),
         files,
@@ -678,10 +669,12 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
     """For N = 2 and 3 robots, V̇ − (29) is identically zero in every activation case.
 
     Each case is first evaluated at random rational points at 50 digits: one shown
-    non-zero fails the check without any expansion.  Otherwise SymPy expands V̇ − (29):
-    ``passed`` when every case expands to 0, ``failed`` when a remainder it leaves is shown
-    non-zero at a random rational point, ``inconclusive`` when every remainder it leaves
-    evaluates to 0 there (a zero SymPy cannot see).  The first remainder per N is in
+    non-zero fails the check without any expansion.  Otherwise V̇ − (29) is expanded as a
+    polynomial and reduced modulo a² = a and sin² + cos² = 1
+    (:func:`~swarmshape.verify.remainder.identity_normal_form`): ``passed`` when it reduces
+    to 0, ``failed`` when a case's remainder is shown non-zero at a random rational point,
+    ``inconclusive`` when every remainder left evaluates to 0 there (a zero the reduction
+    cannot see).  The first remainder per N is in
     ``data["files"]``, written beside the report.
     """
     c = ctx.controller

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import mpmath
 import numpy as np
 import sympy as sp
+from sympy.polys.rings import ring as poly_ring
 
 #: Digits of the evaluation where exact evaluation is impossible (exp, sin of a rational, ...).
 DIGITS = 50
@@ -152,23 +153,139 @@ def screen_cases(
     return out
 
 
-def reduce_pythagorean(rem: sp.Expr) -> sp.Expr:
-    """``rem`` with sin(u)^k written as sin(u)^(k mod 2) (1 − cos²u)^(k div 2), expanded.
+def _generic_atoms(expr: sp.Expr) -> list[sp.Expr]:
+    """The outermost subexpressions of ``expr`` that are not polynomial over Q in its symbols.
 
-    Applied for every u whose sine and cosine both occur: a rotating region (33) brings
-    sin²u + cos²u, which :func:`sympy.expand` leaves as it is.  An exact rewriting, so a
-    remainder that becomes 0 is proved 0.
+    Function applications (sin, exp, Max, Heaviside, ...), non-integer powers, powers of a
+    non-constant base with a negative exponent, and irrational constants (π, a Float).
     """
-    us = {f.args[0] for f in rem.atoms(sp.sin)} & {f.args[0] for f in rem.atoms(sp.cos)}
-    if not us:
-        return rem
-    for u in us:
-        s_u, c_u = sp.sin(u), sp.cos(u)
-        rem = rem.replace(
-            lambda e, s_u=s_u: e.is_Pow and e.base == s_u and e.exp.is_Integer and e.exp >= 2,
-            lambda e, s_u=s_u, c_u=c_u: s_u ** (e.exp % 2) * (1 - c_u**2) ** (e.exp // 2),
-        )
-    return sp.expand(rem)
+    found: dict[sp.Expr, None] = {}
+    seen: set[sp.Expr] = set()
+    stack = [expr]
+    while stack:
+        e = stack.pop()
+        if e in seen:
+            continue
+        seen.add(e)
+        if e.is_Symbol or e.is_Rational:
+            continue
+        if e.is_Add or e.is_Mul:
+            stack.extend(e.args)
+        elif e.is_Pow and e.exp.is_Integer and (e.exp > 0 or e.base.is_Rational):
+            stack.append(e.base)
+        else:
+            found[e] = None
+    return sorted(found, key=sp.default_sort_key)
+
+
+def _to_ring(expr: sp.Expr, images: dict[sp.Expr, object], one):
+    """``expr`` as an element of a polynomial ring; ``images`` maps symbols and atoms to generators."""
+    memo = dict(images)
+
+    def conv(e):
+        r = memo.get(e)
+        if r is not None:
+            return r
+        if e.is_Rational:
+            r = one * sp.QQ(e.p, e.q)
+        elif e.is_Add:
+            r = one * 0
+            for a in e.args:
+                r = r + conv(a)
+        elif e.is_Mul:
+            r = one
+            for a in e.args:
+                r = r * conv(a)
+        else:  # a positive integer power, or a rational base (the atoms are in ``images``)
+            r = conv(e.base) ** int(e.exp) if e.exp > 0 else one * sp.QQ(e.base.p, e.base.q) ** int(e.exp)
+        memo[e] = r
+        return r
+
+    return conv(expr)
+
+
+def _heaviside(u: sp.Expr) -> sp.Expr:
+    """H(u), written with an argument that does not start with a minus: H(−u) = 1 − H(u) off u = 0."""
+    return 1 - sp.Heaviside(-u) if u.could_extract_minus_sign() else sp.Heaviside(u)
+
+
+def _max2(p: sp.Expr, q: sp.Expr) -> sp.Expr:
+    return q + (p - q) * _heaviside(p - q)
+
+
+def _max(*args: sp.Expr) -> sp.Expr:
+    out = args[0]
+    for q in args[1:]:
+        out = _max2(out, q)
+    return out
+
+
+def _min(*args: sp.Expr) -> sp.Expr:
+    out = args[0]
+    for q in args[1:]:
+        out = out + q - _max2(out, q)
+    return out
+
+
+def with_heavisides(expr: sp.Expr) -> sp.Expr:
+    """``expr`` with Max, Min, Abs and sign written with Heaviside steps, and DiracDelta as 0.
+
+    Max(p, q) = q + (p − q) H(p − q) holds everywhere (both sides are q at p = q), and Min,
+    Abs follow from it; sign(u) = 2 H(u) − 1 and H(−u) = 1 − H(u) hold off u = 0, and
+    DiracDelta is 0 off its support.  Each step is exact except on a set of measure zero,
+    which is all the identity V̇ = (29) needs (docs/theory.md §2,
+    :func:`~swarmshape.symbolic.kinks.almost_everywhere`).  What is left is polynomial in
+    the state and in steps H(u), one per kink, with H(u)² = H(u) off u = 0.
+    """
+    expr = expr.xreplace(dict.fromkeys(expr.atoms(sp.DiracDelta), sp.Integer(0)))
+    return (
+        expr.replace(sp.Max, _max)
+        .replace(sp.Min, _min)
+        .replace(sp.Abs, lambda u: u * (2 * _heaviside(u) - 1))
+        .replace(sp.sign, lambda u: 2 * _heaviside(u) - 1)
+        .replace(sp.Heaviside, lambda u, *h0: _heaviside(u) if u.could_extract_minus_sign() else sp.Heaviside(u))
+    )
+
+
+def identity_normal_form(diff: sp.Expr, activations: list[sp.Symbol]) -> sp.Expr:
+    """``diff`` reduced modulo a² = a (each activation is 0 or 1), H² = H and sin²u + cos²u = 1.
+
+    Non-smooth atoms are first written with steps H(u) (:func:`with_heavisides`).  Every atom that is not polynomial (``sin(t/5)``, ``exp(b x1)``, ``Max(x1 − a, 0)``,
+    ``Heaviside(·)``) becomes one fresh variable, and ``diff`` is expanded as a sparse
+    polynomial over Q in the state, the activations and those variables (SymPy's
+    ``PolyRing``, far faster than :func:`sympy.expand` on the expression tree), then
+    divided by the relations a_k² − a_k, H(u)² − H(u) and, for each u whose sine and cosine both occur,
+    sin²u + cos²u − 1 (sin²u is the one replaced, by 1 − cos²u).  Each relation has its own variables, so their leading monomials are
+    coprime and they form a Gröbner basis: the remainder is a normal form, 0 exactly when
+    ``diff`` is in the ideal they generate.
+
+    Sound: a 0 remainder writes ``diff`` as a combination of relations that hold in every
+    activation case at every state and time (off the kinks, a set of measure zero), so
+    ``diff`` vanishes there.  Not complete: an identity that needs another relation
+    between atoms (exp(u) exp(v) = exp(u + v), H(u) H(v) for related u, v) leaves a
+    remainder, which the caller judges by evaluation.
+
+    Returns
+    -------
+    sympy.Expr
+        The remainder, with the atoms written back (``0`` when proved).
+    """
+    diff = with_heavisides(diff)
+    # sines first: in lex order sin²u leads sin²u + cos²u − 1, so sin² is what gets replaced
+    atoms = sorted(_generic_atoms(diff), key=lambda a: not isinstance(a, sp.sin))
+    symbols = sorted(diff.free_symbols, key=str)
+    fresh = [sp.Dummy(f"atom{i}") for i in range(len(atoms))]
+    ring, *gens = poly_ring([*symbols, *fresh], sp.QQ)
+    images = {**dict(zip(symbols, gens[: len(symbols)])), **dict(zip(atoms, gens[len(symbols) :]))}
+    poly = _to_ring(diff, images, ring.one)
+    steps = [a for a in atoms if isinstance(a, sp.Heaviside)]
+    relations = [images[a] ** 2 - images[a] for a in [*activations, *steps] if a in images]
+    sines = {a.args: images[a] for a in atoms if isinstance(a, sp.sin)}
+    relations += [sines[a.args] ** 2 + images[a] ** 2 - 1 for a in atoms if isinstance(a, sp.cos) and a.args in sines]
+    rem = poly.rem(relations) if relations else poly
+    if not rem:
+        return sp.Integer(0)
+    return rem.as_expr(*symbols, *fresh).xreplace(dict(zip(fresh, atoms)))
 
 
 _CLOSE = {"(": ")", "[": "]", "{": "}"}

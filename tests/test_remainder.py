@@ -1,0 +1,68 @@
+"""The normal form that proves V̇ − (29) = 0 (verify/remainder.py): sound, and complete for the
+relations it knows (a² = a, H² = H, sin² + cos² = 1, Max/Min/Abs as steps)."""
+
+from __future__ import annotations
+
+import sympy as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from swarmshape.verify.remainder import identity_normal_form, with_heavisides
+
+x, y, t = sp.symbols("x y t", real=True)
+a, b = sp.symbols("a b")
+S, C = sp.sin(t / 5), sp.cos(t / 5)
+
+
+def test_max_abs_and_steps_are_exact_off_the_kinks():
+    # Max(u, 0) = u H(u); Max(u, 0) H(u) = u H(u)² = u H(u): the product rule of a kink
+    assert identity_normal_form(sp.Max(x - 1, 0) * sp.Heaviside(x - 1) - sp.Max(x - 1, 0), []) == 0
+    # |u| = u (2 H(u) − 1): |x|² = x², and d|x|/dx = sign(x) squares to 1 off 0
+    assert identity_normal_form(sp.Abs(x) ** 2 - x**2, []) == 0
+    assert identity_normal_form(sp.sign(x) ** 2 - 1, []) == 0
+    # Max(p, q) + Min(p, q) = p + q, and H(−u) = 1 − H(u)
+    assert identity_normal_form(sp.Max(x, y) + sp.Min(x, y) - x - y, []) == 0
+    assert identity_normal_form(sp.Heaviside(-x) + sp.Heaviside(x) - 1, []) == 0
+    # DiracDelta is 0 off its support
+    assert identity_normal_form(sp.DiracDelta(x - 1) * y, []) == 0
+
+
+def test_what_is_not_an_identity_is_left():
+    assert identity_normal_form(sp.Max(x, 0) - x, []) != 0  # x H(x) − x: not 0 for x < 0
+    assert identity_normal_form(a**2 - a, []) != 0  # not an activation: a is any number
+    assert identity_normal_form(a**2 - a, [a]) == 0
+    assert identity_normal_form(S**2 + C**2 - 1, []) == 0
+    # sin² is the power replaced (by 1 − cos²): x sin³ + x sin cos² = x sin
+    assert identity_normal_form(x * S**3 + x * S * C**2, []) == x * S
+    assert identity_normal_form(S**2 + sp.cos(t) ** 2 - 1, []) != 0  # different arguments
+    # a zero the reduction does not know (double angle): left, for evaluation to judge
+    assert identity_normal_form(sp.sin(2 * x) - 2 * sp.sin(x) * sp.cos(x), []) != 0
+
+
+def test_rational_coefficients_and_exp_atoms_are_exact():
+    e = sp.exp(sp.Rational(2, 5) * x * C)
+    d = sp.diff(e * y**2, t) - e * y**2 * sp.Rational(2, 5) * x * sp.diff(C, t)
+    assert identity_normal_form(d, []) == 0
+    assert identity_normal_form(d + sp.Rational(1, 10**30), []) == sp.Rational(1, 10**30)
+
+
+coefficient = st.integers(-5, 5)
+
+
+@settings(max_examples=30, deadline=None, derandomize=True)
+@given(
+    st.lists(coefficient, min_size=8, max_size=8),
+    st.lists(coefficient, min_size=3, max_size=3),
+    st.lists(coefficient, min_size=3, max_size=3),
+    st.lists(coefficient, min_size=3, max_size=3),
+)
+def test_the_normal_form_of_p_plus_the_ideal_is_p(p, q1, q2, q3):
+    """p has degree < 2 in each of a, sin, H (already reduced), so p + q1 (a² − a) + q2 (sin² +
+    cos² − 1) + q3 (H² − H) reduces to p itself, whatever the multipliers: the relations form a
+    Gröbner basis and the remainder is unique."""
+    H = sp.Heaviside(x)
+    monomials = [1, a, S, H, a * S, S * H, a * H * C, x * C**3]
+    poly = sum((c * m for c, m in zip(p, monomials)), sp.Integer(0))
+    qs = [sum((c * m for c, m in zip(q, [1, x, C * y])), sp.Integer(0)) for q in (q1, q2, q3)]
+    ideal = qs[0] * (a**2 - a) + qs[1] * (S**2 + C**2 - 1) + qs[2] * (H**2 - H)
+    got = identity_normal_form(sp.expand(poly + ideal), [a])
+    assert sp.expand(with_heavisides(got) - with_heavisides(poly)) == 0
