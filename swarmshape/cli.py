@@ -22,9 +22,9 @@ from swarmshape.symbolic.display import display_terms
 
 from .scenario import BUILTIN_SCENARIOS, load_scenario
 
-#: ``verify --budget``: seconds per check.  The slowest check of a shipped design, the symbolic
-#: identity of paper-crescent at N = 3 (512 cases), takes 47 s of CPU (60 s on a loaded machine),
-#: and the other checks together 15–30 s: every shipped and README design verifies in under 2 minutes.
+#: ``verify --budget``: seconds per check.  The slowest check of a shipped or README design, the
+#: symbolic identity of the rotating egg at N = 2 and 3, takes 66 s on a loaded machine, and the
+#: other checks together 10–40 s: every one verifies in under 80 s (benchmarks/bench_verify_all.py).
 DEFAULT_BUDGET = 90.0
 
 
