@@ -253,6 +253,9 @@ def _verify(args: argparse.Namespace) -> int:
             bar.close()
     verify.write_report(ctx, checks, out)
     print(verify.markdown_table(checks))
+    note = verify.moving_region_note(checks)
+    if note:
+        print(f"note: {note}")
     print(f"{sc.name}: {verify.headline(checks)}; wrote report.json, report.md, report.html to {out}")
     return 1 if not verify.passed(checks) else EXIT_CHECK_ERROR if verify.errored(checks) else 0
 

@@ -118,3 +118,12 @@ def test_user_designs_simulate_export_and_verify_from_the_cli(name, tmp_path):
     checks = {c["name"]: c["status"] for c in json.loads((tmp_path / "v" / "report.json").read_text())["checks"]}
     assert "failed" not in checks.values() and "error" not in checks.values(), checks
     assert checks["moving_region_identity"] == ("passed" if name == "stadium-rotating" else "not applicable"), checks
+
+
+def test_the_terminal_names_the_one_cause_of_failing_identities(tmp_path, capsys):
+    """The moving-region note is printed, not only written to report.json and report.md."""
+    egg = str(EXAMPLES / "egg.toml")
+    args = ["verify", egg, "--set", "motion.feedforward=false", "--only", "vdot_identity", "moving_region_identity"]
+    assert main([*args, "--states", "10", "--budget", "0", "--out", str(tmp_path)]) == 1
+    out = capsys.readouterr().out
+    assert out.count("note: ") == 1 and "feedforward" in out.split("note: ")[1].splitlines()[0]

@@ -97,6 +97,24 @@ def test_a_check_over_its_budget_is_stopped_and_inconclusive(registry, monkeypat
     assert by["vdot_identity"].status == "error" and "RuntimeError" in by["vdot_identity"].detail
 
 
+def test_a_stopped_check_keeps_what_it_had_established(registry):
+    """The check's progress notes reach the parent as it runs; the last one ends the detail."""
+
+    def slow(ctx):
+        ctx.progress("N = 2: proved")
+        ctx.progress("N = 2: proved; N = 3: none of 64 cases non-zero at 3 points; reducing")
+        time.sleep(60)
+        return verify.Check("capacity", "passed", None, None, "never")
+
+    _replace_check(registry, "capacity", slow)
+    seen = []
+    ctx = ctx_for(S.derive(S.circle()), progress=seen.append)
+    (c,) = verify.run_checks(ctx, only=["capacity"], budget=2.0)
+    assert c.status == "inconclusive", c.detail
+    assert c.detail.endswith("when stopped: N = 2: proved; N = 3: none of 64 cases non-zero at 3 points; reducing")
+    assert seen == ["N = 2: proved", "N = 2: proved; N = 3: none of 64 cases non-zero at 3 points; reducing"]
+
+
 def test_a_budgeted_check_hands_back_the_trajectory_it_simulated(registry, monkeypatch):
     def simulating(ctx):
         ctx.run = "the run"  # what ctx.trajectory stores after simulating

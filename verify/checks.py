@@ -621,12 +621,19 @@ def _case_label(acts: list[sp.Symbol], case: tuple[int, ...]) -> str:
     return ",".join(f"{a}={v}" for a, v in zip(acts, case))
 
 
-def _symbolic_for(ctx: Context, N: int, rng: np.random.Generator) -> tuple[str, int, int, dict[str, str]]:
+def _symbolic_for(
+    ctx: Context, N: int, rng: np.random.Generator, note: Callable[[str], None]
+) -> tuple[str, int, int, dict[str, str]]:
     """One swarm size of ``symbolic_vdot_identity``: (line, cases shown non-zero, cases left undecided, files)."""
     diff, acts = symbolic_difference(ctx, N)
     screened = screen_cases(diff, acts, rng, SYMBOLIC_POINTS)
     total = len(screened)
     shown = [(case, j) for case, j in screened if j.nonzero]
+    if not shown:
+        note(
+            f"N = {N}: none of the {total} cases is non-zero at {SYMBOLIC_POINTS} random rational points (50 digits); "
+            "reducing V̇ − (29) to prove it"
+        )
     if shown:
         case, j = shown[0]
         rem = diff.xreplace(dict(zip(acts, case)))
@@ -680,16 +687,20 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
     c = ctx.controller
     rng = _rng(ctx, 13)
     lines, shown, undecided, total, files = [], 0, 0, 0, {}
+
+    def note(text: str) -> None:  # what is established so far: kept by a time budget that stops the check
+        if ctx.progress:
+            ctx.progress(text)
+
     for N in (2, 3):
         if N not in ctx.symbolic_robots:
             terms = len(c.k) * N + N * (N - 1) // 2
             lines.append(f"N = {N}: not run ({2**terms} activation cases; ask with --symbolic-robots 2 3)")
             continue
-        line, bad, left, written = _symbolic_for(ctx, N, rng)
+        line, bad, left, written = _symbolic_for(ctx, N, rng, lambda text: note("; ".join([*lines, text])))
         lines.append(line)
         shown, undecided, total, files = shown + bad, undecided + left, total + 1, {**files, **written}
-        if ctx.progress:
-            ctx.progress(f"symbolic_vdot_identity N={N}")
+        note("; ".join(lines))
     status = (
         Verdict.NOT_APPLICABLE
         if not total

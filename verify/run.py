@@ -90,6 +90,7 @@ def _child(ctx: Context, name: str, fn: Callable[[Context], Check], send) -> Non
     # print a traceback of its own.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     had_run = ctx.run is not None
+    ctx.progress = lambda note: send.send((_NOTE, note))  # the parent keeps the last note, for a budget stop
     check = _guarded(ctx, name, fn)
     run = None if had_run else ctx.run
     for message in ((check, _portable(run)), (check, None)):
@@ -112,29 +113,55 @@ def _stop(proc) -> None:
     proc.join()
 
 
+#: A message from the child that is a progress note, not the result.
+_NOTE = "note"
+
+
+def _receive(recv, deadline: float, notes: list[str], forward: Callable[[str], None] | None):
+    """The child's result, or None when the deadline passes first; progress notes go to ``notes`` (and ``forward``)."""
+    while True:
+        left = deadline - time.perf_counter()
+        if left <= 0 or not recv.poll(left):
+            return None
+        message = recv.recv()
+        if message[0] == _NOTE:
+            notes.append(str(message[1]))
+            if forward:
+                forward(notes[-1])
+            continue
+        return message
+
+
 def _run_budgeted(ctx: Context, name: str, fn: Callable[[Context], Check], budget: float) -> Check:
-    """``fn(ctx)`` in a forked child, terminated after ``budget`` seconds (then ``inconclusive``)."""
+    """``fn(ctx)`` in a forked child, terminated after ``budget`` seconds (then ``inconclusive``).
+
+    The check's progress notes (``ctx.progress``) come back as it goes: a stopped check's
+    detail ends with the last one, so what it had established is not lost.
+    """
     mp = multiprocessing.get_context("fork")
     recv, send = mp.Pipe(duplex=False)
     proc = mp.Process(target=_child, args=(ctx, name, fn, send), name=f"verify-{name}", daemon=True)
     proc.start()
     send.close()
+    notes: list[str] = []
     try:
-        if not recv.poll(budget):
-            return Check(
-                name,
-                Verdict.INCONCLUSIVE,
-                None,
-                None,
-                f"time budget: {budget:g} s ran out; stopped (raise it with --budget, or --skip {name})",
-            )
         try:
-            check, run = recv.recv()
+            message = _receive(recv, time.perf_counter() + budget, notes, ctx.progress)
         except EOFError:
             proc.join(2.0)
             return Check(
                 name, Verdict.ERROR, None, None, f"the check's process ended without a result (exit code {proc.exitcode})"
             )
+        if message is None:
+            so_far = f"; when stopped: {notes[-1]}" if notes else ""
+            return Check(
+                name,
+                Verdict.INCONCLUSIVE,
+                None,
+                None,
+                f"time budget: {budget:g} s ran out; stopped (raise it with --budget, or --skip {name}){so_far}",
+            )
+        check, run = message
         if run is not None and ctx.run is None:
             ctx.run = _restored(ctx, run)
         return check
