@@ -11,7 +11,7 @@ from .backends import BACKENDS, Backend, CasadiBackend, CompiledBackend, NumpyBa
 from .cache import CompilerWarning, cache_dir, compile_shared, find_compiler
 from .driver import SWARM_RHS, CSignature, CStatus, c_defines, generate_source, package_c
 from .export import export_controller
-from .functions import PAIR_INPUTS, PAIR_OUTPUTS, ROBOT_INPUTS, ROBOT_OUTPUTS, Design, build
+from .functions import PAIR_INPUTS, PAIR_OUTPUTS, ROBOT_INPUTS, ROBOT_OUTPUTS, Design, build, projection_function
 from .translate import CodegenError, Translator, to_casadi
 
 __all__ = [
@@ -41,5 +41,6 @@ __all__ = [
     "generate_source",
     "make_backend",
     "package_c",
+    "projection_function",
     "to_casadi",
 ]

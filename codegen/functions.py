@@ -113,18 +113,12 @@ def build(ctrl: Controller, gains: Gains) -> Design:
     -------
     Design
     """
-    n, p = ctrl.dimension, len(ctrl.model.parameters)
-    t, x, v, th = _sx("t", 1), _sx("x", n), _sx("v", n), _sx("thetahat", p)
-    rho, rhod, alpha, theta = _sx("rho", n), _sx("rhodot", n), _sx("alpha", 1), _sx("theta", p)
-    mapping: dict[sp.Symbol, ca.SX] = {ctrl.t: t, ctrl.alpha: alpha}
-    for syms, sx in ((ctrl.x, x), (ctrl.v, v), (ctrl.theta_hat, th), (ctrl.rho, rho), (ctrl.rho_dot, rhod), (ctrl.theta, theta)):
-        mapping.update({s: sx[k] for k, s in enumerate(syms)})
-    mapping.update({s: ca.SX(val) for s, val in ctrl.values(gains).items()})
-    tr = Translator(mapping)
+    n = ctrl.dimension
+    ins, tr = _robot_translator(ctrl, gains)
     M = ca.sparsify(tr(ctrl.plant.M))
     acc = ca.solve(M, tr(ctrl.plant.force))
     outs = [acc] + [tr(e) for k, e in robot_expressions(ctrl).items() if k != "acc"]
-    robot = ca.Function("ss_robot", [t, x, v, th, rho, rhod, alpha, theta], outs, list(ROBOT_INPUTS), list(ROBOT_OUTPUTS))
+    robot = ca.Function("ss_robot", ins, outs, list(ROBOT_INPUTS), list(ROBOT_OUTPUTS))
 
     pt = ctrl.pair
     xi, xj, vi, vj = _sx("xi", n), _sx("xj", n), _sx("vi", n), _sx("vj", n)
@@ -142,6 +136,31 @@ def build(ctrl: Controller, gains: Gains) -> Design:
     )
     key = hashlib.sha256((robot.serialize() + pair.serialize()).encode()).hexdigest()[:20]
     return Design(ctrl, gains, robot, pair, key, pair_antisymmetric(pt))
+
+
+def _robot_translator(ctrl: Controller, gains: Gains) -> tuple[list[ca.SX], Translator]:
+    """The robot function's inputs (:data:`ROBOT_INPUTS`) and a translator over them, gains as numbers."""
+    n, p = ctrl.dimension, len(ctrl.model.parameters)
+    t, x, v, th = _sx("t", 1), _sx("x", n), _sx("v", n), _sx("thetahat", p)
+    rho, rhod, alpha, theta = _sx("rho", n), _sx("rhodot", n), _sx("alpha", 1), _sx("theta", p)
+    mapping: dict[sp.Symbol, ca.SX] = {ctrl.t: t, ctrl.alpha: alpha}
+    for syms, sx in ((ctrl.x, x), (ctrl.v, v), (ctrl.theta_hat, th), (ctrl.rho, rho), (ctrl.rho_dot, rhod), (ctrl.theta, theta)):
+        mapping.update({s: sx[k] for k, s in enumerate(syms)})
+    mapping.update({s: ca.SX(val) for s, val in ctrl.values(gains).items()})
+    return [t, x, v, th, rho, rhod, alpha, theta], Translator(mapping)
+
+
+def projection_function(design: Design) -> ca.Function:
+    """``ss_projection(t, x, v, thetahat, rho, rhodot, alpha, theta) -> projection``: robot i's Π.
+
+    Π = −(θ_i − θ̂_i)ᵀ L⁻¹ (θ̂̇_i − τ_i), what the projected adaptation law (21) adds to V̇,
+    V̇ = (29) + Π (:attr:`~swarmshape.symbolic.LayeredTerms.projection`; 0 without bounds).
+    A function of its own, so the robot function, the compiled driver and the C export
+    are the same with or without it; ``vdot_identity`` evaluates it.
+    """
+    ins, tr = _robot_translator(design.controller, design.gains)
+    out = tr(sp.Matrix([design.controller.layered.projection]))
+    return ca.Function("ss_projection", ins, [out], list(ROBOT_INPUTS), ["projection"])
 
 
 def pair_antisymmetric(pt: PairTerms) -> bool:

@@ -6,7 +6,7 @@ this package imports none of them.  Equation numbers refer to Cheah, Hou and Slo
 """
 
 from .checks import Geometry, RegionWarning, check_smoothness, geometry
-from .controller import Controller, Gains, LayeredTerms, PairTerms, PlantTerms, RegionTerms, derive
+from .controller import Bounds, Controller, Gains, LayeredTerms, PairTerms, PlantTerms, RegionTerms, derive, parameter_bounds
 from .errors import DesignError, ExpressionError, ModelError, RegionError, SwarmshapeError
 from .expr import TIME, body_symbols, parse_expression
 from .kinks import almost_everywhere, deltas_removable
@@ -43,6 +43,7 @@ __all__ = [
     "MODELS",
     "SHAPES",
     "TIME",
+    "Bounds",
     "Controller",
     "DesignError",
     "ExpressionError",
@@ -78,6 +79,7 @@ __all__ = [
     "half_plane",
     "mass_damper",
     "model_from_matrices",
+    "parameter_bounds",
     "parse_expression",
     "polygon",
     "ring",

@@ -16,17 +16,20 @@ and V are continuous across f = 0 and g = 0; Δ̇ (15), and through ẍ_r also u
 differ), which is why (15) is piecewise and why the integrator needs step control.
 
 The whole-swarm V (23) is ``Σ_i V_i + ½ γ k_p Σ_i Σ_{j∈N_i} Q_ij``, and the closed
-form (29) is ``Σ_i V̇_i``.
+form (29) is ``Σ_i V̇_i``.  With parameter bounds (``derive(..., bounds=...)``) the
+adaptation law (21) is projected onto the box and V̇ = (29) + Π with Π ≤ 0
+(:func:`_adaptive_law_layers`, :attr:`LayeredTerms.projection`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 
 import sympy as sp
 
-from .errors import DesignError, positive_number
+from .errors import DesignError, SwarmshapeError, positive_number
 from .expr import TIME, body_symbols
 from .kinks import almost_everywhere, deltas_removable
 from .model import RobotModel, mass_damper, reference_symbols, robot_symbols
@@ -86,6 +89,61 @@ class Gains:
 
 def _check_positive(v: object, field: str) -> float:
     return positive_number(v, field, DesignError)
+
+
+Bounds = dict[str, tuple[float, float]]
+"""Parameter bounds of the projected adaptation law (21): ``{name: (lo, hi)}``, keyed by the
+model's parameter names (the strings of ``RobotModel.parameters``, e.g. ``"M"``, ``"beta"``)."""
+
+
+def parameter_bounds(
+    bounds: Mapping[str, Sequence[float]] | None,
+    model: RobotModel,
+    field: str = "bounds",
+    error: type[SwarmshapeError] = DesignError,
+) -> Bounds:
+    """Validate box bounds ``{name: (lo, hi)}`` on the parameters θ of ``model`` (19)–(21).
+
+    Parameters
+    ----------
+    bounds
+        Keys are parameter names (strings, as in ``model.parameters``), any subset; each
+        value two finite numbers lo < hi.  None or empty: no projection.
+    model
+        The robot model whose parameters are bounded.
+    field
+        The name the messages give the table (``robots.bounds`` in a scenario).
+    error
+        The exception class raised (a :class:`SwarmshapeError` subclass).
+
+    Returns
+    -------
+    dict
+        ``{name: (lo, hi)}`` as floats, in the model's parameter order.
+
+    Raises
+    ------
+    error
+        Naming ``field.name`` for an unknown name, a value that is not two finite
+        numbers, or lo >= hi.
+    """
+    if bounds is None:
+        return {}
+    if not isinstance(bounds, Mapping):
+        raise error(f"{field}: expected a table of parameter names to [lo, hi], got {bounds!r}")
+    names = [str(s) for s in model.parameters]
+    out: dict[str, tuple[float, float]] = {}
+    for key, value in bounds.items():
+        if not isinstance(key, str) or key not in names:
+            raise error(f"{field}.{key}: expected a parameter of the model {model.name} ({', '.join(names)}), got {key!r}")
+        pair = tuple(value) if isinstance(value, (list, tuple)) else (value,)
+        if len(pair) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in pair):
+            raise error(f"{field}.{key}: expected [lo, hi], two finite numbers, got {value!r}")
+        lo, hi = float(pair[0]), float(pair[1])
+        if not lo < hi:
+            raise error(f"{field}.{key}: expected lo < hi, got [{lo:g}, {hi:g}]")
+        out[key] = (lo, hi)
+    return {name: out[name] for name in names if name in out}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -177,12 +235,17 @@ class LayeredTerms:
     u
         The control law u_i = −K_s s_i − k_p Δ_i + Y_i θ̂_i (20).
     theta_hat_dot
-        The adaptation law θ̂̇_i = −L Y_iᵀ s_i (21).
+        The adaptation law θ̂̇_i = −L Y_iᵀ s_i (21); with parameter bounds its projection
+        onto the box (:func:`_adaptive_law_layers`).
     V
         Robot i's share of V (23), without the pair potential:
         ½ s_iᵀ M s_i + ½ Δθ_iᵀ L⁻¹ Δθ_i + α_i k_p P_Gi.
     Vdot
         Robot i's share of the closed form (29): −s_iᵀ K_s s_i − s_iᵀ D s_i − k_p Δ_iᵀ Δ_i.
+    projection
+        Robot i's share of Π = −(θ_i − θ̂_i)ᵀ L⁻¹ (θ̂̇_i − τ_i), τ_i = −L Y_iᵀ s_i: what the
+        projection adds to V̇, V̇ = (29) + Π (0 without bounds; ≤ 0 when every true θ_k lies
+        in its bounds).
     definitions
         ``(name, placeholder symbols or None, definition in earlier layers)`` per layer,
         from Δξ (7) to V̇ (29).
@@ -198,6 +261,7 @@ class LayeredTerms:
     theta_hat_dot: sp.Matrix
     V: sp.Expr
     Vdot: sp.Expr
+    projection: sp.Expr = sp.S.Zero
     definitions: tuple[Layer, ...] = field(repr=False)
 
 
@@ -236,6 +300,9 @@ class Controller:
     Ks, kp, gamma, L, k, r, kij
         Design-wide gains of (4), (11), (13), (20)–(21) (symbols): the diagonals of K_s
         and L, k_p, γ, the objectives' weights k_l, the minimum distance r and k_ij.
+    bounds
+        ``{parameter name: (lo, hi)}`` of the projected adaptation law (21); empty for the
+        paper's law.
     """
 
     region: Region
@@ -261,6 +328,7 @@ class Controller:
     layered: LayeredTerms
     plant: PlantTerms
     pair: PairTerms = field(repr=False)
+    bounds: Bounds = field(default_factory=dict)
 
     @property
     def dimension(self) -> int:
@@ -305,6 +373,7 @@ def derive(
     motion: Motion | None = None,
     model: RobotModel | None = None,
     moving_offsets: dict[int, sp.Matrix] | None = None,
+    bounds: Mapping[str, Sequence[float]] | None = None,
 ) -> Controller:
     """Derive every controller term for ``region`` along ``path`` (Sections 2–6).
 
@@ -322,6 +391,11 @@ def derive(
     moving_offsets
         Time-dependent extra offsets c_l(t) by objective index.  They break the premise
         ẋ_ol = ẋ_o of (24)–(29); the verifier uses them to show that it notices.
+    bounds
+        ``{parameter name: (lo, hi)}`` (names as in ``model.parameters``, e.g.
+        ``{"M": (0.2, 5.0)}``; any subset): the adaptation law (21) becomes its projection
+        onto the box, V̇ ≤ (29) (:func:`parameter_bounds`, :func:`_adaptive_law_layers`).
+        Default none: the paper's law.
 
     Returns
     -------
@@ -339,10 +413,11 @@ def derive(
     for what, dim in (("path", path.dimension), ("motion", motion.dimension), ("model", model.dimension)):
         if dim != n:
             raise DesignError(f"{what}.dimension: expected {n} (the region's), got {dim}")
+    box = parameter_bounds(bounds, model)
     sym = _Symbols.of(region, model)
     bodies = _body_coordinates(region, path, motion, sym.x, moving_offsets)
     regional = _region_terms(region, bodies, sym)
-    layered = _layered_terms(path, motion, model, sym, regional)
+    layered = _layered_terms(path, motion, model, sym, regional, box)
     plant = PlantTerms(M=model.M, force=layered.u - model.C * sym.v - model.D * sym.v - model.g)
     pair = _pair_terms(sym)
     ctrl = Controller(
@@ -355,6 +430,7 @@ def derive(
         layered=layered,
         plant=plant,
         pair=pair,
+        bounds=box,
     )
     return _almost_everywhere_terms(ctrl)
 
@@ -499,13 +575,57 @@ def _reference_layers(path: Path, motion: Motion, sym: _Symbols, regional: Regio
     return [*layers, ("s (16)", ph.s, sym.v - ph.xr_dot)]
 
 
-def _adaptive_law_layers(model: RobotModel, sym: _Symbols, ph: _Placeholders) -> list[Layer]:
-    """The regressor Y (19), the control law u (20) and the adaptation law θ̂̇ (21)."""
+def _adaptive_law_layers(model: RobotModel, sym: _Symbols, ph: _Placeholders, bounds: Bounds) -> list[Layer]:
+    """The regressor Y (19), the control law u (20) and the adaptation law θ̂̇ (21).
+
+    Without bounds θ̂̇ = τ = −L Yᵀ s (21).  With bounds [lo_k, hi_k] on some θ_k the law is
+    the discontinuous projection of τ onto the box (L is diagonal, so per component):
+
+        θ̂̇_k = τ_k (1 − H(θ̂_k − hi_k; 1) H(τ_k; 0) − H(lo_k − θ̂_k; 1) H(−τ_k; 0)),
+
+    i.e. θ̂̇_k = 0 when θ̂_k ≥ hi_k and τ_k > 0 or θ̂_k ≤ lo_k and τ_k < 0, else τ_k; H(u; h0)
+    is ``Heaviside(u, h0)``, with the value h0 at u = 0 (on the bound the step counts).  The
+    two switches exclude each other (lo_k < hi_k), so at most one is 1.
+
+    What the projection adds to V̇, by hand from V (23): θ is constant, so the parameter
+    part ½ (θ − θ̂)ᵀ L⁻¹ (θ − θ̂) changes at −(θ − θ̂)ᵀ L⁻¹ θ̂̇.  The closed loop (1), (20)
+    with Y θ = M ẍ_r + C ẋ_r + D ẋ_r + g (19) is M ṡ + (C + D) s = −K_s s − k_p Δ − Y (θ − θ̂),
+    so (with Ṁ − 2C skew) d(½ sᵀ M s)/dt = −sᵀ(K_s + D)s − k_p sᵀΔ − sᵀ Y (θ − θ̂), and the
+    steps (24)–(28) turn the rest into (29) exactly as in the paper.  Hence
+
+        V̇ = (29) − sᵀ Y (θ − θ̂) − (θ − θ̂)ᵀ L⁻¹ θ̂̇ = (29) − (θ − θ̂)ᵀ L⁻¹ (θ̂̇ − τ) = (29) + Π,
+
+    using sᵀ Y (θ − θ̂) = −(θ − θ̂)ᵀ L⁻¹ τ.  Per component θ̂̇_k − τ_k = −τ_k A_k with A_k
+    the active switch, so Π = Σ_k (θ_k − θ̂_k) τ_k A_k / L_k: at the upper bound θ̂_k ≥ hi_k ≥ θ_k
+    and τ_k > 0, at the lower θ̂_k ≤ lo_k ≤ θ_k and τ_k < 0; each term is ≤ 0 when the true
+    θ_k lies in [lo_k, hi_k], so V̇ ≤ (29).  The last layer, ``projection`` Π, is robot i's share.
+    """
     Y = model.regressor  # in (x_i, ẋ_i, ẋ_ri, ẍ_ri)
-    return [
+    tau = -sp.diag(*sym.L) * Y.T * ph.s
+    layers: list[Layer] = [
         ("Y (19)", None, Y),
         ("u (20)", None, -sp.diag(*sym.Ks) * ph.s - sym.kp * ph.Delta + Y * sym.theta_hat),
-        ("thetahat_dot (21)", None, -sp.diag(*sym.L) * Y.T * ph.s),
+    ]
+    if not bounds:
+        return [*layers, ("thetahat_dot (21)", None, tau)]
+    tau_ph = _vec("tau_i", len(sym.theta_hat))
+    law, projection = [], sp.Integer(0)
+    for theta, th, tk, Lk in zip(sym.theta, sym.theta_hat, tau_ph, sym.L):
+        if str(theta) not in bounds:
+            law.append(tk)
+            continue
+        lo, hi = (sp.Rational(repr(b)) for b in bounds[str(theta)])
+        up = sp.Heaviside(th - hi, sp.Integer(1)) * sp.Heaviside(tk, sp.Integer(0))
+        down = sp.Heaviside(lo - th, sp.Integer(1)) * sp.Heaviside(-tk, sp.Integer(0))
+        law.append(tk * (1 - up - down))
+        # −(θ_k − θ̂_k)(θ̂̇_k − τ_k)/L_k with θ̂̇_k − τ_k = −τ_k (up + down), written without
+        # the cancellation τ_k − τ_k, so that its sign is exact in floating point.
+        projection += (theta - th) * tk * (up + down) / Lk
+    return [
+        *layers,
+        ("tau (21)", tau_ph, tau),
+        ("thetahat_dot (21), projected", None, sp.Matrix(law)),
+        ("projection Pi: Vdot = (29) + Pi", None, projection),
     ]
 
 
@@ -529,12 +649,17 @@ def _back_substitute(layers: list[Layer]) -> list[sp.Expr | sp.Matrix]:
     return explicit
 
 
-def _layered_terms(path: Path, motion: Motion, model: RobotModel, sym: _Symbols, regional: RegionTerms) -> LayeredTerms:
+def _layered_terms(
+    path: Path, motion: Motion, model: RobotModel, sym: _Symbols, regional: RegionTerms, bounds: Bounds
+) -> LayeredTerms:
     """(13)–(29) as the paper writes them, layer on layer, and explicitly."""
     ph = _Placeholders.of(len(sym.x))
-    layers = _reference_layers(path, motion, sym, regional, ph) + _adaptive_law_layers(model, sym, ph)
+    layers = _reference_layers(path, motion, sym, regional, ph) + _adaptive_law_layers(model, sym, ph, bounds)
     layers += _lyapunov_layers(model, sym, regional, ph)
     explicit = dict(zip((name for name, _, _ in layers), _back_substitute(layers)))
+    if bounds:
+        explicit["thetahat_dot (21)"] = explicit["thetahat_dot (21), projected"]
+    projection = explicit.get("projection Pi: Vdot = (29) + Pi", sp.Integer(0))
     Delta, Delta_dot, xr_dot, xr_ddot, s, Y, u, theta_hat_dot, V, Vdot = (
         explicit[name]
         for name in (
@@ -561,6 +686,7 @@ def _layered_terms(path: Path, motion: Motion, model: RobotModel, sym: _Symbols,
         theta_hat_dot=theta_hat_dot,
         V=V,
         Vdot=Vdot,
+        projection=projection,
         definitions=tuple(layers),
     )
 

@@ -388,6 +388,19 @@ class VdotEvaluator:
         )
         self._rmap: dict[int, ca.Function] = {}
         self._pmap: dict[int, ca.Function] = {}
+        self._projection = codegen.projection_function(d) if ctx.controller.bounds else None
+        self._last: tuple = ()
+
+    def projection(self) -> np.ndarray:
+        """Each robot's Π (:attr:`~swarmshape.symbolic.LayeredTerms.projection`) at the state of the last call.
+
+        V̇ = (29) + Π under the projected adaptation law (21); all 0 without bounds.
+        """
+        t, X, V, H, rho, rhod, alpha, theta = self._last
+        if self._projection is None:
+            return np.zeros(len(X))
+        fm = self._projection.map(len(X), "serial")
+        return np.asarray(fm(np.full((1, len(X)), t), X.T, V.T, H.T, rho.T, rhod.T, alpha[None, :], theta.T)).ravel()
 
     def __call__(self, t: float, X, V, H, alpha, theta, pi, pj) -> tuple[float, float, float]:
         """(dV/dt by AD, closed form (29), V) at one state of the swarm."""
@@ -412,6 +425,7 @@ class VdotEvaluator:
         rhod = np.zeros((N, n))
         np.add.at(rho, pi, F)
         np.add.at(rhod, pi, Fd)
+        self._last = (t, X, V, H, rho, rhod, alpha, theta)
         if N not in self._rmap:
             self._rmap[N] = self.robot.map(N, "serial")
         rm = self._rmap[N]
@@ -464,32 +478,93 @@ def random_state(ctx: Context, rng: np.random.Generator, N: int) -> tuple:
     return t, X, V, H, alpha, theta, pi, pj
 
 
+def on_the_bounds(ctx: Context, H: np.ndarray, rng: np.random.Generator, beyond: bool) -> np.ndarray:
+    """``H`` with each bounded θ̂_k of every robot put exactly on lo_k or hi_k, or (``beyond``) past it.
+
+    The states where the projected adaptation law (21) switches: on a bound the step
+    H(θ̂_k − hi_k; 1) is 1, so the projection acts whenever τ_k points outwards.
+    """
+    H = H.copy()
+    names = [str(s) for s in ctx.controller.theta]
+    for name, (lo, hi) in ctx.controller.bounds.items():
+        k = names.index(name)
+        upper = rng.random(len(H)) < 0.5
+        past = rng.uniform(0, 0.5, size=len(H)) * (hi - lo) if beyond else 0.0
+        H[:, k] = np.where(upper, hi + past, lo - past)
+    return H
+
+
 def _vdot_residuals(ctx: Context, K: int, salt: int):
+    """V̇ by AD against (29) + Π at K random states (:func:`random_state`).
+
+    With parameter bounds a third of the states have every bounded θ̂_k on a bound and a
+    third beyond one (:func:`on_the_bounds`, from a generator of its own, so the states of
+    a design without bounds are today's).  Returns the relative residuals of
+    V̇ = (29) + Π, V̇, (29), and per state the summed Π and the number of robots with Π ≠ 0.
+    """
     ev = VdotEvaluator(ctx)
     rng = _rng(ctx, salt)
-    res, dvs, cls = [], [], []
+    placer = _rng(ctx, salt + 1000)
+    res, dvs, cls, pis, active = [], [], [], [], []
     for k in range(K):
         t, X, V, H, alpha, theta, pi, pj = random_state(ctx, rng, ctx.robots)
+        if ctx.controller.bounds and k % 3:
+            H = on_the_bounds(ctx, H, placer, beyond=k % 3 == 2)
         dV, closed, _ = ev(t, X, V, H, alpha, theta, pi, pj)
-        res.append(abs(dV - closed) / max(abs(closed), abs(dV), 1.0))
+        proj = ev.projection()
+        Pi = float(np.sum(proj))
+        res.append(abs(dV - closed - Pi) / max(abs(closed), abs(dV), 1.0))
         dvs.append(dV)
         cls.append(closed)
+        pis.append(Pi)
+        active.append(int(np.count_nonzero(proj)))
         if ctx.progress and k % 50 == 0:
             ctx.progress(f"vdot_identity {k}/{K}")
-    return np.array(res), np.array(dvs), np.array(cls)
+    return np.array(res), np.array(dvs), np.array(cls), np.array(pis), np.array(active)
+
+
+def bounds_violations(ctx: Context) -> list[str]:
+    """The true parameters outside their bounds, each as 'name = value outside [lo, hi]'."""
+    c = ctx.controller
+    true = dict(zip((str(s) for s in c.theta), c.model.true_values))
+    return [
+        f"{name} = {true[name]:g} outside [{lo:g}, {hi:g}]" for name, (lo, hi) in c.bounds.items() if not lo <= true[name] <= hi
+    ]
 
 
 @check("vdot_identity")
 def vdot_identity(ctx: Context) -> Check:
-    """dV/dt along the closed loop (AD, including ∂V/∂t) equals the closed form (29)."""
-    res, dv, closed = _vdot_residuals(ctx, ctx.states, 10)
+    """dV/dt along the closed loop (AD, including ∂V/∂t) equals the closed form (29) + Π.
+
+    Π is what the projected adaptation law (21) adds (0 without bounds; see
+    :func:`~swarmshape.symbolic.controller._adaptive_law_layers` for its derivation); it
+    must be ≤ 0, which holds when every true θ_k lies in its bounds: a true parameter
+    outside them fails the check, named.
+    """
+    res, dv, closed, pis, active = _vdot_residuals(ctx, ctx.states, 10)
     worst = float(np.max(res))
     status = Verdict.PASSED if worst <= VDOT_TOL else Verdict.FAILED
     detail = (
         f"{ctx.states} random states of {ctx.robots} robots (t random; robots in and out of the region, pairs closer "
         f"than r, random velocities and estimates): largest relative residual {worst:.2e}"
     )
-    return Check("vdot_identity", status, worst, VDOT_TOL, detail, {"residuals": res, "numeric": dv, "closed": closed})
+    if ctx.controller.bounds:
+        box = ", ".join(f"{k} in [{lo:g}, {hi:g}]" for k, (lo, hi) in ctx.controller.bounds.items())
+        outside = bounds_violations(ctx)
+        positive = float(np.max(pis))
+        detail = (
+            f"{detail} of V̇ = (29) + Π under the projection onto {box} (a third of the states with every bounded θ̂ "
+            f"on a bound, a third beyond one); Π from {float(np.min(pis)):.3g} to {positive:.3g} (must be <= 0), "
+            f"active (Π ≠ 0) at {int(np.count_nonzero(active))} of {ctx.states} states, {int(np.sum(active))} robot-states"
+        )
+        if outside:
+            status = Verdict.FAILED
+            detail += "; true parameter " + "; ".join(outside) + ": Π ≤ 0 needs every true θ_k inside its bounds"
+        elif positive > 0:
+            status = Verdict.FAILED
+            detail += f"; Π > 0 at {int(np.sum(pis > 0))} states"
+    data = {"residuals": res, "numeric": dv, "closed": closed, "projection": pis}
+    return Check("vdot_identity", status, worst, VDOT_TOL, detail, data)
 
 
 @check("force_cancellation")
@@ -541,10 +616,12 @@ def pair_antisymmetry(ctx: Context) -> Check:
 
 
 def symbolic_difference(ctx: Context, N: int) -> tuple[sp.Expr, list[sp.Symbol]]:
-    """V̇ − (29) (Section 3) for N robots, unexpanded, and its activation symbols.
+    """V̇ − (29) − Π (Section 3) for N robots, unexpanded, and its activation symbols.
 
     V (23) of N symbolic robots (positions ``X{i}_k``, velocities ``V{i}_k``, estimates
-    ``H{i}_k``) differentiated along the closed loop (20)–(21), less the closed form (29).
+    ``H{i}_k``) differentiated along the closed loop (20)–(21), less the closed form (29)
+    and less Π, what a projected adaptation law (21) adds (0 without bounds; its steps in
+    θ̂ and τ stay Heaviside atoms, which the prover treats with H² = H).
     Each max(0, f_l) of robot i is replaced by ``a{i}_{l}`` f_l and each pair's max(0, g_ij)
     by ``b{i}_{j}`` g_ij: with the activations 0 or 1, every case is one polynomial identity.
     """
@@ -595,7 +672,12 @@ def symbolic_difference(ctx: Context, N: int) -> tuple[sp.Expr, list[sp.Symbol]]
         }
         fvals = [fl.xreplace(sub) for fl in c.regional.f]
         acts = list(zip(fvals, act_f[i]))
-        terms = {"V": c.layered.V, "Vdot": c.layered.Vdot, "plant_force": c.plant.force, "theta_hat_dot": c.layered.theta_hat_dot}
+        terms = {
+            "V": c.layered.V,
+            "Vdot": c.layered.Vdot + c.layered.projection,
+            "plant_force": c.plant.force,
+            "theta_hat_dot": c.layered.theta_hat_dot,
+        }
         e = {k: activate(term.xreplace(sub).xreplace(values), acts) for k, term in terms.items()}
         e["M"] = c.plant.M.xreplace(sub).xreplace(values)
         exprs.append(e)
@@ -666,7 +748,9 @@ SYMBOLIC_POINTS = 3
 
 @check("symbolic_vdot_identity")
 def symbolic_vdot_identity(ctx: Context) -> Check:
-    """For N = 2 and 3 robots, V̇ − (29) is identically zero in every activation case.
+    """For N = 2 and 3 robots, V̇ − (29) − Π is identically zero in every activation case.
+
+    Π is the projection's share (:func:`symbolic_difference`; 0 for the paper's law (21)).
 
     Each case is first evaluated at random rational points at 50 digits: one shown
     non-zero fails the check without any expansion.  Otherwise V̇ − (29) is expanded as a
