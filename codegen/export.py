@@ -35,6 +35,17 @@ def _c_list(values) -> str:
     return ", ".join(repr(float(v)) for v in arr)
 
 
+def _bounds_note(bounds: dict[str, tuple[float, float]]) -> str:
+    """The header's sentence on the projected adaptation law (21); empty for the paper's law."""
+    if not bounds:
+        return ""
+    box = ", ".join(f"{k} in [{lo:g}, {hi:g}]" for k, (lo, hi) in bounds.items())
+    return (
+        "\n * theta_hat_dot is the adaptation law (21) projected onto the parameter bounds "
+        f"{box}:\n * component k is 0 when theta_hat_k >= hi and -L Y^T s pushes it up, or <= lo and it pushes it down."
+    )
+
+
 def export_sources(design: Design, neighbours: int, name: str, seed: int = 0) -> dict[str, str]:
     """The exported files' contents, by file name (nothing is written)."""
     if isinstance(neighbours, bool) or not isinstance(neighbours, int) or neighbours < 1 or neighbours > 10_000:
@@ -65,7 +76,7 @@ def export_sources(design: Design, neighbours: int, name: str, seed: int = 0) ->
     header = _template(
         "export_controller.h", name=name, n=design.n, p=design.p, m=design.m, K=neighbours,
         rN=f"{design.gains.rN:g}", r=f"{design.gains.r:g}",
-        params=", ".join(map(str, c.model.parameters)), gains=gains,
+        params=", ".join(map(str, c.model.parameters)), gains=gains, bounds=_bounds_note(c.bounds),
     )  # fmt: skip
     rng = np.random.default_rng(seed)
     t = 0.5

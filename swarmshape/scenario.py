@@ -69,7 +69,7 @@ TABLE_KEYS = {
     "path": {"x"},
     "objective": {"expr", "k", "offset", "label"},
     "motion": {"angle", "scale", "axis", "feedforward"},
-    "robots": {"count", "model", "mass", "damping", "parameters", "estimate", "initial", "initial_velocity", "seed"},
+    "robots": {"count", "model", "mass", "damping", "parameters", "estimate", "initial", "initial_velocity", "seed", "bounds"},
     "model": {"name", "parameters", "M", "C", "D", "g"},
     "controller": {"Ks", "kp", "kij", "gamma", "alpha", "L", "r", "rN"},
     "simulation": {"duration", "output_step", "rtol", "atol", "max_steps", "min_step", "backend", "method"},
@@ -109,11 +109,13 @@ class Scenario:
     settings: Settings
     source: str
     raw: Mapping[str, Any] = field(compare=False, repr=False)
+    bounds: tuple[tuple[str, float, float], ...] = ()  # robots.bounds: (name, lo, hi) of the projection (21)
 
     @cached_property
     def controller(self) -> Controller:
         """The derived controller terms (Sections 2–6) for this design."""
-        return symbolic.derive(self.region, self.path, self.motion, self.model)
+        box = {name: (lo, hi) for name, lo, hi in self.bounds}
+        return symbolic.derive(self.region, self.path, self.motion, self.model, bounds=box)
 
     @property
     def duration(self) -> float:
@@ -361,6 +363,10 @@ def parse_scenario(raw: dict[str, Any], source: str = "scenario", base_dir: FsPa
         estimate = rd.vector(robots["estimate"], "robots.estimate", p)
     else:
         estimate = (0.5, 0.0) if model.name == "mass-damper" else (0.0,) * p
+    try:
+        box = symbolic.parameter_bounds(robots.get("bounds"), model, "robots.bounds", ScenarioError)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
     initial = _initial(rd, robots["initial"], n, count)
     initial_velocity = rd.string(robots["initial_velocity"], "robots.initial_velocity", ("zero", "path"))
     seed = rd.integer(robots["seed"], "robots.seed", 0, 2**63 - 1)
@@ -397,7 +403,7 @@ def parse_scenario(raw: dict[str, Any], source: str = "scenario", base_dir: FsPa
 
     return Scenario(
         name, description, n, region, path, motion, model, gains, count, estimate, initial, initial_velocity, seed,
-        settings, source, raw,
+        settings, source, raw, tuple((k, lo, hi) for k, (lo, hi) in box.items()),
     )  # fmt: skip
 
 

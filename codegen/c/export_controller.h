@@ -25,7 +25,7 @@
  *                       const double vj[SS_DIM], double force[SS_DIM], double force_dot[SS_DIM]);
  *     robot j's contribution to Delta rho_i (12) and its time derivative
  *
- * Gains are built in: @gains@.
+ * Gains are built in: @gains@.@bounds@
  */
 #ifndef SWARMSHAPE_CONTROLLER_H
 #define SWARMSHAPE_CONTROLLER_H
