@@ -153,6 +153,14 @@ def test_projection_term_by_hand():
     np.testing.assert_allclose(np.asarray(outs["thetahat_dot"]).ravel(), [0.0, 0.0], atol=1e-15)
 
 
+def test_vdot_identity_with_projection_passes_in_3d():
+    """A 3D design with another model, bounds on a subset of its parameters (m, b2 of m, b1, b2, b3)."""
+    ctrl = S.derive(S.shell(), path=S.Path.paper(3), model=S.anisotropic_gravity(3), bounds={"m": (0.5, 2.0), "b2": (0.1, 3.0)})
+    c = _check(ctrl, "vdot_identity")
+    assert c.status == "passed" and c.value < 1e-12, c.detail
+    assert np.min(c.data["projection"]) < 0 <= -np.max(c.data["projection"])
+
+
 def test_vdot_identity_with_projection_passes_and_reports_it():
     c = _check(BOUNDED, "vdot_identity")
     assert c.status == "passed", c.detail
@@ -224,19 +232,18 @@ def test_bounds_from_toml_and_from_set_are_the_same(tmp_path):
     assert load_scenario("paper-circle").bounds == ()
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("backend", cg.BACKENDS)
 def test_simulation_keeps_the_estimates_in_their_box(backend):
-    """From paper-circle-outside's start β̂ drifts far above 2 in 1 s; projected it stays in [0, 2].
+    """From paper-circle-outside's start β̂ drifts to ~545 in 0.3 s; projected it stays in [0, 2].
 
     Up to integration error: a step that crosses a bound overshoots it by θ̂̇ times the
-    step before the projection stops θ̂ (measured 1.3e-4 on β̂ here).
+    part of the step past it before the projection holds θ̂ (measured up to 1.3e-4 on β̂).
     """
-    base = ["robots.count=6", "simulation.duration=1.0", f"simulation.backend={backend}"]
-    free = sim.simulate(load_scenario("paper-circle-outside", base).setup())
+    base = ["robots.count=4", "simulation.duration=0.3"]
+    free = sim.simulate(load_scenario("paper-circle-outside", [*base, "simulation.backend=compiled"]).setup())
     assert free.status == "ok" and free.H[:, :, 1].max() > 100  # the drift the bounds stop
-    sc = load_scenario("paper-circle-outside", [*base, "robots.bounds={ M = [0.2, 5.0], beta = [0.0, 2.0] }"])
-    run = sim.simulate(sc.setup())
+    box = "robots.bounds={ M = [0.2, 5.0], beta = [0.0, 2.0] }"
+    run = sim.simulate(load_scenario("paper-circle-outside", [*base, f"simulation.backend={backend}", box]).setup())
     assert run.status == "ok"
     for k, (lo, hi) in enumerate(BOX.values()):
         assert run.H[:, :, k].min() >= lo - 1e-3 and run.H[:, :, k].max() <= hi + 1e-3, k

@@ -536,8 +536,8 @@ def bounds_violations(ctx: Context) -> list[str]:
 def vdot_identity(ctx: Context) -> Check:
     """dV/dt along the closed loop (AD, including ∂V/∂t) equals the closed form (29) + Π.
 
-    Π is what the projected adaptation law (21) adds (0 without bounds; see
-    :func:`~swarmshape.symbolic.controller._adaptive_law_layers` for its derivation); it
+    Π is what the projected adaptation law (21) adds (0 without bounds; derived by hand
+    from V (23) in ``symbolic/controller.py``, :attr:`~swarmshape.symbolic.LayeredTerms.projection`); it
     must be ≤ 0, which holds when every true θ_k lies in its bounds: a true parameter
     outside them fails the check, named.
     """
