@@ -10,6 +10,7 @@ from .controller import Controller, Gains, LayeredTerms, PairTerms, PlantTerms, 
 from .errors import DesignError, ExpressionError, ModelError, RegionError, SwarmshapeError
 from .expr import TIME, body_symbols, parse_expression
 from .kinks import almost_everywhere, deltas_removable
+from . import potentials
 from .model import (
     MODELS,
     RobotModel,
@@ -80,6 +81,7 @@ __all__ = [
     "model_from_matrices",
     "parse_expression",
     "polygon",
+    "potentials",
     "ring",
     "robot_symbols",
     "shell",

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field, fields, replace
 
 import sympy as sp
 
+from . import potentials
 from .errors import DesignError, positive_number
 from .expr import TIME, body_symbols
 from .kinks import almost_everywhere, deltas_removable
@@ -102,11 +103,14 @@ class RegionTerms:
     grad_f
         ``(∂f_l/∂x_i)ᵀ``, one column per objective.
     potential
-        P_Gi = Σ_l (k_l/2) max(0, f_l)² (4)–(5).
+        P_Gi = Σ_l P_l(max(0, f_l)) (4)–(5); the paper's P_l(f) = (k_l/2) f².
     xi
-        Δξ_i = Σ_l k_l max(0, f_l) (∂f_l/∂x_i)ᵀ (6)–(7).
+        Δξ_i = Σ_l P_l′(max(0, f_l)) (∂f_l/∂x_i)ᵀ (6)–(7); the paper's k_l max(0, f_l) ∇f_l.
     xi_dot
         dΔξ_i/dt along the motion, with ḟ_l = ∂f_l/∂t + ∇f_l·ẋ_i; enters Δ̇_i (15).
+    objective_potentials
+        P_l(f) for f > 0, one per objective, in :data:`~swarmshape.symbolic.potentials.F`
+        and the controller's k_l.
     """
 
     body: tuple[sp.Matrix, ...]
@@ -115,6 +119,7 @@ class RegionTerms:
     potential: sp.Expr
     xi: sp.Matrix
     xi_dot: sp.Matrix
+    objective_potentials: tuple[sp.Expr, ...]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -134,7 +139,15 @@ class PairTerms:
     force_dot
         Its time derivative along the motion; robot j's contribution to Δρ̇_i.
     potential
-        (k_ij/2) max(0, g_ij)²: one summand of Q_Li (11).
+        (k_ij/2) max(0, g_ij)²: one summand of Q_Li (11); with another pair potential Q,
+        H(g_ij) Q(‖Δx_ij‖).
+    distance_potential
+        Q(d) for 0 < d < r, in :data:`~swarmshape.symbolic.potentials.D` and the symbols
+        ``r``, ``k_ij``; the paper's (k_ij/2)(r² − d²)².
+    unbounded_at_zero
+        Whether Q(d) → ∞ as d → 0⁺ (two robots can then never meet).
+    potential_name
+        ``"paper"``, ``"barrier"`` or ``"expression"``.
     """
 
     xi: sp.Matrix
@@ -146,6 +159,9 @@ class PairTerms:
     force: sp.Matrix
     force_dot: sp.Matrix
     potential: sp.Expr
+    distance_potential: sp.Expr
+    unbounded_at_zero: bool
+    potential_name: str = "paper"
 
     @property
     def inputs(self) -> tuple[sp.Symbol, ...]:
@@ -305,6 +321,7 @@ def derive(
     motion: Motion | None = None,
     model: RobotModel | None = None,
     moving_offsets: dict[int, sp.Matrix] | None = None,
+    pair_potential: str | sp.Expr = "paper",
 ) -> Controller:
     """Derive every controller term for ``region`` along ``path`` (Sections 2–6).
 
@@ -322,6 +339,13 @@ def derive(
     moving_offsets
         Time-dependent extra offsets c_l(t) by objective index.  They break the premise
         ẋ_ol = ẋ_o of (24)–(29); the verifier uses them to show that it notices.
+    pair_potential
+        Q(d) of the pair term (11): ``"paper"`` ((k_ij/2)(r² − d²)²), ``"barrier"``
+        ((k_ij/2)(r² − d²)² r²/d², unbounded as d → 0) or an expression in d, r and kij
+        (a string for the safe parser or SymPy in :mod:`~swarmshape.symbolic.potentials`'
+        symbols), taken for d < r; its conditions are checked here with r = k_ij = 1 where
+        SymPy cannot prove them for every r, k_ij > 0.  The objectives' region potentials
+        are each :class:`~swarmshape.symbolic.region.Objective`'s.
 
     Returns
     -------
@@ -344,7 +368,7 @@ def derive(
     regional = _region_terms(region, bodies, sym)
     layered = _layered_terms(path, motion, model, sym, regional)
     plant = PlantTerms(M=model.M, force=layered.u - model.C * sym.v - model.D * sym.v - model.g)
-    pair = _pair_terms(sym)
+    pair = _pair_terms(sym, pair_potential)
     ctrl = Controller(
         region=region,
         path=path,
@@ -423,20 +447,41 @@ def _body_coordinates(
 
 
 def _region_terms(region: Region, bodies: tuple[sp.Matrix, ...], sym: _Symbols) -> RegionTerms:
-    """f_l (2), ∇f_l, P_G (4)–(5), Δξ (6)–(7) and dΔξ/dt along the motion."""
+    """f_l (2), ∇f_l, P_G (4)–(5), Δξ (6)–(7) and dΔξ/dt along the motion.
+
+    With P_l the objective's potential, P_G = Σ_l P_l(max0 f_l), Δξ = Σ_l P_l′(max0 f_l) ∇f_l and
+    dΔξ/dt = Σ_l P_l″(max0 f_l) H(f_l) ḟ_l ∇f_l + P_l′(max0 f_l) d∇f_l/dt, right for f_l ≤ 0 too
+    since P_l(0) = P_l′(0) = 0.  The paper's P_l = (k_l/2) f² keeps its own written form.
+    """
     n, t, x, v, kl = region.dimension, sym.t, sym.x, sym.v, sym.k
     zsym = body_symbols(n)
     fs = [obj.expr.subs(dict(zip(zsym, z)), simultaneous=True) for obj, z in zip(region.objectives, bodies)]
     grads = [sp.Matrix([fl]).jacobian(x).T for fl in fs]
-    potential = sum((kl[l] / 2 * max0(fs[l]) ** 2 for l in range(len(fs))), sp.Integer(0))
-    xi = sum((kl[l] * max0(fs[l]) * grads[l] for l in range(len(fs))), sp.zeros(n, 1))
-    # ḟ = ∂f/∂t + ∇f·ẋ and d∇f/dt = ∂∇f/∂t + ∇²f ẋ.
-    xi_dot = sp.zeros(n, 1)
-    for l in range(len(fs)):
+    pots = tuple(obj.potential_expression.xreplace({potentials.K: kl[l]}) for l, obj in enumerate(region.objectives))
+    P, xi, xi_dot = [], [], []
+    for l, obj in enumerate(region.objectives):
+        # ḟ = ∂f/∂t + ∇f·ẋ and d∇f/dt = ∂∇f/∂t + ∇²f ẋ.
         fdot = fs[l].diff(t) + (grads[l].T * v)[0]
         grad_dot = grads[l].diff(t) + grads[l].jacobian(x) * v
-        xi_dot += kl[l] * (step(fs[l]) * fdot * grads[l] + max0(fs[l]) * grad_dot)
-    return RegionTerms(body=bodies, f=sp.Matrix(fs), grad_f=tuple(grads), potential=potential, xi=xi, xi_dot=xi_dot)
+        m = max0(fs[l])
+        if obj.potential_name == "paper":
+            P.append(kl[l] / 2 * m**2)
+            xi.append(kl[l] * m * grads[l])
+            xi_dot.append(kl[l] * (step(fs[l]) * fdot * grads[l] + m * grad_dot))
+            continue
+        d1, d2 = (sp.diff(pots[l], potentials.F, q).xreplace({potentials.F: m}) for q in (1, 2))
+        P.append(pots[l].xreplace({potentials.F: m}))
+        xi.append(d1 * grads[l])
+        xi_dot.append(d2 * step(fs[l]) * fdot * grads[l] + d1 * grad_dot)
+    return RegionTerms(
+        body=bodies,
+        f=sp.Matrix(fs),
+        grad_f=tuple(grads),
+        potential=sum(P, sp.Integer(0)),
+        xi=sum(xi, sp.zeros(n, 1)),
+        xi_dot=sum(xi_dot, sp.zeros(n, 1)),
+        objective_potentials=pots,
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -565,8 +610,14 @@ def _layered_terms(path: Path, motion: Motion, model: RobotModel, sym: _Symbols,
     )
 
 
-def _pair_terms(sym: _Symbols) -> PairTerms:
-    """g_ij (8), the pair force (12), its time derivative and the pair potential (11)."""
+def _pair_terms(sym: _Symbols, pair_potential: str | sp.Expr = "paper") -> PairTerms:
+    """g_ij (8), the pair force (12), its time derivative and the pair potential (11).
+
+    For a pair potential Q(d) other than the paper's, with d = ‖Δx_ij‖: the force is
+    ∂Q/∂x_i = H(g_ij) Q′(d)/d Δx_ij (the paper's k_ij max(0, g)(−2Δx) is this for its Q),
+    its rate H(g_ij) times the derivative of the smooth Q′(d)/d Δx_ij along ẋ_i, ẋ_j, and
+    the potential H(g_ij) Q(d): the switching stays written through g_ij = r² − d² (8).
+    """
     x, v, r, kij = sym.x, sym.v, sym.r, sym.kij
     xjs, vjs = robot_symbols(len(x), "j")
     xj, vj = sp.Matrix(xjs), sp.Matrix(vjs)
@@ -574,17 +625,29 @@ def _pair_terms(sym: _Symbols) -> PairTerms:
     g = r**2 - (dx.T * dx)[0]
     grad_g = -2 * dx
     gdot = (grad_g.T * dv)[0]
-    return PairTerms(
-        xi=x,
-        xj=xj,
-        vi=v,
-        vj=vj,
-        g=g,
-        grad_g=grad_g,
-        force=kij * max0(g) * grad_g,
-        force_dot=kij * (step(g) * gdot * grad_g + max0(g) * (-2 * dv)),
-        potential=kij / 2 * max0(g) ** 2,
-    )
+    name, Q = potentials.pair_potential(pair_potential, field="pair_potential")
+    if name == "expression":
+        report = potentials.pair_conditions(Q, subject="Q(d)")
+        if not report.ok:
+            raise DesignError(
+                f"pair_potential: expected Q(r) = 0, Q′(r) = 0, Q′(d) ≤ 0 on (0, r) and Q C¹ on (0, r], "
+                f"got {sp.sstr(Q)}: {report.failure()}"
+            )
+    common = dict(
+        xi=x, xj=xj, vi=v, vj=vj, g=g, grad_g=grad_g, distance_potential=Q,
+        unbounded_at_zero=potentials.unbounded_at_zero(Q), potential_name=name,
+    )  # fmt: skip
+    if name == "paper":
+        return PairTerms(
+            **common,
+            force=kij * max0(g) * grad_g,
+            force_dot=kij * (step(g) * gdot * grad_g + max0(g) * (-2 * dv)),
+            potential=kij / 2 * max0(g) ** 2,
+        )
+    dist = {potentials.D: sp.sqrt((dx.T * dx)[0])}
+    smooth = (sp.diff(Q, potentials.D) / potentials.D).xreplace(dist) * dx
+    smooth_dot = smooth.jacobian(x) * v + smooth.jacobian(xj) * vj
+    return PairTerms(**common, force=step(g) * smooth, force_dot=step(g) * smooth_dot, potential=step(g) * Q.xreplace(dist))
 
 
 def _terms_almost_everywhere(value: object) -> object:

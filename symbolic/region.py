@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import sympy as sp
 
+from . import potentials
 from .errors import RegionError, positive_number
 from .expr import body_symbols
 
@@ -50,6 +51,12 @@ class Objective:
         ``c_l``: the objective's reference point is ``x_o(t) + c_l`` (body frame).
     label
         A short name shown in reports.
+    potential
+        The region potential P(f) taken as P(max(0, f)) in (4): ``"paper"`` ((k/2) f²),
+        ``"bounded"`` (k(√(1 + f²) − 1)), or an expression in f and k (a string for the safe
+        parser, or SymPy in :data:`~swarmshape.symbolic.potentials.F` and
+        :data:`~swarmshape.symbolic.potentials.K`) whose conditions
+        (:func:`~swarmshape.symbolic.potentials.region_conditions`) are checked here.
     """
 
     expr: sp.Expr
@@ -57,6 +64,7 @@ class Objective:
     k: float = 1.0
     offset: tuple[float, ...] = ()
     label: str = ""
+    potential: str | sp.Expr = "paper"
 
     def __post_init__(self) -> None:
         if self.dimension not in (2, 3):
@@ -81,6 +89,27 @@ class Objective:
             )
         if not self.expr.free_symbols:
             raise RegionError(f"objective.expr: expected a function of the body coordinates, got the constant {self.expr}")
+        name, P = potentials.region_potential(self.potential, field="objective.potential")
+        if name == "expression":
+            report = potentials.region_conditions(P, self.k, subject="P(f)")
+            if not report.ok:
+                raise RegionError(
+                    f"objective.potential: expected P(0) = 0, P′(0⁺) = 0, P′(f) > 0 for f > 0 and P C¹ "
+                    f"(objective {self.label or self.expr}), got {sp.sstr(P)}: {report.failure()}"
+                )
+        object.__setattr__(self, "potential", name if name != "expression" else P)
+
+    @property
+    def potential_name(self) -> str:
+        """``"paper"``, ``"bounded"`` or ``"expression"``."""
+        return self.potential if isinstance(self.potential, str) else "expression"
+
+    @property
+    def potential_expression(self) -> sp.Expr:
+        """P(f) for f > 0, in :data:`~swarmshape.symbolic.potentials.F` and ``K`` (the weight k_l)."""
+        if isinstance(self.potential, str):
+            return potentials.REGION_POTENTIALS[self.potential]
+        return self.potential
 
     @property
     def symbols(self) -> tuple[sp.Symbol, ...]:
@@ -118,6 +147,10 @@ class Region:
 
     def __len__(self) -> int:
         return len(self.objectives)
+
+    def with_potential(self, potential: str | sp.Expr) -> Region:
+        """This region with every objective's potential replaced (see :class:`Objective`)."""
+        return Region(tuple(replace(o, potential=potential) for o in self.objectives), self.name)
 
 
 # ---------------------------------------------------------------------------

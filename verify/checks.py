@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 from swarmshape.sim.neighbours import both_orders
-from swarmshape.symbolic import Controller, Gains, RegionError, almost_everywhere, geometry
+from swarmshape.symbolic import Controller, Gains, RegionError, almost_everywhere, geometry, potentials
 from swarmshape.symbolic.checks import region_values, smoothness_issues
 from swarmshape.symbolic.model import reference_symbols
 
@@ -189,6 +189,7 @@ DESIGN_ONLY = frozenset(
         "regressor_identity",
         "skew_symmetry",
         "objective_conditions",
+        "potential_conditions",
         "region_nonempty_bounded",
         "vdot_identity",
         "pair_antisymmetry",
@@ -296,6 +297,34 @@ def objective_conditions(ctx: Context) -> Check:
     notes.append(f"where |f_l| <= 10 on a box of twice the region's extent: max |∇f| = {worst_g:.3g}, max |∇²f| = {worst_h:.3g}")
     status = Verdict.FAILED if failed else Verdict.WARNING if warn else Verdict.PASSED
     return Check("objective_conditions", status, worst_g, None, "; ".join(notes))
+
+
+@check("potential_conditions")
+def potential_conditions(ctx: Context) -> Check:
+    """The region potentials P_l (4) and the pair potential Q (11) meet the conditions (23)–(29) use.
+
+    P_l(0) = 0, P_l′(0⁺) = 0, P_l′ > 0 on f > 0, P_l C¹ with P_l″ a.e.; Q(r) = 0, Q′(r) = 0,
+    Q′ ≤ 0 on (0, r), Q C¹ on (0, r] (:mod:`~swarmshape.symbolic.potentials`), with the
+    design's k_l, r and k_ij; one line per potential saying what was proved and what sampled.
+    """
+    c = ctx.controller
+    values = c.values(ctx.gains)
+    reports = [
+        potentials.region_conditions(
+            P.xreplace({c.k[l]: potentials.K}), values[c.k[l]], subject=f"objective {l + 1} ({obj.label or 'f'}) P(f)"
+        )
+        for l, (obj, P) in enumerate(zip(c.region.objectives, c.regional.objective_potentials))
+    ]
+    reports.append(potentials.pair_conditions(c.pair.distance_potential, ctx.gains.r, ctx.gains.kij, subject="pair Q(d)"))
+    failed = [rep for rep in reports if not rep.ok]
+    sampled = sum(1 for rep in reports for cond in rep.conditions if cond.how != "proved")
+    return Check(
+        "potential_conditions",
+        Verdict.FAILED if failed else Verdict.PASSED,
+        float(len(failed)),
+        0.0,
+        "; ".join(rep.describe() for rep in reports) + f" ({sampled} conditions sampled, the others proved)",
+    )
 
 
 @check("region_nonempty_bounded")
