@@ -66,6 +66,13 @@ def _show(args: argparse.Namespace) -> int:
     for l, obj in enumerate(sc.region.objectives):
         lines.append(f"  f_{l + 1} [{obj.label}]: {obj.expr} <= 0   k_{l + 1} = {obj.k:g}, offset c_{l + 1} = {list(obj.offset)}")
     lines.append("  " + symbolic.geometry(sc.region).summary())
+    for l, (obj, P) in enumerate(zip(sc.region.objectives, ctrl.regional.objective_potentials)):
+        lines.append(f"Region potential (4) of f_{l + 1}: {obj.potential_name}, P_{l + 1}(f) = {P} for f > 0 (0 for f <= 0)")
+    pair = ctrl.pair
+    lines.append(
+        f"Pair potential (11): {pair.potential_name}, Q(d) = {pair.distance_potential} for d = |x_i - x_j| < r (0 beyond)"
+        + ("; Q -> oo as d -> 0" if pair.unbounded_at_zero else "")
+    )
     lines.append(
         f"Path x_o(t) = {list(sc.path.coordinates)}, velocity {list(sc.path.velocity)}, acceleration {list(sc.path.acceleration)}"
     )

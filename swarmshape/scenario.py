@@ -63,11 +63,13 @@ TOP_KEYS = {
     "robots",
     "model",
     "controller",
+    "pair",
     "simulation",
 }
 TABLE_KEYS = {
     "path": {"x"},
-    "objective": {"expr", "k", "offset", "label"},
+    "objective": {"expr", "k", "offset", "label", "potential"},
+    "pair": {"potential"},
     "motion": {"angle", "scale", "axis", "feedforward"},
     "robots": {"count", "model", "mass", "damping", "parameters", "estimate", "initial", "initial_velocity", "seed"},
     "model": {"name", "parameters", "M", "C", "D", "g"},
@@ -109,11 +111,12 @@ class Scenario:
     settings: Settings
     source: str
     raw: Mapping[str, Any] = field(compare=False, repr=False)
+    pair_potential: str | sp.Expr = "paper"
 
     @cached_property
     def controller(self) -> Controller:
         """The derived controller terms (Sections 2–6) for this design."""
-        return symbolic.derive(self.region, self.path, self.motion, self.model)
+        return symbolic.derive(self.region, self.path, self.motion, self.model, pair_potential=self.pair_potential)
 
     @property
     def duration(self) -> float:
@@ -395,10 +398,49 @@ def parse_scenario(raw: dict[str, Any], source: str = "scenario", base_dir: FsPa
         method=rd.string(sim.get("method", defaults.method), "simulation.method", ("auto", "dopri5", "multirate")),
     )
 
+    pair_potential = _pair_potential(rd, raw.get("pair", {}), constants, gains)
     return Scenario(
         name, description, n, region, path, motion, model, gains, count, estimate, initial, initial_velocity, seed,
-        settings, source, raw,
+        settings, source, raw, pair_potential,
     )  # fmt: skip
+
+
+def _potential_error(rd: _Reader, key: str, report: symbolic.potentials.PotentialReport, expected: str) -> ScenarioError:
+    return ScenarioError(f"{rd.source}: {key}: expected {expected}, got {sp.sstr(report.expression)}: {report.failure()}")
+
+
+def _region_potential(rd: _Reader, value: object, key: str, k: float, constants: dict[str, sp.Expr]) -> str | sp.Expr:
+    """A region potential (4) by name or expression in f and k, its conditions checked with weight k."""
+    if not isinstance(value, str):
+        raise rd.fail(key, "'paper', 'bounded' or an expression in f and k", value)
+    try:
+        name, P = symbolic.potentials.region_potential(value, field=key, constants=constants)
+    except SwarmshapeError as exc:
+        raise ScenarioError(f"{rd.source}: {exc}") from None
+    if name != "expression":
+        return name
+    report = symbolic.potentials.region_conditions(P, k, subject=key)
+    if not report.ok:
+        raise _potential_error(rd, key, report, "P(0) = 0, P′(0⁺) = 0, P′(f) > 0 for f > 0 and P C¹")
+    return P
+
+
+def _pair_potential(rd: _Reader, raw: object, constants: dict[str, sp.Expr], gains: Gains) -> str | sp.Expr:
+    """``[pair] potential`` (11), its conditions checked with the scenario's r and k_ij."""
+    table = rd.table(raw, "pair", TABLE_KEYS["pair"])
+    value = table.get("potential", "paper")
+    if not isinstance(value, str):
+        raise rd.fail("pair.potential", "'paper', 'barrier' or an expression in d, r and kij", value)
+    try:
+        name, Q = symbolic.potentials.pair_potential(value, field="pair.potential", constants=constants)
+    except SwarmshapeError as exc:
+        raise ScenarioError(f"{rd.source}: {exc}") from None
+    if name != "expression":
+        return name
+    report = symbolic.potentials.pair_conditions(Q, gains.r, gains.kij, subject="pair.potential")
+    if not report.ok:
+        raise _potential_error(rd, "pair.potential", report, "Q(r) = 0, Q′(r) = 0, Q′(d) ≤ 0 on (0, r) and Q C¹ on (0, r]")
+    return Q
 
 
 _RESERVED = set(FUNCTIONS) | set(CONSTANTS) | {"t"}
@@ -439,8 +481,8 @@ def _region(rd: _Reader, raw: dict[str, Any], n: int, constants: dict[str, sp.Ex
             raise ScenarioError(f"{rd.source}: {key}.shape: required key missing (expected one of {', '.join(symbolic.SHAPES)})")
         shape_name = rd.string(entry["shape"], f"{key}.shape", tuple(symbolic.SHAPES))
         shape = symbolic.SHAPES[shape_name]
-        rd.table(entry, key, {"shape", *shape.parameters})
-        params = {k: v for k, v in entry.items() if k != "shape"}
+        rd.table(entry, key, {"shape", "potential", *shape.parameters})
+        params = {k: v for k, v in entry.items() if k not in ("shape", "potential")}
         for k, v in params.items():
             default = shape.parameters[k]
             if isinstance(default, list):
@@ -459,6 +501,9 @@ def _region(rd: _Reader, raw: dict[str, Any], n: int, constants: dict[str, sp.Ex
             raise ScenarioError(f"{rd.source}: {str(exc).replace(f'{fn}.', f'{key}.', 1)}") from None
         if reg.dimension != n:
             raise rd.fail(f"{key}.shape", f"a shape of dimension {n}", f"{shape_name} (dimension {reg.dimension})")
+        if "potential" in entry:
+            k = reg.objectives[0].k
+            reg = reg.with_potential(_region_potential(rd, entry["potential"], f"{key}.potential", k, constants))
         objectives.extend(reg.objectives)
     objs = raw.get("objective", [])
     if not isinstance(objs, list):
@@ -473,8 +518,9 @@ def _region(rd: _Reader, raw: dict[str, Any], n: int, constants: dict[str, sp.Ex
         k = rd.number(entry.get("k", 1.0), f"{key}.k", positive=True)
         offset = rd.vector(entry.get("offset", [0.0] * n), f"{key}.offset", n)
         label = rd.string(entry.get("label", f"f{len(objectives) + 1}"), f"{key}.label")
+        potential = _region_potential(rd, entry.get("potential", "paper"), f"{key}.potential", k, constants)
         try:
-            objectives.append(symbolic.Objective(expr, n, k, offset, label))
+            objectives.append(symbolic.Objective(expr, n, k, offset, label, potential))
         except SwarmshapeError as exc:
             raise ScenarioError(f"{rd.source}: {str(exc).replace('objective.', f'{key}.', 1)}") from None
     if not objectives:

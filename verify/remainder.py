@@ -247,6 +247,40 @@ def with_heavisides(expr: sp.Expr) -> sp.Expr:
     )
 
 
+def _idempotent_reduced(poly, indices: list[int]):
+    """``poly`` reduced modulo g² − g for the generators at ``indices``: each exponent e ≥ 1 of them becomes 1."""
+    if not indices:
+        return poly
+    keep = set(indices)
+    out: dict[tuple[int, ...], object] = {}
+    for expv, coeff in poly.items():
+        key = tuple(min(e, 1) if i in keep else e for i, e in enumerate(expv))
+        out[key] = out.get(key, 0) + coeff
+    return poly.ring.from_dict({k: c for k, c in out.items() if c})
+
+
+def _sines_reduced(poly, pairs: list[tuple[int, object]]):
+    """``poly`` reduced modulo sin²u + cos²u − 1 for each (index of sin u, generator cos u).
+
+    sin u^e becomes sin u^(e mod 2) (1 − cos²u)^(e div 2), monomial by monomial: the remainder
+    of dividing by the relations (each in its own two variables, sin²u leading).
+    """
+    for index, cos in pairs:
+        high = [(expv, c) for expv, c in poly.items() if expv[index] >= 2]
+        if not high:
+            continue
+        out = poly.ring.from_dict({expv: c for expv, c in poly.items() if expv[index] < 2})
+        powers: dict[int, object] = {}
+        for expv, c in high:
+            e = expv[index]
+            if e // 2 not in powers:
+                powers[e // 2] = (1 - cos**2) ** (e // 2)
+            low = expv[:index] + (e % 2,) + expv[index + 1 :]
+            out += poly.ring.from_dict({low: c}) * powers[e // 2]
+        poly = out
+    return poly
+
+
 def identity_normal_form(diff: sp.Expr, activations: list[sp.Symbol]) -> sp.Expr:
     """``diff`` reduced modulo a² = a (each activation is 0 or 1), H² = H and sin²u + cos²u = 1.
 
@@ -279,10 +313,13 @@ def identity_normal_form(diff: sp.Expr, activations: list[sp.Symbol]) -> sp.Expr
     images = {**dict(zip(symbols, gens[: len(symbols)])), **dict(zip(atoms, gens[len(symbols) :]))}
     poly = _to_ring(diff, images, ring.one)
     steps = [a for a in atoms if isinstance(a, sp.Heaviside)]
-    relations = [images[a] ** 2 - images[a] for a in [*activations, *steps] if a in images]
+    # Dividing by a² − a only lowers every positive power of a to a: done monomial by monomial
+    # (the same remainder as poly.rem, in one pass instead of one division step per term).
+    idempotent = [ring.gens.index(images[a]) for a in [*activations, *steps] if a in images]
+    poly = _idempotent_reduced(poly, idempotent)
     sines = {a.args: images[a] for a in atoms if isinstance(a, sp.sin)}
-    relations += [sines[a.args] ** 2 + images[a] ** 2 - 1 for a in atoms if isinstance(a, sp.cos) and a.args in sines]
-    rem = poly.rem(relations) if relations else poly
+    pairs = [(ring.gens.index(sines[a.args]), images[a]) for a in atoms if isinstance(a, sp.cos) and a.args in sines]
+    rem = _sines_reduced(poly, pairs)
     if not rem:
         return sp.Integer(0)
     return rem.as_expr(*symbols, *fresh).xreplace(dict(zip(fresh, atoms)))
