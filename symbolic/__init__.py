@@ -5,12 +5,12 @@ this package imports none of them.  Equation numbers refer to Cheah, Hou and Slo
 *Region-based shape control for a swarm of robots*, Automatica 45 (2009).
 """
 
+from . import potentials
 from .checks import Geometry, RegionWarning, check_smoothness, geometry
 from .controller import Controller, Gains, LayeredTerms, PairTerms, PlantTerms, RegionTerms, derive
 from .errors import DesignError, ExpressionError, ModelError, RegionError, SwarmshapeError
 from .expr import TIME, body_symbols, parse_expression
 from .kinks import almost_everywhere, deltas_removable
-from . import potentials
 from .model import (
     MODELS,
     RobotModel,

@@ -293,7 +293,10 @@ def _sign_condition(expr: sp.Expr, var: sp.Symbol, grid: list, name: str, *, pos
             bad = not _real(v) or (v <= 0 if positive else v > mpmath.mpf(10) ** (-DIGITS // 2) * (1 + abs(v)))
             if bad:
                 return Condition(
-                    name=name, holds=False, how=f"sampled at {len(grid)} points", detail=f"it is {mpmath.nstr(v, 6)} at {mpmath.nstr(x, 6)}"
+                    name=name,
+                    holds=False,
+                    how=f"sampled at {len(grid)} points",
+                    detail=f"it is {mpmath.nstr(v, 6)} at {mpmath.nstr(x, 6)}",
                 )
     return Condition(name=name, holds=True, how=f"sampled at {len(grid)} points")
 
@@ -311,7 +314,8 @@ def region_conditions(P: sp.Expr, k: float | sp.Expr = K, *, subject: str = "P(f
     P
         An expression in :data:`F` and :data:`K` (the value for f > 0; P = 0 for f ≤ 0).
     k
-        The objective's weight k_l (a number, or :data:`K` to check for every k > 0).
+        The objective's weight k_l (a number, or :data:`K` to prove for every k > 0, sampled
+        with k = 1 where SymPy cannot decide).
     subject
         The potential's name in the report (``objective[1].potential``).
 
@@ -323,28 +327,29 @@ def region_conditions(P: sp.Expr, k: float | sp.Expr = K, *, subject: str = "P(f
     """
     k_exact = k if isinstance(k, sp.Expr) else sp.Rational(repr(float(k)))
     Pk = P.xreplace({K: k_exact})
+    Pn = Pk.xreplace({K: sp.Integer(1)})  # numbers for sampling (k = 1 if symbolic)
     P1, P2 = sp.diff(Pk, F), sp.diff(Pk, F, 2)
-    sample = _sampler([Pk, P1, P2], F)
+    sample = _sampler([Pn, sp.diff(Pn, F), sp.diff(Pn, F, 2)], F)
     grid = _log_grid(1e-9, 1e9, SAMPLES)
     conditions = [
         _value_at(Pk, F, sp.Integer(0), "P(0) = 0", sample, 0),
         _value_at(P1, F, sp.Integer(0), "P′(0) = 0", sample, 1),
         _limit_zero(P1, F, sp.Integer(0), "P′(0⁺) = 0"),
         _value_finite(P2, F, sp.Integer(0), "P″(0) finite", sample, 2),
-        _sign_condition(P1, F, grid, "P′(f) > 0 for f > 0", positive=True, proof=P1),
+        _sign_condition(sp.diff(Pn, F), F, grid, "P′(f) > 0 for f > 0", positive=True, proof=P1),
     ]
     if _smooth_on([Pk, P1, P2], F, sp.Interval.open(0, sp.oo)):
         conditions.append(Condition(name="C¹ with P″ a.e.", holds=True, how="proved"))
     else:
-        conditions.append(_sampled_smoothness(Pk, F, grid, "P″"))
+        conditions.append(_sampled_smoothness(Pn, F, grid, "P″"))
     return PotentialReport(subject=subject, expression=P, conditions=_merge_limits(conditions))
 
 
 def _value_finite(expr: sp.Expr, var: sp.Symbol, at: sp.Expr, what: str, sample: Callable, index: int) -> Condition:
     value = expr.xreplace({var: at})
-    if value.is_number:
-        ok = bool(value.is_finite) and not value.has(sp.nan, sp.zoo)
-        return Condition(name=what, holds=ok, how="proved", detail=f"it is {sp.sstr(value)} (Δξ̇ (15) evaluates it for f ≤ 0)")
+    finite = False if value.has(sp.nan, sp.zoo, sp.oo, -sp.oo) else value.is_finite
+    if finite is not None:
+        return Condition(name=what, holds=finite, how="proved", detail=f"it is {sp.sstr(value)} (Δξ̇ (15) evaluates it for f ≤ 0)")
     with mpmath.workdps(DIGITS):
         v = sample(mpmath.mpmathify(float(at)))[index]
     return Condition(name=what, holds=_real(v), how="sampled at 1 point", detail=f"it is {mpmath.nstr(v, 6)}")
@@ -355,9 +360,7 @@ def _merge_limits(conditions: list[Condition]) -> tuple[Condition, ...]:
     return tuple(c for c in conditions if not c.how.startswith("not decided"))
 
 
-def pair_conditions(
-    Q: sp.Expr, r: float | sp.Expr = R, kij: float | sp.Expr = KIJ, *, subject: str = "Q(d)"
-) -> PotentialReport:
+def pair_conditions(Q: sp.Expr, r: float | sp.Expr = R, kij: float | sp.Expr = KIJ, *, subject: str = "Q(d)") -> PotentialReport:
     """Check a pair potential Q(d) (module docstring): Q(r) = 0, Q′(r) = 0, Q′ ≤ 0 on (0, r), C¹ on (0, r].
 
     Parameters

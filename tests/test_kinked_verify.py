@@ -32,6 +32,7 @@ EXPECTED = {
     "regressor_identity": "passed",
     "skew_symmetry": "passed",
     "objective_conditions": "passed",
+    "potential_conditions": "passed",
     "region_nonempty_bounded": "passed",
     "capacity": "passed",
     "vdot_identity": "passed",

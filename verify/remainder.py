@@ -275,7 +275,7 @@ def _sines_reduced(poly, pairs: list[tuple[int, object]]):
             e = expv[index]
             if e // 2 not in powers:
                 powers[e // 2] = (1 - cos**2) ** (e // 2)
-            low = expv[:index] + (e % 2,) + expv[index + 1 :]
+            low = (*expv[:index], e % 2, *expv[index + 1 :])
             out += poly.ring.from_dict({low: c}) * powers[e // 2]
         poly = out
     return poly
