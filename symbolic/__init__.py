@@ -5,6 +5,7 @@ this package imports none of them.  Equation numbers refer to Cheah, Hou and Slo
 *Region-based shape control for a swarm of robots*, Automatica 45 (2009).
 """
 
+from . import potentials
 from .checks import Geometry, RegionWarning, check_smoothness, geometry
 from .controller import Bounds, Controller, Gains, LayeredTerms, PairTerms, PlantTerms, RegionTerms, derive, parameter_bounds
 from .errors import DesignError, ExpressionError, ModelError, RegionError, SwarmshapeError
@@ -82,6 +83,7 @@ __all__ = [
     "parameter_bounds",
     "parse_expression",
     "polygon",
+    "potentials",
     "ring",
     "robot_symbols",
     "shell",
