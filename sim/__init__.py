@@ -8,6 +8,7 @@ from :func:`make_backend` (codegen's, with the simulator's multirate C compiled 
 :mod:`sim.reference` is a hand-written numpy baseline of the paper's circle.
 """
 
+from .certified import Bound, Certificate
 from .diagnose import RunWarning, WarningKind, run_warnings
 from .neighbours import NeighbourList, min_pair_distance, pairs_within
 from .rhs import FlatRHS, SubsetRHS, closed_loop, make_backend
@@ -16,6 +17,8 @@ from .state import StateLayout, Status
 
 __all__ = [
     "AUTO_MULTIRATE",
+    "Bound",
+    "Certificate",
     "FieldError",
     "FlatRHS",
     "NeighbourList",

@@ -28,6 +28,7 @@ from swarmshape.symbolic import Controller, Gains, SwarmshapeError
 
 from swarmshape import codegen
 
+from .certified import Certificate, certify_or_say_why
 from .diagnose import RunWarning, collapse_reason, run_warnings
 from .initial import Placement, inside, outside
 from .multirate import MultirateDopri5
@@ -140,6 +141,7 @@ class Result:
     method: str = "dopri5"
     refined_robot_evaluations: int = 0  # multirate: robot evaluations in refinements (N of them = one full)
     warnings: tuple[RunWarning, ...] = ()  # what the samples say beyond the status (sim.diagnose)
+    certified: Certificate | None = None  # what V(t) ≤ V(0) certifies, beside what the run reached (sim.certified)
 
     def __post_init__(self) -> None:
         try:
@@ -191,6 +193,7 @@ class Result:
             "integration_wall_s": self.integration_wall_s,
             "total_wall_s": self.total_wall_s,
             "warnings": [w.as_dict() for w in self.warnings],
+            "certified": self.certified.as_dict() if self.certified is not None else None,
         }
 
 
@@ -537,6 +540,18 @@ def _collect(
     X, V, H = (A[:, inv] for A in layout.split(Y[:, : layout.size]))
     swarm = codegen.Swarm(problem.swarm.alpha[inv], problem.swarm.theta[inv])
     series = _sample_series(problem.backend, swarm, setup.gains, times, X, V, H)
+    certified = certify_or_say_why(
+        controller=setup.controller,
+        gains=setup.gains,
+        backend=problem.backend,
+        swarm=swarm,
+        times=times,
+        X=X,
+        V=V,
+        H=H,
+        lyapunov=series["lyapunov"],
+        min_distance=series["min_distance"],
+    )
     return Result(
         name=setup.name,
         status=steps.status,
@@ -568,6 +583,7 @@ def _collect(
             min_distance=series["min_distance"],
             completed=steps.status == Status.OK,
         ),
+        certified=certified,
     )
 
 

@@ -785,6 +785,37 @@ def vdot_nonpositive_trajectory(ctx: Context) -> Check:
     return Check("vdot_nonpositive_trajectory", status, gap, tol_gap, detail, data)
 
 
+@check("certified_bounds")
+def certified_bounds(ctx: Context) -> Check:
+    """The bounds V(t) ≤ V(0) certifies (:mod:`swarmshape.sim.certified`), against the run.
+
+    f_l, the distance outside the region, ‖s_i‖, ‖θ̂_i − θ_i‖ and, with a pair potential
+    that grows without bound at 0, the smallest pair distance.  ``failed`` when the
+    simulated run goes past one (beyond integration error): the run and its derivation
+    disagree; ``not applicable`` when the design's V may increase (a scaling region, a
+    rotation not fed forward).  The detail says how loose each bound was.
+    """
+    traj = ctx.trajectory
+    cert = None if traj is None else traj.certified
+    if cert is None or not cert.applies:
+        why = "no trajectory" if cert is None else cert.reason
+        return Check("certified_bounds", Verdict.NOT_APPLICABLE, None, None, f"nothing certified: {why}")
+    parts = []
+    for b in cert.bounds:
+        sign = "≤" if b.kind == "max" else "≥"
+        if b.bound is None:
+            parts.append(f"{b.quantity}: not bounded ({b.how}), reached {b.observed:.3g}")
+        else:
+            loose = f", {b.looseness:.3g}× loose" if b.looseness else ""
+            parts.append(f"{b.quantity} {sign} {b.bound:.3g} (reached {b.observed:.3g}{loose})")
+    broken = cert.broken
+    head = f"V(0) = {cert.lyapunov_initial:.4g} over {traj.times[-1]:.3g} s: "
+    if broken:
+        names = ", ".join(f"{b.quantity} reached {b.observed:.6g} past {b.bound:.6g}" for b in broken)
+        return Check("certified_bounds", Verdict.FAILED, float(len(broken)), 0.0, head + f"BROKEN: {names}; " + "; ".join(parts))
+    return Check("certified_bounds", Verdict.PASSED, 0.0, 0.0, head + "; ".join(parts), {"certified": cert.as_dict()})
+
+
 @check("cancellation_certificate")
 def cancellation_certificate(ctx: Context) -> Check:
     """Can the region forces of the robots outside balance, Σ λ_i Δξ_i = 0 (31)–(32)? An LP decides."""

@@ -1,0 +1,352 @@
+"""What V(t) ≤ V(0) certifies for a whole run, from its start alone (docs/theory.md §6).
+
+V (23) is a sum of non-negative terms, and V̇ = (29) ≤ 0 (or V̇ ≤ (29) with parameter
+projection), so every term stays below V(0) for the whole run:
+
+- ½ s_iᵀ M s_i ≤ V(0), so ‖s_i‖ ≤ √(2 V(0) / λ_min(M));
+- ½ (θ̂_i − θ_i)ᵀ L⁻¹ (θ̂_i − θ_i) ≤ V(0), so ‖θ̂_i − θ_i‖ ≤ √(2 V(0) max_k L_k);
+- α_i k_p P_l(f_l) ≤ α_i k_p P_Gi ≤ V(0), so f_l ≤ P_l⁻¹(V(0) / (α_min k_p)) for a P_l
+  increasing on f > 0 (the paper's (4): f_l ≤ √(2 V(0) / (α_min k_p k_l)));
+- γ k_p Q(d_ij) ≤ V(0) for each pair (V's pair part is ½ γ k_p Σ_i Σ_j Q_ij over ordered
+  pairs), so with a Q that grows without bound as d → 0 and decreases on (0, r),
+  d_ij ≥ Q⁻¹(V(0) / (γ k_p)).
+
+The f_l bounds together confine every robot to E = ∩_l {f_l ≤ f̄_l}; how far E reaches
+outside the region is measured on a grid (its spacing added, so it errs on the safe
+side).  The bounds need V non-increasing, which the derivation gives unless the region
+scales, or rotates without its motion fed forward (moving_region_identity's left-over
+terms): then nothing is certified, and :class:`Certificate` says why.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import sympy as sp
+from scipy.optimize import brentq
+from scipy.spatial import cKDTree
+from swarmshape.symbolic import Controller, Gains, body_symbols
+from swarmshape.symbolic.potentials import D, F
+
+from swarmshape import codegen
+
+from .neighbours import both_orders, pairs_within
+
+#: An observed value may exceed its bound by this fraction (integration error in V(t) ≤ V(0)).
+SLACK = 1e-6
+#: Grid points per axis for the distance of E from the region (2D, 3D).
+GRID = {2: 400, 3: 70}
+
+
+@dataclass(frozen=True, kw_only=True)
+class Bound:
+    """One certified bound and what the run reached.
+
+    ``kind`` is ``"max"`` (the quantity never exceeds ``bound``) or ``"min"`` (it never goes
+    below it); ``bound`` is None when V(0) bounds nothing here, with ``how`` saying why.
+    """
+
+    quantity: str
+    kind: str
+    bound: float | None
+    observed: float
+    how: str
+
+    @property
+    def broken(self) -> bool:
+        """The run went past the bound (beyond :data:`SLACK`): a derivation or integration error."""
+        if self.bound is None or not math.isfinite(self.observed):
+            return False
+        if self.kind == "max":
+            return self.observed > self.bound * (1 + SLACK) + 1e-12
+        return self.observed < self.bound * (1 - SLACK) - 1e-12
+
+    @property
+    def looseness(self) -> float | None:
+        """bound / observed (max) or observed / bound (min): 1 is tight."""
+        if self.bound is None or not self.observed or not self.bound:
+            return None
+        return self.bound / self.observed if self.kind == "max" else self.observed / self.bound
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "quantity": self.quantity,
+            "kind": self.kind,
+            "bound": self.bound,
+            "observed": self.observed,
+            "looseness": self.looseness,
+            "how": self.how,
+        }
+
+
+@dataclass(frozen=True, kw_only=True)
+class Certificate:
+    """The bounds V(0) certifies for a run (the module's docstring), or why there are none."""
+
+    lyapunov_initial: float
+    applies: bool
+    reason: str
+    bounds: tuple[Bound, ...] = ()
+
+    @property
+    def broken(self) -> tuple[Bound, ...]:
+        return tuple(b for b in self.bounds if b.broken)
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "lyapunov_initial": self.lyapunov_initial,
+            "applies": self.applies,
+            "reason": self.reason,
+            "bounds": [b.as_dict() for b in self.bounds],
+        }
+
+
+def premise(ctrl: Controller) -> str:
+    """Why V may increase for this design ('' when the derivation gives V̇ ≤ (29) ≤ 0)."""
+    m = ctrl.motion
+    if m.scale != 1 and not sp.diff(m.scale, ctrl.t).is_zero:
+        return "the region scales: (29) keeps a left-over term, V may increase"
+    if not m.feedforward and not sp.diff(m.angle, ctrl.t).is_zero:
+        return "the region rotates without its motion fed forward: (29) keeps a left-over term, V may increase"
+    return ""
+
+
+def certify_or_say_why(**run) -> Certificate:
+    """:func:`certify`, or a Certificate that says why it could not be computed (the run is kept either way)."""
+    try:
+        return certify(**run)
+    except (ArithmeticError, ValueError, TypeError, RuntimeError, np.linalg.LinAlgError) as exc:
+        V0 = float(run["lyapunov"][0]) if len(run["lyapunov"]) else float("nan")
+        return Certificate(lyapunov_initial=V0, applies=False, reason=f"not computed: {type(exc).__name__}: {exc}")
+
+
+def certify(
+    *,
+    controller: Controller,
+    gains: Gains,
+    backend: codegen.Backend,
+    swarm: codegen.Swarm,
+    times: np.ndarray,
+    X: np.ndarray,
+    V: np.ndarray,
+    H: np.ndarray,
+    lyapunov: np.ndarray,
+    min_distance: np.ndarray,
+) -> Certificate:
+    """The bounds certified by V(t) ≤ V(0) for a run, each beside what the run reached.
+
+    Parameters
+    ----------
+    controller, gains
+        The design.
+    backend, swarm
+        A backend of the design and the swarm's α_i and θ_i (for s_i at the samples).
+    times, X, V, H, lyapunov, min_distance
+        The run's samples (``Result`` fields).
+
+    Returns
+    -------
+    Certificate
+        With ``applies`` False (and no bounds) when the design's V may increase.
+    """
+    V0 = float(lyapunov[0]) if len(lyapunov) else float("nan")
+    why = premise(controller)
+    if why or not math.isfinite(V0):
+        return Certificate(lyapunov_initial=V0, applies=False, reason=why or "no samples")
+    values = controller.values(gains)
+    alpha_min = float(np.min(swarm.alpha))
+    fbar = [_inverse_increasing(_potential(P, values), V0 / (alpha_min * gains.kp)) for P in _region_potentials(controller)]
+    objective = _objective_values(controller)
+    reached, outside = _reach(controller, objective, times, X)
+    bounds = [
+        *_objective_bounds(controller, fbar, reached),
+        _distance_outside(controller, objective, fbar, _body(controller, float(times[0]), X[0]), outside),
+        _s_bound(controller, backend, swarm, gains, V0, times, X, V, H),
+        _theta_bound(gains, swarm, V0, H),
+        _pair_bound(controller, values, gains, V0, min_distance),
+    ]
+    return Certificate(lyapunov_initial=V0, applies=True, reason="V(t) ≤ V(0): V̇ ≤ (29) ≤ 0", bounds=tuple(bounds))
+
+
+def _region_potentials(ctrl: Controller) -> tuple[sp.Expr, ...]:
+    return ctrl.regional.objective_potentials
+
+
+def _potential(expr: sp.Expr, values: dict) -> callable:
+    fn = sp.lambdify(F, expr.xreplace(values), modules="math")
+    return lambda f: float(fn(f))
+
+
+def _inverse_increasing(P, level: float) -> float | None:
+    """The f > 0 with P(f) = level for P increasing from P(0) = 0 (None if P stays below level)."""
+    if level <= 0:
+        return 0.0
+    hi = 1.0
+    while _safe(P, hi) < level:
+        hi *= 4.0
+        if hi > 1e300:
+            return None
+    return float(brentq(lambda f: _safe(P, f) - level, 0.0, hi, xtol=1e-14 * hi, rtol=1e-14, maxiter=500))
+
+
+def _safe(P, f: float) -> float:
+    try:
+        v = P(f)
+    except OverflowError:
+        return math.inf
+    return v if math.isfinite(v) else math.inf
+
+
+def _objective_values(ctrl: Controller):
+    """f_l of body positions rel = A(t)(x − x_o(t)) (before each objective's offset), vectorised."""
+    n = ctrl.dimension
+    zs = body_symbols(n)
+    fns = [sp.lambdify(zs, obj.expr, modules="numpy") for obj in ctrl.region.objectives]
+    offsets = [np.array(obj.offset) for obj in ctrl.region.objectives]
+
+    def values(rel: np.ndarray) -> np.ndarray:
+        out = np.empty((len(fns), rel.shape[0]))
+        for l, (fn, c) in enumerate(zip(fns, offsets)):
+            z = rel - c
+            out[l] = np.broadcast_to(fn(*z.T), rel.shape[0])
+        return out
+
+    return values
+
+
+def _body(ctrl: Controller, t: float, x: np.ndarray) -> np.ndarray:
+    return (ctrl.motion.body_map_at(t) @ (x - ctrl.path.at(t)[0]).T).T
+
+
+#: At most this many outside positions are measured for the observed distance (the farthest by f).
+OUTSIDE_POINTS = 100_000
+
+
+def _reach(ctrl: Controller, values, times, X) -> tuple[np.ndarray, np.ndarray]:
+    """The largest f_l reached, per objective, and the body positions of robots outside at any sample."""
+    top = np.full(len(ctrl.region.objectives), -np.inf)
+    outside, worst = [], []
+    for k, t in enumerate(times):
+        rel = _body(ctrl, float(t), X[k])
+        f = values(rel)
+        top = np.maximum(top, f.max(axis=1))
+        out = np.any(f > 0, axis=0)
+        outside.append(rel[out])
+        worst.append(f.max(axis=0)[out])
+    pts, w = np.concatenate(outside), np.concatenate(worst)
+    if len(pts) > OUTSIDE_POINTS:
+        pts = pts[np.argsort(w)[-OUTSIDE_POINTS:]]
+    return top, pts
+
+
+def _objective_bounds(ctrl: Controller, fbar, reached: np.ndarray) -> list[Bound]:
+    out = []
+    for l, obj in enumerate(ctrl.region.objectives):
+        how = "α_min k_p P_l(f_l) ≤ V(0)" if fbar[l] is not None else "P_l stays below V(0) / (α_min k_p): f_l is not bounded"
+        out.append(Bound(quantity=f"f_{l + 1} ({obj.label})", kind="max", bound=fbar[l], observed=float(reached[l]), how=how))
+    return out
+
+
+def _grid(lo: np.ndarray, hi: np.ndarray, n: int) -> tuple[np.ndarray, float, tuple[int, ...]]:
+    axes = [np.linspace(a, b, n) for a, b in zip(lo, hi)]
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([m.ravel() for m in mesh], axis=1), float(np.max((hi - lo) / (n - 1))), tuple([n] * len(lo))
+
+
+def _distance_outside(ctrl: Controller, values, fbar, start: np.ndarray, outside: np.ndarray) -> Bound:
+    """How far E = ∩ {f_l ≤ f̄_l} reaches outside the region, on a grid (plus its diagonal)."""
+    quantity = "distance outside the region"
+    observed = _observed_outside(ctrl, values, outside)
+    if any(f is None for f in fbar):
+        return Bound(quantity=quantity, kind="max", bound=None, observed=observed, how="an objective is not bounded")
+    fb = np.array(fbar)[:, None]
+    n = ctrl.dimension
+    centre = start.mean(axis=0)
+    half = float(np.max(np.abs(start - centre))) + 1.0
+    for _ in range(40):  # grow the box until E does not touch its faces
+        pts, h, shape = _grid(centre - half, centre + half, GRID[n] // 2)
+        inside_e = np.all(values(pts) <= fb, axis=0).reshape(shape)
+        faces = [np.take(inside_e, i, axis=a) for a in range(n) for i in (0, -1)]
+        if not any(f.any() for f in faces):
+            break
+        half *= 2.0
+    else:
+        return Bound(quantity=quantity, kind="max", bound=None, observed=observed, how="E reaches beyond 1e12 m")
+    e_pts = pts[inside_e.ravel()]
+    lo, hi = e_pts.min(axis=0) - 2 * h, e_pts.max(axis=0) + 2 * h
+    pts, h, _ = _grid(lo, hi, GRID[n])
+    f = values(pts)
+    in_region = np.all(f <= 0, axis=0)
+    in_e = np.all(f <= fb, axis=0)
+    if not in_region.any():
+        return Bound(quantity=quantity, kind="max", bound=None, observed=observed, how="the region has no grid point")
+    far = cKDTree(pts[in_region]).query(pts[in_e & ~in_region])[0] if (in_e & ~in_region).any() else np.zeros(1)
+    diag = h * math.sqrt(n)
+    how = f"the farthest point of E = ∩ {{f_l ≤ f̄_l}} from the region, on a grid of spacing {h:.2g} m (plus its diagonal)"
+    return Bound(quantity=quantity, kind="max", bound=float(np.max(far)) + diag, observed=observed, how=how)
+
+
+def _observed_outside(ctrl: Controller, values, outside: np.ndarray) -> float:
+    """The largest distance of a robot from the region at a sample, to a grid of the region (less its diagonal)."""
+    if not len(outside):
+        return 0.0
+    n = ctrl.dimension
+    lo, hi = outside.min(axis=0), outside.max(axis=0)
+    span = float(np.max(hi - lo)) + 1.0
+    pts, h, _ = _grid(lo - span, hi + span, GRID[n])
+    region = pts[np.all(values(pts) <= 0, axis=0)]
+    if not len(region):
+        return float("nan")
+    return max(0.0, float(np.max(cKDTree(region).query(outside)[0])) - h * math.sqrt(n))
+
+
+def _s_bound(ctrl: Controller, backend, swarm, gains: Gains, V0: float, times, X, V, H) -> Bound:
+    reached = 0.0
+    for k, t in enumerate(times):
+        pi, pj = both_orders(pairs_within(X[k], gains.r))
+        s = backend.all_terms(float(t), X[k], V[k], H[k], pi, pj, swarm)["s"]
+        reached = max(reached, float(np.max(np.linalg.norm(s, axis=1))))
+    lam = _min_eigenvalue(ctrl, swarm)
+    if lam is None:
+        return Bound(quantity="‖s_i‖", kind="max", bound=None, observed=reached, how="M depends on the state")
+    how = f"½ s_iᵀ M s_i ≤ V(0), λ_min(M) = {lam:.4g}"
+    return Bound(quantity="‖s_i‖", kind="max", bound=math.sqrt(2 * V0 / lam), observed=reached, how=how)
+
+
+def _min_eigenvalue(ctrl: Controller, swarm) -> float | None:
+    lam = math.inf
+    for row in np.unique(np.asarray(swarm.theta), axis=0):
+        M = ctrl.plant.M.xreplace(dict(zip(ctrl.theta, (sp.Float(v) for v in row))))
+        if M.free_symbols:
+            return None
+        lam = min(lam, float(np.min(np.linalg.eigvalsh(np.array(M, dtype=float)))))
+    return lam
+
+
+def _theta_bound(gains: Gains, swarm, V0: float, H) -> Bound:
+    reached = float(np.max(np.linalg.norm(H - np.asarray(swarm.theta)[None], axis=2))) if len(H) else 0.0
+    how = f"½ (θ̂_i − θ_i)ᵀ L⁻¹ (θ̂_i − θ_i) ≤ V(0), max L_k = {max(gains.L):g}"
+    return Bound(quantity="‖θ̂_i − θ_i‖", kind="max", bound=math.sqrt(2 * V0 * max(gains.L)), observed=reached, how=how)
+
+
+def _pair_bound(ctrl: Controller, values: dict, gains: Gains, V0: float, min_distance) -> Bound:
+    reached = float(np.min(min_distance)) if len(min_distance) else float("nan")
+    if not ctrl.pair.unbounded_at_zero:
+        how = "Q stays bounded as d → 0: V(0) does not keep robots apart"
+        return Bound(quantity="pair distance", kind="min", bound=None, observed=reached, how=how)
+    Q = sp.lambdify(D, ctrl.pair.distance_potential.xreplace(values), modules="math")
+    level = V0 / (gains.gamma * gains.kp)
+    r = gains.r
+    if Q(r * (1 - 1e-12)) >= level:
+        return Bound(quantity="pair distance", kind="min", bound=r, observed=reached, how="γ k_p Q(d) ≤ V(0)")
+    lo = r / 2
+    while _safe(Q, lo) < level:
+        lo /= 2
+        if lo < 1e-300:
+            return Bound(quantity="pair distance", kind="min", bound=0.0, observed=reached, how="γ k_p Q(d) ≤ V(0)")
+    d = float(brentq(lambda x: _safe(Q, x) - level, lo, r, xtol=1e-15, rtol=1e-14, maxiter=500))
+    return Bound(
+        quantity="pair distance", kind="min", bound=d, observed=reached, how="γ k_p Q(d_ij) ≤ V(0), Q decreasing on (0, r)"
+    )

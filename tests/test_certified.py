@@ -1,0 +1,105 @@
+"""Certified bounds from V(t) ≤ V(0) (sim/certified.py, verify's certified_bounds), against
+hand-derived values, and failing on a run whose right-hand side is not the derived one."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import swarmshape.codegen as cg
+import swarmshape.symbolic as S
+from designs import gains
+from swarmshape.sim import certified
+
+from swarmshape import sim, verify
+
+COUNT = 12
+
+
+def _run(ctrl: S.Controller, duration: float = 1.0) -> sim.Result:
+    setup = sim.Setup(
+        name="cert", controller=ctrl, gains=gains(), count=COUNT, estimate=(0.5, 0.0), initial="inside",
+        initial_velocity="zero", seed=0, alpha=np.full(COUNT, 70.0), settings=sim.Settings(duration=duration),
+    )  # fmt: skip
+    return sim.simulate(setup)
+
+
+def _bounds(result: sim.Result) -> dict[str, certified.Bound]:
+    return {b.quantity.split(" (")[0]: b for b in result.certified.bounds}
+
+
+# V(0) by hand for 12 robots at rest inside the circle (no pair closer than r at the start):
+# s_i = ẋ_i − ẋ_r = 0 − ẋ_o(0) = −(1, 2), so ½ sᵀ M s = ½ · 1 · 5 = 2.5 (M = 1);
+# θ̂ − θ = (0.5 − 1, 0 − 0.5), so ½ Δθᵀ L⁻¹ Δθ = ½ (0.25 + 0.25) / 0.05 = 5; P_G = 0.
+V0 = COUNT * (2.5 + 5.0)
+
+
+def test_paper_design_bounds_are_the_hand_formulas():
+    res = _run(S.derive(S.circle(1.5)))
+    b = _bounds(res)
+    assert res.certified.applies and res.certified.lyapunov_initial == pytest.approx(V0, rel=1e-12)
+    fbar = math.sqrt(2 * V0 / (70.0 * 1.0 * 1.0))  # α k_p (k/2) f² ≤ V(0)
+    assert b["f_1"].bound == pytest.approx(fbar, rel=1e-10)
+    # the circle's f = |z|² − R²: f ≤ f̄ is the disk of radius √(R² + f̄); the grid adds ≤ 2 diagonals
+    exact = math.sqrt(1.5**2 + fbar) - 1.5
+    h = b["distance outside the region"]
+    assert exact <= h.bound <= exact + 0.03, (h.bound, exact)
+    assert b["‖s_i‖"].bound == pytest.approx(math.sqrt(2 * V0 / 1.0), rel=1e-12)
+    assert b["‖θ̂_i − θ_i‖"].bound == pytest.approx(math.sqrt(2 * V0 * 0.05), rel=1e-12)
+    assert b["pair distance"].bound is None  # the paper's Q is bounded at d = 0
+    assert not res.certified.broken
+    assert res.metrics()["certified"]["bounds"][0]["bound"] == pytest.approx(fbar, rel=1e-10)
+
+
+def test_bounded_region_potential_and_barrier_bounds_are_the_hand_formulas():
+    region = S.Region((S.Objective(S.circle(1.5).objectives[0].expr, 2, 1.0, potential="bounded"),), "circle")
+    res = _run(S.derive(region, pair_potential="barrier"))
+    b = _bounds(res)
+    # α k_p k (√(1 + f²) − 1) ≤ V(0)  ⇔  f ≤ √((1 + V(0)/(α k_p k))² − 1)
+    assert b["f_1"].bound == pytest.approx(math.sqrt((1 + V0 / 70.0) ** 2 - 1), rel=1e-10)
+    # γ k_p Q(d) ≤ V(0) with Q = (k_ij/2)(r² − d²)² r²/d²: the bound solves γ k_p Q(d) = V(0)
+    d, r = b["pair distance"].bound, 0.3
+    assert 150.0 * 0.5 * (r**2 - d**2) ** 2 * r**2 / d**2 == pytest.approx(V0, rel=1e-9)
+    assert 0 < d < b["pair distance"].observed and not res.certified.broken
+
+
+def test_a_wrong_right_hand_side_breaks_a_bound_and_fails_the_check():
+    """An outward push the derivation does not know: V rises and the run leaves the certified set."""
+    ctrl = S.derive(S.circle(1.5))
+    wrong = replace(ctrl, plant=replace(ctrl.plant, force=ctrl.plant.force + 400 * (ctrl.x - ctrl.path.position)))
+    res = _run(wrong, duration=2.0)
+    broken = {b.quantity for b in res.certified.broken}
+    assert {"‖s_i‖", "‖θ̂_i − θ_i‖"} <= broken, broken
+    ctx = verify.Context(name="wrong", controller=wrong, gains=gains(), count=COUNT, alpha=np.full(COUNT, 70.0), run=res)
+    (check,) = verify.run_checks(ctx, only=["certified_bounds"])
+    assert check.status == "failed" and "BROKEN" in check.detail and "‖s_i‖ reached" in check.detail
+    sound = _run(ctrl, duration=2.0)
+    ctx = verify.Context(name="sound", controller=ctrl, gains=gains(), count=COUNT, alpha=np.full(COUNT, 70.0), run=sound)
+    (check,) = verify.run_checks(ctx, only=["certified_bounds"])
+    assert check.status == "passed" and "× loose" in check.detail, check.detail
+
+
+def test_a_tampered_trajectory_breaks_the_region_bounds():
+    res = _run(S.derive(S.circle(1.5)), duration=0.5)
+    X = res.X.copy()
+    X[-1, 0] = res.controller.path.at(float(res.times[-1]))[0] + (5.0, 0.0)  # 3.5 m outside the circle
+    cert = certified.certify(
+        controller=res.controller, gains=res.gains, backend=sim.make_backend(cg.build(res.controller, res.gains)),
+        swarm=cg.Swarm(np.full(COUNT, 70.0), np.tile((1.0, 0.5), (COUNT, 1))), times=res.times, X=X, V=res.V, H=res.H,
+        lyapunov=res.lyapunov, min_distance=res.min_distance,
+    )  # fmt: skip
+    broken = {b.quantity for b in cert.broken}
+    # (its s_i too: ẋ_r carries α Δξ, which grows with the distance outside)
+    assert {"f_1 (circle)", "distance outside the region"} <= broken, broken
+
+
+def test_nothing_is_certified_when_v_may_increase():
+    res = _run(S.derive(S.circle(1.5), motion=S.Motion(2, angle=S.TIME / 5)), duration=0.3)
+    assert not res.certified.applies and "rotates without its motion fed forward" in res.certified.reason
+    ctx = verify.Context(name="unfed", controller=res.controller, gains=gains(), count=COUNT, alpha=np.full(COUNT, 70.0), run=res)
+    (check,) = verify.run_checks(ctx, only=["certified_bounds"])
+    assert check.status == "not applicable" and "rotates" in check.detail
+    fed = _run(S.derive(S.circle(1.5), motion=S.Motion(2, angle=S.TIME / 5, feedforward=True)), duration=0.3)
+    assert fed.certified.applies and not fed.certified.broken
