@@ -278,14 +278,37 @@ def _distance_outside(ctrl: Controller, values, fbar, start: np.ndarray, outside
     lo, hi = e_pts.min(axis=0) - 2 * h, e_pts.max(axis=0) + 2 * h
     pts, h, _ = _grid(lo, hi, GRID[n])
     f = values(pts)
-    in_region = np.all(f <= 0, axis=0)
     in_e = np.all(f <= fb, axis=0)
-    if not in_region.any():
+    region, hr = _region_samples(values, pts, f, h)
+    if not len(region):
         return Bound(quantity=quantity, kind="max", bound=None, observed=observed, how="the region has no grid point")
-    far = cKDTree(pts[in_region]).query(pts[in_e & ~in_region])[0] if (in_e & ~in_region).any() else np.zeros(1)
-    diag = h * math.sqrt(n)
-    how = f"the farthest point of E = ∩ {{f_l ≤ f̄_l}} from the region, on a grid of spacing {h:.2g} m (plus its diagonal)"
+    # dist(·, region) has no local maximum outside the region: its max over E is on E's boundary
+    far = cKDTree(region).query(pts[in_e])[0]
+    diag = (h + hr) * math.sqrt(n)
+    how = (
+        f"the farthest point of E = ∩ {{f_l ≤ f̄_l}} from the region, on grids of spacing {h:.2g} m (E) "
+        f"and {hr:.2g} m (the region), plus their diagonals"
+    )
     return Bound(quantity=quantity, kind="max", bound=float(np.max(far)) + diag, observed=observed, how=how)
+
+
+#: Grid points the region is sampled with at least, for the distance of E (zooming in on a small region).
+REGION_POINTS = 2000
+
+
+def _region_samples(values, pts: np.ndarray, f: np.ndarray, h: float) -> tuple[np.ndarray, float]:
+    """Grid points inside the region, on a finer grid of its own when E's grid holds few of them."""
+    inside = pts[np.all(f <= 0, axis=0)]
+    n = pts.shape[1]
+    for _ in range(6):
+        if len(inside) >= REGION_POINTS:
+            break
+        seed = inside if len(inside) else pts[[int(np.argmin(f.max(axis=0)))]]
+        lo, hi = seed.min(axis=0) - 2 * h, seed.max(axis=0) + 2 * h
+        pts, h, _ = _grid(lo, hi, GRID[n])
+        f = values(pts)
+        inside = pts[np.all(f <= 0, axis=0)]
+    return inside, h
 
 
 def _observed_outside(ctrl: Controller, values, outside: np.ndarray) -> float:

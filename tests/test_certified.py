@@ -42,10 +42,12 @@ def test_paper_design_bounds_are_the_hand_formulas():
     assert res.certified.applies and res.certified.lyapunov_initial == pytest.approx(V0, rel=1e-12)
     fbar = math.sqrt(2 * V0 / (70.0 * 1.0 * 1.0))  # α k_p (k/2) f² ≤ V(0)
     assert b["f_1"].bound == pytest.approx(fbar, rel=1e-10)
-    # the circle's f = |z|² − R²: f ≤ f̄ is the disk of radius √(R² + f̄); the grid adds ≤ 2 diagonals
+    # the circle's f = |z|² − R²: f ≤ f̄ is the disk of radius √(R² + f̄).  The estimate adds the
+    # diagonals of its two grids (spacing ~0.01 m here: 2 · 0.014) and errs by at most one more
+    # of each: exact ≤ bound ≤ exact + 4 · 0.014
     exact = math.sqrt(1.5**2 + fbar) - 1.5
     h = b["distance outside the region"]
-    assert exact <= h.bound <= exact + 0.03, (h.bound, exact)
+    assert exact <= h.bound <= exact + 0.06, (h.bound, exact)
     assert b["‖s_i‖"].bound == pytest.approx(math.sqrt(2 * V0 / 1.0), rel=1e-12)
     assert b["‖θ̂_i − θ_i‖"].bound == pytest.approx(math.sqrt(2 * V0 * 0.05), rel=1e-12)
     assert b["pair distance"].bound is None  # the paper's Q is bounded at d = 0
