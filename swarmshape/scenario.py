@@ -49,7 +49,14 @@ class ScenarioError(SwarmshapeError, ValueError):
     """A scenario file or name was refused; the message names the key."""
 
 
-BUILTIN_SCENARIOS = ("paper-circle", "paper-circle-outside", "paper-ring", "paper-fine-ring", "paper-crescent")
+BUILTIN_SCENARIOS = (
+    "paper-circle",
+    "paper-circle-outside",
+    "paper-ring",
+    "paper-fine-ring",
+    "paper-crescent",
+    "paper-circle-outside-designed",
+)
 
 TOP_KEYS = {
     "name",

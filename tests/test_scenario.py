@@ -62,7 +62,7 @@ def test_builtins_reproduce_the_paper_settings(name):
     g = sc.gains
     assert (g.Ks, g.kp, g.kij, g.gamma, g.alpha, g.L, g.r) == ((30.0,), 1.0, 1.0, 150.0, (70.0,), (0.05,), 0.3)
     assert sc.path.coordinates == (S.TIME, 2 * sp.sin(S.TIME))
-    assert sc.initial == ("outside" if name == "paper-circle-outside" else "inside")
+    assert sc.initial == ("outside" if name.startswith("paper-circle-outside") else "inside")
     ks = [o.k for o in sc.region.objectives]
     assert ks == ([1.0] if "circle" in name else [0.1, 0.1])
 
