@@ -41,6 +41,7 @@ EXPECTED = {
     "vdot_nonpositive_trajectory": "passed",
     "cancellation_certificate": "passed",
     "steady_state": "passed",
+    "certified_bounds": "passed",
 }
 
 

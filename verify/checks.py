@@ -758,7 +758,8 @@ def _symbolic_for(
     normal = identity_normal_form(diff, acts)
     if normal == 0:
         return f"N = {N}: all {total} activation cases proved (V̇ − (29) reduces to 0)", 0, 0, {}
-    rems = {case: sp.expand(normal.xreplace(dict(zip(acts, case)))) for case, _ in screened}
+    # atoms holding an activation (sqrt(1 + a² f²)) only simplify once it is 0 or 1: reduce case by case
+    rems = {case: identity_normal_form(normal.xreplace(dict(zip(acts, case))), acts) for case, _ in screened}
     left = [(case, rem) for case, rem in rems.items() if rem != 0]
     if not left:
         return f"N = {N}: all {total} activation cases proved (V̇ − (29) reduces to 0 in each)", 0, 0, {}
