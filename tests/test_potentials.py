@@ -168,7 +168,8 @@ def test_potential_conditions_passes_and_fails_on_a_design_that_breaks_it():
 DESIGNS = {
     "circle-bounded": lambda: S.derive(S.circle().with_potential("bounded")),
     "circle-barrier": lambda: S.derive(S.circle(), pair_potential="barrier"),
-    "ball-bounded-barrier": lambda: S.derive(S.ball().with_potential("bounded"), pair_potential="barrier"),
+    "ball-bounded": lambda: S.derive(S.ball().with_potential("bounded")),
+    "ball-barrier": lambda: S.derive(S.ball(), pair_potential="barrier"),
 }
 
 
