@@ -38,6 +38,20 @@ def test_what_is_not_an_identity_is_left():
     assert identity_normal_form(sp.sin(2 * x) - 2 * sp.sin(x) * sp.cos(x), []) != 0
 
 
+def test_powers_of_one_base_are_powers_of_one_atom():
+    # b⁻¹ and b⁻² of one b, and (1 + x²)^(±1/2), (1 + x²)^(−3/2): one atom per base and root, as a
+    # barrier pair potential (1/d², 1/d⁴) and the bounded region potential (its P′ and P″) bring
+    b = x**2 + y**2
+    assert identity_normal_form(b**-2 - (1 / b) * (1 / b), []) == 0
+    e = 1 + x**2
+    # d²/dx² √(1 + x²) = (1 + x²)^(−1/2) − x² (1 + x²)^(−3/2), by hand
+    assert identity_normal_form(sp.diff(sp.sqrt(e), x, 2) - (1 / sp.sqrt(e) - x**2 * e ** sp.Rational(-3, 2)), []) == 0
+    assert identity_normal_form(1 / sp.sqrt(e) - 1, []) != 0
+    # one base however it is written: a pair's d² from robot i's side and from robot j's
+    assert identity_normal_form(1 / ((x - y) ** 2 + x**2) - 1 / ((y - x) ** 2 + x**2), []) == 0
+    assert identity_normal_form(sp.Heaviside(x - y) + sp.Heaviside(y - x) - 1, []) == 0
+
+
 def test_rational_coefficients_and_exp_atoms_are_exact():
     e = sp.exp(sp.Rational(2, 5) * x * C)
     d = sp.diff(e * y**2, t) - e * y**2 * sp.Rational(2, 5) * x * sp.diff(C, t)

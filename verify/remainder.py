@@ -153,12 +153,39 @@ def screen_cases(
     return out
 
 
-def _generic_atoms(expr: sp.Expr) -> list[sp.Expr]:
-    """The outermost subexpressions of ``expr`` that are not polynomial over Q in its symbols.
+def _atom_of(e: sp.Expr, cache: dict) -> tuple[sp.Expr, int, bool] | None:
+    """The generic atom a node stands for, as (atom, power, flipped), or None for a polynomial node.
 
-    Function applications (sin, exp, Max, Heaviside, ...), non-integer powers, powers of a
-    non-constant base with a negative exponent, and irrational constants (π, a Float).
+    The node is ``atom**power``, or ``1 − atom`` when flipped (H(−u) = 1 − H(u) off u = 0).
+    Arguments and bases are expanded first, so that one function of one polynomial is one
+    atom however it is written ((x0 − x1)² and (x1 − x0)² alike), and b^(p/q) of a
+    non-constant b is (b^(±1/q))^|p|: b⁻¹ and b⁻² (or (1 + f²)^(−1/2) and (1 + f²)^(−3/2))
+    are powers of one atom, as SymPy's own arithmetic would combine them.
     """
+    if e.is_Symbol or e.is_Rational or e.is_Add or e.is_Mul:
+        return None
+    if e.is_Pow and e.exp.is_Integer and (e.exp > 0 or e.base.is_Rational):
+        return None
+    if e in cache:
+        return cache[e]
+    if e.is_Pow and e.exp.is_Rational:
+        p, q = int(e.exp.p), int(e.exp.q)
+        out = (sp.Pow(sp.expand(e.base), sp.Rational(1 if p > 0 else -1, q), evaluate=False), abs(p), False)
+    elif isinstance(e, sp.Heaviside):
+        u = sp.expand(e.args[0])
+        out = (sp.Heaviside(-u), 1, True) if u.could_extract_minus_sign() else (sp.Heaviside(u), 1, False)
+    elif isinstance(e, sp.Function):
+        out = (e.func(*(sp.expand(a) for a in e.args)), 1, False)
+    else:
+        out = (e, 1, False)
+    cache[e] = out
+    return out
+
+
+def _generic_atoms(expr: sp.Expr, cache: dict) -> list[sp.Expr]:
+    """The atoms (:func:`_atom_of`) of the outermost subexpressions of ``expr`` that are not
+    polynomial over Q in its symbols: function applications (sin, exp, Heaviside, ...), roots
+    and inverses of a non-constant base, irrational constants (π, a Float)."""
     found: dict[sp.Expr, None] = {}
     seen: set[sp.Expr] = set()
     stack = [expr]
@@ -167,18 +194,17 @@ def _generic_atoms(expr: sp.Expr) -> list[sp.Expr]:
         if e in seen:
             continue
         seen.add(e)
-        if e.is_Symbol or e.is_Rational:
-            continue
-        if e.is_Add or e.is_Mul:
+        atom = _atom_of(e, cache)
+        if atom is not None:
+            found[atom[0]] = None
+        elif e.is_Add or e.is_Mul:
             stack.extend(e.args)
-        elif e.is_Pow and e.exp.is_Integer and (e.exp > 0 or e.base.is_Rational):
+        elif e.is_Pow:
             stack.append(e.base)
-        else:
-            found[e] = None
     return sorted(found, key=sp.default_sort_key)
 
 
-def _to_ring(expr: sp.Expr, images: dict[sp.Expr, object], one):
+def _to_ring(expr: sp.Expr, images: dict[sp.Expr, object], one, cache: dict):
     """``expr`` as an element of a polynomial ring; ``images`` maps symbols and atoms to generators."""
     memo = dict(images)
 
@@ -186,7 +212,11 @@ def _to_ring(expr: sp.Expr, images: dict[sp.Expr, object], one):
         r = memo.get(e)
         if r is not None:
             return r
-        if e.is_Rational:
+        atom = _atom_of(e, cache)
+        if atom is not None:
+            r = images[atom[0]] ** atom[1]
+            r = one - r if atom[2] else r
+        elif e.is_Rational:
             r = one * sp.QQ(e.p, e.q)
         elif e.is_Add:
             r = one * 0
@@ -306,12 +336,13 @@ def identity_normal_form(diff: sp.Expr, activations: list[sp.Symbol]) -> sp.Expr
     """
     diff = with_heavisides(diff)
     # sines first: in lex order sin²u leads sin²u + cos²u − 1, so sin² is what gets replaced
-    atoms = sorted(_generic_atoms(diff), key=lambda a: not isinstance(a, sp.sin))
+    cache: dict = {}
+    atoms = sorted(_generic_atoms(diff, cache), key=lambda a: not isinstance(a, sp.sin))
     symbols = sorted(diff.free_symbols, key=str)
     fresh = [sp.Dummy(f"atom{i}") for i in range(len(atoms))]
     ring, *gens = poly_ring([*symbols, *fresh], sp.QQ)
     images = {**dict(zip(symbols, gens[: len(symbols)])), **dict(zip(atoms, gens[len(symbols) :]))}
-    poly = _to_ring(diff, images, ring.one)
+    poly = _to_ring(diff, images, ring.one, cache)
     steps = [a for a in atoms if isinstance(a, sp.Heaviside)]
     # Dividing by a² − a only lowers every positive power of a to a: done monomial by monomial
     # (the same remainder as poly.rem, in one pass instead of one division step per term).
