@@ -20,7 +20,7 @@ import numpy as np
 import sympy as sp
 from swarmshape.sim.neighbours import both_orders
 from swarmshape.symbolic import Controller, Gains, RegionError, almost_everywhere, geometry, potentials
-from swarmshape.symbolic.checks import region_values, smoothness_issues
+from swarmshape.symbolic.checks import smoothness_issues
 from swarmshape.symbolic.model import reference_symbols
 
 from swarmshape import codegen, sim
@@ -188,6 +188,7 @@ DESIGN_ONLY = frozenset(
     {
         "regressor_identity",
         "skew_symmetry",
+        "model_structure",
         "objective_conditions",
         "potential_conditions",
         "region_nonempty_bounded",
@@ -247,6 +248,112 @@ def skew_symmetry(ctx: Context) -> Check:
         "failed": "fails",
     }[prop.status]
     return Check("skew_symmetry", status, None, 1e-10, f"{how}: {prop.detail}")
+
+
+def definiteness(mat: sp.Matrix, strict: bool) -> tuple[bool | None, str]:
+    """Whether the symmetric part of ``mat`` (numbers substituted for θ) is positive (semi)definite for every x, by SymPy.
+
+    Sylvester's criterion: with ``strict`` every leading principal minor positive (definite),
+    else every principal minor non-negative (semidefinite), each decided by SymPy's
+    assumptions on the real position symbols.
+
+    Returns
+    -------
+    tuple
+        ``(True, how)`` proved, ``(False, how)`` proved not to hold (a minor that is
+        never positive, or negative), ``(None, "")`` when SymPy cannot decide.
+    """
+    A = (mat + mat.T) / 2
+    n = A.shape[0]
+    if strict:
+        minors = [list(range(k + 1)) for k in range(n)]
+    else:
+        minors = [list(c) for k in range(1, n + 1) for c in itertools.combinations(range(n), k)]
+    verdicts = []
+    for idx in minors:
+        minor = sp.simplify(A.extract(idx, idx).det())
+        holds = minor.is_positive if strict else minor.is_nonnegative
+        if holds is False:
+            rows = ", ".join(str(i + 1) for i in idx)
+            return False, f"the principal minor of rows {rows} is {minor}, {'never positive' if strict else 'negative'}"
+        verdicts.append(holds)
+    if all(verdicts):
+        what = "leading principal minor" if strict else "principal minor"
+        return True, f"every {what} is {'positive' if strict else 'non-negative'} for every x (Sylvester), proved"
+    return None, ""
+
+
+def _sampled_eigenvalue(ctx: Context, mat: sp.Matrix, samples: int = 200) -> tuple[float, list[float]]:
+    """The smallest eigenvalue of the symmetric part of ``mat`` (θ substituted) over the region's box, and where.
+
+    Positions drawn uniformly in the box of twice the region's extent about its interior
+    point, mapped to the world frame at times t in [0, 10] s along the path and motion (33).
+    """
+    c = ctx.controller
+    x, _ = c.model.state_symbols
+    fn = sp.lambdify(x, (mat + mat.T) / 2, modules="numpy")
+    geo, rng = ctx.geometry, _rng(ctx, 4)
+    worst, where = math.inf, []
+    for _ in range(samples):
+        t = float(rng.uniform(0, 10))
+        z = geo.interior_point + rng.uniform(-2, 2, size=c.dimension) * geo.bounding_radius
+        X = c.path.at(t)[0] + np.linalg.solve(c.motion.body_map_at(t), z)
+        low = float(np.min(np.linalg.eigvalsh(np.asarray(fn(*X), dtype=float))))
+        if low < worst:
+            worst, where = low, np.round(X, 4).tolist()
+    return worst, where
+
+
+@check("model_structure")
+def model_structure(ctx: Context) -> Check:
+    """The model premises of Section 1: M symmetric, M positive definite, D positive semidefinite, g of the dimension.
+
+    M and D are taken at the true parameters θ; definiteness is proved by Sylvester's
+    criterion where SymPy can (:func:`definiteness`), else sampled over the region's box
+    (:func:`_sampled_eigenvalue`) and said so.  ``failed`` names each premise that does not
+    hold; the value is how many fail.
+    """
+    m = ctx.controller.model
+    n = m.dimension
+    true = dict(zip(m.parameters, (sp.nsimplify(v, rational=True) for v in m.true_values)))
+    x, _ = m.state_symbols
+    lines, failed = [], []
+    asym = sp.simplify(m.M - m.M.T)
+    symmetric = asym == sp.zeros(n, n)
+    if symmetric:
+        lines.append("M symmetric: proved (M − Mᵀ simplifies to 0)")
+    else:
+        failed.append("M symmetric")
+        lines.append(f"M symmetric: FAILED, M − Mᵀ = {asym.tolist()} (the paper's M is an inertia matrix, symmetric)")
+    for key, strict, what in (("M", True, "positive definite"), ("D", False, "positive semidefinite")):
+        mat = sp.Matrix(getattr(m, key)).xreplace(true)
+        sym = "" if symmetric and key == "M" else " (its symmetric part)"
+        holds, how = definiteness(mat, strict)
+        if holds is None:
+            low, where = _sampled_eigenvalue(ctx, mat)
+            holds = low > 0 if strict else low >= -ROUNDING_TOL
+            how = (
+                f"not proved by SymPy; sampled at 200 positions over twice the region's box along the path: smallest eigenvalue "
+                f"{low:.4g}" + ("" if holds else f" at x = {where}")
+            )
+        if not holds:
+            failed.append(f"{key} {what}")
+        lines.append(f"{key} {what}{sym} at the true parameters: {'holds' if holds else 'FAILED'}, {how}")
+    g_syms = m.g.free_symbols - set(x) - set(m.parameters)
+    g_ok = m.g.shape == (n, 1) and not g_syms and n == ctx.controller.dimension
+    if not g_ok:
+        failed.append("g of the dimension")
+    lines.append(
+        f"g: {m.g.shape[0]}×{m.g.shape[1]} in x_i and θ for a {n}D model of a {ctx.controller.dimension}D design"
+        + (
+            ""
+            if g_ok
+            else f" (FAILED: expected {ctx.controller.dimension}×1 in x_i and θ{f', got {sorted(map(str, g_syms))}' if g_syms else ''})"
+        )
+    )
+    status = Verdict.FAILED if failed else Verdict.PASSED
+    head = f"fails: {', '.join(failed)}; " if failed else ""
+    return Check("model_structure", status, float(len(failed)), 0.0, head + "; ".join(lines))
 
 
 # ----------------------------------------------------------------------------- region
@@ -336,32 +443,13 @@ def region_nonempty_bounded(ctx: Context) -> Check:
     return Check("region_nonempty_bounded", Verdict.PASSED, geo.bounding_radius, None, geo.summary())
 
 
-def _dilated_area(ctx: Context, radius: float) -> tuple[float, float]:
-    """Area (volume) of the region and of the region grown by ``radius`` (Monte Carlo)."""
-    from scipy.spatial import cKDTree
-
-    region = ctx.controller.region
-    geo = geometry(region)
-    values = region_values(region)
-    n = region.dimension
-    rng = _rng(ctx, 3)
-    inside_pts = sim.initial.inside(region, 4000 if n == 2 else 8000, 1e-6, rng).points
-    b = geo.bounding_radius + radius
-    box = rng.uniform(-b, b, size=(400_000, n)) + geo.interior_point
-    with np.errstate(all="ignore"):
-        inside = np.all(values(box) <= 0, axis=1)
-    d, _ = cKDTree(inside_pts).query(box[~inside], k=1, distance_upper_bound=radius)
-    near = np.isfinite(d)
-    vol = (2 * b) ** n
-    return float(inside.mean() * vol), float((inside.sum() + near.sum()) / len(box) * vol)
-
-
 @check("capacity")
 def capacity(ctx: Context) -> Check:
     """Can N robots keep pairwise distance r in the region? (hexagonal / FCC packing bound)"""
     r, n, N = ctx.gains.r, ctx.controller.dimension, ctx.count
-    cell = math.sqrt(3) / 2 * r**2 if n == 2 else r**3 / math.sqrt(2)  # area (volume) per robot in the densest packing
-    area, grown = _dilated_area(ctx, r / 2)
+    cell = sim.diagnose.packing_cell(r, n)  # area (volume) per robot in the densest packing
+    # One area for the region, the one region_nonempty_bounded states; the grown one as the simulator's warnings count it.
+    area, grown = ctx.geometry.area, sim.diagnose.grown_measure(ctx.controller.region, r / 2)
     low, high = area / cell, grown / cell
     what = "area" if n == 2 else "volume"
     detail = (
@@ -954,7 +1042,7 @@ def cancellation_certificate(ctx: Context) -> Check:
     support = outside[lv > 1e-8]
     return Check(
         "cancellation_certificate", Verdict.WARNING, float(np.linalg.norm(G.T @ lv)), 1e-8,
-        f"{where}: the region forces of robots {support.tolist()} can balance (weights {np.round(lv[lv > 1e-8], 4).tolist()} on unit forces); "
+        f"{where}: the region forces of robots {(support + 1).tolist()} can balance (weights {np.round(lv[lv > 1e-8], 4).tolist()} on unit forces); "
         "the paper's step to 'every Δξ_i = 0' fails for such a configuration unless the α_i are reweighted (e.g. raise α for one of these robots)",
     )  # fmt: skip
 
@@ -990,7 +1078,7 @@ def steady_state(ctx: Context) -> Check:
     closer = pairs[dists <= ctx.gains.r - INSIDE_TOL]  # as pairs_within(X, r - INSIDE_TOL)
     zero_force_close = int(np.sum(dists < 1e-3 * ctx.gains.r))
     drift = np.max(np.abs(H - np.asarray(ctx.setup.estimate if ctx.setup else H[0])), axis=0)
-    parts = [
+    parts = [  # (conclusion, measured, tolerance, the robots (arrays) or pairs (lists) violating it, 0-based)
         ("Δ_i → 0", float(np.max(delta)), 0.05, np.where(delta > 0.05)[0]),
         ("ẋ_i − w(x_i) → 0" if motion.feedforward else "Δẋ_i → 0", float(np.max(verr)), 0.1, np.where(verr > 0.1)[0]),
         (
@@ -999,13 +1087,14 @@ def steady_state(ctx: Context) -> Check:
             INSIDE_TOL,
             np.where(outside > INSIDE_TOL)[0],
         ),
-        ("pairs at distance >= r, to 1 mm", float(len(closer)), 0.0, closer[:10].tolist()),
+        ("pairs at distance >= r, to 1 mm", float(len(closer)), 0.0, (closer[:10] + 1).tolist()),
     ]
     lines, met = [], True
     for name, val, tol, who in parts:
         ok = val <= tol
         met &= ok
-        shown = who[:10].tolist() if isinstance(who, np.ndarray) else who
+        # Robots numbered from 1, as everywhere a user reads them.
+        shown = f"robots {(who[:10] + 1).tolist()}" if isinstance(who, np.ndarray) else f"pairs {who}"
         lines.append(f"{name}: {'met' if ok else 'NOT met'} (max {val:.3g}, tolerance {tol:g}{'' if ok else f'; e.g. {shown}'})")
     lines.append(
         f"pairs at distance < 1e-3 r, where Δρ_ij ≈ 0 although g_ij > 0 (the proof's step from Δρ_i = 0 to 'distance r' misses them): {zero_force_close}"

@@ -80,6 +80,37 @@ def _png(fig: Figure) -> str:
     return base64.b64encode(buf.getvalue()).decode()
 
 
+def log_plot(ax, t: np.ndarray, y: np.ndarray, label: str) -> int:
+    """Plot ``y`` ≥ 0 against ``t`` on a log axis, exact zeros stated in words, never drawn at 1e-300.
+
+    The positive samples are drawn on a logarithmic axis; the samples where ``y`` is exactly
+    0 (which a log axis cannot show) are marked as ticks along the bottom of the axes and
+    counted in a sentence on it ("exactly 0 at 12 of 40 samples").  When every sample is 0
+    the axis is linear and the line lies on 0.
+
+    Returns
+    -------
+    int
+        How many samples are exactly 0.
+    """
+    y = np.asarray(y, dtype=float)
+    zero = y == 0
+    ax.set_ylabel(label)
+    if zero.all():
+        ax.plot(t, y)
+        ax.set_ylim(-1, 1)
+        ax.text(0.02, 0.9, f"{label} = 0 exactly at every sample", transform=ax.transAxes, va="top")
+        return int(zero.sum())
+    ax.semilogy(np.where(zero, np.nan, t), np.where(zero, np.nan, y))
+    if zero.any():
+        ax.plot(t[zero], np.zeros(int(zero.sum())), "|", color="C3", markersize=8, transform=ax.get_xaxis_transform())
+        ax.text(
+            0.02, 0.95, f"{label} = 0 exactly at {int(zero.sum())} of {len(y)} samples (ticks at the bottom)",
+            transform=ax.transAxes, va="top", color="C3",
+        )  # fmt: skip
+    return int(zero.sum())
+
+
 def _figures(ctx: Context, checks: list[Check]) -> list[tuple[str, str]]:
     figs = []
     by = {c.name: c for c in checks}
@@ -87,8 +118,7 @@ def _figures(ctx: Context, checks: list[Check]) -> list[tuple[str, str]]:
     if traj is not None and len(traj.times) > 1:
         fig = Figure(figsize=(7, 8), layout="constrained")
         a, b, c = fig.subplots(3, 1, sharex=True)
-        a.semilogy(traj.times, np.maximum(traj.lyapunov, 1e-300))
-        a.set_ylabel("V (23)")
+        log_plot(a, traj.times, traj.lyapunov, "V (23)")
         if traj.vdot_integral is not None:
             b.plot(traj.times, traj.lyapunov - traj.lyapunov[0], label="V(t) − V(0)")
             b.plot(traj.times, traj.vdot_integral, "--", label="∫ V̇ dt, V̇ from (29)")
@@ -97,8 +127,7 @@ def _figures(ctx: Context, checks: list[Check]) -> list[tuple[str, str]]:
             b.plot(traj.times, traj.vdot, "--", label="closed form (29)")
         b.set_yscale("symlog", linthresh=1e-3)
         b.legend()
-        c.semilogy(traj.times, np.maximum(traj.force_sum, 1e-300))
-        c.set_ylabel("‖Σ Δρ_i‖")
+        log_plot(c, traj.times, traj.force_sum, "‖Σ Δρ_i‖")
         c.set_xlabel("t (s)")
         figs.append(("V(t), its change against the integral of the closed-form V̇, and ‖Σ Δρ_i‖ along the trajectory", _png(fig)))
         from swarmshape.sim.output import snapshots_figure
@@ -108,12 +137,116 @@ def _figures(ctx: Context, checks: list[Check]) -> list[tuple[str, str]]:
     if vd is not None and "residuals" in vd.data:
         fig = Figure(figsize=(6, 3.5), layout="constrained")
         ax = fig.subplots()
-        r = np.maximum(vd.data["residuals"], 1e-18)
-        ax.hist(np.log10(r), bins=40)
+        res = np.asarray(vd.data["residuals"], dtype=float)
+        exact = int(np.sum(res == 0))
+        ax.hist(np.log10(res[res > 0]), bins=40)
         ax.set_xlabel("log10 relative residual of the V̇ identity")
         ax.set_ylabel("states")
+        if exact:
+            ax.set_title(f"{exact} of {len(res)} states with residual exactly 0 (not on the log scale)", fontsize=9)
         figs.append(("Residuals of the V̇ identity at random states", _png(fig)))
     return figs
+
+
+def equation_mathml(tex: str) -> str:
+    """A displayed MathML ``<math>`` element for ``tex`` (latex2mathml), the LaTeX source kept as its annotation.
+
+    Browsers render MathML natively, so the report needs no script and no network; the
+    ``application/x-tex`` annotation is not displayed and lets a reader copy the source.
+    """
+    from latex2mathml.converter import convert
+
+    body = convert(tex, display="block")
+    inner = body[body.index(">") + 1 : body.rindex("</math>")]
+    return (
+        f'<math xmlns="http://www.w3.org/1998/Math/MathML" display="block"><semantics><mrow>{inner}</mrow>'
+        f'<annotation encoding="application/x-tex">{html.escape(tex)}</annotation></semantics></math>'
+    )
+
+
+#: How each status reads in :func:`summary`.
+_SUMMARY_WORDS = (
+    (Verdict.FAILED, "Fails", "a premise of the stability argument is shown not to hold"),
+    (Verdict.ERROR, "Raised", "the check could not run"),
+    (Verdict.INCONCLUSIVE, "Undecided", "the check could not decide"),
+    (Verdict.WARNING, "Holds with a caveat", ""),
+)
+
+
+def _first_clause(detail: str, limit: int = 160) -> str:
+    clause = detail.split("; ")[0].strip().rstrip(".")
+    return clause if len(clause) <= limit else clause[: limit - 1].rstrip() + "…"
+
+
+def summary(checks: list[Check]) -> str:
+    """A short paragraph in words: what holds, what fails and why, from the verdicts.
+
+    One sentence for the checks that passed (named), then one per status that needs a
+    reader's attention (failed, error, inconclusive, warning), each check named with the
+    first clause of its detail; the moving region's note (:func:`moving_region_note`) when it applies.
+    """
+    if not checks:
+        return "No check was run."
+    held = [c.name for c in checks if c.status == Verdict.PASSED]
+    skipped = [c.name for c in checks if c.status == Verdict.NOT_APPLICABLE]
+    if held:
+        parts = [f"{len(held)} of {len(checks)} checks hold: {', '.join(held)}."]
+    else:
+        parts = [f"None of the {len(checks)} checks holds without a caveat."]
+    for status, word, why in _SUMMARY_WORDS:
+        these = [c for c in checks if c.status == status]
+        if these:
+            reasons = "; ".join(f"{c.name} ({_first_clause(c.detail)})" for c in these)
+            parts.append(f"{word}{f' ({why})' if why else ''}: {reasons}.")
+    if skipped:
+        parts.append(f"Not applicable to this design or run: {', '.join(skipped)}.")
+    if moving_region_note(checks):
+        parts.append("The failed identity checks have one cause, the region's motion (33): see the note.")
+    if passed(checks):
+        undecided = errored(checks) or any(c.status == Verdict.INCONCLUSIVE for c in checks)
+        parts.append(
+            "No premise of the paper's argument is shown to fail" + (", but not every check decided." if undecided else ".")
+        )
+    return " ".join(parts)
+
+
+#: The report's style: the table wraps in the page's width (no sideways scroll at 1200 px),
+#: long equations scroll inside their own box.
+_CSS = """body{font-family:sans-serif;max-width:1100px;margin:auto;padding:0 8px}
+table{table-layout:fixed;width:100%;border-collapse:collapse}
+th:nth-child(1){width:15em} th:nth-child(2){width:7em} th:nth-child(3),th:nth-child(4){width:5.5em}
+td{border-top:1px solid #ccc;padding:4px;vertical-align:top;overflow-wrap:anywhere}
+td code{white-space:normal;overflow-wrap:anywhere} img{max-width:100%;height:auto}
+.equation{overflow-x:auto;max-width:100%}
+tr.failed td:nth-child(2){color:#b00;font-weight:bold} tr.passed td:nth-child(2){color:#070} tr.warning td:nth-child(2){color:#a60}
+tr.inconclusive td:nth-child(2){color:#a60;font-weight:bold} tr.error td:nth-child(2){color:#b00}"""
+
+
+def html_page(ctx: Context, checks: list[Check], figs: list[tuple[str, str]]) -> str:
+    """The self-contained ``report.html``: no script, no network resource.
+
+    The summary (:func:`summary`), the table, the figures as base64 PNG ``data:`` URIs and
+    the derived equations (:func:`~swarmshape.symbolic.display.display_terms`) as MathML
+    (:func:`equation_mathml`).
+    """
+    note = moving_region_note(checks)
+    rows = "".join(
+        f"<tr class='{html.escape(c.status.replace(' ', '-'))}'><td><code>{html.escape(c.name)}</code></td><td>{html.escape(c.status)}</td>"
+        f"<td>{'' if c.value is None or not math.isfinite(c.value) else f'{c.value:.3g}'}</td>"
+        f"<td>{'' if c.tolerance is None else f'{c.tolerance:g}'}</td><td>{html.escape(c.detail)}</td></tr>"
+        for c in checks
+    )
+    images = "".join(f"<h2>{html.escape(t)}</h2><img alt='{html.escape(t)}' src='data:image/png;base64,{b}'>" for t, b in figs)
+    terms = display_terms(ctx.controller, latex=True)
+    eqs = "".join(f"<p><b>{html.escape(n)}</b></p><div class='equation'>{equation_mathml(tex)}</div>" for n, tex in terms)
+    return f"""<!DOCTYPE html><html><head><meta charset="utf-8"><title>swarmshape verification: {html.escape(ctx.name)}</title>
+<style>{_CSS}</style>
+</head><body><h1>Verification of {html.escape(ctx.name)}: {html.escape(headline(checks))}</h1>
+<p class='summary'><b>Summary.</b> {html.escape(summary(checks))}</p>
+{f"<p class='note'><b>Note.</b> {html.escape(note)}</p>" if note else ""}
+<table><tr><th>check</th><th>status</th><th>value</th><th>tolerance</th><th>detail</th></tr>{rows}</table>
+{images}<h2>Derived equations (robot i)</h2>{eqs}</body></html>
+"""
 
 
 def write_report(ctx: Context, checks: list[Check], out_dir: Path) -> list[Path]:
@@ -128,30 +261,20 @@ def write_report(ctx: Context, checks: list[Check], out_dir: Path) -> list[Path]
     out_dir = prepare_directory(Path(out_dir))
     ok = passed(checks)
     note = moving_region_note(checks)
-    payload = {"scenario": ctx.name, "passed": ok, "note": note, "checks": [c.as_json() for c in checks]}
+    payload = {
+        "scenario": ctx.name,
+        "passed": ok,
+        "summary": summary(checks),
+        "note": note,
+        "checks": [c.as_json() for c in checks],
+    }
     table = markdown_table(checks)
-    md = f"# Verification of {ctx.name}: {headline(checks)}\n\n" + (f"**Note.** {note}\n\n" if note else "") + f"{table}\n"
-    figs = _figures(ctx, checks)
-    terms = display_terms(ctx.controller, latex=True)
-    rows = "".join(
-        f"<tr class='{html.escape(c.status.replace(' ', '-'))}'><td><code>{html.escape(c.name)}</code></td><td>{html.escape(c.status)}</td>"
-        f"<td>{'' if c.value is None or not math.isfinite(c.value) else f'{c.value:.3g}'}</td>"
-        f"<td>{'' if c.tolerance is None else f'{c.tolerance:g}'}</td><td>{html.escape(c.detail)}</td></tr>"
-        for c in checks
+    md = (
+        f"# Verification of {ctx.name}: {headline(checks)}\n\n"
+        + (f"**Note.** {note}\n\n" if note else "")
+        + f"**Summary.** {payload['summary']}\n\n{table}\n"
     )
-    images = "".join(f"<h2>{html.escape(t)}</h2><img alt='{html.escape(t)}' src='data:image/png;base64,{b}'>" for t, b in figs)
-    eqs = "".join(f"<p><b>{html.escape(n)}</b></p><p>$$ {html.escape(tex)} $$</p>" for n, tex in terms)
-    page = f"""<!DOCTYPE html><html><head><meta charset="utf-8"><title>swarmshape verification: {html.escape(ctx.name)}</title>
-<script>window.MathJax = {{tex: {{inlineMath: [['$', '$']]}}}};</script>
-<script async src="https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-chtml.js"></script>
-<style>body{{font-family:sans-serif;max-width:1100px;margin:auto}} td{{border-top:1px solid #ccc;padding:4px;vertical-align:top}}
-tr.failed td:nth-child(2){{color:#b00;font-weight:bold}} tr.passed td:nth-child(2){{color:#070}} tr.warning td:nth-child(2){{color:#a60}}
-tr.inconclusive td:nth-child(2){{color:#a60;font-weight:bold}} tr.error td:nth-child(2){{color:#b00}}</style>
-</head><body><h1>Verification of {html.escape(ctx.name)}: {html.escape(headline(checks))}</h1>
-{f"<p class='note'><b>Note.</b> {html.escape(note)}</p>" if note else ""}
-<table><tr><th>check</th><th>status</th><th>value</th><th>tolerance</th><th>detail</th></tr>{rows}</table>
-{images}<h2>Derived equations (robot i)</h2><p>Rendered by MathJax when online; the LaTeX source is readable as is.</p>{eqs}</body></html>
-"""
+    page = html_page(ctx, checks, _figures(ctx, checks))
     text = json.dumps(payload, indent=2, allow_nan=False) + "\n"
     extra = [(name, body) for c in checks for name, body in c.data.get("files", {}).items()]
     try:
