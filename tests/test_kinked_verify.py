@@ -31,6 +31,7 @@ DESIGNS = {
 EXPECTED = {
     "regressor_identity": "passed",
     "skew_symmetry": "passed",
+    "model_structure": "passed",
     "objective_conditions": "passed",
     "potential_conditions": "passed",
     "region_nonempty_bounded": "passed",

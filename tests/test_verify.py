@@ -90,6 +90,55 @@ def test_non_skew_C_fails():
     _fails(ctrl, "vdot_identity")
 
 
+def _model(name: str, M: sp.Matrix) -> S.RobotModel:
+    m, b = sp.symbols("m b", real=True)
+    return S.RobotModel(name, 2, (m, b), (1.0, 0.5), M.subs("m", m), sp.zeros(2), b * sp.eye(2), sp.zeros(2, 1))
+
+
+def test_model_structure_fails_by_name_on_a_non_symmetric_M():
+    """M = [[m, m], [0, m]] is constant, so C = 0 keeps Ṁ − 2C = 0 skew: skew_symmetry passes, model_structure fails."""
+    m = sp.Symbol("m", real=True)
+    ctrl = S.derive(S.circle(), model=_model("non-symmetric", sp.Matrix([[m, m], [0, m]])))
+    assert statuses(ctx_for(ctrl), ["skew_symmetry"])["skew_symmetry"].status == "passed"
+    c = _fails(ctrl, "model_structure")
+    assert c.detail.startswith("fails: M symmetric;") and "M − Mᵀ = [[0, m], [-m, 0]]" in c.detail and c.value == 1.0
+
+
+def test_model_structure_fails_by_name_on_an_indefinite_M():
+    m, x1, x2 = sp.Symbol("m", real=True), *S.robot_symbols(2)[0]
+    # [[m, 2m], [2m, m]] at m = 1: det = 1 − 4 = −3 < 0, eigenvalues −1 and 3; SymPy proves it.
+    c = _fails(S.derive(S.circle(), model=_model("indefinite", sp.Matrix([[m, 2 * m], [2 * m, m]]))), "model_structure")
+    assert c.detail.startswith("fails: M positive definite;") and "rows 1, 2 is -3, never positive" in c.detail
+    # m (1 + 2 sin x1 cos x2) I: SymPy cannot sign it; at x1 = π/2, x2 = 0 it is −1 < 0, which sampling over the
+    # region's box (the unit circle about the paper's path, twice its extent) finds and says so.
+    c = _fails(
+        S.derive(S.circle(), model=_model("sampled", m * (1 + 2 * sp.sin(x1) * sp.cos(x2)) * sp.eye(2))), "model_structure"
+    )
+    assert c.detail.startswith("fails: M positive definite;") and "not proved by SymPy; sampled at 200 positions" in c.detail
+    # m (1 + sin x1 cos x2 / 2) I ≥ m/2 > 0: sampled, holds, and said to be sampled.
+    ok = statuses(
+        ctx_for(S.derive(S.circle(), model=_model("s", m * (1 + sp.sin(x1) * sp.cos(x2) / 2) * sp.eye(2)))), ["model_structure"]
+    )
+    assert ok["model_structure"].status == "passed" and "sampled" in ok["model_structure"].detail
+
+
+@pytest.mark.parametrize("name", list(S.MODELS))
+@pytest.mark.parametrize("n", [2, 3])
+def test_model_structure_proves_the_shipped_models(name, n):
+    ctrl = S.derive(S.circle(1.5) if n == 2 else S.ball(1.0), model=S.MODELS[name](n), path=S.Path.paper(n))
+    c = statuses(ctx_for(ctrl), ["model_structure"])["model_structure"]
+    assert c.status == "passed" and c.value == 0.0, c.detail
+    assert "M symmetric: proved" in c.detail and c.detail.count("(Sylvester), proved") == 2 and f"g: {n}×1" in c.detail
+
+
+def test_the_report_states_one_area():
+    """capacity and region_nonempty_bounded state the same area (one estimate, symbolic.geometry's): π 1.5² = 7.069."""
+    got = statuses(ctx_for(S.derive(S.circle(1.5))), ["region_nonempty_bounded", "capacity"])
+    bounded = float(got["region_nonempty_bounded"].detail.split("area ~ ")[1].split()[0].rstrip(";,"))
+    cap = float(got["capacity"].detail.split("area ")[1].split()[0])
+    assert bounded == cap == pytest.approx(np.pi * 1.5**2, rel=0.02)
+
+
 def test_asymmetric_pair_gain_fails():
     ctrl = S.derive(S.circle())
     p = ctrl.pair
@@ -229,7 +278,8 @@ def test_cancellation_certificate_separates_or_balances():
     # Two robots outside on opposite sides: their region forces balance (λ = ½, ½).
     two = np.array([[2.0, 0.0], [-2.0, 0.0], [0.0, 0.0]])
     c = statuses(ctx_for(ctrl, configuration=two), ["cancellation_certificate"])["cancellation_certificate"]
-    assert c.status == "warning" and "[0, 1] can balance" in c.detail
+    # Robots 1 and 2 (numbered from 1, as everywhere a user reads them) are the two outside.
+    assert c.status == "warning" and "robots [1, 2] can balance" in c.detail
 
 
 def test_capacity_numbers():

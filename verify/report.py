@@ -214,7 +214,7 @@ def summary(checks: list[Check]) -> str:
 #: long equations scroll inside their own box.
 _CSS = """body{font-family:sans-serif;max-width:1100px;margin:auto;padding:0 8px}
 table{table-layout:fixed;width:100%;border-collapse:collapse}
-th:nth-child(1){width:15em} th:nth-child(2){width:7em} th:nth-child(3),th:nth-child(4){width:5.5em}
+th:nth-child(1){width:13em} th:nth-child(2){width:7em} th:nth-child(3),th:nth-child(4){width:5.5em}
 td{border-top:1px solid #ccc;padding:4px;vertical-align:top;overflow-wrap:anywhere}
 td code{white-space:normal;overflow-wrap:anywhere} img{max-width:100%;height:auto}
 .equation{overflow-x:auto;max-width:100%}
