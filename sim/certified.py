@@ -65,8 +65,8 @@ class Bound:
 
     @property
     def looseness(self) -> float | None:
-        """bound / observed (max) or observed / bound (min): 1 is tight."""
-        if self.bound is None or not self.observed or not self.bound:
+        """bound / observed (max) or observed / bound (min): 1 is tight (None when not a ratio of positives)."""
+        if self.bound is None or not self.observed > 0 or not self.bound > 0:
             return None
         return self.bound / self.observed if self.kind == "max" else self.observed / self.bound
 
@@ -113,6 +113,21 @@ def premise(ctrl: Controller) -> str:
     return ""
 
 
+def _outside_bounds(ctrl: Controller, swarm) -> str:
+    """Why the projection's share Π of V̇ may be positive: a true parameter outside its bounds."""
+    names = [str(p) for p in ctrl.theta]
+    theta = np.asarray(swarm.theta)
+    for name, (lo, hi) in ctrl.bounds.items():
+        k = names.index(name)
+        out = theta[(theta[:, k] < lo) | (theta[:, k] > hi), k]
+        if len(out):
+            return (
+                f"the true {name} = {out[0]:g} is outside its bounds [{lo:g}, {hi:g}]: the projection's share Π of V̇ "
+                "may be positive, V may increase"
+            )
+    return ""
+
+
 def certify_or_say_why(**run) -> Certificate:
     """:func:`certify`, or a Certificate that says why it could not be computed (the run is kept either way)."""
     try:
@@ -152,7 +167,7 @@ def certify(
         With ``applies`` False (and no bounds) when the design's V may increase.
     """
     V0 = float(lyapunov[0]) if len(lyapunov) else float("nan")
-    why = premise(controller)
+    why = premise(controller) or _outside_bounds(controller, swarm)
     if why or not math.isfinite(V0):
         return Certificate(lyapunov_initial=V0, applies=False, reason=why or "no samples")
     values = controller.values(gains)

@@ -105,3 +105,18 @@ def test_nothing_is_certified_when_v_may_increase():
     assert check.status == "not applicable" and "rotates" in check.detail
     fed = _run(S.derive(S.circle(1.5), motion=S.Motion(2, angle=S.TIME / 5, feedforward=True)), duration=0.3)
     assert fed.certified.applies and not fed.certified.broken
+
+
+def test_nothing_is_certified_when_a_true_parameter_is_outside_its_bounds():
+    """With M ∈ [2, 5] and the true M = 1 the projection's Π can be positive (vdot_identity fails on it):
+    V(t) ≤ V(0) is not guaranteed, so no bound is certified (found by a new user)."""
+    res = _run(S.derive(S.circle(1.5), bounds={"M": (2.0, 5.0)}), duration=0.2)
+    assert not res.certified.applies and "true M = 1 is outside its bounds [2, 5]" in res.certified.reason
+    inside = _run(S.derive(S.circle(1.5), bounds={"M": (0.2, 5.0)}), duration=0.2)
+    assert inside.certified.applies
+
+
+def test_looseness_is_none_unless_both_are_positive():
+    b = certified.Bound(quantity="f_1", kind="max", bound=2.0, observed=-0.5, how="")
+    assert b.looseness is None and not b.broken
+    assert certified.Bound(quantity="f_1", kind="max", bound=2.0, observed=0.5, how="").looseness == 4.0

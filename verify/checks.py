@@ -942,16 +942,25 @@ def vdot_nonpositive_trajectory(ctx: Context) -> Check:
         s = 0
     drop, integral = V[s:] - V[s], q[s:] - q[s]
     scale = max(float(np.max(np.abs(drop))), float(np.max(np.abs(integral))), 1e-300)
-    k = int(np.argmax(np.abs(drop - integral)))
-    gap = float(abs(drop[k] - integral[k]) / scale)
+    # With projection V̇ = (29) + Π, Π ≤ 0: V(t) − V(t_s) ≤ ∫ (29) dt, the difference being ∫ Π.
+    projected = bool(ctx.controller.bounds)
+    excess = np.maximum(drop - integral, 0.0) if projected else np.abs(drop - integral)
+    k = int(np.argmax(excess))
+    gap = float(excess[k] / scale)
     whole = float(np.max(np.abs(V - V[0] - q)) / max(abs(float(V[0])), 1e-300))
     # DOPRI5 at rtol 1e-6 leaves up to 1e-4 of the change (measured on the five paper
     # scenarios and ball3d; fine ring worst); a sign-flipped adaptation law gives ~2.
     tol_gap = 1e-3
     status = Verdict.PASSED if incr <= 1e-6 and gap <= tol_gap else Verdict.FAILED
+    against = (
+        "V(t) − V(t_s) ≤ ∫ V̇ (29) dt (projection: V̇ = (29) + Π, Π ≤ 0; the difference ∫ Π is "
+        f"{float(np.min(drop - integral)) / scale:.2e} of the change): largest excess"
+        if projected
+        else "V(t) − V(t_s) against ∫ V̇ (29) dt: max difference"
+    )
     detail = (
         f"{len(t)} samples over {t[-1]:.3g} s (status {traj.status}): largest relative increase of V {incr:.2e} (tolerance 1e-6); "
-        f"from t_s = {t[s]:.3g} s, V(t) − V(t_s) against ∫ V̇ (29) dt: max difference {gap:.2e} of the change {scale:.3g} "
+        f"from t_s = {t[s]:.3g} s, {against} {gap:.2e} of the change {scale:.3g} "
         f"(tolerance {tol_gap:g}), worst at t = {t[s + k]:.3g} s; from t = 0: {whole:.2e} of V(0) = {V[0]:.3g}"
     )
     data = {"t": t, "V": V, "fd": np.gradient(V, t), "closed": closed, "integral": q}
