@@ -12,7 +12,18 @@ from .certified import Bound, Certificate
 from .diagnose import RunWarning, WarningKind, run_warnings
 from .neighbours import NeighbourList, min_pair_distance, pairs_within
 from .rhs import FlatRHS, SubsetRHS, closed_loop, make_backend
-from .simulate import AUTO_MULTIRATE, FieldError, Result, Settings, Setup, initial_state, sample_metrics, simulate
+from .simulate import (
+    AUTO_MULTIRATE,
+    FieldError,
+    Result,
+    Settings,
+    Setup,
+    alpha_values,
+    check_same_alpha,
+    initial_state,
+    sample_metrics,
+    simulate,
+)
 from .state import StateLayout, Status
 
 __all__ = [
@@ -30,6 +41,8 @@ __all__ = [
     "Status",
     "SubsetRHS",
     "WarningKind",
+    "alpha_values",
+    "check_same_alpha",
     "closed_loop",
     "initial_state",
     "make_backend",

@@ -9,6 +9,8 @@ Agg canvas: nothing here registers a figure with pyplot or changes matplotlib's 
 
 from __future__ import annotations
 
+import base64
+import html
 import io
 import json
 from collections.abc import Callable
@@ -222,3 +224,46 @@ def write_outputs(result: Result, out_dir: Path, animate: bool = False, scenario
     except OSError as exc:
         raise OutputError(f"--out: cannot write to {str(out_dir)!r}: {exc.strerror or exc}") from None
     return written
+
+
+#: The metrics a notebook shows of a run, with their units.
+HTML_METRICS = (
+    ("status", ""),
+    ("reason", ""),
+    ("robots", ""),
+    ("t_end", "s"),
+    ("fraction_inside", ""),
+    ("max_region_violation", ""),
+    ("min_pair_distance", "m"),
+    ("max_velocity_error", "m/s"),
+    ("lyapunov_initial", ""),
+    ("lyapunov_final", ""),
+    ("rhs_evaluations", ""),
+    ("integration_wall_s", "s"),
+)
+
+
+def result_html(result: Result) -> str:
+    """A run as HTML for a notebook: its key metrics (:meth:`Result.metrics`) and the snapshot
+    figure embedded as a base64 PNG (no file, no pyplot)."""
+    m = result.metrics()
+
+    def shown(v: object) -> str:
+        return "n/a" if v is None else f"{v:.4g}" if isinstance(v, float) else str(v)
+
+    rows = "".join(
+        f"<tr><th style='text-align:left'>{html.escape(k)}</th><td class='{html.escape(k)}'>{html.escape(shown(m.get(k)))}"
+        f"{' ' + unit if unit and m.get(k) is not None else ''}</td></tr>"
+        for k, unit in HTML_METRICS
+    )
+    colour = "#070" if result.status == "ok" else "#b00"
+    img = ""
+    if len(result.times):
+        buf = io.BytesIO()
+        snapshots_figure(result).savefig(buf, format="png", dpi=70)
+        img = f"<img alt='snapshots' src='data:image/png;base64,{base64.b64encode(buf.getvalue()).decode()}'>"
+    return (
+        f"<div class='swarmshape-result'><p><b>Run {html.escape(result.name)}</b>: "
+        f"<span class='status' style='color:{colour};font-weight:bold'>status {html.escape(str(result.status))}</span></p>"
+        f"<table>{rows}</table>{img}</div>"
+    )

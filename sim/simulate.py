@@ -20,6 +20,7 @@ import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy.integrate import ode
@@ -64,12 +65,16 @@ class Settings:
 class Setup:
     """Everything a run needs: the design, the swarm and the settings.
 
-    ``alpha`` is α_i of (13): one number for every robot, or ``count`` of them.
+    α_i of (13) has one source, ``gains.alpha`` (the scenario's ``controller.alpha``): one
+    number for every robot, or ``count`` of them.  ``alpha`` is kept for older callers and
+    may be left out (the default); when given it must equal ``gains.alpha`` for every
+    robot, so that the two can never disagree silently.  :attr:`alphas` is α_i of every robot.
 
     Raises
     ------
     FieldError
-        ``alpha`` is neither a scalar nor ``count`` values.
+        ``gains.alpha`` or ``alpha`` is neither one value nor ``count`` of them, or ``alpha``
+        differs from ``gains.alpha``; one line naming the field, the expected and the given.
     """
 
     name: str
@@ -80,14 +85,53 @@ class Setup:
     initial: str | np.ndarray
     initial_velocity: str
     seed: int
-    alpha: np.ndarray
+    alpha: np.ndarray | float | None = None
     settings: Settings = field(default_factory=Settings)
 
     def __post_init__(self) -> None:
+        from_gains = alpha_values(self.gains.alpha, self.count)
+        if self.alpha is None:
+            return
         shape = np.shape(self.alpha)
         if len(shape) > 1 or (len(shape) == 1 and shape[0] not in (1, self.count)):
             given = f"{shape[0]} values" if len(shape) == 1 else f"shape {shape}"
             raise FieldError(f"alpha: expected a scalar or count = {self.count} values (one per robot), got {given}")
+        check_same_alpha(self.alpha, from_gains, "alpha")
+
+    @property
+    def alphas(self) -> np.ndarray:
+        """α_i of (13) for every robot, shape (count,), from ``gains.alpha``."""
+        return alpha_values(self.gains.alpha, self.count)
+
+
+def alpha_values(alpha: object, count: int, key: str = "controller.alpha") -> np.ndarray:
+    """α_i of (13) for ``count`` robots from one value for all or one per robot.
+
+    Raises
+    ------
+    FieldError
+        One line naming ``key``, the expected length (1 or ``count``) and the given one,
+        instead of numpy's broadcast error.
+    """
+    a = np.asarray(alpha, dtype=float)
+    if a.ndim > 1 or (a.ndim == 1 and a.size not in (1, count)):
+        given = f"{a.size} values" if a.ndim == 1 else f"shape {a.shape}"
+        raise FieldError(f"{key}: expected 1 value or count = {count} values (one per robot), got {given}")
+    return np.full(count, float(a.ravel()[0])) if a.size == 1 else a.astype(float).copy()
+
+
+def check_same_alpha(given: object, from_gains: np.ndarray, key: str) -> None:
+    """Refuse an α_i given beside ``gains.alpha`` that differs from it (α has one source, (13))."""
+    a = np.broadcast_to(np.asarray(given, dtype=float), from_gains.shape)
+    if not np.array_equal(a, from_gains):
+
+        def shown(v: np.ndarray) -> str:
+            return f"{v[0]:g}" if np.all(v == v[0]) else "per-robot values " + ", ".join(f"{x:g}" for x in v[:3]) + ", ..."
+
+        raise FieldError(
+            f"{key}: expected nothing or gains.alpha's α_i = {shown(from_gains)} (α has one source: Gains.alpha, "
+            f"the scenario's controller.alpha), got {shown(np.asarray(a))}"
+        )
 
 
 #: The Result fields with one value per saved sample, and the key of sample_metrics for each.
@@ -142,6 +186,7 @@ class Result:
     refined_robot_evaluations: int = 0  # multirate: robot evaluations in refinements (N of them = one full)
     warnings: tuple[RunWarning, ...] = ()  # what the samples say beyond the status (sim.diagnose)
     certified: Certificate | None = None  # what V(t) ≤ V(0) certifies, beside what the run reached (sim.certified)
+    scenario_table: dict | None = field(default=None, repr=False)  # the scenario's table, recorded in result.json
 
     def __post_init__(self) -> None:
         try:
@@ -154,6 +199,18 @@ class Result:
         _expect_shape("H", self.H, f"(S, N, p) with S, N = {S}, {N}", 3, S, N)
         for name in (*SAMPLE_SERIES, *(["vdot_integral"] if self.vdot_integral is not None else [])):
             _expect_shape(name, getattr(self, name), f"(S,) = ({S},)", 1, S)
+
+    def save(self, out_dir: str | Path, animate: bool = False) -> list[Path]:
+        """Write what ``swarmshape simulate`` writes into ``out_dir``: ``trajectory.npz``, ``snapshots.png``,
+        ``lyapunov.png`` (and ``animation.gif``), ``result.json`` last (:func:`sim.output.write_outputs`)."""
+        from .output import write_outputs
+
+        return write_outputs(self, Path(out_dir), animate=animate, scenario_raw=self.scenario_table)
+
+    def _repr_html_(self) -> str:
+        from .output import result_html
+
+        return result_html(self)
 
     def metrics(self) -> dict[str, object]:
         """The keys of ``result.json`` (see the README); a non-finite value is None."""
@@ -328,7 +385,7 @@ def _build_problem(setup: Setup, vdot_integral: bool) -> _Problem:
     # neighbours); the results are put back in the caller's order in _collect.
     perm = spatial_order(X0, gains.rN)
     X0, V0, H0 = X0[perm], V0[perm], H0[perm]
-    alpha = np.broadcast_to(np.asarray(setup.alpha, dtype=float), (N,))[perm]
+    alpha = setup.alphas[perm]
     swarm = codegen.Swarm(alpha, np.tile(ctrl.model.true_values, (N, 1)))
     nl = NeighbourList(gains.r, gains.rN)
     flat = FlatRHS(backend, swarm, nl, nl.max_displacement, symmetric=True)

@@ -20,7 +20,7 @@ from swarmshape.sim.state import Status
 from swarmshape.symbolic import SwarmshapeError
 from swarmshape.symbolic.display import display_terms
 
-from .scenario import BUILTIN_SCENARIOS, load_scenario
+from .scenario import BUILTIN_SCENARIOS, Scenario, load_scenario
 
 #: ``verify --budget``: seconds per check.  The slowest check of a shipped or README design, the
 #: symbolic identity of the rotating egg at N = 2 and 3, takes 66 s on a loaded machine, and the
@@ -119,12 +119,7 @@ def _show(args: argparse.Namespace) -> int:
 
 
 def _codegen(args: argparse.Namespace) -> int:
-    from swarmshape import codegen
-    from swarmshape.codegen.export import export_controller
-
-    sc = load_scenario(args.scenario, args.set)
-    design = codegen.build(sc.controller, sc.gains)
-    written = export_controller(design, Path(args.out), args.neighbours, sc.name)
+    written = load_scenario(args.scenario, args.set).codegen(Path(args.out), args.neighbours)
     print(f"wrote {len(written)} files to {args.out}: " + ", ".join(p.name for p in written))
     print(f"build and run the example with: make -C {args.out}")
     return 0
@@ -144,21 +139,29 @@ def _overrides(args: argparse.Namespace) -> list[str]:
     return out
 
 
+def _scenario(args: argparse.Namespace) -> Scenario:
+    """The scenario with ``--set`` and the command's shorthands (--robots, --duration, --seed, --initial)."""
+    return load_scenario(args.scenario, args.set).with_overrides(
+        robots=getattr(args, "robots", None),
+        duration=getattr(args, "duration", None),
+        seed=getattr(args, "seed", None),
+        initial=getattr(args, "initial", None),
+    )
+
+
 def _simulate(args: argparse.Namespace) -> int:
     from swarmshape import sim
-    from swarmshape.sim.output import write_outputs
 
-    sc = load_scenario(args.scenario, _overrides(args))
+    sc = _scenario(args)
     out = Path(args.out) if args.out else Path("out") / sc.name
     sim.output.prepare_directory(out)  # refuse a bad DIR before minutes of work
-    setup = sc.setup()
-    bar = _progress(setup.settings.duration, f"{sc.name} ({sc.count} robots)")
+    bar = _progress(sc.duration, f"{sc.name} ({sc.count} robots)")
     try:
-        result = sim.simulate(setup, progress=bar.update if bar else None)
+        result = sc.simulate(progress=bar.update if bar else None)
     finally:
         if bar:
             bar.close()
-    written = write_outputs(result, out, animate=args.animate, scenario_raw=dict(sc.raw))
+    written = result.save(out, animate=args.animate)
     m = result.metrics()
 
     def num(key: str, spec: str = ".3g") -> str:
@@ -213,7 +216,8 @@ def _progress(total: float, label: str) -> ProgressBar | None:
     return ProgressBar(total, label) if sys.stderr.isatty() else None
 
 
-#: Exit status of ``verify`` when no check failed but one raised (its line says ``error``).
+#: Exit status of ``verify`` when no check failed but one raised (its line says ``error``): ``Report.exit_status``'s,
+#: verify.EXIT_CHECK_ERROR, repeated so that the command starts without importing the verifier.
 EXIT_CHECK_ERROR = 4
 
 
@@ -230,17 +234,13 @@ def _verify(args: argparse.Namespace) -> int:
     from swarmshape import sim, verify
     from swarmshape.scenario import read_positions_csv
 
-    overrides = _overrides(args)
-    sc = load_scenario(args.scenario, overrides)
+    sc = _scenario(args)
     out = Path(args.out) if args.out else Path("out") / f"{sc.name}-verify"
     config = read_positions_csv(Path(args.configuration), sc.dimension, None, "--configuration") if args.configuration else None
     if args.states < 1:
         raise UsageError(f"swarmshape verify: --states: expected an integer >= 1, got {args.states}")
     _check_selection(args, verify.check_names())
     sim.output.prepare_directory(out)  # only once every input is known good: nothing written otherwise
-    ctx = verify.Context.from_setup(
-        sc.setup(), states=args.states, configuration=config, symbolic_robots=tuple(args.symbolic_robots)
-    )
     count = len(verify.select_checks(args.only, args.skip))
     bar = ProgressBar(count, f"verify {sc.name}", unit="checks") if sys.stderr.isatty() else None
     finished = [0]
@@ -252,19 +252,19 @@ def _verify(args: argparse.Namespace) -> int:
             bar.write(f"  {check.name}: {check.status} ({check.seconds:.1f} s)")
 
     try:
-        checks = verify.run_checks(
-            ctx, only=args.only, skip=args.skip, budget=args.budget or None, progress=bar.set_label if bar else None, done=done
-        )
+        report = sc.verify(
+            states=args.states, configuration=config, symbolic_robots=tuple(args.symbolic_robots), only=args.only,
+            skip=args.skip, budget=args.budget or None, progress=bar.set_label if bar else None, done=done,
+        )  # fmt: skip
     finally:
         if bar:
             bar.close()
-    verify.write_report(ctx, checks, out)
-    print(verify.markdown_table(checks))
-    note = verify.moving_region_note(checks)
-    if note:
-        print(f"note: {note}")
-    print(f"{sc.name}: {verify.headline(checks)}; wrote report.json, report.md, report.html to {out}")
-    return 1 if not verify.passed(checks) else EXIT_CHECK_ERROR if verify.errored(checks) else 0
+    report.save(out)
+    print(report.markdown())
+    if report.note:
+        print(f"note: {report.note}")
+    print(f"{sc.name}: {report.headline}; wrote report.json, report.md, report.html to {out}")
+    return report.exit_status
 
 
 def _campaign(args: argparse.Namespace) -> int:

@@ -15,19 +15,19 @@ import keyword
 import math
 import re
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from importlib import resources
 from pathlib import Path as FsPath
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import sympy as sp
 
 from swarmshape import symbolic
 from swarmshape.codegen import BACKENDS
-from swarmshape.sim import Settings, Setup
+from swarmshape.sim import Settings, Setup, alpha_values
 from swarmshape.symbolic import (
     Controller,
     Gains,
@@ -41,6 +41,10 @@ from swarmshape.symbolic import (
     robot_symbols,
 )
 from swarmshape.symbolic.expr import CONSTANTS, FUNCTIONS, TIME
+
+if TYPE_CHECKING:
+    from swarmshape.sim import Result as SimResult
+    from swarmshape.verify.outcome import Report
 
 MAX_FILE_BYTES = 1_000_000
 
@@ -98,8 +102,11 @@ def _suggest(word: str, options: Sequence[str]) -> str:
 class Scenario:
     """A parsed, validated scenario: the whole design and the run's settings.
 
-    ``raw`` is the TOML table it came from (after overrides), kept so that a run can
-    record exactly what it was given.
+    Loaded from TOML (:func:`load_scenario`) or built in Python (:meth:`from_region`); either
+    way :meth:`simulate`, :meth:`verify` and :meth:`codegen` are what ``swarmshape simulate``,
+    ``verify`` and ``codegen`` call.  ``raw`` is the TOML table it came from (after
+    overrides; for a design built in Python, the table of its run settings), kept so that a
+    run can record exactly what it was given.  α_i of (13) has one source, ``gains.alpha``.
     """
 
     name: str
@@ -120,6 +127,8 @@ class Scenario:
     raw: Mapping[str, Any] = field(compare=False, repr=False)
     bounds: tuple[tuple[str, float, float], ...] = ()  # robots.bounds: (name, lo, hi) of the projection (21)
     pair_potential: str | sp.Expr = "paper"
+    base_dir: FsPath | None = field(default=None, compare=False, repr=False)  # where relative paths in raw are read from
+    built: bool = field(default=False, compare=False, repr=False)  # by from_region: only the run's keys can be overridden
 
     @cached_property
     def controller(self) -> Controller:
@@ -133,7 +142,7 @@ class Scenario:
         return self.settings.duration
 
     def setup(self) -> Setup:
-        """What :func:`sim.simulate` needs to run this scenario."""
+        """What :func:`sim.simulate` needs to run this scenario (α_i from ``gains.alpha``)."""
         return Setup(
             name=self.name,
             controller=self.controller,
@@ -143,15 +152,121 @@ class Scenario:
             initial=self.initial,
             initial_velocity=self.initial_velocity,
             seed=self.seed,
-            alpha=self.alpha,
             settings=self.settings,
         )
 
     @property
     def alpha(self) -> np.ndarray:
-        """α_i for every robot (13)."""
-        a = np.asarray(self.gains.alpha, dtype=float)
-        return np.full(self.count, a[0]) if a.size == 1 else a
+        """α_i for every robot (13), from ``gains.alpha``."""
+        return alpha_values(self.gains.alpha, self.count)
+
+    @classmethod
+    def from_region(
+        cls,
+        region: Region,
+        *,
+        count: int,
+        model: RobotModel | None = None,
+        path: Path | None = None,
+        motion: Motion | None = None,
+        gains: Gains | None = None,
+        estimate: Sequence[float] | None = None,
+        initial: str | np.ndarray = "inside",
+        seed: int = 0,
+        duration: float = DEFAULT_DURATION,
+        pair_potential: str | sp.Expr = "paper",
+        bounds: Mapping[str, Sequence[float]] | None = None,
+        **settings: Any,
+    ) -> Scenario:
+        """A scenario of a design built in Python, validated as a TOML file would be.
+
+        Parameters
+        ----------
+        region
+            The objectives f_l ≤ 0 (2), e.g. ``symbolic.objective(...)`` or a built-in shape.
+        count
+            Number of robots N.
+        model, path, motion
+            Robot model (1) (default the mass–damper (34)), x_o(t) (default the paper's) and
+            the region's motion (33) (default none), as for :func:`symbolic.derive`.
+        gains
+            The gains of (4), (11), (13), (20)–(21); default the paper's (``[controller]``'s
+            defaults).  ``gains.alpha`` is the only source of α_i.
+        estimate, initial, seed, duration
+            θ̂(0), the start (``"inside"``, ``"outside"`` or an (N, n) array), its seed and the
+            simulated time: ``robots.estimate``, ``robots.initial``, ``robots.seed``,
+            ``simulation.duration``.
+        pair_potential, bounds
+            As for :func:`symbolic.derive`: Q(d) of (11) and the projection box of (21).
+        **settings
+            ``name``, ``description``, ``initial_velocity`` and the other ``[simulation]``
+            keys (``output_step``, ``rtol``, ``atol``, ``max_steps``, ``min_step``,
+            ``backend``, ``method``).
+
+        Raises
+        ------
+        ScenarioError
+            On a malformed argument, naming it by its scenario key.
+        """
+        raw = built_raw(region, count, gains, estimate, initial, seed, duration, settings)
+        return build_scenario(raw, region, path, motion, model, pair_potential, bounds)
+
+    def with_overrides(
+        self,
+        *,
+        robots: int | None = None,
+        duration: float | None = None,
+        seed: int | None = None,
+        initial: str | np.ndarray | None = None,
+        set: Mapping[str, Any] | Sequence[str] = (),
+    ) -> Scenario:
+        """This scenario with the CLI's overrides (``--robots``, ``--duration``, ``--seed``,
+        ``--initial``, ``--set KEY=VALUE``), validated again; ``set`` is ``{"controller.alpha": 50}``
+        or ``["controller.alpha=50"]``.  Without overrides, the scenario itself."""
+        from .api import with_overrides
+
+        return with_overrides(self, robots=robots, duration=duration, seed=seed, initial=initial, assignments=set)
+
+    def simulate(self, *, progress: Callable[[float], None] | None = None, **overrides: Any) -> SimResult:
+        """Simulate this scenario (with :meth:`with_overrides`' overrides): what ``swarmshape simulate`` runs.
+
+        ``progress`` is called with the simulated time.  The :class:`~swarmshape.sim.Result`
+        has ``metrics()``, ``save(out_dir, animate=False)`` and displays itself in a notebook.
+        """
+        from .api import simulate
+
+        return simulate(self.with_overrides(**overrides), progress=progress)
+
+    def verify(self, *, states: int = 200, **options: Any) -> Report:
+        """Run the verification checks on this scenario: what ``swarmshape verify`` runs.
+
+        Parameters
+        ----------
+        states
+            Random states of the numeric identities (``--states``).
+        **options
+            :meth:`with_overrides`' overrides, and ``only``, ``skip`` (check names),
+            ``budget`` (s per check, None: none), ``configuration`` (an (N, n) array),
+            ``symbolic_robots``, ``progress`` and ``done`` (callbacks of :func:`verify.run_checks`).
+
+        Returns
+        -------
+        Report
+            ``passed``, ``checks``, ``save(out_dir)``; displays itself in a notebook.
+        """
+        from .api import verify
+
+        return verify(self, states=states, **options)
+
+    def codegen(self, out_dir: str | FsPath, neighbours: int = 12) -> list[FsPath]:
+        """Write the C99 controller of one robot, its example and build files into ``out_dir``
+        (what ``swarmshape codegen`` writes); returns the files written."""
+        from .api import export
+
+        return export(self, FsPath(out_dir), neighbours)
+
+    def _repr_latex_(self) -> str:
+        return self.controller._repr_latex_()
 
 
 class _Reader:
@@ -307,8 +422,13 @@ def apply_override(raw: dict[str, Any], assignment: str) -> None:
     if "=" not in assignment:
         raise ScenarioError(f"--set: expected KEY=VALUE, got {assignment!r}")
     key, text = assignment.split("=", 1)
+    set_key(raw, key, parse_toml_value(text))
+
+
+def set_key(raw: dict[str, Any], key: str, value: Any) -> None:
+    """Set the dotted ``key`` (:func:`split_key`; array entries 1-based) of a raw scenario table to ``value``,
+    as ``--set KEY=VALUE`` does (the value is validated with the rest of the table)."""
     parts = split_key(key)
-    value = parse_toml_value(text)
     node: Any = raw
     for depth, part in enumerate(parts[:-1]):
         here = ".".join(parts[: depth + 1])
@@ -325,6 +445,91 @@ def apply_override(raw: dict[str, Any], assignment: str) -> None:
     if isinstance(node, list):
         raise ScenarioError(f"--set {key}: expected a key inside an entry of {'.'.join(parts[:-1])}, got an index")
     node[last] = value
+
+
+#: The keys of a scenario built in Python (:meth:`Scenario.from_region`): its run's, not its design's.
+BUILT_KEYS = {"name", "description", "dimension", "robots", "controller", "simulation"}
+BUILT_ROBOT_KEYS = {"count", "estimate", "initial", "initial_velocity", "seed"}
+SOURCE_PYTHON = "Scenario.from_region"
+
+
+def built_raw(
+    region: Region,
+    count: int,
+    gains: Gains | None,
+    estimate: Sequence[float] | None,
+    initial: str | np.ndarray,
+    seed: int,
+    duration: float,
+    settings: Mapping[str, Any],
+) -> dict[str, Any]:
+    """The scenario table of :meth:`Scenario.from_region`'s run settings (validated by :func:`build_scenario`)."""
+    extra = dict(settings)
+    robots: dict[str, Any] = {
+        "count": count,
+        "seed": seed,
+        "initial": initial.tolist() if isinstance(initial, np.ndarray) else initial,
+    }
+    if "initial_velocity" in extra:
+        robots["initial_velocity"] = extra.pop("initial_velocity")
+    if estimate is not None:
+        robots["estimate"] = list(estimate)
+    raw: dict[str, Any] = {"name": extra.pop("name", region.name), "description": extra.pop("description", "")}
+    raw["dimension"] = region.dimension
+    raw["robots"] = robots
+    if gains is not None:
+        raw["controller"] = {
+            k: (v[0] if len(v) == 1 else list(v)) if isinstance(v, tuple) else v
+            for k, v in ((k, getattr(gains, k)) for k in TABLE_KEYS["controller"])
+        }
+    raw["simulation"] = {"duration": duration}
+    for k, v in extra.items():
+        if k not in TABLE_KEYS["simulation"]:
+            allowed = sorted({"name", "description", "initial_velocity", *TABLE_KEYS["simulation"]} - {"duration"})
+            raise ScenarioError(
+                f"{SOURCE_PYTHON}: unknown setting {k!r}{_suggest(k, allowed)}; expected one of {', '.join(allowed)}"
+            )
+        raw["simulation"][k] = v
+    return raw
+
+
+def build_scenario(
+    raw: dict[str, Any],
+    region: Region,
+    path: Path | None,
+    motion: Motion | None,
+    model: RobotModel | None,
+    pair_potential: str | sp.Expr,
+    bounds: Mapping[str, Sequence[float]] | None,
+) -> Scenario:
+    """A :class:`Scenario` of a design built in Python and the run table ``raw`` (:func:`built_raw`, with
+    overrides), validated key by key as :func:`parse_scenario` validates a file."""
+    rd = _Reader(SOURCE_PYTHON, None)
+    for k in raw:
+        if k not in BUILT_KEYS:
+            raise ScenarioError(
+                f"{SOURCE_PYTHON}: {k}: expected an override of the run (name, description, robots.*, controller.*, "
+                f"simulation.*): the design of a scenario built in Python is changed in Python, got {k!r}"
+            )
+    n = region.dimension
+    path, motion, model = path or Path.paper(n), motion or Motion(n), model or symbolic.mass_damper(n)
+    for what, dim in (("path", path.dimension), ("motion", motion.dimension), ("model", model.dimension)):
+        if dim != n:
+            raise rd.fail(f"{what}.dimension", f"{n} (the region's)", dim)
+    robots = {**DEFAULT_ROBOTS, **rd.table(raw.get("robots", {}), "robots", BUILT_ROBOT_KEYS)}
+    run = _run_part(rd, raw, robots, n, model)
+    box = symbolic.parameter_bounds(bounds, model, "bounds", ScenarioError)
+    if isinstance(pair_potential, str):
+        pair_potential = _pair_potential(rd, {"potential": pair_potential}, {}, run["gains"])
+    else:
+        report = symbolic.potentials.pair_conditions(pair_potential, run["gains"].r, run["gains"].kij, subject="pair_potential")
+        if not report.ok:
+            raise _potential_error(rd, "pair_potential", report, "Q(r) = 0, Q′(r) = 0, Q′(d) ≤ 0 on (0, r) and Q C¹ on (0, r]")
+    return Scenario(
+        name=rd.string(raw.get("name", region.name), "name"), description=rd.string(raw.get("description", ""), "description"),
+        dimension=n, region=region, path=path, motion=motion, model=model, **run, source=SOURCE_PYTHON, raw=raw,
+        bounds=tuple((k, lo, hi) for k, (lo, hi) in box.items()), pair_potential=pair_potential, built=True,
+    )  # fmt: skip
 
 
 def load_scenario(spec: str, overrides: Sequence[str] = ()) -> Scenario:
@@ -366,18 +571,33 @@ def parse_scenario(raw: dict[str, Any], source: str = "scenario", base_dir: FsPa
 
     robots = rd.table(raw.get("robots", {}), "robots", TABLE_KEYS["robots"])
     robots = {**DEFAULT_ROBOTS, **robots}
-    count = rd.integer(robots["count"], "robots.count", 1, 1_000_000)
+    rd.integer(robots["count"], "robots.count", 1, 1_000_000)  # before the model, as the file reads
     model = _model(rd, raw, robots, n, constants)
+    try:
+        box = symbolic.parameter_bounds(robots.get("bounds"), model, "robots.bounds", ScenarioError)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+    run = _run_part(rd, raw, robots, n, model)
+    pair_potential = _pair_potential(rd, raw.get("pair", {}), constants, run["gains"])
+    return Scenario(
+        name=name, description=description, dimension=n, region=region, path=path, motion=motion, model=model,
+        **run, source=source, raw=raw, bounds=tuple((k, lo, hi) for k, (lo, hi) in box.items()),
+        pair_potential=pair_potential, base_dir=base_dir,
+    )  # fmt: skip
+
+
+def _run_part(rd: _Reader, raw: dict[str, Any], robots: dict[str, Any], n: int, model: RobotModel) -> dict[str, Any]:
+    """The run's keys of a scenario (robots' count, start and seed, ``[controller]``, ``[simulation]``), validated."""
+    count = rd.integer(robots["count"], "robots.count", 1, 1_000_000)
     p = len(model.parameters)
     if "estimate" in robots:
         estimate = rd.vector(robots["estimate"], "robots.estimate", p)
     else:
         estimate = (0.5, 0.0) if model.name == "mass-damper" else (0.0,) * p
-    try:
-        box = symbolic.parameter_bounds(robots.get("bounds"), model, "robots.bounds", ScenarioError)
-    except ScenarioError as exc:
-        raise ScenarioError(f"{source}: {exc}") from None
-    initial = _initial(rd, robots["initial"], n, count)
+    if isinstance(robots["initial"], (np.ndarray, list)):
+        initial = _initial_array(rd, robots["initial"], n, count)
+    else:
+        initial = _initial(rd, robots["initial"], n, count)
     initial_velocity = rd.string(robots["initial_velocity"], "robots.initial_velocity", ("zero", "path"))
     seed = rd.integer(robots["seed"], "robots.seed", 0, 2**63 - 1)
 
@@ -390,8 +610,15 @@ def parse_scenario(raw: dict[str, Any], source: str = "scenario", base_dir: FsPa
     try:
         gains = Gains(Ks=Ks, L=L, alpha=alpha, **scalars)  # checks r_N > r
     except SwarmshapeError as exc:
-        raise ScenarioError(f"{source}: {exc}") from None
+        raise ScenarioError(f"{rd.source}: {exc}") from None
+    return {
+        "count": count, "estimate": estimate, "initial": initial, "initial_velocity": initial_velocity, "seed": seed,
+        "gains": gains, "settings": _settings(rd, raw),
+    }  # fmt: skip
 
+
+def _settings(rd: _Reader, raw: dict[str, Any]) -> Settings:
+    """``[simulation]``, validated."""
     sim = rd.table(raw.get("simulation", {}), "simulation", TABLE_KEYS["simulation"])
     duration = rd.number(sim.get("duration", DEFAULT_DURATION), "simulation.duration", positive=True)
     defaults = Settings()
@@ -400,7 +627,7 @@ def parse_scenario(raw: dict[str, Any], source: str = "scenario", base_dir: FsPa
         raise rd.fail("simulation.output_step", f"a number <= simulation.duration = {duration:g}", output_step)
     if duration / output_step > 1_000_000:
         raise rd.fail("simulation.output_step", "at most 1,000,000 samples per run", output_step)
-    settings = Settings(
+    return Settings(
         duration=duration,
         output_step=output_step,
         rtol=rd.number(sim.get("rtol", defaults.rtol), "simulation.rtol", positive=True),
@@ -410,12 +637,6 @@ def parse_scenario(raw: dict[str, Any], source: str = "scenario", base_dir: FsPa
         backend=rd.string(sim.get("backend", defaults.backend), "simulation.backend", BACKENDS),
         method=rd.string(sim.get("method", defaults.method), "simulation.method", ("auto", "dopri5", "multirate")),
     )
-
-    pair_potential = _pair_potential(rd, raw.get("pair", {}), constants, gains)
-    return Scenario(
-        name, description, n, region, path, motion, model, gains, count, estimate, initial, initial_velocity, seed,
-        settings, source, raw, tuple((k, lo, hi) for k, (lo, hi) in box.items()), pair_potential,
-    )  # fmt: skip
 
 
 def _potential_error(rd: _Reader, key: str, report: symbolic.potentials.PotentialReport, expected: str) -> ScenarioError:
@@ -665,6 +886,15 @@ def _initial(rd: _Reader, value: object, n: int, count: int) -> str | np.ndarray
     if not path.is_absolute() and rd.base_dir is not None:
         path = rd.base_dir / path
     return read_positions_csv(path, n, count, key=f"{rd.source}: robots.initial")
+
+
+def _initial_array(rd: _Reader, value: np.ndarray, n: int, count: int) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    if a.shape != (count, n):
+        raise rd.fail("robots.initial", f"an array of shape (count, n) = ({count}, {n})", f"<array of shape {a.shape}>")
+    if not np.all(np.isfinite(a)):
+        raise rd.fail("robots.initial", "finite positions", "<an array with a non-finite entry>")
+    return a.copy()
 
 
 def read_positions_csv(path: FsPath, n: int, count: int | None, key: str = "initial") -> np.ndarray:

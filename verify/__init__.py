@@ -8,17 +8,20 @@ writes ``report.json``, ``report.md`` and ``report.html``.
 """
 
 from .checks import REGISTRY, TRAJECTORY_DURATION, TRAJECTORY_OUTPUT_STEP, Check, Context, trajectory_setup
+from .outcome import EXIT_CHECK_ERROR, Report
 from .report import headline, markdown_table, moving_region_note, write_report
 from .run import CheckNameError, check_names, errored, passed, run_checks, select_checks
 from .verdict import Verdict
 
 __all__ = [
+    "EXIT_CHECK_ERROR",
     "REGISTRY",
     "TRAJECTORY_DURATION",
     "TRAJECTORY_OUTPUT_STEP",
     "Check",
     "CheckNameError",
     "Context",
+    "Report",
     "Verdict",
     "check_names",
     "errored",

@@ -100,7 +100,7 @@ class Context:
     controller: Controller
     gains: Gains
     count: int
-    alpha: np.ndarray
+    alpha: np.ndarray | None = None  # α_i (13): from gains.alpha when left out; when given it must equal it
     setup: sim.Setup | None = None  # the run the trajectory checks simulate (None: no trajectory)
     states: int = 200
     robots: int = 20
@@ -148,7 +148,6 @@ class Context:
             controller=setup.controller,
             gains=setup.gains,
             count=setup.count,
-            alpha=setup.alpha,
             setup=trajectory_setup(setup),
             states=states,
             robots=robots,
@@ -158,6 +157,14 @@ class Context:
             symbolic_robots=tuple(symbolic_robots),
             run=run,
         )
+
+    def __post_init__(self) -> None:
+        if self.gains is None:  # a context that only carries a failure to report
+            return
+        from_gains = sim.alpha_values(self.gains.alpha, self.count)
+        if self.alpha is not None:
+            sim.check_same_alpha(sim.alpha_values(self.alpha, self.count, "alpha"), from_gains, "alpha")
+        self.alpha = from_gains
 
     @cached_property
     def design(self) -> codegen.Design:

@@ -1,0 +1,122 @@
+"""What a :class:`~swarmshape.scenario.Scenario` does: simulate, verify, export.
+
+The methods :meth:`Scenario.simulate`, :meth:`Scenario.verify` and :meth:`Scenario.codegen`
+call these, and so does the ``swarmshape`` command (its ``simulate``, ``verify`` and
+``codegen`` are shells over exactly these calls), so Python and the command line run the
+same code.  Overrides are the command's: ``robots``, ``duration``, ``seed``, ``initial``
+and ``set`` (``{"controller.alpha": 50}`` or ``["controller.alpha=50"]``).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarmshape import sim
+from swarmshape.verify.outcome import Report
+
+from .scenario import Scenario, ScenarioError, build_scenario, parse_scenario, parse_toml_value, set_key
+
+
+def _assignments(assignments: Mapping[str, Any] | Sequence[str]) -> list[tuple[str, Any]]:
+    if isinstance(assignments, Mapping):
+        return list(assignments.items())
+    if isinstance(assignments, str):
+        assignments = [assignments]
+    out = []
+    for a in assignments:
+        if not isinstance(a, str) or "=" not in a:
+            raise ScenarioError(f"--set: expected KEY=VALUE, got {a!r}")
+        key, text = a.split("=", 1)
+        out.append((key, parse_toml_value(text)))
+    return out
+
+
+def with_overrides(
+    sc: Scenario,
+    *,
+    robots: int | None = None,
+    duration: float | None = None,
+    seed: int | None = None,
+    initial: str | np.ndarray | None = None,
+    assignments: Mapping[str, Any] | Sequence[str] = (),
+) -> Scenario:
+    """``sc`` with the command's overrides (``--set`` first, then the shorthands), validated again.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the key of a malformed override.
+    """
+    pairs = _assignments(assignments)
+    if robots is not None:
+        pairs.append(("robots.count", robots))
+    if duration is not None:
+        pairs.append(("simulation.duration", float(duration) if isinstance(duration, int) else duration))
+    if seed is not None:
+        pairs.append(("robots.seed", seed))
+    if initial is not None:
+        pairs.append(("robots.initial", initial.tolist() if isinstance(initial, np.ndarray) else str(Path(initial).resolve())))
+    if not pairs:
+        return sc
+    raw = copy.deepcopy(dict(sc.raw))
+    for key, value in pairs:
+        set_key(raw, key, value)
+    if sc.built:
+        box = {name: (lo, hi) for name, lo, hi in sc.bounds}
+        return build_scenario(raw, sc.region, sc.path, sc.motion, sc.model, sc.pair_potential, box)
+    return parse_scenario(raw, source=sc.source, base_dir=sc.base_dir)
+
+
+def simulate(sc: Scenario, progress: Callable[[float], None] | None = None) -> sim.Result:
+    """Simulate ``sc`` (:func:`sim.simulate` of ``sc.setup()``); the result records the scenario's table."""
+    result = sim.simulate(sc.setup(), progress=progress)
+    result.scenario_table = dict(sc.raw)
+    return result
+
+
+def verify(
+    sc: Scenario,
+    *,
+    states: int = 200,
+    only: Sequence[str] | None = None,
+    skip: Sequence[str] | None = None,
+    budget: float | None = None,
+    configuration: np.ndarray | None = None,
+    symbolic_robots: Sequence[int] = (2, 3),
+    progress: Callable[[str], None] | None = None,
+    done: Callable[[Any], None] | None = None,
+    **overrides: Any,
+) -> Report:
+    """Run the checks of :mod:`swarmshape.verify` on ``sc`` (with ``overrides``), as ``swarmshape verify`` does.
+
+    Raises
+    ------
+    ScenarioError
+        ``states`` below 1 or a malformed override; :class:`~swarmshape.verify.CheckNameError`
+        for an unknown name in ``only`` or ``skip``.
+    """
+    from swarmshape import verify as vf
+
+    if isinstance(states, bool) or not isinstance(states, int) or states < 1:
+        raise ScenarioError(f"verify: states: expected an integer >= 1, got {states!r}")
+    sc = sc.with_overrides(**overrides)
+    vf.select_checks(list(only) if only else None, list(skip) if skip else None)  # names checked before any work
+    ctx = vf.Context.from_setup(sc.setup(), states=states, configuration=configuration, symbolic_robots=tuple(symbolic_robots))
+    checks = vf.run_checks(
+        ctx, only=list(only) if only else None, skip=list(skip) if skip else None, budget=budget, progress=progress, done=done
+    )
+    return Report(context=ctx, checks=checks)
+
+
+def export(sc: Scenario, out_dir: Path, neighbours: int = 12) -> list[Path]:
+    """Write the C99 controller of ``sc`` for one robot, its example and build files into ``out_dir``."""
+    from swarmshape import codegen
+    from swarmshape.codegen.export import export_controller
+
+    design = codegen.build(sc.controller, sc.gains)
+    return export_controller(design, Path(out_dir), neighbours, sc.name)
