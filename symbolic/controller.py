@@ -373,6 +373,12 @@ class Controller:
         nums = [*Ks, gains.kp, gains.gamma, *L, *(o.k for o in self.region.objectives), gains.r, gains.kij]
         return dict(zip(self.gain_symbols, nums))
 
+    def _repr_latex_(self) -> str:
+        """LaTeX for a notebook (:func:`~swarmshape.symbolic.latex.controller_latex`)."""
+        from .latex import controller_latex
+
+        return controller_latex(self)
+
 
 def _broadcast(vals: Sequence[float], n: int, field: str) -> tuple[float, ...]:
     vals = tuple(vals)

@@ -224,6 +224,12 @@ class RobotModel:
             lows.append(float(np.min(np.linalg.eigvalsh((A + A.T) / 2))))
         return min(lows)
 
+    def _repr_latex_(self) -> str:
+        """LaTeX for a notebook (:func:`~swarmshape.symbolic.latex.model_latex`)."""
+        from .latex import model_latex
+
+        return model_latex(self)
+
 
 def _params(names: Sequence[str]) -> tuple[sp.Symbol, ...]:
     return tuple(sp.Symbol(n, real=True) for n in names)

@@ -115,6 +115,12 @@ class Objective:
     def symbols(self) -> tuple[sp.Symbol, ...]:
         return body_symbols(self.dimension)
 
+    def _repr_latex_(self) -> str:
+        """LaTeX for a notebook (:func:`~swarmshape.symbolic.latex.objective_latex`)."""
+        from .latex import objective_latex
+
+        return objective_latex(self)
+
 
 @dataclass(frozen=True)
 class Region:
@@ -152,9 +158,14 @@ class Region:
         """This region with every objective's potential replaced (see :class:`Objective`)."""
         return Region(tuple(replace(o, potential=potential) for o in self.objectives), self.name)
 
+    # ---------------------------------------------------------------------------
+    # Built-in shapes
 
-# ---------------------------------------------------------------------------
-# Built-in shapes
+    def _repr_latex_(self) -> str:
+        """LaTeX for a notebook (:func:`~swarmshape.symbolic.latex.region_latex`)."""
+        from .latex import region_latex
+
+        return region_latex(self)
 
 
 def _sq(z: Sequence[sp.Expr]) -> sp.Expr:

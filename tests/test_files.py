@@ -205,6 +205,9 @@ import matplotlib
 before = matplotlib.get_backend()
 import swarmshape.sim.output
 import swarmshape.verify.report
+import swarmshape.verify.outcome
+import swarmshape.api
+import swarmshape.symbolic.latex
 after_import = (matplotlib.get_backend(), os.umask(0o027))
 
 from swarmshape import load_scenario, sim, verify
