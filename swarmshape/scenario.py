@@ -266,7 +266,9 @@ class Scenario:
         return export(self, FsPath(out_dir), neighbours)
 
     def _repr_latex_(self) -> str:
-        return self.controller._repr_latex_()
+        from swarmshape.symbolic.latex import controller_latex
+
+        return controller_latex(self.controller)
 
 
 class _Reader:

@@ -1,0 +1,73 @@
+"""The Python API: Scenario.from_region / with_overrides / simulate / verify / codegen, α's one source."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import swarmshape.symbolic as S
+from swarmshape import Scenario, ScenarioError, load_scenario, sim, verify
+from swarmshape.symbolic.latex import term_name
+
+
+def _gains(alpha):
+    return S.Gains(Ks=(30.0,), kp=1.0, kij=1.0, gamma=150.0, alpha=alpha, L=(0.05,), r=0.3, rN=0.6)
+
+
+def test_alpha_has_one_source_and_a_wrong_length_is_one_line():
+    setup = load_scenario("paper-circle", ["robots.count=5"]).setup()
+    assert setup.alpha is None and np.array_equal(setup.alphas, np.full(5, 70.0))  # from controller.alpha = 70
+    with pytest.raises(sim.FieldError, match=r"^alpha: expected nothing or gains.alpha's α_i = 70 .*got 1$"):
+        replace(setup, alpha=1.0)  # the old silent winner now disagrees out loud
+    with pytest.raises(sim.FieldError, match=r"^controller.alpha: expected 1 value or count = 5 values \(one per robot\), got 3 values$"):
+        replace(setup, gains=_gains((1.0, 2.0, 3.0)))
+    with pytest.raises(sim.FieldError, match=r"controller.alpha: expected 1 value or count = 4 values .*got 3 values"):
+        verify.Context(name="t", controller=setup.controller, gains=_gains((1.0, 2.0, 3.0)), count=4)
+    ctx = verify.Context(name="t", controller=setup.controller, gains=_gains((50.0,)), count=4)
+    assert np.array_equal(ctx.alpha, np.full(4, 50.0))
+    with pytest.raises(ScenarioError, match=r"controller.alpha: expected 1 number or a list of 5 numbers, got \[1.0, 2.0, 3.0\]"):
+        Scenario.from_region(S.circle(), count=5, gains=_gains((1.0, 2.0, 3.0)))
+
+
+def test_overrides_are_the_clis_and_give_the_same_scenario_as_set():
+    base = load_scenario("paper-circle")
+    a = base.with_overrides(robots=7, duration=2.5, seed=3, set={"controller.alpha": 50})
+    b = load_scenario("paper-circle", ["robots.count=7", "simulation.duration=2.5", "robots.seed=3", "controller.alpha=50"])
+    assert a == b and a.gains.alpha == (50.0,) and base.with_overrides() is base
+    built = Scenario.from_region(S.circle(), count=4, duration=0.5)
+    assert built.with_overrides(set=["controller.alpha=40"]).gains.alpha == (40.0,)
+    with pytest.raises(ScenarioError, match=r"region: expected an override of the run .*got 'region'"):
+        built.with_overrides(set={"region.radius": 2.0})
+    with pytest.raises(ScenarioError, match=r"unknown setting 'rtoll' \(did you mean 'rtol'"):
+        Scenario.from_region(S.circle(), count=4, rtoll=1e-6)
+    with pytest.raises(ScenarioError, match=r"robots.initial: expected an array of shape \(count, n\) = \(4, 2\)"):
+        Scenario.from_region(S.circle(), count=4, initial=np.zeros((3, 2)))
+
+
+def test_simulate_save_verify_report_and_codegen(tmp_path):
+    sc = Scenario.from_region(S.circle(), count=4, duration=0.2, output_step=0.1)
+    result = sc.simulate()
+    assert result.status == "ok" and "status ok" in result._repr_html_()
+    names = {p.name for p in result.save(tmp_path / "run")}
+    assert names == {"trajectory.npz", "snapshots.png", "lyapunov.png", "result.json"}
+    saved = json.loads((tmp_path / "run" / "result.json").read_text())
+    assert saved["robots"] == 4 and saved["scenario_table"]["robots"]["count"] == 4
+    report = sc.verify(states=3, only=["skew_symmetry"])
+    assert report.passed and [c.name for c in report.checks] == ["skew_symmetry"] and report.exit_status == 0
+    assert "color:#070" in report._repr_html_() and report["skew_symmetry"].status == "passed"
+    assert {p.name for p in report.save(tmp_path / "rep")} >= {"report.json", "report.md", "report.html"}
+    with pytest.raises(ScenarioError, match=r"verify: states: expected an integer >= 1, got 0"):
+        sc.verify(states=0)
+    assert "Makefile" in {p.name for p in sc.codegen(tmp_path / "c")}
+
+
+def test_latex_of_the_design():
+    circle = S.circle()  # x1² + x2² − 9/4 ≤ 0 (radius 1.5)
+    assert r"x_{1}^{2} + x_{2}^{2} - \frac{9}{4} \le 0" in circle._repr_latex_()
+    assert circle.objectives[0]._repr_latex_().startswith("$$") and r"k = 1" in circle.objectives[0]._repr_latex_()
+    assert r"\beta" in S.mass_damper(2)._repr_latex_()
+    assert term_name("Delta xi (7)") == r"\Delta \xi\;\text{(7)}"
+    assert term_name("d/dt Delta rho_ij") == r"\tfrac{d}{dt} \Delta \rho_{ij}"
