@@ -7,10 +7,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
 import swarmshape.symbolic as S
+from swarmshape.symbolic.latex import model_latex, objective_latex, region_latex, term_name
+
 from swarmshape import Scenario, ScenarioError, load_scenario, sim, verify
-from swarmshape.symbolic.latex import term_name
 
 
 def _gains(alpha):
@@ -22,7 +22,9 @@ def test_alpha_has_one_source_and_a_wrong_length_is_one_line():
     assert setup.alpha is None and np.array_equal(setup.alphas, np.full(5, 70.0))  # from controller.alpha = 70
     with pytest.raises(sim.FieldError, match=r"^alpha: expected nothing or gains.alpha's α_i = 70 .*got 1$"):
         replace(setup, alpha=1.0)  # the old silent winner now disagrees out loud
-    with pytest.raises(sim.FieldError, match=r"^controller.alpha: expected 1 value or count = 5 values \(one per robot\), got 3 values$"):
+    with pytest.raises(
+        sim.FieldError, match=r"^controller.alpha: expected 1 value or count = 5 values \(one per robot\), got 3 values$"
+    ):
         replace(setup, gains=_gains((1.0, 2.0, 3.0)))
     with pytest.raises(sim.FieldError, match=r"controller.alpha: expected 1 value or count = 4 values .*got 3 values"):
         verify.Context(name="t", controller=setup.controller, gains=_gains((1.0, 2.0, 3.0)), count=4)
@@ -50,14 +52,14 @@ def test_overrides_are_the_clis_and_give_the_same_scenario_as_set():
 def test_simulate_save_verify_report_and_codegen(tmp_path):
     sc = Scenario.from_region(S.circle(), count=4, duration=0.2, output_step=0.1)
     result = sc.simulate()
-    assert result.status == "ok" and "status ok" in result._repr_html_()
+    assert result.status == "ok" and "status ok" in sim.output.result_html(result)
     names = {p.name for p in result.save(tmp_path / "run")}
     assert names == {"trajectory.npz", "snapshots.png", "lyapunov.png", "result.json"}
     saved = json.loads((tmp_path / "run" / "result.json").read_text())
     assert saved["robots"] == 4 and saved["scenario_table"]["robots"]["count"] == 4
     report = sc.verify(states=3, only=["skew_symmetry"])
     assert report.passed and [c.name for c in report.checks] == ["skew_symmetry"] and report.exit_status == 0
-    assert "color:#070" in report._repr_html_() and report["skew_symmetry"].status == "passed"
+    assert "color:#070" in report.to_html() and report["skew_symmetry"].status == "passed"
     assert {p.name for p in report.save(tmp_path / "rep")} >= {"report.json", "report.md", "report.html"}
     with pytest.raises(ScenarioError, match=r"verify: states: expected an integer >= 1, got 0"):
         sc.verify(states=0)
@@ -66,8 +68,8 @@ def test_simulate_save_verify_report_and_codegen(tmp_path):
 
 def test_latex_of_the_design():
     circle = S.circle()  # x1² + x2² − 9/4 ≤ 0 (radius 1.5)
-    assert r"x_{1}^{2} + x_{2}^{2} - \frac{9}{4} \le 0" in circle._repr_latex_()
-    assert circle.objectives[0]._repr_latex_().startswith("$$") and r"k = 1" in circle.objectives[0]._repr_latex_()
-    assert r"\beta" in S.mass_damper(2)._repr_latex_()
+    assert r"x_{1}^{2} + x_{2}^{2} - \frac{9}{4} \le 0" in region_latex(circle)
+    assert objective_latex(circle.objectives[0]).startswith("$$") and r"k = 1" in objective_latex(circle.objectives[0])
+    assert r"\beta" in model_latex(S.mass_damper(2))
     assert term_name("Delta xi (7)") == r"\Delta \xi\;\text{(7)}"
     assert term_name("d/dt Delta rho_ij") == r"\tfrac{d}{dt} \Delta \rho_{ij}"

@@ -77,6 +77,10 @@ class Report:
         return write_report(self.context, self.checks, Path(out_dir))
 
     def _repr_html_(self) -> str:
+        return self.to_html()
+
+    def to_html(self) -> str:
+        """The headline and the table, each status coloured, as HTML (what a notebook shows)."""
         rows = []
         for c in self.checks:
             colour = STATUS_COLOURS.get(str(c.status), "#000")
