@@ -152,6 +152,7 @@ class Scenario:
             initial=self.initial,
             initial_velocity=self.initial_velocity,
             seed=self.seed,
+            alpha=self.alpha,  # gains.alpha per robot (a checked copy, as before)
             settings=self.settings,
         )
 

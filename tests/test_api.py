@@ -19,7 +19,7 @@ def _gains(alpha):
 
 def test_alpha_has_one_source_and_a_wrong_length_is_one_line():
     setup = load_scenario("paper-circle", ["robots.count=5"]).setup()
-    assert setup.alpha is None and np.array_equal(setup.alphas, np.full(5, 70.0))  # from controller.alpha = 70
+    assert np.array_equal(setup.alphas, np.full(5, 70.0)) and np.array_equal(setup.alpha, setup.alphas)  # controller.alpha = 70
     with pytest.raises(sim.FieldError, match=r"^alpha: expected nothing or gains.alpha's α_i = 70 .*got 1$"):
         replace(setup, alpha=1.0)  # the old silent winner now disagrees out loud
     with pytest.raises(
