@@ -1,14 +1,20 @@
 """Export a self-contained C99 controller for one robot (``swarmshape codegen``).
 
-The files: ``swarmshape_controller.h`` (the calling convention), ``swarmshape_controller.c``
-(CasADi-generated terms and the controller), ``main.c`` (one controller step on numbers
-it prints) and a ``Makefile``.  Everything is generated in memory first, then each file
+The files: ``PREFIX_controller.h`` (the calling convention, units, control rate, θ̂
+integration, clock and neighbour data), ``PREFIX_controller.c`` (CasADi-generated terms,
+file-local, and the controller), ``main.c`` (one controller step on numbers it prints), a
+``Makefile`` and a ``CMakeLists.txt`` (static library ``PREFIX_controller`` and the
+program ``PREFIX_example``).  ``--prefix`` names the files, the functions
+``PREFIX_control``, ``PREFIX_region``, ``PREFIX_pair`` and the macros ``PREFIX_DIM``... (upper
+case); the default ``swarmshape`` keeps the names of earlier versions: functions
+``swarmshape_*``, macros ``SS_*``.  Everything is generated in memory first, then each file
 is written atomically (:func:`~swarmshape.codegen.files.atomic_write`), so an existing
 DIR is updated file by file and never holds a half-written file.
 """
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import casadi as ca
@@ -16,12 +22,34 @@ import numpy as np
 
 from .files import atomic_write, prepare_output_dir
 from .functions import Design, controller_functions
+from .rate import control_rate
 from .templates import package_c, render
 from .translate import CodegenError
 
 CFLAGS = "-std=c99 -Wall -Wextra -Werror -O2"
 
-TEMPLATES = ("export_controller.h", "export_wrappers.c", "export_main.c", "export_Makefile")  # in codegen/c/
+TEMPLATES = (  # in codegen/c/
+    "export_controller.h", "export_prologue.c", "export_wrappers.c", "export_main.c", "export_Makefile",
+    "export_CMakeLists.txt",
+)  # fmt: skip
+DEFAULT_PREFIX = "swarmshape"
+_IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,31}")
+
+
+def prefix_names(prefix: str = DEFAULT_PREFIX) -> dict[str, str]:
+    """The template names for ``prefix``: ``prefix`` (functions, files, CMake targets),
+    ``MACRO`` (macros: ``SS`` for the default, else ``prefix`` upper-cased) and ``PREFIX``.
+
+    Raises
+    ------
+    CodegenError
+        ``prefix`` is not a C identifier of 1 to 32 characters starting with a letter.
+    """
+    if not isinstance(prefix, str) or not _IDENTIFIER.fullmatch(prefix):
+        raise CodegenError(
+            f"--prefix: expected a C identifier of 1 to 32 letters, digits and _ starting with a letter, got {prefix!r}"
+        )
+    return {"prefix": prefix, "MACRO": "SS" if prefix == DEFAULT_PREFIX else prefix.upper(), "PREFIX": prefix.upper()}
 
 
 def _template(template: str, **values: object) -> str:
@@ -46,12 +74,28 @@ def _bounds_note(bounds: dict[str, tuple[float, float]]) -> str:
     )
 
 
-def export_sources(design: Design, neighbours: int, name: str, seed: int = 0) -> dict[str, str]:
-    """The exported files' contents, by file name (nothing is written)."""
+def _header(design: Design, neighbours: int, name: str, names: dict[str, str]) -> str:
+    """The header: calling convention, gains, units, control rate (:mod:`.rate`), θ̂, clock, neighbours."""
+    c = design.controller
+    gains = ", ".join(f"{k} = {v:g}" for k, v in c.values(design.gains).items())
+    rate = control_rate(design, neighbours)
+    return _template(
+        "export_controller.h", name=name, n=design.n, p=design.p, m=design.m, K=neighbours,
+        rN=f"{design.gains.rN:g}", r=f"{design.gains.r:g}",
+        params=", ".join(map(str, c.model.parameters)), gains=gains, bounds=_bounds_note(c.bounds),
+        hz=f"{rate.hertz:.0f}", region_rate="not estimated (no interior point at t = 0)" if np.isnan(rate.region)
+        else f"{rate.region:.3g}", pair_rate=f"{rate.pair:.3g}", contacts=rate.contacts, fastest=f"{rate.fastest:.3g}",
+        **names,
+    )  # fmt: skip
+
+
+def export_sources(design: Design, neighbours: int, name: str, seed: int = 0, *, prefix: str = DEFAULT_PREFIX) -> dict[str, str]:
+    """The exported files' contents, by file name (nothing is written; ``prefix`` as :func:`prefix_names`)."""
     if isinstance(neighbours, bool) or not isinstance(neighbours, int) or neighbours < 1 or neighbours > 10_000:
         raise CodegenError(f"--neighbours: expected an integer from 1 to 10000, got {neighbours!r}")
+    names = prefix_names(prefix)
     control, region = controller_functions(design)
-    cg = ca.CodeGenerator("swarmshape_controller", {"with_header": False, "casadi_int": "long long int"})
+    cg = ca.CodeGenerator(f"{prefix}_controller", {"with_header": False, "casadi_int": "long long int"})
     for fn in (design.pair, region, control):
         cg.add(fn)
     fns = (design.pair, region, control)
@@ -61,23 +105,12 @@ def export_sources(design: Design, neighbours: int, name: str, seed: int = 0) ->
         "sz_iw": max(max(f.sz_iw() for f in fns), 1),
         "sz_w": max(max(f.sz_w() for f in fns), 1),
     }
-    body = cg.dump()
-    # CasADi's fixed calling convention passes work arrays that simple functions leave
-    # unused; that warning alone is silenced, for the generated part only.
     source = (
-        f"/* Generated by swarmshape for scenario {name}: do not edit. */\n"
-        '#pragma GCC diagnostic push\n#pragma GCC diagnostic ignored "-Wunused-parameter"\n'
-        + body
-        + "#pragma GCC diagnostic pop\n"
-        + _template("export_wrappers.c", **sizes)
+        _template("export_prologue.c", name=name, prefix=prefix)
+        + cg.dump()
+        + _template("export_wrappers.c", **sizes, prefix=prefix, MACRO=names["MACRO"])
     )
     c = design.controller
-    gains = ", ".join(f"{k} = {v:g}" for k, v in c.values(design.gains).items())
-    header = _template(
-        "export_controller.h", name=name, n=design.n, p=design.p, m=design.m, K=neighbours,
-        rN=f"{design.gains.rN:g}", r=f"{design.gains.r:g}",
-        params=", ".join(map(str, c.model.parameters)), gains=gains, bounds=_bounds_note(c.bounds),
-    )  # fmt: skip
     rng = np.random.default_rng(seed)
     t = 0.5
     xo = c.path.at(t)[0]
@@ -88,16 +121,18 @@ def export_sources(design: Design, neighbours: int, name: str, seed: int = 0) ->
     main = _template(
         "export_main.c", t=repr(t), x=_c_list(x), v=_c_list(rng.normal(size=design.n)), th=_c_list(rng.uniform(0, 1, size=design.p)),
         alpha=repr(float(design.gains.alpha[0])), count=count, kk=count, nx=_c_list(nx), nv=_c_list(nv),
+        prefix=prefix, MACRO=names["MACRO"],
     )  # fmt: skip
     return {
-        "swarmshape_controller.h": header,
-        "swarmshape_controller.c": source,
+        f"{prefix}_controller.h": _header(design, neighbours, name, names),
+        f"{prefix}_controller.c": source,
         "main.c": main,
-        "Makefile": _template("export_Makefile", cflags=CFLAGS),
+        "Makefile": _template("export_Makefile", cflags=CFLAGS, prefix=prefix),
+        "CMakeLists.txt": _template("export_CMakeLists.txt", prefix=prefix, PREFIX=names["PREFIX"]),
     }
 
 
-def export_controller(design: Design, out_dir: Path, neighbours: int, name: str) -> list[Path]:
+def export_controller(design: Design, out_dir: Path, neighbours: int, name: str, *, prefix: str = DEFAULT_PREFIX) -> list[Path]:
     """Write the C99 controller for ``design`` into ``out_dir`` (see module docstring).
 
     Every file is generated before anything is written, then each is written with
@@ -106,9 +141,10 @@ def export_controller(design: Design, out_dir: Path, neighbours: int, name: str)
     Raises
     ------
     CodegenError
-        When ``out_dir`` is a file or cannot be written, naming ``--out``.
+        When ``out_dir`` is a file or cannot be written, naming ``--out``; a bad ``prefix``
+        (:func:`prefix_names`).
     """
-    files = export_sources(design, neighbours, name)
+    files = export_sources(design, neighbours, name, prefix=prefix)
     directory = prepare_output_dir(out_dir, error=CodegenError)
     try:
         return [atomic_write(directory / fname, text) for fname, text in files.items()]

@@ -124,7 +124,7 @@ def _codegen(args: argparse.Namespace) -> int:
 
     sc = load_scenario(args.scenario, args.set)
     design = codegen.build(sc.controller, sc.gains)
-    written = export_controller(design, Path(args.out), args.neighbours, sc.name)
+    written = export_controller(design, Path(args.out), args.neighbours, sc.name, prefix=args.prefix)
     print(f"wrote {len(written)} files to {args.out}: " + ", ".join(p.name for p in written))
     print(f"build and run the example with: make -C {args.out}")
     return 0
@@ -332,6 +332,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="built-in scenario name or path to a .toml file")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created or updated)")
     p.add_argument("--neighbours", type=int, default=12, metavar="K", help="largest number of neighbours per call (default 12)")
+    p.add_argument(
+        "--prefix", default="swarmshape", metavar="NAME",
+        help="names the files, functions NAME_control... and macros NAME_DIM... (default swarmshape: macros SS_*)",
+    )  # fmt: skip
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     p.set_defaults(run=_codegen)
     p = sub.add_parser("simulate", help="simulate a scenario and write results, figures and (optionally) an animation")

@@ -181,7 +181,9 @@ def test_exported_controller_compiles_cleanly_and_matches(tmp_path, scenario):
     spec = os.path.join(here, scenario) if scenario.endswith(".toml") else scenario
     out = tmp_path / "ctrl"
     assert main(["codegen", spec, "--out", str(out), "--neighbours", "12"]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["Makefile", "main.c", "swarmshape_controller.c", "swarmshape_controller.h"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "CMakeLists.txt", "Makefile", "main.c", "swarmshape_controller.c", "swarmshape_controller.h",
+    ]  # fmt: skip
     header = (out / "swarmshape_controller.h").read_text()
     assert "#define SS_MAX_NEIGHBOURS 12" in header
     proc = subprocess.run(["make", "-C", str(out)], capture_output=True, text=True, check=False)

@@ -3,43 +3,64 @@
  *
  * Calling convention (all arrays are caller-owned; nothing is allocated):
  *
- *   int swarmshape_control(double t, const double x[SS_DIM], const double v[SS_DIM],
- *                          const double theta_hat[SS_NPARAM], double alpha, int count,
- *                          const double neighbour_x[][SS_DIM], const double neighbour_v[][SS_DIM],
- *                          double u[SS_DIM], double theta_hat_dot[SS_NPARAM]);
+ *   int @prefix@_control(double t, const double x[@MACRO@_DIM], const double v[@MACRO@_DIM],
+ *                          const double theta_hat[@MACRO@_NPARAM], double alpha, int count,
+ *                          const double neighbour_x[][@MACRO@_DIM], const double neighbour_v[][@MACRO@_DIM],
+ *                          double u[@MACRO@_DIM], double theta_hat_dot[@MACRO@_NPARAM]);
  *
  *   t            time, s (the region's path x_o(t) is built in)
  *   x, v         this robot's position and velocity (world frame)
  *   theta_hat    this robot's parameter estimate, order: @params@
  *   alpha        this robot's region gain alpha_i (13)
- *   count        number of neighbours given, 0 <= count <= SS_MAX_NEIGHBOURS: the robots
+ *   count        number of neighbours given, 0 <= count <= @MACRO@_MAX_NEIGHBOURS: the robots
  *                within r_N = @rN@ m (any order; robots farther than r = @r@ m contribute nothing)
  *   neighbour_x, neighbour_v  their positions and velocities, count rows
  *   u            out: control input u_i (20)
  *   theta_hat_dot out: adaptation law (21); integrate it to update theta_hat
  *   returns 0, or -1 when count is out of range, or -2 when an output is not finite
  *
- *   int swarmshape_region(double t, const double x[SS_DIM], double f[SS_NOBJ], double xi[SS_DIM]);
+ *   int @prefix@_region(double t, const double x[@MACRO@_DIM], double f[@MACRO@_NOBJ], double xi[@MACRO@_DIM]);
  *     objective values f_l (2) (<= 0 inside) and the region term Delta xi (7)
- *   int swarmshape_pair(const double xi[SS_DIM], const double xj[SS_DIM], const double vi[SS_DIM],
- *                       const double vj[SS_DIM], double force[SS_DIM], double force_dot[SS_DIM]);
+ *   int @prefix@_pair(const double xi[@MACRO@_DIM], const double xj[@MACRO@_DIM], const double vi[@MACRO@_DIM],
+ *                       const double vj[@MACRO@_DIM], double force[@MACRO@_DIM], double force_dot[@MACRO@_DIM]);
  *     robot j's contribution to Delta rho_i (12) and its time derivative
  *
  * Gains are built in: @gains@.@bounds@
+ *
+ * Units: the models' SI units (lengths m, time s, mass kg): t in s, x in m, v in m/s, and u is a
+ * force in N (the input of M(x) xddot + C xdot + D xdot + g = u (1)); theta_hat in its parameters' units.
+ *
+ * Control rate: call @prefix@_control at least @hz@ Hz (the same for every robot), because the loop is stiff.
+ *   Estimate: with the robot tracking its reference (s = 0 in (16)), xdot = xdot_o - alpha Delta xi - gamma Delta rho
+ *   (13), so a small displacement e relaxes at the eigenvalues of alpha dDelta_xi/dx + gamma sum_j dDelta_rho_ij/dx_i.
+ *   Measured on this design: region @region_rate@ 1/s (largest, just outside the boundary: alpha k_l |grad f_l|^2 for
+ *   the quadratic potential); pair @pair_rate@ 1/s per neighbour in contact (gamma 4 k_ij r^2 at distance r), at most
+ *   @contacts@ at once; lambda = @fastest@ 1/s.  A loop sampled every dt with u held sees e <- (1 - lambda dt) e:
+ *   stable for lambda dt < 2, not oscillating for lambda dt < 1; 10 samples per 1/lambda gives 10 lambda Hz.
+ *   Estimates theta_hat far from theta make the loop faster still (about M_hat/M times).
+ *
+ * Adaptation: theta_hat is this robot's state, kept between calls, starting from the scenario's estimate(0).
+ *   After each control step of period dt: theta_hat[k] += theta_hat_dot[k] * dt (explicit Euler on (21)).
+ *
+ * Common clock: every robot passes the same t: the path x_o(t) (and any motion A(t)) is built in, so a robot
+ *   whose clock is off by dt_c steers to a region displaced by about xdot_o dt_c.  Synchronise the clocks.
+ *
+ * Neighbour data: each call needs every neighbour's position AND velocity (neighbour_v enters d/dt Delta rho (12),
+ *   hence xddot_r (15) and u), measured or communicated at the control rate.
  */
-#ifndef SWARMSHAPE_CONTROLLER_H
-#define SWARMSHAPE_CONTROLLER_H
+#ifndef @PREFIX@_CONTROLLER_H
+#define @PREFIX@_CONTROLLER_H
 
-#define SS_DIM @n@
-#define SS_NPARAM @p@
-#define SS_NOBJ @m@
-#define SS_MAX_NEIGHBOURS @K@
+#define @MACRO@_DIM @n@
+#define @MACRO@_NPARAM @p@
+#define @MACRO@_NOBJ @m@
+#define @MACRO@_MAX_NEIGHBOURS @K@
 
-int swarmshape_control(double t, const double x[SS_DIM], const double v[SS_DIM], const double theta_hat[SS_NPARAM],
-                       double alpha, int count, const double neighbour_x[][SS_DIM], const double neighbour_v[][SS_DIM],
-                       double u[SS_DIM], double theta_hat_dot[SS_NPARAM]);
-int swarmshape_region(double t, const double x[SS_DIM], double f[SS_NOBJ], double xi[SS_DIM]);
-int swarmshape_pair(const double xi[SS_DIM], const double xj[SS_DIM], const double vi[SS_DIM], const double vj[SS_DIM],
-                    double force[SS_DIM], double force_dot[SS_DIM]);
+int @prefix@_control(double t, const double x[@MACRO@_DIM], const double v[@MACRO@_DIM], const double theta_hat[@MACRO@_NPARAM],
+                       double alpha, int count, const double neighbour_x[][@MACRO@_DIM], const double neighbour_v[][@MACRO@_DIM],
+                       double u[@MACRO@_DIM], double theta_hat_dot[@MACRO@_NPARAM]);
+int @prefix@_region(double t, const double x[@MACRO@_DIM], double f[@MACRO@_NOBJ], double xi[@MACRO@_DIM]);
+int @prefix@_pair(const double xi[@MACRO@_DIM], const double xj[@MACRO@_DIM], const double vi[@MACRO@_DIM], const double vj[@MACRO@_DIM],
+                    double force[@MACRO@_DIM], double force_dot[@MACRO@_DIM]);
 
 #endif

@@ -1,52 +1,53 @@
+#pragma GCC diagnostic pop
 
 /* ---- swarmshape wrappers: fixed-size work arrays on the stack, no allocation ---- */
 #include <math.h>
-#include "swarmshape_controller.h"
+#include "@prefix@_controller.h"
 
-#define SS_SZ_ARG @sz_arg@
-#define SS_SZ_RES @sz_res@
-#define SS_SZ_IW @sz_iw@
-#define SS_SZ_W @sz_w@
+#define @MACRO@_SZ_ARG @sz_arg@
+#define @MACRO@_SZ_RES @sz_res@
+#define @MACRO@_SZ_IW @sz_iw@
+#define @MACRO@_SZ_W @sz_w@
 
-int swarmshape_pair(const double xi[SS_DIM], const double xj[SS_DIM], const double vi[SS_DIM], const double vj[SS_DIM],
-                    double force[SS_DIM], double force_dot[SS_DIM]) {
-  const casadi_real* arg[SS_SZ_ARG];
-  casadi_real* res[SS_SZ_RES];
-  casadi_int iw[SS_SZ_IW];
-  casadi_real w[SS_SZ_W];
+int @prefix@_pair(const double xi[@MACRO@_DIM], const double xj[@MACRO@_DIM], const double vi[@MACRO@_DIM], const double vj[@MACRO@_DIM],
+                    double force[@MACRO@_DIM], double force_dot[@MACRO@_DIM]) {
+  const casadi_real* arg[@MACRO@_SZ_ARG];
+  casadi_real* res[@MACRO@_SZ_RES];
+  casadi_int iw[@MACRO@_SZ_IW];
+  casadi_real w[@MACRO@_SZ_W];
   arg[0] = xi; arg[1] = xj; arg[2] = vi; arg[3] = vj;
   res[0] = force; res[1] = force_dot; res[2] = 0;
   return ss_pair(arg, res, iw, w, 0);
 }
 
-int swarmshape_region(double t, const double x[SS_DIM], double f[SS_NOBJ], double xi[SS_DIM]) {
-  const casadi_real* arg[SS_SZ_ARG];
-  casadi_real* res[SS_SZ_RES];
-  casadi_int iw[SS_SZ_IW];
-  casadi_real w[SS_SZ_W];
+int @prefix@_region(double t, const double x[@MACRO@_DIM], double f[@MACRO@_NOBJ], double xi[@MACRO@_DIM]) {
+  const casadi_real* arg[@MACRO@_SZ_ARG];
+  casadi_real* res[@MACRO@_SZ_RES];
+  casadi_int iw[@MACRO@_SZ_IW];
+  casadi_real w[@MACRO@_SZ_W];
   arg[0] = &t; arg[1] = x;
   res[0] = f; res[1] = xi;
   return ss_region(arg, res, iw, w, 0);
 }
 
-int swarmshape_control(double t, const double x[SS_DIM], const double v[SS_DIM], const double theta_hat[SS_NPARAM],
-                       double alpha, int count, const double neighbour_x[][SS_DIM], const double neighbour_v[][SS_DIM],
-                       double u[SS_DIM], double theta_hat_dot[SS_NPARAM]) {
-  const casadi_real* arg[SS_SZ_ARG];
-  casadi_real* res[SS_SZ_RES];
-  casadi_int iw[SS_SZ_IW];
-  casadi_real w[SS_SZ_W];
-  double rho[SS_DIM], rhod[SS_DIM], f[SS_DIM], fd[SS_DIM];
+int @prefix@_control(double t, const double x[@MACRO@_DIM], const double v[@MACRO@_DIM], const double theta_hat[@MACRO@_NPARAM],
+                       double alpha, int count, const double neighbour_x[][@MACRO@_DIM], const double neighbour_v[][@MACRO@_DIM],
+                       double u[@MACRO@_DIM], double theta_hat_dot[@MACRO@_NPARAM]) {
+  const casadi_real* arg[@MACRO@_SZ_ARG];
+  casadi_real* res[@MACRO@_SZ_RES];
+  casadi_int iw[@MACRO@_SZ_IW];
+  casadi_real w[@MACRO@_SZ_W];
+  double rho[@MACRO@_DIM], rhod[@MACRO@_DIM], f[@MACRO@_DIM], fd[@MACRO@_DIM];
   int k, d, flag;
-  if (count < 0 || count > SS_MAX_NEIGHBOURS) return -1;
-  for (d = 0; d < SS_DIM; ++d) {
+  if (count < 0 || count > @MACRO@_MAX_NEIGHBOURS) return -1;
+  for (d = 0; d < @MACRO@_DIM; ++d) {
     rho[d] = 0.0;
     rhod[d] = 0.0;
   }
   for (k = 0; k < count; ++k) {
-    flag = swarmshape_pair(x, neighbour_x[k], v, neighbour_v[k], f, fd);
+    flag = @prefix@_pair(x, neighbour_x[k], v, neighbour_v[k], f, fd);
     if (flag) return flag;
-    for (d = 0; d < SS_DIM; ++d) {
+    for (d = 0; d < @MACRO@_DIM; ++d) {
       rho[d] += f[d];
       rhod[d] += fd[d];
     }
@@ -55,7 +56,7 @@ int swarmshape_control(double t, const double x[SS_DIM], const double v[SS_DIM],
   res[0] = u; res[1] = theta_hat_dot;
   flag = ss_control(arg, res, iw, w, 0);
   if (flag) return flag;
-  for (d = 0; d < SS_DIM; ++d) if (!isfinite(u[d])) return -2;
-  for (d = 0; d < SS_NPARAM; ++d) if (!isfinite(theta_hat_dot[d])) return -2;
+  for (d = 0; d < @MACRO@_DIM; ++d) if (!isfinite(u[d])) return -2;
+  for (d = 0; d < @MACRO@_NPARAM; ++d) if (!isfinite(theta_hat_dot[d])) return -2;
   return 0;
 }
