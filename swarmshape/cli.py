@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
+import textwrap
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -42,7 +44,11 @@ def _shapes(_: argparse.Namespace) -> int:
     for shape in symbolic.SHAPES.values():
         params = ", ".join(f"{k} = {v}" for k, v in shape.parameters.items())
         out.append(f"  {shape.name:<13} {shape.dimension}D  {params}")
-        out.append(f"  {'':<13}     {shape.doc}")
+        out.extend(
+            textwrap.wrap(
+                shape.doc, max(shutil.get_terminal_size().columns, 40), initial_indent=" " * 20, subsequent_indent=" " * 20
+            )
+        )
     out.append("")
     out.append("Built-in robot models (use as [robots] model = NAME, or 'custom' with a [model] table):")
     for name, build in symbolic.MODELS.items():
@@ -105,17 +111,34 @@ def _show(args: argparse.Namespace) -> int:
         f"Robots: {sc.count}, initial {sc.initial if isinstance(sc.initial, str) else 'from CSV'}, "
         f"initial velocity {sc.initial_velocity}, seed {sc.seed}; duration {sc.duration:g} s"
     )
-    lines.append("")
-    lines.append("Derived terms for robot i" + (" (LaTeX)" if latex else "") + ":")
-    for name, text in display_terms(ctrl, latex=latex):
-        if latex:
-            lines.append(f"% {name}\n{text}\n")
-        else:
-            body = text.splitlines()
-            lines.append(f"{name}:")
-            lines.extend("    " + b for b in body)
-    print("\n".join(lines))
+    # COLUMNS, else the terminal's width; into a pipe or a file without COLUMNS, lines stay whole
+    width = shutil.get_terminal_size().columns if "COLUMNS" in os.environ or sys.stdout.isatty() else None
+    if not args.summary:
+        lines.append("")
+        lines.append("Derived terms for robot i" + (" (LaTeX)" if latex else "") + ":")
+        for name, text in display_terms(ctrl, latex=latex, width=None if latex or width is None else width - 8):
+            if latex:
+                lines.append(f"% {name}\n{text}\n")
+            else:
+                body = text.splitlines()
+                lines.append(f"{name}:")
+                lines.extend("    " + b for b in body)
+    text = "\n".join(lines if latex or width is None else [w for ln in lines for w in _wrap(ln, width)])
+    try:
+        print(text.replace("Heaviside(", "H("))
+        sys.stdout.flush()
+    except BrokenPipeError:  # show | head: the reader left; not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return 0
+
+
+def _wrap(line: str, width: int) -> list[str]:
+    """``line`` wrapped to ``width`` columns, continuation lines indented like it; pretty-printed
+    terms (already wrapped by SymPy, spacing significant) are kept as they are."""
+    if len(line) <= width or line.startswith("    "):
+        return [line]
+    indent = " " * (len(line) - len(line.lstrip()) + 4)
+    return textwrap.wrap(line, width, subsequent_indent=indent, break_on_hyphens=False) or [line]
 
 
 def _codegen(args: argparse.Namespace) -> int:
@@ -326,6 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("show", help="print a scenario's objectives and every derived controller term")
     p.add_argument("scenario", help="built-in scenario name or path to a .toml file")
     p.add_argument("--latex", action="store_true", help="print the terms as LaTeX")
+    p.add_argument("--summary", action="store_true", help="the design only, without the derived terms")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     p.set_defaults(run=_show)
     p = sub.add_parser("codegen", help="write a C99 controller for one robot, with an example and a Makefile")

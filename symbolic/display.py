@@ -18,7 +18,7 @@ _H = sp.Function("H")
 _LATEX_LETTERS = {"Δ": r"\Delta ", "ξ": r"\xi ", "θ": r"\theta "}
 
 
-def display_terms(ctrl: Controller, latex: bool = False) -> list[tuple[str, str]]:
+def display_terms(ctrl: Controller, latex: bool = False, *, width: int | None = None) -> list[tuple[str, str]]:
     """(name, formatted term) for the objectives' values and every derived term.
 
     Parameters
@@ -27,6 +27,8 @@ def display_terms(ctrl: Controller, latex: bool = False) -> list[tuple[str, str]
         A derived controller (:func:`symbolic.derive`).
     latex
         LaTeX strings instead of Unicode pretty-printing.
+    width
+        Wrap the Unicode forms to this many columns (SymPy's line wrapping); ``None``: no wrap.
     """
     n = ctrl.dimension
     dx = [sp.Symbol(f"Δx_i{k + 1}", real=True) for k in range(n)]
@@ -46,11 +48,15 @@ def display_terms(ctrl: Controller, latex: bool = False) -> list[tuple[str, str]
                     if sp.expand(node.args[-1 if isinstance(node, sp.Max) else 0] - fv) == 0:
                         rep[node] = sp.Max(0, fs) if isinstance(node, sp.Max) else _H(fs)
         e = e.xreplace(rep)
+        # every other Heaviside too: SymPy prints it θ(·), which clashes with the parameters θ
+        e = e.replace(lambda a: isinstance(a, sp.Heaviside), lambda a: _H(a.args[0]))
         return e.applyfunc(sp.factor_terms) if isinstance(e, sp.MatrixBase) else sp.factor_terms(e)
 
     def fmt(e: sp.Expr | sp.Matrix) -> str:
         if not latex:
-            return sp.pretty(e, use_unicode=True, wrap_line=False)
+            if width is None:
+                return sp.pretty(e, use_unicode=True, wrap_line=False)
+            return sp.pretty(e, use_unicode=True, wrap_line=True, num_columns=max(width, 20))
         text = sp.latex(e)
         for letter, command in _LATEX_LETTERS.items():
             text = text.replace(letter, command)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ast
 import math
+import re
 from collections.abc import Mapping
 
 import sympy as sp
@@ -182,6 +183,11 @@ class _Builder:
             if isinstance(node.op, ast.Pow):
                 return self.power(node, left, right)
             op = _BINOPS.get(type(node.op))
+            if isinstance(node.op, ast.BitXor):
+                raise ExpressionError(
+                    f"{self.field}: the operator ^ (BitXor) is not allowed (col {node.col_offset + 1}); "
+                    "write a power with ** (x1**2)"
+                )
             if op is None:
                 raise self.fail(node, f"the operator {type(node.op).__name__}")
             if isinstance(node.op, ast.Div) and right == 0:
@@ -200,6 +206,12 @@ class _Builder:
         if ident in FUNCTIONS:
             raise ExpressionError(f"{self.field}: function {ident!r} must be called, got it as a name")
         known = sorted(set(self.names) | set(CONSTANTS))
+        coords = sorted((k for k in self.names if re.fullmatch(r"x[1-9]\d*", k)), key=lambda k: int(k[1:]))
+        if coords and re.fullmatch(r"x[1-9]\d*", ident):
+            raise ExpressionError(
+                f"{self.field}: unknown name {ident!r}: the design is {len(coords)}-dimensional "
+                f"(coordinates {', '.join(coords)} only)"
+            )
         raise ExpressionError(
             f"{self.field}: unknown name {ident!r}; expected one of {', '.join(known)} (declare it under [constants])"
         )

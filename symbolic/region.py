@@ -332,7 +332,8 @@ class Shape:
 
 
 def _shape(name: str, fn: Callable[..., Region], dim: int, **params: object) -> Shape:
-    return Shape(name, fn, dim, params, (fn.__doc__ or "").strip().splitlines()[0])
+    summary = (fn.__doc__ or "").strip().split("\n\n")[0]  # the docstring's whole first paragraph
+    return Shape(name, fn, dim, params, " ".join(line.strip() for line in summary.splitlines()))
 
 
 SHAPES: dict[str, Shape] = {
