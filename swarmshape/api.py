@@ -113,10 +113,11 @@ def verify(
     return Report(context=ctx, checks=checks)
 
 
-def export(sc: Scenario, out_dir: Path, neighbours: int = 12) -> list[Path]:
-    """Write the C99 controller of ``sc`` for one robot, its example and build files into ``out_dir``."""
+def export(sc: Scenario, out_dir: Path, neighbours: int = 12, prefix: str = "swarmshape") -> list[Path]:
+    """Write the C99 controller of ``sc`` for one robot, its example and build files into ``out_dir``
+    (every exported symbol and macro named after ``prefix``)."""
     from swarmshape import codegen
     from swarmshape.codegen.export import export_controller
 
     design = codegen.build(sc.controller, sc.gains)
-    return export_controller(design, Path(out_dir), neighbours, sc.name)
+    return export_controller(design, Path(out_dir), neighbours, sc.name, prefix=prefix)

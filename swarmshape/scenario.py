@@ -259,12 +259,13 @@ class Scenario:
 
         return verify(self, states=states, **options)
 
-    def codegen(self, out_dir: str | FsPath, neighbours: int = 12) -> list[FsPath]:
+    def codegen(self, out_dir: str | FsPath, neighbours: int = 12, prefix: str = "swarmshape") -> list[FsPath]:
         """Write the C99 controller of one robot, its example and build files into ``out_dir``
-        (what ``swarmshape codegen`` writes); returns the files written."""
+        (what ``swarmshape codegen`` writes), every exported symbol and macro named after
+        ``prefix``; returns the files written."""
         from .api import export
 
-        return export(self, FsPath(out_dir), neighbours)
+        return export(self, FsPath(out_dir), neighbours, prefix)
 
     def _repr_latex_(self) -> str:
         from swarmshape.symbolic.latex import controller_latex
