@@ -47,15 +47,16 @@ def prepare_directory(out_dir: Path) -> Path:
     return prepare_output_dir(out_dir, error=OutputError)
 
 
-def _region_grid(fn: RegionFunction, n: int, t: float, centre: np.ndarray, half: float, res: int = 220):
-    """max_l f_l on a grid around ``centre`` in the x1–x2 plane (through x_o(t) in 3D)."""
-    g1 = np.linspace(centre[0] - half, centre[0] + half, res)
-    g2 = np.linspace(centre[1] - half, centre[1] + half, res)
+def _region_grid(
+    fn: RegionFunction, n: int, t: float, centre: np.ndarray, half: float, axes: tuple[int, int] = (0, 1), res: int = 220
+):
+    """max_l f_l on a grid around ``centre`` in the plane of ``axes`` (through ``centre`` in 3D)."""
+    a, b = axes
+    g1 = np.linspace(centre[a] - half, centre[a] + half, res)
+    g2 = np.linspace(centre[b] - half, centre[b] + half, res)
     G1, G2 = np.meshgrid(g1, g2)
-    pts = np.zeros((res * res, n))
-    pts[:, 0], pts[:, 1] = G1.ravel(), G2.ravel()
-    if n == 3:
-        pts[:, 2] = centre[2]
+    pts = np.tile(np.asarray(centre, dtype=float)[:n], (res * res, 1))
+    pts[:, a], pts[:, b] = G1.ravel(), G2.ravel()
     vals = fn(t, pts)
     return G1, G2, np.max(vals, axis=1).reshape(res, res)
 
@@ -75,7 +76,7 @@ def _view(result: Result, k: int) -> tuple[np.ndarray, float]:
     centre = (lo + hi) / 2
     if ctrl.dimension == 3:
         centre[2] = np.median(X[:, 2])
-    return centre, float(np.max(hi[:2] - lo[:2]) / 2 * 1.08 + 0.05)
+    return centre, float(np.max(hi - lo) / 2 * 1.08 + 0.05)
 
 
 def _geometry(result: Result):
@@ -107,32 +108,37 @@ def _path_points(result: Result, t0: float, t1: float) -> np.ndarray:
 def snapshots_figure(result: Result, count: int = 6) -> Figure:
     """The swarm at several times along the path with the region's outline (Figs. 4–8).
 
-    A :class:`matplotlib.figure.Figure` not registered with pyplot (save it with ``savefig``).
+    In 3D two projections, on x1–x2 and on x1–x3, each outline a section through the
+    swarm's median.  A :class:`matplotlib.figure.Figure` not registered with pyplot (save
+    it with ``savefig``).
     """
     S = len(result.times)
     idx = sorted({round(k) for k in np.linspace(0, S - 1, min(count, S))})
-    fig = Figure(figsize=(11, 4.8), layout="constrained")
-    ax = fig.subplots()
+    n = result.controller.dimension
+    planes = [(0, 1)] if n == 2 else [(0, 1), (0, 2)]
+    fig = Figure(figsize=(11, 4.8 * len(planes)), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(len(planes), 1))
     path = _path_points(result, 0.0, float(result.times[-1]) if S else 0.0)
-    ax.plot(path[:, 0], path[:, 1], color="0.7", lw=1, zorder=0, label="path $x_o(t)$")
     colors = matplotlib.colormaps["viridis"](np.linspace(0, 0.9, len(idx)))
-    fn, n = _region_function(result), result.controller.dimension
-    for c, k in zip(colors, idx):
-        t = float(result.times[k])
-        X = result.X[k]
-        centre, half = _view(result, k)
-        G1, G2, F = _region_grid(fn, n, t, centre, half)
-        if np.nanmin(F) <= 0 <= np.nanmax(F):
-            ax.contour(G1, G2, F, levels=[0.0], colors=[c], linewidths=1.2)
-        ax.scatter(X[:, 0], X[:, 1], s=6, color=c, label=f"t = {t:.3g} s")
-    ax.set_aspect("equal")
-    ax.set_xlabel("$x_1$ (m)")
-    ax.set_ylabel("$x_2$ (m)")
+    fn = _region_function(result)
+    for ax, (a, b) in zip(axes, planes):
+        ax.plot(path[:, a], path[:, b], color="0.7", lw=1, zorder=0, label="path $x_o(t)$")
+        for c, k in zip(colors, idx):
+            t = float(result.times[k])
+            X = result.X[k]
+            centre, half = _view(result, k)
+            G1, G2, F = _region_grid(fn, n, t, centre, half, (a, b))
+            if np.nanmin(F) <= 0 <= np.nanmax(F):
+                ax.contour(G1, G2, F, levels=[0.0], colors=[c], linewidths=1.2)
+            ax.scatter(X[:, a], X[:, b], s=6, color=c, label=f"t = {t:.3g} s")
+        ax.set_aspect("equal")
+        ax.set_xlabel(f"$x_{a + 1}$ (m)")
+        ax.set_ylabel(f"$x_{b + 1}$ (m)")
     title = f"{result.name}: {result.X.shape[1]} robots, status {result.status}"
-    if result.controller.dimension == 3:
-        title += " (projection on $x_1$–$x_2$; outline: section through the swarm's median)"
-    ax.set_title(title)
-    ax.legend(loc="upper left", fontsize=8, ncol=2, bbox_to_anchor=(1.01, 1.0))
+    if n == 3:
+        title += " (projections on $x_1$–$x_2$ and $x_1$–$x_3$; outlines: sections through the swarm's centre)"
+    axes[0].set_title(title)
+    axes[0].legend(loc="upper left", fontsize=8, ncol=2, bbox_to_anchor=(1.01, 1.0))
     return fig
 
 

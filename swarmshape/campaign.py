@@ -375,6 +375,8 @@ def summarise(rows: list[dict[str, Any]], varied: Sequence[str], planned: int, e
 def summary_figure(rows: list[dict[str, Any]], varied: Sequence[str]):
     """Success rate and the key metrics against each varied key (one column per key).
 
+    Seeds are repetitions, not a parameter: against ``seed`` the runs are points, with the
+    mean over all seeds as a horizontal line, never a line joining one seed to the next.
     A :class:`matplotlib.figure.Figure` not registered with pyplot (save it with ``savefig``).
     """
     from matplotlib.figure import Figure
@@ -387,6 +389,7 @@ def summary_figure(rows: list[dict[str, Any]], varied: Sequence[str]):
         xs = sorted({r.get(key) for r in rows if r.get(key) is not None}, key=_order)
         numeric = all(isinstance(v, (int, float)) for v in xs)
         pos = {v: (v if numeric else k) for k, v in enumerate(xs)}
+        seeds = key in ("seed", "robots.seed")
         for i, panel in enumerate(panels):
             ax = axes[i][j]
             if panel == "success rate":
@@ -394,7 +397,9 @@ def summary_figure(rows: list[dict[str, Any]], varied: Sequence[str]):
                 for v in xs:
                     g = [r for r in rows if r.get(key) == v]
                     rate.append(sum(map(success, g)) / len(g))
-                ax.plot([pos[v] for v in xs], rate, "o-")
+                ax.plot([pos[v] for v in xs], rate, "o" if seeds else "o-")
+                if seeds and rate:
+                    ax.axhline(float(np.mean(rate)), color="C1", lw=1, label="mean over seeds")
                 ax.set_ylim(-0.05, 1.05)
             else:
                 pts = [(pos[r[key]], r[panel]) for r in rows if r.get(key) in pos and isinstance(r.get(panel), (int, float))]
@@ -405,8 +410,11 @@ def summary_figure(rows: list[dict[str, Any]], varied: Sequence[str]):
                 ]
                 if pts:
                     ax.plot(*zip(*pts), "o", alpha=0.5, label="run")
-                    means = [(x, float(np.mean([y for px, y in pts if px == x]))) for x in sorted({px for px, _ in pts})]
-                    ax.plot(*zip(*means), "-", color="C1", label="mean")
+                    if seeds:
+                        ax.axhline(float(np.mean([y for _, y in pts])), color="C1", lw=1, label="mean over seeds")
+                    else:
+                        means = [(x, float(np.mean([y for px, y in pts if px == x]))) for x in sorted({px for px, _ in pts})]
+                        ax.plot(*zip(*means), "-", color="C1", label="mean")
                 if bad:
                     ax.plot(*zip(*bad), "x", color="C3", label="not ok")
             ax.set_ylabel(panel, fontsize=8)

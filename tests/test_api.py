@@ -64,6 +64,9 @@ def test_simulate_save_verify_report_and_codegen(tmp_path):
     with pytest.raises(ScenarioError, match=r"verify: states: expected an integer >= 1, got 0"):
         sc.verify(states=0)
     assert "Makefile" in {p.name for p in sc.codegen(tmp_path / "c")}
+    # the notebook view carries the report's plots, embedded
+    shown = sc.verify(states=5, only=["vdot_identity"])._repr_html_()
+    assert "Residuals of the V̇ identity" in shown and "src='data:image/png;base64," in shown
 
 
 def test_latex_of_the_design():

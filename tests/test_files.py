@@ -145,7 +145,7 @@ def test_exported_controller_files_are_ordinary_files(tmp_path, umask, mask, exp
     umask(mask)
     written = export_controller(design, tmp_path / "ctrl", 4, sc.name)
     names = {p.name for p in written}
-    assert names == {"swarmshape_controller.c", "swarmshape_controller.h", "main.c", "Makefile"}
+    assert names == {"swarmshape_controller.c", "swarmshape_controller.h", "main.c", "Makefile", "CMakeLists.txt"}
     assert {p.name: _mode(p) for p in written} == dict.fromkeys(names, expected)
     assert _leftovers(tmp_path / "ctrl") == []
 

@@ -20,7 +20,7 @@ def _blocks(lang: str) -> list[str]:
 
 
 def test_python_example_runs(capsys, monkeypatch):
-    (code,) = _blocks("python")
+    code = _blocks("python")[0]
     monkeypatch.chdir(ROOT)  # the example names examples/egg.toml relative to the clone
     exec(compile(code, "README.md", "exec"), {})
     out = capsys.readouterr().out
@@ -49,7 +49,7 @@ def test_readme_opens_with_two_commands():
 
 
 @pytest.mark.slow
-def test_campaign_command_runs_as_written(tmp_path, monkeypatch):
+def test_campaign_command_runs_as_written(tmp_path, monkeypatch, capsys):
     import shlex
 
     from swarmshape import campaign as cp
@@ -65,6 +65,11 @@ def test_campaign_command_runs_as_written(tmp_path, monkeypatch):
     assert sorted(r["seed"] for r in rows) == list(range(8)) and all(r["status"] == "ok" for r in rows)
     for name in ("campaign.parquet", "summary.json", "summary.png"):
         assert (out / name).stat().st_size > 0
+    # the README's way to read campaign.parquet, with what the install brings
+    (reader,) = [b for b in _blocks("python") if "campaign.parquet" in b]
+    exec(compile(reader, "README.md", "exec"), {})
+    printed = capsys.readouterr().out
+    assert printed.startswith("8 ") and "max_velocity_error" not in printed.splitlines()[0]
 
 
 # The theory behind the code lives in docs/theory.md; the planning notes it replaced are

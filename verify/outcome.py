@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .checks import Check, Context
-from .report import headline, markdown_table, moving_region_note, write_report
+from .report import headline, markdown_table, moving_region_note, report_figures, write_report
 from .run import errored, passed
 
 #: Exit status of ``swarmshape verify`` when no check failed but one raised (its line says ``error``).
@@ -80,7 +80,7 @@ class Report:
         return self.to_html()
 
     def to_html(self) -> str:
-        """The headline and the table, each status coloured, as HTML (what a notebook shows)."""
+        """The headline, the table (each status coloured) and the report's plots, as HTML (what a notebook shows)."""
         rows = []
         for c in self.checks:
             colour = STATUS_COLOURS.get(str(c.status), "#000")
@@ -92,8 +92,12 @@ class Report:
                 f"<td style='text-align:left'>{html.escape(c.detail)}</td></tr>"
             )
         note = f"<p><b>Note.</b> {html.escape(self.note)}</p>" if self.note else ""
+        plots = "".join(
+            f"<p>{html.escape(title)}</p><img alt='{html.escape(title)}' src='data:image/png;base64,{png}'>"
+            for title, png in report_figures(self.context, self.checks)
+        )
         return (
             f"<div class='swarmshape-report'><p><b>Verification of {html.escape(self.context.name)}: "
             f"{html.escape(self.headline)}</b></p>{note}<table><tr><th>check</th><th>status</th><th>value</th>"
-            f"<th>tolerance</th><th>detail</th></tr>{''.join(rows)}</table></div>"
+            f"<th>tolerance</th><th>detail</th></tr>{''.join(rows)}</table>{plots}</div>"
         )

@@ -111,7 +111,7 @@ def log_plot(ax, t: np.ndarray, y: np.ndarray, label: str) -> int:
     return int(zero.sum())
 
 
-def _figures(ctx: Context, checks: list[Check]) -> list[tuple[str, str]]:
+def report_figures(ctx: Context, checks: list[Check]) -> list[tuple[str, str]]:
     figs = []
     by = {c.name: c for c in checks}
     traj = ctx.run  # only a run the checks made or were given: never simulate for a figure
@@ -274,7 +274,7 @@ def write_report(ctx: Context, checks: list[Check], out_dir: Path) -> list[Path]
         + (f"**Note.** {note}\n\n" if note else "")
         + f"**Summary.** {payload['summary']}\n\n{table}\n"
     )
-    page = html_page(ctx, checks, _figures(ctx, checks))
+    page = html_page(ctx, checks, report_figures(ctx, checks))
     text = json.dumps(payload, indent=2, allow_nan=False) + "\n"
     extra = [(name, body) for c in checks for name, body in c.data.get("files", {}).items()]
     try:
