@@ -67,6 +67,7 @@ def test_campaign_command_runs_as_written(tmp_path, monkeypatch, capsys):
         assert (out / name).stat().st_size > 0
     # the README's way to read campaign.parquet, with what the install brings
     (reader,) = [b for b in _blocks("python") if "campaign.parquet" in b]
+    capsys.readouterr()  # the campaign's own lines
     exec(compile(reader, "README.md", "exec"), {})
     printed = capsys.readouterr().out
     assert printed.startswith("8 ") and "max_velocity_error" not in printed.splitlines()[0]
