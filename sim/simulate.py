@@ -212,6 +212,11 @@ class Result:
 
         return result_html(self)
 
+    def __repr__(self) -> str:
+        S = len(self.times)
+        robots = self.X.shape[1] if S else 0
+        return f"Result(name={self.name!r}, status={str(self.status)!r}, robots={robots}, samples={S}, t_end={self.t_end:g})"
+
     def metrics(self) -> dict[str, object]:
         """The keys of ``result.json`` (see the README); a non-finite value is None."""
         return finite_or_none(self._metrics())

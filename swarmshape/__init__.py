@@ -30,7 +30,8 @@ __all__ = [*_SCENARIO_NAMES, "codegen", "sim", "symbolic", "verify"]
 
 
 def __dir__() -> list[str]:
-    return sorted([*globals(), *__all__])
+    # the public names once each, not this module's own imports (annotations, Any, importlib, Path)
+    return sorted({"__version__", *__all__})
 
 
 def __getattr__(name: str) -> Any:

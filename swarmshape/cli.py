@@ -44,11 +44,9 @@ def _shapes(_: argparse.Namespace) -> int:
     for shape in symbolic.SHAPES.values():
         params = ", ".join(f"{k} = {v}" for k, v in shape.parameters.items())
         out.append(f"  {shape.name:<13} {shape.dimension}D  {params}")
-        out.extend(
-            textwrap.wrap(
-                shape.doc, max(shutil.get_terminal_size().columns, 40), initial_indent=" " * 20, subsequent_indent=" " * 20
-            )
-        )
+        text = shape.doc.replace("``", "")  # reST literals read as plain text on a terminal
+        width = max(shutil.get_terminal_size().columns, 40)
+        out.extend(textwrap.wrap(text, width, initial_indent=" " * 20, subsequent_indent=" " * 20, break_on_hyphens=False))
     out.append("")
     out.append("Built-in robot models (use as [robots] model = NAME, or 'custom' with a [model] table):")
     for name, build in symbolic.MODELS.items():
@@ -57,8 +55,9 @@ def _shapes(_: argparse.Namespace) -> int:
         out.append(f"  {name:<20} {params}")
     out.append("")
     out.append("Built-in scenarios (use wherever a SCENARIO is taken):")
+    column = max(len(name) for name in BUILTIN_SCENARIOS) + 1
     for name in BUILTIN_SCENARIOS:
-        out.append(f"  {name:<21} {load_scenario(name).description}")
+        out.append(f"  {name:<{column}} {load_scenario(name).description}")
     print("\n".join(out))
     return 0
 

@@ -62,21 +62,27 @@ class Gains:
     """Numeric gains of (4), (11), (13) and (20)–(21), docs/theory.md §9.
 
     ``Ks`` and ``L`` are diagonals (one value per coordinate / parameter); ``alpha``
-    is one value per robot or a single value for all.
+    is one value per robot or a single value for all; a single number stands for one
+    value.  The defaults are the paper's gains for the circle (``Gains(alpha=50)`` changes
+    one of them).
     """
 
-    Ks: tuple[float, ...]
-    kp: float
-    kij: float
-    gamma: float
-    alpha: tuple[float, ...]
-    L: tuple[float, ...]
-    r: float
-    rN: float
+    Ks: tuple[float, ...] = (30.0,)
+    kp: float = 1.0
+    kij: float = 1.0
+    gamma: float = 150.0
+    alpha: tuple[float, ...] = (70.0,)
+    L: tuple[float, ...] = (0.05,)
+    r: float = 0.3
+    rN: float = 0.6
 
     def __post_init__(self) -> None:
         for name in ("Ks", "alpha", "L"):
-            vals = tuple(getattr(self, name))
+            given = getattr(self, name)
+            try:
+                vals = (given,) if isinstance(given, (int, float)) and not isinstance(given, bool) else tuple(given)
+            except TypeError:
+                raise DesignError(f"controller.{name}: expected a number or a list of numbers, got {given!r}") from None
             if not vals:
                 raise DesignError(f"controller.{name}: expected at least one value, got none")
             for v in vals:

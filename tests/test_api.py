@@ -65,7 +65,7 @@ def test_simulate_save_verify_report_and_codegen(tmp_path):
         sc.verify(states=0)
     assert "Makefile" in {p.name for p in sc.codegen(tmp_path / "c")}
     # the notebook view carries the report's plots, embedded
-    shown = sc.verify(states=5, only=["vdot_identity"])._repr_html_()
+    shown = sc.verify(states=5, only=["vdot_identity"]).to_html()  # what _repr_html_ shows
     assert "Residuals of the V̇ identity" in shown and "src='data:image/png;base64," in shown
 
 
@@ -76,3 +76,22 @@ def test_latex_of_the_design():
     assert r"\beta" in model_latex(S.mass_damper(2))
     assert term_name("Delta xi (7)") == r"\Delta \xi\;\text{(7)}"
     assert term_name("d/dt Delta rho_ij") == r"\tfrac{d}{dt} \Delta \rho_{ij}"
+
+
+def test_gains_default_to_the_papers_and_reprs_are_one_line():
+    """A new user builds Gains by hand (found by the new-user check): the paper's circle gains are the
+    defaults, a single number stands for one value, a wrong type names its field."""
+    g = S.Gains(alpha=50)
+    assert g.alpha == (50.0,) and g.Ks == (30.0,) and (g.kp, g.kij, g.gamma, g.L, g.r, g.rN) == (1, 1, 150, (0.05,), 0.3, 0.6)
+    assert S.Gains(Ks=30, L=0.1).L == (0.1,)
+    with pytest.raises(ValueError, match=r"controller.Ks: expected a number or a list of numbers, got None"):
+        S.Gains(Ks=None)
+    sc = Scenario.from_region(S.circle(), count=3, duration=0.1, output_step=0.05)
+    res = sc.simulate()
+    assert repr(res) == f"Result(name={res.name!r}, status='ok', robots=3, samples={len(res.times)}, t_end={res.t_end:g})"
+    rep = sc.verify(states=2, only=["skew_symmetry"])
+    assert repr(rep).startswith("Report(scenario=") and "\n" not in repr(rep)
+    import swarmshape
+
+    names = dir(swarmshape)
+    assert len(names) == len(set(names)) and "importlib" not in names and {"symbolic", "Scenario"} <= set(names)

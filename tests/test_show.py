@@ -58,6 +58,17 @@ def test_x3_in_a_2d_design_names_the_dimension_and_caret_suggests_power():
 def test_shapes_prints_whole_descriptions(capsys, monkeypatch):
     monkeypatch.setenv("COLUMNS", "200")
     assert main(["shapes"]) == 0
-    out = " ".join(capsys.readouterr().out.split())
-    doc = " ".join(S.crescent.__doc__.strip().split("\n\n")[0].split())
-    assert doc in out and doc.endswith(".")
+    raw = capsys.readouterr().out
+    out = " ".join(raw.split())
+    doc = " ".join(S.crescent.__doc__.strip().split("\n\n")[0].split()).replace("``", "")
+    assert doc in out and doc.endswith(".") and "``" not in raw  # reST literals read as plain text
+    # the scenarios' descriptions start in one column, the longest name included
+    from swarmshape import BUILTIN_SCENARIOS, load_scenario
+
+    starts = {
+        line.index(load_scenario(n).description)
+        for n in BUILTIN_SCENARIOS
+        for line in raw.splitlines()
+        if line.startswith(f"  {n} ")
+    }
+    assert len(starts) == 1

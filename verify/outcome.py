@@ -76,6 +76,9 @@ class Report:
         as ``swarmshape verify`` does (:func:`write_report`); returns the files written."""
         return write_report(self.context, self.checks, Path(out_dir))
 
+    def __repr__(self) -> str:
+        return f"Report(scenario={self.context.name!r}, {self.headline}, checks={len(self.checks)})"
+
     def _repr_html_(self) -> str:
         return self.to_html()
 

@@ -217,7 +217,7 @@ table{table-layout:fixed;width:100%;border-collapse:collapse}
 th:nth-child(1){width:13em} th:nth-child(2){width:7em} th:nth-child(3),th:nth-child(4){width:5.5em}
 td{border-top:1px solid #ccc;padding:4px;vertical-align:top;overflow-wrap:anywhere}
 td code{white-space:normal;overflow-wrap:anywhere} img{max-width:100%;height:auto}
-.equation{overflow-x:auto;max-width:100%}
+.equation{overflow-x:auto;overflow-y:hidden;max-width:100%}
 tr.failed td:nth-child(2){color:#b00;font-weight:bold} tr.passed td:nth-child(2){color:#070} tr.warning td:nth-child(2){color:#a60}
 tr.inconclusive td:nth-child(2){color:#a60;font-weight:bold} tr.error td:nth-child(2){color:#b00}"""
 
