@@ -21,6 +21,7 @@ terms): then nothing is certified, and :class:`Certificate` says why.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -189,12 +190,12 @@ def _region_potentials(ctrl: Controller) -> tuple[sp.Expr, ...]:
     return ctrl.regional.objective_potentials
 
 
-def _potential(expr: sp.Expr, values: dict) -> callable:
+def _potential(expr: sp.Expr, values: dict) -> Callable[[float], float]:
     fn = sp.lambdify(F, expr.xreplace(values), modules="math")
     return lambda f: float(fn(f))
 
 
-def _inverse_increasing(P, level: float) -> float | None:
+def _inverse_increasing(P: Callable[[float], float], level: float) -> float | None:
     """The f > 0 with P(f) = level for P increasing from P(0) = 0 (None if P stays below level)."""
     if level <= 0:
         return 0.0
@@ -206,7 +207,7 @@ def _inverse_increasing(P, level: float) -> float | None:
     return float(brentq(lambda f: _safe(P, f) - level, 0.0, hi, xtol=1e-14 * hi, rtol=1e-14, maxiter=500))
 
 
-def _safe(P, f: float) -> float:
+def _safe(P: Callable[[float], float], f: float) -> float:
     try:
         v = P(f)
     except OverflowError:
