@@ -19,7 +19,7 @@ import numpy as np
 from swarmshape import sim
 from swarmshape.verify.outcome import Report
 
-from .scenario import Scenario, ScenarioError, build_scenario, parse_scenario, parse_toml_value, set_key
+from .scenario import Scenario, ScenarioError, build_scenario, parse_assignment, parse_scenario, set_key
 
 
 def _assignments(assignments: Mapping[str, Any] | Sequence[str]) -> list[tuple[str, Any]]:
@@ -27,13 +27,7 @@ def _assignments(assignments: Mapping[str, Any] | Sequence[str]) -> list[tuple[s
         return list(assignments.items())
     if isinstance(assignments, str):
         assignments = [assignments]
-    out = []
-    for a in assignments:
-        if not isinstance(a, str) or "=" not in a:
-            raise ScenarioError(f"--set: expected KEY=VALUE, got {a!r}")
-        key, text = a.split("=", 1)
-        out.append((key, parse_toml_value(text)))
-    return out
+    return [parse_assignment(a) for a in assignments]
 
 
 def with_overrides(

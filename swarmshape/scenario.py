@@ -423,10 +423,15 @@ def apply_override(raw: dict[str, Any], assignment: str) -> None:
     entries are addressed 1-based: ``objective.2.k=0.5``.  The result is validated with
     the rest of the file.
     """
-    if "=" not in assignment:
+    set_key(raw, *parse_assignment(assignment))
+
+
+def parse_assignment(assignment: object) -> tuple[str, Any]:
+    """``KEY=VALUE`` as (KEY, VALUE read by :func:`parse_toml_value`), for ``--set``."""
+    if not isinstance(assignment, str) or "=" not in assignment:
         raise ScenarioError(f"--set: expected KEY=VALUE, got {assignment!r}")
     key, text = assignment.split("=", 1)
-    set_key(raw, key, parse_toml_value(text))
+    return key, parse_toml_value(text)
 
 
 def set_key(raw: dict[str, Any], key: str, value: Any) -> None:

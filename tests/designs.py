@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import ctypes
+import os
+import subprocess
+from pathlib import Path
+
 import numpy as np
 import swarmshape.codegen as cg
 import swarmshape.symbolic as S
 import sympy as sp
+from swarmshape.codegen.cache import find_compiler
 
 X1, X2 = S.body_symbols(2)
 
@@ -112,3 +118,23 @@ def kinked_designs() -> list[tuple[str, S.Controller]]:
         ("stadium-rotating", S.derive(stadium_max(), motion=S.Motion(2, angle=S.TIME / 5))),
         ("cylinder-3d", S.derive(cylinder(), path=S.Path.paper(3))),
     ]
+
+
+def exported_library(out: Path, prefix: str = "swarmshape") -> ctypes.CDLL:
+    """The controller ``swarmshape codegen`` exported into ``out``, built as a shared library."""
+    cc = find_compiler()
+    assert cc, "no C compiler: the exported controller cannot be built"
+    lib = out / f"lib{prefix}.so"
+    cmd = [cc, "-std=c99", "-O2", "-shared", "-fPIC", "-o", str(lib), str(out / f"{prefix}_controller.c"), "-lm"]
+    subprocess.run(cmd, check=True, capture_output=True)
+    return ctypes.CDLL(os.fspath(lib))
+
+
+def exported_control(lib: ctypes.CDLL, t: float, x, v, theta_hat, alpha: float, neighbour_x, neighbour_v):
+    """One call of the exported ``swarmshape_control``: (its status, u (20), θ̂̇ (21))."""
+    dbl = ctypes.POINTER(ctypes.c_double)
+    arr = [np.ascontiguousarray(a, dtype=float) for a in (x, v, theta_hat, neighbour_x, neighbour_v)]
+    u, thd = (ctypes.c_double * len(arr[0]))(), (ctypes.c_double * len(arr[2]))()
+    ptrs = [a.ctypes.data_as(dbl) for a in arr]
+    flag = lib.swarmshape_control(ctypes.c_double(t), *ptrs[:3], ctypes.c_double(alpha), len(arr[3]), *ptrs[3:], u, thd)
+    return flag, np.array(u), np.array(thd)

@@ -10,15 +10,12 @@ bound, velocity error ≤ 0.1 m/s, V non-increasing.
 
 from __future__ import annotations
 
-import ctypes
-import os
-import subprocess
 from dataclasses import replace
 
 import numpy as np
 import pytest
+from designs import exported_control, exported_library
 from scipy.integrate import solve_ivp
-from swarmshape.codegen.cache import find_compiler
 
 from swarmshape import load_scenario, sim
 from swarmshape.cli import main
@@ -55,10 +52,7 @@ def test_the_exported_controller_in_a_closed_loop_matches_the_simulator(tmp_path
     bound (projection)."""
     out = tmp_path / "ctrl"
     assert main(["codegen", "paper-circle-outside-designed", "--out", str(out), "--neighbours", "4"]) == 0
-    lib_path = out / "libctrl.so"
-    src = str(out / "swarmshape_controller.c")
-    subprocess.run([find_compiler(), "-std=c99", "-O2", "-shared", "-fPIC", "-o", str(lib_path), src, "-lm"], check=True)
-    lib = ctypes.CDLL(os.fspath(lib_path))
+    lib = exported_library(out)
     sc = load_scenario("paper-circle-outside-designed")
     X0 = np.array([[0.0, 0.0], [0.2, 0.0], [-0.7, 0.6], [2.1, 0.0]])
     settings = sim.Settings(duration=0.3, output_step=0.1, rtol=1e-10, atol=1e-12)
@@ -67,20 +61,15 @@ def test_the_exported_controller_in_a_closed_loop_matches_the_simulator(tmp_path
     assert ref.status == "ok"
     N, n, p = 4, 2, 2
     mass, beta = sc.model.true_values
-    dbl = ctypes.POINTER(ctypes.c_double)
 
     def rhs(t, y):
         X, V, H = y[: N * n].reshape(N, n), y[N * n : 2 * N * n].reshape(N, n), y[2 * N * n :].reshape(N, p)
         acc, thd = np.zeros((N, n)), np.zeros((N, p))
         for i in range(N):
             others = [j for j in range(N) if j != i]
-            args = [np.ascontiguousarray(a, dtype=float) for a in (X[i], V[i], H[i], X[others], V[others])]
-            u, th = (ctypes.c_double * n)(), (ctypes.c_double * p)()
-            ptrs = [a.ctypes.data_as(dbl) for a in args]
-            flag = lib.swarmshape_control(ctypes.c_double(t), *ptrs[:3], ctypes.c_double(70.0), N - 1, *ptrs[3:], u, th)
+            flag, u, thd[i] = exported_control(lib, t, X[i], V[i], H[i], 70.0, X[others], V[others])
             assert flag == 0
-            acc[i] = (np.array(u) - beta * V[i]) / mass
-            thd[i] = np.array(th)
+            acc[i] = (u - beta * V[i]) / mass
         return np.concatenate([V.ravel(), acc.ravel(), thd.ravel()])
 
     y0 = np.concatenate([X0.ravel(), np.zeros(N * n), np.tile(sc.estimate, N)])

@@ -8,8 +8,6 @@ evaluate what is left, and a region that is not C¹ is still refused.
 from __future__ import annotations
 
 import ctypes
-import os
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +15,18 @@ import pytest
 import swarmshape.codegen as cg
 import swarmshape.symbolic as S
 import sympy as sp
-from designs import STADIUM_K, close, gains, kinked_designs, not_c1_square, random_states, stadium_abs, stadium_max
-from swarmshape.codegen.cache import find_compiler
+from designs import (
+    STADIUM_K,
+    close,
+    exported_control,
+    exported_library,
+    gains,
+    kinked_designs,
+    not_c1_square,
+    random_states,
+    stadium_abs,
+    stadium_max,
+)
 
 from swarmshape import sim
 from swarmshape.cli import main
@@ -215,11 +223,7 @@ def _export_library(tmp_path: Path) -> ctypes.CDLL:
     """``swarmshape codegen examples/stadium.toml``, its controller built as a shared library."""
     out = tmp_path / "ctrl"
     assert main(["codegen", STADIUM_TOML, "--out", str(out), "--neighbours", "4"]) == 0
-    cc = find_compiler() or pytest.skip("no C compiler")
-    lib = out / "libctrl.so"
-    cmd = [cc, "-std=c99", "-O2", "-shared", "-fPIC", "-o", str(lib), str(out / "swarmshape_controller.c"), "-lm"]
-    subprocess.run(cmd, check=True, capture_output=True)
-    return ctypes.CDLL(os.fspath(lib))
+    return exported_library(out)
 
 
 def test_exported_stadium_controller_matches_the_compiled_backend(tmp_path, rng):
@@ -229,7 +233,6 @@ def test_exported_stadium_controller_matches_the_compiled_backend(tmp_path, rng)
     lib = _export_library(tmp_path)
     sc = load_scenario(STADIUM_TOML)
     be = cg.make_backend(cg.build(sc.controller, sc.gains), "compiled")
-    dbl = ctypes.POINTER(ctypes.c_double)
     states = [random_states(sc.controller, 5, rng)[1:3] for _ in range(3)] + [_on_the_kinks(v1) for v1 in (1.0, 0.3)]
     for X, V in states:
         H = rng.uniform(0, 1, size=(len(X), 2))
@@ -237,13 +240,10 @@ def test_exported_stadium_controller_matches_the_compiled_backend(tmp_path, rng)
         X, V, H = X[:5], V[:5], H[:5]
         X[1:] = X[0] + rng.normal(scale=0.2, size=(4, 2))
         ref = be.all_terms(0.0, X, V, H, np.zeros(4, dtype=np.int64), np.arange(1, 5), _swarm(5, sc.controller))
-        u, thd = (ctypes.c_double * 2)(), (ctypes.c_double * 2)()
-        arr = [np.ascontiguousarray(a, dtype=float) for a in (X[0], V[0], H[0], X[1:], V[1:])]
-        ptrs = [a.ctypes.data_as(dbl) for a in arr]
-        flag = lib.swarmshape_control(ctypes.c_double(0.0), *ptrs[:3], ctypes.c_double(70.0), 4, *ptrs[3:], u, thd)
+        flag, u, thd = exported_control(lib, 0.0, X[0], V[0], H[0], 70.0, X[1:], V[1:])
         assert flag == 0
-        np.testing.assert_allclose(np.array(u), ref["u"][0], rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(np.array(thd), ref["thetahat_dot"][0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(u, ref["u"][0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(thd, ref["thetahat_dot"][0], rtol=1e-12, atol=1e-12)
 
 
 def test_stadium_example_simulates_and_exports_from_the_cli(tmp_path):

@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import ctypes
 import math
-import os
-import subprocess
 from dataclasses import replace
 
 import numpy as np
@@ -13,8 +10,7 @@ import pytest
 import swarmshape.codegen as cg
 import swarmshape.symbolic as S
 import sympy as sp
-from designs import close, gains, random_states
-from swarmshape.codegen.cache import find_compiler
+from designs import close, exported_control, exported_library, gains, random_states
 from swarmshape.symbolic import potentials as P
 
 from swarmshape import load_scenario, sim, verify
@@ -226,23 +222,16 @@ def test_the_exported_controller_matches_the_compiled_backend(tmp_path, rng):
     spec.write_text(TOML)
     out = tmp_path / "ctrl"
     assert main(["codegen", str(spec), "--out", str(out), "--neighbours", "4"]) == 0
-    cc = find_compiler() or pytest.skip("no C compiler")
-    lib_path = out / "libctrl.so"
-    cmd = [cc, "-std=c99", "-O2", "-shared", "-fPIC", "-o", str(lib_path), str(out / "swarmshape_controller.c"), "-lm"]
-    subprocess.run(cmd, check=True, capture_output=True)
-    lib = ctypes.CDLL(os.fspath(lib_path))
+    lib = exported_library(out)
     sc = load_scenario(str(spec))
     be = cg.make_backend(cg.build(sc.controller, sc.gains), "compiled")
-    dbl = ctypes.POINTER(ctypes.c_double)
     for _ in range(3):
         X = np.vstack([[2.5, 0.5], np.array([2.5, 0.5]) + rng.normal(scale=0.15, size=(4, 2))])
         V, H = rng.normal(size=(5, 2)), rng.uniform(0, 1, size=(5, 2))
         ref = be.all_terms(0.0, X, V, H, np.zeros(4, dtype=np.int64), np.arange(1, 5),
                            cg.Swarm(np.full(5, 70.0), np.tile(sc.controller.model.true_values, (5, 1))))  # fmt: skip
         assert np.any(np.linalg.norm(X[1:] - X[0], axis=1) < sc.gains.r)
-        u, thd = (ctypes.c_double * 2)(), (ctypes.c_double * 2)()
-        arr = [np.ascontiguousarray(a, dtype=float) for a in (X[0], V[0], H[0], X[1:], V[1:])]
-        ptrs = [a.ctypes.data_as(dbl) for a in arr]
-        assert lib.swarmshape_control(ctypes.c_double(0.0), *ptrs[:3], ctypes.c_double(70.0), 4, *ptrs[3:], u, thd) == 0
-        np.testing.assert_allclose(np.array(u), ref["u"][0], rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(np.array(thd), ref["thetahat_dot"][0], rtol=1e-12, atol=1e-12)
+        flag, u, thd = exported_control(lib, 0.0, X[0], V[0], H[0], 70.0, X[1:], V[1:])
+        assert flag == 0
+        np.testing.assert_allclose(u, ref["u"][0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(thd, ref["thetahat_dot"][0], rtol=1e-12, atol=1e-12)

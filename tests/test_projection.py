@@ -7,7 +7,6 @@ tested here on every backend and in the C export; without bounds nothing changes
 
 from __future__ import annotations
 
-import ctypes
 import os
 import subprocess
 import sys
@@ -18,8 +17,7 @@ import pytest
 import swarmshape.codegen as cg
 import swarmshape.symbolic as S
 import sympy as sp
-from designs import close, gains, random_states
-from swarmshape.codegen.cache import find_compiler
+from designs import close, exported_control, exported_library, gains, random_states
 from swarmshape.codegen.export import export_sources
 
 from swarmshape import load_scenario, sim, verify
@@ -103,14 +101,9 @@ def test_exported_controller_with_bounds_matches_the_compiled_backend(tmp_path, 
     assert main(["codegen", "paper-circle", "--out", str(out), "--neighbours", "4", *sets]) == 0
     header = (out / "swarmshape_controller.h").read_text()
     assert "parameter bounds M in [0.2, 5], beta in [0, 2]" in header
-    cc = find_compiler() or pytest.skip("no C compiler")
-    lib_path = out / "libctrl.so"
-    cmd = [cc, "-std=c99", "-O2", "-shared", "-fPIC", "-o", str(lib_path), str(out / "swarmshape_controller.c"), "-lm"]
-    subprocess.run(cmd, check=True, capture_output=True)
-    lib = ctypes.CDLL(os.fspath(lib_path))
+    lib = exported_library(out)
     sc = load_scenario("paper-circle", [s for s in sets if s != "--set"])
     be = cg.make_backend(cg.build(sc.controller, sc.gains), "compiled")
-    dbl = ctypes.POINTER(ctypes.c_double)
     stopped = 0
     for _ in range(12):
         _, X, V, _, _, _, _ = random_states(sc.controller, 5, rng)
@@ -118,13 +111,11 @@ def test_exported_controller_with_bounds_matches_the_compiled_backend(tmp_path, 
         H = _edge_estimates(5, rng)
         swarm = cg.Swarm(np.full(5, 70.0), np.tile(sc.controller.model.true_values, (5, 1)))
         ref = be.all_terms(0.0, X, V, H, np.zeros(4, dtype=np.int64), np.arange(1, 5), swarm)
-        u, thd = (ctypes.c_double * 2)(), (ctypes.c_double * 2)()
-        arr = [np.ascontiguousarray(a, dtype=float) for a in (X[0], V[0], H[0], X[1:], V[1:])]
-        ptrs = [a.ctypes.data_as(dbl) for a in arr]
-        assert lib.swarmshape_control(ctypes.c_double(0.0), *ptrs[:3], ctypes.c_double(70.0), 4, *ptrs[3:], u, thd) == 0
-        np.testing.assert_allclose(np.array(u), ref["u"][0], rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(np.array(thd), ref["thetahat_dot"][0], rtol=1e-12, atol=1e-12)
-        stopped += int(np.sum(np.array(thd) == 0))
+        flag, u, thd = exported_control(lib, 0.0, X[0], V[0], H[0], 70.0, X[1:], V[1:])
+        assert flag == 0
+        np.testing.assert_allclose(u, ref["u"][0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(thd, ref["thetahat_dot"][0], rtol=1e-12, atol=1e-12)
+        stopped += int(np.sum(thd == 0))
     assert stopped  # some state had a component stopped by the projection
 
 
