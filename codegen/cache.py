@@ -54,6 +54,24 @@ def find_compiler() -> str | None:
 
 
 @lru_cache(maxsize=8)
+def openmp_flags(cc: str) -> tuple[str, ...]:
+    """``("-fopenmp",)`` if ``cc`` builds and links an OpenMP shared library, else ``()``.
+
+    The generated C's parallel loops are ``#pragma omp``: without OpenMP they compile
+    to the same loops on one thread.
+    """
+    with tempfile.TemporaryDirectory(prefix="swarmshape-omp-") as tmp:
+        src = Path(tmp) / "omp.c"
+        src.write_text("#include <omp.h>\nint ss_threads(void) { return omp_get_max_threads(); }\n", encoding="utf-8")
+        cmd = [cc, *CFLAGS, "-fopenmp", "-o", str(Path(tmp) / "omp.so"), str(src)]
+        try:
+            ok = subprocess.run(cmd, capture_output=True, timeout=60, check=False).returncode == 0
+        except (OSError, subprocess.TimeoutExpired):
+            ok = False
+    return ("-fopenmp",) if ok else ()
+
+
+@lru_cache(maxsize=8)
 def _compiler_identity(cc: str) -> str:
     try:
         out = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30, check=False)
@@ -90,8 +108,10 @@ def _digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def compile_shared(source: str, name: str, extra_flags: tuple[str, ...] = ()) -> Library:
+def compile_shared(source: str, name: str, extra_flags: tuple[str, ...] = (), openmp: bool = False) -> Library:
     """Compile ``source`` into ``<cache>/<name>-<hash>.so`` unless a verified copy exists.
+
+    ``openmp``: with ``-fopenmp`` when the compiler supports it (:func:`openmp_flags`).
 
     Raises
     ------
@@ -101,7 +121,7 @@ def compile_shared(source: str, name: str, extra_flags: tuple[str, ...] = ()) ->
     cc = find_compiler()
     if cc is None:
         raise CodegenError("no C compiler found (gcc, cc or $CC)")
-    flags = CFLAGS + tuple(extra_flags)
+    flags = CFLAGS + tuple(extra_flags) + (openmp_flags(cc) if openmp else ())
     key = hashlib.sha256("\0".join([source, _compiler_identity(cc), *flags]).encode()).hexdigest()[:24]
     root = cache_dir()
     lib = root / f"{name}-{key}.so"

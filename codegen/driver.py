@@ -43,6 +43,7 @@ class CStatus(IntEnum):
     BUDGET = 7  #: refinement: the budget of refinement steps is spent
     PAIR_FAILED = 8  #: the CasADi pair function reported a failure for the pair where[0], where[1]
     PAIR_NONFINITE = 9  #: the force or force_dot of the pair (where[0], where[1]) is not finite
+    PAUSE = 10  #: the whole-step integrator took its steps per call without reaching T: call again
 
 
 _CTYPES = {"double": ctypes.c_double, "long long": ctypes.c_longlong, "int": ctypes.c_int}
@@ -115,17 +116,31 @@ def c_defines(values: Mapping[str, int | float]) -> str:
     return "".join(f"#define SS_{name} {v!r}\n" for name, v in values.items())
 
 
+def robot_dynamics(design: Design) -> ca.Function:
+    """``ss_robot_dyn(t, x, v, thetahat, rho, rhodot, alpha, theta) -> (acc, thetahat_dot, f)``: the
+    part of the robot function an integrator needs (without V, V̇ and the other outputs,
+    which CasADi would otherwise compute at every stage: 129 of its 179 instructions on
+    the paper's circle)."""
+    ins = design.robot.sx_in()
+    outs = dict(zip(ROBOT_OUTPUTS, design.robot.call(ins)))
+    return ca.Function(
+        "ss_robot_dyn", ins, [outs["acc"], outs["thetahat_dot"], outs["f"]], list(design.robot.name_in()),
+        ["acc", "thetahat_dot", "f"],
+    )  # fmt: skip
+
+
 def _prelude(design: Design) -> str:
-    robot, pair = design.robot, design.pair
+    robot = design.robot
+    fns = (robot, design.pair, robot_dynamics(design))
     constants = {
         "N": design.n,
         "P": design.p,
         "M": design.m,
         "R2": float(design.gains.r) ** 2,
-        "SZ_ARG": max(robot.sz_arg(), pair.sz_arg()),
-        "SZ_RES": max(robot.sz_res(), pair.sz_res()),
-        "SZ_IW": max(robot.sz_iw(), pair.sz_iw(), 1),
-        "SZ_W": max(robot.sz_w(), pair.sz_w(), 1),
+        "SZ_ARG": max(fn.sz_arg() for fn in fns),
+        "SZ_RES": max(fn.sz_res() for fn in fns),
+        "SZ_IW": max(*(fn.sz_iw() for fn in fns), 1),
+        "SZ_W": max(*(fn.sz_w() for fn in fns), 1),
         "NOUT": robot.n_out(),
         "FIDX": ROBOT_OUTPUTS.index("f"),
         "VDIDX": ROBOT_OUTPUTS.index("Vdot"),
@@ -153,6 +168,7 @@ def generate_source(design: Design, extra: Sequence[str] = ()) -> str:
     cg = ca.CodeGenerator("ss_design", {"with_header": False, "casadi_int": "long long int"})
     cg.add(design.robot)
     cg.add(design.pair)
+    cg.add(robot_dynamics(design))
     parts = [f"/* swarmshape design {design.key}: generated, do not edit */\n", cg.dump(), _prelude(design)]
     parts.append(package_c(__package__, "ss_driver.c"))
     return "".join([*parts, *extra])

@@ -5,7 +5,8 @@ robot over a neighbour list kept exact; :class:`SubsetRHS` evaluates a few robot
 neighbours' states are given (the multirate refinement's Python path).  Both run on any
 :mod:`codegen` backend; on the compiled one each evaluation is one call of the C driver
 ``ss_swarm_rhs``.  :func:`make_backend` builds a backend whose library also holds the
-simulator's own C, the multirate refinement ``ss_refine`` (``sim/c/ss_refine.c``).
+simulator's own C: the multirate refinement ``ss_refine`` (``sim/c/ss_refine.c``) and
+the whole-step DOPRI5 ``ss_dopri5`` (``sim/c/ss_dopri5.c``).
 """
 
 from __future__ import annotations
@@ -60,12 +61,14 @@ def refinement_source() -> str:
 
 
 def make_backend(design: codegen.Design, name: str = "compiled") -> codegen.Backend:
-    """:func:`codegen.make_backend` with the simulator's C (``ss_refine``) compiled in.
+    """:func:`codegen.make_backend` with the simulator's C (``ss_refine``, ``ss_dopri5``) compiled in.
 
     The backend :func:`sim.simulate` and the verifier use, so that one design has one
     library in the cache.
     """
-    return codegen.make_backend(design, name, extra_c=(refinement_source(),))
+    from .dopri5 import step_source  # sim.dopri5 builds on this module
+
+    return codegen.make_backend(design, name, extra_c=(refinement_source(), step_source()))
 
 
 class FlatRHS:

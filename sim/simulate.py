@@ -25,16 +25,18 @@ from pathlib import Path
 import numpy as np
 from scipy.integrate import ode
 from swarmshape.codegen.files import finite_or_none
+from swarmshape.codegen import CStatus
 from swarmshape.symbolic import Controller, Gains, SwarmshapeError
 
 from swarmshape import codegen
 
 from .certified import Certificate, certify_or_say_why
 from .diagnose import RunWarning, collapse_reason, run_warnings
+from .dopri5 import CompiledDopri5, available_threads
 from .initial import Placement, inside, outside
 from .multirate import MultirateDopri5
 from .neighbours import NeighbourList, both_orders, min_pair_distance, pairs_within, spatial_order
-from .rhs import FlatRHS, make_backend
+from .rhs import FlatRHS, _failure, make_backend
 from .state import StateLayout, Status
 
 # From about this many robots the multirate scheme is faster than DOPRI5 (benchmarks/
@@ -59,6 +61,7 @@ class Settings:
     min_step: float = 1e-12
     backend: str = "compiled"
     method: str = "auto"  # "dopri5", "multirate" (sim.multirate), or "auto": multirate from AUTO_MULTIRATE robots
+    threads: int | None = None  # threads of the compiled DOPRI5's right-hand side; None: every core (sim.dopri5)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -337,11 +340,19 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
     problem = _build_problem(setup, vdot_integral)
     method = _choose_method(st, setup.count, vdot_integral)
     fault, steps, interrupt = _Fault(), _Steps(), _Interrupt()
-    solver = _make_solver(method, _make_rhs(problem, fault, vdot_integral), problem.flat, setup.gains.r, st)
-    solver.set_solout(_make_solout(steps, fault, interrupt, st))
-    solver.set_initial_value(problem.y0, 0.0)
-    with interrupt:
-        integration = _integrate(solver, problem.y0, _output_grid(st), steps, fault, method, st, progress)
+    if method == "dopri5" and isinstance(problem.backend, codegen.CompiledBackend):
+        solver = CompiledDopri5(
+            problem.flat, rtol=st.rtol, atol=st.atol, min_step=st.min_step, max_steps=st.max_steps, duration=st.duration,
+            threads=st.threads or available_threads(), quadrature=vdot_integral, q_unit=problem.q_unit,
+        ).set_initial_value(problem.y0, 0.0)  # fmt: skip
+        with interrupt:
+            integration = _integrate_compiled(solver, _output_grid(st), steps, fault, interrupt, problem, st, progress)
+    else:
+        solver = _make_solver(method, _make_rhs(problem, fault, vdot_integral), problem.flat, setup.gains.r, st)
+        solver.set_solout(_make_solout(steps, fault, interrupt, st))
+        solver.set_initial_value(problem.y0, 0.0)
+        with interrupt:
+            integration = _integrate(solver, problem.y0, _output_grid(st), steps, fault, method, st, progress)
     if steps.status == Status.DIVERGED and not fault.hit:
         steps.reason = _explain_collapse(steps.reason, problem, setup, solver)
     return _collect(setup, problem, integration, steps, method, solver, wall0, vdot_integral)
@@ -534,6 +545,62 @@ def _integrate(
         if progress is not None:
             progress(T)
     return out
+
+
+def _integrate_compiled(
+    solver: CompiledDopri5, grid: list[float], steps: _Steps, fault: _Fault, interrupt: _Interrupt, problem: _Problem,
+    st: Settings, progress,
+) -> _Integration:  # fmt: skip
+    """:func:`_integrate` for :class:`sim.dopri5.CompiledDopri5`: one C call per output time."""
+    out = _Integration(times=[0.0], states=[solver.y.copy()])
+    for T in grid[1:]:
+        t0 = time.perf_counter()
+        code = solver.advance(T)
+        while code == CStatus.PAUSE and not interrupt.hit:
+            code = solver.advance(T)
+        out.wall_s += time.perf_counter() - t0
+        steps.count = solver.accepted
+        out.stiff_restarts = solver.stiff
+        if code != CStatus.OK:
+            steps.stop(*_compiled_stopped(code, solver, fault, problem, st))
+            out.t_end = solver.t
+            break
+        if not np.all(np.isfinite(solver.y_out)):
+            steps.stop(Status.DIVERGED, f"non-finite state at t = {T:.6g} s")
+            out.t_end = T
+            break
+        out.times.append(T)
+        out.states.append(solver.y_out.copy())
+        out.t_end = T
+        if progress is not None:
+            progress(T)
+    return out
+
+
+def _compiled_stopped(
+    code: int, solver: CompiledDopri5, fault: _Fault, problem: _Problem, st: Settings
+) -> tuple[Status, str]:
+    """Status and reason of a compiled DOPRI5 run that stopped with ``code`` (a CStatus)."""
+    t, flat = solver.t, problem.flat
+    if code == CStatus.PAUSE:
+        return Status.INTERRUPTED, f"interrupted (SIGINT) at t = {t:.6g} s"
+    if code == CStatus.BUDGET:
+        return Status.FAILED, f"step budget exhausted: {st.max_steps} steps by t = {t:.6g} s"
+    if code == CStatus.STEP_TOO_SMALL:
+        return Status.DIVERGED, f"step size fell below the floor {st.min_step:g} s at t = {t:.6g} s"
+    i, j = solver.where
+    if code in (CStatus.ROBOT_NONFINITE, CStatus.PAIR_NONFINITE):
+        if code == CStatus.ROBOT_NONFINITE:
+            flat.nonfinite_robot = i
+        else:
+            flat.nonfinite_pair = (i, j)
+        fault.t, fault.what = solver.t_fail, _rhs_failure_reason(flat, problem.perm)
+        return Status.DIVERGED, f"{fault.what} at t = {fault.t:.6g} s"
+    if code in (CStatus.ROBOT_FAILED, CStatus.PAIR_FAILED):
+        fault.error = _failure(code, solver.where_array)
+        return Status.FAILED, f"right-hand side failed at t = {solver.t_fail:.6g} s: {fault.error}"
+    fault.t, fault.what = solver.t_fail, "non-finite error estimate"
+    return Status.DIVERGED, f"non-finite error estimate at t = {solver.t_fail:.6g} s"
 
 
 def _integrate_to(solver, T: float, steps: _Steps, fault: _Fault, out: _Integration) -> tuple[np.ndarray, int]:

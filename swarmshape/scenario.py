@@ -85,7 +85,7 @@ TABLE_KEYS = {
     "robots": {"count", "model", "mass", "damping", "parameters", "estimate", "initial", "initial_velocity", "seed", "bounds"},
     "model": {"name", "parameters", "M", "C", "D", "g"},
     "controller": {"Ks", "kp", "kij", "gamma", "alpha", "L", "r", "rN"},
-    "simulation": {"duration", "output_step", "rtol", "atol", "max_steps", "min_step", "backend", "method"},
+    "simulation": {"duration", "output_step", "rtol", "atol", "max_steps", "min_step", "backend", "method", "threads"},
 }
 #: The paper's gains for the circle (docs/theory.md §9); every scenario starts from them.
 DEFAULT_CONTROLLER = {"Ks": 30.0, "kp": 1.0, "kij": 1.0, "gamma": 150.0, "alpha": 70.0, "L": 0.05, "r": 0.3, "rN": 0.6}
@@ -645,6 +645,7 @@ def _settings(rd: _Reader, raw: dict[str, Any]) -> Settings:
         min_step=rd.number(sim.get("min_step", defaults.min_step), "simulation.min_step", positive=True),
         backend=rd.string(sim.get("backend", defaults.backend), "simulation.backend", BACKENDS),
         method=rd.string(sim.get("method", defaults.method), "simulation.method", ("auto", "dopri5", "multirate")),
+        threads=rd.integer(sim["threads"], "simulation.threads", 1, 1024) if "threads" in sim else None,
     )
 
 

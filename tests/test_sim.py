@@ -100,7 +100,10 @@ def test_reused_neighbour_list_matches_rebuilding_every_time(monkeypatch):
     reused = sim.simulate(setup)
     monkeypatch.setattr(sim.NeighbourList, "max_displacement", property(lambda self: 0.0))
     every = sim.simulate(setup)
-    assert every.rebuilds >= every.rhs_evaluations and reused.rebuilds < reused.rhs_evaluations / 20
+    # Every evaluation at new positions rebuilds; the robots start at rest, so the first
+    # evaluations (at t = 0, HINIT's and the first step's second stage, x + h a21 v = x)
+    # are at the positions the list was built at and need none.
+    assert every.rebuilds >= every.rhs_evaluations - 3 and reused.rebuilds < reused.rhs_evaluations / 20
     np.testing.assert_allclose(reused.X[-1], every.X[-1], rtol=0, atol=1e-8)
 
 

@@ -1,0 +1,107 @@
+"""The whole-step DOPRI5 in C (sim.dopri5, sim/c/ss_dopri5.c) against Python references.
+
+* One step of given size: the C's y(t + h) against the same Dormand–Prince step taken in
+  numpy over the compiled right-hand side (sim.multirate._stages): the arithmetic is the
+  same up to the order of the pair sums, so they agree to rounding.
+* The step sequence: dopri5.f's controller and HINIT, written once in C, take the same
+  accepted steps as scipy's dopri5 (Hairer's Fortran) on the same problem.
+* Thread-count independence: every sum in a fixed order, so 1 and 2 threads give the same
+  trajectories bit for bit (at a size where the parallel loops do run, >= SS_PAR_MIN).
+* Dense output: samples between steps within the tolerance of a tight reference.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.integrate import ode
+from swarmshape.codegen import CStatus
+from swarmshape.sim.dopri5 import _IP, CompiledDopri5
+from swarmshape.sim.multirate import _stages
+
+from swarmshape import load_scenario, sim
+
+SIM = sys.modules["swarmshape.sim.simulate"]
+
+
+def _problem(count: int = 12, duration: float = 1.0, **settings):
+    sets = [f"robots.count={count}", f"simulation.duration={duration!r}"]
+    setup = load_scenario("paper-circle", sets).setup()
+    setup = replace(setup, settings=replace(setup.settings, **settings))
+    return setup, SIM._build_problem(setup, False)
+
+
+def _solver(problem, st, duration: float, threads: int = 1) -> CompiledDopri5:
+    return CompiledDopri5(
+        problem.flat, rtol=st.rtol, atol=st.atol, min_step=st.min_step, max_steps=st.max_steps, duration=duration,
+        threads=threads,
+    ).set_initial_value(problem.y0, 0.0)  # fmt: skip
+
+
+@pytest.mark.parametrize("h", [1e-4, 3e-3])
+def test_one_step_equals_the_numpy_dormand_prince_step(h):
+    setup, problem = _problem()
+    # A run whose end is t = h takes exactly one step of size h (the last step is cut to the end).
+    solver = _solver(problem, setup.settings, duration=h)
+    solver._dp[1] = h  # dp[h]: skip HINIT, take this step size
+    assert solver.advance(h) == CStatus.OK
+    assert solver.accepted == 1
+    flat = problem.flat
+    y0 = problem.y0.copy()
+    y1, _ = _stages(flat, 0.0, y0, flat(0.0, y0), h)
+    np.testing.assert_allclose(solver.y_out, y1, rtol=1e-12, atol=1e-14 * np.max(np.abs(y1)))
+    assert not np.allclose(y1, y0)  # the step moved the state
+
+
+def test_step_sequence_is_scipy_dopri5s():
+    setup, problem = _problem(duration=0.5)
+    st = setup.settings
+    # scipy's dopri5 (dopri5.f) in one call to the end: its accepted step times via solout.
+    flat, y0 = problem.flat, problem.y0.copy()
+    times: list[float] = []
+    ref = ode(lambda t, y: flat(t, y)).set_integrator("dopri5", rtol=st.rtol, atol=st.atol, nsteps=10**6)
+    ref.set_solout(lambda t, y: times.append(t))
+    ref.set_initial_value(y0, 0.0)
+    y_ref = ref.integrate(0.5)
+    assert ref.successful()
+    scipy_steps = np.diff(times)[1:] if times[0] == 0.0 else np.diff([0.0, *times])
+    # The C, one step per call (call_steps = 1: it pauses after every step), to the same end.
+    solver = _solver(problem, st, duration=0.5)
+    solver._ip[_IP["call_steps"]] = 1
+    c_times = []
+    while (code := solver.advance(0.5)) == CStatus.PAUSE:
+        c_times.append(solver.t)
+    assert code == CStatus.OK
+    c_steps = np.diff([0.0, *c_times, 0.5])
+    assert len(c_steps) == len(scipy_steps) > 20
+    np.testing.assert_allclose(c_steps, scipy_steps, rtol=1e-8)
+    np.testing.assert_allclose(solver.y_out, y_ref, rtol=1e-9, atol=1e-12)
+
+
+def test_trajectories_do_not_depend_on_the_thread_count():
+    # 300 robots: above SS_PAR_MIN (256), so the pair and robot loops run on both threads.
+    runs = []
+    for threads in (1, 2):
+        setup = load_scenario(
+            "paper-circle", ["robots.count=300", "region.radius=2.6", "simulation.duration=0.3", f"simulation.threads={threads}"]
+        ).setup()
+        res = sim.simulate(setup)
+        assert res.status == sim.Status.OK
+        runs.append(res)
+    a, b = runs
+    assert a.rhs_evaluations == b.rhs_evaluations and a.steps == b.steps
+    for name in ("X", "V", "H", "lyapunov"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+def test_dense_output_holds_the_tolerance_between_steps():
+    setup, _ = _problem(duration=2.0, output_step=0.01)
+    res = sim.simulate(setup)
+    ref = sim.simulate(replace(setup, settings=replace(setup.settings, rtol=1e-11, atol=1e-13)))
+    assert res.status == ref.status == sim.Status.OK and res.steps < len(res.times)  # several samples per step
+    err = np.max(np.abs(res.X - ref.X))
+    # rtol 1e-6 on positions of about 1 m: a global error of a few 1e-6 is the tolerance's own scale.
+    assert err < 2e-5, err
