@@ -202,9 +202,7 @@ class CompiledBackend(CasadiBackend):
     name = "compiled"
 
     def __init__(self, design: Design, extra_sources: Sequence[str] = ()) -> None:
-        self.library: Library = compile_shared(
-            generate_source(design, extra_sources), f"ss_{design.key}", openmp=True
-        )
+        self.library: Library = compile_shared(generate_source(design, extra_sources), f"ss_{design.key}", openmp=True)
         path = str(self.library.path)
         super().__init__(design, ca.external("ss_robot", path), ca.external("ss_pair", path))
         self._lib = ctypes.CDLL(path)

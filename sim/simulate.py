@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 from scipy.integrate import ode
-from swarmshape.codegen.files import finite_or_none
 from swarmshape.codegen import CStatus
+from swarmshape.codegen.files import finite_or_none
 from swarmshape.symbolic import Controller, Gains, SwarmshapeError
 
 from swarmshape import codegen
@@ -577,9 +577,7 @@ def _integrate_compiled(
     return out
 
 
-def _compiled_stopped(
-    code: int, solver: CompiledDopri5, fault: _Fault, problem: _Problem, st: Settings
-) -> tuple[Status, str]:
+def _compiled_stopped(code: int, solver: CompiledDopri5, fault: _Fault, problem: _Problem, st: Settings) -> tuple[Status, str]:
     """Status and reason of a compiled DOPRI5 run that stopped with ``code`` (a CStatus)."""
     t, flat = solver.t, problem.flat
     if code == CStatus.PAUSE:
