@@ -60,7 +60,9 @@ class Settings:
     max_steps: int = 5_000_000
     min_step: float = 1e-12
     backend: str = "compiled"
-    method: str = "auto"  # "dopri5", "multirate" (sim.multirate), or "auto": multirate from AUTO_MULTIRATE robots
+    # "dopri5" (in C on the compiled backend: sim.dopri5), "multirate" (sim.multirate), "dopri5-scipy" (scipy's
+    # dopri5 over the same right-hand side: the reference the C step is checked against), or "auto".
+    method: str = "auto"
     threads: int | None = None  # threads of the compiled DOPRI5's right-hand side; None: every core (sim.dopri5)
 
 

@@ -626,6 +626,10 @@ def _run_part(rd: _Reader, raw: dict[str, Any], robots: dict[str, Any], n: int, 
     }  # fmt: skip
 
 
+#: The values of ``simulation.method`` (sim.simulate.Settings.method).
+METHODS = ("auto", "dopri5", "multirate", "dopri5-scipy")
+
+
 def _settings(rd: _Reader, raw: dict[str, Any]) -> Settings:
     """``[simulation]``, validated."""
     sim = rd.table(raw.get("simulation", {}), "simulation", TABLE_KEYS["simulation"])
@@ -644,7 +648,7 @@ def _settings(rd: _Reader, raw: dict[str, Any]) -> Settings:
         max_steps=rd.integer(sim.get("max_steps", defaults.max_steps), "simulation.max_steps", 1),
         min_step=rd.number(sim.get("min_step", defaults.min_step), "simulation.min_step", positive=True),
         backend=rd.string(sim.get("backend", defaults.backend), "simulation.backend", BACKENDS),
-        method=rd.string(sim.get("method", defaults.method), "simulation.method", ("auto", "dopri5", "multirate")),
+        method=rd.string(sim.get("method", defaults.method), "simulation.method", METHODS),
         threads=rd.integer(sim["threads"], "simulation.threads", 1, 1024) if "threads" in sim else None,
     )
 

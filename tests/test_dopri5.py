@@ -67,13 +67,14 @@ def test_step_sequence_is_scipy_dopri5s():
     ref.set_initial_value(y0, 0.0)
     y_ref = ref.integrate(0.5)
     assert ref.successful()
-    scipy_steps = np.diff(times)[1:] if times[0] == 0.0 else np.diff([0.0, *times])
+    scipy_steps = np.diff(times if times[0] == 0.0 else [0.0, *times])  # dopri5 reports its start too
     # The C, one step per call (call_steps = 1: it pauses after every step), to the same end.
     solver = _solver(problem, st, duration=0.5)
     solver._ip[_IP["call_steps"]] = 1
     c_times = []
     while (code := solver.advance(0.5)) == CStatus.PAUSE:
-        c_times.append(solver.t)
+        if not c_times or solver.t > c_times[-1]:  # a pause after a rejected attempt is at the same t
+            c_times.append(solver.t)
     assert code == CStatus.OK
     c_steps = np.diff([0.0, *c_times, 0.5])
     assert len(c_steps) == len(scipy_steps) > 20
@@ -82,12 +83,11 @@ def test_step_sequence_is_scipy_dopri5s():
 
 
 def test_trajectories_do_not_depend_on_the_thread_count():
-    # 300 robots: above SS_PAR_MIN (256), so the pair and robot loops run on both threads.
+    # 1,000 robots (the paper's density): at SS_PAR_MIN, so the pair and robot loops run on both threads.
     runs = []
     for threads in (1, 2):
-        setup = load_scenario(
-            "paper-circle", ["robots.count=300", "region.radius=2.6", "simulation.duration=0.3", f"simulation.threads={threads}"]
-        ).setup()
+        sets = ["robots.count=1000", "region.radius=4.75", "simulation.duration=0.01", "simulation.method=dopri5"]
+        setup = load_scenario("paper-circle", [*sets, f"simulation.threads={threads}"]).setup()
         res = sim.simulate(setup)
         assert res.status == sim.Status.OK
         runs.append(res)
@@ -98,7 +98,7 @@ def test_trajectories_do_not_depend_on_the_thread_count():
 
 
 def test_dense_output_holds_the_tolerance_between_steps():
-    setup, _ = _problem(duration=2.0, output_step=0.01)
+    setup, _ = _problem(duration=2.0, output_step=0.002)
     res = sim.simulate(setup)
     ref = sim.simulate(replace(setup, settings=replace(setup.settings, rtol=1e-11, atol=1e-13)))
     assert res.status == ref.status == sim.Status.OK and res.steps < len(res.times)  # several samples per step

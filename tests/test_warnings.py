@@ -6,6 +6,7 @@ import json
 import math
 import re
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +17,8 @@ from swarmshape.sim.diagnose import INSIDE_TOL, WarningKind, estimate_drift, ove
 from swarmshape import load_scenario, sim
 from swarmshape.campaign import Run, Source, run_one
 from swarmshape.cli import main
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 def _setup(name: str, *overrides: str) -> sim.Setup:
@@ -192,12 +195,19 @@ def test_a_floor_above_the_needed_step_is_named_as_the_cause(method):
 
 @pytest.mark.slow
 def test_the_outside_start_that_diverges_says_which_robot_and_what_to_change(tmp_path, capsys):
-    """The issue's case: 50 robots outside the circle collapse DOPRI5's step at about 0.53 ms."""
+    """12 robots outside a superellipse (x⁴/a⁴ + y⁴/b⁴ ≤ 1, examples/) at rtol 1e-10: DOPRI5's
+    step collapses below 1e-12 s within 10 µs (the region term's local rate is ~1e9 1/s).
+
+    (The case of earlier sessions, 50 robots outside the paper's circle, collapsed scipy's
+    dopri5 at 0.53 ms; the whole-step C DOPRI5 takes the same controller's steps there
+    without collapsing, at ~2e-7 s a step.)"""
     out = tmp_path / "o"
-    code = main(["simulate", "paper-circle-outside", "--robots", "50", "--duration", "0.01", "--out", str(out)])
+    argv = ["simulate", str(EXAMPLES / "superellipse-outside.toml"), "--duration", "0.01", "--out", str(out)]
+    code = main([*argv, "--set", "simulation.rtol=1e-10"])
     assert code == 3
     reason = json.loads((out / "result.json").read_text())["reason"]
-    assert reason.startswith("step size fell below the floor 1e-12 s at t = 0.000534")
+    assert reason.startswith("step size fell below the floor 1e-12 s at t = ")
+    assert float(re.match(r"step size fell below the floor 1e-12 s at t = (\S+) s", reason).group(1)) < 1e-4
     assert reason.count("t = ") == 1 and re.search(r"fastest robot \d+: local rate \S+ 1/s", reason)
     assert 'robots.initial = "inside"' in reason and "controller.alpha" in reason and "controller.L" in reason
     # The summary's metrics are those of the last saved sample, and it says so.

@@ -25,7 +25,7 @@
 #endif
 
 #ifndef SS_PAR_MIN
-#define SS_PAR_MIN 256 /* fewer robots: one thread (a parallel region costs more than it gains, and on a shared machine far more) */
+#define SS_PAR_MIN 1000 /* fewer robots: one thread (a parallel region costs more than it gains, and on a shared machine far more) */
 #endif
 
 typedef struct {
