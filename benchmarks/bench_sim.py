@@ -1,12 +1,20 @@
 """Benchmark: the simulator against a plain numpy + scipy RK45 baseline, and scaling in N.
 
-Run:  python benchmarks/bench_sim.py [--skip-100k] [--max-robots N]
+Run:  python benchmarks/bench_sim.py [--skip-100k] [--max-robots N] [--parts paper,outside,threads,scaling]
 
-1. paper-circle, N = 100, T = 20 s, the same initial positions for both:
-   swarmshape (compiled right-hand side, exact reused neighbour list, DOPRI5) against
-   the hand-written numpy right-hand side (sim.reference) with a KD-tree neighbour list
-   built at every evaluation, integrated by scipy's solve_ivp RK45 at the same
-   tolerances.  Prints integration wall time, right-hand-side evaluations and V(T).
+1. paper-circle, N = 100, T = 20 s, the same initial positions for all:
+   swarmshape (compiled right-hand side, exact reused neighbour list, DOPRI5 with the
+   whole step in C, sim.dopri5; and scipy's dopri5 over the same right-hand side,
+   method "dopri5-scipy") against the hand-written numpy right-hand side
+   (sim.reference) with a KD-tree neighbour list built at every evaluation, integrated
+   by scipy's solve_ivp RK45 at the same tolerances.  Prints integration wall time,
+   right-hand-side evaluations and V(T); then the whole ``swarmshape simulate
+   paper-circle`` process with a warm cache, and where its time goes.
+   Outside starts ("outside"): paper-circle-outside (T = 20 s) and the superellipse of
+   examples/superellipse-outside.toml at the default rtol and at rtol 1e-10.
+   Threads ("threads"): the scaled circle at 1,000 and 10,000 robots, DOPRI5 and
+   multirate, at 1 and 2 threads; the parallel fraction p from Amdahl's law
+   (speed-up s2 = 1/((1 - p) + p/2)) and what it projects for 8 and 16 cores.
 2. Scaling: a circle with the paper's density (radius 1.5 sqrt(N/100) m), N = 1,000,
    10,000 and 100,000 for T = 1 s: wall time per simulated second and the growth per
    doubling of N, for the same disk written with |∇f| = 3 on the boundary at every N,
@@ -21,11 +29,15 @@ All figures come from one run on this machine (shared: compare ratios).
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
+import subprocess
+import sys
 import tempfile
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -37,6 +49,10 @@ from swarmshape.sim.reference import CircleGains, circle_rhs
 
 from swarmshape import codegen, load_scenario, sim
 from swarmshape.scenario import apply_override, parse_scenario, read_toml
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+#: Methods compared on the outside starts.
+METHODS_OUTSIDE = ("dopri5",)
 
 
 def baseline(setup: sim.Setup, X0, V0, H0) -> tuple[float, int, np.ndarray]:
@@ -66,9 +82,13 @@ def lyapunov_at(setup: sim.Setup, y: np.ndarray, t: float) -> float:
     N = setup.count
     design = codegen.build(setup.controller, setup.gains)
     be = sim.make_backend(design, "compiled")
-    swarm = codegen.Swarm(np.asarray(setup.alpha), np.tile(setup.controller.model.true_values, (N, 1)))
+    swarm = codegen.Swarm(setup.alphas, np.tile(setup.controller.model.true_values, (N, 1)))
     X, V, H = sim.StateLayout(N=N, n=2, p=2).split(y)
     return sim.sample_metrics(be, swarm, setup.gains, t, X, V, H)["V"]
+
+
+def _with(setup: sim.Setup, **settings) -> sim.Setup:
+    return replace(setup, settings=replace(setup.settings, **settings))
 
 
 def paper_circle() -> None:
@@ -76,20 +96,95 @@ def paper_circle() -> None:
     setup = sc.setup()
     X0, V0, H0, _ = sim.initial_state(setup)
     setup = replace(setup, initial=X0)
-    ours = sim.simulate(setup)
+    runs = {
+        "swarmshape: DOPRI5 step in C, 1 thread": sim.simulate(_with(setup, method="dopri5", threads=1)),
+        "swarmshape: DOPRI5 step in C, 2 threads": sim.simulate(_with(setup, method="dopri5", threads=2)),
+        "swarmshape: scipy dopri5 over the C RHS": sim.simulate(_with(setup, method="dopri5-scipy")),
+    }
     wall_b, evals_b, yT = baseline(setup, X0, V0, H0)
-    V_ours = float(ours.lyapunov[-1])
     V_base = lyapunov_at(setup, yT, setup.settings.duration)
     print("paper-circle, N = 100, T = 20 s, same initial positions, rtol 1e-6, atol 1e-9:")
-    print(f"{'':<44}{'integration':>12}{'RHS evals':>12}{'V(T)':>14}")
+    print(f"{'':<44}{'integration':>12}{'RHS evals':>12}{'steps':>8}{'V(T)':>14}{'speed-up':>10}")
+    for label, res in runs.items():
+        V = float(res.lyapunov[-1])
+        print(
+            f"{label:<44}{res.integration_wall_s:>10.2f} s{res.rhs_evaluations:>12d}{res.steps:>8d}{V:>14.7g}"
+            f"{wall_b / res.integration_wall_s:>9.1f}x"
+        )
+    print(f"{'numpy RHS + KD-tree each call, scipy RK45':<44}{wall_b:>10.2f} s{evals_b:>12d}{'':>8}{V_base:>14.7g}")
+    ref = float(runs["swarmshape: scipy dopri5 over the C RHS"].lyapunov[-1])
+    for label, res in runs.items():
+        print(f"V(T) of {label!r} against scipy dopri5's: {abs(float(res.lyapunov[-1]) - ref) / abs(ref):.2e} (relative)")
+    res = runs["swarmshape: DOPRI5 step in C, 2 threads"]
+    print(f"(swarmshape total wall of simulate() incl. code generation and metrics at 401 samples: {res.total_wall_s:.2f} s)")
+    process()
+
+
+def process() -> None:
+    """The whole ``swarmshape simulate paper-circle`` process, warm cache (run once to warm it)."""
+    with tempfile.TemporaryDirectory() as out:
+        cmd = [sys.executable, "-m", "swarmshape", "simulate", "paper-circle", "--out", out]
+        subprocess.run(cmd, check=True, capture_output=True)
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True)
+        wall = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "import swarmshape.cli"], check=True)
+        imports = time.perf_counter() - t0
+        metrics = json.loads((Path(out) / "result.json").read_text())
     print(
-        f"{'swarmshape (compiled RHS, DOPRI5)':<44}{ours.integration_wall_s:>10.2f} s{ours.rhs_evaluations:>12d}{V_ours:>14.6g}"
+        f"`swarmshape simulate paper-circle`, warm cache: {wall:.2f} s in all; importing the CLI {imports:.2f} s, "
+        f"integration {metrics['integration_wall_s']:.2f} s, simulate() {metrics['total_wall_s']:.2f} s"
     )
-    print(f"{'numpy RHS + KD-tree each call, scipy RK45':<44}{wall_b:>10.2f} s{evals_b:>12d}{V_base:>14.6g}")
+
+
+def outside() -> None:
+    print()
+    print("Outside starts (one run each):")
+    print(f"{'case':<46}{'method':>13}{'status':>10}{'integration':>13}{'RHS evals':>11}{'steps':>9}{'V(T)':>13}")
+    cases = [
+        ("paper-circle-outside, T = 20 s", load_scenario("paper-circle-outside").setup(), {}),
+        ("superellipse-outside, 12 robots, T = 3 s", load_scenario(str(EXAMPLES / "superellipse-outside.toml")).setup(), {}),
+        (
+            "superellipse-outside, rtol 1e-10",
+            load_scenario(str(EXAMPLES / "superellipse-outside.toml")).setup(),
+            {"rtol": 1e-10, "atol": 1e-12},
+        ),
+    ]
+    for label, setup, settings in cases:
+        for method in METHODS_OUTSIDE:
+            res = sim.simulate(_with(setup, method=method, **settings))
+            print(
+                f"{label:<46}{method:>13}{res.status:>10}{res.integration_wall_s:>11.2f} s{res.rhs_evaluations:>11d}"
+                f"{res.steps:>9d}{float(res.lyapunov[-1]):>13.6g}",
+                flush=True,
+            )
+            if res.status != sim.Status.OK:
+                print(f"{'':<46}  {res.reason[:160]}")
+
+
+def threads(sizes: list[int]) -> None:
+    print()
+    print("Threads: the scaled circle (3(|x|^2 - R^2)/(2R)), T = 0.25 s from rest, 1 and 2 threads (one run each):")
     print(
-        f"speed-up {wall_b / ours.integration_wall_s:.1f}x; V(T) differs by {abs(V_ours - V_base) / abs(V_base):.2e} (relative)"
+        f"{'method':>10}{'N':>8}{'1 thread':>11}{'2 threads':>11}{'speed-up':>10}{'parallel p':>12}{'8 cores':>9}{'16 cores':>10}"
     )
-    print(f"(swarmshape total wall incl. code generation and metrics at 401 samples: {ours.total_wall_s:.2f} s)")
+    for method in ("dopri5", "multirate"):
+        for N in sizes:
+            setup = scaled_circle(N, 0.25, True)
+            X0, _, _, _ = sim.initial_state(setup)
+            setup = replace(setup, initial=X0)
+            walls = [sim.simulate(_with(setup, method=method, threads=k)).integration_wall_s for k in (1, 2)]
+            s2 = walls[0] / walls[1]
+            p = min(1.0, max(0.0, 2.0 * (1.0 - 1.0 / s2)))
+
+            def amdahl(k: int, p: float = p) -> float:
+                return 1.0 / ((1.0 - p) + p / k)
+
+            print(
+                f"{method:>10}{N:>8}{walls[0]:>9.2f} s{walls[1]:>9.2f} s{s2:>9.2f}x{p:>12.2f}{amdahl(8):>8.1f}x{amdahl(16):>9.1f}x",
+                flush=True,
+            )
 
 
 def scaled_circle(N: int, T: float, normalised: bool) -> sim.Setup:
@@ -150,13 +245,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--skip-100k", action="store_true", help="stop at 10,000 robots")
     ap.add_argument("--max-robots", type=int, default=100_000, help="scale only up to this N (1000: a two-minute check)")
+    ap.add_argument("--parts", default="paper,outside,threads,scaling", help="comma-separated parts to run")
     args = ap.parse_args()
-    paper_circle()
+    parts = set(args.parts.split(","))
     top = min(args.max_robots, 10_000 if args.skip_100k else 100_000)
-    sizes = [(N, 1.0) for N in (1_000, 10_000, 100_000) if N <= top]
-    # The paper's f at N = 100,000 (R = 47 m, boundary stiffness ~ 6e5 1/s) would take
-    # hours even for 0.1 s: it is not run; its trend is clear from 1,000 and 10,000.
-    scaling(sizes, [s for s in sizes if s[0] <= 10_000])
+    if "paper" in parts:
+        paper_circle()
+    if "outside" in parts:
+        outside()
+    if "threads" in parts:
+        threads([N for N in (1_000, 10_000) if N <= top])
+    if "scaling" in parts:
+        sizes = [(N, 1.0) for N in (1_000, 10_000, 100_000) if N <= top]
+        # The paper's f at N = 100,000 (R = 47 m, boundary stiffness ~ 6e5 1/s) would take
+        # hours even for 0.1 s: it is not run; its trend is clear from 1,000 and 10,000.
+        scaling(sizes, [s for s in sizes if s[0] <= 10_000])
 
 
 if __name__ == "__main__":

@@ -150,6 +150,7 @@ def certify(
     H: np.ndarray,
     lyapunov: np.ndarray,
     min_distance: np.ndarray,
+    max_s: np.ndarray | None = None,
 ) -> Certificate:
     """The bounds certified by V(t) ≤ V(0) for a run, each beside what the run reached.
 
@@ -161,6 +162,9 @@ def certify(
         A backend of the design and the swarm's α_i and θ_i (for s_i at the samples).
     times, X, V, H, lyapunov, min_distance
         The run's samples (``Result`` fields).
+    max_s
+        max_i ‖s_i‖ at each sample, if the caller has it (:func:`sim.simulate.sample_metrics`
+        computes it with V); else computed here from the samples.
 
     Returns
     -------
@@ -179,7 +183,7 @@ def certify(
     bounds = [
         *_objective_bounds(controller, fbar, reached),
         _distance_outside(controller, objective, fbar, _body(controller, float(times[0]), X[0]), outside),
-        _s_bound(controller, backend, swarm, gains, V0, times, X, V, H),
+        _s_bound(controller, backend, swarm, gains, V0, times, X, V, H, max_s),
         _theta_bound(gains, swarm, V0, H),
         _pair_bound(controller, values, gains, V0, min_distance),
     ]
@@ -341,12 +345,14 @@ def _observed_outside(ctrl: Controller, values, outside: np.ndarray) -> float:
     return max(0.0, float(np.max(cKDTree(region).query(outside)[0])) - h * math.sqrt(n))
 
 
-def _s_bound(ctrl: Controller, backend, swarm, gains: Gains, V0: float, times, X, V, H) -> Bound:
-    reached = 0.0
-    for k, t in enumerate(times):
-        pi, pj = both_orders(pairs_within(X[k], gains.r))
-        s = backend.all_terms(float(t), X[k], V[k], H[k], pi, pj, swarm)["s"]
-        reached = max(reached, float(np.max(np.linalg.norm(s, axis=1))))
+def _s_bound(ctrl: Controller, backend, swarm, gains: Gains, V0: float, times, X, V, H, max_s=None) -> Bound:
+    if max_s is None:
+        max_s = []
+        for k, t in enumerate(times):
+            pi, pj = both_orders(pairs_within(X[k], gains.r))
+            s = backend.all_terms(float(t), X[k], V[k], H[k], pi, pj, swarm)["s"]
+            max_s.append(float(np.max(np.linalg.norm(s, axis=1))))
+    reached = max(0.0, float(np.max(max_s))) if len(max_s) else 0.0
     lam = _min_eigenvalue(ctrl, swarm)
     if lam is None:
         return Bound(quantity="‖s_i‖", kind="max", bound=None, observed=reached, how="M depends on the state")

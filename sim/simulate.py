@@ -669,6 +669,7 @@ def _collect(
     X, V, H = (A[:, inv] for A in layout.split(Y[:, : layout.size]))
     swarm = codegen.Swarm(problem.swarm.alpha[inv], problem.swarm.theta[inv])
     series = _sample_series(problem.backend, swarm, setup.gains, times, X, V, H)
+    max_s = series.pop("max_s")
     certified = certify_or_say_why(
         controller=setup.controller,
         gains=setup.gains,
@@ -680,6 +681,7 @@ def _collect(
         H=H,
         lyapunov=series["lyapunov"],
         min_distance=series["min_distance"],
+        max_s=max_s,
     )
     return Result(
         name=setup.name,
@@ -717,11 +719,12 @@ def _collect(
 
 
 def _sample_series(backend: codegen.Backend, swarm: codegen.Swarm, gains: Gains, times, X, V, H) -> dict[str, np.ndarray]:
-    """The per-sample fields of a Result (:data:`SAMPLE_SERIES`), one sample_metrics each."""
-    series = {name: np.zeros(len(times)) for name in SAMPLE_SERIES}
+    """The per-sample fields of a Result (:data:`SAMPLE_SERIES`) and ``max_s``, one sample_metrics each."""
+    keys = {**SAMPLE_SERIES, "max_s": "max_s"}  # and max_i ‖s_i‖, for sim.certified
+    series = {name: np.zeros(len(times)) for name in keys}
     for k, t in enumerate(times):
         m = sample_metrics(backend, swarm, gains, float(t), X[k], V[k], H[k])
-        for name, key in SAMPLE_SERIES.items():
+        for name, key in keys.items():
             series[name][k] = m[key]
     return series
 
@@ -742,4 +745,5 @@ def sample_metrics(backend: codegen.Backend, swarm: codegen.Swarm, gains: Gains,
         "min_distance": min_pair_distance(X),
         "fraction_inside": float(np.mean(np.all(f <= 0, axis=1))),
         "max_violation": float(np.max(f)),
+        "max_s": float(np.max(np.linalg.norm(out["s"], axis=1))),
     }

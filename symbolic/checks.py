@@ -23,7 +23,6 @@ from functools import lru_cache
 
 import numpy as np
 import sympy as sp
-from scipy.optimize import minimize
 
 from .errors import RegionError
 from .rays import Growth, radial_growth, sphere_directions
@@ -305,6 +304,8 @@ def _interior_point(region: Region, values, rng: np.random.Generator, scale: flo
     best_z, best = None, np.inf
     # The box keeps the search finite on unbounded regions, which the ray test reports.
     bounds = [(-1e3 * scale, 1e3 * scale)] * n
+
+    from scipy.optimize import minimize  # here: importing scipy.optimize costs ~1 s, and only this check needs it
 
     def search(z0: np.ndarray):
         with np.errstate(all="ignore"):
