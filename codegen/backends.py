@@ -15,6 +15,7 @@ and (j, i) for a symmetric neighbour relation).
 from __future__ import annotations
 
 import ctypes
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -27,6 +28,12 @@ from .cache import Library, compile_shared, find_compiler, warn_no_compiler
 from .driver import SWARM_RHS, CSignature, generate_source
 from .functions import PAIR_OUTPUTS, ROBOT_OUTPUTS, Design, robot_expressions
 from .translate import CodegenError
+
+# The compiled libraries' OpenMP threads wait for work asleep, not spinning: on a machine
+# whose cores are shared (as here, measured: a 300-robot run 30 times slower with two
+# spinning threads beside another busy process) a spinning wait takes the core another
+# thread needs.  libgomp reads this when the first library loads; a value set by the user wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 BACKENDS = ("compiled", "casadi", "numpy")
 # numpy's binary maximum/minimum for SymPy's Max/Min; Heaviside with the term's own h0 (as translate.py);
