@@ -35,6 +35,7 @@ from .initial import Placement, inside, outside
 from .multirate import MultirateDopri5
 from .neighbours import NeighbourList, both_orders, min_pair_distance, pairs_within, spatial_order
 from .rhs import FlatRHS, make_backend
+from .rosenbrock import Rosenbrock
 from .state import StateLayout, Status
 
 # From about this many robots the multirate scheme is faster than DOPRI5 (benchmarks/
@@ -58,7 +59,7 @@ class Settings:
     max_steps: int = 5_000_000
     min_step: float = 1e-12
     backend: str = "compiled"
-    method: str = "auto"  # "dopri5", "multirate" (sim.multirate), or "auto": multirate from AUTO_MULTIRATE robots
+    method: str = "auto"  # "dopri5", "multirate" (sim.multirate), "rosenbrock" (sim.rosenbrock), or "auto": multirate from AUTO_MULTIRATE robots
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -490,7 +491,9 @@ def _make_solout(steps: _Steps, fault: _Fault, interrupt: _Interrupt, st: Settin
 
 
 def _make_solver(method: str, f: Callable, flat: FlatRHS, r: float, st: Settings):
-    """Hairer's DOPRI5 through scipy, or the multirate scheme (same interface)."""
+    """Hairer's DOPRI5 through scipy, the multirate scheme or the Rosenbrock-W method (same interface)."""
+    if method == "rosenbrock":
+        return Rosenbrock(f, flat, st.rtol, st.atol, st.min_step, max_steps=st.max_steps)
     if method == "multirate":
         return MultirateDopri5(f, flat, r, st.rtol, st.atol, st.min_step, max_steps=st.max_steps)
     return ode(f).set_integrator("dopri5", rtol=st.rtol, atol=st.atol, nsteps=2**31 - 1)

@@ -644,7 +644,7 @@ def _settings(rd: _Reader, raw: dict[str, Any]) -> Settings:
         max_steps=rd.integer(sim.get("max_steps", defaults.max_steps), "simulation.max_steps", 1),
         min_step=rd.number(sim.get("min_step", defaults.min_step), "simulation.min_step", positive=True),
         backend=rd.string(sim.get("backend", defaults.backend), "simulation.backend", BACKENDS),
-        method=rd.string(sim.get("method", defaults.method), "simulation.method", ("auto", "dopri5", "multirate")),
+        method=rd.string(sim.get("method", defaults.method), "simulation.method", ("auto", "dopri5", "multirate", "rosenbrock")),
     )
 
 
