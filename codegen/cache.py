@@ -54,24 +54,6 @@ def find_compiler() -> str | None:
 
 
 @lru_cache(maxsize=8)
-def openmp_flags(cc: str) -> tuple[str, ...]:
-    """``("-fopenmp",)`` if ``cc`` builds and links an OpenMP shared library, else ``()``.
-
-    The generated C's parallel loops are ``#pragma omp``: without OpenMP they compile
-    to the same loops on one thread.
-    """
-    with tempfile.TemporaryDirectory(prefix="swarmshape-omp-") as tmp:
-        src = Path(tmp) / "omp.c"
-        src.write_text("#include <omp.h>\nint ss_threads(void) { return omp_get_max_threads(); }\n", encoding="utf-8")
-        cmd = [cc, *CFLAGS, "-fopenmp", "-o", str(Path(tmp) / "omp.so"), str(src)]
-        try:
-            ok = subprocess.run(cmd, capture_output=True, timeout=60, check=False).returncode == 0
-        except (OSError, subprocess.TimeoutExpired):
-            ok = False
-    return ("-fopenmp",) if ok else ()
-
-
-@lru_cache(maxsize=8)
 def _compiler_identity(cc: str) -> str:
     try:
         out = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30, check=False)
@@ -108,10 +90,30 @@ def _digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def _location(source: str, name: str, cc: str, flags: tuple[str, ...]) -> tuple[str, Path]:
+    key = hashlib.sha256("\0".join([source, _compiler_identity(cc), *flags]).encode()).hexdigest()[:24]
+    return key, cache_dir() / f"{name}-{key}.so"
+
+
+def _cached(source: str, name: str, cc: str, flags: tuple[str, ...]) -> Library | None:
+    """The verified library of these flags in the cache, if there is one."""
+    key, lib = _location(source, name, cc, flags)
+    digest_file = lib.with_suffix(".sha256")
+    if lib.exists() and digest_file.exists():
+        try:
+            if digest_file.read_text().strip() == _digest(lib):
+                return Library(lib, False, key)
+        except OSError:
+            pass
+    return None
+
+
 def compile_shared(source: str, name: str, extra_flags: tuple[str, ...] = (), openmp: bool = False) -> Library:
     """Compile ``source`` into ``<cache>/<name>-<hash>.so`` unless a verified copy exists.
 
-    ``openmp``: with ``-fopenmp`` when the compiler supports it (:func:`openmp_flags`).
+    ``openmp``: with ``-fopenmp`` (the generated C's ``#pragma omp`` loops), or, when the
+    compiler refuses it, without (the same loops on one thread); either library in the
+    cache is used as it is.
 
     Raises
     ------
@@ -121,17 +123,22 @@ def compile_shared(source: str, name: str, extra_flags: tuple[str, ...] = (), op
     cc = find_compiler()
     if cc is None:
         raise CodegenError("no C compiler found (gcc, cc or $CC)")
-    flags = CFLAGS + tuple(extra_flags) + (openmp_flags(cc) if openmp else ())
-    key = hashlib.sha256("\0".join([source, _compiler_identity(cc), *flags]).encode()).hexdigest()[:24]
-    root = cache_dir()
-    lib = root / f"{name}-{key}.so"
-    digest_file = lib.with_suffix(".sha256")
-    if lib.exists() and digest_file.exists():
+    if openmp:
+        for flags in ((*extra_flags, "-fopenmp"), tuple(extra_flags)):  # the serial one: this compiler refused OpenMP
+            cached = _cached(source, name, cc, CFLAGS + flags)
+            if cached is not None:
+                return cached
         try:
-            if digest_file.read_text().strip() == _digest(lib):
-                return Library(lib, False, key)
-        except OSError:
-            pass
+            return compile_shared(source, name, (*extra_flags, "-fopenmp"))
+        except CodegenError:
+            return compile_shared(source, name, extra_flags)
+    flags = CFLAGS + tuple(extra_flags)
+    cached = _cached(source, name, cc, flags)
+    if cached is not None:
+        return cached
+    key, lib = _location(source, name, cc, flags)
+    root = lib.parent
+    digest_file = lib.with_suffix(".sha256")
     root.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="swarmshape-build-") as tmp:
         src = Path(tmp) / f"{name}.c"

@@ -115,6 +115,8 @@ class CompiledDopri5:
     q_unit
         With the V̇ quadrature (``quadrature=True``), q̇ = V̇ (29) / ``q_unit`` is the last
         component of the state.
+    call_steps
+        Steps per call of :meth:`advance` at most before it returns ``CStatus.PAUSE``.
 
     After :meth:`advance`, :attr:`y_out` is y(T); :attr:`t`, :attr:`y` are the start of
     the step in progress (the last accepted state), :attr:`where` and :attr:`t_fail` say
@@ -123,7 +125,7 @@ class CompiledDopri5:
 
     def __init__(
         self, flat: FlatRHS, *, rtol: float, atol: float, min_step: float, max_steps: int, duration: float,
-        threads: int, quadrature: bool = False, q_unit: float = 1.0,
+        threads: int, quadrature: bool = False, q_unit: float = 1.0, call_steps: int = CALL_STEPS,
     ) -> None:  # fmt: skip
         self.flat = flat
         self._fn = flat.backend.c_function(DOPRI5_STEP)
@@ -140,7 +142,9 @@ class CompiledDopri5:
         for name, value in (("rtol", rtol), ("atol", atol), ("min_step", min_step), ("tend", duration), ("q_unit", q_unit)):
             self._dp[_DP[name]] = value
         self._ip[_IP["max_steps"]] = max_steps
-        self._ip[_IP["call_steps"]] = CALL_STEPS
+        self._alpha = np.ascontiguousarray(flat.swarm.alpha, dtype=float)
+        self._theta = np.ascontiguousarray(flat.swarm.theta, dtype=float)
+        self._ip[_IP["call_steps"]] = call_steps
         self._inc_ptr = np.zeros(flat.N + 1, dtype=np.int64)
         self._inc = np.zeros(0, dtype=np.int64)
         self._work = np.zeros(0)
@@ -176,10 +180,10 @@ class CompiledDopri5:
     def where_array(self) -> np.ndarray:
         return self._where
 
-    def set_initial_value(self, y: np.ndarray, t: float) -> CompiledDopri5:
-        """Start at (t, y): a new step size from dopri5.f's HINIT, no pending step."""
+    def set_initial_value(self, y: np.ndarray, t: float, first_step: float = 0.0) -> CompiledDopri5:
+        """Start at (t, y), no pending step; the first step ``first_step``, or 0: from dopri5.f's HINIT."""
         np.copyto(self.y, np.asarray(y, dtype=float))
-        self._dp[_DP["t"]], self._dp[_DP["h"]], self._dp[_DP["facold"]] = t, 0.0, 1e-4
+        self._dp[_DP["t"]], self._dp[_DP["h"]], self._dp[_DP["facold"]] = t, float(first_step), 1e-4
         for name in ("fsal", "pending", "reject", "iasti", "nonsti", "stage"):
             self._ip[_IP[name]] = 0
         self._rebuild(self.flat.layout.split(self.y[: self.flat.size])[0])
@@ -215,9 +219,9 @@ class CompiledDopri5:
         _parallel_ran = _parallel_ran or threads > 1
         before = int(self._ip[_IP["evals"]])
         while True:
-            pairs = flat._pairs
+            pairs = flat.pair_table
             status = self._fn(
-                flat.N, self.nq, flat._alpha.ctypes.data, flat._theta.ctypes.data, pairs.shape[1], pairs.ctypes.data,
+                flat.N, self.nq, self._alpha.ctypes.data, self._theta.ctypes.data, pairs.shape[1], pairs.ctypes.data,
                 self._inc_ptr.ctypes.data, self._inc.ctypes.data, flat.list_positions.ctypes.data, flat.max_disp2,
                 threads, self.y.ctypes.data, self._y1.ctypes.data, self._K.ctypes.data, self._work.ctypes.data,
                 float(T), self.y_out.ctypes.data, self._dp.ctypes.data, self._ip.ctypes.data, self._where.ctypes.data,

@@ -53,7 +53,8 @@ class _Stale(Exception):
     """A refinement state left the region where the neighbour list is exact."""
 
 
-def _stages(f: Callable, t: float, y: np.ndarray, f0: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+def dormand_prince_step(f: Callable, t: float, y: np.ndarray, f0: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """One Dormand–Prince 5(4) step of size h from (t, y) with f0 = f(t, y): y(t + h) and the seven stages."""
     K = np.empty((7, y.size))
     K[0] = f0
     for s in range(1, 6):
@@ -245,7 +246,7 @@ class MultirateDopri5:
 
     def _global_step(self, H: float, after_reject: bool) -> tuple[np.ndarray, np.ndarray, float, bool]:
         y0, t0, N = self.y, self.t, self.N
-        y1, K = _stages(self.f, t0, y0, self._f0, H)
+        y1, K = dormand_prince_step(self.f, t0, y0, self._f0, H)
         sq = self._robot_sq(H * (_E @ K) / self._scale(y0, y1))
         if not np.all(np.isfinite(sq)):
             return y1, K[6], H * _FACMIN, False  # the caller's f has recorded why
@@ -343,7 +344,7 @@ class MultirateDopri5:
             self.refined_robot_evaluations += k
             return sub(t, self._flat(rows))
 
-        z1, K = _stages(g, t0, z0, f0, h)
+        z1, K = dormand_prince_step(g, t0, z0, f0, h)
         sq = self._robot_sq(h * (_E @ K) / self._scale(z0, z1))
         if not np.all(np.isfinite(sq)):
             self._code, self.t = -CStatus.REFINE_NONFINITE, t0

@@ -119,6 +119,11 @@ class FlatRHS:
         return self._pairs[0], self._pairs[1]
 
     @property
+    def pair_table(self) -> np.ndarray:
+        """The listed pairs as one C-contiguous int64 array (2, P): [pi, pj] (what the C reads)."""
+        return self._pairs
+
+    @property
     def list_positions(self) -> np.ndarray:
         """Positions (N, n) the pair list was built at (its exactness is relative to them)."""
         return self._X0
@@ -168,7 +173,7 @@ class FlatRHS:
             self.nonfinite_pair = (int(self._where[0]), int(self._where[1]))
             return np.full(self.size, np.nan)
         if status != CStatus.OK:
-            raise CodegenError(_failure(status, self._where))
+            raise CodegenError(failure_message(status, self._where))
         self.vdot = float(self._work[-1])
         return self._dy.copy()
 
@@ -198,7 +203,7 @@ def _first_nonfinite_pair(backend: codegen.Backend, X, V, pi, pj) -> int | None:
     return int(np.argmax(bad)) if bad.any() else None
 
 
-def _failure(status: int, where: np.ndarray) -> str:
+def failure_message(status: int, where: np.ndarray) -> str:
     """The message of a compiled right-hand side that could not evaluate."""
     if status == CStatus.ROBOT_FAILED:
         return f"compiled right-hand side: the robot function failed for robot {int(where[0])}"
@@ -248,7 +253,7 @@ class SubsetRHS:
             if status in (CStatus.ROBOT_NONFINITE, CStatus.PAIR_NONFINITE):
                 return np.full(self.run_layout.size, np.nan)
             if status != CStatus.OK:
-                raise CodegenError(_failure(status, self._where))
+                raise CodegenError(failure_message(status, self._where))
             dX, dV, dH = self.layout.split(self._dy)
             return self.run_layout.join(dX[:k], dV[:k], dH[:k])
         X, V, H = self.layout.split(y)

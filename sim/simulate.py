@@ -36,7 +36,8 @@ from .dopri5 import CompiledDopri5, available_threads
 from .initial import Placement, inside, outside
 from .multirate import MultirateDopri5
 from .neighbours import NeighbourList, both_orders, min_pair_distance, pairs_within, spatial_order
-from .rhs import FlatRHS, _failure, make_backend
+from .rhs import FlatRHS, failure_message, make_backend
+from .rosenbrock import Rosenbrock
 from .state import StateLayout, Status
 
 # From about this many robots the multirate scheme is faster than DOPRI5 (benchmarks/
@@ -60,8 +61,9 @@ class Settings:
     max_steps: int = 5_000_000
     min_step: float = 1e-12
     backend: str = "compiled"
-    # "dopri5" (in C on the compiled backend: sim.dopri5), "multirate" (sim.multirate), "dopri5-scipy" (scipy's
-    # dopri5 over the same right-hand side: the reference the C step is checked against), or "auto".
+    # "dopri5" (in C on the compiled backend: sim.dopri5), "multirate" (sim.multirate), "rosenbrock"
+    # (sim.rosenbrock), "dopri5-scipy" (scipy's dopri5 over the same right-hand side: the reference the C
+    # step is checked against), or "auto": multirate from AUTO_MULTIRATE robots, else dopri5.
     method: str = "auto"
     threads: int | None = None  # threads of the compiled DOPRI5's right-hand side; None: every core (sim.dopri5)
 
@@ -340,7 +342,7 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
     wall0 = time.perf_counter()
     st = setup.settings
     problem = _build_problem(setup, vdot_integral)
-    method = _choose_method(st, setup.count, vdot_integral)
+    method = choose_method(st, setup.count, vdot_integral)
     fault, steps, interrupt = _Fault(), _Steps(), _Interrupt()
     if method == "dopri5" and isinstance(problem.backend, codegen.CompiledBackend):
         solver = CompiledDopri5(
@@ -360,7 +362,7 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
     return _collect(setup, problem, integration, steps, method, solver, wall0, vdot_integral)
 
 
-def _choose_method(settings: Settings, count: int, vdot_integral: bool = False) -> str:
+def choose_method(settings: Settings, count: int, vdot_integral: bool = False) -> str:
     """The integrator of a run: ``settings.method``, with "auto" the multirate scheme from
     :data:`AUTO_MULTIRATE` robots, and always DOPRI5 for the V̇ quadrature (see :func:`simulate`)."""
     if vdot_integral:
@@ -503,7 +505,9 @@ def _make_solout(steps: _Steps, fault: _Fault, interrupt: _Interrupt, st: Settin
 
 
 def _make_solver(method: str, f: Callable, flat: FlatRHS, r: float, st: Settings):
-    """Hairer's DOPRI5 through scipy, or the multirate scheme (same interface)."""
+    """Hairer's DOPRI5 through scipy, the multirate scheme or the Rosenbrock-W method (same interface)."""
+    if method == "rosenbrock":
+        return Rosenbrock(f, flat, st.rtol, st.atol, st.min_step, max_steps=st.max_steps)
     if method == "multirate":
         return MultirateDopri5(f, flat, r, st.rtol, st.atol, st.min_step, max_steps=st.max_steps)
     return ode(f).set_integrator("dopri5", rtol=st.rtol, atol=st.atol, nsteps=2**31 - 1)
@@ -597,7 +601,7 @@ def _compiled_stopped(code: int, solver: CompiledDopri5, fault: _Fault, problem:
         fault.t, fault.what = solver.t_fail, _rhs_failure_reason(flat, problem.perm)
         return Status.DIVERGED, f"{fault.what} at t = {fault.t:.6g} s"
     if code in (CStatus.ROBOT_FAILED, CStatus.PAIR_FAILED):
-        fault.error = _failure(code, solver.where_array)
+        fault.error = failure_message(code, solver.where_array)
         return Status.FAILED, f"right-hand side failed at t = {solver.t_fail:.6g} s: {fault.error}"
     fault.t, fault.what = solver.t_fail, "non-finite error estimate"
     return Status.DIVERGED, f"non-finite error estimate at t = {solver.t_fail:.6g} s"

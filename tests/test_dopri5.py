@@ -1,7 +1,7 @@
 """The whole-step DOPRI5 in C (sim.dopri5, sim/c/ss_dopri5.c) against Python references.
 
 * One step of given size: the C's y(t + h) against the same Dormand–Prince step taken in
-  numpy over the compiled right-hand side (sim.multirate._stages): the arithmetic is the
+  numpy over the compiled right-hand side (sim.multirate.dormand_prince_step): the arithmetic is the
   same up to the order of the pair sums, so they agree to rounding.
 * The step sequence: dopri5.f's controller and HINIT, written once in C, take the same
   accepted steps as scipy's dopri5 (Hairer's Fortran) on the same problem.
@@ -12,46 +12,56 @@
 
 from __future__ import annotations
 
-import sys
 from dataclasses import replace
 
 import numpy as np
 import pytest
 from scipy.integrate import ode
 from swarmshape.codegen import CStatus
-from swarmshape.sim.dopri5 import _IP, CompiledDopri5
-from swarmshape.sim.multirate import _stages
+from swarmshape.sim.dopri5 import CompiledDopri5
+from swarmshape.sim.multirate import dormand_prince_step
+from swarmshape.sim.neighbours import NeighbourList
+from swarmshape.sim.rhs import FlatRHS
 
-from swarmshape import load_scenario, sim
+from swarmshape import codegen, load_scenario, sim
 
-SIM = sys.modules["swarmshape.sim.simulate"]
+
+class _Problem:
+    """paper-circle's right-hand side (compiled, exact reused neighbour list) and y(0)."""
+
+    def __init__(self, setup: sim.Setup) -> None:
+        backend = sim.make_backend(codegen.build(setup.controller, setup.gains))
+        swarm = codegen.Swarm(setup.alphas, np.tile(setup.controller.model.true_values, (setup.count, 1)))
+        nl = NeighbourList(setup.gains.r, setup.gains.rN)
+        self.flat = FlatRHS(backend, swarm, nl, nl.max_displacement, symmetric=True)
+        X, V, H, _ = sim.initial_state(setup)
+        self.y0 = self.flat.layout.join(X, V, H)
 
 
 def _problem(count: int = 12, duration: float = 1.0, **settings):
     sets = [f"robots.count={count}", f"simulation.duration={duration!r}"]
     setup = load_scenario("paper-circle", sets).setup()
     setup = replace(setup, settings=replace(setup.settings, **settings))
-    return setup, SIM._build_problem(setup, False)
+    return setup, _Problem(setup)
 
 
-def _solver(problem, st, duration: float, threads: int = 1) -> CompiledDopri5:
+def _solver(problem, st, duration: float, first_step: float = 0.0, call_steps: int = 2000) -> CompiledDopri5:
     return CompiledDopri5(
         problem.flat, rtol=st.rtol, atol=st.atol, min_step=st.min_step, max_steps=st.max_steps, duration=duration,
-        threads=threads,
-    ).set_initial_value(problem.y0, 0.0)  # fmt: skip
+        threads=1, call_steps=call_steps,
+    ).set_initial_value(problem.y0, 0.0, first_step=first_step)  # fmt: skip
 
 
 @pytest.mark.parametrize("h", [1e-4, 3e-3])
 def test_one_step_equals_the_numpy_dormand_prince_step(h):
     setup, problem = _problem()
     # A run whose end is t = h takes exactly one step of size h (the last step is cut to the end).
-    solver = _solver(problem, setup.settings, duration=h)
-    solver._dp[1] = h  # dp[h]: skip HINIT, take this step size
+    solver = _solver(problem, setup.settings, duration=h, first_step=h)
     assert solver.advance(h) == CStatus.OK
     assert solver.accepted == 1
     flat = problem.flat
     y0 = problem.y0.copy()
-    y1, _ = _stages(flat, 0.0, y0, flat(0.0, y0), h)
+    y1, _ = dormand_prince_step(flat, 0.0, y0, flat(0.0, y0), h)
     np.testing.assert_allclose(solver.y_out, y1, rtol=1e-12, atol=1e-14 * np.max(np.abs(y1)))
     assert not np.allclose(y1, y0)  # the step moved the state
 
@@ -69,8 +79,7 @@ def test_step_sequence_is_scipy_dopri5s():
     assert ref.successful()
     scipy_steps = np.diff(times if times[0] == 0.0 else [0.0, *times])  # dopri5 reports its start too
     # The C, one step per call (call_steps = 1: it pauses after every step), to the same end.
-    solver = _solver(problem, st, duration=0.5)
-    solver._ip[_IP["call_steps"]] = 1
+    solver = _solver(problem, st, duration=0.5, call_steps=1)
     c_times = []
     while (code := solver.advance(0.5)) == CStatus.PAUSE:
         if not c_times or solver.t > c_times[-1]:  # a pause after a rejected attempt is at the same t

@@ -190,7 +190,9 @@ def test_backends_agree_on_the_kinks_with_the_one_sided_values(form):
 
 
 def _run(ctrl: S.Controller, backend: str, initial: str | np.ndarray, duration: float = 0.4) -> sim.Result:
-    settings = sim.Settings(duration=duration, output_step=0.05, backend=backend)
+    # One integrator for every backend (scipy's dopri5; the compiled backend would otherwise
+    # take the C step, whose steps are not cut at the output times): only the backend differs.
+    settings = sim.Settings(duration=duration, output_step=0.05, backend=backend, method="dopri5-scipy")
     setup = sim.Setup(
         name="kinked", controller=ctrl, gains=gains(), count=6, estimate=(0.5,) + (0.0,) * (len(ctrl.theta_hat) - 1),
         initial=initial, initial_velocity="zero", seed=3, alpha=np.full(6, 70.0), settings=settings,
