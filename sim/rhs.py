@@ -6,7 +6,8 @@ neighbours' states are given (the multirate refinement's Python path).  Both run
 :mod:`codegen` backend; on the compiled one each evaluation is one call of the C driver
 ``ss_swarm_rhs``.  :func:`make_backend` builds a backend whose library also holds the
 simulator's own C: the multirate refinement ``ss_refine`` (``sim/c/ss_refine.c``) and
-the whole-step DOPRI5 ``ss_dopri5`` (``sim/c/ss_dopri5.c``).
+the whole-step DOPRI5 ``ss_dopri5`` (``sim/c/ss_dopri5.c``) and the whole-step multirate
+scheme ``ss_multirate`` (``sim/c/ss_multirate.c``).
 """
 
 from __future__ import annotations
@@ -61,14 +62,15 @@ def refinement_source() -> str:
 
 
 def make_backend(design: codegen.Design, name: str = "compiled") -> codegen.Backend:
-    """:func:`codegen.make_backend` with the simulator's C (``ss_refine``, ``ss_dopri5``) compiled in.
+    """:func:`codegen.make_backend` with the simulator's C (``ss_refine``, ``ss_dopri5``, ``ss_multirate``) compiled in.
 
     The backend :func:`sim.simulate` and the verifier use, so that one design has one
     library in the cache.
     """
-    from .dopri5 import step_source  # sim.dopri5 builds on this module
+    from .dopri5 import step_source  # sim.dopri5 and sim.multirate build on this module
+    from .multirate import multirate_source
 
-    return codegen.make_backend(design, name, extra_c=(refinement_source(), step_source()))
+    return codegen.make_backend(design, name, extra_c=(refinement_source(), step_source(), multirate_source()))
 
 
 class FlatRHS:

@@ -34,7 +34,7 @@ from .certified import Certificate, certify_or_say_why
 from .diagnose import RunWarning, collapse_reason, run_warnings
 from .dopri5 import CompiledDopri5, available_threads
 from .initial import Placement, inside, outside
-from .multirate import MultirateDopri5
+from .multirate import CompiledMultirate, MultirateDopri5
 from .neighbours import NeighbourList, both_orders, min_pair_distance, pairs_within, spatial_order
 from .rhs import FlatRHS, _failure, make_backend
 from .state import StateLayout, Status
@@ -347,6 +347,13 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
         ).set_initial_value(problem.y0, 0.0)  # fmt: skip
         with interrupt:
             integration = _integrate_compiled(solver, _output_grid(st), steps, fault, interrupt, problem, st, progress)
+    elif method == "multirate" and isinstance(problem.backend, codegen.CompiledBackend):
+        solver = CompiledMultirate(
+            problem.flat, r=setup.gains.r, rtol=st.rtol, atol=st.atol, min_step=st.min_step, max_steps=st.max_steps,
+            threads=st.threads or available_threads(),
+        ).set_initial_value(problem.y0, 0.0)  # fmt: skip
+        with interrupt:
+            integration = _integrate_compiled(solver, _output_grid(st), steps, fault, interrupt, problem, st, progress)
     else:
         solver = _make_solver(method, _make_rhs(problem, fault, vdot_integral), problem.flat, setup.gains.r, st)
         solver.set_solout(_make_solout(steps, fault, interrupt, st))
@@ -583,7 +590,8 @@ def _compiled_stopped(code: int, solver: CompiledDopri5, fault: _Fault, problem:
     if code == CStatus.PAUSE:
         return Status.INTERRUPTED, f"interrupted (SIGINT) at t = {t:.6g} s"
     if code == CStatus.BUDGET:
-        return Status.FAILED, f"step budget exhausted: {st.max_steps} steps by t = {t:.6g} s"
+        spent = getattr(solver, "budget_kind", "steps")  # multirate: accepted steps or refinement steps
+        return Status.FAILED, f"step budget exhausted: {st.max_steps} {spent} by t = {t:.6g} s"
     if code == CStatus.STEP_TOO_SMALL:
         return Status.DIVERGED, f"step size fell below the floor {st.min_step:g} s at t = {t:.6g} s"
     i, j = solver.where

@@ -1,18 +1,27 @@
-"""The multirate Dormand–Prince scheme (sim.multirate): accurate per robot, C = Python."""
+"""The multirate Dormand–Prince scheme (sim.multirate): accurate per robot, C = Python.
+
+The whole step in C (CompiledMultirate, sim/c/ss_multirate.c) is tested against the
+Python reference MultirateDopri5 (with its refinement in C and in Python): the same
+accepted, rejected and refinement steps, the same rebuilds of the neighbour list and
+the same failures, states equal to rounding; and against itself on 1 and 2 threads.
+"""
 
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import replace
 
 import numpy as np
 import pytest
-from swarmshape.sim.multirate import MultirateDopri5
+from swarmshape.codegen import CStatus
+from swarmshape.sim.multirate import CompiledMultirate, MultirateDopri5
 
 from swarmshape import codegen, load_scenario, sim
 from swarmshape.scenario import parse_scenario, read_toml
 
 RTOL, ATOL = 1e-6, 1e-9
+SIM = sys.modules["swarmshape.sim.simulate"]
 
 
 def _swarm(N: int, T: float) -> sim.Setup:
@@ -164,3 +173,115 @@ def test_dopri5_tableau_satisfies_the_order_conditions():
     # The doubles both recursions use are the nearest doubles of these rationals.
     assert DOPRI5.c.tolist() == [float(x) for x in c] and DOPRI5.b.tolist() == [float(x) for x in DOPRI5.weights]
     assert "static const double ss_P[7][4] = {{1.0, " in DOPRI5.c_source()
+
+
+def _compiled(setup: sim.Setup, bound: float | None = None, **kw) -> tuple[CompiledMultirate, sim.FlatRHS]:
+    """:class:`CompiledMultirate` on the same right-hand side and start as :func:`_integrator`'s."""
+    md, flat = _integrator(setup, bound)
+    kw = {"min_step": 1e-12, "max_steps": 2**62, "threads": 1} | kw
+    cm = CompiledMultirate(flat, r=setup.gains.r, rtol=RTOL, atol=ATOL, **kw)
+    return cm.set_initial_value(md.y, 0.0), flat
+
+
+def _counts(solver, flat: sim.FlatRHS) -> tuple[int, ...]:
+    return solver.steps, solver.rejected, solver.refined_steps, solver.refined_robot_evaluations, flat.evaluations, flat.rebuilds
+
+
+def _tol_units(y: np.ndarray, ref: np.ndarray) -> float:
+    return float(np.max(np.abs(y - ref) / (ATOL + RTOL * np.abs(ref))))
+
+
+@pytest.mark.parametrize("T", [1e-3, 0.05])
+def test_whole_step_in_c_takes_the_steps_of_the_python_reference(T):
+    setup = _swarm(300, 0.05)
+    cm, cflat = _compiled(setup)
+    assert cm.advance(T) == CStatus.OK and cm.t == T
+    for in_c in (True, False):
+        md, flat = _integrator(setup, refine_in_c=in_c)
+        y = md.integrate(T)
+        assert md.get_return_code() == 1 and md.refined_steps > 0
+        # The same steps, rejections, refinement steps and right-hand side evaluations; the
+        # refined robot evaluations are counted as ss_refine counts them (the Python
+        # recursion counts its last evaluation of each level too).
+        assert _counts(cm, cflat)[:3] == _counts(md, flat)[:3] and cflat.evaluations == flat.evaluations
+        if in_c:
+            assert _counts(cm, cflat) == _counts(md, flat)
+        # The same arithmetic in another order (C loops, numpy's matrix products).  After
+        # 3 steps (T = 1e-3) that is rounding: measured 3e-9 tolerance units (7e-16 absolute).
+        # Over 0.05 s, rounding grows through 120 steps with 1,642 refinements of pair
+        # events: measured 0.22 and 0.25 units, where the two Python variants differ by 0.12.
+        assert _tol_units(cm.y, y) < (1e-6 if T < 0.01 else 1.0)
+
+
+def test_whole_step_in_c_rebuilds_the_list_as_the_python_reference():
+    # The neighbour list exact only within 3 mm: it is found stale by global stages (rebuilt
+    # at the stage's positions, the stage resumed) and by refinements (rebuilt at the step's
+    # start, the step redone at H / 2), as in MultirateDopri5.  Measured: 81 steps, 13
+    # rejections and 67 rebuilds in both; 722 and 728 refinement steps (a flagged robot whose
+    # estimate is within rounding of 1 decides differently), states 1.3 tolerance units apart.
+    setup = _swarm(100, 0.05)
+    cm, cflat = _compiled(setup, 0.003)
+    md, flat = _integrator(setup, 0.003)
+    assert cm.advance(0.05) == CStatus.OK
+    y = md.integrate(0.05)
+    assert md.get_return_code() == 1 and flat.rebuilds > 10
+    assert (cm.steps, cm.rejected, cflat.rebuilds) == (md.steps, md.rejected, flat.rebuilds)
+    assert abs(cm.refined_steps - md.refined_steps) <= 0.02 * md.refined_steps
+    np.testing.assert_allclose(cm.y, y, rtol=1e-3, atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("kw", "status", "code"),
+    [({"max_steps": 100}, CStatus.BUDGET, -7), ({"min_step": 1e-5}, CStatus.STEP_TOO_SMALL, -3)],
+)
+def test_whole_step_in_c_fails_where_the_python_reference_fails(kw, status, code):
+    # 100 refinement steps are spent in the 7th global step; half steps below 1e-5 s are
+    # needed in the 3rd.  Both stop at the start of that step, with the same counts.
+    setup = _swarm(300, 0.05)
+    cm, cflat = _compiled(setup, **kw)
+    md, flat = _integrator(setup, max_steps=kw.get("max_steps", 2**62))
+    md.min_step = kw.get("min_step", 1e-12)
+    assert cm.advance(0.05) == status
+    md.integrate(0.05)
+    assert md.get_return_code() == code and 0 < md.t < 0.05
+    assert _counts(cm, cflat) == _counts(md, flat)
+    assert cm.t == pytest.approx(md.t, rel=1e-6)  # step sizes from error estimates equal to rounding
+    if status == CStatus.BUDGET:
+        assert cm.budget_kind == "refinement steps"
+
+
+def test_multirate_trajectories_do_not_depend_on_the_thread_count():
+    # 300 robots: above SS_PAR_MIN (256), so the right-hand side's loops and the stage
+    # combinations and error norms of ss_multirate run on both threads.
+    setup = _swarm(300, 0.1)
+    runs = [sim.simulate(replace(setup, settings=replace(setup.settings, method="multirate", threads=k))) for k in (1, 2)]
+    a, b = runs
+    assert a.status == b.status == sim.Status.OK and a.refined_robot_evaluations > 0
+    assert (a.steps, a.rhs_evaluations, a.refined_robot_evaluations) == (b.steps, b.rhs_evaluations, b.refined_robot_evaluations)
+    for name in ("X", "V", "H", "lyapunov"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+@pytest.mark.parametrize(("backend", "in_c"), [("compiled", True), ("casadi", False)])
+def test_simulate_runs_the_multirate_step_in_c_on_the_compiled_backend(monkeypatch, backend, in_c):
+    made = []
+
+    class Spy(CompiledMultirate):
+        def __init__(self, *args, **kw):
+            made.append(self)
+            super().__init__(*args, **kw)
+
+    monkeypatch.setattr(SIM, "CompiledMultirate", Spy)
+    setup = _swarm(12, 0.02)
+    res = sim.simulate(replace(setup, settings=replace(setup.settings, method="multirate", backend=backend)))
+    assert res.status == sim.Status.OK and res.method == "multirate" and res.steps > 0
+    assert len(made) == in_c
+    if in_c:
+        assert res.steps == made[0].steps and res.refined_robot_evaluations == made[0].refined_robot_evaluations
+
+
+def test_refinement_budget_is_named_in_the_reason():
+    setup = _swarm(300, 0.05)
+    res = sim.simulate(replace(setup, settings=replace(setup.settings, method="multirate", max_steps=100)))
+    assert res.status == sim.Status.FAILED and "step budget exhausted: 100 refinement steps by t = " in res.reason
+    assert 0 < res.t_end < 0.05

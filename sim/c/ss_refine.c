@@ -9,7 +9,12 @@
    the outermost level being the global step of every robot.  Robots whose own error
    estimate exceeds 1, with the robots within 1.1 r of them, are redone in two halves,
    recursively.  Neighbours come from a CSR list (indptr, nbr) that is exact while every
-   position stays within sqrt(max_disp2) of X0: a state outside returns SS_STALE. */
+   position stays within sqrt(max_disp2) of X0: a state outside returns SS_STALE.
+   The outermost level may instead hold the flat state [X (N x n), V (N x n), H (N x p)]
+   and its 7 stages (ss_level.flat: the whole-step multirate of ss_multirate.c, which
+   then needs no copy of the swarm into rows).  A non-finite or failed evaluation
+   returns SS_REFINE_NONFINITE and records in the context which robot or pair it was
+   (why, where, t_fail). */
 #include <stdlib.h>
 #define SS_W (2 * SS_N + SS_P)
 
@@ -20,6 +25,7 @@ typedef struct ss_level {
   double t0, h;
   const double* z0; /* k x W */
   const double* K;  /* 7 x k x W */
+  int flat;         /* robots == NULL only: z0 is the flat [X, V, H] of k robots, K its 7 stages (7 x k W) */
 } ss_level;
 
 typedef struct {
@@ -30,6 +36,9 @@ typedef struct {
   const double* alpha;
   const double* theta;
   long long robot_evals, steps, max_steps;
+  long long* where; /* NULL, or where the failure below happened: (robot, -1) or (robot, neighbour) */
+  int why;          /* SS_ROBOT_NONFINITE, SS_ROBOT_FAILED, SS_PAIR_NONFINITE or SS_PAIR_FAILED behind SS_REFINE_NONFINITE */
+  double t_fail;
 } ss_ctx;
 
 static long long ss_find(const long long* a, long long k, long long x) {
@@ -58,10 +67,27 @@ static void ss_state(const ss_level* L, long long j, double t, double* out) {
     pw = th;
     for (q = 0; q < 4; ++q) { b[s] += ss_P[s][q] * pw; pw *= th; }
   }
+  if (L->flat) { /* component c of robot i in [X, V, H] of k robots */
+    const long long k = L->k;
+    long long e;
+    for (c = 0; c < SS_W; ++c) {
+      e = c < SS_N ? i * SS_N + c : c < 2 * SS_N ? (k + i) * SS_N + c - SS_N : 2 * k * SS_N + i * SS_P + c - 2 * SS_N;
+      out[c] = L->z0[e];
+      for (s = 0; s < 7; ++s) out[c] += L->h * b[s] * L->K[s * k * SS_W + e];
+    }
+    return;
+  }
   for (c = 0; c < SS_W; ++c) {
     out[c] = L->z0[i * SS_W + c];
     for (s = 0; s < 7; ++s) out[c] += L->h * b[s] * L->K[(s * L->k + i) * SS_W + c];
   }
+}
+
+static int ss_fail(ss_ctx* cx, int why, long long i, long long j, double t) {
+  cx->why = why;
+  cx->t_fail = t;
+  ss_blame(cx->where, i, j);
+  return SS_REFINE_NONFINITE;
 }
 
 static int ss_far(const ss_ctx* cx, long long g, const double* x) {
@@ -103,7 +129,9 @@ static int ss_eval(ss_ctx* cx, const long long* R, long long k, double t, const 
       arg[0] = zi; arg[1] = zj; arg[2] = zi + SS_N; arg[3] = zj + SS_N;
       res[0] = f; res[1] = fd; res[2] = 0;
       flag = ss_pair(arg, res, iw, w, 0);
-      if (flag) return SS_REFINE_NONFINITE;
+      if (flag) return ss_fail(cx, SS_PAIR_FAILED, g, j, t);
+      for (d = 0; d < SS_N; ++d)
+        if (!isfinite(f[d]) || !isfinite(fd[d])) return ss_fail(cx, SS_PAIR_NONFINITE, g, j, t);
       for (d = 0; d < SS_N; ++d) { rho[d] += f[d]; rhod[d] += fd[d]; }
     }
     arg[0] = &t; arg[1] = zi; arg[2] = zi + SS_N; arg[3] = zi + 2 * SS_N;
@@ -113,8 +141,8 @@ static int ss_eval(ss_ctx* cx, const long long* R, long long k, double t, const 
     res[SS_FIDX] = fv;
     res[SS_VDIDX] = &vd;
     flag = ss_robot(arg, res, iw, w, 0);
-    if (flag) return SS_REFINE_NONFINITE;
-    for (d = 0; d < SS_M; ++d) if (!isfinite(fv[d])) return SS_REFINE_NONFINITE;
+    if (flag) return ss_fail(cx, SS_ROBOT_FAILED, g, -1, t);
+    for (d = 0; d < SS_M; ++d) if (!isfinite(fv[d])) return ss_fail(cx, SS_ROBOT_NONFINITE, g, -1, t);
     for (d = 0; d < SS_N; ++d) dZ[i * SS_W + d] = zi[SS_N + d];
   }
   return SS_OK;
@@ -159,7 +187,7 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
       e *= h / sc;
       sq += e * e;
     }
-    if (!isfinite(sq)) { st = SS_REFINE_NONFINITE; goto done; }
+    if (!isfinite(sq)) { cx->t_fail = t0 + h; st = SS_REFINE_NONFINITE; goto done; }
     if (sq / SS_W > 1.0) {
       mark[i] = 1;
       for (q = cx->indptr[R[i]]; q < cx->indptr[R[i] + 1]; ++q) {
@@ -185,7 +213,7 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
     memcpy(fF0 + i * SS_W, f0 + F[i] * SS_W, SS_W * sizeof(double));
     F[i] = R[F[i]]; /* global indices, still sorted */
   }
-  L.outer = outer; L.k = k; L.robots = R; L.t0 = t0; L.h = h; L.z0 = z0; L.K = K;
+  L.outer = outer; L.k = k; L.robots = R; L.t0 = t0; L.h = h; L.z0 = z0; L.K = K; L.flat = 0;
   if ((st = ss_halves(cx, F, nf, t0, h, zF0, fF0, &L, zF1))) goto done;
   for (i = 0, q = 0; i < k; ++i) if (mark[i]) memcpy(z1 + i * SS_W, zF1 + (q++) * SS_W, SS_W * sizeof(double));
   if (f1) st = ss_eval(cx, R, k, t0 + h, z1, outer, f1);
@@ -226,8 +254,8 @@ CASADI_SYMBOL_EXPORT int ss_refine(long long N, const double* Y0, const double* 
   if (!z0 || !f0) { free(z0); free(f0); return SS_NO_MEMORY; }
   cx.indptr = indptr; cx.nbr = nbr; cx.X0 = X0; cx.max_disp2 = max_disp2; cx.r_contact2 = r_contact * r_contact;
   cx.rtol = rtol; cx.atol = atol; cx.min_step = min_step; cx.alpha = alpha; cx.theta = theta;
-  cx.robot_evals = 0; cx.steps = 0; cx.max_steps = counters[2];
-  G.outer = NULL; G.k = N; G.robots = NULL; G.t0 = t0; G.h = h; G.z0 = Y0; G.K = Kg;
+  cx.robot_evals = 0; cx.steps = 0; cx.max_steps = counters[2]; cx.where = NULL; cx.why = SS_OK; cx.t_fail = t0;
+  G.outer = NULL; G.k = N; G.robots = NULL; G.t0 = t0; G.h = h; G.z0 = Y0; G.K = Kg; G.flat = 0;
   for (i = 0; i < nf; ++i) {
     memcpy(z0 + i * SS_W, Y0 + F[i] * SS_W, SS_W * sizeof(double));
     memcpy(f0 + i * SS_W, Kg + F[i] * SS_W, SS_W * sizeof(double));
