@@ -54,25 +54,35 @@ static long long ss_mr_flat(long long N, long long i, int c) {
 }
 
 /* Each robot's sum of squares of h (E . K) / (atol + rtol max(|y|, |y1|)), summed over
-   x, then v, then thetahat (the grouping of MultirateDopri5._robot_sq). */
+   x, then v, then thetahat (the grouping of MultirateDopri5._robot_sq); the squares
+   first go into e2 (S), component by component in the flat layout (contiguous). */
 static void ss_mr_errors(long long N, const double* y, const double* y1, const double* K, double h, double rtol,
-                         double atol, double* sq, int threads, int par) {
+                         double atol, double* e2, double* sq, int threads, int par) {
   const long long S = N * SS_W;
-  long long i;
-#pragma omp parallel for num_threads(threads) if (par) schedule(static)
-  for (i = 0; i < N; ++i) {
-    double part[3] = {0.0, 0.0, 0.0}, e, sc;
-    long long idx;
-    int c, q;
-    for (c = 0; c < SS_W; ++c) {
-      idx = ss_mr_flat(N, i, c);
-      e = 0.0;
-      for (q = 0; q < 7; ++q) e += ss_E[q] * K[q * S + idx];
-      sc = atol + rtol * fmax(fabs(y[idx]), fabs(y1[idx]));
+  const double* X2 = e2;
+  const double* V2 = e2 + N * SS_N;
+  const double* H2 = e2 + 2 * N * SS_N;
+  long long c, i;
+#pragma omp parallel num_threads(threads) if (par)
+  {
+#pragma omp for schedule(static)
+    for (c = 0; c < S; ++c) {
+      double e = 0.0, sc;
+      int q;
+      for (q = 0; q < 7; ++q) e += ss_E[q] * K[q * S + c];
+      sc = atol + rtol * fmax(fabs(y[c]), fabs(y1[c]));
       e = h * e / sc;
-      part[c < SS_N ? 0 : c < 2 * SS_N ? 1 : 2] += e * e;
+      e2[c] = e * e;
     }
-    sq[i] = part[0] + part[1] + part[2];
+#pragma omp for schedule(static)
+    for (i = 0; i < N; ++i) {
+      double px = 0.0, pv = 0.0, ph = 0.0;
+      int d;
+      for (d = 0; d < SS_N; ++d) px += X2[i * SS_N + d];
+      for (d = 0; d < SS_N; ++d) pv += V2[i * SS_N + d];
+      for (d = 0; d < SS_P; ++d) ph += H2[i * SS_P + d];
+      sq[i] = px + pv + ph;
+    }
   }
 }
 
@@ -270,7 +280,7 @@ CASADI_SYMBOL_EXPORT int ss_multirate(long long N, const double* alpha, const do
         }
       }
       ip[SS_MR_IP_STAGE] = 0;
-      ss_mr_errors(N, y, y1, K, H, rtol, atol, sq, s.threads, par);
+      ss_mr_errors(N, y, y1, K, H, rtol, atol, ys, sq, s.threads, par);
       finite = 1;
       for (i = 0; i < N; ++i) finite = finite && isfinite(sq[i]);
       if (!finite) { /* MultirateDopri5 rejects (its right-hand side has recorded why) */

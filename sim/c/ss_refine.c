@@ -97,31 +97,87 @@ static int ss_far(const ss_ctx* cx, long long g, const double* x) {
   return !(d2 < cx->max_disp2);
 }
 
-/* dZ = f(t, Z) for robots R (k rows), neighbours outside R from `outer`. */
+/* The neighbours of a level's robots R, resolved once for its 7 evaluations: the
+   neighbours of R[i] are entries off[i]..off[i+1]-1 of loc (in the order of the CSR
+   list), each a row l >= 0 of R or -h-1 for robot halo[h] outside R, whose state at
+   an evaluation's time comes from the enclosing levels (hs, computed once per
+   evaluation; hfar: outside the list's exactness radius). */
+typedef struct {
+  long long *off, *loc, *halo, nh;
+  double* hs;
+  char* hfar;
+} ss_nbhd;
+
+static int ss_cmp_ll(const void* a, const void* b) {
+  const long long x = *(const long long*)a, y = *(const long long*)b;
+  return (x > y) - (x < y);
+}
+
+static void ss_nbhd_free(ss_nbhd* nb) {
+  free(nb->off); free(nb->loc); free(nb->halo); free(nb->hs); free(nb->hfar);
+}
+
+static int ss_nbhd_build(const ss_ctx* cx, const long long* R, long long k, ss_nbhd* nb) {
+  long long i, q, e, m = 0, n = 0, u;
+  nb->loc = nb->halo = NULL; nb->hs = NULL; nb->hfar = NULL; nb->nh = 0;
+  nb->off = malloc((size_t)(k + 1) * sizeof(long long));
+  if (!nb->off) return SS_NO_MEMORY;
+  for (i = 0; i < k; ++i) m += cx->indptr[R[i] + 1] - cx->indptr[R[i]];
+  nb->loc = malloc((size_t)(m ? m : 1) * sizeof(long long));
+  nb->halo = malloc((size_t)(m ? m : 1) * sizeof(long long));
+  if (!nb->loc || !nb->halo) return SS_NO_MEMORY;
+  nb->off[0] = 0;
+  for (i = 0, e = 0; i < k; ++i) {
+    for (q = cx->indptr[R[i]]; q < cx->indptr[R[i] + 1]; ++q, ++e) {
+      nb->loc[e] = ss_find(R, k, cx->nbr[q]);
+      if (nb->loc[e] < 0) nb->halo[n++] = cx->nbr[q];
+    }
+    nb->off[i + 1] = e;
+  }
+  if (n) {
+    qsort(nb->halo, (size_t)n, sizeof(long long), ss_cmp_ll);
+    for (u = 1, q = 1; q < n; ++q)
+      if (nb->halo[q] != nb->halo[u - 1]) nb->halo[u++] = nb->halo[q];
+    n = u;
+  }
+  nb->nh = n;
+  for (i = 0, e = 0; i < k; ++i)
+    for (q = cx->indptr[R[i]]; q < cx->indptr[R[i] + 1]; ++q, ++e)
+      if (nb->loc[e] < 0) nb->loc[e] = -ss_find(nb->halo, n, cx->nbr[q]) - 1;
+  nb->hs = malloc((size_t)((n ? n : 1) * SS_W) * sizeof(double));
+  nb->hfar = malloc((size_t)(n ? n : 1));
+  if (!nb->hs || !nb->hfar) return SS_NO_MEMORY;
+  return SS_OK;
+}
+
+/* dZ = f(t, Z) for robots R (k rows), neighbours outside R from `outer` (through nb). */
 static int ss_eval(ss_ctx* cx, const long long* R, long long k, double t, const double* Z, const ss_level* outer,
-                   double* dZ) {
+                   ss_nbhd* nb, double* dZ) {
   const casadi_real* arg[SS_SZ_ARG];
   casadi_real* res[SS_SZ_RES];
   casadi_int iw[SS_SZ_IW];
   casadi_real w[SS_SZ_W];
-  double rho[SS_N], rhod[SS_N], f[SS_N], fd[SS_N], fv[SS_M], vd, other[SS_W], d2, dd;
+  double rho[SS_N], rhod[SS_N], f[SS_N], fd[SS_N], fv[SS_M], vd, d2, dd;
   const double *zi, *zj;
-  long long i, g, q, j, jl;
+  long long i, g, q, j, l, e;
   int d, flag;
   cx->robot_evals += k;
+  for (l = 0; l < nb->nh; ++l) {
+    ss_state(outer, nb->halo[l], t, nb->hs + l * SS_W);
+    nb->hfar[l] = (char)ss_far(cx, nb->halo[l], nb->hs + l * SS_W);
+  }
   for (i = 0; i < k; ++i) {
     g = R[i];
     zi = Z + i * SS_W;
     if (ss_far(cx, g, zi)) return SS_STALE;
     for (d = 0; d < SS_N; ++d) rho[d] = rhod[d] = 0.0;
-    for (q = cx->indptr[g]; q < cx->indptr[g + 1]; ++q) {
+    for (e = nb->off[i], q = cx->indptr[g]; e < nb->off[i + 1]; ++e, ++q) {
       j = cx->nbr[q];
-      jl = ss_find(R, k, j);
-      if (jl >= 0) zj = Z + jl * SS_W;
+      l = nb->loc[e];
+      if (l >= 0) zj = Z + l * SS_W;
       else {
-        ss_state(outer, j, t, other);
-        if (ss_far(cx, j, other)) return SS_STALE;
-        zj = other;
+        if (nb->hfar[-l - 1]) return SS_STALE;
+        zj = nb->hs + (-l - 1) * SS_W;
       }
       d2 = 0.0;
       for (d = 0; d < SS_N; ++d) { dd = zi[d] - zj[d]; d2 += dd * dd; }
@@ -163,20 +219,23 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
   long long i, q, c, s, nf = 0, jl;
   int d, st = SS_OK;
   ss_level L;
+  ss_nbhd nb;
+  nb.off = nb.loc = nb.halo = NULL; nb.hs = NULL; nb.hfar = NULL;
   if (!K || !Zs || !F || !mark) { st = SS_NO_MEMORY; goto done; }
+  if ((st = ss_nbhd_build(cx, R, k, &nb))) goto done;
   memcpy(K, f0, kw * sizeof(double));
   for (s = 1; s < 6; ++s) {
     for (c = 0; c < (long long)kw; ++c) {
       Zs[c] = z0[c];
       for (q = 0; q < s; ++q) Zs[c] += h * ss_A[s][q] * K[q * kw + c];
     }
-    if ((st = ss_eval(cx, R, k, t0 + ss_C[s] * h, Zs, outer, K + s * kw))) goto done;
+    if ((st = ss_eval(cx, R, k, t0 + ss_C[s] * h, Zs, outer, &nb, K + s * kw))) goto done;
   }
   for (c = 0; c < (long long)kw; ++c) {
     z1[c] = z0[c];
     for (q = 0; q < 6; ++q) z1[c] += h * ss_B[q] * K[q * kw + c];
   }
-  if ((st = ss_eval(cx, R, k, t0 + h, z1, outer, K + 6 * kw))) goto done;
+  if ((st = ss_eval(cx, R, k, t0 + h, z1, outer, &nb, K + 6 * kw))) goto done;
   if (++cx->steps > cx->max_steps) { st = SS_BUDGET; goto done; }
   for (i = 0; i < k; ++i) {
     sq = 0.0;
@@ -190,8 +249,8 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
     if (!isfinite(sq)) { cx->t_fail = t0 + h; st = SS_REFINE_NONFINITE; goto done; }
     if (sq / SS_W > 1.0) {
       mark[i] = 1;
-      for (q = cx->indptr[R[i]]; q < cx->indptr[R[i] + 1]; ++q) {
-        jl = ss_find(R, k, cx->nbr[q]);
+      for (q = nb.off[i]; q < nb.off[i + 1]; ++q) {
+        jl = nb.loc[q];
         if (jl < 0) continue;
         d2 = 0.0;
         for (d = 0; d < SS_N; ++d) { dd = z0[i * SS_W + d] - z0[jl * SS_W + d]; d2 += dd * dd; }
@@ -216,8 +275,9 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
   L.outer = outer; L.k = k; L.robots = R; L.t0 = t0; L.h = h; L.z0 = z0; L.K = K; L.flat = 0;
   if ((st = ss_halves(cx, F, nf, t0, h, zF0, fF0, &L, zF1))) goto done;
   for (i = 0, q = 0; i < k; ++i) if (mark[i]) memcpy(z1 + i * SS_W, zF1 + (q++) * SS_W, SS_W * sizeof(double));
-  if (f1) st = ss_eval(cx, R, k, t0 + h, z1, outer, f1);
+  if (f1) st = ss_eval(cx, R, k, t0 + h, z1, outer, &nb, f1);
 done:
+  ss_nbhd_free(&nb);
   free(K); free(Zs); free(F); free(mark); free(zF0); free(fF0); free(zF1);
   return st;
 }
