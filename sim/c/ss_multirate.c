@@ -13,7 +13,7 @@
    scaled by atol + rtol max(|y0|, |y1|)); robots above 1 flagged, with their contacts
    within 1.1 r (at the step's start); more than max(max_fraction N, 32) flagged:
    rejected; else the flagged robots redone in halves by ss_halves (the refinement of
-   ss_refine.c, its outermost level this step in the flat [X, V, H] layout), then f at
+   ss_refine.c, its outermost level this step's rows of the robots it can reach), then f at
    the step's end for the next step (FSAL); the next H from the error of the robot at
    the quantile 1 - max_fraction / 4 (numpy's "linear" quantile, by selection on a
    copy).  Steps are cut to land on the output time T, as MultirateDopri5.integrate's.
@@ -164,23 +164,52 @@ static int ss_mr_initial_step(ss_sys* s, double t, const double* y, double* K, d
   return SS_OK;
 }
 
-/* Robots F (nf, sorted) over [t0, t0 + h] by ss_halves, the outermost level the global
-   step (y, stages K in the flat layout); their new rows go into the flat y1. */
+static int ss_mr_cmp(const void* a, const void* b) {
+  const long long x = *(const long long*)a, y = *(const long long*)b;
+  return (x > y) - (x < y);
+}
+
+/* Robots F (nf, sorted) over [t0, t0 + h] by ss_halves; their new rows go into the flat
+   y1.  The outermost level is this global step restricted to the robots the recursion
+   can ask for, F and their neighbours (U, sorted), gathered into rows [x, v, thetahat]
+   of y and of its 7 stages K: a handful of contiguous rows per robot, where the flat
+   layout would scatter each robot over 3 x 8 places of arrays of the swarm's size. */
 static int ss_mr_refine(const ss_sys* s, const long long* indptr, const long long* nbr, double* dp,
                         long long budget, double t0, double h, const double* y, const double* K, const long long* F,
                         long long nf, double* y1, long long* ip, long long* where) {
-  const long long N = s->N;
-  double* z0 = malloc((size_t)(nf * SS_W) * sizeof(double));
-  double* f0 = malloc((size_t)(nf * SS_W) * sizeof(double));
-  double* zF = malloc((size_t)(nf * SS_W) * sizeof(double));
+  const long long N = s->N, S = N * SS_W;
+  long long i, q, e, m = nf, u;
+  double *z0 = NULL, *f0 = NULL, *zF = NULL, *rows = NULL, *Kr = NULL;
+  long long* U;
   ss_ctx cx;
   ss_level G;
-  long long i, e;
-  int c, st;
-  if (!z0 || !f0 || !zF) {
-    free(z0); free(f0); free(zF);
-    return SS_NO_MEMORY;
+  int c, st, stage;
+  for (i = 0; i < nf; ++i) m += indptr[F[i] + 1] - indptr[F[i]];
+  U = malloc((size_t)m * sizeof(long long));
+  if (!U) return SS_NO_MEMORY;
+  for (i = 0, u = 0; i < nf; ++i) {
+    U[u++] = F[i];
+    for (q = indptr[F[i]]; q < indptr[F[i] + 1]; ++q) U[u++] = nbr[q];
   }
+  qsort(U, (size_t)m, sizeof(long long), ss_mr_cmp);
+  for (u = 1, i = 1; i < m; ++i)
+    if (U[i] != U[u - 1]) U[u++] = U[i];
+  m = u;
+  z0 = malloc((size_t)(nf * SS_W) * sizeof(double));
+  f0 = malloc((size_t)(nf * SS_W) * sizeof(double));
+  zF = malloc((size_t)(nf * SS_W) * sizeof(double));
+  rows = malloc((size_t)(m * SS_W) * sizeof(double));
+  Kr = malloc((size_t)(7 * m * SS_W) * sizeof(double));
+  if (!z0 || !f0 || !zF || !rows || !Kr) {
+    st = SS_NO_MEMORY;
+    goto done;
+  }
+  for (u = 0; u < m; ++u)
+    for (c = 0; c < SS_W; ++c) {
+      e = ss_mr_flat(N, U[u], c);
+      rows[u * SS_W + c] = y[e];
+      for (stage = 0; stage < 7; ++stage) Kr[(stage * m + u) * SS_W + c] = K[stage * S + e];
+    }
   for (i = 0; i < nf; ++i)
     for (c = 0; c < SS_W; ++c) {
       e = ss_mr_flat(N, F[i], c);
@@ -192,7 +221,7 @@ static int ss_mr_refine(const ss_sys* s, const long long* indptr, const long lon
   cx.rtol = dp[SS_MR_DP_RTOL]; cx.atol = dp[SS_MR_DP_ATOL]; cx.min_step = dp[SS_MR_DP_MIN_STEP];
   cx.alpha = s->alpha; cx.theta = s->theta;
   cx.robot_evals = 0; cx.steps = 0; cx.max_steps = budget; cx.where = where; cx.why = SS_OK; cx.t_fail = t0;
-  G.outer = NULL; G.k = N; G.robots = NULL; G.t0 = t0; G.h = h; G.z0 = y; G.K = K; G.flat = 1;
+  G.outer = NULL; G.k = m; G.robots = U; G.t0 = t0; G.h = h; G.z0 = rows; G.K = Kr;
   st = ss_halves(&cx, F, nf, t0, h, z0, f0, &G, zF);
   ip[SS_MR_IP_REFINED_EVALS] += cx.robot_evals;
   ip[SS_MR_IP_REFINED_STEPS] += cx.steps;
@@ -203,7 +232,8 @@ static int ss_mr_refine(const ss_sys* s, const long long* indptr, const long lon
     dp[SS_MR_DP_T_FAIL] = cx.t_fail;
     if (cx.why != SS_OK) st = cx.why; /* the robot or pair is named in where */
   }
-  free(z0); free(f0); free(zF);
+done:
+  free(U); free(z0); free(f0); free(zF); free(rows); free(Kr);
   return st;
 }
 

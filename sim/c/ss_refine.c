@@ -10,9 +10,7 @@
    estimate exceeds 1, with the robots within 1.1 r of them, are redone in two halves,
    recursively.  Neighbours come from a CSR list (indptr, nbr) that is exact while every
    position stays within sqrt(max_disp2) of X0: a state outside returns SS_STALE.
-   The outermost level may instead hold the flat state [X (N x n), V (N x n), H (N x p)]
-   and its 7 stages (ss_level.flat: the whole-step multirate of ss_multirate.c, which
-   then needs no copy of the swarm into rows).  A non-finite or failed evaluation
+   A non-finite or failed evaluation
    returns SS_REFINE_NONFINITE and records in the context which robot or pair it was
    (why, where, t_fail). */
 #include <stdlib.h>
@@ -25,7 +23,6 @@ typedef struct ss_level {
   double t0, h;
   const double* z0; /* k x W */
   const double* K;  /* 7 x k x W */
-  int flat;         /* robots == NULL only: z0 is the flat [X, V, H] of k robots, K its 7 stages (7 x k W) */
 } ss_level;
 
 typedef struct {
@@ -66,16 +63,6 @@ static void ss_state(const ss_level* L, long long j, double t, double* out) {
     b[s] = 0.0;
     pw = th;
     for (q = 0; q < 4; ++q) { b[s] += ss_P[s][q] * pw; pw *= th; }
-  }
-  if (L->flat) { /* component c of robot i in [X, V, H] of k robots */
-    const long long k = L->k;
-    long long e;
-    for (c = 0; c < SS_W; ++c) {
-      e = c < SS_N ? i * SS_N + c : c < 2 * SS_N ? (k + i) * SS_N + c - SS_N : 2 * k * SS_N + i * SS_P + c - 2 * SS_N;
-      out[c] = L->z0[e];
-      for (s = 0; s < 7; ++s) out[c] += L->h * b[s] * L->K[s * k * SS_W + e];
-    }
-    return;
   }
   for (c = 0; c < SS_W; ++c) {
     out[c] = L->z0[i * SS_W + c];
@@ -272,7 +259,7 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
     memcpy(fF0 + i * SS_W, f0 + F[i] * SS_W, SS_W * sizeof(double));
     F[i] = R[F[i]]; /* global indices, still sorted */
   }
-  L.outer = outer; L.k = k; L.robots = R; L.t0 = t0; L.h = h; L.z0 = z0; L.K = K; L.flat = 0;
+  L.outer = outer; L.k = k; L.robots = R; L.t0 = t0; L.h = h; L.z0 = z0; L.K = K;
   if ((st = ss_halves(cx, F, nf, t0, h, zF0, fF0, &L, zF1))) goto done;
   for (i = 0, q = 0; i < k; ++i) if (mark[i]) memcpy(z1 + i * SS_W, zF1 + (q++) * SS_W, SS_W * sizeof(double));
   if (f1) st = ss_eval(cx, R, k, t0 + h, z1, outer, &nb, f1);
@@ -315,7 +302,7 @@ CASADI_SYMBOL_EXPORT int ss_refine(long long N, const double* Y0, const double* 
   cx.indptr = indptr; cx.nbr = nbr; cx.X0 = X0; cx.max_disp2 = max_disp2; cx.r_contact2 = r_contact * r_contact;
   cx.rtol = rtol; cx.atol = atol; cx.min_step = min_step; cx.alpha = alpha; cx.theta = theta;
   cx.robot_evals = 0; cx.steps = 0; cx.max_steps = counters[2]; cx.where = NULL; cx.why = SS_OK; cx.t_fail = t0;
-  G.outer = NULL; G.k = N; G.robots = NULL; G.t0 = t0; G.h = h; G.z0 = Y0; G.K = Kg; G.flat = 0;
+  G.outer = NULL; G.k = N; G.robots = NULL; G.t0 = t0; G.h = h; G.z0 = Y0; G.K = Kg;
   for (i = 0; i < nf; ++i) {
     memcpy(z0 + i * SS_W, Y0 + F[i] * SS_W, SS_W * sizeof(double));
     memcpy(f0 + i * SS_W, Kg + F[i] * SS_W, SS_W * sizeof(double));
