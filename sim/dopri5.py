@@ -90,6 +90,14 @@ def _after_fork_in_child() -> None:
 os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
+def usable_threads(requested: int) -> int:
+    """The threads a run may use now: ``requested``, or 1 in a child forked after a parallel region."""
+    global _parallel_ran
+    threads = 1 if _forked_after_parallel else max(1, int(requested))
+    _parallel_ran = _parallel_ran or threads > 1
+    return threads
+
+
 def available_threads() -> int:
     """The cores this process may run on (the default of ``simulation.threads``)."""
     try:
@@ -213,10 +221,8 @@ class CompiledDopri5:
         ``CStatus.PAUSE``: :data:`CALL_STEPS` steps were taken without reaching T (call
         again).  Other codes than OK and PAUSE end the run.
         """
-        global _parallel_ran
         flat = self.flat
-        threads = 1 if _forked_after_parallel else self.threads
-        _parallel_ran = _parallel_ran or threads > 1
+        threads = usable_threads(self.threads)
         before = int(self._ip[_IP["evals"]])
         while True:
             pairs = flat.pair_table

@@ -9,7 +9,10 @@
    the outermost level being the global step of every robot.  Robots whose own error
    estimate exceeds 1, with the robots within 1.1 r of them, are redone in two halves,
    recursively.  Neighbours come from a CSR list (indptr, nbr) that is exact while every
-   position stays within sqrt(max_disp2) of X0: a state outside returns SS_STALE. */
+   position stays within sqrt(max_disp2) of X0: a state outside returns SS_STALE.
+   A non-finite or failed evaluation
+   returns SS_REFINE_NONFINITE and records in the context which robot or pair it was
+   (why, where, t_fail). */
 #include <stdlib.h>
 #define SS_W (2 * SS_N + SS_P)
 
@@ -30,6 +33,9 @@ typedef struct {
   const double* alpha;
   const double* theta;
   long long robot_evals, steps, max_steps;
+  long long* where; /* NULL, or where the failure below happened: (robot, -1) or (robot, neighbour) */
+  int why;          /* SS_ROBOT_NONFINITE, SS_ROBOT_FAILED, SS_PAIR_NONFINITE or SS_PAIR_FAILED behind SS_REFINE_NONFINITE */
+  double t_fail;
 } ss_ctx;
 
 static long long ss_find(const long long* a, long long k, long long x) {
@@ -64,6 +70,13 @@ static void ss_state(const ss_level* L, long long j, double t, double* out) {
   }
 }
 
+static int ss_fail(ss_ctx* cx, int why, long long i, long long j, double t) {
+  cx->why = why;
+  cx->t_fail = t;
+  ss_blame(cx->where, i, j);
+  return SS_REFINE_NONFINITE;
+}
+
 static int ss_far(const ss_ctx* cx, long long g, const double* x) {
   double d2 = 0.0, dd;
   int d;
@@ -71,31 +84,87 @@ static int ss_far(const ss_ctx* cx, long long g, const double* x) {
   return !(d2 < cx->max_disp2);
 }
 
-/* dZ = f(t, Z) for robots R (k rows), neighbours outside R from `outer`. */
+/* The neighbours of a level's robots R, resolved once for its 7 evaluations: the
+   neighbours of R[i] are entries off[i]..off[i+1]-1 of loc (in the order of the CSR
+   list), each a row l >= 0 of R or -h-1 for robot halo[h] outside R, whose state at
+   an evaluation's time comes from the enclosing levels (hs, computed once per
+   evaluation; hfar: outside the list's exactness radius). */
+typedef struct {
+  long long *off, *loc, *halo, nh;
+  double* hs;
+  char* hfar;
+} ss_nbhd;
+
+static int ss_cmp_ll(const void* a, const void* b) {
+  const long long x = *(const long long*)a, y = *(const long long*)b;
+  return (x > y) - (x < y);
+}
+
+static void ss_nbhd_free(ss_nbhd* nb) {
+  free(nb->off); free(nb->loc); free(nb->halo); free(nb->hs); free(nb->hfar);
+}
+
+static int ss_nbhd_build(const ss_ctx* cx, const long long* R, long long k, ss_nbhd* nb) {
+  long long i, q, e, m = 0, n = 0, u;
+  nb->loc = nb->halo = NULL; nb->hs = NULL; nb->hfar = NULL; nb->nh = 0;
+  nb->off = malloc((size_t)(k + 1) * sizeof(long long));
+  if (!nb->off) return SS_NO_MEMORY;
+  for (i = 0; i < k; ++i) m += cx->indptr[R[i] + 1] - cx->indptr[R[i]];
+  nb->loc = malloc((size_t)(m ? m : 1) * sizeof(long long));
+  nb->halo = malloc((size_t)(m ? m : 1) * sizeof(long long));
+  if (!nb->loc || !nb->halo) return SS_NO_MEMORY;
+  nb->off[0] = 0;
+  for (i = 0, e = 0; i < k; ++i) {
+    for (q = cx->indptr[R[i]]; q < cx->indptr[R[i] + 1]; ++q, ++e) {
+      nb->loc[e] = ss_find(R, k, cx->nbr[q]);
+      if (nb->loc[e] < 0) nb->halo[n++] = cx->nbr[q];
+    }
+    nb->off[i + 1] = e;
+  }
+  if (n) {
+    qsort(nb->halo, (size_t)n, sizeof(long long), ss_cmp_ll);
+    for (u = 1, q = 1; q < n; ++q)
+      if (nb->halo[q] != nb->halo[u - 1]) nb->halo[u++] = nb->halo[q];
+    n = u;
+  }
+  nb->nh = n;
+  for (i = 0, e = 0; i < k; ++i)
+    for (q = cx->indptr[R[i]]; q < cx->indptr[R[i] + 1]; ++q, ++e)
+      if (nb->loc[e] < 0) nb->loc[e] = -ss_find(nb->halo, n, cx->nbr[q]) - 1;
+  nb->hs = malloc((size_t)((n ? n : 1) * SS_W) * sizeof(double));
+  nb->hfar = malloc((size_t)(n ? n : 1));
+  if (!nb->hs || !nb->hfar) return SS_NO_MEMORY;
+  return SS_OK;
+}
+
+/* dZ = f(t, Z) for robots R (k rows), neighbours outside R from `outer` (through nb). */
 static int ss_eval(ss_ctx* cx, const long long* R, long long k, double t, const double* Z, const ss_level* outer,
-                   double* dZ) {
+                   ss_nbhd* nb, double* dZ) {
   const casadi_real* arg[SS_SZ_ARG];
   casadi_real* res[SS_SZ_RES];
   casadi_int iw[SS_SZ_IW];
   casadi_real w[SS_SZ_W];
-  double rho[SS_N], rhod[SS_N], f[SS_N], fd[SS_N], fv[SS_M], vd, other[SS_W], d2, dd;
+  double rho[SS_N], rhod[SS_N], f[SS_N], fd[SS_N], fv[SS_M], vd, d2, dd;
   const double *zi, *zj;
-  long long i, g, q, j, jl;
+  long long i, g, q, j, l, e;
   int d, flag;
   cx->robot_evals += k;
+  for (l = 0; l < nb->nh; ++l) {
+    ss_state(outer, nb->halo[l], t, nb->hs + l * SS_W);
+    nb->hfar[l] = (char)ss_far(cx, nb->halo[l], nb->hs + l * SS_W);
+  }
   for (i = 0; i < k; ++i) {
     g = R[i];
     zi = Z + i * SS_W;
     if (ss_far(cx, g, zi)) return SS_STALE;
     for (d = 0; d < SS_N; ++d) rho[d] = rhod[d] = 0.0;
-    for (q = cx->indptr[g]; q < cx->indptr[g + 1]; ++q) {
+    for (e = nb->off[i], q = cx->indptr[g]; e < nb->off[i + 1]; ++e, ++q) {
       j = cx->nbr[q];
-      jl = ss_find(R, k, j);
-      if (jl >= 0) zj = Z + jl * SS_W;
+      l = nb->loc[e];
+      if (l >= 0) zj = Z + l * SS_W;
       else {
-        ss_state(outer, j, t, other);
-        if (ss_far(cx, j, other)) return SS_STALE;
-        zj = other;
+        if (nb->hfar[-l - 1]) return SS_STALE;
+        zj = nb->hs + (-l - 1) * SS_W;
       }
       d2 = 0.0;
       for (d = 0; d < SS_N; ++d) { dd = zi[d] - zj[d]; d2 += dd * dd; }
@@ -103,7 +172,9 @@ static int ss_eval(ss_ctx* cx, const long long* R, long long k, double t, const 
       arg[0] = zi; arg[1] = zj; arg[2] = zi + SS_N; arg[3] = zj + SS_N;
       res[0] = f; res[1] = fd; res[2] = 0;
       flag = ss_pair(arg, res, iw, w, 0);
-      if (flag) return SS_REFINE_NONFINITE;
+      if (flag) return ss_fail(cx, SS_PAIR_FAILED, g, j, t);
+      for (d = 0; d < SS_N; ++d)
+        if (!isfinite(f[d]) || !isfinite(fd[d])) return ss_fail(cx, SS_PAIR_NONFINITE, g, j, t);
       for (d = 0; d < SS_N; ++d) { rho[d] += f[d]; rhod[d] += fd[d]; }
     }
     arg[0] = &t; arg[1] = zi; arg[2] = zi + SS_N; arg[3] = zi + 2 * SS_N;
@@ -113,8 +184,8 @@ static int ss_eval(ss_ctx* cx, const long long* R, long long k, double t, const 
     res[SS_FIDX] = fv;
     res[SS_VDIDX] = &vd;
     flag = ss_robot(arg, res, iw, w, 0);
-    if (flag) return SS_REFINE_NONFINITE;
-    for (d = 0; d < SS_M; ++d) if (!isfinite(fv[d])) return SS_REFINE_NONFINITE;
+    if (flag) return ss_fail(cx, SS_ROBOT_FAILED, g, -1, t);
+    for (d = 0; d < SS_M; ++d) if (!isfinite(fv[d])) return ss_fail(cx, SS_ROBOT_NONFINITE, g, -1, t);
     for (d = 0; d < SS_N; ++d) dZ[i * SS_W + d] = zi[SS_N + d];
   }
   return SS_OK;
@@ -135,20 +206,23 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
   long long i, q, c, s, nf = 0, jl;
   int d, st = SS_OK;
   ss_level L;
+  ss_nbhd nb;
+  nb.off = nb.loc = nb.halo = NULL; nb.hs = NULL; nb.hfar = NULL;
   if (!K || !Zs || !F || !mark) { st = SS_NO_MEMORY; goto done; }
+  if ((st = ss_nbhd_build(cx, R, k, &nb))) goto done;
   memcpy(K, f0, kw * sizeof(double));
   for (s = 1; s < 6; ++s) {
     for (c = 0; c < (long long)kw; ++c) {
       Zs[c] = z0[c];
       for (q = 0; q < s; ++q) Zs[c] += h * ss_A[s][q] * K[q * kw + c];
     }
-    if ((st = ss_eval(cx, R, k, t0 + ss_C[s] * h, Zs, outer, K + s * kw))) goto done;
+    if ((st = ss_eval(cx, R, k, t0 + ss_C[s] * h, Zs, outer, &nb, K + s * kw))) goto done;
   }
   for (c = 0; c < (long long)kw; ++c) {
     z1[c] = z0[c];
     for (q = 0; q < 6; ++q) z1[c] += h * ss_B[q] * K[q * kw + c];
   }
-  if ((st = ss_eval(cx, R, k, t0 + h, z1, outer, K + 6 * kw))) goto done;
+  if ((st = ss_eval(cx, R, k, t0 + h, z1, outer, &nb, K + 6 * kw))) goto done;
   if (++cx->steps > cx->max_steps) { st = SS_BUDGET; goto done; }
   for (i = 0; i < k; ++i) {
     sq = 0.0;
@@ -159,11 +233,11 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
       e *= h / sc;
       sq += e * e;
     }
-    if (!isfinite(sq)) { st = SS_REFINE_NONFINITE; goto done; }
+    if (!isfinite(sq)) { cx->t_fail = t0 + h; st = SS_REFINE_NONFINITE; goto done; }
     if (sq / SS_W > 1.0) {
       mark[i] = 1;
-      for (q = cx->indptr[R[i]]; q < cx->indptr[R[i] + 1]; ++q) {
-        jl = ss_find(R, k, cx->nbr[q]);
+      for (q = nb.off[i]; q < nb.off[i + 1]; ++q) {
+        jl = nb.loc[q];
         if (jl < 0) continue;
         d2 = 0.0;
         for (d = 0; d < SS_N; ++d) { dd = z0[i * SS_W + d] - z0[jl * SS_W + d]; d2 += dd * dd; }
@@ -188,8 +262,9 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
   L.outer = outer; L.k = k; L.robots = R; L.t0 = t0; L.h = h; L.z0 = z0; L.K = K;
   if ((st = ss_halves(cx, F, nf, t0, h, zF0, fF0, &L, zF1))) goto done;
   for (i = 0, q = 0; i < k; ++i) if (mark[i]) memcpy(z1 + i * SS_W, zF1 + (q++) * SS_W, SS_W * sizeof(double));
-  if (f1) st = ss_eval(cx, R, k, t0 + h, z1, outer, f1);
+  if (f1) st = ss_eval(cx, R, k, t0 + h, z1, outer, &nb, f1);
 done:
+  ss_nbhd_free(&nb);
   free(K); free(Zs); free(F); free(mark); free(zF0); free(fF0); free(zF1);
   return st;
 }
@@ -226,7 +301,7 @@ CASADI_SYMBOL_EXPORT int ss_refine(long long N, const double* Y0, const double* 
   if (!z0 || !f0) { free(z0); free(f0); return SS_NO_MEMORY; }
   cx.indptr = indptr; cx.nbr = nbr; cx.X0 = X0; cx.max_disp2 = max_disp2; cx.r_contact2 = r_contact * r_contact;
   cx.rtol = rtol; cx.atol = atol; cx.min_step = min_step; cx.alpha = alpha; cx.theta = theta;
-  cx.robot_evals = 0; cx.steps = 0; cx.max_steps = counters[2];
+  cx.robot_evals = 0; cx.steps = 0; cx.max_steps = counters[2]; cx.where = NULL; cx.why = SS_OK; cx.t_fail = t0;
   G.outer = NULL; G.k = N; G.robots = NULL; G.t0 = t0; G.h = h; G.z0 = Y0; G.K = Kg;
   for (i = 0; i < nf; ++i) {
     memcpy(z0 + i * SS_W, Y0 + F[i] * SS_W, SS_W * sizeof(double));
