@@ -388,10 +388,14 @@ MR_DP_FIELDS = ("t", "h", "h_step", "h_next", "t_fail", "rtol", "atol", "min_ste
 #: Integers carried likewise (``ip[SS_MR_IP_<NAME>]``).
 MR_IP_FIELDS = (
     "fsal", "stage", "after_reject", "steps", "rejected", "evals", "refined_steps", "refined_evals", "max_steps",
-    "call_steps", "budget_kind",
+    "call_steps", "budget_kind", "refine_par_min",
 )  # fmt: skip
 _MDP = {name: k for k, name in enumerate(MR_DP_FIELDS)}
 _MIP = {name: k for k, name in enumerate(MR_IP_FIELDS)}
+
+#: Robots in a refinement level from which its evaluations run on all threads (below,
+#: a parallel region costs more than the level's work).
+REFINE_PAR_MIN = 256
 
 #: ``ss_multirate`` of ``sim/c/ss_multirate.c``.
 MULTIRATE_STEP = CSignature(
@@ -495,6 +499,7 @@ class CompiledMultirate:
             self._dp[_MDP[name]] = value
         self._ip[_MIP["max_steps"]] = max_steps
         self._ip[_MIP["call_steps"]] = _dopri5.CALL_STEPS
+        self._ip[_MIP["refine_par_min"]] = REFINE_PAR_MIN
         self._csr = tuple(np.zeros(k, dtype=np.int64) for k in (self.N + 1, 0, self.N + 1, 0))
         self._work = np.zeros(0)
         self._iwork = np.zeros(2 * self.N, dtype=np.int64)

@@ -558,7 +558,7 @@ def _integrate_compiled(
     solver: CompiledDopri5, grid: list[float], steps: _Steps, fault: _Fault, interrupt: _Interrupt, problem: _Problem,
     st: Settings, progress,
 ) -> _Integration:  # fmt: skip
-    """:func:`_integrate` for :class:`sim.dopri5.CompiledDopri5`: one C call per output time."""
+    """:func:`_integrate` for :class:`sim.dopri5.CompiledDopri5` and :class:`sim.multirate.CompiledMultirate`: one C call per output time."""
     out = _Integration(times=[0.0], states=[solver.y.copy()])
     for T in grid[1:]:
         t0 = time.perf_counter()

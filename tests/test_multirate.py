@@ -250,6 +250,19 @@ def test_whole_step_in_c_fails_where_the_python_reference_fails(kw, status, code
         assert cm.budget_kind == "refinement steps"
 
 
+def test_whole_step_in_c_does_not_depend_on_the_thread_count():
+    # Every refinement level evaluated in parallel (REFINE_PAR_MIN lowered to 1), with the
+    # global loops (300 robots, above SS_PAR_MIN): the same steps and states, bit for bit.
+    setup = _swarm(300, 0.05)
+    out = []
+    for threads in (1, 2):
+        cm, flat = _compiled(setup, threads=threads)
+        cm._ip[sys.modules["swarmshape.sim.multirate"]._MIP["refine_par_min"]] = 1
+        assert cm.advance(0.05) == CStatus.OK and cm.refined_steps > 0
+        out.append((cm.y.copy(), _counts(cm, flat)))
+    assert np.array_equal(out[0][0], out[1][0]) and out[0][1] == out[1][1]
+
+
 def test_multirate_trajectories_do_not_depend_on_the_thread_count():
     # 300 robots: above SS_PAR_MIN (256), so the right-hand side's loops and the stage
     # combinations and error norms of ss_multirate run on both threads.

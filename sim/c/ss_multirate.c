@@ -27,9 +27,10 @@
    - found inside the refinement: the step is rejected and retried at H / 2 from a list
      rebuilt at the step's start, as MultirateDopri5 does.
    The per-component and per-robot loops (stage combinations, error norms) are parallel
-   with OpenMP from SS_PAR_MIN robots; each writes its own entries only, so the results
-   do not depend on the number of threads.  Flagging, the selection and the refinement
-   run on one thread. */
+   with OpenMP from SS_PAR_MIN robots, and so are the evaluations of a refinement level
+   of ip[REFINE_PAR_MIN] robots or more; each robot's or component's result is computed
+   alone and written to its own place, so the results do not depend on the number of
+   threads.  Flagging and the selection run on one thread. */
 
 #define SS_MR_SAFETY 0.9
 #define SS_MR_FACMIN 0.2
@@ -221,6 +222,7 @@ static int ss_mr_refine(const ss_sys* s, const long long* indptr, const long lon
   cx.rtol = dp[SS_MR_DP_RTOL]; cx.atol = dp[SS_MR_DP_ATOL]; cx.min_step = dp[SS_MR_DP_MIN_STEP];
   cx.alpha = s->alpha; cx.theta = s->theta;
   cx.robot_evals = 0; cx.steps = 0; cx.max_steps = budget; cx.where = where; cx.why = SS_OK; cx.t_fail = t0;
+  cx.threads = s->threads; cx.par_min = ip[SS_MR_IP_REFINE_PAR_MIN];
   G.outer = NULL; G.k = m; G.robots = U; G.t0 = t0; G.h = h; G.z0 = rows; G.K = Kr;
   st = ss_halves(&cx, F, nf, t0, h, z0, f0, &G, zF);
   ip[SS_MR_IP_REFINED_EVALS] += cx.robot_evals;

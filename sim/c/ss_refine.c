@@ -16,6 +16,7 @@
 #include <stdlib.h>
 #define SS_W (2 * SS_N + SS_P)
 
+
 typedef struct ss_level {
   const struct ss_level* outer;
   long long k;
@@ -33,6 +34,8 @@ typedef struct {
   const double* alpha;
   const double* theta;
   long long robot_evals, steps, max_steps;
+  int threads;      /* OpenMP threads of the evaluations of a level of par_min robots or more */
+  long long par_min;
   long long* where; /* NULL, or where the failure below happened: (robot, -1) or (robot, neighbour) */
   int why;          /* SS_ROBOT_NONFINITE, SS_ROBOT_FAILED, SS_PAIR_NONFINITE or SS_PAIR_FAILED behind SS_REFINE_NONFINITE */
   double t_fail;
@@ -48,16 +51,23 @@ static long long ss_find(const long long* a, long long k, long long x) {
   return -1;
 }
 
-/* State of robot j at time t from the innermost level holding it. */
-static void ss_state(const ss_level* L, long long j, double t, double* out) {
-  long long i, s;
-  int c, q;
-  double th, b[7], pw;
+/* The innermost level at or above L that holds robot j, and j's row there. */
+static const ss_level* ss_holder(const ss_level* L, long long j, long long* row) {
+  long long i;
   for (;;) {
     i = L->robots ? ss_find(L->robots, L->k, j) : j;
     if (i >= 0) break;
     L = L->outer;
   }
+  *row = i;
+  return L;
+}
+
+/* State at time t of the robot in row i of level L (its continuous extension). */
+static void ss_state(const ss_level* L, long long i, double t, double* out) {
+  long long s;
+  int c, q;
+  double th, b[7], pw;
   th = (t - L->t0) / L->h;
   for (s = 0; s < 7; ++s) {
     b[s] = 0.0;
@@ -88,9 +98,10 @@ static int ss_far(const ss_ctx* cx, long long g, const double* x) {
    neighbours of R[i] are entries off[i]..off[i+1]-1 of loc (in the order of the CSR
    list), each a row l >= 0 of R or -h-1 for robot halo[h] outside R, whose state at
    an evaluation's time comes from the enclosing levels (hs, computed once per
-   evaluation; hfar: outside the list's exactness radius). */
+   evaluation from row hrow[h] of level hL[h]; hfar: outside the list's exactness radius). */
 typedef struct {
-  long long *off, *loc, *halo, nh;
+  long long *off, *loc, *halo, nh, *hrow;
+  const ss_level** hL;
   double* hs;
   char* hfar;
 } ss_nbhd;
@@ -101,12 +112,12 @@ static int ss_cmp_ll(const void* a, const void* b) {
 }
 
 static void ss_nbhd_free(ss_nbhd* nb) {
-  free(nb->off); free(nb->loc); free(nb->halo); free(nb->hs); free(nb->hfar);
+  free(nb->off); free(nb->loc); free(nb->halo); free(nb->hs); free(nb->hfar); free(nb->hrow); free((void*)nb->hL);
 }
 
-static int ss_nbhd_build(const ss_ctx* cx, const long long* R, long long k, ss_nbhd* nb) {
+static int ss_nbhd_build(const ss_ctx* cx, const long long* R, long long k, const ss_level* outer, ss_nbhd* nb) {
   long long i, q, e, m = 0, n = 0, u;
-  nb->loc = nb->halo = NULL; nb->hs = NULL; nb->hfar = NULL; nb->nh = 0;
+  nb->loc = nb->halo = nb->hrow = NULL; nb->hL = NULL; nb->hs = NULL; nb->hfar = NULL; nb->nh = 0;
   nb->off = malloc((size_t)(k + 1) * sizeof(long long));
   if (!nb->off) return SS_NO_MEMORY;
   for (i = 0; i < k; ++i) m += cx->indptr[R[i] + 1] - cx->indptr[R[i]];
@@ -133,62 +144,87 @@ static int ss_nbhd_build(const ss_ctx* cx, const long long* R, long long k, ss_n
       if (nb->loc[e] < 0) nb->loc[e] = -ss_find(nb->halo, n, cx->nbr[q]) - 1;
   nb->hs = malloc((size_t)((n ? n : 1) * SS_W) * sizeof(double));
   nb->hfar = malloc((size_t)(n ? n : 1));
-  if (!nb->hs || !nb->hfar) return SS_NO_MEMORY;
+  nb->hrow = malloc((size_t)(n ? n : 1) * sizeof(long long));
+  nb->hL = malloc((size_t)(n ? n : 1) * sizeof(const ss_level*));
+  if (!nb->hs || !nb->hfar || !nb->hrow || !nb->hL) return SS_NO_MEMORY;
+  for (q = 0; q < n; ++q) nb->hL[q] = ss_holder(outer, nb->halo[q], nb->hrow + q);
   return SS_OK;
 }
 
-/* dZ = f(t, Z) for robots R (k rows), neighbours outside R from `outer` (through nb). */
-static int ss_eval(ss_ctx* cx, const long long* R, long long k, double t, const double* Z, const ss_level* outer,
-                   ss_nbhd* nb, double* dZ) {
+/* Row i of dZ = f(t, Z) (robot R[i]): SS_OK, SS_STALE, or the failure (SS_PAIR_FAILED,
+   SS_PAIR_NONFINITE with the neighbour in *jbad, SS_ROBOT_FAILED, SS_ROBOT_NONFINITE). */
+static int ss_eval_robot(const ss_ctx* cx, const long long* R, long long i, double t, const double* Z,
+                         const ss_nbhd* nb, double* dZ, long long* jbad) {
   const casadi_real* arg[SS_SZ_ARG];
   casadi_real* res[SS_SZ_RES];
   casadi_int iw[SS_SZ_IW];
   casadi_real w[SS_SZ_W];
-  double rho[SS_N], rhod[SS_N], f[SS_N], fd[SS_N], fv[SS_M], vd, d2, dd;
-  const double *zi, *zj;
-  long long i, g, q, j, l, e;
-  int d, flag;
-  cx->robot_evals += k;
-  for (l = 0; l < nb->nh; ++l) {
-    ss_state(outer, nb->halo[l], t, nb->hs + l * SS_W);
-    nb->hfar[l] = (char)ss_far(cx, nb->halo[l], nb->hs + l * SS_W);
-  }
-  for (i = 0; i < k; ++i) {
-    g = R[i];
-    zi = Z + i * SS_W;
-    if (ss_far(cx, g, zi)) return SS_STALE;
-    for (d = 0; d < SS_N; ++d) rho[d] = rhod[d] = 0.0;
-    for (e = nb->off[i], q = cx->indptr[g]; e < nb->off[i + 1]; ++e, ++q) {
-      j = cx->nbr[q];
-      l = nb->loc[e];
-      if (l >= 0) zj = Z + l * SS_W;
-      else {
-        if (nb->hfar[-l - 1]) return SS_STALE;
-        zj = nb->hs + (-l - 1) * SS_W;
-      }
-      d2 = 0.0;
-      for (d = 0; d < SS_N; ++d) { dd = zi[d] - zj[d]; d2 += dd * dd; }
-      if (!(d2 < SS_R2)) continue;
-      arg[0] = zi; arg[1] = zj; arg[2] = zi + SS_N; arg[3] = zj + SS_N;
-      res[0] = f; res[1] = fd; res[2] = 0;
-      flag = ss_pair(arg, res, iw, w, 0);
-      if (flag) return ss_fail(cx, SS_PAIR_FAILED, g, j, t);
-      for (d = 0; d < SS_N; ++d)
-        if (!isfinite(f[d]) || !isfinite(fd[d])) return ss_fail(cx, SS_PAIR_NONFINITE, g, j, t);
-      for (d = 0; d < SS_N; ++d) { rho[d] += f[d]; rhod[d] += fd[d]; }
+  double rho[SS_N], rhod[SS_N], f[SS_N], fd[SS_N], fv[SS_M], d2, dd;
+  const double* zi = Z + i * SS_W;
+  const double* zj;
+  const long long g = R[i];
+  long long q, l, e;
+  int d;
+  if (ss_far(cx, g, zi)) return SS_STALE;
+  for (d = 0; d < SS_N; ++d) rho[d] = rhod[d] = 0.0;
+  for (e = nb->off[i], q = cx->indptr[g]; e < nb->off[i + 1]; ++e, ++q) {
+    l = nb->loc[e];
+    if (l >= 0) zj = Z + l * SS_W;
+    else {
+      if (nb->hfar[-l - 1]) return SS_STALE;
+      zj = nb->hs + (-l - 1) * SS_W;
     }
-    arg[0] = &t; arg[1] = zi; arg[2] = zi + SS_N; arg[3] = zi + 2 * SS_N;
-    arg[4] = rho; arg[5] = rhod; arg[6] = cx->alpha + g; arg[7] = cx->theta + g * SS_P;
-    res[0] = dZ + i * SS_W + SS_N; res[1] = dZ + i * SS_W + 2 * SS_N;
-    for (d = 2; d < SS_NOUT; ++d) res[d] = 0;
-    res[SS_FIDX] = fv;
-    res[SS_VDIDX] = &vd;
-    flag = ss_robot(arg, res, iw, w, 0);
-    if (flag) return ss_fail(cx, SS_ROBOT_FAILED, g, -1, t);
-    for (d = 0; d < SS_M; ++d) if (!isfinite(fv[d])) return ss_fail(cx, SS_ROBOT_NONFINITE, g, -1, t);
-    for (d = 0; d < SS_N; ++d) dZ[i * SS_W + d] = zi[SS_N + d];
+    d2 = 0.0;
+    for (d = 0; d < SS_N; ++d) { dd = zi[d] - zj[d]; d2 += dd * dd; }
+    if (!(d2 < SS_R2)) continue;
+    arg[0] = zi; arg[1] = zj; arg[2] = zi + SS_N; arg[3] = zj + SS_N;
+    res[0] = f; res[1] = fd; res[2] = 0;
+    *jbad = cx->nbr[q];
+    if (ss_pair(arg, res, iw, w, 0)) return SS_PAIR_FAILED;
+    for (d = 0; d < SS_N; ++d)
+      if (!isfinite(f[d]) || !isfinite(fd[d])) return SS_PAIR_NONFINITE;
+    for (d = 0; d < SS_N; ++d) { rho[d] += f[d]; rhod[d] += fd[d]; }
   }
+  *jbad = -1;
+  arg[0] = &t; arg[1] = zi; arg[2] = zi + SS_N; arg[3] = zi + 2 * SS_N;
+  arg[4] = rho; arg[5] = rhod; arg[6] = cx->alpha + g; arg[7] = cx->theta + g * SS_P;
+  res[0] = dZ + i * SS_W + SS_N; res[1] = dZ + i * SS_W + 2 * SS_N;
+  res[2] = fv;
+  if (ss_robot_dyn(arg, res, iw, w, 0)) return SS_ROBOT_FAILED; /* no V, V-dot: only the dynamics */
+  for (d = 0; d < SS_M; ++d) if (!isfinite(fv[d])) return SS_ROBOT_NONFINITE;
+  for (d = 0; d < SS_N; ++d) dZ[i * SS_W + d] = zi[SS_N + d];
   return SS_OK;
+}
+
+/* dZ = f(t, Z) for robots R (k rows), neighbours outside R from the enclosing levels
+   (through nb).  From cx->par_min robots on cx->threads threads: each robot's row
+   is computed alone, and of several robots that fail the first in R's order is told,
+   so the result does not depend on the number of threads. */
+static int ss_eval(ss_ctx* cx, const long long* R, long long k, double t, const double* Z, ss_nbhd* nb, double* dZ) {
+  long long i, l, bad = k, jbad = -1;
+  int code = SS_OK;
+  const int par = k >= cx->par_min && cx->threads > 1;
+  cx->robot_evals += k;
+#pragma omp parallel num_threads(cx->threads) if (par)
+  {
+    long long jb;
+    int c;
+#pragma omp for schedule(static)
+    for (l = 0; l < nb->nh; ++l) {
+      ss_state(nb->hL[l], nb->hrow[l], t, nb->hs + l * SS_W);
+      nb->hfar[l] = (char)ss_far(cx, nb->halo[l], nb->hs + l * SS_W);
+    }
+#pragma omp for schedule(static)
+    for (i = 0; i < k; ++i) {
+      c = ss_eval_robot(cx, R, i, t, Z, nb, dZ, &jb);
+      if (c) {
+#pragma omp critical(ss_refine_blame)
+        if (i < bad) { bad = i; code = c; jbad = jb; }
+      }
+    }
+  }
+  if (bad == k) return SS_OK;
+  return code == SS_STALE ? SS_STALE : ss_fail(cx, code, R[bad], jbad, t);
 }
 
 static int ss_halves(ss_ctx* cx, const long long* R, long long k, double t0, double h, const double* z0,
@@ -207,22 +243,22 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
   int d, st = SS_OK;
   ss_level L;
   ss_nbhd nb;
-  nb.off = nb.loc = nb.halo = NULL; nb.hs = NULL; nb.hfar = NULL;
+  nb.off = nb.loc = nb.halo = nb.hrow = NULL; nb.hL = NULL; nb.hs = NULL; nb.hfar = NULL;
   if (!K || !Zs || !F || !mark) { st = SS_NO_MEMORY; goto done; }
-  if ((st = ss_nbhd_build(cx, R, k, &nb))) goto done;
+  if ((st = ss_nbhd_build(cx, R, k, outer, &nb))) goto done;
   memcpy(K, f0, kw * sizeof(double));
   for (s = 1; s < 6; ++s) {
     for (c = 0; c < (long long)kw; ++c) {
       Zs[c] = z0[c];
       for (q = 0; q < s; ++q) Zs[c] += h * ss_A[s][q] * K[q * kw + c];
     }
-    if ((st = ss_eval(cx, R, k, t0 + ss_C[s] * h, Zs, outer, &nb, K + s * kw))) goto done;
+    if ((st = ss_eval(cx, R, k, t0 + ss_C[s] * h, Zs, &nb, K + s * kw))) goto done;
   }
   for (c = 0; c < (long long)kw; ++c) {
     z1[c] = z0[c];
     for (q = 0; q < 6; ++q) z1[c] += h * ss_B[q] * K[q * kw + c];
   }
-  if ((st = ss_eval(cx, R, k, t0 + h, z1, outer, &nb, K + 6 * kw))) goto done;
+  if ((st = ss_eval(cx, R, k, t0 + h, z1, &nb, K + 6 * kw))) goto done;
   if (++cx->steps > cx->max_steps) { st = SS_BUDGET; goto done; }
   for (i = 0; i < k; ++i) {
     sq = 0.0;
@@ -262,7 +298,7 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
   L.outer = outer; L.k = k; L.robots = R; L.t0 = t0; L.h = h; L.z0 = z0; L.K = K;
   if ((st = ss_halves(cx, F, nf, t0, h, zF0, fF0, &L, zF1))) goto done;
   for (i = 0, q = 0; i < k; ++i) if (mark[i]) memcpy(z1 + i * SS_W, zF1 + (q++) * SS_W, SS_W * sizeof(double));
-  if (f1) st = ss_eval(cx, R, k, t0 + h, z1, outer, &nb, f1);
+  if (f1) st = ss_eval(cx, R, k, t0 + h, z1, &nb, f1);
 done:
   ss_nbhd_free(&nb);
   free(K); free(Zs); free(F); free(mark); free(zF0); free(fF0); free(zF1);
@@ -302,6 +338,7 @@ CASADI_SYMBOL_EXPORT int ss_refine(long long N, const double* Y0, const double* 
   cx.indptr = indptr; cx.nbr = nbr; cx.X0 = X0; cx.max_disp2 = max_disp2; cx.r_contact2 = r_contact * r_contact;
   cx.rtol = rtol; cx.atol = atol; cx.min_step = min_step; cx.alpha = alpha; cx.theta = theta;
   cx.robot_evals = 0; cx.steps = 0; cx.max_steps = counters[2]; cx.where = NULL; cx.why = SS_OK; cx.t_fail = t0;
+  cx.threads = 1; cx.par_min = N + 1;
   G.outer = NULL; G.k = N; G.robots = NULL; G.t0 = t0; G.h = h; G.z0 = Y0; G.K = Kg;
   for (i = 0; i < nf; ++i) {
     memcpy(z0 + i * SS_W, Y0 + F[i] * SS_W, SS_W * sizeof(double));
