@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import sympy as sp
-from scipy.optimize import brentq
 from scipy.spatial import cKDTree
 from swarmshape.symbolic import Controller, Gains, body_symbols
 from swarmshape.symbolic.potentials import D, F
@@ -208,6 +207,8 @@ def _inverse_increasing(P: Callable[[float], float], level: float) -> float | No
         hi *= 4.0
         if hi > 1e300:
             return None
+    from scipy.optimize import brentq  # scipy.optimize costs ~0.3 s to import: only when a bound is solved for
+
     return float(brentq(lambda f: _safe(P, f) - level, 0.0, hi, xtol=1e-14 * hi, rtol=1e-14, maxiter=500))
 
 
@@ -391,6 +392,8 @@ def _pair_bound(ctrl: Controller, values: dict, gains: Gains, V0: float, min_dis
         lo /= 2
         if lo < 1e-300:
             return Bound(quantity="pair distance", kind="min", bound=0.0, observed=reached, how="γ k_p Q(d) ≤ V(0)")
+    from scipy.optimize import brentq
+
     d = float(brentq(lambda x: _safe(Q, x) - level, lo, r, xtol=1e-15, rtol=1e-14, maxiter=500))
     return Bound(
         quantity="pair distance", kind="min", bound=d, observed=reached, how="γ k_p Q(d_ij) ≤ V(0), Q decreasing on (0, r)"

@@ -2,8 +2,8 @@
 
 :class:`CompiledDopri5` is the default integrator of a compiled run below
 :data:`sim.simulate.AUTO_MULTIRATE` robots.  Python is entered once per output sample
-(and when the neighbour list must be rebuilt, or every :data:`CALL_STEPS` steps so that
-a SIGINT is seen): the stages, the error norm, the step-size controller, the stiffness
+(and when the neighbour list must be rebuilt, or after about :data:`CALL_SECONDS` of
+work so that a SIGINT is seen): the stages, the error norm, the step-size controller, the stiffness
 test and the continuous extension to the sample times all run in C, and the swarm's
 right-hand side inside them is parallel over pairs and robots (OpenMP) with every sum
 in a fixed order, so that a run gives the same numbers, bit for bit, on any number of
@@ -24,15 +24,18 @@ from swarmshape import codegen
 from .rhs import FlatRHS
 
 #: Doubles carried from one call of ``ss_dopri5`` to the next (``dp[SS_DP_<NAME>]``).
-DP_FIELDS = ("t", "h", "facold", "h_last", "t_fail", "rtol", "atol", "tend", "min_step", "q_unit")
+DP_FIELDS = ("t", "h", "facold", "h_last", "t_fail", "rtol", "atol", "tend", "min_step", "q_unit", "call_seconds")
 #: Integers carried likewise (``ip[SS_IP_<NAME>]``).
 IP_FIELDS = (
     "fsal", "pending", "reject", "steps", "accepted", "rejected", "evals", "stiff", "iasti", "nonsti",
     "max_steps", "call_steps", "stage",
 )  # fmt: skip
 
-#: Steps per call at most: Python sees a SIGINT within this many steps.
-CALL_STEPS = 2000
+#: Processor time of one call into a whole-step C integrator (``clock()``, all threads):
+#: the C returns ``CStatus.PAUSE`` at the first step that starts after it, so Python sees
+#: a SIGINT within about this long at 100 robots and at 100,000 alike (a step count
+#: would be a millisecond at one size and minutes at the other).
+CALL_SECONDS = 0.5
 
 #: ``ss_dopri5`` of ``sim/c/ss_dopri5.c``.
 DOPRI5_STEP = CSignature(
@@ -106,7 +109,123 @@ def available_threads() -> int:
         return os.cpu_count() or 1
 
 
-class CompiledDopri5:
+def robot_csr(N: int, robots: np.ndarray, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(indptr, values): ``codes`` grouped by ``robots`` (0..N-1), each group in the given order."""
+    order = np.argsort(robots, kind="stable")
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(robots, minlength=N))]).astype(np.int64)
+    return indptr, np.ascontiguousarray(codes[order], dtype=np.int64)
+
+
+def incidence(flat: FlatRHS) -> tuple[np.ndarray, np.ndarray]:
+    """Each robot's pairs of ``flat``'s list, in a fixed order (CSR): the codes k (pair k's
+    force with +) or −k−1 (with −, the second robot of a half list's pair).  The C
+    right-hand side sums a robot's pair forces in this order, on any number of threads."""
+    pi, pj = flat.pairs
+    k = np.arange(len(pi), dtype=np.int64)
+    if flat.half:  # pair k gives +force to pi[k] and -force to pj[k]
+        return robot_csr(flat.N, np.concatenate([pi, pj]), np.concatenate([k, -k - 1]))
+    return robot_csr(flat.N, pi, k)
+
+
+class CStepper:
+    """What the whole-step C integrators share: state arrays carried between calls, the
+    call loop that rebuilds the neighbour list when the C finds it stale, and calls
+    sliced to about :data:`CALL_SECONDS` each.
+
+    A subclass names its state arrays' fields (``DP``, ``IP``: name → index, with at
+    least t, t_fail, call_seconds, rejected, evals and call_steps), passes the C call in
+    :meth:`_call`, and says how much work the C needs (:meth:`_work_size`) and where it
+    leaves a stale state's positions (:meth:`_stale_positions`).
+
+    ``call_steps`` (at most this many steps per call; None: no limit) and
+    ``call_seconds`` (about this much processor time per call; 0: no limit) decide when
+    a call returns ``CStatus.PAUSE``; a pause does not change the run.
+    """
+
+    DP: dict[str, int]
+    IP: dict[str, int]
+
+    def __init__(self, flat: FlatRHS, threads: int, call_steps: int | None, call_seconds: float) -> None:
+        self.flat = flat
+        self.threads = max(1, int(threads))
+        self._alpha = np.ascontiguousarray(flat.swarm.alpha, dtype=float)
+        self._theta = np.ascontiguousarray(flat.swarm.theta, dtype=float)
+        self._dp = np.zeros(len(self.DP))
+        self._ip = np.zeros(len(self.IP), dtype=np.int64)
+        self._where = np.full(2, -1, dtype=np.int64)
+        self._inc_ptr = np.zeros(flat.N + 1, dtype=np.int64)
+        self._inc = np.zeros(0, dtype=np.int64)
+        self._work = np.zeros(0)
+        self._ip[self.IP["call_steps"]] = 2**62 if call_steps is None else max(1, int(call_steps))
+        self._dp[self.DP["call_seconds"]] = max(0.0, float(call_seconds))
+
+    # --- the ode-like view that sim.simulate's bookkeeping reads ---
+    @property
+    def t(self) -> float:
+        return float(self._dp[self.DP["t"]])
+
+    @property
+    def t_fail(self) -> float:
+        return float(self._dp[self.DP["t_fail"]])
+
+    @property
+    def accepted(self) -> int:
+        raise NotImplementedError
+
+    @property
+    def rejected(self) -> int:
+        return int(self._ip[self.IP["rejected"]])
+
+    @property
+    def where(self) -> tuple[int, int]:
+        """The robot (i, −1) or pair (i, j) a failure concerns, in the integration's numbering."""
+        return int(self._where[0]), int(self._where[1])
+
+    @property
+    def where_array(self) -> np.ndarray:
+        return self._where
+
+    def _rebuild_at(self, X: np.ndarray) -> None:
+        """The neighbour list at X, its incidence (:func:`incidence`), and room in the work array."""
+        self.flat.rebuild(np.ascontiguousarray(X))
+        self._inc_ptr, self._inc = incidence(self.flat)
+        size = self._work_size(len(self.flat.pairs[0]))
+        if self._work.size < size:
+            self._work = np.zeros(max(size, int(1.25 * self._work.size)))
+
+    def _work_size(self, P: int) -> int:
+        """Doubles of the C's work array with P pairs listed."""
+        raise NotImplementedError
+
+    def _stale_positions(self, P: int) -> int:
+        """Where, in the work array, the C left the N × n positions of a stale state (P pairs listed)."""
+        raise NotImplementedError
+
+    def _call(self, T: float, threads: int) -> int:
+        raise NotImplementedError
+
+    def advance(self, T: float) -> int:
+        """Integrate until y(T) is known (then :attr:`y_out`); a :class:`codegen.CStatus`.
+
+        ``CStatus.PAUSE``: ``call_steps`` steps or about ``call_seconds`` were spent
+        without reaching T (call again with the same T).  Other codes than OK and PAUSE
+        end the run.
+        """
+        flat = self.flat
+        threads = usable_threads(self.threads)
+        before = int(self._ip[self.IP["evals"]])
+        while True:
+            status = self._call(float(T), threads)
+            if status != CStatus.STALE:
+                break
+            N, n = flat.N, flat.n
+            start = self._stale_positions(flat.pair_table.shape[1])
+            self._rebuild_at(self._work[start : start + N * n].reshape(N, n).copy())
+        flat.evaluations += int(self._ip[self.IP["evals"]]) - before
+        return int(status)
+
+
+class CompiledDopri5(CStepper):
     """DOPRI5 over a compiled :class:`sim.rhs.FlatRHS`, the whole step in C.
 
     Parameters
@@ -123,70 +242,42 @@ class CompiledDopri5:
     q_unit
         With the V̇ quadrature (``quadrature=True``), q̇ = V̇ (29) / ``q_unit`` is the last
         component of the state.
-    call_steps
-        Steps per call of :meth:`advance` at most before it returns ``CStatus.PAUSE``.
+    call_steps, call_seconds
+        When a call of :meth:`advance` returns ``CStatus.PAUSE`` (:class:`CStepper`).
 
     After :meth:`advance`, :attr:`y_out` is y(T); :attr:`t`, :attr:`y` are the start of
     the step in progress (the last accepted state), :attr:`where` and :attr:`t_fail` say
     where a failure happened.
     """
 
+    DP = _DP
+    IP = _IP
+
     def __init__(
         self, flat: FlatRHS, *, rtol: float, atol: float, min_step: float, max_steps: int, duration: float,
-        threads: int, quadrature: bool = False, q_unit: float = 1.0, call_steps: int = CALL_STEPS,
+        threads: int, quadrature: bool = False, q_unit: float = 1.0, call_steps: int | None = None,
+        call_seconds: float = CALL_SECONDS,
     ) -> None:  # fmt: skip
-        self.flat = flat
+        super().__init__(flat, threads, call_steps, call_seconds)
         self._fn = flat.backend.c_function(DOPRI5_STEP)
         self.nq = 1 if quadrature else 0
         self.S = flat.size + self.nq
-        self.threads = max(1, int(threads))
         self.y = np.zeros(self.S)
         self._y1 = np.zeros(self.S)
         self._K = np.zeros(7 * self.S)
         self.y_out = np.zeros(self.S)
-        self._dp = np.zeros(len(DP_FIELDS))
-        self._ip = np.zeros(len(IP_FIELDS), dtype=np.int64)
-        self._where = np.full(2, -1, dtype=np.int64)
         for name, value in (("rtol", rtol), ("atol", atol), ("min_step", min_step), ("tend", duration), ("q_unit", q_unit)):
             self._dp[_DP[name]] = value
         self._ip[_IP["max_steps"]] = max_steps
-        self._alpha = np.ascontiguousarray(flat.swarm.alpha, dtype=float)
-        self._theta = np.ascontiguousarray(flat.swarm.theta, dtype=float)
-        self._ip[_IP["call_steps"]] = call_steps
-        self._inc_ptr = np.zeros(flat.N + 1, dtype=np.int64)
-        self._inc = np.zeros(0, dtype=np.int64)
-        self._work = np.zeros(0)
-
-    # --- the ode-like view that sim.simulate's bookkeeping reads ---
-    @property
-    def t(self) -> float:
-        return float(self._dp[_DP["t"]])
-
-    @property
-    def t_fail(self) -> float:
-        return float(self._dp[_DP["t_fail"]])
 
     @property
     def accepted(self) -> int:
         return int(self._ip[_IP["accepted"]])
 
     @property
-    def rejected(self) -> int:
-        return int(self._ip[_IP["rejected"]])
-
-    @property
     def stiff(self) -> int:
         """Times dopri5.f's stiffness test fired (dopri5.f would have stopped with −4)."""
         return int(self._ip[_IP["stiff"]])
-
-    @property
-    def where(self) -> tuple[int, int]:
-        """The robot (i, −1) or pair (i, j) a failure concerns, in the integration's numbering."""
-        return int(self._where[0]), int(self._where[1])
-
-    @property
-    def where_array(self) -> np.ndarray:
-        return self._where
 
     def set_initial_value(self, y: np.ndarray, t: float, first_step: float = 0.0) -> CompiledDopri5:
         """Start at (t, y), no pending step; the first step ``first_step``, or 0: from dopri5.f's HINIT."""
@@ -194,49 +285,20 @@ class CompiledDopri5:
         self._dp[_DP["t"]], self._dp[_DP["h"]], self._dp[_DP["facold"]] = t, float(first_step), 1e-4
         for name in ("fsal", "pending", "reject", "iasti", "nonsti", "stage"):
             self._ip[_IP[name]] = 0
-        self._rebuild(self.flat.layout.split(self.y[: self.flat.size])[0])
+        self._rebuild_at(self.flat.layout.split(self.y[: self.flat.size])[0])
         return self
 
-    def _rebuild(self, X: np.ndarray) -> None:
-        """The neighbour list at X, and each robot's pairs in a fixed order (CSR)."""
-        flat, N, n = self.flat, self.flat.N, self.flat.n
-        flat.rebuild(np.ascontiguousarray(X))
-        pi, pj = flat.pairs
-        P = len(pi)
-        k = np.arange(P, dtype=np.int64)
-        if flat.half:  # pair k gives +force to pi[k] and -force to pj[k]
-            robots, codes = np.concatenate([pi, pj]), np.concatenate([k, -k - 1])
-        else:
-            robots, codes = pi, k
-        order = np.argsort(robots, kind="stable")
-        self._inc = np.ascontiguousarray(codes[order], dtype=np.int64)
-        self._inc_ptr = np.concatenate([[0], np.cumsum(np.bincount(robots, minlength=N))]).astype(np.int64)
-        size = 2 * self.S + 2 * n * P + N + N * n
-        if self._work.size < size:
-            self._work = np.zeros(max(size, int(1.25 * self._work.size)))
+    def _work_size(self, P: int) -> int:
+        return 2 * self.S + 2 * self.flat.n * P + self.flat.N + self.flat.N * self.flat.n
 
-    def advance(self, T: float) -> int:
-        """Integrate until y(T) is known (then :attr:`y_out`); a :class:`codegen.CStatus`.
+    def _stale_positions(self, P: int) -> int:
+        return 2 * self.S + 2 * self.flat.n * P + self.flat.N  # after the stage arguments, F and V-dot's shares
 
-        ``CStatus.PAUSE``: :data:`CALL_STEPS` steps were taken without reaching T (call
-        again).  Other codes than OK and PAUSE end the run.
-        """
-        flat = self.flat
-        threads = usable_threads(self.threads)
-        before = int(self._ip[_IP["evals"]])
-        while True:
-            pairs = flat.pair_table
-            status = self._fn(
-                flat.N, self.nq, self._alpha.ctypes.data, self._theta.ctypes.data, pairs.shape[1], pairs.ctypes.data,
-                self._inc_ptr.ctypes.data, self._inc.ctypes.data, flat.list_positions.ctypes.data, flat.max_disp2,
-                threads, self.y.ctypes.data, self._y1.ctypes.data, self._K.ctypes.data, self._work.ctypes.data,
-                float(T), self.y_out.ctypes.data, self._dp.ctypes.data, self._ip.ctypes.data, self._where.ctypes.data,
-            )  # fmt: skip
-            if status != CStatus.STALE:
-                break
-            # The stale state's positions are in the work array (after F and V-dot's shares).
-            n, N, P = flat.n, flat.N, pairs.shape[1]
-            start = 2 * self.S + 2 * n * P + N
-            self._rebuild(self._work[start : start + N * n].reshape(N, n).copy())
-        flat.evaluations += int(self._ip[_IP["evals"]]) - before
-        return int(status)
+    def _call(self, T: float, threads: int) -> int:
+        flat, pairs = self.flat, self.flat.pair_table
+        return self._fn(
+            flat.N, self.nq, self._alpha.ctypes.data, self._theta.ctypes.data, pairs.shape[1], pairs.ctypes.data,
+            self._inc_ptr.ctypes.data, self._inc.ctypes.data, flat.list_positions.ctypes.data, flat.max_disp2,
+            threads, self.y.ctypes.data, self._y1.ctypes.data, self._K.ctypes.data, self._work.ctypes.data,
+            T, self.y_out.ctypes.data, self._dp.ctypes.data, self._ip.ctypes.data, self._where.ctypes.data,
+        )  # fmt: skip

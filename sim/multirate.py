@@ -385,7 +385,9 @@ class MultirateDopri5:
 
 
 #: Doubles carried from one call of ``ss_multirate`` to the next (``dp[SS_MR_DP_<NAME>]``).
-MR_DP_FIELDS = ("t", "h", "h_step", "h_next", "t_fail", "rtol", "atol", "min_step", "r_contact", "max_fraction")
+MR_DP_FIELDS = (
+    "t", "h", "h_step", "h_next", "t_fail", "rtol", "atol", "min_step", "r_contact", "max_fraction", "call_seconds",
+)  # fmt: skip
 #: Integers carried likewise (``ip[SS_MR_IP_<NAME>]``).
 MR_IP_FIELDS = (
     "fsal", "stage", "after_reject", "steps", "rejected", "evals", "refined_steps", "refined_evals", "max_steps",
@@ -439,14 +441,7 @@ def multirate_source() -> str:
     return prelude + codegen.c_defines(defines) + MULTIRATE_STEP.declaration() + codegen.package_c(__package__, "ss_multirate.c")
 
 
-def robot_csr(N: int, robots: np.ndarray, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(indptr, values): ``codes`` grouped by ``robots`` (0..N-1), each group in the given order."""
-    order = np.argsort(robots, kind="stable")
-    indptr = np.concatenate([[0], np.cumsum(np.bincount(robots, minlength=N))]).astype(np.int64)
-    return indptr, np.ascontiguousarray(codes[order], dtype=np.int64)
-
-
-class CompiledMultirate:
+class CompiledMultirate(_dopri5.CStepper):
     """The scheme of :class:`MultirateDopri5` over a compiled :class:`sim.rhs.FlatRHS`,
     the whole step in C (``ss_multirate``).
 
@@ -473,6 +468,10 @@ class CompiledMultirate:
         OpenMP threads (results do not depend on it).
     max_fraction
         As :class:`MultirateDopri5`.
+    refine_par_min
+        Robots in a refinement level from which its evaluations run on all threads.
+    call_steps, call_seconds
+        When a call of :meth:`advance` returns ``CStatus.PAUSE`` (:class:`sim.dopri5.CStepper`).
 
     After :meth:`advance`, :attr:`y_out` is y(T); :attr:`t`, :attr:`y` the last
     accepted state; :attr:`where`, :attr:`t_fail` say where a failure happened and
@@ -480,43 +479,31 @@ class CompiledMultirate:
     """
 
     stiff = 0  # no stiffness test (the interface of sim.dopri5.CompiledDopri5)
+    DP = _MDP
+    IP = _MIP
 
     def __init__(
         self, flat: FlatRHS, *, r: float, rtol: float, atol: float, min_step: float, max_steps: int, threads: int,
-        max_fraction: float = 0.05, refine_par_min: int = REFINE_PAR_MIN,
+        max_fraction: float = 0.05, refine_par_min: int = REFINE_PAR_MIN, call_steps: int | None = None,
+        call_seconds: float = _dopri5.CALL_SECONDS,
     ) -> None:  # fmt: skip
-        self.flat = flat
-        self._alpha = np.ascontiguousarray(flat.swarm.alpha, dtype=float)
-        self._theta = np.ascontiguousarray(flat.swarm.theta, dtype=float)
+        super().__init__(flat, threads, call_steps, call_seconds)
         self._fn = flat.backend.c_function(MULTIRATE_STEP)
         self.N, self.n, self.S = flat.N, flat.n, flat.size
-        self.threads = max(1, int(threads))
         self.y = np.zeros(self.S)
         self._y1 = np.zeros(self.S)
         self._K = np.zeros(7 * self.S)
-        self._dp = np.zeros(len(MR_DP_FIELDS))
-        self._ip = np.zeros(len(MR_IP_FIELDS), dtype=np.int64)
-        self._where = np.full(2, -1, dtype=np.int64)
         values = {"rtol": rtol, "atol": atol, "min_step": min_step, "r_contact": 1.1 * float(r), "max_fraction": max_fraction}
         for name, value in values.items():
             self._dp[_MDP[name]] = value
         self._ip[_MIP["max_steps"]] = max_steps
-        self._ip[_MIP["call_steps"]] = _dopri5.CALL_STEPS
         self._ip[_MIP["refine_par_min"]] = refine_par_min
-        self._csr = tuple(np.zeros(k, dtype=np.int64) for k in (self.N + 1, 0, self.N + 1, 0))
-        self._work = np.zeros(0)
+        self._indptr = np.zeros(self.N + 1, dtype=np.int64)
+        self._nbr = np.zeros(0, dtype=np.int64)
         self._iwork = np.zeros(2 * self.N, dtype=np.int64)
         self._target: float | None = None
 
     # --- the view that sim.simulate's bookkeeping reads (as sim.dopri5.CompiledDopri5's) ---
-    @property
-    def t(self) -> float:
-        return float(self._dp[_MDP["t"]])
-
-    @property
-    def t_fail(self) -> float:
-        return float(self._dp[_MDP["t_fail"]])
-
     @property
     def y_out(self) -> np.ndarray:
         """y(T) after :meth:`advance` returned OK (steps land on T: the state itself)."""
@@ -531,10 +518,6 @@ class CompiledMultirate:
         return self.accepted
 
     @property
-    def rejected(self) -> int:
-        return int(self._ip[_MIP["rejected"]])
-
-    @property
     def refined_steps(self) -> int:
         return int(self._ip[_MIP["refined_steps"]])
 
@@ -547,15 +530,6 @@ class CompiledMultirate:
         """What a spent budget counted: "steps" (accepted global) or "refinement steps"."""
         return "refinement steps" if self._ip[_MIP["budget_kind"]] else "steps"
 
-    @property
-    def where(self) -> tuple[int, int]:
-        """The robot (i, −1) or pair (i, j) a failure concerns, in the integration's numbering."""
-        return int(self._where[0]), int(self._where[1])
-
-    @property
-    def where_array(self) -> np.ndarray:
-        return self._where
-
     def set_initial_value(self, y: np.ndarray, t: float) -> CompiledMultirate:
         """Start at (t, y): f there and a new initial step at the first :meth:`advance`."""
         np.copyto(self.y, np.asarray(y, dtype=float))
@@ -563,54 +537,46 @@ class CompiledMultirate:
         for name in ("fsal", "stage", "after_reject"):
             self._ip[_MIP[name]] = 0
         self._target = None
-        self._rebuild(self.flat.layout.split(self.y)[0])
+        self._rebuild_at(self.flat.layout.split(self.y)[0])
         return self
 
-    def _rebuild(self, X: np.ndarray) -> None:
-        """The neighbour list at X; each robot's pairs in a fixed order (the right-hand
-        side's sums), and the list in both orders (:meth:`MultirateDopri5._adjacency`)."""
-        flat, N = self.flat, self.N
-        flat.rebuild(np.ascontiguousarray(X))
+    def _rebuild_at(self, X: np.ndarray) -> None:
+        """As :meth:`CStepper._rebuild_at`, and the list in both orders (:meth:`MultirateDopri5._adjacency`)."""
+        super()._rebuild_at(X)
+        flat = self.flat
         pi, pj = flat.pairs
-        k = np.arange(len(pi), dtype=np.int64)
-        if flat.half:  # pair k gives +force to pi[k] and -force to pj[k]
-            inc = robot_csr(N, np.concatenate([pi, pj]), np.concatenate([k, -k - 1]))
-            adj = robot_csr(N, np.concatenate([pi, pj]), np.concatenate([pj, pi]))
+        if flat.half:
+            self._indptr, self._nbr = _dopri5.robot_csr(self.N, np.concatenate([pi, pj]), np.concatenate([pj, pi]))
         else:
-            inc, adj = robot_csr(N, pi, k), robot_csr(N, pi, pj)
-        self._csr = (*inc, *adj)
-        size = self.S + 2 * self.n * len(pi) + 3 * N + N * self.n
-        if self._work.size < size:
-            self._work = np.zeros(max(size, int(1.25 * self._work.size)))
+            self._indptr, self._nbr = _dopri5.robot_csr(self.N, pi, pj)
+
+    def _work_size(self, P: int) -> int:
+        return self.S + 2 * self.n * P + 3 * self.N + self.N * self.n
+
+    def _stale_positions(self, P: int) -> int:
+        return self.S + 2 * self.n * P + self.N  # after the stage, F and V-dot's shares
 
     def advance(self, T: float) -> int:
         """Integrate to exactly T (then :attr:`y_out`); a :class:`codegen.CStatus`.
 
-        ``CStatus.PAUSE``: :data:`sim.dopri5.CALL_STEPS` steps were taken without
-        reaching T (call again with the same T).  Other codes than OK and PAUSE end the run.
+        ``CStatus.PAUSE``: ``call_steps`` steps or about ``call_seconds`` were spent
+        without reaching T (call again with the same T).  Other codes than OK and PAUSE
+        end the run.
         """
-        flat = self.flat
         if T != self._target:  # as MultirateDopri5.integrate: each output time starts without a rejection behind it
             self._ip[_MIP["after_reject"]] = 0
             self._target = T
-        threads = _dopri5.usable_threads(self.threads)
-        before = int(self._ip[_MIP["evals"]])
-        while True:
-            pairs = flat.pair_table
-            inc_ptr, inc, indptr, nbr = self._csr
-            status = self._fn(
-                flat.N, self._alpha.ctypes.data, self._theta.ctypes.data, pairs.shape[1], pairs.ctypes.data,
-                inc_ptr.ctypes.data, inc.ctypes.data, indptr.ctypes.data, nbr.ctypes.data, flat.list_positions.ctypes.data,
-                flat.max_disp2, threads, self.y.ctypes.data, self._y1.ctypes.data, self._K.ctypes.data,
-                self._work.ctypes.data, self._iwork.ctypes.data, float(T), self._dp.ctypes.data, self._ip.ctypes.data,
-                self._where.ctypes.data,
-            )  # fmt: skip
-            if status != CStatus.STALE:
-                break
-            # The positions to rebuild at are in the work array (after the stage, F and V-dot's shares).
-            start = self.S + 2 * self.n * pairs.shape[1] + self.N
-            self._rebuild(self._work[start : start + self.N * self.n].reshape(self.N, self.n).copy())
-        flat.evaluations += int(self._ip[_MIP["evals"]]) - before
+        status = super().advance(T)
         if status == CStatus.NO_MEMORY:
             raise MemoryError("multirate step: out of memory")
-        return int(status)
+        return status
+
+    def _call(self, T: float, threads: int) -> int:
+        flat, pairs = self.flat, self.flat.pair_table
+        return self._fn(
+            flat.N, self._alpha.ctypes.data, self._theta.ctypes.data, pairs.shape[1], pairs.ctypes.data,
+            self._inc_ptr.ctypes.data, self._inc.ctypes.data, self._indptr.ctypes.data, self._nbr.ctypes.data,
+            flat.list_positions.ctypes.data, flat.max_disp2, threads, self.y.ctypes.data, self._y1.ctypes.data,
+            self._K.ctypes.data, self._work.ctypes.data, self._iwork.ctypes.data, T, self._dp.ctypes.data,
+            self._ip.ctypes.data, self._where.ctypes.data,
+        )  # fmt: skip

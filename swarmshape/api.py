@@ -12,12 +12,14 @@ from __future__ import annotations
 import copy
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from swarmshape import sim
-from swarmshape.verify.outcome import Report
+
+if TYPE_CHECKING:  # the verifier is imported by verify() only
+    from swarmshape.verify.outcome import Report
 
 from .scenario import Scenario, ScenarioError, build_scenario, parse_assignment, parse_scenario, set_key
 
@@ -104,7 +106,7 @@ def verify(
     checks = vf.run_checks(
         ctx, only=list(only) if only else None, skip=list(skip) if skip else None, budget=budget, progress=progress, done=done
     )
-    return Report(context=ctx, checks=checks)
+    return vf.Report(context=ctx, checks=checks)
 
 
 def export(sc: Scenario, out_dir: Path, neighbours: int = 12, prefix: str = "swarmshape") -> list[Path]:

@@ -28,7 +28,7 @@ import re
 import socket
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -221,6 +221,8 @@ def run_one(source: Source, run: Run, check: bool = False, states: int = 100) ->
     row: dict[str, Any] = {"run": run.index, "repetition": run.repetition, **run.values}
     try:
         setup = source.scenario(run.overrides).setup()
+        if setup.settings.threads is None:  # the workers share the cores: one each unless the scenario says otherwise
+            setup = replace(setup, settings=replace(setup.settings, threads=1))
         # With check, the run is simulated once when it already is the trajectory verify
         # judges (a scenario of at most 5 s saved every 2 ms or finer), else verify runs its own.
         judged = check and _judges_run(setup)

@@ -172,11 +172,11 @@ def _scenario(args: argparse.Namespace) -> Scenario:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from swarmshape import sim
+    from swarmshape.sim.output import prepare_directory
 
     sc = _scenario(args)
     out = Path(args.out) if args.out else Path("out") / sc.name
-    sim.output.prepare_directory(out)  # refuse a bad DIR before minutes of work
+    prepare_directory(out)  # refuse a bad DIR before minutes of work
     bar = _progress(sc.duration, f"{sc.name} ({sc.count} robots)")
     try:
         result = sc.simulate(progress=bar.update if bar else None)
@@ -253,8 +253,9 @@ def _check_selection(args: argparse.Namespace, names: list[str]) -> None:
 
 
 def _verify(args: argparse.Namespace) -> int:
-    from swarmshape import sim, verify
+    from swarmshape import verify
     from swarmshape.scenario import read_positions_csv
+    from swarmshape.sim.output import prepare_directory
 
     sc = _scenario(args)
     out = Path(args.out) if args.out else Path("out") / f"{sc.name}-verify"
@@ -262,7 +263,7 @@ def _verify(args: argparse.Namespace) -> int:
     if args.states < 1:
         raise UsageError(f"swarmshape verify: --states: expected an integer >= 1, got {args.states}")
     _check_selection(args, verify.check_names())
-    sim.output.prepare_directory(out)  # only once every input is known good: nothing written otherwise
+    prepare_directory(out)  # only once every input is known good: nothing written otherwise
     count = len(verify.select_checks(args.only, args.skip))
     bar = ProgressBar(count, f"verify {sc.name}", unit="checks") if sys.stderr.isatty() else None
     finished = [0]

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -306,6 +307,7 @@ def test_campaign_verify_judges_the_trajectory_of_verify(sets, judged, monkeypat
     row = cp.run_one(source, cp.Run(0, 0, {}, ()), check=True, states=5)
     assert row["status"] == "ok" and row["check.vdot_identity"] == "passed", row.get("reason")
     setup = source.scenario().setup()
+    setup = replace(setup, settings=replace(setup.settings, threads=1))  # a campaign's run: one thread (below)
     # The same trajectory settings as `swarmshape verify` builds (Context.from_setup).
     want = verify.Context.from_setup(setup).setup.settings
     assert {ctx.setup.settings for ctx in seen} == {want} and want.output_step == 0.002
@@ -316,3 +318,20 @@ def test_campaign_verify_judges_the_trajectory_of_verify(sets, judged, monkeypat
         assert ctx.run is not None and ctx.run.vdot_integral is not None and len(ctx.run.times) == 201
     else:
         assert ctx.run is None  # simulated by the context when a trajectory check asks
+
+
+@pytest.mark.parametrize(("sets", "threads"), [([], 1), (["simulation.threads=2"], 2)])
+def test_a_campaign_run_takes_one_thread_unless_the_scenario_says(sets, threads, monkeypatch):
+    # The workers share the cores (one process per core): a run's right-hand side on every
+    # core would oversubscribe them, so simulation.threads is 1 where the scenario is silent.
+    seen = []
+    real = sim.simulate
+
+    def simulate(setup, **kw):
+        seen.append(setup.settings.threads)
+        return real(setup, **kw)
+
+    monkeypatch.setattr(sim, "simulate", simulate)
+    source = cp.Source.load("paper-circle", ["robots.count=5", "simulation.duration=0.05", *sets])
+    row = cp.run_one(source, cp.Run(0, 0, {}, ()))
+    assert row["status"] == "ok" and seen == [threads]

@@ -45,10 +45,13 @@ def _problem(count: int = 12, duration: float = 1.0, **settings):
     return setup, _Problem(setup)
 
 
-def _solver(problem, st, duration: float, first_step: float = 0.0, call_steps: int = 2000) -> CompiledDopri5:
+def _solver(
+    problem, st, duration: float, first_step: float = 0.0, call_steps: int | None = None, call_seconds: float = 0.0
+) -> CompiledDopri5:
+    # By default no time slice (call_seconds = 0): a call returns at T, or after call_steps steps.
     return CompiledDopri5(
         problem.flat, rtol=st.rtol, atol=st.atol, min_step=st.min_step, max_steps=st.max_steps, duration=duration,
-        threads=1, call_steps=call_steps,
+        threads=1, call_steps=call_steps, call_seconds=call_seconds,
     ).set_initial_value(problem.y0, 0.0, first_step=first_step)  # fmt: skip
 
 
@@ -89,6 +92,20 @@ def test_step_sequence_is_scipy_dopri5s():
     assert len(c_steps) == len(scipy_steps) > 20
     np.testing.assert_allclose(c_steps, scipy_steps, rtol=1e-8)
     np.testing.assert_allclose(solver.y_out, y_ref, rtol=1e-9, atol=1e-12)
+
+
+def test_a_call_pauses_after_its_time_slice_and_the_run_is_the_same():
+    # A microsecond of processor time per call: the C pauses before every step (the
+    # SIGINT path of a large swarm); the run is the one taken in a single call.
+    setup, problem = _problem(duration=0.2)
+    whole = _solver(problem, setup.settings, duration=0.2)
+    assert whole.advance(0.2) == CStatus.OK
+    sliced = _solver(problem, setup.settings, duration=0.2, call_seconds=1e-6)
+    calls = 1
+    while (code := sliced.advance(0.2)) == CStatus.PAUSE:
+        calls += 1
+    assert code == CStatus.OK and calls >= whole.accepted + whole.rejected > 5
+    assert np.array_equal(sliced.y_out, whole.y_out) and sliced.accepted == whole.accepted
 
 
 def test_trajectories_do_not_depend_on_the_thread_count():

@@ -178,7 +178,7 @@ def test_dopri5_tableau_satisfies_the_order_conditions():
 def _compiled(setup: sim.Setup, bound: float | None = None, **kw) -> tuple[CompiledMultirate, sim.FlatRHS]:
     """:class:`CompiledMultirate` on the same right-hand side and start as :func:`_integrator`'s."""
     md, flat = _integrator(setup, bound)
-    kw = {"min_step": 1e-12, "max_steps": 2**62, "threads": 1} | kw
+    kw = {"min_step": 1e-12, "max_steps": 2**62, "threads": 1, "call_seconds": 0.0} | kw  # no time slice: one call to T
     cm = CompiledMultirate(flat, r=setup.gains.r, rtol=RTOL, atol=ATOL, **kw)
     return cm.set_initial_value(md.y, 0.0), flat
 
@@ -248,6 +248,32 @@ def test_whole_step_in_c_fails_where_the_python_reference_fails(kw, status, code
     assert cm.t == pytest.approx(md.t, rel=1e-6)  # step sizes from error estimates equal to rounding
     if status == CStatus.BUDGET:
         assert cm.budget_kind == "refinement steps"
+
+
+def test_whole_step_in_c_paused_after_every_step_is_the_same_run():
+    # call_steps = 1: the C returns PAUSE before each global step and resumes from its
+    # state arrays; the run is the one taken in a single call, bit for bit.
+    setup = _swarm(100, 0.02)
+    whole, wflat = _compiled(setup)
+    assert whole.advance(0.02) == CStatus.OK
+    paused, pflat = _compiled(setup, call_steps=1)
+    calls = 1
+    while (code := paused.advance(0.02)) == CStatus.PAUSE:
+        calls += 1
+    assert code == CStatus.OK and calls == whole.steps + whole.rejected > 5  # one attempt per call
+    assert np.array_equal(paused.y, whole.y) and _counts(paused, pflat) == _counts(whole, wflat)
+
+
+def test_whole_step_in_c_pauses_after_its_time_slice():
+    # A slice of a microsecond of processor time: every call takes one step and pauses,
+    # whatever call_steps says (the C checks the clock before each step) -- the SIGINT
+    # path at 100,000 robots, where one step takes seconds.
+    setup = _swarm(100, 0.02)
+    cm, _ = _compiled(setup, call_seconds=1e-6)
+    calls = 1
+    while (code := cm.advance(0.02)) == CStatus.PAUSE:
+        calls += 1
+    assert code == CStatus.OK and calls >= cm.steps + cm.rejected > 5
 
 
 def test_whole_step_in_c_does_not_depend_on_the_thread_count():

@@ -20,9 +20,17 @@
    order of its incidence list (inc_ptr, inc: k for +force, -k-1 for -force), and V-dot
    and the error norm are summed robot by robot after the parallel loops.  The results
    do not depend on the number of threads, bit for bit. */
+#include <time.h>
 #ifdef _OPENMP
 #include <omp.h>
 #endif
+
+/* 1 when a call that started at c0 has used its processor time (seconds > 0; clock():
+   all threads), so that Python sees a SIGINT about as often at any swarm size.  Asked
+   only from a call's second step attempt on: every call makes progress. */
+static int ss_out_of_time(clock_t c0, double seconds) {
+  return seconds > 0.0 && (double)(clock() - c0) >= seconds * (double)CLOCKS_PER_SEC;
+}
 
 #ifndef SS_PAR_MIN
 #define SS_PAR_MIN 1000 /* fewer robots: one thread (a parallel region costs more than it gains, and on a shared machine far more) */
@@ -225,6 +233,7 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
   double t = dp[SS_DP_T], h = dp[SS_DP_H], facold = dp[SS_DP_FACOLD];
   double err, sk, fac11, fac, hnew, stnum, stden, hlamb, tnew;
   long long c, budget = ip[SS_IP_CALL_STEPS];
+  const clock_t c0 = clock();
   int st, q, code, last;
   ss_sys s;
   s.N = N; s.P = P; s.S = S; s.nq = (int)nq; s.threads = threads < 1 ? 1 : threads;
@@ -270,7 +279,7 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
       if (code) SS_LEAVE(code);
     }
     if (ip[SS_IP_STEPS] >= ip[SS_IP_MAX_STEPS]) SS_LEAVE(SS_BUDGET);
-    if (budget-- <= 0) SS_LEAVE(SS_PAUSE);
+    if (budget-- <= 0 || (budget < ip[SS_IP_CALL_STEPS] - 1 && ss_out_of_time(c0, dp[SS_DP_CALL_SECONDS]))) SS_LEAVE(SS_PAUSE);
     last = t + 1.01 * h >= tend;
     if (last) h = tend - t;
     if (h < min_step && !last) SS_LEAVE(SS_STEP_TOO_SMALL);

@@ -18,7 +18,8 @@
    the quantile 1 - max_fraction / 4 (numpy's "linear" quantile, by selection on a
    copy).  Steps are cut to land on the output time T, as MultirateDopri5.integrate's.
 
-   Python is entered when T is reached (SS_OK), every ip[CALL_STEPS] steps (SS_PAUSE,
+   Python is entered when T is reached (SS_OK), after ip[CALL_STEPS] steps or about
+   dp[CALL_SECONDS] of processor time (SS_PAUSE,
    so that a SIGINT is seen), on a failure, and when the neighbour list is stale
    (SS_STALE, the positions to rebuild it at in the work array's Xs):
    - found by a stage of the global step (or the f at its end): the stage is resumed
@@ -255,6 +256,7 @@ CASADI_SYMBOL_EXPORT int ss_multirate(long long N, const double* alpha, const do
   long long* F = iwork + N;     /* N: the flagged robots, sorted */
   double t = dp[SS_MR_DP_T], h = dp[SS_MR_DP_H], H, h_next, err_q, d2, dd;
   long long budget = ip[SS_MR_IP_CALL_STEPS], i, q, nf, nbad;
+  const clock_t c0 = clock();
   int st, code, d, finite, par;
   ss_sys s;
   s.N = N; s.P = P; s.S = S; s.nq = 0; s.threads = threads < 1 ? 1 : threads;
@@ -293,7 +295,7 @@ CASADI_SYMBOL_EXPORT int ss_multirate(long long N, const double* alpha, const do
     }
     if (ip[SS_MR_IP_STAGE] == 0) {
       if (!(t < T)) SS_MR_LEAVE(SS_OK);
-      if (budget-- <= 0) SS_MR_LEAVE(SS_PAUSE);
+      if (budget-- <= 0 || (budget < ip[SS_MR_IP_CALL_STEPS] - 1 && ss_out_of_time(c0, dp[SS_MR_DP_CALL_SECONDS]))) SS_MR_LEAVE(SS_PAUSE);
       /* as DOPRI5: a step that would end just short of T is stretched to T */
       dp[SS_MR_DP_H_STEP] = t + 1.01 * h >= T ? T - t : h;
       ip[SS_MR_IP_STAGE] = 1;
