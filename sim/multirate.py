@@ -56,6 +56,15 @@ _SAFETY, _FACMIN, _FACMAX = 0.9, 0.2, 10.0
 _POWERS = np.arange(1, 5)
 
 
+#: Largest fraction of the swarm refined in one global step before the step is rejected;
+#: the step is sized for all but a quarter of it.  Measured on the scaled circle from rest
+#: (one thread, benchmarks/bench_sim.py's scaled_circle, one run each): 0.05 / 0.2 / 0.3
+#: took 1.80 / 1.36 / 1.34 s for 1,000 robots over 1 s (765 / 357 / 298 global steps),
+#: 0.05 / 0.2 took 10.1 / 7.6 s for 10,000 over 0.25 s and 73.8 / 64.4 s for 100,000 over
+#: 0.1 s: fewer global steps, more refinement, every robot still held to the tolerance.
+MAX_FRACTION = 0.2
+
+
 class _Stale(Exception):
     """A refinement state left the region where the neighbour list is exact."""
 
@@ -109,7 +118,7 @@ class MultirateDopri5:
 
     def __init__(
         self, f: Callable, flat: FlatRHS, r: float, rtol: float, atol: float, min_step: float,
-        max_fraction: float = 0.05, refine_in_c: bool = True, max_steps: int = 2**62,
+        max_fraction: float = MAX_FRACTION, refine_in_c: bool = True, max_steps: int = 2**62,
     ) -> None:  # fmt: skip
         self.f, self.flat, self.r = f, flat, float(r)
         self.rtol, self.atol, self.min_step, self.max_fraction = rtol, atol, min_step, max_fraction
@@ -484,7 +493,7 @@ class CompiledMultirate(_dopri5.CStepper):
 
     def __init__(
         self, flat: FlatRHS, *, r: float, rtol: float, atol: float, min_step: float, max_steps: int, threads: int,
-        max_fraction: float = 0.05, refine_par_min: int = REFINE_PAR_MIN, call_steps: int | None = None,
+        max_fraction: float = MAX_FRACTION, refine_par_min: int = REFINE_PAR_MIN, call_steps: int | None = None,
         call_seconds: float = _dopri5.CALL_SECONDS,
     ) -> None:  # fmt: skip
         super().__init__(flat, threads, call_steps, call_seconds)

@@ -587,6 +587,9 @@ def _integrate_compiled(
         out.t_end = T
         if progress is not None:
             progress(T)
+        if interrupt.hit:  # a SIGINT during a call that reached its sample: stop here, the sample kept
+            steps.stop(Status.INTERRUPTED, f"interrupted (SIGINT) at t = {T:.6g} s")
+            break
     return out
 
 

@@ -61,10 +61,10 @@ def _integrator(setup: sim.Setup, bound: float | None = None, **kw) -> tuple[Mul
 
 def test_multirate_is_accurate_robot_by_robot():
     # 300 robots for 0.3 s from rest (the start transient, with many pair events), against
-    # DOPRI5 at rtol 1e-10.  Measured: the worst robot is 330 tolerance units off with the
-    # multirate scheme and 2446 with DOPRI5 at the same rtol, whose root-mean-square norm
-    # over all 5N components lets one robot's error grow like √N; positions 7e-6 m and
-    # 6e-5 m off.  Bounds with a margin of about 3.
+    # DOPRI5 at rtol 1e-10.  Measured (max_fraction 0.2): the worst robot is 132 tolerance
+    # units off with the multirate scheme and 1,521 with DOPRI5 at the same rtol, whose
+    # root-mean-square norm over all 5N components lets one robot's error grow like √N;
+    # positions 1.0e-5 m and 4.0e-5 m off.  (With max_fraction 0.05: 330 units, 7e-6 m.)
     setup = _swarm(300, 0.3)
     run = {m: sim.simulate(replace(setup, settings=replace(setup.settings, method=m))) for m in ("dopri5", "multirate")}
     ref = sim.simulate(replace(setup, settings=replace(setup.settings, rtol=1e-10, atol=1e-13)))
@@ -207,18 +207,19 @@ def test_whole_step_in_c_takes_the_steps_of_the_python_reference(T):
         if in_c:
             assert _counts(cm, cflat) == _counts(md, flat)
         # The same arithmetic in another order (C loops, numpy's matrix products).  After
-        # 3 steps (T = 1e-3) that is rounding: measured 3e-9 tolerance units (7e-16 absolute).
-        # Over 0.05 s, rounding grows through 120 steps with 1,642 refinements of pair
-        # events: measured 0.22 and 0.25 units, where the two Python variants differ by 0.12.
+        # 3 steps (T = 1e-3) that is rounding: measured 3e-9 tolerance units.  Over 0.05 s,
+        # rounding grows through 56 steps with 1,800 refinement steps of pair events:
+        # measured 0.14 units against either Python variant.
         assert _tol_units(cm.y, y) < (1e-6 if T < 0.01 else 1.0)
 
 
 def test_whole_step_in_c_rebuilds_the_list_as_the_python_reference():
     # The neighbour list exact only within 3 mm: it is found stale by global stages (rebuilt
     # at the stage's positions, the stage resumed) and by refinements (rebuilt at the step's
-    # start, the step redone at H / 2), as in MultirateDopri5.  Measured: 81 steps, 13
-    # rejections and 67 rebuilds in both; 722 and 728 refinement steps (a flagged robot whose
-    # estimate is within rounding of 1 decides differently), states 1.3 tolerance units apart.
+    # start, the step redone at H / 2), as in MultirateDopri5.  Measured: 58 steps, 17
+    # rejections, 81 rebuilds and 774 refinement steps in both, states 0.04 tolerance units
+    # apart (in an earlier measurement a flagged robot whose estimate was within rounding of
+    # 1 decided differently: 722 and 728 refinement steps, hence the 2 % below).
     setup = _swarm(100, 0.05)
     cm, cflat = _compiled(setup, 0.003)
     md, flat = _integrator(setup, 0.003)
@@ -235,7 +236,7 @@ def test_whole_step_in_c_rebuilds_the_list_as_the_python_reference():
     [({"max_steps": 100}, CStatus.BUDGET, -7), ({"min_step": 1e-5}, CStatus.STEP_TOO_SMALL, -3)],
 )
 def test_whole_step_in_c_fails_where_the_python_reference_fails(kw, status, code):
-    # 100 refinement steps are spent in the 7th global step; half steps below 1e-5 s are
+    # 100 refinement steps are spent in the 4th global step; half steps below 1e-5 s are
     # needed in the 3rd.  Both stop at the start of that step, with the same counts.
     setup = _swarm(300, 0.05)
     cm, cflat = _compiled(setup, **kw)

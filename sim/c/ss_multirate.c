@@ -182,7 +182,7 @@ static int ss_mr_refine(const ss_sys* s, const long long* indptr, const long lon
   const long long N = s->N, S = N * SS_W;
   long long i, q, e, m = nf, u;
   double *z0 = NULL, *f0 = NULL, *zF = NULL, *rows = NULL, *Kr = NULL;
-  long long* U;
+  long long *U, *pos = NULL;
   ss_ctx cx;
   ss_level G;
   int c, st, stage;
@@ -202,10 +202,12 @@ static int ss_mr_refine(const ss_sys* s, const long long* indptr, const long lon
   zF = malloc((size_t)(nf * SS_W) * sizeof(double));
   rows = malloc((size_t)(m * SS_W) * sizeof(double));
   Kr = malloc((size_t)(7 * m * SS_W) * sizeof(double));
-  if (!z0 || !f0 || !zF || !rows || !Kr) {
+  pos = malloc((size_t)N * sizeof(long long));
+  if (!z0 || !f0 || !zF || !rows || !Kr || !pos) {
     st = SS_NO_MEMORY;
     goto done;
   }
+  for (i = 0; i < N; ++i) pos[i] = -1;
   for (u = 0; u < m; ++u)
     for (c = 0; c < SS_W; ++c) {
       e = ss_mr_flat(N, U[u], c);
@@ -221,7 +223,7 @@ static int ss_mr_refine(const ss_sys* s, const long long* indptr, const long lon
   cx.indptr = indptr; cx.nbr = nbr; cx.X0 = s->X0; cx.max_disp2 = s->max_disp2;
   cx.r_contact2 = dp[SS_MR_DP_R_CONTACT] * dp[SS_MR_DP_R_CONTACT];
   cx.rtol = dp[SS_MR_DP_RTOL]; cx.atol = dp[SS_MR_DP_ATOL]; cx.min_step = dp[SS_MR_DP_MIN_STEP];
-  cx.alpha = s->alpha; cx.theta = s->theta;
+  cx.alpha = s->alpha; cx.theta = s->theta; cx.pos = pos;
   cx.robot_evals = 0; cx.steps = 0; cx.max_steps = budget; cx.where = where; cx.why = SS_OK; cx.t_fail = t0;
   cx.threads = s->threads; cx.par_min = ip[SS_MR_IP_REFINE_PAR_MIN];
   G.outer = NULL; G.k = m; G.robots = U; G.t0 = t0; G.h = h; G.z0 = rows; G.K = Kr;
@@ -236,7 +238,7 @@ static int ss_mr_refine(const ss_sys* s, const long long* indptr, const long lon
     if (cx.why != SS_OK) st = cx.why; /* the robot or pair is named in where */
   }
 done:
-  free(U); free(z0); free(f0); free(zF); free(rows); free(Kr);
+  free(U); free(z0); free(f0); free(zF); free(rows); free(Kr); free(pos);
   return st;
 }
 

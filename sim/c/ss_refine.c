@@ -36,6 +36,7 @@ typedef struct {
   long long robot_evals, steps, max_steps;
   int threads;      /* OpenMP threads of the evaluations of a level of par_min robots or more */
   long long par_min;
+  long long* pos;   /* N, every entry -1 between uses: a robot's row in the set being resolved (ss_nbhd_build) */
   long long* where; /* NULL, or where the failure below happened: (robot, -1) or (robot, neighbour) */
   int why;          /* SS_ROBOT_NONFINITE, SS_ROBOT_FAILED, SS_PAIR_NONFINITE or SS_PAIR_FAILED behind SS_REFINE_NONFINITE */
   double t_fail;
@@ -63,20 +64,21 @@ static const ss_level* ss_holder(const ss_level* L, long long j, long long* row)
   return L;
 }
 
-/* State at time t of the robot in row i of level L (its continuous extension). */
-static void ss_state(const ss_level* L, long long i, double t, double* out) {
-  long long s;
-  int c, q;
-  double th, b[7], pw;
-  th = (t - L->t0) / L->h;
+/* State at time t of a robot from its rows in a level over [t0, t0 + h] (continuous
+   extension): zk holds its row of z0 then its rows of the 7 stages, contiguous. */
+static void ss_state(const double* zk, double t0, double h, double t, double* out) {
+  int s, c, q;
+  double th = (t - t0) / h, hb[7], pw, acc;
   for (s = 0; s < 7; ++s) {
-    b[s] = 0.0;
+    hb[s] = 0.0;
     pw = th;
-    for (q = 0; q < 4; ++q) { b[s] += ss_P[s][q] * pw; pw *= th; }
+    for (q = 0; q < 4; ++q) { hb[s] += ss_P[s][q] * pw; pw *= th; }
+    hb[s] *= h;
   }
   for (c = 0; c < SS_W; ++c) {
-    out[c] = L->z0[i * SS_W + c];
-    for (s = 0; s < 7; ++s) out[c] += L->h * b[s] * L->K[(s * L->k + i) * SS_W + c];
+    acc = zk[c];
+    for (s = 0; s < 7; ++s) acc += hb[s] * zk[(s + 1) * SS_W + c];
+    out[c] = acc;
   }
 }
 
@@ -97,12 +99,13 @@ static int ss_far(const ss_ctx* cx, long long g, const double* x) {
 /* The neighbours of a level's robots R, resolved once for its 7 evaluations: the
    neighbours of R[i] are entries off[i]..off[i+1]-1 of loc (in the order of the CSR
    list), each a row l >= 0 of R or -h-1 for robot halo[h] outside R, whose state at
-   an evaluation's time comes from the enclosing levels (hs, computed once per
-   evaluation from row hrow[h] of level hL[h]; hfar: outside the list's exactness radius). */
+   an evaluation's time comes from the innermost enclosing level that holds it (hs,
+   computed once per evaluation from hz: its rows of that level's z0 and 7 stages,
+   gathered once here, and the level's interval ht0, hh; hfar: outside the list's
+   exactness radius). */
 typedef struct {
-  long long *off, *loc, *halo, nh, *hrow;
-  const ss_level** hL;
-  double* hs;
+  long long *off, *loc, *halo, nh;
+  double *hz, *ht0, *hh, *hs;
   char* hfar;
 } ss_nbhd;
 
@@ -111,27 +114,37 @@ static int ss_cmp_ll(const void* a, const void* b) {
   return (x > y) - (x < y);
 }
 
+static void ss_nbhd_init(ss_nbhd* nb) {
+  nb->off = nb->loc = nb->halo = NULL; nb->hz = nb->ht0 = nb->hh = nb->hs = NULL; nb->hfar = NULL; nb->nh = 0;
+}
+
 static void ss_nbhd_free(ss_nbhd* nb) {
-  free(nb->off); free(nb->loc); free(nb->halo); free(nb->hs); free(nb->hfar); free(nb->hrow); free((void*)nb->hL);
+  free(nb->off); free(nb->loc); free(nb->halo); free(nb->hz); free(nb->ht0); free(nb->hh); free(nb->hs); free(nb->hfar);
 }
 
 static int ss_nbhd_build(const ss_ctx* cx, const long long* R, long long k, const ss_level* outer, ss_nbhd* nb) {
-  long long i, q, e, m = 0, n = 0, u;
-  nb->loc = nb->halo = nb->hrow = NULL; nb->hL = NULL; nb->hs = NULL; nb->hfar = NULL; nb->nh = 0;
+  long long i, q, e, m = 0, n = 0, u, row;
+  int s, c;
+  long long* pos = cx->pos;
+  const ss_level* L;
+  ss_nbhd_init(nb);
   nb->off = malloc((size_t)(k + 1) * sizeof(long long));
   if (!nb->off) return SS_NO_MEMORY;
   for (i = 0; i < k; ++i) m += cx->indptr[R[i] + 1] - cx->indptr[R[i]];
   nb->loc = malloc((size_t)(m ? m : 1) * sizeof(long long));
   nb->halo = malloc((size_t)(m ? m : 1) * sizeof(long long));
   if (!nb->loc || !nb->halo) return SS_NO_MEMORY;
+  /* rows of R through pos (reset to -1 afterwards): no search per neighbour */
+  for (i = 0; i < k; ++i) pos[R[i]] = i;
   nb->off[0] = 0;
   for (i = 0, e = 0; i < k; ++i) {
     for (q = cx->indptr[R[i]]; q < cx->indptr[R[i] + 1]; ++q, ++e) {
-      nb->loc[e] = ss_find(R, k, cx->nbr[q]);
+      nb->loc[e] = pos[cx->nbr[q]];
       if (nb->loc[e] < 0) nb->halo[n++] = cx->nbr[q];
     }
     nb->off[i + 1] = e;
   }
+  for (i = 0; i < k; ++i) pos[R[i]] = -1;
   if (n) {
     qsort(nb->halo, (size_t)n, sizeof(long long), ss_cmp_ll);
     for (u = 1, q = 1; q < n; ++q)
@@ -139,15 +152,25 @@ static int ss_nbhd_build(const ss_ctx* cx, const long long* R, long long k, cons
     n = u;
   }
   nb->nh = n;
+  for (q = 0; q < n; ++q) pos[nb->halo[q]] = q;
   for (i = 0, e = 0; i < k; ++i)
     for (q = cx->indptr[R[i]]; q < cx->indptr[R[i] + 1]; ++q, ++e)
-      if (nb->loc[e] < 0) nb->loc[e] = -ss_find(nb->halo, n, cx->nbr[q]) - 1;
+      if (nb->loc[e] < 0) nb->loc[e] = -pos[cx->nbr[q]] - 1;
+  for (q = 0; q < n; ++q) pos[nb->halo[q]] = -1;
+  nb->hz = malloc((size_t)((n ? n : 1) * 8 * SS_W) * sizeof(double));
+  nb->ht0 = malloc((size_t)(n ? n : 1) * sizeof(double));
+  nb->hh = malloc((size_t)(n ? n : 1) * sizeof(double));
   nb->hs = malloc((size_t)((n ? n : 1) * SS_W) * sizeof(double));
   nb->hfar = malloc((size_t)(n ? n : 1));
-  nb->hrow = malloc((size_t)(n ? n : 1) * sizeof(long long));
-  nb->hL = malloc((size_t)(n ? n : 1) * sizeof(const ss_level*));
-  if (!nb->hs || !nb->hfar || !nb->hrow || !nb->hL) return SS_NO_MEMORY;
-  for (q = 0; q < n; ++q) nb->hL[q] = ss_holder(outer, nb->halo[q], nb->hrow + q);
+  if (!nb->hz || !nb->ht0 || !nb->hh || !nb->hs || !nb->hfar) return SS_NO_MEMORY;
+  for (q = 0; q < n; ++q) {
+    L = ss_holder(outer, nb->halo[q], &row);
+    nb->ht0[q] = L->t0;
+    nb->hh[q] = L->h;
+    for (c = 0; c < SS_W; ++c) nb->hz[q * 8 * SS_W + c] = L->z0[row * SS_W + c];
+    for (s = 0; s < 7; ++s)
+      for (c = 0; c < SS_W; ++c) nb->hz[(q * 8 + s + 1) * SS_W + c] = L->K[(s * L->k + row) * SS_W + c];
+  }
   return SS_OK;
 }
 
@@ -211,7 +234,7 @@ static int ss_eval(ss_ctx* cx, const long long* R, long long k, double t, const 
     int c;
 #pragma omp for schedule(static)
     for (l = 0; l < nb->nh; ++l) {
-      ss_state(nb->hL[l], nb->hrow[l], t, nb->hs + l * SS_W);
+      ss_state(nb->hz + l * 8 * SS_W, nb->ht0[l], nb->hh[l], t, nb->hs + l * SS_W);
       nb->hfar[l] = (char)ss_far(cx, nb->halo[l], nb->hs + l * SS_W);
     }
 #pragma omp for schedule(static)
@@ -243,7 +266,7 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
   int d, st = SS_OK;
   ss_level L;
   ss_nbhd nb;
-  nb.off = nb.loc = nb.halo = nb.hrow = NULL; nb.hL = NULL; nb.hs = NULL; nb.hfar = NULL;
+  ss_nbhd_init(&nb);
   if (!K || !Zs || !F || !mark) { st = SS_NO_MEMORY; goto done; }
   if ((st = ss_nbhd_build(cx, R, k, outer, &nb))) goto done;
   memcpy(K, f0, kw * sizeof(double));
@@ -332,9 +355,11 @@ CASADI_SYMBOL_EXPORT int ss_refine(long long N, const double* Y0, const double* 
   ss_ctx cx;
   ss_level G;
   double *z0 = malloc((size_t)(nf * SS_W) * sizeof(double)), *f0 = malloc((size_t)(nf * SS_W) * sizeof(double));
-  long long i;
+  long long i, *pos = malloc((size_t)N * sizeof(long long));
   int st;
-  if (!z0 || !f0) { free(z0); free(f0); return SS_NO_MEMORY; }
+  if (!z0 || !f0 || !pos) { free(z0); free(f0); free(pos); return SS_NO_MEMORY; }
+  for (i = 0; i < N; ++i) pos[i] = -1;
+  cx.pos = pos;
   cx.indptr = indptr; cx.nbr = nbr; cx.X0 = X0; cx.max_disp2 = max_disp2; cx.r_contact2 = r_contact * r_contact;
   cx.rtol = rtol; cx.atol = atol; cx.min_step = min_step; cx.alpha = alpha; cx.theta = theta;
   cx.robot_evals = 0; cx.steps = 0; cx.max_steps = counters[2]; cx.where = NULL; cx.why = SS_OK; cx.t_fail = t0;
@@ -347,6 +372,6 @@ CASADI_SYMBOL_EXPORT int ss_refine(long long N, const double* Y0, const double* 
   st = ss_halves(&cx, F, nf, t0, h, z0, f0, &G, zF);
   counters[0] += cx.robot_evals;
   counters[1] += cx.steps;
-  free(z0); free(f0);
+  free(z0); free(f0); free(pos);
   return st;
 }
