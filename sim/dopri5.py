@@ -185,7 +185,7 @@ class CStepper:
     def where_array(self) -> np.ndarray:
         return self._where
 
-    def _rebuild_at(self, X: np.ndarray) -> None:
+    def rebuild_at(self, X: np.ndarray) -> None:
         """The neighbour list at X, its incidence (:func:`incidence`), and room in the work array."""
         self.flat.rebuild(np.ascontiguousarray(X))
         self._inc_ptr, self._inc = incidence(self.flat)
@@ -220,7 +220,7 @@ class CStepper:
                 break
             N, n = flat.N, flat.n
             start = self._stale_positions(flat.pair_table.shape[1])
-            self._rebuild_at(self._work[start : start + N * n].reshape(N, n).copy())
+            self.rebuild_at(self._work[start : start + N * n].reshape(N, n).copy())
         flat.evaluations += int(self._ip[self.IP["evals"]]) - before
         return int(status)
 
@@ -285,7 +285,7 @@ class CompiledDopri5(CStepper):
         self._dp[_DP["t"]], self._dp[_DP["h"]], self._dp[_DP["facold"]] = t, float(first_step), 1e-4
         for name in ("fsal", "pending", "reject", "iasti", "nonsti", "stage"):
             self._ip[_IP[name]] = 0
-        self._rebuild_at(self.flat.layout.split(self.y[: self.flat.size])[0])
+        self.rebuild_at(self.flat.layout.split(self.y[: self.flat.size])[0])
         return self
 
     def _work_size(self, P: int) -> int:

@@ -546,12 +546,12 @@ class CompiledMultirate(_dopri5.CStepper):
         for name in ("fsal", "stage", "after_reject"):
             self._ip[_MIP[name]] = 0
         self._target = None
-        self._rebuild_at(self.flat.layout.split(self.y)[0])
+        self.rebuild_at(self.flat.layout.split(self.y)[0])
         return self
 
-    def _rebuild_at(self, X: np.ndarray) -> None:
-        """As :meth:`CStepper._rebuild_at`, and the list in both orders (:meth:`MultirateDopri5._adjacency`)."""
-        super()._rebuild_at(X)
+    def rebuild_at(self, X: np.ndarray) -> None:
+        """As :meth:`CStepper.rebuild_at`, and the list in both orders (:meth:`MultirateDopri5._adjacency`)."""
+        super().rebuild_at(X)
         flat = self.flat
         pi, pj = flat.pairs
         if flat.half:

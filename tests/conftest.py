@@ -17,7 +17,15 @@ settings.load_profile("ci")
 # shadow it, in this process (python -P) or in the ones the tests start.
 os.environ["PYTHONSAFEPATH"] = "1"
 
-_CACHE = tempfile.mkdtemp(prefix="swarmshape-test-cache-")
+# One cache for the session, shared by its pytest-xdist workers (they inherit the
+# controller's environment): each design is compiled once, not once per worker.  The cache
+# is content-hashed with atomic writes, so two workers compiling the same library at once
+# is only wasted work.
+if os.environ.get("PYTEST_XDIST_WORKER") and os.environ.get("SWARMSHAPE_TEST_CACHE"):
+    _CACHE = os.environ["SWARMSHAPE_TEST_CACHE"]
+else:
+    _CACHE = tempfile.mkdtemp(prefix="swarmshape-test-cache-")
+    os.environ["SWARMSHAPE_TEST_CACHE"] = _CACHE
 os.environ["SWARMSHAPE_CACHE"] = _CACHE
 
 

@@ -37,7 +37,8 @@ def test_shapes_lists_everything(capsys):
         assert name in out
 
 
-def test_show_prints_objectives_and_derived_terms(capsys):
+def test_show_prints_objectives_and_derived_terms(capsys, monkeypatch):
+    monkeypatch.delenv("COLUMNS", raising=False)  # unwrapped, as into a pipe (pytest-xdist's workers set COLUMNS)
     assert main(["show", "paper-ring"]) == 0
     out = capsys.readouterr().out
     for heading in (
