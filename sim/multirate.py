@@ -84,7 +84,111 @@ def _factor(err: float) -> float:
     return _FACMAX if err == 0 else min(_FACMAX, max(_FACMIN, _SAFETY * err**-0.2))
 
 
-class MultirateDopri5:
+class OdeStepper:
+    """The part of :class:`scipy.integrate.ode`'s interface that :func:`sim.simulate`
+    uses (``set_solout``, ``set_initial_value``, ``integrate``, ``get_return_code``,
+    ``successful``, ``t``, ``y``) over a one-step method, so that the method could
+    replace scipy's: the step loop, its landing on T and its step-size bookkeeping.
+
+    A subclass sets ``f``, ``rtol``, ``atol``, ``min_step`` and calls :meth:`_reset`,
+    and gives :meth:`_attempt` (one try of a step of size H: accepted or not, and the
+    next step size; a failure sets ``_code`` < 0) and :meth:`_accept` (the tried step
+    becomes the state).  ``f0`` is f(t, y) once the first ``integrate`` has started.
+    """
+
+    f: Callable
+    rtol: float
+    atol: float
+    min_step: float
+    order = 5  # of the step's error estimate's propagated solution, for the initial step
+
+    def _reset(self, size: int) -> None:
+        self._solout: Callable | None = None
+        self._code = 1
+        self.t = 0.0
+        self.y = np.zeros(size)
+        self.f0: np.ndarray | None = None
+        self._h = 0.0
+        self.steps = self.rejected = 0
+
+    def set_solout(self, fn: Callable[[float, np.ndarray], int]) -> None:
+        self._solout = fn
+
+    def set_initial_value(self, y: np.ndarray, t: float):
+        self.y, self.t = np.array(y, dtype=float), float(t)
+        self.f0, self._h = None, 0.0
+        return self
+
+    def get_return_code(self) -> int:
+        return self._code
+
+    def successful(self) -> bool:
+        return self._code > 0
+
+    def _attempt(self, H: float, after_reject: bool) -> tuple[bool, float]:
+        raise NotImplementedError
+
+    def _accept(self, H: float, h_next: float) -> float:
+        """Make the tried step the state at the new ``t`` (``steps`` already counts it); the next step size."""
+        raise NotImplementedError
+
+    def _rejected(self) -> None:
+        """After a rejected try (a hook)."""
+
+    def integrate(self, T: float) -> np.ndarray:
+        """Advance to exactly T (the last step is cut short to land there)."""
+        self._code = 1
+        if self.t >= T:
+            return self.y
+        if self.f0 is None:
+            self.f0 = self.f(self.t, self.y)
+            self._h = self._initial_step(T)
+        after_reject = False
+        while self.t < T:
+            # As DOPRI5: a step that would end just short of T is stretched to T, never
+            # leaving a sliver of a step behind.
+            H = T - self.t if self.t + 1.01 * self._h >= T else self._h
+            ok, h_next = self._attempt(H, after_reject)
+            if self._code < 0:
+                return self.y
+            if not ok:
+                self.rejected += 1
+                after_reject = True
+                self._h = h_next
+                self._rejected()
+                if self._h < self.min_step:
+                    self._code = -CStatus.STEP_TOO_SMALL
+                    return self.y
+                continue
+            self.t = T if H == T - self.t else self.t + H
+            self.steps += 1
+            h_next = self._accept(H, h_next)
+            if H == self._h or h_next < self._h:  # a step cut to land on T keeps its proposal
+                self._h = h_next
+            after_reject = False
+            if self._solout is not None and self._solout(self.t, self.y) == -1:
+                self._code = 2
+                return self.y
+            if self._code < 0:
+                return self.y
+        return self.y
+
+    def _initial_step(self, T: float) -> float:
+        # Hairer, Nørsett & Wanner, Section II.4 (as DOPRI5's HINIT), with the method's order.
+        sc = self.atol + self.rtol * np.abs(self.y)
+        d0 = math.sqrt(np.mean((self.y / sc) ** 2))
+        d1 = math.sqrt(np.mean((self.f0 / sc) ** 2))
+        h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
+        h0 = min(h0, T - self.t)
+        if not math.isfinite(h0):
+            return min(1e-6, T - self.t)
+        f1 = self.f(self.t + h0, self.y + h0 * self.f0)
+        d2 = math.sqrt(np.mean(((f1 - self.f0) / sc) ** 2)) / h0
+        h1 = max(1e-6, h0 * 1e-3) if not max(d1, d2) > 1e-15 else (0.01 / max(d1, d2)) ** (1.0 / self.order)
+        return min(100 * h0, h1, T - self.t)
+
+
+class MultirateDopri5(OdeStepper):
     """The scheme above, with the part of :class:`scipy.integrate.ode`'s interface that
     :func:`sim.simulate` uses (``set_solout``, ``set_initial_value``, ``integrate``,
     ``get_return_code``, ``successful``, ``t``, ``y``), so that it could replace it.
@@ -124,82 +228,28 @@ class MultirateDopri5:
         self.rtol, self.atol, self.min_step, self.max_fraction = rtol, atol, min_step, max_fraction
         self.N, self.n, self.p = flat.N, flat.n, flat.p
         self.w = 2 * self.n + self.p
-        self._solout: Callable | None = None
-        self._code = 1
-        self.t = 0.0
-        self.y = np.zeros(flat.size)
-        self._f0: np.ndarray | None = None
-        self._h = 0.0
-        self.steps = self.rejected = self.refined_steps = self.refined_robot_evaluations = 0
+        self._reset(flat.size)
+        self.refined_steps = self.refined_robot_evaluations = 0
+        self._y1: np.ndarray | None = None
+        self._f1: np.ndarray | None = None
         compiled = refine_in_c and isinstance(flat.backend, codegen.CompiledBackend)
         self._c = flat.backend.c_function(REFINE) if compiled else None
         self._adj: tuple[np.ndarray, np.ndarray] | None = None
         self._adj_for = -1
         self.max_steps = max_steps
 
-    # -- the ode interface -------------------------------------------------------------
-    def set_solout(self, fn: Callable[[float, np.ndarray], int]) -> None:
-        self._solout = fn
+    # -- the steps of OdeStepper's loop ----------------------------------------------
+    def _attempt(self, H: float, after_reject: bool) -> tuple[bool, float]:
+        self._y1, self._f1, h_next, ok = self._global_step(H, after_reject)
+        return ok, h_next
 
-    def set_initial_value(self, y: np.ndarray, t: float) -> MultirateDopri5:
-        self.y, self.t = np.array(y, dtype=float), float(t)
-        self._f0, self._h = None, 0.0
-        return self
-
-    def get_return_code(self) -> int:
-        return self._code
-
-    def successful(self) -> bool:
-        return self._code > 0
-
-    def integrate(self, T: float) -> np.ndarray:
-        """Advance to exactly T (the last step is cut short to land there)."""
-        self._code = 1
-        if self._f0 is None:
-            self._f0 = self.f(self.t, self.y)
-            self._h = self._initial_step(T)
-        after_reject = False
-        while self.t < T:
-            # As DOPRI5: a step that would end just short of T is stretched to T, never
-            # leaving a sliver of a step behind.
-            H = T - self.t if self.t + 1.01 * self._h >= T else self._h
-            y1, f1, h_next, ok = self._global_step(H, after_reject)
-            if self._code < 0:
-                return self.y
-            if not ok:
-                self.rejected += 1
-                after_reject = True
-                self._h = h_next
-                if self._h < self.min_step:
-                    self._code = -CStatus.STEP_TOO_SMALL
-                    return self.y
-                continue
-            self.t = T if H == T - self.t else self.t + H
-            self.y, self._f0 = y1, f1
-            self.steps += 1
-            if H == self._h or h_next < self._h:  # a step cut to land on T keeps its proposal
-                self._h = h_next
-            after_reject = False
-            if self._solout is not None and self._solout(self.t, self.y) == -1:
-                self._code = 2
-                return self.y
-        return self.y
+    def _accept(self, H: float, h_next: float) -> float:
+        self.y, self.f0 = self._y1, self._f1
+        return h_next
 
     # -- the scheme --------------------------------------------------------------------
     def _scale(self, y0: np.ndarray, y1: np.ndarray) -> np.ndarray:
         return self.atol + self.rtol * np.maximum(np.abs(y0), np.abs(y1))
-
-    def _initial_step(self, T: float) -> float:
-        # Hairer, Nørsett & Wanner, Section II.4 (as DOPRI5's HINIT).
-        sc = self._scale(self.y, self.y)
-        d0 = math.sqrt(np.mean((self.y / sc) ** 2))
-        d1 = math.sqrt(np.mean((self._f0 / sc) ** 2))
-        h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
-        h0 = min(h0, T - self.t)
-        f1 = self.f(self.t + h0, self.y + h0 * self._f0)
-        d2 = math.sqrt(np.mean(((f1 - self._f0) / sc) ** 2)) / h0
-        h1 = max(1e-6, h0 * 1e-3) if max(d1, d2) <= 1e-15 else (0.01 / max(d1, d2)) ** 0.2
-        return min(100 * h0, h1, T - self.t)
 
     def _robot_sq(self, e: np.ndarray) -> np.ndarray:
         """Per-robot sum of squares of a flat [X, V, H] vector of any number of robots."""
@@ -262,7 +312,7 @@ class MultirateDopri5:
 
     def _global_step(self, H: float, after_reject: bool) -> tuple[np.ndarray, np.ndarray, float, bool]:
         y0, t0, N = self.y, self.t, self.N
-        y1, K = dormand_prince_step(self.f, t0, y0, self._f0, H)
+        y1, K = dormand_prince_step(self.f, t0, y0, self.f0, H)
         sq = self._robot_sq(H * (_E @ K) / self._scale(y0, y1))
         if not np.all(np.isfinite(sq)):
             return y1, K[6], H * _FACMIN, False  # the caller's f has recorded why
@@ -285,7 +335,7 @@ class MultirateDopri5:
             if self._c is not None:
                 z = self._refine_in_c(sub, t0, H, y0, K)
             else:
-                z = self._halves(sub, t0, H, y0[mine], self._f0[mine], dense)
+                z = self._halves(sub, t0, H, y0[mine], self.f0[mine], dense)
         except _Stale:
             # Rebuilt at the step's start, the list is exact there; try the step again.
             self.flat.rebuild(y0[: N * self.n].reshape(N, self.n))

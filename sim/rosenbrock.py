@@ -63,6 +63,7 @@ from swarmshape.codegen import CSignature, CStatus
 
 from swarmshape import codegen
 
+from .multirate import OdeStepper
 from .rhs import FlatRHS
 
 
@@ -409,7 +410,7 @@ def _compiled(design: codegen.Design, robot: ca.Function, pair: ca.Function) -> 
 # ----------------------------------------------------------------------------- the method
 
 
-class Rosenbrock:
+class Rosenbrock(OdeStepper):
     """ROS34PW2 with per-robot error control, with the part of :class:`scipy.integrate.ode`'s
     interface that :func:`sim.simulate` uses (as :class:`sim.multirate.MultirateDopri5`).
 
@@ -459,83 +460,45 @@ class Rosenbrock:
         self.w = 2 * self.n + self.p
         self.jac = SwarmJacobian(flat)
         self.rows = rows_index(self.N, self.n, self.p)
-        self._solout: Callable | None = None
-        self._code = 1
-        self.t = 0.0
-        self.y = np.zeros(flat.size)
-        self.f0: np.ndarray | None = None
+        self._reset(flat.size)
+        self.order = tableau.order
         self.J: JacobianBlocks | None = None
-        self._h = 0.0
-        self.steps = self.rejected = self.jacobians = self.factorisations = 0
+        self._y1: np.ndarray | None = None
+        self.jacobians = self.factorisations = 0
         self.refined_robot_evaluations = 0  # the multirate counter sim.simulate reads; none here
 
-    # -- the ode interface -------------------------------------------------------------
-    def set_solout(self, fn: Callable[[float, np.ndarray], int]) -> None:
-        self._solout = fn
-
+    # -- the steps of OdeStepper's loop ----------------------------------------------
     def set_initial_value(self, y: np.ndarray, t: float) -> Rosenbrock:
-        self.y, self.t = np.array(y, dtype=float), float(t)
-        self.f0, self.J, self._h = None, None, 0.0
-        return self
+        self.J = None
+        return super().set_initial_value(y, t)
 
-    def get_return_code(self) -> int:
-        return self._code
+    def _attempt(self, H: float, after_reject: bool) -> tuple[bool, float]:
+        if self.J is None:
+            self.J, self._age = self.evaluate_jacobian(), 0
+        self._y1, err = self.trial_step(H)
+        if err is None:  # W singular for this h
+            return False, H * 0.5
+        if not math.isfinite(err):
+            return False, H * _FACMIN
+        fac = _FACMAX if err == 0 else min(_FACMAX, max(_FACMIN, _SAFETY * err ** (-1.0 / self.tab.order)))
+        ok = err <= 1.0
+        return ok, H * (min(fac, 1.0) if (after_reject or not ok) else fac)
 
-    def successful(self) -> bool:
-        return self._code > 0
+    def _rejected(self) -> None:
+        if self._age > 0:  # a Jacobian of an earlier state may be why: a fresh one at y
+            self.J = None
 
-    def integrate(self, T: float) -> np.ndarray:
-        """Advance to exactly T (the last step is cut short to land there)."""
-        self._code = 1
-        if self.t >= T:
-            return self.y
-        if self.f0 is None:
-            self.f0 = self.f(self.t, self.y)
-            self._h = self._initial_step(T)
-        after_reject = False
-        while self.t < T:
-            # A step that would end just short of T is stretched to T (no sliver left).
-            H = T - self.t if self.t + 1.01 * self._h >= T else self._h
-            if self.J is None:
-                self.J, self._age = self.evaluate_jacobian(), 0
-            y1, err = self.trial_step(H)
-            if err is None:  # W singular for this h
-                ok, h_next = False, H * 0.5
-            elif not math.isfinite(err):
-                ok, h_next = False, H * _FACMIN
-            else:
-                fac = _FACMAX if err == 0 else min(_FACMAX, max(_FACMIN, _SAFETY * err ** (-1.0 / self.tab.order)))
-                ok = err <= 1.0
-                h_next = H * (min(fac, 1.0) if (after_reject or not ok) else fac)
-            if not ok:
-                self.rejected += 1
-                after_reject = True
-                self._h = h_next
-                if self._age > 0:  # a Jacobian of an earlier state may be why: a fresh one at y
-                    self.J = None
-                if self._h < self.min_step:
-                    self._code = -CStatus.STEP_TOO_SMALL
-                    return self.y
-                continue
-            self.t = T if H == T - self.t else self.t + H
-            self.y = y1
-            self.f0 = self.f(self.t, self.y)  # the next step's first stage; also makes the list exact at y
-            self._age += 1
-            if self._age >= self.reuse:
-                self.J = None
-            elif 1.0 <= h_next / H <= 1.2:
-                h_next = H  # the same W again: its factorisation is reused
-            self.steps += 1
-            if H == self._h or h_next < self._h:  # a step cut to land on T keeps its proposal
-                self._h = h_next
-            after_reject = False
-            if self._solout is not None and self._solout(self.t, self.y) == -1:
-                self._code = 2
-                return self.y
-            if self.steps > self.max_steps:
-                self._code = -CStatus.BUDGET
-                return self.y
-        return self.y
+    def _accept(self, H: float, h_next: float) -> float:
+        self.y = self._y1
+        self.f0 = self.f(self.t, self.y)  # the next step's first stage; also makes the list exact at y
+        self._age += 1
+        if self._age >= self.reuse:
+            self.J = None
+        elif 1.0 <= h_next / H <= 1.2:
+            h_next = H  # the same W again: its factorisation is reused
+        if self.steps > self.max_steps:
+            self._code = -CStatus.BUDGET
+        return h_next
 
     # -- the scheme --------------------------------------------------------------------
     def evaluate_jacobian(self) -> JacobianBlocks:
@@ -656,18 +619,3 @@ class Rosenbrock:
         if e.size > size:
             worst = max(worst, float(np.max(np.abs(e[size:]))))
         return worst if np.all(np.isfinite(per_robot)) and math.isfinite(worst) else math.inf
-
-    def _initial_step(self, T: float) -> float:
-        # Hairer, Nørsett & Wanner, Section II.4 (as DOPRI5's HINIT), with the method's order.
-        sc = self.atol + self.rtol * np.abs(self.y)
-        d0 = math.sqrt(np.mean((self.y / sc) ** 2))
-        d1 = math.sqrt(np.mean((self.f0 / sc) ** 2))
-        h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
-        h0 = min(h0, T - self.t)
-        if not math.isfinite(h0):
-            return min(1e-6, T - self.t)
-        f1 = self.f(self.t + h0, self.y + h0 * self.f0)
-        d2 = math.sqrt(np.mean(((f1 - self.f0) / sc) ** 2)) / h0
-        q = self.tab.order
-        h1 = max(1e-6, h0 * 1e-3) if not max(d1, d2) > 1e-15 else (0.01 / max(d1, d2)) ** (1.0 / q)
-        return min(100 * h0, h1, T - self.t)

@@ -134,7 +134,7 @@ static double ss_mr_quantile(double* a, long long n, double q) {
   return gamma >= 0.5 ? hi - diff * (1.0 - gamma) : lo + diff * gamma;
 }
 
-/* The initial step of MultirateDopri5._initial_step (Hairer, Norsett & Wanner II.4),
+/* The initial step of OdeStepper._initial_step (sim/multirate.py) (Hairer, Norsett & Wanner II.4),
    with f0 in K[0] and one more evaluation into K[1]. */
 static int ss_mr_initial_step(ss_sys* s, double t, const double* y, double* K, double* ys, double hmax, double rtol,
                               double atol, double* t_fail, double* h_out) {
