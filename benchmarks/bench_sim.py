@@ -123,13 +123,14 @@ def paper_circle() -> None:
 def process() -> None:
     """The whole ``swarmshape simulate paper-circle`` process, warm cache (run once to warm it)."""
     with tempfile.TemporaryDirectory() as out:
-        cmd = [sys.executable, "-m", "swarmshape", "simulate", "paper-circle", "--out", out]
+        # -P: the installed package, not the source folder of the working directory
+        cmd = [sys.executable, "-P", "-m", "swarmshape", "simulate", "paper-circle", "--out", out]
         subprocess.run(cmd, check=True, capture_output=True)
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, capture_output=True)
         wall = time.perf_counter() - t0
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-c", "import swarmshape.cli"], check=True)
+        subprocess.run([sys.executable, "-P", "-c", "import swarmshape.cli"], check=True)
         imports = time.perf_counter() - t0
         metrics = json.loads((Path(out) / "result.json").read_text())
     print(
