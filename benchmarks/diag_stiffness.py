@@ -46,24 +46,13 @@ os.environ.setdefault("SWARMSHAPE_CACHE", tempfile.mkdtemp(prefix="swarmshape-be
 
 from swarmshape.sim.rosenbrock import Rosenbrock, SwarmJacobian, rows_index
 
-from swarmshape import codegen, load_scenario, sim
+from swarmshape import load_scenario, sim
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 SUPERELLIPSE = str(EXAMPLES / "superellipse-outside.toml")
 
 
 # ----------------------------------------------------------------------------- helpers
-
-
-def flat_rhs(setup: sim.Setup) -> tuple[sim.FlatRHS, np.ndarray]:
-    """The compiled whole-swarm right-hand side of a setup and its y(0), in the caller's robot order."""
-    X0, V0, H0, _ = sim.initial_state(setup)
-    design = codegen.build(setup.controller, setup.gains)
-    backend = sim.make_backend(design)
-    swarm = codegen.Swarm(setup.alphas, np.tile(setup.controller.model.true_values, (setup.count, 1)))
-    nl = sim.NeighbourList(setup.gains.r, setup.gains.rN)
-    flat = sim.FlatRHS(backend, swarm, nl, nl.max_displacement, symmetric=True)
-    return flat, flat.layout.join(X0, V0, H0)
 
 
 def dopri5(flat: sim.FlatRHS, y0: np.ndarray, t0: float, t1: float, rtol: float = 1e-6, atol: float = 1e-9):
@@ -180,23 +169,23 @@ def spectra() -> None:
         f"{'pairs':>7}{'nbrs':>5}   estimates                          {'3.3/ρ(J)':>8}{'ros blk':>9}{'ros full':>9}"
     )
     setup = load_scenario("paper-circle").setup()
-    flat, y0 = flat_rhs(setup)
+    flat, y0 = sim.swarm_rhs(setup)
     print(
         f"   (J against central differences of the compiled RHS at paper-circle t = 0: {finite_difference_check(flat, 0.0, y0):.1e} relative)"
     )
     spectrum_row("paper-circle, t = 0", flat, 0.0, y0)
     spectrum_row("paper-circle, t = 5 s", flat, 5.0, state_at("paper-circle", flat, y0, 5.0))
 
-    flat, y0 = flat_rhs(load_scenario("paper-circle-outside").setup())
+    flat, y0 = sim.swarm_rhs(load_scenario("paper-circle-outside").setup())
     spectrum_row("paper-circle-outside, t = 0", flat, 0.0, y0)
     for t in (1e-4, 1e-3, 0.01, 1.0, 5.0):
         spectrum_row(f"paper-circle-outside, t = {t:g} s", flat, t, state_at("paper-circle-outside", flat, y0, t))
 
     setup, span = far_outside_setup()
-    flat, y = flat_rhs(setup)
+    flat, y = sim.swarm_rhs(setup)
     spectrum_row(f"circle, start {span}, t = 0", flat, 0.0, y)
 
-    flat, y0 = flat_rhs(load_scenario(SUPERELLIPSE).setup())
+    flat, y0 = sim.swarm_rhs(load_scenario(SUPERELLIPSE).setup())
     spectrum_row("superellipse-outside, t = 0", flat, 0.0, y0)
     for t in (1e-5, 1e-4, 1e-3, 0.01, 0.1, 1.0, 3.0):
         spectrum_row(f"superellipse-outside, t = {t:g} s", flat, t, state_at(SUPERELLIPSE, flat, y0, t))
@@ -224,7 +213,7 @@ def no_time_derivative(ro: Rosenbrock) -> Rosenbrock:
 
 
 def window(label: str, scenario: str, ta: float, tb: float, rtol: float, atol: float) -> None:
-    flat, y0 = flat_rhs(load_scenario(scenario).setup())
+    flat, y0 = sim.swarm_rhs(load_scenario(scenario).setup())
     ya = state_at(scenario, flat, y0, ta)
     ref = dopri5(flat, ya, ta, tb, 1e-11, 1e-13)[0]
     print(f"   {label}, [{ta:g}, {tb:g}] s from DOPRI5's state, rtol {rtol:g}, atol {atol:g}:")

@@ -23,6 +23,7 @@ from .simulate import (
     initial_state,
     sample_metrics,
     simulate,
+    swarm_rhs,
 )
 from .state import StateLayout, Status
 
@@ -51,6 +52,7 @@ __all__ = [
     "run_warnings",
     "sample_metrics",
     "simulate",
+    "swarm_rhs",
     "write_outputs",
 ]
 

@@ -402,6 +402,25 @@ class _Problem:
     q_unit: float  # the unit of q: V(0) (or 1)
 
 
+def _flat_rhs(setup: Setup, backend: codegen.Backend, alpha: np.ndarray) -> FlatRHS:
+    """The swarm right-hand side over an exact neighbour list, reused while every robot stays within its margin."""
+    swarm = codegen.Swarm(alpha, np.tile(setup.controller.model.true_values, (setup.count, 1)))
+    nl = NeighbourList(setup.gains.r, setup.gains.rN)
+    return FlatRHS(backend, swarm, nl, nl.max_displacement, symmetric=True)
+
+
+def swarm_rhs(setup: Setup) -> tuple[FlatRHS, np.ndarray]:
+    """The compiled right-hand side of ``setup``'s closed loop (1), (20), (21) and its y(0) = [X, V, H].
+
+    In the setup's own robot order (:func:`simulate` integrates in Morton order of the
+    initial cells instead), with the setup's initial placement; for benchmarks and for
+    integrators tested outside :func:`simulate`.
+    """
+    X0, V0, H0, _ = initial_state(setup)
+    flat = _flat_rhs(setup, make_backend(codegen.build(setup.controller, setup.gains)), np.asarray(setup.alphas))
+    return flat, flat.layout.join(X0, V0, H0)
+
+
 def _build_problem(setup: Setup, vdot_integral: bool) -> _Problem:
     """The backend, the neighbour list, the swarm right-hand side and y(0)."""
     ctrl, gains, N = setup.controller, setup.gains, setup.count
@@ -412,10 +431,8 @@ def _build_problem(setup: Setup, vdot_integral: bool) -> _Problem:
     # neighbours); the results are put back in the caller's order in _collect.
     perm = spatial_order(X0, gains.rN)
     X0, V0, H0 = X0[perm], V0[perm], H0[perm]
-    alpha = setup.alphas[perm]
-    swarm = codegen.Swarm(alpha, np.tile(ctrl.model.true_values, (N, 1)))
-    nl = NeighbourList(gains.r, gains.rN)
-    flat = FlatRHS(backend, swarm, nl, nl.max_displacement, symmetric=True)
+    flat = _flat_rhs(setup, backend, setup.alphas[perm])
+    swarm = flat.swarm
     layout = StateLayout(N=N, n=ctrl.dimension, p=len(ctrl.model.parameters))
     y0 = np.concatenate([layout.join(X0, V0, H0), [0.0] if vdot_integral else []])
     # q is integrated in units of V(0): V̇ can start at 10^12 and more (robots metres

@@ -20,22 +20,15 @@ from scipy.integrate import ode
 from swarmshape.codegen import CStatus
 from swarmshape.sim.dopri5 import CompiledDopri5
 from swarmshape.sim.multirate import dormand_prince_step
-from swarmshape.sim.neighbours import NeighbourList
-from swarmshape.sim.rhs import FlatRHS
 
-from swarmshape import codegen, load_scenario, sim
+from swarmshape import load_scenario, sim
 
 
 class _Problem:
     """paper-circle's right-hand side (compiled, exact reused neighbour list) and y(0)."""
 
     def __init__(self, setup: sim.Setup) -> None:
-        backend = sim.make_backend(codegen.build(setup.controller, setup.gains))
-        swarm = codegen.Swarm(setup.alphas, np.tile(setup.controller.model.true_values, (setup.count, 1)))
-        nl = NeighbourList(setup.gains.r, setup.gains.rN)
-        self.flat = FlatRHS(backend, swarm, nl, nl.max_displacement, symmetric=True)
-        X, V, H, _ = sim.initial_state(setup)
-        self.y0 = self.flat.layout.join(X, V, H)
+        self.flat, self.y0 = sim.swarm_rhs(setup)
 
 
 def _problem(count: int = 12, duration: float = 1.0, **settings):

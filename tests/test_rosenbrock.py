@@ -11,7 +11,7 @@ from scipy.integrate import ode, solve_ivp
 from swarmshape.sim.rosenbrock import ROS34PW2, Rosenbrock, SwarmJacobian, rosenbrock_step, rows_index
 from swarmshape.symbolic.checks import RegionWarning
 
-from swarmshape import codegen, load_scenario, sim
+from swarmshape import load_scenario, sim
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,23 +78,13 @@ def test_order_3_for_any_w_and_an_embedded_estimate_of_order_2(which):
     assert np.all(np.abs(_slopes(estimate)[-2:] - 3.0) < 0.2), _slopes(estimate)
 
 
-def _flat(setup: sim.Setup) -> tuple[sim.FlatRHS, np.ndarray]:
-    X0, V0, H0, _ = sim.initial_state(setup)
-    design = codegen.build(setup.controller, setup.gains)
-    backend = sim.make_backend(design)
-    swarm = codegen.Swarm(setup.alphas, np.tile(setup.controller.model.true_values, (setup.count, 1)))
-    nl = sim.NeighbourList(setup.gains.r, setup.gains.rN)
-    flat = sim.FlatRHS(backend, swarm, nl, nl.max_displacement, symmetric=True)
-    return flat, flat.layout.join(X0, V0, H0)
-
-
 def test_jacobian_blocks_equal_central_differences_of_the_right_hand_side():
     # A crowded, moving state: 40 robots of the paper's circle squeezed and shifted (pairs
     # closer than r, some robots outside), with velocities and estimates away from their
     # start, so that region, pair and adaptation terms all enter.  Central differences of
     # the compiled FlatRHS (step 1e-6 relative) are the independent reference, in t as
     # well (the moving region).
-    flat, y = _flat(load_scenario("paper-circle", ["robots.count=40"]).setup())
+    flat, y = sim.swarm_rhs(load_scenario("paper-circle", ["robots.count=40"]).setup())
     rng = np.random.default_rng(1)
     N = flat.N
     X, V, H = (a.copy() for a in flat.layout.split(y))
@@ -128,7 +118,7 @@ def test_jacobian_blocks_equal_central_differences_of_the_right_hand_side():
 def test_the_solve_is_w_inverse(jacobian):
     # (I/(hγ) − J)⁻¹ v from the position-eliminated sparse LU (full) or the batched block
     # inverses (block) against numpy's dense solve of the same matrix.
-    flat, y = _flat(load_scenario("paper-circle", ["robots.count=30"]).setup())
+    flat, y = sim.swarm_rhs(load_scenario("paper-circle", ["robots.count=30"]).setup())
     y = y.copy()
     y[: flat.N * flat.n] *= 1.2  # some robots outside, pairs closer
     ro = Rosenbrock(flat, flat, 1e-6, 1e-9, 1e-12, jacobian=jacobian)
@@ -170,7 +160,7 @@ def test_every_robot_within_the_tolerance_of_a_tight_reference():
         ).setup()  # fmt: skip
         res = sim.simulate(setup)
         assert res.status == "ok" and res.method == "rosenbrock" and res.steps > 0
-        flat, y0 = _flat(setup)
+        flat, y0 = sim.swarm_rhs(setup)
         ref = _dopri5(flat, y0, 0.0, 1.0, 1e-12, 1e-14)
         # Result rows are in the caller's order, as initial_state's and so the reference's.
         y = flat.layout.join(res.X[-1], res.V[-1], res.H[-1])
@@ -202,7 +192,7 @@ def test_superellipse_outside_after_its_transient_takes_far_fewer_evaluations():
     # method against DOPRI5 in RHS evaluations (counts, not time), and both against a
     # DOPRI5 reference at rtol 1e-11.
     setup = load_scenario(str(ROOT / "examples" / "superellipse-outside.toml")).setup()
-    flat, y0 = _flat(setup)
+    flat, y0 = sim.swarm_rhs(setup)
     layout = flat.layout
     y1 = _dopri5(flat, y0, 0.0, 1.0, 1e-6, 1e-9)
     ref = _dopri5(flat, y1, 1.0, 1.1, 1e-11, 1e-13)
@@ -259,7 +249,7 @@ def test_step_floor_and_budget_stop_the_run_with_a_reason(override, status, reas
 def test_the_integrator_itself_stops_below_its_floor():
     # Without sim.simulate's per-step checks: a floor above every step the tolerance allows
     # (rtol 1e-12 on the paper's circle) ends integrate with code −3, the state kept finite.
-    flat, y0 = _flat(load_scenario("paper-circle", ["robots.count=10"]).setup())
+    flat, y0 = sim.swarm_rhs(load_scenario("paper-circle", ["robots.count=10"]).setup())
     ro = Rosenbrock(flat, flat, 1e-12, 1e-15, 0.05)
     ro.set_initial_value(y0, 0.0)
     y = ro.integrate(1.0)
