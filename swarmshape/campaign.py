@@ -25,7 +25,9 @@ import json
 import math
 import os
 import re
+import signal
 import socket
+import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, replace
@@ -539,6 +541,21 @@ def _client(scheduler: str | None, workers: int | None):
         yield client
 
 
+@contextlib.contextmanager
+def _sigint_raises():
+    """SIGINT raises KeyboardInterrupt while the campaign runs, also in a process that
+    inherited SIGINT ignored (started with ``&`` by a non-interactive shell), as
+    ``simulate``'s own handler makes a run stop: ``kill -INT`` stops either."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 def execute(
     campaign: Campaign,
     out: Path,
@@ -561,7 +578,7 @@ def execute(
     journal = Journal(out)
     try:
         if todo:
-            with _client(scheduler, workers) as client:
+            with _sigint_raises(), _client(scheduler, workers) as client:
                 facts["workers"] = len(client.scheduler_info().get("workers", {}))
                 facts["scheduler"] = scheduler or "local"
                 wall0 = time.perf_counter()

@@ -225,8 +225,10 @@ def test_campaign_on_an_external_scheduler(tmp_path, dask_cluster):
     assert summary["scheduler"] == address and summary["workers"] == 2
 
 
-def _campaign_process(out: Path, *argv: str) -> subprocess.Popen:
+def _campaign_process(out: Path, *argv: str, sigint_ignored: bool = False) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "swarmshape", "campaign", "paper-circle", "--vary", "seed", "--out", str(out), *argv]
+    if sigint_ignored:  # an ignored signal stays ignored across exec
+        cmd = ["sh", "-c", 'trap "" INT; exec "$@"', "sh", *cmd]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -257,10 +259,10 @@ def test_a_killed_worker_loses_no_run(tmp_path, dask_cluster):
 @pytest.mark.slow
 def test_interrupted_campaign_resumes_where_it_stopped(tmp_path):
     out = tmp_path / "c"
-    # 12 runs of ~0.5 s one after another: the SIGINT after the second row must land while
-    # runs remain, also when this process is slow to see the rows (a busy machine, xdist).
-    argv = ("--runs", "12", "--robots", "60", "--duration", "3", "--workers", "1")
-    proc = _campaign_process(out, *argv)
+    argv = ("--runs", "6", "--robots", "60", "--duration", "3", "--workers", "1")
+    # Started with SIGINT ignored, as a shell without job control starts `cmd &` (CI here
+    # once did): the campaign still stops on kill -INT, as simulate does.
+    proc = _campaign_process(out, *argv, sigint_ignored=True)
     try:
         _wait_for(lambda: len(cp.read_journal(out)) >= 2, 180, "two rows")
         proc.send_signal(signal.SIGINT)
@@ -271,7 +273,7 @@ def test_interrupted_campaign_resumes_where_it_stopped(tmp_path):
     assert proc.returncode == 130, stderr
     assert "--resume" in stderr and "Traceback" not in stderr
     before = (out / cp.JOURNAL).read_text().splitlines()
-    assert 2 <= len(before) < 12
+    assert 2 <= len(before) < 6
     assert json.loads((out / "summary.json").read_text())["interrupted"] is True
     # A crash mid-write leaves a torn line: it is ignored and that run is redone.
     with open(out / cp.JOURNAL, "a") as fh:
@@ -279,9 +281,9 @@ def test_interrupted_campaign_resumes_where_it_stopped(tmp_path):
     proc = _campaign_process(out, *argv, "--resume")
     stdout, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 0, stderr
-    assert f"12 runs ({len(before)} already done)" in stdout
+    assert f"6 runs ({len(before)} already done)" in stdout
     rows = cp.read_journal(out)
-    assert sorted(r["run"] for r in rows) == list(range(12))
+    assert sorted(r["run"] for r in rows) == list(range(6))
     assert (out / cp.JOURNAL).read_text().splitlines()[: len(before)] == before  # finished runs kept, not redone
 
 
