@@ -127,6 +127,16 @@ def incidence(flat: FlatRHS) -> tuple[np.ndarray, np.ndarray]:
     return robot_csr(flat.N, pi, k)
 
 
+def adjacency(flat: FlatRHS) -> tuple[np.ndarray, np.ndarray]:
+    """``flat``'s neighbour list in CSR form with each pair in both orders: robot i's
+    neighbours are ``nbr[indptr[i]:indptr[i + 1]]`` (the multirate scheme's flagging and
+    refinement)."""
+    pi, pj = flat.pairs
+    if flat.half:
+        pi, pj = np.concatenate([pi, pj]), np.concatenate([pj, pi])
+    return robot_csr(flat.N, pi, pj)
+
+
 class CStepper:
     """What the whole-step C integrators share: state arrays carried between calls, the
     call loop that rebuilds the neighbour list when the C finds it stale, and calls

@@ -279,11 +279,7 @@ class MultirateDopri5(OdeStepper):
     def _adjacency(self) -> tuple[np.ndarray, np.ndarray]:
         """The neighbour list in CSR form, both orders (rebuilt with the list)."""
         if self._adj is None or self._adj_for != self.flat.rebuilds:
-            pi, pj = self.flat.pairs
-            if self.flat.half:
-                pi, pj = np.concatenate([pi, pj]), np.concatenate([pj, pi])
-            order = np.argsort(pi, kind="stable")
-            self._adj = (np.searchsorted(pi[order], np.arange(self.N + 1)), pj[order])
+            self._adj = _dopri5.adjacency(self.flat)
             self._adj_for = self.flat.rebuilds
         return self._adj
 
@@ -602,12 +598,7 @@ class CompiledMultirate(_dopri5.CStepper):
     def rebuild_at(self, X: np.ndarray) -> None:
         """As :meth:`CStepper.rebuild_at`, and the list in both orders (:meth:`MultirateDopri5._adjacency`)."""
         super().rebuild_at(X)
-        flat = self.flat
-        pi, pj = flat.pairs
-        if flat.half:
-            self._indptr, self._nbr = _dopri5.robot_csr(self.N, np.concatenate([pi, pj]), np.concatenate([pj, pi]))
-        else:
-            self._indptr, self._nbr = _dopri5.robot_csr(self.N, pi, pj)
+        self._indptr, self._nbr = _dopri5.adjacency(self.flat)
 
     def _work_size(self, P: int) -> int:
         return self.S + 2 * self.n * P + 3 * self.N + self.N * self.n

@@ -25,11 +25,14 @@
 #include <omp.h>
 #endif
 
-/* 1 when a call that started at c0 has used its processor time (seconds > 0; clock():
-   all threads), so that Python sees a SIGINT about as often at any swarm size.  Asked
-   only from a call's second step attempt on: every call makes progress. */
-static int ss_out_of_time(clock_t c0, double seconds) {
-  return seconds > 0.0 && (double)(clock() - c0) >= seconds * (double)CLOCKS_PER_SEC;
+/* 1 when a call should return SS_PAUSE before its next step attempt: its budget of
+   call_steps attempts is spent (*budget counts down), or it has used its processor time
+   (seconds > 0; clock(): all threads), so that Python sees a SIGINT about as often at
+   any swarm size.  The time is asked only from a call's second attempt on: every call
+   makes progress. */
+static int ss_pause(long long* budget, long long call_steps, clock_t c0, double seconds) {
+  if ((*budget)-- <= 0) return 1;
+  return *budget < call_steps - 1 && seconds > 0.0 && (double)(clock() - c0) >= seconds * (double)CLOCKS_PER_SEC;
 }
 
 #ifndef SS_PAR_MIN
@@ -279,7 +282,7 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
       if (code) SS_LEAVE(code);
     }
     if (ip[SS_IP_STEPS] >= ip[SS_IP_MAX_STEPS]) SS_LEAVE(SS_BUDGET);
-    if (budget-- <= 0 || (budget < ip[SS_IP_CALL_STEPS] - 1 && ss_out_of_time(c0, dp[SS_DP_CALL_SECONDS]))) SS_LEAVE(SS_PAUSE);
+    if (ss_pause(&budget, ip[SS_IP_CALL_STEPS], c0, dp[SS_DP_CALL_SECONDS])) SS_LEAVE(SS_PAUSE);
     last = t + 1.01 * h >= tend;
     if (last) h = tend - t;
     if (h < min_step && !last) SS_LEAVE(SS_STEP_TOO_SMALL);

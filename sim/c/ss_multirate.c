@@ -297,7 +297,7 @@ CASADI_SYMBOL_EXPORT int ss_multirate(long long N, const double* alpha, const do
     }
     if (ip[SS_MR_IP_STAGE] == 0) {
       if (!(t < T)) SS_MR_LEAVE(SS_OK);
-      if (budget-- <= 0 || (budget < ip[SS_MR_IP_CALL_STEPS] - 1 && ss_out_of_time(c0, dp[SS_MR_DP_CALL_SECONDS]))) SS_MR_LEAVE(SS_PAUSE);
+      if (ss_pause(&budget, ip[SS_MR_IP_CALL_STEPS], c0, dp[SS_MR_DP_CALL_SECONDS])) SS_MR_LEAVE(SS_PAUSE);
       /* as DOPRI5: a step that would end just short of T is stretched to T */
       dp[SS_MR_DP_H_STEP] = t + 1.01 * h >= T ? T - t : h;
       ip[SS_MR_IP_STAGE] = 1;
