@@ -299,10 +299,10 @@ class CompiledDopri5(CStepper):
         return self
 
     def _work_size(self, P: int) -> int:
-        return 2 * self.S + 2 * self.flat.n * P + self.flat.N + self.flat.N * self.flat.n
+        return 2 * self.S + (2 * self.flat.n + 1) * P + self.flat.N + self.flat.N * self.flat.n
 
     def _stale_positions(self, P: int) -> int:
-        return 2 * self.S + 2 * self.flat.n * P + self.flat.N  # after the stage arguments, F and V-dot's shares
+        return 2 * self.S + (2 * self.flat.n + 1) * P + self.flat.N  # after the stage arguments, F and V-dot's shares
 
     def _call(self, T: float, threads: int) -> int:
         flat, pairs = self.flat, self.flat.pair_table

@@ -601,10 +601,10 @@ class CompiledMultirate(_dopri5.CStepper):
         self._indptr, self._nbr = _dopri5.adjacency(self.flat)
 
     def _work_size(self, P: int) -> int:
-        return self.S + 2 * self.n * P + 3 * self.N + self.N * self.n
+        return self.S + (2 * self.n + 1) * P + 3 * self.N + self.N * self.n
 
     def _stale_positions(self, P: int) -> int:
-        return self.S + 2 * self.n * P + self.N  # after the stage, F and V-dot's shares
+        return self.S + (2 * self.n + 1) * P + self.N  # after the stage, F and V-dot's shares
 
     def advance(self, T: float) -> int:
         """Integrate to exactly T (then :attr:`y_out`); a :class:`codegen.CStatus`.

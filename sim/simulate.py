@@ -66,6 +66,31 @@ class Settings:
     # step is checked against), or "auto": multirate from AUTO_MULTIRATE robots, else dopri5.
     method: str = "auto"
     threads: int | None = None  # threads of the compiled DOPRI5's right-hand side; None: every core (sim.dopri5)
+    # Radius of the neighbour list (m), > r: only its cost depends on it, not the forces (sim.neighbours);
+    # None: min(r_N, LIST_RADIUS r).
+    list_radius: float | None = None
+
+
+#: The default list radius in units of r (``Settings.list_radius``): pairs beyond r add nothing, so a list
+#: radius of r_N = 2r (the paper's) scans 4 times the pairs that can interact in 2-D; 1.25 r, rebuilt
+#: after a robot moved 0.125 r, took 0.82–0.90 s where 2 r took 1.16 s (1,000 robots, 1 s, multirate) and
+#: 4.3–4.7 s where 2 r took 6.5 s (10,000 robots, 0.25 s); at 100 robots (DOPRI5) no difference was measured.
+LIST_RADIUS = 1.25
+
+
+def list_radius(gains: Gains, settings: Settings) -> float:
+    """The neighbour list's radius: ``settings.list_radius``, or min(r_N, :data:`LIST_RADIUS` r).
+
+    Raises
+    ------
+    FieldError
+        ``settings.list_radius`` is not greater than r.
+    """
+    if settings.list_radius is None:
+        return min(gains.rN, LIST_RADIUS * gains.r)
+    if not settings.list_radius > gains.r:
+        raise FieldError(f"simulation.list_radius: expected a number > controller.r = {gains.r:g}, got {settings.list_radius!r}")
+    return float(settings.list_radius)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -405,7 +430,7 @@ class _Problem:
 def _flat_rhs(setup: Setup, backend: codegen.Backend, alpha: np.ndarray) -> FlatRHS:
     """The swarm right-hand side over an exact neighbour list, reused while every robot stays within its margin."""
     swarm = codegen.Swarm(alpha, np.tile(setup.controller.model.true_values, (setup.count, 1)))
-    nl = NeighbourList(setup.gains.r, setup.gains.rN)
+    nl = NeighbourList(setup.gains.r, list_radius(setup.gains, setup.settings))
     return FlatRHS(backend, swarm, nl, nl.max_displacement, symmetric=True)
 
 

@@ -85,7 +85,18 @@ TABLE_KEYS = {
     "robots": {"count", "model", "mass", "damping", "parameters", "estimate", "initial", "initial_velocity", "seed", "bounds"},
     "model": {"name", "parameters", "M", "C", "D", "g"},
     "controller": {"Ks", "kp", "kij", "gamma", "alpha", "L", "r", "rN"},
-    "simulation": {"duration", "output_step", "rtol", "atol", "max_steps", "min_step", "backend", "method", "threads"},
+    "simulation": {
+        "duration",
+        "output_step",
+        "rtol",
+        "atol",
+        "max_steps",
+        "min_step",
+        "backend",
+        "method",
+        "threads",
+        "list_radius",
+    },
 }
 #: The paper's gains for the circle (docs/theory.md §9); every scenario starts from them.
 DEFAULT_CONTROLLER = {"Ks": 30.0, "kp": 1.0, "kij": 1.0, "gamma": 150.0, "alpha": 70.0, "L": 0.05, "r": 0.3, "rN": 0.6}
@@ -620,9 +631,12 @@ def _run_part(rd: _Reader, raw: dict[str, Any], robots: dict[str, Any], n: int, 
         gains = Gains(Ks=Ks, L=L, alpha=alpha, **scalars)  # checks r_N > r
     except SwarmshapeError as exc:
         raise ScenarioError(f"{rd.source}: {exc}") from None
+    settings = _settings(rd, raw)
+    if settings.list_radius is not None and not settings.list_radius > gains.r:
+        raise rd.fail("simulation.list_radius", f"a number > controller.r = {gains.r:g}", settings.list_radius)
     return {
         "count": count, "estimate": estimate, "initial": initial, "initial_velocity": initial_velocity, "seed": seed,
-        "gains": gains, "settings": _settings(rd, raw),
+        "gains": gains, "settings": settings,
     }  # fmt: skip
 
 
@@ -650,6 +664,7 @@ def _settings(rd: _Reader, raw: dict[str, Any]) -> Settings:
         backend=rd.string(sim.get("backend", defaults.backend), "simulation.backend", BACKENDS),
         method=rd.string(sim.get("method", defaults.method), "simulation.method", METHODS),
         threads=rd.integer(sim["threads"], "simulation.threads", 1, 1024) if "threads" in sim else None,
+        list_radius=rd.number(sim["list_radius"], "simulation.list_radius", positive=True) if "list_radius" in sim else None,
     )
 
 

@@ -21,7 +21,7 @@ from swarmshape.codegen import CStatus
 from swarmshape.sim.dopri5 import CompiledDopri5
 from swarmshape.sim.multirate import dormand_prince_step
 
-from swarmshape import load_scenario, sim
+from swarmshape import ScenarioError, load_scenario, sim
 
 
 class _Problem:
@@ -124,3 +124,30 @@ def test_dense_output_holds_the_tolerance_between_steps():
     err = np.max(np.abs(res.X - ref.X))
     # rtol 1e-6 on positions of about 1 m: a global error of a few 1e-6 is the tolerance's own scale.
     assert err < 2e-5, err
+
+
+def test_the_list_radius_changes_the_cost_not_the_run():
+    # Pairs beyond r add exactly nothing (8) and a stale list is rebuilt at the stage's own positions,
+    # so a list of radius 1.02 r (rebuilt after a robot moved 0.01 r) and one of r_N = 2 r give the same
+    # DOPRI5 run bit for bit: only the number of rebuilds differs.
+    runs = []
+    for radius in (0.306, 0.6):
+        sets = ["robots.count=60", "simulation.duration=0.5", "simulation.method=dopri5", f"simulation.list_radius={radius}"]
+        res = sim.simulate(load_scenario("paper-circle", sets).setup())
+        assert res.status == sim.Status.OK
+        runs.append(res)
+    tight, wide = runs
+    assert tight.rebuilds > 5 * max(wide.rebuilds, 1)
+    assert tight.steps == wide.steps and tight.rhs_evaluations == wide.rhs_evaluations
+    for name in ("X", "V", "H", "lyapunov"):
+        assert np.array_equal(getattr(tight, name), getattr(wide, name)), name
+
+
+@pytest.mark.parametrize("radius", [0.3, 0.1])
+def test_a_list_radius_not_above_r_is_refused(radius):
+    with pytest.raises(ScenarioError, match=r"simulation\.list_radius: expected a number > controller\.r = 0\.3"):
+        load_scenario("paper-circle", [f"simulation.list_radius={radius}"])
+    setup = load_scenario("paper-circle", ["robots.count=4"]).setup()
+    bad = replace(setup, settings=replace(setup.settings, list_radius=radius))
+    with pytest.raises(ValueError, match=r"simulation\.list_radius: expected a number > controller\.r = 0\.3"):
+        sim.simulate(bad)

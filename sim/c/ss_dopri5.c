@@ -35,6 +35,8 @@ static int ss_pause(long long* budget, long long call_steps, clock_t c0, double 
   return *budget < call_steps - 1 && seconds > 0.0 && (double)(clock() - c0) >= seconds * (double)CLOCKS_PER_SEC;
 }
 
+#define SS_FW (2 * SS_N + 1)
+
 #ifndef SS_PAR_MIN
 #define SS_PAR_MIN 1000 /* fewer robots: one thread (a parallel region costs more than it gains, and on a shared machine far more) */
 #endif
@@ -49,7 +51,7 @@ typedef struct {
   const long long* inc;
   const double* X0;
   double max_disp2, q_unit;
-  double* F;   /* P x 2n: force, force_dot of each listed pair */
+  double* F;   /* P x SS_FW: force, force_dot of each listed pair, then 1 if the pair is within r (else 0 and no force) */
   double* vdr; /* N: each robot's share of V-dot (29) */
   double* Xs;  /* N x n: the positions of a state that found the list stale */
   long long* where;
@@ -85,13 +87,13 @@ static int ss_sys_rhs(ss_sys* s, double t, const double* y, double* dy) {
     casadi_real* res[SS_SZ_RES];
     casadi_int iw[SS_SZ_IW];
     casadi_real w[SS_SZ_W];
-    double fv[SS_M], vd, rho[SS_N], rhod[SS_N], q2, qq;
+    double fv[SS_M], vd, rho[SS_N], rhod[SS_N], r[SS_N], rd[SS_N], q2, qq;
     const double* f;
     long long k, a, e, ii, jj;
     int c, code;
 #pragma omp for schedule(static)
     for (k = 0; k < P; ++k) {
-      double* fk = s->F + k * 2 * SS_N;
+      double* fk = s->F + k * SS_FW;
       ii = s->pairs[k];
       jj = s->pairs[P + k];
       q2 = 0.0;
@@ -99,10 +101,8 @@ static int ss_sys_rhs(ss_sys* s, double t, const double* y, double* dy) {
         qq = X[ii * SS_N + c] - X[jj * SS_N + c];
         q2 += qq * qq;
       }
-      if (!(q2 < SS_R2)) { /* g = r^2 - |dx|^2 <= 0: force and force_dot are 0 */
-        for (c = 0; c < 2 * SS_N; ++c) fk[c] = 0.0;
-        continue;
-      }
+      fk[2 * SS_N] = q2 < SS_R2;
+      if (!(q2 < SS_R2)) continue; /* g = r^2 - |dx|^2 <= 0: force and force_dot are 0 */
       arg[0] = X + ii * SS_N; arg[1] = X + jj * SS_N; arg[2] = V + ii * SS_N; arg[3] = V + jj * SS_N;
       res[0] = fk; res[1] = fk + SS_N; res[2] = 0;
       code = ss_pair(arg, res, iw, w, 0) ? SS_PAIR_FAILED : SS_OK;
@@ -117,17 +117,18 @@ static int ss_sys_rhs(ss_sys* s, double t, const double* y, double* dy) {
     if (bad_pair == P) {
 #pragma omp for schedule(static)
       for (ii = 0; ii < N; ++ii) {
-        for (c = 0; c < SS_N; ++c) rho[c] = rhod[c] = 0.0;
+        /* sums in r, rd (not rho, rhod, whose addresses the call takes: they stay in registers) */
+        for (c = 0; c < SS_N; ++c) r[c] = rd[c] = 0.0;
         for (e = s->inc_ptr[ii]; e < s->inc_ptr[ii + 1]; ++e) {
           a = s->inc[e];
-          if (a >= 0) {
-            f = s->F + a * 2 * SS_N;
-            for (c = 0; c < SS_N; ++c) { rho[c] += f[c]; rhod[c] += f[SS_N + c]; }
-          } else {
-            f = s->F + (-a - 1) * 2 * SS_N;
-            for (c = 0; c < SS_N; ++c) { rho[c] -= f[c]; rhod[c] -= f[SS_N + c]; }
-          }
+          f = s->F + (a >= 0 ? a : -a - 1) * SS_FW;
+          if (f[2 * SS_N] == 0.0) continue; /* beyond r: adds 0 */
+          if (a >= 0)
+            for (c = 0; c < SS_N; ++c) { r[c] += f[c]; rd[c] += f[SS_N + c]; }
+          else
+            for (c = 0; c < SS_N; ++c) { r[c] -= f[c]; rd[c] -= f[SS_N + c]; }
         }
+        for (c = 0; c < SS_N; ++c) { rho[c] = r[c]; rhod[c] = rd[c]; }
         for (c = 0; c < SS_N; ++c) dy[ii * SS_N + c] = V[ii * SS_N + c];
         arg[0] = &t; arg[1] = X + ii * SS_N; arg[2] = V + ii * SS_N; arg[3] = H + ii * SS_P;
         arg[4] = rho; arg[5] = rhod; arg[6] = s->alpha + ii; arg[7] = s->theta + ii * SS_P;
@@ -231,7 +232,7 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
   const long long S = N * (2 * SS_N + SS_P) + nq;
   double* ys = work;          /* S: a stage's argument */
   double* ysti = work + S;    /* S: the sixth stage's argument (stiffness test) */
-  double* Ffree = work + 2 * S; /* P x 2n, then N (vdr), then N n (Xs) */
+  double* Ffree = work + 2 * S; /* P x (2n + 1), then N (vdr), then N n (Xs) */
   const double rtol = dp[SS_DP_RTOL], atol = dp[SS_DP_ATOL], tend = dp[SS_DP_TEND], min_step = dp[SS_DP_MIN_STEP];
   double t = dp[SS_DP_T], h = dp[SS_DP_H], facold = dp[SS_DP_FACOLD];
   double err, sk, fac11, fac, hnew, stnum, stden, hlamb, tnew;
@@ -242,7 +243,7 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
   s.N = N; s.P = P; s.S = S; s.nq = (int)nq; s.threads = threads < 1 ? 1 : threads;
   s.alpha = alpha; s.theta = theta; s.pairs = pairs; s.inc_ptr = inc_ptr; s.inc = inc;
   s.X0 = X0; s.max_disp2 = max_disp2; s.q_unit = dp[SS_DP_Q_UNIT];
-  s.F = Ffree; s.vdr = Ffree + P * 2 * SS_N; s.Xs = s.vdr + N; s.where = where; s.evals = 0;
+  s.F = Ffree; s.vdr = Ffree + P * SS_FW; s.Xs = s.vdr + N; s.where = where; s.evals = 0;
 
 #define SS_LEAVE(status)                 \
   do {                                   \

@@ -182,7 +182,8 @@ static int ss_mr_refine(const ss_sys* s, const long long* indptr, const long lon
   const long long N = s->N, S = N * SS_W;
   long long i, q, e, m = nf, u;
   double *z0 = NULL, *f0 = NULL, *zF = NULL, *rows = NULL, *Kr = NULL;
-  long long *U, *pos = NULL;
+  long long *U, *pos = NULL, *hold_row = NULL;
+  const ss_level** hold = NULL;
   ss_ctx cx;
   ss_level G;
   int c, st, stage;
@@ -203,11 +204,14 @@ static int ss_mr_refine(const ss_sys* s, const long long* indptr, const long lon
   rows = malloc((size_t)(m * SS_W) * sizeof(double));
   Kr = malloc((size_t)(7 * m * SS_W) * sizeof(double));
   pos = malloc((size_t)N * sizeof(long long));
-  if (!z0 || !f0 || !zF || !rows || !Kr || !pos) {
+  hold = malloc((size_t)N * sizeof(ss_level*));
+  hold_row = malloc((size_t)N * sizeof(long long));
+  if (!z0 || !f0 || !zF || !rows || !Kr || !pos || !hold || !hold_row) {
     st = SS_NO_MEMORY;
     goto done;
   }
   for (i = 0; i < N; ++i) pos[i] = -1;
+  for (u = 0; u < m; ++u) { hold[U[u]] = &G; hold_row[U[u]] = u; }
   for (u = 0; u < m; ++u)
     for (c = 0; c < SS_W; ++c) {
       e = ss_mr_flat(N, U[u], c);
@@ -223,10 +227,10 @@ static int ss_mr_refine(const ss_sys* s, const long long* indptr, const long lon
   cx.indptr = indptr; cx.nbr = nbr; cx.X0 = s->X0; cx.max_disp2 = s->max_disp2;
   cx.r_contact2 = dp[SS_MR_DP_R_CONTACT] * dp[SS_MR_DP_R_CONTACT];
   cx.rtol = dp[SS_MR_DP_RTOL]; cx.atol = dp[SS_MR_DP_ATOL]; cx.min_step = dp[SS_MR_DP_MIN_STEP];
-  cx.alpha = s->alpha; cx.theta = s->theta; cx.pos = pos;
+  cx.alpha = s->alpha; cx.theta = s->theta; cx.pos = pos; cx.hold = hold; cx.hold_row = hold_row;
   cx.robot_evals = 0; cx.steps = 0; cx.max_steps = budget; cx.where = where; cx.why = SS_OK; cx.t_fail = t0;
   cx.threads = s->threads; cx.par_min = ip[SS_MR_IP_REFINE_PAR_MIN];
-  G.outer = NULL; G.k = m; G.robots = U; G.t0 = t0; G.h = h; G.z0 = rows; G.K = Kr;
+  G.outer = NULL; G.depth = 0; G.k = m; G.t0 = t0; G.h = h; G.z0 = rows; G.K = Kr;
   st = ss_halves(&cx, F, nf, t0, h, z0, f0, &G, zF);
   ip[SS_MR_IP_REFINED_EVALS] += cx.robot_evals;
   ip[SS_MR_IP_REFINED_STEPS] += cx.steps;
@@ -238,7 +242,7 @@ static int ss_mr_refine(const ss_sys* s, const long long* indptr, const long lon
     if (cx.why != SS_OK) st = cx.why; /* the robot or pair is named in where */
   }
 done:
-  free(U); free(z0); free(f0); free(zF); free(rows); free(Kr); free(pos);
+  free(U); free(z0); free(f0); free(zF); free(rows); free(Kr); free(pos); free(hold); free(hold_row);
   return st;
 }
 
@@ -251,8 +255,8 @@ CASADI_SYMBOL_EXPORT int ss_multirate(long long N, const double* alpha, const do
   const double rtol = dp[SS_MR_DP_RTOL], atol = dp[SS_MR_DP_ATOL], min_step = dp[SS_MR_DP_MIN_STEP];
   const double max_fraction = dp[SS_MR_DP_MAX_FRACTION], rc2 = dp[SS_MR_DP_R_CONTACT] * dp[SS_MR_DP_R_CONTACT];
   double* ys = work;            /* S: a stage's argument */
-  double* Ffree = work + S;     /* P x 2n, then N (vdr), then N n (Xs) */
-  double* sq = Ffree + P * 2 * SS_N + N + N * SS_N; /* N: each robot's sum of squares */
+  double* Ffree = work + S;     /* P x (2n + 1), then N (vdr), then N n (Xs) */
+  double* sq = Ffree + P * SS_FW + N + N * SS_N; /* N: each robot's sum of squares */
   double* sel = sq + N;         /* N: a copy of sq for the selection */
   long long* mark = iwork;      /* N */
   long long* F = iwork + N;     /* N: the flagged robots, sorted */
@@ -264,7 +268,7 @@ CASADI_SYMBOL_EXPORT int ss_multirate(long long N, const double* alpha, const do
   s.N = N; s.P = P; s.S = S; s.nq = 0; s.threads = threads < 1 ? 1 : threads;
   s.alpha = alpha; s.theta = theta; s.pairs = pairs; s.inc_ptr = inc_ptr; s.inc = inc;
   s.X0 = X0; s.max_disp2 = max_disp2; s.q_unit = 1.0;
-  s.F = Ffree; s.vdr = Ffree + P * 2 * SS_N; s.Xs = s.vdr + N; s.where = where; s.evals = 0;
+  s.F = Ffree; s.vdr = Ffree + P * SS_FW; s.Xs = s.vdr + N; s.where = where; s.evals = 0;
   par = N >= SS_PAR_MIN && s.threads > 1;
 
 #define SS_MR_LEAVE(status)         \

@@ -19,8 +19,8 @@
 
 typedef struct ss_level {
   const struct ss_level* outer;
+  int depth; /* 0 for the outermost level */
   long long k;
-  const long long* robots; /* NULL: every robot, robot j in row j */
   double t0, h;
   const double* z0; /* k x W */
   const double* K;  /* 7 x k x W */
@@ -37,48 +37,43 @@ typedef struct {
   int threads;      /* OpenMP threads of the evaluations of a level of par_min robots or more */
   long long par_min;
   long long* pos;   /* N, every entry -1 between uses: a robot's row in the set being resolved (ss_nbhd_build) */
+  /* N each: the innermost level enclosing the one being stepped that holds robot j, and
+     j's row there (set by a level for its robots while its refinement runs; valid for
+     the robots of the enclosing levels, which hold every neighbour of the inner ones) */
+  const struct ss_level** hold;
+  long long* hold_row;
   long long* where; /* NULL, or where the failure below happened: (robot, -1) or (robot, neighbour) */
   int why;          /* SS_ROBOT_NONFINITE, SS_ROBOT_FAILED, SS_PAIR_NONFINITE or SS_PAIR_FAILED behind SS_REFINE_NONFINITE */
   double t_fail;
 } ss_ctx;
 
-static long long ss_find(const long long* a, long long k, long long x) {
-  long long lo = 0, hi = k - 1, mid;
-  while (lo <= hi) {
-    mid = (lo + hi) / 2;
-    if (a[mid] == x) return mid;
-    if (a[mid] < x) lo = mid + 1; else hi = mid - 1;
-  }
-  return -1;
-}
-
-/* The innermost level at or above L that holds robot j, and j's row there. */
-static const ss_level* ss_holder(const ss_level* L, long long j, long long* row) {
-  long long i;
-  for (;;) {
-    i = L->robots ? ss_find(L->robots, L->k, j) : j;
-    if (i >= 0) break;
-    L = L->outer;
-  }
-  *row = i;
-  return L;
-}
-
-/* State at time t of a robot from its rows in a level over [t0, t0 + h] (continuous
-   extension): zk holds its row of z0 then its rows of the 7 stages, contiguous. */
-static void ss_state(const double* zk, double t0, double h, double t, double* out) {
-  int s, c, q;
-  double th = (t - t0) / h, hb[7], pw, acc;
+/* The weights of the stages in the continuous extension (order 4) of a level over
+   [t0, t0 + h] at time t: y(t) = z0 + sum_s hb[s] K_s. */
+static void ss_weights(double t0, double h, double t, double* hb) {
+  int s, q;
+  double th = (t - t0) / h, pw;
   for (s = 0; s < 7; ++s) {
     hb[s] = 0.0;
     pw = th;
     for (q = 0; q < 4; ++q) { hb[s] += ss_P[s][q] * pw; pw *= th; }
     hb[s] *= h;
   }
-  for (c = 0; c < SS_W; ++c) {
+}
+
+/* A halo robot needs only its position and velocity (the pair term's arguments): the
+   first SS_HW = 2n numbers of its row. */
+#define SS_HW (2 * SS_N)
+
+/* Components c0..c0+n-1 (0: position, n: velocity) of a halo robot from its rows in a
+   level (zk: its z0 then its 7 stages, SS_HW numbers each, contiguous) and the level's
+   weights hb. */
+static inline void ss_state(const double* zk, const double* hb, const int c0, double* out) {
+  int s, c;
+  double acc;
+  for (c = c0; c < c0 + SS_N; ++c) {
     acc = zk[c];
-    for (s = 0; s < 7; ++s) acc += hb[s] * zk[(s + 1) * SS_W + c];
-    out[c] = acc;
+    for (s = 0; s < 7; ++s) acc += hb[s] * zk[(s + 1) * SS_HW + c];
+    out[c - c0] = acc;
   }
 }
 
@@ -98,32 +93,32 @@ static int ss_far(const ss_ctx* cx, long long g, const double* x) {
 
 /* The neighbours of a level's robots R, resolved once for its 7 evaluations: the
    neighbours of R[i] are entries off[i]..off[i+1]-1 of loc (in the order of the CSR
-   list), each a row l >= 0 of R or -h-1 for robot halo[h] outside R, whose state at
-   an evaluation's time comes from the innermost enclosing level that holds it (hs,
-   computed once per evaluation from hz: its rows of that level's z0 and 7 stages,
-   gathered once here, and the level's interval ht0, hh; hfar: outside the list's
-   exactness radius). */
+   list), each a row l >= 0 of R or -h-1 for robot halo[h] outside R, whose position
+   and velocity at an evaluation's time come from the innermost enclosing level that
+   holds it (from hz: its rows of that level's z0 and 7 stages, gathered once here;
+   hlev: that level's place in lt0, lh, the nl levels enclosing R, whose weights hb
+   are computed once per evaluation).  The positions hs of the halo are computed once
+   per evaluation (hfar: outside the list's exactness radius), a halo robot's velocity
+   only where a pair within r needs it: most of the listed neighbours are not within r. */
 typedef struct {
   long long *off, *loc, *halo, nh;
-  double *hz, *ht0, *hh, *hs;
+  double *hz, *hs, *lt0, *lh, *hb;
+  int *hlev, nl;
   char* hfar;
 } ss_nbhd;
 
-static int ss_cmp_ll(const void* a, const void* b) {
-  const long long x = *(const long long*)a, y = *(const long long*)b;
-  return (x > y) - (x < y);
-}
-
 static void ss_nbhd_init(ss_nbhd* nb) {
-  nb->off = nb->loc = nb->halo = NULL; nb->hz = nb->ht0 = nb->hh = nb->hs = NULL; nb->hfar = NULL; nb->nh = 0;
+  nb->off = nb->loc = nb->halo = NULL; nb->hz = nb->hs = nb->lt0 = nb->lh = nb->hb = NULL; nb->hlev = NULL;
+  nb->hfar = NULL; nb->nh = 0; nb->nl = 0;
 }
 
 static void ss_nbhd_free(ss_nbhd* nb) {
-  free(nb->off); free(nb->loc); free(nb->halo); free(nb->hz); free(nb->ht0); free(nb->hh); free(nb->hs); free(nb->hfar);
+  free(nb->off); free(nb->loc); free(nb->halo); free(nb->hz); free(nb->hs); free(nb->lt0); free(nb->lh); free(nb->hb);
+  free(nb->hlev); free(nb->hfar);
 }
 
 static int ss_nbhd_build(const ss_ctx* cx, const long long* R, long long k, const ss_level* outer, ss_nbhd* nb) {
-  long long i, q, e, m = 0, n = 0, u, row;
+  long long i, q, e, m = 0, n = 0, row, j;
   int s, c;
   long long* pos = cx->pos;
   const ss_level* L;
@@ -134,42 +129,42 @@ static int ss_nbhd_build(const ss_ctx* cx, const long long* R, long long k, cons
   nb->loc = malloc((size_t)(m ? m : 1) * sizeof(long long));
   nb->halo = malloc((size_t)(m ? m : 1) * sizeof(long long));
   if (!nb->loc || !nb->halo) return SS_NO_MEMORY;
-  /* rows of R through pos (reset to -1 afterwards): no search per neighbour */
+  /* through pos (every entry -1 again afterwards), no search per neighbour: a robot of R
+     holds its row i >= 0, a halo robot already met -h-2 (its place h in halo, in order of
+     first appearance: the result does not depend on that order) */
   for (i = 0; i < k; ++i) pos[R[i]] = i;
   nb->off[0] = 0;
   for (i = 0, e = 0; i < k; ++i) {
     for (q = cx->indptr[R[i]]; q < cx->indptr[R[i] + 1]; ++q, ++e) {
-      nb->loc[e] = pos[cx->nbr[q]];
-      if (nb->loc[e] < 0) nb->halo[n++] = cx->nbr[q];
+      j = cx->nbr[q];
+      if (pos[j] >= 0) nb->loc[e] = pos[j];
+      else {
+        if (pos[j] == -1) { pos[j] = -n - 2; nb->halo[n++] = j; }
+        nb->loc[e] = pos[j] + 1;
+      }
     }
     nb->off[i + 1] = e;
   }
   for (i = 0; i < k; ++i) pos[R[i]] = -1;
-  if (n) {
-    qsort(nb->halo, (size_t)n, sizeof(long long), ss_cmp_ll);
-    for (u = 1, q = 1; q < n; ++q)
-      if (nb->halo[q] != nb->halo[u - 1]) nb->halo[u++] = nb->halo[q];
-    n = u;
-  }
-  nb->nh = n;
-  for (q = 0; q < n; ++q) pos[nb->halo[q]] = q;
-  for (i = 0, e = 0; i < k; ++i)
-    for (q = cx->indptr[R[i]]; q < cx->indptr[R[i] + 1]; ++q, ++e)
-      if (nb->loc[e] < 0) nb->loc[e] = -pos[cx->nbr[q]] - 1;
   for (q = 0; q < n; ++q) pos[nb->halo[q]] = -1;
-  nb->hz = malloc((size_t)((n ? n : 1) * 8 * SS_W) * sizeof(double));
-  nb->ht0 = malloc((size_t)(n ? n : 1) * sizeof(double));
-  nb->hh = malloc((size_t)(n ? n : 1) * sizeof(double));
-  nb->hs = malloc((size_t)((n ? n : 1) * SS_W) * sizeof(double));
+  nb->nh = n;
+  nb->nl = outer->depth + 1;
+  nb->hz = malloc((size_t)((n ? n : 1) * 8 * SS_HW) * sizeof(double));
+  nb->hs = malloc((size_t)((n ? n : 1) * SS_N) * sizeof(double));
+  nb->hlev = malloc((size_t)(n ? n : 1) * sizeof(int));
   nb->hfar = malloc((size_t)(n ? n : 1));
-  if (!nb->hz || !nb->ht0 || !nb->hh || !nb->hs || !nb->hfar) return SS_NO_MEMORY;
+  nb->lt0 = malloc((size_t)nb->nl * sizeof(double));
+  nb->lh = malloc((size_t)nb->nl * sizeof(double));
+  nb->hb = malloc((size_t)(nb->nl * 7) * sizeof(double));
+  if (!nb->hz || !nb->hs || !nb->hlev || !nb->hfar || !nb->lt0 || !nb->lh || !nb->hb) return SS_NO_MEMORY;
+  for (L = outer; L; L = L->outer) { nb->lt0[outer->depth - L->depth] = L->t0; nb->lh[outer->depth - L->depth] = L->h; }
   for (q = 0; q < n; ++q) {
-    L = ss_holder(outer, nb->halo[q], &row);
-    nb->ht0[q] = L->t0;
-    nb->hh[q] = L->h;
-    for (c = 0; c < SS_W; ++c) nb->hz[q * 8 * SS_W + c] = L->z0[row * SS_W + c];
+    L = cx->hold[nb->halo[q]];
+    row = cx->hold_row[nb->halo[q]];
+    nb->hlev[q] = outer->depth - L->depth;
+    for (c = 0; c < SS_HW; ++c) nb->hz[q * 8 * SS_HW + c] = L->z0[row * SS_W + c];
     for (s = 0; s < 7; ++s)
-      for (c = 0; c < SS_W; ++c) nb->hz[(q * 8 + s + 1) * SS_W + c] = L->K[(s * L->k + row) * SS_W + c];
+      for (c = 0; c < SS_HW; ++c) nb->hz[(q * 8 + s + 1) * SS_HW + c] = L->K[(s * L->k + row) * SS_W + c];
   }
   return SS_OK;
 }
@@ -182,32 +177,39 @@ static int ss_eval_robot(const ss_ctx* cx, const long long* R, long long i, doub
   casadi_real* res[SS_SZ_RES];
   casadi_int iw[SS_SZ_IW];
   casadi_real w[SS_SZ_W];
-  double rho[SS_N], rhod[SS_N], f[SS_N], fd[SS_N], fv[SS_M], d2, dd;
+  double rho[SS_N], rhod[SS_N], r[SS_N], rd[SS_N], f[SS_N], fd[SS_N], fv[SS_M], vh[SS_N], d2, dd;
   const double* zi = Z + i * SS_W;
-  const double* zj;
+  const double *zj, *vj;
   const long long g = R[i];
   long long q, l, e;
   int d;
   if (ss_far(cx, g, zi)) return SS_STALE;
-  for (d = 0; d < SS_N; ++d) rho[d] = rhod[d] = 0.0;
+  for (d = 0; d < SS_N; ++d) r[d] = rd[d] = 0.0;
   for (e = nb->off[i], q = cx->indptr[g]; e < nb->off[i + 1]; ++e, ++q) {
     l = nb->loc[e];
     if (l >= 0) zj = Z + l * SS_W;
     else {
       if (nb->hfar[-l - 1]) return SS_STALE;
-      zj = nb->hs + (-l - 1) * SS_W;
+      zj = nb->hs + (-l - 1) * SS_N;
     }
     d2 = 0.0;
     for (d = 0; d < SS_N; ++d) { dd = zi[d] - zj[d]; d2 += dd * dd; }
     if (!(d2 < SS_R2)) continue;
-    arg[0] = zi; arg[1] = zj; arg[2] = zi + SS_N; arg[3] = zj + SS_N;
+    if (l >= 0) vj = zj + SS_N;
+    else {
+      ss_state(nb->hz + (-l - 1) * 8 * SS_HW, nb->hb + nb->hlev[-l - 1] * 7, SS_N, vh);
+      vj = vh;
+    }
+    arg[0] = zi; arg[1] = zj; arg[2] = zi + SS_N; arg[3] = vj;
     res[0] = f; res[1] = fd; res[2] = 0;
     *jbad = cx->nbr[q];
     if (ss_pair(arg, res, iw, w, 0)) return SS_PAIR_FAILED;
     for (d = 0; d < SS_N; ++d)
       if (!isfinite(f[d]) || !isfinite(fd[d])) return SS_PAIR_NONFINITE;
-    for (d = 0; d < SS_N; ++d) { rho[d] += f[d]; rhod[d] += fd[d]; }
+    for (d = 0; d < SS_N; ++d) { r[d] += f[d]; rd[d] += fd[d]; }
   }
+  /* summed in r, rd (not rho, rhod, whose addresses the call takes: they stay in registers) */
+  for (d = 0; d < SS_N; ++d) { rho[d] = r[d]; rhod[d] = rd[d]; }
   *jbad = -1;
   arg[0] = &t; arg[1] = zi; arg[2] = zi + SS_N; arg[3] = zi + 2 * SS_N;
   arg[4] = rho; arg[5] = rhod; arg[6] = cx->alpha + g; arg[7] = cx->theta + g * SS_P;
@@ -228,14 +230,15 @@ static int ss_eval(ss_ctx* cx, const long long* R, long long k, double t, const 
   int code = SS_OK;
   const int par = k >= cx->par_min && cx->threads > 1;
   cx->robot_evals += k;
+  for (l = 0; l < nb->nl; ++l) ss_weights(nb->lt0[l], nb->lh[l], t, nb->hb + l * 7);
 #pragma omp parallel num_threads(cx->threads) if (par)
   {
     long long jb;
     int c;
 #pragma omp for schedule(static)
     for (l = 0; l < nb->nh; ++l) {
-      ss_state(nb->hz + l * 8 * SS_W, nb->ht0[l], nb->hh[l], t, nb->hs + l * SS_W);
-      nb->hfar[l] = (char)ss_far(cx, nb->halo[l], nb->hs + l * SS_W);
+      ss_state(nb->hz + l * 8 * SS_HW, nb->hb + nb->hlev[l] * 7, 0, nb->hs + l * SS_N);
+      nb->hfar[l] = (char)ss_far(cx, nb->halo[l], nb->hs + l * SS_N);
     }
 #pragma omp for schedule(static)
     for (i = 0; i < k; ++i) {
@@ -260,8 +263,10 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
   double* K = malloc(7 * kw * sizeof(double));
   double* Zs = malloc(kw * sizeof(double));
   long long* F = malloc((size_t)k * sizeof(long long));
+  long long* prev_row = NULL;
+  const ss_level** prev = NULL;
   char* mark = calloc((size_t)k, 1);
-  double *zF0 = NULL, *fF0 = NULL, *zF1 = NULL, e, sc, sq, d2, dd;
+  double *zF0 = NULL, *fF0 = NULL, *zF1 = NULL, e, sc, sq, d2, dd, a[6], acc;
   long long i, q, c, s, nf = 0, jl;
   int d, st = SS_OK;
   ss_level L;
@@ -271,15 +276,19 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
   if ((st = ss_nbhd_build(cx, R, k, outer, &nb))) goto done;
   memcpy(K, f0, kw * sizeof(double));
   for (s = 1; s < 6; ++s) {
+    for (q = 0; q < s; ++q) a[q] = h * ss_A[s][q];
     for (c = 0; c < (long long)kw; ++c) {
-      Zs[c] = z0[c];
-      for (q = 0; q < s; ++q) Zs[c] += h * ss_A[s][q] * K[q * kw + c];
+      acc = z0[c];
+      for (q = 0; q < s; ++q) acc += a[q] * K[q * kw + c];
+      Zs[c] = acc;
     }
     if ((st = ss_eval(cx, R, k, t0 + ss_C[s] * h, Zs, &nb, K + s * kw))) goto done;
   }
+  for (q = 0; q < 6; ++q) a[q] = h * ss_B[q];
   for (c = 0; c < (long long)kw; ++c) {
-    z1[c] = z0[c];
-    for (q = 0; q < 6; ++q) z1[c] += h * ss_B[q] * K[q * kw + c];
+    acc = z0[c];
+    for (q = 0; q < 6; ++q) acc += a[q] * K[q * kw + c];
+    z1[c] = acc;
   }
   if ((st = ss_eval(cx, R, k, t0 + h, z1, &nb, K + 6 * kw))) goto done;
   if (++cx->steps > cx->max_steps) { st = SS_BUDGET; goto done; }
@@ -312,19 +321,27 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
   zF0 = malloc((size_t)(nf * SS_W) * sizeof(double));
   fF0 = malloc((size_t)(nf * SS_W) * sizeof(double));
   zF1 = malloc((size_t)(nf * SS_W) * sizeof(double));
-  if (!zF0 || !fF0 || !zF1) { st = SS_NO_MEMORY; goto done; }
+  prev = malloc((size_t)k * sizeof(ss_level*));
+  prev_row = malloc((size_t)k * sizeof(long long));
+  if (!zF0 || !fF0 || !zF1 || !prev || !prev_row) { st = SS_NO_MEMORY; goto done; }
   for (i = 0; i < nf; ++i) {
     memcpy(zF0 + i * SS_W, z0 + F[i] * SS_W, SS_W * sizeof(double));
     memcpy(fF0 + i * SS_W, f0 + F[i] * SS_W, SS_W * sizeof(double));
     F[i] = R[F[i]]; /* global indices, still sorted */
   }
-  L.outer = outer; L.k = k; L.robots = R; L.t0 = t0; L.h = h; L.z0 = z0; L.K = K;
-  if ((st = ss_halves(cx, F, nf, t0, h, zF0, fF0, &L, zF1))) goto done;
+  L.outer = outer; L.depth = outer->depth + 1; L.k = k; L.t0 = t0; L.h = h; L.z0 = z0; L.K = K;
+  for (i = 0; i < k; ++i) { /* this level holds R while its robots F are refined */
+    prev[i] = cx->hold[R[i]]; prev_row[i] = cx->hold_row[R[i]];
+    cx->hold[R[i]] = &L; cx->hold_row[R[i]] = i;
+  }
+  st = ss_halves(cx, F, nf, t0, h, zF0, fF0, &L, zF1);
+  for (i = 0; i < k; ++i) { cx->hold[R[i]] = prev[i]; cx->hold_row[R[i]] = prev_row[i]; }
+  if (st) goto done;
   for (i = 0, q = 0; i < k; ++i) if (mark[i]) memcpy(z1 + i * SS_W, zF1 + (q++) * SS_W, SS_W * sizeof(double));
   if (f1) st = ss_eval(cx, R, k, t0 + h, z1, &nb, f1);
 done:
   ss_nbhd_free(&nb);
-  free(K); free(Zs); free(F); free(mark); free(zF0); free(fF0); free(zF1);
+  free(K); free(Zs); free(F); free(mark); free(zF0); free(fF0); free(zF1); free(prev); free(prev_row);
   return st;
 }
 
@@ -355,16 +372,20 @@ CASADI_SYMBOL_EXPORT int ss_refine(long long N, const double* Y0, const double* 
   ss_ctx cx;
   ss_level G;
   double *z0 = malloc((size_t)(nf * SS_W) * sizeof(double)), *f0 = malloc((size_t)(nf * SS_W) * sizeof(double));
-  long long i, *pos = malloc((size_t)N * sizeof(long long));
+  long long i, *pos = malloc((size_t)N * sizeof(long long)), *hold_row = malloc((size_t)N * sizeof(long long));
+  const ss_level** hold = malloc((size_t)N * sizeof(ss_level*));
   int st;
-  if (!z0 || !f0 || !pos) { free(z0); free(f0); free(pos); return SS_NO_MEMORY; }
-  for (i = 0; i < N; ++i) pos[i] = -1;
-  cx.pos = pos;
+  if (!z0 || !f0 || !pos || !hold || !hold_row) {
+    free(z0); free(f0); free(pos); free(hold); free(hold_row);
+    return SS_NO_MEMORY;
+  }
+  for (i = 0; i < N; ++i) { pos[i] = -1; hold[i] = &G; hold_row[i] = i; }
+  cx.pos = pos; cx.hold = hold; cx.hold_row = hold_row;
   cx.indptr = indptr; cx.nbr = nbr; cx.X0 = X0; cx.max_disp2 = max_disp2; cx.r_contact2 = r_contact * r_contact;
   cx.rtol = rtol; cx.atol = atol; cx.min_step = min_step; cx.alpha = alpha; cx.theta = theta;
   cx.robot_evals = 0; cx.steps = 0; cx.max_steps = counters[2]; cx.where = NULL; cx.why = SS_OK; cx.t_fail = t0;
   cx.threads = 1; cx.par_min = N + 1;
-  G.outer = NULL; G.k = N; G.robots = NULL; G.t0 = t0; G.h = h; G.z0 = Y0; G.K = Kg;
+  G.outer = NULL; G.depth = 0; G.k = N; G.t0 = t0; G.h = h; G.z0 = Y0; G.K = Kg;
   for (i = 0; i < nf; ++i) {
     memcpy(z0 + i * SS_W, Y0 + F[i] * SS_W, SS_W * sizeof(double));
     memcpy(f0 + i * SS_W, Kg + F[i] * SS_W, SS_W * sizeof(double));
@@ -372,6 +393,6 @@ CASADI_SYMBOL_EXPORT int ss_refine(long long N, const double* Y0, const double* 
   st = ss_halves(&cx, F, nf, t0, h, z0, f0, &G, zF);
   counters[0] += cx.robot_evals;
   counters[1] += cx.steps;
-  free(z0); free(f0); free(pos);
+  free(z0); free(f0); free(pos); free(hold); free(hold_row);
   return st;
 }
