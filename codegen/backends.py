@@ -25,7 +25,7 @@ import numpy as np
 import sympy as sp
 
 from .cache import Library, compile_shared, find_compiler, warn_no_compiler
-from .driver import SWARM_RHS, CSignature, generate_source
+from .driver import PAIR_BATCH, ROBOT_BATCH, SWARM_RHS, CSignature, generate_source
 from .functions import PAIR_OUTPUTS, ROBOT_OUTPUTS, Design, robot_expressions
 from .translate import CodegenError
 
@@ -61,6 +61,13 @@ def pad_pairs(pi: np.ndarray, pj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([pi.astype(np.int64), pad]), np.concatenate([pj.astype(np.int64), pad])
 
 
+def _times(t: float | np.ndarray, N: int) -> np.ndarray:
+    """Each robot's time: one t for the swarm, or N of them (the metrics evaluate many samples at once)."""
+    out = np.empty(N)
+    out[:] = t
+    return out
+
+
 def _scatter(index: np.ndarray, values: np.ndarray, N: int) -> np.ndarray:
     """Σ over pairs of ``values`` grouped by ``index``: (P, n) -> (N, n)."""
     out = np.zeros((N, values.shape[1]))
@@ -80,7 +87,8 @@ class Backend:
     def pair_terms(self, X: np.ndarray, V: np.ndarray, pi: np.ndarray, pj: np.ndarray) -> dict[str, np.ndarray]:
         raise NotImplementedError
 
-    def robot_terms(self, t: float, X, V, H, rho, rhod, swarm: Swarm) -> dict[str, np.ndarray]:
+    def robot_terms(self, t: float | np.ndarray, X, V, H, rho, rhod, swarm: Swarm) -> dict[str, np.ndarray]:
+        """Every robot output at time t (one number, or one per robot)."""
         raise NotImplementedError
 
     def interactions(self, X, V, pi, pj) -> tuple[np.ndarray, np.ndarray]:
@@ -89,8 +97,8 @@ class Backend:
         N = X.shape[0]
         return _scatter(pi, pt["force"], N), _scatter(pi, pt["force_dot"], N)
 
-    def all_terms(self, t: float, X, V, H, pi, pj, swarm: Swarm) -> dict[str, np.ndarray]:
-        """Every robot output plus Δρ, Δρ̇ and the pair potentials, for metrics."""
+    def all_terms(self, t: float | np.ndarray, X, V, H, pi, pj, swarm: Swarm) -> dict[str, np.ndarray]:
+        """Every robot output plus Δρ, Δρ̇ and the pair potentials, for metrics (t: one number, or one per robot)."""
         pt = self.pair_terms(X, V, pi, pj)
         N = X.shape[0]
         rho, rhod = _scatter(pi, pt["force"], N), _scatter(pi, pt["force_dot"], N)
@@ -129,7 +137,7 @@ class CasadiBackend(Backend):
     def robot_terms(self, t, X, V, H, rho, rhod, swarm):
         N = X.shape[0]
         fn = self._mapped(self._robot_maps, self.robot, N)
-        res = fn(np.full((1, N), t), X.T, V.T, H.T, rho.T, rhod.T, swarm.alpha[None, :], swarm.theta.T)
+        res = fn(_times(t, N)[None, :], X.T, V.T, H.T, rho.T, rhod.T, swarm.alpha[None, :], swarm.theta.T)
         out = {}
         for k, r in zip(ROBOT_OUTPUTS, res):
             a = np.asarray(r)
@@ -165,7 +173,7 @@ class NumpyBackend(Backend):
 
     def robot_terms(self, t, X, V, H, rho, rhod, swarm):
         N = X.shape[0]
-        args = [np.full(N, float(t)), *X.T, *V.T, *H.T, *rho.T, *rhod.T, swarm.alpha, *swarm.theta.T]
+        args = [_times(t, N), *X.T, *V.T, *H.T, *rho.T, *rhod.T, swarm.alpha, *swarm.theta.T]
         out = {k: _evaluate(fns, args, N) for k, fns in self._robot_fns.items()}
         out["V"], out["Vdot"] = out["V"][:, 0], out["Vdot"][:, 0]
         return out
@@ -214,6 +222,54 @@ class CompiledBackend(CasadiBackend):
         super().__init__(design, ca.external("ss_robot", path), ca.external("ss_pair", path))
         self._lib = ctypes.CDLL(path)
         self.swarm_rhs = SWARM_RHS.bind(self._lib)
+        self._robot_batch = ROBOT_BATCH.bind(self._lib)
+        self._pair_batch = PAIR_BATCH.bind(self._lib)
+        self._where = np.zeros(2, dtype=np.int64)
+
+    def robot_terms(self, t, X, V, H, rho, rhod, swarm):
+        """:meth:`CasadiBackend.robot_terms` in one C loop (``ss_robot_batch``), same values."""
+        N, n, p = X.shape[0], self.design.n, self.design.p
+        given = {"t": _times(t, N), "x": X, "v": V, "thetahat": H, "rho": rho, "rhodot": rhod}
+        given.update(alpha=swarm.alpha, theta=swarm.theta)
+        shapes = {"t": (N,), "x": (N, n), "v": (N, n), "thetahat": (N, p), "rho": (N, n), "rhodot": (N, n)}
+        shapes.update(alpha=(N,), theta=(N, p))
+        ins = [np.ascontiguousarray(given[k], dtype=float) for k in shapes]
+        for (k, shape), a in zip(shapes.items(), ins):
+            if a.shape != shape:  # the C reads shape's worth of numbers
+                raise ValueError(f"{k}: expected shape {shape}, got {a.shape}")
+        outs = _batch_outputs(self.design.robot, N)
+        ptrs = _addresses(outs)
+        code = self._robot_batch(N, *(a.ctypes.data for a in ins), ctypes.addressof(ptrs), self._where.ctypes.data)
+        if code:
+            raise CodegenError(f"ss_robot: the compiled robot function failed for robot {int(self._where[0])}")
+        out = dense_outputs(self.design.robot, outs, N)
+        out["V"], out["Vdot"] = out["V"][:, 0], out["Vdot"][:, 0]
+        return out
+
+    def pair_terms(self, X, V, pi, pj):
+        """:meth:`CasadiBackend.pair_terms` in one C loop (``ss_pair_batch``), same values."""
+        P = len(pi)
+        X, V = np.ascontiguousarray(X, dtype=float), np.ascontiguousarray(V, dtype=float)
+        ii, jj = (np.ascontiguousarray(a, dtype=np.int64) for a in (pi, pj))
+        n = self.design.n
+        if X.ndim != 2 or X.shape[1] != n or V.shape != X.shape:
+            raise ValueError(f"X, V: expected two arrays of shape (N, {n}), got {X.shape} and {V.shape}")
+        if ii.shape != (P,) or jj.shape != (P,):
+            raise ValueError(f"pairs: expected two index arrays of one length, got shapes {ii.shape} and {jj.shape}")
+        if P and (min(ii.min(), jj.min()) < 0 or max(ii.max(), jj.max()) >= len(X)):
+            raise ValueError(
+                f"pairs: expected robot indices in [0, {len(X)}), got {min(ii.min(), jj.min())} to {max(ii.max(), jj.max())}"
+            )
+        outs = _batch_outputs(self.design.pair, P)
+        ptrs = _addresses(outs)
+        code = self._pair_batch(
+            P, ii.ctypes.data, jj.ctypes.data, X.ctypes.data, V.ctypes.data, ctypes.addressof(ptrs), self._where.ctypes.data
+        )
+        if code:
+            raise CodegenError(f"ss_pair: the compiled pair function failed for the pair {tuple(int(w) for w in self._where)}")
+        out = dense_outputs(self.design.pair, outs, P)
+        out["Q"] = out["Q"][:, 0]
+        return out
 
     def c_function(self, signature: CSignature) -> Callable[..., int]:
         """The library's function ``signature.name`` (from ``extra_sources``), bound with ctypes.
@@ -224,6 +280,31 @@ class CompiledBackend(CasadiBackend):
             When the library does not hold it (it was built without that source).
         """
         return signature.bind(self._lib)
+
+
+def _batch_outputs(fn: ca.Function, count: int) -> list[np.ndarray]:
+    """One (count, nonzeros) array per output of ``fn``: where a batched C call writes it."""
+    return [np.zeros((count, fn.sparsity_out(q).nnz())) for q in range(fn.n_out())]
+
+
+def _addresses(arrays: list[np.ndarray]) -> ctypes.Array:
+    return (ctypes.c_void_p * len(arrays))(*(a.ctypes.data for a in arrays))
+
+
+def dense_outputs(fn: ca.Function, outs: list[np.ndarray], count: int) -> dict[str, np.ndarray]:
+    """``fn``'s outputs by name, each (count, rows) dense: the column vectors' nonzeros put in their rows."""
+    dense = {}
+    for q, a in enumerate(outs):
+        sp = fn.sparsity_out(q)
+        if sp.size2() != 1:
+            raise CodegenError(f"{fn.name()}: output {fn.name_out(q)}: expected a column vector, got {sp.size1()} x {sp.size2()}")
+        if sp.nnz() == sp.size1():
+            dense[fn.name_out(q)] = a
+        else:
+            d = np.zeros((count, sp.size1()))
+            d[:, sp.row()] = a
+            dense[fn.name_out(q)] = d
+    return dense
 
 
 def make_backend(design: Design, name: str = "compiled", extra_c: Sequence[str] = ()) -> Backend:

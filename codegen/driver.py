@@ -111,6 +111,41 @@ SWARM_RHS = CSignature(
 )
 
 
+#: ``ss_robot_batch``: every output of ss_robot for many robots (one row of inputs each).
+ROBOT_BATCH = CSignature(
+    "ss_robot_batch",
+    "int",
+    (
+        ("long long", "count"),
+        ("const double*", "t"),  # count
+        ("const double*", "x"),  # count n
+        ("const double*", "v"),  # count n
+        ("const double*", "thetahat"),  # count p
+        ("const double*", "rho"),  # count n
+        ("const double*", "rhodot"),  # count n
+        ("const double*", "alpha"),  # count
+        ("const double*", "theta"),  # count p
+        ("double* const*", "out"),  # one array per output: count x its nonzeros
+        ("long long*", "where"),  # 2
+    ),
+)
+
+#: ``ss_pair_batch``: every output of ss_pair for a list of pairs.
+PAIR_BATCH = CSignature(
+    "ss_pair_batch",
+    "int",
+    (
+        ("long long", "P"),
+        ("const long long*", "pi"),  # P
+        ("const long long*", "pj"),  # P
+        ("const double*", "X"),  # N n
+        ("const double*", "V"),  # N n
+        ("double* const*", "out"),  # one array per output: P x its nonzeros
+        ("long long*", "where"),  # 2
+    ),
+)
+
+
 def c_defines(values: Mapping[str, int | float]) -> str:
     """``#define SS_<NAME> value`` lines (floats written to read back exactly)."""
     return "".join(f"#define SS_{name} {v!r}\n" for name, v in values.items())
@@ -142,6 +177,7 @@ def _prelude(design: Design) -> str:
         "SZ_IW": max(*(fn.sz_iw() for fn in fns), 1),
         "SZ_W": max(*(fn.sz_w() for fn in fns), 1),
         "NOUT": robot.n_out(),
+        "NPOUT": design.pair.n_out(),
         "FIDX": ROBOT_OUTPUTS.index("f"),
         "VDIDX": ROBOT_OUTPUTS.index("Vdot"),
     }
@@ -151,6 +187,8 @@ def _prelude(design: Design) -> str:
         + c_defines(constants)
         + c_defines(status)
         + SWARM_RHS.declaration()
+        + ROBOT_BATCH.declaration()
+        + PAIR_BATCH.declaration()
     )
 
 

@@ -67,19 +67,23 @@ class Settings:
     method: str = "auto"
     threads: int | None = None  # threads of the compiled DOPRI5's right-hand side; None: every core (sim.dopri5)
     # Radius of the neighbour list (m), > r: only its cost depends on it, not the forces (sim.neighbours);
-    # None: min(r_N, LIST_RADIUS r).
+    # None: see list_radius.
     list_radius: float | None = None
 
 
-#: The default list radius in units of r (``Settings.list_radius``): pairs beyond r add nothing, so a list
-#: radius of r_N = 2r (the paper's) scans 4 times the pairs that can interact in 2-D; 1.25 r, rebuilt
-#: after a robot moved 0.125 r, took 0.82–0.90 s where 2 r took 1.16 s (1,000 robots, 1 s, multirate) and
-#: 4.3–4.7 s where 2 r took 6.5 s (10,000 robots, 0.25 s); at 100 robots (DOPRI5) no difference was measured.
+#: The default list radius in units of r from LIST_RADIUS_FROM robots (``Settings.list_radius``): pairs
+#: beyond r add nothing, so a list of radius r_N = 2r (the paper's) scans 4 times the pairs that can
+#: interact in 2-D.  1.25 r, rebuilt after a robot moved 0.125 r, took 0.82–0.90 s where 2 r took
+#: 1.16 s (1,000 robots, 1 s, multirate) and 4.3–4.7 s where 2 r took 6.5 s (10,000 robots, 0.25 s).
+#: A rebuild also costs a fixed ~0.2 ms in Python, which fewer robots do not amortise: paper-circle
+#: (100 robots) rebuilt 889 times at 1.25 r (0.21 s of its 1.1 s) and ran faster at r_N.
 LIST_RADIUS = 1.25
+LIST_RADIUS_FROM = 1000
 
 
-def list_radius(gains: Gains, settings: Settings) -> float:
-    """The neighbour list's radius: ``settings.list_radius``, or min(r_N, :data:`LIST_RADIUS` r).
+def list_radius(gains: Gains, settings: Settings, count: int) -> float:
+    """The neighbour list's radius: ``settings.list_radius``, or r_N below :data:`LIST_RADIUS_FROM`
+    robots and min(r_N, :data:`LIST_RADIUS` r) from there.
 
     Raises
     ------
@@ -87,7 +91,7 @@ def list_radius(gains: Gains, settings: Settings) -> float:
         ``settings.list_radius`` is not greater than r.
     """
     if settings.list_radius is None:
-        return min(gains.rN, LIST_RADIUS * gains.r)
+        return gains.rN if count < LIST_RADIUS_FROM else min(gains.rN, LIST_RADIUS * gains.r)
     if not settings.list_radius > gains.r:
         raise FieldError(f"simulation.list_radius: expected a number > controller.r = {gains.r:g}, got {settings.list_radius!r}")
     return float(settings.list_radius)
@@ -430,7 +434,7 @@ class _Problem:
 def _flat_rhs(setup: Setup, backend: codegen.Backend, alpha: np.ndarray) -> FlatRHS:
     """The swarm right-hand side over an exact neighbour list, reused while every robot stays within its margin."""
     swarm = codegen.Swarm(alpha, np.tile(setup.controller.model.true_values, (setup.count, 1)))
-    nl = NeighbourList(setup.gains.r, list_radius(setup.gains, setup.settings))
+    nl = NeighbourList(setup.gains.r, list_radius(setup.gains, setup.settings, setup.count))
     return FlatRHS(backend, swarm, nl, nl.max_displacement, symmetric=True)
 
 
@@ -775,14 +779,21 @@ def _collect(
     )
 
 
+#: Robots (samples × swarm) per batched call of the metrics: one CasADi call for many samples
+#: (at 100 robots 401 samples took 802 calls, 0.62 s), in batches that keep the outputs small.
+SERIES_ROBOTS = 1 << 16
+
+
 def _sample_series(backend: codegen.Backend, swarm: codegen.Swarm, gains: Gains, times, X, V, H) -> dict[str, np.ndarray]:
-    """The per-sample fields of a Result (:data:`SAMPLE_SERIES`) and ``max_s``, one sample_metrics each."""
+    """The per-sample fields of a Result (:data:`SAMPLE_SERIES`) and ``max_s``: :func:`sample_metrics` at each sample."""
     keys = {**SAMPLE_SERIES, "max_s": "max_s"}  # and max_i ‖s_i‖, for sim.certified
     series = {name: np.zeros(len(times)) for name in keys}
-    for k, t in enumerate(times):
-        m = sample_metrics(backend, swarm, gains, float(t), X[k], V[k], H[k])
+    per = max(1, SERIES_ROBOTS // max(X.shape[1], 1))
+    for a in range(0, len(times), per):
+        b = min(len(times), a + per)
+        m = _metrics(backend, swarm, gains, np.asarray(times[a:b], dtype=float), X[a:b], V[a:b], H[a:b])
         for name, key in keys.items():
-            series[name][k] = m[key]
+            series[name][a:b] = m[key]
     return series
 
 
@@ -792,15 +803,35 @@ def sample_metrics(backend: codegen.Backend, swarm: codegen.Swarm, gains: Gains,
     The pair list is every ordered pair closer than r (the only pairs that interact);
     V's pair part is ½ γ k_p Σ_i Σ_j Q_ij over ordered pairs, i.e. each pair once.
     """
-    pi, pj = both_orders(pairs_within(X, gains.r))
-    out = backend.all_terms(t, X, V, H, pi, pj, swarm)
-    f = out["f"]
+    m = _metrics(backend, swarm, gains, np.array([t], dtype=float), X[None], V[None], H[None])
+    return {k: float(v[0]) for k, v in m.items()}
+
+
+def _metrics(backend: codegen.Backend, swarm: codegen.Swarm, gains: Gains, times, X, V, H) -> dict[str, np.ndarray]:
+    """:func:`sample_metrics` of K states at once (X, V, H: K × N × ·), in one batched evaluation.
+
+    The K swarms are stacked into one of K N robots with each sample's pairs among its own
+    robots, so a state's sums are over the same terms in the same order as one at a time.
+    """
+    K, N, n = X.shape
+    pairs = [both_orders(pairs_within(X[k], gains.r)) for k in range(K)]
+    ends = np.cumsum([0, *(len(pi) for pi, _ in pairs)])
+    offset = [k * N for k in range(K)]
+    pi = np.concatenate([p[0] + o for p, o in zip(pairs, offset)]).astype(np.int64)
+    pj = np.concatenate([p[1] + o for p, o in zip(pairs, offset)]).astype(np.int64)
+    stacked = codegen.Swarm(np.tile(swarm.alpha, K), np.tile(swarm.theta, (K, 1)))
+    flat = (X.reshape(K * N, n), V.reshape(K * N, n), H.reshape(K * N, H.shape[2]))
+    out = backend.all_terms(np.repeat(times, N), *flat, pi, pj, stacked)
+    f = out["f"].reshape(K, N, -1)
+    rho = out["rho"].reshape(K, N, n)
+    Vr, Vd, Q = out["V"].reshape(K, N), out["Vdot"].reshape(K, N), out["pair_Q"]
+    half = 0.5 * gains.gamma * gains.kp
     return {
-        "V": float(np.sum(out["V"]) + 0.5 * gains.gamma * gains.kp * np.sum(out["pair_Q"])),
-        "Vdot": float(np.sum(out["Vdot"])),
-        "force_sum": float(np.linalg.norm(np.sum(out["rho"], axis=0))),
-        "min_distance": min_pair_distance(X),
-        "fraction_inside": float(np.mean(np.all(f <= 0, axis=1))),
-        "max_violation": float(np.max(f)),
-        "max_s": float(np.max(np.linalg.norm(out["s"], axis=1))),
+        "V": np.array([np.sum(Vr[k]) + half * np.sum(Q[ends[k] : ends[k + 1]]) for k in range(K)]),
+        "Vdot": np.array([np.sum(Vd[k]) for k in range(K)]),
+        "force_sum": np.array([np.linalg.norm(np.sum(rho[k], axis=0)) for k in range(K)]),
+        "min_distance": np.array([min_pair_distance(X[k]) for k in range(K)]),
+        "fraction_inside": np.mean(np.all(f <= 0, axis=2), axis=1),
+        "max_violation": np.max(f, axis=(1, 2)),
+        "max_s": np.max(np.linalg.norm(out["s"].reshape(K, N, n), axis=2), axis=1),
     }

@@ -83,6 +83,47 @@ def test_subset_rhs_equals_the_full_rhs_of_those_robots(backend, rng):
         SubsetRHS(be, swarm.alpha[both], swarm.theta[both], len(act), lj, li)  # i beyond the robots run
 
 
+@pytest.mark.parametrize("name", ["egg-rotating-scaling", "shell-3d-added-mass-helix"])
+def test_compiled_batches_are_the_compiled_functions_called_one_by_one(name, rng):
+    # ss_robot_batch and ss_pair_batch loop over the same compiled ss_robot and ss_pair that CasADi
+    # calls as externals: the values must be the same bit for bit, with t one per robot or one for all.
+    ctrl = dict(DESIGNS)[name]
+    be = cg.make_backend(cg.build(ctrl, gains()), "compiled")
+    ext = cg.backends.CasadiBackend(be.design, be.robot, be.pair)  # the externals of the same library
+    t, X, V, H, pi, pj, swarm = _states(ctrl, 17, rng)
+    assert len(pi) > 0
+    pb, pe = be.pair_terms(X, V, pi, pj), ext.pair_terms(X, V, pi, pj)
+    assert pb.keys() == pe.keys() and all(np.array_equal(pb[k], pe[k]) for k in pb)
+    times = t + rng.uniform(0.0, 3.0, len(X))
+    rho, rhod = rng.normal(size=X.shape), rng.normal(size=X.shape)
+    for tt in (t, times):
+        rb, re_ = be.robot_terms(tt, X, V, H, rho, rhod, swarm), ext.robot_terms(tt, X, V, H, rho, rhod, swarm)
+        assert rb.keys() == re_.keys()
+        for k in rb:
+            assert rb[k].shape == re_[k].shape and np.array_equal(rb[k], re_[k]), k
+    # the region moves: each robot's own time is used
+    assert not np.array_equal(be.robot_terms(t, X, V, H, rho, rhod, swarm)["f"], rb["f"])
+    with pytest.raises(ValueError, match=r"rho: expected shape \(17, \d\), got \(16, \d\)"):
+        be.robot_terms(t, X, V, H, rho[:16], rhod, swarm)
+    with pytest.raises(ValueError, match=r"pairs: expected robot indices in \[0, 17\)"):
+        be.pair_terms(X, V, np.array([0]), np.array([17]))
+    empty = be.pair_terms(X, V, pi[:0], pj[:0])
+    assert empty["force"].shape == (0, X.shape[1]) and empty["Q"].shape == (0,)
+
+
+def test_a_sparse_output_is_made_dense_in_its_rows():
+    # The batched C writes an output's nonzeros (CasADi's compressed layout); a column with
+    # structural zeros, rows 0 and 2 of 3 here, comes back dense with zeros in row 1.
+    import casadi as ca
+
+    x = ca.SX.sym("x", 2)
+    out = ca.SX(ca.Sparsity.triplet(3, 1, [0, 2], [0, 0]), x)
+    fn = ca.Function("f", [x], [out], ["x"], ["y"])
+    dense = cg.backends.dense_outputs(fn, [np.array([[1.0, 2.0], [3.0, 4.0]])], 2)
+    assert np.array_equal(dense["y"], [[1.0, 0.0, 2.0], [3.0, 0.0, 4.0]])
+    assert np.array_equal(np.asarray(fn(ca.DM([3.0, 4.0]))).ravel(), dense["y"][1])
+
+
 def test_generated_code_matches_the_hand_written_circle(rng):
     """The generated right-hand side equals sim.reference, derived by hand, for the circle."""
     from swarmshape.sim.reference import CircleGains, circle_rhs

@@ -5,9 +5,11 @@
      SS_R2                     r^2, the squared minimum distance (8)
      SS_SZ_ARG .. SS_SZ_W      CasADi work sizes (the larger of the two functions)
      SS_NOUT, SS_FIDX, SS_VDIDX  outputs of ss_robot, the index of f and of Vdot
+     SS_NPOUT                  outputs of ss_pair
      SS_OK, SS_STALE, ...      the status codes (codegen.CStatus)
-   and declares ss_swarm_rhs from codegen.driver.SWARM_RHS (the compiler checks that
-   the definition below agrees). */
+   and declares ss_swarm_rhs, ss_robot_batch and ss_pair_batch from codegen.driver's
+   SWARM_RHS, ROBOT_BATCH and PAIR_BATCH (the compiler checks that the definitions below
+   agree). */
 #include <math.h>
 #include <string.h>
 
@@ -119,5 +121,63 @@ CASADI_SYMBOL_EXPORT int ss_swarm_rhs(double t, long long N, const double* y, lo
     vdot += vd;
   }
   work[2 * N * SS_N] = vdot;
+  return SS_OK;
+}
+
+/* Nonzeros of a CasADi sparsity pattern {nrow, ncol, colind[ncol + 1], row[nnz]}, or
+   {nrow, ncol, 1} for a dense one (colind[0] of a general pattern is 0). */
+static long long ss_nnz(const casadi_int* sp) {
+  return sp[2] == 1 ? (long long)(sp[0] * sp[1]) : (long long)sp[2 + sp[1]];
+}
+
+/* Every output of ss_robot for count robots at once (the metrics and checks: one call where a
+   CasADi map costs a conversion per input and output): robot k's inputs are t[k], its rows
+   of x, v (count x n), thetahat (count x p), rho, rhodot (count x n), alpha[k] and its row
+   of theta (count x p); output q goes to out[q] + k * nnz_q, in CasADi's compressed layout
+   (codegen.backends.CompiledBackend makes it dense).  SS_ROBOT_FAILED with where = (k, -1)
+   when the function reports a failure; non-finite values are returned as they are. */
+CASADI_SYMBOL_EXPORT int ss_robot_batch(long long count, const double* t, const double* x, const double* v,
+                                        const double* thetahat, const double* rho, const double* rhodot,
+                                        const double* alpha, const double* theta, double* const* out,
+                                        long long* where) {
+  const casadi_real* arg[SS_SZ_ARG];
+  casadi_real* res[SS_SZ_RES];
+  casadi_int iw[SS_SZ_IW];
+  casadi_real w[SS_SZ_W];
+  long long k, nnz[SS_NOUT];
+  int q;
+  for (q = 0; q < SS_NOUT; ++q) nnz[q] = ss_nnz(ss_robot_sparsity_out(q));
+  for (k = 0; k < count; ++k) {
+    arg[0] = t + k; arg[1] = x + k * SS_N; arg[2] = v + k * SS_N; arg[3] = thetahat + k * SS_P;
+    arg[4] = rho + k * SS_N; arg[5] = rhodot + k * SS_N; arg[6] = alpha + k; arg[7] = theta + k * SS_P;
+    for (q = 0; q < SS_NOUT; ++q) res[q] = out[q] + k * nnz[q];
+    if (ss_robot(arg, res, iw, w, 0)) {
+      ss_blame(where, k, -1);
+      return SS_ROBOT_FAILED;
+    }
+  }
+  return SS_OK;
+}
+
+/* Every output of ss_pair for the pairs (pi[k], pj[k]) of robots with positions X and
+   velocities V (N x n): output q goes to out[q] + k * nnz_q.  SS_PAIR_FAILED with
+   where = (pi[k], pj[k]) on a reported failure. */
+CASADI_SYMBOL_EXPORT int ss_pair_batch(long long P, const long long* pi, const long long* pj, const double* X,
+                                       const double* V, double* const* out, long long* where) {
+  const casadi_real* arg[SS_SZ_ARG];
+  casadi_real* res[SS_SZ_RES];
+  casadi_int iw[SS_SZ_IW];
+  casadi_real w[SS_SZ_W];
+  long long k, nnz[SS_NPOUT];
+  int q;
+  for (q = 0; q < SS_NPOUT; ++q) nnz[q] = ss_nnz(ss_pair_sparsity_out(q));
+  for (k = 0; k < P; ++k) {
+    arg[0] = X + pi[k] * SS_N; arg[1] = X + pj[k] * SS_N; arg[2] = V + pi[k] * SS_N; arg[3] = V + pj[k] * SS_N;
+    for (q = 0; q < SS_NPOUT; ++q) res[q] = out[q] + k * nnz[q];
+    if (ss_pair(arg, res, iw, w, 0)) {
+      ss_blame(where, pi[k], pj[k]);
+      return SS_PAIR_FAILED;
+    }
+  }
   return SS_OK;
 }
