@@ -21,7 +21,7 @@ Run:  python benchmarks/bench_sim.py [--skip-100k] [--max-robots N] [--parts pap
    as the paper's f has at N = 100 (the scaling benchmark: only N changes), with
    DOPRI5 and with the multirate scheme (sim.multirate; "refined" counts its
    refinement work in full evaluations), and for the paper's f = ‖Δx‖² − R² (1,000 and
-   10,000 only, DOPRI5), whose stiffness grows with R².  About 25 minutes in all.
+   10,000 only, DOPRI5), whose stiffness grows with R².  About 16 minutes in all (2026-12-19).
 
 All figures come from one run on this machine (shared: compare ratios).
 """
@@ -137,6 +137,30 @@ def process() -> None:
         f"`swarmshape simulate paper-circle`, warm cache: {wall:.2f} s in all; importing the CLI {imports:.2f} s, "
         f"integration {metrics['integration_wall_s']:.2f} s, simulate() {metrics['total_wall_s']:.2f} s"
     )
+    with tempfile.TemporaryDirectory() as out:
+        stages = subprocess.run([sys.executable, "-P", "-c", _STAGES, out], check=True, capture_output=True, text=True)
+    print(f"the same steps in one process: {stages.stdout.strip()}")
+
+
+#: The CLI's steps for ``simulate paper-circle``, each timed (run in a fresh process, warm cache).
+_STAGES = """
+import sys, time
+from pathlib import Path
+t0 = time.perf_counter()
+import swarmshape.cli
+t1 = time.perf_counter()
+from swarmshape import load_scenario
+sc = load_scenario("paper-circle")
+t2 = time.perf_counter()
+res = sc.simulate()
+t3 = time.perf_counter()
+import matplotlib.figure
+t4 = time.perf_counter()
+res.save(Path(sys.argv[1]))
+t5 = time.perf_counter()
+print(f"import {t1 - t0:.2f} s, read the scenario {t2 - t1:.2f} s, derive + build + simulate {t3 - t2:.2f} s "
+      f"(integration {res.integration_wall_s:.2f} s), import matplotlib {t4 - t3:.2f} s, write the outputs {t5 - t4:.2f} s")
+"""
 
 
 def outside() -> None:
