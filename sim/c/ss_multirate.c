@@ -166,14 +166,9 @@ static int ss_mr_initial_step(ss_sys* s, double t, const double* y, double* K, d
   return SS_OK;
 }
 
-static int ss_mr_cmp(const void* a, const void* b) {
-  const long long x = *(const long long*)a, y = *(const long long*)b;
-  return (x > y) - (x < y);
-}
-
 /* Robots F (nf, sorted) over [t0, t0 + h] by ss_halves; their new rows go into the flat
    y1.  The outermost level is this global step restricted to the robots the recursion
-   can ask for, F and their neighbours (U, sorted), gathered into rows [x, v, thetahat]
+   can ask for, F and their neighbours (U, each once), gathered into rows [x, v, thetahat]
    of y and of its 7 stages K: a handful of contiguous rows per robot, where the flat
    layout would scatter each robot over 3 x 8 places of arrays of the swarm's size. */
 static int ss_mr_refine(const ss_sys* s, const long long* indptr, const long long* nbr, double* dp,
@@ -189,28 +184,31 @@ static int ss_mr_refine(const ss_sys* s, const long long* indptr, const long lon
   int c, st, stage;
   for (i = 0; i < nf; ++i) m += indptr[F[i] + 1] - indptr[F[i]];
   U = malloc((size_t)m * sizeof(long long));
-  if (!U) return SS_NO_MEMORY;
-  for (i = 0, u = 0; i < nf; ++i) {
-    U[u++] = F[i];
-    for (q = indptr[F[i]]; q < indptr[F[i] + 1]; ++q) U[u++] = nbr[q];
+  pos = malloc((size_t)N * sizeof(long long));
+  if (!U || !pos) {
+    free(U); free(pos);
+    return SS_NO_MEMORY;
   }
-  qsort(U, (size_t)m, sizeof(long long), ss_mr_cmp);
-  for (u = 1, i = 1; i < m; ++i)
-    if (U[i] != U[u - 1]) U[u++] = U[i];
+  for (i = 0; i < N; ++i) pos[i] = -1;
+  /* F and their neighbours, each once (marked in pos, which is -1 everywhere again after) */
+  for (i = 0, u = 0; i < nf; ++i) {
+    if (pos[F[i]] < 0) { pos[F[i]] = 0; U[u++] = F[i]; }
+    for (q = indptr[F[i]]; q < indptr[F[i] + 1]; ++q)
+      if (pos[nbr[q]] < 0) { pos[nbr[q]] = 0; U[u++] = nbr[q]; }
+  }
   m = u;
+  for (u = 0; u < m; ++u) pos[U[u]] = -1;
   z0 = malloc((size_t)(nf * SS_W) * sizeof(double));
   f0 = malloc((size_t)(nf * SS_W) * sizeof(double));
   zF = malloc((size_t)(nf * SS_W) * sizeof(double));
   rows = malloc((size_t)(m * SS_W) * sizeof(double));
   Kr = malloc((size_t)(7 * m * SS_W) * sizeof(double));
-  pos = malloc((size_t)N * sizeof(long long));
   hold = malloc((size_t)N * sizeof(ss_level*));
   hold_row = malloc((size_t)N * sizeof(long long));
   if (!z0 || !f0 || !zF || !rows || !Kr || !pos || !hold || !hold_row) {
     st = SS_NO_MEMORY;
     goto done;
   }
-  for (i = 0; i < N; ++i) pos[i] = -1;
   for (u = 0; u < m; ++u) { hold[U[u]] = &G; hold_row[U[u]] = u; }
   for (u = 0; u < m; ++u)
     for (c = 0; c < SS_W; ++c) {

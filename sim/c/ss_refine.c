@@ -256,6 +256,20 @@ static int ss_eval(ss_ctx* cx, const long long* R, long long k, double t, const 
 static int ss_halves(ss_ctx* cx, const long long* R, long long k, double t0, double h, const double* z0,
                      const double* f0, const ss_level* outer, double* z1);
 
+/* out[c] = z0[c] + sum_{q < nq} a[q] K[q kw + c] (a = h times the tableau's row), each
+   component alone: in parallel on threads when par, the same numbers. */
+static void ss_stage(size_t kw, const double* z0, const double* K, const double* a, int nq, double* out, int threads,
+                     int par) {
+  long long c;
+#pragma omp parallel for num_threads(threads) if (par) schedule(static)
+  for (c = 0; c < (long long)kw; ++c) {
+    double acc = z0[c];
+    int q;
+    for (q = 0; q < nq; ++q) acc += a[q] * K[q * kw + c];
+    out[c] = acc;
+  }
+}
+
 /* One level: z1 (and f1 if not NULL) at t0 + h. */
 static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0, double h, const double* z0,
                          const double* f0, const ss_level* outer, double* z1, double* f1) {
@@ -266,41 +280,42 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
   long long* prev_row = NULL;
   const ss_level** prev = NULL;
   char* mark = calloc((size_t)k, 1);
-  double *zF0 = NULL, *fF0 = NULL, *zF1 = NULL, e, sc, sq, d2, dd, a[6], acc;
-  long long i, q, c, s, nf = 0, jl;
+  double* err = malloc((size_t)k * sizeof(double));
+  const int par = k >= cx->par_min && cx->threads > 1;
+  double *zF0 = NULL, *fF0 = NULL, *zF1 = NULL, sq, d2, dd, a[6];
+  long long i, q, s, nf = 0, jl;
   int d, st = SS_OK;
   ss_level L;
   ss_nbhd nb;
   ss_nbhd_init(&nb);
-  if (!K || !Zs || !F || !mark) { st = SS_NO_MEMORY; goto done; }
+  if (!K || !Zs || !F || !mark || !err) { st = SS_NO_MEMORY; goto done; }
   if ((st = ss_nbhd_build(cx, R, k, outer, &nb))) goto done;
   memcpy(K, f0, kw * sizeof(double));
   for (s = 1; s < 6; ++s) {
     for (q = 0; q < s; ++q) a[q] = h * ss_A[s][q];
-    for (c = 0; c < (long long)kw; ++c) {
-      acc = z0[c];
-      for (q = 0; q < s; ++q) acc += a[q] * K[q * kw + c];
-      Zs[c] = acc;
-    }
+    ss_stage(kw, z0, K, a, (int)s, Zs, cx->threads, par);
     if ((st = ss_eval(cx, R, k, t0 + ss_C[s] * h, Zs, &nb, K + s * kw))) goto done;
   }
   for (q = 0; q < 6; ++q) a[q] = h * ss_B[q];
-  for (c = 0; c < (long long)kw; ++c) {
-    acc = z0[c];
-    for (q = 0; q < 6; ++q) acc += a[q] * K[q * kw + c];
-    z1[c] = acc;
-  }
+  ss_stage(kw, z0, K, a, 6, z1, cx->threads, par);
   if ((st = ss_eval(cx, R, k, t0 + h, z1, &nb, K + 6 * kw))) goto done;
   if (++cx->steps > cx->max_steps) { st = SS_BUDGET; goto done; }
+  /* each robot's error (root mean square, scaled), in parallel into err; flagging in order */
+#pragma omp parallel for num_threads(cx->threads) if (par) schedule(static)
   for (i = 0; i < k; ++i) {
-    sq = 0.0;
-    for (c = 0; c < SS_W; ++c) {
-      e = 0.0;
-      for (q = 0; q < 7; ++q) e += ss_E[q] * K[q * kw + i * SS_W + c];
-      sc = cx->atol + cx->rtol * fmax(fabs(z0[i * SS_W + c]), fabs(z1[i * SS_W + c]));
-      e *= h / sc;
-      sq += e * e;
+    double ee, scale, sum = 0.0;
+    int cc, qq;
+    for (cc = 0; cc < SS_W; ++cc) {
+      ee = 0.0;
+      for (qq = 0; qq < 7; ++qq) ee += ss_E[qq] * K[qq * kw + i * SS_W + cc];
+      scale = cx->atol + cx->rtol * fmax(fabs(z0[i * SS_W + cc]), fabs(z1[i * SS_W + cc]));
+      ee *= h / scale;
+      sum += ee * ee;
     }
+    err[i] = sum;
+  }
+  for (i = 0; i < k; ++i) {
+    sq = err[i];
     if (!isfinite(sq)) { cx->t_fail = t0 + h; st = SS_REFINE_NONFINITE; goto done; }
     if (sq / SS_W > 1.0) {
       mark[i] = 1;
@@ -341,7 +356,7 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
   if (f1) st = ss_eval(cx, R, k, t0 + h, z1, &nb, f1);
 done:
   ss_nbhd_free(&nb);
-  free(K); free(Zs); free(F); free(mark); free(zF0); free(fF0); free(zF1); free(prev); free(prev_row);
+  free(K); free(Zs); free(F); free(mark); free(err); free(zF0); free(fF0); free(zF1); free(prev); free(prev_row);
   return st;
 }
 
