@@ -213,6 +213,7 @@ class Result:
     steps: int
     rebuilds: int
     integration_wall_s: float
+    list_radius: float | None = None  # the neighbour list's radius the run used (Settings.list_radius), m
     total_wall_s: float = 0.0
     controller: Controller | None = field(default=None, repr=False)
     gains: Gains | None = field(default=None, repr=False)
@@ -287,6 +288,7 @@ class Result:
             "refined_robot_evaluations": self.refined_robot_evaluations,
             "steps": self.steps,
             "neighbour_rebuilds": self.rebuilds,
+            "neighbour_list_radius": self.list_radius,
             "stiffness_warnings": self.stiff_restarts,
             "integration_wall_s": self.integration_wall_s,
             "total_wall_s": self.total_wall_s,
@@ -372,6 +374,8 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
     st = setup.settings
     problem = _build_problem(setup, vdot_integral)
     method = choose_method(st, setup.count, vdot_integral)
+    if method == "dopri5" and not isinstance(problem.backend, codegen.CompiledBackend):
+        method = "dopri5-scipy"  # the whole step in C needs the compiled backend: scipy's dopri5 runs, and is recorded
     fault, steps, interrupt = _Fault(), _Steps(), _Interrupt()
     if method == "dopri5" and isinstance(problem.backend, codegen.CompiledBackend):
         solver = CompiledDopri5(
@@ -758,6 +762,7 @@ def _collect(
         rhs_evaluations=problem.flat.evaluations,
         steps=steps.count,
         rebuilds=problem.flat.rebuilds,
+        list_radius=list_radius(setup.gains, setup.settings, setup.count),
         integration_wall_s=run.wall_s,
         total_wall_s=time.perf_counter() - wall0,
         controller=setup.controller,

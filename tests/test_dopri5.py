@@ -20,6 +20,7 @@ from scipy.integrate import ode
 from swarmshape.codegen import CStatus
 from swarmshape.sim.dopri5 import CompiledDopri5
 from swarmshape.sim.multirate import dormand_prince_step
+from swarmshape.sim.simulate import list_radius
 
 from swarmshape import ScenarioError, load_scenario, sim
 
@@ -137,6 +138,7 @@ def test_the_list_radius_changes_the_cost_not_the_run():
         assert res.status == sim.Status.OK
         runs.append(res)
     tight, wide = runs
+    assert (tight.metrics()["neighbour_list_radius"], wide.metrics()["neighbour_list_radius"]) == (0.306, 0.6)
     assert tight.rebuilds > 5 * max(wide.rebuilds, 1)
     assert tight.steps == wide.steps and tight.rhs_evaluations == wide.rhs_evaluations
     for name in ("X", "V", "H", "lyapunov"):
@@ -151,3 +153,23 @@ def test_a_list_radius_not_above_r_is_refused(radius):
     bad = replace(setup, settings=replace(setup.settings, list_radius=radius))
     with pytest.raises(ValueError, match=r"simulation\.list_radius: expected a number > controller\.r = 0\.3"):
         sim.simulate(bad)
+
+
+def test_the_default_list_radius_is_r_n_below_1000_robots_and_1_25_r_from_there():
+    gains = load_scenario("paper-circle").setup().gains  # r = 0.3, r_N = 0.6
+    st = sim.Settings()
+    assert list_radius(gains, st, 999) == 0.6 and list_radius(gains, st, 1000) == 1.25 * 0.3
+    assert list_radius(replace(gains, rN=0.35), st, 1000) == 0.35  # never beyond r_N by default
+    assert list_radius(gains, replace(st, list_radius=0.5), 1000) == 0.5
+
+
+def test_dopri5_off_the_compiled_backend_is_scipys_and_is_recorded_so():
+    # The whole step in C needs the compiled backend; elsewhere "dopri5" runs scipy's dopri5,
+    # whose steps differ from the C step's (it cuts them at the output times), and says so.
+    sets = ["robots.count=12", "simulation.duration=0.2", "simulation.method=dopri5"]
+    vm = sim.simulate(load_scenario("paper-circle", [*sets, "simulation.backend=casadi"]).setup())
+    c = sim.simulate(load_scenario("paper-circle", sets).setup())
+    ref = sim.simulate(load_scenario("paper-circle", [*sets[:2], "simulation.method=dopri5-scipy"]).setup())
+    assert (vm.method, c.method, ref.method) == ("dopri5-scipy", "dopri5", "dopri5-scipy")
+    assert vm.metrics()["method"] == "dopri5-scipy"
+    assert vm.steps == ref.steps != c.steps

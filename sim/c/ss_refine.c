@@ -15,6 +15,10 @@
    (why, where, t_fail). */
 #include <stdlib.h>
 #define SS_W (2 * SS_N + SS_P)
+/* A level's stage combinations and error norms run in parallel from this many robots: a few
+   flops per number, where waking the (passively waiting) threads costs tens of microseconds;
+   its evaluations are parallel from cx->par_min robots. */
+#define SS_REFINE_LOOP_MIN 8192
 
 
 typedef struct ss_level {
@@ -281,7 +285,7 @@ static int ss_level_step(ss_ctx* cx, const long long* R, long long k, double t0,
   const ss_level** prev = NULL;
   char* mark = calloc((size_t)k, 1);
   double* err = malloc((size_t)k * sizeof(double));
-  const int par = k >= cx->par_min && cx->threads > 1;
+  const int par = k >= SS_REFINE_LOOP_MIN && cx->threads > 1;
   double *zF0 = NULL, *fF0 = NULL, *zF1 = NULL, sq, d2, dd, a[6];
   long long i, q, s, nf = 0, jl;
   int d, st = SS_OK;
