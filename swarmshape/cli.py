@@ -22,7 +22,7 @@ from swarmshape.sim.state import Status
 from swarmshape.symbolic import SwarmshapeError
 from swarmshape.symbolic.display import display_terms
 
-from .scenario import BUILTIN_SCENARIOS, Scenario, load_scenario
+from .scenario import BUILTIN_SCENARIOS, Scenario, load_scenario, suggest
 
 #: ``verify --budget``: seconds per check.  The slowest check of a shipped or README design, the
 #: symbolic identity of the rotating egg at N = 2 and 3, takes 66 s on a loaded machine, and the
@@ -194,7 +194,7 @@ def _simulate(args: argparse.Namespace) -> int:
         f"t = {num('t_end', 'g')} s" if result.status == Status.OK else f"at the last saved sample, t = {num('duration', 'g')} s"
     )
     print(
-        f"{sc.name}: {m['status']} ({m['reason']}); {m['robots']} robots, {when}; "
+        f"{sc.name}: {m['status']} ({m['reason']}); {m['robots']} robot{'s' if m['robots'] != 1 else ''}, {when}; "
         f"inside {num('fraction_inside', '.0%')}, max violation {num('max_region_violation')}, "
         f"min distance {num('min_pair_distance')} m, velocity error {num('max_velocity_error')} m/s; "
         f"V {num('lyapunov_initial', '.4g')} -> {num('lyapunov_final', '.4g')}; "
@@ -247,7 +247,9 @@ def _check_selection(args: argparse.Namespace, names: list[str]) -> None:
     for flag, given in (("--only", args.only), ("--skip", args.skip)):
         for name in given or ():
             if name not in names:
-                raise UsageError(f"swarmshape verify: {flag}: unknown check {name!r}; expected one of: {', '.join(names)}")
+                raise UsageError(
+                    f"swarmshape verify: {flag}: unknown check {name!r}{suggest(name, names)}; expected one of: {', '.join(names)}"
+                )
     if args.budget < 0:
         raise UsageError(f"swarmshape verify: --budget: expected seconds >= 0 (0: no budget), got {args.budget:g}")
 

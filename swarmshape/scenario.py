@@ -104,7 +104,8 @@ DEFAULT_ROBOTS = {"count": 100, "model": "mass-damper", "initial": "inside", "in
 DEFAULT_DURATION = 20.0
 
 
-def _suggest(word: str, options: Sequence[str]) -> str:
+def suggest(word: str, options: Sequence[str]) -> str:
+    """`` (did you mean 'a', 'b'?)`` for the options close to a misspelt ``word``, or ``""``."""
     close = difflib.get_close_matches(word, list(options), n=3, cutoff=0.6)
     return f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
 
@@ -300,7 +301,7 @@ class _Reader:
             raise self.fail(key, "a table", f"<{type(raw).__name__}>")
         for k in raw:
             if k not in allowed:
-                raise ScenarioError(f"{self.source}: unknown key '{key + '.' if key else ''}{k}'{_suggest(k, sorted(allowed))}")
+                raise ScenarioError(f"{self.source}: unknown key '{key + '.' if key else ''}{k}'{suggest(k, sorted(allowed))}")
         return raw
 
     def number(self, value: object, key: str, *, positive: bool = False) -> float:
@@ -324,7 +325,7 @@ class _Reader:
             raise self.fail(key, "a string", value if not isinstance(value, (dict, list)) else f"<{type(value).__name__}>")
         if choices is not None and value not in choices:
             raise ScenarioError(
-                f"{self.source}: {key}: expected one of {', '.join(map(repr, choices))}, got {value!r}{_suggest(value, choices)}"
+                f"{self.source}: {key}: expected one of {', '.join(map(repr, choices))}, got {value!r}{suggest(value, choices)}"
             )
         return value
 
@@ -373,7 +374,7 @@ def read_toml(spec: str) -> tuple[dict[str, Any], str, FsPath | None]:
     if path.suffix != ".toml":
         raise ScenarioError(
             f"scenario: expected a built-in name ({', '.join(BUILTIN_SCENARIOS)}) or a .toml file, got {spec!r}"
-            f"{_suggest(spec, BUILTIN_SCENARIOS)}"
+            f"{suggest(spec, BUILTIN_SCENARIOS)}"
         )
     try:
         size = path.stat().st_size
@@ -507,7 +508,7 @@ def built_raw(
         if k not in TABLE_KEYS["simulation"]:
             allowed = sorted({"name", "description", "initial_velocity", *TABLE_KEYS["simulation"]} - {"duration"})
             raise ScenarioError(
-                f"{SOURCE_PYTHON}: unknown setting {k!r}{_suggest(k, allowed)}; expected one of {', '.join(allowed)}"
+                f"{SOURCE_PYTHON}: unknown setting {k!r}{suggest(k, allowed)}; expected one of {', '.join(allowed)}"
             )
         raw["simulation"][k] = v
     return raw
@@ -855,7 +856,7 @@ def _model(rd: _Reader, raw: dict[str, Any], robots: dict[str, Any], n: int, con
         for k, v in overrides.items():
             if k not in values:
                 raise ScenarioError(
-                    f"{rd.source}: unknown key 'robots.parameters.{k}' (model {model.name} has {', '.join(names)}){_suggest(k, names)}"
+                    f"{rd.source}: unknown key 'robots.parameters.{k}' (model {model.name} has {', '.join(names)}){suggest(k, names)}"
                 )
             values[k] = rd.number(v, f"robots.parameters.{k}")
         model = RobotModel(model.name, n, model.parameters, tuple(values.values()), model.M, model.C, model.D, model.g)

@@ -129,3 +129,12 @@ def test_show_into_a_closed_pipe_ends_quietly():
         code = proc.wait(timeout=300)
     assert first.startswith(b"Scenario egg")
     assert code == 0 and "Traceback" not in err and "BrokenPipe" not in err, err
+
+
+def test_the_summary_of_a_one_robot_run_says_robot(tmp_path, capsys):
+    args = ["simulate", "paper-circle", "--robots", "1", "--duration", "0.2", "--out", str(tmp_path / "o")]
+    assert main(args) == 0
+    line = capsys.readouterr().out.splitlines()[0]
+    assert "; 1 robot, t = 0.2 s;" in line and "1 robots" not in line
+    assert main([*args[:3], "2", *args[4:]]) == 0
+    assert "; 2 robots, t = 0.2 s;" in capsys.readouterr().out

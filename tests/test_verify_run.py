@@ -201,6 +201,18 @@ def test_cli_verify_names_the_valid_checks_for_an_unknown_one(tmp_path, capsys):
     assert not (tmp_path / "v").exists()
 
 
+def test_a_misspelt_check_name_gets_the_close_ones(tmp_path, capsys):
+    # "capacty" is one letter from "capacity": said before the list, from the CLI and from Python.
+    assert main(["verify", "paper-circle", "--only", "capacty", "--out", str(tmp_path / "v")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        f"swarmshape: error: swarmshape verify: --only: unknown check 'capacty' (did you mean 'capacity'?); "
+        f"expected one of: {', '.join(NAMES)}"
+    ]
+    with pytest.raises(verify.CheckNameError, match=r"only: unknown check 'capacty' \(did you mean 'capacity'\?\)"):
+        verify.select_checks(only=["capacty"])
+
+
 def test_cli_verify_budget_stops_a_slow_check(registry, monkeypatch, tmp_path, capsys):
     _replace_check(registry, "capacity", lambda ctx: time.sleep(60))
     code = main(["verify", "paper-circle", "--only", "capacity", "--budget", "1", "--out", str(tmp_path / "v")])

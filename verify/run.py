@@ -14,6 +14,7 @@ trajectory a check simulated, handed back so the next check does not simulate ag
 
 from __future__ import annotations
 
+import difflib
 import multiprocessing
 import signal
 import time
@@ -52,7 +53,9 @@ def select_checks(only: list[str] | None = None, skip: list[str] | None = None) 
     for field_name, given in (("only", only), ("skip", skip)):
         for name in given or ():
             if name not in names:
-                raise CheckNameError(f"{field_name}: unknown check {name!r}; expected one of: {', '.join(names)}")
+                close = difflib.get_close_matches(name, names, n=3, cutoff=0.6)
+                hint = f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
+                raise CheckNameError(f"{field_name}: unknown check {name!r}{hint}; expected one of: {', '.join(names)}")
     chosen = [(n, fn) for n, fn in REGISTRY if (not only or n in only) and n not in (skip or ())]
     if not chosen:
         raise CheckNameError(f"skip: expected to leave at least one check, got only = {only or 'all'} and skip = {skip}")
