@@ -784,8 +784,9 @@ def _collect(
     )
 
 
-#: Robots (samples × swarm) per batched call of the metrics: one CasADi call for many samples
-#: (at 100 robots 401 samples took 802 calls, 0.62 s), in batches that keep the outputs small.
+#: Robots (samples × swarm) per batched evaluation of the metrics: one call for many samples (on the
+#: compiled backend one C loop, ss_robot_batch; at 100 robots 401 samples took 802 CasADi calls, 0.62 s),
+#: in batches that keep the outputs small.
 SERIES_ROBOTS = 1 << 16
 
 
