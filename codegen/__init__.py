@@ -11,8 +11,17 @@ from .backends import BACKENDS, Backend, CasadiBackend, CompiledBackend, NumpyBa
 from .cache import CompilerWarning, cache_dir, compile_shared, find_compiler
 from .driver import SWARM_RHS, CSignature, CStatus, c_defines, generate_source, package_c
 from .export import export_controller
-from .functions import PAIR_INPUTS, PAIR_OUTPUTS, ROBOT_INPUTS, ROBOT_OUTPUTS, Design, build, projection_function
-from .translate import CodegenError, Translator, to_casadi
+from .functions import (
+    PAIR_INPUTS,
+    PAIR_OUTPUTS,
+    ROBOT_INPUTS,
+    ROBOT_OUTPUTS,
+    Design,
+    build,
+    projection_function,
+    robot_dynamics,
+)
+from .translate import CodegenError, TimeHoisting, Translator, to_casadi
 
 __all__ = [
     "BACKENDS",
@@ -31,6 +40,7 @@ __all__ = [
     "Design",
     "NumpyBackend",
     "Swarm",
+    "TimeHoisting",
     "Translator",
     "build",
     "c_defines",
@@ -42,5 +52,6 @@ __all__ = [
     "make_backend",
     "package_c",
     "projection_function",
+    "robot_dynamics",
     "to_casadi",
 ]

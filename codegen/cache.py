@@ -27,7 +27,13 @@ from pathlib import Path
 from .files import atomic_write
 from .translate import CodegenError
 
-CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
+CFLAGS = (
+    "-O2",
+    "-fPIC",
+    "-shared",
+    "-std=c99",
+    "-fno-semantic-interposition",
+)  # the last: CasADi's helpers (casadi_sq, ...) inlined
 
 
 class CompilerWarning(UserWarning):

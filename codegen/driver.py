@@ -20,7 +20,7 @@ from enum import IntEnum
 
 import casadi as ca
 
-from .functions import ROBOT_OUTPUTS, Design
+from .functions import ROBOT_OUTPUTS, Design, robot_dynamics
 from .templates import package_c
 from .translate import CodegenError
 
@@ -151,22 +151,9 @@ def c_defines(values: Mapping[str, int | float]) -> str:
     return "".join(f"#define SS_{name} {v!r}\n" for name, v in values.items())
 
 
-def robot_dynamics(design: Design) -> ca.Function:
-    """``ss_robot_dyn(t, x, v, thetahat, rho, rhodot, alpha, theta) -> (acc, thetahat_dot, f)``: the
-    part of the robot function an integrator needs (without V, V̇ and the other outputs,
-    which CasADi would otherwise compute at every stage: 129 of its 179 instructions on
-    the paper's circle)."""
-    ins = design.robot.sx_in()
-    outs = dict(zip(ROBOT_OUTPUTS, design.robot.call(ins)))
-    return ca.Function(
-        "ss_robot_dyn", ins, [outs["acc"], outs["thetahat_dot"], outs["f"]], list(design.robot.name_in()),
-        ["acc", "thetahat_dot", "f"],
-    )  # fmt: skip
-
-
-def _prelude(design: Design) -> str:
+def _prelude(design: Design, time: ca.Function, dyn: ca.Function) -> str:
     robot = design.robot
-    fns = (robot, design.pair, robot_dynamics(design))
+    fns = (robot, design.pair, time, dyn)
     constants = {
         "N": design.n,
         "P": design.p,
@@ -177,6 +164,7 @@ def _prelude(design: Design) -> str:
         "SZ_IW": max(*(fn.sz_iw() for fn in fns), 1),
         "SZ_W": max(*(fn.sz_w() for fn in fns), 1),
         "NOUT": robot.n_out(),
+        "NTAU": time.nnz_out(0),
         "NPOUT": design.pair.n_out(),
         "FIDX": ROBOT_OUTPUTS.index("f"),
         "VDIDX": ROBOT_OUTPUTS.index("Vdot"),
@@ -206,7 +194,9 @@ def generate_source(design: Design, extra: Sequence[str] = ()) -> str:
     cg = ca.CodeGenerator("ss_design", {"with_header": False, "casadi_int": "long long int"})
     cg.add(design.robot)
     cg.add(design.pair)
-    cg.add(robot_dynamics(design))
-    parts = [f"/* swarmshape design {design.key}: generated, do not edit */\n", cg.dump(), _prelude(design)]
+    time, dyn = robot_dynamics(design)
+    cg.add(time)
+    cg.add(dyn)
+    parts = [f"/* swarmshape design {design.key}: generated, do not edit */\n", cg.dump(), _prelude(design, time, dyn)]
     parts.append(package_c(__package__, "ss_driver.c"))
     return "".join([*parts, *extra])

@@ -26,7 +26,7 @@ import sympy as sp
 from swarmshape.symbolic import Controller, Gains
 from swarmshape.symbolic.controller import PairTerms
 
-from .translate import Translator
+from .translate import TimeHoisting, Translator
 
 ROBOT_INPUTS = ("t", "x", "v", "thetahat", "rho", "rhodot", "alpha", "theta")
 ROBOT_OUTPUTS = ("acc", "thetahat_dot", "u", "Delta", "s", "V", "Vdot", "f", "xi")
@@ -148,6 +148,33 @@ def _robot_translator(ctrl: Controller, gains: Gains) -> tuple[list[ca.SX], Tran
         mapping.update({s: sx[k] for k, s in enumerate(syms)})
     mapping.update({s: ca.SX(val) for s, val in ctrl.values(gains).items()})
     return [t, x, v, th, rho, rhod, alpha, theta], Translator(mapping)
+
+
+def robot_dynamics(design: Design) -> tuple[ca.Function, ca.Function]:
+    """What an integrator needs of a robot, with the terms of t alone computed once per time.
+
+    Returns ``(ss_time, ss_robot_dyn)``: ``ss_time(t) -> tau``, the largest subexpressions
+    of the robot's dynamics that depend on t alone (the region's path: :class:`TimeHoisting`),
+    and ``ss_robot_dyn(t, x, v, thetahat, rho, rhodot, alpha, theta, tau) -> (acc,
+    thetahat_dot, f)``, the robot function's (1), (20), (21) and objective values without
+    V, V̇ and the other outputs, which CasADi would otherwise compute at every stage (129
+    of its 179 instructions on the paper's circle).  On the paper's circle ``tau`` holds the
+    centre's path, so ``sin`` and ``cos`` run once per evaluation of the swarm instead of
+    once per robot.  ``tau`` is empty on a fixed region.
+    """
+    ctrl, gains = design.controller, design.gains
+    ins, tr = _robot_translator(ctrl, gains)
+    hoist = TimeHoisting(tr.mapping, ctrl.t, set(ctrl.values(gains)))
+    M = ca.sparsify(hoist(ctrl.plant.M))
+    outs = [ca.solve(M, hoist(ctrl.plant.force)), hoist(ctrl.layered.theta_hat_dot), hoist(ctrl.regional.f)]
+    tau = ca.vertcat(*hoist.tau) if hoist.tau else ca.SX(0, 1)
+    time = ca.Function(
+        "ss_time", [ins[0]], [ca.vertcat(*[tr(e) for e in hoist.terms]) if hoist.terms else ca.SX(0, 1)], ["t"], ["tau"]
+    )
+    dyn = ca.Function(
+        "ss_robot_dyn", [*ins, tau], outs, [*ROBOT_INPUTS, "tau"], ["acc", "thetahat_dot", "f"]
+    )  # fmt: skip
+    return time, dyn
 
 
 def projection_function(design: Design) -> ca.Function:

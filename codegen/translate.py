@@ -64,10 +64,11 @@ class Translator:
             return ca.vertcat(*[ca.horzcat(*r) for r in rows]) if expr.rows and expr.cols else ca.SX(expr.rows, expr.cols)
         hit = self.memo.get(expr)
         if hit is None:
-            hit = self.memo[expr] = self._node(expr)
+            hit = self.memo[expr] = self.node(expr)
         return hit
 
-    def _node(self, e: sp.Basic) -> ca.SX:
+    def node(self, e: sp.Basic) -> ca.SX:
+        """Translate one node, its arguments through the memo (the rule a subclass overrides)."""
         if e.is_Symbol:
             if e not in self.mapping:
                 raise CodegenError(f"codegen: free symbol {e} is not among the declared inputs")
@@ -144,3 +145,70 @@ class Translator:
 def to_casadi(expr: sp.Basic, mapping: Mapping[sp.Symbol, ca.SX]) -> ca.SX:
     """Translate one SymPy expression or matrix to CasADi SX."""
     return Translator(mapping)(expr)
+
+
+_CONST, _TIME, _OTHER = 0, 1, 2
+
+
+class TimeHoisting(Translator):
+    """A :class:`Translator` that replaces each largest subexpression of ``t`` alone by an input.
+
+    A robot's terms on a moving region evaluate its path (x_d(t), R(t) and their
+    derivatives: ``sin``, ``cos``, ...) again for every robot at the same t.  Here every
+    largest subexpression that depends on ``t`` and on ``constants`` only (the gains,
+    which are numbers in the graph) becomes a symbol of :attr:`tau`, and the
+    t-only parts of a sum or product are gathered into one; :attr:`terms` are their
+    expressions, in the order of :attr:`tau`, for a function of t that computes them
+    once per time (``ss_time`` of the compiled driver).
+
+    Parameters
+    ----------
+    mapping
+        As :class:`Translator` (with ``t`` mapped to the robot function's t input).
+    t
+        The time symbol.
+    constants
+        Symbols that are numbers in the graph.
+    """
+
+    def __init__(self, mapping: Mapping[sp.Symbol, ca.SX], t: sp.Symbol, constants: set[sp.Symbol]) -> None:
+        super().__init__(mapping)
+        self.t = t
+        self.constants = set(constants)
+        self.terms: list[sp.Expr] = []
+        self.tau: list[ca.SX] = []
+        self._index: dict[sp.Expr, int] = {}
+        self._kinds: dict[sp.Basic, int] = {}
+
+    def _kind(self, e: sp.Basic) -> int:
+        hit = self._kinds.get(e)
+        if hit is None:
+            if e.is_Symbol:
+                hit = _TIME if e == self.t else _CONST if e in self.constants else _OTHER
+            elif e.is_Number or e is sp.pi or e is sp.E or isinstance(e, sp.logic.boolalg.BooleanAtom):
+                hit = _CONST
+            elif not e.args:
+                hit = _OTHER  # an atom of unknown kind: left where it is
+            else:
+                hit = max(self._kind(a) for a in e.args)
+            self._kinds[e] = hit
+        return hit
+
+    def _hoist(self, e: sp.Expr) -> ca.SX:
+        k = self._index.get(e)
+        if k is None:
+            k = self._index[e] = len(self.terms)
+            self.terms.append(e)
+            self.tau.append(ca.SX.sym(f"tau_{k}"))
+        return self.tau[k]
+
+    def node(self, e: sp.Basic) -> ca.SX:
+        if isinstance(e, sp.Expr) and not e.is_Symbol and self._kind(e) == _TIME:
+            return self._hoist(e)
+        if isinstance(e, (sp.Add, sp.Mul)):
+            ours = [a for a in e.args if self._kind(a) != _OTHER]
+            if any(self._kind(a) == _TIME for a in ours) and len(ours) > 1:
+                rest = [self(a) for a in e.args if self._kind(a) == _OTHER]
+                op = (lambda a, b: a + b) if isinstance(e, sp.Add) else (lambda a, b: a * b)
+                return reduce(op, rest, self._hoist(e.func(*ours)))
+        return super().node(e)

@@ -28,7 +28,7 @@ DP_FIELDS = ("t", "h", "facold", "h_last", "t_fail", "rtol", "atol", "tend", "mi
 #: Integers carried likewise (``ip[SS_IP_<NAME>]``).
 IP_FIELDS = (
     "fsal", "pending", "reject", "steps", "accepted", "rejected", "evals", "stiff", "iasti", "nonsti",
-    "max_steps", "call_steps", "stage",
+    "max_steps", "call_steps", "stage", "half",
 )  # fmt: skip
 
 #: Processor time of one call into a whole-step C integrator (``clock()``, all threads):
@@ -56,7 +56,7 @@ DOPRI5_STEP = CSignature(
         ("double*", "y"),  # S: the state at dp[t] (in/out)
         ("double*", "y1"),  # S: the end of the pending step
         ("double*", "K"),  # 7 x S: the stages of the pending step; K[0] = f(t, y) when ip[fsal]
-        ("double*", "work"),  # 2 S + 2 n P + N + N n
+        ("double*", "work"),  # 2 S + (2 n + 1) P + N + N n + 2 N n
         ("double", "T"),  # the output time to reach
         ("double*", "yT"),  # S: y(T)
         ("double*", "dp"),
@@ -122,8 +122,10 @@ def incidence(flat: FlatRHS) -> tuple[np.ndarray, np.ndarray]:
     right-hand side sums a robot's pair forces in this order, on any number of threads."""
     pi, pj = flat.pairs
     k = np.arange(len(pi), dtype=np.int64)
-    if flat.half:  # pair k gives +force to pi[k] and -force to pj[k]
-        return robot_csr(flat.N, np.concatenate([pi, pj]), np.concatenate([k, -k - 1]))
+    if flat.half:  # pair k gives +force to pi[k] and -force to pj[k]; each robot's in increasing k
+        robots = np.concatenate([pi, pj])
+        order = np.lexsort((np.concatenate([k, k]), robots))
+        return robot_csr(flat.N, robots[order], np.concatenate([k, -k - 1])[order])
     return robot_csr(flat.N, pi, k)
 
 
@@ -167,6 +169,7 @@ class CStepper:
         self._inc = np.zeros(0, dtype=np.int64)
         self._work = np.zeros(0)
         self._ip[self.IP["call_steps"]] = 2**62 if call_steps is None else max(1, int(call_steps))
+        self._ip[self.IP["half"]] = int(flat.half)
         self._dp[self.DP["call_seconds"]] = max(0.0, float(call_seconds))
 
     # --- the ode-like view that sim.simulate's bookkeeping reads ---
@@ -299,7 +302,7 @@ class CompiledDopri5(CStepper):
         return self
 
     def _work_size(self, P: int) -> int:
-        return 2 * self.S + (2 * self.flat.n + 1) * P + self.flat.N + self.flat.N * self.flat.n
+        return 2 * self.S + (2 * self.flat.n + 1) * P + self.flat.N + 3 * self.flat.N * self.flat.n  # ys, ysti, F, vdr, Xs, acc
 
     def _stale_positions(self, P: int) -> int:
         return 2 * self.S + (2 * self.flat.n + 1) * P + self.flat.N  # after the stage arguments, F and V-dot's shares

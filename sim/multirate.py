@@ -446,7 +446,7 @@ MR_DP_FIELDS = (
 #: Integers carried likewise (``ip[SS_MR_IP_<NAME>]``).
 MR_IP_FIELDS = (
     "fsal", "stage", "after_reject", "steps", "rejected", "evals", "refined_steps", "refined_evals", "max_steps",
-    "call_steps", "budget_kind", "refine_par_min",
+    "call_steps", "budget_kind", "refine_par_min", "half",
 )  # fmt: skip
 _MDP = {name: k for k, name in enumerate(MR_DP_FIELDS)}
 _MIP = {name: k for k, name in enumerate(MR_IP_FIELDS)}
@@ -475,7 +475,7 @@ MULTIRATE_STEP = CSignature(
         ("double*", "y"),  # S: the state at dp[t] (in/out)
         ("double*", "y1"),  # S: the end of the step in progress
         ("double*", "K"),  # 7 x S: its stages; K[0] = f(t, y) when ip[fsal]
-        ("double*", "work"),  # S + 2 n P + N + N n + 2 N
+        ("double*", "work"),  # S + (2 n + 1) P + N + N n + 2 N + 2 N n
         ("long long*", "iwork"),  # 2 N
         ("double", "T"),  # the output time to reach (steps are cut to land on it)
         ("double*", "dp"),
@@ -601,7 +601,7 @@ class CompiledMultirate(_dopri5.CStepper):
         self._indptr, self._nbr = _dopri5.adjacency(self.flat)
 
     def _work_size(self, P: int) -> int:
-        return self.S + (2 * self.n + 1) * P + 3 * self.N + self.N * self.n
+        return self.S + (2 * self.n + 1) * P + 3 * self.N + 3 * self.N * self.n  # ys, F, vdr, Xs, sq, sel, acc
 
     def _stale_positions(self, P: int) -> int:
         return self.S + (2 * self.n + 1) * P + self.N  # after the stage, F and V-dot's shares

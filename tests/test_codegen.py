@@ -111,6 +111,35 @@ def test_compiled_batches_are_the_compiled_functions_called_one_by_one(name, rng
     assert empty["force"].shape == (0, X.shape[1]) and empty["Q"].shape == (0,)
 
 
+@pytest.mark.parametrize(
+    "name", ["egg", "egg-rotating-scaling", "egg-rotating-feedforward", "shell-3d-added-mass-helix", "circle"]
+)
+def test_the_hoisted_dynamics_are_the_robot_function(name, rng):
+    # ss_robot_dyn(..., tau = ss_time(t)) is the robot function's acc, thetahat_dot and f with the
+    # terms of t alone computed once: the same values (to rounding: CasADi may order the sums
+    # differently) on random states, and on a moving region t reaches them through tau only.
+    ctrl = dict(DESIGNS)[name]
+    design = cg.build(ctrl, gains())
+    time, dyn = cg.robot_dynamics(design)
+    t, X, V, H, _, _, swarm = _states(ctrl, 12, rng)
+    rho, rhod = rng.normal(size=X.shape), rng.normal(size=X.shape)
+    at = [X[0], V[0], H[0], rho[0], rhod[0], swarm.alpha[0], swarm.theta[0]]
+    moving = not np.array_equal(design.robot(t, *at)[0].full(), design.robot(t + 1.0, *at)[0].full())
+    assert (time.numel_out(0) > 0) == moving  # tau is empty exactly when the region stands still
+    for i in range(len(X)):
+        ti = t + rng.uniform(0, 3)
+        args = [ti, X[i], V[i], H[i], rho[i], rhod[i], swarm.alpha[i], swarm.theta[i]]
+        ref = design.robot.call(dict(zip(cg.ROBOT_INPUTS, args)))
+        got = dyn.call(dict(zip([*cg.ROBOT_INPUTS, "tau"], [*args, time(ti)])))
+        ref = {k: v.full() for k, v in ref.items()}
+        got = {k: v.full() for k, v in got.items()}
+        for key in ("acc", "thetahat_dot", "f"):
+            assert _close(got[key], ref[key]), (name, key)
+        if moving:  # a wrong t with the right tau: still the right values
+            wrong = dyn.call(dict(zip([*cg.ROBOT_INPUTS, "tau"], [ti + 1.0, *args[1:], time(ti)])))
+            assert _close(wrong["acc"].full(), ref["acc"]), name
+
+
 def test_a_sparse_output_is_made_dense_in_its_rows():
     # The batched C writes an output's nonzeros (CasADi's compressed layout); a column with
     # structural zeros, rows 0 and 2 of 3 here, comes back dense with zeros in row 1.

@@ -103,7 +103,10 @@ def test_a_call_pauses_after_its_time_slice_and_the_run_is_the_same():
 
 
 def test_trajectories_do_not_depend_on_the_thread_count():
-    # 1,000 robots (the paper's density): at SS_PAR_MIN, so the pair and robot loops run on both threads.
+    # 1,000 robots (the paper's density): at SS_PAR_MIN, so at 2 threads the pair and robot loops run in
+    # parallel (pair forces gathered per robot through the incidence list) and at 1 thread on the serial
+    # path (scattered in list order): the incidence list orders each robot's pairs as the list does, so
+    # the two give the same sums bit for bit.
     runs = []
     for threads in (1, 2):
         sets = ["robots.count=1000", "region.radius=4.75", "simulation.duration=0.01", "simulation.method=dopri5"]

@@ -303,6 +303,18 @@ def test_multirate_trajectories_do_not_depend_on_the_thread_count():
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
 
 
+def test_the_global_rhs_on_both_threads_is_the_serial_one():
+    # At 1,000 robots (SS_PAR_MIN) the multirate global right-hand side runs in parallel on 2
+    # threads and on the serial path on 1: the same steps and states, bit for bit.
+    setup = _swarm(1000, 0.01)
+    out = []
+    for threads in (1, 2):
+        cm, flat = _compiled(setup, threads=threads)
+        assert cm.advance(0.01) == CStatus.OK
+        out.append((cm.y.copy(), _counts(cm, flat)))
+    assert np.array_equal(out[0][0], out[1][0]) and out[0][1] == out[1][1]
+
+
 @pytest.mark.parametrize(("backend", "in_c"), [("compiled", True), ("casadi", False)])
 def test_simulate_runs_the_multirate_step_in_c_on_the_compiled_backend(monkeypatch, backend, in_c):
     made = []

@@ -6,7 +6,7 @@ import casadi as ca
 import numpy as np
 import pytest
 import sympy as sp
-from swarmshape.codegen import CodegenError, to_casadi
+from swarmshape.codegen import CodegenError, TimeHoisting, to_casadi
 
 a, b, c = sp.symbols("a b c", real=True)
 
@@ -81,3 +81,28 @@ def test_unknown_constructs_are_errors(expr, match):
     sx = ca.SX.sym("z", 3)
     with pytest.raises(CodegenError, match=match):
         to_casadi(expr, {a: sx[0], b: sx[1], c: sx[2]})
+
+
+def test_time_hoisting_takes_the_largest_terms_of_t_alone():
+    # e = a sin t + b cos²t + 3t + k sin(t) a + a b, k a gain (a number in the graph), a, b states.
+    # By hand: the largest subexpressions of t (and k) alone are sin t, cos²t, 3t and k sin t (the
+    # t-and-k factors of the product k·sin t·a gathered into one); a b has no t and stays.
+    t, k = sp.symbols("t k", real=True)
+    e = a * sp.sin(t) + b * sp.cos(t) ** 2 + 3 * t + k * sp.sin(t) * a + a * b
+    st, sx = ca.SX.sym("t"), ca.SX.sym("z", 2)
+    hoist = TimeHoisting({t: st, k: ca.SX(2.5), a: sx[0], b: sx[1]}, t, {k})
+    out = hoist(e)
+    assert set(hoist.terms) == {sp.sin(t), sp.cos(t) ** 2, 3 * t, k * sp.sin(t)}
+    assert not ca.depends_on(out, st)  # t enters through tau alone
+    tau = ca.vertcat(*hoist.tau)
+    fn = ca.Function("f", [sx, tau], [out])
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        tv, (av, bv) = rng.uniform(-5, 5), rng.uniform(-3, 3, 2)
+        taus = [float(term.subs({t: tv, k: 2.5})) for term in hoist.terms]
+        want = av * np.sin(tv) + bv * np.cos(tv) ** 2 + 3 * tv + 2.5 * np.sin(tv) * av + av * bv
+        assert float(fn([av, bv], taus)) == pytest.approx(want, rel=1e-13, abs=1e-13)
+    # nothing of t alone: nothing hoisted, the plain translation
+    plain = TimeHoisting({t: st, k: ca.SX(2.5), a: sx[0], b: sx[1]}, t, {k})
+    plain(a * b + k * a)
+    assert plain.terms == [] and plain.tau == []

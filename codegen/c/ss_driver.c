@@ -5,6 +5,7 @@
      SS_R2                     r^2, the squared minimum distance (8)
      SS_SZ_ARG .. SS_SZ_W      CasADi work sizes (the larger of the two functions)
      SS_NOUT, SS_FIDX, SS_VDIDX  outputs of ss_robot, the index of f and of Vdot
+     SS_NTAU                   terms of t alone in ss_robot_dyn (ss_time's output)
      SS_NPOUT                  outputs of ss_pair
      SS_OK, SS_STALE, ...      the status codes (codegen.CStatus)
    and declares ss_swarm_rhs, ss_robot_batch and ss_pair_batch from codegen.driver's
@@ -18,6 +19,31 @@ static void ss_blame(long long* where, long long i, long long j) {
     where[0] = i;
     where[1] = j;
   }
+}
+
+/* 0 when every one of the count values is finite: x * 0 is +-0 for a finite x and NaN
+   for an infinite or NaN one (not folded away without -ffast-math), and a sum of zeros
+   is zero.  One multiply-add per value where isfinite branches per value. */
+static int ss_nonfinite(const double* x, int count) {
+  double z = 0.0;
+  int c;
+  for (c = 0; c < count; ++c) z += x[c] * 0.0;
+  return !(z == 0.0);
+}
+
+#define SS_TAU_LEN (SS_NTAU > 0 ? SS_NTAU : 1)
+
+/* tau = ss_time(t): the terms of ss_robot_dyn that depend on t alone (the region's path,
+   codegen.functions.robot_dynamics), computed once for all the robots at time t.  0, or
+   SS_ROBOT_FAILED when the CasADi function reports a failure. */
+static int ss_tau(double t, double* tau) {
+  const casadi_real* arg[SS_SZ_ARG];
+  casadi_real* res[SS_SZ_RES];
+  casadi_int iw[SS_SZ_IW];
+  casadi_real w[SS_SZ_W];
+  arg[0] = &t;
+  res[0] = tau;
+  return ss_time(arg, res, iw, w, 0) ? SS_ROBOT_FAILED : SS_OK;
 }
 
 /* y = [X (N x n), V (N x n), H (N x p)] row-major; dy = [V, acc, thetahat_dot].

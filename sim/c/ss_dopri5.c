@@ -54,9 +54,94 @@ typedef struct {
   double* F;   /* P x SS_FW: force, force_dot of each listed pair, then 1 if the pair is within r (else 0 and no force) */
   double* vdr; /* N: each robot's share of V-dot (29) */
   double* Xs;  /* N x n: the positions of a state that found the list stale */
+  double* acc; /* 2 N n: one thread's sums rho, rhodot */
+  int half;    /* pair k's force goes to pi[k] with + and, when half, to pj[k] with - */
   long long* where;
   long long evals;
 } ss_sys;
+
+/* The robot terms of robot ii from its sums rho, rhod: dy's rows of robot ii; *vd its
+   share of V-dot (29) when s->nq, else 0.  tau: ss_time(t) (ss_tau). */
+static int ss_sys_robot(const ss_sys* s, double t, const double* tau, const double* X, const double* V,
+                        const double* H, long long ii, const double* rho, const double* rhod, double* dy, double* vd,
+                        const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w) {
+  const long long N = s->N;
+  double fv[SS_M];
+  int c, code;
+  for (c = 0; c < SS_N; ++c) dy[ii * SS_N + c] = V[ii * SS_N + c];
+  arg[0] = &t; arg[1] = X + ii * SS_N; arg[2] = V + ii * SS_N; arg[3] = H + ii * SS_P;
+  arg[4] = rho; arg[5] = rhod; arg[6] = s->alpha + ii; arg[7] = s->theta + ii * SS_P;
+  res[0] = dy + N * SS_N + ii * SS_N; res[1] = dy + 2 * N * SS_N + ii * SS_P;
+  if (s->nq) { /* V-dot is wanted: the whole robot function */
+    for (c = 2; c < SS_NOUT; ++c) res[c] = 0;
+    res[SS_FIDX] = fv;
+    res[SS_VDIDX] = vd;
+    code = ss_robot(arg, res, iw, w, 0) ? SS_ROBOT_FAILED : SS_OK;
+  } else { /* only what the integrator needs */
+    res[2] = fv;
+    *vd = 0.0;
+    arg[8] = tau;
+    code = ss_robot_dyn(arg, res, iw, w, 0) ? SS_ROBOT_FAILED : SS_OK;
+  }
+  if (!code && ss_nonfinite(fv, SS_M)) code = SS_ROBOT_NONFINITE;
+  return code;
+}
+
+/* The right-hand side on one thread: each pair's force added to its first robot and
+   subtracted from its second as the pairs come, in the list's order.  A robot's sum
+   then takes its pairs in increasing k, which is the order of its incidence list
+   (sim.dopri5.incidence), so that this and the parallel path below give the same
+   numbers bit for bit. */
+static int ss_sys_rhs_serial(ss_sys* s, double t, const double* tau, const double* X, const double* V, const double* H,
+                             double* dy) {
+  const casadi_real* arg[SS_SZ_ARG];
+  casadi_real* res[SS_SZ_RES];
+  casadi_int iw[SS_SZ_IW];
+  casadi_real w[SS_SZ_W];
+  const long long N = s->N, P = s->P;
+  double* rho = s->acc;
+  double* rhod = s->acc + N * SS_N;
+  double fk[2 * SS_N], q2, qq, vd, vdot = 0.0;
+  long long k, ii, jj;
+  int c, code;
+  memset(rho, 0, (size_t)(2 * N * SS_N) * sizeof(double));
+  for (k = 0; k < P; ++k) {
+    ii = s->pairs[k];
+    jj = s->pairs[P + k];
+    q2 = 0.0;
+    for (c = 0; c < SS_N; ++c) {
+      qq = X[ii * SS_N + c] - X[jj * SS_N + c];
+      q2 += qq * qq;
+    }
+    if (!(q2 < SS_R2)) continue; /* g = r^2 - |dx|^2 <= 0: force and force_dot are 0 */
+    arg[0] = X + ii * SS_N; arg[1] = X + jj * SS_N; arg[2] = V + ii * SS_N; arg[3] = V + jj * SS_N;
+    res[0] = fk; res[1] = fk + SS_N; res[2] = 0;
+    code = ss_pair(arg, res, iw, w, 0) ? SS_PAIR_FAILED : ss_nonfinite(fk, 2 * SS_N) ? SS_PAIR_NONFINITE : SS_OK;
+    if (code) {
+      ss_blame(s->where, ii, jj);
+      return code;
+    }
+    for (c = 0; c < SS_N; ++c) {
+      rho[ii * SS_N + c] += fk[c];
+      rhod[ii * SS_N + c] += fk[SS_N + c];
+    }
+    if (s->half)
+      for (c = 0; c < SS_N; ++c) {
+        rho[jj * SS_N + c] -= fk[c];
+        rhod[jj * SS_N + c] -= fk[SS_N + c];
+      }
+  }
+  for (ii = 0; ii < N; ++ii) {
+    code = ss_sys_robot(s, t, tau, X, V, H, ii, rho + ii * SS_N, rhod + ii * SS_N, dy, &vd, arg, res, iw, w);
+    if (code) {
+      ss_blame(s->where, ii, -1);
+      return code;
+    }
+    vdot += vd; /* robot by robot, as the parallel path sums s->vdr */
+  }
+  if (s->nq) dy[N * (2 * SS_N + SS_P)] = vdot / s->q_unit;
+  return SS_OK;
+}
 
 static int ss_sys_rhs(ss_sys* s, double t, const double* y, double* dy) {
   const long long N = s->N, P = s->P;
@@ -65,7 +150,7 @@ static int ss_sys_rhs(ss_sys* s, double t, const double* y, double* dy) {
   const double* H = y + 2 * N * SS_N;
   long long bad_pair = P, bad_robot = N, i;
   int pair_status = SS_OK, robot_status = SS_OK, d;
-  double d2, dd, vdot = 0.0;
+  double d2, dd, vdot = 0.0, tau[SS_TAU_LEN];
   if (s->X0) {
     for (i = 0; i < N; ++i) {
       d2 = 0.0;
@@ -81,13 +166,20 @@ static int ss_sys_rhs(ss_sys* s, double t, const double* y, double* dy) {
     }
   }
   s->evals++; /* a stale call is not an evaluation */
-#pragma omp parallel num_threads(s->threads) if (N >= SS_PAR_MIN && s->threads > 1)
+  if (ss_tau(t, tau)) {
+    ss_blame(s->where, 0, -1);
+    return SS_ROBOT_FAILED;
+  }
+  if (!(N >= SS_PAR_MIN && s->threads > 1)) return ss_sys_rhs_serial(s, t, tau, X, V, H, dy);
+  /* the half list's pair k is the k-th entry of both its robots' incidence lists' orders
+     (increasing k), whichever thread sums them */
+#pragma omp parallel num_threads(s->threads)
   {
     const casadi_real* arg[SS_SZ_ARG];
     casadi_real* res[SS_SZ_RES];
     casadi_int iw[SS_SZ_IW];
     casadi_real w[SS_SZ_W];
-    double fv[SS_M], vd, rho[SS_N], rhod[SS_N], r[SS_N], rd[SS_N], q2, qq;
+    double vd, rho[SS_N], rhod[SS_N], r[SS_N], rd[SS_N], q2, qq;
     const double* f;
     long long k, a, e, ii, jj;
     int c, code;
@@ -105,9 +197,7 @@ static int ss_sys_rhs(ss_sys* s, double t, const double* y, double* dy) {
       if (!(q2 < SS_R2)) continue; /* g = r^2 - |dx|^2 <= 0: force and force_dot are 0 */
       arg[0] = X + ii * SS_N; arg[1] = X + jj * SS_N; arg[2] = V + ii * SS_N; arg[3] = V + jj * SS_N;
       res[0] = fk; res[1] = fk + SS_N; res[2] = 0;
-      code = ss_pair(arg, res, iw, w, 0) ? SS_PAIR_FAILED : SS_OK;
-      for (c = 0; c < 2 * SS_N && !code; ++c)
-        if (!isfinite(fk[c])) code = SS_PAIR_NONFINITE;
+      code = ss_pair(arg, res, iw, w, 0) ? SS_PAIR_FAILED : ss_nonfinite(fk, 2 * SS_N) ? SS_PAIR_NONFINITE : SS_OK;
       if (code) {
 #pragma omp critical(ss_blame_pair)
         if (k < bad_pair) { bad_pair = k; pair_status = code; }
@@ -129,22 +219,7 @@ static int ss_sys_rhs(ss_sys* s, double t, const double* y, double* dy) {
             for (c = 0; c < SS_N; ++c) { r[c] -= f[c]; rd[c] -= f[SS_N + c]; }
         }
         for (c = 0; c < SS_N; ++c) { rho[c] = r[c]; rhod[c] = rd[c]; }
-        for (c = 0; c < SS_N; ++c) dy[ii * SS_N + c] = V[ii * SS_N + c];
-        arg[0] = &t; arg[1] = X + ii * SS_N; arg[2] = V + ii * SS_N; arg[3] = H + ii * SS_P;
-        arg[4] = rho; arg[5] = rhod; arg[6] = s->alpha + ii; arg[7] = s->theta + ii * SS_P;
-        res[0] = dy + N * SS_N + ii * SS_N; res[1] = dy + 2 * N * SS_N + ii * SS_P;
-        if (s->nq) { /* V-dot is wanted: the whole robot function */
-          for (c = 2; c < SS_NOUT; ++c) res[c] = 0;
-          res[SS_FIDX] = fv;
-          res[SS_VDIDX] = &vd;
-          code = ss_robot(arg, res, iw, w, 0) ? SS_ROBOT_FAILED : SS_OK;
-        } else { /* only what the integrator needs */
-          res[2] = fv;
-          vd = 0.0;
-          code = ss_robot_dyn(arg, res, iw, w, 0) ? SS_ROBOT_FAILED : SS_OK;
-        }
-        for (c = 0; c < SS_M && !code; ++c)
-          if (!isfinite(fv[c])) code = SS_ROBOT_NONFINITE;
+        code = ss_sys_robot(s, t, tau, X, V, H, ii, rho, rhod, dy, &vd, arg, res, iw, w);
         if (code) {
 #pragma omp critical(ss_blame_robot)
           if (ii < bad_robot) { bad_robot = ii; robot_status = code; }
@@ -168,14 +243,30 @@ static int ss_sys_rhs(ss_sys* s, double t, const double* y, double* dy) {
   return SS_OK;
 }
 
+/* The stage sums with the tableau's entries as constants, one term per stage (the
+   compiler folds ss_A[1][0] and the others, and can keep the sum in registers): the same
+   operations in the same order as acc = 0; acc += a_q K_q for q = 0, 1, ..., so the same
+   numbers bit for bit as the loop over q they replace, in a fifth of the instructions. */
+#define SS_K(q) (K[(q) * S + c])
+#define SS_SUM1(a) (0.0 + (a)[0] * SS_K(0))
+#define SS_SUM2(a) (SS_SUM1(a) + (a)[1] * SS_K(1))
+#define SS_SUM3(a) (SS_SUM2(a) + (a)[2] * SS_K(2))
+#define SS_SUM4(a) (SS_SUM3(a) + (a)[3] * SS_K(3))
+#define SS_SUM5(a) (SS_SUM4(a) + (a)[4] * SS_K(4))
+#define SS_SUM6(a) (SS_SUM5(a) + (a)[5] * SS_K(5))
+#define SS_SUM7(a) (SS_SUM6(a) + (a)[6] * SS_K(6))
+
 /* out = y + h sum_{q < st} A[st][q] K[q] */
 static void ss_combine(long long S, const double* y, const double* K, int st, double h, double* out) {
   long long c;
-  int q;
-  for (c = 0; c < S; ++c) {
-    double acc = 0.0;
-    for (q = 0; q < st; ++q) acc += ss_A[st][q] * K[q * S + c];
-    out[c] = y[c] + h * acc;
+  switch (st) {
+  case 1: for (c = 0; c < S; ++c) out[c] = y[c] + h * SS_SUM1(ss_A[1]); break;
+  case 2: for (c = 0; c < S; ++c) out[c] = y[c] + h * SS_SUM2(ss_A[2]); break;
+  case 3: for (c = 0; c < S; ++c) out[c] = y[c] + h * SS_SUM3(ss_A[3]); break;
+  case 4: for (c = 0; c < S; ++c) out[c] = y[c] + h * SS_SUM4(ss_A[4]); break;
+  case 5: for (c = 0; c < S; ++c) out[c] = y[c] + h * SS_SUM5(ss_A[5]); break;
+  default: /* the solution's weights (stage 6 evaluates f at the step's end, FSAL) */
+    for (c = 0; c < S; ++c) out[c] = y[c] + h * SS_SUM6(ss_B);
   }
 }
 
@@ -189,11 +280,7 @@ static void ss_dense(long long S, const double* y, const double* K, double theta
     pw = theta;
     for (q = 0; q < 4; ++q) { b[s] += ss_P[s][q] * pw; pw *= theta; }
   }
-  for (c = 0; c < S; ++c) {
-    double acc = 0.0;
-    for (s = 0; s < 7; ++s) acc += b[s] * K[s * S + c];
-    out[c] = y[c] + h * acc;
-  }
+  for (c = 0; c < S; ++c) out[c] = y[c] + h * SS_SUM7(b);
 }
 
 /* HINIT of dopri5.f: an initial step from f0 and one more evaluation (into K[1]). */
@@ -232,18 +319,19 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
   const long long S = N * (2 * SS_N + SS_P) + nq;
   double* ys = work;          /* S: a stage's argument */
   double* ysti = work + S;    /* S: the sixth stage's argument (stiffness test) */
-  double* Ffree = work + 2 * S; /* P x (2n + 1), then N (vdr), then N n (Xs) */
+  double* Ffree = work + 2 * S; /* P x (2n + 1), then N (vdr), N n (Xs), 2 N n (acc) */
   const double rtol = dp[SS_DP_RTOL], atol = dp[SS_DP_ATOL], tend = dp[SS_DP_TEND], min_step = dp[SS_DP_MIN_STEP];
   double t = dp[SS_DP_T], h = dp[SS_DP_H], facold = dp[SS_DP_FACOLD];
   double err, sk, fac11, fac, hnew, stnum, stden, hlamb, tnew;
   long long c, budget = ip[SS_IP_CALL_STEPS];
   const clock_t c0 = clock();
-  int st, q, code, last;
+  int st, code, last;
   ss_sys s;
   s.N = N; s.P = P; s.S = S; s.nq = (int)nq; s.threads = threads < 1 ? 1 : threads;
   s.alpha = alpha; s.theta = theta; s.pairs = pairs; s.inc_ptr = inc_ptr; s.inc = inc;
   s.X0 = X0; s.max_disp2 = max_disp2; s.q_unit = dp[SS_DP_Q_UNIT];
-  s.F = Ffree; s.vdr = Ffree + P * SS_FW; s.Xs = s.vdr + N; s.where = where; s.evals = 0;
+  s.F = Ffree; s.vdr = Ffree + P * SS_FW; s.Xs = s.vdr + N; s.acc = s.Xs + N * SS_N; s.half = (int)ip[SS_IP_HALF];
+  s.where = where; s.evals = 0;
 
 #define SS_LEAVE(status)                 \
   do {                                   \
@@ -292,15 +380,7 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
        the step would find the first stage stale again against the new list. */
     for (st = ip[SS_IP_STAGE] ? (int)ip[SS_IP_STAGE] : 1; st < 7; ++st) {
       double* arg = st == 6 ? y1 : st == 5 ? ysti : ys;
-      if (st < 6) {
-        ss_combine(S, y, K, st, h, arg);
-      } else {
-        for (c = 0; c < S; ++c) {
-          double acc = 0.0;
-          for (q = 0; q < 6; ++q) acc += ss_B[q] * K[q * S + c];
-          y1[c] = y[c] + h * acc;
-        }
-      }
+      ss_combine(S, y, K, st, h, arg);
       dp[SS_DP_T_FAIL] = t + ss_C[st] * h;
       code = ss_sys_rhs(&s, t + ss_C[st] * h, arg, K + st * S);
       if (code) {
@@ -311,8 +391,7 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
     ip[SS_IP_STAGE] = 0;
     err = 0.0;
     for (c = 0; c < S; ++c) {
-      double e = 0.0;
-      for (q = 0; q < 7; ++q) e += ss_E[q] * K[q * S + c];
+      const double e = SS_SUM7(ss_E);
       sk = atol + rtol * fmax(fabs(y[c]), fabs(y1[c]));
       err += (h * e / sk) * (h * e / sk);
     }

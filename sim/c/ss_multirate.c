@@ -253,7 +253,7 @@ CASADI_SYMBOL_EXPORT int ss_multirate(long long N, const double* alpha, const do
   const double rtol = dp[SS_MR_DP_RTOL], atol = dp[SS_MR_DP_ATOL], min_step = dp[SS_MR_DP_MIN_STEP];
   const double max_fraction = dp[SS_MR_DP_MAX_FRACTION], rc2 = dp[SS_MR_DP_R_CONTACT] * dp[SS_MR_DP_R_CONTACT];
   double* ys = work;            /* S: a stage's argument */
-  double* Ffree = work + S;     /* P x (2n + 1), then N (vdr), then N n (Xs) */
+  double* Ffree = work + S;     /* P x (2n + 1), then N (vdr), N n (Xs), N (sq), N (sel), 2 N n (acc) */
   double* sq = Ffree + P * SS_FW + N + N * SS_N; /* N: each robot's sum of squares */
   double* sel = sq + N;         /* N: a copy of sq for the selection */
   long long* mark = iwork;      /* N */
@@ -266,7 +266,8 @@ CASADI_SYMBOL_EXPORT int ss_multirate(long long N, const double* alpha, const do
   s.N = N; s.P = P; s.S = S; s.nq = 0; s.threads = threads < 1 ? 1 : threads;
   s.alpha = alpha; s.theta = theta; s.pairs = pairs; s.inc_ptr = inc_ptr; s.inc = inc;
   s.X0 = X0; s.max_disp2 = max_disp2; s.q_unit = 1.0;
-  s.F = Ffree; s.vdr = Ffree + P * SS_FW; s.Xs = s.vdr + N; s.where = where; s.evals = 0;
+  s.F = Ffree; s.vdr = Ffree + P * SS_FW; s.Xs = s.vdr + N; s.acc = sel + N; s.half = (int)ip[SS_MR_IP_HALF];
+  s.where = where; s.evals = 0;
   par = N >= SS_PAR_MIN && s.threads > 1;
 
 #define SS_MR_LEAVE(status)         \

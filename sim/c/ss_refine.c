@@ -175,8 +175,8 @@ static int ss_nbhd_build(const ss_ctx* cx, const long long* R, long long k, cons
 
 /* Row i of dZ = f(t, Z) (robot R[i]): SS_OK, SS_STALE, or the failure (SS_PAIR_FAILED,
    SS_PAIR_NONFINITE with the neighbour in *jbad, SS_ROBOT_FAILED, SS_ROBOT_NONFINITE). */
-static int ss_eval_robot(const ss_ctx* cx, const long long* R, long long i, double t, const double* Z,
-                         const ss_nbhd* nb, double* dZ, long long* jbad) {
+static int ss_eval_robot(const ss_ctx* cx, const long long* R, long long i, double t, const double* tau,
+                         const double* Z, const ss_nbhd* nb, double* dZ, long long* jbad) {
   const casadi_real* arg[SS_SZ_ARG];
   casadi_real* res[SS_SZ_RES];
   casadi_int iw[SS_SZ_IW];
@@ -208,8 +208,7 @@ static int ss_eval_robot(const ss_ctx* cx, const long long* R, long long i, doub
     res[0] = f; res[1] = fd; res[2] = 0;
     *jbad = cx->nbr[q];
     if (ss_pair(arg, res, iw, w, 0)) return SS_PAIR_FAILED;
-    for (d = 0; d < SS_N; ++d)
-      if (!isfinite(f[d]) || !isfinite(fd[d])) return SS_PAIR_NONFINITE;
+    if (ss_nonfinite(f, SS_N) || ss_nonfinite(fd, SS_N)) return SS_PAIR_NONFINITE;
     for (d = 0; d < SS_N; ++d) { r[d] += f[d]; rd[d] += fd[d]; }
   }
   /* summed in r, rd (not rho, rhod, whose addresses the call takes: they stay in registers) */
@@ -219,8 +218,9 @@ static int ss_eval_robot(const ss_ctx* cx, const long long* R, long long i, doub
   arg[4] = rho; arg[5] = rhod; arg[6] = cx->alpha + g; arg[7] = cx->theta + g * SS_P;
   res[0] = dZ + i * SS_W + SS_N; res[1] = dZ + i * SS_W + 2 * SS_N;
   res[2] = fv;
+  arg[8] = tau;
   if (ss_robot_dyn(arg, res, iw, w, 0)) return SS_ROBOT_FAILED; /* no V, V-dot: only the dynamics */
-  for (d = 0; d < SS_M; ++d) if (!isfinite(fv[d])) return SS_ROBOT_NONFINITE;
+  if (ss_nonfinite(fv, SS_M)) return SS_ROBOT_NONFINITE;
   for (d = 0; d < SS_N; ++d) dZ[i * SS_W + d] = zi[SS_N + d];
   return SS_OK;
 }
@@ -233,7 +233,9 @@ static int ss_eval(ss_ctx* cx, const long long* R, long long k, double t, const 
   long long i, l, bad = k, jbad = -1;
   int code = SS_OK;
   const int par = k >= cx->par_min && cx->threads > 1;
+  double tau[SS_TAU_LEN];
   cx->robot_evals += k;
+  if (ss_tau(t, tau)) return ss_fail(cx, SS_ROBOT_FAILED, R[0], -1, t);
   for (l = 0; l < nb->nl; ++l) ss_weights(nb->lt0[l], nb->lh[l], t, nb->hb + l * 7);
 #pragma omp parallel num_threads(cx->threads) if (par)
   {
@@ -246,7 +248,7 @@ static int ss_eval(ss_ctx* cx, const long long* R, long long k, double t, const 
     }
 #pragma omp for schedule(static)
     for (i = 0; i < k; ++i) {
-      c = ss_eval_robot(cx, R, i, t, Z, nb, dZ, &jb);
+      c = ss_eval_robot(cx, R, i, t, tau, Z, nb, dZ, &jb);
       if (c) {
 #pragma omp critical(ss_refine_blame)
         if (i < bad) { bad = i; code = c; jbad = jb; }
