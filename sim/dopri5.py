@@ -21,14 +21,15 @@ from swarmshape.codegen import CSignature, CStatus
 
 from swarmshape import codegen
 
+from .neighbours import NeighbourList
 from .rhs import FlatRHS
 
 #: Doubles carried from one call of ``ss_dopri5`` to the next (``dp[SS_DP_<NAME>]``).
-DP_FIELDS = ("t", "h", "facold", "h_last", "t_fail", "rtol", "atol", "tend", "min_step", "q_unit", "call_seconds")
+DP_FIELDS = ("t", "h", "facold", "h_last", "t_fail", "rtol", "atol", "tend", "min_step", "q_unit", "call_seconds", "rn2")
 #: Integers carried likewise (``ip[SS_IP_<NAME>]``).
 IP_FIELDS = (
     "fsal", "pending", "reject", "steps", "accepted", "rejected", "evals", "stiff", "iasti", "nonsti",
-    "max_steps", "call_steps", "stage", "half",
+    "max_steps", "call_steps", "stage", "half", "cap", "P", "rebuilds", "need",
 )  # fmt: skip
 
 #: Processor time of one call into a whole-step C integrator (``clock()``, all threads):
@@ -47,16 +48,16 @@ DOPRI5_STEP = CSignature(
         ("const double*", "alpha"),
         ("const double*", "theta"),
         ("long long", "P"),
-        ("const long long*", "pairs"),  # [pi (P), pj (P)]
-        ("const long long*", "inc_ptr"),  # N + 1: CSR of each robot's pairs
-        ("const long long*", "inc"),  # k (+force of pair k) or -k-1 (-force)
-        ("const double*", "X0"),  # N x n positions the list was built at
+        ("long long*", "pairs"),  # [pi (P), pj (P)], room for 2 ip[cap]: rebuilt here when dp[rn2] > 0
+        ("long long*", "inc_ptr"),  # N + 1: CSR of each robot's pairs
+        ("long long*", "inc"),  # k (+force of pair k) or -k-1 (-force); room for 2 ip[cap]
+        ("double*", "X0"),  # N x n positions the list was built at
         ("double", "max_disp2"),
         ("int", "threads"),
         ("double*", "y"),  # S: the state at dp[t] (in/out)
         ("double*", "y1"),  # S: the end of the pending step
         ("double*", "K"),  # 7 x S: the stages of the pending step; K[0] = f(t, y) when ip[fsal]
-        ("double*", "work"),  # 2 S + (2 n + 1) P + N + N n + 2 N n
+        ("double*", "work"),  # 2 S + (2 n + 1) cap + N + N n + 2 N n
         ("double", "T"),  # the output time to reach
         ("double*", "yT"),  # S: y(T)
         ("double*", "dp"),
@@ -156,6 +157,8 @@ class CStepper:
 
     DP: dict[str, int]
     IP: dict[str, int]
+    #: Whether the C reads the list in both orders (``indptr``, ``nbr``: :func:`adjacency`).
+    ADJACENCY = False
 
     def __init__(self, flat: FlatRHS, threads: int, call_steps: int | None, call_seconds: float) -> None:
         self.flat = flat
@@ -166,7 +169,11 @@ class CStepper:
         self._ip = np.zeros(len(self.IP), dtype=np.int64)
         self._where = np.full(2, -1, dtype=np.int64)
         self._inc_ptr = np.zeros(flat.N + 1, dtype=np.int64)
-        self._inc = np.zeros(0, dtype=np.int64)
+        self._indptr = np.zeros(flat.N + 1, dtype=np.int64)
+        self._cap = 0
+        self._pairbuf = self._inc = self._nbr = np.zeros(0, dtype=np.int64)
+        if isinstance(flat.neighbours, NeighbourList):
+            self._dp[self.DP["rn2"]] = flat.neighbours.rN**2
         self._work = np.zeros(0)
         self._ip[self.IP["call_steps"]] = 2**62 if call_steps is None else max(1, int(call_steps))
         self._ip[self.IP["half"]] = int(flat.half)
@@ -199,12 +206,44 @@ class CStepper:
         return self._where
 
     def rebuild_at(self, X: np.ndarray) -> None:
-        """The neighbour list at X, its incidence (:func:`incidence`), and room in the work array."""
-        self.flat.rebuild(np.ascontiguousarray(X))
-        self._inc_ptr, self._inc = incidence(self.flat)
-        size = self._work_size(len(self.flat.pairs[0]))
+        """The neighbour list at X built here, its incidence (:func:`incidence`) and, for a
+        subclass whose C reads it, :func:`adjacency`, copied into the arrays the C rebuilds
+        them in (with room for half as many pairs again), and room in the work array.
+
+        With a plain radius list (:class:`sim.neighbours.NeighbourList`) the C rebuilds the
+        list itself when it finds it stale (``ss_list_build``: the same pairs in the same
+        order, so the same run bit for bit), and returns ``CStatus.STALE`` only when its
+        arrays are too small; other lists are rebuilt here each time.
+        """
+        flat, ip = self.flat, self._ip
+        flat.rebuild(np.ascontiguousarray(X))
+        table = flat.pair_table
+        P = table.shape[1]
+        if P > self._cap:
+            self._cap = max(P + P // 2, int(ip[self.IP["need"]])) + 16
+            self._pairbuf = np.zeros(2 * self._cap, dtype=np.int64)
+            self._inc = np.zeros(2 * self._cap, dtype=np.int64)
+            self._nbr = np.zeros(2 * self._cap, dtype=np.int64)
+            ip[self.IP["cap"]] = self._cap
+        self._pairbuf[: 2 * P] = table.ravel()
+        flat.adopt(self._pairbuf[: 2 * P].reshape(2, P), built=0)
+        for (ptr, values), (ptr_buf, buf) in zip(
+            (incidence(flat), adjacency(flat) if self.ADJACENCY else (self._indptr, self._nbr[:0])),
+            ((self._inc_ptr, self._inc), (self._indptr, self._nbr)),
+        ):
+            ptr_buf[:] = ptr
+            buf[: values.size] = values
+        ip[self.IP["P"]] = P
+        size = self._work_size(P)
         if self._work.size < size:
             self._work = np.zeros(max(size, int(1.25 * self._work.size)))
+
+    def _adopt_rebuilt(self, before: int) -> None:
+        """After a call: the list the C rebuilt in place (if it did) becomes the list's."""
+        built = int(self._ip[self.IP["rebuilds"]]) - before
+        if built:
+            P = int(self._ip[self.IP["P"]])
+            self.flat.adopt(self._pairbuf[: 2 * P].reshape(2, P), built=built)
 
     def _work_size(self, P: int) -> int:
         """Doubles of the C's work array with P pairs listed."""
@@ -301,17 +340,22 @@ class CompiledDopri5(CStepper):
         self.rebuild_at(self.flat.layout.split(self.y[: self.flat.size])[0])
         return self
 
-    def _work_size(self, P: int) -> int:
-        return 2 * self.S + (2 * self.flat.n + 1) * P + self.flat.N + 3 * self.flat.N * self.flat.n  # ys, ysti, F, vdr, Xs, acc
+    def _work_size(self, P: int) -> int:  # F has room for cap pairs
+        return (
+            2 * self.S + (2 * self.flat.n + 1) * self._cap + self.flat.N + 3 * self.flat.N * self.flat.n
+        )  # ys, ysti, F, vdr, Xs, acc
 
     def _stale_positions(self, P: int) -> int:
-        return 2 * self.S + (2 * self.flat.n + 1) * P + self.flat.N  # after the stage arguments, F and V-dot's shares
+        return 2 * self.S + (2 * self.flat.n + 1) * self._cap + self.flat.N  # after the stage arguments, F and V-dot's shares
 
     def _call(self, T: float, threads: int) -> int:
-        flat, pairs = self.flat, self.flat.pair_table
-        return self._fn(
-            flat.N, self.nq, self._alpha.ctypes.data, self._theta.ctypes.data, pairs.shape[1], pairs.ctypes.data,
+        flat, ip = self.flat, self._ip
+        before = int(ip[_IP["rebuilds"]])
+        status = self._fn(
+            flat.N, self.nq, self._alpha.ctypes.data, self._theta.ctypes.data, int(ip[_IP["P"]]), self._pairbuf.ctypes.data,
             self._inc_ptr.ctypes.data, self._inc.ctypes.data, flat.list_positions.ctypes.data, flat.max_disp2,
             threads, self.y.ctypes.data, self._y1.ctypes.data, self._K.ctypes.data, self._work.ctypes.data,
-            T, self.y_out.ctypes.data, self._dp.ctypes.data, self._ip.ctypes.data, self._where.ctypes.data,
+            T, self.y_out.ctypes.data, self._dp.ctypes.data, ip.ctypes.data, self._where.ctypes.data,
         )  # fmt: skip
+        self._adopt_rebuilt(before)
+        return status

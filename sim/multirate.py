@@ -442,11 +442,12 @@ class MultirateDopri5(OdeStepper):
 #: Doubles carried from one call of ``ss_multirate`` to the next (``dp[SS_MR_DP_<NAME>]``).
 MR_DP_FIELDS = (
     "t", "h", "h_step", "h_next", "t_fail", "rtol", "atol", "min_step", "r_contact", "max_fraction", "call_seconds",
+    "rn2",
 )  # fmt: skip
 #: Integers carried likewise (``ip[SS_MR_IP_<NAME>]``).
 MR_IP_FIELDS = (
     "fsal", "stage", "after_reject", "steps", "rejected", "evals", "refined_steps", "refined_evals", "max_steps",
-    "call_steps", "budget_kind", "refine_par_min", "half",
+    "call_steps", "budget_kind", "refine_par_min", "half", "cap", "P", "rebuilds", "need",
 )  # fmt: skip
 _MDP = {name: k for k, name in enumerate(MR_DP_FIELDS)}
 _MIP = {name: k for k, name in enumerate(MR_IP_FIELDS)}
@@ -464,18 +465,18 @@ MULTIRATE_STEP = CSignature(
         ("const double*", "alpha"),
         ("const double*", "theta"),
         ("long long", "P"),
-        ("const long long*", "pairs"),  # [pi (P), pj (P)], each pair once
-        ("const long long*", "inc_ptr"),  # N + 1: CSR of each robot's pairs (the right-hand side's sums)
-        ("const long long*", "inc"),  # k (+force of pair k) or -k-1 (-force)
-        ("const long long*", "indptr"),  # N + 1: CSR neighbour list, both orders (flagging, refinement)
-        ("const long long*", "nbr"),
-        ("const double*", "X0"),  # N x n positions the list was built at
+        ("long long*", "pairs"),  # [pi (P), pj (P)], each pair once; room for 2 ip[cap]: rebuilt here when dp[rn2] > 0
+        ("long long*", "inc_ptr"),  # N + 1: CSR of each robot's pairs (the right-hand side's sums)
+        ("long long*", "inc"),  # k (+force of pair k) or -k-1 (-force); room for 2 ip[cap]
+        ("long long*", "indptr"),  # N + 1: CSR neighbour list, both orders (flagging, refinement)
+        ("long long*", "nbr"),  # room for 2 ip[cap]
+        ("double*", "X0"),  # N x n positions the list was built at
         ("double", "max_disp2"),
         ("int", "threads"),
         ("double*", "y"),  # S: the state at dp[t] (in/out)
         ("double*", "y1"),  # S: the end of the step in progress
         ("double*", "K"),  # 7 x S: its stages; K[0] = f(t, y) when ip[fsal]
-        ("double*", "work"),  # S + (2 n + 1) P + N + N n + 2 N + 2 N n
+        ("double*", "work"),  # S + (2 n + 1) cap + N + N n + 2 N + 2 N n
         ("long long*", "iwork"),  # 2 N
         ("double", "T"),  # the output time to reach (steps are cut to land on it)
         ("double*", "dp"),
@@ -536,6 +537,7 @@ class CompiledMultirate(_dopri5.CStepper):
     stiff = 0  # no stiffness test (the interface of sim.dopri5.CompiledDopri5)
     DP = _MDP
     IP = _MIP
+    ADJACENCY = True
 
     def __init__(
         self, flat: FlatRHS, *, r: float, rtol: float, atol: float, min_step: float, max_steps: int, threads: int,
@@ -553,8 +555,6 @@ class CompiledMultirate(_dopri5.CStepper):
             self._dp[_MDP[name]] = value
         self._ip[_MIP["max_steps"]] = max_steps
         self._ip[_MIP["refine_par_min"]] = refine_par_min
-        self._indptr = np.zeros(self.N + 1, dtype=np.int64)
-        self._nbr = np.zeros(0, dtype=np.int64)
         self._iwork = np.zeros(2 * self.N, dtype=np.int64)
         self._target: float | None = None
 
@@ -595,16 +595,11 @@ class CompiledMultirate(_dopri5.CStepper):
         self.rebuild_at(self.flat.layout.split(self.y)[0])
         return self
 
-    def rebuild_at(self, X: np.ndarray) -> None:
-        """As :meth:`CStepper.rebuild_at`, and the list in both orders (:meth:`MultirateDopri5._adjacency`)."""
-        super().rebuild_at(X)
-        self._indptr, self._nbr = _dopri5.adjacency(self.flat)
-
-    def _work_size(self, P: int) -> int:
-        return self.S + (2 * self.n + 1) * P + 3 * self.N + 3 * self.N * self.n  # ys, F, vdr, Xs, sq, sel, acc
+    def _work_size(self, P: int) -> int:  # F has room for cap pairs
+        return self.S + (2 * self.n + 1) * self._cap + 3 * self.N + 3 * self.N * self.n  # ys, F, vdr, Xs, sq, sel, acc
 
     def _stale_positions(self, P: int) -> int:
-        return self.S + (2 * self.n + 1) * P + self.N  # after the stage, F and V-dot's shares
+        return self.S + (2 * self.n + 1) * self._cap + self.N  # after the stage, F and V-dot's shares
 
     def advance(self, T: float) -> int:
         """Integrate to exactly T (then :attr:`y_out`); a :class:`codegen.CStatus`.
@@ -622,11 +617,13 @@ class CompiledMultirate(_dopri5.CStepper):
         return status
 
     def _call(self, T: float, threads: int) -> int:
-        flat, pairs = self.flat, self.flat.pair_table
-        return self._fn(
-            flat.N, self._alpha.ctypes.data, self._theta.ctypes.data, pairs.shape[1], pairs.ctypes.data,
+        flat, before = self.flat, int(self._ip[_MIP["rebuilds"]])
+        status = self._fn(
+            flat.N, self._alpha.ctypes.data, self._theta.ctypes.data, int(self._ip[_MIP["P"]]), self._pairbuf.ctypes.data,
             self._inc_ptr.ctypes.data, self._inc.ctypes.data, self._indptr.ctypes.data, self._nbr.ctypes.data,
             flat.list_positions.ctypes.data, flat.max_disp2, threads, self.y.ctypes.data, self._y1.ctypes.data,
             self._K.ctypes.data, self._work.ctypes.data, self._iwork.ctypes.data, T, self._dp.ctypes.data,
             self._ip.ctypes.data, self._where.ctypes.data,
         )  # fmt: skip
+        self._adopt_rebuilt(before)
+        return status

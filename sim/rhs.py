@@ -143,6 +143,13 @@ class FlatRHS:
         np.copyto(self._X0, X)
         self.rebuilds += 1
 
+    def adopt(self, pairs: np.ndarray, built: int = 1) -> None:
+        """Use ``pairs`` (2, P), a list :meth:`rebuild` would make, built elsewhere (the whole-step
+        C's own rebuild, ``sim.dopri5``) at the positions :attr:`list_positions` already
+        hold; ``built`` rebuilds are counted."""
+        self._pairs = pairs
+        self.rebuilds += int(built)
+
     def _stale(self, X: np.ndarray) -> bool:
         d2 = np.einsum("ij,ij->i", X - self._X0, X - self._X0)
         return not bool(np.all(d2 < self.max_disp2)) and not np.array_equal(X, self._X0)

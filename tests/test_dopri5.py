@@ -110,14 +110,66 @@ def test_trajectories_do_not_depend_on_the_thread_count():
     runs = []
     for threads in (1, 2):
         sets = ["robots.count=1000", "region.radius=4.75", "simulation.duration=0.01", "simulation.method=dopri5"]
+        sets.append("simulation.list_radius=0.302")  # the C rebuilds the list and its incidence lists
         setup = load_scenario("paper-circle", [*sets, f"simulation.threads={threads}"]).setup()
         res = sim.simulate(setup)
         assert res.status == sim.Status.OK
         runs.append(res)
     a, b = runs
-    assert a.rhs_evaluations == b.rhs_evaluations and a.steps == b.steps
+    assert a.rhs_evaluations == b.rhs_evaluations and a.steps == b.steps and a.rebuilds == b.rebuilds > 3
     for name in ("X", "V", "H", "lyapunov"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+class _InPython:
+    """A neighbour function that is not a :class:`sim.NeighbourList`: the whole-step C
+    then returns STALE and the list is rebuilt in Python (FlatRHS.rebuild, cKDTree)."""
+
+    def __init__(self, nl: sim.NeighbourList) -> None:
+        self.nl = nl
+
+    def __call__(self, X):
+        return self.nl(X)
+
+
+def _rebuild_counted(flat: sim.FlatRHS) -> list:
+    calls: list = []
+    rebuild = flat.rebuild
+    flat.rebuild = lambda X: (calls.append(1), rebuild(X))[-1]
+    return calls
+
+
+@pytest.mark.parametrize("symmetric", [True, False])
+def test_the_list_the_c_rebuilds_is_the_list_python_rebuilds(symmetric):
+    # The C rebuilds a stale radius list itself (a grid of cells no smaller than r_N, each
+    # robot's neighbours sorted): the same pairs in the same order as FlatRHS.rebuild from
+    # cKDTree -- each pair once (half, i < j) or in both orders -- so the same run, bit for bit,
+    # as one whose list is rebuilt in Python, with Python entered once for the first list.
+    setup, problem = _problem(count=40, duration=1.0)
+    base = problem.flat
+    nl = sim.NeighbourList(setup.gains.r, 1.05 * setup.gains.r)  # stale after 0.0075 m: many rebuilds
+    runs = []
+    for neighbours in (nl, _InPython(nl)):
+        flat = sim.FlatRHS(base.backend, base.swarm, neighbours, nl.max_displacement, symmetric=symmetric)
+        calls = _rebuild_counted(flat)
+        solver = CompiledDopri5(
+            flat, rtol=1e-6, atol=1e-9, min_step=1e-12, max_steps=10**6, duration=1.0, threads=1, call_seconds=0.0
+        )  # fmt: skip
+        # Started where the robots are 10x farther apart, the first list holds no pair and the
+        # C's arrays have no room; moved back to the real start, the C's first rebuild
+        # finds them too small and returns to Python, which makes room for half as many pairs again.
+        spread = problem.y0.copy()
+        spread[: flat.N * flat.n] *= 10.0
+        solver.set_initial_value(spread, 0.0)
+        assert flat.pair_table.shape[1] == 0
+        np.copyto(solver.y, problem.y0)
+        assert solver.advance(1.0) == CStatus.OK
+        runs.append((solver.y_out.copy(), flat.pair_table.copy(), flat.list_positions.copy(), flat.rebuilds, len(calls)))
+        assert flat.half == symmetric
+    (y_c, pairs_c, x0_c, built_c, calls_c), (y_py, pairs_py, x0_py, built_py, calls_py) = runs
+    # Python's rebuilds: the first list and the overflow (C), or every one
+    assert built_c == built_py > 20 and calls_c == 2 and calls_py == built_py
+    assert np.array_equal(pairs_c, pairs_py) and np.array_equal(x0_c, x0_py) and np.array_equal(y_c, y_py)
 
 
 def test_dense_output_holds_the_tolerance_between_steps():

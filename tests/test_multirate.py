@@ -303,6 +303,40 @@ def test_multirate_trajectories_do_not_depend_on_the_thread_count():
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
 
 
+class _InPython:
+    """Not a :class:`sim.NeighbourList`: the whole-step C returns STALE and Python rebuilds."""
+
+    def __init__(self, nl: sim.NeighbourList) -> None:
+        self.nl = nl
+
+    def __call__(self, X):
+        return self.nl(X)
+
+
+def test_the_lists_the_c_rebuilds_are_the_lists_python_rebuilds():
+    # The multirate C rebuilds a stale list itself, with its incidence and both-order lists
+    # (found stale by a global stage, or inside the refinement: the step retried at H / 2):
+    # the same run, bit for bit, as one whose lists are rebuilt in Python.
+    setup = _swarm(300, 0.05)
+    nl = sim.NeighbourList(setup.gains.r, 1.05 * setup.gains.r)
+    runs = []
+    for neighbours in (nl, _InPython(nl)):
+        cm, flat = _compiled(setup)
+        flat.neighbours = neighbours
+        flat.max_disp2 = nl.max_displacement**2
+        cm = CompiledMultirate(flat, r=setup.gains.r, rtol=RTOL, atol=ATOL, min_step=1e-12, max_steps=2**62,
+                               threads=1, call_seconds=0.0).set_initial_value(cm.y.copy(), 0.0)  # fmt: skip
+        calls: list = []
+        rebuild = flat.rebuild
+        flat.rebuild = lambda X, calls=calls, rebuild=rebuild: (calls.append(1), rebuild(X))[-1]
+        assert cm.advance(0.05) == CStatus.OK and cm.refined_steps > 0
+        runs.append((cm.y.copy(), _counts(cm, flat), flat.pair_table.copy(), len(calls)))
+    (y_c, counts_c, pairs_c, calls_c), (y_py, counts_py, pairs_py, calls_py) = runs
+    # rebuilds: the two starts (in Python), then every one in C, or in Python
+    assert counts_c == counts_py and counts_c[-1] > 10 and calls_c == 0 and calls_py == counts_py[-1] - 2
+    assert np.array_equal(pairs_c, pairs_py) and np.array_equal(y_c, y_py)
+
+
 def test_the_global_rhs_on_both_threads_is_the_serial_one():
     # At 1,000 robots (SS_PAR_MIN) the multirate global right-hand side runs in parallel on 2
     # threads and on the serial path on 1: the same steps and states, bit for bit.

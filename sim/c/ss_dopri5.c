@@ -58,7 +58,157 @@ typedef struct {
   int half;    /* pair k's force goes to pi[k] with + and, when half, to pj[k] with - */
   long long* where;
   long long evals;
+  /* the list rebuilt here (rN2 > 0; else the caller rebuilds it on SS_STALE): into
+     pairs_w (2 cap), inc_ptr_w (N + 1), inc_w (2 cap) and X0_w, the arrays pairs,
+     inc_ptr, inc and X0 point to */
+  double rN2;
+  long long cap, rebuilds, need;
+  long long* pairs_w;
+  long long* inc_ptr_w;
+  long long* inc_w;
+  double* X0_w;
+  long long* indptr_w; /* N + 1 and 2 cap: the list in both orders (sim.dopri5.adjacency), or 0 */
+  long long* nbr_w;
 } ss_sys;
+
+static int ss_cmp_ll(const void* a, const void* b) {
+  const long long x = *(const long long*)a, y = *(const long long*)b;
+  return (x > y) - (x < y);
+}
+
+/* The neighbour list at X (N x n) from a grid of cells no smaller than r_N: every pair
+   with |x_i - x_j|^2 <= rN2 (as cKDTree.query_pairs), in increasing (i, j) -- with
+   i < j when half, in both orders otherwise: the list FlatRHS.rebuild makes from
+   sim.neighbours.NeighbourList -- into pairs ([pi (P), pj (P)], room for 2 cap), and its
+   incidence lists (sim.dopri5.incidence) into inc_ptr and inc, and when indptr is not 0
+   each robot's neighbours (sim.dopri5.adjacency) into indptr and nbr.  Returns P; -1 - P when
+   P > cap (nothing usable written); -1 when a position is not finite or memory is short. */
+static long long ss_list_build(long long N, const double* X, double rN2, int half, long long cap, long long* pairs,
+                               long long* inc_ptr, long long* inc, long long* indptr, long long* nbr) {
+  double lo[SS_N], hi[SS_N], h = sqrt(rN2), cells, diff, d2;
+  long long nc[SS_N], stride[SS_N], ci[SS_N], cc, ncells, i, j, k, a, m, P = 0, *start, *order, *cell, *tmp;
+  int d, o, off[SS_N], ok;
+  if (N <= 0) return 0;
+  for (d = 0; d < SS_N; ++d) lo[d] = hi[d] = X[d];
+  for (i = 0; i < N; ++i)
+    for (d = 0; d < SS_N; ++d) {
+      if (!isfinite(X[i * SS_N + d])) return -1;
+      lo[d] = fmin(lo[d], X[i * SS_N + d]);
+      hi[d] = fmax(hi[d], X[i * SS_N + d]);
+    }
+  for (;;) { /* cells of side h >= r_N, at most 2 N + 64 of them (a sparse swarm: larger cells) */
+    cells = 1.0;
+    for (d = 0; d < SS_N; ++d) cells *= floor((hi[d] - lo[d]) / h) + 1.0;
+    if (cells <= 2.0 * (double)N + 64.0) break;
+    h *= 2.0;
+  }
+  ncells = 1;
+  for (d = 0; d < SS_N; ++d) {
+    nc[d] = (long long)floor((hi[d] - lo[d]) / h) + 1;
+    stride[d] = ncells;
+    ncells *= nc[d];
+  }
+  start = (long long*)malloc((size_t)(ncells + 1 + 3 * N) * sizeof(long long));
+  if (!start) return -1;
+  order = start + ncells + 1;
+  cell = order + N;
+  tmp = cell + N;
+  memset(start, 0, (size_t)(ncells + 1) * sizeof(long long));
+  for (i = 0; i < N; ++i) {
+    cc = 0;
+    for (d = 0; d < SS_N; ++d) {
+      a = (long long)((X[i * SS_N + d] - lo[d]) / h);
+      cc += (a < nc[d] ? a : nc[d] - 1) * stride[d];
+    }
+    cell[i] = cc;
+    start[cc + 1]++;
+  }
+  for (cc = 0; cc < ncells; ++cc) start[cc + 1] += start[cc];
+  for (i = 0; i < N; ++i) order[start[cell[i]]++] = i; /* a cell's robots in increasing i */
+  for (cc = ncells; cc > 0; --cc) start[cc] = start[cc - 1];
+  start[0] = 0;
+  for (i = 0; i < N; ++i) {
+    for (d = 0; d < SS_N; ++d) {
+      ci[d] = (cell[i] / stride[d]) % nc[d];
+      off[d] = -1;
+    }
+    m = 0;
+    for (;;) { /* the 3^n cells around robot i's */
+      ok = 1;
+      cc = 0;
+      for (d = 0; d < SS_N && ok; ++d) {
+        a = ci[d] + off[d];
+        ok = a >= 0 && a < nc[d];
+        cc += a * stride[d];
+      }
+      if (ok)
+        for (k = start[cc]; k < start[cc + 1]; ++k) {
+          j = order[k];
+          if (half ? j <= i : j == i) continue;
+          d2 = 0.0;
+          for (d = 0; d < SS_N; ++d) {
+            diff = X[i * SS_N + d] - X[j * SS_N + d];
+            d2 += diff * diff;
+          }
+          if (d2 <= rN2) tmp[m++] = j;
+        }
+      for (o = 0; o < SS_N && ++off[o] > 1; ++o) off[o] = -1;
+      if (o == SS_N) break;
+    }
+    if (m > 1) qsort(tmp, (size_t)m, sizeof(long long), ss_cmp_ll);
+    for (k = 0; k < m; ++k, ++P)
+      if (P < cap) {
+        pairs[P] = i;
+        pairs[cap + P] = tmp[k];
+      }
+  }
+  free(start);
+  if (P > cap) return -1 - P;
+  memmove(pairs + P, pairs + cap, (size_t)P * sizeof(long long));
+  /* incidence: robot r's codes in increasing k (k: +force, -k-1: -force of a half list's pj) */
+  memset(inc_ptr, 0, (size_t)(N + 1) * sizeof(long long));
+  for (k = 0; k < P; ++k) {
+    inc_ptr[pairs[k] + 1]++;
+    if (half) inc_ptr[pairs[P + k] + 1]++;
+  }
+  for (i = 0; i < N; ++i) inc_ptr[i + 1] += inc_ptr[i];
+  for (k = 0; k < P; ++k) {
+    inc[inc_ptr[pairs[k]]++] = k;
+    if (half) inc[inc_ptr[pairs[P + k]]++] = -k - 1;
+  }
+  for (i = N; i > 0; --i) inc_ptr[i] = inc_ptr[i - 1];
+  inc_ptr[0] = 0;
+  if (indptr) { /* robot r's pj[k] for pi[k] = r in increasing k, then (half) its pi[k] for pj[k] = r */
+    memset(indptr, 0, (size_t)(N + 1) * sizeof(long long));
+    for (k = 0; k < P; ++k) {
+      indptr[pairs[k] + 1]++;
+      if (half) indptr[pairs[P + k] + 1]++;
+    }
+    for (i = 0; i < N; ++i) indptr[i + 1] += indptr[i];
+    for (k = 0; k < P; ++k) nbr[indptr[pairs[k]]++] = pairs[P + k];
+    if (half)
+      for (k = 0; k < P; ++k) nbr[indptr[pairs[P + k]]++] = pairs[k];
+    for (i = N; i > 0; --i) indptr[i] = indptr[i - 1];
+    indptr[0] = 0;
+  }
+  return P;
+}
+
+/* The list rebuilt at X, where it is exact (s->rN2 > 0): 0, or 1 when the caller must
+   rebuild it (s->need: the pairs it needs room for, 0 if X is not finite). */
+static int ss_sys_relist(ss_sys* s, const double* X) {
+  const long long got = s->rN2 > 0.0 ? ss_list_build(s->N, X, s->rN2, s->half, s->cap, s->pairs_w, s->inc_ptr_w,
+                                                      s->inc_w, s->indptr_w, s->nbr_w)
+                                     : -1;
+  if (got < 0) {
+    s->need = got < -1 ? -1 - got : 0;
+    return 1;
+  }
+  memcpy(s->X0_w, X, (size_t)(s->N * SS_N) * sizeof(double));
+  s->P = got;
+  s->rebuilds++;
+  return 0;
+}
 
 /* The robot terms of robot ii from its sums rho, rhod: dy's rows of robot ii; *vd its
    share of V-dot (29) when s->nq, else 0.  tau: ss_time(t) (ss_tau). */
@@ -144,11 +294,11 @@ static int ss_sys_rhs_serial(ss_sys* s, double t, const double* tau, const doubl
 }
 
 static int ss_sys_rhs(ss_sys* s, double t, const double* y, double* dy) {
-  const long long N = s->N, P = s->P;
+  const long long N = s->N;
   const double* X = y;
   const double* V = y + N * SS_N;
   const double* H = y + 2 * N * SS_N;
-  long long bad_pair = P, bad_robot = N, i;
+  long long P, bad_pair, bad_robot = N, i;
   int pair_status = SS_OK, robot_status = SS_OK, d;
   double d2, dd, vdot = 0.0, tau[SS_TAU_LEN];
   if (s->X0) {
@@ -159,13 +309,15 @@ static int ss_sys_rhs(ss_sys* s, double t, const double* y, double* dy) {
         d2 += dd * dd;
       }
       /* d2 == 0: a robot exactly where the list was built (the list is exact there) */
-      if (!(d2 < s->max_disp2) && d2 > 0.0) {
-        memcpy(s->Xs, X, (size_t)(N * SS_N) * sizeof(double));
-        return SS_STALE;
-      }
+      if (!(d2 < s->max_disp2) && d2 > 0.0) break;
+    }
+    if (i < N && ss_sys_relist(s, X)) { /* stale: rebuilt here at X, or by the caller */
+      memcpy(s->Xs, X, (size_t)(N * SS_N) * sizeof(double));
+      return SS_STALE;
     }
   }
   s->evals++; /* a stale call is not an evaluation */
+  P = bad_pair = s->P;
   if (ss_tau(t, tau)) {
     ss_blame(s->where, 0, -1);
     return SS_ROBOT_FAILED;
@@ -312,14 +464,14 @@ static int ss_initial_step(ss_sys* s, double t, const double* y, double* K, doub
 }
 
 CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alpha, const double* theta, long long P,
-                                   const long long* pairs, const long long* inc_ptr, const long long* inc,
-                                   const double* X0, double max_disp2, int threads, double* y, double* y1, double* K,
+                                   long long* pairs, long long* inc_ptr, long long* inc, double* X0, double max_disp2, int threads, double* y, double* y1, double* K,
                                    double* work, double T, double* yT, double* dp, long long* ip, long long* where) {
   const double beta = 0.04, expo1 = 0.2 - 0.04 * 0.75, safe = 0.9, facc1 = 5.0, facc2 = 0.1;
   const long long S = N * (2 * SS_N + SS_P) + nq;
   double* ys = work;          /* S: a stage's argument */
   double* ysti = work + S;    /* S: the sixth stage's argument (stiffness test) */
-  double* Ffree = work + 2 * S; /* P x (2n + 1), then N (vdr), N n (Xs), 2 N n (acc) */
+  double* Ffree = work + 2 * S; /* cap x (2n + 1), then N (vdr), N n (Xs), 2 N n (acc) */
+  const long long cap = ip[SS_IP_CAP];
   const double rtol = dp[SS_DP_RTOL], atol = dp[SS_DP_ATOL], tend = dp[SS_DP_TEND], min_step = dp[SS_DP_MIN_STEP];
   double t = dp[SS_DP_T], h = dp[SS_DP_H], facold = dp[SS_DP_FACOLD];
   double err, sk, fac11, fac, hnew, stnum, stden, hlamb, tnew;
@@ -330,8 +482,10 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
   s.N = N; s.P = P; s.S = S; s.nq = (int)nq; s.threads = threads < 1 ? 1 : threads;
   s.alpha = alpha; s.theta = theta; s.pairs = pairs; s.inc_ptr = inc_ptr; s.inc = inc;
   s.X0 = X0; s.max_disp2 = max_disp2; s.q_unit = dp[SS_DP_Q_UNIT];
-  s.F = Ffree; s.vdr = Ffree + P * SS_FW; s.Xs = s.vdr + N; s.acc = s.Xs + N * SS_N; s.half = (int)ip[SS_IP_HALF];
+  s.F = Ffree; s.vdr = Ffree + cap * SS_FW; s.Xs = s.vdr + N; s.acc = s.Xs + N * SS_N; s.half = (int)ip[SS_IP_HALF];
   s.where = where; s.evals = 0;
+  s.rN2 = dp[SS_DP_RN2]; s.cap = cap; s.rebuilds = 0; s.need = 0;
+  s.pairs_w = pairs; s.inc_ptr_w = inc_ptr; s.inc_w = inc; s.X0_w = X0; s.indptr_w = 0; s.nbr_w = 0;
 
 #define SS_LEAVE(status)                 \
   do {                                   \
@@ -339,6 +493,9 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
     dp[SS_DP_H] = h;                     \
     dp[SS_DP_FACOLD] = facold;           \
     ip[SS_IP_EVALS] += s.evals;          \
+    ip[SS_IP_P] = s.P;                   \
+    ip[SS_IP_REBUILDS] += s.rebuilds;    \
+    ip[SS_IP_NEED] = s.need;             \
     return (status);                     \
   } while (0)
 

@@ -245,16 +245,16 @@ done:
 }
 
 CASADI_SYMBOL_EXPORT int ss_multirate(long long N, const double* alpha, const double* theta, long long P,
-                                      const long long* pairs, const long long* inc_ptr, const long long* inc,
-                                      const long long* indptr, const long long* nbr, const double* X0,
-                                      double max_disp2, int threads, double* y, double* y1, double* K, double* work,
+                                      long long* pairs, long long* inc_ptr, long long* inc, long long* indptr,
+                                      long long* nbr, double* X0, double max_disp2, int threads, double* y, double* y1, double* K, double* work,
                                       long long* iwork, double T, double* dp, long long* ip, long long* where) {
   const long long S = N * SS_W;
   const double rtol = dp[SS_MR_DP_RTOL], atol = dp[SS_MR_DP_ATOL], min_step = dp[SS_MR_DP_MIN_STEP];
   const double max_fraction = dp[SS_MR_DP_MAX_FRACTION], rc2 = dp[SS_MR_DP_R_CONTACT] * dp[SS_MR_DP_R_CONTACT];
   double* ys = work;            /* S: a stage's argument */
-  double* Ffree = work + S;     /* P x (2n + 1), then N (vdr), N n (Xs), N (sq), N (sel), 2 N n (acc) */
-  double* sq = Ffree + P * SS_FW + N + N * SS_N; /* N: each robot's sum of squares */
+  const long long cap = ip[SS_MR_IP_CAP];
+  double* Ffree = work + S;     /* cap x (2n + 1), then N (vdr), N n (Xs), N (sq), N (sel), 2 N n (acc) */
+  double* sq = Ffree + cap * SS_FW + N + N * SS_N; /* N: each robot's sum of squares */
   double* sel = sq + N;         /* N: a copy of sq for the selection */
   long long* mark = iwork;      /* N */
   long long* F = iwork + N;     /* N: the flagged robots, sorted */
@@ -266,7 +266,9 @@ CASADI_SYMBOL_EXPORT int ss_multirate(long long N, const double* alpha, const do
   s.N = N; s.P = P; s.S = S; s.nq = 0; s.threads = threads < 1 ? 1 : threads;
   s.alpha = alpha; s.theta = theta; s.pairs = pairs; s.inc_ptr = inc_ptr; s.inc = inc;
   s.X0 = X0; s.max_disp2 = max_disp2; s.q_unit = 1.0;
-  s.F = Ffree; s.vdr = Ffree + P * SS_FW; s.Xs = s.vdr + N; s.acc = sel + N; s.half = (int)ip[SS_MR_IP_HALF];
+  s.rN2 = dp[SS_MR_DP_RN2]; s.cap = cap; s.rebuilds = 0; s.need = 0;
+  s.pairs_w = pairs; s.inc_ptr_w = inc_ptr; s.inc_w = inc; s.X0_w = X0; s.indptr_w = indptr; s.nbr_w = nbr;
+  s.F = Ffree; s.vdr = Ffree + cap * SS_FW; s.Xs = s.vdr + N; s.acc = sel + N; s.half = (int)ip[SS_MR_IP_HALF];
   s.where = where; s.evals = 0;
   par = N >= SS_PAR_MIN && s.threads > 1;
 
@@ -275,6 +277,9 @@ CASADI_SYMBOL_EXPORT int ss_multirate(long long N, const double* alpha, const do
     dp[SS_MR_DP_T] = t;             \
     dp[SS_MR_DP_H] = h;             \
     ip[SS_MR_IP_EVALS] += s.evals;  \
+    ip[SS_MR_IP_P] = s.P;           \
+    ip[SS_MR_IP_REBUILDS] += s.rebuilds; \
+    ip[SS_MR_IP_NEED] = s.need;     \
     return (status);                \
   } while (0)
   /* a rejected step: the next try at hn (no increase after it), refused below the floor */
@@ -362,8 +367,9 @@ CASADI_SYMBOL_EXPORT int ss_multirate(long long N, const double* alpha, const do
                             nf, y1, ip, where);
         if (code == SS_STALE) {
           /* rebuilt at the step's start, the list is exact there; the step is tried again at H / 2 */
-          memcpy(s.Xs, y, (size_t)(N * SS_N) * sizeof(double));
           SS_MR_REJECT(H * 0.5);
+          if (!ss_sys_relist(&s, y)) continue;
+          memcpy(s.Xs, y, (size_t)(N * SS_N) * sizeof(double));
           SS_MR_LEAVE(SS_STALE);
         }
         if (code) {
