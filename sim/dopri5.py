@@ -2,13 +2,15 @@
 
 :class:`CompiledDopri5` is the default integrator of a compiled run below
 :data:`sim.simulate.AUTO_MULTIRATE` robots.  Python is entered once per output sample
-(and when the neighbour list must be rebuilt, or after about :data:`CALL_SECONDS` of
-work so that a SIGINT is seen): the stages, the error norm, the step-size controller, the stiffness
-test and the continuous extension to the sample times all run in C, and the swarm's
-right-hand side inside them is parallel over pairs and robots (OpenMP) with every sum
-in a fixed order, so that a run gives the same numbers, bit for bit, on any number of
-threads.  It takes the steps of scipy's ``dopri5`` (dopri5.f: the same norm, controller,
-initial step and stiffness test) except that steps are not cut at the output times.
+(and for the first neighbour list, when the C's arrays for a rebuilt one are too small,
+or after about :data:`CALL_SECONDS` of work so that a SIGINT is seen): the stages, the
+error norm, the step-size controller, the stiffness test, the continuous extension to
+the sample times and the neighbour list's rebuilds all run in C, and the swarm's
+right-hand side inside them is parallel over pairs and robots (OpenMP, from three
+threads: on two its serial form is as fast) with every sum in a fixed order, so that a
+run gives the same numbers, bit for bit, on any number of threads.  It takes the steps
+of scipy's ``dopri5`` (dopri5.f: the same norm, controller, initial step and stiffness
+test) except that steps are not cut at the output times.
 """
 
 from __future__ import annotations

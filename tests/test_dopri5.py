@@ -5,7 +5,7 @@
   same up to the order of the pair sums, so they agree to rounding.
 * The step sequence: dopri5.f's controller and HINIT, written once in C, take the same
   accepted steps as scipy's dopri5 (Hairer's Fortran) on the same problem.
-* Thread-count independence: every sum in a fixed order, so 1 and 2 threads give the same
+* Thread-count independence: every sum in a fixed order, so 1 and 3 threads give the same
   trajectories bit for bit (at a size where the parallel loops do run, >= SS_PAR_MIN).
 * Dense output: samples between steps within the tolerance of a tight reference.
 """
@@ -103,12 +103,12 @@ def test_a_call_pauses_after_its_time_slice_and_the_run_is_the_same():
 
 
 def test_trajectories_do_not_depend_on_the_thread_count():
-    # 1,000 robots (the paper's density): at SS_PAR_MIN, so at 2 threads the pair and robot loops run in
-    # parallel (pair forces gathered per robot through the incidence list) and at 1 thread on the serial
-    # path (scattered in list order): the incidence list orders each robot's pairs as the list does, so
-    # the two give the same sums bit for bit.
+    # 1,000 robots (the paper's density): at SS_PAR_MIN, so from SS_PAR_RHS_THREADS = 3 threads the pair
+    # and robot loops run in parallel (pair forces gathered per robot through the incidence list) and on
+    # 1 or 2 threads on the serial path (scattered in list order): the incidence list orders each robot's
+    # pairs as the list does, so they give the same sums bit for bit.  (3 threads on 2 cores: slower, the same.)
     runs = []
-    for threads in (1, 2):
+    for threads in (1, 3):
         sets = ["robots.count=1000", "region.radius=4.75", "simulation.duration=0.01", "simulation.method=dopri5"]
         sets.append("simulation.list_radius=0.302")  # the C rebuilds the list and its incidence lists
         setup = load_scenario("paper-circle", [*sets, f"simulation.threads={threads}"]).setup()

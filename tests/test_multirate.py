@@ -337,16 +337,18 @@ def test_the_lists_the_c_rebuilds_are_the_lists_python_rebuilds():
     assert np.array_equal(pairs_c, pairs_py) and np.array_equal(y_c, y_py)
 
 
-def test_the_global_rhs_on_both_threads_is_the_serial_one():
-    # At 1,000 robots (SS_PAR_MIN) the multirate global right-hand side runs in parallel on 2
-    # threads and on the serial path on 1: the same steps and states, bit for bit.
+def test_the_parallel_global_rhs_is_the_serial_one():
+    # At 1,000 robots (SS_PAR_MIN) the multirate global right-hand side runs in parallel from
+    # SS_PAR_RHS_THREADS = 3 threads and on the serial path below: the same steps and states,
+    # bit for bit (the stage loops and refinement levels run on 2 threads already).
     setup = _swarm(1000, 0.01)
     out = []
-    for threads in (1, 2):
+    for threads in (1, 2, 3):
         cm, flat = _compiled(setup, threads=threads)
         assert cm.advance(0.01) == CStatus.OK
         out.append((cm.y.copy(), _counts(cm, flat)))
-    assert np.array_equal(out[0][0], out[1][0]) and out[0][1] == out[1][1]
+    for y, counts in out[1:]:
+        assert np.array_equal(out[0][0], y) and out[0][1] == counts
 
 
 @pytest.mark.parametrize(("backend", "in_c"), [("compiled", True), ("casadi", False)])

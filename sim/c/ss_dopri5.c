@@ -14,12 +14,15 @@
    interpolates again if T' is still inside it.  Only the end of the run (dp[TEND]) cuts
    a step.
 
-   The right-hand side is the swarm's closed loop, parallel over pairs and then over
-   robots (OpenMP, num_threads = threads), with every sum taken in a fixed order: a
-   pair's force is written to its own slot F[k], each robot sums its pairs in the
-   order of its incidence list (inc_ptr, inc: k for +force, -k-1 for -force), and V-dot
-   and the error norm are summed robot by robot after the parallel loops.  The results
-   do not depend on the number of threads, bit for bit. */
+   The right-hand side is the swarm's closed loop.  On one or two threads (or below
+   SS_PAR_MIN robots) each pair's force is added to its robots as the pairs come, in the
+   list's order; from SS_PAR_RHS_THREADS threads the loops run in parallel over pairs and
+   then over robots (OpenMP, num_threads = threads): a pair's force is written to its own
+   slot F[k] and each robot sums its pairs in the order of its incidence list (inc_ptr,
+   inc: k for +force, -k-1 for -force), increasing k, which is the serial path's order.
+   V-dot and the error norm are summed robot by robot.  The results do not depend on the
+   number of threads, bit for bit.  A stale neighbour list is rebuilt here
+   (ss_list_build) when it is a radius list (dp[RN2] > 0). */
 #include <time.h>
 #ifdef _OPENMP
 #include <omp.h>
@@ -39,6 +42,13 @@ static int ss_pause(long long* budget, long long call_steps, clock_t c0, double 
 
 #ifndef SS_PAR_MIN
 #define SS_PAR_MIN 1000 /* fewer robots: one thread (a parallel region costs more than it gains, and on a shared machine far more) */
+#endif
+/* The parallel right-hand side (pair forces into slots, then each robot's gathered
+   through its incidence list) does about 1.6x the work of the serial one (scattered as
+   the pairs come): measured at 10,000 robots on one thread, 16.8 s against 10.5 s for
+   the same DOPRI5 run, and 11.3-15.4 s on two threads.  It pays from three threads. */
+#ifndef SS_PAR_RHS_THREADS
+#define SS_PAR_RHS_THREADS 3
 #endif
 
 typedef struct {
@@ -322,7 +332,7 @@ static int ss_sys_rhs(ss_sys* s, double t, const double* y, double* dy) {
     ss_blame(s->where, 0, -1);
     return SS_ROBOT_FAILED;
   }
-  if (!(N >= SS_PAR_MIN && s->threads > 1)) return ss_sys_rhs_serial(s, t, tau, X, V, H, dy);
+  if (!(N >= SS_PAR_MIN && s->threads >= SS_PAR_RHS_THREADS)) return ss_sys_rhs_serial(s, t, tau, X, V, H, dy);
   /* the half list's pair k is the k-th entry of both its robots' incidence lists' orders
      (increasing k), whichever thread sums them */
 #pragma omp parallel num_threads(s->threads)
