@@ -148,7 +148,8 @@ def test_paper_circle_outside_states_what_is_reached():
     never increases and Σ Δρ_i = 0; but the far robots' reference velocities reach
     10⁴ m/s in the first milliseconds, robots are driven through each other, and the
     estimates drift (β̂ from 0 to ~1800, M̂ to ~26).  Robots driven onto each other stay
-    paired: about 65 pairs end closer than 1 mm, already paired at t = 15 s, each in a
+    paired: 60-65 pairs end closer than 1 mm (the count moves with the rounding of the pair
+    sums), already paired at t = 15 s, each in a
     ring of neighbours at 0.26–0.29 m, where the pair force makes the pair attracting
     (r √(2/3) < d < r, derived in the two tests below).  And the swarm is dragged, not
     driven: with β̂ ≫ K_s, M ṡ = −(K_s + β)s − k_p Δ + (M̂ − M)ẍ_r + (β̂ − β)ẋ_r (22)
