@@ -236,7 +236,7 @@ class CStepper:
             ptr_buf[:] = ptr
             buf[: values.size] = values
         ip[self.IP["P"]] = P
-        size = self._work_size(P)
+        size = self._work_size()
         if self._work.size < size:
             self._work = np.zeros(max(size, int(1.25 * self._work.size)))
 
@@ -247,12 +247,12 @@ class CStepper:
             P = int(self._ip[self.IP["P"]])
             self.flat.adopt(self._pairbuf[: 2 * P].reshape(2, P), built=built)
 
-    def _work_size(self, P: int) -> int:
-        """Doubles of the C's work array with P pairs listed."""
+    def _work_size(self) -> int:
+        """Doubles of the C's work array, with room for ``_cap`` pairs."""
         raise NotImplementedError
 
-    def _stale_positions(self, P: int) -> int:
-        """Where, in the work array, the C left the N × n positions of a stale state (P pairs listed)."""
+    def _stale_positions(self) -> int:
+        """Where, in the work array, the C left the N × n positions of a stale state."""
         raise NotImplementedError
 
     def _call(self, T: float, threads: int) -> int:
@@ -273,7 +273,7 @@ class CStepper:
             if status != CStatus.STALE:
                 break
             N, n = flat.N, flat.n
-            start = self._stale_positions(flat.pair_table.shape[1])
+            start = self._stale_positions()
             self.rebuild_at(self._work[start : start + N * n].reshape(N, n).copy())
         flat.evaluations += int(self._ip[self.IP["evals"]]) - before
         return int(status)
@@ -342,12 +342,12 @@ class CompiledDopri5(CStepper):
         self.rebuild_at(self.flat.layout.split(self.y[: self.flat.size])[0])
         return self
 
-    def _work_size(self, P: int) -> int:  # F has room for cap pairs
+    def _work_size(self) -> int:  # F has room for cap pairs
         return (
             2 * self.S + (2 * self.flat.n + 1) * self._cap + self.flat.N + 3 * self.flat.N * self.flat.n
         )  # ys, ysti, F, vdr, Xs, acc
 
-    def _stale_positions(self, P: int) -> int:
+    def _stale_positions(self) -> int:
         return 2 * self.S + (2 * self.flat.n + 1) * self._cap + self.flat.N  # after the stage arguments, F and V-dot's shares
 
     def _call(self, T: float, threads: int) -> int:

@@ -595,10 +595,10 @@ class CompiledMultirate(_dopri5.CStepper):
         self.rebuild_at(self.flat.layout.split(self.y)[0])
         return self
 
-    def _work_size(self, P: int) -> int:  # F has room for cap pairs
+    def _work_size(self) -> int:  # F has room for cap pairs
         return self.S + (2 * self.n + 1) * self._cap + 3 * self.N + 3 * self.N * self.n  # ys, F, vdr, Xs, sq, sel, acc
 
-    def _stale_positions(self, P: int) -> int:
+    def _stale_positions(self) -> int:
         return self.S + (2 * self.n + 1) * self._cap + self.N  # after the stage, F and V-dot's shares
 
     def advance(self, T: float) -> int:

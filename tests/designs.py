@@ -138,3 +138,14 @@ def exported_control(lib: ctypes.CDLL, t: float, x, v, theta_hat, alpha: float, 
     ptrs = [a.ctypes.data_as(dbl) for a in arr]
     flag = lib.swarmshape_control(ctypes.c_double(t), *ptrs[:3], ctypes.c_double(alpha), len(arr[3]), *ptrs[3:], u, thd)
     return flag, np.array(u), np.array(thd)
+
+
+class InPython:
+    """A neighbour function that is not a ``sim.NeighbourList``: the whole-step C then
+    returns STALE and the list is rebuilt in Python (FlatRHS.rebuild, cKDTree)."""
+
+    def __init__(self, nl) -> None:
+        self.nl = nl
+
+    def __call__(self, X):
+        return self.nl(X)

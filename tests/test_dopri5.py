@@ -16,6 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from designs import InPython
 from scipy.integrate import ode
 from swarmshape.codegen import CStatus
 from swarmshape.sim.dopri5 import CompiledDopri5
@@ -121,17 +122,6 @@ def test_trajectories_do_not_depend_on_the_thread_count():
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
 
 
-class _InPython:
-    """A neighbour function that is not a :class:`sim.NeighbourList`: the whole-step C
-    then returns STALE and the list is rebuilt in Python (FlatRHS.rebuild, cKDTree)."""
-
-    def __init__(self, nl: sim.NeighbourList) -> None:
-        self.nl = nl
-
-    def __call__(self, X):
-        return self.nl(X)
-
-
 def _rebuild_counted(flat: sim.FlatRHS) -> list:
     calls: list = []
     rebuild = flat.rebuild
@@ -149,7 +139,7 @@ def test_the_list_the_c_rebuilds_is_the_list_python_rebuilds(symmetric):
     base = problem.flat
     nl = sim.NeighbourList(setup.gains.r, 1.05 * setup.gains.r)  # stale after 0.0075 m: many rebuilds
     runs = []
-    for neighbours in (nl, _InPython(nl)):
+    for neighbours in (nl, InPython(nl)):
         flat = sim.FlatRHS(base.backend, base.swarm, neighbours, nl.max_displacement, symmetric=symmetric)
         calls = _rebuild_counted(flat)
         solver = CompiledDopri5(

@@ -14,6 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from designs import InPython
 from swarmshape.codegen import CStatus
 from swarmshape.sim.multirate import CompiledMultirate, MultirateDopri5
 
@@ -303,16 +304,6 @@ def test_multirate_trajectories_do_not_depend_on_the_thread_count():
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
 
 
-class _InPython:
-    """Not a :class:`sim.NeighbourList`: the whole-step C returns STALE and Python rebuilds."""
-
-    def __init__(self, nl: sim.NeighbourList) -> None:
-        self.nl = nl
-
-    def __call__(self, X):
-        return self.nl(X)
-
-
 def test_the_lists_the_c_rebuilds_are_the_lists_python_rebuilds():
     # The multirate C rebuilds a stale list itself, with its incidence and both-order lists
     # (found stale by a global stage, or inside the refinement: the step retried at H / 2):
@@ -320,7 +311,7 @@ def test_the_lists_the_c_rebuilds_are_the_lists_python_rebuilds():
     setup = _swarm(300, 0.05)
     nl = sim.NeighbourList(setup.gains.r, 1.05 * setup.gains.r)
     runs = []
-    for neighbours in (nl, _InPython(nl)):
+    for neighbours in (nl, InPython(nl)):
         cm, flat = _compiled(setup)
         flat.neighbours = neighbours
         flat.max_disp2 = nl.max_displacement**2

@@ -108,11 +108,9 @@ CASADI_SYMBOL_EXPORT int ss_swarm_rhs(double t, long long N, const double* y, lo
       ss_blame(where, i, j);
       return SS_PAIR_FAILED;
     }
-    for (d = 0; d < SS_N; ++d) {
-      if (!isfinite(f[d]) || !isfinite(fd[d])) {
-        ss_blame(where, i, j);
-        return SS_PAIR_NONFINITE;
-      }
+    if (ss_nonfinite(f, SS_N) || ss_nonfinite(fd, SS_N)) {
+      ss_blame(where, i, j);
+      return SS_PAIR_NONFINITE;
     }
     for (d = 0; d < SS_N; ++d) {
       rho[i * SS_N + d] += f[d];
@@ -138,11 +136,9 @@ CASADI_SYMBOL_EXPORT int ss_swarm_rhs(double t, long long N, const double* y, lo
       ss_blame(where, i, -1);
       return SS_ROBOT_FAILED;
     }
-    for (d = 0; d < SS_M; ++d) {
-      if (!isfinite(fv[d])) {
-        ss_blame(where, i, -1);
-        return SS_ROBOT_NONFINITE;
-      }
+    if (ss_nonfinite(fv, SS_M)) {
+      ss_blame(where, i, -1);
+      return SS_ROBOT_NONFINITE;
     }
     vdot += vd;
   }

@@ -86,6 +86,25 @@ static int ss_cmp_ll(const void* a, const void* b) {
   return (x > y) - (x < y);
 }
 
+/* A CSR over robots of the P pairs (each pair's pi, and its pj too when half): ptr[r] is
+   where robot r's entries start; the caller fills them with out[ptr[r]++] = ..., after
+   which ss_csr_end puts ptr back to the starts. */
+static void ss_csr_start(long long N, long long P, const long long* pairs, int half, long long* ptr) {
+  long long k, i;
+  memset(ptr, 0, (size_t)(N + 1) * sizeof(long long));
+  for (k = 0; k < P; ++k) {
+    ptr[pairs[k] + 1]++;
+    if (half) ptr[pairs[P + k] + 1]++;
+  }
+  for (i = 0; i < N; ++i) ptr[i + 1] += ptr[i];
+}
+
+static void ss_csr_end(long long N, long long* ptr) {
+  long long i;
+  for (i = N; i > 0; --i) ptr[i] = ptr[i - 1];
+  ptr[0] = 0;
+}
+
 /* The neighbour list at X (N x n) from a grid of cells no smaller than r_N: every pair
    with |x_i - x_j|^2 <= rN2 (as cKDTree.query_pairs), in increasing (i, j) -- with
    i < j when half, in both orders otherwise: the list FlatRHS.rebuild makes from
@@ -176,30 +195,18 @@ static long long ss_list_build(long long N, const double* X, double rN2, int hal
   if (P > cap) return -1 - P;
   memmove(pairs + P, pairs + cap, (size_t)P * sizeof(long long));
   /* incidence: robot r's codes in increasing k (k: +force, -k-1: -force of a half list's pj) */
-  memset(inc_ptr, 0, (size_t)(N + 1) * sizeof(long long));
-  for (k = 0; k < P; ++k) {
-    inc_ptr[pairs[k] + 1]++;
-    if (half) inc_ptr[pairs[P + k] + 1]++;
-  }
-  for (i = 0; i < N; ++i) inc_ptr[i + 1] += inc_ptr[i];
+  ss_csr_start(N, P, pairs, half, inc_ptr);
   for (k = 0; k < P; ++k) {
     inc[inc_ptr[pairs[k]]++] = k;
     if (half) inc[inc_ptr[pairs[P + k]]++] = -k - 1;
   }
-  for (i = N; i > 0; --i) inc_ptr[i] = inc_ptr[i - 1];
-  inc_ptr[0] = 0;
+  ss_csr_end(N, inc_ptr);
   if (indptr) { /* robot r's pj[k] for pi[k] = r in increasing k, then (half) its pi[k] for pj[k] = r */
-    memset(indptr, 0, (size_t)(N + 1) * sizeof(long long));
-    for (k = 0; k < P; ++k) {
-      indptr[pairs[k] + 1]++;
-      if (half) indptr[pairs[P + k] + 1]++;
-    }
-    for (i = 0; i < N; ++i) indptr[i + 1] += indptr[i];
+    ss_csr_start(N, P, pairs, half, indptr);
     for (k = 0; k < P; ++k) nbr[indptr[pairs[k]]++] = pairs[P + k];
     if (half)
       for (k = 0; k < P; ++k) nbr[indptr[pairs[P + k]]++] = pairs[k];
-    for (i = N; i > 0; --i) indptr[i] = indptr[i - 1];
-    indptr[0] = 0;
+    ss_csr_end(N, indptr);
   }
   return P;
 }
@@ -247,6 +254,25 @@ static int ss_sys_robot(const ss_sys* s, double t, const double* tau, const doub
   return code;
 }
 
+/* Pair k's force and force_dot into fk (2 n) when its robots are within r (*within = 1);
+   else *within = 0 (g = r^2 - |dx|^2 <= 0: both are 0) and fk is untouched.  SS_OK or
+   the pair's failure. */
+static int ss_sys_pair(const ss_sys* s, long long k, const double* X, const double* V, double* fk, int* within,
+                       const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w) {
+  const long long ii = s->pairs[k], jj = s->pairs[s->P + k];
+  double q2 = 0.0, qq;
+  int c;
+  for (c = 0; c < SS_N; ++c) {
+    qq = X[ii * SS_N + c] - X[jj * SS_N + c];
+    q2 += qq * qq;
+  }
+  *within = q2 < SS_R2;
+  if (!*within) return SS_OK;
+  arg[0] = X + ii * SS_N; arg[1] = X + jj * SS_N; arg[2] = V + ii * SS_N; arg[3] = V + jj * SS_N;
+  res[0] = fk; res[1] = fk + SS_N; res[2] = 0;
+  return ss_pair(arg, res, iw, w, 0) ? SS_PAIR_FAILED : ss_nonfinite(fk, 2 * SS_N) ? SS_PAIR_NONFINITE : SS_OK;
+}
+
 /* The right-hand side on one thread: each pair's force added to its first robot and
    subtracted from its second as the pairs come, in the list's order.  A robot's sum
    then takes its pairs in increasing k, which is the order of its incidence list
@@ -261,26 +287,19 @@ static int ss_sys_rhs_serial(ss_sys* s, double t, const double* tau, const doubl
   const long long N = s->N, P = s->P;
   double* rho = s->acc;
   double* rhod = s->acc + N * SS_N;
-  double fk[2 * SS_N], q2, qq, vd, vdot = 0.0;
+  double fk[2 * SS_N], vd, vdot = 0.0;
   long long k, ii, jj;
-  int c, code;
+  int c, code, within;
   memset(rho, 0, (size_t)(2 * N * SS_N) * sizeof(double));
   for (k = 0; k < P; ++k) {
     ii = s->pairs[k];
     jj = s->pairs[P + k];
-    q2 = 0.0;
-    for (c = 0; c < SS_N; ++c) {
-      qq = X[ii * SS_N + c] - X[jj * SS_N + c];
-      q2 += qq * qq;
-    }
-    if (!(q2 < SS_R2)) continue; /* g = r^2 - |dx|^2 <= 0: force and force_dot are 0 */
-    arg[0] = X + ii * SS_N; arg[1] = X + jj * SS_N; arg[2] = V + ii * SS_N; arg[3] = V + jj * SS_N;
-    res[0] = fk; res[1] = fk + SS_N; res[2] = 0;
-    code = ss_pair(arg, res, iw, w, 0) ? SS_PAIR_FAILED : ss_nonfinite(fk, 2 * SS_N) ? SS_PAIR_NONFINITE : SS_OK;
+    code = ss_sys_pair(s, k, X, V, fk, &within, arg, res, iw, w);
     if (code) {
       ss_blame(s->where, ii, jj);
       return code;
     }
+    if (!within) continue;
     for (c = 0; c < SS_N; ++c) {
       rho[ii * SS_N + c] += fk[c];
       rhod[ii * SS_N + c] += fk[SS_N + c];
@@ -341,25 +360,15 @@ static int ss_sys_rhs(ss_sys* s, double t, const double* y, double* dy) {
     casadi_real* res[SS_SZ_RES];
     casadi_int iw[SS_SZ_IW];
     casadi_real w[SS_SZ_W];
-    double vd, rho[SS_N], rhod[SS_N], r[SS_N], rd[SS_N], q2, qq;
+    double vd, rho[SS_N], rhod[SS_N], r[SS_N], rd[SS_N];
     const double* f;
-    long long k, a, e, ii, jj;
-    int c, code;
+    long long k, a, e, ii;
+    int c, code, within;
 #pragma omp for schedule(static)
     for (k = 0; k < P; ++k) {
       double* fk = s->F + k * SS_FW;
-      ii = s->pairs[k];
-      jj = s->pairs[P + k];
-      q2 = 0.0;
-      for (c = 0; c < SS_N; ++c) {
-        qq = X[ii * SS_N + c] - X[jj * SS_N + c];
-        q2 += qq * qq;
-      }
-      fk[2 * SS_N] = q2 < SS_R2;
-      if (!(q2 < SS_R2)) continue; /* g = r^2 - |dx|^2 <= 0: force and force_dot are 0 */
-      arg[0] = X + ii * SS_N; arg[1] = X + jj * SS_N; arg[2] = V + ii * SS_N; arg[3] = V + jj * SS_N;
-      res[0] = fk; res[1] = fk + SS_N; res[2] = 0;
-      code = ss_pair(arg, res, iw, w, 0) ? SS_PAIR_FAILED : ss_nonfinite(fk, 2 * SS_N) ? SS_PAIR_NONFINITE : SS_OK;
+      code = ss_sys_pair(s, k, X, V, fk, &within, arg, res, iw, w);
+      fk[2 * SS_N] = within; /* a pair beyond r adds nothing to its robots' sums */
       if (code) {
 #pragma omp critical(ss_blame_pair)
         if (k < bad_pair) { bad_pair = k; pair_status = code; }
