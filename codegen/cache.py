@@ -24,7 +24,9 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
-from .files import atomic_write
+from swarmshape.symbolic.files import atomic_write
+from swarmshape.symbolic.store import cache_dir
+
 from .translate import CodegenError
 
 CFLAGS = (
@@ -38,17 +40,6 @@ CFLAGS = (
 
 class CompilerWarning(UserWarning):
     """No C compiler: the CasADi virtual machine is used instead."""
-
-
-def cache_dir() -> Path:
-    """The cache directory (created on first use)."""
-    env = os.environ.get("SWARMSHAPE_CACHE")
-    if env:
-        base = Path(env)
-    else:
-        xdg = os.environ.get("XDG_CACHE_HOME")
-        base = (Path(xdg) if xdg else Path.home() / ".cache") / "swarmshape"
-    return base
 
 
 def find_compiler() -> str | None:

@@ -8,7 +8,7 @@ program ``PREFIX_example``).  ``--prefix`` names the files, the functions
 ``PREFIX_control``, ``PREFIX_region``, ``PREFIX_pair`` and the macros ``PREFIX_DIM``... (upper
 case); the default ``swarmshape`` keeps the names of earlier versions: functions
 ``swarmshape_*``, macros ``SS_*``.  Everything is generated in memory first, then each file
-is written atomically (:func:`~swarmshape.codegen.files.atomic_write`), so an existing
+is written atomically (:func:`~swarmshape.symbolic.files.atomic_write`), so an existing
 DIR is updated file by file and never holds a half-written file.
 """
 
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+from swarmshape.symbolic.files import atomic_write, prepare_output_dir
 
-from .files import atomic_write, prepare_output_dir
 from .functions import Design, controller_functions
 from .rate import control_rate
 from .templates import package_c, render
@@ -136,7 +136,7 @@ def export_controller(design: Design, out_dir: Path, neighbours: int, name: str,
     """Write the C99 controller for ``design`` into ``out_dir`` (see module docstring).
 
     Every file is generated before anything is written, then each is written with
-    :func:`~swarmshape.codegen.files.atomic_write` (mode 0666 less the umask).
+    :func:`~swarmshape.symbolic.files.atomic_write` (mode 0666 less the umask).
 
     Raises
     ------

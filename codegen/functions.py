@@ -25,6 +25,7 @@ import casadi as ca
 import sympy as sp
 from swarmshape.symbolic import Controller, Gains
 from swarmshape.symbolic.controller import PairTerms
+from swarmshape.symbolic.store import stored
 
 from .translate import TimeHoisting, Translator
 
@@ -195,7 +196,13 @@ def pair_antisymmetric(pt: PairTerms) -> bool:
 
     Swapping (x_i, ẋ_i) with (x_j, ẋ_j) and adding must expand to zero entry by entry.
     When it does, the swarm driver evaluates each unordered pair once and scatters ±.
+    The verdict is kept on disk (:func:`symbolic.store.stored`): expanding took 0.1 s of
+    every run of the paper's design.
     """
+    return stored("antisymmetric", pt, lambda: _proved_antisymmetric(pt))
+
+
+def _proved_antisymmetric(pt: PairTerms) -> bool:
     swap = {**dict(zip(pt.xi, pt.xj)), **dict(zip(pt.xj, pt.xi)), **dict(zip(pt.vi, pt.vj)), **dict(zip(pt.vj, pt.vi))}
     for term in (pt.force, pt.force_dot):
         for e in term:

@@ -303,8 +303,11 @@ def _distance_outside(ctrl: Controller, values, fbar, start: np.ndarray, outside
     region, hr = _region_samples(values, pts, f, h)
     if not len(region):
         return Bound(quantity=quantity, kind="max", bound=None, observed=observed, how="the region has no grid point")
-    # dist(·, region) has no local maximum outside the region: its max over E is on E's boundary
-    far = cKDTree(region).query(pts[in_e])[0]
+    # dist(·, region) has no local maximum outside the region: its max over E is on E's boundary.
+    # A grid point of E inside the region is at distance 0 (exactly, not the distance to the
+    # nearest sample), so only E's points outside it are looked up (paper-circle: 0.12 s -> 0.09 s).
+    beyond = pts[in_e & ~np.all(f <= 0, axis=0)]
+    far = cKDTree(region).query(beyond)[0] if len(beyond) else np.zeros(1)
     diag = (h + hr) * math.sqrt(n)
     how = (
         f"the farthest point of E = ∩ {{f_l ≤ f̄_l}} from the region, on grids of spacing {h:.2g} m (E) "

@@ -1,6 +1,6 @@
 """Writing a run: ``result.json``, ``trajectory.npz``, figures and an animation.
 
-Each file is written with :func:`~swarmshape.codegen.files.atomic_write` (a temporary
+Each file is written with :func:`~swarmshape.symbolic.files.atomic_write` (a temporary
 name in the output directory, moved into place with ``os.replace``), so an interrupted
 or failed write never leaves a half-written file, and an earlier good result elsewhere
 is never touched.  Figures are :class:`matplotlib.figure.Figure` objects drawn by the
@@ -20,8 +20,8 @@ import matplotlib
 import numpy as np
 import sympy as sp
 from matplotlib.figure import Figure
-from swarmshape.codegen.files import atomic_write, prepare_output_dir
 from swarmshape.symbolic import SwarmshapeError
+from swarmshape.symbolic.files import atomic_write, prepare_output_dir
 
 from .simulate import Result
 
@@ -36,7 +36,7 @@ class OutputError(SwarmshapeError, OSError):
 def prepare_directory(out_dir: Path) -> Path:
     """Create ``out_dir`` (or accept an existing directory); refuse a file or a read-only place.
 
-    :func:`~swarmshape.codegen.files.prepare_output_dir` with the simulator's error, which
+    :func:`~swarmshape.symbolic.files.prepare_output_dir` with the simulator's error, which
     the CLI reports as one line naming ``--out``.
 
     Raises

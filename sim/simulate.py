@@ -23,10 +23,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.integrate import ode
 from swarmshape.codegen import CStatus
-from swarmshape.codegen.files import finite_or_none
 from swarmshape.symbolic import Controller, Gains, SwarmshapeError
+from swarmshape.symbolic.files import finite_or_none
 
 from swarmshape import codegen
 
@@ -37,7 +36,6 @@ from .initial import Placement, inside, outside
 from .multirate import CompiledMultirate, MultirateDopri5
 from .neighbours import NeighbourList, both_orders, min_pair_distance, pairs_within, spatial_order
 from .rhs import FlatRHS, failure_message, make_backend
-from .rosenbrock import Rosenbrock
 from .state import StateLayout, Status
 
 # From about this many robots the multirate scheme is faster than DOPRI5 (benchmarks/
@@ -562,11 +560,20 @@ def _make_solout(steps: _Steps, fault: _Fault, interrupt: _Interrupt, st: Settin
 
 
 def _make_solver(method: str, f: Callable, flat: FlatRHS, r: float, st: Settings):
-    """Hairer's DOPRI5 through scipy, the multirate scheme or the Rosenbrock-W method (same interface)."""
+    """Hairer's DOPRI5 through scipy, the multirate scheme or the Rosenbrock-W method (same interface).
+
+    The Rosenbrock method and scipy's integrators are imported here, not with the module:
+    the compiled methods of a run need neither (importing scipy.integrate and scipy.sparse's
+    solvers took 0.2 s of the command's start).
+    """
     if method == "rosenbrock":
+        from .rosenbrock import Rosenbrock
+
         return Rosenbrock(f, flat, st.rtol, st.atol, st.min_step, max_steps=st.max_steps)
     if method == "multirate":
         return MultirateDopri5(f, flat, r, st.rtol, st.atol, st.min_step, max_steps=st.max_steps)
+    from scipy.integrate import ode
+
     return ode(f).set_integrator("dopri5", rtol=st.rtol, atol=st.atol, nsteps=2**31 - 1)
 
 

@@ -36,9 +36,9 @@ from typing import Any
 
 import numpy as np
 
-from swarmshape.codegen.files import atomic_write, finite_or_none
 from swarmshape.sim.state import Status
 from swarmshape.symbolic import SwarmshapeError
+from swarmshape.symbolic.files import atomic_write, finite_or_none
 
 from .scenario import ScenarioError, apply_override, parse_scenario, parse_toml_value, read_toml, split_key
 

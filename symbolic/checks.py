@@ -27,6 +27,7 @@ import sympy as sp
 from .errors import RegionError
 from .rays import Growth, radial_growth, sphere_directions
 from .region import Objective, Region
+from .store import stored
 
 
 class RegionWarning(UserWarning):
@@ -250,8 +251,11 @@ def geometry(region: Region, *, seed: int = 0, r_max: float = 1e6) -> Geometry:
 
     The interior point, the bound and the area are sampled; radial unboundedness of each
     objective and of P_G (4) is decided by SymPy where it can and sampled otherwise
-    (:func:`symbolic.rays.radial_growth`; each verdict says which).  Deterministic for a region and seed, so it is computed once per region and cached
-    (scenario loading, initial placement, plots and reports all ask for it).
+    (:func:`symbolic.rays.radial_growth`; each verdict says which).  Deterministic for a
+    region and seed, so it is computed once per region and cached in memory (scenario
+    loading, initial placement, plots and reports all ask for it) and on disk
+    (:func:`symbolic.store.stored`: a warm run does not sample again; 0.3 s for the paper's
+    circle).
 
     Raises
     ------
@@ -259,6 +263,10 @@ def geometry(region: Region, *, seed: int = 0, r_max: float = 1e6) -> Geometry:
         If no interior point is found (empty region) or some sampled ray never leaves
         the region up to ``r_max`` (unbounded region).
     """
+    return stored("geometry", (region, seed, r_max), lambda: _sampled_geometry(region, seed, r_max))
+
+
+def _sampled_geometry(region: Region, seed: int, r_max: float) -> Geometry:
     n = region.dimension
     values = region_values(region)
     rng = np.random.default_rng(seed)

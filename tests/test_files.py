@@ -1,4 +1,4 @@
-"""codegen.files: atomic writes with ordinary modes, output folders, finite-or-none; and
+"""symbolic.files: atomic writes with ordinary modes, output folders, finite-or-none; and
 that importing or writing never changes the process's umask or matplotlib's backend."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from privileges import obey_mode_bits
-from swarmshape.codegen.files import atomic_write, finite_or_none, prepare_output_dir
+from swarmshape.symbolic.files import atomic_write, finite_or_none, prepare_output_dir
 
 from swarmshape import codegen, load_scenario, sim, verify
 
@@ -94,7 +94,7 @@ def test_a_read_only_directory_is_refused_and_the_old_file_kept(tmp_path):
     (out / "result.json").write_text("old\n")
     code = textwrap.dedent(
         f"""
-        from swarmshape.codegen.files import atomic_write
+        from swarmshape.symbolic.files import atomic_write
         try:
             atomic_write({str(out / "result.json")!r}, "new")
         except PermissionError as exc:

@@ -54,12 +54,12 @@ def test_no_c_in_python_strings(path):
 
 
 def test_one_atomic_write_helper():
-    """Every file the package writes goes through codegen.files: no other module moves a
+    """Every file the package writes goes through symbolic.files: no other module moves a
     temporary file into place or makes one."""
     movers = {"replace", "rename", "mkstemp", "NamedTemporaryFile"}
     users = []
     for path in _modules(*PACKAGES):
-        if path.relative_to(ROOT).as_posix() == "codegen/files.py":
+        if path.relative_to(ROOT).as_posix() == "symbolic/files.py":
             continue
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in movers:

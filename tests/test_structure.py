@@ -92,7 +92,7 @@ def test_the_checker_sees_each_kind_of_reach():
 
 def test_there_are_files_to_check():
     names = {p.relative_to(ROOT).as_posix() for p in _files()}
-    assert {"codegen/files.py", "sim/output.py", "swarmshape/campaign.py", "tests/test_structure.py"} <= names
+    assert {"symbolic/files.py", "sim/output.py", "swarmshape/campaign.py", "tests/test_structure.py"} <= names
 
 
 @pytest.mark.parametrize("path", _files(), ids=lambda p: p.relative_to(ROOT).as_posix())

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
-from swarmshape.codegen.files import atomic_write
 from swarmshape.sim.output import OutputError, prepare_directory
 from swarmshape.symbolic.display import display_terms
+from swarmshape.symbolic.files import atomic_write
 
 from .checks import Check, Context
 from .run import errored, passed
