@@ -14,14 +14,17 @@ Run:  python benchmarks/bench_sim.py [--skip-100k] [--max-robots N] [--parts pap
    examples/superellipse-outside.toml at the default rtol and at rtol 1e-10.
    Threads ("threads"): the scaled circle at 1,000 and 10,000 robots, DOPRI5 and
    multirate, at 1 and 2 threads; the parallel fraction p from Amdahl's law
-   (speed-up s2 = 1/((1 - p) + p/2)) and what it projects for 8 and 16 cores.
+   (speed-up s2 = 1/((1 - p) + p/2)) and what it projects for 8 and 16 cores.  Both
+   methods' parallel loops start at 3 threads (SS_PAR_RHS_THREADS, SS_MR_PAR_THREADS):
+   on 2 threads they run their serial code, and the ratio is then the machine's noise.
 2. Scaling: a circle with the paper's density (radius 1.5 sqrt(N/100) m), N = 1,000,
    10,000 and 100,000 for T = 1 s: wall time per simulated second and the growth per
    doubling of N, for the same disk written with |∇f| = 3 on the boundary at every N,
    as the paper's f has at N = 100 (the scaling benchmark: only N changes), with
    DOPRI5 and with the multirate scheme (sim.multirate; "refined" counts its
    refinement work in full evaluations), and for the paper's f = ‖Δx‖² − R² (1,000 and
-   10,000 only, DOPRI5), whose stiffness grows with R².  About 16 minutes in all (2026-12-19).
+   10,000 only, DOPRI5), whose stiffness grows with R².  16 minutes in all on 2026-12-19,
+21 on 2026-12-20 (a slower machine).
 
 All figures come from one run on this machine (shared: compare ratios).
 """
@@ -210,6 +213,11 @@ def threads(sizes: list[int]) -> None:
                 f"{method:>10}{N:>8}{walls[0]:>9.2f} s{walls[1]:>9.2f} s{s2:>9.2f}x{p:>12.2f}{amdahl(8):>8.1f}x{amdahl(16):>9.1f}x",
                 flush=True,
             )
+    print(
+        "(both methods run their parallel loops from 3 threads, SS_PAR_RHS_THREADS and SS_MR_PAR_THREADS:\n"
+        " at 1 and 2 threads the same serial code runs, so the ratio above is this machine's noise and p,\n"
+        " the 8- and 16-core projections mean something only where the parallel code runs at both counts)"
+    )
 
 
 def scaled_circle(N: int, T: float, normalised: bool) -> sim.Setup:
