@@ -14,9 +14,10 @@ Run:  python benchmarks/bench_sim.py [--skip-100k] [--max-robots N] [--parts pap
    examples/superellipse-outside.toml at the default rtol and at rtol 1e-10.
    Threads ("threads"): the scaled circle at 1,000 and 10,000 robots, DOPRI5 and
    multirate, at 1 and 2 threads; the parallel fraction p from Amdahl's law
-   (speed-up s2 = 1/((1 - p) + p/2)) and what it projects for 8 and 16 cores.  Both
-   methods' parallel loops start at 3 threads (SS_PAR_RHS_THREADS, SS_MR_PAR_THREADS):
-   on 2 threads they run their serial code, and the ratio is then the machine's noise.
+   (speed-up s2 = 1/((1 - p) + p/2)) and what it projects for 8 and 16 cores.  By default
+   both methods run their serial code below 3 threads (simulation.parallel_from), so the
+   parallel code is timed with parallel_from = 1 on 1 and 2 threads, beside the serial
+   code on 1: p is the parallel code's, and the projection is against the serial code.
 2. Scaling: a circle with the paper's density (radius 1.5 sqrt(N/100) m), N = 1,000,
    10,000 and 100,000 for T = 1 s: wall time per simulated second and the growth per
    doubling of N, for the same disk written with |∇f| = 3 on the boundary at every N,
@@ -192,32 +193,36 @@ def outside() -> None:
 
 
 def threads(sizes: list[int]) -> None:
+    """Serial code on 1 thread against the parallel code (``parallel_from = 1``) on 1 and 2.
+
+    The parallel fraction p comes from the parallel code's own speed-up s2 at 2 threads,
+    s2 = 1/((1 - p) + p/2); Amdahl's projection to k cores is then its time on one thread
+    times (1 - p) + p/k, quoted against the serial code (what ``parallel_from`` chooses
+    between).  By default both methods run the serial code below 3 threads."""
     print()
-    print("Threads: the scaled circle (3(|x|^2 - R^2)/(2R)), T = 0.25 s from rest, 1 and 2 threads (one run each):")
+    print("Threads: the scaled circle (3(|x|^2 - R^2)/(2R)), T = 0.25 s from rest (one run each):")
     print(
-        f"{'method':>10}{'N':>8}{'1 thread':>11}{'2 threads':>11}{'speed-up':>10}{'parallel p':>12}{'8 cores':>9}{'16 cores':>10}"
+        f"{'method':>10}{'N':>8}{'serial':>9}{'parallel 1':>12}{'parallel 2':>12}{'s2':>7}{'p':>6}"
+        f"{'8 cores vs serial':>19}{'16 cores':>10}"
     )
     for method in ("dopri5", "multirate"):
         for N in sizes:
             setup = scaled_circle(N, 0.25, True)
             X0, _, _, _ = sim.initial_state(setup)
             setup = replace(setup, initial=X0)
-            walls = [sim.simulate(_with(setup, method=method, threads=k)).integration_wall_s for k in (1, 2)]
-            s2 = walls[0] / walls[1]
+            serial = sim.simulate(_with(setup, method=method, threads=1)).integration_wall_s
+            par = [sim.simulate(_with(setup, method=method, threads=k, parallel_from=1)).integration_wall_s for k in (1, 2)]
+            s2 = par[0] / par[1]
             p = min(1.0, max(0.0, 2.0 * (1.0 - 1.0 / s2)))
 
-            def amdahl(k: int, p: float = p) -> float:
-                return 1.0 / ((1.0 - p) + p / k)
+            def projected(k: int, p: float = p, one: float = par[0], serial: float = serial) -> float:
+                return serial / (one * ((1.0 - p) + p / k))
 
             print(
-                f"{method:>10}{N:>8}{walls[0]:>9.2f} s{walls[1]:>9.2f} s{s2:>9.2f}x{p:>12.2f}{amdahl(8):>8.1f}x{amdahl(16):>9.1f}x",
+                f"{method:>10}{N:>8}{serial:>7.2f} s{par[0]:>10.2f} s{par[1]:>10.2f} s{s2:>6.2f}x{p:>6.2f}"
+                f"{projected(8):>18.1f}x{projected(16):>9.1f}x",
                 flush=True,
             )
-    print(
-        "(both methods run their parallel loops from 3 threads, SS_PAR_RHS_THREADS and SS_MR_PAR_THREADS:\n"
-        " at 1 and 2 threads the same serial code runs, so the ratio above is this machine's noise and p,\n"
-        " the 8- and 16-core projections mean something only where the parallel code runs at both counts)"
-    )
 
 
 def scaled_circle(N: int, T: float, normalised: bool) -> sim.Setup:

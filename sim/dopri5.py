@@ -6,8 +6,8 @@
 or after about :data:`CALL_SECONDS` of work so that a SIGINT is seen): the stages, the
 error norm, the step-size controller, the stiffness test, the continuous extension to
 the sample times and the neighbour list's rebuilds all run in C, and the swarm's
-right-hand side inside them is parallel over pairs and robots (OpenMP, from three
-threads: on two its serial form is as fast) with every sum in a fixed order, so that a
+right-hand side inside them is parallel over pairs and robots (OpenMP, from
+:data:`PARALLEL_FROM` threads: on two its serial form is as fast) with every sum in a fixed order, so that a
 run gives the same numbers, bit for bit, on any number of threads.  It takes the steps
 of scipy's ``dopri5`` (dopri5.f: the same norm, controller, initial step and stiffness
 test) except that steps are not cut at the output times.
@@ -31,8 +31,15 @@ DP_FIELDS = ("t", "h", "facold", "h_last", "t_fail", "rtol", "atol", "tend", "mi
 #: Integers carried likewise (``ip[SS_IP_<NAME>]``).
 IP_FIELDS = (
     "fsal", "pending", "reject", "steps", "accepted", "rejected", "evals", "stiff", "iasti", "nonsti",
-    "max_steps", "call_steps", "stage", "half", "cap", "P", "rebuilds", "need",
+    "max_steps", "call_steps", "stage", "half", "cap", "P", "rebuilds", "need", "par_threads",
 )  # fmt: skip
+
+#: The thread count from which the whole-step methods run their parallel loops
+#: (``simulation.parallel_from``); below it, their serial code.  Measured on 2 cores: the
+#: parallel right-hand side (pair forces into slots, gathered per robot) does ~1.6x the
+#: serial one's work, and waking a second thread for the multirate scheme's cheap loops
+#: costs more than it saves, so two threads run the serial code.
+PARALLEL_FROM = 3
 
 #: Processor time of one call into a whole-step C integrator (``clock()``, all threads):
 #: the C returns ``CStatus.PAUSE`` at the first step that starts after it, so Python sees
@@ -162,7 +169,9 @@ class CStepper:
     #: Whether the C reads the list in both orders (``indptr``, ``nbr``: :func:`adjacency`).
     ADJACENCY = False
 
-    def __init__(self, flat: FlatRHS, threads: int, call_steps: int | None, call_seconds: float) -> None:
+    def __init__(
+        self, flat: FlatRHS, threads: int, call_steps: int | None, call_seconds: float, parallel_from: int = PARALLEL_FROM
+    ) -> None:
         self.flat = flat
         self.threads = max(1, int(threads))
         self._alpha = np.ascontiguousarray(flat.swarm.alpha, dtype=float)
@@ -179,6 +188,9 @@ class CStepper:
         self._work = np.zeros(0)
         self._ip[self.IP["call_steps"]] = 2**62 if call_steps is None else max(1, int(call_steps))
         self._ip[self.IP["half"]] = int(flat.half)
+        if isinstance(parallel_from, bool) or not isinstance(parallel_from, (int, np.integer)) or parallel_from < 1:
+            raise ValueError(f"simulation.parallel_from: expected an integer >= 1, got {parallel_from!r}")
+        self._ip[self.IP["par_threads"]] = parallel_from
         self._dp[self.DP["call_seconds"]] = max(0.0, float(call_seconds))
 
     # --- the ode-like view that sim.simulate's bookkeeping reads ---
@@ -293,6 +305,9 @@ class CompiledDopri5(CStepper):
         As :class:`sim.simulate.Settings`; ``max_steps`` counts attempted steps.
     threads
         OpenMP threads of the right-hand side (results do not depend on it).
+    parallel_from
+        The thread count from which the right-hand side runs its parallel form
+        (:data:`PARALLEL_FROM`); fewer threads run the serial one, the same numbers.
     q_unit
         With the V̇ quadrature (``quadrature=True``), q̇ = V̇ (29) / ``q_unit`` is the last
         component of the state.
@@ -310,9 +325,9 @@ class CompiledDopri5(CStepper):
     def __init__(
         self, flat: FlatRHS, *, rtol: float, atol: float, min_step: float, max_steps: int, duration: float,
         threads: int, quadrature: bool = False, q_unit: float = 1.0, call_steps: int | None = None,
-        call_seconds: float = CALL_SECONDS,
+        call_seconds: float = CALL_SECONDS, parallel_from: int = PARALLEL_FROM,
     ) -> None:  # fmt: skip
-        super().__init__(flat, threads, call_steps, call_seconds)
+        super().__init__(flat, threads, call_steps, call_seconds, parallel_from)
         self._fn = flat.backend.c_function(DOPRI5_STEP)
         self.nq = 1 if quadrature else 0
         self.S = flat.size + self.nq

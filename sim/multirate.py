@@ -447,7 +447,7 @@ MR_DP_FIELDS = (
 #: Integers carried likewise (``ip[SS_MR_IP_<NAME>]``).
 MR_IP_FIELDS = (
     "fsal", "stage", "after_reject", "steps", "rejected", "evals", "refined_steps", "refined_evals", "max_steps",
-    "call_steps", "budget_kind", "refine_par_min", "half", "cap", "P", "rebuilds", "need",
+    "call_steps", "budget_kind", "refine_par_min", "half", "cap", "P", "rebuilds", "need", "par_threads",
 )  # fmt: skip
 _MDP = {name: k for k, name in enumerate(MR_DP_FIELDS)}
 _MIP = {name: k for k, name in enumerate(MR_IP_FIELDS)}
@@ -522,6 +522,9 @@ class CompiledMultirate(_dopri5.CStepper):
         :class:`MultirateDopri5` with :func:`sim.simulate`'s step count.
     threads
         OpenMP threads (results do not depend on it).
+    parallel_from
+        The thread count from which the loops run in parallel (:data:`sim.dopri5.PARALLEL_FROM`);
+        fewer threads run them on one, the same numbers.
     max_fraction
         As :class:`MultirateDopri5`.
     refine_par_min
@@ -542,9 +545,9 @@ class CompiledMultirate(_dopri5.CStepper):
     def __init__(
         self, flat: FlatRHS, *, r: float, rtol: float, atol: float, min_step: float, max_steps: int, threads: int,
         max_fraction: float = MAX_FRACTION, refine_par_min: int = REFINE_PAR_MIN, call_steps: int | None = None,
-        call_seconds: float = _dopri5.CALL_SECONDS,
+        call_seconds: float = _dopri5.CALL_SECONDS, parallel_from: int = _dopri5.PARALLEL_FROM,
     ) -> None:  # fmt: skip
-        super().__init__(flat, threads, call_steps, call_seconds)
+        super().__init__(flat, threads, call_steps, call_seconds, parallel_from)
         self._fn = flat.backend.c_function(MULTIRATE_STEP)
         self.N, self.n, self.S = flat.N, flat.n, flat.size
         self.y = np.zeros(self.S)

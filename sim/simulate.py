@@ -31,7 +31,7 @@ from swarmshape import codegen
 
 from .certified import Certificate, certify_or_say_why
 from .diagnose import RunWarning, collapse_reason, run_warnings
-from .dopri5 import CompiledDopri5, available_threads
+from .dopri5 import PARALLEL_FROM, CompiledDopri5, available_threads
 from .initial import Placement, inside, outside
 from .multirate import CompiledMultirate, MultirateDopri5
 from .neighbours import NeighbourList, both_orders, min_pair_distance, pairs_within, spatial_order
@@ -64,6 +64,8 @@ class Settings:
     # step is checked against), or "auto": multirate from AUTO_MULTIRATE robots, else dopri5.
     method: str = "auto"
     threads: int | None = None  # threads of the compiled DOPRI5's right-hand side; None: every core (sim.dopri5)
+    # The thread count from which the compiled methods run their parallel loops (sim.dopri5.PARALLEL_FROM).
+    parallel_from: int = PARALLEL_FROM
     # Radius of the neighbour list (m), > r: only its cost depends on it, not the forces (sim.neighbours);
     # None: see list_radius.
     list_radius: float | None = None
@@ -379,13 +381,14 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
         solver = CompiledDopri5(
             problem.flat, rtol=st.rtol, atol=st.atol, min_step=st.min_step, max_steps=st.max_steps, duration=st.duration,
             threads=st.threads or available_threads(), quadrature=vdot_integral, q_unit=problem.q_unit,
+            parallel_from=st.parallel_from,
         ).set_initial_value(problem.y0, 0.0)  # fmt: skip
         with interrupt:
             integration = _integrate_compiled(solver, _output_grid(st), steps, fault, interrupt, problem, st, progress)
     elif method == "multirate" and isinstance(problem.backend, codegen.CompiledBackend):
         solver = CompiledMultirate(
             problem.flat, r=setup.gains.r, rtol=st.rtol, atol=st.atol, min_step=st.min_step, max_steps=st.max_steps,
-            threads=st.threads or available_threads(),
+            threads=st.threads or available_threads(), parallel_from=st.parallel_from,
         ).set_initial_value(problem.y0, 0.0)  # fmt: skip
         with interrupt:
             integration = _integrate_compiled(solver, _output_grid(st), steps, fault, interrupt, problem, st, progress)

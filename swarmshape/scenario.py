@@ -95,6 +95,7 @@ TABLE_KEYS = {
         "backend",
         "method",
         "threads",
+        "parallel_from",
         "list_radius",
     },
 }
@@ -665,6 +666,7 @@ def _settings(rd: _Reader, raw: dict[str, Any]) -> Settings:
         backend=rd.string(sim.get("backend", defaults.backend), "simulation.backend", BACKENDS),
         method=rd.string(sim.get("method", defaults.method), "simulation.method", METHODS),
         threads=rd.integer(sim["threads"], "simulation.threads", 1, 1024) if "threads" in sim else None,
+        parallel_from=rd.integer(sim.get("parallel_from", defaults.parallel_from), "simulation.parallel_from", 1, 1024),
         list_radius=rd.number(sim["list_radius"], "simulation.list_radius", positive=True) if "list_radius" in sim else None,
     )
 

@@ -5,8 +5,9 @@
   same up to the order of the pair sums, so they agree to rounding.
 * The step sequence: dopri5.f's controller and HINIT, written once in C, take the same
   accepted steps as scipy's dopri5 (Hairer's Fortran) on the same problem.
-* Thread-count independence: every sum in a fixed order, so 1 and 3 threads give the same
-  trajectories bit for bit (at a size where the parallel loops do run, >= SS_PAR_MIN).
+* Thread-count independence: every sum in a fixed order, so the parallel code on 1, 2 and 3
+  threads gives the serial code's trajectories bit for bit (at a size where the parallel
+  loops do run, >= SS_PAR_MIN).
 * Dense output: samples between steps within the tolerance of a tight reference.
 """
 
@@ -103,16 +104,18 @@ def test_a_call_pauses_after_its_time_slice_and_the_run_is_the_same():
     assert np.array_equal(sliced.y_out, whole.y_out) and sliced.accepted == whole.accepted
 
 
-def test_trajectories_do_not_depend_on_the_thread_count():
-    # 1,000 robots (the paper's density): at SS_PAR_MIN, so from SS_PAR_RHS_THREADS = 3 threads the pair
-    # and robot loops run in parallel (pair forces gathered per robot through the incidence list) and on
-    # 1 or 2 threads on the serial path (scattered in list order): the incidence list orders each robot's
-    # pairs as the list does, so they give the same sums bit for bit.  (3 threads on 2 cores: slower, the same.)
+@pytest.mark.parametrize(("threads", "parallel_from"), [(1, 1), (2, 1), (3, 3)])
+def test_trajectories_do_not_depend_on_the_thread_count(threads, parallel_from):
+    # 1,000 robots (the paper's density): at SS_PAR_MIN, so from simulation.parallel_from threads the pair
+    # and robot loops run in parallel (pair forces gathered per robot through the incidence list) and
+    # below it on the serial path (scattered in list order): the incidence list orders each robot's
+    # pairs as the list does, so they give the same sums bit for bit.  The parallel code on 1, 2 and 3
+    # threads against the serial code on 1 (3 threads on 2 cores: slower, the same).
     runs = []
-    for threads in (1, 3):
-        sets = ["robots.count=1000", "region.radius=4.75", "simulation.duration=0.01", "simulation.method=dopri5"]
+    for sets in ([], [f"simulation.threads={threads}", f"simulation.parallel_from={parallel_from}"]):
+        sets = [*sets, "robots.count=1000", "region.radius=4.75", "simulation.duration=0.01", "simulation.method=dopri5"]
         sets.append("simulation.list_radius=0.302")  # the C rebuilds the list and its incidence lists
-        setup = load_scenario("paper-circle", [*sets, f"simulation.threads={threads}"]).setup()
+        setup = load_scenario("paper-circle", ["simulation.threads=1", *sets]).setup()
         res = sim.simulate(setup)
         assert res.status == sim.Status.OK
         runs.append(res)
@@ -120,6 +123,16 @@ def test_trajectories_do_not_depend_on_the_thread_count():
     assert a.rhs_evaluations == b.rhs_evaluations and a.steps == b.steps and a.rebuilds == b.rebuilds > 3
     for name in ("X", "V", "H", "lyapunov"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "1.5", "true", "'3'"])
+def test_parallel_from_must_be_a_positive_integer(value):
+    with pytest.raises(ScenarioError, match=r"simulation\.parallel_from: expected an integer"):
+        load_scenario("paper-circle", [f"simulation.parallel_from={value}"])
+    setup = load_scenario("paper-circle", ["robots.count=3", "simulation.duration=0.01"]).setup()
+    bad = replace(setup, settings=replace(setup.settings, parallel_from=0, method="dopri5"))
+    with pytest.raises(ValueError, match=r"simulation\.parallel_from: expected an integer >= 1, got 0"):
+        sim.simulate(bad)
 
 
 def _rebuild_counted(flat: sim.FlatRHS) -> list:

@@ -328,14 +328,17 @@ def test_the_lists_the_c_rebuilds_are_the_lists_python_rebuilds():
     assert np.array_equal(pairs_c, pairs_py) and np.array_equal(y_c, y_py)
 
 
-def test_the_parallel_global_rhs_is_the_serial_one():
-    # At 1,000 robots (SS_PAR_MIN) the multirate global right-hand side runs in parallel from
-    # SS_PAR_RHS_THREADS = 3 threads and on the serial path below: the same steps and states,
-    # bit for bit (the stage loops and refinement levels run on 2 threads already).
+@pytest.mark.slow
+def test_the_parallel_loops_give_the_serial_numbers():
+    # At 1,000 robots (SS_PAR_MIN) the multirate scheme's loops (global right-hand side, stage
+    # combinations, error norms, refinement levels) run in parallel from parallel_from threads
+    # (3 by default) and on one thread below: serial code on 1 and 2 threads, the parallel code
+    # on 1 and 2 threads (parallel_from = 1: one thread in each parallel region, and 2) and on 3.
+    # The same steps and states, bit for bit.
     setup = _swarm(1000, 0.01)
     out = []
-    for threads in (1, 2, 3):
-        cm, flat = _compiled(setup, threads=threads)
+    for threads, parallel_from in ((1, 3), (2, 3), (1, 1), (2, 1), (3, 3)):
+        cm, flat = _compiled(setup, threads=threads, parallel_from=parallel_from)
         assert cm.advance(0.01) == CStatus.OK
         out.append((cm.y.copy(), _counts(cm, flat)))
     for y, counts in out[1:]:

@@ -14,9 +14,9 @@
    interpolates again if T' is still inside it.  Only the end of the run (dp[TEND]) cuts
    a step.
 
-   The right-hand side is the swarm's closed loop.  On one or two threads (or below
+   The right-hand side is the swarm's closed loop.  Below ip[PAR_THREADS] threads (or
    SS_PAR_MIN robots) each pair's force is added to its robots as the pairs come, in the
-   list's order; from SS_PAR_RHS_THREADS threads the loops run in parallel over pairs and
+   list's order; from ip[PAR_THREADS] threads the loops run in parallel over pairs and
    then over robots (OpenMP, num_threads = threads): a pair's force is written to its own
    slot F[k] and each robot sums its pairs in the order of its incidence list (inc_ptr,
    inc: k for +force, -k-1 for -force), increasing k, which is the serial path's order.
@@ -46,14 +46,12 @@ static int ss_pause(long long* budget, long long call_steps, clock_t c0, double 
 /* The parallel right-hand side (pair forces into slots, then each robot's gathered
    through its incidence list) does about 1.6x the work of the serial one (scattered as
    the pairs come): measured at 10,000 robots on one thread, 16.8 s against 10.5 s for
-   the same DOPRI5 run, and 11.3-15.4 s on two threads.  It pays from three threads. */
-#ifndef SS_PAR_RHS_THREADS
-#define SS_PAR_RHS_THREADS 3
-#endif
+   the same DOPRI5 run, and 11.3-15.4 s on two threads.  So it runs from par_threads
+   threads (ip[PAR_THREADS], sim.dopri5.PARALLEL_FROM: 3 by default). */
 
 typedef struct {
   long long N, P, S;
-  int nq, threads;
+  int nq, threads, par_threads; /* par_threads: threads from which the parallel loops run */
   const double* alpha;
   const double* theta;
   const long long* pairs;
@@ -351,7 +349,7 @@ static int ss_sys_rhs(ss_sys* s, double t, const double* y, double* dy) {
     ss_blame(s->where, 0, -1);
     return SS_ROBOT_FAILED;
   }
-  if (!(N >= SS_PAR_MIN && s->threads >= SS_PAR_RHS_THREADS)) return ss_sys_rhs_serial(s, t, tau, X, V, H, dy);
+  if (!(N >= SS_PAR_MIN && s->threads >= s->par_threads)) return ss_sys_rhs_serial(s, t, tau, X, V, H, dy);
   /* the half list's pair k is the k-th entry of both its robots' incidence lists' orders
      (increasing k), whichever thread sums them */
 #pragma omp parallel num_threads(s->threads)
@@ -499,6 +497,7 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
   int st, code, last;
   ss_sys s;
   s.N = N; s.P = P; s.S = S; s.nq = (int)nq; s.threads = threads < 1 ? 1 : threads;
+  s.par_threads = (int)ip[SS_IP_PAR_THREADS];
   s.alpha = alpha; s.theta = theta; s.pairs = pairs; s.inc_ptr = inc_ptr; s.inc = inc;
   s.X0 = X0; s.max_disp2 = max_disp2; s.q_unit = dp[SS_DP_Q_UNIT];
   s.F = Ffree; s.vdr = Ffree + cap * SS_FW; s.Xs = s.vdr + N; s.acc = s.Xs + N * SS_N; s.half = (int)ip[SS_IP_HALF];

@@ -29,22 +29,19 @@
      rebuilt at the step's start, as MultirateDopri5 does.
    The per-component and per-robot loops (stage combinations, error norms) are parallel
    with OpenMP from SS_PAR_MIN robots, and so are the evaluations of a refinement level
-   of ip[REFINE_PAR_MIN] robots or more, both from SS_MR_PAR_THREADS threads; each
+   of ip[REFINE_PAR_MIN] robots or more, both from ip[PAR_THREADS] threads; each
    robot's or component's result is computed alone and written to its own place, so the
    results do not depend on the number of threads.  Flagging and the selection run on
    one thread. */
 
-/* Fewer threads: every loop on one.  Measured on 2 cores (10,000 robots, T = 0.25 s, 150
+/* Fewer than ip[PAR_THREADS] threads (sim.dopri5.PARALLEL_FROM: 3 by default): every loop on one.  Measured on 2 cores (10,000 robots, T = 0.25 s, 150
    steps, threads asleep between regions, OMP_WAIT_POLICY=PASSIVE): one thread 2.7-3.6 s;
    two threads 4.0-4.7 s with every loop parallel, 4.0-4.6 s with only the refinement's,
    3.3-4.3 s with only the global step's.  The right-hand side itself is serial below
-   SS_PAR_RHS_THREADS (its parallel form does more work), so on two threads the parallel
+   the same count (its parallel form does more work), so on two threads the parallel
    loops are the cheap ones, and waking the second thread for each costs more than it
    saves.  A spinning wait (GOMP_SPINCOUNT=10000) made two threads 2.8 s, but 3x slower
    beside another busy process: not taken. */
-#ifndef SS_MR_PAR_THREADS
-#define SS_MR_PAR_THREADS 3
-#endif
 
 #define SS_MR_SAFETY 0.9
 #define SS_MR_FACMIN 0.2
@@ -240,7 +237,7 @@ static int ss_mr_refine(const ss_sys* s, const long long* indptr, const long lon
   cx.rtol = dp[SS_MR_DP_RTOL]; cx.atol = dp[SS_MR_DP_ATOL]; cx.min_step = dp[SS_MR_DP_MIN_STEP];
   cx.alpha = s->alpha; cx.theta = s->theta; cx.pos = pos; cx.hold = hold; cx.hold_row = hold_row;
   cx.robot_evals = 0; cx.steps = 0; cx.max_steps = budget; cx.where = where; cx.why = SS_OK; cx.t_fail = t0;
-  cx.threads = s->threads >= SS_MR_PAR_THREADS ? s->threads : 1; cx.par_min = ip[SS_MR_IP_REFINE_PAR_MIN];
+  cx.threads = s->threads >= s->par_threads ? s->threads : 1; cx.par_min = ip[SS_MR_IP_REFINE_PAR_MIN];
   G.outer = NULL; G.depth = 0; G.k = m; G.t0 = t0; G.h = h; G.z0 = rows; G.K = Kr;
   st = ss_halves(&cx, F, nf, t0, h, z0, f0, &G, zF);
   ip[SS_MR_IP_REFINED_EVALS] += cx.robot_evals;
@@ -277,13 +274,14 @@ CASADI_SYMBOL_EXPORT int ss_multirate(long long N, const double* alpha, const do
   int st, code, d, finite, par;
   ss_sys s;
   s.N = N; s.P = P; s.S = S; s.nq = 0; s.threads = threads < 1 ? 1 : threads;
+  s.par_threads = (int)ip[SS_MR_IP_PAR_THREADS];
   s.alpha = alpha; s.theta = theta; s.pairs = pairs; s.inc_ptr = inc_ptr; s.inc = inc;
   s.X0 = X0; s.max_disp2 = max_disp2; s.q_unit = 1.0;
   s.rN2 = dp[SS_MR_DP_RN2]; s.cap = cap; s.rebuilds = 0; s.need = 0;
   s.pairs_w = pairs; s.inc_ptr_w = inc_ptr; s.inc_w = inc; s.X0_w = X0; s.indptr_w = indptr; s.nbr_w = nbr;
   s.F = Ffree; s.vdr = Ffree + cap * SS_FW; s.Xs = s.vdr + N; s.acc = sel + N; s.half = (int)ip[SS_MR_IP_HALF];
   s.where = where; s.evals = 0;
-  par = N >= SS_PAR_MIN && s.threads >= SS_MR_PAR_THREADS;
+  par = N >= SS_PAR_MIN && s.threads >= s.par_threads;
 
 #define SS_MR_LEAVE(status)         \
   do {                              \
