@@ -1,7 +1,7 @@
 """Initial positions: ``inside`` (uniform in the region), ``outside`` (a cluster), or given.
 
 Both generators are random sequential adsorption (RSA): uniform candidates, each kept
-only if it is at least d from every robot kept so far.  d starts at the minimum
+only if it is at least d from every robot kept so far (:func:`rsa`).  d starts at the minimum
 distance r and shrinks by 10 % until all robots fit: RSA
 jams at about 55 % coverage in 2D, well below hexagonal packing, so a region at or near
 capacity (the paper's scenarios) gets robots closer than r; :class:`Placement` says
@@ -29,37 +29,160 @@ class Placement:
     target: float
 
 
-def _rsa(sample, count: int, d: float, n: int, attempts: int) -> np.ndarray | None:
+def first_come(count: int, pairs: np.ndarray) -> np.ndarray:
+    """Which of ``count`` candidates one-at-a-time RSA keeps, given the pairs that conflict.
+
+    Candidate b is kept when no conflicting candidate a < b was kept: a greedy independent
+    set in index order.  Decided in rounds rather than candidate by candidate (90,178
+    conflicts: 0.03 s, where a Python loop over them took 0.21 s): a candidate whose
+    lower conflicts are all dropped is kept, one with a kept lower conflict is dropped, and
+    the lowest undecided candidate is always decidable, so the rounds end, with the same set.
+
+    Parameters
+    ----------
+    count
+        The number of candidates, in the order they were drawn.
+    pairs
+        (P, 2) integer array of conflicting candidates (either order, no self-pairs).
+
+    Returns
+    -------
+    numpy.ndarray
+        Boolean mask of the candidates kept.
+    """
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    lo, hi = pairs.min(axis=1), pairs.max(axis=1)
+    state = np.zeros(count, dtype=np.int8)  # 0 undecided, 1 kept, 2 dropped
+    state[np.bincount(hi, minlength=count) == 0] = 1
+    while True:
+        dropped = np.zeros(count, dtype=bool)
+        dropped[hi[state[lo] == 1]] = True
+        state[dropped & (state == 0)] = 2
+        live = np.bincount(hi, weights=state[lo] != 2, minlength=count)
+        free = (state == 0) & (live == 0)
+        if not free.any():
+            break
+        state[free] = 1
+    return state == 1
+
+
+#: From this many points :func:`rsa` checks candidates in an occupancy grid, below with a
+#: KD-tree (placing the scaled circle's robots, one run each, grid against KD-tree: 0.42 s
+#: against 0.32 s at 1,000, 0.64 against 0.70 at 3,000, 1.08 against 2.46 at 10,000, 9.4
+#: against 25.1 at 100,000; the same points).
+GRID_FROM = 3000
+#: Cells of the occupancy grid at most (int32 each); a larger grid (a region far larger than
+#: the swarm needs, where RSA does not jam and the KD-tree is cheap) uses the KD-tree.
+GRID_MAX_CELLS = 1 << 23
+
+
+class _Grid:
+    """Kept points, at least d apart, in cells of side h < d / sqrt(n): at most one per cell,
+    so a candidate's conflicts are among the (2 reach + 1)^n cells around its own."""
+
+    def __init__(self, d: float, lo: np.ndarray, hi: np.ndarray) -> None:
+        n = len(lo)
+        self.d2 = d * d
+        self.h = 0.999 * d / math.sqrt(n)  # diagonal 0.999 d: two kept points never share a cell
+        self.reach = math.ceil(d / self.h)
+        pad = (self.reach + 1) * self.h
+        self.lo = lo - pad
+        self.shape = tuple(int(k) for k in np.ceil((hi + pad - self.lo) / self.h).astype(np.int64) + 1)
+        offsets = np.stack(np.meshgrid(*[np.arange(-self.reach, self.reach + 1)] * n, indexing="ij"), -1).reshape(-1, n)
+        self.offsets = offsets[np.argsort((offsets**2).sum(axis=1), kind="stable")]  # nearest cells first
+        self.cells = None if math.prod(self.shape) > GRID_MAX_CELLS else np.full(self.shape, -1, dtype=np.int32)
+
+    def index(self, pts: np.ndarray) -> np.ndarray | None:
+        """Cell indices of ``pts``, or None when one lies where its neighbourhood leaves the grid."""
+        idx = np.floor((pts - self.lo) / self.h).astype(np.int64)
+        inner = (idx >= self.reach) & (idx < np.asarray(self.shape) - self.reach)
+        return idx if inner.all() else None
+
+    def add(self, idx: np.ndarray, first: int) -> None:
+        self.cells[tuple(idx.T)] = np.arange(first, first + len(idx), dtype=np.int32)
+
+    def conflicts(self, pts: np.ndarray, idx: np.ndarray, kept: np.ndarray) -> np.ndarray:
+        """Whether each candidate is closer than d to a kept point."""
+        hit = np.zeros(len(pts), dtype=bool)
+        live = np.arange(len(pts))  # not yet found in conflict: the nearest cells first drop most
+        for off in self.offsets:
+            j = self.cells[tuple((idx[live] + off).T)]
+            m = np.flatnonzero(j >= 0)
+            if len(m):
+                diff = pts[live[m]] - kept[j[m]]
+                close = m[(diff * diff).sum(axis=1) < self.d2]
+                hit[live[close]] = True
+                live = np.delete(live, close)
+            if not len(live):
+                break
+        return hit
+
+
+def rsa(sample, count: int, d: float, n: int, attempts: int, *, index: str = "auto") -> np.ndarray | None:
     """Keep uniform candidates at least d apart until ``count`` are kept (None if not).
 
-    Batches are checked against the robots kept so far with a KD-tree; conflicts within
-    a batch go to the candidate drawn first, so the result is that of one-at-a-time RSA.
+    Parameters
+    ----------
+    sample
+        ``sample(k)``: k candidates, (k, n), in the order they were drawn.
+    count, d, n
+        Points wanted, their minimum distance, the dimension.
+    attempts
+        Candidates drawn at most.
+    index
+        How candidates are checked against the points kept so far: ``"grid"`` (an
+        occupancy grid of cells smaller than d / sqrt(n), at most one point each, kept
+        from batch to batch) or ``"kdtree"`` (a KD-tree of the kept points built for each
+        batch: 1.5 s of building and 1.2 s of queries over the 314 batches of placing
+        10,000 robots).  Both keep a candidate when its squared distance to every kept
+        point is not below d², so both give the same points; the grid falls back to the
+        KD-tree when it would exceed :data:`GRID_MAX_CELLS`.  ``"auto"``: the grid from
+        :data:`GRID_FROM` points.
+
+    Conflicts within a batch go to the candidate drawn first (:func:`first_come`), so the
+    result is that of one-at-a-time RSA.
     """
+    if index not in ("auto", "grid", "kdtree"):
+        raise ValueError(f"index: expected 'auto', 'grid' or 'kdtree', got {index!r}")
+    if index == "auto":
+        index = "grid" if count >= GRID_FROM else "kdtree"
     kept = np.zeros((0, n))
+    grid: _Grid | None = None
     tried = 0
     while len(kept) < count and tried < attempts:
         batch = sample(int(min(65536, max(512, 2 * (count - len(kept))))))
         tried += len(batch)
+        if index == "grid":
+            idx = grid.index(batch) if grid is not None else None
+            if idx is None:  # first batch, or one reaching past the grid: a grid over both, kept re-entered
+                pts = np.vstack([kept, batch])
+                grid = _Grid(d, pts.min(axis=0), pts.max(axis=0))
+                if grid.cells is None:
+                    index = "kdtree"
+                else:
+                    grid.add(grid.index(kept), 0)
+                    idx = grid.index(batch)
         if len(kept):
-            dist, _ = cKDTree(kept).query(batch, k=1, distance_upper_bound=d)
-            batch = batch[~np.isfinite(dist)]
+            if index == "grid":
+                free = ~grid.conflicts(batch, idx, kept)
+                batch, idx = batch[free], idx[free]
+            else:
+                dist, _ = cKDTree(kept).query(batch, k=1, distance_upper_bound=d)
+                batch = batch[~np.isfinite(dist)]
         if not len(batch):
             continue
-        ok = np.ones(len(batch), dtype=bool)
-        pairs = cKDTree(batch).query_pairs(d, output_type="ndarray")
-        if len(pairs):
-            pairs = np.sort(pairs, axis=1)
-            for a, b in pairs[np.argsort(pairs[:, 1], kind="stable")]:
-                if ok[a]:
-                    ok[b] = False
-        kept = np.vstack([kept, batch[ok][: count - len(kept)]])
+        ok = first_come(len(batch), cKDTree(batch).query_pairs(d, output_type="ndarray"))
+        ok[np.cumsum(ok) > count - len(kept)] = False
+        if index == "grid":
+            grid.add(idx[ok], len(kept))
+        kept = np.vstack([kept, batch[ok]])
     return kept if len(kept) == count else None
 
 
 def _spread(sample, count: int, r: float, n: int) -> tuple[np.ndarray, float]:
     d = r
     while True:
-        pts = _rsa(sample, count, d, n, attempts=30 * count + 20_000)
+        pts = rsa(sample, count, d, n, attempts=30 * count + 20_000)
         if pts is not None:
             return pts, d
         d *= 0.9

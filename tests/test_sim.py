@@ -18,7 +18,8 @@ import swarmshape.symbolic as S
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.distance import pdist, squareform
-from swarmshape.sim.initial import inside, outside
+from swarmshape.sim import initial as INITIAL
+from swarmshape.sim.initial import first_come, inside, outside, rsa
 from swarmshape.sim.neighbours import both_orders, pairs_within
 from swarmshape.sim.simulate import SAMPLE_SERIES
 from swarmshape.symbolic.checks import region_values
@@ -72,6 +73,56 @@ def test_outside_placement_is_outside():
     p = outside(S.circle(1.5), 100, 0.3, np.random.default_rng(0))
     assert np.all(np.max(region_values(S.circle(1.5))(p.points), axis=1) > 0)
     assert np.min(pdist(p.points)) >= p.spacing - 1e-12
+
+
+def _one_at_a_time(count: int, pairs: np.ndarray) -> np.ndarray:
+    """RSA's rule written out: candidate b is kept unless a kept candidate a < b conflicts with it."""
+    below = [[] for _ in range(count)]
+    for a, b in pairs:
+        below[max(a, b)].append(min(a, b))
+    kept = np.zeros(count, dtype=bool)
+    for b in range(count):
+        kept[b] = not any(kept[a] for a in below[b])
+    return kept
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 60), st.lists(st.tuples(st.integers(0, 59), st.integers(0, 59)), max_size=200))
+def test_first_come_keeps_what_one_at_a_time_rsa_keeps(count, raw):
+    pairs = np.array([(a, b) for a, b in raw if a != b and max(a, b) < count], dtype=np.int64).reshape(-1, 2)
+    assert np.array_equal(first_come(count, pairs), _one_at_a_time(count, pairs))
+
+
+def _sampler(seed: int, n: int, widen: bool):
+    """Uniform candidates in a box; with ``widen`` the box grows batch by batch (the grid must regrow)."""
+    rng = np.random.default_rng(seed)
+    calls = [0]
+
+    def sample(k: int) -> np.ndarray:
+        calls[0] += 1
+        half = 1.0 + (0.5 * calls[0] if widen else 0.0)
+        return rng.uniform(-half, half, size=(k, n))
+
+    return sample
+
+
+@pytest.mark.parametrize(("n", "count", "d", "widen"), [(2, 250, 0.1, False), (2, 150, 0.2, True), (3, 200, 0.25, False)])
+def test_the_occupancy_grid_keeps_the_points_the_kd_tree_keeps(monkeypatch, n, count, d, widen):
+    # Near jamming (a few hundred batches) the grid and the KD-tree must keep the same candidates,
+    # bit for bit: the same rule (squared distance below d^2), the same draws.
+    ref = rsa(_sampler(7, n, widen), count, d, n, attempts=200_000, index="kdtree")
+    got = rsa(_sampler(7, n, widen), count, d, n, attempts=200_000, index="grid")
+    assert ref is not None and np.array_equal(got, ref)
+    assert np.min(pdist(ref)) >= d
+    monkeypatch.setattr(INITIAL, "GRID_FROM", 1)  # "auto" takes the grid: the same points
+    assert np.array_equal(rsa(_sampler(7, n, widen), count, d, n, attempts=200_000), ref)
+    monkeypatch.setattr(INITIAL, "GRID_MAX_CELLS", 10)  # too large a grid: the KD-tree, the same points
+    assert np.array_equal(rsa(_sampler(7, n, widen), count, d, n, attempts=200_000, index="grid"), ref)
+
+
+def test_rsa_refuses_an_unknown_index():
+    with pytest.raises(ValueError, match=r"index: expected 'auto', 'grid' or 'kdtree', got 'octree'"):
+        rsa(_sampler(0, 2, False), 3, 0.1, 2, attempts=10, index="octree")
 
 
 def _short(name: str, *overrides: str):
