@@ -25,7 +25,7 @@ Run:  python benchmarks/bench_sim.py [--skip-100k] [--max-robots N] [--parts pap
    DOPRI5 and with the multirate scheme (sim.multirate; "refined" counts its
    refinement work in full evaluations), and for the paper's f = ‖Δx‖² − R² (1,000 and
    10,000 only, DOPRI5), whose stiffness grows with R².  16 minutes in all on 2026-12-19,
-21 on 2026-12-20 (a slower machine).
+   21 on 2026-12-20 (a slower machine).
 
 All figures come from one run on this machine (shared: compare ratios).
 """

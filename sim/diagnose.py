@@ -281,7 +281,7 @@ def outside_at_end(controller: Controller, t: float, X: np.ndarray) -> RunWarnin
 
 
 def _length(metres: float) -> str:
-    return f"{metres * 1e3:.2g} mm" if metres < 0.1 else f"{metres:.3g} m"
+    return f"{metres * 1e3:.3g} mm" if metres < 0.1 else f"{metres:.3g} m"
 
 
 # ----------------------------------------------------------------------------- collapse

@@ -14,6 +14,7 @@ import sys
 import textwrap
 import warnings
 from collections.abc import Sequence
+from importlib import metadata
 from pathlib import Path
 from typing import NoReturn
 
@@ -36,7 +37,9 @@ class UsageError(SwarmshapeError, ValueError):
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
-        raise UsageError(f"{self.prog}: {message}")
+        # a subcommand's errors name it ("swarmshape verify: ..."); the top level's are printed
+        # after "swarmshape: error: " already
+        raise UsageError(message if self.prog == "swarmshape" else f"{self.prog}: {message}")
 
 
 def _shapes(_: argparse.Namespace) -> int:
@@ -343,8 +346,16 @@ def _campaign(args: argparse.Namespace) -> int:
     return 0
 
 
+def _version() -> str:
+    try:
+        return metadata.version("swarmshape")
+    except metadata.PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="swarmshape", description="Region-based shape control for robot swarms (Cheah, Hou & Slotine 2009).")
+    parser.add_argument("--version", action="version", version=f"swarmshape {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p = sub.add_parser("shapes", help="list built-in shapes, robot models and scenarios")
     p.set_defaults(run=_shapes)

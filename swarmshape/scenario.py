@@ -460,6 +460,11 @@ def set_key(raw: dict[str, Any], key: str, value: Any) -> None:
                 raise ScenarioError(f"--set {key}: expected an index 1..{len(node)} at {here}, got {part!r}")
             node = node[idx]
         else:
+            if part not in node and parts[depth + 1].isdigit():
+                raise ScenarioError(
+                    f"--set {key}: expected an array of tables [[{here}]] in the scenario to index, "
+                    f"got none (the scenario has no {here!r} entries)"
+                )
             node = node.setdefault(part, {})
         if not isinstance(node, (dict, list)):
             raise ScenarioError(f"--set {key}: {here} is a value, not a table")

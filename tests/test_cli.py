@@ -71,6 +71,7 @@ def test_show_latex(capsys):
         (["show", "nosuch.toml"], "cannot read 'nosuch.toml'"),
         (["bogus"], "invalid choice: 'bogus'"),
         (["show"], "the following arguments are required: scenario"),
+        (["show", "paper-circle", "--set", "objective.2.k=0.5"], "expected an array of tables [[objective]]"),
     ],
 )
 def test_bad_input_is_one_line_exit_2(args, fragment):
@@ -138,3 +139,13 @@ def test_the_summary_of_a_one_robot_run_says_robot(tmp_path, capsys):
     assert "; 1 robot, t = 0.2 s;" in line and "1 robots" not in line
     assert main([*args[:3], "2", *args[4:]]) == 0
     assert "; 2 robots, t = 0.2 s;" in capsys.readouterr().out
+
+
+def test_version_and_the_top_level_error_name_the_program_once():
+    from importlib import metadata
+
+    proc = run("--version")
+    assert proc.returncode == 0 and proc.stdout.strip() == f"swarmshape {metadata.version('swarmshape')}"
+    proc = run()
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "swarmshape: error: the following arguments are required: command"
