@@ -346,16 +346,24 @@ def _campaign(args: argparse.Namespace) -> int:
     return 0
 
 
-def _version() -> str:
-    try:
-        return metadata.version("swarmshape")
-    except metadata.PackageNotFoundError:  # run from a source tree that was never installed
-        return "unknown"
+class _Version(argparse.Action):
+    """``--version``: the installed version, looked up only when asked (not on every start)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs) -> None:
+        super().__init__(option_strings, dest, nargs=0, help="print the installed version and exit")
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace, values, option_string=None) -> NoReturn:
+        try:
+            version = metadata.version("swarmshape")
+        except metadata.PackageNotFoundError:  # run from a source tree that was never installed
+            version = "unknown"
+        print(f"swarmshape {version}")
+        parser.exit()
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="swarmshape", description="Region-based shape control for robot swarms (Cheah, Hou & Slotine 2009).")
-    parser.add_argument("--version", action="version", version=f"swarmshape {_version()}")
+    parser.add_argument("--version", action=_Version)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p = sub.add_parser("shapes", help="list built-in shapes, robot models and scenarios")
     p.set_defaults(run=_shapes)
