@@ -55,8 +55,8 @@ from swarmshape import codegen, load_scenario, sim
 from swarmshape.scenario import apply_override, parse_scenario, read_toml
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
-#: Methods compared on the outside starts.
-METHODS_OUTSIDE = ("dopri5",)
+#: Methods compared on the outside starts ("auto" below 1,000 robots: DOPRI5 handing stiff stretches to RKC).
+METHODS_OUTSIDE = ("dopri5", "auto")
 
 
 def baseline(setup: sim.Setup, X0, V0, H0) -> tuple[float, int, np.ndarray]:
@@ -170,7 +170,10 @@ print(f"import {t1 - t0:.2f} s, read the scenario {t2 - t1:.2f} s, derive + buil
 def outside() -> None:
     print()
     print("Outside starts (one run each):")
-    print(f"{'case':<46}{'method':>13}{'status':>10}{'integration':>13}{'RHS evals':>11}{'steps':>9}{'V(T)':>13}")
+    print(
+        f"{'case':<46}{'method':>13}{'status':>10}{'integration':>13}{'RHS evals':>11}{'steps':>9}{'V(T)':>13}"
+        f"{'ΔV rel':>9}{'switches':>9}"
+    )
     cases = [
         ("paper-circle-outside, T = 20 s", load_scenario("paper-circle-outside").setup(), {}),
         ("superellipse-outside, 12 robots, T = 3 s", load_scenario(str(EXAMPLES / "superellipse-outside.toml")).setup(), {}),
@@ -181,11 +184,15 @@ def outside() -> None:
         ),
     ]
     for label, setup, settings in cases:
+        first = None
         for method in METHODS_OUTSIDE:
             res = sim.simulate(_with(setup, method=method, **settings))
+            v = float(res.lyapunov[-1])
+            first = v if first is None else first
+            diff = f"{abs(v - first) / abs(first):.1e}" if res.status == sim.Status.OK else ""
             print(
-                f"{label:<46}{method:>13}{res.status:>10}{res.integration_wall_s:>11.2f} s{res.rhs_evaluations:>11d}"
-                f"{res.steps:>9d}{float(res.lyapunov[-1]):>13.6g}",
+                f"{label:<46}{res.method:>13}{res.status:>10}{res.integration_wall_s:>11.2f} s{res.rhs_evaluations:>11d}"
+                f"{res.steps:>9d}{v:>13.6g}{diff:>9}{res.method_switches:>9d}",
                 flush=True,
             )
             if res.status != sim.Status.OK:

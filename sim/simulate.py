@@ -36,6 +36,7 @@ from .initial import Placement, inside, outside
 from .multirate import CompiledMultirate, MultirateDopri5
 from .neighbours import NeighbourList, both_orders, min_pair_distance, pairs_within, spatial_order
 from .rhs import FlatRHS, failure_message, make_backend
+from .rkc import AutoStepper, CompiledRKC
 from .state import StateLayout, Status
 
 # From about this many robots the multirate scheme is faster than DOPRI5 (benchmarks/
@@ -59,9 +60,10 @@ class Settings:
     max_steps: int = 5_000_000
     min_step: float = 1e-12
     backend: str = "compiled"
-    # "dopri5" (in C on the compiled backend: sim.dopri5), "multirate" (sim.multirate), "rosenbrock"
-    # (sim.rosenbrock), "dopri5-scipy" (scipy's dopri5 over the same right-hand side: the reference the C
-    # step is checked against), or "auto": multirate from AUTO_MULTIRATE robots, else dopri5.
+    # "dopri5" (in C on the compiled backend: sim.dopri5), "rkc" (sim.rkc), "multirate" (sim.multirate),
+    # "rosenbrock" (sim.rosenbrock), "dopri5-scipy" (scipy's dopri5 over the same right-hand side: the
+    # reference the C step is checked against), or "auto": multirate from AUTO_MULTIRATE robots, else
+    # dopri5 handing stiff stretches over to rkc (sim.rkc.AutoStepper).
     method: str = "auto"
     threads: int | None = None  # threads of the compiled DOPRI5's right-hand side; None: every core (sim.dopri5)
     # The thread count from which the compiled methods run their parallel loops (sim.dopri5.PARALLEL_FROM).
@@ -220,6 +222,7 @@ class Result:
     stiff_restarts: int = 0  # times DOPRI5's stiffness test fired and the run went on
     vdot_integral: np.ndarray | None = None  # ∫₀ᵗ V̇ (29) dt integrated with the state, if asked for
     method: str = "dopri5"
+    method_switches: int = 0  # "auto" below AUTO_MULTIRATE robots: hand-overs between DOPRI5 and RKC (sim.rkc)
     refined_robot_evaluations: int = 0  # multirate: robot evaluations in refinements (N of them = one full)
     warnings: tuple[RunWarning, ...] = ()  # what the samples say beyond the status (sim.diagnose)
     certified: Certificate | None = None  # what V(t) ≤ V(0) certifies, beside what the run reached (sim.certified)
@@ -285,6 +288,7 @@ class Result:
             "theta_hat_mean": dict(zip(names, np.mean(self.H[last], axis=0).tolist())) if S else {},
             "rhs_evaluations": self.rhs_evaluations,
             "method": self.method,
+            "method_switches": self.method_switches,
             "refined_robot_evaluations": self.refined_robot_evaluations,
             "steps": self.steps,
             "neighbour_rebuilds": self.rebuilds,
@@ -374,18 +378,22 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
     st = setup.settings
     problem = _build_problem(setup, vdot_integral)
     method = choose_method(st, setup.count, vdot_integral)
-    if method == "dopri5" and not isinstance(problem.backend, codegen.CompiledBackend):
+    compiled = isinstance(problem.backend, codegen.CompiledBackend)
+    if method in ("dopri5", "dopri5+rkc", "rkc") and not compiled:
         method = "dopri5-scipy"  # the whole step in C needs the compiled backend: scipy's dopri5 runs, and is recorded
     fault, steps, interrupt = _Fault(), _Steps(), _Interrupt()
-    if method == "dopri5" and isinstance(problem.backend, codegen.CompiledBackend):
-        solver = CompiledDopri5(
+    if method in ("dopri5", "dopri5+rkc", "rkc"):
+        stepper = {"dopri5": CompiledDopri5, "rkc": CompiledRKC, "dopri5+rkc": AutoStepper}[method]
+        solver = stepper(
             problem.flat, rtol=st.rtol, atol=st.atol, min_step=st.min_step, max_steps=st.max_steps, duration=st.duration,
             threads=st.threads or available_threads(), quadrature=vdot_integral, q_unit=problem.q_unit,
             parallel_from=st.parallel_from,
         ).set_initial_value(problem.y0, 0.0)  # fmt: skip
         with interrupt:
             integration = _integrate_compiled(solver, _output_grid(st), steps, fault, interrupt, problem, st, progress)
-    elif method == "multirate" and isinstance(problem.backend, codegen.CompiledBackend):
+        if method == "dopri5+rkc" and not solver.switches:
+            method = "dopri5"  # never stiff: DOPRI5's run, bit for bit, and recorded so
+    elif method == "multirate" and compiled:
         solver = CompiledMultirate(
             problem.flat, r=setup.gains.r, rtol=st.rtol, atol=st.atol, min_step=st.min_step, max_steps=st.max_steps,
             threads=st.threads or available_threads(), parallel_from=st.parallel_from,
@@ -405,12 +413,14 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
 
 def choose_method(settings: Settings, count: int, vdot_integral: bool = False) -> str:
     """The integrator of a run: ``settings.method``, with "auto" the multirate scheme from
-    :data:`AUTO_MULTIRATE` robots, and always DOPRI5 for the V̇ quadrature (see :func:`simulate`)."""
+    :data:`AUTO_MULTIRATE` robots and below them DOPRI5 handing stiff stretches to RKC
+    ("dopri5+rkc", :class:`sim.rkc.AutoStepper`), and always DOPRI5 for the V̇ quadrature
+    (see :func:`simulate`)."""
     if vdot_integral:
         return "dopri5"
     if settings.method != "auto":
         return settings.method
-    return "multirate" if count >= AUTO_MULTIRATE else "dopri5"
+    return "multirate" if count >= AUTO_MULTIRATE else "dopri5+rkc"
 
 
 def _output_grid(settings: Settings) -> list[float]:
@@ -780,6 +790,7 @@ def _collect(
         stiff_restarts=run.stiff_restarts,
         vdot_integral=problem.q_unit * Y[:, layout.size] if vdot_integral else None,
         method=method,
+        method_switches=getattr(solver, "switches", 0),
         refined_robot_evaluations=getattr(solver, "refined_robot_evaluations", 0),
         warnings=run_warnings(
             controller=setup.controller,

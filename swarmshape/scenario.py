@@ -648,7 +648,7 @@ def _run_part(rd: _Reader, raw: dict[str, Any], robots: dict[str, Any], n: int, 
 
 
 #: The values of ``simulation.method`` (sim.simulate.Settings.method).
-METHODS = ("auto", "dopri5", "multirate", "rosenbrock", "dopri5-scipy")
+METHODS = ("auto", "dopri5", "rkc", "multirate", "rosenbrock", "dopri5-scipy")
 
 
 def _settings(rd: _Reader, raw: dict[str, Any]) -> Settings:

@@ -155,7 +155,7 @@ CATALOGUE = [
         "unknown method",
         _set(BASE, "simulation.method", "rk4"),
         [],
-        "simulation.method: expected one of 'auto', 'dopri5', 'multirate'",
+        "simulation.method: expected one of 'auto', 'dopri5', 'rkc', 'multirate'",
     ),
     ("misspelt method", _set(BASE, "simulation.method", "multirat"), [], "did you mean 'multirate'"),
     ("method not a string", _set(BASE, "simulation.method", 3), [], "simulation.method: expected a string"),

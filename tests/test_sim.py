@@ -370,7 +370,7 @@ def test_runs_that_cannot_go_on_say_why(tmp_path, overrides, status, reason):
     assert all(np.isfinite(v) for v in (m["lyapunov_final"], m["max_force_sum"]))
 
 
-@pytest.mark.parametrize("method", ["dopri5", "multirate"])
+@pytest.mark.parametrize("method", ["dopri5", "rkc", "multirate"])
 def test_non_finite_objective_is_diverged_not_nan(tmp_path, method):
     # f = ‖x‖² − 2 + log(x1 + 1.2) is not defined for x1 ≤ −1.2; robots start there.
     scen = tmp_path / "logx.toml"

@@ -175,7 +175,7 @@ def test_warnings_in_the_cli_and_the_campaign_row(tmp_path, capsys):
 # ----------------------------------------------------------------------------- collapse
 
 
-@pytest.mark.parametrize("method", ["dopri5", "multirate"])
+@pytest.mark.parametrize("method", ["dopri5", "rkc", "multirate"])
 def test_a_floor_above_the_needed_step_is_named_as_the_cause(method):
     """min_step = 0.01 s on a swarm whose fastest local rate is ~30 1/s: the floor stops it at once."""
     res = sim.simulate(

@@ -1,0 +1,144 @@
+"""A stabilised explicit method for the stiff stretches: RKC with the whole step in C.
+
+Why.  Once the explosive start of a run from outside the region is over, its closed loop
+(1), (20), (21) is stiff with a spectrum on the negative real axis: at paper-circle-outside's
+states from t = 0.1 s to 20 s, ρ(J) is 4.3–4.5·10⁴ 1/s, every eigenvalue of modulus above
+0.1 ρ is real and the largest imaginary part anywhere is 37–103 1/s
+(``benchmarks/diag_stiffness.py --part spectra``).  DOPRI5 is held there by its stability
+boundary (h ≤ 3.3/ρ ≈ 7.5·10⁻⁵ s), not by accuracy, and spends three quarters of that
+run's 2.5 million evaluations in it.  The Runge–Kutta–Chebyshev method (Sommeijer,
+Shampine and Verwer, J. Comput. Appl. Math. 88 (1998) 315–326; their ``rkc.f``) is
+explicit, needs no Jacobian and no linear algebra, and its m stages are stable on the
+negative real axis up to ≈ 0.65 m²: the stage count grows like √(hρ), so a step h costs
+about √(1.54 h ρ) evaluations instead of h ρ / 3.3 · 6.  A real spectrum is exactly its
+case; complex eigenvalues with large imaginary parts (the explosive start: 10⁶ 1/s
+pairs) are not, and there DOPRI5 stays.  ``sim/c/ss_rkc.c`` says how it differs from
+``rkc.f`` (steps not cut at output times, cubic Hermite output).
+
+The error norm is rkc.f's root mean square over all components, which is DOPRI5's, so
+that a run handed from one to the other is held to one tolerance.  Holding every robot
+on its own instead, as :mod:`sim.multirate` does, was measured: paper-circle-outside
+(T = 20 s, ``auto``) took 1.52 million evaluations and 31.7 s against 1.28 million and
+22.1 s, and over windows of its stiff phase the root-mean-square RKC's worst robot was
+2.7–4.5 tolerances against DOPRI5's 1.5–14 (a Python prototype, one run each).
+
+:class:`CompiledRKC` is ``simulation.method = "rkc"``.  :class:`AutoStepper` is what
+``"auto"`` runs below :data:`sim.simulate.AUTO_MULTIRATE` robots: DOPRI5, handed over to
+RKC at an output time when dopri5.f's stiffness test has fired during the interval
+(15 consecutive steps with h λ > 3.25), and back when RKC took no step beyond DOPRI5's
+stability boundary (h ρ ≤ 3.3) in an interval.  A run that never becomes stiff is
+DOPRI5's, bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from swarmshape.codegen import CStatus
+
+from .dopri5 import CALL_SECONDS, DOPRI5_STEP, PARALLEL_FROM, RKC_STEP, CompiledDopri5
+from .rhs import FlatRHS
+
+
+class CompiledRKC(CompiledDopri5):
+    """RKC over a compiled :class:`sim.rhs.FlatRHS`, the whole step in C (``ss_rkc``).
+
+    The parameters, counters and :meth:`advance` are :class:`sim.dopri5.CompiledDopri5`'s,
+    ``rtol`` and ``atol`` in DOPRI5's norm.  :attr:`stages` counts the
+    stages of every attempted step, :attr:`rho_estimates` the power iterations.
+    """
+
+    def __init__(
+        self, flat: FlatRHS, *, rtol: float, atol: float, min_step: float, max_steps: int, duration: float,
+        threads: int, quadrature: bool = False, q_unit: float = 1.0, call_steps: int | None = None,
+        call_seconds: float = CALL_SECONDS, parallel_from: int = PARALLEL_FROM,
+    ) -> None:  # fmt: skip
+        super().__init__(
+            flat, rtol=rtol, atol=atol, min_step=min_step, max_steps=max_steps, duration=duration, threads=threads,
+            quadrature=quadrature, q_unit=q_unit, call_steps=call_steps, call_seconds=call_seconds,
+            parallel_from=parallel_from,
+        )  # fmt: skip
+        self._fn = flat.backend.c_function(RKC_STEP)
+
+    @property
+    def stages(self) -> int:
+        return int(self._ip[self.IP["stages"]])
+
+    @property
+    def rho_estimates(self) -> int:
+        return int(self._ip[self.IP["rho_count"]])
+
+    def set_initial_value(self, y: np.ndarray, t: float, first_step: float = 0.0) -> CompiledRKC:
+        """Start at (t, y): f, ρ and (``first_step`` 0) the first step are computed on the first call."""
+        super().set_initial_value(y, t, first_step)
+        self._K[:] = 0.0  # the power iteration starts from f(t, y)
+        self._dp[self.DP["err_old"]] = self._dp[self.DP["h_old"]] = 0.0
+        self._ip[self.IP["rho_age"]] = -1
+        return self
+
+
+class AutoStepper(CompiledRKC):
+    """DOPRI5 that hands a stiff stretch over to RKC and takes it back (``method = "auto"``).
+
+    One set of state arrays, two C steps (``ss_dopri5``, ``ss_rkc``).  After each output
+    time :meth:`advance` reached, the method for the next interval is chosen: RKC when
+    DOPRI5's stiffness test fired in the interval, DOPRI5 again when none of RKC's
+    accepted steps went beyond DOPRI5's stability boundary (h ρ > 3.3), and at once when
+    RKC's step collapses (below ``min_step``, or a non-finite error estimate).  A hand-over
+    restarts the new method from the last accepted state (the start of the step in
+    progress, which the old one interpolated the output in) with its own initial step.
+    :attr:`switches` counts hand-overs, :attr:`rkc_steps` the steps RKC accepted.
+    """
+
+    def __init__(self, flat: FlatRHS, **kwargs) -> None:
+        super().__init__(flat, **kwargs)
+        self._dopri5 = flat.backend.c_function(DOPRI5_STEP)
+        self._rkc = self._fn
+        self._fn = self._dopri5
+        self.switches = 0
+        self.rkc_steps = 0
+        self._mark = (0, 0)
+
+    @property
+    def on_rkc(self) -> bool:
+        return self._fn is self._rkc
+
+    def set_initial_value(self, y: np.ndarray, t: float, first_step: float = 0.0) -> AutoStepper:
+        super().set_initial_value(y, t, first_step)
+        self._mark = (self.stiff, int(self._ip[self.IP["rkc_stiff"]]))
+        return self
+
+    def advance(self, T: float) -> int:
+        accepted = self.accepted
+        status = super().advance(T)
+        if self.on_rkc and status in (CStatus.STEP_TOO_SMALL, CStatus.REFINE_NONFINITE):
+            # RKC's error estimate across a jump of the right-hand side (a pair reaching r,
+            # a robot crossing f = 0: Δρ̇ and Δξ̇ jump with H(g), H(f)) is 0.4 h times the
+            # jump, DOPRI5's about a hundredth of that, and its power iteration's quotients
+            # straddle the jump: where RKC's step collapses, DOPRI5 goes on from the last
+            # accepted state.
+            self.rkc_steps += self.accepted - accepted
+            accepted = self.accepted
+            self._hand_over(self._dopri5)
+            status = super().advance(T)
+        if status == CStatus.OK:  # T reached, choose the method of the next interval
+            stiff, beyond = self.stiff, int(self._ip[self.IP["rkc_stiff"]])
+            if self.on_rkc:
+                self.rkc_steps += self.accepted - accepted
+                if beyond == self._mark[1] and self.accepted > accepted:
+                    self._hand_over(self._dopri5)
+            elif stiff > self._mark[0]:
+                self._hand_over(self._rkc)
+            self._mark = (self.stiff, int(self._ip[self.IP["rkc_stiff"]]))
+        return status
+
+    def _hand_over(self, fn) -> None:
+        dp, ip = self._dp, self._ip
+        for name in ("pending", "fsal", "reject", "stage", "iasti", "nonsti"):
+            ip[self.IP[name]] = 0
+        ip[self.IP["rho_age"]] = -1
+        dp[self.DP["h"]] = 0.0  # the new method's own initial step
+        dp[self.DP["facold"]] = 1e-4
+        dp[self.DP["err_old"]] = dp[self.DP["h_old"]] = 0.0
+        self._K[:] = 0.0
+        self._fn = fn
+        self.switches += 1

@@ -1,0 +1,280 @@
+"""RKC in C (sim.rkc, sim/c/ss_rkc.c) and ``method = "auto"``'s hand-over between DOPRI5 and RKC.
+
+The stiff problem: paper-circle with 12 robots and α = 7000 (100x the paper's).  A robot
+outside the circle has the region rate α k_p k |∇f|² = 7000 · 1 · 1 · 3² = 63,000 1/s
+(f = ‖Δx‖² − R², |∇f| = 2R = 3 on the boundary), a real eigenvalue, so DOPRI5's step is
+held near 3.3/63,000 ≈ 5e-5 s while the robots it concerns stay on the boundary; RKC's
+m stages are stable up to h ρ ≈ 0.65 m².
+
+* The recursion (Sommeijer, Shampine & Verwer 1998, rkc.f) written here in numpy from the
+  paper: its stability polynomial is second order (R(z) = 1 + z + z²/2 + O(z³)), bounded by 1
+  on the interval the stage rule relies on (to 0.653 m² for large m), and its last stage is
+  at t + h; the C's step sequence on the stiff problem is this reference's.
+* The C holds its tolerance against a tight reference; ``auto`` is DOPRI5 bit for bit when
+  no stretch is stiff, and otherwise hands the stiff stretches to RKC and back.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.integrate import ode
+from swarmshape.codegen import CStatus
+from swarmshape.sim.rkc import CompiledRKC
+
+from swarmshape import load_scenario, sim
+
+UROUND = 2.220446049250313e-16
+STIFF = ["robots.count=12", "controller.alpha=7000"]
+
+
+def coefficients(m: int):
+    """(mu, nu, mus, gam, c) of the m-stage damped Chebyshev recursion, eps = 2/13 (rkc.f's step)."""
+    w0 = 1 + 2 / (13 * m * m)
+    t1 = w0 * w0 - 1
+    t2 = math.sqrt(t1)
+    arg = m * math.log(w0 + t2)
+    w1 = math.sinh(arg) * t1 / (math.cosh(arg) * m * t2 - w0 * math.sinh(arg))
+    mu, nu, mus, gam, c = (np.zeros(m + 1) for _ in range(5))
+    # b_j = T_j''(w0) / T_j'(w0)^2 with b_0 = b_1 = b_2; the T_j by their three-term recursion
+    T, dT, d2T = [1.0, w0], [0.0, 1.0], [0.0, 0.0]
+    b = [1 / (4 * w0 * w0)] * 2
+    mus[1] = c[1] = w1 * b[1]
+    for j in range(2, m + 1):
+        T.append(2 * w0 * T[-1] - T[-2])
+        dT.append(2 * w0 * dT[-1] - dT[-2] + 2 * T[-2])
+        d2T.append(2 * w0 * d2T[-1] - d2T[-2] + 4 * dT[-2])
+        b.append(d2T[j] / dT[j] ** 2)
+        a_prev = 1 - T[j - 1] * b[j - 1]
+        mu[j], nu[j] = 2 * w0 * b[j] / b[j - 1], -b[j] / b[j - 2]
+        mus[j] = mu[j] * w1 / w0
+        gam[j] = -a_prev * mus[j]
+        c[j] = mu[j] * c[j - 1] + nu[j] * c[j - 2] + mus[j] * (1 - a_prev)
+    return mu, nu, mus, gam, c
+
+
+def stability_polynomial(m: int, z: np.ndarray) -> np.ndarray:
+    """R(z) = Y_m for y' = λ y, y_0 = 1, z = h λ."""
+    mu, nu, mus, gam, _ = coefficients(m)
+    y_prev, y = np.ones_like(z), 1 + mus[1] * z
+    for j in range(2, m + 1):
+        y_prev, y = y, (1 - mu[j] - nu[j]) + mu[j] * y + nu[j] * y_prev + mus[j] * z * y + gam[j] * z
+    return y
+
+
+def stability_boundary(m: int) -> float:
+    """The largest β with |R(z)| <= 1 on [−β, 0], on a grid of 0.8 m² / 200,000."""
+    z = np.linspace(-0.8 * m * m, 0.0, 200_001)
+    return float(-z[np.argmax(np.abs(stability_polynomial(m, z)) <= 1.0)])
+
+
+@pytest.mark.parametrize("m", [2, 3, 8, 40, 256])
+def test_the_recursion_is_second_order_stable_where_the_stage_rule_needs_and_ends_at_t_plus_h(m):
+    z = np.array([1e-3, -1e-3, 1e-2])
+    # second order: R(z) − (1 + z + z²/2) = O(z³) (for m = 2, R is that polynomial)
+    assert np.all(np.abs(stability_polynomial(m, z) - (1 + z + z * z / 2)) < np.abs(z) ** 3)
+    # ss_rkc takes m = 1 + floor(sqrt(1 + 1.54 h ρ)) stages, so h ρ < ((m − 1)² − 1)/1.54 must be stable
+    beta = stability_boundary(m)
+    assert beta > ((m - 1) ** 2 - 1) / 1.54
+    if m >= 40:  # the damped boundary (eps = 2/13) approaches 0.653 m² (Sommeijer et al. 1998)
+        assert abs(beta / m**2 - 0.653) < 0.002
+    assert math.isclose(coefficients(m)[4][m], 1.0, rel_tol=1e-12)
+
+
+def rkc_reference(flat: sim.FlatRHS, y0: np.ndarray, t0: float, tend: float, rtol: float, atol: float):
+    """rkc.f's integration from (t0, y0) as ss_rkc takes it, in numpy: (accepted times, stage counts, y(tend))."""
+    S = y0.size
+    mmax = min(256, max(2, math.floor(math.sqrt(rtol / (10 * UROUND)) + 0.5)))
+    norm = np.linalg.norm
+    t, y, h, fn = t0, y0.copy(), 0.0, flat(t0, y0)
+    v = fn.copy()
+    rho_age, err_old, h_old, rejected = -1, 0.0, 0.0, False
+    times, stages = [], []
+    while True:
+        if rho_age < 0 or rho_age >= 25:  # nonlinear power iteration, 1.2 x the estimate
+            ynrm, vnrm = norm(y), norm(v)
+            dynrm = ynrm * math.sqrt(UROUND)
+            w = y + v * (dynrm / vnrm)
+            sigma = 0.0
+            for it in range(1, 51):
+                d = flat(t, w) - fn
+                sigma_prev, sigma = sigma, norm(d) / dynrm
+                if it >= 2 and abs(sigma - sigma_prev) <= max(sigma, 1 / (tend - t)) * 0.01:
+                    break
+                w = y + d * (dynrm / norm(d))
+            rho, v, rho_age = 1.2 * sigma, w - y, 0
+        if h <= 0.0:
+            h = tend - t
+            if rho * h > 1:
+                h = 1 / rho
+            est = h * math.sqrt(np.mean(((flat(t + h, y + h * fn) - fn) / (atol + rtol * np.abs(y))) ** 2))
+            if 0.1 * h < (tend - t) * math.sqrt(est):
+                h = 0.1 * h / math.sqrt(est)
+        last = t + 1.01 * h >= tend
+        if last:
+            h = tend - t
+        m = max(2, 1 + int(math.sqrt(1 + 1.54 * h * rho)))
+        if m > mmax:
+            m, h = mmax, (mmax * mmax - 1) / (1.54 * rho)
+        mu, nu, mus, gam, c = coefficients(m)
+        y_prev, y_j = y, y + h * mus[1] * fn
+        for j in range(2, m + 1):
+            f_j = flat(t + c[j - 1] * h, y_j)
+            y_prev, y_j = y_j, (1 - mu[j] - nu[j]) * y + mu[j] * y_j + nu[j] * y_prev + h * mus[j] * f_j + h * gam[j] * fn
+        fn1 = flat(t + h, y_j)
+        est = 0.8 * (y - y_j) + 0.4 * h * (fn + fn1)
+        err = math.sqrt(np.sum((est / (atol + rtol * np.maximum(np.abs(y), np.abs(y_j)))) ** 2) / S)
+        stages.append(m)
+        if err > 1.0:
+            h, rho_age, rejected = 0.8 * h / err ** (1 / 3), -1, True
+            continue
+        rho_age += 1
+        fac = 10.0
+        if err_old <= 0:
+            if 0.8 < fac * err ** (1 / 3):
+                fac = 0.8 / err ** (1 / 3)
+        elif 0.8 * h * err_old ** (1 / 3) < fac * h_old * err ** (2 / 3):
+            fac = 0.8 * h * err_old ** (1 / 3) / (h_old * err ** (2 / 3))
+        if rejected:
+            fac = min(fac, 1.0)
+        rejected, err_old, h_old = False, err, h
+        t, y, fn = t + h, y_j, fn1
+        times.append(t)
+        if t >= tend:
+            return times, stages, y
+        h = max(0.1, fac) * h
+
+
+def _stiff(duration: float, *sets: str):
+    setup = load_scenario("paper-circle", [*STIFF, f"simulation.duration={duration!r}", *sets]).setup()
+    flat, y0 = sim.swarm_rhs(setup)
+    return setup, flat, y0
+
+
+def _rkc(flat, st, duration: float, y0, t0=0.0, call_steps=None, call_seconds=0.0) -> CompiledRKC:
+    return CompiledRKC(
+        flat, rtol=st.rtol, atol=st.atol, min_step=st.min_step, max_steps=st.max_steps, duration=duration,
+        threads=1, call_steps=call_steps, call_seconds=call_seconds,
+    ).set_initial_value(y0, t0)  # fmt: skip
+
+
+def _dopri5(flat, y0, t0, t1, rtol, atol):
+    """scipy's dopri5 from (t0, y0) to t1, continued past its stiffness notes."""
+    solver = ode(flat).set_integrator("dopri5", rtol=rtol, atol=atol, nsteps=10**7)
+    solver.set_initial_value(y0, t0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        y = solver.integrate(t1)
+        while solver.get_return_code() == -4:
+            solver.set_initial_value(solver.y, solver.t)
+            y = solver.integrate(t1)
+    assert solver.successful()
+    return y
+
+
+def test_the_c_step_sequence_is_the_numpy_references():
+    # From the stiff problem's state at t = 0.1 s over [0.1, 0.3] s.  (From t = 0 the
+    # window would hold the first robot's crossing of the boundary at t = 0.011 s, where
+    # Δξ̇ jumps with H(f): there the power iteration's difference quotients straddle the
+    # jump, and which of two roundings is taken decides the steps.)
+    setup, flat, y0 = _stiff(0.3)
+    st = setup.settings
+    ya = _dopri5(flat, y0, 0.0, 0.1, st.rtol, st.atol)
+    times, stages, y_ref = rkc_reference(flat, ya, 0.1, 0.3, st.rtol, st.atol)
+    assert max(stages) >= 10 and len(times) > 50  # stiff: up to 17 stages a step
+    solver = _rkc(flat, st, 0.3, ya, t0=0.1, call_steps=1)  # one attempt per call
+    c_times, c_stages = [], []
+    while True:
+        code = solver.advance(0.3)
+        c_stages.append(int(solver.stages) - sum(c_stages))
+        if code != CStatus.PAUSE:
+            break
+        if solver.t > (c_times[-1] if c_times else 0.1):
+            c_times.append(solver.t)
+    assert code == CStatus.OK
+    assert c_stages == stages  # the same attempts with the same stage counts
+    # The C sums each robot's pairs in another order than numpy: rounding, which the pairs
+    # reaching r inside a step (where Δρ̇ jumps with H(g)) amplify to ~1e-5 in the step sizes.
+    np.testing.assert_allclose([*c_times, 0.3], times, rtol=1e-4)
+    np.testing.assert_allclose(solver.y_out, y_ref, rtol=1e-5, atol=1e-9)
+
+
+def test_rkc_s_error_follows_its_tolerance_in_a_fraction_of_dopri5_s_evaluations():
+    # Local error control: the global error at rtol 1e-6 (atol 1e-9) and at 1e-7 (1e-10)
+    # against a tight reference, in units of the looser tolerance.  Per unit step an order-2
+    # method's error goes like tol^(2/3), so a tenth of the tolerance should cut it by
+    # ~4.6 (3.6 measured).  DOPRI5 at 1e-6 is far more accurate here than asked (0.96
+    # against 634 measured): its step is held to 3.3/ρ by stability, ~10x below what its
+    # error estimate would allow, which is the work RKC saves.
+    setup, flat, y0 = _stiff(0.5)
+    st = setup.settings
+    ref = _dopri5(flat, y0, 0.0, 0.5, 1e-12, 1e-14)
+    tol = st.atol + st.rtol * np.abs(ref)
+    errors, evals = [], []
+    for scale in (1.0, 0.1):
+        flat.evaluations = 0
+        solver = CompiledRKC(
+            flat, rtol=st.rtol * scale, atol=st.atol * scale, min_step=st.min_step, max_steps=st.max_steps,
+            duration=0.5, threads=1,
+        ).set_initial_value(y0, 0.0)  # fmt: skip
+        assert solver.advance(0.5) == CStatus.OK
+        errors.append(math.sqrt(np.mean(((solver.y_out - ref) / tol) ** 2)))
+        evals.append(flat.evaluations)
+    assert errors[0] / errors[1] > 2.5
+    res = sim.simulate(replace(setup, settings=replace(st, method="dopri5", output_step=0.5)))
+    assert evals[0] < res.rhs_evaluations / 5 and evals[1] < res.rhs_evaluations / 2  # 3,551 and 10,435 of 34,098
+
+
+def test_a_call_pauses_after_its_time_slice_and_the_run_is_the_same():
+    setup, flat, y0 = _stiff(0.1)
+    whole = _rkc(flat, setup.settings, 0.1, y0)
+    assert whole.advance(0.1) == CStatus.OK
+    sliced = _rkc(flat, setup.settings, 0.1, y0, call_seconds=1e-6)
+    calls = 1
+    while (code := sliced.advance(0.1)) == CStatus.PAUSE:
+        calls += 1
+    assert code == CStatus.OK and calls >= whole.accepted > 5
+    assert np.array_equal(sliced.y_out, whole.y_out) and sliced.stages == whole.stages
+
+
+def _run(sets):
+    res = sim.simulate(load_scenario("paper-circle", sets).setup())
+    assert res.status == sim.Status.OK, res.reason
+    return res
+
+
+def test_auto_is_dopri5_bit_for_bit_on_a_run_that_is_never_stiff():
+    a, b = (_run(["robots.count=12", "simulation.duration=2", f"simulation.method={m}"]) for m in ("auto", "dopri5"))
+    assert a.method == "dopri5" and a.method_switches == 0
+    assert a.rhs_evaluations == b.rhs_evaluations and np.array_equal(a.X, b.X) and np.array_equal(a.H, b.H)
+
+
+def test_auto_hands_the_stiff_stretches_to_rkc_and_takes_them_back():
+    # α = 2000: stiff (the stiffness test fires) while robots are pushed back from the moving
+    # boundary in the first second, then ρ(J) falls to ~37 1/s and RKC's steps stay within
+    # DOPRI5's stability (h ρ ≤ 3.3), then the boundary pushes again.
+    sets = ["robots.count=12", "controller.alpha=2000", "simulation.duration=6"]
+    auto = _run([*sets, "simulation.method=auto"])
+    dopri5 = _run([*sets, "simulation.method=dopri5"])
+    tight = _run([*sets, "simulation.method=dopri5", "simulation.rtol=1e-10", "simulation.atol=1e-13"])
+    assert auto.method == "dopri5+rkc" and auto.method_switches >= 3  # to RKC, back, and to RKC again
+    assert auto.rhs_evaluations < 0.8 * dopri5.rhs_evaluations  # 0.65x measured
+    v = tight.lyapunov
+    assert np.max(np.abs(auto.lyapunov - v) / v) < 1e-4  # the issue's bound on V, at every sample
+    assert np.max(np.abs(auto.X - tight.X)) < 1e-4  # metres
+
+
+def test_rkc_trajectories_do_not_depend_on_the_thread_count():
+    # as test_dopri5's: 1,000 robots, the parallel right-hand side on 2 threads against the serial one
+    runs = []
+    for sets in ([], ["simulation.threads=2", "simulation.parallel_from=1"]):
+        sets = [*sets, "robots.count=1000", "region.radius=4.75", "simulation.duration=0.01", "simulation.method=rkc"]
+        runs.append(_run(["simulation.threads=1", *sets, "simulation.list_radius=0.302"]))
+    a, b = runs
+    assert a.rhs_evaluations == b.rhs_evaluations and a.steps == b.steps and a.rebuilds == b.rebuilds > 0
+    for name in ("X", "V", "H", "lyapunov"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
