@@ -134,8 +134,9 @@ def spectrum_row(label: str, flat: sim.FlatRHS, t: float, y: np.ndarray) -> None
     most = int(np.max(np.bincount(J.pi, minlength=N))) if len(J.pi) else 0
     H = flat.layout.split(y)[2]
     rho = float(np.max(np.abs(lam)))
+    big = lam[np.abs(lam) > 0.1 * rho]  # real or complex: RKC (sim.rkc) is stable near the real axis only
     print(
-        f"{label:<40}{rho:>10.3g}{np.max(lam.real):>11.3g}{np.max(own):>10.3g}{np.median(own):>9.3g}{np.max(region):>10.3g}"
+        f"{label:<40}{rho:>10.3g}{np.max(lam.real):>11.3g}{np.max(np.abs(big.imag)):>13.3g}{np.max(own):>10.3g}{np.median(own):>9.3g}{np.max(region):>10.3g}"
         f"{off:>10.3g}{pairs:>7d}{most:>5d}   M̂ {H[:, 0].min():.3g}..{H[:, 0].max():.3g}, β̂ {H[:, 1].min():.3g}..{H[:, 1].max():.3g}"
         f"   {3.3 / rho:>8.2g}{largest_step(flat, t, y, 'block'):>9.2g}{largest_step(flat, t, y, 'full'):>9.2g}",
         flush=True,
@@ -165,7 +166,7 @@ def spectra() -> None:
         f"γ · 4 k_ij r² per overlapping neighbour = {g.gamma * 4 * g.kij * g.r**2:.0f}"
     )
     print(
-        f"{'state':<40}{'ρ(J)':>10}{'max Re λ':>11}{'own max':>10}{'median':>9}{'Δρ fixed':>10}{'J − BD':>10}"
+        f"{'state':<40}{'ρ(J)':>10}{'max Re λ':>11}{'max |Im| of big':>13}{'own max':>10}{'median':>9}{'Δρ fixed':>10}{'J − BD':>10}"
         f"{'pairs':>7}{'nbrs':>5}   estimates                          {'3.3/ρ(J)':>8}{'ros blk':>9}{'ros full':>9}"
     )
     setup = load_scenario("paper-circle").setup()
@@ -178,7 +179,7 @@ def spectra() -> None:
 
     flat, y0 = sim.swarm_rhs(load_scenario("paper-circle-outside").setup())
     spectrum_row("paper-circle-outside, t = 0", flat, 0.0, y0)
-    for t in (1e-4, 1e-3, 0.01, 1.0, 5.0):
+    for t in (1e-4, 1e-3, 0.01, 0.1, 1.0, 5.0, 20.0):
         spectrum_row(f"paper-circle-outside, t = {t:g} s", flat, t, state_at("paper-circle-outside", flat, y0, t))
 
     setup, span = far_outside_setup()
@@ -190,7 +191,8 @@ def spectra() -> None:
     for t in (1e-5, 1e-4, 1e-3, 0.01, 0.1, 1.0, 3.0):
         spectrum_row(f"superellipse-outside, t = {t:g} s", flat, t, state_at(SUPERELLIPSE, flat, y0, t))
     print(
-        "   own: largest |eigenvalue| of a robot's own block (Δρ_i's dependence on x_i, ẋ_i included); Δρ fixed: the same "
+        "   max |Im| of big: the largest imaginary part among eigenvalues of modulus above 0.1 ρ(J) (0: a real spectrum); "
+        "own: largest |eigenvalue| of a robot's own block (Δρ_i's dependence on x_i, ẋ_i included); Δρ fixed: the same "
         "with Δρ_i, Δρ̇_i held; J − BD: J without its diagonal blocks; ros blk/full: the largest single step of "
         "ROS34PW2 accepted from the state."
     )
