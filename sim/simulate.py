@@ -1,10 +1,12 @@
 """Simulate a swarm under the region-based shape controller (Sections 4–5, model (1)).
 
 The closed loop is stiff while robots are outside the region or θ̂ is far from θ
-(docs/theory.md §9), so it is integrated with error control: Hairer's DOPRI5 (through
-``scipy.integrate.ode``), or the multirate Dormand–Prince scheme of :mod:`sim.multirate`
-(``Settings.method``; the default "auto" takes it from 1,000 robots), calling the compiled
-whole-swarm right-hand side, whose
+(docs/theory.md §9), so it is integrated with error control: Hairer's DOPRI5 (the whole
+step in C, :mod:`sim.dopri5`, or through ``scipy.integrate.ode``), the Runge–Kutta–Chebyshev
+method for stiff stretches with a real spectrum (:mod:`sim.rkc`), or the multirate
+Dormand–Prince scheme of :mod:`sim.multirate` (``Settings.method``; the default "auto"
+takes multirate from 1,000 robots and below that DOPRI5 handing stiff stretches to RKC),
+calling the compiled whole-swarm right-hand side, whose
 neighbour list is rebuilt whenever it could stop being exact (:mod:`sim.neighbours`).
 States are saved on a fixed output grid.  A run that cannot go on stops and says why:
 a non-finite right-hand side or a collapsed step is ``diverged``, an exhausted step
