@@ -206,6 +206,7 @@ class CStepper:
             raise ValueError(f"simulation.parallel_from: expected an integer >= 1, got {parallel_from!r}")
         self._ip[self.IP["par_threads"]] = parallel_from
         self._dp[self.DP["call_seconds"]] = max(0.0, float(call_seconds))
+        self.nonfinite_state = False  # a call stopped at a state whose positions are not finite
 
     # --- the ode-like view that sim.simulate's bookkeeping reads ---
     @property
@@ -300,7 +301,12 @@ class CStepper:
                 break
             N, n = flat.N, flat.n
             start = self._stale_positions()
-            self.rebuild_at(self._work[start : start + N * n].reshape(N, n).copy())
+            X = self._work[start : start + N * n].reshape(N, n).copy()
+            if not np.all(np.isfinite(X)):  # no list can be built there: the state left the finite world
+                self.nonfinite_state = True
+                status = CStatus.REFINE_NONFINITE
+                break
+            self.rebuild_at(X)
         flat.evaluations += int(self._ip[self.IP["evals"]]) - before
         return int(status)
 

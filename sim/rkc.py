@@ -86,7 +86,8 @@ class AutoStepper(CompiledRKC):
     RKC's step collapses (below ``min_step``, or a non-finite error estimate).  A hand-over
     restarts the new method from the last accepted state (the start of the step in
     progress, which the old one interpolated the output in) with its own initial step.
-    :attr:`switches` counts hand-overs, :attr:`rkc_steps` the steps RKC accepted.
+    :attr:`switches` counts hand-overs (:attr:`switch_times`: the times they restarted
+    from), :attr:`rkc_steps` the steps RKC accepted.
     """
 
     def __init__(self, flat: FlatRHS, **kwargs) -> None:
@@ -95,6 +96,7 @@ class AutoStepper(CompiledRKC):
         self._rkc = self._fn
         self._fn = self._dopri5
         self.switches = 0
+        self.switch_times: list[float] = []  # where each hand-over restarted the run (s)
         self.rkc_steps = 0
         self._mark = (0, 0)
 
@@ -142,3 +144,4 @@ class AutoStepper(CompiledRKC):
         self._K[:] = 0.0
         self._fn = fn
         self.switches += 1
+        self.switch_times.append(self.t)

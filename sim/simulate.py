@@ -225,6 +225,7 @@ class Result:
     vdot_integral: np.ndarray | None = None  # ∫₀ᵗ V̇ (29) dt integrated with the state, if asked for
     method: str = "dopri5"
     method_switches: int = 0  # "auto" below AUTO_MULTIRATE robots: hand-overs between DOPRI5 and RKC (sim.rkc)
+    method_switch_times: tuple[float, ...] = ()  # the times those hand-overs restarted the run from (s)
     refined_robot_evaluations: int = 0  # multirate: robot evaluations in refinements (N of them = one full)
     warnings: tuple[RunWarning, ...] = ()  # what the samples say beyond the status (sim.diagnose)
     certified: Certificate | None = None  # what V(t) ≤ V(0) certifies, beside what the run reached (sim.certified)
@@ -291,6 +292,7 @@ class Result:
             "rhs_evaluations": self.rhs_evaluations,
             "method": self.method,
             "method_switches": self.method_switches,
+            "method_switch_times": list(self.method_switch_times),
             "refined_robot_evaluations": self.refined_robot_evaluations,
             "steps": self.steps,
             "neighbour_rebuilds": self.rebuilds,
@@ -378,10 +380,15 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
     """
     wall0 = time.perf_counter()
     st = setup.settings
+    if st.method == "rkc" and st.backend != "compiled":
+        raise FieldError(
+            f"simulation.method: 'rkc' runs on simulation.backend = 'compiled' only (its step is generated C), "
+            f"got backend {st.backend!r}"
+        )
     problem = _build_problem(setup, vdot_integral)
     method = choose_method(st, setup.count, vdot_integral)
     compiled = isinstance(problem.backend, codegen.CompiledBackend)
-    if method in ("dopri5", "dopri5+rkc", "rkc") and not compiled:
+    if method in ("dopri5", "dopri5+rkc") and not compiled:
         method = "dopri5-scipy"  # the whole step in C needs the compiled backend: scipy's dopri5 runs, and is recorded
     fault, steps, interrupt = _Fault(), _Steps(), _Interrupt()
     if method in ("dopri5", "dopri5+rkc", "rkc"):
@@ -686,6 +693,9 @@ def _compiled_stopped(code: int, solver: CompiledDopri5, fault: _Fault, problem:
     if code in (CStatus.ROBOT_FAILED, CStatus.PAIR_FAILED):
         fault.error = failure_message(code, solver.where_array)
         return Status.FAILED, f"right-hand side failed at t = {solver.t_fail:.6g} s: {fault.error}"
+    if getattr(solver, "nonfinite_state", False):
+        fault.t, fault.what = solver.t_fail, "non-finite positions in a step"
+        return Status.DIVERGED, f"non-finite positions in a step at t = {solver.t_fail:.6g} s"
     fault.t, fault.what = solver.t_fail, "non-finite error estimate"
     return Status.DIVERGED, f"non-finite error estimate at t = {solver.t_fail:.6g} s"
 
@@ -793,6 +803,7 @@ def _collect(
         vdot_integral=problem.q_unit * Y[:, layout.size] if vdot_integral else None,
         method=method,
         method_switches=getattr(solver, "switches", 0),
+        method_switch_times=tuple(getattr(solver, "switch_times", ())),
         refined_robot_evaluations=getattr(solver, "refined_robot_evaluations", 0),
         warnings=run_warnings(
             controller=setup.controller,

@@ -201,12 +201,21 @@ def _simulate(args: argparse.Namespace) -> int:
         f"inside {num('fraction_inside', '.0%')}, max violation {num('max_region_violation')}, "
         f"min distance {num('min_pair_distance')} m, velocity error {num('max_velocity_error')} m/s; "
         f"V {num('lyapunov_initial', '.4g')} -> {num('lyapunov_final', '.4g')}; "
-        f"{m['rhs_evaluations']} RHS evaluations, integration {num('integration_wall_s', '.2f')} s"
+        f"{m['rhs_evaluations']} RHS evaluations ({_method_said(m)}), integration {num('integration_wall_s', '.2f')} s"
     )
     for w in result.warnings:
         print(f"warning: {w.message}")
     print(f"wrote {', '.join(p.name for p in written)} to {out}")
     return {Status.OK: 0, Status.INTERRUPTED: 130}.get(result.status, 3)
+
+
+def _method_said(m: dict) -> str:
+    """The integrator of a run for its summary line: "dopri5", "dopri5+rkc, 2 hand-overs at t = 0.1, 1 s"."""
+    times = m.get("method_switch_times") or []
+    if not times:
+        return str(m["method"])
+    at = ", ".join(format(t, ".3g") for t in times[:5]) + (", ..." if len(times) > 5 else "")
+    return f"{m['method']}, {len(times)} hand-over{'s' if len(times) != 1 else ''} at t = {at} s"
 
 
 class ProgressBar:

@@ -107,7 +107,8 @@ DEFAULT_DURATION = 20.0
 
 def suggest(word: str, options: Sequence[str]) -> str:
     """`` (did you mean 'a', 'b'?)`` for the options close to a misspelt ``word``, or ``""``."""
-    close = difflib.get_close_matches(word, list(options), n=3, cutoff=0.6)
+    lower = {o.lower(): o for o in options}  # case does not make a word far: 'RKC' is 'rkc'
+    close = [lower[c] for c in difflib.get_close_matches(word.lower(), list(lower), n=3, cutoff=0.6)]
     return f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
 
 

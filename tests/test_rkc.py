@@ -16,14 +16,18 @@ m stages are stable up to h ρ ≈ 0.65 m².
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 import warnings
-from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.integrate import ode
 from swarmshape.codegen import CStatus
+from swarmshape.sim.dopri5 import CompiledDopri5
 from swarmshape.sim.rkc import CompiledRKC
 
 from swarmshape import load_scenario, sim
@@ -92,7 +96,7 @@ def rkc_reference(flat: sim.FlatRHS, y0: np.ndarray, t0: float, tend: float, rto
     norm = np.linalg.norm
     t, y, h, fn = t0, y0.copy(), 0.0, flat(t0, y0)
     v = fn.copy()
-    rho_age, err_old, h_old, rejected = -1, 0.0, 0.0, False
+    rho, rho_age, err_old, h_old, rejected = 0.0, -1, 0.0, 0.0, False
     times, stages = [], []
     while True:
         if rho_age < 0 or rho_age >= 25:  # nonlinear power iteration, 1.2 x the estimate
@@ -106,7 +110,16 @@ def rkc_reference(flat: sim.FlatRHS, y0: np.ndarray, t0: float, tend: float, rto
                 if it >= 2 and abs(sigma - sigma_prev) <= max(sigma, 1 / (tend - t)) * 0.01:
                     break
                 w = y + d * (dynrm / norm(d))
-            rho, v, rho_age = 1.2 * sigma, w - y, 0
+            prev, rho, v, rho_age = rho, 1.2 * sigma, w - y, 0
+            scale = 1.0
+            for _ in range(3):  # an estimate 100x above the last one: a jump of f within dynrm?
+                if not (prev > 0 and rho > 100 * prev):
+                    break
+                scale *= 100
+                wide = norm(flat(t, y + v * scale) - fn) / (dynrm * scale)
+                if not wide < 0.1 * sigma:
+                    break
+                sigma, rho = wide, 1.2 * wide
         if h <= 0.0:
             h = tend - t
             if rho * h > 1:
@@ -129,8 +142,9 @@ def rkc_reference(flat: sim.FlatRHS, y0: np.ndarray, t0: float, tend: float, rto
         est = 0.8 * (y - y_j) + 0.4 * h * (fn + fn1)
         err = math.sqrt(np.sum((est / (atol + rtol * np.maximum(np.abs(y), np.abs(y_j)))) ** 2) / S)
         stages.append(m)
-        if err > 1.0:
-            h, rho_age, rejected = 0.8 * h / err ** (1 / 3), -1, True
+        if not err <= 1.0:  # at most 10x smaller; half when not finite
+            h = (max(0.1, 0.8 / err ** (1 / 3)) if math.isfinite(err) else 0.5) * h
+            rho_age, rejected = -1, True
             continue
         rho_age += 1
         fac = 10.0
@@ -204,15 +218,19 @@ def test_the_c_step_sequence_is_the_numpy_references():
 
 
 def test_rkc_s_error_follows_its_tolerance_in_a_fraction_of_dopri5_s_evaluations():
-    # Local error control: the global error at rtol 1e-6 (atol 1e-9) and at 1e-7 (1e-10)
-    # against a tight reference, in units of the looser tolerance.  Per unit step an order-2
-    # method's error goes like tol^(2/3), so a tenth of the tolerance should cut it by
-    # ~4.6 (3.6 measured).  DOPRI5 at 1e-6 is far more accurate here than asked (0.96
-    # against 634 measured): its step is held to 3.3/ρ by stability, ~10x below what its
-    # error estimate would allow, which is the work RKC saves.
+    # Local error control: over [0.1, 0.5] s of the stiff problem (after the first robot's
+    # crossing of the boundary at 0.011 s: there Δξ̇ jumps with H(f), and at rtol 1e-7 RKC,
+    # whose error estimate across a jump is 0.4 h times it, can be held below the step
+    # floor, where ``auto`` hands the run to DOPRI5), the global error at rtol 1e-6
+    # (atol 1e-9) and at 1e-7 (1e-10) against a tight reference, in units of the looser
+    # tolerance.  Per unit step an order-2 method's error goes like tol^(2/3), so a tenth
+    # of the tolerance should cut it by ~4.6.  DOPRI5 at 1e-6 is far more accurate here
+    # than asked: its step is held to 3.3/ρ by stability, well below what its error
+    # estimate would allow, which is the work RKC saves.
     setup, flat, y0 = _stiff(0.5)
     st = setup.settings
-    ref = _dopri5(flat, y0, 0.0, 0.5, 1e-12, 1e-14)
+    ya = _dopri5(flat, y0, 0.0, 0.1, 1e-12, 1e-14)
+    ref = _dopri5(flat, ya, 0.1, 0.5, 1e-12, 1e-14)
     tol = st.atol + st.rtol * np.abs(ref)
     errors, evals = [], []
     for scale in (1.0, 0.1):
@@ -220,13 +238,19 @@ def test_rkc_s_error_follows_its_tolerance_in_a_fraction_of_dopri5_s_evaluations
         solver = CompiledRKC(
             flat, rtol=st.rtol * scale, atol=st.atol * scale, min_step=st.min_step, max_steps=st.max_steps,
             duration=0.5, threads=1,
-        ).set_initial_value(y0, 0.0)  # fmt: skip
+        ).set_initial_value(ya, 0.1)  # fmt: skip
         assert solver.advance(0.5) == CStatus.OK
         errors.append(math.sqrt(np.mean(((solver.y_out - ref) / tol) ** 2)))
         evals.append(flat.evaluations)
-    assert errors[0] / errors[1] > 2.5
-    res = sim.simulate(replace(setup, settings=replace(st, method="dopri5", output_step=0.5)))
-    assert evals[0] < res.rhs_evaluations / 5 and evals[1] < res.rhs_evaluations / 2  # 3,551 and 10,435 of 34,098
+    flat.evaluations = 0
+    dopri5 = CompiledDopri5(
+        flat, rtol=st.rtol, atol=st.atol, min_step=st.min_step, max_steps=st.max_steps, duration=0.5, threads=1
+    ).set_initial_value(ya, 0.1)
+    assert dopri5.advance(0.5) == CStatus.OK
+    dopri5_evals = flat.evaluations
+    # measured: errors 590 and 172 (3.4x), 1,921 and 2,794 evaluations against DOPRI5's 27,344
+    assert errors[0] / errors[1] > 2.5, errors
+    assert evals[0] < dopri5_evals / 5 and evals[1] < dopri5_evals / 2, (evals, dopri5_evals)
 
 
 def test_a_call_pauses_after_its_time_slice_and_the_run_is_the_same():
@@ -278,3 +302,47 @@ def test_rkc_trajectories_do_not_depend_on_the_thread_count():
     assert a.rhs_evaluations == b.rhs_evaluations and a.steps == b.steps and a.rebuilds == b.rebuilds > 0
     for name in ("X", "V", "H", "lyapunov"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+@pytest.mark.parametrize("method", ["auto", "rkc", "dopri5"])
+def test_a_robot_reaching_the_boundary_of_a_stiff_3d_ball_is_passed_by_every_method(method):
+    # From a new user's trial: 20 robots in examples/ball3d.toml, α = 5000, seed 1, rtol
+    # 1e-4.  Robot 10 reaches the boundary near t = 0.96 s, where its region term (rate
+    # α k |∇f|², ~4.5e4 1/s) switches on.  RKC's spectral radius from before did not
+    # see it: the next stages overflowed (an error of ~1e48), the rule h·0.8/err^(1/3) took
+    # the step to 1e-18 s and the run "diverged" (auto too); DOPRI5's stages overflowed at
+    # rtol 1e-3.  A non-finite stage or error is now a rejected step and a rejection cuts
+    # the step at most tenfold, so every method passes, to the same V within the tolerance.
+    res = sim.simulate(
+        load_scenario(
+            str(Path(__file__).resolve().parents[1] / "examples" / "ball3d.toml"),
+            ["robots.count=20", "robots.seed=1", "controller.alpha=5000", "simulation.duration=2",
+             "simulation.rtol=1e-4", "simulation.atol=1e-7", f"simulation.method={method}"],
+        ).setup()
+    )  # fmt: skip
+    assert res.status == sim.Status.OK, res.reason
+    # V(2) of a DOPRI5 run at rtol 1e-10, atol 1e-13 (442.243832; 442.243832 at 1e-8 too): at
+    # rtol 1e-4 within 2e-4 relative (measured: auto 1.4e-5, rkc 1.6e-5, dopri5 8.0e-5)
+    assert abs(float(res.lyapunov[-1]) - 442.243832) / 442.243832 < 2e-4
+
+
+def test_rkc_off_the_compiled_backend_is_refused_naming_the_field():
+    setup = load_scenario("paper-circle", ["robots.count=4", "simulation.method=rkc", "simulation.backend=numpy"]).setup()
+    with pytest.raises(
+        ValueError, match=r"simulation.method: 'rkc' runs on simulation.backend = 'compiled' only.*got backend 'numpy'"
+    ):
+        sim.simulate(setup)
+
+
+def test_the_cli_names_the_method_and_its_hand_overs(tmp_path):
+    out = tmp_path / "o"
+    proc = subprocess.run(
+        [sys.executable, "-m", "swarmshape", "simulate", "paper-circle", "--robots", "12", "--duration", "6",
+         "--set", "controller.alpha=2000", "--out", str(out)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    m = json.loads((out / "result.json").read_text())
+    assert m["method"] == "dopri5+rkc" and m["method_switches"] == len(m["method_switch_times"]) >= 3
+    assert 0 < m["method_switch_times"][0] < m["method_switch_times"][1] < 6
+    assert f"(dopri5+rkc, {m['method_switches']} hand-overs at t = " in proc.stdout

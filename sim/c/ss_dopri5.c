@@ -494,7 +494,7 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
   double err, sk, fac11, fac, hnew, stnum, stden, hlamb, tnew;
   long long c, budget = ip[SS_IP_CALL_STEPS];
   const clock_t c0 = clock();
-  int st, code, last;
+  int st, code, last, bad;
   ss_sys s;
   s.N = N; s.P = P; s.S = S; s.nq = (int)nq; s.threads = threads < 1 ? 1 : threads;
   s.par_threads = (int)ip[SS_IP_PAR_THREADS];
@@ -553,27 +553,38 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
     /* A stage that found the list stale is resumed here after the rebuild (ip[STAGE]):
        the stages before it were evaluated with a list exact for them, and restarting
        the step would find the first stage stale again against the new list. */
-    for (st = ip[SS_IP_STAGE] ? (int)ip[SS_IP_STAGE] : 1; st < 7; ++st) {
+    /* A stage where f is not finite (or whose argument is not: its positions make the
+       list "stale") is a rejected step of half the size, as is a non-finite error: a
+       step past the stability boundary can overflow before the error estimate sees it
+       grow (dopri5.f would stop; the state it would stop at is accepted and finite). */
+    bad = 0;
+    for (st = ip[SS_IP_STAGE] ? (int)ip[SS_IP_STAGE] : 1; st < 7 && !bad; ++st) {
       double* arg = st == 6 ? y1 : st == 5 ? ysti : ys;
       ss_combine(S, y, K, st, h, arg);
       dp[SS_DP_T_FAIL] = t + ss_C[st] * h;
       code = ss_sys_rhs(&s, t + ss_C[st] * h, arg, K + st * S);
-      if (code) {
+      if (code == SS_ROBOT_NONFINITE || code == SS_PAIR_NONFINITE || (code == SS_STALE && ss_nonfinite(s.Xs, (int)(N * SS_N)))) {
+        bad = 1;
+      } else if (code) {
         ip[SS_IP_STAGE] = code == SS_STALE ? st : 0;
         SS_LEAVE(code);
       }
     }
     ip[SS_IP_STAGE] = 0;
     err = 0.0;
-    for (c = 0; c < S; ++c) {
-      const double e = SS_SUM7(ss_E);
-      sk = atol + rtol * fmax(fabs(y[c]), fabs(y1[c]));
-      err += (h * e / sk) * (h * e / sk);
-    }
-    err = sqrt(err / (double)S);
+    if (!bad)
+      for (c = 0; c < S; ++c) {
+        const double e = SS_SUM7(ss_E);
+        sk = atol + rtol * fmax(fabs(y[c]), fabs(y1[c]));
+        err += (h * e / sk) * (h * e / sk);
+      }
+    err = bad ? NAN : sqrt(err / (double)S);
     if (!isfinite(err)) {
-      dp[SS_DP_T_FAIL] = t + h;
-      SS_LEAVE(SS_REFINE_NONFINITE);
+      ip[SS_IP_STEPS]++;
+      ip[SS_IP_REJECT] = 1;
+      if (ip[SS_IP_ACCEPTED] >= 1) ip[SS_IP_REJECTED]++;
+      h *= 0.5;
+      continue;
     }
     ip[SS_IP_STEPS]++;
     fac11 = pow(err, expo1);

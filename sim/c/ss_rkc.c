@@ -51,6 +51,13 @@ static void ss_rkc_coefficients(int m, double* mu, double* nu, double* mus, doub
   }
 }
 
+static int ss_rkc_nonfinite(long long S, const double* v) {
+  double z = 0.0;
+  long long c;
+  for (c = 0; c < S; ++c) z += v[c] * 0.0;
+  return !(z == 0.0);
+}
+
 static double ss_rkc_norm2(long long S, const double* v) {
   double s = 0.0;
   long long c;
@@ -77,13 +84,13 @@ static double ss_rkc_error(long long S, const double* a, const double* b, const 
 /* rkc.f's rkcrho: a nonlinear power iteration on f at (t, y) (f_n = f(t, y)) from the
    direction v (the last eigenvector's, or f_n at first), in the Euclidean norm; vw: S
    doubles for f(y + dv).  1.2 times the converged estimate into *rho. */
-static int ss_rkc_rho(ss_sys* s, double t, const double* y, const double* fn, double* v, double* vw, double hmax,
-                      double* rho) {
+static int ss_rkc_rho(ss_sys* s, double t, const double* y, const double* fn, double* v, double* vw, double* vw2,
+                      double hmax, double* rho) {
   const long long S = s->S;
-  const double uround = 2.220446049250313e-16, sqrtu = sqrt(uround), small = 1.0 / hmax;
-  double ynrm = ss_rkc_norm2(S, y), vnrm = ss_rkc_norm2(S, v), dynrm, dfnrm, sigma = 0.0, sigmal;
+  const double uround = 2.220446049250313e-16, sqrtu = sqrt(uround), small = 1.0 / hmax, prev = *rho;
+  double ynrm = ss_rkc_norm2(S, y), vnrm = ss_rkc_norm2(S, v), dynrm, dfnrm, sigma = 0.0, sigmal, scale = 1.0;
   long long c;
-  int iter, code;
+  int iter, code, k;
   if (vnrm == 0.0) {
     memcpy(v, fn, (size_t)S * sizeof(double));
     vnrm = ss_rkc_norm2(S, v);
@@ -121,6 +128,22 @@ static int ss_rkc_rho(ss_sys* s, double t, const double* y, const double* fn, do
     }
   }
   for (c = 0; c < S; ++c) v[c] -= y[c]; /* the direction, for the next estimate */
+  /* A jump of f within dynrm of y (Delta-rho-dot with H(g), Delta-xi-dot with H(f)) makes
+     the quotient jump/dynrm, not an eigenvalue, and an m and h from it absurd (a step
+     floor hit at 1e-12 s).  An estimate 100x above the last one is checked with 100x
+     the perturbation, up to three times: a quotient that falls more than 10x with it
+     came from a jump, a linear mode's does not change. */
+  for (k = 0; k < 3 && prev > 0.0 && *rho > 100.0 * prev; ++k) {
+    scale *= 100.0;
+    for (c = 0; c < S; ++c) vw[c] = y[c] + v[c] * scale;
+    code = ss_sys_rhs(s, t, vw, vw2);
+    if (code) return code;
+    for (c = 0; c < S; ++c) vw2[c] -= fn[c];
+    sigmal = ss_rkc_norm2(S, vw2) / (dynrm * scale);
+    if (!(sigmal < 0.1 * sigma)) break;
+    sigma = sigmal;
+    *rho = 1.2 * sigma;
+  }
   return isfinite(*rho) ? SS_OK : SS_REFINE_NONFINITE;
 }
 
@@ -142,7 +165,7 @@ CASADI_SYMBOL_EXPORT int ss_rkc(long long N, long long nq, const double* alpha, 
   double mu[SS_RKC_MMAX + 1], nu[SS_RKC_MMAX + 1], mus[SS_RKC_MMAX + 1], gam[SS_RKC_MMAX + 1], cc[SS_RKC_MMAX + 1];
   long long c, budget = ip[SS_IP_CALL_STEPS];
   const clock_t c0 = clock();
-  int m, j, code, last, mmax;
+  int m, j, code, last, mmax, bad;
   ss_sys s;
   s.N = N; s.P = P; s.S = S; s.nq = (int)nq; s.threads = threads < 1 ? 1 : threads;
   s.par_threads = (int)ip[SS_IP_PAR_THREADS];
@@ -195,7 +218,7 @@ CASADI_SYMBOL_EXPORT int ss_rkc(long long N, long long nq, const double* alpha, 
     }
     if (ip[SS_IP_RHO_AGE] < 0 || ip[SS_IP_RHO_AGE] >= 25) {
       dp[SS_DP_T_FAIL] = t;
-      code = ss_rkc_rho(&s, t, y, fn, v, fj, tend - t, &dp[SS_DP_RHO]);
+      code = ss_rkc_rho(&s, t, y, fn, v, fj, buf, tend - t, &dp[SS_DP_RHO]);
       if (code) SS_LEAVE(code);
       ip[SS_IP_RHO_AGE] = 0;
       ip[SS_IP_RHO_COUNT]++;
@@ -233,7 +256,8 @@ CASADI_SYMBOL_EXPORT int ss_rkc(long long N, long long nq, const double* alpha, 
     j = ip[SS_IP_STAGE] ? (int)ip[SS_IP_STAGE] : 1;
     if (ip[SS_IP_STAGE] && ip[SS_IP_M] != m) j = 1; /* cannot happen: h and rho are kept across a stale return */
     ip[SS_IP_M] = m;
-    for (; j <= m + 1; ++j) {
+    bad = 0;
+    for (; j <= m + 1 && !bad; ++j) {
       double* out = j <= m ? (j == m ? y1 : buf + (j % 3) * S) : fn1;
       if (j == 1) {
         for (c = 0; c < S; ++c) out[c] = y[c] + h * mus[1] * fn[c];
@@ -244,7 +268,17 @@ CASADI_SYMBOL_EXPORT int ss_rkc(long long N, long long nq, const double* alpha, 
         const double* ym2 = j - 2 == 0 ? y : buf + ((j - 2) % 3) * S;   /* Y_j-2 */
         double* fe = j <= m ? fj : fn1;
         dp[SS_DP_T_FAIL] = t + cc[j - 1] * h;
+        /* A stage that is not finite, or where f is not, is a rejected step (a spectral
+           radius out of date lets the stages grow without bound): see below. */
+        if (ss_rkc_nonfinite(S, j <= m ? ym1 : y1)) {
+          bad = 1;
+          continue;
+        }
         code = ss_sys_rhs(&s, t + (j <= m ? cc[j - 1] : 1.0) * h, j <= m ? ym1 : y1, fe);
+        if (code == SS_ROBOT_NONFINITE || code == SS_PAIR_NONFINITE) {
+          bad = 1;
+          continue;
+        }
         if (code) {
           ip[SS_IP_STAGE] = code == SS_STALE ? j : 0;
           SS_LEAVE(code);
@@ -256,17 +290,17 @@ CASADI_SYMBOL_EXPORT int ss_rkc(long long N, long long nq, const double* alpha, 
       }
     }
     ip[SS_IP_STAGE] = 0;
-    err = ss_rkc_error(S, y, y1, fn, fn1, h, rtol, atol);
-    if (!isfinite(err)) {
-      dp[SS_DP_T_FAIL] = t + h;
-      SS_LEAVE(SS_REFINE_NONFINITE);
-    }
+    err = bad ? NAN : ss_rkc_error(S, y, y1, fn, fn1, h, rtol, atol);
     ip[SS_IP_STEPS]++;
     ip[SS_IP_STAGES] += m;
-    if (err > 1.0) { /* rejected: a smaller step, and rho again at y */
+    if (!(err <= 1.0)) {
+      /* rejected: a smaller step, and rho again at y.  At most 10x smaller: an error of
+         1e48 is not an accuracy verdict but an instability (a new stiff mode, a robot
+         crossing f = 0, that the last rho did not see), which rho again cures; half the
+         step when not finite. */
       if (ip[SS_IP_ACCEPTED] >= 1) ip[SS_IP_REJECTED]++;
       ip[SS_IP_REJECT] = 1;
-      h = 0.8 * h / pow(err, 1.0 / 3.0);
+      h = isfinite(err) ? fmax(0.1, 0.8 / pow(err, 1.0 / 3.0)) * h : 0.5 * h;
       ip[SS_IP_RHO_AGE] = -1;
       continue;
     }
