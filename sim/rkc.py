@@ -2,9 +2,9 @@
 
 Why.  Once the explosive start of a run from outside the region is over, its closed loop
 (1), (20), (21) is stiff with a spectrum on the negative real axis: at paper-circle-outside's
-states from t = 0.1 s to 20 s, ρ(J) is 4.3–4.5·10⁴ 1/s, every eigenvalue of modulus above
-0.1 ρ is real and the largest imaginary part anywhere is 37–103 1/s
-(``benchmarks/diag_stiffness.py --part spectra``).  DOPRI5 is held there by its stability
+states from t = 0.1 s to 20 s, ρ(J) is 4.3–4.5·10⁴ 1/s and every eigenvalue of modulus
+above 0.1 ρ is real (``benchmarks/diag_stiffness.py --part spectra``; a one-off look at
+all of them found no imaginary part above 103 1/s).  DOPRI5 is held there by its stability
 boundary (h ≤ 3.3/ρ ≈ 7.5·10⁻⁵ s), not by accuracy, and spends three quarters of that
 run's 2.5 million evaluations in it.  The Runge–Kutta–Chebyshev method (Sommeijer,
 Shampine and Verwer, J. Comput. Appl. Math. 88 (1998) 315–326; their ``rkc.f``) is
@@ -19,7 +19,7 @@ The error norm is rkc.f's root mean square over all components, which is DOPRI5'
 that a run handed from one to the other is held to one tolerance.  Holding every robot
 on its own instead, as :mod:`sim.multirate` does, was measured: paper-circle-outside
 (T = 20 s, ``auto``) took 1.52 million evaluations and 31.7 s against 1.28 million and
-22.1 s, and over windows of its stiff phase the root-mean-square RKC's worst robot was
+22.1 s (back to back), and over windows of its stiff phase the root-mean-square RKC's worst robot was
 2.7–4.5 tolerances against DOPRI5's 1.5–14 (a Python prototype, one run each).
 
 :class:`CompiledRKC` is ``simulation.method = "rkc"``.  :class:`AutoStepper` is what

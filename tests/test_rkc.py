@@ -304,26 +304,30 @@ def test_rkc_trajectories_do_not_depend_on_the_thread_count():
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
 
 
-@pytest.mark.parametrize("method", ["auto", "rkc", "dopri5"])
-def test_a_robot_reaching_the_boundary_of_a_stiff_3d_ball_is_passed_by_every_method(method):
-    # From a new user's trial: 20 robots in examples/ball3d.toml, α = 5000, seed 1, rtol
-    # 1e-4.  Robot 10 reaches the boundary near t = 0.96 s, where its region term (rate
-    # α k |∇f|², ~4.5e4 1/s) switches on.  RKC's spectral radius from before did not
+@pytest.mark.parametrize(
+    ("method", "seed", "v_ref"),
+    # V(2) of DOPRI5 runs at rtol 1e-10, atol 1e-13 (the same to 9 digits at 1e-8): 442.243832, 442.304994
+    [("auto", 1, 442.243832), ("rkc", 1, 442.243832), ("dopri5", 1, 442.243832), ("dopri5", 0, 442.304994)],
+)
+def test_a_robot_reaching_the_boundary_of_a_stiff_3d_ball_is_passed_by_every_method(method, seed, v_ref):
+    # From a new user's trial: 20 robots in examples/ball3d.toml, α = 5000, rtol 1e-4.
+    # With seed 1 robot 10 reaches the boundary near t = 0.96 s, where its region term
+    # (rate α k |∇f|², ~4.5e4 1/s) switches on.  RKC's spectral radius from before did not
     # see it: the next stages overflowed (an error of ~1e48), the rule h·0.8/err^(1/3) took
-    # the step to 1e-18 s and the run "diverged" (auto too); DOPRI5's stages overflowed at
-    # rtol 1e-3.  A non-finite stage or error is now a rejected step and a rejection cuts
-    # the step at most tenfold, so every method passes, to the same V within the tolerance.
+    # the step to 1e-18 s and the run "diverged" (auto too).  With seed 0 DOPRI5's own
+    # stages overflowed at t = 0.58 s ("non-finite error estimate").  A non-finite stage or
+    # error is now a rejected step and an RKC rejection cuts the step at most tenfold, so
+    # every method passes, to the reference's V within the tolerance.
     res = sim.simulate(
         load_scenario(
             str(Path(__file__).resolve().parents[1] / "examples" / "ball3d.toml"),
-            ["robots.count=20", "robots.seed=1", "controller.alpha=5000", "simulation.duration=2",
+            ["robots.count=20", f"robots.seed={seed}", "controller.alpha=5000", "simulation.duration=2",
              "simulation.rtol=1e-4", "simulation.atol=1e-7", f"simulation.method={method}"],
         ).setup()
     )  # fmt: skip
     assert res.status == sim.Status.OK, res.reason
-    # V(2) of a DOPRI5 run at rtol 1e-10, atol 1e-13 (442.243832; 442.243832 at 1e-8 too): at
-    # rtol 1e-4 within 2e-4 relative (measured: auto 1.4e-5, rkc 1.6e-5, dopri5 8.0e-5)
-    assert abs(float(res.lyapunov[-1]) - 442.243832) / 442.243832 < 2e-4
+    # at rtol 1e-4 within 2e-4 relative (measured: seed 1 auto 1.4e-5, rkc 1.6e-5, dopri5 8.0e-5; seed 0 dopri5 1.5e-5)
+    assert abs(float(res.lyapunov[-1]) - v_ref) / v_ref < 2e-4
 
 
 def test_rkc_off_the_compiled_backend_is_refused_naming_the_field():
