@@ -388,6 +388,11 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
     problem = _build_problem(setup, vdot_integral)
     method = choose_method(st, setup.count, vdot_integral)
     compiled = isinstance(problem.backend, codegen.CompiledBackend)
+    if method == "rkc" and not compiled:  # "compiled" asked, but without a C compiler the CasADi VM runs
+        raise FieldError(
+            "simulation.method: 'rkc' needs the compiled backend (its step is generated C), and no C compiler was "
+            "found: got the CasADi VM; choose 'auto' or 'dopri5'"
+        )
     if method in ("dopri5", "dopri5+rkc") and not compiled:
         method = "dopri5-scipy"  # the whole step in C needs the compiled backend: scipy's dopri5 runs, and is recorded
     fault, steps, interrupt = _Fault(), _Steps(), _Interrupt()

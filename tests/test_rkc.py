@@ -350,3 +350,16 @@ def test_the_cli_names_the_method_and_its_hand_overs(tmp_path):
     assert m["method"] == "dopri5+rkc" and m["method_switches"] == len(m["method_switch_times"]) >= 3
     assert 0 < m["method_switch_times"][0] < m["method_switch_times"][1] < 6
     assert f"(dopri5+rkc, {m['method_switches']} hand-overs at t = " in proc.stdout
+
+
+def test_rkc_without_a_c_compiler_is_refused_and_auto_runs_scipys_dopri5(tmp_path, monkeypatch):
+    monkeypatch.setenv("SWARMSHAPE_CACHE", str(tmp_path))  # nothing compiled to reuse
+    monkeypatch.setenv("PATH", "/nonexistent")
+    monkeypatch.delenv("CC", raising=False)
+    sets = ["robots.count=4", "simulation.duration=0.1"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "no C compiler found", said once per process
+        with pytest.raises(ValueError, match=r"simulation.method: 'rkc' needs the compiled backend .*no C compiler"):
+            sim.simulate(load_scenario("paper-circle", [*sets, "simulation.method=rkc"]).setup())
+        res = sim.simulate(load_scenario("paper-circle", sets).setup())
+    assert res.status == sim.Status.OK and res.method == "dopri5-scipy"
