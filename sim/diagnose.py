@@ -43,6 +43,7 @@ class WarningKind(StrEnum):
     NEAR_COLLISION = "near_collision"  #: pairs closer than r/10 at some sample
     ESTIMATE_DRIFT = "estimate_drift"  #: θ̂ far beyond its initial distance from θ
     OUTSIDE_AT_END = "outside_at_end"  #: robots more than 1 mm outside at the last sample
+    LYAPUNOV_INCREASE = "lyapunov_increase"  #: V rose between samples by more than LYAPUNOV_RISE
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -66,6 +67,7 @@ def run_warnings(
     H: np.ndarray,
     min_distance: np.ndarray,
     completed: bool = True,
+    lyapunov: np.ndarray | None = None,
 ) -> tuple[RunWarning, ...]:
     """Every warning the saved samples of a run give, in the order of :class:`WarningKind`.
 
@@ -84,6 +86,8 @@ def run_warnings(
     completed
         Whether the run reached its duration; robots outside are only said of a run
         that did (a stopped run's last sample is not its end).
+    lyapunov
+        V (23) at the samples (S,), if it is to be checked (:func:`lyapunov_increase`).
 
     Returns
     -------
@@ -98,8 +102,37 @@ def run_warnings(
         near_collisions(times, X, min_distance, gains.r),
         estimate_drift(controller, H, times),
         outside_at_end(controller, t_end, X[-1]) if completed else None,
+        lyapunov_increase(times, lyapunov) if lyapunov is not None else None,
     ]
     return tuple(w for w in found if w is not None)
+
+
+#: Relative rise of V between consecutive samples above which a run is warned about.
+#: V̇ ≤ 0 (29) along the exact solution, so any rise is the integration's error or a premise
+#: that fails; on the paper's scenarios V rises by 0 to rounding, so 0.1 % is far above noise.
+LYAPUNOV_RISE = 1e-3
+
+
+def lyapunov_increase(times: np.ndarray, V: np.ndarray) -> RunWarning | None:
+    """A warning when V (23) rose between two samples by more than :data:`LYAPUNOV_RISE` of its value."""
+    V = np.asarray(V, dtype=float)
+    if V.size < 2:
+        return None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rise = np.where(np.abs(V[:-1]) > 0, (V[1:] - V[:-1]) / np.abs(V[:-1]), 0.0)
+    rise = np.where(np.isfinite(rise), rise, 0.0)
+    k = int(np.argmax(rise))
+    if not rise[k] > LYAPUNOV_RISE:
+        return None
+    return RunWarning(
+        kind=WarningKind.LYAPUNOV_INCREASE,
+        message=(
+            f"V rose by {100 * rise[k]:.3g} % between t = {float(times[k]):g} and {float(times[k + 1]):g} s "
+            f"(from {V[k]:.4g} to {V[k + 1]:.4g}), which V̇ ≤ 0 (29) rules out for the exact solution: an "
+            "integration error (see whether a smaller simulation.rtol shrinks it) or a premise of the theorem "
+            "that fails (swarmshape verify)"
+        ),
+    )
 
 
 # ----------------------------------------------------------------------------- capacity

@@ -818,6 +818,7 @@ def _collect(
             H=H,
             min_distance=series["min_distance"],
             completed=steps.status == Status.OK,
+            lyapunov=series["lyapunov"],
         ),
         certified=certified,
     )

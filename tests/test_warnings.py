@@ -12,7 +12,15 @@ import numpy as np
 import pytest
 import swarmshape.symbolic as S
 import sympy as sp
-from swarmshape.sim.diagnose import INSIDE_TOL, WarningKind, estimate_drift, over_capacity, region_capacity
+from swarmshape.sim.diagnose import (
+    INSIDE_TOL,
+    LYAPUNOV_RISE,
+    WarningKind,
+    estimate_drift,
+    lyapunov_increase,
+    over_capacity,
+    region_capacity,
+)
 
 from swarmshape import load_scenario, sim
 from swarmshape.campaign import Run, Source, run_one
@@ -170,6 +178,35 @@ def test_warnings_in_the_cli_and_the_campaign_row(tmp_path, capsys):
     assert {"over_capacity", "near_collision"} <= {w["kind"] for w in saved["warnings"]}
     row = run_one(Source.load("paper-circle-outside", []), Run(0, 0, {}, ("robots.count=10", "simulation.duration=0.002")))
     assert row["status"] == "ok" and row["warnings"] == 2 and row["warning_kinds"] == "estimate_drift,outside_at_end"
+
+
+# ----------------------------------------------------------------------------- V
+
+
+def test_a_rise_of_v_beyond_a_thousandth_is_warned_about_and_rounding_is_not():
+    t = np.array([0.0, 0.05, 0.1, 0.15])
+    # 9 -> 9.0095 is a rise of 0.0095/9 = 0.1056 % (> 0.1 %); 9 -> 9.008 is 0.0889 % (< 0.1 %)
+    w = lyapunov_increase(t, np.array([10.0, 9.0, 9.0095, 8.0]))
+    assert w.kind == WarningKind.LYAPUNOV_INCREASE and "V rose by 0.106 % between t = 0.05 and 0.1 s" in w.message
+    assert lyapunov_increase(t, np.array([10.0, 9.0, 9.008, 8.0])) is None
+    assert lyapunov_increase(t, np.array([10.0, 10.0 * (1 + 1e-15), 9.0, 8.0])) is None  # rounding
+    assert lyapunov_increase(t, np.array([0.0, 1.0, np.nan, 2.0])) is None  # nothing to compare against
+    assert LYAPUNOV_RISE == 1e-3
+
+
+def test_v_rising_through_an_explosive_outside_start_is_warned_about(tmp_path):
+    # From a new user's trial: 12 robots outside a rounded square x⁴/a⁴ + y⁴/a⁴ ≤ 1
+    # (a = 1.4): V goes from 1.232e10 to 1.240e10 over the first 0.05 s (+0.66 %), through
+    # an explosive, ill-conditioned start; the summary said nothing of it (+0.657 % here).
+    scen = tmp_path / "rsq.toml"
+    scen.write_text(
+        'dimension = 2\n[path]\nx = ["t", "2*sin(t)"]\n[constants]\na = 1.4\n'
+        '[[objective]]\nexpr = "x1**4/a**4 + x2**4/a**4 - 1"\n'
+        '[robots]\ncount = 12\ninitial = "outside"\nseed = 2\n[simulation]\nduration = 0.05\n'
+    )
+    res = sim.simulate(load_scenario(str(scen)).setup())
+    assert res.status == "ok"
+    assert "V rose by 0.657 % between t = 0 and 0.05 s" in _by_kind(res)[WarningKind.LYAPUNOV_INCREASE]
 
 
 # ----------------------------------------------------------------------------- collapse
