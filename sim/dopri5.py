@@ -341,6 +341,8 @@ class CompiledDopri5(CStepper):
 
     DP = _DP
     IP = _IP
+    #: The C step this class calls (:class:`sim.rkc.CompiledRKC`: ``RKC_STEP``).
+    STEP = DOPRI5_STEP
 
     def __init__(
         self, flat: FlatRHS, *, rtol: float, atol: float, min_step: float, max_steps: int, duration: float,
@@ -348,7 +350,7 @@ class CompiledDopri5(CStepper):
         call_seconds: float = CALL_SECONDS, parallel_from: int = PARALLEL_FROM,
     ) -> None:  # fmt: skip
         super().__init__(flat, threads, call_steps, call_seconds, parallel_from)
-        self._fn = flat.backend.c_function(DOPRI5_STEP)
+        self._fn = flat.backend.c_function(self.STEP)
         self.nq = 1 if quadrature else 0
         self.S = flat.size + self.nq
         self.y = np.zeros(self.S)

@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 from swarmshape.codegen import CStatus
 
-from .dopri5 import CALL_SECONDS, DOPRI5_STEP, PARALLEL_FROM, RKC_STEP, CompiledDopri5
+from .dopri5 import DOPRI5_STEP, RKC_STEP, CompiledDopri5
 from .rhs import FlatRHS
 
 
@@ -47,17 +47,7 @@ class CompiledRKC(CompiledDopri5):
     stages of every attempted step, :attr:`rho_estimates` the power iterations.
     """
 
-    def __init__(
-        self, flat: FlatRHS, *, rtol: float, atol: float, min_step: float, max_steps: int, duration: float,
-        threads: int, quadrature: bool = False, q_unit: float = 1.0, call_steps: int | None = None,
-        call_seconds: float = CALL_SECONDS, parallel_from: int = PARALLEL_FROM,
-    ) -> None:  # fmt: skip
-        super().__init__(
-            flat, rtol=rtol, atol=atol, min_step=min_step, max_steps=max_steps, duration=duration, threads=threads,
-            quadrature=quadrature, q_unit=q_unit, call_steps=call_steps, call_seconds=call_seconds,
-            parallel_from=parallel_from,
-        )  # fmt: skip
-        self._fn = flat.backend.c_function(RKC_STEP)
+    STEP = RKC_STEP
 
     @property
     def stages(self) -> int:

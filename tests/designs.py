@@ -5,12 +5,14 @@ from __future__ import annotations
 import ctypes
 import os
 import subprocess
+import warnings
 from pathlib import Path
 
 import numpy as np
 import swarmshape.codegen as cg
 import swarmshape.symbolic as S
 import sympy as sp
+from scipy.integrate import ode
 from swarmshape.codegen.cache import find_compiler
 
 X1, X2 = S.body_symbols(2)
@@ -149,3 +151,18 @@ class InPython:
 
     def __call__(self, X):
         return self.nl(X)
+
+
+def scipy_dopri5(flat, y0: np.ndarray, t0: float, t1: float, rtol: float, atol: float) -> np.ndarray:
+    """Hairer's DOPRI5 (scipy) over a right-hand side from (t0, y0) to t1, continued past its
+    stiffness notes (as sim.simulate): a reference integration for the integrators' tests."""
+    solver = ode(flat).set_integrator("dopri5", rtol=rtol, atol=atol, nsteps=10**9)
+    solver.set_initial_value(y0, t0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "problem is probably stiff": the return code says it
+        y = solver.integrate(t1)
+        while solver.get_return_code() == -4:
+            solver.set_initial_value(solver.y, solver.t)
+            y = solver.integrate(t1)
+    assert solver.successful()
+    return y

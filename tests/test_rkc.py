@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.integrate import ode
+from designs import scipy_dopri5
 from swarmshape.codegen import CStatus
 from swarmshape.sim.dopri5 import CompiledDopri5
 from swarmshape.sim.rkc import CompiledRKC
@@ -176,20 +176,6 @@ def _rkc(flat, st, duration: float, y0, t0=0.0, call_steps=None, call_seconds=0.
     ).set_initial_value(y0, t0)  # fmt: skip
 
 
-def _dopri5(flat, y0, t0, t1, rtol, atol):
-    """scipy's dopri5 from (t0, y0) to t1, continued past its stiffness notes."""
-    solver = ode(flat).set_integrator("dopri5", rtol=rtol, atol=atol, nsteps=10**7)
-    solver.set_initial_value(y0, t0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        y = solver.integrate(t1)
-        while solver.get_return_code() == -4:
-            solver.set_initial_value(solver.y, solver.t)
-            y = solver.integrate(t1)
-    assert solver.successful()
-    return y
-
-
 def test_the_c_step_sequence_is_the_numpy_references():
     # From the stiff problem's state at t = 0.1 s over [0.1, 0.3] s.  (From t = 0 the
     # window would hold the first robot's crossing of the boundary at t = 0.011 s, where
@@ -197,7 +183,7 @@ def test_the_c_step_sequence_is_the_numpy_references():
     # jump, and which of two roundings is taken decides the steps.)
     setup, flat, y0 = _stiff(0.3)
     st = setup.settings
-    ya = _dopri5(flat, y0, 0.0, 0.1, st.rtol, st.atol)
+    ya = scipy_dopri5(flat, y0, 0.0, 0.1, st.rtol, st.atol)
     times, stages, y_ref = rkc_reference(flat, ya, 0.1, 0.3, st.rtol, st.atol)
     assert max(stages) >= 10 and len(times) > 50  # stiff: up to 17 stages a step
     solver = _rkc(flat, st, 0.3, ya, t0=0.1, call_steps=1)  # one attempt per call
@@ -229,8 +215,8 @@ def test_rkc_s_error_follows_its_tolerance_in_a_fraction_of_dopri5_s_evaluations
     # estimate would allow, which is the work RKC saves.
     setup, flat, y0 = _stiff(0.5)
     st = setup.settings
-    ya = _dopri5(flat, y0, 0.0, 0.1, 1e-12, 1e-14)
-    ref = _dopri5(flat, ya, 0.1, 0.5, 1e-12, 1e-14)
+    ya = scipy_dopri5(flat, y0, 0.0, 0.1, 1e-12, 1e-14)
+    ref = scipy_dopri5(flat, ya, 0.1, 0.5, 1e-12, 1e-14)
     tol = st.atol + st.rtol * np.abs(ref)
     errors, evals = [], []
     for scale in (1.0, 0.1):

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.integrate import ode, solve_ivp
+from designs import scipy_dopri5
+from scipy.integrate import solve_ivp
 from swarmshape.sim.rosenbrock import ROS34PW2, Rosenbrock, SwarmJacobian, rosenbrock_step, rows_index
 from swarmshape.symbolic.checks import RegionWarning
 
@@ -161,26 +161,12 @@ def test_every_robot_within_the_tolerance_of_a_tight_reference():
         res = sim.simulate(setup)
         assert res.status == "ok" and res.method == "rosenbrock" and res.steps > 0
         flat, y0 = sim.swarm_rhs(setup)
-        ref = _dopri5(flat, y0, 0.0, 1.0, 1e-12, 1e-14)
+        ref = scipy_dopri5(flat, y0, 0.0, 1.0, 1e-12, 1e-14)
         # Result rows are in the caller's order, as initial_state's and so the reference's.
         y = flat.layout.join(res.X[-1], res.V[-1], res.H[-1])
         worst[rtol] = _worst_robot(y, ref, flat.layout, 1e-6, 1e-9)
     assert worst[1e-6] < 50.0
     assert worst[1e-8] < worst[1e-6] / 20
-
-
-def _dopri5(flat: sim.FlatRHS, y0: np.ndarray, t0: float, t1: float, rtol: float, atol: float) -> np.ndarray:
-    """Hairer's DOPRI5 from t0 to t1, continued past its stiffness notes (as sim.simulate)."""
-    solver = ode(flat).set_integrator("dopri5", rtol=rtol, atol=atol, nsteps=10**9)
-    solver.set_initial_value(y0, t0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # "problem is probably stiff": the return code says it
-        y = solver.integrate(t1)
-        while solver.get_return_code() == -4:
-            solver.set_initial_value(solver.y, solver.t)
-            y = solver.integrate(t1)
-    assert solver.successful()
-    return y
 
 
 @pytest.mark.slow
@@ -194,8 +180,8 @@ def test_superellipse_outside_after_its_transient_takes_far_fewer_evaluations():
     setup = load_scenario(str(ROOT / "examples" / "superellipse-outside.toml")).setup()
     flat, y0 = sim.swarm_rhs(setup)
     layout = flat.layout
-    y1 = _dopri5(flat, y0, 0.0, 1.0, 1e-6, 1e-9)
-    ref = _dopri5(flat, y1, 1.0, 1.1, 1e-11, 1e-13)
+    y1 = scipy_dopri5(flat, y0, 0.0, 1.0, 1e-6, 1e-9)
+    ref = scipy_dopri5(flat, y1, 1.0, 1.1, 1e-11, 1e-13)
     flat.evaluations = 0
     ro = Rosenbrock(flat, flat, 1e-6, 1e-9, 1e-12)
     ro.set_initial_value(y1, 1.0)
@@ -203,7 +189,7 @@ def test_superellipse_outside_after_its_transient_takes_far_fewer_evaluations():
     assert ro.successful()
     ours = flat.evaluations
     flat.evaluations = 0
-    yd = _dopri5(flat, y1, 1.0, 1.1, 1e-6, 1e-9)
+    yd = scipy_dopri5(flat, y1, 1.0, 1.1, 1e-6, 1e-9)
     theirs = flat.evaluations
     assert ours * 5 < theirs, (ours, theirs)
     # Global error after ~140 steps: within a small multiple of the per-step tolerance

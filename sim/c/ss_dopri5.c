@@ -480,6 +480,23 @@ static int ss_initial_step(ss_sys* s, double t, const double* y, double* K, doub
   return SS_OK;
 }
 
+/* The swarm of a whole-step call (ss_dopri5, ss_rkc: the same arguments and state arrays):
+   F, vdr, Xs and acc in Ffree (the work array after its two stage arguments), the list
+   rebuilt in place in pairs, inc_ptr, inc and X0. */
+static void ss_sys_whole_step(ss_sys* s, long long N, long long nq, const double* alpha, const double* theta, long long P,
+                              long long* pairs, long long* inc_ptr, long long* inc, double* X0, double max_disp2,
+                              int threads, double* Ffree, const double* dp, const long long* ip, long long* where) {
+  const long long cap = ip[SS_IP_CAP];
+  s->N = N; s->P = P; s->S = N * (2 * SS_N + SS_P) + nq; s->nq = (int)nq; s->threads = threads < 1 ? 1 : threads;
+  s->par_threads = (int)ip[SS_IP_PAR_THREADS];
+  s->alpha = alpha; s->theta = theta; s->pairs = pairs; s->inc_ptr = inc_ptr; s->inc = inc;
+  s->X0 = X0; s->max_disp2 = max_disp2; s->q_unit = dp[SS_DP_Q_UNIT];
+  s->F = Ffree; s->vdr = Ffree + cap * SS_FW; s->Xs = s->vdr + N; s->acc = s->Xs + N * SS_N; s->half = (int)ip[SS_IP_HALF];
+  s->where = where; s->evals = 0;
+  s->rN2 = dp[SS_DP_RN2]; s->cap = cap; s->rebuilds = 0; s->need = 0;
+  s->pairs_w = pairs; s->inc_ptr_w = inc_ptr; s->inc_w = inc; s->X0_w = X0; s->indptr_w = 0; s->nbr_w = 0;
+}
+
 CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alpha, const double* theta, long long P,
                                    long long* pairs, long long* inc_ptr, long long* inc, double* X0, double max_disp2, int threads, double* y, double* y1, double* K,
                                    double* work, double T, double* yT, double* dp, long long* ip, long long* where) {
@@ -487,8 +504,7 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
   const long long S = N * (2 * SS_N + SS_P) + nq;
   double* ys = work;          /* S: a stage's argument */
   double* ysti = work + S;    /* S: the sixth stage's argument (stiffness test) */
-  double* Ffree = work + 2 * S; /* cap x (2n + 1), then N (vdr), N n (Xs), 2 N n (acc) */
-  const long long cap = ip[SS_IP_CAP];
+  /* work + 2 S: cap x (2n + 1) (F), then N (vdr), N n (Xs), 2 N n (acc): ss_sys_whole_step */
   const double rtol = dp[SS_DP_RTOL], atol = dp[SS_DP_ATOL], tend = dp[SS_DP_TEND], min_step = dp[SS_DP_MIN_STEP];
   double t = dp[SS_DP_T], h = dp[SS_DP_H], facold = dp[SS_DP_FACOLD];
   double err, sk, fac11, fac, hnew, stnum, stden, hlamb, tnew;
@@ -496,14 +512,7 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
   const clock_t c0 = clock();
   int st, code, last, bad;
   ss_sys s;
-  s.N = N; s.P = P; s.S = S; s.nq = (int)nq; s.threads = threads < 1 ? 1 : threads;
-  s.par_threads = (int)ip[SS_IP_PAR_THREADS];
-  s.alpha = alpha; s.theta = theta; s.pairs = pairs; s.inc_ptr = inc_ptr; s.inc = inc;
-  s.X0 = X0; s.max_disp2 = max_disp2; s.q_unit = dp[SS_DP_Q_UNIT];
-  s.F = Ffree; s.vdr = Ffree + cap * SS_FW; s.Xs = s.vdr + N; s.acc = s.Xs + N * SS_N; s.half = (int)ip[SS_IP_HALF];
-  s.where = where; s.evals = 0;
-  s.rN2 = dp[SS_DP_RN2]; s.cap = cap; s.rebuilds = 0; s.need = 0;
-  s.pairs_w = pairs; s.inc_ptr_w = inc_ptr; s.inc_w = inc; s.X0_w = X0; s.indptr_w = 0; s.nbr_w = 0;
+  ss_sys_whole_step(&s, N, nq, alpha, theta, P, pairs, inc_ptr, inc, X0, max_disp2, threads, work + 2 * S, dp, ip, where);
 
 #define SS_LEAVE(status)                 \
   do {                                   \
@@ -579,14 +588,13 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
         err += (h * e / sk) * (h * e / sk);
       }
     err = bad ? NAN : sqrt(err / (double)S);
+    ip[SS_IP_STEPS]++;
     if (!isfinite(err)) {
-      ip[SS_IP_STEPS]++;
       ip[SS_IP_REJECT] = 1;
       if (ip[SS_IP_ACCEPTED] >= 1) ip[SS_IP_REJECTED]++;
       h *= 0.5;
       continue;
     }
-    ip[SS_IP_STEPS]++;
     fac11 = pow(err, expo1);
     fac = fac11 / pow(facold, beta);
     fac = fmax(facc2, fmin(facc1, fac / safe));

@@ -157,8 +157,6 @@ CASADI_SYMBOL_EXPORT int ss_rkc(long long N, long long nq, const double* alpha, 
   double* buf = K + 2 * S; /* Y_j in buf + (j % 3) S, j >= 1 */
   double* fj = K + 5 * S;
   double* v = K + 6 * S;
-  double* Ffree = work + 2 * S; /* as ss_dopri5's: F, vdr, Xs, acc */
-  const long long cap = ip[SS_IP_CAP];
   const double rtol = dp[SS_DP_RTOL], atol = dp[SS_DP_ATOL], tend = dp[SS_DP_TEND], min_step = dp[SS_DP_MIN_STEP];
   const double uround = 2.220446049250313e-16;
   double t = dp[SS_DP_T], h = dp[SS_DP_H], err, fac, th, est, sk, tnew;
@@ -167,14 +165,7 @@ CASADI_SYMBOL_EXPORT int ss_rkc(long long N, long long nq, const double* alpha, 
   const clock_t c0 = clock();
   int m, j, code, last, mmax, bad;
   ss_sys s;
-  s.N = N; s.P = P; s.S = S; s.nq = (int)nq; s.threads = threads < 1 ? 1 : threads;
-  s.par_threads = (int)ip[SS_IP_PAR_THREADS];
-  s.alpha = alpha; s.theta = theta; s.pairs = pairs; s.inc_ptr = inc_ptr; s.inc = inc;
-  s.X0 = X0; s.max_disp2 = max_disp2; s.q_unit = dp[SS_DP_Q_UNIT];
-  s.F = Ffree; s.vdr = Ffree + cap * SS_FW; s.Xs = s.vdr + N; s.acc = s.Xs + N * SS_N; s.half = (int)ip[SS_IP_HALF];
-  s.where = where; s.evals = 0;
-  s.rN2 = dp[SS_DP_RN2]; s.cap = cap; s.rebuilds = 0; s.need = 0;
-  s.pairs_w = pairs; s.inc_ptr_w = inc_ptr; s.inc_w = inc; s.X0_w = X0; s.indptr_w = 0; s.nbr_w = 0;
+  ss_sys_whole_step(&s, N, nq, alpha, theta, P, pairs, inc_ptr, inc, X0, max_disp2, threads, work + 2 * S, dp, ip, where);
   mmax = (int)floor(sqrt(rtol / (10.0 * uround)) + 0.5);
   mmax = mmax < 2 ? 2 : mmax > SS_RKC_MMAX ? SS_RKC_MMAX : mmax;
 
