@@ -172,7 +172,7 @@ def outside() -> None:
     print("Outside starts (one run each):")
     print(
         f"{'case':<46}{'method':>13}{'status':>10}{'integration':>13}{'RHS evals':>11}{'steps':>9}{'V(T)':>13}"
-        f"{'ΔV rel':>9}{'switches':>9}"
+        f"{'ΔV rel':>9}{'switches':>9}{'below floor':>12}"
     )
     cases = [
         ("paper-circle-outside, T = 20 s", load_scenario("paper-circle-outside").setup(), {}),
@@ -192,7 +192,7 @@ def outside() -> None:
             diff = f"{abs(v - first) / abs(first):.1e}" if res.status == sim.Status.OK else ""
             print(
                 f"{label:<46}{res.method:>13}{res.status:>10}{res.integration_wall_s:>11.2f} s{res.rhs_evaluations:>11d}"
-                f"{res.steps:>9d}{v:>13.6g}{diff:>9}{res.method_switches:>9d}",
+                f"{res.steps:>9d}{v:>13.6g}{diff:>9}{res.method_switches:>9d}{res.steps_below_floor:>12d}",
                 flush=True,
             )
             if res.status != sim.Status.OK:

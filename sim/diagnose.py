@@ -350,10 +350,14 @@ def local_rates(backend: codegen.Backend, swarm: codegen.Swarm, t: float, X, V, 
 #: An error-controlled explicit step resolves about this fraction of the fastest time
 #: scale 1/λ (DOPRI5 at rtol 1e-6: rtol^(1/5) ≈ 0.06).
 RESOLVED_FRACTION = 0.1
+#: The default step floor, s (``simulation.min_step``, sim.Settings).
+DEFAULT_MIN_STEP = 1e-12
 _REMEDIES = (
     'remedies: start nearer the region (robots.initial = "inside"), a smaller controller.alpha, '
     "or a smaller controller.L (slower estimates)"
 )
+#: The remedies for a swarm that started inside the region: a start nearer it is no remedy.
+_REMEDIES_INSIDE = "remedies: a smaller controller.alpha, or a smaller controller.L (slower estimates)"
 
 
 def collapse_reason(
@@ -368,21 +372,27 @@ def collapse_reason(
     V,
     H,
     perm: np.ndarray,
+    started_inside: bool = False,
+    floor_stopped: bool = True,
 ) -> str:
     """``reason`` of a run whose step collapsed, with the robot that set the pace and the remedies.
 
     The robot named is the one with the largest :func:`local_rates` λ at the last accepted
     state (time t, robots in integration order, ``perm`` mapping them to the caller's
     numbering); the message gives its f_l, its distance outside, |ẋ_r| and θ̂ against θ.
-    When the floor ``min_step`` is within 10x of the step that rate needs
+    When the floor ``min_step`` is above a tenth of the step that rate needs
     (:data:`RESOLVED_FRACTION`/λ), the floor is what stopped the run and the remedy is a
-    smaller ``simulation.min_step``.  Otherwise the step fell far below every local time
+    smaller ``simulation.min_step``, unless that step is below :data:`DEFAULT_MIN_STEP`
+    (no floor makes such a run practical: the design's remedies below, with the step it
+    needs).  Otherwise the step fell far below every local time
     scale (the state was running away) and the remedies are the ones a user has: a start
     nearer the region, a smaller α (the boundary rate α k_p k_l |∇f_l|² is proportional
     to it, docs/theory.md §9), a smaller adaptation gain L (estimates swept far from θ
-    make the loop faster still).
+    make the loop faster still); ``started_inside`` (every robot inside the region at t = 0)
+    leaves out the first.  ``floor_stopped`` False (the step stopped at the rounding of t, or
+    the state became non-finite) leaves out the floor: a smaller one would not have helped.
     """
-    remedies = _REMEDIES
+    remedies = _REMEDIES_INSIDE if started_inside else _REMEDIES
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(V)) and np.all(np.isfinite(H))):
         return f"{reason}; {remedies}"
     ctrl = backend.design.controller
@@ -394,12 +404,11 @@ def collapse_reason(
         return f"{reason}; {remedies}"
     k = int(np.nanargmax(rates))
     needed = RESOLVED_FRACTION / rates[k]
-    if min_step > needed / 10:
+    if floor_stopped and min_step > needed / 10:
         than = "below" if needed < min_step else "near"
-        remedies = (
-            f"that rate needs steps of about {needed:.2g} s, {than} the floor simulation.min_step = {min_step:g} s: "
-            "a smaller simulation.min_step"
-        )
+        said = f"that rate needs steps of about {needed:.2g} s, {than} the floor simulation.min_step = {min_step:g} s"
+        # a floor lowered to a step shorter than the default floor would buy 10¹² steps per simulated second and more
+        remedies = f"{said}: a smaller simulation.min_step" if needed >= DEFAULT_MIN_STEP else f"{said}; {remedies}"
     fmax, dist = distance_outside(ctrl, t, X[k : k + 1])
     where = f"≈ {_length(float(dist[0]))} outside by f_l/|∇f_l|" if dist[0] > 0 else "inside"
     xr = float(np.linalg.norm(V[k] - terms["s"][k]))  # s = ẋ − ẋ_r (20)

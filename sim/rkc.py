@@ -125,7 +125,7 @@ class AutoStepper(CompiledRKC):
 
     def _hand_over(self, fn) -> None:
         dp, ip = self._dp, self._ip
-        for name in ("pending", "fsal", "reject", "stage", "iasti", "nonsti"):
+        for name in ("pending", "fsal", "reject", "stage", "iasti", "nonsti", "floor_run"):
             ip[self.IP[name]] = 0
         ip[self.IP["rho_age"]] = -1
         dp[self.DP["h"]] = 0.0  # the new method's own initial step

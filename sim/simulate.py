@@ -32,8 +32,8 @@ from swarmshape.symbolic.files import finite_or_none
 from swarmshape import codegen
 
 from .certified import Certificate, certify_or_say_why
-from .diagnose import RunWarning, collapse_reason, run_warnings
-from .dopri5 import PARALLEL_FROM, CompiledDopri5, available_threads
+from .diagnose import DEFAULT_MIN_STEP, RunWarning, collapse_reason, distance_outside, run_warnings
+from .dopri5 import FLOOR_ATTEMPTS, PARALLEL_FROM, CompiledDopri5, available_threads
 from .initial import Placement, inside, outside
 from .multirate import CompiledMultirate, MultirateDopri5
 from .neighbours import NeighbourList, both_orders, min_pair_distance, pairs_within, spatial_order
@@ -60,7 +60,7 @@ class Settings:
     rtol: float = 1e-6
     atol: float = 1e-9
     max_steps: int = 5_000_000
-    min_step: float = 1e-12
+    min_step: float = DEFAULT_MIN_STEP
     backend: str = "compiled"
     # "dopri5" (in C on the compiled backend: sim.dopri5), "rkc" (sim.rkc), "multirate" (sim.multirate),
     # "rosenbrock" (sim.rosenbrock), "dopri5-scipy" (scipy's dopri5 over the same right-hand side: the
@@ -222,6 +222,7 @@ class Result:
     controller: Controller | None = field(default=None, repr=False)
     gains: Gains | None = field(default=None, repr=False)
     stiff_restarts: int = 0  # times DOPRI5's stiffness test fired and the run went on
+    steps_below_floor: int = 0  # step attempts below min_step (sim.dopri5.FLOOR_ATTEMPTS in a row stop the run)
     vdot_integral: np.ndarray | None = None  # ∫₀ᵗ V̇ (29) dt integrated with the state, if asked for
     method: str = "dopri5"
     method_switches: int = 0  # "auto" below AUTO_MULTIRATE robots: hand-overs between DOPRI5 and RKC (sim.rkc)
@@ -298,6 +299,7 @@ class Result:
             "neighbour_rebuilds": self.rebuilds,
             "neighbour_list_radius": self.list_radius,
             "stiffness_warnings": self.stiff_restarts,
+            "steps_below_floor": self.steps_below_floor,
             "integration_wall_s": self.integration_wall_s,
             "total_wall_s": self.total_wall_s,
             "warnings": [w.as_dict() for w in self.warnings],
@@ -416,7 +418,7 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
             integration = _integrate_compiled(solver, _output_grid(st), steps, fault, interrupt, problem, st, progress)
     else:
         solver = _make_solver(method, _make_rhs(problem, fault, vdot_integral), problem.flat, setup.gains.r, st)
-        solver.set_solout(_make_solout(steps, fault, interrupt, st))
+        solver.set_solout(_make_solout(steps, fault, interrupt, st, persistent_floor=method == "dopri5-scipy"))
         solver.set_initial_value(problem.y0, 0.0)
         with interrupt:
             integration = _integrate(solver, problem.y0, _output_grid(st), steps, fault, method, st, progress)
@@ -552,6 +554,8 @@ class _Steps:
     count: int = 0
     last_t: float = 0.0
     target: float = 0.0  # the output time being integrated to
+    below_floor: int = 0  # accepted steps below simulation.min_step in a row (scipy's dopri5)
+    below_floor_total: int = 0  # and in all
     status: Status = Status.OK
     reason: str = ""
 
@@ -561,8 +565,16 @@ class _Steps:
         return -1
 
 
-def _make_solout(steps: _Steps, fault: _Fault, interrupt: _Interrupt, st: Settings) -> Callable[[float, np.ndarray], int]:
-    """The integrator's per-step callback: counts steps and stops the run when it must."""
+def _make_solout(
+    steps: _Steps, fault: _Fault, interrupt: _Interrupt, st: Settings, persistent_floor: bool = False
+) -> Callable[[float, np.ndarray], int]:
+    """The integrator's per-step callback: counts steps and stops the run when it must.
+
+    ``persistent_floor`` (scipy's dopri5): the run stops when :data:`sim.dopri5.FLOOR_ATTEMPTS`
+    accepted steps in a row were below ``min_step``, as the whole-step DOPRI5 does with its
+    attempts; otherwise (the multirate scheme's and the Rosenbrock method's accepted steps) at
+    the first one.
+    """
 
     def solout(t: float, y: np.ndarray) -> int:
         h = t - steps.last_t
@@ -580,7 +592,14 @@ def _make_solout(steps: _Steps, fault: _Fault, interrupt: _Interrupt, st: Settin
             return steps.stop(Status.FAILED, f"step budget exhausted: {st.max_steps} steps by t = {t:.6g} s")
         # A step cut short to land on an output time is not a collapse of the step size.
         if h < st.min_step and abs(t - steps.target) > 1e-12 * max(1.0, abs(t)):
-            return steps.stop(Status.DIVERGED, f"step size fell below the floor {st.min_step:g} s at t = {t:.6g} s")
+            if not persistent_floor:
+                return steps.stop(Status.DIVERGED, f"step size fell below the floor {st.min_step:g} s at t = {t:.6g} s")
+            steps.below_floor += 1
+            steps.below_floor_total += 1
+            if steps.below_floor >= FLOOR_ATTEMPTS:
+                return steps.stop(Status.DIVERGED, _floor_reason(st.min_step, t, "accepted steps"))
+        elif h >= st.min_step:
+            steps.below_floor = 0
         return 0
 
     return solout
@@ -613,6 +632,7 @@ class _Integration:
     t_end: float = 0.0
     wall_s: float = 0.0
     stiff_restarts: int = 0
+    below_floor: int = 0  # step attempts below min_step (whole-step DOPRI5, RKC; scipy's dopri5: accepted steps)
 
 
 def _integrate(
@@ -641,6 +661,7 @@ def _integrate(
         out.t_end = T
         if progress is not None:
             progress(T)
+    out.below_floor = steps.below_floor_total
     return out
 
 
@@ -658,6 +679,7 @@ def _integrate_compiled(
         out.wall_s += time.perf_counter() - t0
         steps.count = solver.accepted
         out.stiff_restarts = solver.stiff
+        out.below_floor = getattr(solver, "floor_steps", 0)
         if code != CStatus.OK:
             steps.stop(*_compiled_stopped(code, solver, fault, problem, st))
             out.t_end = solver.t
@@ -686,7 +708,12 @@ def _compiled_stopped(code: int, solver: CompiledDopri5, fault: _Fault, problem:
         spent = getattr(solver, "budget_kind", "steps")  # multirate: accepted steps or refinement steps
         return Status.FAILED, f"step budget exhausted: {st.max_steps} {spent} by t = {t:.6g} s"
     if code == CStatus.STEP_TOO_SMALL:
-        return Status.DIVERGED, f"step size fell below the floor {st.min_step:g} s at t = {t:.6g} s"
+        run = getattr(solver, "floor_run", None)
+        if run is None:  # the multirate scheme: a step below the floor stops it
+            return Status.DIVERGED, f"step size fell below the floor {st.min_step:g} s at t = {t:.6g} s"
+        if run >= FLOOR_ATTEMPTS:
+            return Status.DIVERGED, _floor_reason(st.min_step, t, "attempts")
+        return Status.DIVERGED, f"{_ROUNDING} at t = {t:.6g} s"
     i, j = solver.where
     if code in (CStatus.ROBOT_NONFINITE, CStatus.PAIR_NONFINITE):
         if code == CStatus.ROBOT_NONFINITE:
@@ -703,6 +730,14 @@ def _compiled_stopped(code: int, solver: CompiledDopri5, fault: _Fault, problem:
         return Status.DIVERGED, f"non-finite positions in a step at t = {solver.t_fail:.6g} s"
     fault.t, fault.what = solver.t_fail, "non-finite error estimate"
     return Status.DIVERGED, f"non-finite error estimate at t = {solver.t_fail:.6g} s"
+
+
+#: The reason's start when the step stopped at dopri5.f's t + h/10 = t, whatever the floor.
+_ROUNDING = "step size reached the rounding of t (t + h/10 = t)"
+
+
+def _floor_reason(min_step: float, t: float, what: str) -> str:
+    return f"step size stayed below the floor {min_step:g} s for {FLOOR_ATTEMPTS} {what} in a row, to t = {t:.6g} s"
 
 
 def _integrate_to(solver, T: float, steps: _Steps, fault: _Fault, out: _Integration) -> tuple[np.ndarray, int]:
@@ -744,6 +779,8 @@ def _explain_collapse(reason: str, problem: _Problem, setup: Setup, solver) -> s
     """``reason`` with :func:`sim.diagnose.collapse_reason`'s account of the last accepted state, if it can be had."""
     X, V, H = problem.layout.split(np.asarray(solver.y, dtype=float)[: problem.layout.size])
     try:
+        X0 = problem.layout.split(problem.y0[: problem.layout.size])[0]
+        started_inside = bool(np.all(distance_outside(setup.controller, 0.0, X0)[0] <= 0))
         return collapse_reason(
             reason,
             backend=problem.backend,
@@ -755,6 +792,8 @@ def _explain_collapse(reason: str, problem: _Problem, setup: Setup, solver) -> s
             V=V,
             H=H,
             perm=problem.perm,
+            started_inside=started_inside,
+            floor_stopped="below the floor" in reason,  # not at the rounding of t, nor at a non-finite state
         )
     except (RuntimeError, ValueError, np.linalg.LinAlgError):  # the diagnosis must not hide the run's own reason
         return reason
@@ -805,6 +844,7 @@ def _collect(
         controller=setup.controller,
         gains=setup.gains,
         stiff_restarts=run.stiff_restarts,
+        steps_below_floor=run.below_floor,
         vdot_integral=problem.q_unit * Y[:, layout.size] if vdot_integral else None,
         method=method,
         method_switches=getattr(solver, "switches", 0),

@@ -14,13 +14,14 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 from designs import InPython
 from scipy.integrate import ode
 from swarmshape.codegen import CStatus
-from swarmshape.sim.dopri5 import CompiledDopri5
+from swarmshape.sim.dopri5 import FLOOR_ATTEMPTS, CompiledDopri5
 from swarmshape.sim.multirate import dormand_prince_step
 from swarmshape.sim.simulate import list_radius
 
@@ -231,3 +232,22 @@ def test_dopri5_off_the_compiled_backend_is_scipys_and_is_recorded_so():
     assert (vm.method, c.method, ref.method) == ("dopri5-scipy", "dopri5", "dopri5-scipy")
     assert vm.metrics()["method"] == "dopri5-scipy"
     assert vm.steps == ref.steps != c.steps
+
+
+def test_the_rounding_of_t_stops_a_step_whatever_the_floor():
+    """dopri5.f's test t + h/10 = t stops the step even under a floor it never reaches.
+
+    12 robots outside the superellipse example with α = 10⁵ need steps of ~10⁻¹⁵ s (their
+    region terms' rate is ~10¹⁵ 1/s); started at t = 1000 s, where 10 ε t = 2.2e-12 s, the
+    step reaches the rounding of t long before the floor 1e-300 s, and stops there at once,
+    not after FLOOR_ATTEMPTS attempts below the floor (there are none).
+    """
+    path = str(Path(__file__).resolve().parents[1] / "examples" / "superellipse-outside.toml")
+    setup = load_scenario(path, ["controller.alpha=1e5"]).setup()
+    flat, y0 = sim.swarm_rhs(setup)
+    solver = CompiledDopri5(
+        flat, rtol=1e-6, atol=1e-9, min_step=1e-300, max_steps=10**6, duration=1001.0, threads=1, call_seconds=0.0
+    ).set_initial_value(y0, 1000.0)  # fmt: skip
+    assert solver.advance(1001.0) == CStatus.STEP_TOO_SMALL
+    assert solver.floor_run == solver.floor_steps == 0
+    assert solver.t < 1000.0 + 1e-9 and solver.accepted < FLOOR_ATTEMPTS

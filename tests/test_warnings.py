@@ -230,22 +230,62 @@ def test_a_floor_above_the_needed_step_is_named_as_the_cause(method):
     assert "the floor simulation.min_step = 0.01 s" in res.reason  # said against the floor it is measured by
 
 
-@pytest.mark.slow
 def test_the_outside_start_that_diverges_says_which_robot_and_what_to_change(tmp_path, capsys):
-    """12 robots outside a superellipse (x⁴/a⁴ + y⁴/b⁴ ≤ 1, examples/) at rtol 1e-10: DOPRI5's
-    step collapses below 1e-12 s within 10 µs (the region term's local rate is ~1e9 1/s).
+    """12 robots outside a superellipse (x⁴/a⁴ + y⁴/b⁴ ≤ 1, examples/) with α = 10⁵: the
+    region term's local rate α k_p k |∇f|² is ~10¹⁵ 1/s there (|∇f| ≈ 31 at 0.8 m outside,
+    α k|∇f|² ≈ 10⁸ and the adaptive terms multiply it), so DOPRI5's stable step 3.3/ρ is
+    ~10⁻¹⁵ s and it stays below the floor 1e-12 s: a collapse, held for 100 attempts.
 
-    (The case of earlier sessions, 50 robots outside the paper's circle, collapsed scipy's
-    dopri5 at 0.53 ms; the whole-step C DOPRI5 takes the same controller's steps there
-    without collapsing, at ~2e-7 s a step.)"""
+    (Sessions up to 13 used the example at rtol 1e-10, whose step crossed 1e-12 s once, at
+    a jump at 8.5 µs; that is now passed, test_a_step_that_dips_below_the_floor_...)"""
     out = tmp_path / "o"
     argv = ["simulate", str(EXAMPLES / "superellipse-outside.toml"), "--duration", "0.01", "--out", str(out)]
-    code = main([*argv, "--set", "simulation.rtol=1e-10"])
+    code = main([*argv, "--set", "controller.alpha=1e5", "--set", "simulation.method=dopri5"])
     assert code == 3
     reason = json.loads((out / "result.json").read_text())["reason"]
-    assert reason.startswith("step size fell below the floor 1e-12 s at t = ")
-    assert float(re.match(r"step size fell below the floor 1e-12 s at t = (\S+) s", reason).group(1)) < 1e-4
+    assert reason.startswith("step size stayed below the floor 1e-12 s for 100 attempts in a row, to t = ")
+    assert float(re.match(r"step size stayed .* to t = (\S+) s", reason).group(1)) < 1e-9
     assert reason.count("t = ") == 1 and re.search(r"fastest robot \d+: local rate \S+ 1/s", reason)
+    rate = float(re.search(r"local rate (\S+) 1/s", reason).group(1))
+    assert rate > 3.3 / 1e-12  # the rate the floor cannot resolve: why this is a collapse
     assert 'robots.initial = "inside"' in reason and "controller.alpha" in reason and "controller.L" in reason
     # The summary's metrics are those of the last saved sample, and it says so.
     assert "at the last saved sample, t = 0 s;" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("method", ["dopri5", "dopri5-scipy"])
+def test_a_step_that_dips_below_the_floor_to_pass_a_jump_goes_on(method):
+    """The superellipse example at rtol 1e-10: at t = 8.5 µs a robot's step must pass a jump of
+    the right-hand side and dips below the floor 1e-12 s for a few attempts (19 in all here,
+    at most 21 in a row over the whole 3 s run); before session 14 one such attempt ended
+    the run ``diverged``.  The floor only decides whether a run stops, never which steps it
+    takes: the run equals, bit for bit, the one whose floor (1e-20 s) it never reaches."""
+    sets = ["simulation.rtol=1e-10", "simulation.duration=1e-5", "simulation.output_step=5e-6", f"simulation.method={method}"]
+    scen = load_scenario(str(EXAMPLES / "superellipse-outside.toml"), sets)
+    res = sim.simulate(scen.setup())
+    low = sim.simulate(load_scenario(str(EXAMPLES / "superellipse-outside.toml"), [*sets, "simulation.min_step=1e-20"]).setup())
+    assert res.status == low.status == "ok", res.reason
+    assert 0 < res.steps_below_floor < 100 and low.steps_below_floor == 0
+    assert res.metrics()["steps_below_floor"] == res.steps_below_floor
+    assert np.array_equal(res.X, low.X) and np.array_equal(res.H, low.H) and res.rhs_evaluations == low.rhs_evaluations
+
+
+@pytest.mark.parametrize("method", ["dopri5", "auto"])
+def test_a_step_that_plunges_to_the_rounding_of_t_is_a_collapse_with_the_designs_remedies(method):
+    """paper-circle with α = 10¹⁴ (10¹² times the paper's): the swarm starts inside, where the
+    region term is zero, and the first robot pushed across the boundary meets a local rate of
+    ~10⁸ 1/s and a jump of the region term's Hessian term α k_p ∇²P of that size: the step
+    falls from ~10⁻³ s past the floor to the rounding of t (10 ε t ≈ 2.4e-17 s at t = 0.011 s)
+    in fewer than 100 attempts.  The floor is not what stopped it, so a smaller one is not
+    offered; the robots started inside, so neither is a start nearer the region."""
+    res = sim.simulate(
+        _setup(
+            "paper-circle", "robots.count=20", "simulation.duration=0.5", "controller.alpha=1e14", f"simulation.method={method}"
+        )
+    )
+    assert res.status == "diverged"
+    assert res.reason.startswith("step size reached the rounding of t (t + h/10 = t) at t = ")
+    assert res.reason.count("t = ") == 1 and re.search(r"fastest robot \d+: local rate \S+ 1/s", res.reason)
+    assert "remedies: a smaller controller.alpha, or a smaller controller.L" in res.reason
+    assert "robots.initial" not in res.reason and "simulation.min_step" not in res.reason
+    assert res.steps_below_floor < 100

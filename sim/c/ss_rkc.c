@@ -240,7 +240,7 @@ CASADI_SYMBOL_EXPORT int ss_rkc(long long N, long long nq, const double* alpha, 
       h = ((double)m * m - 1.0) / (1.54 * dp[SS_DP_RHO]);
       last = 0;
     }
-    if (h < min_step && !last) SS_LEAVE(SS_STEP_TOO_SMALL);
+    if (!last && ss_floor(t, h, min_step, ip)) SS_LEAVE(SS_STEP_TOO_SMALL); /* ss_dopri5.c */
     ss_rkc_coefficients(m, mu, nu, mus, gam, cc);
     /* A stage that found the list stale resumes here after the rebuild (ip[STAGE]), as in
        ss_dopri5; stage m + 1 is f at the step's end. */
