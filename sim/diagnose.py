@@ -374,25 +374,33 @@ def collapse_reason(
     perm: np.ndarray,
     started_inside: bool = False,
     floor_stopped: bool = True,
+    step_bound: float | None = None,
 ) -> str:
     """``reason`` of a run whose step collapsed, with the robot that set the pace and the remedies.
 
     The robot named is the one with the largest :func:`local_rates` λ at the last accepted
     state (time t, robots in integration order, ``perm`` mapping them to the caller's
     numbering); the message gives its f_l, its distance outside, |ẋ_r| and θ̂ against θ.
-    When the floor ``min_step`` is above a tenth of the step that rate needs
-    (:data:`RESOLVED_FRACTION`/λ), the floor is what stopped the run and the remedy is a
-    smaller ``simulation.min_step``, unless that step is below :data:`DEFAULT_MIN_STEP`
-    (no floor makes such a run practical: the design's remedies below, with the step it
-    needs).  Otherwise the step fell far below every local time
-    scale (the state was running away) and the remedies are the ones a user has: a start
-    nearer the region, a smaller α (the boundary rate α k_p k_l |∇f_l|² is proportional
-    to it, docs/theory.md §9), a smaller adaptation gain L (estimates swept far from θ
-    make the loop faster still); ``started_inside`` (every robot inside the region at t = 0)
-    leaves out the first.  ``floor_stopped`` False (the step stopped at the rounding of t, or
-    the state became non-finite) leaves out the floor: a smaller one would not have helped.
+    When that rate allows steps (:data:`RESOLVED_FRACTION`/λ) far longer than
+    ``step_bound`` (a bound on the step that collapsed: the floor, or the rounding of t),
+    it says so: the cause is then a jump of f the last accepted state does not show yet.
+
+    When the floor held the steps (``floor_stopped``) and was raised above
+    :data:`DEFAULT_MIN_STEP`, the remedy is a smaller ``simulation.min_step`` (the steps
+    the run took were below it; the rate is a stability estimate and says nothing of a
+    step held by accuracy or by its start).  Otherwise a floor would have to come below
+    the default, buying 10¹² steps per simulated second and more, and the remedies are
+    the ones a user has: a start nearer the region, a smaller α (the boundary rate
+    α k_p k_l |∇f_l|² is proportional to it, docs/theory.md §9), a smaller adaptation
+    gain L (estimates swept far from θ make the loop faster still); ``started_inside``
+    (every robot inside the region at t = 0) leaves out the first.
     """
     remedies = _REMEDIES_INSIDE if started_inside else _REMEDIES
+    if floor_stopped and min_step > DEFAULT_MIN_STEP:
+        remedies = (
+            f"the floor simulation.min_step = {min_step:g} s is above the default {DEFAULT_MIN_STEP:g} s: "
+            "a smaller simulation.min_step"
+        )
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(V)) and np.all(np.isfinite(H))):
         return f"{reason}; {remedies}"
     ctrl = backend.design.controller
@@ -404,11 +412,13 @@ def collapse_reason(
         return f"{reason}; {remedies}"
     k = int(np.nanargmax(rates))
     needed = RESOLVED_FRACTION / rates[k]
-    if floor_stopped and min_step > needed / 10:
-        than = "below" if needed < min_step else "near"
-        said = f"that rate needs steps of about {needed:.2g} s, {than} the floor simulation.min_step = {min_step:g} s"
-        # a floor lowered to a step shorter than the default floor would buy 10¹² steps per simulated second and more
-        remedies = f"{said}: a smaller simulation.min_step" if needed >= DEFAULT_MIN_STEP else f"{said}; {remedies}"
+    jump = ""
+    if step_bound is not None and needed > 100 * step_bound:
+        jump = (
+            f"; that rate allows steps of about {needed:.2g} s, far longer than the step that collapsed (below "
+            f"{step_bound:.2g} s): the cause is likely a jump of the right-hand side the last accepted state does not show "
+            "yet (a robot reaching f_l = 0, a pair reaching r)"
+        )
     fmax, dist = distance_outside(ctrl, t, X[k : k + 1])
     where = f"≈ {_length(float(dist[0]))} outside by f_l/|∇f_l|" if dist[0] > 0 else "inside"
     xr = float(np.linalg.norm(V[k] - terms["s"][k]))  # s = ẋ − ẋ_r (20)
@@ -417,5 +427,6 @@ def collapse_reason(
     true = ", ".join(f"{th:g}" for th in ctrl.model.true_values)
     return (
         f"{reason}; fastest robot {int(perm[k])}: local rate {rates[k]:.2g} 1/s (largest |eigenvalue| of its own "
-        f"Jacobian), max f_l = {fmax[0]:.3g} ({where}), |ẋ_r| = {xr:.3g} m/s, θ̂ = ({est}) for θ = ({true}); {remedies}"
+        f"Jacobian), max f_l = {fmax[0]:.3g} ({where}), |ẋ_r| = {xr:.3g} m/s, θ̂ = ({est}) for θ = ({true}){jump}; "
+        f"{remedies}"
     )

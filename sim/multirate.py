@@ -49,6 +49,7 @@ from swarmshape import codegen
 
 from . import dopri5 as _dopri5
 from .rhs import REFINE, FlatRHS, SubsetRHS
+from .state import FLOOR_ATTEMPTS
 from .tableau import DOPRI5
 
 _C, _A, _B, _E, _P = DOPRI5.c, DOPRI5.A, DOPRI5.b, DOPRI5.e, DOPRI5.P
@@ -110,6 +111,20 @@ class OdeStepper:
         self.f0: np.ndarray | None = None
         self._h = 0.0
         self.steps = self.rejected = 0
+        self.floor_run = self.floor_steps = 0
+
+    def _floor(self, t: float, h: float) -> bool:
+        """True when an attempt of a step h at t ends the run: ``ss_floor_attempt`` of
+        ``sim/c/ss_refine.c`` (:data:`sim.state.FLOOR_ATTEMPTS` attempts in a row below
+        ``min_step``, or t + h/10 = t), counting in :attr:`floor_run` and :attr:`floor_steps`."""
+        if 0.1 * h <= np.finfo(float).eps * abs(t):
+            return True
+        if h >= self.min_step:
+            self.floor_run = 0
+            return False
+        self.floor_steps += 1
+        self.floor_run += 1
+        return self.floor_run >= FLOOR_ATTEMPTS
 
     def set_solout(self, fn: Callable[[float, np.ndarray], int]) -> None:
         self._solout = fn
@@ -117,6 +132,7 @@ class OdeStepper:
     def set_initial_value(self, y: np.ndarray, t: float):
         self.y, self.t = np.array(y, dtype=float), float(t)
         self.f0, self._h = None, 0.0
+        self.floor_run = 0
         return self
 
     def get_return_code(self) -> int:
@@ -148,6 +164,10 @@ class OdeStepper:
             # As DOPRI5: a step that would end just short of T is stretched to T, never
             # leaving a sliver of a step behind.
             H = T - self.t if self.t + 1.01 * self._h >= T else self._h
+            # a step cut short to land on T is not a collapse of the step size
+            if H != T - self.t and self._floor(self.t, H):
+                self._code = -CStatus.STEP_TOO_SMALL
+                return self.y
             ok, h_next = self._attempt(H, after_reject)
             if self._code < 0:
                 return self.y
@@ -156,9 +176,6 @@ class OdeStepper:
                 after_reject = True
                 self._h = h_next
                 self._rejected()
-                if self._h < self.min_step:
-                    self._code = -CStatus.STEP_TOO_SMALL
-                    return self.y
                 continue
             self.t = T if H == T - self.t else self.t + H
             self.steps += 1
@@ -205,7 +222,8 @@ class MultirateDopri5(OdeStepper):
     rtol, atol
         Error tolerances, as DOPRI5's.
     min_step
-        Step floor of the refinements (the caller checks the global steps).
+        Step floor of the global steps and the refinements' halves, which must persist
+        (:meth:`OdeStepper._floor`).
     max_fraction
         Largest fraction of the swarm refined in one step before the step is rejected.
     refine_in_c
@@ -217,7 +235,7 @@ class MultirateDopri5(OdeStepper):
         it is spent, ``integrate`` stops with return code −7 (−``CStatus.BUDGET``).
 
     A refinement that fails stops ``integrate`` with minus its :class:`codegen.CStatus`:
-    −3 a half step below ``min_step``, −5 a non-finite state, −7 the budget spent.
+    −3 a step held below ``min_step`` (or at the rounding of t), −5 a non-finite state, −7 the budget spent.
     """
 
     def __init__(
@@ -351,7 +369,7 @@ class MultirateDopri5(OdeStepper):
         indptr, nbr = (np.ascontiguousarray(a, dtype=np.int64) for a in self._adjacency())
         F = np.ascontiguousarray(sub, dtype=np.int64)
         zF = np.zeros((len(F), w))
-        counters = np.array([0, 0, self.max_steps - self.refined_steps], dtype=np.int64)
+        counters = np.array([0, 0, self.max_steps - self.refined_steps, self.floor_run, self.floor_steps], dtype=np.int64)
         X0 = np.ascontiguousarray(self.flat.list_positions)
         alpha = np.ascontiguousarray(self.flat.swarm.alpha, dtype=float)
         theta = np.ascontiguousarray(self.flat.swarm.theta, dtype=float)
@@ -363,6 +381,7 @@ class MultirateDopri5(OdeStepper):
         )  # fmt: skip
         self.refined_robot_evaluations += int(counters[0])
         self.refined_steps += int(counters[1])
+        self.floor_run, self.floor_steps = int(counters[3]), int(counters[4])
         if st == CStatus.STALE:
             raise _Stale
         if st in (CStatus.STEP_TOO_SMALL, CStatus.REFINE_NONFINITE, CStatus.BUDGET):
@@ -376,7 +395,7 @@ class MultirateDopri5(OdeStepper):
 
     def _halves(self, robots, t0, h, z0, f0, outer):
         """Robots ``robots`` over [t0, t0 + h] in two halves, refining further where needed."""
-        if h / 2 < self.min_step:
+        if self._floor(t0, h / 2):
             self._code, self.t = -CStatus.STEP_TOO_SMALL, t0
             return None
         za, fa = self._level(robots, t0, h / 2, z0, f0, outer)
@@ -448,6 +467,7 @@ MR_DP_FIELDS = (
 MR_IP_FIELDS = (
     "fsal", "stage", "after_reject", "steps", "rejected", "evals", "refined_steps", "refined_evals", "max_steps",
     "call_steps", "budget_kind", "refine_par_min", "half", "cap", "P", "rebuilds", "need", "par_threads",
+    "floor_run", "floor_steps",  # ss_floor_attempt's counts: attempts below simulation.min_step in a row, in all
 )  # fmt: skip
 _MDP = {name: k for k, name in enumerate(MR_DP_FIELDS)}
 _MIP = {name: k for k, name in enumerate(MR_IP_FIELDS)}
@@ -584,6 +604,16 @@ class CompiledMultirate(_dopri5.CStepper):
         return int(self._ip[_MIP["refined_evals"]])
 
     @property
+    def floor_run(self) -> int:
+        """Step attempts (global and refinement) below ``min_step`` in a row at the last one."""
+        return int(self._ip[_MIP["floor_run"]])
+
+    @property
+    def floor_steps(self) -> int:
+        """Step attempts below ``min_step`` in the run so far."""
+        return int(self._ip[_MIP["floor_steps"]])
+
+    @property
     def budget_kind(self) -> str:
         """What a spent budget counted: "steps" (accepted global) or "refinement steps"."""
         return "refinement steps" if self._ip[_MIP["budget_kind"]] else "steps"
@@ -592,7 +622,7 @@ class CompiledMultirate(_dopri5.CStepper):
         """Start at (t, y): f there and a new initial step at the first :meth:`advance`."""
         np.copyto(self.y, np.asarray(y, dtype=float))
         self._dp[_MDP["t"]], self._dp[_MDP["h"]] = t, 0.0
-        for name in ("fsal", "stage", "after_reject"):
+        for name in ("fsal", "stage", "after_reject", "floor_run"):
             self._ip[_MIP[name]] = 0
         self._target = None
         self.rebuild_at(self.flat.layout.split(self.y)[0])

@@ -21,7 +21,7 @@ from swarmshape.codegen import CodegenError, CSignature, CStatus
 
 from swarmshape import codegen
 
-from .state import StateLayout
+from .state import FLOOR_ATTEMPTS, StateLayout
 from .tableau import DOPRI5
 
 #: ``ss_refine`` of ``sim/c/ss_refine.c``: the multirate refinement of a set of robots
@@ -48,7 +48,7 @@ REFINE = CSignature(
         ("double", "atol"),
         ("double", "min_step"),
         ("double*", "zF"),  # nf x W rows at t0 + h
-        ("long long*", "counters"),  # robot evaluations, level steps, step budget left
+        ("long long*", "counters"),  # robot evaluations, level steps, step budget left, floor attempts in a row, in all
     ),
 )
 
@@ -58,7 +58,8 @@ def refinement_source() -> str:
     """The C of the multirate refinement: the DOPRI5 tableau, the declaration of
     :data:`REFINE`, then ``sim/c/ss_refine.c`` (appended after the driver)."""
     prelude = "\n/* ---- swarmshape refinement prelude: generated from sim.tableau.DOPRI5 ---- */\n"
-    return prelude + DOPRI5.c_source() + REFINE.declaration() + codegen.package_c(__package__, "ss_refine.c")
+    floor = codegen.c_defines({"FLOOR_ATTEMPTS": FLOOR_ATTEMPTS})  # ss_floor_attempt, used by every compiled method
+    return prelude + DOPRI5.c_source() + floor + REFINE.declaration() + codegen.package_c(__package__, "ss_refine.c")
 
 
 def make_backend(design: codegen.Design, name: str = "compiled") -> codegen.Backend:

@@ -33,13 +33,13 @@ from swarmshape import codegen
 
 from .certified import Certificate, certify_or_say_why
 from .diagnose import DEFAULT_MIN_STEP, RunWarning, collapse_reason, distance_outside, run_warnings
-from .dopri5 import FLOOR_ATTEMPTS, PARALLEL_FROM, CompiledDopri5, available_threads
+from .dopri5 import PARALLEL_FROM, CompiledDopri5, available_threads
 from .initial import Placement, inside, outside
 from .multirate import CompiledMultirate, MultirateDopri5
 from .neighbours import NeighbourList, both_orders, min_pair_distance, pairs_within, spatial_order
 from .rhs import FlatRHS, failure_message, make_backend
 from .rkc import AutoStepper, CompiledRKC
-from .state import StateLayout, Status
+from .state import FLOOR_ATTEMPTS, StateLayout, Status
 
 # From about this many robots the multirate scheme is faster than DOPRI5 (benchmarks/
 # bench_sim.py: 1.3x at 1,000, 2.7x at 10,000, 3.6x at 100,000); below, DOPRI5's norm over
@@ -222,7 +222,7 @@ class Result:
     controller: Controller | None = field(default=None, repr=False)
     gains: Gains | None = field(default=None, repr=False)
     stiff_restarts: int = 0  # times DOPRI5's stiffness test fired and the run went on
-    steps_below_floor: int = 0  # step attempts below min_step (sim.dopri5.FLOOR_ATTEMPTS in a row stop the run)
+    steps_below_floor: int = 0  # step attempts below min_step (sim.state.FLOOR_ATTEMPTS in a row stop the run)
     vdot_integral: np.ndarray | None = None  # ∫₀ᵗ V̇ (29) dt integrated with the state, if asked for
     method: str = "dopri5"
     method_switches: int = 0  # "auto" below AUTO_MULTIRATE robots: hand-overs between DOPRI5 and RKC (sim.rkc)
@@ -418,7 +418,7 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
             integration = _integrate_compiled(solver, _output_grid(st), steps, fault, interrupt, problem, st, progress)
     else:
         solver = _make_solver(method, _make_rhs(problem, fault, vdot_integral), problem.flat, setup.gains.r, st)
-        solver.set_solout(_make_solout(steps, fault, interrupt, st, persistent_floor=method == "dopri5-scipy"))
+        solver.set_solout(_make_solout(steps, fault, interrupt, st, floor=method == "dopri5-scipy"))
         solver.set_initial_value(problem.y0, 0.0)
         with interrupt:
             integration = _integrate(solver, problem.y0, _output_grid(st), steps, fault, method, st, progress)
@@ -566,14 +566,14 @@ class _Steps:
 
 
 def _make_solout(
-    steps: _Steps, fault: _Fault, interrupt: _Interrupt, st: Settings, persistent_floor: bool = False
+    steps: _Steps, fault: _Fault, interrupt: _Interrupt, st: Settings, floor: bool = False
 ) -> Callable[[float, np.ndarray], int]:
     """The integrator's per-step callback: counts steps and stops the run when it must.
 
-    ``persistent_floor`` (scipy's dopri5): the run stops when :data:`sim.dopri5.FLOOR_ATTEMPTS`
-    accepted steps in a row were below ``min_step``, as the whole-step DOPRI5 does with its
-    attempts; otherwise (the multirate scheme's and the Rosenbrock method's accepted steps) at
-    the first one.
+    ``floor`` (scipy's dopri5, whose rejected attempts are not seen here): the run stops when
+    :data:`sim.state.FLOOR_ATTEMPTS` accepted steps in a row were below ``min_step``, as the
+    other methods do with their attempts (the multirate scheme and the Rosenbrock method
+    check their own, :meth:`sim.multirate.OdeStepper._floor`).
     """
 
     def solout(t: float, y: np.ndarray) -> int:
@@ -590,10 +590,10 @@ def _make_solout(
             return steps.stop(Status.INTERRUPTED, f"interrupted (SIGINT) at t = {t:.6g} s")
         if steps.count > st.max_steps:
             return steps.stop(Status.FAILED, f"step budget exhausted: {st.max_steps} steps by t = {t:.6g} s")
+        if not floor:
+            return 0
         # A step cut short to land on an output time is not a collapse of the step size.
         if h < st.min_step and abs(t - steps.target) > 1e-12 * max(1.0, abs(t)):
-            if not persistent_floor:
-                return steps.stop(Status.DIVERGED, f"step size fell below the floor {st.min_step:g} s at t = {t:.6g} s")
             steps.below_floor += 1
             steps.below_floor_total += 1
             if steps.below_floor >= FLOOR_ATTEMPTS:
@@ -649,7 +649,7 @@ def _integrate(
             out.t_end = float(solver.t)
             break
         if code < 0 or not solver.successful():
-            steps.stop(*_integrator_stopped(code, float(solver.t), fault, method, st))
+            steps.stop(*_integrator_stopped(code, solver, fault, method, st))
             out.t_end = float(solver.t)
             break
         if not np.all(np.isfinite(y)):
@@ -661,7 +661,7 @@ def _integrate(
         out.t_end = T
         if progress is not None:
             progress(T)
-    out.below_floor = steps.below_floor_total
+    out.below_floor = getattr(solver, "floor_steps", steps.below_floor_total)  # scipy's: accepted steps, solout's
     return out
 
 
@@ -708,12 +708,7 @@ def _compiled_stopped(code: int, solver: CompiledDopri5, fault: _Fault, problem:
         spent = getattr(solver, "budget_kind", "steps")  # multirate: accepted steps or refinement steps
         return Status.FAILED, f"step budget exhausted: {st.max_steps} {spent} by t = {t:.6g} s"
     if code == CStatus.STEP_TOO_SMALL:
-        run = getattr(solver, "floor_run", None)
-        if run is None:  # the multirate scheme: a step below the floor stops it
-            return Status.DIVERGED, f"step size fell below the floor {st.min_step:g} s at t = {t:.6g} s"
-        if run >= FLOOR_ATTEMPTS:
-            return Status.DIVERGED, _floor_reason(st.min_step, t, "attempts")
-        return Status.DIVERGED, f"{_ROUNDING} at t = {t:.6g} s"
+        return Status.DIVERGED, _collapse_said(solver.floor_run, st.min_step, t)
     i, j = solver.where
     if code in (CStatus.ROBOT_NONFINITE, CStatus.PAIR_NONFINITE):
         if code == CStatus.ROBOT_NONFINITE:
@@ -740,6 +735,11 @@ def _floor_reason(min_step: float, t: float, what: str) -> str:
     return f"step size stayed below the floor {min_step:g} s for {FLOOR_ATTEMPTS} {what} in a row, to t = {t:.6g} s"
 
 
+def _collapse_said(floor_run: int, min_step: float, t: float) -> str:
+    """Why a step collapsed: held below the floor (``floor_run`` attempts in a row), or at the rounding of t."""
+    return _floor_reason(min_step, t, "attempts") if floor_run >= FLOOR_ATTEMPTS else f"{_ROUNDING} at t = {t:.6g} s"
+
+
 def _integrate_to(solver, T: float, steps: _Steps, fault: _Fault, out: _Integration) -> tuple[np.ndarray, int]:
     """y(T) and the integrator's return code, going on past DOPRI5's stiffness notes."""
     while True:
@@ -762,16 +762,17 @@ _INTEGRATOR_CODES = {
 }  # fmt: skip
 
 
-def _integrator_stopped(code: int, t: float, fault: _Fault, method: str, st: Settings) -> tuple[Status, str]:
-    """Status and reason of a run whose integrator returned a failure ``code`` at t."""
+def _integrator_stopped(code: int, solver, fault: _Fault, method: str, st: Settings) -> tuple[Status, str]:
+    """Status and reason of a run whose integrator returned a failure ``code`` at ``solver.t``."""
+    t = float(solver.t)
     if fault.error is not None:
         return Status.FAILED, f"right-hand side failed: {fault.error}"
     if fault.t is not None:
         return Status.DIVERGED, f"{fault.what} at t = {fault.t:.6g} s"
     if code == -7:
         return Status.FAILED, f"step budget exhausted: {st.max_steps} refinement steps by t = {t:.6g} s"
-    if code == -3 and method == "multirate":
-        return Status.DIVERGED, f"step size below the floor {st.min_step:g} s (multirate) at t = {t:.6g} s"
+    if code == -CStatus.STEP_TOO_SMALL and hasattr(solver, "floor_run"):  # sim.multirate.OdeStepper's floor
+        return Status.DIVERGED, _collapse_said(solver.floor_run, st.min_step, t)
     return Status.DIVERGED, f"integrator stopped at t = {t:.6g} s: {_INTEGRATOR_CODES.get(code, f'code {code}')}"
 
 
@@ -781,19 +782,22 @@ def _explain_collapse(reason: str, problem: _Problem, setup: Setup, solver) -> s
     try:
         X0 = problem.layout.split(problem.y0[: problem.layout.size])[0]
         started_inside = bool(np.all(distance_outside(setup.controller, 0.0, X0)[0] <= 0))
+        floor_stopped = "below the floor" in reason  # not at the rounding of t, nor at a non-finite state
+        rounding, t, st = reason.startswith(_ROUNDING), float(solver.t), setup.settings
         return collapse_reason(
             reason,
             backend=problem.backend,
             swarm=problem.swarm,
             gains=setup.gains,
-            min_step=setup.settings.min_step,
-            t=float(solver.t),
+            min_step=st.min_step,
+            t=t,
             X=X,
             V=V,
             H=H,
             perm=problem.perm,
             started_inside=started_inside,
-            floor_stopped="below the floor" in reason,  # not at the rounding of t, nor at a non-finite state
+            floor_stopped=floor_stopped,
+            step_bound=st.min_step if floor_stopped else 10 * np.finfo(float).eps * abs(t) if rounding else None,
         )
     except (RuntimeError, ValueError, np.linalg.LinAlgError):  # the diagnosis must not hide the run's own reason
         return reason

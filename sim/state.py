@@ -11,6 +11,15 @@ from enum import StrEnum
 
 import numpy as np
 
+#: The step floor ``simulation.min_step`` is a condition that must persist: a run stops when
+#: its step has been below the floor for this many attempts in a row (every method; scipy's
+#: dopri5, whose rejected attempts are not seen, in accepted steps), or when t + h/10 = t.
+#: Passing a jump of f (a pair crossing r, a robot crossing f_l = 0) can take a step below
+#: the floor for a few attempts: 12 robots outside a superellipse at rtol 1e-10 dip below
+#: 1e-12 s for at most 21 attempts in a row (325 in all, atol 1e-9) and complete; a step held
+#: below the floor by a rate the floor cannot resolve stays there.
+FLOOR_ATTEMPTS = 100
+
 
 class Status(StrEnum):
     """How a run ended.  A :class:`~enum.StrEnum`: it compares equal to, and writes to JSON and

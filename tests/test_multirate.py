@@ -17,6 +17,7 @@ import pytest
 from designs import InPython
 from swarmshape.codegen import CStatus
 from swarmshape.sim.multirate import CompiledMultirate, MultirateDopri5
+from swarmshape.sim.state import FLOOR_ATTEMPTS
 
 from swarmshape import codegen, load_scenario, sim
 from swarmshape.scenario import parse_scenario, read_toml
@@ -234,11 +235,12 @@ def test_whole_step_in_c_rebuilds_the_list_as_the_python_reference():
 
 @pytest.mark.parametrize(
     ("kw", "status", "code"),
-    [({"max_steps": 100}, CStatus.BUDGET, -7), ({"min_step": 1e-5}, CStatus.STEP_TOO_SMALL, -3)],
+    [({"max_steps": 100}, CStatus.BUDGET, -7), ({"min_step": 1e-3}, CStatus.STEP_TOO_SMALL, -3)],
 )
 def test_whole_step_in_c_fails_where_the_python_reference_fails(kw, status, code):
-    # 100 refinement steps are spent in the 4th global step; half steps below 1e-5 s are
-    # needed in the 3rd.  Both stop at the start of that step, with the same counts.
+    # 100 refinement steps are spent in the 4th global step; with a floor of 1e-3 s, steps
+    # and halves below it are needed from the start and held there, 100 attempts in a row by
+    # t = 0.042 s.  Both stop at the start of that step, with the same counts.
     setup = _swarm(300, 0.05)
     cm, cflat = _compiled(setup, **kw)
     md, flat = _integrator(setup, max_steps=kw.get("max_steps", 2**62))
@@ -250,6 +252,26 @@ def test_whole_step_in_c_fails_where_the_python_reference_fails(kw, status, code
     assert cm.t == pytest.approx(md.t, rel=1e-6)  # step sizes from error estimates equal to rounding
     if status == CStatus.BUDGET:
         assert cm.budget_kind == "refinement steps"
+    else:
+        assert cm.floor_run == md.floor_run == FLOOR_ATTEMPTS and cm.floor_steps == md.floor_steps
+
+
+def test_a_floor_the_steps_dip_below_for_a_few_attempts_changes_nothing():
+    """With a floor of 1e-4 s, 678 global and refinement attempts of the 300-robot run over
+    [0, 0.05] s are below it, never 100 in a row: the C and the Python reference go on, count
+    the same attempts, and take the steps of the run whose floor (1e-12 s) they never reach,
+    bit for bit: the floor decides only whether a run stops."""
+    setup = _swarm(300, 0.05)
+    cm, cflat = _compiled(setup, min_step=1e-4)
+    low, lflat = _compiled(setup)
+    md, flat = _integrator(setup)
+    md.min_step = 1e-4
+    assert cm.advance(0.05) == low.advance(0.05) == CStatus.OK
+    md.integrate(0.05)
+    assert md.get_return_code() == 1
+    assert cm.floor_steps == md.floor_steps > 100 and low.floor_steps == 0
+    assert _counts(cm, cflat) == _counts(low, lflat) == _counts(md, flat)
+    assert np.array_equal(cm.y, low.y)
 
 
 def test_whole_step_in_c_paused_after_every_step_is_the_same_run():

@@ -194,10 +194,13 @@ def test_backends_agree_and_a_short_run_is_ok_everywhere(name, rng):
     start = np.array([[1.8, 0.0], [0.0, 1.7], [0.1, 0.0], [0.3, 0.1], [-1.0, -1.0], [0.8, 0.8]])[:, :n]
     if n == 3:
         start = np.column_stack([start, np.linspace(-0.5, 0.5, len(start))])
-    for b in cg.BACKENDS:
+    # The first contacts, where the barrier is stiffest, are in every run: the ball with the
+    # barrier took 8,150 of its 9,758 evaluations over 0.2 s before 0.05 s, and the numpy
+    # backend's 3,262 evaluations to 0.01 s took 19 s (40 s to 0.2 s, the suite's slowest).
+    for b, duration in zip(cg.BACKENDS, (0.2, 0.05, 0.01)):
         setup = sim.Setup(
             name=name, controller=ctrl, gains=gains(), count=6, estimate=(0.5, 0.0), initial=start, initial_velocity="zero",
-            seed=0, alpha=np.full(6, 70.0), settings=sim.Settings(duration=0.2, output_step=0.05, backend=b),
+            seed=0, alpha=np.full(6, 70.0), settings=sim.Settings(duration=duration, output_step=duration / 4, backend=b),
         )  # fmt: skip
         assert sim.simulate(setup).status == sim.Status.OK, (name, b)
 

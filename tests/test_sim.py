@@ -396,12 +396,19 @@ def test_output_dir_that_is_a_file_is_refused_before_running(tmp_path):
 
 
 def test_sigint_keeps_partial_results(tmp_path):
+    # The design's library built first (the child shares the cache): on a loaded machine a
+    # cold build took the child past the SIGINT below, which then interrupted the build and
+    # left nothing to keep.
+    assert main(["simulate", "paper-circle-outside", "--duration", "1e-4", "--out", str(tmp_path / "warm")]) == 0
     out = tmp_path / "o"
     proc = subprocess.Popen(
         [sys.executable, "-m", "swarmshape", "simulate", "paper-circle-outside", "--duration", "20", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    time.sleep(6)
+    deadline = time.monotonic() + 60
+    while not out.is_dir() and time.monotonic() < deadline:  # made before the design is derived
+        time.sleep(0.1)
+    time.sleep(4)
     proc.send_signal(signal.SIGINT)
     _stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr

@@ -212,7 +212,7 @@ def test_v_rising_through_an_explosive_outside_start_is_warned_about(tmp_path):
 # ----------------------------------------------------------------------------- collapse
 
 
-@pytest.mark.parametrize("method", ["dopri5", "rkc", "multirate"])
+@pytest.mark.parametrize("method", ["dopri5", "rkc", "multirate", "rosenbrock"])
 def test_a_floor_above_the_needed_step_is_named_as_the_cause(method):
     """min_step = 0.01 s on a swarm whose fastest local rate is ~30 1/s: the floor stops it at once."""
     res = sim.simulate(
@@ -228,6 +228,22 @@ def test_a_floor_above_the_needed_step_is_named_as_the_cause(method):
     assert re.search(r"fastest robot \d+: local rate \S+ 1/s", res.reason)
     assert res.reason.count("t = ") == 1 and "a smaller simulation.min_step" in res.reason
     assert "the floor simulation.min_step = 0.01 s" in res.reason  # said against the floor it is measured by
+
+
+def test_a_raised_floor_is_named_even_where_the_rate_would_allow_it():
+    """From a new user's trial: 12 robots outside the superellipse with α = 1000 and a floor
+    of 1e-11 s.  The fastest robot's rate says steps of ~4e-13 s are needed, below any floor
+    worth having, yet at the default floor 1e-12 s the run completes (the rate is a stability
+    estimate, pessimistic here): a floor raised above the default that held the steps is
+    what to lower, and the reason says so."""
+    res = sim.simulate(
+        load_scenario(
+            str(EXAMPLES / "superellipse-outside.toml"),
+            ["simulation.duration=1e-5", "controller.alpha=1e3", "simulation.min_step=1e-11"],
+        ).setup()
+    )
+    assert res.status == "diverged" and "stayed below the floor 1e-11 s for 100 attempts" in res.reason
+    assert "the floor simulation.min_step = 1e-11 s is above the default 1e-12 s: a smaller simulation.min_step" in res.reason
 
 
 def test_the_outside_start_that_diverges_says_which_robot_and_what_to_change(tmp_path, capsys):
@@ -289,3 +305,6 @@ def test_a_step_that_plunges_to_the_rounding_of_t_is_a_collapse_with_the_designs
     assert "remedies: a smaller controller.alpha, or a smaller controller.L" in res.reason
     assert "robots.initial" not in res.reason and "simulation.min_step" not in res.reason
     assert res.steps_below_floor < 100
+    # The robot named is the fastest at the last accepted state; its rate allows far longer
+    # steps than the one that collapsed, and the reason says so rather than blaming it.
+    assert re.search(r"that rate allows steps of about \S+ s, far longer than the step that collapsed", res.reason)

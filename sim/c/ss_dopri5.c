@@ -23,28 +23,16 @@
    V-dot and the error norm are summed robot by robot.  The results do not depend on the
    number of threads, bit for bit.  A stale neighbour list is rebuilt here
    (ss_list_build) when it is a radius list (dp[RN2] > 0). */
-#include <float.h>
 #include <time.h>
 #ifdef _OPENMP
 #include <omp.h>
 #endif
 
-/* 1 when the step h at t has collapsed: it has stayed below the floor min_step for
-   SS_FLOOR_ATTEMPTS attempts in a row (sim.dopri5.FLOOR_ATTEMPTS), or t + h/10 = t
-   (dopri5.f's test, whatever the floor).  A step may dip below the floor for a few
-   attempts to pass a jump of f (a pair crossing r, a robot crossing f_l = 0 where the
-   region term's Hessian jumps); one held there has collapsed.  ip[FLOOR_RUN] counts the
-   attempts in a row (once per attempt: not again when a stage resumes after a stale
-   return) and ip[FLOOR_STEPS] every attempt below the floor. */
+/* ss_floor_attempt (ss_refine.c) once per step attempt, not again when a stage resumes
+   after a stale return: ip[FLOOR_RUN] attempts below the floor in a row, ip[FLOOR_STEPS]
+   in all. */
 static int ss_floor(double t, double h, double min_step, long long* ip) {
-  if (ip[SS_IP_STAGE]) return 0;
-  if (0.1 * h <= DBL_EPSILON * fabs(t)) return 1;
-  if (h >= min_step) {
-    ip[SS_IP_FLOOR_RUN] = 0;
-    return 0;
-  }
-  ip[SS_IP_FLOOR_STEPS]++;
-  return ++ip[SS_IP_FLOOR_RUN] >= SS_FLOOR_ATTEMPTS;
+  return !ip[SS_IP_STAGE] && ss_floor_attempt(t, h, min_step, &ip[SS_IP_FLOOR_RUN], &ip[SS_IP_FLOOR_STEPS]);
 }
 
 /* 1 when a call should return SS_PAUSE before its next step attempt: its budget of

@@ -238,6 +238,7 @@ static int ss_mr_refine(const ss_sys* s, const long long* indptr, const long lon
   cx.alpha = s->alpha; cx.theta = s->theta; cx.pos = pos; cx.hold = hold; cx.hold_row = hold_row;
   cx.robot_evals = 0; cx.steps = 0; cx.max_steps = budget; cx.where = where; cx.why = SS_OK; cx.t_fail = t0;
   cx.threads = s->threads >= s->par_threads ? s->threads : 1; cx.par_min = ip[SS_MR_IP_REFINE_PAR_MIN];
+  cx.floor_run = &ip[SS_MR_IP_FLOOR_RUN]; cx.floor_steps = &ip[SS_MR_IP_FLOOR_STEPS];
   G.outer = NULL; G.depth = 0; G.k = m; G.t0 = t0; G.h = h; G.z0 = rows; G.K = Kr;
   st = ss_halves(&cx, F, nf, t0, h, z0, f0, &G, zF);
   ip[SS_MR_IP_REFINED_EVALS] += cx.robot_evals;
@@ -293,14 +294,13 @@ CASADI_SYMBOL_EXPORT int ss_multirate(long long N, const double* alpha, const do
     ip[SS_MR_IP_NEED] = s.need;     \
     return (status);                \
   } while (0)
-  /* a rejected step: the next try at hn (no increase after it), refused below the floor */
+  /* a rejected step: the next try at hn (no increase after it) */
 #define SS_MR_REJECT(hn)                                      \
   do {                                                        \
     ip[SS_MR_IP_REJECTED]++;                                  \
     ip[SS_MR_IP_AFTER_REJECT] = 1;                            \
     ip[SS_MR_IP_STAGE] = 0;                                   \
     h = (hn);                                                 \
-    if (h < min_step) SS_MR_LEAVE(SS_STEP_TOO_SMALL);         \
   } while (0)
 
   for (;;) {
@@ -319,6 +319,12 @@ CASADI_SYMBOL_EXPORT int ss_multirate(long long N, const double* alpha, const do
       if (ss_pause(&budget, ip[SS_MR_IP_CALL_STEPS], c0, dp[SS_MR_DP_CALL_SECONDS])) SS_MR_LEAVE(SS_PAUSE);
       /* as DOPRI5: a step that would end just short of T is stretched to T */
       dp[SS_MR_DP_H_STEP] = t + 1.01 * h >= T ? T - t : h;
+      /* a step cut short to land on T is not a collapse of the step size */
+      if (dp[SS_MR_DP_H_STEP] != T - t &&
+          ss_floor_attempt(t, h, min_step, &ip[SS_MR_IP_FLOOR_RUN], &ip[SS_MR_IP_FLOOR_STEPS])) {
+        dp[SS_MR_DP_T_FAIL] = t;
+        SS_MR_LEAVE(SS_STEP_TOO_SMALL);
+      }
       ip[SS_MR_IP_STAGE] = 1;
     }
     H = dp[SS_MR_DP_H_STEP];
@@ -411,11 +417,6 @@ CASADI_SYMBOL_EXPORT int ss_multirate(long long N, const double* alpha, const do
     if (ip[SS_MR_IP_STEPS] > ip[SS_MR_IP_MAX_STEPS]) {
       ip[SS_MR_IP_BUDGET_KIND] = 0;
       SS_MR_LEAVE(SS_BUDGET);
-    }
-    /* a step cut short to land on T is not a collapse of the step size */
-    if (H < min_step && fabs(t - T) > 1e-12 * fmax(1.0, fabs(t))) {
-      dp[SS_MR_DP_T_FAIL] = t;
-      SS_MR_LEAVE(SS_STEP_TOO_SMALL);
     }
   }
 #undef SS_MR_REJECT

@@ -13,8 +13,26 @@
    A non-finite or failed evaluation
    returns SS_REFINE_NONFINITE and records in the context which robot or pair it was
    (why, where, t_fail). */
+#include <float.h>
 #include <stdlib.h>
 #define SS_W (2 * SS_N + SS_P)
+
+/* The step floor (simulation.min_step) of every compiled method, as a condition that must
+   persist: 1 when an attempt of a step h at t ends the run, because the step has been
+   below min_step for SS_FLOOR_ATTEMPTS attempts in a row (sim.state.FLOOR_ATTEMPTS), or
+   t + h/10 = t (dopri5.f's test, whatever the floor).  A step may dip below the floor for
+   a few attempts to pass a jump of f (a pair crossing r, a robot crossing f_l = 0 where
+   the region term's Hessian jumps); one held there has collapsed.  *run counts the
+   attempts below the floor in a row (reset by one at or above it), *count all of them. */
+static int ss_floor_attempt(double t, double h, double min_step, long long* run, long long* count) {
+  if (0.1 * h <= DBL_EPSILON * fabs(t)) return 1;
+  if (h >= min_step) {
+    *run = 0;
+    return 0;
+  }
+  ++*count;
+  return ++*run >= SS_FLOOR_ATTEMPTS;
+}
 /* A level's stage combinations and error norms run in parallel from this many robots: a few
    flops per number, where waking the (passively waiting) threads costs tens of microseconds;
    its evaluations are parallel from cx->par_min robots. */
@@ -47,6 +65,7 @@ typedef struct {
   const struct ss_level** hold;
   long long* hold_row;
   long long* where; /* NULL, or where the failure below happened: (robot, -1) or (robot, neighbour) */
+  long long *floor_run, *floor_steps; /* ss_floor_attempt's counts, kept by the caller from one refinement to the next */
   int why;          /* SS_ROBOT_NONFINITE, SS_ROBOT_FAILED, SS_PAIR_NONFINITE or SS_PAIR_FAILED behind SS_REFINE_NONFINITE */
   double t_fail;
 } ss_ctx;
@@ -371,7 +390,7 @@ static int ss_halves(ss_ctx* cx, const long long* R, long long k, double t0, dou
   size_t kw = (size_t)(k * SS_W);
   double *za, *fa;
   int st;
-  if (h / 2 < cx->min_step) return SS_STEP_TOO_SMALL;
+  if (ss_floor_attempt(t0, h / 2, cx->min_step, cx->floor_run, cx->floor_steps)) return SS_STEP_TOO_SMALL;
   za = malloc(kw * sizeof(double));
   fa = malloc(kw * sizeof(double));
   if (!za || !fa) { free(za); free(fa); return SS_NO_MEMORY; }
@@ -384,7 +403,8 @@ static int ss_halves(ss_ctx* cx, const long long* R, long long k, double t0, dou
 /* Refine robots F (sorted global indices, nf) over the global step [t0, t0 + h] whose
    rows are Y0 (N x W) and stages Kg (7 x N x W); writes their rows at t0 + h into zF.
    counters[0] += robot evaluations, counters[1] += level steps; counters[2] is the
-   step budget left on entry (SS_BUDGET when the refinement would exceed it). */
+   step budget left on entry (SS_BUDGET when the refinement would exceed it); counters[3]
+   and counters[4] are ss_floor_attempt's counts (in a row, in all), carried in and out. */
 CASADI_SYMBOL_EXPORT int ss_refine(long long N, const double* Y0, const double* Kg, double t0, double h, long long nf,
                                    const long long* F, const long long* indptr, const long long* nbr,
                                    const double* X0, double max_disp2, double r_contact, const double* alpha,
@@ -405,7 +425,7 @@ CASADI_SYMBOL_EXPORT int ss_refine(long long N, const double* Y0, const double* 
   cx.indptr = indptr; cx.nbr = nbr; cx.X0 = X0; cx.max_disp2 = max_disp2; cx.r_contact2 = r_contact * r_contact;
   cx.rtol = rtol; cx.atol = atol; cx.min_step = min_step; cx.alpha = alpha; cx.theta = theta;
   cx.robot_evals = 0; cx.steps = 0; cx.max_steps = counters[2]; cx.where = NULL; cx.why = SS_OK; cx.t_fail = t0;
-  cx.threads = 1; cx.par_min = N + 1;
+  cx.threads = 1; cx.par_min = N + 1; cx.floor_run = counters + 3; cx.floor_steps = counters + 4;
   G.outer = NULL; G.depth = 0; G.k = N; G.t0 = t0; G.h = h; G.z0 = Y0; G.K = Kg;
   for (i = 0; i < nf; ++i) {
     memcpy(z0 + i * SS_W, Y0 + F[i] * SS_W, SS_W * sizeof(double));
