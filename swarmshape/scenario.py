@@ -662,13 +662,16 @@ def _settings(rd: _Reader, raw: dict[str, Any]) -> Settings:
         raise rd.fail("simulation.output_step", f"a number <= simulation.duration = {duration:g}", output_step)
     if duration / output_step > 1_000_000:
         raise rd.fail("simulation.output_step", "at most 1,000,000 samples per run", output_step)
+    min_step = rd.number(sim.get("min_step", defaults.min_step), "simulation.min_step", positive=True)
+    if min_step >= duration:  # every step would be below the floor (a trial's min_step = 10 on a 2 s run)
+        raise rd.fail("simulation.min_step", f"a number < simulation.duration = {duration:g}", min_step)
     return Settings(
         duration=duration,
         output_step=output_step,
         rtol=rd.number(sim.get("rtol", defaults.rtol), "simulation.rtol", positive=True),
         atol=rd.number(sim.get("atol", defaults.atol), "simulation.atol", positive=True),
         max_steps=rd.integer(sim.get("max_steps", defaults.max_steps), "simulation.max_steps", 1),
-        min_step=rd.number(sim.get("min_step", defaults.min_step), "simulation.min_step", positive=True),
+        min_step=min_step,
         backend=rd.string(sim.get("backend", defaults.backend), "simulation.backend", BACKENDS),
         method=rd.string(sim.get("method", defaults.method), "simulation.method", METHODS),
         threads=rd.integer(sim["threads"], "simulation.threads", 1, 1024) if "threads" in sim else None,

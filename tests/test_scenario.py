@@ -193,6 +193,9 @@ MALFORMED = [
     ("constants.a", "1.2", r"constants.a: expected a number, got '1.2'"),
     ("simulation.duration", 0, r"simulation.duration: expected a number > 0"),
     ("simulation.steps", 10, r"unknown key 'simulation.steps'"),
+    ("simulation.min_step", 0, r"simulation.min_step: expected a number > 0"),
+    # the duration here is 20 s: a floor at or above it leaves no step above the floor
+    ("simulation.min_step", 20, r"simulation.min_step: expected a number < simulation.duration = 20, got 20"),
     ("region", {"shape": "circel"}, r"region.shape: expected one of .* \(did you mean 'circle'\?\)"),
     ("region", {"shape": "circle", "radus": 1.0}, r"unknown key 'region.radus' \(did you mean 'radius'\?\)"),
     ("region", {"shape": "circle", "radius": -1.0}, r"region.radius: expected a number > 0"),
