@@ -375,6 +375,7 @@ def collapse_reason(
     started_inside: bool = False,
     floor_stopped: bool = True,
     step_bound: float | None = None,
+    method: str = "",
 ) -> str:
     """``reason`` of a run whose step collapsed, with the robot that set the pace and the remedies.
 
@@ -393,14 +394,20 @@ def collapse_reason(
     the ones a user has: a start nearer the region, a smaller α (the boundary rate
     α k_p k_l |∇f_l|² is proportional to it, docs/theory.md §9), a smaller adaptation
     gain L (estimates swept far from θ make the loop faster still); ``started_inside``
-    (every robot inside the region at t = 0) leaves out the first.
+    (every robot inside the region at t = 0) leaves out the first.  Where the rate asks for
+    steps below the default floor, a raised floor's remedy comes with the design's.  A run of
+    ``method`` "rkc" is also pointed to ``auto`` (DOPRI5 where RKC's step collapses).
     """
-    remedies = _REMEDIES_INSIDE if started_inside else _REMEDIES
-    if floor_stopped and min_step > DEFAULT_MIN_STEP:
+    design = _REMEDIES_INSIDE if started_inside else _REMEDIES
+    raised = floor_stopped and min_step > DEFAULT_MIN_STEP
+    remedies = design
+    if raised:
         remedies = (
             f"the floor simulation.min_step = {min_step:g} s is above the default {DEFAULT_MIN_STEP:g} s: "
             "a smaller simulation.min_step"
         )
+    if method == "rkc":
+        remedies += '; or simulation.method = "auto" (DOPRI5 takes over where RKC\'s step collapses)'
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(V)) and np.all(np.isfinite(H))):
         return f"{reason}; {remedies}"
     ctrl = backend.design.controller
@@ -412,6 +419,11 @@ def collapse_reason(
         return f"{reason}; {remedies}"
     k = int(np.nanargmax(rates))
     needed = RESOLVED_FRACTION / rates[k]
+    if raised and needed < DEFAULT_MIN_STEP:
+        remedies += (
+            f"; that rate asks for steps of about {needed:.2g} s, below the default floor as well: if a smaller "
+            f"floor does not do, {design.removeprefix('remedies: ')}"
+        )
     jump = ""
     if step_bound is not None and needed > 100 * step_bound:
         jump = (

@@ -425,8 +425,8 @@ class Rosenbrock(OdeStepper):
     rtol, atol
         Error tolerances, held by every robot (and q) on its own.
     min_step
-        Step floor: a rejected step whose successor would fall below it stops
-        ``integrate`` with return code −3.
+        Step floor, which must persist (:meth:`sim.multirate.OdeStepper._floor`): 100
+        attempts in a row below it, or t + h/10 = t, stop ``integrate`` with return code −3.
     max_steps
         Budget of accepted steps; past it ``integrate`` stops with return code −7.
     jacobian

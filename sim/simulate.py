@@ -421,7 +421,7 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
         solver.set_solout(_make_solout(steps, fault, interrupt, st, floor=method == "dopri5-scipy"))
         solver.set_initial_value(problem.y0, 0.0)
         with interrupt:
-            integration = _integrate(solver, problem.y0, _output_grid(st), steps, fault, method, st, progress)
+            integration = _integrate(solver, problem.y0, _output_grid(st), steps, fault, st, progress)
     if steps.status == Status.DIVERGED and not fault.hit:
         steps.reason = _explain_collapse(steps.reason, problem, setup, solver)
     return _collect(setup, problem, integration, steps, method, solver, wall0, vdot_integral)
@@ -635,9 +635,7 @@ class _Integration:
     below_floor: int = 0  # step attempts below min_step (whole-step DOPRI5, RKC; scipy's dopri5: accepted steps)
 
 
-def _integrate(
-    solver, y0: np.ndarray, grid: list[float], steps: _Steps, fault: _Fault, method: str, st: Settings, progress
-) -> _Integration:
+def _integrate(solver, y0: np.ndarray, grid: list[float], steps: _Steps, fault: _Fault, st: Settings, progress) -> _Integration:
     """Integrate from one output time to the next, saving each, until the end or a stop."""
     out = _Integration(times=[0.0], states=[y0.copy()])
     for T in grid[1:]:
@@ -649,7 +647,7 @@ def _integrate(
             out.t_end = float(solver.t)
             break
         if code < 0 or not solver.successful():
-            steps.stop(*_integrator_stopped(code, solver, fault, method, st))
+            steps.stop(*_integrator_stopped(code, solver, fault, st))
             out.t_end = float(solver.t)
             break
         if not np.all(np.isfinite(y)):
@@ -762,7 +760,7 @@ _INTEGRATOR_CODES = {
 }  # fmt: skip
 
 
-def _integrator_stopped(code: int, solver, fault: _Fault, method: str, st: Settings) -> tuple[Status, str]:
+def _integrator_stopped(code: int, solver, fault: _Fault, st: Settings) -> tuple[Status, str]:
     """Status and reason of a run whose integrator returned a failure ``code`` at ``solver.t``."""
     t = float(solver.t)
     if fault.error is not None:
@@ -798,6 +796,7 @@ def _explain_collapse(reason: str, problem: _Problem, setup: Setup, solver) -> s
             started_inside=started_inside,
             floor_stopped=floor_stopped,
             step_bound=st.min_step if floor_stopped else 10 * np.finfo(float).eps * abs(t) if rounding else None,
+            method=st.method,
         )
     except (RuntimeError, ValueError, np.linalg.LinAlgError):  # the diagnosis must not hide the run's own reason
         return reason

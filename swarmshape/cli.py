@@ -165,13 +165,9 @@ def _overrides(args: argparse.Namespace) -> list[str]:
 
 
 def _scenario(args: argparse.Namespace) -> Scenario:
-    """The scenario with ``--set`` and the command's shorthands (--robots, --duration, --seed, --initial)."""
-    return load_scenario(args.scenario, args.set).with_overrides(
-        robots=getattr(args, "robots", None),
-        duration=getattr(args, "duration", None),
-        seed=getattr(args, "seed", None),
-        initial=getattr(args, "initial", None),
-    )
+    """The scenario with ``--set`` and the command's shorthands (--robots, --duration, --seed, --initial),
+    validated once with all of them: ``--duration 40 --set simulation.min_step=30`` is a valid pair."""
+    return load_scenario(args.scenario, _overrides(args))
 
 
 def _simulate(args: argparse.Namespace) -> int:

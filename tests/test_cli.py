@@ -149,3 +149,16 @@ def test_version_and_the_top_level_error_name_the_program_once():
     proc = run()
     assert proc.returncode == 2
     assert proc.stderr.strip() == "swarmshape: error: the following arguments are required: command"
+
+
+def test_set_and_the_shorthands_are_validated_together(tmp_path):
+    """From a trial: ``--set`` was validated against the scenario's own robot count and
+    duration before ``--robots`` and ``--duration`` were applied, so valid pairs were refused."""
+    out = tmp_path / "a"
+    argv = ["simulate", "paper-circle", "--robots", "3", "--duration", "0.05", "--out", str(out)]
+    assert main([*argv, "--set", "controller.alpha=[70, 70, 70]"]) == 0  # 3 gains for 3 robots, not 100
+    # a floor of 30 s is below --duration 40 (not the scenario's 20 s): accepted, and every
+    # attempt is below it, so the run stops after 100 of them
+    argv = ["simulate", "paper-circle", "--robots", "3", "--duration", "40", "--out", str(tmp_path / "b")]
+    assert main([*argv, "--set", "simulation.min_step=30"]) == 3
+    assert "stayed below the floor 30 s for 100 attempts in a row" in (tmp_path / "b" / "result.json").read_text()

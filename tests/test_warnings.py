@@ -308,3 +308,26 @@ def test_a_step_that_plunges_to_the_rounding_of_t_is_a_collapse_with_the_designs
     # The robot named is the fastest at the last accepted state; its rate allows far longer
     # steps than the one that collapsed, and the reason says so rather than blaming it.
     assert re.search(r"that rate allows steps of about \S+ s, far longer than the step that collapsed", res.reason)
+
+
+def test_a_raised_floor_below_which_no_floor_helps_comes_with_the_designs_remedies():
+    """From the second trial: α = 10⁵ and a floor of 1e-11 s.  Lowering the floor to the default
+    does not save this run (its rate asks for steps of ~5e-16 s, and at 1e-12 s it collapses at
+    the same t), so the floor's remedy comes with the design's."""
+    res = sim.simulate(
+        load_scenario(
+            str(EXAMPLES / "superellipse-outside.toml"),
+            ["simulation.duration=1e-5", "controller.alpha=1e5", "simulation.min_step=1e-11"],
+        ).setup()
+    )
+    assert res.status == "diverged" and "a smaller simulation.min_step; that rate asks for steps of about" in res.reason
+    assert "below the default floor as well: if a smaller floor does not do, start nearer the region" in res.reason
+
+
+def test_a_collapse_under_rkc_points_to_auto():
+    """RKC alone cannot pass the superellipse's explosive start at rtol 1e-10 (its stability
+    region is a strip around the real axis; the eigenvalues there are complex); ``auto`` can."""
+    sets = ["simulation.duration=1e-5", "simulation.rtol=1e-10"]
+    res = sim.simulate(load_scenario(str(EXAMPLES / "superellipse-outside.toml"), [*sets, "simulation.method=rkc"]).setup())
+    assert res.status == "diverged" and 'or simulation.method = "auto"' in res.reason
+    assert sim.simulate(load_scenario(str(EXAMPLES / "superellipse-outside.toml"), sets).setup()).status == "ok"
