@@ -677,7 +677,7 @@ def _integrate_compiled(
         out.wall_s += time.perf_counter() - t0
         steps.count = solver.accepted
         out.stiff_restarts = solver.stiff
-        out.below_floor = getattr(solver, "floor_steps", 0)
+        out.below_floor = solver.floor_steps
         if code != CStatus.OK:
             steps.stop(*_compiled_stopped(code, solver, fault, problem, st))
             out.t_end = solver.t
