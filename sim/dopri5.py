@@ -38,6 +38,7 @@ IP_FIELDS = (
     "max_steps", "call_steps", "stage", "half", "cap", "P", "rebuilds", "need", "par_threads",
     "rho_age", "rho_count", "m", "stages", "rkc_stiff",  # RKC (sim.rkc)
     "floor_run", "floor_steps",  # attempts below simulation.min_step: in a row, in all (ss_floor)
+    "pause_stiff",  # 1: return CStatus.PAUSE after the step in which the stiffness test fired (auto)
 )  # fmt: skip
 
 #: The thread count from which the whole-step methods run their parallel loops

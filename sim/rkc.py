@@ -24,8 +24,8 @@ on its own instead, as :mod:`sim.multirate` does, was measured: paper-circle-out
 
 :class:`CompiledRKC` is ``simulation.method = "rkc"``.  :class:`AutoStepper` is what
 ``"auto"`` runs below :data:`sim.simulate.AUTO_MULTIRATE` robots: DOPRI5, handed over to
-RKC at an output time when dopri5.f's stiffness test has fired during the interval
-(15 consecutive steps with h λ > 3.25), and back when RKC took no step beyond DOPRI5's
+RKC when dopri5.f's stiffness test fires (15 consecutive steps with h λ > 3.25, tested
+from every thousandth accepted step on), and back at an output time when RKC took no step beyond DOPRI5's
 stability boundary (h ρ ≤ 3.3) in an interval.  A run that never becomes stiff is
 DOPRI5's, bit for bit.
 """
@@ -69,13 +69,14 @@ class CompiledRKC(CompiledDopri5):
 class AutoStepper(CompiledRKC):
     """DOPRI5 that hands a stiff stretch over to RKC and takes it back (``method = "auto"``).
 
-    One set of state arrays, two C steps (``ss_dopri5``, ``ss_rkc``).  After each output
-    time :meth:`advance` reached, the method for the next interval is chosen: RKC when
-    DOPRI5's stiffness test fired in the interval, DOPRI5 again when none of RKC's
-    accepted steps went beyond DOPRI5's stability boundary (h ρ > 3.3), and at once when
+    One set of state arrays, two C steps (``ss_dopri5``, ``ss_rkc``).  RKC takes over when
+    DOPRI5's stiffness test fires: the C step returns after that step
+    (``ip[PAUSE_STIFF]``), so the hand-over is at the step's end whatever the output
+    times, or, when the step holds the output time, at its start.  DOPRI5 takes the run
+    back at an output time when none of RKC's accepted steps since the last output time
+    or hand-over went beyond DOPRI5's stability boundary (h ρ > 3.3), and at once when
     RKC's step collapses (below ``min_step``, or a non-finite error estimate).  A hand-over
-    restarts the new method from the last accepted state (the start of the step in
-    progress, which the old one interpolated the output in) with its own initial step.
+    restarts the new method from the last accepted state with its own initial step.
     :attr:`switches` counts hand-overs (:attr:`switch_times`: the times they restarted
     from), :attr:`rkc_steps` the steps RKC accepted.
     """
@@ -88,7 +89,7 @@ class AutoStepper(CompiledRKC):
         self.switches = 0
         self.switch_times: list[float] = []  # where each hand-over restarted the run (s)
         self.rkc_steps = 0
-        self._mark = (0, 0)
+        self._mark = (0, 0, 0)
 
     @property
     def on_rkc(self) -> bool:
@@ -96,31 +97,44 @@ class AutoStepper(CompiledRKC):
 
     def set_initial_value(self, y: np.ndarray, t: float, first_step: float = 0.0) -> AutoStepper:
         super().set_initial_value(y, t, first_step)
-        self._mark = (self.stiff, int(self._ip[self.IP["rkc_stiff"]]))
+        self._ip[self.IP["pause_stiff"]] = 1
+        self._set_mark()
         return self
 
+    def _set_mark(self) -> None:
+        # what the choice at the next output time compares with: the stiffness count, RKC's
+        # steps beyond DOPRI5's boundary and the accepted steps, at the last output time
+        # or hand-over
+        self._mark = (self.stiff, int(self._ip[self.IP["rkc_stiff"]]), self.accepted)
+
     def advance(self, T: float) -> int:
-        accepted = self.accepted
-        status = super().advance(T)
-        if self.on_rkc and status in (CStatus.STEP_TOO_SMALL, CStatus.REFINE_NONFINITE):
-            # RKC's error estimate across a jump of the right-hand side (a pair reaching r,
-            # a robot crossing f = 0: Δρ̇ and Δξ̇ jump with H(g), H(f)) is 0.4 h times the
-            # jump, DOPRI5's about a hundredth of that, and its power iteration's quotients
-            # straddle the jump: where RKC's step collapses, DOPRI5 goes on from the last
-            # accepted state.
-            self.rkc_steps += self.accepted - accepted
-            accepted = self.accepted
-            self._hand_over(self._dopri5)
+        while True:
+            on_rkc, accepted = self.on_rkc, self.accepted
             status = super().advance(T)
-        if status == CStatus.OK:  # T reached, choose the method of the next interval
-            stiff, beyond = self.stiff, int(self._ip[self.IP["rkc_stiff"]])
-            if self.on_rkc:
+            if on_rkc:
                 self.rkc_steps += self.accepted - accepted
-                if beyond == self._mark[1] and self.accepted > accepted:
+                if status in (CStatus.STEP_TOO_SMALL, CStatus.REFINE_NONFINITE):
+                    # RKC's error estimate across a jump of the right-hand side (a pair
+                    # reaching r, a robot crossing f = 0: Δρ̇ and Δξ̇ jump with H(g), H(f))
+                    # is 0.4 h times the jump, DOPRI5's about a hundredth of that, and its
+                    # power iteration's quotients straddle the jump: where RKC's step
+                    # collapses, DOPRI5 goes on from the last accepted state.
                     self._hand_over(self._dopri5)
-            elif stiff > self._mark[0]:
+                    continue
+            elif status == CStatus.PAUSE and self.stiff > self._mark[0]:
+                # the C paused after the step in which the stiffness test fired
+                # (ip[PAUSE_STIFF]): RKC goes on from that step's end
                 self._hand_over(self._rkc)
-            self._mark = (self.stiff, int(self._ip[self.IP["rkc_stiff"]]))
+                continue
+            break
+        if status == CStatus.OK:  # T reached, choose the method of the next interval
+            if self.on_rkc:
+                beyond = int(self._ip[self.IP["rkc_stiff"]])
+                if beyond == self._mark[1] and self.accepted > self._mark[2]:
+                    self._hand_over(self._dopri5)
+            elif self.stiff > self._mark[0]:  # it fired in the step that holds T
+                self._hand_over(self._rkc)
+            self._set_mark()
         return status
 
     def _hand_over(self, fn) -> None:
@@ -135,3 +149,4 @@ class AutoStepper(CompiledRKC):
         self._fn = fn
         self.switches += 1
         self.switch_times.append(self.t)
+        self._set_mark()

@@ -192,8 +192,10 @@ def _simulate(args: argparse.Namespace) -> int:
     when = (
         f"t = {num('t_end', 'g')} s" if result.status == Status.OK else f"at the last saved sample, t = {num('duration', 'g')} s"
     )
+    # "interrupted (SIGINT) at t = 2 s" is said once, not as "interrupted (interrupted ...)"
+    said = m["reason"] if m["reason"].startswith(m["status"]) else f"{m['status']} ({m['reason']})"
     print(
-        f"{sc.name}: {m['status']} ({m['reason']}); {m['robots']} robot{'s' if m['robots'] != 1 else ''}, {when}; "
+        f"{sc.name}: {said}; {m['robots']} robot{'s' if m['robots'] != 1 else ''}, {when}; "
         f"inside {num('fraction_inside', '.0%')}, max violation {num('max_region_violation')}, "
         f"min distance {num('min_pair_distance')} m, velocity error {num('max_velocity_error')} m/s; "
         f"V {num('lyapunov_initial', '.4g')} -> {num('lyapunov_final', '.4g')}; "

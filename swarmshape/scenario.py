@@ -579,7 +579,24 @@ def load_scenario(spec: str, overrides: Sequence[str] = ()) -> Scenario:
     raw, source, base = read_toml(spec)
     for assignment in overrides:
         apply_override(raw, assignment)
-    return parse_scenario(raw, source=source, base_dir=base)
+    try:
+        return parse_scenario(raw, source=source, base_dir=base)
+    except ScenarioError as exc:
+        raise _attributed(exc, source, overrides) from None
+
+
+def _attributed(exc: ScenarioError, source: str, overrides: Sequence[str]) -> ScenarioError:
+    """``exc`` saying so when the key it names was set on the command line, not in ``source``."""
+    message, head = str(exc), f"{source}: "
+    if not message.startswith(head) or ": " not in message[len(head) :]:
+        return exc
+    field, rest = message[len(head) :].split(": ", 1)
+    dotted = re.sub(r"\[(\d+)\]", r".\1", field)  # objective[2].k is what --set calls objective.2.k
+    for assignment in overrides:
+        key = assignment.split("=", 1)[0]
+        if dotted == key or dotted.startswith(key + ".") or key.startswith(dotted + "."):
+            return ScenarioError(f"{head}{field} (set on the command line: {assignment}): {rest}")
+    return exc
 
 
 def parse_scenario(raw: dict[str, Any], source: str = "scenario", base_dir: FsPath | None = None) -> Scenario:
@@ -665,10 +682,13 @@ def _settings(rd: _Reader, raw: dict[str, Any]) -> Settings:
     min_step = rd.number(sim.get("min_step", defaults.min_step), "simulation.min_step", positive=True)
     if min_step >= duration:  # every step would be below the floor (a trial's min_step = 10 on a 2 s run)
         raise rd.fail("simulation.min_step", f"a number < simulation.duration = {duration:g}", min_step)
+    rtol = rd.number(sim.get("rtol", defaults.rtol), "simulation.rtol", positive=True)
+    if rtol >= 1.0:  # an error of the size of the state itself: no accuracy at all (a trial's rtol = 2 "diverged")
+        raise rd.fail("simulation.rtol", "a number > 0 and < 1 (a relative tolerance)", rtol)
     return Settings(
         duration=duration,
         output_step=output_step,
-        rtol=rd.number(sim.get("rtol", defaults.rtol), "simulation.rtol", positive=True),
+        rtol=rtol,
         atol=rd.number(sim.get("atol", defaults.atol), "simulation.atol", positive=True),
         max_steps=rd.integer(sim.get("max_steps", defaults.max_steps), "simulation.max_steps", 1),
         min_step=min_step,

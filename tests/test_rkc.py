@@ -278,6 +278,19 @@ def test_auto_hands_the_stiff_stretches_to_rkc_and_takes_them_back():
     assert np.max(np.abs(auto.X - tight.X)) < 1e-4  # metres
 
 
+def test_auto_hands_over_where_the_stiffness_test_fires_whatever_the_output_times():
+    # DOPRI5 does not cut its steps at the output times, so up to the first firing of the
+    # stiffness test its steps are the same at any output_step, and the C returns after
+    # the step that fired it: RKC starts at that step's end (0.3089 s measured), not at
+    # the next output time (0.35 s, 1.5 s), which is where it started before, and where a
+    # run whose output times are far apart spent its whole step budget on DOPRI5.
+    sets = ["robots.count=12", "controller.alpha=2000", "simulation.duration=3", "simulation.method=auto"]
+    runs = [_run([*sets, f"simulation.output_step={step}"]) for step in (0.05, 1.5)]
+    first = runs[0].method_switch_times[0]
+    assert runs[1].method_switch_times[0] == first
+    assert 0.25 < first < 0.35 and all(abs(first / s - round(first / s)) > 1e-3 for s in (0.05, 1.5))
+
+
 def test_rkc_trajectories_do_not_depend_on_the_thread_count():
     # as test_dopri5's: 1,000 robots, the parallel right-hand side on 2 threads against the serial one
     runs = []

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -196,6 +197,7 @@ MALFORMED = [
     ("simulation.min_step", 0, r"simulation.min_step: expected a number > 0"),
     # the duration here is 20 s: a floor at or above it leaves no step above the floor
     ("simulation.min_step", 20, r"simulation.min_step: expected a number < simulation.duration = 20, got 20"),
+    ("simulation.rtol", 1, r"simulation.rtol: expected a number > 0 and < 1 \(a relative tolerance\), got 1"),
     ("region", {"shape": "circel"}, r"region.shape: expected one of .* \(did you mean 'circle'\?\)"),
     ("region", {"shape": "circle", "radus": 1.0}, r"unknown key 'region.radus' \(did you mean 'radius'\?\)"),
     ("region", {"shape": "circle", "radius": -1.0}, r"region.radius: expected a number > 0"),
@@ -326,3 +328,29 @@ def test_one_toml_value_parser_for_set_and_vary():
     assert {t: parse_toml_value(t) for t in cases} == cases
     assert type(parse_toml_value("50")) is int
     assert cp.parse_vary("name=circle,'a b',7").values == (("circle", "circle"), ("'a b'", "a b"), ("7", 7))
+
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+@pytest.mark.parametrize(
+    ("sets", "said"),
+    [
+        (["controller.alpha=abc"], "controller.alpha (set on the command line: controller.alpha=abc): expected a number"),
+        (["objective.1.k=0"], "objective[1].k (set on the command line: objective.1.k=0): expected a number > 0"),
+        (["robots.count=2", "controller.alpha=[1,2,3]"], "controller.alpha (set on the command line: controller.alpha=[1,2,3])"),
+    ],
+)
+def test_a_refused_value_from_the_command_line_is_said_to_come_from_there(sets, said):
+    # the file is not at fault: the error says which --set gave the value (a trial took it for the file's)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(str(EXAMPLES / "egg.toml"), sets)
+    assert str(info.value).startswith(f"{EXAMPLES / 'egg.toml'}: {said}"), str(info.value)
+
+
+def test_a_refused_value_of_the_file_is_the_files_whatever_else_was_set(tmp_path):
+    bad = tmp_path / "egg.toml"
+    bad.write_text((EXAMPLES / "egg.toml").read_text().replace("alpha = 70", "alpha = [70, 70, 70]"))
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(str(bad), ["robots.count=2", "controller.gamma=150"])
+    assert str(info.value) == f"{bad}: controller.alpha: expected 1 number or a list of 2 numbers, got [70, 70, 70]"

@@ -410,10 +410,12 @@ def test_sigint_keeps_partial_results(tmp_path):
         time.sleep(0.1)
     time.sleep(4)
     proc.send_signal(signal.SIGINT)
-    _stdout, stderr = proc.communicate(timeout=120)
+    stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr
     m = json.loads((out / "result.json").read_text())
-    assert m["status"] == "interrupted" and "SIGINT" in m["reason"]
+    assert m["status"] == "interrupted" and m["reason"].startswith("interrupted (SIGINT) at t = ")
+    # the summary says it once (it read "interrupted (interrupted (SIGINT) at t = ...)")
+    assert stdout.startswith(f"paper-circle-outside: {m['reason']}; 100 robots, at the last saved sample"), stdout
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
     assert os.path.getsize(out / "trajectory.npz") > 0
 

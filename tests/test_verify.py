@@ -380,3 +380,22 @@ def test_cli_verify_judges_the_trajectory_of_from_setup(tmp_path, monkeypatch):
     assert main(["verify", "paper-circle", "--set", "simulation.duration=8", "--out", str(tmp_path / "v")]) == 0
     (ctx,) = seen
     assert ctx.setup.settings.duration == 5.0 and ctx.setup.settings.output_step == 0.002 and ctx.run is None
+
+
+def test_the_trajectory_checks_of_a_run_that_stopped_are_inconclusive_where_they_held():
+    # From the last session's list: a run that ran out of its step budget at t = 0.12 s was
+    # judged "passed" by the checks of the whole run (steady_state at its last sample, V̇
+    # and the certified bounds over its first 0.12 s).  The same run to its end passes them.
+    names = ["vdot_nonpositive_trajectory", "certified_bounds", "steady_state", "cancellation_certificate"]
+    sets = ["robots.count=12", "simulation.duration=1"]
+    verdicts = {}
+    for budget in ([], ["simulation.max_steps=60"]):
+        ctx = verify.Context.from_setup(load_scenario("paper-circle", [*sets, *budget]).setup(), states=10, robots=6)
+        checks = verify.run_checks(ctx, only=names)
+        verdicts[bool(budget)] = {c.name: c.status for c in checks}
+        if budget:
+            assert ctx.run.status == "failed" and ctx.run.reason.startswith("step budget exhausted: 60 steps")
+            assert all("the run stopped (failed: step budget exhausted" in c.detail for c in checks)
+    assert verdicts[False] == dict.fromkeys(names, "passed")
+    # the LP's answer is about the configuration it is given, which a stop does not change
+    assert verdicts[True] == {**dict.fromkeys(names[:3], "inconclusive"), "cancellation_certificate": "passed"}

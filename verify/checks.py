@@ -88,6 +88,18 @@ def trajectory_setup(setup: sim.Setup) -> sim.Setup:
     )
 
 
+def stopped(traj: sim.Result | None) -> str | None:
+    """Why the trajectory the checks judge did not reach its duration, or None when it did.
+
+    A run that stopped (diverged, a budget, SIGINT) shows only its samples up to the stop:
+    a check that finds its claim broken there has failed, but one that finds it held has
+    not shown it for the run, and says ``inconclusive``.
+    """
+    if traj is None or traj.status == sim.Status.OK:
+        return None
+    return f"the run stopped ({traj.status}: {traj.reason}), so only its samples to t = {float(traj.times[-1]) if len(traj.times) else 0.0:.3g} s are judged"
+
+
 @dataclass(kw_only=True)
 class Context:
     """What the checks look at: the design, sampled states, and (lazily) a trajectory.
@@ -705,6 +717,8 @@ def force_cancellation(ctx: Context) -> Check:
     along = float(np.max(traj.force_sum)) if traj is not None and len(traj.times) else float("nan")
     status = Verdict.PASSED if worst <= ROUNDING_TOL and (not math.isfinite(along) or along <= 1e-9) else Verdict.FAILED
     detail = f"max ‖Σ Δρ_i‖ / Σ‖Δρ_i‖ = {worst:.2e} at random states; max ‖Σ Δρ_i‖ along the trajectory {along:.2e}"
+    if why := stopped(traj):  # the random states decide; the samples to the stop are what there is
+        detail += f" ({why})"
     return Check(
         "force_cancellation", status, worst, ROUNDING_TOL, detail, {"force_sum": None if traj is None else traj.force_sum}
     )
@@ -971,6 +985,8 @@ def vdot_nonpositive_trajectory(ctx: Context) -> Check:
         f"(tolerance {tol_gap:g}), worst at t = {t[s + k]:.3g} s; from t = 0: {whole:.2e} of V(0) = {V[0]:.3g}"
     )
     data = {"t": t, "V": V, "fd": np.gradient(V, t), "closed": closed, "integral": q}
+    if (why := stopped(traj)) and status == Verdict.PASSED:
+        status, detail = Verdict.INCONCLUSIVE, f"{why}: {detail}"
     return Check("vdot_nonpositive_trajectory", status, gap, tol_gap, detail, data)
 
 
@@ -1002,6 +1018,15 @@ def certified_bounds(ctx: Context) -> Check:
     if broken:
         names = ", ".join(f"{b.quantity} reached {b.observed:.6g} past {b.bound:.6g}" for b in broken)
         return Check("certified_bounds", Verdict.FAILED, float(len(broken)), 0.0, head + f"BROKEN: {names}; " + "; ".join(parts))
+    if why := stopped(traj):
+        return Check(
+            "certified_bounds",
+            Verdict.INCONCLUSIVE,
+            0.0,
+            0.0,
+            f"{why}: " + head + "; ".join(parts),
+            {"certified": cert.as_dict()},
+        )
     return Check("certified_bounds", Verdict.PASSED, 0.0, 0.0, head + "; ".join(parts), {"certified": cert.as_dict()})
 
 
@@ -1017,6 +1042,8 @@ def cancellation_certificate(ctx: Context) -> Check:
         if traj is None or not len(traj.times):
             return Check("cancellation_certificate", Verdict.NOT_APPLICABLE, None, None, "no configuration")
         X, t, where = traj.X[-1], float(traj.times[-1]), f"the final state (t = {float(traj.times[-1]):g} s)"
+        if why := stopped(traj):  # the LP decides about that configuration whatever came after it
+            where = f"the last saved state (t = {t:g} s; {why})"
     N, n = X.shape
     be = ctx.backend
     zeros = np.zeros((N, n))
@@ -1119,7 +1146,10 @@ def steady_state(ctx: Context) -> Check:
     cap = capacity(ctx)
     lines.append(f"capacity: {cap.detail}")
     status = Verdict.PASSED if met else Verdict.WARNING
-    return Check("steady_state", status, float(np.max(delta)), 0.05, f"at t = {t:g} s: " + "; ".join(lines))
+    detail = f"at t = {t:g} s: " + "; ".join(lines)
+    if why := stopped(traj):  # the last sample of a stopped run is not where the theorem's limits are
+        status, detail = Verdict.INCONCLUSIVE, f"{why}: {detail}"
+    return Check("steady_state", status, float(np.max(delta)), 0.05, detail)
 
 
 #: The left-over terms of (29) under region motion (docs/theory.md §7), as the report names them.

@@ -517,7 +517,7 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
   double err, sk, fac11, fac, hnew, stnum, stden, hlamb, tnew;
   long long c, budget = ip[SS_IP_CALL_STEPS];
   const clock_t c0 = clock();
-  int st, code, last, bad;
+  int st, code, last, bad, stiff_now = 0;
   ss_sys s;
   ss_sys_whole_step(&s, N, nq, alpha, theta, P, pairs, inc_ptr, inc, X0, max_disp2, threads, work + 2 * S, dp, ip, where);
 
@@ -562,6 +562,9 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
       if (code) SS_LEAVE(code);
     }
     if (ip[SS_IP_STEPS] >= ip[SS_IP_MAX_STEPS]) SS_LEAVE(SS_BUDGET);
+    /* ip[PAUSE_STIFF] (method "auto"): the stiffness test fired in the step just accepted,
+       which the loop's head has moved past, so the caller can hand over from its end */
+    if (stiff_now) SS_LEAVE(SS_PAUSE);
     if (ss_pause(&budget, ip[SS_IP_CALL_STEPS], c0, dp[SS_DP_CALL_SECONDS])) SS_LEAVE(SS_PAUSE);
     last = t + 1.01 * h >= tend;
     if (last) h = tend - t;
@@ -622,6 +625,7 @@ CASADI_SYMBOL_EXPORT int ss_dopri5(long long N, long long nq, const double* alph
             if (++ip[SS_IP_IASTI] == 15) { /* dopri5.f returns -4 here; the error control still holds: go on */
               ip[SS_IP_STIFF]++;
               ip[SS_IP_IASTI] = 0;
+              stiff_now = ip[SS_IP_PAUSE_STIFF] != 0;
             }
           } else if (++ip[SS_IP_NONSTI] == 6) {
             ip[SS_IP_IASTI] = 0;
