@@ -590,12 +590,12 @@ def _attributed(exc: ScenarioError, source: str, overrides: Sequence[str]) -> Sc
     message, head = str(exc), f"{source}: "
     if not message.startswith(head) or ": " not in message[len(head) :]:
         return exc
-    field, rest = message[len(head) :].split(": ", 1)
+    field = message[len(head) :].split(": ", 1)[0]
     dotted = re.sub(r"\[(\d+)\]", r".\1", field)  # objective[2].k is what --set calls objective.2.k
     for assignment in overrides:
         key = assignment.split("=", 1)[0]
         if dotted == key or dotted.startswith(key + ".") or key.startswith(dotted + "."):
-            return ScenarioError(f"{head}{field} (set on the command line: {assignment}): {rest}")
+            return ScenarioError(f"{message} (set on the command line: {assignment})")
     return exc
 
 

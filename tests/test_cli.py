@@ -68,11 +68,11 @@ def test_show_latex(capsys):
         (["show", "paper-circel"], "did you mean 'paper-circle'"),
         (
             ["show", "paper-circle", "--set", "controller.kp=-1"],
-            "paper-circle: controller.kp (set on the command line: controller.kp=-1): expected a number > 0, got -1",
+            "paper-circle: controller.kp: expected a number > 0, got -1 (set on the command line: controller.kp=-1)",
         ),
         (
             ["show", "paper-circle", "--set", "controller.rN=0.2"],
-            "(set on the command line: controller.rN=0.2): expected a number > controller.r",
+            "controller.rN: expected a number > controller.r",
         ),
         (["show", "nosuch.toml"], "cannot read 'nosuch.toml'"),
         (["bogus"], "invalid choice: 'bogus'"),

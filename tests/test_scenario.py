@@ -336,16 +336,22 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 @pytest.mark.parametrize(
     ("sets", "said"),
     [
-        (["controller.alpha=abc"], "controller.alpha (set on the command line: controller.alpha=abc): expected a number"),
-        (["objective.1.k=0"], "objective[1].k (set on the command line: objective.1.k=0): expected a number > 0"),
-        (["robots.count=2", "controller.alpha=[1,2,3]"], "controller.alpha (set on the command line: controller.alpha=[1,2,3])"),
+        (
+            ["controller.alpha=abc"],
+            "controller.alpha: expected a number, got 'abc' (set on the command line: controller.alpha=abc)",
+        ),
+        (["objective.1.k=0"], "objective[1].k: expected a number > 0, got 0 (set on the command line: objective.1.k=0)"),
+        (
+            ["robots.count=2", "controller.alpha=[1,2,3]"],
+            "controller.alpha: expected 1 number or a list of 2 numbers, got [1, 2, 3] (set on the command line: controller.alpha=[1,2,3])",
+        ),
     ],
 )
 def test_a_refused_value_from_the_command_line_is_said_to_come_from_there(sets, said):
     # the file is not at fault: the error says which --set gave the value (a trial took it for the file's)
     with pytest.raises(ScenarioError) as info:
         load_scenario(str(EXAMPLES / "egg.toml"), sets)
-    assert str(info.value).startswith(f"{EXAMPLES / 'egg.toml'}: {said}"), str(info.value)
+    assert str(info.value) == f"{EXAMPLES / 'egg.toml'}: {said}"
 
 
 def test_a_refused_value_of_the_file_is_the_files_whatever_else_was_set(tmp_path):
