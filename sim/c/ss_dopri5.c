@@ -259,20 +259,25 @@ static int ss_sys_robot(const ss_sys* s, double t, const double* tau, const doub
   return code;
 }
 
-/* Pair k's force and force_dot into fk (2 n) when its robots are within r (*within = 1);
-   else *within = 0 (g = r^2 - |dx|^2 <= 0: both are 0) and fk is untouched.  SS_OK or
-   the pair's failure. */
-static int ss_sys_pair(const ss_sys* s, long long k, const double* X, const double* V, double* fk, int* within,
-                       const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w) {
-  const long long ii = s->pairs[k], jj = s->pairs[s->P + k];
+/* 1 when robots ii and jj are within r (g = r^2 - |dx|^2 > 0), else 0: beyond r a pair's
+   force and force_dot are 0.  Tested in the pair loops before the pair's call, which
+   most listed pairs (about 70 % at N = 100 with the list's radius 2 r) do not need:
+   callgrind measured the call's set-up and return for every listed pair at a fifth of
+   paper-circle's integration. */
+static inline int ss_within(const double* X, long long ii, long long jj) {
   double q2 = 0.0, qq;
   int c;
   for (c = 0; c < SS_N; ++c) {
     qq = X[ii * SS_N + c] - X[jj * SS_N + c];
     q2 += qq * qq;
   }
-  *within = q2 < SS_R2;
-  if (!*within) return SS_OK;
+  return q2 < SS_R2;
+}
+
+/* The force and force_dot of the pair (ii, jj), within r, into fk (2 n): SS_OK or the
+   pair's failure. */
+static int ss_sys_pair(long long ii, long long jj, const double* X, const double* V, double* fk,
+                       const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w) {
   arg[0] = X + ii * SS_N; arg[1] = X + jj * SS_N; arg[2] = V + ii * SS_N; arg[3] = V + jj * SS_N;
   res[0] = fk; res[1] = fk + SS_N; res[2] = 0;
   return ss_pair(arg, res, iw, w, 0) ? SS_PAIR_FAILED : ss_nonfinite(fk, 2 * SS_N) ? SS_PAIR_NONFINITE : SS_OK;
@@ -294,17 +299,17 @@ static int ss_sys_rhs_serial(ss_sys* s, double t, const double* tau, const doubl
   double* rhod = s->acc + N * SS_N;
   double fk[2 * SS_N], vd, vdot = 0.0;
   long long k, ii, jj;
-  int c, code, within;
+  int c, code;
   memset(rho, 0, (size_t)(2 * N * SS_N) * sizeof(double));
   for (k = 0; k < P; ++k) {
     ii = s->pairs[k];
     jj = s->pairs[P + k];
-    code = ss_sys_pair(s, k, X, V, fk, &within, arg, res, iw, w);
+    if (!ss_within(X, ii, jj)) continue;
+    code = ss_sys_pair(ii, jj, X, V, fk, arg, res, iw, w);
     if (code) {
       ss_blame(s->where, ii, jj);
       return code;
     }
-    if (!within) continue;
     for (c = 0; c < SS_N; ++c) {
       rho[ii * SS_N + c] += fk[c];
       rhod[ii * SS_N + c] += fk[SS_N + c];
@@ -368,12 +373,14 @@ static int ss_sys_rhs(ss_sys* s, double t, const double* y, double* dy) {
     double vd, rho[SS_N], rhod[SS_N], r[SS_N], rd[SS_N];
     const double* f;
     long long k, a, e, ii;
-    int c, code, within;
+    int c, code;
 #pragma omp for schedule(static)
     for (k = 0; k < P; ++k) {
       double* fk = s->F + k * SS_FW;
-      code = ss_sys_pair(s, k, X, V, fk, &within, arg, res, iw, w);
-      fk[2 * SS_N] = within; /* a pair beyond r adds nothing to its robots' sums */
+      const long long pi = s->pairs[k], pj = s->pairs[P + k];
+      fk[2 * SS_N] = ss_within(X, pi, pj); /* a pair beyond r adds nothing to its robots' sums */
+      if (fk[2 * SS_N] == 0.0) continue;
+      code = ss_sys_pair(pi, pj, X, V, fk, arg, res, iw, w);
       if (code) {
 #pragma omp critical(ss_blame_pair)
         if (k < bad_pair) { bad_pair = k; pair_status = code; }
@@ -432,8 +439,18 @@ static int ss_sys_rhs(ss_sys* s, double t, const double* y, double* dy) {
 #define SS_SUM6(a) (SS_SUM5(a) + (a)[5] * SS_K(5))
 #define SS_SUM7(a) (SS_SUM6(a) + (a)[6] * SS_K(6))
 
+/* The loops over the state's components are element by element (no sum over c), so
+   vectorised they compute the same numbers: -O2's "very cheap" model leaves a loop of
+   unknown length scalar, and "cheap" lets it use SSE2's two doubles. */
+#if defined(__GNUC__) && !defined(__clang__)
+#define SS_VECTORISE __attribute__((optimize("vect-cost-model=cheap")))
+#else
+#define SS_VECTORISE
+#endif
+
 /* out = y + h sum_{q < st} A[st][q] K[q] */
-static void ss_combine(long long S, const double* y, const double* K, int st, double h, double* out) {
+SS_VECTORISE static void ss_combine(long long S, const double* restrict y, const double* restrict K, int st, double h,
+                                    double* restrict out) {
   long long c;
   switch (st) {
   case 1: for (c = 0; c < S; ++c) out[c] = y[c] + h * SS_SUM1(ss_A[1]); break;
@@ -447,7 +464,8 @@ static void ss_combine(long long S, const double* y, const double* K, int st, do
 }
 
 /* y(t0 + theta h) from the step's start y and stages K (continuous extension, order 4) */
-static void ss_dense(long long S, const double* y, const double* K, double theta, double h, double* out) {
+SS_VECTORISE static void ss_dense(long long S, const double* restrict y, const double* restrict K, double theta, double h,
+                                  double* restrict out) {
   double b[7], pw;
   long long c;
   int s, q;
