@@ -703,7 +703,8 @@ def _compiled_stopped(code: int, solver: CompiledDopri5, fault: _Fault, problem:
     if code == CStatus.PAUSE:
         return Status.INTERRUPTED, f"interrupted (SIGINT) at t = {t:.6g} s"
     if code == CStatus.BUDGET:
-        spent = getattr(solver, "budget_kind", "steps")  # multirate: accepted steps or refinement steps
+        # multirate: global or refinement steps; DOPRI5 and RKC count attempts, as dopri5.f's nstep
+        spent = getattr(solver, "budget_kind", None) or f"step attempts ({solver.accepted} accepted)"
         return Status.FAILED, f"step budget exhausted: {st.max_steps} {spent} by t = {t:.6g} s"
     if code == CStatus.STEP_TOO_SMALL:
         return Status.DIVERGED, _collapse_said(solver.floor_run, st.min_step, t)

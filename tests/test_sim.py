@@ -349,7 +349,7 @@ def test_initial_csv_from_the_command_line(tmp_path):
 @pytest.mark.parametrize(
     ("overrides", "status", "reason"),
     [
-        (["simulation.max_steps=50"], "failed", "step budget exhausted: 50 steps"),
+        (["simulation.max_steps=50"], "failed", "step budget exhausted: 50 step attempts ("),
         (["simulation.min_step=0.01"], "diverged", "below the floor 0.01 s"),
         (["simulation.method=multirate", "simulation.max_steps=50"], "failed", "step budget exhausted: 50 "),
         (["simulation.method=multirate", "simulation.min_step=0.01"], "diverged", "below the floor 0.01 s"),

@@ -394,7 +394,8 @@ def test_the_trajectory_checks_of_a_run_that_stopped_are_inconclusive_where_they
         checks = verify.run_checks(ctx, only=names)
         verdicts[bool(budget)] = {c.name: c.status for c in checks}
         if budget:
-            assert ctx.run.status == "failed" and ctx.run.reason.startswith("step budget exhausted: 60 steps")
+            assert ctx.run.status == "failed"
+            assert ctx.run.reason.startswith(f"step budget exhausted: 60 step attempts ({ctx.run.steps} accepted) by t = ")
             assert all("the run stopped (failed: step budget exhausted" in c.detail for c in checks)
     assert verdicts[False] == dict.fromkeys(names, "passed")
     # the LP's answer is about the configuration it is given, which a stop does not change
