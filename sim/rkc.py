@@ -127,7 +127,7 @@ class AutoStepper(CompiledRKC):
                 self._hand_over(self._rkc)
                 continue
             break
-        if status == CStatus.OK:  # T reached, choose the method of the next interval
+        if status == CStatus.OK and T < self._dp[self.DP["tend"]]:  # T reached: the method of the next interval
             if self.on_rkc:
                 beyond = int(self._ip[self.IP["rkc_stiff"]])
                 if beyond == self._mark[1] and self.accepted > self._mark[2]:

@@ -182,7 +182,11 @@ def _simulate(args: argparse.Namespace) -> int:
     finally:
         if bar:
             bar.close()
-    written = result.save(out, animate=args.animate)
+    try:
+        written = result.save(out, animate=args.animate)
+    except KeyboardInterrupt:  # held back until the run's files were all written (sim.output)
+        print(f"swarmshape: interrupted; {result.name}'s outputs ({result.status}) were all written to {out}", file=sys.stderr)
+        return 130
     m = result.metrics()
 
     def num(key: str, spec: str = ".3g") -> str:

@@ -15,6 +15,7 @@ import keyword
 import math
 import re
 import tomllib
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -546,6 +547,7 @@ def build_scenario(
             raise rd.fail(f"{what}.dimension", f"{n} (the region's)", dim)
     robots = {**DEFAULT_ROBOTS, **rd.table(raw.get("robots", {}), "robots", BUILT_ROBOT_KEYS)}
     run = _run_part(rd, raw, robots, n, model)
+    _defined_over_the_run(SOURCE_PYTHON, path, motion, run["settings"].duration)
     box = symbolic.parameter_bounds(bounds, model, "bounds", ScenarioError)
     if isinstance(pair_potential, str):
         pair_potential = _pair_potential(rd, {"potential": pair_potential}, {}, run["gains"])
@@ -582,21 +584,31 @@ def load_scenario(spec: str, overrides: Sequence[str] = ()) -> Scenario:
     try:
         return parse_scenario(raw, source=source, base_dir=base)
     except ScenarioError as exc:
-        raise _attributed(exc, source, overrides) from None
+        if not overrides:
+            raise
+        raise _attributed(exc, source, overrides, lambda: parse_scenario(read_toml(spec)[0], source, base)) from None
 
 
-def _attributed(exc: ScenarioError, source: str, overrides: Sequence[str]) -> ScenarioError:
-    """``exc`` saying so when the key it names was set on the command line, not in ``source``."""
+def _attributed(exc: ScenarioError, source: str, overrides: Sequence[str], alone: Callable[[], object]) -> ScenarioError:
+    """``exc`` saying so when the command line's values, not ``source``, are why it was refused.
+
+    The key the error names was set on the command line; or the error is about how keys
+    fit together (r_N against r, α's length against the count, a region left empty) and
+    ``alone()``, the scenario without the command line's values, is accepted.
+    """
     message, head = str(exc), f"{source}: "
-    if not message.startswith(head) or ": " not in message[len(head) :]:
-        return exc
-    field = message[len(head) :].split(": ", 1)[0]
-    dotted = re.sub(r"\[(\d+)\]", r".\1", field)  # objective[2].k is what --set calls objective.2.k
-    for assignment in overrides:
-        key = assignment.split("=", 1)[0]
-        if dotted == key or dotted.startswith(key + ".") or key.startswith(dotted + "."):
-            return ScenarioError(f"{message} (set on the command line: {assignment})")
-    return exc
+    if message.startswith(head) and ": " in message[len(head) :]:
+        field = message[len(head) :].split(": ", 1)[0]
+        dotted = re.sub(r"\[(\d+)\]", r".\1", field)  # objective[2].k is what --set calls objective.2.k
+        for assignment in overrides:
+            key = assignment.split("=", 1)[0]
+            if dotted == key or dotted.startswith(key + ".") or key.startswith(dotted + "."):
+                return ScenarioError(f"{message} (set on the command line: {assignment})")
+    try:
+        alone()
+    except ScenarioError:
+        return exc  # the file is refused on its own too
+    return ScenarioError(f"{message} (with the command line's {', '.join(overrides)}; the scenario alone is accepted)")
 
 
 def parse_scenario(raw: dict[str, Any], source: str = "scenario", base_dir: FsPath | None = None) -> Scenario:
@@ -623,12 +635,47 @@ def parse_scenario(raw: dict[str, Any], source: str = "scenario", base_dir: FsPa
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
     run = _run_part(rd, raw, robots, n, model)
+    _defined_over_the_run(source, path, motion, run["settings"].duration)
     pair_potential = _pair_potential(rd, raw.get("pair", {}), constants, run["gains"])
     return Scenario(
         name=name, description=description, dimension=n, region=region, path=path, motion=motion, model=model,
         **run, source=source, raw=raw, bounds=tuple((k, lo, hi) for k, (lo, hi) in box.items()),
         pair_potential=pair_potential, base_dir=base_dir,
     )  # fmt: skip
+
+
+#: Times at which the region's path and motion are evaluated at load, over [0, duration].
+PATH_CHECK_TIMES = 101
+
+
+def _defined_over_the_run(source: str, path: symbolic.Path, motion: symbolic.Motion, duration: float) -> None:
+    """Refuse a path or motion that is not defined, real and finite over the run (``1/t``, ``log(t)`` at t = 0).
+
+    x_o(t), its two derivatives, the body map and its velocity gradient are evaluated at
+    :data:`PATH_CHECK_TIMES` times from 0 to ``duration``: the run evaluates them from t = 0
+    on, and a trial's ``path.x = ["t", "1/t"]`` ended in a ZeroDivisionError's traceback.
+    """
+    parts = [("path.x", path.at)]
+    if not motion.is_static:
+        parts += [("motion", motion.body_map_at), ("motion", motion.velocity_gradient_at)]
+    for t in np.linspace(0.0, duration, PATH_CHECK_TIMES):
+        for key, at in parts:
+            try:
+                with np.errstate(all="ignore"), warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    values = at(float(t))
+                    finite = all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in values)
+            except ZeroDivisionError:
+                finite, why = False, "a division by zero"
+            except (ArithmeticError, TypeError, ValueError) as exc:  # float() of a complex value: a TypeError
+                finite, why = False, "a complex value" if "complex" in str(exc) else f"{type(exc).__name__}: {exc}"
+            else:
+                why = "a value that is not finite"
+            if not finite:
+                raise ScenarioError(
+                    f"{source}: {key}: expected a path and motion defined, real and finite for t in [0, {duration:g}] s "
+                    f"(with their first two derivatives), got {why} at t = {t:g} s"
+                )
 
 
 def _run_part(rd: _Reader, raw: dict[str, Any], robots: dict[str, Any], n: int, model: RobotModel) -> dict[str, Any]:

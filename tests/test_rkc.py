@@ -291,6 +291,18 @@ def test_auto_hands_over_where_the_stiffness_test_fires_whatever_the_output_time
     assert 0.25 < first < 0.35 and all(abs(first / s - round(first / s)) > 1e-3 for s in (0.05, 1.5))
 
 
+@pytest.mark.parametrize(("duration", "output_step"), [(1, 0.05), (2, 1.0)])
+def test_auto_hands_over_nothing_at_the_end_of_a_run(duration, output_step):
+    # From a trial: the choice of the next interval's method was made at the last output
+    # time too, where there is no next interval, and recorded a hand-back to DOPRI5 at
+    # t = 0.999 s (2 s with output_step 1) that integrated nothing.  paper-circle at
+    # alpha = 7000 is stiff from 0.094 s to its end: one hand-over.
+    sets = ["robots.count=12", "controller.alpha=7000", f"simulation.duration={duration}"]
+    res = _run([*sets, f"simulation.output_step={output_step}", "simulation.method=auto"])
+    assert res.method == "dopri5+rkc" and res.method_switches == 1
+    assert 0.09 < res.method_switch_times[0] < 0.1
+
+
 def test_rkc_trajectories_do_not_depend_on_the_thread_count():
     # as test_dopri5's: 1,000 robots, the parallel right-hand side on 2 threads against the serial one
     runs = []

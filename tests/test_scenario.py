@@ -354,9 +354,49 @@ def test_a_refused_value_from_the_command_line_is_said_to_come_from_there(sets, 
     assert str(info.value) == f"{EXAMPLES / 'egg.toml'}: {said}"
 
 
+@pytest.mark.parametrize(
+    ("sets", "said"),
+    [
+        (["controller.r=0.7"], "controller.rN: expected a number > controller.r = 0.7, got 0.6"),
+        (["objective.1.expr=x1**2"], "region: expected a non-empty interior"),
+        (["robots.count=4"], None),  # egg's alpha is one number: nothing to refuse
+    ],
+)
+def test_a_refusal_of_how_keys_fit_together_names_the_command_lines_values(sets, said):
+    # From a trial: r raised above the file's r_N, or an objective that leaves the region
+    # empty, was reported as the file's fault, with no word of the command line.
+    if said is None:
+        load_scenario(str(EXAMPLES / "egg.toml"), sets)
+        return
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(str(EXAMPLES / "egg.toml"), sets)
+    msg = str(info.value)
+    assert msg.startswith(f"{EXAMPLES / 'egg.toml'}: {said}"), msg
+    assert msg.endswith(f"(with the command line's {sets[0]}; the scenario alone is accepted)"), msg
+
+
 def test_a_refused_value_of_the_file_is_the_files_whatever_else_was_set(tmp_path):
     bad = tmp_path / "egg.toml"
     bad.write_text((EXAMPLES / "egg.toml").read_text().replace("alpha = 70", "alpha = [70, 70, 70]"))
     with pytest.raises(ScenarioError) as info:
         load_scenario(str(bad), ["robots.count=2", "controller.gamma=150"])
     assert str(info.value) == f"{bad}: controller.alpha: expected 1 number or a list of 2 numbers, got [70, 70, 70]"
+
+
+@pytest.mark.parametrize(
+    ("path", "why"),
+    [
+        ('["t", "1/t"]', "got a division by zero at t = 0 s"),
+        ('["t", "log(t)"]', "got a division by zero at t = 0 s"),  # its velocity 1/t
+        ('["t", "sqrt(t - 1)"]', "got a complex value at t = 0 s"),
+        ('["t", "1/(t - 10)"]', "got a division by zero at t = 10 s"),  # 20 s sampled every 0.2 s
+    ],
+)
+def test_a_path_undefined_during_the_run_is_refused_at_load(path, why):
+    # From a trial: path.x = ["t", "1/t"] ended `simulate` and `codegen` in a traceback.
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("paper-circle", [f"path.x={path}"])
+    msg = str(info.value)
+    assert msg.startswith("paper-circle: path.x: expected a path and motion defined, real and finite for t in [0, 20] s")
+    assert why in msg and "\n" not in msg
+    load_scenario("paper-circle", ['path.x=["cos(t)", "sin(t)"]'])  # defined everywhere: accepted

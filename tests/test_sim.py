@@ -420,6 +420,31 @@ def test_sigint_keeps_partial_results(tmp_path):
     assert os.path.getsize(out / "trajectory.npz") > 0
 
 
+def test_sigint_while_the_outputs_are_written_leaves_one_run_whole(tmp_path, monkeypatch, capsys):
+    # From a trial: Ctrl-C during the figures left the new run's trajectory.npz beside the
+    # previous run's result.json (status ok, the other seed).  SIGINT is now held back
+    # until the last file is written, and the exit status is still 130.
+    from swarmshape.sim import output
+
+    out = tmp_path / "o"
+    argv = ["simulate", "paper-circle", "--robots", "5", "--duration", "0.2", "--out", str(out)]
+    assert main([*argv, "--seed", "2"]) == 0
+    figure = output.snapshots_figure
+
+    def interrupted(result):
+        os.kill(os.getpid(), signal.SIGINT)  # arrives here, in the middle of the files
+        return figure(result)
+
+    monkeypatch.setattr(output, "snapshots_figure", interrupted)
+    assert main([*argv, "--seed", "7"]) == 130
+    assert "outputs (ok) were all written to" in capsys.readouterr().err
+    m = json.loads((out / "result.json").read_text())
+    with np.load(out / "trajectory.npz") as d:
+        assert m["lyapunov_final"] == float(d["lyapunov"][-1])  # the same run's files
+    assert m["scenario_table"]["robots"]["seed"] == 7
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+
+
 def test_spatial_order_is_a_permutation_that_keeps_cells_together():
     from swarmshape.sim.neighbours import spatial_order
 

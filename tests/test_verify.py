@@ -400,3 +400,12 @@ def test_the_trajectory_checks_of_a_run_that_stopped_are_inconclusive_where_they
     assert verdicts[False] == dict.fromkeys(names, "passed")
     # the LP's answer is about the configuration it is given, which a stop does not change
     assert verdicts[True] == {**dict.fromkeys(names[:3], "inconclusive"), "cancellation_certificate": "passed"}
+
+
+def test_a_run_that_stopped_before_its_samples_is_not_called_no_trajectory():
+    # From a trial: max_steps = 2 stops the run before its first 2 ms sample, and
+    # vdot_nonpositive_trajectory said "not applicable: no trajectory", not why.
+    setup = load_scenario("paper-circle", ["robots.count=6", "simulation.max_steps=2"]).setup()
+    ctx = verify.Context.from_setup(setup, states=10, robots=6)
+    (check,) = verify.run_checks(ctx, only=["vdot_nonpositive_trajectory"])
+    assert check.status == "inconclusive" and check.detail.startswith("the run stopped (failed: step budget exhausted")

@@ -955,6 +955,8 @@ def vdot_nonpositive_trajectory(ctx: Context) -> Check:
     """
     traj = ctx.trajectory
     if traj is None or len(traj.times) < 3 or traj.vdot_integral is None:
+        if why := stopped(traj):  # a run that stopped before its third sample is not "no trajectory"
+            return Check("vdot_nonpositive_trajectory", Verdict.INCONCLUSIVE, None, None, f"{why}: fewer than 3 samples")
         return Check("vdot_nonpositive_trajectory", Verdict.NOT_APPLICABLE, None, None, "no trajectory")
     V, t, closed, q = traj.lyapunov, traj.times, traj.vdot, traj.vdot_integral
     incr = float(max(0.0, np.max(np.diff(V) / np.maximum(np.abs(V[:-1]), 1e-300))))
@@ -1075,7 +1077,7 @@ def cancellation_certificate(ctx: Context) -> Check:
         margin = float(np.min(G @ wv))
         return Check(
             "cancellation_certificate", Verdict.PASSED, margin, 0.0,
-            f"{where}: {len(outside)} robots outside; direction w = {np.round(wv, 4).tolist()} has wᵀΔξ_i >= {margin:.3g}|Δξ_i| > 0 "
+            f"{where}: {len(outside)} robot{'s' if len(outside) != 1 else ''} outside; direction w = {np.round(wv, 4).tolist()} has wᵀΔξ_i >= {margin:.3g}|Δξ_i| > 0 "
             "for all of them, so Σ α_i Δξ_i ≠ 0 for any α > 0: the step from (32) to Δξ_i = 0 holds",
         )  # fmt: skip
     lam = cp.Variable(len(outside))
