@@ -249,12 +249,13 @@ def _sigint_deferred():
 
     Each file is replaced atomically, but the set is not: a trial's Ctrl-C during the
     figures left a new trajectory.npz beside the previous run's result.json, which said
-    ``ok``.  A second SIGINT is not held back (an animation can take a while), and one that
-    is ignored stays ignored.  In the main thread only (signal handlers cannot be set
-    elsewhere).
+    ``ok``.  A second SIGINT is not held back (an animation can take a while).  Held even
+    where SIGINT was ignored (a job a shell without job control started in the background),
+    as the run's own handler takes it (``sim.simulate``).  In the main thread only (signal
+    handlers cannot be set elsewhere).
     """
     hit: list[int] = []
-    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    if threading.current_thread() is not threading.main_thread():
         yield hit
         return
 

@@ -436,13 +436,14 @@ def test_sigint_while_the_outputs_are_written_leaves_one_run_whole(tmp_path, mon
         return figure(result)
 
     monkeypatch.setattr(output, "snapshots_figure", interrupted)
+    before = signal.getsignal(signal.SIGINT)  # SIG_IGN where the suite was started in the background
     assert main([*argv, "--seed", "7"]) == 130
     assert "outputs (ok) were all written to" in capsys.readouterr().err
     m = json.loads((out / "result.json").read_text())
     with np.load(out / "trajectory.npz") as d:
         assert m["lyapunov_final"] == float(d["lyapunov"][-1])  # the same run's files
     assert m["scenario_table"]["robots"]["seed"] == 7
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+    assert signal.getsignal(signal.SIGINT) is before  # put back
 
 
 def test_spatial_order_is_a_permutation_that_keeps_cells_together():
