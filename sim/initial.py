@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
-from swarmshape.symbolic import Region, geometry
+from swarmshape.symbolic import Region, RegionError, geometry
 from swarmshape.symbolic.checks import region_values
 
 
@@ -246,4 +246,8 @@ def outside(region: Region, count: int, r: float, rng: np.random.Generator) -> P
         with np.errstate(all="ignore"):
             if np.all(np.max(values(pts), axis=1) > 0):
                 return Placement(pts, d, r)
-    raise ValueError("initial: could not place a cluster outside the region")
+    raise RegionError(
+        "robots.initial: expected a region with room outside it on its -x1 side, where every f_l is defined, "
+        f"got no place for {count} robots there (f_l undefined or the region again, out to "
+        f"{11 * geo.bounding_radius:.3g} m beyond it); place them with a CSV file"
+    )

@@ -40,7 +40,15 @@ from swarmshape.sim.state import Status
 from swarmshape.symbolic import SwarmshapeError
 from swarmshape.symbolic.files import atomic_write, finite_or_none
 
-from .scenario import ScenarioError, apply_override, parse_scenario, parse_toml_value, read_toml, split_key
+from .scenario import (
+    ScenarioError,
+    apply_override,
+    command_line_error,
+    parse_scenario,
+    parse_toml_value,
+    read_toml,
+    split_key,
+)
 
 JOURNAL = "runs.jsonl"
 SPEC = "campaign.json"
@@ -153,19 +161,30 @@ class Source:
     raw: dict[str, Any]
     name: str
     base_dir: str | None
+    file_raw: dict[str, Any] | None = None  # the file before the command line's --set and shorthands
+    overrides: tuple[str, ...] = ()  # those, applied to raw
 
     @classmethod
     def load(cls, spec: str, overrides: Sequence[str]) -> Source:
         raw, source, base = read_toml(spec)
+        file_raw = copy.deepcopy(raw)
         for assignment in overrides:
             apply_override(raw, assignment)
-        return cls(raw, source, str(base) if base else None)
+        return cls(raw, source, str(base) if base else None, file_raw, tuple(overrides))
 
     def scenario(self, overrides: Sequence[str] = ()):
         raw = copy.deepcopy(self.raw)
         for assignment in overrides:
             apply_override(raw, assignment)
-        return parse_scenario(raw, source=self.name, base_dir=Path(self.base_dir) if self.base_dir else None)
+        base = Path(self.base_dir) if self.base_dir else None
+        try:
+            return parse_scenario(raw, source=self.name, base_dir=base)
+        except ScenarioError as exc:
+            given = (*self.overrides, *overrides)
+            if not given or self.file_raw is None:
+                raise
+            alone = lambda: parse_scenario(copy.deepcopy(self.file_raw), source=self.name, base_dir=base)  # noqa: E731
+            raise command_line_error(exc, self.name, given, alone) from None
 
     def fingerprint(self) -> str:
         return hashlib.sha256(json.dumps(self.raw, sort_keys=True, default=str).encode()).hexdigest()[:16]

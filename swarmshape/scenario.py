@@ -586,10 +586,10 @@ def load_scenario(spec: str, overrides: Sequence[str] = ()) -> Scenario:
     except ScenarioError as exc:
         if not overrides:
             raise
-        raise _attributed(exc, source, overrides, lambda: parse_scenario(read_toml(spec)[0], source, base)) from None
+        raise command_line_error(exc, source, overrides, lambda: parse_scenario(read_toml(spec)[0], source, base)) from None
 
 
-def _attributed(exc: ScenarioError, source: str, overrides: Sequence[str], alone: Callable[[], object]) -> ScenarioError:
+def command_line_error(exc: ScenarioError, source: str, overrides: Sequence[str], alone: Callable[[], object]) -> ScenarioError:
     """``exc`` saying so when the command line's values, not ``source``, are why it was refused.
 
     The key the error names was set on the command line; or the error is about how keys

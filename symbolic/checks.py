@@ -380,6 +380,16 @@ def _check_bounded(
             f"region: expected a bounded region, got one that extends beyond {r_max:g} along direction "
             f"{np.round(d, 4).tolist()} from {np.round(centre, 4).tolist()}"
         )
+    # A ray that leaves the region and comes back in is not bounded either: a trial's
+    # x1² + 2 x2² + 0.2 x1³ − 1.5 ≤ 0 leaves at x1 ≈ −1.1 and is inside again from x1 ≈ −5 on.
+    with np.errstate(all="ignore"):
+        back = np.all(values(centre + r_max * dirs) <= 0, axis=-1)
+    if back.any():
+        d = dirs[int(np.argmax(back))]
+        raise RegionError(
+            f"region: expected a bounded region, got one that is inside again at {r_max:g} along direction "
+            f"{np.round(d, 4).tolist()} from {np.round(centre, 4).tolist()}, after leaving it"
+        )
     return dirs
 
 

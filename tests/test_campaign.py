@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from swarmshape import ScenarioError, sim
 from swarmshape import campaign as cp
-from swarmshape import sim
 from swarmshape.cli import main
 from swarmshape.scenario import load_scenario
 
@@ -339,3 +339,19 @@ def test_a_campaign_run_takes_one_thread_unless_the_scenario_says(sets, threads,
     source = cp.Source.load("paper-circle", ["robots.count=5", "simulation.duration=0.05", *sets])
     row = cp.run_one(source, cp.Run(0, 0, {}, ()))
     assert row["status"] == "ok" and seen == [threads]
+
+
+@pytest.mark.parametrize(
+    ("sets", "vary", "ending"),
+    [
+        (["controller.alpha=-1"], (), "(set on the command line: controller.alpha=-1)"),
+        (["controller.r=0.7"], (), "(with the command line's controller.r=0.7; the scenario alone is accepted)"),
+        ([], ("controller.kp=0",), "(set on the command line: controller.kp=0)"),
+    ],
+)
+def test_a_campaigns_refusals_say_what_the_command_line_set(sets, vary, ending):
+    # From a trial: simulate, verify and codegen said so, campaign did not.
+    source = cp.Source.load("paper-circle", sets)
+    with pytest.raises(ScenarioError) as info:
+        source.scenario(vary)
+    assert str(info.value).startswith("paper-circle: ") and str(info.value).endswith(ending), str(info.value)

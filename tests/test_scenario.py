@@ -176,6 +176,8 @@ MALFORMED = [
     ("objective.0.expr", "x1**2 + x3**2 - 1", r"objective\[1\].expr: unknown name 'x3'"),
     ("objective.0.expr", "x1**2 + 1", r"region: expected a non-empty interior"),
     ("objective.0.expr", "x1 - 1", r"region: expected a bounded region"),
+    # leaves at x1 ≈ -1.1 and is inside again from x1 ≈ -5 on: each ray's first exit is not enough (a trial)
+    ("objective.0.expr", "x1**2 + 2*x2**2 + 0.2*x1**3 - 1.5", r"region: expected a bounded region, got one that is inside again"),
     ("objective.0.expr", "Abs(x1) + x2**2 - 1", r"objective\[1\].expr: expected continuous first partials"),
     (
         "objective.0.expr",
@@ -400,3 +402,14 @@ def test_a_path_undefined_during_the_run_is_refused_at_load(path, why):
     assert msg.startswith("paper-circle: path.x: expected a path and motion defined, real and finite for t in [0, 20] s")
     assert why in msg and "\n" not in msg
     load_scenario("paper-circle", ['path.x=["cos(t)", "sin(t)"]'])  # defined everywhere: accepted
+
+
+def test_an_outside_start_where_the_objective_is_undefined_is_one_line(tmp_path):
+    # From a trial: log(x1 + 1.2) is undefined behind the region, where robots.initial =
+    # "outside" places them, and the run ended in a ValueError's traceback.
+    from swarmshape.sim import initial
+
+    with pytest.warns(UserWarning, match="not defined beyond x1 \\+ 6/5 = 0"):  # said at load, the run goes on
+        sc = load_scenario(str(EXAMPLES / "egg.toml"), ["objective.1.expr=x1**2 + x2**2 - 1 - log(x1 + 1.2)", "robots.count=6"])
+    with pytest.raises(S.RegionError, match=r"^robots.initial: expected a region with room outside it on its -x1 side"):
+        initial.outside(sc.region, 6, 0.3, np.random.default_rng(0))
