@@ -40,15 +40,7 @@ from swarmshape.sim.state import Status
 from swarmshape.symbolic import SwarmshapeError
 from swarmshape.symbolic.files import atomic_write, finite_or_none
 
-from .scenario import (
-    ScenarioError,
-    apply_override,
-    command_line_error,
-    parse_scenario,
-    parse_toml_value,
-    read_toml,
-    split_key,
-)
+from .scenario import ScenarioError, apply_override, parse_toml_value, parse_with_overrides, read_toml, split_key
 
 JOURNAL = "runs.jsonl"
 SPEC = "campaign.json"
@@ -173,18 +165,10 @@ class Source:
         return cls(raw, source, str(base) if base else None, file_raw, tuple(overrides))
 
     def scenario(self, overrides: Sequence[str] = ()):
-        raw = copy.deepcopy(self.raw)
-        for assignment in overrides:
-            apply_override(raw, assignment)
         base = Path(self.base_dir) if self.base_dir else None
-        try:
-            return parse_scenario(raw, source=self.name, base_dir=base)
-        except ScenarioError as exc:
-            given = (*self.overrides, *overrides)
-            if not given or self.file_raw is None:
-                raise
-            alone = lambda: parse_scenario(copy.deepcopy(self.file_raw), source=self.name, base_dir=base)  # noqa: E731
-            raise command_line_error(exc, self.name, given, alone) from None
+        if self.file_raw is None:  # built from a table with nothing set on the command line
+            return parse_with_overrides(self.raw, overrides, self.name, base)
+        return parse_with_overrides(self.file_raw, (*self.overrides, *overrides), self.name, base)
 
     def fingerprint(self) -> str:
         return hashlib.sha256(json.dumps(self.raw, sort_keys=True, default=str).encode()).hexdigest()[:16]

@@ -9,6 +9,7 @@ the key, what was expected and what was given.  Expression strings go through
 
 from __future__ import annotations
 
+import copy
 import csv
 import difflib
 import keyword
@@ -579,14 +580,27 @@ def load_scenario(spec: str, overrides: Sequence[str] = ()) -> Scenario:
         On the first malformed key, naming it.
     """
     raw, source, base = read_toml(spec)
+    return parse_with_overrides(raw, overrides, source, base)
+
+
+def parse_with_overrides(
+    file_raw: dict[str, Any], overrides: Sequence[str], source: str, base_dir: FsPath | None = None
+) -> Scenario:
+    """:func:`parse_scenario` of ``file_raw`` (left as it is) with the ``KEY=VALUE`` overrides applied.
+
+    A refusal says so when the command line's values, not ``source``, are why
+    (:func:`command_line_error`, which parses ``file_raw`` alone to tell).
+    """
+    raw = copy.deepcopy(file_raw)
     for assignment in overrides:
         apply_override(raw, assignment)
     try:
-        return parse_scenario(raw, source=source, base_dir=base)
+        return parse_scenario(raw, source=source, base_dir=base_dir)
     except ScenarioError as exc:
         if not overrides:
             raise
-        raise command_line_error(exc, source, overrides, lambda: parse_scenario(read_toml(spec)[0], source, base)) from None
+        alone = lambda: parse_scenario(copy.deepcopy(file_raw), source=source, base_dir=base_dir)  # noqa: E731
+        raise command_line_error(exc, source, overrides, alone) from None
 
 
 def command_line_error(exc: ScenarioError, source: str, overrides: Sequence[str], alone: Callable[[], object]) -> ScenarioError:
