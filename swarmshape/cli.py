@@ -23,7 +23,7 @@ from swarmshape.sim.state import Status
 from swarmshape.symbolic import SwarmshapeError
 from swarmshape.symbolic.display import display_terms
 
-from .scenario import BUILTIN_SCENARIOS, Scenario, load_scenario, suggest
+from .scenario import BUILTIN_SCENARIOS, Scenario, ScenarioError, load_scenario, parse_assignment, split_key, suggest
 
 #: ``verify --budget``: seconds per check.  The slowest check of a shipped or README design, the
 #: symbolic identity of the rotating egg at N = 2 and 3, takes 66 s on a loaded machine, and the
@@ -150,17 +150,36 @@ def _codegen(args: argparse.Namespace) -> int:
     return 0
 
 
+def _keyed(assignment: str) -> tuple[tuple[str, ...], tuple[str, object]] | None:
+    """``--set KEY=VALUE`` as (KEY's parts, (the assignment, VALUE)); None for a malformed one,
+    which load_scenario refuses in its own words."""
+    try:
+        key, value = parse_assignment(assignment)
+        return split_key(key), (assignment, value)
+    except ScenarioError:
+        return None
+
+
 def _overrides(args: argparse.Namespace) -> list[str]:
     """``--set`` plus the command's shorthands (--robots, --duration, --seed, --initial) as overrides."""
     out = list(args.set)
-    if getattr(args, "robots", None) is not None:
-        out.append(f"robots.count={args.robots}")
-    if getattr(args, "duration", None) is not None:
-        out.append(f"simulation.duration={args.duration!r}")
-    if getattr(args, "seed", None) is not None:
-        out.append(f"robots.seed={args.seed}")
-    if getattr(args, "initial", None) is not None:
-        out.append(f"robots.initial={str(Path(args.initial).resolve())!r}")
+    given = dict(filter(None, map(_keyed, args.set)))
+    shorthands = (
+        ("robots", "robots.count", lambda v: v),
+        ("duration", "simulation.duration", float),
+        ("seed", "robots.seed", lambda v: v),
+        ("initial", "robots.initial", lambda v: str(Path(v).resolve())),
+    )
+    for option, key, value_of in shorthands:
+        if (value := getattr(args, option, None)) is None:
+            continue
+        value = value_of(value)
+        # the shorthand is applied last and would win silently over a --set of the same key
+        if (other := given.get(split_key(key))) is not None and other[1] != value:
+            raise ScenarioError(
+                f"{key}: expected one value, got --{option} {getattr(args, option)} and --set {other[0]}"
+            )
+        out.append(f"{key}={value!r}")
     return out
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -155,6 +156,29 @@ def test_version_and_the_top_level_error_name_the_program_once():
     proc = run()
     assert proc.returncode == 2
     assert proc.stderr.strip() == "swarmshape: error: the following arguments are required: command"
+
+
+def test_a_shorthand_and_a_set_of_the_same_key_must_agree(tmp_path, capsys):
+    """From a trial: ``--robots 3 --set robots.count=0`` ran 3 robots, the shorthand winning
+    silently over the --set it contradicts.  Two different values are refused; the same one twice is not."""
+    out = tmp_path / "o"
+    for given, said in (
+        (
+            ["--robots", "3", "--set", "robots.count=0"],
+            "robots.count: expected one value, got --robots 3 and --set robots.count=0",
+        ),
+        (["--duration", "2", "--set", "simulation.duration = 1"], "got --duration 2.0 and --set simulation.duration = 1"),
+        (["--seed", "4", "--set", "robots.seed=5"], "robots.seed: expected one value, got --seed 4 and --set robots.seed=5"),
+    ):
+        assert main(["simulate", "paper-circle", *given, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and said in err, err
+    assert not out.exists()
+    assert (
+        main(["simulate", "paper-circle", "--robots", "2", "--set", "robots.count=2", "--duration", "0.02", "--out", str(out)])
+        == 0
+    )
+    assert json.loads((out / "result.json").read_text())["robots"] == 2
 
 
 def test_set_and_the_shorthands_are_validated_together(tmp_path):

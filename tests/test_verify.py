@@ -397,6 +397,14 @@ def test_the_trajectory_checks_of_a_run_that_stopped_are_inconclusive_where_they
             assert ctx.run.status == "failed"
             assert ctx.run.reason.startswith(f"step budget exhausted: 60 step attempts ({ctx.run.steps} accepted) by t = ")
             assert all("the run stopped (failed: step budget exhausted" in c.detail for c in checks)
+            # the headline says the run stopped, not a bare "passed (3 inconclusive)"
+            stop = f"its trajectory run stopped (failed) at t = {float(ctx.run.times[-1]):.3g} s"
+            assert verify.headline(checks) == f"passed (3 inconclusive); {stop}"
+            # also when each check runs in a child process, as the CLI's --budget runs them
+            fresh = verify.Context.from_setup(load_scenario("paper-circle", [*sets, *budget]).setup(), states=10, robots=6)
+            assert verify.headline(verify.run_checks(fresh, only=names[:1], budget=60)) == f"passed (1 inconclusive); {stop}"
+        else:
+            assert verify.headline(checks) == "passed"
     assert verdicts[False] == dict.fromkeys(names, "passed")
     # the LP's answer is about the configuration it is given, which a stop does not change
     assert verdicts[True] == {**dict.fromkeys(names[:3], "inconclusive"), "cancellation_certificate": "passed"}

@@ -9,6 +9,7 @@ with the closed form (29): nothing of (24)–(29) is assumed.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections.abc import Callable
@@ -97,7 +98,20 @@ def stopped(traj: sim.Result | None) -> str | None:
     """
     if traj is None or traj.status == sim.Status.OK:
         return None
-    return f"the run stopped ({traj.status}: {traj.reason}), so only its samples to t = {float(traj.times[-1]) if len(traj.times) else 0.0:.3g} s are judged"
+    return f"the run stopped ({traj.status}: {traj.reason}), so only its samples to t = {_last_time(traj):.3g} s are judged"
+
+
+def _last_time(traj: sim.Result) -> float:
+    return float(traj.times[-1]) if len(traj.times) else 0.0
+
+
+def stopped_short(traj: sim.Result | None) -> str | None:
+    """``"its trajectory run stopped (diverged) at t = 0.12 s"``, or None when it reached
+    its duration: what the report's headline adds, so that a verdict over a stopped run does not
+    read as one over the whole run."""
+    if traj is None or traj.status == sim.Status.OK:
+        return None
+    return f"its trajectory run stopped ({traj.status}) at t = {_last_time(traj):.3g} s"
 
 
 @dataclass(kw_only=True)
@@ -200,6 +214,8 @@ class Context:
 
 
 REGISTRY: list[tuple[str, Callable[[Context], Check]]] = []
+#: The key of ``Check.data`` under which a check that judged a stopped run says so (:func:`stopped_short`).
+RUN_STOPPED = "run_stopped"
 #: Checks that depend only on the design (controller and gains) and the Context's
 #: sampling settings (states, robots, seed, symbolic_robots), not on the swarm size,
 #: the setup or the trajectory: a campaign runs them once per design and worker.
@@ -220,8 +236,16 @@ DESIGN_ONLY = frozenset(
 
 def check(name: str):
     def register(fn: Callable[[Context], Check]):
-        REGISTRY.append((name, fn))
-        return fn
+        @functools.wraps(fn)
+        def run(ctx: Context) -> Check:
+            out = fn(ctx)
+            # a check that judged a stopped run carries the stop to the report's headline
+            if ctx.run is not None and (why := stopped_short(ctx.run)):
+                out.data.setdefault(RUN_STOPPED, why)
+            return out
+
+        REGISTRY.append((name, run))
+        return run
 
     return register
 

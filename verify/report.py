@@ -15,17 +15,25 @@ from swarmshape.sim.output import OutputError, prepare_directory
 from swarmshape.symbolic.display import display_terms
 from swarmshape.symbolic.files import atomic_write
 
-from .checks import Check, Context
+from .checks import RUN_STOPPED, Check, Context
 from .run import errored, passed
 from .verdict import Verdict
 
 
 def headline(checks: list[Check]) -> str:
     """``FAILED`` when a check failed, else ``incomplete`` when one raised, else ``passed``; with
-    the checks that could not decide: ``passed (1 inconclusive)``, ``incomplete (1 error)``."""
+    the checks that could not decide: ``passed (1 inconclusive)``, ``incomplete (1 error)``;
+    and, when the checks judged a run that stopped early, where and how it stopped:
+    ``passed (3 inconclusive); its trajectory run stopped (budget) at t = 0.12 s``."""
     undecided = [f"{n} {v}" for v in (Verdict.INCONCLUSIVE, Verdict.ERROR) if (n := sum(c.status == v for c in checks))]
     word = "FAILED" if not passed(checks) else "incomplete" if errored(checks) else "passed"
-    return word + (f" ({', '.join(undecided)})" if undecided else "")
+    stop = run_stopped(checks)
+    return word + (f" ({', '.join(undecided)})" if undecided else "") + (f"; {stop}" if stop else "")
+
+
+def run_stopped(checks: list[Check]) -> str | None:
+    """How the run the checks judged stopped early (``checks.stopped_short``), or None."""
+    return next((c.data[RUN_STOPPED] for c in checks if RUN_STOPPED in c.data), None)
 
 
 #: The checks that test (29) itself, all of which a moving region's left-over term fails.
@@ -266,6 +274,7 @@ def write_report(ctx: Context, checks: list[Check], out_dir: Path) -> list[Path]
         "passed": ok,
         "summary": summary(checks),
         "note": note,
+        "run_stopped": run_stopped(checks),
         "checks": [c.as_json() for c in checks],
     }
     table = markdown_table(checks)
