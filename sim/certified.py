@@ -229,9 +229,12 @@ def _objective_values(ctrl: Controller):
 
     def values(rel: np.ndarray) -> np.ndarray:
         out = np.empty((len(fns), rel.shape[0]))
-        for l, (fn, c) in enumerate(zip(fns, offsets)):
-            z = rel - c
-            out[l] = np.broadcast_to(fn(*z.T), rel.shape[0])
+        # where f_l is not defined (log(x1) at x1 < 0 on the grid) it is NaN, which no
+        # comparison takes into E: numpy's warning about it would reach the user as noise
+        with np.errstate(invalid="ignore", divide="ignore"):
+            for l, (fn, c) in enumerate(zip(fns, offsets)):
+                z = rel - c
+                out[l] = np.broadcast_to(fn(*z.T), rel.shape[0])
         return out
 
     return values

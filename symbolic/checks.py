@@ -228,7 +228,7 @@ class Geometry:
             each = "not each objective: " + "; ".join(self.bounded_objectives())
         pot = self.potential_growth
         return (
-            f"interior point {np.round(self.interior_point, 4).tolist()} (margin {self.interior_margin:.3g}), "
+            f"interior point {(np.round(self.interior_point, 4) + 0.0).tolist()} (margin {self.interior_margin:.3g}), "  # + 0.0: no -0.0
             f"bounded within {self.bounding_radius:.3g} of it, |f_l| -> inf for {each}; "
             f"summed potential radially unbounded: {'yes' if pot.unbounded else 'no'} ({pot.how}), "
             f"{'area' if len(self.interior_point) == 2 else 'volume'} ~ {self.area:.4g}"
@@ -378,7 +378,7 @@ def _check_bounded(
         d = dirs[int(np.argmax(ex))]
         raise RegionError(
             f"region: expected a bounded region, got one that extends beyond {r_max:g} along direction "
-            f"{np.round(d, 4).tolist()} from {np.round(centre, 4).tolist()}"
+            f"{(np.round(d, 4) + 0.0).tolist()} from {(np.round(centre, 4) + 0.0).tolist()}"
         )
     # A ray that leaves the region and comes back in is not bounded either: a trial's
     # x1² + 2 x2² + 0.2 x1³ − 1.5 ≤ 0 leaves at x1 ≈ −1.1 and is inside again from x1 ≈ −5 on.
@@ -388,7 +388,7 @@ def _check_bounded(
         d = dirs[int(np.argmax(back))]
         raise RegionError(
             f"region: expected a bounded region, got one that is inside again at {r_max:g} along direction "
-            f"{np.round(d, 4).tolist()} from {np.round(centre, 4).tolist()}, after leaving it"
+            f"{(np.round(d, 4) + 0.0).tolist()} from {(np.round(centre, 4) + 0.0).tolist()}, after leaving it"
         )
     return dirs
 

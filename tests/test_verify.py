@@ -11,6 +11,7 @@ import pytest
 import swarmshape.symbolic as S
 import sympy as sp
 from designs import gains
+from swarmshape.verify.checks import random_state
 
 from swarmshape import codegen, load_scenario, sim, verify
 from swarmshape.cli import main
@@ -319,6 +320,32 @@ def test_region_checks_fail_on_a_kink_and_on_an_unbounded_region():
     assert "expected a bounded region" in _fails(half, "objective_conditions").detail
     _fails(half, "region_nonempty_bounded")
     assert statuses(ctx_for(S.derive(S.circle())), ["region_nonempty_bounded"])["region_nonempty_bounded"].status == "passed"
+
+
+def test_vdot_identity_is_judged_where_the_objectives_are_defined(recwarn):
+    # From a trial: a disk cut by log(x1 + 1/2) - 1 <= 0 (x1 <= e - 1/2; f2 is not defined
+    # for x1 <= -1/2) failed vdot_identity with a NaN residual: random robots were placed
+    # where log has no value, a state no run reaches.
+    x1, _ = S.body_symbols(2)
+    cut = S.circle() & S.Region((S.Objective(sp.log(x1 + sp.Rational(1, 2)) - 1, 2),), "cut")
+    ctx = ctx_for(S.derive(cut), states=40)
+    # the state sampler puts every robot where both f_l are finite (about a third of its
+    # first draws at the default spread fall at x1 <= -1/2)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        t, X, *_ = random_state(ctx, rng, ctx.robots)
+        assert np.all(X[:, 0] - S.Path.paper(2).at(t)[0][0] > -0.5)
+    c = statuses(ctx, ["vdot_identity"])["vdot_identity"]
+    assert c.status == "passed" and c.value < 1e-12, c.detail
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+    # a design defined everywhere draws the same states as before the redraw existed
+    plain = ctx_for(S.derive(S.circle()))
+    a = random_state(plain, np.random.default_rng(5), 12)
+    x = np.random.default_rng(5)
+    geo = plain.geometry
+    t = float(x.uniform(0, 10))
+    Z = geo.interior_point + x.normal(scale=0.8 * geo.bounding_radius, size=(12, 2))
+    assert a[0] == t and np.array_equal(a[1][3:6], (S.Path.paper(2).at(t)[0] + Z)[3:6])
 
 
 @pytest.mark.slow

@@ -20,7 +20,7 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 from swarmshape.sim.neighbours import both_orders
-from swarmshape.symbolic import Controller, Gains, RegionError, almost_everywhere, geometry, potentials
+from swarmshape.symbolic import Controller, Gains, RegionError, almost_everywhere, body_symbols, geometry, potentials
 from swarmshape.symbolic.checks import smoothness_issues
 from swarmshape.symbolic.model import reference_symbols
 
@@ -206,6 +206,19 @@ class Context:
     def geometry(self):
         return geometry(self.controller.region)
 
+    @cached_property
+    def _objective_fns(self) -> list[tuple[Callable, np.ndarray]]:
+        zs = body_symbols(self.controller.dimension)
+        return [(sp.lambdify(zs, o.expr, modules="numpy"), np.array(o.offset)) for o in self.controller.region.objectives]
+
+    def defined_at(self, Z: np.ndarray) -> np.ndarray:
+        """Per body position (the columns of ``Z``, n × K): every f_l is finite there."""
+        ok = np.ones(Z.shape[1], dtype=bool)
+        with np.errstate(all="ignore"):
+            for fn, c in self._objective_fns:
+                ok &= np.isfinite(np.broadcast_to(np.asarray(fn(*(Z - c[:, None])), dtype=float), ok.shape))
+        return ok
+
     @property
     def trajectory(self) -> sim.Result | None:
         if self.run is None and self.setup is not None:
@@ -343,7 +356,7 @@ def _sampled_eigenvalue(ctx: Context, mat: sp.Matrix, samples: int = 200) -> tup
         X = c.path.at(t)[0] + np.linalg.solve(c.motion.body_map_at(t), z)
         low = float(np.min(np.linalg.eigvalsh(np.asarray(fn(*X), dtype=float))))
         if low < worst:
-            worst, where = low, np.round(X, 4).tolist()
+            worst, where = low, (np.round(X, 4) + 0.0).tolist()
     return worst, where
 
 
@@ -610,7 +623,8 @@ def random_state(ctx: Context, rng: np.random.Generator, N: int) -> tuple:
 
     Robots in and out of the region, a quarter of them closer than r to another (so
     the pair terms (8)–(12) are active), random velocities about the path's and random
-    estimates θ̂ about the true parameters.
+    estimates θ̂ about the true parameters; only where every f_l is defined
+    (:meth:`Context.defined_at`).
 
     Returns
     -------
@@ -629,6 +643,15 @@ def random_state(ctx: Context, rng: np.random.Generator, N: int) -> tuple:
     X = xo + np.linalg.solve(A, Z.T).T
     k = max(1, N // 4)
     X[:k] = X[k : 2 * k] + rng.normal(scale=0.5 * ctx.gains.r, size=(k, n))  # pairs closer than r
+    # A robot where an f_l is not defined (log(x1 + 0.5) at x1 < -0.5) is not a state of the
+    # closed loop (a run there diverges): drawn again, so (29) is judged where it has a value.
+    # A design defined everywhere draws nothing more, so its states are the same.
+    for _ in range(100):
+        bad = ~ctx.defined_at(A @ (X - xo).T)
+        if not bad.any():
+            break
+        Z = geo.interior_point + rng.normal(scale=0.8 * geo.bounding_radius, size=(int(bad.sum()), n))
+        X[bad] = xo + np.linalg.solve(A, Z.T).T
     V = vo + rng.normal(size=(N, n))
     H = np.asarray(c.model.true_values) * rng.uniform(0, 2, size=(N, p)) + rng.normal(scale=0.1, size=(N, p))
     alpha = rng.uniform(0.5, 1.5, size=N) * float(np.mean(ctx.gains.alpha))
@@ -1101,7 +1124,7 @@ def cancellation_certificate(ctx: Context) -> Check:
         margin = float(np.min(G @ wv))
         return Check(
             "cancellation_certificate", Verdict.PASSED, margin, 0.0,
-            f"{where}: {len(outside)} robot{'s' if len(outside) != 1 else ''} outside; direction w = {np.round(wv, 4).tolist()} has wᵀΔξ_i >= {margin:.3g}|Δξ_i| > 0 "
+            f"{where}: {len(outside)} robot{'s' if len(outside) != 1 else ''} outside; direction w = {(np.round(wv, 4) + 0.0).tolist()} has wᵀΔξ_i >= {margin:.3g}|Δξ_i| > 0 "
             "for all of them, so Σ α_i Δξ_i ≠ 0 for any α > 0: the step from (32) to Δξ_i = 0 holds",
         )  # fmt: skip
     lam = cp.Variable(len(outside))
@@ -1111,7 +1134,7 @@ def cancellation_certificate(ctx: Context) -> Check:
     support = outside[lv > 1e-8]
     return Check(
         "cancellation_certificate", Verdict.WARNING, float(np.linalg.norm(G.T @ lv)), 1e-8,
-        f"{where}: the region forces of robots {(support + 1).tolist()} can balance (weights {np.round(lv[lv > 1e-8], 4).tolist()} on unit forces); "
+        f"{where}: the region forces of robots {(support + 1).tolist()} can balance (weights {(np.round(lv[lv > 1e-8], 4) + 0.0).tolist()} on unit forces); "
         "the paper's step to 'every Δξ_i = 0' fails for such a configuration unless the α_i are reweighted (e.g. raise α for one of these robots)",
     )  # fmt: skip
 
@@ -1168,7 +1191,7 @@ def steady_state(ctx: Context) -> Check:
     lines.append(
         f"pairs at distance < 1e-3 r, where Δρ_ij ≈ 0 although g_ij > 0 (the proof's step from Δρ_i = 0 to 'distance r' misses them): {zero_force_close}"
     )
-    lines.append(f"θ̂ bounded: drift from θ̂(0) up to {np.round(drift, 4).tolist()}")
+    lines.append(f"θ̂ bounded: drift from θ̂(0) up to {(np.round(drift, 4) + 0.0).tolist()}")
     cap = capacity(ctx)
     lines.append(f"capacity: {cap.detail}")
     status = Verdict.PASSED if met else Verdict.WARNING
