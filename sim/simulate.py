@@ -231,6 +231,9 @@ class Result:
     warnings: tuple[RunWarning, ...] = ()  # what the samples say beyond the status (sim.diagnose)
     certified: Certificate | None = None  # what V(t) ≤ V(0) certifies, beside what the run reached (sim.certified)
     scenario_table: dict | None = field(default=None, repr=False)  # the scenario's table, recorded in result.json
+    # a SIGINT came after the run's last step, while its metrics were computed: the run is
+    # whole (its status stands), and `swarmshape simulate` writes it and exits 130
+    interrupted_at_end: bool = field(default=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         try:
@@ -340,10 +343,16 @@ def initial_state(setup: Setup) -> tuple[np.ndarray, np.ndarray, np.ndarray, flo
 
 
 class _Interrupt:
-    """SIGINT sets a flag that the integrator checks after every step (main thread only)."""
+    """SIGINT sets a flag that the integrator checks after every step (main thread only).
+
+    Held from the start of the integration to the end of the metrics, so that a SIGINT
+    after the last step does not discard a finished run; once the integration has ended
+    (``ended``), a second SIGINT goes through.
+    """
 
     def __init__(self) -> None:
         self.hit = False
+        self.ended = False
         self._old = None
 
     def __enter__(self) -> _Interrupt:
@@ -352,6 +361,8 @@ class _Interrupt:
         return self
 
     def _handle(self, signum, frame) -> None:
+        if self.hit and self.ended:
+            raise KeyboardInterrupt
         self.hit = True
 
     def __exit__(self, *exc: object) -> None:
@@ -398,6 +409,14 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
     if method in ("dopri5", "dopri5+rkc") and not compiled:
         method = "dopri5-scipy"  # the whole step in C needs the compiled backend: scipy's dopri5 runs, and is recorded
     fault, steps, interrupt = _Fault(), _Steps(), _Interrupt()
+    with interrupt:
+        result = _run(setup, problem, method, st, fault, steps, interrupt, progress, vdot_integral, wall0)
+    # a SIGINT after the last step: the run is whole and kept, and says the SIGINT came
+    result.interrupted_at_end = interrupt.hit and result.status != Status.INTERRUPTED
+    return result
+
+
+def _run(setup, problem, method, st, fault, steps, interrupt, progress, vdot_integral, wall0) -> Result:
     if method in ("dopri5", "dopri5+rkc", "rkc"):
         stepper = {"dopri5": CompiledDopri5, "rkc": CompiledRKC, "dopri5+rkc": AutoStepper}[method]
         solver = stepper(
@@ -405,23 +424,21 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
             threads=st.threads or available_threads(), quadrature=vdot_integral, q_unit=problem.q_unit,
             parallel_from=st.parallel_from,
         ).set_initial_value(problem.y0, 0.0)  # fmt: skip
-        with interrupt:
-            integration = _integrate_compiled(solver, _output_grid(st), steps, fault, interrupt, problem, st, progress)
+        integration = _integrate_compiled(solver, _output_grid(st), steps, fault, interrupt, problem, st, progress)
         if method == "dopri5+rkc" and not solver.switches:
             method = "dopri5"  # never stiff: DOPRI5's run, bit for bit, and recorded so
-    elif method == "multirate" and compiled:
+    elif method == "multirate" and isinstance(problem.backend, codegen.CompiledBackend):
         solver = CompiledMultirate(
             problem.flat, r=setup.gains.r, rtol=st.rtol, atol=st.atol, min_step=st.min_step, max_steps=st.max_steps,
             threads=st.threads or available_threads(), parallel_from=st.parallel_from,
         ).set_initial_value(problem.y0, 0.0)  # fmt: skip
-        with interrupt:
-            integration = _integrate_compiled(solver, _output_grid(st), steps, fault, interrupt, problem, st, progress)
+        integration = _integrate_compiled(solver, _output_grid(st), steps, fault, interrupt, problem, st, progress)
     else:
         solver = _make_solver(method, _make_rhs(problem, fault, vdot_integral), problem.flat, setup.gains.r, st)
         solver.set_solout(_make_solout(steps, fault, interrupt, st, floor=method == "dopri5-scipy"))
         solver.set_initial_value(problem.y0, 0.0)
-        with interrupt:
-            integration = _integrate(solver, problem.y0, _output_grid(st), steps, fault, st, progress)
+        integration = _integrate(solver, problem.y0, _output_grid(st), steps, fault, st, progress)
+    interrupt.ended = True
     if steps.status == Status.DIVERGED and not fault.hit:
         steps.reason = _explain_collapse(steps.reason, problem, setup, solver)
     return _collect(setup, problem, integration, steps, method, solver, wall0, vdot_integral)

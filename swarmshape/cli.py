@@ -176,9 +176,7 @@ def _overrides(args: argparse.Namespace) -> list[str]:
         value = value_of(value)
         # the shorthand is applied last and would win silently over a --set of the same key
         if (other := given.get(split_key(key))) is not None and other[1] != value:
-            raise ScenarioError(
-                f"{key}: expected one value, got --{option} {getattr(args, option)} and --set {other[0]}"
-            )
+            raise ScenarioError(f"{key}: expected one value, got --{option} {getattr(args, option)} and --set {other[0]}")
         out.append(f"{key}={value!r}")
     return out
 
@@ -201,10 +199,14 @@ def _simulate(args: argparse.Namespace) -> int:
     finally:
         if bar:
             bar.close()
+    interrupted = f"swarmshape: interrupted; {result.name}'s outputs ({result.status}) were all written to {out}"
     try:
         written = result.save(out, animate=args.animate)
     except KeyboardInterrupt:  # held back until the run's files were all written (sim.output)
-        print(f"swarmshape: interrupted; {result.name}'s outputs ({result.status}) were all written to {out}", file=sys.stderr)
+        print(interrupted, file=sys.stderr)
+        return 130
+    if result.interrupted_at_end:  # after the last step: held back by sim.simulate, the run kept
+        print(interrupted, file=sys.stderr)
         return 130
     m = result.metrics()
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import os
@@ -444,6 +445,45 @@ def test_sigint_while_the_outputs_are_written_leaves_one_run_whole(tmp_path, mon
         assert m["lyapunov_final"] == float(d["lyapunov"][-1])  # the same run's files
     assert m["scenario_table"]["robots"]["seed"] == 7
     assert signal.getsignal(signal.SIGINT) is before  # put back
+
+
+def test_sigint_after_the_last_step_keeps_the_finished_run(tmp_path, monkeypatch, capsys):
+    # From a trial: a SIGINT in the ~0.2 s between the integration's end and the writing
+    # (the metrics, the certificate) discarded the finished run, and nothing was written.
+    # It is held from the integration's start to simulate's return: the run is kept with
+    # its status (ok), written, and the exit status is still 130.
+    simulate_module = importlib.import_module("swarmshape.sim.simulate")  # sim.simulate is the function
+    certify = simulate_module.certify_or_say_why
+
+    def interrupted(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)  # arrives after the last step
+        return certify(*args, **kwargs)
+
+    monkeypatch.setattr(simulate_module, "certify_or_say_why", interrupted)
+    before = signal.getsignal(signal.SIGINT)
+    setup = load_scenario("paper-circle", ["robots.count=4", "simulation.duration=0.1"]).setup()
+    res = sim.simulate(setup)
+    assert res.status == "ok" and res.interrupted_at_end and res.times[-1] == 0.1
+    assert signal.getsignal(signal.SIGINT) is before
+    out = tmp_path / "o"
+    argv = ["simulate", "paper-circle", "--robots", "4", "--duration", "0.1", "--out", str(out)]
+    assert main(argv) == 130
+    assert "outputs (ok) were all written to" in capsys.readouterr().err
+    assert json.loads((out / "result.json").read_text())["status"] == "ok"
+
+    # a second SIGINT after the last step goes through
+    def twice(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), signal.SIGINT)
+        return certify(*args, **kwargs)
+
+    monkeypatch.setattr(simulate_module, "certify_or_say_why", twice)
+    with pytest.raises(KeyboardInterrupt):
+        sim.simulate(setup)
+    assert signal.getsignal(signal.SIGINT) is before
+    # without a SIGINT the run says none came
+    monkeypatch.setattr(simulate_module, "certify_or_say_why", certify)
+    assert not sim.simulate(setup).interrupted_at_end
 
 
 def test_spatial_order_is_a_permutation_that_keeps_cells_together():
