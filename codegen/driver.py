@@ -197,6 +197,11 @@ def generate_source(design: Design, extra: Sequence[str] = ()) -> str:
     time, dyn = robot_dynamics(design)
     cg.add(time)
     cg.add(dyn)
-    parts = [f"/* swarmshape design {design.key}: generated, do not edit */\n", cg.dump(), _prelude(design, time, dyn)]
+    parts = [
+        f"/* swarmshape design {design.key}: generated, do not edit */\n",
+        package_c(__package__, "ss_libm.c"),
+        cg.dump(),
+        _prelude(design, time, dyn),
+    ]
     parts.append(package_c(__package__, "ss_driver.c"))
     return "".join([*parts, *extra])

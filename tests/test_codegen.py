@@ -350,3 +350,47 @@ def test_two_processes_building_the_same_design_at_once(tmp_path):
 
     assert (Path(lib).with_suffix(".sha256").read_text().strip()) == hashlib.sha256(Path(lib).read_bytes()).hexdigest()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_the_inline_fmax_and_fmin_give_glibcs_values(tmp_path):
+    # codegen/c/ss_libm.c replaces libm's fmax/fmin (a call through the PLT for every
+    # pair and robot) in the simulator's library; the trajectories stay the same bit for
+    # bit only if they return what glibc returns, signed zeros and NaNs included.
+    from swarmshape.codegen.templates import package_c
+
+    program = (
+        package_c("swarmshape.codegen", "ss_libm.c")
+        + r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+static unsigned long long b(double x) { unsigned long long u; memcpy(&u, &x, 8); return u; }
+int main(void) {
+  const double s[] = {0.0, -0.0, 1.0, -1.0, 2.5, -2.5, 1e-310, -1e-310, 1e308, INFINITY, -INFINITY, NAN, -NAN};
+  const int ns = sizeof s / sizeof s[0];
+  long long i, j, bad = 0, seen = 0;
+  double x, y;
+  srand(7);
+  for (i = 0; i < ns * ns + 200000; ++i) {
+    if (i < ns * ns) { x = s[i / ns]; y = s[i % ns]; }
+    else { x = (rand() % 5 - 2) * 0.5; y = i % 3 ? (rand() % 5 - 2) * 0.5 : x * (double)rand() / RAND_MAX; }
+    for (j = 0; j < 2; ++j) {
+      const double got = j ? ss_fmin(x, y) : ss_fmax(x, y), want = j ? (fmin)(x, y) : (fmax)(x, y);
+      ++seen;
+      /* both operands NaN: any NaN */
+      if (x != x && y != y ? got == got : b(got) != b(want)) { ++bad; printf("%s(%g, %g) = %g, glibc %g\n", j ? "fmin" : "fmax", x, y, got, want); }
+    }
+  }
+  printf("%lld compared, %lld differ\n", seen, bad);
+  return bad != 0;
+}
+"""
+    )
+    src = tmp_path / "libm.c"
+    src.write_text(program)
+    exe = tmp_path / "libm"
+    # -O3 as the library is built (cache.CFLAGS), so the comparisons are the compiled ones
+    subprocess.run(["gcc", "-O3", "-std=c99", str(src), "-o", str(exe), "-lm"], check=True)
+    out = subprocess.run([str(exe)], capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.endswith(" differ\n"), out.stdout
+    assert out.stdout.splitlines()[-1] == f"{2 * (13 * 13 + 200000)} compared, 0 differ"
