@@ -288,8 +288,9 @@ static int ss_sys_pair(long long ii, long long jj, const double* X, const double
    then takes its pairs in increasing k, which is the order of its incidence list
    (sim.dopri5.incidence), so that this and the parallel path below give the same
    numbers bit for bit. */
-static int ss_sys_rhs_serial(ss_sys* s, double t, const double* tau, const double* X, const double* V, const double* H,
-                             double* dy) {
+/* SS_FLATTEN (ss_driver.c): the pair and robot functions inlined in the loops */
+SS_FLATTEN static int ss_sys_rhs_serial(ss_sys* s, double t, const double* tau, const double* X, const double* V,
+                                        const double* H, double* dy) {
   const casadi_real* arg[SS_SZ_ARG];
   casadi_real* res[SS_SZ_RES];
   casadi_int iw[SS_SZ_IW];

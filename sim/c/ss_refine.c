@@ -194,8 +194,8 @@ static int ss_nbhd_build(const ss_ctx* cx, const long long* R, long long k, cons
 
 /* Row i of dZ = f(t, Z) (robot R[i]): SS_OK, SS_STALE, or the failure (SS_PAIR_FAILED,
    SS_PAIR_NONFINITE with the neighbour in *jbad, SS_ROBOT_FAILED, SS_ROBOT_NONFINITE). */
-static int ss_eval_robot(const ss_ctx* cx, const long long* R, long long i, double t, const double* tau,
-                         const double* Z, const ss_nbhd* nb, double* dZ, long long* jbad) {
+SS_FLATTEN static int ss_eval_robot(const ss_ctx* cx, const long long* R, long long i, double t, const double* tau,
+                                    const double* Z, const ss_nbhd* nb, double* dZ, long long* jbad) {
   const casadi_real* arg[SS_SZ_ARG];
   casadi_real* res[SS_SZ_RES];
   casadi_int iw[SS_SZ_IW];
