@@ -207,9 +207,23 @@ def _inverse_increasing(P: Callable[[float], float], level: float) -> float | No
         hi *= 4.0
         if hi > 1e300:
             return None
-    from scipy.optimize import brentq  # scipy.optimize costs ~0.3 s to import: only when a bound is solved for
+    return _bisect(lambda f: _safe(P, f) < level, 0.0, hi)[1]  # the smallest double with P >= level
 
-    return float(brentq(lambda f: _safe(P, f) - level, 0.0, hi, xtol=1e-14 * hi, rtol=1e-14, maxiter=500))
+
+def _bisect(holds: Callable[[float], bool], lo: float, hi: float) -> tuple[float, float]:
+    """Adjacent doubles lo < hi with ``holds(lo)`` and not ``holds(hi)``, from such a bracket.
+
+    Bisection to the last bit (about 60 halvings from a bracket that starts at 0 or a power
+    of 2 below its end), not scipy's brentq: importing scipy.optimize took 0.15 s of each
+    warm run, and the bracket's ends are bounds exact to the last bit on the side that
+    keeps the certificate conservative, where brentq stopped within 1e-14 of the crossing.
+    """
+    while (mid := 0.5 * (lo + hi)) > lo and mid < hi:
+        if holds(mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo, hi
 
 
 def _safe(P: Callable[[float], float], f: float) -> float:
@@ -398,9 +412,7 @@ def _pair_bound(ctrl: Controller, values: dict, gains: Gains, V0: float, min_dis
         lo /= 2
         if lo < 1e-300:
             return Bound(quantity="pair distance", kind="min", bound=0.0, observed=reached, how="γ k_p Q(d) ≤ V(0)")
-    from scipy.optimize import brentq
-
-    d = float(brentq(lambda x: _safe(Q, x) - level, lo, r, xtol=1e-15, rtol=1e-14, maxiter=500))
+    d = _bisect(lambda x: _safe(Q, x) >= level, lo, r)[0]  # the largest double with Q >= level: d_ij stays above it
     return Bound(
         quantity="pair distance", kind="min", bound=d, observed=reached, how="γ k_p Q(d_ij) ≤ V(0), Q decreasing on (0, r)"
     )

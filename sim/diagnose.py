@@ -21,6 +21,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from swarmshape.symbolic import Controller, Gains, Region, geometry
 from swarmshape.symbolic.checks import region_values
+from swarmshape.symbolic.store import stored
 
 from swarmshape import codegen
 
@@ -154,8 +155,13 @@ def grown_measure(region: Region, radius: float) -> float:
     Points of a box around the region count when inside it or within ``radius`` of an
     inside point: those of the box, which resolve the boundary of a wide region, and
     2,000 (3D: 4,000) uniform in it by :func:`sim.initial.inside`, which resolve a thin
-    one (the fine ring).  Deterministic (fixed seed) and cached per region and radius.
+    one (the fine ring).  Deterministic (fixed seed) and cached per region and radius, in
+    memory and on disk (:func:`~swarmshape.symbolic.store.stored`: 0.09 s of a warm run).
     """
+    return stored("grown-measure", (region, float(radius)), lambda: _grown_measure(region, radius))
+
+
+def _grown_measure(region: Region, radius: float) -> float:
     geo = geometry(region)
     values = region_values(region)
     n = region.dimension
