@@ -55,6 +55,8 @@ from swarmshape import codegen, load_scenario, sim
 from swarmshape.scenario import apply_override, parse_scenario, read_toml
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+#: Runs of each row of the paper-circle table (and of its numpy baseline), the fastest kept.
+REPEATS = 3
 #: Methods compared on the outside starts ("auto" below 1,000 robots: DOPRI5 handing stiff stretches to RKC).
 METHODS_OUTSIDE = ("dopri5", "auto")
 
@@ -100,14 +102,26 @@ def paper_circle() -> None:
     setup = sc.setup()
     X0, V0, H0, _ = sim.initial_state(setup)
     setup = replace(setup, initial=X0)
-    runs = {
-        "swarmshape: DOPRI5 step in C, 1 thread": sim.simulate(_with(setup, method="dopri5", threads=1)),
-        "swarmshape: DOPRI5 step in C, 2 threads": sim.simulate(_with(setup, method="dopri5", threads=2)),
-        "swarmshape: scipy dopri5 over the C RHS": sim.simulate(_with(setup, method="dopri5-scipy")),
+    # Each row is the fastest of REPEATS runs, the baseline's too: a run of 0.3 s is easily
+    # caught by another process on a shared machine, and the ratio is of best to best.
+    # The runs are interleaved so that a slow stretch of the machine falls on every row.
+    configs = {
+        "swarmshape: DOPRI5 step in C, 1 thread": _with(setup, method="dopri5", threads=1),
+        "swarmshape: DOPRI5 step in C, 2 threads": _with(setup, method="dopri5", threads=2),
+        "swarmshape: scipy dopri5 over the C RHS": _with(setup, method="dopri5-scipy"),
     }
-    wall_b, evals_b, yT = baseline(setup, X0, V0, H0)
+    runs: dict[str, sim.Result] = {}
+    best_b = None
+    for _ in range(REPEATS):
+        for label, config in configs.items():
+            res = sim.simulate(config)
+            if label not in runs or res.integration_wall_s < runs[label].integration_wall_s:
+                runs[label] = res
+        got = baseline(setup, X0, V0, H0)
+        best_b = got if best_b is None or got[0] < best_b[0] else best_b
+    wall_b, evals_b, yT = best_b
     V_base = lyapunov_at(setup, yT, setup.settings.duration)
-    print("paper-circle, N = 100, T = 20 s, same initial positions, rtol 1e-6, atol 1e-9:")
+    print(f"paper-circle, N = 100, T = 20 s, same initial positions, rtol 1e-6, atol 1e-9 (each row the best of {REPEATS}):")
     print(f"{'':<44}{'integration':>12}{'RHS evals':>12}{'steps':>8}{'V(T)':>14}{'speed-up':>10}")
     for label, res in runs.items():
         V = float(res.lyapunov[-1])
@@ -130,15 +144,17 @@ def process() -> None:
         # -P: the installed package, not the source folder of the working directory
         cmd = [sys.executable, "-P", "-m", "swarmshape", "simulate", "paper-circle", "--out", out]
         subprocess.run(cmd, check=True, capture_output=True)
-        t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, capture_output=True)
-        wall = time.perf_counter() - t0
+        wall = math.inf
+        for _ in range(REPEATS):  # the fastest, as the table's rows
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True)
+            wall = min(wall, time.perf_counter() - t0)
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-P", "-c", "import swarmshape.cli"], check=True)
         imports = time.perf_counter() - t0
         metrics = json.loads((Path(out) / "result.json").read_text())
     print(
-        f"`swarmshape simulate paper-circle`, warm cache: {wall:.2f} s in all; importing the CLI {imports:.2f} s, "
+        f"`swarmshape simulate paper-circle`, warm cache (best of {REPEATS}): {wall:.2f} s in all; importing the CLI {imports:.2f} s, "
         f"integration {metrics['integration_wall_s']:.2f} s, simulate() {metrics['total_wall_s']:.2f} s"
     )
     with tempfile.TemporaryDirectory() as out:
