@@ -417,6 +417,7 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
 
 
 def _run(setup, problem, method, st, fault, steps, interrupt, progress, vdot_integral, wall0) -> Result:
+    """The integration by ``method`` and the run's metrics (:func:`simulate`'s body, under its SIGINT hold)."""
     if method in ("dopri5", "dopri5+rkc", "rkc"):
         stepper = {"dopri5": CompiledDopri5, "rkc": CompiledRKC, "dopri5+rkc": AutoStepper}[method]
         solver = stepper(

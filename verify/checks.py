@@ -20,8 +20,8 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 from swarmshape.sim.neighbours import both_orders
-from swarmshape.symbolic import Controller, Gains, RegionError, almost_everywhere, body_symbols, geometry, potentials
-from swarmshape.symbolic.checks import smoothness_issues
+from swarmshape.symbolic import Controller, Gains, RegionError, almost_everywhere, geometry, potentials
+from swarmshape.symbolic.checks import region_values, smoothness_issues
 from swarmshape.symbolic.model import reference_symbols
 
 from swarmshape import codegen, sim
@@ -207,17 +207,13 @@ class Context:
         return geometry(self.controller.region)
 
     @cached_property
-    def _objective_fns(self) -> list[tuple[Callable, np.ndarray]]:
-        zs = body_symbols(self.controller.dimension)
-        return [(sp.lambdify(zs, o.expr, modules="numpy"), np.array(o.offset)) for o in self.controller.region.objectives]
+    def _region_values(self) -> Callable[[np.ndarray], np.ndarray]:
+        return region_values(self.controller.region)
 
     def defined_at(self, Z: np.ndarray) -> np.ndarray:
-        """Per body position (the columns of ``Z``, n × K): every f_l is finite there."""
-        ok = np.ones(Z.shape[1], dtype=bool)
+        """Per body position (the rows of ``Z``, K × n): every f_l is finite there."""
         with np.errstate(all="ignore"):
-            for fn, c in self._objective_fns:
-                ok &= np.isfinite(np.broadcast_to(np.asarray(fn(*(Z - c[:, None])), dtype=float), ok.shape))
-        return ok
+            return np.all(np.isfinite(self._region_values(Z)), axis=-1)
 
     @property
     def trajectory(self) -> sim.Result | None:
@@ -647,7 +643,7 @@ def random_state(ctx: Context, rng: np.random.Generator, N: int) -> tuple:
     # closed loop (a run there diverges): drawn again, so (29) is judged where it has a value.
     # A design defined everywhere draws nothing more, so its states are the same.
     for _ in range(100):
-        bad = ~ctx.defined_at(A @ (X - xo).T)
+        bad = ~ctx.defined_at((X - xo) @ A.T)
         if not bad.any():
             break
         Z = geo.interior_point + rng.normal(scale=0.8 * geo.bounding_radius, size=(int(bad.sum()), n))
