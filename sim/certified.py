@@ -173,7 +173,9 @@ def certify(
     V0 = float(lyapunov[0]) if len(lyapunov) else float("nan")
     why = premise(controller) or _outside_bounds(controller, swarm)
     if why or not math.isfinite(V0):
-        return Certificate(lyapunov_initial=V0, applies=False, reason=why or "no samples")
+        if not why:
+            why = "V(0) is not finite: an f_l is not defined where a robot starts" if len(lyapunov) else "no samples"
+        return Certificate(lyapunov_initial=V0, applies=False, reason=why)
     values = controller.values(gains)
     alpha_min = float(np.min(swarm.alpha))
     fbar = [_inverse_increasing(_potential(P, values), V0 / (alpha_min * gains.kp)) for P in _region_potentials(controller)]

@@ -934,9 +934,12 @@ def _metrics(backend: codegen.Backend, swarm: codegen.Swarm, gains: Gains, times
     rho = out["rho"].reshape(K, N, n)
     Vr, Vd, Q = out["V"].reshape(K, N), out["Vdot"].reshape(K, N), out["pair_Q"]
     half = 0.5 * gains.gamma * gains.kp
+    # where an f_l is not defined at a robot (log(x1 + 2) at x1 < -2), max(0, f_l) reads
+    # NaN as 0 (C's fmax), so V and V-dot would come out finite and wrong: they are NaN
+    undefined = np.where(np.all(np.isfinite(f), axis=(1, 2)), 0.0, np.nan)
     return {
-        "V": np.array([np.sum(Vr[k]) + half * np.sum(Q[ends[k] : ends[k + 1]]) for k in range(K)]),
-        "Vdot": np.array([np.sum(Vd[k]) for k in range(K)]),
+        "V": np.array([np.sum(Vr[k]) + half * np.sum(Q[ends[k] : ends[k + 1]]) for k in range(K)]) + undefined,
+        "Vdot": np.array([np.sum(Vd[k]) for k in range(K)]) + undefined,
         "force_sum": np.array([np.linalg.norm(np.sum(rho[k], axis=0)) for k in range(K)]),
         "min_distance": np.array([min_pair_distance(X[k]) for k in range(K)]),
         "fraction_inside": np.mean(np.all(f <= 0, axis=2), axis=1),

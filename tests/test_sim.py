@@ -486,6 +486,27 @@ def test_sigint_after_the_last_step_keeps_the_finished_run(tmp_path, monkeypatch
     assert not sim.simulate(setup).interrupted_at_end
 
 
+def test_a_start_where_an_objective_is_undefined_has_no_lyapunov_value_and_no_certificate(tmp_path):
+    # From a trial: two of six robots placed at x1 = -2.5, where log(x1 + 2) has no value.
+    # The run stopped at t = 0 as it should, but V(0) read 45 = 6 x 7.5 (max(0, NaN) is 0
+    # in C's fmax, so those robots' region terms were 0) and the certificate applied, with
+    # "distance outside <= 1.3 m, observed 0" for robots 1.5 m outside.
+    (tmp_path / "logtip.toml").write_text(
+        'name = "logtip"\ndimension = 2\n[[objective]]\nexpr = "x2**2 - log(x1 + 2)"\n[[objective]]\n'
+        'expr = "x1 - 1"\n[robots]\ncount = 6\nmodel = "mass-damper"\nmass = 1.0\ndamping = 0.5\n'
+        "estimate = [0.5, 0.0]\n[simulation]\nduration = 0.5\n"
+    )
+    (tmp_path / "left.csv").write_text("x1,x2\n-2.5,0\n-2.5,0.5\n0,0\n0.3,0.2\n-0.3,-0.2\n0.5,-0.4\n")
+    out = tmp_path / "o"
+    argv = ["simulate", str(tmp_path / "logtip.toml"), "--initial", str(tmp_path / "left.csv"), "--out", str(out)]
+    assert main(argv) == 3
+    m = json.loads((out / "result.json").read_text())
+    assert m["status"] == "diverged" and m["reason"].startswith("objective values of robot 0 not finite at t = 0")
+    assert m["lyapunov_initial"] is None and m["fraction_inside"] == pytest.approx(4 / 6)
+    assert m["certified"]["applies"] is False
+    assert m["certified"]["reason"] == "V(0) is not finite: an f_l is not defined where a robot starts"
+
+
 def test_spatial_order_is_a_permutation_that_keeps_cells_together():
     from swarmshape.sim.neighbours import spatial_order
 
