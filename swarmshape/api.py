@@ -21,7 +21,7 @@ from swarmshape import sim
 if TYPE_CHECKING:  # the verifier is imported by verify() only
     from swarmshape.verify.outcome import Report
 
-from .scenario import Scenario, ScenarioError, build_scenario, parse_assignment, parse_scenario, set_key
+from .scenario import Scenario, ScenarioError, build_scenario, one_value, parse_assignment, parse_scenario, set_key
 
 
 def _assignments(assignments: Mapping[str, Any] | Sequence[str]) -> list[tuple[str, Any]]:
@@ -46,17 +46,24 @@ def with_overrides(
     Raises
     ------
     ScenarioError
-        Naming the key of a malformed override.
+        Naming the key of a malformed override, or of a shorthand that ``assignments``
+        sets to another value (``robots=7`` with ``{"robots.count": 3}``), as the CLI.
     """
     pairs = _assignments(assignments)
+    assigned = [(key, value, f"set {key}={value!r}") for key, value in pairs]
+    shorthands = []
     if robots is not None:
-        pairs.append(("robots.count", robots))
+        shorthands.append(("robots", "robots.count", robots))
     if duration is not None:
-        pairs.append(("simulation.duration", float(duration) if isinstance(duration, int) else duration))
+        shorthands.append(("duration", "simulation.duration", float(duration) if isinstance(duration, int) else duration))
     if seed is not None:
-        pairs.append(("robots.seed", seed))
+        shorthands.append(("seed", "robots.seed", seed))
     if initial is not None:
-        pairs.append(("robots.initial", initial.tolist() if isinstance(initial, np.ndarray) else str(Path(initial).resolve())))
+        where = initial.tolist() if isinstance(initial, np.ndarray) else str(Path(initial).resolve())
+        shorthands.append(("initial", "robots.initial", where))
+    for name, key, value in shorthands:  # as the CLI: a shorthand must not silently win over set=
+        one_value(assigned, key, value, f"{name}={value!r}")
+        pairs.append((key, value))
     if not pairs:
         return sc
     raw = copy.deepcopy(dict(sc.raw))

@@ -23,7 +23,7 @@ from swarmshape.sim.state import Status
 from swarmshape.symbolic import SwarmshapeError
 from swarmshape.symbolic.display import display_terms
 
-from .scenario import BUILTIN_SCENARIOS, Scenario, ScenarioError, load_scenario, parse_assignment, split_key, suggest
+from .scenario import BUILTIN_SCENARIOS, Scenario, ScenarioError, load_scenario, one_value, parse_assignment, suggest
 
 #: ``verify --budget``: seconds per check.  The slowest check of a shipped or README design, the
 #: symbolic identity of the rotating egg at N = 2 and 3, takes 66 s on a loaded machine, and the
@@ -150,20 +150,20 @@ def _codegen(args: argparse.Namespace) -> int:
     return 0
 
 
-def _keyed(assignment: str) -> tuple[tuple[str, ...], tuple[str, object]] | None:
-    """``--set KEY=VALUE`` as (KEY's parts, (the assignment, VALUE)); None for a malformed one,
+def _assigned(assignment: str) -> tuple[str, object, str] | None:
+    """``--set KEY=VALUE`` as (KEY, VALUE, ``--set KEY=VALUE``); None for a malformed one,
     which load_scenario refuses in its own words."""
     try:
-        key, value = parse_assignment(assignment)
-        return split_key(key), (assignment, value)
+        return (*parse_assignment(assignment), f"--set {assignment}")
     except ScenarioError:
         return None
 
 
 def _overrides(args: argparse.Namespace) -> list[str]:
-    """``--set`` plus the command's shorthands (--robots, --duration, --seed, --initial) as overrides."""
+    """``--set`` plus the command's shorthands (--robots, --duration, --seed, --initial) as overrides;
+    a shorthand and a --set of the same key with different values are refused (:func:`one_value`)."""
     out = list(args.set)
-    given = dict(filter(None, map(_keyed, args.set)))
+    assigned = [a for a in map(_assigned, args.set) if a is not None]
     shorthands = (
         ("robots", "robots.count", lambda v: v),
         ("duration", "simulation.duration", float),
@@ -171,12 +171,10 @@ def _overrides(args: argparse.Namespace) -> list[str]:
         ("initial", "robots.initial", lambda v: str(Path(v).resolve())),
     )
     for option, key, value_of in shorthands:
-        if (value := getattr(args, option, None)) is None:
+        if (given := getattr(args, option, None)) is None:
             continue
-        value = value_of(value)
-        # the shorthand is applied last and would win silently over a --set of the same key
-        if (other := given.get(split_key(key))) is not None and other[1] != value:
-            raise ScenarioError(f"{key}: expected one value, got --{option} {getattr(args, option)} and --set {other[0]}")
+        value = value_of(given)
+        one_value(assigned, key, value, f"--{option} {given}")
         out.append(f"{key}={value!r}")
     return out
 

@@ -419,6 +419,33 @@ def split_key(key: str, option: str = "--set") -> tuple[str, ...]:
     return tuple(key.strip().split("."))
 
 
+def one_value(assigned: Sequence[tuple[str, Any, str]], key: str, value: Any, written: str) -> None:
+    """Refuse a shorthand (``--robots 3``, ``robots=3``) whose key an assignment also sets to another value.
+
+    ``assigned`` holds (KEY, VALUE, how it was written) of the ``--set``/``set=`` entries;
+    the shorthand is applied after them and would win silently.
+
+    Raises
+    ------
+    ScenarioError
+        ``robots.count: expected one value, got --robots 3 and --set robots.count=0``.
+    """
+    for other, given, how in assigned:
+        try:
+            same = split_key(other) == split_key(key)
+        except ScenarioError:  # a malformed key is refused where it is applied, in its own words
+            continue
+        if same and not _equal(given, value):
+            raise ScenarioError(f"{key}: expected one value, got {written} and {how}")
+
+
+def _equal(a: Any, b: Any) -> bool:
+    try:
+        return bool(a == b)
+    except ValueError:  # arrays (robots.initial): their elements
+        return bool(np.array_equal(np.asarray(a), np.asarray(b)))
+
+
 def parse_toml_value(text: str) -> Any:
     """A command-line value read as a TOML value (number, string, list, boolean, table).
 

@@ -34,6 +34,17 @@ def test_alpha_has_one_source_and_a_wrong_length_is_one_line():
         Scenario.from_region(S.circle(), count=5, gains=_gains((1.0, 2.0, 3.0)))
 
 
+def test_a_shorthand_and_a_set_of_the_same_key_must_agree_in_python_too():
+    # From a trial: the CLI refused --robots 3 --set robots.count=5, while
+    # sc.simulate(robots=7, set={"robots.count": 3}) ran 7 robots without a word.
+    sc = load_scenario("paper-circle")
+    with pytest.raises(ScenarioError, match=r"^robots.count: expected one value, got robots=7 and set robots.count=3$"):
+        sc.with_overrides(robots=7, set={"robots.count": 3})
+    with pytest.raises(ScenarioError, match=r"^simulation.duration: expected one value, got duration=0.2 and set"):
+        sc.simulate(duration=0.2, set=["simulation.duration=0.1"])
+    assert sc.with_overrides(robots=3, set={"robots.count": 3}).count == 3
+
+
 def test_overrides_are_the_clis_and_give_the_same_scenario_as_set():
     base = load_scenario("paper-circle")
     a = base.with_overrides(robots=7, duration=2.5, seed=3, set={"controller.alpha": 50})
