@@ -229,7 +229,8 @@ def _campaign_process(out: Path, *argv: str, sigint_ignored: bool = False) -> su
     cmd = [sys.executable, "-m", "swarmshape", "campaign", "paper-circle", "--vary", "seed", "--out", str(out), *argv]
     if sigint_ignored:  # an ignored signal stays ignored across exec
         cmd = ["sh", "-c", 'trap "" INT; exec "$@"', "sh", *cmd]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # a process group of its own, as a terminal's job: a Ctrl-C there reaches every process of it
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
 
 
 @pytest.mark.slow
@@ -261,17 +262,20 @@ def test_interrupted_campaign_resumes_where_it_stopped(tmp_path):
     out = tmp_path / "c"
     argv = ("--runs", "6", "--robots", "60", "--duration", "3", "--workers", "1")
     # Started with SIGINT ignored, as a shell without job control starts `cmd &` (CI here
-    # once did): the campaign still stops on kill -INT, as simulate does.
+    # once did): the campaign still stops on kill -INT, as simulate does.  The SIGINT goes
+    # to the whole process group, as a terminal's Ctrl-C: from a trial, each Dask worker
+    # printed a KeyboardInterrupt traceback (67 lines on stderr); the workers now start
+    # with SIGINT ignored and the campaign closes them.
     proc = _campaign_process(out, *argv, sigint_ignored=True)
     try:
         _wait_for(lambda: len(cp.read_journal(out)) >= 2, 180, "two rows")
-        proc.send_signal(signal.SIGINT)
+        os.killpg(proc.pid, signal.SIGINT)
         _, stderr = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 130, stderr
-    assert "--resume" in stderr and "Traceback" not in stderr
+    assert "--resume" in stderr and "Traceback" not in stderr and len(stderr.splitlines()) == 1, stderr
     before = (out / cp.JOURNAL).read_text().splitlines()
     assert 2 <= len(before) < 6
     assert json.loads((out / "summary.json").read_text())["interrupted"] is True
