@@ -191,10 +191,14 @@ def _verify(setup, trajectory, states: int) -> dict[str, str]:
     """``check.<name>`` verdicts of one run; ``trajectory`` is the run the trajectory checks
     judge if already simulated (else the context simulates it)."""
     from swarmshape import verify
-    from swarmshape.verify.checks import DESIGN_ONLY
+    from swarmshape.verify.checks import DESIGN_ONLY, sampled_horizon
 
     ctx = verify.Context.from_setup(setup, states=states, symbolic_robots=(2,), run=trajectory)
-    key = (ctx.design.key, np.asarray(setup.gains.alpha, dtype=float).tobytes(), states, ctx.robots, ctx.seed, (2,))
+    # model_structure samples the path over the run's duration beyond 10 s
+    key = (
+        ctx.design.key, np.asarray(setup.gains.alpha, dtype=float).tobytes(), states, ctx.robots, ctx.seed, (2,),
+        sampled_horizon(ctx),
+    )  # fmt: skip
     if key not in _DESIGN_MEMO:
         _DESIGN_MEMO[key] = verify.run_checks(ctx, only=sorted(DESIGN_ONLY))
     rest = verify.run_checks(ctx, only=[n for n, _ in verify.REGISTRY if n not in DESIGN_ONLY])

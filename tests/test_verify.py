@@ -322,6 +322,26 @@ def test_region_checks_fail_on_a_kink_and_on_an_unbounded_region():
     assert statuses(ctx_for(S.derive(S.circle())), ["region_nonempty_bounded"])["region_nonempty_bounded"].status == "passed"
 
 
+def test_model_structure_samples_the_path_over_the_whole_run(tmp_path):
+    # From a trial: D11 = b - c max(0, x1 - 13)^2 is negative for x1 > 13 + sqrt(b/c) = 13.5,
+    # which the path x = (t, 0) reaches at t = 13.5 s of a 20 s run; model_structure sampled
+    # t in [0, 10] s whatever the duration and passed.  It samples [0, max(10 s, duration)].
+    (tmp_path / "sled.toml").write_text(
+        'name = "sled"\ndimension = 2\n[path]\nx = ["t", "0"]\n[[objective]]\nexpr = "x1**2 + x2**2 - 2.25"\n'
+        '[robots]\ncount = 6\nmodel = "custom"\nestimate = [0.5, 0.5, 0.5]\n[model]\n'
+        'parameters = { m = 1.0, b = 0.5, c = 2.0 }\nM = [["m", "0"], ["0", "m"]]\n'
+        'D = [["b - c*Max(0, x1 - 13)**2", "0"], ["0", "b"]]\n'
+    )
+    got = {}
+    for duration in (20, 8):
+        setup = load_scenario(str(tmp_path / "sled.toml"), [f"simulation.duration={duration}"]).setup()
+        (got[duration],) = verify.run_checks(verify.Context.from_setup(setup, states=10, robots=4), only=["model_structure"])
+    assert got[20].status == "failed" and "along the path for t in [0, 20] s" in got[20].detail, got[20].detail
+    # over [0, 10] s the box of twice the region's extent about the path reaches x1 = 13:
+    # D11 = b there, and the sampled verdict holds (not proved, and said so)
+    assert got[8].status == "passed" and "along the path for t in [0, 10] s" in got[8].detail, got[8].detail
+
+
 def test_vdot_identity_is_judged_where_the_objectives_are_defined(recwarn):
     # From a trial: a disk cut by log(x1 + 1/2) - 1 <= 0 (x1 <= e - 1/2; f2 is not defined
     # for x1 <= -1/2) failed vdot_identity with a NaN residual: random robots were placed

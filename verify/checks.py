@@ -135,6 +135,7 @@ class Context:
     progress: Callable[[str], None] | None = None
     symbolic_robots: tuple[int, ...] = (2, 3)
     run: sim.Result | None = None  # a finished ``simulate(setup, vdot_integral=True)``, else simulated on demand
+    duration: float | None = None  # the scenario's whole run (from_setup; ``setup`` is its first 5 s at most)
 
     @classmethod
     def from_setup(
@@ -182,6 +183,7 @@ class Context:
             progress=progress,
             symbolic_robots=tuple(symbolic_robots),
             run=run,
+            duration=float(setup.settings.duration),
         )
 
     def __post_init__(self) -> None:
@@ -335,19 +337,29 @@ def definiteness(mat: sp.Matrix, strict: bool) -> tuple[bool | None, str]:
     return None, ""
 
 
+def sampled_horizon(ctx: Context) -> float:
+    """The times t in [0, horizon] at which :func:`_sampled_eigenvalue` samples: 10 s, or the
+    run's duration when it is longer (from a trial: a D that turns indefinite where the path
+    reaches at t = 14 s passed on samples over [0, 10] s of a 20 s run)."""
+    duration = ctx.duration if ctx.duration is not None else ctx.setup.settings.duration if ctx.setup is not None else 0.0
+    return max(10.0, float(duration))
+
+
 def _sampled_eigenvalue(ctx: Context, mat: sp.Matrix, samples: int = 200) -> tuple[float, list[float]]:
     """The smallest eigenvalue of the symmetric part of ``mat`` (θ substituted) over the region's box, and where.
 
     Positions drawn uniformly in the box of twice the region's extent about its interior
-    point, mapped to the world frame at times t in [0, 10] s along the path and motion (33).
+    point, mapped to the world frame at times t in [0, :func:`sampled_horizon`] along the
+    path and motion (33).
     """
     c = ctx.controller
     x, _ = c.model.state_symbols
     fn = sp.lambdify(x, (mat + mat.T) / 2, modules="numpy")
     geo, rng = ctx.geometry, _rng(ctx, 4)
     worst, where = math.inf, []
+    horizon = sampled_horizon(ctx)
     for _ in range(samples):
-        t = float(rng.uniform(0, 10))
+        t = float(rng.uniform(0, horizon))
         z = geo.interior_point + rng.uniform(-2, 2, size=c.dimension) * geo.bounding_radius
         X = c.path.at(t)[0] + np.linalg.solve(c.motion.body_map_at(t), z)
         low = float(np.min(np.linalg.eigvalsh(np.asarray(fn(*X), dtype=float))))
@@ -385,7 +397,8 @@ def model_structure(ctx: Context) -> Check:
             low, where = _sampled_eigenvalue(ctx, mat)
             holds = low > 0 if strict else low >= -ROUNDING_TOL
             how = (
-                f"not proved by SymPy; sampled at 200 positions over twice the region's box along the path: smallest eigenvalue "
+                f"not proved by SymPy; sampled at 200 positions over twice the region's box along the path for t in "
+                f"[0, {sampled_horizon(ctx):g}] s: smallest eigenvalue "
                 f"{low:.4g}" + ("" if holds else f" at x = {where}")
             )
         if not holds:
