@@ -7,7 +7,18 @@ this package imports none of them.  Equation numbers refer to Cheah, Hou and Slo
 
 from . import potentials
 from .checks import Geometry, RegionWarning, check_smoothness, geometry
-from .controller import Bounds, Controller, Gains, LayeredTerms, PairTerms, PlantTerms, RegionTerms, derive, parameter_bounds
+from .controller import (
+    Bounds,
+    BoundsWarning,
+    Controller,
+    Gains,
+    LayeredTerms,
+    PairTerms,
+    PlantTerms,
+    RegionTerms,
+    derive,
+    parameter_bounds,
+)
 from .errors import DesignError, ExpressionError, ModelError, RegionError, SwarmshapeError
 from .expr import TIME, body_symbols, parse_expression
 from .kinks import almost_everywhere, deltas_removable
@@ -45,6 +56,7 @@ __all__ = [
     "SHAPES",
     "TIME",
     "Bounds",
+    "BoundsWarning",
     "Controller",
     "DesignError",
     "ExpressionError",

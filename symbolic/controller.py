@@ -24,6 +24,7 @@ adaptation law (21) is projected onto the box and V̇ = (29) + Π with Π ≤ 0
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 
@@ -108,6 +109,7 @@ def parameter_bounds(
     model: RobotModel,
     field: str = "bounds",
     error: type[SwarmshapeError] = DesignError,
+    warn: bool = False,
 ) -> Bounds:
     """Validate box bounds ``{name: (lo, hi)}`` on the parameters θ of ``model`` (19)–(21).
 
@@ -122,6 +124,9 @@ def parameter_bounds(
         The name the messages give the table (``robots.bounds`` in a scenario).
     error
         The exception class raised (a :class:`SwarmshapeError` subclass).
+    warn
+        Warn (:class:`BoundsWarning`) of a true parameter outside its bounds, as
+        :func:`derive` does.
 
     Returns
     -------
@@ -150,7 +155,22 @@ def parameter_bounds(
         if not lo < hi:
             raise error(f"{field}.{key}: expected lo < hi, got [{lo:g}, {hi:g}]")
         out[key] = (lo, hi)
+    for name, true in zip(names, model.true_values):
+        if warn and name in out and not out[name][0] <= true <= out[name][1]:
+            lo, hi = out[name]
+            # a design one may want to study (verify's vdot_identity fails it, named), but a
+            # run of it must not read as a sound one: said when derive() takes the bounds
+            warnings.warn(
+                f"{field}.{name}: the true {name} = {true:g} is outside [{lo:g}, {hi:g}]: the projection (21) keeps θ̂ "
+                "from θ there, and V̇ ≤ 0 (29) is not guaranteed",
+                BoundsWarning,
+                stacklevel=2,
+            )
     return {name: out[name] for name in names if name in out}
+
+
+class BoundsWarning(UserWarning):
+    """Parameter bounds of the projection (21) that leave a true parameter outside."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -449,7 +469,7 @@ def derive(
     for what, dim in (("path", path.dimension), ("motion", motion.dimension), ("model", model.dimension)):
         if dim != n:
             raise DesignError(f"{what}.dimension: expected {n} (the region's), got {dim}")
-    box = parameter_bounds(bounds, model)
+    box = parameter_bounds(bounds, model, warn=True)
     sym = _Symbols.of(region, model)
     bodies = _body_coordinates(region, path, motion, sym.x, moving_offsets)
     regional = _region_terms(region, bodies, sym)

@@ -164,7 +164,9 @@ def test_vdot_identity_with_projection_passes_and_reports_it():
 
 def test_vdot_identity_fails_naming_a_true_parameter_outside_its_bounds():
     # True M = 1 (34) is outside [0.2, 0.5]: at M̂ = 0.5 with τ_M > 0, Π_M = (1 − 0.5) τ_M / L > 0.
-    c = _check(S.derive(S.circle(), bounds={"M": (0.2, 0.5)}), "vdot_identity")
+    with pytest.warns(S.BoundsWarning, match="the true M = 1 is outside"):
+        outside = S.derive(S.circle(), bounds={"M": (0.2, 0.5)})
+    c = _check(outside, "vdot_identity")
     assert c.status == "failed"
     assert "true parameter M = 1 outside [0.2, 0.5]" in c.detail
     assert np.max(c.data["projection"]) > 0  # and Π > 0 is seen
@@ -239,3 +241,19 @@ def test_simulation_keeps_the_estimates_in_their_box(backend):
     for k, (lo, hi) in enumerate(BOX.values()):
         assert run.H[:, :, k].min() >= lo - 1e-3 and run.H[:, :, k].max() <= hi + 1e-3, k
     assert run.H[:, :, 1].max() > 2 - 1e-3  # β̂ reached its bound and was held there
+
+
+def test_bounds_that_leave_a_true_parameter_outside_are_said_when_read():
+    # From a trial: robots.bounds = {M = [2, 5]} with the true M = 1 simulated "ok" without a
+    # word (only verify's vdot_identity named it).  Said once, by derive().
+    import warnings
+
+    from swarmshape import load_scenario
+
+    sets = ["robots.count=4", "simulation.duration=0.1"]
+    with pytest.warns(S.BoundsWarning, match=r"^bounds.M: the true M = 1 is outside \[2.5, 5.5\]: ") as got:
+        load_scenario("paper-circle", ["robots.bounds={M=[2.5, 5.5]}", *sets]).setup()
+    assert len([w for w in got if issubclass(w.category, S.BoundsWarning)]) == 1  # once, from derive()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", S.BoundsWarning)
+        load_scenario("paper-circle", ["robots.bounds={M=[0.5, 5.5]}", *sets]).setup()  # M = 1 inside: no warning
