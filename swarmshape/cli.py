@@ -201,11 +201,19 @@ def _simulate(args: argparse.Namespace) -> int:
     try:
         written = result.save(out, animate=args.animate)
     except KeyboardInterrupt:  # held back until the run's files were all written (sim.output)
+        _summary(sc, result)  # the run is whole: its summary and warnings, then the interrupt
         print(interrupted, file=sys.stderr)
         return 130
+    _summary(sc, result)
     if result.interrupted_at_end:  # after the last step: held back by sim.simulate, the run kept
         print(interrupted, file=sys.stderr)
         return 130
+    print(f"wrote {', '.join(p.name for p in written)} to {out}")
+    return {Status.OK: 0, Status.INTERRUPTED: 130}.get(result.status, 3)
+
+
+def _summary(sc: Scenario, result) -> None:
+    """The run's one-line summary and a line per warning (``simulate``'s output)."""
     m = result.metrics()
 
     def num(key: str, spec: str = ".3g") -> str:
@@ -226,8 +234,6 @@ def _simulate(args: argparse.Namespace) -> int:
     )
     for w in result.warnings:
         print(f"warning: {w.message}")
-    print(f"wrote {', '.join(p.name for p in written)} to {out}")
-    return {Status.OK: 0, Status.INTERRUPTED: 130}.get(result.status, 3)
 
 
 def _method_said(m: dict) -> str:

@@ -439,7 +439,9 @@ def test_sigint_while_the_outputs_are_written_leaves_one_run_whole(tmp_path, mon
     monkeypatch.setattr(output, "snapshots_figure", interrupted)
     before = signal.getsignal(signal.SIGINT)  # SIG_IGN where the suite was started in the background
     assert main([*argv, "--seed", "7"]) == 130
-    assert "outputs (ok) were all written to" in capsys.readouterr().err
+    said = capsys.readouterr()
+    assert "outputs (ok) were all written to" in said.err
+    assert said.out.startswith("paper-circle: ok (completed); 5 robots")  # the run's summary is still said (a trial)
     m = json.loads((out / "result.json").read_text())
     with np.load(out / "trajectory.npz") as d:
         assert m["lyapunov_final"] == float(d["lyapunov"][-1])  # the same run's files
@@ -468,7 +470,8 @@ def test_sigint_after_the_last_step_keeps_the_finished_run(tmp_path, monkeypatch
     out = tmp_path / "o"
     argv = ["simulate", "paper-circle", "--robots", "4", "--duration", "0.1", "--out", str(out)]
     assert main(argv) == 130
-    assert "outputs (ok) were all written to" in capsys.readouterr().err
+    said = capsys.readouterr()
+    assert "outputs (ok) were all written to" in said.err and said.out.startswith("paper-circle: ok (completed); 4 robots")
     assert json.loads((out / "result.json").read_text())["status"] == "ok"
 
     # a second SIGINT after the last step goes through
