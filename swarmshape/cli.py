@@ -191,6 +191,7 @@ def _simulate(args: argparse.Namespace) -> int:
     sc = _scenario(args)
     out = Path(args.out) if args.out else Path("out") / sc.name
     prepare_directory(out)  # refuse a bad DIR before minutes of work
+    _warn_over_capacity(sc)
     bar = _progress(sc.duration, f"{sc.name} ({sc.count} robots)")
     try:
         result = sc.simulate(progress=bar.update if bar else None)
@@ -210,6 +211,17 @@ def _simulate(args: argparse.Namespace) -> int:
         return 130
     print(f"wrote {', '.join(p.name for p in written)} to {out}")
     return {Status.OK: 0, Status.INTERRUPTED: 130}.get(result.status, 3)
+
+
+def _warn_over_capacity(sc: Scenario) -> None:
+    """Say before the run, not only after it, that the region cannot hold the swarm at spacing r
+    (from a trial: 3,000 robots in a region for about 53 ran for minutes without a word)."""
+    from swarmshape.sim.diagnose import over_capacity
+
+    setup = sc.setup()
+    said = over_capacity(setup.controller, setup.gains.r, setup.count, 0.0)
+    if said is not None:
+        print(f"swarmshape: warning: at t = 0, {said.message}", file=sys.stderr)
 
 
 def _summary(sc: Scenario, result) -> None:

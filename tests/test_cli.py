@@ -181,6 +181,20 @@ def test_a_shorthand_and_a_set_of_the_same_key_must_agree(tmp_path, capsys):
     assert json.loads((out / "result.json").read_text())["robots"] == 2
 
 
+def test_a_swarm_over_the_regions_capacity_is_said_before_the_run(tmp_path, capsys):
+    # From a trial: 3,000 robots in a region that holds about 53 ran for minutes without a
+    # word; the capacity warning came only after the run.  The paper's circle holds ~109 at
+    # r = 0.3 m (sim.diagnose.region_capacity: pi 1.65^2 / (sqrt(3)/2 0.09) = 110 by hand).
+    argv = ["simulate", "paper-circle", "--robots", "200", "--duration", "0.01", "--out", str(tmp_path / "o")]
+    assert main(argv) == 0
+    said = capsys.readouterr()
+    first = said.err.splitlines()[0]
+    assert first.startswith("swarmshape: warning: at t = 0, 200 robots in a region that holds about 1"), said.err
+    assert "they cannot all keep r apart" in first
+    assert main(["simulate", "paper-circle", "--robots", "50", "--duration", "0.01", "--out", str(tmp_path / "p")]) == 0
+    assert "at t = 0" not in capsys.readouterr().err
+
+
 def test_set_and_the_shorthands_are_validated_together(tmp_path):
     """From a trial: ``--set`` was validated against the scenario's own robot count and
     duration before ``--robots`` and ``--duration`` were applied, so valid pairs were refused."""
