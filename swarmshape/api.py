@@ -21,7 +21,7 @@ from swarmshape import sim
 if TYPE_CHECKING:  # the verifier is imported by verify() only
     from swarmshape.verify.outcome import Report
 
-from .scenario import Scenario, ScenarioError, build_scenario, one_value, parse_assignment, parse_scenario, set_key
+from .scenario import SHORTHANDS, Scenario, ScenarioError, build_scenario, one_value, parse_assignment, parse_scenario, set_key
 
 
 def _assignments(assignments: Mapping[str, Any] | Sequence[str]) -> list[tuple[str, Any]]:
@@ -51,19 +51,15 @@ def with_overrides(
     """
     pairs = _assignments(assignments)
     assigned = [(key, value, f"set {key}={value!r}") for key, value in pairs]
-    shorthands = []
-    if robots is not None:
-        shorthands.append(("robots", "robots.count", robots))
-    if duration is not None:
-        shorthands.append(("duration", "simulation.duration", float(duration) if isinstance(duration, int) else duration))
-    if seed is not None:
-        shorthands.append(("seed", "robots.seed", seed))
+    if isinstance(duration, int):
+        duration = float(duration)
     if initial is not None:
-        where = initial.tolist() if isinstance(initial, np.ndarray) else str(Path(initial).resolve())
-        shorthands.append(("initial", "robots.initial", where))
-    for name, key, value in shorthands:  # as the CLI: a shorthand must not silently win over set=
-        one_value(assigned, key, value, f"{name}={value!r}")
-        pairs.append((key, value))
+        initial = initial.tolist() if isinstance(initial, np.ndarray) else str(Path(initial).resolve())
+    given = {"robots": robots, "duration": duration, "seed": seed, "initial": initial}
+    for name, key in SHORTHANDS.items():
+        if (value := given[name]) is not None:  # as the CLI: a shorthand must not silently win over set=
+            one_value(assigned, key, value, f"{name}={value!r}")
+            pairs.append((key, value))
     if not pairs:
         return sc
     raw = copy.deepcopy(dict(sc.raw))

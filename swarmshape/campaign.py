@@ -544,33 +544,20 @@ def _client(scheduler: str | None, workers: int | None):
     # The workers start with SIGINT ignored (a started process keeps an ignored signal):
     # a terminal's Ctrl-C reaches the whole process group, and each worker printed a
     # KeyboardInterrupt traceback while this process stopped the campaign and closed them.
-    with _sigint_ignored():
+    with _sigint(signal.SIG_IGN):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
     with cluster, Client(cluster) as client:
         yield client
 
 
 @contextlib.contextmanager
-def _sigint_ignored():
+def _sigint(handler):
+    """SIGINT handled by ``handler`` (``signal.SIG_IGN``, ``signal.default_int_handler``) for the
+    block, then as before; in the main thread only (signal handlers cannot be set elsewhere)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
-
-
-@contextlib.contextmanager
-def _sigint_raises():
-    """SIGINT raises KeyboardInterrupt while the campaign runs, also in a process that
-    inherited SIGINT ignored (started with ``&`` by a non-interactive shell), as
-    ``simulate``'s own handler makes a run stop: ``kill -INT`` stops either."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    old = signal.signal(signal.SIGINT, handler)
     try:
         yield
     finally:
@@ -599,7 +586,10 @@ def execute(
     journal = Journal(out)
     try:
         if todo:
-            with _sigint_raises(), _client(scheduler, workers) as client:
+            # SIGINT raises KeyboardInterrupt while the campaign runs, also in a process that
+            # inherited it ignored (started with & by a non-interactive shell), as simulate's
+            # own handler makes a run stop: kill -INT stops either
+            with _sigint(signal.default_int_handler), _client(scheduler, workers) as client:
                 facts["workers"] = len(client.scheduler_info().get("workers", {}))
                 facts["scheduler"] = scheduler or "local"
                 wall0 = time.perf_counter()

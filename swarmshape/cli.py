@@ -23,7 +23,16 @@ from swarmshape.sim.state import Status
 from swarmshape.symbolic import SwarmshapeError
 from swarmshape.symbolic.display import display_terms
 
-from .scenario import BUILTIN_SCENARIOS, Scenario, ScenarioError, load_scenario, one_value, parse_assignment, suggest
+from .scenario import (
+    BUILTIN_SCENARIOS,
+    SHORTHANDS,
+    Scenario,
+    ScenarioError,
+    load_scenario,
+    one_value,
+    parse_assignment,
+    suggest,
+)
 
 #: ``verify --budget``: seconds per check.  The slowest check of a shipped or README design, the
 #: symbolic identity of the rotating egg at N = 2 and 3, takes 66 s on a loaded machine, and the
@@ -164,16 +173,11 @@ def _overrides(args: argparse.Namespace) -> list[str]:
     a shorthand and a --set of the same key with different values are refused (:func:`one_value`)."""
     out = list(args.set)
     assigned = [a for a in map(_assigned, args.set) if a is not None]
-    shorthands = (
-        ("robots", "robots.count", lambda v: v),
-        ("duration", "simulation.duration", float),
-        ("seed", "robots.seed", lambda v: v),
-        ("initial", "robots.initial", lambda v: str(Path(v).resolve())),
-    )
-    for option, key, value_of in shorthands:
+    value_of = {"duration": float, "initial": lambda v: str(Path(v).resolve())}
+    for option, key in SHORTHANDS.items():
         if (given := getattr(args, option, None)) is None:
             continue
-        value = value_of(given)
+        value = value_of.get(option, lambda v: v)(given)
         one_value(assigned, key, value, f"--{option} {given}")
         out.append(f"{key}={value!r}")
     return out

@@ -419,6 +419,10 @@ def split_key(key: str, option: str = "--set") -> tuple[str, ...]:
     return tuple(key.strip().split("."))
 
 
+#: The keys the shorthands set (``--robots`` in the CLI, ``robots=`` in Python, ...).
+SHORTHANDS = {"robots": "robots.count", "duration": "simulation.duration", "seed": "robots.seed", "initial": "robots.initial"}
+
+
 def one_value(assigned: Sequence[tuple[str, Any, str]], key: str, value: Any, written: str) -> None:
     """Refuse a shorthand (``--robots 3``, ``robots=3``) whose key an assignment also sets to another value.
 
