@@ -178,8 +178,10 @@ def _overrides(args: argparse.Namespace) -> list[str]:
         if (given := getattr(args, option, None)) is None:
             continue
         value = value_of.get(option, lambda v: v)(given)
-        one_value(assigned, key, value, f"--{option} {given}")
-        out.append(f"{key}={value!r}")
+        # argparse has made "--duration 1" the float 1.0: echoed in errors as typed, "1", not "1.0"
+        written = repr(value).removesuffix(".0") if isinstance(value, float) else repr(value)
+        one_value(assigned, key, value, f"--{option} {written.strip(chr(39))}")
+        out.append(f"{key}={written}")
     return out
 
 
@@ -232,8 +234,8 @@ def _summary(sc: Scenario, result) -> None:
     """The run's one-line summary and a line per warning (``simulate``'s output)."""
     m = result.metrics()
 
-    def num(key: str, spec: str = ".3g") -> str:
-        return "n/a" if m[key] is None else format(m[key], spec)
+    def num(key: str, spec: str = ".3g", unit: str = "") -> str:
+        return "n/a" if m[key] is None else format(m[key], spec) + unit  # "n/a", not "n/a m"
 
     # A run that stopped reports its metrics at the last saved sample, not at the stop (its reason has that time).
     when = (
@@ -244,9 +246,9 @@ def _summary(sc: Scenario, result) -> None:
     print(
         f"{sc.name}: {said}; {m['robots']} robot{'s' if m['robots'] != 1 else ''}, {when}; "
         f"inside {num('fraction_inside', '.0%')}, max violation {num('max_region_violation')}, "
-        f"min distance {num('min_pair_distance')} m, velocity error {num('max_velocity_error')} m/s; "
+        f"min distance {num('min_pair_distance', unit=' m')}, velocity error {num('max_velocity_error', unit=' m/s')}; "
         f"V {num('lyapunov_initial', '.4g')} -> {num('lyapunov_final', '.4g')}; "
-        f"{m['rhs_evaluations']} RHS evaluations ({_method_said(m)}), integration {num('integration_wall_s', '.2f')} s"
+        f"{m['rhs_evaluations']} RHS evaluations ({_method_said(m)}), integration {num('integration_wall_s', '.2f', ' s')}"
     )
     for w in result.warnings:
         print(f"warning: {w.message}")
@@ -305,6 +307,12 @@ def _check_selection(args: argparse.Namespace, names: list[str]) -> None:
                 raise UsageError(
                     f"swarmshape verify: {flag}: unknown check {name!r}{suggest(name, names)}; expected one of: {', '.join(names)}"
                 )
+    left = [n for n in names if (not args.only or n in args.only) and n not in (args.skip or ())]
+    if not left:
+        raise UsageError(
+            f"swarmshape verify: --skip: expected to leave at least one check, got --only {' '.join(args.only or ['(all)'])} "
+            f"and --skip {' '.join(args.skip)}"
+        )
     if args.budget < 0:
         raise UsageError(f"swarmshape verify: --budget: expected seconds >= 0 (0: no budget), got {args.budget:g}")
 

@@ -150,7 +150,15 @@ class Scenario:
     def controller(self) -> Controller:
         """The derived controller terms (Sections 2–6) for this design."""
         box = {name: (lo, hi) for name, lo, hi in self.bounds}
-        return symbolic.derive(self.region, self.path, self.motion, self.model, bounds=box, pair_potential=self.pair_potential)
+        if self.built:  # from_region: the bounds are its bounds= keyword, as derive() names them
+            return symbolic.derive(self.region, self.path, self.motion, self.model, bounds=box, pair_potential=self.pair_potential)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", symbolic.BoundsWarning)
+            ctrl = symbolic.derive(self.region, self.path, self.motion, self.model, bounds=box, pair_potential=self.pair_potential)
+        for w in caught:  # derive() says "bounds.M"; the scenario's key is robots.bounds.M
+            bounds = issubclass(w.category, symbolic.BoundsWarning)
+            warnings.warn(f"robots.{w.message}" if bounds else w.message, w.category, stacklevel=2)
+        return ctrl
 
     @property
     def duration(self) -> float:
@@ -642,8 +650,9 @@ def command_line_error(exc: ScenarioError, source: str, overrides: Sequence[str]
     ``alone()``, the scenario without the command line's values, is accepted.
     """
     message, head = str(exc), f"{source}: "
-    if message.startswith(head) and ": " in message[len(head) :]:
-        field = message[len(head) :].split(": ", 1)[0]
+    unknown = re.match(r"unknown key '([^']+)'", message[len(head) :]) if message.startswith(head) else None
+    if unknown or (message.startswith(head) and ": " in message[len(head) :]):
+        field = unknown.group(1) if unknown else message[len(head) :].split(": ", 1)[0]
         dotted = re.sub(r"\[(\d+)\]", r".\1", field)  # objective[2].k is what --set calls objective.2.k
         for assignment in overrides:
             key = assignment.split("=", 1)[0]

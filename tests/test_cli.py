@@ -167,7 +167,7 @@ def test_a_shorthand_and_a_set_of_the_same_key_must_agree(tmp_path, capsys):
             ["--robots", "3", "--set", "robots.count=0"],
             "robots.count: expected one value, got --robots 3 and --set robots.count=0",
         ),
-        (["--duration", "2", "--set", "simulation.duration = 1"], "got --duration 2.0 and --set simulation.duration = 1"),
+        (["--duration", "2", "--set", "simulation.duration = 1"], "got --duration 2 and --set simulation.duration = 1"),
         (["--seed", "4", "--set", "robots.seed=5"], "robots.seed: expected one value, got --seed 4 and --set robots.seed=5"),
     ):
         assert main(["simulate", "paper-circle", *given, "--out", str(out)]) == 2

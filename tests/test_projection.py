@@ -251,7 +251,8 @@ def test_bounds_that_leave_a_true_parameter_outside_are_said_when_read():
     from swarmshape import load_scenario
 
     sets = ["robots.count=4", "simulation.duration=0.1"]
-    with pytest.warns(S.BoundsWarning, match=r"^bounds.M: the true M = 1 is outside \[2.5, 5.5\]: ") as got:
+    # The scenario's key, robots.bounds.M (derive() alone says bounds.M, its keyword).
+    with pytest.warns(S.BoundsWarning, match=r"^robots\.bounds\.M: the true M = 1 is outside \[2.5, 5.5\]: ") as got:
         load_scenario("paper-circle", ["robots.bounds={M=[2.5, 5.5]}", *sets]).setup()
     assert len([w for w in got if issubclass(w.category, S.BoundsWarning)]) == 1  # once, from derive()
     with warnings.catch_warnings():

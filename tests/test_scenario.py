@@ -347,6 +347,12 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
             ["robots.count=2", "controller.alpha=[1,2,3]"],
             "controller.alpha: expected 1 number or a list of 2 numbers, got [1, 2, 3] (set on the command line: controller.alpha=[1,2,3])",
         ),
+        # an unknown key is the --set's own: said as such, not as "with the command line's ...; the scenario alone is accepted"
+        (
+            ["simulation.rtoll=1e-3"],
+            "unknown key 'simulation.rtoll' (did you mean 'rtol', 'atol'?) (set on the command line: simulation.rtoll=1e-3)",
+        ),
+        (["nonsense.x=1"], "unknown key 'nonsense' (set on the command line: nonsense.x=1)"),
     ],
 )
 def test_a_refused_value_from_the_command_line_is_said_to_come_from_there(sets, said):

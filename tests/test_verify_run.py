@@ -213,6 +213,18 @@ def test_a_misspelt_check_name_gets_the_close_ones(tmp_path, capsys):
         verify.select_checks(only=["capacty"])
 
 
+def test_a_selection_that_leaves_no_check_names_the_flags(tmp_path, capsys):
+    # The CLI names its flags (--only, --skip), not the Python API's keywords (only=, skip=).
+    code = main(["verify", "paper-circle", "--only", "capacity", "--skip", "capacity", "--out", str(tmp_path / "v")])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "swarmshape: error: swarmshape verify: --skip: expected to leave at least one check, "
+        "got --only capacity and --skip capacity"
+    ]
+    assert not (tmp_path / "v").exists()
+
+
 def test_cli_verify_budget_stops_a_slow_check(registry, monkeypatch, tmp_path, capsys):
     _replace_check(registry, "capacity", lambda ctx: time.sleep(60))
     code = main(["verify", "paper-circle", "--only", "capacity", "--budget", "1", "--out", str(tmp_path / "v")])
