@@ -150,14 +150,14 @@ class Scenario:
     def controller(self) -> Controller:
         """The derived controller terms (Sections 2–6) for this design."""
         box = {name: (lo, hi) for name, lo, hi in self.bounds}
-        if self.built:  # from_region: the bounds are its bounds= keyword, as derive() names them
-            return symbolic.derive(self.region, self.path, self.motion, self.model, bounds=box, pair_potential=self.pair_potential)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", symbolic.BoundsWarning)
-            ctrl = symbolic.derive(self.region, self.path, self.motion, self.model, bounds=box, pair_potential=self.pair_potential)
-        for w in caught:  # derive() says "bounds.M"; the scenario's key is robots.bounds.M
-            bounds = issubclass(w.category, symbolic.BoundsWarning)
-            warnings.warn(f"robots.{w.message}" if bounds else w.message, w.category, stacklevel=2)
+            ctrl = symbolic.derive(
+                self.region, self.path, self.motion, self.model, bounds=box, pair_potential=self.pair_potential
+            )
+        for w in caught:  # derive() says "bounds.M" (its keyword, as from_region's); a file's key is robots.bounds.M
+            renamed = issubclass(w.category, symbolic.BoundsWarning) and not self.built
+            warnings.warn(f"robots.{w.message}" if renamed else w.message, w.category, stacklevel=2)
         return ctrl
 
     @property
