@@ -20,6 +20,7 @@ import itertools
 import warnings
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 import sympy as sp
@@ -67,16 +68,59 @@ def _kink_arguments(expr: sp.Expr) -> list[sp.Expr]:
     return [a for a in args if a.free_symbols]
 
 
-def smoothness_issues(
-    obj: Objective, *, box: float = 3.0, samples: int = 64, seed: int = 0
-) -> list[tuple[str, np.ndarray, bool]]:
-    """Points where ∇f_l is not continuous, found by sampling the kink sets.
+class SmoothnessIssue(NamedTuple):
+    """A place where f_l is not C¹ (:func:`smoothness_issues`).
+
+    Attributes
+    ----------
+    description
+        What is wrong, in words ("the gradient of f jumps by 0.5 (relative) where x1 = 0").
+    point
+        A body point on the set where it is wrong.
+    masked
+        Whether the terms of (7) never see it: f_l < 0 at a kink (``max(0, f)`` hides it
+        from Δξ), or an edge of f_l's domain.  The paper's premise is still broken.
+    edge
+        True for an edge of f_l's domain (f_l not defined beyond it: log, sqrt), False for a kink.
+    barrier
+        For an edge: whether f_l grows without bound towards it from the side where it is
+        defined, so that the potential (4), and with it V (23), holds a robot that starts
+        where f_l is defined off the edge.  False for a kink.
+    """
+
+    description: str
+    point: np.ndarray
+    masked: bool
+    edge: bool = False
+    barrier: bool = False
+
+
+#: Distances from a domain edge at which f_l is evaluated to tell whether it grows without bound towards it.
+EDGE_DISTANCES = (1e-3, 1e-6, 1e-9, 1e-12)
+
+
+def _towards_edge(f_num, p: np.ndarray, inward: np.ndarray) -> tuple[str, float]:
+    """How f behaves along p + δ·inward as δ → 0 (sampled at EDGE_DISTANCES): "rises" or "falls" without
+    bound, or "finite"; and its value nearest the edge.
+
+    Without bound: monotone at every sample and by at least 10 from 1e-3 to 1e-12 (log δ moves
+    by 20.7 there, δ^(-1/2) by 3·10⁴; a finite limit, sqrt(δ) − 1 → −1, by less than 0.04).
+    """
+    with np.errstate(all="ignore"):
+        vals = np.array([float(f_num(p + d * inward)) for d in EDGE_DISTANCES])
+    steps = np.diff(vals)
+    if np.all(np.isfinite(vals)) and abs(vals[-1] - vals[0]) >= 10.0 and (np.all(steps > 0) or np.all(steps < 0)):
+        return ("rises" if steps[0] > 0 else "falls"), float(vals[-1])
+    return "finite", float(vals[-1])
+
+
+def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, seed: int = 0) -> list[SmoothnessIssue]:
+    """Points where ∇f_l is not continuous, or where f_l stops being defined, found by sampling the kink sets.
 
     Returns
     -------
-    list of (description, point, masked)
-        ``masked`` is True when f < 0 there, so ``max(0, f)`` hides the kink from
-        Δξ (7); the paper's premise is still broken.
+    list of SmoothnessIssue
+        At most one per non-smooth atom's argument.
     """
     z = obj.symbols
     grad = sp.Matrix([obj.expr]).jacobian(z)
@@ -117,14 +161,23 @@ def smoothness_issues(
                     break
                 jumps.append(np.linalg.norm(ga - gb) / (1.0 + np.linalg.norm(ga) + np.linalg.norm(gb)))
             if domain_edge:
-                issues.append((f"{obj.label or 'f'} is not defined beyond {u} = 0 (robots there make a run diverge)", p, True))
+                inward = normal if np.isfinite(fa) else -normal
+                trend, near = _towards_edge(f_num, p, inward)
+                barrier = trend == "rises"
+                how = {
+                    "rises": "f rises without bound towards it, so the potential (4) holds robots that start where f is defined off it",
+                    "falls": "f falls without bound towards it: robots in the region can reach it",
+                    "finite": f"f stays finite towards it ({near:.3g} at 1e-12 from it): robots can reach it",
+                }[trend]
+                desc = f"{obj.label or 'f'} is not defined beyond {u} = 0 (robots there make a run diverge; {how})"
+                issues.append(SmoothnessIssue(desc, p, True, edge=True, barrier=barrier))
                 break
             if finite and (jumps[1] < 1e-3 or jumps[1] < 0.05 * jumps[0]):
                 continue
             what = "is not finite" if not finite else f"jumps by {jumps[1]:.3g} (relative)"
             with np.errstate(all="ignore"):
                 masked = bool(float(f_num(p)) < -1e-9)
-            issues.append((f"the gradient of {obj.label or 'f'} {what} where {u} = 0", p, masked))
+            issues.append(SmoothnessIssue(f"the gradient of {obj.label or 'f'} {what} where {u} = 0", p, masked))
             break
     return issues
 
@@ -138,12 +191,12 @@ def check_smoothness(region: Region, *, strict: bool = True) -> None:
         When ``strict`` and a discontinuity lies where f ≥ 0 (where it reaches Δξ).
     """
     for l, obj in enumerate(region.objectives):
-        for desc, point, masked in smoothness_issues(obj):
-            where = "[" + ", ".join(f"{v:.4g}" for v in point) + "]"
-            msg = f"objective[{l + 1}].expr: expected continuous first partials (C¹), but {desc}, e.g. at body point {where}"
-            if strict and not masked:
+        for issue in smoothness_issues(obj):
+            where = "[" + ", ".join(f"{v:.4g}" for v in issue.point) + "]"
+            msg = f"objective[{l + 1}].expr: expected continuous first partials (C¹), but {issue.description}, e.g. at body point {where}"
+            if strict and not issue.masked:
                 raise RegionError(msg)
-            note = "" if "not defined" in desc else " (inside, where max(0, f) masks it)" if masked else ""
+            note = " (inside, where max(0, f) masks it)" if issue.masked and not issue.edge else ""
             warnings.warn(msg + note, RegionWarning, stacklevel=2)
 
 

@@ -69,4 +69,4 @@ def deltas_removable(region: Region) -> bool:
     f_l ≥ 0.  A kink where f_l < 0 is masked: max(0, f_l) and H(f_l, 0) vanish on a
     neighbourhood of it, and so does every term it could reach.
     """
-    return all(masked for obj in region.objectives for _, _, masked in smoothness_issues(obj))
+    return all(issue.masked for obj in region.objectives for issue in smoothness_issues(obj))

@@ -11,6 +11,7 @@ import pytest
 import swarmshape.symbolic as S
 import sympy as sp
 from designs import gains
+from swarmshape.symbolic.checks import smoothness_issues
 from swarmshape.verify.checks import random_state
 
 from swarmshape import codegen, load_scenario, sim, verify
@@ -366,6 +367,30 @@ def test_vdot_identity_is_judged_where_the_objectives_are_defined(recwarn):
     t = float(x.uniform(0, 10))
     Z = geo.interior_point + x.normal(scale=0.8 * geo.bounding_radius, size=(12, 2))
     assert a[0] == t and np.array_equal(a[1][3:6], (S.Path.paper(2).at(t)[0] + Z)[3:6])
+
+
+@pytest.mark.parametrize(
+    ("cut", "trend", "status"),
+    [
+        # f = 1 - log(x1 + 2): at δ from the edge x1 = -2, f = 1 - log δ, which rises by
+        # log(1e9) = 20.7 from δ = 1e-3 to 1e-12: the potential keeps robots off the edge
+        (lambda x1: 1 - sp.log(x1 + 2), "rises without bound", "warning"),
+        # f = log(x1 + 2) - 1 = log δ - 1 falls towards the edge: it is inside the region's side
+        (lambda x1: sp.log(x1 + 2) - 1, "falls without bound", "failed"),
+        # f = sqrt(δ) - 3 -> -3: finite at the edge, nothing keeps a robot from crossing it
+        (lambda x1: sp.sqrt(x1 + 2) - 3, "stays finite towards it (-3 at 1e-12", "failed"),
+    ],
+)
+def test_an_edge_of_an_objectives_domain_is_judged_by_what_f_does_there(cut, trend, status):
+    # From a trial: every domain edge read "(masked: f < 0 there)" and a warning, also where f
+    # rises to +inf there (it is outside) and where robots in the region can reach it.
+    x1, _ = S.body_symbols(2)
+    region = S.circle(2.0) & S.Region((S.Objective(cut(x1), 2),), "cut")
+    (issue,) = smoothness_issues(region.objectives[1])
+    assert issue.edge and issue.masked and issue.barrier == (status == "warning")
+    assert issue.point[0] == pytest.approx(-2.0)
+    c = statuses(ctx_for(S.derive(region)), ["objective_conditions"])["objective_conditions"]
+    assert c.status == status and trend in c.detail and "masked" not in c.detail, c.detail
 
 
 @pytest.mark.slow

@@ -431,11 +431,16 @@ def objective_conditions(ctx: Context) -> Check:
     notes, failed, warn = [], False, False
     kinked = set()
     for l, obj in enumerate(region.objectives):
-        for desc, _, masked in smoothness_issues(obj):
-            notes.append(f"objective {l + 1}: {desc}" + (" (masked: f < 0 there)" if masked else ""))
-            failed |= not masked
-            warn |= masked
-            if not masked:
+        for issue in smoothness_issues(obj):
+            # A kink where f < 0 is masked by max(0, f); an edge of f's domain is harmless only
+            # where f rises without bound towards it (the potential keeps robots off it).
+            harmless = issue.barrier if issue.edge else issue.masked
+            notes.append(
+                f"objective {l + 1}: {issue.description}" + (" (masked: f < 0 there)" if issue.masked and not issue.edge else "")
+            )
+            failed |= not harmless
+            warn |= harmless
+            if not issue.masked:
                 kinked.add(l)
     try:
         geo = geometry(region)
