@@ -149,7 +149,14 @@ def lyapunov_figure(result: Result) -> Figure:
     """V(t) of (23) and the closed form of V̇ (29) along the run (a Figure not registered with pyplot)."""
     fig = Figure(figsize=(7, 6), layout="constrained")
     a1, a2 = fig.subplots(2, 1, sharex=True)
-    a1.semilogy(result.times, np.maximum(result.lyapunov, 1e-300), color="C0")
+    V = np.maximum(result.lyapunov, 1e-300)
+    seen = V[np.isfinite(V)]
+    if len(seen) and seen.max() < 10 * seen.min():
+        # within a decade a log axis labels every tick 3.07×10¹, 3.06×10¹, ...: plain numbers read better
+        a1.plot(result.times, V, color="C0")
+        a1.ticklabel_format(axis="y", useOffset=False)
+    else:
+        a1.semilogy(result.times, V, color="C0")
     a1.set_ylabel("V (23)")
     a1.set_title(f"{result.name}: Lyapunov-like function (status {result.status})")
     a2.plot(result.times, result.vdot, color="C3")

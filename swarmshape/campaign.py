@@ -383,6 +383,20 @@ def summarise(rows: list[dict[str, Any]], varied: Sequence[str], planned: int, e
     }
 
 
+def _no_noise_zoom(ax, ys: list[float]) -> None:
+    """A metric equal across runs to 1e-9 (relative) is drawn as one value: matplotlib would
+    zoom into the difference and label the axis with an offset ("1e-12 + 3e-1")."""
+    ys = [y for y in ys if math.isfinite(y)]
+    if not ys:
+        return
+    lo, hi = min(ys), max(ys)
+    scale = max(abs(lo), abs(hi))
+    if hi - lo <= 1e-9 * scale:
+        pad = 0.05 * scale if scale > 0 else 1.0
+        ax.set_ylim(lo - pad, hi + pad)
+    ax.ticklabel_format(axis="y", useOffset=False)
+
+
 def summary_figure(rows: list[dict[str, Any]], varied: Sequence[str]):
     """Success rate and the key metrics against each varied key (one column per key).
 
@@ -428,6 +442,8 @@ def summary_figure(rows: list[dict[str, Any]], varied: Sequence[str]):
                         ax.plot(*zip(*means), "-", color="C1", label="mean")
                 if bad:
                     ax.plot(*zip(*bad), "x", color="C3", label="not ok")
+                if pts:
+                    _no_noise_zoom(ax, [y for _, y in pts])
             ax.set_ylabel(panel, fontsize=8)
             if not numeric:
                 ax.set_xticks(list(pos.values()), [str(v) for v in xs], fontsize=7)

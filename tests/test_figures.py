@@ -3,10 +3,12 @@ campaign's summary never joins one seed to the next with a line."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import swarmshape.symbolic as S
 from designs import gains
-from swarmshape.sim.output import snapshots_figure
+from swarmshape.sim.output import lyapunov_figure, snapshots_figure
 
 from swarmshape import sim
 from swarmshape.campaign import summary_figure
@@ -53,3 +55,40 @@ def test_seeds_are_points_with_their_mean_not_a_joined_line():
     # a varied parameter is still drawn as a line through its means
     fig = summary_figure(_rows("controller.alpha"), ["controller.alpha"])
     assert any(line.get_label() == "mean" and line.get_linestyle() == "-" for ax in fig.axes for line in ax.get_lines())
+
+
+def test_a_metric_equal_up_to_rounding_is_drawn_flat_without_an_offset():
+    # From a trial: a metric that differed across runs only by rounding was drawn as a spread
+    # with an offset label ("1e-12 + 3e-1"); the panel shows one value, 0.3, in plain ticks.
+    # (Spreads below ~1e-15 relative matplotlib itself treats as one value.)
+    rows = _rows("controller.alpha")
+    for k, r in enumerate(rows):
+        r["min_pair_distance"] = 0.3 + k * 1e-12
+    fig = summary_figure(rows, ["controller.alpha"])
+    fig.canvas.draw()
+    (ax,) = [a for a in fig.axes if a.get_ylabel() == "min_pair_distance"]
+    lo, hi = ax.get_ylim()
+    assert lo < 0.3 * 0.96 and hi > 0.3 * 1.04  # ±5 % of the value, not ±1e-12
+    assert ax.yaxis.get_offset_text().get_text() == ""
+    # a real spread is left to matplotlib (lyapunov_final 100..104)
+    (lv,) = [a for a in fig.axes if a.get_ylabel() == "lyapunov_final"]
+    assert 99 < lv.get_ylim()[0] < 100 and 104 < lv.get_ylim()[1] < 105
+
+
+def test_v_within_a_decade_is_drawn_on_a_linear_axis_and_otherwise_on_a_log_one():
+    # From a trial: V from 30.7 to 30.6 on a log axis labelled each tick 3.07×10¹, 3.06×10¹, ...
+    ctrl = S.derive(S.circle(1.5))
+
+    setup = sim.Setup(
+        name="c", controller=ctrl, gains=gains(), count=4, estimate=(0.5, 0.0), initial="inside",
+        initial_velocity="zero", seed=0, alpha=np.full(4, 70.0), settings=sim.Settings(duration=0.1, output_step=0.05),
+    )  # fmt: skip
+    short = sim.simulate(setup)
+    assert short.lyapunov.max() < 10 * short.lyapunov.min()  # the premise: V barely moves in 0.1 s
+    fig = lyapunov_figure(short)
+    fig.canvas.draw()
+    assert fig.axes[0].get_yscale() == "linear" and fig.axes[0].yaxis.get_offset_text().get_text() == ""
+    # the same run's V replaced by one that falls from 1000 by e^-50 (what the figure draws is
+    # chosen from V alone): a log axis
+    falling = dataclasses.replace(short, lyapunov=1000 * np.exp(-500 * short.times))
+    assert lyapunov_figure(falling).axes[0].get_yscale() == "log"
