@@ -3,13 +3,14 @@
 The regressor (19) is extracted automatically as the Jacobian of
 ``M ẍ_r + C ẋ_r + D ẋ_r + g`` with respect to θ; a model that is not linear in θ is
 refused with the offending term.  The structural premises (M symmetric, Ṁ − 2C
-skew-symmetric, M and D positive definite) are checked and reported by
-:meth:`RobotModel.properties`: proved symbolically where SymPy can, otherwise checked
-at random points and reported as such, never assumed.
+skew-symmetric, M positive definite, D positive semidefinite) are checked and reported
+by :meth:`RobotModel.properties`: proved symbolically where SymPy can (:func:`definiteness`,
+Sylvester's criterion), otherwise checked at random points and reported as such, never assumed.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -189,17 +190,18 @@ class RobotModel:
                         "Mdot - 2C skew-symmetric", "failed", f"S + S^T = {sym.tolist()}, max |.| = {worst:.3g} at random points"
                     )
                 )
-        for key in ("M", "D"):
-            mat = getattr(self, key)
-            lo = self._sample_min_eig(mat, samples, seed)
-            status = "numeric" if lo > 0 else "failed"
-            out.append(
-                Property(
-                    f"{key} positive definite",
-                    status,
-                    f"smallest eigenvalue of the symmetric part {lo:.4g} over {samples} random points at the true parameters",
-                )
-            )
+        # As verify's model_structure: M positive definite, D positive semidefinite, at the true θ,
+        # proved by Sylvester's criterion where SymPy signs the minors, else sampled (and said so).
+        true = {p: sp.nsimplify(v, rational=True) for p, v in zip(self.parameters, self.true_values)}
+        for key, strict, what in (("M", True, "positive definite"), ("D", False, "positive semidefinite")):
+            holds, how = definiteness(getattr(self, key).xreplace(true), strict)
+            if holds is not None:
+                out.append(Property(f"{key} {what}", "proved" if holds else "failed", f"{how}, at the true parameters"))
+                continue
+            lo = self._sample_min_eig(getattr(self, key), samples, seed)
+            ok = lo > 0 if strict else lo >= -1e-12
+            detail = f"not proved by SymPy; smallest eigenvalue of the symmetric part {lo:.4g} over {samples} random points at the true parameters"
+            out.append(Property(f"{key} {what}", "numeric" if ok else "failed", detail))
         return out
 
     def _sample_points(self, samples: int, seed: int) -> list[dict[sp.Symbol, float]]:
@@ -229,6 +231,39 @@ class RobotModel:
         from .latex import model_latex
 
         return model_latex(self)
+
+
+def definiteness(mat: sp.Matrix, strict: bool) -> tuple[bool | None, str]:
+    """Whether the symmetric part of ``mat`` (numbers substituted for θ) is positive (semi)definite for every x, by SymPy.
+
+    Sylvester's criterion: with ``strict`` every leading principal minor positive (definite),
+    else every principal minor non-negative (semidefinite), each decided by SymPy's
+    assumptions on the real position symbols.
+
+    Returns
+    -------
+    tuple
+        ``(True, how)`` proved, ``(False, how)`` proved not to hold (a minor that is
+        never positive, or negative), ``(None, "")`` when SymPy cannot decide.
+    """
+    A = (mat + mat.T) / 2
+    n = A.shape[0]
+    if strict:
+        minors = [list(range(k + 1)) for k in range(n)]
+    else:
+        minors = [list(c) for k in range(1, n + 1) for c in itertools.combinations(range(n), k)]
+    verdicts = []
+    for idx in minors:
+        minor = sp.simplify(A.extract(idx, idx).det())
+        holds = minor.is_positive if strict else minor.is_nonnegative
+        if holds is False:
+            rows = ", ".join(str(i + 1) for i in idx)
+            return False, f"the principal minor of rows {rows} is {minor}, {'never positive' if strict else 'negative'}"
+        verdicts.append(holds)
+    if all(verdicts):
+        what = "leading principal minor" if strict else "principal minor"
+        return True, f"every {what} is {'positive' if strict else 'non-negative'} for every x (Sylvester)"
+    return None, ""
 
 
 def _params(names: Sequence[str]) -> tuple[sp.Symbol, ...]:

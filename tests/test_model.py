@@ -31,8 +31,10 @@ def test_structural_properties_proved_for_shipped_models():
         props = {p.name: p.status for p in build(2).properties()}
         assert props["M symmetric"] == "proved"
         assert props["Mdot - 2C skew-symmetric"] == "proved"
-        assert props["M positive definite"] == "numeric"
-        assert props["D positive definite"] == "numeric"
+        # proved by Sylvester's criterion at the true parameters, as verify's model_structure does
+        # (show said "numeric over 20 random points" of the same model verify proved)
+        assert props["M positive definite"] == "proved"
+        assert props["D positive semidefinite"] == "proved"
 
 
 def _toy(M=None, C=None, D=None, g=None, params=("m", "b"), values=(1.0, 0.5)):

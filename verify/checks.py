@@ -22,7 +22,7 @@ import sympy as sp
 from swarmshape.sim.neighbours import both_orders
 from swarmshape.symbolic import Controller, Gains, RegionError, almost_everywhere, geometry, potentials
 from swarmshape.symbolic.checks import region_values, smoothness_issues
-from swarmshape.symbolic.model import reference_symbols
+from swarmshape.symbolic.model import definiteness, reference_symbols
 
 from swarmshape import codegen, sim
 
@@ -304,39 +304,6 @@ def skew_symmetry(ctx: Context) -> Check:
     return Check("skew_symmetry", status, None, 1e-10, f"{how}: {prop.detail}")
 
 
-def definiteness(mat: sp.Matrix, strict: bool) -> tuple[bool | None, str]:
-    """Whether the symmetric part of ``mat`` (numbers substituted for θ) is positive (semi)definite for every x, by SymPy.
-
-    Sylvester's criterion: with ``strict`` every leading principal minor positive (definite),
-    else every principal minor non-negative (semidefinite), each decided by SymPy's
-    assumptions on the real position symbols.
-
-    Returns
-    -------
-    tuple
-        ``(True, how)`` proved, ``(False, how)`` proved not to hold (a minor that is
-        never positive, or negative), ``(None, "")`` when SymPy cannot decide.
-    """
-    A = (mat + mat.T) / 2
-    n = A.shape[0]
-    if strict:
-        minors = [list(range(k + 1)) for k in range(n)]
-    else:
-        minors = [list(c) for k in range(1, n + 1) for c in itertools.combinations(range(n), k)]
-    verdicts = []
-    for idx in minors:
-        minor = sp.simplify(A.extract(idx, idx).det())
-        holds = minor.is_positive if strict else minor.is_nonnegative
-        if holds is False:
-            rows = ", ".join(str(i + 1) for i in idx)
-            return False, f"the principal minor of rows {rows} is {minor}, {'never positive' if strict else 'negative'}"
-        verdicts.append(holds)
-    if all(verdicts):
-        what = "leading principal minor" if strict else "principal minor"
-        return True, f"every {what} is {'positive' if strict else 'non-negative'} for every x (Sylvester), proved"
-    return None, ""
-
-
 def sampled_horizon(ctx: Context) -> float:
     """The times t in [0, horizon] at which :func:`_sampled_eigenvalue` samples: 10 s, or the
     run's duration when it is longer (from a trial: a D that turns indefinite where the path
@@ -373,7 +340,7 @@ def model_structure(ctx: Context) -> Check:
     """The model premises of Section 1: M symmetric, M positive definite, D positive semidefinite, g of the dimension.
 
     M and D are taken at the true parameters θ; definiteness is proved by Sylvester's
-    criterion where SymPy can (:func:`definiteness`), else sampled over the region's box
+    criterion where SymPy can (:func:`~swarmshape.symbolic.model.definiteness`), else sampled over the region's box
     (:func:`_sampled_eigenvalue`) and said so.  ``failed`` names each premise that does not
     hold; the value is how many fail.
     """
@@ -393,6 +360,7 @@ def model_structure(ctx: Context) -> Check:
         mat = sp.Matrix(getattr(m, key)).xreplace(true)
         sym = "" if symmetric and key == "M" else " (its symmetric part)"
         holds, how = definiteness(mat, strict)
+        how += ", proved" if holds else ""
         if holds is None:
             low, where = _sampled_eigenvalue(ctx, mat)
             holds = low > 0 if strict else low >= -ROUNDING_TOL
