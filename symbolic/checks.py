@@ -26,7 +26,7 @@ import numpy as np
 import sympy as sp
 
 from .errors import RegionError
-from .rays import Growth, radial_growth, sphere_directions
+from .rays import Growth, polynomial_growth, radial_growth, sphere_directions
 from .region import Objective, Region
 from .store import stored
 
@@ -327,7 +327,11 @@ def _sampled_geometry(region: Region, seed: int, r_max: float) -> Geometry:
     centre, worst = _interior_point(region, values, rng, scale)
     dirs = sphere_directions(n, 720 if n == 2 else 2000)
     radii = np.geomspace(1e-3, r_max, 400)
-    dirs = _check_bounded(values, centre, dirs, radii, rng, r_max)
+    # Directions along which a polynomial objective is constant on every line (a tube's axis,
+    # a half-plane's edge): the sampled rays miss them by some angle and exit at 1/sin of it,
+    # so an infinite 3D tube read as bounded within 263; they are tried exactly as well.
+    lines = [u for o in region.objectives if (g := polynomial_growth(o.expr, o.symbols)) is not None for u in g.bounded_along]
+    dirs = _check_bounded(values, centre, dirs, radii, rng, r_max, np.array(lines).reshape(-1, n))
     bound = _far_extent(values, centre, dirs, radii)
     per, pot = radial_growth(region, centre=centre, reach=max(bound, scale), dirs=dirs)
     area = _monte_carlo_volume(values, centre, bound, rng)
@@ -393,9 +397,13 @@ def _interior_point(region: Region, values, rng: np.random.Generator, scale: flo
 
 
 def _check_bounded(
-    values, centre: np.ndarray, dirs: np.ndarray, radii: np.ndarray, rng: np.random.Generator, r_max: float
-) -> np.ndarray:
+    values, centre: np.ndarray, dirs: np.ndarray, radii: np.ndarray, rng: np.random.Generator, r_max: float,
+    lines: np.ndarray | None = None,
+) -> np.ndarray:  # fmt: skip
     """``dirs`` with the refined farthest-reaching directions appended, once every ray leaves the region.
+
+    ``lines`` are further directions tried (not appended): those along which an objective is
+    constant, where the region, if it holds the centre's line, is unbounded.
 
     Raises
     ------
@@ -411,6 +419,11 @@ def _check_bounded(
         first = np.where(out.any(axis=1), out.argmax(axis=1), -1)
         return np.where(first >= 0, radii[np.maximum(first, 0)], np.inf)
 
+    if lines is not None and len(lines):
+        along = exit_radius(lines)
+        if not np.all(np.isfinite(along)):
+            d = lines[int(np.argmax(along))]
+            raise _extends_beyond(r_max, d, centre)
     ex = exit_radius(dirs)
     # Refine around the directions that reach farthest: a thin unbounded strip is found
     # by climbing the exit radius, which grows without bound towards the strip's axis.
@@ -429,10 +442,7 @@ def _check_bounded(
         dirs = np.vstack([dirs, d])
     if not np.all(np.isfinite(ex)):
         d = dirs[int(np.argmax(ex))]
-        raise RegionError(
-            f"region: expected a bounded region, got one that extends beyond {r_max:g} along direction "
-            f"{(np.round(d, 4) + 0.0).tolist()} from {(np.round(centre, 4) + 0.0).tolist()}"
-        )
+        raise _extends_beyond(r_max, d, centre)
     # A ray that leaves the region and comes back in is not bounded either: a trial's
     # x1² + 2 x2² + 0.2 x1³ − 1.5 ≤ 0 leaves at x1 ≈ −1.1 and is inside again from x1 ≈ −5 on.
     with np.errstate(all="ignore"):
@@ -444,6 +454,13 @@ def _check_bounded(
             f"{(np.round(d, 4) + 0.0).tolist()} from {(np.round(centre, 4) + 0.0).tolist()}, after leaving it"
         )
     return dirs
+
+
+def _extends_beyond(r_max: float, d: np.ndarray, centre: np.ndarray) -> RegionError:
+    return RegionError(
+        f"region: expected a bounded region, got one that extends beyond {r_max:g} along direction "
+        f"{(np.round(d, 4) + 0.0).tolist()} from {(np.round(centre, 4) + 0.0).tolist()}"
+    )
 
 
 def _monte_carlo_volume(values, centre: np.ndarray, bound: float, rng: np.random.Generator) -> float:

@@ -524,6 +524,12 @@ def potential_growth(
                     f"is positive definite ({method}), and max_l f_l is at least their mean"
                 )
                 return Growth(unbounded=True, sign=1, proved=exact, how=how)
+    common = _bounded_together(region, objectives)
+    if common:
+        # rays that miss these directions by any angle see P_G grow (the tube x1² + x2² − 1 in
+        # 3D grows like ρ² sin²θ off its axis): sampling alone passed it as unbounded
+        how = f"proved: every objective stays bounded along {directions_in_words(common)}, and so does P_G"
+        return Growth(unbounded=False, sign=0, proved=True, how=how, bounded_along=common)
     ks = np.array([o.k for o in region.objectives])
     logs, signs = logv(_far_points(centre, dirs, reach), offsets=True)
     with np.errstate(all="ignore"):
@@ -536,6 +542,26 @@ def potential_growth(
     bad = dirs[~grows]
     how = f"{sampled}: P_G does not grow along {len(bad)} of them, e.g. {directions_in_words(bad[:1])}"
     return Growth(unbounded=False, sign=0, proved=False, how=how, bounded_along=tuple(map(tuple, bad)))
+
+
+def _bounded_together(region: Region, objectives: Sequence[Growth]) -> tuple[tuple[float, ...], ...]:
+    """Directions u along which every objective is proved to stay bounded, on one common line: then P_G is too.
+
+    A polynomial objective's :attr:`Growth.bounded_along` are directions along which it is
+    constant on every parallel line (an affine f's level directions, a singular quadratic's
+    kernel where it has no slope); another's are limits along rays from its own centre, so
+    those count only when every objective has the same centre.
+    """
+    if not objectives or not all(g.proved and g.bounded_along for g in objectives):
+        return ()
+    one_centre = len({tuple(o.offset) for o in region.objectives}) == 1
+    if not one_centre and not all(polynomial_growth(o.expr, o.symbols) is not None for o in region.objectives):
+        return ()
+    return tuple(
+        u
+        for u in objectives[0].bounded_along
+        if all(any(np.allclose(u, w, atol=1e-9) for w in g.bounded_along) for g in objectives[1:])
+    )
 
 
 def radial_growth(

@@ -115,6 +115,27 @@ def test_half_plane_alone_is_not_radially_unbounded():
         S.geometry(S.half_plane())
 
 
+def test_an_infinite_3d_tube_is_refused_and_its_potential_is_proved_bounded():
+    # From a trial: x1² + x2² − 1 in 3D was read as bounded within 263 and its potential as
+    # radially unbounded (sampled): rays at angle θ from the x3 axis exit at 1/sin θ and see
+    # P_G grow like ρ⁴ sin⁴θ, so no sampled ray shows the axis, along which f = −1 for ever.
+    x1, x2, x3 = S.body_symbols(3)
+    tube = S.Region((S.Objective(x1**2 + x2**2 - 1, 3),), "tube")
+    _, pot = radial_growth(tube)
+    assert not pot.unbounded and pot.proved and pot.where_bounded() == "the x3 axis", pot.how
+    assert "every objective stays bounded along the x3 axis" in pot.how
+    with pytest.raises(
+        S.RegionError, match=r"bounded region, got one that extends beyond 1e\+06 along direction \[0.0, 0.0, -?1.0\]"
+    ):
+        S.geometry(tube)
+    # tilted: (x1 − x3)² + x2² − 1 is constant along (1, 0, 1)/√2, off every sampled axis
+    tilted = S.Region((S.Objective((x1 - x3) ** 2 + x2**2 - 1, 3),), "tilted")
+    with pytest.raises(S.RegionError, match=r"extends beyond 1e\+06 along direction \[-?0.7071, 0.0, -?0.7071\]"):
+        S.geometry(tilted)
+    # closed by a slab it is bounded (test_cylinder_...): the slab is not bounded along x3
+    assert S.geometry(tube & S.Region((S.Objective(x3**2 - 1, 3),), "slab")).potential_unbounded
+
+
 def test_polygon_edges_each_bounded_along_their_edge_their_sum_not():
     geo = S.geometry(S.square(2.0))
     # Edges of the axis-aligned square: ±x2 − 1 constant along x1, ±x1 − 1 constant along x2.
