@@ -193,7 +193,8 @@ def check_smoothness(region: Region, *, strict: bool = True) -> None:
     for l, obj in enumerate(region.objectives):
         for issue in smoothness_issues(obj):
             where = "[" + ", ".join(f"{v:.4g}" for v in issue.point) + "]"
-            msg = f"objective[{l + 1}].expr: expected continuous first partials (C¹), but {issue.description}, e.g. at body point {where}"
+            expected = "an objective defined everywhere" if issue.edge else "continuous first partials (C¹)"
+            msg = f"objective[{l + 1}].expr: expected {expected}, but {issue.description}, e.g. at body point {where}"
             if strict and not issue.masked:
                 raise RegionError(msg)
             note = " (inside, where max(0, f) masks it)" if issue.masked and not issue.edge else ""
@@ -265,7 +266,9 @@ class Geometry:
                 continue
             where = g.where_bounded()
             lead = (
-                f"objective {l + 1} stays bounded along {where}"
+                f"objective {l + 1} has no real value far along {where}"
+                if g.undefined
+                else f"objective {l + 1} stays bounded along {where}"
                 if where
                 else f"|f| of objective {l + 1} does not tend to infinity"
             )

@@ -77,7 +77,11 @@ class Growth:
     how
         The method and its finding, in plain words.
     bounded_along
-        Unit directions u along which f(ρu) stays bounded as ρ → ∞.
+        Unit directions u along which f(ρu) stays bounded as ρ → ∞ (with ``undefined``: along
+        which it has no real value far out).
+    undefined
+        f (for the potential, some f_l) has no real value far along some rays (log of a
+        negative number): ``bounded_along`` are those rays.
     """
 
     unbounded: bool
@@ -85,6 +89,7 @@ class Growth:
     proved: bool
     how: str
     bounded_along: tuple[tuple[float, ...], ...] = ()
+    undefined: bool = False
 
     def where_bounded(self) -> str:
         """The directions in :attr:`bounded_along`, in words ("the x3 axis")."""
@@ -244,6 +249,15 @@ def ray_limit(g: sp.Expr, rho: sp.Symbol = RHO) -> sp.Expr | None:
     except (NotImplementedError, ValueError, TypeError, RecursionError):
         return None
     return lim if lim in (sp.oo, -sp.oo) or (lim.is_number and lim.is_finite and lim.is_real) else None
+
+
+def _real_far(g: sp.Expr, rho: sp.Symbol = RHO) -> bool:
+    """Whether g(ρ) has a real value at ρ = 10⁶ (False for log or sqrt of a negative number there)."""
+    try:
+        v = complex(sp.N(g.subs(rho, 10**6), 30))
+    except (TypeError, ValueError, ZeroDivisionError, OverflowError):
+        return True  # not evaluable here: ray_limit decides, or leaves it to the sampling
+    return abs(v.imag) <= 1e-12 * max(1.0, abs(v.real)) if math.isfinite(v.real) and math.isfinite(v.imag) else True
 
 
 def exact_directions(n: int) -> list[tuple[int, ...]]:
@@ -479,7 +493,10 @@ def objective_growth(obj: Objective, dirs: np.ndarray, reach: float, logv: LogVa
     logv = logv or LogValues((obj,))
     exact: dict[tuple[int, ...], sp.Expr] = {}
     for u in exact_directions(len(z)):
-        lim = ray_limit(obj.expr.subs(dict(zip(z, (c * RHO for c in u))), simultaneous=True))
+        ray = obj.expr.subs(dict(zip(z, (c * RHO for c in u))), simultaneous=True)
+        if not _real_far(ray):
+            continue  # log(1 − ρ): SymPy's limit is oo (of a complex value); the sampling says it has none
+        lim = ray_limit(ray)
         if lim is not None:
             exact[u] = lim
     finite = [u for u, lim in exact.items() if lim not in (sp.oo, -sp.oo)]
@@ -496,6 +513,11 @@ def objective_growth(obj: Objective, dirs: np.ndarray, reach: float, logv: LogVa
         how = f"proved by SymPy: f_l tends to {lims}"
         return Growth(unbounded=False, sign=0, proved=True, how=how, bounded_along=units(finite))
     sampled = f"sampled along {len(dirs):,} rays up to ρ = {FAR[-1] * reach:.2g}"
+    undefined = np.any(np.isnan(logs[..., 0]), axis=1)
+    if undefined.any():
+        bad = dirs[undefined]
+        how = f"{sampled}: f_l has no real value far along {len(bad)} of them, e.g. {directions_in_words(bad[:1])} ({found})"
+        return Growth(unbounded=False, sign=0, proved=False, how=how, bounded_along=tuple(map(tuple, bad)), undefined=True)
     if not grows.all():
         bad = dirs[~grows]
         how = f"{sampled}: |f_l| does not grow along {len(bad)} of them ({found})"
@@ -537,6 +559,15 @@ def potential_growth(
         log_pot = np.logaddexp.reduce(terms, axis=-1)
     grows = growing(log_pot)
     sampled = f"sampled along {len(dirs):,} rays from the interior point up to ρ = {FAR[-1] * reach:.2g}"
+    # an f_l with no real value far out (log(x1 + 1) where x1 < -1) is not a potential that stays bounded
+    undefined = np.any(np.isnan(logs), axis=(1, 2))
+    if undefined.any():
+        bad = dirs[undefined]
+        how = (
+            f"{sampled}: P_G has no value far along {len(bad)} of them, e.g. {directions_in_words(bad[:1])}, "
+            "where an f_l has no real value"
+        )
+        return Growth(unbounded=False, sign=0, proved=False, how=how, bounded_along=tuple(map(tuple, bad)), undefined=True)
     if grows.all():
         return Growth(unbounded=True, sign=1, proved=False, how=f"{sampled}: P_G grows along each")
     bad = dirs[~grows]

@@ -136,6 +136,24 @@ def test_an_infinite_3d_tube_is_refused_and_its_potential_is_proved_bounded():
     assert S.geometry(tube & S.Region((S.Objective(x3**2 - 1, 3),), "slab")).potential_unbounded
 
 
+def test_an_objective_with_no_real_value_far_out_is_said_so_not_bounded():
+    # From a trial: x1² + x2² − log(x1 + 1) − 1 has no real value for x1 < −1, and the
+    # rays there were reported as ones along which f and P_G "stay bounded"; SymPy's limit
+    # of log(1 − ρ) along −x1 is oo (of a complex value) and counted as |f| -> inf.
+    region = S.Region((S.Objective(X1**2 + X2**2 - sp.log(X1 + 1) - 1, 2),), "logwell")
+    (g,), pot = radial_growth(region, centre=(0.366, 0.0))
+    assert g.undefined and not g.unbounded and pot.undefined and not pot.unbounded
+    # the rays with x1 → −∞ (none other): the 720 angles are 2πk/720, and those with
+    # cos < 0 are k = 181..539, 359 of them (k = 180 and 540 are ±x2, where x1 rounds to 0)
+    assert all(u[0] < 0 for u in g.bounded_along) and len(g.bounded_along) == 359
+    assert "f_l has no real value far along 359 of them" in g.how
+    # of the 8 axis and diagonal directions the 3 with u1 < 0 have no real value: not counted
+    assert "SymPy finds |f_l| -> inf along 5 of the 8 axis and diagonal directions" in g.how
+    assert "P_G has no value far along" in pot.how and "stays bounded" not in pot.how
+    geo = S.geometry(region)
+    assert geo.bounded_objectives()[0].startswith("objective 1 has no real value far along")
+
+
 def test_polygon_edges_each_bounded_along_their_edge_their_sum_not():
     geo = S.geometry(S.square(2.0))
     # Edges of the axis-aligned square: ±x2 − 1 constant along x1, ±x1 − 1 constant along x2.
