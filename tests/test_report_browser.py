@@ -148,3 +148,25 @@ def test_the_summary_says_what_holds_what_fails_and_why():
     assert "Holds with a caveat: capacity (tight: 100 robots at distance >= 0.3 m)." in text
     assert "Not applicable to this design or run: moving_region_identity." in text
     assert summary(checks[:1]).endswith("No premise of the paper's argument is shown to fail.")
+
+
+def test_the_summary_quotes_what_decided_the_verdict_with_its_brackets_whole():
+    # From a trial: vdot_nonpositive_trajectory's summary quoted "largest relative increase
+    # of V 0.00e+00", the part that held, and vdot_identity's was cut inside a parenthesis
+    # at its "; " ("200 random states of 20 robots (t random").
+    checks = [
+        verify.Check(
+            "vdot_nonpositive_trajectory", "failed", 0.81, 1e-3,
+            "1501 samples over 3 s (status ok): largest relative increase of V 0.00e+00 (tolerance 1e-6); from t_s ...",
+            reason="V(t) − V(t_s) and ∫ V̇ (29) dt differ by 8.13e-01 of the change (tolerance 0.001)",
+        ),
+        verify.Check("vdot_identity", "failed", 1e-5, 1e-9, "200 random states (t random; robots in and out): largest residual 1e-05; more"),
+        verify.Check("capacity", "warning", 1.0, 0.9, "robots at [" + ", ".join(["0.12345"] * 40) + "]; more"),
+    ]  # fmt: skip
+    text = summary(checks)
+    assert "vdot_nonpositive_trajectory (V(t) − V(t_s) and ∫ V̇ (29) dt differ by 8.13e-01" in text
+    assert "vdot_identity (200 random states (t random; robots in and out): largest residual 1e-05)" in text
+    # cut to 159 characters + "…" inside the list: "robots at [" is 11, each "0.12345, " 9, so
+    # 16 items and "0.12" (11 + 144 + 4 = 159); then the bracket the cut left open
+    assert "capacity (robots at [" + "0.12345, " * 16 + "0.12…])." in text
+    assert text.count("(") == text.count(")") and text.count("[") == text.count("]")

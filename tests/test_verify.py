@@ -175,6 +175,8 @@ def test_trajectory_integral_of_vdot_matches_v_and_catches_a_flip():
     # closed form drifts from V by about the whole change of V (measured 1.98).
     bad = _trajectory_check(_flipped_adaptation(ctrl))
     assert bad.status == "failed" and bad.value > 100 * bad.tolerance, bad.detail
+    # the summary's reason is the part that failed, not the detail's first clause
+    assert good.reason == "" and "V(t) − V(t_s) and ∫ V̇ (29) dt differ by 1.98e+00" in bad.reason, bad.reason
 
 
 def _explained(c: verify.Check) -> float:
@@ -192,7 +194,7 @@ def test_moving_region_gets_a_computed_verdict(motion, tmp_path):
     ctx = ctx_for(ctrl)
     checks = verify.run_checks(ctx, only=["vdot_identity", "moving_region_identity"])
     vdot, c = checks
-    assert vdot.status == "failed"
+    assert vdot.status == "failed" and vdot.reason.startswith("largest relative residual"), vdot.reason
     assert c.status == "failed" and "does not hold" in c.detail and c.data["cause"] == "no feedforward"
     assert "[motion] feedforward = true" in c.detail
     # The named left-over term explains the whole residual.

@@ -40,7 +40,9 @@ class Check:
     ``status`` is a :class:`Verdict` (a string naming one is converted, an unknown one
     raises ValueError); ``data`` holds arrays for the report's plots and, under
     ``"files"``, ``{file name: text}`` written beside the report; ``seconds`` is the wall
-    time :func:`~swarmshape.verify.run_checks` measured.
+    time :func:`~swarmshape.verify.run_checks` measured; ``reason``, where the detail's
+    first clause is not what decided the verdict, the clause that did (the report's
+    summary quotes it).
     """
 
     name: str
@@ -50,6 +52,7 @@ class Check:
     detail: str
     data: dict = field(default_factory=dict, repr=False)
     seconds: float | None = None
+    reason: str = ""
 
     def __post_init__(self) -> None:
         self.status = Verdict(self.status)
@@ -62,6 +65,7 @@ class Check:
             "value": v,
             "tolerance": self.tolerance,
             "detail": self.detail,
+            "reason": self.reason or None,
             "seconds": self.seconds,
             "files": sorted(self.data.get("files", {})),
         }
@@ -397,7 +401,7 @@ def objective_conditions(ctx: Context) -> Check:
     """C¹ objectives, radially unbounded potential, bounded f ⇒ bounded ∇f, ∇²f (Section 2)."""
     region = ctx.controller.region
     notes, failed, warn = [], False, False
-    kinked = set()
+    kinked, broken = set(), []  # broken: the notes that fail it, for the summary
     for l, obj in enumerate(region.objectives):
         for issue in smoothness_issues(obj):
             # A kink where f < 0 is masked by max(0, f); an edge of f's domain is harmless only
@@ -408,6 +412,8 @@ def objective_conditions(ctx: Context) -> Check:
             )
             failed |= not harmless
             warn |= harmless
+            if not harmless:
+                broken.append(notes[-1])
             if not issue.masked:
                 kinked.add(l)
     try:
@@ -417,6 +423,8 @@ def objective_conditions(ctx: Context) -> Check:
     pot = geo.potential_growth
     failed |= not pot.unbounded
     notes.append(f"the summed potential P_G is {'' if pot.unbounded else 'not '}radially unbounded ({pot.how})")
+    if not pot.unbounded:
+        broken.append(notes[-1])
     if pot.unbounded and not all(geo.objective_unbounded):
         notes.append("not every |f_l| -> inf, but their summed potential does: " + "; ".join(geo.bounded_objectives()))
     # Bounded f ⇒ bounded derivatives, on a box of twice the region's extent.
@@ -440,8 +448,10 @@ def objective_conditions(ctx: Context) -> Check:
     bounded = math.isfinite(worst_g) and math.isfinite(worst_h)
     failed |= not bounded
     notes.append(f"where |f_l| <= 10 on a box of twice the region's extent: max |∇f| = {worst_g:.3g}, max |∇²f| = {worst_h:.3g}")
+    if not bounded:
+        broken.append(notes[-1])
     status = Verdict.FAILED if failed else Verdict.WARNING if warn else Verdict.PASSED
-    return Check("objective_conditions", status, worst_g, None, "; ".join(notes))
+    return Check("objective_conditions", status, worst_g, None, "; ".join(notes), reason="; ".join(broken))
 
 
 @check("potential_conditions")
@@ -722,14 +732,20 @@ def vdot_identity(ctx: Context) -> Check:
             f"on a bound, a third beyond one); Π from {float(np.min(pis)):.3g} to {positive:.3g} (must be <= 0), "
             f"active (Π ≠ 0) at {int(np.count_nonzero(active))} of {ctx.states} states, {int(np.sum(active))} robot-states"
         )
+        reason = ""
         if outside:
             status = Verdict.FAILED
-            detail += "; true parameter " + "; ".join(outside) + ": Π ≤ 0 needs every true θ_k inside its bounds"
+            reason = "true parameter " + ", ".join(outside) + ": Π ≤ 0 needs every true θ_k inside its bounds"
         elif positive > 0:
             status = Verdict.FAILED
-            detail += f"; Π > 0 at {int(np.sum(pis > 0))} states"
+            reason = f"Π > 0 at {int(np.sum(pis > 0))} states"
+        detail += f"; {reason}" if reason else ""
+    else:
+        reason = ""
+    if status == Verdict.FAILED and not reason:
+        reason = f"largest relative residual {worst:.2e} of (29) (tolerance {VDOT_TOL:g})"
     data = {"residuals": res, "numeric": dv, "closed": closed, "projection": pis}
-    return Check("vdot_identity", status, worst, VDOT_TOL, detail, data)
+    return Check("vdot_identity", status, worst, VDOT_TOL, detail, data, reason=reason)
 
 
 @check("force_cancellation")
@@ -1018,7 +1034,10 @@ def vdot_nonpositive_trajectory(ctx: Context) -> Check:
     data = {"t": t, "V": V, "fd": np.gradient(V, t), "closed": closed, "integral": q}
     if (why := stopped(traj)) and status == Verdict.PASSED:
         status, detail = Verdict.INCONCLUSIVE, f"{why}: {detail}"
-    return Check("vdot_nonpositive_trajectory", status, gap, tol_gap, detail, data)
+    broke = [f"V rose by {incr:.2e} of itself between samples (tolerance 1e-6)"] if incr > 1e-6 else []
+    if gap > tol_gap:
+        broke.append(f"V(t) − V(t_s) and ∫ V̇ (29) dt differ by {gap:.2e} of the change (tolerance {tol_gap:g})")
+    return Check("vdot_nonpositive_trajectory", status, gap, tol_gap, detail, data, reason=" and ".join(broke))
 
 
 @check("certified_bounds")

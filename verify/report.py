@@ -182,8 +182,32 @@ _SUMMARY_WORDS = (
 
 
 def _first_clause(detail: str, limit: int = 160) -> str:
-    clause = detail.split("; ")[0].strip().rstrip(".")
-    return clause if len(clause) <= limit else clause[: limit - 1].rstrip() + "…"
+    """The detail up to its first "; " outside brackets, shortened to ``limit`` characters.
+
+    A "; " inside parentheses belongs to the clause: "200 random states (t random; robots
+    in and out ...): largest relative residual 1.4e-05" is one.
+    """
+    depth, end = 0, len(detail)
+    for k, ch in enumerate(detail):
+        depth += (ch in "([{") - (ch in ")]}")
+        if depth <= 0 and detail.startswith("; ", k):
+            end = k
+            break
+    clause = detail[:end].strip().rstrip(".")
+    if len(clause) <= limit:
+        return clause
+    cut, opened = clause[: limit - 1].rstrip(), []
+    for ch in cut:  # brackets the cut leaves open are closed after the ellipsis
+        if ch in "([{":
+            opened.append({"(": ")", "[": "]", "{": "}"}[ch])
+        elif ch in ")]}" and opened:
+            opened.pop()
+    return cut + "…" + "".join(reversed(opened))
+
+
+def _reason(c: Check) -> str:
+    """What the summary says of a check that did not simply pass: its reason, else its detail's first clause."""
+    return _first_clause(c.reason or c.detail)
 
 
 def summary(checks: list[Check]) -> str:
@@ -204,7 +228,7 @@ def summary(checks: list[Check]) -> str:
     for status, word, why in _SUMMARY_WORDS:
         these = [c for c in checks if c.status == status]
         if these:
-            reasons = "; ".join(f"{c.name} ({_first_clause(c.detail)})" for c in these)
+            reasons = "; ".join(f"{c.name} ({_reason(c)})" for c in these)
             parts.append(f"{word}{f' ({why})' if why else ''}: {reasons}.")
     if skipped:
         parts.append(f"Not applicable to this design or run: {', '.join(skipped)}.")
