@@ -25,6 +25,7 @@ from swarmshape.symbolic.store import stored
 
 from swarmshape import codegen
 
+from .certified import premise
 from .initial import inside
 from .neighbours import both_orders, pairs_within
 
@@ -103,7 +104,7 @@ def run_warnings(
         near_collisions(times, X, min_distance, gains.r),
         estimate_drift(controller, H, times),
         outside_at_end(controller, t_end, X[-1]) if completed else None,
-        lyapunov_increase(times, lyapunov) if lyapunov is not None else None,
+        lyapunov_increase(times, lyapunov, premise(controller)) if lyapunov is not None else None,
     ]
     return tuple(w for w in found if w is not None)
 
@@ -114,8 +115,12 @@ def run_warnings(
 LYAPUNOV_RISE = 1e-3
 
 
-def lyapunov_increase(times: np.ndarray, V: np.ndarray) -> RunWarning | None:
-    """A warning when V (23) rose between two samples by more than :data:`LYAPUNOV_RISE` of its value."""
+def lyapunov_increase(times: np.ndarray, V: np.ndarray, why: str = "") -> RunWarning | None:
+    """A warning when V (23) rose between two samples by more than :data:`LYAPUNOV_RISE` of its value.
+
+    ``why``: the design's reason V may increase (:func:`~swarmshape.sim.certified.premise`:
+    a scaling region, a rotating one not fed forward), said instead of guessing at one.
+    """
     V = np.asarray(V, dtype=float)
     if V.size < 2:
         return None
@@ -129,9 +134,13 @@ def lyapunov_increase(times: np.ndarray, V: np.ndarray) -> RunWarning | None:
         kind=WarningKind.LYAPUNOV_INCREASE,
         message=(
             f"V rose by {100 * rise[k]:.3g} % between t = {float(times[k]):g} and {float(times[k + 1]):g} s "
-            f"(from {V[k]:.4g} to {V[k + 1]:.4g}), which V̇ ≤ 0 (29) rules out for the exact solution: an "
-            "integration error (see whether a smaller simulation.rtol shrinks it) or a premise of the theorem "
-            "that fails (swarmshape verify)"
+            f"(from {V[k]:.4g} to {V[k + 1]:.4g}), "
+            + (
+                f"as this design allows: {why}"
+                if why
+                else "which V̇ ≤ 0 (29) rules out for the exact solution: an integration error (see whether a smaller "
+                "simulation.rtol shrinks it) or a premise of the theorem that fails (swarmshape verify)"
+            )
         ),
     )
 

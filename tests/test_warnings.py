@@ -194,6 +194,23 @@ def test_a_rise_of_v_beyond_a_thousandth_is_warned_about_and_rounding_is_not():
     assert LYAPUNOV_RISE == 1e-3
 
 
+def test_a_rise_of_v_in_a_design_that_allows_one_says_why_not_a_guess():
+    # From a trial: a shrinking circle (scale 1 - 0.2 t, fed forward) warned "which V̇ ≤ 0 (29)
+    # rules out ...: an integration error or a premise that fails", where the design's
+    # scaling term is known to let V rise (its certificate said so).
+    ctrl = S.derive(S.circle(1.5), motion=S.Motion(2, scale=1 - S.TIME / 5, feedforward=True))
+    setup = sim.Setup(
+        name="shrink", controller=ctrl, gains=S.Gains(), count=40, estimate=(0.5, 0.0), initial="inside",
+        initial_velocity="zero", seed=0, alpha=np.full(40, 70.0), settings=sim.Settings(duration=3.0),
+    )  # fmt: skip
+    res = sim.simulate(setup)
+    (w,) = [w for w in res.warnings if w.kind == WarningKind.LYAPUNOV_INCREASE]
+    assert w.message.endswith("as this design allows: the region scales: (29) keeps a left-over term, V may increase")
+    assert (
+        "rules out" not in w.message and res.certified.reason == "the region scales: (29) keeps a left-over term, V may increase"
+    )
+
+
 def test_v_rising_through_an_explosive_outside_start_is_warned_about(tmp_path):
     # From a new user's trial: 12 robots outside a rounded square x⁴/a⁴ + y⁴/a⁴ ≤ 1
     # (a = 1.4): V goes from 1.232e10 to 1.240e10 over the first 0.05 s (+0.66 %), through
