@@ -1059,6 +1059,14 @@ def _initial_array(rd: _Reader, value: np.ndarray, n: int, count: int) -> np.nda
     return a.copy()
 
 
+def _is_number(cell: str) -> bool:
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True
+
+
 def read_positions_csv(path: FsPath, n: int, count: int | None, key: str = "initial") -> np.ndarray:
     """Read ``count`` rows of ``x1,..,xn`` (an optional header row of names is skipped)."""
     try:
@@ -1070,16 +1078,24 @@ def read_positions_csv(path: FsPath, n: int, count: int | None, key: str = "init
         raise ScenarioError(f"{key}: cannot read {str(path)!r}: {exc.strerror or exc}") from None
     except UnicodeDecodeError:
         raise ScenarioError(f"{key}: expected UTF-8 text in {str(path)!r}") from None
-    if rows and [c.strip() for c in rows[0]] == [f"x{k + 1}" for k in range(n)]:
+    header = [f"x{k + 1}" for k in range(n)]
+    if rows and not any(_is_number(c) for c in rows[0]):  # a header row (no number in it) must name the n coordinates
+        names = [c.strip() for c in rows[0]]
+        if names != header:
+            raise ScenarioError(
+                f"{key}: expected the header {','.join(header)} (or none) in {path.name} for {n}D positions, "
+                f"got {','.join(names)}"
+            )
         rows = rows[1:]
+    for i, row in enumerate(rows):  # columns before rows: a 2D file given to a 3D scenario says so
+        if len(row) != n:
+            raise ScenarioError(f"{key}: expected {n} columns in {path.name} row {i + 1}, got {len(row)}")
     if count is not None and len(rows) != count:
         raise ScenarioError(f"{key}: expected {count} rows of {n} numbers in {path.name}, got {len(rows)} rows")
     if not rows:
         raise ScenarioError(f"{key}: expected rows of {n} numbers in {path.name}, got none")
     out = np.empty((len(rows), n))
     for i, row in enumerate(rows):
-        if len(row) != n:
-            raise ScenarioError(f"{key}: expected {n} columns in {path.name} row {i + 1}, got {len(row)}")
         for j, cell in enumerate(row):
             try:
                 out[i, j] = float(cell)

@@ -232,14 +232,26 @@ def test_missing_region():
         ("\n".join(["1,2,3"] * 10), r"expected 2 columns in start.csv row 1, got 3"),
         ("\n".join(["1,2"] * 9 + ["1,abc"]), r"expected a number in start.csv row 10 column 2, got 'abc'"),
         ("\n".join(["1,2"] * 9 + ["1,nan"]), r"expected a finite number in start.csv row 10 column 2"),
+        # From a trial: a header of other names, or of too few columns, read as "got 11 rows"
+        ("y1,y2\n" + "\n".join(["1,2"] * 10), r"expected the header x1,x2 \(or none\) in start.csv for 2D positions, got y1,y2"),
+        (
+            "x1,x2,x3\n" + "\n".join(["1,2,3"] * 10),
+            r"expected the header x1,x2 \(or none\) in start.csv for 2D positions, got x1,x2,x3",
+        ),
+        ("\n".join(["1,2,3"] * 11), r"expected 2 columns in start.csv row 1, got 3"),  # columns said before rows
+        ("x1,x2\n" + "\n".join(["1,2"] * 10), None),  # the header is skipped
+        ("abc,2\n" + "\n".join(["1,2"] * 9), r"expected a number in start.csv row 1 column 1, got 'abc'"),  # not a header
     ],
 )
 def test_bad_csv(tmp_path, content, match):
     (tmp_path / "start.csv").write_text(content)
     data = egg()
     data["robots"]["initial"] = "start.csv"
-    with pytest.raises(ScenarioError, match=match):
-        parse_scenario(data, "egg.toml", base_dir=tmp_path)
+    if match is None:
+        assert parse_scenario(data, "egg.toml", base_dir=tmp_path).count == 10
+    else:
+        with pytest.raises(ScenarioError, match=match):
+            parse_scenario(data, "egg.toml", base_dir=tmp_path)
     data["robots"]["initial"] = "missing.csv"
     with pytest.raises(ScenarioError, match="cannot read"):
         parse_scenario(data, "egg.toml", base_dir=tmp_path)
