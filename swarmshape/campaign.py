@@ -665,7 +665,14 @@ def load_campaign(spec: str, overrides: Iterable[str], runs: int, varies: Sequen
             continue
         seen.add(point)
         try:
-            source.scenario(point)
+            sc = source.scenario(point)
         except ScenarioError as exc:
             raise CampaignError(f"--vary: {exc}") from None
+        if "seed" in r.values and runs > 1 and not isinstance(sc.initial, str):
+            # the seed draws nothing but the initial placement (sim.initial_state)
+            given = sc.raw.get("robots", {}).get("initial")
+            raise CampaignError(
+                f"--vary seed: expected a scenario whose robots the seed places, got robots.initial = {given!r} "
+                f"(positions from a file{' at ' + ', '.join(point) if point else ''}): its {runs} runs would be identical"
+            )
     return Campaign(spec, base.name, source, runs_, vs, check, states)

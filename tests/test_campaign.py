@@ -76,6 +76,19 @@ def test_bad_campaigns_are_refused_before_any_run(tmp_path, capsys, argv, messag
     assert not (out / cp.JOURNAL).exists()
 
 
+def test_seeds_of_a_start_from_a_file_are_refused_as_identical_runs(tmp_path, capsys):
+    # From a trial: --vary seed --runs 2 with robots.initial from a CSV ran two bit-identical
+    # runs (the seed draws nothing but the placement, which the file gives).
+    (tmp_path / "start.csv").write_text("x1,x2\n0.1,0\n-0.4,0.2\n0.5,0.5\n")
+    out = tmp_path / "c"
+    argv = ["campaign", "paper-circle", "--runs", "2", "--vary", "seed", "--out", str(out)]
+    sets = ["--set", "simulation.duration=0.05", "--set", "robots.count=3", "--set", f"robots.initial='{tmp_path / 'start.csv'}'"]
+    assert main([*argv, *sets]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--vary seed: expected a scenario whose robots the seed places" in err, err
+    assert "its 2 runs would be identical" in err and not (out / cp.JOURNAL).exists()
+
+
 @pytest.mark.slow
 def test_local_cluster_of_two_workers(tmp_path, capsys):
     out = tmp_path / "c"

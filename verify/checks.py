@@ -1171,24 +1171,27 @@ def steady_state(ctx: Context) -> Check:
     closer = pairs[dists <= ctx.gains.r - INSIDE_TOL]  # as pairs_within(X, r - INSIDE_TOL)
     zero_force_close = int(np.sum(dists < 1e-3 * ctx.gains.r))
     drift = np.max(np.abs(H - np.asarray(ctx.setup.estimate if ctx.setup else H[0])), axis=0)
-    parts = [  # (conclusion, measured, tolerance, the robots (arrays) or pairs (lists) violating it, 0-based)
-        ("Δ_i → 0", float(np.max(delta)), 0.05, np.where(delta > 0.05)[0]),
-        ("ẋ_i − w(x_i) → 0" if motion.feedforward else "Δẋ_i → 0", float(np.max(verr)), 0.1, np.where(verr > 0.1)[0]),
+    # (conclusion, what is measured, measured, tolerance, the robots (arrays) or pairs (lists) violating it, 0-based)
+    parts = [
+        ("Δ_i → 0", "max", float(np.max(delta)), 0.05, np.where(delta > 0.05)[0]),
+        ("ẋ_i − w(x_i) → 0" if motion.feedforward else "Δẋ_i → 0", "max", float(np.max(verr)), 0.1, np.where(verr > 0.1)[0]),
         (
             f"inside, to {INSIDE_TOL * 1e3:g} mm (distance outside ≈ f_l/|∇f_l|; max f_l {np.max(fmax):.3g})",
+            "max",
             float(np.max(outside)),
             INSIDE_TOL,
             np.where(outside > INSIDE_TOL)[0],
         ),
-        ("pairs at distance >= r, to 1 mm", float(len(closer)), 0.0, (closer[:10] + 1).tolist()),
+        ("pairs at distance >= r, to 1 mm", "pairs closer", float(len(closer)), 0.0, (closer[:10] + 1).tolist()),
     ]
     lines, met = [], True
-    for name, val, tol, who in parts:
+    for name, what, val, tol, who in parts:
         ok = val <= tol
         met &= ok
         # Robots numbered from 1, as everywhere a user reads them.
         shown = f"robots {(who[:10] + 1).tolist()}" if isinstance(who, np.ndarray) else f"pairs {who}"
-        lines.append(f"{name}: {'met' if ok else 'NOT met'} (max {val:.3g}, tolerance {tol:g}{'' if ok else f'; e.g. {shown}'})")
+        measured = f"max {val:.3g}" if what == "max" else f"{val:.0f} {what}"  # a count is not a maximum
+        lines.append(f"{name}: {'met' if ok else 'NOT met'} ({measured}, tolerance {tol:g}{'' if ok else f'; e.g. {shown}'})")
     lines.append(
         f"pairs at distance < 1e-3 r, where Δρ_ij ≈ 0 although g_ij > 0 (the proof's step from Δρ_i = 0 to 'distance r' misses them): {zero_force_close}"
     )
