@@ -20,6 +20,7 @@ are written in :data:`F` (f) and :data:`K` (k_l), or in :data:`D` (d), :data:`R`
 
 from __future__ import annotations
 
+import difflib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -128,6 +129,14 @@ def _resolve(
 ) -> tuple[str, sp.Expr]:
     if isinstance(spec, str) and spec in builtins:
         return spec, builtins[spec]
+    if isinstance(spec, str) and spec.strip().isidentifier() and spec.strip() not in names:
+        # a lone word that is neither a built-in nor a declared name: a misspelt built-in ("barier")
+        close = difflib.get_close_matches(spec.strip(), list(builtins), n=2, cutoff=0.6)
+        hint = f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
+        raise cls(
+            f"{field}: expected one of {', '.join(map(repr, builtins))} or an expression in "
+            f"{', '.join(k for k, v in names.items() if isinstance(v, sp.Symbol))}, got {spec!r}{hint}"
+        )
     if isinstance(spec, sp.Expr):
         expr = spec
     elif isinstance(spec, str):

@@ -84,7 +84,16 @@ def test_undeclared_names_are_refused():
         (f"objective.2.potential={KINKED_AT_ZERO}", "P′(0⁺) = 0 FAILS"),
         (f"objective.1.potential={NOT_C1}", "objective[1].potential: expected"),
         ("objective.1.potential=k*f**2 + x1", "objective[1].potential: unknown name 'x1'"),
-        ("objective.1.potential=cubic", "objective[1].potential: unknown name 'cubic'"),
+        # a lone word is taken for a misspelt built-in, with the close names
+        (
+            "objective.1.potential=cubic",
+            "objective[1].potential: expected one of 'paper', 'bounded' or an expression in f, k, got 'cubic'",
+        ),
+        ("objective.1.potential=bounde", "got 'bounde' (did you mean 'bounded'?)"),
+        (
+            'pair.potential="barier"',
+            "pair.potential: expected one of 'paper', 'barrier' or an expression in d, r, kij, got 'barier' (did you mean 'barrier'?)",
+        ),
         (f"pair.potential={ATTRACTING}", "pair.potential: expected Q(r) = 0"),
         ("pair.potential=kij*(r - d)**2*k", "pair.potential: unknown name 'k'"),
         ("pair.strength=2", "unknown key 'pair.strength'"),
