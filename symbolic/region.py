@@ -341,6 +341,10 @@ class Shape:
     parameters: dict[str, object] = field(default_factory=dict)
     doc: str = ""
 
+    def __call__(self, *args: object, **kwargs: object) -> Region:
+        """The region: ``SHAPES["ellipse"](a=3, b=1)`` is ``ellipse(a=3, b=1)``."""
+        return self.build(*args, **kwargs)
+
 
 def _shape(name: str, fn: Callable[..., Region], dim: int, **params: object) -> Shape:
     summary = (fn.__doc__ or "").strip().split("\n\n")[0]  # the docstring's whole first paragraph

@@ -178,6 +178,13 @@ def test_every_builtin_shape_is_nonempty_bounded_and_smooth():
             assert np.isfinite(geo.bounding_radius) and geo.potential_unbounded
 
 
+def test_a_listed_shape_is_called_like_its_function():
+    # From a trial: the README calls the entries of symbolic.SHAPES functions, and
+    # SHAPES["ellipse"](...) raised "'Shape' object is not callable".
+    assert S.SHAPES["ellipse"](a=3.0, b=1.0) == S.ellipse(a=3.0, b=1.0)
+    assert S.SHAPES["circle"](2.0) == S.circle(2.0)
+
+
 def test_far_extent_of_thin_and_dipping_regions():
     # The fine ring (width 1 cm, radius 4.78) seen from a point in its wall: rays leave the
     # wall at once and re-enter 9.5 m away; the bound must be the far crossing.
