@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import sympy as sp
+from sympy.calculus.util import singularities
 
 from swarmshape import symbolic
 from swarmshape.codegen import BACKENDS
@@ -702,6 +703,23 @@ def parse_scenario(raw: dict[str, Any], source: str = "scenario", base_dir: FsPa
 PATH_CHECK_TIMES = 101
 
 
+def _first_singularity(expr: sp.Expr, duration: float) -> float | None:
+    """The first t in [0, duration] where SymPy finds ``expr`` singular (a pole, a log's zero), or None.
+
+    None too when SymPy cannot tell (the sampled check below still runs).
+    """
+    if TIME not in expr.free_symbols:
+        return None
+    try:
+        found = singularities(expr, TIME, sp.Interval(0, sp.nsimplify(duration)))
+    except (NotImplementedError, ValueError, TypeError, AttributeError):
+        return None
+    if not isinstance(found, sp.FiniteSet) or not found:
+        return None
+    values = [float(v) for v in found if v.is_real]
+    return min(values) if values else None
+
+
 def _defined_over_the_run(source: str, path: symbolic.Path, motion: symbolic.Motion, duration: float) -> None:
     """Refuse a path or motion that is not defined, real and finite over the run (``1/t``, ``log(t)`` at t = 0).
 
@@ -709,6 +727,15 @@ def _defined_over_the_run(source: str, path: symbolic.Path, motion: symbolic.Mot
     :data:`PATH_CHECK_TIMES` times from 0 to ``duration``: the run evaluates them from t = 0
     on, and a trial's ``path.x = ["t", "1/t"]`` ended in a ZeroDivisionError's traceback.
     """
+    # Poles between the sampled times (1/(t - 1) sampled at t = 0.99 and 1.02) are found by SymPy:
+    # a trial's run went 30 million evaluations into the step budget towards one.
+    exprs = [("path.x", e) for e in path.coordinates] + [("motion", e) for e in (motion.angle, motion.scale)]
+    for key, e in exprs:
+        if (pole := _first_singularity(e, duration)) is not None:
+            raise ScenarioError(
+                f"{source}: {key}: expected a path and motion defined, real and finite for t in [0, {duration:g}] s, "
+                f"got a singularity of {sp.sstr(e)} at t = {pole:g} s"
+            )
     parts = [("path.x", path.at)]
     if not motion.is_static:
         parts += [("motion", motion.body_map_at), ("motion", motion.velocity_gradient_at)]

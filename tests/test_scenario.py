@@ -406,10 +406,13 @@ def test_a_refused_value_of_the_file_is_the_files_whatever_else_was_set(tmp_path
 @pytest.mark.parametrize(
     ("path", "why"),
     [
-        ('["t", "1/t"]', "got a division by zero at t = 0 s"),
-        ('["t", "log(t)"]', "got a division by zero at t = 0 s"),  # its velocity 1/t
-        ('["t", "sqrt(t - 1)"]', "got a complex value at t = 0 s"),
-        ('["t", "1/(t - 10)"]', "got a division by zero at t = 10 s"),  # 20 s sampled every 0.2 s
+        ('["t", "1/t"]', "got a singularity of 1/t at t = 0 s"),
+        ('["t", "log(t)"]', "got a singularity of log(t) at t = 0 s"),
+        ('["t", "sqrt(t - 1)"]', "got a complex value at t = 0 s"),  # sampled: SymPy finds no singularity
+        ('["t", "1/(t - 10)"]', "got a singularity of 1/(t - 10) at t = 10 s"),
+        # From a trial: between the sampled times (20 s every 0.2 s: 1.0 and 1.2), found by SymPy
+        ('["t", "1/(t - 1.1)"]', "got a singularity of 1/(t - 11/10) at t = 1.1 s"),  # numbers are read as exact rationals
+        ('["t", "tan(t)"]', "got a singularity of tan(t) at t = 1.5708 s"),  # π/2
     ],
 )
 def test_a_path_undefined_during_the_run_is_refused_at_load(path, why):
