@@ -70,6 +70,7 @@ def run_warnings(
     min_distance: np.ndarray,
     completed: bool = True,
     lyapunov: np.ndarray | None = None,
+    spacing: float | None = None,
 ) -> tuple[RunWarning, ...]:
     """Every warning the saved samples of a run give, in the order of :class:`WarningKind`.
 
@@ -90,6 +91,8 @@ def run_warnings(
         that did (a stopped run's last sample is not its end).
     lyapunov
         V (23) at the samples (S,), if it is to be checked (:func:`lyapunov_increase`).
+    spacing
+        The closest distance the start placed the robots at, said with an over-capacity warning.
 
     Returns
     -------
@@ -100,7 +103,7 @@ def run_warnings(
         return ()
     t_end = float(times[-1])
     found = [
-        over_capacity(controller, gains.r, X.shape[1], t_end),
+        over_capacity(controller, gains.r, X.shape[1], t_end, spacing),
         near_collisions(times, X, min_distance, gains.r),
         estimate_drift(controller, H, times),
         outside_at_end(controller, t_end, X[-1]) if completed else None,
@@ -204,8 +207,9 @@ def region_capacity(controller: Controller, r: float, t: float) -> float:
     return max(1.0, s**n * grown_measure(controller.region, r / (2 * s)) / packing_cell(r, n))
 
 
-def over_capacity(controller: Controller, r: float, count: int, t: float) -> RunWarning | None:
-    """A warning when ``count`` robots exceed :func:`region_capacity` at time t."""
+def over_capacity(controller: Controller, r: float, count: int, t: float, spacing: float | None = None) -> RunWarning | None:
+    """A warning when ``count`` robots exceed :func:`region_capacity` at time t (with ``spacing``, the
+    closest distance the start placed them at, when that is below r)."""
     n = controller.dimension
     s = abs(float(np.linalg.det(controller.motion.body_map_at(t)))) ** (-1.0 / n)
     # The region itself (without the margin) is a lower bound of the grown one: below its
@@ -221,6 +225,7 @@ def over_capacity(controller: Controller, r: float, count: int, t: float) -> Run
         message=(
             f"{count} robots in a region that holds about {cap:.0f} at spacing r = {r:g} m "
             f"({packing} packing of the region and a margin of r/2): they cannot all keep r apart"
+            + (f"; the start placed them {spacing:.3g} m apart at the closest" if spacing is not None and spacing < r else "")
         ),
     )
 

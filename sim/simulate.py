@@ -881,6 +881,7 @@ def _collect(
             min_distance=series["min_distance"],
             completed=steps.status == Status.OK,
             lyapunov=series["lyapunov"],
+            spacing=problem.spacing,
         ),
         certified=certified,
     )

@@ -85,6 +85,11 @@ def test_sixty_robots_in_a_millimetre_disk_are_over_capacity_and_near_each_other
     w = _by_kind(res)
     assert res.status == "ok"
     assert w[WarningKind.OVER_CAPACITY].startswith("60 robots in a region that holds about 1 at spacing r = 0.3 m")
+    # and how close the start put them (from a trial: said only in result.json's initial_spacing)
+    spacing = res.metrics()["initial_spacing"]
+    assert spacing < 1e-3 and w[WarningKind.OVER_CAPACITY].endswith(
+        f"; the start placed them {spacing:.3g} m apart at the closest"
+    )
     # Every pair is within the disk's diameter, 1.8 mm < r/10, at t = 0: all 60 · 59 / 2 of them.
     assert w[WarningKind.NEAR_COLLISION].startswith("1770 pairs came closer than r/10 = 0.03 m, from t = 0 s; closest ")
     rows = res.metrics()["warnings"]
