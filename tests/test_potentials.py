@@ -68,6 +68,18 @@ def test_an_attracting_pair_potential_is_refused():
         S.derive(S.circle(), pair_potential=ATTRACTING)
 
 
+def test_a_sampled_failure_is_witnessed_by_its_worst_point():
+    # Q = k d² (r − d)²: Q′ = 2k d (r − d)(r − 2d) > 0 on (0, r/2). With r = 0.3, k = 1 its
+    # maximum solves 6d² − 1.8d + 0.09 = 0: d = (1.8 − √1.08)/12 = 0.0633975, where
+    # Q′ = 2 · 0.0633975 · 0.2366025 · 0.1732051 = 0.0051962. (From a trial: the witness was
+    # the first sample, Q′ ≈ 1e-10 at d = 3e-10, which reads as rounding.)
+    rep = P.pair_conditions(P.pair_potential("kij*d**2*(r - d)**2")[1], 0.3, 1.0)
+    (bad,) = [c for c in rep.conditions if not c.holds]
+    value, at = (float(w) for w in bad.detail.split("it is ")[1].split(" (")[0].split(" at "))
+    assert value == pytest.approx(0.0051962, rel=1e-3) and at == pytest.approx(0.0633975, abs=3e-4)
+    assert "(the worst of " in bad.detail
+
+
 def test_undeclared_names_are_refused():
     with pytest.raises(S.ExpressionError, match="unknown name 'x1'"):
         S.Objective(S.circle().objectives[0].expr, 2, potential="k*f**2 + x1")
