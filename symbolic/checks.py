@@ -284,7 +284,7 @@ class Geometry:
             each = "not each objective: " + "; ".join(self.bounded_objectives())
         pot = self.potential_growth
         return (
-            f"interior point {(np.round(self.interior_point, 4) + 0.0).tolist()} (margin {self.interior_margin:.3g}), "  # + 0.0: no -0.0
+            f"interior point {(np.round(self.interior_point, 4) + 0.0).tolist()} (max_l f_l = {-self.interior_margin:.3g} there), "  # + 0.0: no -0.0
             f"bounded within {self.bounding_radius:.3g} of it, |f_l| -> inf for {each}; "
             f"summed potential radially unbounded: {'yes' if pot.unbounded else 'no'} ({pot.how}), "
             f"{'area' if len(self.interior_point) == 2 else 'volume'} ~ {self.area:.4g}"
