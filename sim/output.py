@@ -108,6 +108,21 @@ def _path_points(result: Result, t0: float, t1: float) -> np.ndarray:
     return np.stack([np.broadcast_to(np.asarray(c, dtype=float), ts.shape) for c in fn(ts)], axis=1)
 
 
+def _aspect(result: Result, idx: list[int], path: np.ndarray, plane: tuple[int, int]) -> float:
+    """Height over width of what a snapshot panel on ``plane`` draws: the path, the robots and each region's reach."""
+    pts = [path[:, list(plane)]]
+    for k in idx:
+        centre, half = _view(result, k)
+        pts.append(result.X[k][:, list(plane)])
+        pts.append(
+            np.array([[centre[plane[0]] - half, centre[plane[1]] - half], [centre[plane[0]] + half, centre[plane[1]] + half]])
+            / 1.08
+        )
+    allp = np.concatenate(pts)
+    span = np.ptp(allp, axis=0)
+    return float(span[1] / span[0]) if span[0] > 0 else 1.0
+
+
 def snapshots_figure(result: Result, count: int = 6) -> Figure:
     """The swarm at several times along the path with the region's outline (Figs. 4–8).
 
@@ -119,9 +134,12 @@ def snapshots_figure(result: Result, count: int = 6) -> Figure:
     idx = sorted({round(k) for k in np.linspace(0, S - 1, min(count, S))})
     n = result.controller.dimension
     planes = [(0, 1)] if n == 2 else [(0, 1), (0, 2)]
-    fig = Figure(figsize=(11, 4.8 * len(planes)), layout="constrained")
-    axes = np.atleast_1d(fig.subplots(len(planes), 1))
     path = _path_points(result, 0.0, float(result.times[-1]) if S else 0.0)
+    # Each panel as tall as its drawing at equal aspect (a fixed 4.8 in left bands of white
+    # above and below a swarm spread along x1): ~8 in of the 11 are the axes' width.
+    heights = [min(6.0, max(1.5, 8.0 * _aspect(result, idx, path, plane))) + 1.0 for plane in planes]
+    fig = Figure(figsize=(11, sum(heights)), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(len(planes), 1, height_ratios=heights))
     colors = matplotlib.colormaps["viridis"](np.linspace(0, 0.9, len(idx)))
     fn = _region_function(result)
     for ax, (a, b) in zip(axes, planes):
