@@ -198,6 +198,7 @@ def _simulate(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("out") / sc.name
     prepare_directory(out)  # refuse a bad DIR before minutes of work
     _warn_over_capacity(sc)
+    _warn_rosenbrock_outside(sc)
     bar = _progress(sc.duration, f"{sc.name} ({sc.count} robots)")
     try:
         result = sc.simulate(progress=bar.update if bar else None)
@@ -228,6 +229,25 @@ def _warn_over_capacity(sc: Scenario) -> None:
     said = over_capacity(setup.controller, setup.gains.r, setup.count, 0.0)
     if said is not None:
         print(f"swarmshape: warning: at t = 0, {said.message}", file=sys.stderr)
+
+
+def _warn_rosenbrock_outside(sc: Scenario) -> None:
+    """Say before the run that ``rosenbrock`` will crawl through an outside start (from a trial: 25
+    robots, 170 s for 1.4e-4 s of a run DOPRI5 finished in 0.5 s, with no word off a terminal)."""
+    setup = sc.setup()
+    if setup.settings.method != "rosenbrock":
+        return
+    from swarmshape.sim import initial_state
+    from swarmshape.sim.diagnose import distance_outside
+
+    fmax, _ = distance_outside(setup.controller, 0.0, initial_state(setup)[0])
+    if (out := int((fmax > 0).sum())) > 0:
+        print(
+            f'swarmshape: warning: simulation.method = "rosenbrock" with {out} of {setup.count} robots starting '
+            "outside the region: its steps crawl through the start's first milliseconds (explosive, not stiff; "
+            'README, Benchmarks), which method = "auto" passes',
+            file=sys.stderr,
+        )
 
 
 def _summary(sc: Scenario, result) -> None:

@@ -195,6 +195,19 @@ def test_a_swarm_over_the_regions_capacity_is_said_before_the_run(tmp_path, caps
     assert "at t = 0" not in capsys.readouterr().err
 
 
+def test_rosenbrock_from_an_outside_start_is_warned_about_before_the_run(tmp_path, capsys):
+    # From a trial: 25 robots outside, method rosenbrock: 170 s for 1.4e-4 s, silent off a terminal.
+    # paper-circle-outside places every robot outside; 1e-5 s keeps the run itself short.
+    argv = ["simulate", "paper-circle-outside", "--robots", "3", "--duration", "1e-5", "--out", str(tmp_path / "o")]
+    assert main([*argv, "--set", 'simulation.method="rosenbrock"']) == 0
+    assert 'warning: simulation.method = "rosenbrock" with 3 of 3 robots starting outside the region' in capsys.readouterr().err
+    assert main([*argv, "--set", 'simulation.method="dopri5"']) == 0  # another method: nothing said
+    assert "rosenbrock" not in capsys.readouterr().err
+    inside = ["simulate", "paper-circle", "--robots", "3", "--duration", "0.01", "--out", str(tmp_path / "p")]
+    assert main([*inside, "--set", 'simulation.method="rosenbrock"']) == 0  # inside: nothing said
+    assert "rosenbrock" not in capsys.readouterr().err
+
+
 def test_set_and_the_shorthands_are_validated_together(tmp_path):
     """From a trial: ``--set`` was validated against the scenario's own robot count and
     duration before ``--robots`` and ``--duration`` were applied, so valid pairs were refused."""
