@@ -210,7 +210,12 @@ def animation_gif(result: Result, path: Path, frames: int = 120) -> None:
         ax.set_xlim(centre[0] - h, centre[0] + h)
         ax.set_ylim(centre[1] - h, centre[1] + h)
         ax.set_aspect("equal")
-        ax.set_title(f"{result.name}  t = {t:.2f} s")
+        ax.set_xlabel("$x_1$ (m)")
+        ax.set_ylabel("$x_2$ (m)")
+        # in 3D the robots are projected on x1–x2 and the outline is one section: robots inside
+        # the region can fall outside that outline, which the title says
+        section = f"; projection on $x_1$–$x_2$, outline at $x_3$ = {centre[2]:.2f} m" if n == 3 else ""
+        ax.set_title(f"{result.name}  t = {t:.2f} s{section}", fontsize=10 if n == 3 else None)
         return []
 
     anim = FuncAnimation(fig, draw, frames=list(idx), blit=False)
