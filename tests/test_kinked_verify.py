@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import swarmshape.symbolic as S
+import sympy as sp
 from designs import cylinder, gains, stadium_abs, stadium_max
 
 from swarmshape import sim, verify
@@ -70,6 +71,20 @@ def test_no_check_fails_on_a_sound_kinked_design(name):
     cases = 2 ** (2 * len(ctx.controller.k) + 1)
     assert f"N = 2: all {cases} activation cases proved" in checks["symbolic_vdot_identity"].detail
     assert ctx.run is not None and ctx.run.status == sim.Status.OK
+
+
+def test_the_symbolic_identity_of_a_rounded_square_in_max_and_abs_is_proved():
+    """From a trial: Max(|x1| − a, 0)² + Max(|x2| − a, 0)² − R² (a C¹ rounded square, f < 0 at
+    its kinks x1 = 0, x2 = 0) took 2.5 minutes in symbolic_vdot_identity, inconclusive at the
+    default budget: the steps H(u) of its Max and Abs, squared in the expansion, are now lowered
+    (H² = H) on every product as it is formed (``verify.remainder._to_ring``), the same normal form."""
+    x1, x2 = S.body_symbols(2)
+    a, R = sp.Rational(4, 5), sp.Rational(1, 2)
+    f = sp.Max(sp.Abs(x1) - a, 0) ** 2 + sp.Max(sp.Abs(x2) - a, 0) ** 2 - R**2
+    ctrl = S.derive(S.Region((S.Objective(f, 2, 2.0),), "rounded-square"), path=S.Path((S.TIME / 2, sp.Integer(0))))
+    ctx = verify.Context(name="rsq", controller=ctrl, gains=gains(), count=4, alpha=np.full(4, 70.0), symbolic_robots=(2,))
+    (check,) = verify.run_checks(ctx, only=["symbolic_vdot_identity"])
+    assert check.status == "passed" and "N = 2: all 8 activation cases proved" in check.detail, check.detail
 
 
 def test_the_unfed_rotation_fails_only_where_its_premise_breaks():

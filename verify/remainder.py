@@ -204,8 +204,14 @@ def _generic_atoms(expr: sp.Expr, cache: dict) -> list[sp.Expr]:
     return sorted(found, key=sp.default_sort_key)
 
 
-def _to_ring(expr: sp.Expr, images: dict[sp.Expr, object], one, cache: dict):
-    """``expr`` as an element of a polynomial ring; ``images`` maps symbols and atoms to generators."""
+def _to_ring(expr: sp.Expr, images: dict[sp.Expr, object], one, cache: dict, reduce=lambda p: p):
+    """``expr`` as an element of a polynomial ring; ``images`` maps symbols and atoms to generators.
+
+    ``reduce`` is applied to every product and power once it is formed: a ring homomorphism to
+    normal forms (:func:`_idempotent_reduced`), so the result's normal form is the same, and
+    the products stay small (a rounded square's Max(|x1| − a, 0)² expanded before a² = a and
+    H² = H were applied took 3.5 minutes).
+    """
     memo = dict(images)
 
     def conv(e):
@@ -226,8 +232,11 @@ def _to_ring(expr: sp.Expr, images: dict[sp.Expr, object], one, cache: dict):
             r = one
             for a in e.args:
                 r = r * conv(a)
-        else:  # a positive integer power, or a rational base (the atoms are in ``images``)
-            r = conv(e.base) ** int(e.exp) if e.exp > 0 else one * sp.QQ(e.base.p, e.base.q) ** int(e.exp)
+            r = reduce(r)
+        elif e.exp > 0:  # a positive integer power (the atoms are in ``images``)
+            r = reduce(conv(e.base) ** int(e.exp))
+        else:  # a rational base
+            r = one * sp.QQ(e.base.p, e.base.q) ** int(e.exp)
         memo[e] = r
         return r
 
@@ -279,7 +288,7 @@ def with_heavisides(expr: sp.Expr) -> sp.Expr:
 
 def _idempotent_reduced(poly, indices: list[int]):
     """``poly`` reduced modulo g² − g for the generators at ``indices``: each exponent e ≥ 1 of them becomes 1."""
-    if not indices:
+    if not indices or not any(expv[i] > 1 for expv in poly for i in indices):
         return poly
     keep = set(indices)
     out: dict[tuple[int, ...], object] = {}
@@ -342,11 +351,15 @@ def identity_normal_form(diff: sp.Expr, activations: list[sp.Symbol]) -> sp.Expr
     fresh = [sp.Dummy(f"atom{i}") for i in range(len(atoms))]
     ring, *gens = poly_ring([*symbols, *fresh], sp.QQ)
     images = {**dict(zip(symbols, gens[: len(symbols)])), **dict(zip(atoms, gens[len(symbols) :]))}
-    poly = _to_ring(diff, images, ring.one, cache)
     steps = [a for a in atoms if isinstance(a, sp.Heaviside)]
     # Dividing by a² − a only lowers every positive power of a to a: done monomial by monomial
     # (the same remainder as poly.rem, in one pass instead of one division step per term).
+    # The steps H(u) of a kinked objective are lowered on every product as it is formed (their
+    # powers are what blows the expansion up); the activations after it (lowering them on the
+    # fly took the rotating egg from 48 s to 64 s, measured back to back).
     idempotent = [ring.gens.index(images[a]) for a in [*activations, *steps] if a in images]
+    on_the_fly = [ring.gens.index(images[a]) for a in steps]
+    poly = _to_ring(diff, images, ring.one, cache, (lambda p: _idempotent_reduced(p, on_the_fly)) if steps else (lambda p: p))
     poly = _idempotent_reduced(poly, idempotent)
     sines = {a.args: images[a] for a in atoms if isinstance(a, sp.sin)}
     pairs = [(ring.gens.index(sines[a.args]), images[a]) for a in atoms if isinstance(a, sp.cos) and a.args in sines]
