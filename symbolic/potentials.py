@@ -296,27 +296,26 @@ def _sign_condition(expr: sp.Expr, var: sp.Symbol, grid: list, name: str, *, pos
     if decided:
         return Condition(name=name, holds=True, how="proved")
     sample = _sampler([expr], var)
-    # The worst violation is the witness, not the first: the first sample of (0, r) is at
-    # 3e-10, where a Q′ that is positive further in is still about 1e-10 (a trial took that for rounding).
-    worst, where, count = None, None, 0
+    # The first failing sample and the worst: the first of (0, r) is at 3e-10, where a Q′ that
+    # is positive further in is still about 1e-10 (a trial took that alone for rounding).
+    first, worst, count = None, None, 0
     with mpmath.workdps(DIGITS):
         for x in grid:
             v = sample(x)[0]
             if not _real(v):
-                worst, where, count = v, x, count + 1
+                first, worst, count = (v, x), None, 1
                 break  # no value: that is the witness
             if v <= 0 if positive else v > mpmath.mpf(10) ** (-DIGITS // 2) * (1 + abs(v)):
                 count += 1
-                if worst is None or (v < worst if positive else v > worst):
-                    worst, where = v, x
-        if worst is not None:
-            of = f" (the worst of {count} points where it fails)" if count > 1 else ""
-            return Condition(
-                name=name,
-                holds=False,
-                how=f"sampled at {len(grid)} points",
-                detail=f"it is {mpmath.nstr(worst, 6)} at {mpmath.nstr(where, 6)}{of}",
+                first = first or (v, x)
+                if worst is None or (v < worst[0] if positive else v > worst[0]):
+                    worst = (v, x)
+        if first is not None:
+            said = lambda w: f"{mpmath.nstr(w[0], 6)} at {mpmath.nstr(w[1], 6)}"  # noqa: E731
+            of = (
+                f" (the first of {count} points where it fails; the worst, {said(worst)})" if count > 1 and worst != first else ""
             )
+            return Condition(name=name, holds=False, how=f"sampled at {len(grid)} points", detail=f"it is {said(first)}{of}")
     return Condition(name=name, holds=True, how=f"sampled at {len(grid)} points")
 
 

@@ -28,13 +28,17 @@ def test_3d_snapshots_show_the_x1_x2_and_x1_x3_projections():
     assert all(len(p) >= 6 for p in res_pts)
 
 
-def test_2d_snapshots_have_one_panel():
-    ctrl = S.derive(S.circle(1.5))
+def _short_circle_run() -> sim.Result:
+    """4 robots in the paper's circle for 0.1 s, sampled every 0.05 s."""
     setup = sim.Setup(
-        name="c", controller=ctrl, gains=gains(), count=4, estimate=(0.5, 0.0), initial="inside",
+        name="c", controller=S.derive(S.circle(1.5)), gains=gains(), count=4, estimate=(0.5, 0.0), initial="inside",
         initial_velocity="zero", seed=0, alpha=np.full(4, 70.0), settings=sim.Settings(duration=0.1, output_step=0.05),
     )  # fmt: skip
-    assert len(snapshots_figure(sim.simulate(setup)).axes) == 1
+    return sim.simulate(setup)
+
+
+def test_2d_snapshots_have_one_panel():
+    assert len(snapshots_figure(_short_circle_run()).axes) == 1
 
 
 def _rows(key: str) -> list[dict]:
@@ -77,13 +81,7 @@ def test_a_metric_equal_up_to_rounding_is_drawn_flat_without_an_offset():
 
 def test_v_within_a_decade_is_drawn_on_a_linear_axis_and_otherwise_on_a_log_one():
     # From a trial: V from 30.7 to 30.6 on a log axis labelled each tick 3.07×10¹, 3.06×10¹, ...
-    ctrl = S.derive(S.circle(1.5))
-
-    setup = sim.Setup(
-        name="c", controller=ctrl, gains=gains(), count=4, estimate=(0.5, 0.0), initial="inside",
-        initial_velocity="zero", seed=0, alpha=np.full(4, 70.0), settings=sim.Settings(duration=0.1, output_step=0.05),
-    )  # fmt: skip
-    short = sim.simulate(setup)
+    short = _short_circle_run()
     assert short.lyapunov.max() < 10 * short.lyapunov.min()  # the premise: V barely moves in 0.1 s
     fig = lyapunov_figure(short)
     fig.canvas.draw()

@@ -58,7 +58,9 @@ def test_a_region_potential_that_breaks_a_condition_is_refused_naming_it(expr, c
 def test_the_sampled_verdict_says_where_and_how_many_points():
     # P′ = f (1 − f) is first negative on the grid just above f = 1, sampled (SymPy cannot decide the sign).
     (cond,) = [c for c in P.region_conditions(P.region_potential(DECREASING)[1], 1.0).conditions if not c.holds]
-    assert cond.how == f"sampled at {P.SAMPLES} points" and float(cond.detail.split(" at ")[1]) > 1.0
+    assert cond.how == f"sampled at {P.SAMPLES} points" and float(cond.detail.split(" at ")[1].split(" (")[0]) > 1.0
+    # and the worst of them, at the grid's far end (P′ = f − f² is most negative at the largest f)
+    assert "the worst, -1.0e+18 at 1.0e+9" in cond.detail, cond.detail
 
 
 def test_an_attracting_pair_potential_is_refused():
@@ -68,16 +70,16 @@ def test_an_attracting_pair_potential_is_refused():
         S.derive(S.circle(), pair_potential=ATTRACTING)
 
 
-def test_a_sampled_failure_is_witnessed_by_its_worst_point():
+def test_a_sampled_failure_is_witnessed_by_its_first_and_its_worst_point():
     # Q = k d² (r − d)²: Q′ = 2k d (r − d)(r − 2d) > 0 on (0, r/2). With r = 0.3, k = 1 its
     # maximum solves 6d² − 1.8d + 0.09 = 0: d = (1.8 − √1.08)/12 = 0.0633975, where
     # Q′ = 2 · 0.0633975 · 0.2366025 · 0.1732051 = 0.0051962. (From a trial: the witness was
     # the first sample, Q′ ≈ 1e-10 at d = 3e-10, which reads as rounding.)
     rep = P.pair_conditions(P.pair_potential("kij*d**2*(r - d)**2")[1], 0.3, 1.0)
     (bad,) = [c for c in rep.conditions if not c.holds]
-    value, at = (float(w) for w in bad.detail.split("it is ")[1].split(" (")[0].split(" at "))
+    value, at = (float(w) for w in bad.detail.split("the worst, ")[1].rstrip(")").split(" at "))
     assert value == pytest.approx(0.0051962, rel=1e-3) and at == pytest.approx(0.0633975, abs=3e-4)
-    assert "(the worst of " in bad.detail
+    assert bad.detail.startswith("it is ") and "(the first of " in bad.detail
 
 
 def test_undeclared_names_are_refused():
