@@ -586,6 +586,11 @@ def build_scenario(
     for what, dim in (("path", path.dimension), ("motion", motion.dimension), ("model", model.dimension)):
         if dim != n:
             raise rd.fail(f"{what}.dimension", f"{n} (the region's)", dim)
+    try:  # as a file's region (_region): from a trial, a half-plane or a diamond got as far as simulate()
+        symbolic.check_smoothness(region)
+        symbolic.geometry(region)
+    except SwarmshapeError as exc:
+        raise ScenarioError(f"{SOURCE_PYTHON}: {exc}") from None
     robots = {**DEFAULT_ROBOTS, **rd.table(raw.get("robots", {}), "robots", BUILT_ROBOT_KEYS)}
     run = _run_part(rd, raw, robots, n, model)
     _defined_over_the_run(SOURCE_PYTHON, path, motion, run["settings"].duration)
@@ -735,6 +740,12 @@ def _defined_over_the_run(source: str, path: symbolic.Path, motion: symbolic.Mot
             raise ScenarioError(
                 f"{source}: {key}: expected a path and motion defined, real and finite for t in [0, {duration:g}] s, "
                 f"got a singularity of {sp.sstr(e)} at t = {pole:g} s"
+            )
+        # ẍ_o (15) and the motion's rates must exist: a kink (Abs, Max, Min) makes the velocity jump
+        for e_kinked, when in symbolic.time_kinks([e], duration):
+            raise ScenarioError(
+                f"{source}: {key}: expected a path and motion with a continuous velocity for t in [0, {duration:g}] s, "
+                f"got a kink of {sp.sstr(e_kinked)} at t = {when:g} s (its velocity jumps there)"
             )
     parts = [("path.x", path.at)]
     if not motion.is_static:

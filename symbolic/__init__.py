@@ -32,7 +32,7 @@ from .model import (
     model_from_matrices,
     robot_symbols,
 )
-from .motion import Motion, Path
+from .motion import Motion, Path, time_kinks
 from .region import (
     SHAPES,
     Objective,
@@ -101,5 +101,6 @@ __all__ = [
     "shell",
     "square",
     "superellipse",
+    "time_kinks",
     "triangle",
 ]

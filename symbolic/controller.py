@@ -640,7 +640,7 @@ def _reference_layers(path: Path, motion: Motion, sym: _Symbols, regional: Regio
         w = motion.material_velocity(path, sym.x)
         layers += [
             ("w (material velocity, 33)", ph.w, w),
-            ("d/dt w", ph.w_dot, w.diff(sym.t) + w.jacobian(sym.x) * sym.v),
+            ("d/dt w", ph.w_dot, almost_everywhere(w.diff(sym.t)) + w.jacobian(sym.x) * sym.v),  # as Path.acceleration
             ("xdot_r (13)", ph.xr_dot, ph.w - ph.Delta),
             ("xddot_r (15)", ph.xr_ddot, ph.w_dot - ph.Delta_dot),
         ]

@@ -22,6 +22,7 @@ import sympy as sp
 
 from .errors import DesignError
 from .expr import TIME
+from .kinks import almost_everywhere
 
 
 def _time_function(expr: sp.Expr, field: str) -> sp.Expr:
@@ -65,7 +66,13 @@ class Path:
 
     @property
     def acceleration(self) -> sp.Matrix:
-        return self.position.diff(TIME, 2)
+        """ẍ_o, almost everywhere: a kink of Abs/Max/Min in the path (a jump of its velocity) gives a
+        DiracDelta, which is 0 off the kink; a kink inside the run is refused where a scenario is read."""
+        return almost_everywhere(self.position.diff(TIME, 2))
+
+    def kinks(self, duration: float) -> list[tuple[sp.Expr, float]]:
+        """Where in [0, duration] the path's velocity jumps: (the coordinate, t) for each kink found."""
+        return time_kinks(self.coordinates, duration)
 
     @cached_property
     def _numeric(self):
@@ -80,6 +87,21 @@ class Path:
         """The paper's path (t, 2 sin t) of Section 3 (0 in a third coordinate)."""
         coords = [TIME, 2 * sp.sin(TIME)] + [sp.Integer(0)] * (dimension - 2)
         return cls(tuple(coords))
+
+
+def time_kinks(exprs: Sequence[sp.Expr], duration: float) -> list[tuple[sp.Expr, float]]:
+    """(expression, t) for each t in [0, duration] where one of ``exprs`` of t has a jump in its first
+    derivative (Abs(t − 1/2) at 0.5, Max(t, 1) at 1): the zeros of its second derivative's DiracDelta arguments."""
+    out = []
+    for e in exprs:
+        for delta in e.diff(TIME, 2).atoms(sp.DiracDelta):
+            try:
+                zeros = sp.solveset(delta.args[0], TIME, sp.Interval(0, sp.nsimplify(duration)))
+            except (NotImplementedError, ValueError, TypeError):
+                continue
+            if isinstance(zeros, sp.FiniteSet) and zeros:
+                out.append((e, min(float(z) for z in zeros)))
+    return out
 
 
 def _generator(dimension: int, axis: Sequence[float]) -> sp.Matrix:

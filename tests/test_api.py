@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import swarmshape.symbolic as S
+import sympy as sp
 from swarmshape.symbolic.latex import model_latex, objective_latex, region_latex, term_name
 
 from swarmshape import Scenario, ScenarioError, load_scenario, sim, verify
@@ -106,3 +107,32 @@ def test_gains_default_to_the_papers_and_reprs_are_one_line():
 
     names = dir(swarmshape)
     assert len(names) == len(set(names)) and "importlib" not in names and {"symbolic", "Scenario"} <= set(names)
+
+
+def test_from_region_refuses_what_a_file_would():
+    """From a trial: from_region said "validated as a TOML file would be" and took a half-plane, a
+    3D tube and a diamond |x1| + |x2| - 1 (kinks where f > 0), which failed only at simulate()."""
+    x1, x2 = S.body_symbols(2)
+    z = S.body_symbols(3)
+    for region, said in (
+        (S.half_plane(), "expected a bounded region"),
+        (S.Region((S.Objective(z[0] ** 2 + z[1] ** 2 - 1, 3),), "tube"), "expected a bounded region"),
+        (S.Region((S.Objective(sp.Abs(x1) + sp.Abs(x2) - 1, 2),), "diamond"), "expected continuous first partials"),
+    ):
+        with pytest.raises(ScenarioError, match=f"^Scenario.from_region: .*{said}"):
+            Scenario.from_region(region, count=4)
+
+
+def test_a_kinked_path_is_refused_inside_the_run_and_runs_outside_it():
+    # From a trial: any Abs/Max/Min in the path ended in "NameError: name 'DiracDelta' is not
+    # defined" (its second derivative). A kink inside the run makes ẋ_o jump: refused, in words;
+    # Abs(t + 5) is smooth on [0, T] (ẍ_o's DiracDelta(t + 5) is 0 there) and runs.
+    with pytest.raises(ScenarioError, match=r"got a kink of Abs\(t - 1/2\) at t = 0.5 s \(its velocity jumps there\)"):
+        Scenario.from_region(S.circle(), path=S.Path((sp.Abs(S.TIME - sp.Rational(1, 2)), sp.Integer(0))), count=3, duration=1.0)
+    with pytest.raises(ScenarioError, match=r"motion: .*got a kink of Min\(1, t\) at t = 1 s"):
+        Scenario.from_region(S.circle(), motion=S.Motion(2, angle=sp.Min(S.TIME, 1)), count=3, duration=2.0)
+    far = Scenario.from_region(S.circle(), path=S.Path((sp.Abs(S.TIME + 5), sp.Integer(0))), count=3, duration=0.5)
+    run = far.simulate()
+    assert run.status == "ok"
+    # the path's velocity there is +1 along x1 (d/dt |t + 5| = 1 for t > -5): the swarm follows it
+    assert far.path.at(0.25)[1].tolist() == [1.0, 0.0] and far.path.at(0.25)[2].tolist() == [0.0, 0.0]
