@@ -51,6 +51,8 @@ def with_overrides(
     """
     pairs = _assignments(assignments)
     assigned = [(key, value, f"set {key}={value!r}") for key, value in pairs]
+    for k, (key, value, written) in enumerate(assigned):  # as the CLI's --set K=1 --set K=2
+        one_value(assigned[:k], key, value, written)
     if isinstance(duration, int):
         duration = float(duration)
     if initial is not None:

@@ -1110,7 +1110,9 @@ def read_positions_csv(path: FsPath, n: int, count: int | None, key: str = "init
     try:
         if path.stat().st_size > 50_000_000:
             raise ScenarioError(f"{key}: expected a CSV of at most 50 MB, got {path.stat().st_size} bytes")
-        with open(path, newline="", encoding="utf-8") as fh:
+        with open(
+            path, newline="", encoding="utf-8-sig"
+        ) as fh:  # -sig: a byte-order mark (Excel's CSV) is not part of the header
             rows = [r for r in csv.reader(fh) if r and not r[0].lstrip().startswith("#")]
     except OSError as exc:
         raise ScenarioError(f"{key}: cannot read {str(path)!r}: {exc.strerror or exc}") from None

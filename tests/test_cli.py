@@ -169,6 +169,11 @@ def test_a_shorthand_and_a_set_of_the_same_key_must_agree(tmp_path, capsys):
         ),
         (["--duration", "2", "--set", "simulation.duration = 1"], "got --duration 2 and --set simulation.duration = 1"),
         (["--seed", "4", "--set", "robots.seed=5"], "robots.seed: expected one value, got --seed 4 and --set robots.seed=5"),
+        # two --set of one key (from a trial: the last won silently)
+        (
+            ["--set", "robots.count=5", "--set", "robots.count=6"],
+            "robots.count: expected one value, got --set robots.count=6 and --set robots.count=5",
+        ),
     ):
         assert main(["simulate", "paper-circle", *given, "--out", str(out)]) == 2
         err = capsys.readouterr().err

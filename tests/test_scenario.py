@@ -240,6 +240,7 @@ def test_missing_region():
         ),
         ("\n".join(["1,2,3"] * 11), r"expected 2 columns in start.csv row 1, got 3"),  # columns said before rows
         ("x1,x2\n" + "\n".join(["1,2"] * 10), None),  # the header is skipped
+        ("\ufeffx1,x2\n" + "\n".join(["1,2"] * 10), None),  # behind a byte-order mark too (a trial's Excel CSV)
         ("abc,2\n" + "\n".join(["1,2"] * 9), r"expected a number in start.csv row 1 column 1, got 'abc'"),  # not a header
     ],
 )
