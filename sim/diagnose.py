@@ -224,7 +224,8 @@ def over_capacity(controller: Controller, r: float, count: int, t: float, spacin
         kind=WarningKind.OVER_CAPACITY,
         message=(
             f"{count} robots in a region that holds about {cap:.0f} at spacing r = {r:g} m "
-            f"({packing} packing of the region and a margin of r/2): they cannot all keep r apart"
+            + ("" if abs(s - 1) < 1e-12 else f"at t = {t:g} s (the region scaled by {s:.3g}) ")
+            + f"({packing} packing of the region and a margin of r/2): they cannot all keep r apart"
             + (f"; the start placed them {spacing:.3g} m apart at the closest" if spacing is not None and spacing < r else "")
         ),
     )

@@ -295,6 +295,13 @@ def test_capacity_numbers():
     ctx = ctx_for(S.derive(S.circle(1.5)))
     ctx.count = 150
     assert statuses(ctx, ["capacity"])["capacity"].detail.startswith("infeasible")
+    # A circle shrinking as s(t) = 1 − 0.3 t over a 2 s run is smallest at t = 2 s, s = 0.4: its area
+    # π (0.4 · 1.5)² = 1.131 holds 1.131 / (√3/2 · 0.09) = 14.5 (from a trial: verify judged the
+    # area at s = 1 and passed, where simulate said over capacity at the end).
+    shrink = ctx_for(S.derive(S.circle(1.5), motion=S.Motion(2, scale=1 - 3 * S.TIME / 10, feedforward=True)), duration=2.0)
+    c = statuses(shrink, ["capacity"])["capacity"]
+    assert "at its smallest over the run (t = 2 s, scaled by 0.4)" in c.detail, c.detail
+    assert float(c.detail.split("holds about ")[1].split()[0]) == 15 and c.status == "warning"  # 20 > 0.9 · 14.5
 
 
 @pytest.mark.slow

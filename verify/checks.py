@@ -491,18 +491,35 @@ def region_nonempty_bounded(ctx: Context) -> Check:
     return Check("region_nonempty_bounded", Verdict.PASSED, geo.bounding_radius, None, geo.summary())
 
 
+def _smallest_scale(ctx: Context) -> tuple[float, float]:
+    """(t, s): where over [0, duration] the region's world scale s(t) = |det A(t)|^(-1/n) (33) is smallest (201 samples)."""
+    motion = ctx.controller.motion
+    duration = ctx.duration if ctx.duration is not None else ctx.setup.settings.duration if ctx.setup is not None else 0.0
+    if motion.is_static or not duration > 0:
+        return 0.0, 1.0
+    n = ctx.controller.dimension
+    ts = np.linspace(0.0, float(duration), 201)
+    scales = [abs(float(np.linalg.det(motion.body_map_at(float(t))))) ** (-1.0 / n) for t in ts]
+    k = int(np.argmin(scales))
+    return float(ts[k]), float(scales[k])
+
+
 @check("capacity")
 def capacity(ctx: Context) -> Check:
     """Can N robots keep pairwise distance r in the region? (hexagonal / FCC packing bound)"""
     r, n, N = ctx.gains.r, ctx.controller.dimension, ctx.count
     cell = sim.diagnose.packing_cell(r, n)  # area (volume) per robot in the densest packing
+    # A scaling region (33) is judged where it is smallest over the run (from a trial: verify passed
+    # a shrinking circle that simulate, at the run's end, said was over capacity).
+    t, s = _smallest_scale(ctx)
     # One area for the region, the one region_nonempty_bounded states; the grown one as the simulator's warnings count it.
-    area, grown = ctx.geometry.area, sim.diagnose.grown_measure(ctx.controller.region, r / 2)
+    area, grown = s**n * ctx.geometry.area, s**n * sim.diagnose.grown_measure(ctx.controller.region, r / (2 * s))
     low, high = area / cell, grown / cell
     what = "area" if n == 2 else "volume"
+    when = "" if abs(s - 1) < 1e-12 else f" at its smallest over the run (t = {t:g} s, scaled by {s:.3g})"
     detail = (
-        f"{N} robots at distance >= {r:g} m; {what} {area:.4g} holds about {low:.0f} by {'hexagonal' if n == 2 else 'FCC'} packing "
-        f"of the centres, {high:.0f} counting the half-distance margin around it"
+        f"{N} robots at distance >= {r:g} m; {what} {area:.4g}{when} holds about {low:.0f} by "
+        f"{'hexagonal' if n == 2 else 'FCC'} packing of the centres, {high:.0f} counting the half-distance margin around it"
     )
     if N > high:
         return Check("capacity", Verdict.WARNING, N / high, 1.0, f"infeasible: {detail}; the robots cannot all keep r")
