@@ -381,6 +381,30 @@ _REMEDIES = (
 _REMEDIES_INSIDE = "remedies: a smaller controller.alpha, or a smaller controller.L (slower estimates)"
 
 
+#: Times ahead (s) at which a robot's straight-line position is tried against the objectives' domain.
+EDGE_AHEAD = (1e-9, 1e-7, 1e-5, 1e-3)
+
+
+def _leaving_the_domain(controller: Controller, t: float, X: np.ndarray, V: np.ndarray) -> tuple[int, float] | None:
+    """(robot, τ) for the robot whose objectives have no real value soonest at x_i + τ ẋ_i, t + τ (τ in
+    :data:`EDGE_AHEAD`), where they have one now; None when none does (from a trial: sqrt(x1) + x2² − 1
+    collapsed the step at the edge x1 = 0 and the reason named another robot and the wrong remedies)."""
+    values = region_values(controller.region)
+
+    def defined(tau: float) -> np.ndarray:
+        A = controller.motion.body_map_at(t + tau)
+        with np.errstate(all="ignore"):
+            f = values((X + tau * V - controller.path.at(t + tau)[0]) @ A.T)
+        return np.all(np.isfinite(f), axis=1)
+
+    now = defined(0.0)
+    for tau in EDGE_AHEAD:
+        gone = np.flatnonzero(now & ~defined(tau))
+        if len(gone):
+            return int(gone[0]), tau
+    return None
+
+
 def collapse_reason(
     reason: str,
     *,
@@ -432,6 +456,13 @@ def collapse_reason(
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(V)) and np.all(np.isfinite(H))):
         return f"{reason}; {remedies}"
     ctrl = backend.design.controller
+    if (edge := _leaving_the_domain(ctrl, t, X, V)) is not None:
+        i, ahead = edge
+        return (
+            f"{reason}: robot {int(perm[i])} (at x = {(np.round(X[i], 4) + 0.0).tolist()}) is about to leave where the "
+            f"objectives are defined (an f_l has no real value {ahead:g} s ahead along its velocity); "
+            "an objective defined everywhere, or one that rises without bound towards the edge (verify's objective_conditions)"
+        )
     pi, pj = both_orders(pairs_within(X, gains.r))
     with np.errstate(all="ignore"):
         terms = backend.all_terms(t, X, V, H, pi, pj, swarm)

@@ -353,3 +353,24 @@ def test_a_collapse_under_rkc_points_to_auto():
     res = sim.simulate(load_scenario(str(EXAMPLES / "superellipse-outside.toml"), [*sets, "simulation.method=rkc"]).setup())
     assert res.status == "diverged" and 'or simulation.method = "auto"' in res.reason
     assert sim.simulate(load_scenario(str(EXAMPLES / "superellipse-outside.toml"), sets).setup()).status == "ok"
+
+
+def test_a_step_that_collapses_at_the_edge_of_an_objectives_domain_names_the_robot_there(recwarn):
+    # From a trial: sqrt(x1) + x2² − 1 is not defined for x1 < 0 (body frame); the region moves
+    # along x1 at 1 m/s, so a robot started 7.7 mm inside that edge reaches it at about 7.6 ms,
+    # where the step collapsed and the reason named the fastest robot and α, L as remedies.
+    x1, x2 = S.body_symbols(2)
+    region = S.Region((S.Objective(sp.sqrt(x1) + x2**2 - 1, 2),), "sqrt")
+    setup = sim.Setup(
+        name="sqrt", controller=S.derive(region, path=S.Path((S.TIME, sp.Integer(0)))), gains=S.Gains(), count=20,
+        estimate=(0.5, 0.0), initial="inside", initial_velocity="zero", seed=0, alpha=np.full(20, 70.0),
+        settings=sim.Settings(duration=0.05),
+    )  # fmt: skip
+    res = sim.simulate(setup)
+    assert res.status == "diverged", res.reason
+    said = re.search(r"robot (\d+) \(at x = \[([-\d.e]+), ", res.reason)
+    assert said and "is about to leave where the objectives are defined" in res.reason, res.reason
+    i = int(said.group(1))
+    # that robot is the one nearest the edge at the start: smallest body x1 = x1 − t at t = 0
+    assert i == int(np.argmin(res.X[0][:, 0])), (i, res.X[0][:, 0].min())
+    assert "controller.alpha" not in res.reason
