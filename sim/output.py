@@ -108,21 +108,6 @@ def _path_points(result: Result, t0: float, t1: float) -> np.ndarray:
     return np.stack([np.broadcast_to(np.asarray(c, dtype=float), ts.shape) for c in fn(ts)], axis=1)
 
 
-def _aspect(result: Result, idx: list[int], path: np.ndarray, plane: tuple[int, int]) -> float:
-    """Height over width of what a snapshot panel on ``plane`` draws: the path, the robots and each region's reach."""
-    pts = [path[:, list(plane)]]
-    for k in idx:
-        centre, half = _view(result, k)
-        pts.append(result.X[k][:, list(plane)])
-        pts.append(
-            np.array([[centre[plane[0]] - half, centre[plane[1]] - half], [centre[plane[0]] + half, centre[plane[1]] + half]])
-            / 1.08
-        )
-    allp = np.concatenate(pts)
-    span = np.ptp(allp, axis=0)
-    return float(span[1] / span[0]) if span[0] > 0 else 1.0
-
-
 def snapshots_figure(result: Result, count: int = 6) -> Figure:
     """The swarm at several times along the path with the region's outline (Figs. 4–8).
 
@@ -135,26 +120,41 @@ def snapshots_figure(result: Result, count: int = 6) -> Figure:
     n = result.controller.dimension
     planes = [(0, 1)] if n == 2 else [(0, 1), (0, 2)]
     path = _path_points(result, 0.0, float(result.times[-1]) if S else 0.0)
-    # Each panel as tall as its drawing at equal aspect (a fixed 4.8 in left bands of white
-    # above and below a swarm spread along x1): ~8 in of the 11 are the axes' width.
-    heights = [min(6.0, max(1.5, 8.0 * _aspect(result, idx, path, plane))) + 1.0 for plane in planes]
-    fig = Figure(figsize=(11, sum(heights)), layout="constrained")
-    axes = np.atleast_1d(fig.subplots(len(planes), 1, height_ratios=heights))
+    fig = Figure(figsize=(11, 4.8 * len(planes)), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(len(planes), 1))
     colors = matplotlib.colormaps["viridis"](np.linspace(0, 0.9, len(idx)))
     fn = _region_function(result)
+    aspects = []
     for ax, (a, b) in zip(axes, planes):
         ax.plot(path[:, a], path[:, b], color="0.7", lw=1, zorder=0, label="path $x_o(t)$")
+        drawn = [path[:, [a, b]]]
         for c, k in zip(colors, idx):
             t = float(result.times[k])
             X = result.X[k]
             centre, half = _view(result, k)
             G1, G2, F = _region_grid(fn, n, t, centre, half, (a, b))
             if np.nanmin(F) <= 0 <= np.nanmax(F):
-                ax.contour(G1, G2, F, levels=[0.0], colors=[c], linewidths=1.2)
+                outline = ax.contour(G1, G2, F, levels=[0.0], colors=[c], linewidths=1.2)
+                drawn += [p.vertices for p in outline.get_paths() if len(p.vertices)]
             ax.scatter(X[:, a], X[:, b], s=6, color=c, label=f"t = {t:.3g} s")
+            drawn.append(X[:, [a, b]])
+        # The limits are what is drawn, not the outline's sampling grid (a 3D section's grid is
+        # the swarm's whole extent: the torus's panels were half empty).
+        pts = np.concatenate(drawn)
+        lo, hi = np.nanmin(pts, axis=0), np.nanmax(pts, axis=0)
+        pad = 0.04 * float(np.max(hi - lo)) + 1e-9
+        ax.set_xlim(lo[0] - pad, hi[0] + pad)
+        ax.set_ylim(lo[1] - pad, hi[1] + pad)
+        aspects.append(float((hi[1] - lo[1] + 2 * pad) / (hi[0] - lo[0] + 2 * pad)))
         ax.set_aspect("equal")
         ax.set_xlabel(f"$x_{a + 1}$ (m)")
         ax.set_ylabel(f"$x_{b + 1}$ (m)")
+    # Each panel as tall as its drawing at equal aspect (a fixed 4.8 in left bands of white above
+    # and below a swarm spread along x1): ~7 in of the 11 are the axes' width, the legend and the
+    # labels the rest (8 in left constrained layout no room, and it clipped them).
+    heights = [min(6.0, max(1.5, 7.0 * r)) + 1.0 for r in aspects]
+    fig.set_size_inches(11, sum(heights))
+    axes[0].get_gridspec().set_height_ratios(heights)
     title = f"{result.name}: {result.X.shape[1]} robots, status {result.status}"
     if n == 3:
         title += " (projections on $x_1$–$x_2$ and $x_1$–$x_3$; outlines: sections through the swarm's centre)"
