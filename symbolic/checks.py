@@ -279,13 +279,13 @@ class Geometry:
         """One paragraph: interior, bound, radial unboundedness (with how each was decided), area."""
         if all(self.objective_unbounded):
             hows = [f"objective {l + 1}: {g.how}" for l, g in enumerate(self.objective_growth)]
-            each = "each objective (" + "; ".join(hows) + ")"
+            each = "|f_l| -> inf for each objective (" + "; ".join(hows) + ")"
         else:
-            each = "not each objective: " + "; ".join(self.bounded_objectives())
+            each = "not every |f_l| -> inf: " + "; ".join(self.bounded_objectives())
         pot = self.potential_growth
         return (
             f"interior point {(np.round(self.interior_point, 4) + 0.0).tolist()} (max_l f_l = {-self.interior_margin:.3g} there), "  # + 0.0: no -0.0
-            f"bounded within {self.bounding_radius:.3g} of it, |f_l| -> inf for {each}; "
+            f"bounded within {self.bounding_radius:.3g} of it, {each}; "
             f"summed potential radially unbounded: {'yes' if pot.unbounded else 'no'} ({pot.how}), "
             f"{'area' if len(self.interior_point) == 2 else 'volume'} ~ {self.area:.4g}"
         )

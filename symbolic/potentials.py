@@ -367,7 +367,8 @@ def _value_finite(expr: sp.Expr, var: sp.Symbol, at: sp.Expr, what: str, sample:
     value = expr.xreplace({var: at})
     finite = False if value.has(sp.nan, sp.zoo, sp.oo, -sp.oo) else value.is_finite
     if finite is not None:
-        return Condition(name=what, holds=finite, how="proved", detail=f"it is {sp.sstr(value)} (Δξ̇ (15) evaluates it for f ≤ 0)")
+        said = "infinite (SymPy's zoo, complex infinity)" if value.has(sp.zoo) else sp.sstr(value)
+        return Condition(name=what, holds=finite, how="proved", detail=f"it is {said} (Δξ̇ (15) evaluates it for f ≤ 0)")
     with mpmath.workdps(DIGITS):
         v = sample(mpmath.mpmathify(float(at)))[index]
     return Condition(name=what, holds=_real(v), how="sampled at 1 point", detail=f"it is {mpmath.nstr(v, 6)}")

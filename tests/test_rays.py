@@ -159,7 +159,7 @@ def test_polygon_edges_each_bounded_along_their_edge_their_sum_not():
     # Edges of the axis-aligned square: ±x2 − 1 constant along x1, ±x1 − 1 constant along x2.
     assert [g.where_bounded() for g in geo.objective_growth] == ["the x1 axis", "the x2 axis"] * 2
     assert geo.potential_unbounded and not geo.potential_growth.proved
-    assert "not each objective: objective 1 stays bounded along the x1 axis" in geo.summary()
+    assert "not every |f_l| -> inf: objective 1 stays bounded along the x1 axis" in geo.summary()
 
 
 def test_bounded_objective_is_sampled_bounded_everywhere():

@@ -114,7 +114,7 @@ def test_polygon_edges_not_each_radially_unbounded_but_their_sum_is():
     geo = S.geometry(S.square(2.0))
     assert geo.objective_unbounded == (False, False, False, False)
     assert geo.potential_unbounded
-    assert "not each objective" in geo.summary()
+    assert "not every |f_l| -> inf" in geo.summary()
 
 
 def test_bounded_f_violates_radial_unboundedness():

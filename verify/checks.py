@@ -478,7 +478,8 @@ def potential_conditions(ctx: Context) -> Check:
         Verdict.FAILED if failed else Verdict.PASSED,
         float(len(failed)),
         0.0,
-        "; ".join(rep.describe() for rep in reports) + f" ({sampled} conditions sampled, the others proved)",
+        "; ".join(rep.describe() for rep in reports)
+        + f" ({sampled} condition{'' if sampled == 1 else 's'} sampled, the others proved)",
     )
 
 
