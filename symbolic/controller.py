@@ -164,7 +164,7 @@ def parameter_bounds(
                 f"{field}.{name}: the true {name} = {true:g} is outside [{lo:g}, {hi:g}]: the projection (21) keeps θ̂ "
                 "from θ there, and V̇ ≤ 0 (29) is not guaranteed",
                 BoundsWarning,
-                stacklevel=2,
+                stacklevel=3,  # the line that called derive(), not derive's own
             )
     return {name: out[name] for name in names if name in out}
 

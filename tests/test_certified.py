@@ -110,8 +110,9 @@ def test_nothing_is_certified_when_v_may_increase():
 def test_nothing_is_certified_when_a_true_parameter_is_outside_its_bounds():
     """With M ∈ [2, 5] and the true M = 1 the projection's Π can be positive (vdot_identity fails on it):
     V(t) ≤ V(0) is not guaranteed, so no bound is certified (found by a new user)."""
-    with pytest.warns(S.BoundsWarning, match="the true M = 1 is outside"):
+    with pytest.warns(S.BoundsWarning, match="the true M = 1 is outside") as got:
         outside = S.derive(S.circle(1.5), bounds={"M": (2.0, 5.0)})
+    assert got[0].filename == __file__  # said at the caller's line, not derive()'s (from a trial)
     res = _run(outside, duration=0.2)
     assert not res.certified.applies and "true M = 1 is outside its bounds [2, 5]" in res.certified.reason
     inside = _run(S.derive(S.circle(1.5), bounds={"M": (0.2, 5.0)}), duration=0.2)

@@ -205,7 +205,10 @@ def test_moving_region_gets_a_computed_verdict(motion, tmp_path):
     assert json.loads((tmp_path / "report.json").read_text())["note"] == note
     md = (tmp_path / "report.md").read_text().splitlines()
     assert md[2] == f"**Note.** {note}" and sum(note in line for line in md) == 1  # once, at the top
-    assert "<p class='note'><b>Note.</b> " in (tmp_path / "report.html").read_text()
+    page = (tmp_path / "report.html").read_text()
+    # the note's Markdown code spans are <code> in the HTML, not literal backticks (from a trial)
+    assert "<p class='note'><b>Note.</b> <code>vdot_identity</code>, <code>moving_region_identity</code> fail" in page
+    assert "`" not in page.split("<p class='note'>")[1].split("</p>")[0]
 
 
 def test_scaling_with_feedforward_leaves_the_pair_term_and_says_so():

@@ -254,6 +254,12 @@ tr.failed td:nth-child(2){color:#b00;font-weight:bold} tr.passed td:nth-child(2)
 tr.inconclusive td:nth-child(2){color:#a60;font-weight:bold} tr.error td:nth-child(2){color:#b00}"""
 
 
+def _code_spans(text: str) -> str:
+    """``text`` escaped for HTML, its Markdown `code` spans as <code> (the note is written for report.md too)."""
+    parts = html.escape(text).split("`")
+    return "".join(f"<code>{p}</code>" if k % 2 else p for k, p in enumerate(parts)) if len(parts) % 2 else html.escape(text)
+
+
 def html_page(ctx: Context, checks: list[Check], figs: list[tuple[str, str]]) -> str:
     """The self-contained ``report.html``: no script, no network resource.
 
@@ -275,7 +281,7 @@ def html_page(ctx: Context, checks: list[Check], figs: list[tuple[str, str]]) ->
 <style>{_CSS}</style>
 </head><body><h1>Verification of {html.escape(ctx.name)}: {html.escape(headline(checks))}</h1>
 <p class='summary'><b>Summary.</b> {html.escape(summary(checks))}</p>
-{f"<p class='note'><b>Note.</b> {html.escape(note)}</p>" if note else ""}
+{f"<p class='note'><b>Note.</b> {_code_spans(note)}</p>" if note else ""}
 <table><tr><th>check</th><th>status</th><th>value</th><th>tolerance</th><th>detail</th></tr>{rows}</table>
 {images}<h2>Derived equations (robot i)</h2>{eqs}</body></html>
 """
