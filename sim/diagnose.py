@@ -33,7 +33,7 @@ from .neighbours import both_orders, pairs_within
 NEAR_FRACTION = 0.1
 #: An estimate farther from θ than this many times its reference distance has drifted.
 DRIFT_FACTOR = 10.0
-#: Metres: a robot farther outside than this (f_l/|∇f_l|) at the end is outside.  The
+#: Metres: a robot farther outside than this (:func:`distance_outside`) at the end is outside.  The
 #: theorem gives f_l → 0 from outside, so "inside" is a limit; verify's steady_state uses the same.
 INSIDE_TOL = 1e-3
 
@@ -296,10 +296,13 @@ def estimate_drift(controller: Controller, H: np.ndarray, times: np.ndarray) -> 
 
 
 def distance_outside(controller: Controller, t: float, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """max_l f_l of each robot and its first-order distance outside the region at time t.
+    """max_l f_l of each robot and its distance outside the region at time t.
 
-    The distance is max_l f_l/|∇_x f_l| over the objectives with f_l > 0 (2), else 0;
-    ∇_x f_l by central differences in the body frame z = A(t)(x − x_o(t)), mapped by A(t) (33).
+    First order, max_l f_l/|∇_x f_l| over the objectives with f_l > 0 (2), else 0 (∇_x f_l by
+    central differences in the body frame z = A(t)(x − x_o(t)), mapped by A(t) (33)); then
+    the distance along −∇_x f_l of the objective that gives it to the first point inside the
+    region (every f_l ≤ 0), by doubling and bisection; the first-order value where that line
+    finds no point inside.
 
     Returns
     -------
@@ -315,7 +318,37 @@ def distance_outside(controller: Controller, t: float, X: np.ndarray) -> tuple[n
         grads = [(values(Z + h * e) - values(Z - h * e)) / (2 * h) for e in np.eye(Z.shape[1])]
     G = np.stack(grads, axis=-1) @ A  # (N, m, n): ∇_x f_l = Aᵀ ∇_z f_l, as rows
     norm = np.maximum(np.linalg.norm(G, axis=-1), 1e-300)
-    return np.max(f, axis=1), np.max(np.where(f > 0, f / norm, 0.0), axis=1)
+    first = np.where(f > 0, f / norm, 0.0)
+    dist = np.max(first, axis=1)
+    out = np.flatnonzero((dist > 0) & np.all(np.isfinite(f), axis=1))
+    if len(out):
+        # f_l/|∇f_l| is first order: where ∇f_l vanishes on the boundary it is far off
+        # ((‖x‖² − 1)³ reads a third of the distance, a trial's 13.4 mm for 40.9 mm). Along
+        # −∇f_l of the objective that gives it, the distance to the region is found by
+        # doubling to a point inside and bisecting (50 halvings): an upper bound of the
+        # distance, exact where the gradient points at the nearest point (a circle).
+        l = np.argmax(first[out], axis=1)
+        u = G[out, l] / norm[out, l][:, None]
+        xo = controller.path.at(t)[0]
+
+        def inside(s: np.ndarray) -> np.ndarray:
+            with np.errstate(all="ignore"):
+                return np.all(values((X[out] - s[:, None] * u - xo) @ A.T) <= 0, axis=1)
+
+        lo, hi = np.zeros(len(out)), dist[out].copy()
+        found = inside(hi)
+        for _ in range(30):  # double until inside: 2^30 times the first-order estimate at most
+            if found.all():
+                break
+            lo = np.where(found, lo, hi)
+            hi = np.where(found, hi, 2 * hi)
+            found = inside(hi)
+        for _ in range(50):
+            mid = 0.5 * (lo + hi)
+            ins = inside(mid)
+            lo, hi = np.where(ins, lo, mid), np.where(ins, mid, hi)
+        dist[out] = np.where(found, hi, dist[out])  # no point inside along the line: the first-order one
+    return np.max(f, axis=1), dist
 
 
 def outside_at_end(controller: Controller, t: float, X: np.ndarray) -> RunWarning | None:
@@ -329,7 +362,7 @@ def outside_at_end(controller: Controller, t: float, X: np.ndarray) -> RunWarnin
         kind=WarningKind.OUTSIDE_AT_END,
         message=(
             f"{out.size} robot{'s' if out.size != 1 else ''} more than {INSIDE_TOL * 1e3:g} mm outside the region "
-            f"at the end, t = {t:g} s (up to {_length(float(dist[i]))}, robot {i}; distance ≈ f_l/|∇f_l|)"
+            f"at the end, t = {t:g} s (up to {_length(float(dist[i]))}, robot {i}; distance to the region along −∇f_l)"
         ),
     )
 
@@ -484,7 +517,7 @@ def collapse_reason(
             "yet (a robot reaching f_l = 0, a pair reaching r)"
         )
     fmax, dist = distance_outside(ctrl, t, X[k : k + 1])
-    where = f"≈ {_length(float(dist[0]))} outside by f_l/|∇f_l|" if dist[0] > 0 else "inside"
+    where = f"{_length(float(dist[0]))} outside (along −∇f_l)" if dist[0] > 0 else "inside"
     xr = float(np.linalg.norm(V[k] - terms["s"][k]))  # s = ẋ − ẋ_r (20)
     names = [str(p) for p in ctrl.model.parameters]
     est = ", ".join(f"{nm} {h:.4g}" for nm, h in zip(names, H[k]))

@@ -422,18 +422,19 @@ def test_steady_state_is_met_when_settled_and_says_what_is_not():
     assert early.status == "warning" and "Δẋ_i → 0: NOT met" in early.detail, early.detail
 
 
-def test_distance_outside_is_f_over_grad_f():
+def test_distance_outside_is_the_distance_to_the_circle_along_the_path():
     from swarmshape.sim.diagnose import distance_outside  # used by verify's steady_state and simulate's warnings
 
     ctrl = S.derive(S.circle(1.5))
     t = 0.7
     xo = ctrl.path.at(t)[0]
-    # Robots at distance d from the centre: f = d² − R², |∇f| = 2d, so the estimate is
-    # (d² − R²)/(2d): 0.0301/3.02 = 0.0099669 for d = 1.51, and 0 inside (d = 1.0).
+    # Robots at distance d from the moving centre: the distance to the circle is d − R = 0.01
+    # for d = 1.51 (the first-order f/|∇f| = (d² − R²)/(2d) = 0.0099669 was reported before),
+    # and 0 inside (d = 1.0).
     X = xo + np.array([[1.51, 0.0], [0.0, 1.0]])
     fmax, got = distance_outside(ctrl, t, X)
     np.testing.assert_allclose(fmax, np.linalg.norm(X - xo, axis=1) ** 2 - 1.5**2, rtol=1e-12)
-    np.testing.assert_allclose(got, [0.0301 / 3.02, 0.0], rtol=1e-7, atol=1e-12)
+    np.testing.assert_allclose(got, [0.01, 0.0], rtol=1e-9, atol=1e-12)
 
 
 def test_context_from_setup_judges_at_most_5_s_saved_every_2_ms():

@@ -16,6 +16,7 @@ from swarmshape.sim.diagnose import (
     INSIDE_TOL,
     LYAPUNOV_RISE,
     WarningKind,
+    distance_outside,
     estimate_drift,
     lyapunov_increase,
     over_capacity,
@@ -374,3 +375,18 @@ def test_a_step_that_collapses_at_the_edge_of_an_objectives_domain_names_the_rob
     # that robot is the one nearest the edge at the start: smallest body x1 = x1 − t at t = 0
     assert i == int(np.argmin(res.X[0][:, 0])), (i, res.X[0][:, 0].min())
     assert "controller.alpha" not in res.reason
+
+
+def test_the_distance_outside_is_the_distance_where_the_gradient_vanishes_on_the_boundary():
+    # From a trial: f = (‖x‖² − 1)³ has ∇f = 0 on its boundary, and f/|∇f| = (r² − 1)/(6r) read
+    # a robot 40.9 mm out (r = 1.0409) as 13.4 mm. The distance along −∇f to the region is
+    # r − 1 by hand; for the paper's circle f = ‖x‖² − R² the first-order value
+    # (r² − R²)/(2r) = 0.05 · 3.05/3.1 = 0.04919 for r = 1.55, R = 1.5 becomes r − R = 0.05.
+    x1, x2 = S.body_symbols(2)
+    still = S.Path((sp.Integer(0), sp.Integer(0)))
+    cubed = S.derive(S.Region((S.Objective((x1**2 + x2**2 - 1) ** 3, 2),), "cubed"), path=still)
+    X = np.array([[1.0409, 0.0], [0.0, -1.2], [0.3, 0.2]])  # two outside, one inside
+    fmax, dist = distance_outside(cubed, 0.0, X)
+    assert dist == pytest.approx([0.0409, 0.2, 0.0], abs=1e-9) and fmax[2] < 0
+    circle = S.derive(S.circle(1.5), path=still)
+    assert distance_outside(circle, 0.0, np.array([[1.55, 0.0]]))[1] == pytest.approx([0.05], abs=1e-12)
