@@ -182,7 +182,7 @@ def _overrides(args: argparse.Namespace) -> list[str]:
         value = value_of.get(option, lambda v: v)(given)
         # argparse has made "--duration 1" the float 1.0: echoed in errors as typed, "1", not "1.0"
         written = repr(value).removesuffix(".0") if isinstance(value, float) else repr(value)
-        one_value(assigned, key, value, f"--{option} {written.strip(chr(39))}")
+        one_value(assigned, key, value, f"--{option} " + written.strip("'"))
         out.append(f"{key}={written}")
     return out
 

@@ -742,10 +742,10 @@ def _defined_over_the_run(source: str, path: symbolic.Path, motion: symbolic.Mot
                 f"got a singularity of {sp.sstr(e)} at t = {pole:g} s"
             )
         # ẍ_o (15) and the motion's rates must exist: a kink (Abs, Max, Min) makes the velocity jump
-        for e_kinked, when in symbolic.time_kinks([e], duration):
+        if kinks := symbolic.time_kinks([e], duration):
             raise ScenarioError(
                 f"{source}: {key}: expected a path and motion with a continuous velocity for t in [0, {duration:g}] s, "
-                f"got a kink of {sp.sstr(e_kinked)} at t = {when:g} s (its velocity jumps there)"
+                f"got a kink of {sp.sstr(e)} at t = {kinks[0][1]:g} s (its velocity jumps there)"
             )
     parts = [("path.x", path.at)]
     if not motion.is_static:
@@ -1110,9 +1110,8 @@ def read_positions_csv(path: FsPath, n: int, count: int | None, key: str = "init
     try:
         if path.stat().st_size > 50_000_000:
             raise ScenarioError(f"{key}: expected a CSV of at most 50 MB, got {path.stat().st_size} bytes")
-        with open(
-            path, newline="", encoding="utf-8-sig"
-        ) as fh:  # -sig: a byte-order mark (Excel's CSV) is not part of the header
+        # utf-8-sig: a byte-order mark (Excel's CSVs have one) is not part of the header
+        with open(path, newline="", encoding="utf-8-sig") as fh:
             rows = [r for r in csv.reader(fh) if r and not r[0].lstrip().startswith("#")]
     except OSError as exc:
         raise ScenarioError(f"{key}: cannot read {str(path)!r}: {exc.strerror or exc}") from None
