@@ -26,6 +26,7 @@ from matplotlib.figure import Figure
 from swarmshape.symbolic import SwarmshapeError
 from swarmshape.symbolic.files import atomic_write, prepare_output_dir
 
+from .certified import premise
 from .simulate import Result
 
 #: The region's objective values max over l of f_l(t, x) at many points: (t, (K, n)) -> (K, m).
@@ -180,6 +181,8 @@ def lyapunov_figure(result: Result) -> Figure:
     a2.plot(result.times, result.vdot, color="C3")
     a2.set_yscale("symlog", linthresh=1e-3)
     a2.set_ylabel("closed-form V̇ (29)")
+    if why := premise(result.controller):  # (29) is then not dV/dt: said where the curve is (from a trial)
+        a2.set_title(f"(29) is not dV/dt for this design: {why.split(':')[0]}", fontsize=9)
     a2.set_xlabel("t (s)")
     for a in (a1, a2):
         a.grid(alpha=0.3)

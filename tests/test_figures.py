@@ -90,3 +90,13 @@ def test_v_within_a_decade_is_drawn_on_a_linear_axis_and_otherwise_on_a_log_one(
     # chosen from V alone): a log axis
     falling = dataclasses.replace(short, lyapunov=1000 * np.exp(-500 * short.times))
     assert lyapunov_figure(falling).axes[0].get_yscale() == "log"
+
+
+def test_the_lyapunov_figure_says_when_29_is_not_v_dot():
+    # From a trial: a rotating region without feedforward drew "closed-form V̇ (29)" with no word
+    # that (29) leaves a term there (verify's moving_region_identity names it).
+    run = _short_circle_run()
+    assert lyapunov_figure(run).axes[1].get_title() == ""
+    unfed = dataclasses.replace(run, controller=S.derive(S.circle(1.5), motion=S.Motion(2, angle=S.TIME / 5)))
+    title = lyapunov_figure(unfed).axes[1].get_title()
+    assert title == "(29) is not dV/dt for this design: the region rotates without its motion fed forward", title
