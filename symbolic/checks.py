@@ -176,8 +176,11 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
                 continue
             what = "is not finite" if not finite else f"jumps by {jumps[1]:.3g} (relative)"
             with np.errstate(all="ignore"):
-                masked = bool(float(f_num(p)) < -1e-9)
-            issues.append(SmoothnessIssue(f"the gradient of {obj.label or 'f'} {what} where {u} = 0", p, masked))
+                here = float(f_num(p))
+            masked = bool(here < -1e-9)
+            # a kink on f = 0 itself (Max(f, f/2)) is said so: the potential's P′(0) = 0 may make it harmless
+            on = " (on the boundary f = 0 itself)" if abs(here) <= 1e-9 else ""
+            issues.append(SmoothnessIssue(f"the gradient of {obj.label or 'f'} {what} where {u} = 0{on}", p, masked))
             break
     return issues
 

@@ -192,3 +192,11 @@ def test_far_extent_of_thin_and_dipping_regions():
     # The egg x1²/1.8² + x2² e^{0.4 x1} ≤ 1: P dips far out along x2 but never re-enters.
     egg = S.Region((S.Objective(X1**2 / sp.Rational(81, 25) + X2**2 * sp.exp(sp.Rational(2, 5) * X1) - 1, 2),))
     assert 1.7 < S.geometry(egg).bounding_radius < 2.0
+
+
+def test_a_kink_on_the_boundary_itself_is_said_to_be_there():
+    # From a trial: Max(f, f/2), f = ‖x‖² − 1, kinks where f = 0 exactly (f − f/2 = f/2 = 0);
+    # refused as not C¹ (it is not), and now the message says the kink is the boundary itself.
+    f = X1**2 + X2**2 - 1
+    with pytest.raises(S.RegionError, match=r"jumps by .* = 0 \(on the boundary f = 0 itself\)"):
+        S.check_smoothness(S.Region((S.Objective(sp.Max(f, f / 2), 2),)))
