@@ -196,29 +196,34 @@ def animation_gif(result: Result, path: Path, frames: int = 120) -> None:
     S = len(result.times)
     idx = np.unique(np.linspace(0, S - 1, min(frames, S)).astype(int))
     X = result.X
-    fig = Figure(figsize=(6, 6))
-    ax = fig.subplots()
-    half = max(_view(result, int(k))[1] for k in idx)
     fn, n = _region_function(result), result.controller.dimension
+    # in 3D, as the snapshots, two projections (x1–x2 and x1–x3), each outline a section
+    # through the swarm's median: a rotation about x1 shows in the second (from a trial)
+    planes = [(0, 1)] if n == 2 else [(0, 1), (0, 2)]
+    fig = Figure(figsize=(6 * len(planes), 6), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, len(planes)))
+    half = max(_view(result, int(k))[1] for k in idx)
 
     def draw(k: int):
-        ax.clear()
         t = float(result.times[k])
         centre, _ = _view(result, k)
-        h = half
-        G1, G2, F = _region_grid(fn, n, t, centre, h, res=120)
-        if np.nanmin(F) <= 0 <= np.nanmax(F):
-            ax.contour(G1, G2, F, levels=[0.0], colors=["C1"])
-        ax.scatter(X[k][:, 0], X[k][:, 1], s=8, color="C0")
-        ax.set_xlim(centre[0] - h, centre[0] + h)
-        ax.set_ylim(centre[1] - h, centre[1] + h)
-        ax.set_aspect("equal")
-        ax.set_xlabel("$x_1$ (m)")
-        ax.set_ylabel("$x_2$ (m)")
-        # in 3D the robots are projected on x1–x2 and the outline is one section: robots inside
-        # the region can fall outside that outline, which the title says
-        section = f"; projection on $x_1$–$x_2$, outline at $x_3$ = {centre[2]:.2f} m" if n == 3 else ""
-        ax.set_title(f"{result.name}  t = {t:.2f} s{section}", fontsize=10 if n == 3 else None)
+        for ax, (a, b) in zip(axes, planes):
+            ax.clear()
+            G1, G2, F = _region_grid(fn, n, t, centre, half, (a, b), res=120)
+            if np.nanmin(F) <= 0 <= np.nanmax(F):
+                ax.contour(G1, G2, F, levels=[0.0], colors=["C1"])
+            ax.scatter(X[k][:, a], X[k][:, b], s=8, color="C0")
+            ax.set_xlim(centre[a] - half, centre[a] + half)
+            ax.set_ylim(centre[b] - half, centre[b] + half)
+            ax.set_aspect("equal")
+            ax.set_xlabel(f"$x_{a + 1}$ (m)")
+            ax.set_ylabel(f"$x_{b + 1}$ (m)")
+            if n == 3:  # robots inside the region can fall outside a section's outline: said
+                other = 3 - a - b
+                ax.set_title(
+                    f"projection on $x_{a + 1}$–$x_{b + 1}$, outline at $x_{other + 1}$ = {centre[other]:.2f} m", fontsize=9
+                )
+        fig.suptitle(f"{result.name}  t = {t:.2f} s") if n == 3 else axes[0].set_title(f"{result.name}  t = {t:.2f} s")
         return []
 
     anim = FuncAnimation(fig, draw, frames=list(idx), blit=False)

@@ -100,3 +100,18 @@ def test_the_lyapunov_figure_says_when_29_is_not_v_dot():
     unfed = dataclasses.replace(run, controller=S.derive(S.circle(1.5), motion=S.Motion(2, angle=S.TIME / 5)))
     title = lyapunov_figure(unfed).axes[1].get_title()
     assert title == "(29) is not dV/dt for this design: the region rotates without its motion fed forward", title
+
+
+def test_a_3d_animation_shows_both_projections(tmp_path):
+    # From a trial: the 3D GIF drew only x1–x2 (a rotation about x1 was invisible) with no axis labels.
+    from PIL import Image
+    from swarmshape.sim.output import animation_gif
+
+    ctrl = S.derive(S.ball(1.5), path=S.Path.paper(3))
+    setup = sim.Setup(
+        name="ball", controller=ctrl, gains=gains(), count=4, estimate=(0.5, 0.0), initial="inside",
+        initial_velocity="zero", seed=0, alpha=np.full(4, 70.0), settings=sim.Settings(duration=0.1, output_step=0.05),
+    )  # fmt: skip
+    animation_gif(sim.simulate(setup), tmp_path / "a.gif", frames=3)
+    with Image.open(tmp_path / "a.gif") as im:
+        assert im.n_frames == 3 and im.size[0] > 1.8 * im.size[1]  # two square panels side by side
