@@ -200,7 +200,7 @@ def animation_gif(result: Result, path: Path, frames: int = 120) -> None:
     # in 3D, as the snapshots, two projections (x1–x2 and x1–x3), each outline a section
     # through the swarm's median: a rotation about x1 shows in the second (from a trial)
     planes = [(0, 1)] if n == 2 else [(0, 1), (0, 2)]
-    fig = Figure(figsize=(6 * len(planes), 6), layout="constrained")
+    fig = Figure(figsize=(6 * len(planes), 6))  # no layout engine: it would lay out each of the frames again
     axes = np.atleast_1d(fig.subplots(1, len(planes)))
     half = max(_view(result, int(k))[1] for k in idx)
 
@@ -223,7 +223,10 @@ def animation_gif(result: Result, path: Path, frames: int = 120) -> None:
                 ax.set_title(
                     f"projection on $x_{a + 1}$–$x_{b + 1}$, outline at $x_{other + 1}$ = {centre[other]:.2f} m", fontsize=9
                 )
-        fig.suptitle(f"{result.name}  t = {t:.2f} s") if n == 3 else axes[0].set_title(f"{result.name}  t = {t:.2f} s")
+        if n == 3:
+            fig.suptitle(f"{result.name}  t = {t:.2f} s")
+        else:
+            axes[0].set_title(f"{result.name}  t = {t:.2f} s")
         return []
 
     anim = FuncAnimation(fig, draw, frames=list(idx), blit=False)
