@@ -187,6 +187,11 @@ def _grown_measure(region: Region, radius: float) -> float:
     return float((hit.sum() + np.isfinite(d).sum()) / len(box) * (2 * b) ** n)
 
 
+def world_scale(controller: Controller, t: float) -> float:
+    """s(t) = |det A(t)|^(-1/n): the world region is s(t) times the body region (33)."""
+    return abs(float(np.linalg.det(controller.motion.body_map_at(t)))) ** (-1.0 / controller.dimension)
+
+
 def region_capacity(controller: Controller, r: float, t: float) -> float:
     """How many robots the region can hold at pairwise distance ≥ r at time t.
 
@@ -202,16 +207,14 @@ def region_capacity(controller: Controller, r: float, t: float) -> float:
     A(t) = R(t)ᵀ/s(t), the world region is s(t) times the body region, so the margin is
     r/(2s) in the body frame.
     """
-    n = controller.dimension
-    s = abs(float(np.linalg.det(controller.motion.body_map_at(t)))) ** (-1.0 / n)
+    n, s = controller.dimension, world_scale(controller, t)
     return max(1.0, s**n * grown_measure(controller.region, r / (2 * s)) / packing_cell(r, n))
 
 
 def over_capacity(controller: Controller, r: float, count: int, t: float, spacing: float | None = None) -> RunWarning | None:
     """A warning when ``count`` robots exceed :func:`region_capacity` at time t (with ``spacing``, the
     closest distance the start placed them at, when that is below r)."""
-    n = controller.dimension
-    s = abs(float(np.linalg.det(controller.motion.body_map_at(t)))) ** (-1.0 / n)
+    n, s = controller.dimension, world_scale(controller, t)
     # The region itself (without the margin) is a lower bound of the grown one: below its
     # count there is no need for the Monte Carlo.
     if count <= s**n * geometry(controller.region).area / packing_cell(r, n):

@@ -21,7 +21,17 @@ from swarmshape import sim
 if TYPE_CHECKING:  # the verifier is imported by verify() only
     from swarmshape.verify.outcome import Report
 
-from .scenario import SHORTHANDS, Scenario, ScenarioError, build_scenario, one_value, parse_assignment, parse_scenario, set_key
+from .scenario import (
+    SHORTHANDS,
+    Scenario,
+    ScenarioError,
+    build_scenario,
+    distinct_assignments,
+    one_value,
+    parse_assignment,
+    parse_scenario,
+    set_key,
+)
 
 
 def _assignments(assignments: Mapping[str, Any] | Sequence[str]) -> list[tuple[str, Any]]:
@@ -51,8 +61,7 @@ def with_overrides(
     """
     pairs = _assignments(assignments)
     assigned = [(key, value, f"set {key}={value!r}") for key, value in pairs]
-    for k, (key, value, written) in enumerate(assigned):  # as the CLI's --set K=1 --set K=2
-        one_value(assigned[:k], key, value, written)
+    distinct_assignments(assigned)
     if isinstance(duration, int):
         duration = float(duration)
     if initial is not None:

@@ -28,6 +28,7 @@ from .scenario import (
     SHORTHANDS,
     Scenario,
     ScenarioError,
+    distinct_assignments,
     load_scenario,
     one_value,
     parse_assignment,
@@ -173,8 +174,7 @@ def _overrides(args: argparse.Namespace) -> list[str]:
     a shorthand and a --set of the same key with different values are refused (:func:`one_value`)."""
     out = list(args.set)
     assigned = [a for a in map(_assigned, args.set) if a is not None]
-    for k, (key, value, written) in enumerate(assigned):  # --set K=1 --set K=2: the last won silently
-        one_value(assigned[:k], key, value, written)
+    distinct_assignments(assigned)
     value_of = {"duration": float, "initial": lambda v: str(Path(v).resolve())}
     for option, key in SHORTHANDS.items():
         if (given := getattr(args, option, None)) is None:

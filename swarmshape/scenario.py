@@ -452,6 +452,13 @@ def one_value(assigned: Sequence[tuple[str, Any, str]], key: str, value: Any, wr
             raise ScenarioError(f"{key}: expected one value, got {written} and {how}")
 
 
+def distinct_assignments(assigned: Sequence[tuple[str, Any, str]]) -> None:
+    """Refuse two assignments of one key with different values (``--set K=1 --set K=2``; the last
+    would win silently), as :func:`one_value` refuses a shorthand against one."""
+    for k, (key, value, written) in enumerate(assigned):
+        one_value(assigned[:k], key, value, written)
+
+
 def _equal(a: Any, b: Any) -> bool:
     try:
         return bool(a == b)

@@ -70,10 +70,6 @@ class Path:
         DiracDelta, which is 0 off the kink; a kink inside the run is refused where a scenario is read."""
         return almost_everywhere(self.position.diff(TIME, 2))
 
-    def kinks(self, duration: float) -> list[tuple[sp.Expr, float]]:
-        """Where in [0, duration] the path's velocity jumps: (the coordinate, t) for each kink found."""
-        return time_kinks(self.coordinates, duration)
-
     @cached_property
     def _numeric(self):
         return sp.lambdify(TIME, [list(self.position), list(self.velocity), list(self.acceleration)], modules="numpy")

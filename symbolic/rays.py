@@ -46,6 +46,7 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import mpmath
 import numpy as np
@@ -355,6 +356,7 @@ def _definite_2d(form: sp.Poly) -> str | None:
     return "indefinite" if roots or (lead == 0 and p.degree() % 2 == 1) else None
 
 
+@lru_cache(maxsize=256)  # asked twice per objective by geometry (the exact lines, then the verdict)
 def polynomial_growth(expr: sp.Expr, z: tuple[sp.Symbol, ...]) -> Growth | None:
     """The verdict of method 1 (module docstring) for a polynomial f, or None when it does not decide."""
     lead = _leading_form(expr, z)

@@ -312,8 +312,12 @@ def sampled_horizon(ctx: Context) -> float:
     """The times t in [0, horizon] at which :func:`_sampled_eigenvalue` samples: 10 s, or the
     run's duration when it is longer (from a trial: a D that turns indefinite where the path
     reaches at t = 14 s passed on samples over [0, 10] s of a 20 s run)."""
-    duration = ctx.duration if ctx.duration is not None else ctx.setup.settings.duration if ctx.setup is not None else 0.0
-    return max(10.0, float(duration))
+    return max(10.0, _run_duration(ctx))
+
+
+def _run_duration(ctx: Context) -> float:
+    """The run's duration: the context's, else its setup's (the first 5 s only), else 0."""
+    return float(ctx.duration if ctx.duration is not None else ctx.setup.settings.duration if ctx.setup is not None else 0.0)
 
 
 def _sampled_eigenvalue(ctx: Context, mat: sp.Matrix, samples: int = 200) -> tuple[float, list[float]]:
@@ -494,13 +498,11 @@ def region_nonempty_bounded(ctx: Context) -> Check:
 
 def _smallest_scale(ctx: Context) -> tuple[float, float]:
     """(t, s): where over [0, duration] the region's world scale s(t) = |det A(t)|^(-1/n) (33) is smallest (201 samples)."""
-    motion = ctx.controller.motion
-    duration = ctx.duration if ctx.duration is not None else ctx.setup.settings.duration if ctx.setup is not None else 0.0
-    if motion.is_static or not duration > 0:
+    duration = _run_duration(ctx)
+    if ctx.controller.motion.is_static or not duration > 0:
         return 0.0, 1.0
-    n = ctx.controller.dimension
-    ts = np.linspace(0.0, float(duration), 201)
-    scales = [abs(float(np.linalg.det(motion.body_map_at(float(t))))) ** (-1.0 / n) for t in ts]
+    ts = np.linspace(0.0, duration, 201)
+    scales = [sim.diagnose.world_scale(ctx.controller, float(t)) for t in ts]
     k = int(np.argmin(scales))
     return float(ts[k]), float(scales[k])
 

@@ -204,7 +204,7 @@ def _generic_atoms(expr: sp.Expr, cache: dict) -> list[sp.Expr]:
     return sorted(found, key=sp.default_sort_key)
 
 
-def _to_ring(expr: sp.Expr, images: dict[sp.Expr, object], one, cache: dict, reduce=lambda p: p):
+def _to_ring(expr: sp.Expr, images: dict[sp.Expr, object], one, cache: dict, reduce):
     """``expr`` as an element of a polynomial ring; ``images`` maps symbols and atoms to generators.
 
     ``reduce`` is applied to every product and power once it is formed: a ring homomorphism to
@@ -359,7 +359,7 @@ def identity_normal_form(diff: sp.Expr, activations: list[sp.Symbol]) -> sp.Expr
     # fly took the rotating egg from 48 s to 64 s, measured back to back).
     idempotent = [ring.gens.index(images[a]) for a in [*activations, *steps] if a in images]
     on_the_fly = [ring.gens.index(images[a]) for a in steps]
-    poly = _to_ring(diff, images, ring.one, cache, (lambda p: _idempotent_reduced(p, on_the_fly)) if steps else (lambda p: p))
+    poly = _to_ring(diff, images, ring.one, cache, lambda p: _idempotent_reduced(p, on_the_fly))  # no steps: returned as is
     poly = _idempotent_reduced(poly, idempotent)
     sines = {a.args: images[a] for a in atoms if isinstance(a, sp.sin)}
     pairs = [(ring.gens.index(sines[a.args]), images[a]) for a in atoms if isinstance(a, sp.cos) and a.args in sines]
