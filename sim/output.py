@@ -164,6 +164,10 @@ def snapshots_figure(result: Result, count: int = 6) -> Figure:
     return fig
 
 
+#: Where the V̇ panel's symmetric log scale is linear: |V̇| below this.
+VDOT_LINEAR = 1e-3
+
+
 def lyapunov_figure(result: Result) -> Figure:
     """V(t) of (23) and the closed form of V̇ (29) along the run (a Figure not registered with pyplot)."""
     fig = Figure(figsize=(7, 6), layout="constrained")
@@ -179,8 +183,9 @@ def lyapunov_figure(result: Result) -> Figure:
     a1.set_ylabel("V (23)")
     a1.set_title(f"{result.name}: Lyapunov-like function (status {result.status})")
     a2.plot(result.times, result.vdot, color="C3")
-    a2.set_yscale("symlog", linthresh=1e-3)
-    a2.set_ylabel("closed-form V̇ (29)")
+    a2.set_yscale("symlog", linthresh=VDOT_LINEAR)
+    # symlog's band around 0 has no tick but 0: said, or a V̇ of -1e-4 reads as zero (from a trial)
+    a2.set_ylabel(f"closed-form V̇ (29)\nlog scale, linear within ±{VDOT_LINEAR:g}")
     if why := premise(result.controller):  # (29) is then not dV/dt: said where the curve is (from a trial)
         a2.set_title(f"(29) is not dV/dt for this design: {why.split(':')[0]}", fontsize=9)
     a2.set_xlabel("t (s)")

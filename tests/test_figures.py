@@ -97,6 +97,8 @@ def test_the_lyapunov_figure_says_when_29_is_not_v_dot():
     # that (29) leaves a term there (verify's moving_region_identity names it).
     run = _short_circle_run()
     assert lyapunov_figure(run).axes[1].get_title() == ""
+    # its symmetric log axis says where it is linear (only 0 is ticked there)
+    assert lyapunov_figure(run).axes[1].get_ylabel().endswith("log scale, linear within ±0.001")
     unfed = dataclasses.replace(run, controller=S.derive(S.circle(1.5), motion=S.Motion(2, angle=S.TIME / 5)))
     title = lyapunov_figure(unfed).axes[1].get_title()
     assert title == "(29) is not dV/dt for this design: the region rotates without its motion fed forward", title
