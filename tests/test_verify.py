@@ -211,6 +211,29 @@ def test_moving_region_gets_a_computed_verdict(motion, tmp_path):
     assert "`" not in page.split("<p class='note'>")[1].split("</p>")[0]
 
 
+@pytest.mark.parametrize("states", [10, 200])
+def test_a_steep_rotating_region_without_feedforward_fails_at_any_state_count(states):
+    """From a trial: a rotating Cassini oval (x1² + x2²)² − 2c²(x1² − x2²) − (a⁴ − c⁴) without
+    feedforward passed moving_region_identity ("(29) still holds") and vdot_identity at 10 states.
+    It is not rotationally symmetric, so ∂f/∂t + ∇f·ẋ_o ≠ 0 and (29) leaves
+    Σ α_i k_p k max(0, f)(∂f/∂t + ∇f·ẋ_o). Only its robots far out were sampled, where this
+    quartic's α k_p |Δξ|² (~1e15..1e18) diluted that term to 1e-10 of (29): every other state
+    now puts the swarm at the region. With the rotation fed forward both pass."""
+    x1, x2 = S.body_symbols(2)
+    a, c = sp.Rational(11, 10), sp.Integer(1)
+    peanut = S.Region((S.Objective((x1**2 + x2**2) ** 2 - 2 * c**2 * (x1**2 - x2**2) - (a**4 - c**4), 2, 0.5),), "peanut")
+    for feedforward in (False, True):
+        ctrl = S.derive(peanut, motion=S.Motion(2, angle=3 * S.TIME / 10, feedforward=feedforward))
+        ctx = verify.Context(name="p", controller=ctrl, gains=gains(), count=16, alpha=np.full(16, 70.0), states=states, robots=16)
+        vdot, moving = verify.run_checks(ctx, only=["vdot_identity", "moving_region_identity"])
+        if feedforward:
+            assert vdot.status == moving.status == "passed" and vdot.value < 1e-13, (vdot.detail, moving.detail)
+        else:
+            # measured: 1e-6 relative at the states at the region, against 1e-15 fed forward
+            assert vdot.status == moving.status == "failed" and moving.value > 100 * moving.tolerance, moving.detail
+            assert moving.data["cause"] == "no feedforward" and _explained(moving) < 1e-12
+
+
 def test_scaling_with_feedforward_leaves_the_pair_term_and_says_so():
     """Feedforward removes the region term; scaling with overlapping pairs still breaks (29) by
     −2 γ k_p k_ij (ṡ/s) Σ_pairs max(0, g_ij)‖x_i − x_j‖², which the check names and evaluates."""

@@ -630,10 +630,17 @@ class VdotEvaluator:
         return dV, float(np.sum(vdot)), Vtot
 
 
-def random_state(ctx: Context, rng: np.random.Generator, N: int) -> tuple:
+#: Scatter of a random state's robots about the region's interior point, in bounding radii:
+#: in and out of the region (``FAR``), or at it, inside and just outside (``NEAR``).
+FAR, NEAR = 0.8, 0.25
+
+
+def random_state(ctx: Context, rng: np.random.Generator, N: int, spread: float = FAR) -> tuple:
     """A random state of N robots at which the identities of the paper are sampled.
 
-    Robots in and out of the region, a quarter of them closer than r to another (so
+    Robots in and out of the region (scattered ``spread`` bounding radii about its interior
+    point: :data:`FAR`, or :data:`NEAR` for a swarm at the region, where a run spends its
+    time), a quarter of them closer than r to another (so
     the pair terms (8)–(12) are active), random velocities about the path's and random
     estimates θ̂ about the true parameters; only where every f_l is defined
     (:meth:`Context.defined_at`).
@@ -651,7 +658,7 @@ def random_state(ctx: Context, rng: np.random.Generator, N: int) -> tuple:
     geo = ctx.geometry
     A = c.motion.body_map_at(t)
     xo, vo, _ = c.path.at(t)
-    Z = geo.interior_point + rng.normal(scale=0.8 * geo.bounding_radius, size=(N, n))
+    Z = geo.interior_point + rng.normal(scale=spread * geo.bounding_radius, size=(N, n))
     X = xo + np.linalg.solve(A, Z.T).T
     k = max(1, N // 4)
     X[:k] = X[k : 2 * k] + rng.normal(scale=0.5 * ctx.gains.r, size=(k, n))  # pairs closer than r
@@ -662,7 +669,7 @@ def random_state(ctx: Context, rng: np.random.Generator, N: int) -> tuple:
         bad = ~ctx.defined_at((X - xo) @ A.T)
         if not bad.any():
             break
-        Z = geo.interior_point + rng.normal(scale=0.8 * geo.bounding_radius, size=(int(bad.sum()), n))
+        Z = geo.interior_point + rng.normal(scale=spread * geo.bounding_radius, size=(int(bad.sum()), n))
         X[bad] = xo + np.linalg.solve(A, Z.T).T
     V = vo + rng.normal(size=(N, n))
     H = np.asarray(c.model.true_values) * rng.uniform(0, 2, size=(N, p)) + rng.normal(scale=0.1, size=(N, p))
@@ -702,7 +709,9 @@ def _vdot_residuals(ctx: Context, K: int, salt: int):
     placer = _rng(ctx, salt + 1000)
     res, dvs, cls, pis, active = [], [], [], [], []
     for k in range(K):
-        t, X, V, H, alpha, theta, pi, pj = random_state(ctx, rng, ctx.robots)
+        # every other state a swarm at the region: far out the terms of a steep f (a quartic's
+        # α k_p |Δξ|² reaches 1e18) dilute a left-over term to 1e-10 of (29) (from a trial)
+        t, X, V, H, alpha, theta, pi, pj = random_state(ctx, rng, ctx.robots, NEAR if k % 2 else FAR)
         if ctx.controller.bounds and k % 3:
             H = on_the_bounds(ctx, H, placer, beyond=k % 3 == 2)
         dV, closed, _ = ev(t, X, V, H, alpha, theta, pi, pj)
@@ -740,8 +749,8 @@ def vdot_identity(ctx: Context) -> Check:
     worst = float(np.max(res))
     status = Verdict.PASSED if worst <= VDOT_TOL else Verdict.FAILED
     detail = (
-        f"{ctx.states} random states of {ctx.robots} robots (t random; robots in and out of the region, pairs closer "
-        f"than r, random velocities and estimates): largest relative residual {worst:.2e}"
+        f"{ctx.states} random states of {ctx.robots} robots (t random; robots in and out of the region, every other "
+        f"state a swarm at it; pairs closer than r, random velocities and estimates): largest relative residual {worst:.2e}"
     )
     if ctx.controller.bounds:
         box = ", ".join(f"{k} in [{lo:g}, {hi:g}]" for k, (lo, hi) in ctx.controller.bounds.items())
@@ -1297,8 +1306,8 @@ def moving_region_identity(ctx: Context) -> Check:
     ev = VdotEvaluator(ctx)
     rng = _rng(ctx, 20)
     resid, unexplained, sizes = [], [], []
-    for _ in range(max(20, ctx.states // 10)):
-        t, X, V, H, alpha, theta, pi, pj = random_state(ctx, rng, ctx.robots)
+    for k in range(max(20, ctx.states // 10)):
+        t, X, V, H, alpha, theta, pi, pj = random_state(ctx, rng, ctx.robots, NEAR if k % 2 else FAR)  # as vdot_identity's
         dV, closed, _ = ev(t, X, V, H, alpha, theta, pi, pj)
         L = left_over(t, X, alpha)
         scale = max(abs(closed), abs(dV), 1.0)
