@@ -78,8 +78,9 @@ class SmoothnessIssue(NamedTuple):
     point
         A body point on the set where it is wrong.
     masked
-        Whether the terms of (7) never see it: f_l < 0 at a kink (``max(0, f)`` hides it
-        from Δξ), or an edge of f_l's domain.  The paper's premise is still broken.
+        Whether the terms of (7) never see it: f_l < 0 wherever the kink set was sampled
+        (``max(0, f)`` hides it from Δξ), or an edge of f_l's domain.  The paper's premise
+        is still broken.
     edge
         True for an edge of f_l's domain (f_l not defined beyond it: log, sqrt), False for a kink.
     barrier
@@ -120,7 +121,8 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
     Returns
     -------
     list of SmoothnessIssue
-        At most one per non-smooth atom's argument.
+        At most one per non-smooth atom's argument: a domain edge, else a kink where f ≥ 0
+        if any sample of its set has one, else the first masked kink.
     """
     z = obj.symbols
     grad = sp.Matrix([obj.expr]).jacobian(z)
@@ -129,6 +131,10 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
     rng = np.random.default_rng(seed)
     issues = []
     for u in _kink_arguments(obj.expr):
+        # A kink is masked only if f ≤ 0 wherever its set is sampled: the first sample alone
+        # decided before, and a disc cut by a chord, Max(x1 + x2 − 1, ‖x‖²/R² − 1), whose kink
+        # set also runs outside the region, was accepted as masked from the seed's first sample.
+        kink: SmoothnessIssue | None = None
         u_fn = sp.lambdify(z, u, modules="numpy")
         du_fn = sp.lambdify(z, sp.Matrix([u]).jacobian(z), modules="numpy")
         for p in rng.uniform(-box, box, size=(samples, len(z))):
@@ -170,7 +176,7 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
                     "finite": f"f stays finite towards it ({near:.3g} at 1e-12 from it): robots can reach it",
                 }[trend]
                 desc = f"{obj.label or 'f'} is not defined beyond {u} = 0 (robots there make a run diverge; {how})"
-                issues.append(SmoothnessIssue(desc, p, True, edge=True, barrier=barrier))
+                kink = SmoothnessIssue(desc, p, True, edge=True, barrier=barrier)
                 break
             if finite and (jumps[1] < 1e-3 or jumps[1] < 0.05 * jumps[0]):
                 continue
@@ -178,10 +184,17 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
             with np.errstate(all="ignore"):
                 here = float(f_num(p))
             masked = bool(here < -1e-9)
-            # a kink on f = 0 itself (Max(f, f/2)) is said so: the potential's P′(0) = 0 may make it harmless
+            # On f = 0 itself (Max(f, f/2)) P(max(0, f)) is C¹ (P′(0) = 0), but the symbolic
+            # identity's activation cases take its step H(f/2) and max(0, f) as independent and
+            # call the design failed: refused, and said to be on the boundary.
             on = " (on the boundary f = 0 itself)" if abs(here) <= 1e-9 else ""
-            issues.append(SmoothnessIssue(f"the gradient of {obj.label or 'f'} {what} where {u} = 0{on}", p, masked))
-            break
+            found = SmoothnessIssue(f"the gradient of {obj.label or 'f'} {what} where {u} = 0{on}", p, masked)
+            if not masked:
+                kink = found
+                break
+            kink = kink or found
+        if kink is not None:
+            issues.append(kink)
     return issues
 
 

@@ -195,8 +195,27 @@ def test_far_extent_of_thin_and_dipping_regions():
 
 
 def test_a_kink_on_the_boundary_itself_is_said_to_be_there():
-    # From a trial: Max(f, f/2), f = ‖x‖² − 1, kinks where f = 0 exactly (f − f/2 = f/2 = 0);
-    # refused as not C¹ (it is not), and now the message says the kink is the boundary itself.
+    # From a trial: Max(f, f/2), f = ‖x‖² − 1, kinks where f = 0 exactly (f − f/2 = f/2 = 0).
+    # P(max(0, f)) is C¹ there (P′(0) = 0), but symbolic_vdot_identity, taking its step H(f/2)
+    # and max(0, f) as independent, called it failed (8 of 8 cases, in review): still refused,
+    # and the message says the kink is the boundary itself.
     f = X1**2 + X2**2 - 1
     with pytest.raises(S.RegionError, match=r"jumps by .* = 0 \(on the boundary f = 0 itself\)"):
         S.check_smoothness(S.Region((S.Objective(sp.Max(f, f / 2), 2),)))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_kink_set_that_leaves_the_region_is_refused_whatever_the_sample(seed):
+    # Found in review: a disc cut by a chord, Max(x1 + x2 − 1, ‖x‖² − 1), has its kink set on
+    # the circle x1² + x2² = x1 + x2 (where the two pieces are equal), which runs outside the
+    # region: at (1, 1) both pieces are 1 > 0, so Δξ = f∇f jumps there. It was accepted as
+    # "masked" when the first sampled kink point fell inside (seeds 0, 2, 3, 6 of 8).
+    from swarmshape.symbolic.checks import smoothness_issues
+
+    obj = S.Objective(sp.Max(X1 + X2 - 1, X1**2 + X2**2 - 1), 2)
+    (issue,) = smoothness_issues(obj, seed=seed)
+    assert not issue.masked
+    p = issue.point  # on the kink set, outside the region
+    assert abs(p[0] ** 2 + p[1] ** 2 - p[0] - p[1]) < 1e-9 and p[0] + p[1] - 1 > 0
+    with pytest.raises(S.RegionError, match="continuous first partials"):
+        S.check_smoothness(S.Region((obj,)))

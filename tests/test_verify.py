@@ -224,7 +224,9 @@ def test_a_steep_rotating_region_without_feedforward_fails_at_any_state_count(st
     peanut = S.Region((S.Objective((x1**2 + x2**2) ** 2 - 2 * c**2 * (x1**2 - x2**2) - (a**4 - c**4), 2, 0.5),), "peanut")
     for feedforward in (False, True):
         ctrl = S.derive(peanut, motion=S.Motion(2, angle=3 * S.TIME / 10, feedforward=feedforward))
-        ctx = verify.Context(name="p", controller=ctrl, gains=gains(), count=16, alpha=np.full(16, 70.0), states=states, robots=16)
+        ctx = verify.Context(
+            name="p", controller=ctrl, gains=gains(), count=16, alpha=np.full(16, 70.0), states=states, robots=16
+        )
         vdot, moving = verify.run_checks(ctx, only=["vdot_identity", "moving_region_identity"])
         if feedforward:
             assert vdot.status == moving.status == "passed" and vdot.value < 1e-13, (vdot.detail, moving.detail)
