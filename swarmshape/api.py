@@ -89,13 +89,20 @@ def simulate(sc: Scenario, progress: Callable[[float], None] | None = None) -> s
     return result
 
 
+#: ``verify``'s time per check (``--budget``, ``budget=``), s.  The slowest check of a shipped or
+#: README design, the symbolic identity of the rotating egg at N = 2 and 3, takes 66 s on a loaded
+#: machine, and the other checks together 10–40 s: every one verifies in under 80 s
+#: (benchmarks/bench_verify_all.py).
+DEFAULT_BUDGET = 90.0
+
+
 def verify(
     sc: Scenario,
     *,
     states: int = 200,
     only: Sequence[str] | None = None,
     skip: Sequence[str] | None = None,
-    budget: float | None = None,
+    budget: float | None = DEFAULT_BUDGET,
     configuration: np.ndarray | None = None,
     symbolic_robots: Sequence[int] = (2, 3),
     progress: Callable[[str], None] | None = None,
@@ -103,6 +110,9 @@ def verify(
     **overrides: Any,
 ) -> Report:
     """Run the checks of :mod:`swarmshape.verify` on ``sc`` (with ``overrides``), as ``swarmshape verify`` does.
+
+    Each check runs in a forked child stopped after ``budget`` seconds (:data:`DEFAULT_BUDGET`, the
+    CLI's; then ``inconclusive``); ``budget=None`` runs them in this process without a limit.
 
     Raises
     ------

@@ -23,6 +23,7 @@ from swarmshape.sim.state import Status
 from swarmshape.symbolic import SwarmshapeError
 from swarmshape.symbolic.display import display_terms
 
+from .api import DEFAULT_BUDGET
 from .scenario import (
     BUILTIN_SCENARIOS,
     SHORTHANDS,
@@ -34,11 +35,6 @@ from .scenario import (
     parse_assignment,
     suggest,
 )
-
-#: ``verify --budget``: seconds per check.  The slowest check of a shipped or README design, the
-#: symbolic identity of the rotating egg at N = 2 and 3, takes 66 s on a loaded machine, and the
-#: other checks together 10–40 s: every one verifies in under 80 s (benchmarks/bench_verify_all.py).
-DEFAULT_BUDGET = 90.0
 
 
 class UsageError(SwarmshapeError, ValueError):

@@ -272,7 +272,8 @@ class Scenario:
             Random states of the numeric identities (``--states``).
         **options
             :meth:`with_overrides`' overrides, and ``only``, ``skip`` (check names),
-            ``budget`` (s per check, None: none), ``configuration`` (an (N, n) array),
+            ``budget`` (s per check, default 90 as the CLI's; None: none, in this process),
+            ``configuration`` (an (N, n) array),
             ``symbolic_robots``, ``progress`` and ``done`` (callbacks of :func:`verify.run_checks`).
 
         Returns

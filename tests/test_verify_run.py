@@ -229,3 +229,23 @@ def test_cli_verify_budget_stops_a_slow_check(registry, monkeypatch, tmp_path, c
     _replace_check(registry, "capacity", lambda ctx: time.sleep(60))
     code = main(["verify", "paper-circle", "--only", "capacity", "--budget", "1", "--out", str(tmp_path / "v")])
     assert code == 0 and "| `capacity` | inconclusive |" in capsys.readouterr().out
+
+
+def test_the_python_verify_has_the_cli_s_budget_by_default(registry):
+    # From a trial: Scenario.verify() had no budget, and a designer's symbolic identity ran 232 s
+    # (the CLI stops a check at 90 s). The default now runs each check in a forked child, as
+    # the CLI does, stopped at DEFAULT_BUDGET; budget=None runs it here, unbounded.
+    import os
+
+    from swarmshape import load_scenario
+    from swarmshape.api import DEFAULT_BUDGET
+
+    def where(ctx):
+        return verify.Check("capacity", "passed", None, None, f"pid {os.getpid()}")
+
+    _replace_check(registry, "capacity", where)
+    sc = load_scenario("paper-circle", ["robots.count=6", "simulation.duration=0.1"])
+    (child,) = sc.verify(states=2, only=["capacity"]).checks
+    (here,) = sc.verify(states=2, only=["capacity"], budget=None).checks
+    assert DEFAULT_BUDGET == 90.0
+    assert child.detail != f"pid {os.getpid()}" and here.detail == f"pid {os.getpid()}"

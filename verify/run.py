@@ -162,7 +162,7 @@ def _run_budgeted(ctx: Context, name: str, fn: Callable[[Context], Check], budge
                 Verdict.INCONCLUSIVE,
                 None,
                 None,
-                f"time budget: {budget:g} s ran out; stopped (raise it with --budget, or --skip {name}){so_far}",
+                f"time budget: {budget:g} s ran out; stopped (raise it with --budget or budget=, or skip {name}){so_far}",
             )
         check, run = message
         if run is not None and ctx.run is None:
