@@ -249,3 +249,12 @@ def test_the_python_verify_has_the_cli_s_budget_by_default(registry):
     (here,) = sc.verify(states=2, only=["capacity"], budget=None).checks
     assert DEFAULT_BUDGET == 90.0
     assert child.detail != f"pid {os.getpid()}" and here.detail == f"pid {os.getpid()}"
+
+
+@pytest.mark.parametrize(("count", "robots"), [(1, 2), (8, 8), (100, 20)])
+def test_the_random_states_have_the_scenario_s_swarm_up_to_20(count, robots):
+    # From a trial: vdot_identity said "random states of 20 robots" for an 8-robot scenario.
+    from swarmshape import load_scenario
+
+    setup = load_scenario("paper-circle", [f"robots.count={count}"]).setup()
+    assert verify.Context.from_setup(setup, states=2).robots == robots

@@ -118,6 +118,10 @@ def stopped_short(traj: sim.Result | None) -> str | None:
     return f"its trajectory run stopped ({traj.status}) at t = {_last_time(traj):.3g} s"
 
 
+#: Robots in a random state of the numeric identities, at most (a scenario's swarm when smaller).
+STATE_ROBOTS = 20
+
+
 @dataclass(kw_only=True)
 class Context:
     """What the checks look at: the design, sampled states, and (lazily) a trajectory.
@@ -133,7 +137,7 @@ class Context:
     alpha: np.ndarray | None = None  # α_i (13): from gains.alpha when left out; when given it must equal it
     setup: sim.Setup | None = None  # the run the trajectory checks simulate (None: no trajectory)
     states: int = 200
-    robots: int = 20
+    robots: int = 20  # per random state of the numeric identities (from_setup: the scenario's, up to STATE_ROBOTS)
     seed: int = 0
     configuration: np.ndarray | None = None
     progress: Callable[[str], None] | None = None
@@ -147,7 +151,7 @@ class Context:
         setup: sim.Setup,
         *,
         states: int = 200,
-        robots: int = 20,
+        robots: int | None = None,
         seed: int = 0,
         configuration: np.ndarray | None = None,
         symbolic_robots: tuple[int, ...] = (2, 3),
@@ -164,7 +168,8 @@ class Context:
         setup
             The scenario's run (``Scenario.setup()``); its design, swarm size and α_i (13).
         states, robots, seed
-            Random states and robots per state of the numeric identities, and their seed.
+            Random states and robots per state of the numeric identities (default the
+            scenario's count, at least 2 and at most :data:`STATE_ROBOTS`), and their seed.
         configuration
             A configuration for ``cancellation_certificate`` (else the trajectory's last).
         symbolic_robots
@@ -181,7 +186,7 @@ class Context:
             count=setup.count,
             setup=trajectory_setup(setup),
             states=states,
-            robots=robots,
+            robots=robots if robots is not None else max(2, min(STATE_ROBOTS, setup.count)),
             seed=seed,
             configuration=configuration,
             progress=progress,
