@@ -1120,7 +1120,10 @@ def read_positions_csv(path: FsPath, n: int, count: int | None, key: str = "init
             raise ScenarioError(f"{key}: expected a CSV of at most 50 MB, got {path.stat().st_size} bytes")
         # utf-8-sig: a byte-order mark (Excel's CSVs have one) is not part of the header
         with open(path, newline="", encoding="utf-8-sig") as fh:
-            rows = [r for r in csv.reader(fh) if r and not r[0].lstrip().startswith("#")]
+            reader = csv.reader(fh)
+            # each row with its line in the file: blank and comment lines and the header are not robots
+            kept = [(reader.line_num, r) for r in reader if r and not r[0].lstrip().startswith("#")]
+        lines, rows = [k for k, _ in kept], [r for _, r in kept]
     except OSError as exc:
         raise ScenarioError(f"{key}: cannot read {str(path)!r}: {exc.strerror or exc}") from None
     except UnicodeDecodeError:
@@ -1133,10 +1136,14 @@ def read_positions_csv(path: FsPath, n: int, count: int | None, key: str = "init
                 f"{key}: expected the header {','.join(header)} (or none) in {path.name} for {n}D positions, "
                 f"got {','.join(names)}"
             )
-        rows = rows[1:]
+        lines, rows = lines[1:], rows[1:]
+
+    def where(i: int) -> str:
+        return f"{path.name} line {lines[i]} (robot {i + 1})"
+
     for i, row in enumerate(rows):  # columns before rows: a 2D file given to a 3D scenario says so
         if len(row) != n:
-            raise ScenarioError(f"{key}: expected {n} columns in {path.name} row {i + 1}, got {len(row)}")
+            raise ScenarioError(f"{key}: expected {n} columns in {where(i)}, got {len(row)}")
     if count is not None and len(rows) != count:
         raise ScenarioError(f"{key}: expected {count} rows of {n} numbers in {path.name}, got {len(rows)} rows")
     if not rows:
@@ -1147,11 +1154,7 @@ def read_positions_csv(path: FsPath, n: int, count: int | None, key: str = "init
             try:
                 out[i, j] = float(cell)
             except ValueError:
-                raise ScenarioError(
-                    f"{key}: expected a number in {path.name} row {i + 1} column {j + 1}, got {cell.strip()!r}"
-                ) from None
+                raise ScenarioError(f"{key}: expected a number in {where(i)} column {j + 1}, got {cell.strip()!r}") from None
             if not math.isfinite(out[i, j]):
-                raise ScenarioError(
-                    f"{key}: expected a finite number in {path.name} row {i + 1} column {j + 1}, got {cell.strip()!r}"
-                )
+                raise ScenarioError(f"{key}: expected a finite number in {where(i)} column {j + 1}, got {cell.strip()!r}")
     return out

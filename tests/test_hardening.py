@@ -207,7 +207,7 @@ def test_every_command_refuses_an_injection_before_doing_anything(tmp_path, monk
         # A configuration for verify may have any number of robots; initial positions may not.
         ("1,2\n3,4\n", "expected 10 rows of 2 numbers", False),
         ("\n".join(["1,2,3"] * 10), "expected 2 columns", True),
-        ("\n".join(["1,2"] * 9 + ["1,abc"]), "expected a number in start.csv row 10 column 2, got 'abc'", True),
+        ("\n".join(["1,2"] * 9 + ["1,abc"]), "expected a number in start.csv line 10 (robot 10) column 2, got 'abc'", True),
         ("\n".join(["1,2"] * 9 + ["1,inf"]), "expected a finite number", True),
     ],
 )

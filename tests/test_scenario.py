@@ -229,19 +229,24 @@ def test_missing_region():
     ("content", "match"),
     [
         ("1,2\n3,4\n", r"expected 10 rows of 2 numbers in start.csv, got 2 rows"),
-        ("\n".join(["1,2,3"] * 10), r"expected 2 columns in start.csv row 1, got 3"),
-        ("\n".join(["1,2"] * 9 + ["1,abc"]), r"expected a number in start.csv row 10 column 2, got 'abc'"),
-        ("\n".join(["1,2"] * 9 + ["1,nan"]), r"expected a finite number in start.csv row 10 column 2"),
+        ("\n".join(["1,2,3"] * 10), r"expected 2 columns in start.csv line 1 \(robot 1\), got 3"),
+        ("\n".join(["1,2"] * 9 + ["1,abc"]), r"expected a number in start.csv line 10 \(robot 10\) column 2, got 'abc'"),
+        ("\n".join(["1,2"] * 9 + ["1,nan"]), r"expected a finite number in start.csv line 10 \(robot 10\) column 2"),
+        # From a trial: "row 6" counted robots after the header; the file's line is said, and the robot
+        ("x1,x2\n# start\n" + "\n".join(["1,2"] * 9 + ["1,abc"]), r"in start.csv line 12 \(robot 10\) column 2, got 'abc'"),
         # From a trial: a header of other names, or of too few columns, read as "got 11 rows"
         ("y1,y2\n" + "\n".join(["1,2"] * 10), r"expected the header x1,x2 \(or none\) in start.csv for 2D positions, got y1,y2"),
         (
             "x1,x2,x3\n" + "\n".join(["1,2,3"] * 10),
             r"expected the header x1,x2 \(or none\) in start.csv for 2D positions, got x1,x2,x3",
         ),
-        ("\n".join(["1,2,3"] * 11), r"expected 2 columns in start.csv row 1, got 3"),  # columns said before rows
+        ("\n".join(["1,2,3"] * 11), r"expected 2 columns in start.csv line 1 \(robot 1\), got 3"),  # columns said before rows
         ("x1,x2\n" + "\n".join(["1,2"] * 10), None),  # the header is skipped
         ("\ufeffx1,x2\n" + "\n".join(["1,2"] * 10), None),  # behind a byte-order mark too (a trial's Excel CSV)
-        ("abc,2\n" + "\n".join(["1,2"] * 9), r"expected a number in start.csv row 1 column 1, got 'abc'"),  # not a header
+        (
+            "abc,2\n" + "\n".join(["1,2"] * 9),
+            r"expected a number in start.csv line 1 \(robot 1\) column 1, got 'abc'",
+        ),  # not a header
     ],
 )
 def test_bad_csv(tmp_path, content, match):
