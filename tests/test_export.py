@@ -45,6 +45,18 @@ def test_cmake_builds_the_library_and_the_example_as_make_does(tmp_path):
         np.testing.assert_allclose(got[key], want[key], rtol=1e-14, atol=1e-14, err_msg=key)
 
 
+def test_the_makefile_uses_gcc_unless_told_and_prints_no_negative_zero(tmp_path, monkeypatch):
+    # From a trial: "CC ?= gcc" never applied (make's built-in CC is cc), and the example
+    # printed "xi: -0 -0" (the region term of a robot inside the circle is -0.0 * gradient).
+    out = tmp_path / "ctrl"
+    assert main(["codegen", "paper-circle", "--out", str(out)]) == 0
+    monkeypatch.delenv("CC", raising=False)
+    assert _run(["make", "-s", "-C", str(out), "-n", "example"]).stdout.lstrip().startswith("gcc ")
+    assert _run(["make", "-s", "-C", str(out), "-n", "example", "CC=cc"]).stdout.lstrip().startswith("cc ")
+    printed = _run(["make", "-C", str(out), "-s", "run"]).stdout
+    assert "xi:" in printed and "-0 " not in printed + " " and not re.search(r"-0(\s|$)", printed), printed
+
+
 def test_default_prefix_keeps_todays_names_and_a_prefix_renames_every_symbol(tmp_path):
     default, named = tmp_path / "default", tmp_path / "named"
     assert main(["codegen", "paper-circle", "--out", str(default)]) == 0

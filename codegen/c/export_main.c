@@ -5,7 +5,7 @@
 static void print_vec(const char* name, const double* a, int len) {
   int k;
   printf("%s:", name);
-  for (k = 0; k < len; ++k) printf(" %.17g", a[k]);
+  for (k = 0; k < len; ++k) printf(" %.17g", a[k] + 0.0); /* + 0.0: -0 printed as 0 */
   printf("\n");
 }
 
