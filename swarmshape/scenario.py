@@ -398,11 +398,25 @@ def read_toml(spec: str) -> tuple[dict[str, Any], str, FsPath | None]:
     except OSError as exc:
         raise ScenarioError(f"scenario: cannot read {spec!r}: {exc.strerror or exc}") from None
     try:
-        return tomllib.loads(data.decode("utf-8")), spec, path.resolve().parent
+        text = data.decode("utf-8")
+        return tomllib.loads(text), spec, path.resolve().parent
     except UnicodeDecodeError as exc:
         raise ScenarioError(f"{spec}: expected UTF-8 text, got an undecodable byte at offset {exc.start}") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{spec}: invalid TOML: {exc}") from None
+        raise ScenarioError(f"{spec}: invalid TOML{_toml_where(str(exc), text)}") from None
+
+
+def _toml_where(message: str, text: str) -> str:
+    """tomllib's message with the line it names quoted (a trial's duplicate key said only
+    "Cannot overwrite a value (at line 33, column 13)", not which key)."""
+    m = re.search(r" \(at line (\d+), column (\d+)\)$", message)
+    lines = text.splitlines()
+    if m is None or not 1 <= int(m.group(1)) <= len(lines):
+        return f": {message}"
+    what = message[: m.start()]
+    if what == "Cannot overwrite a value":
+        what += " (a key given twice, or a table and a key of one name)"
+    return f" at line {m.group(1)}, {lines[int(m.group(1)) - 1].strip()[:80]!r}: {what}"
 
 
 #: A dotted scenario key: a name, then names or 1-based array indices (``objective.2.k``).

@@ -296,6 +296,12 @@ def test_unknown_builtin_name_suggests(tmp_path):
     bad.write_text("dimension = [")
     with pytest.raises(ScenarioError, match="invalid TOML"):
         load_scenario(str(bad))
+    # From a trial: a key given twice said only "Cannot overwrite a value (at line 3, column 6)"
+    bad.write_text("dimension = 2\n[controller]\nalpha = 70\nkp = 1\nalpha = 50\n")
+    with pytest.raises(
+        ScenarioError, match=r"bad.toml: invalid TOML at line 5, 'alpha = 50': Cannot overwrite a value \(a key given twice"
+    ):
+        load_scenario(str(bad))
     bad.write_bytes(b"\xff\xfe")
     with pytest.raises(ScenarioError, match="UTF-8"):
         load_scenario(str(bad))
