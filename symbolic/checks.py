@@ -151,7 +151,7 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
                 continue
             normal = du / np.sqrt(nd) if nd > 0 and np.all(np.isfinite(du)) else rng.normal(size=len(z))
             normal = normal / np.linalg.norm(normal)
-            jumps = []
+            jumps, sizes = [], []
             finite = True
             domain_edge = False
             for eps in (1e-4, 1e-6):
@@ -166,6 +166,7 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
                     finite = False
                     break
                 jumps.append(np.linalg.norm(ga - gb) / (1.0 + np.linalg.norm(ga) + np.linalg.norm(gb)))
+                sizes.append(max(float(np.linalg.norm(ga)), float(np.linalg.norm(gb))))
             if domain_edge:
                 inward = normal if np.isfinite(fa) else -normal
                 trend, near = _towards_edge(f_num, p, inward)
@@ -180,7 +181,6 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
                 break
             if finite and (jumps[1] < 1e-3 or jumps[1] < 0.05 * jumps[0]):
                 continue
-            what = "is not finite" if not finite else f"jumps by {jumps[1]:.3g} (relative)"
             with np.errstate(all="ignore"):
                 here = float(f_num(p))
             masked = bool(here < -1e-9)
@@ -188,6 +188,12 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
             # identity's activation cases take its step H(f/2) and max(0, f) as independent and
             # call the design failed: refused, and said to be on the boundary.
             on = " (on the boundary f = 0 itself)" if abs(here) <= 1e-9 else ""
+            what = "is not finite" if not finite else f"jumps by {jumps[1]:.3g} (relative)"
+            if finite and sizes[1] > 1.5 * sizes[0] and sizes[1] > 10:
+                # |x|^0.7: |∇f| = 0.7 δ^-0.3 grows towards the kink (a bounded jump keeps its size):
+                # "jumps by 0.987 (relative)" read as finite (from a trial)
+                what = "is unbounded"
+                on += f" (|∇f| = {sizes[0]:.3g} at 1e-4 from it, {sizes[1]:.3g} at 1e-6)"
             found = SmoothnessIssue(f"the gradient of {obj.label or 'f'} {what} where {u} = 0{on}", p, masked)
             if not masked:
                 kink = found

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -219,3 +220,19 @@ def test_a_kink_set_that_leaves_the_region_is_refused_whatever_the_sample(seed):
     assert abs(p[0] ** 2 + p[1] ** 2 - p[0] - p[1]) < 1e-9 and p[0] + p[1] - 1 > 0
     with pytest.raises(S.RegionError, match="continuous first partials"):
         S.check_smoothness(S.Region((obj,)))
+
+
+def test_an_unbounded_gradient_is_said_to_be_unbounded():
+    # From a trial: Abs(x1)**0.7 + x2² − 1 was "jumps by 0.985 (relative)", read as a finite jump.
+    # Its gradient (0.7 |x1|^-0.3 sign(x1), 2 x2) grows without bound towards x1 = 0: at a distance
+    # of at most δ from it |∇f| >= 0.7 δ^-0.3 (11.09 at δ = 1e-4), and from 1e-4 to 1e-6 it
+    # grows by 100^0.3 = 3.98 where the x1 part dominates (less the x2 part's share).
+    from swarmshape.symbolic.checks import smoothness_issues
+
+    issues = smoothness_issues(S.Objective(sp.Abs(X1) ** sp.Rational(7, 10) + X2**2 - 1, 2))
+    assert issues and all("is unbounded where" in i.description for i in issues), issues  # of Abs and of the power
+    for issue in issues:
+        m = re.search(r"is unbounded where .* = 0 \(\|∇f\| = (\S+) at 1e-4 from it, (\S+) at 1e-6\)", issue.description)
+        assert m is not None, issue.description
+        near, nearer = (float(v) for v in m.groups())
+        assert near >= 11.0 and 3.5 < nearer / near < 4.0, issue.description
