@@ -51,36 +51,111 @@ def prepare_directory(out_dir: Path) -> Path:
     return prepare_output_dir(out_dir, error=OutputError)
 
 
-def _region_grid(
-    fn: RegionFunction, n: int, t: float, centre: np.ndarray, half: float, axes: tuple[int, int] = (0, 1), res: int = 220
+def region_grid(
+    fn: RegionFunction,
+    n: int,
+    t: float,
+    centre: np.ndarray,
+    half: float,
+    axes: tuple[int, int] = (0, 1),
+    res: int = 220,
+    depth: tuple[float, float, int] | None = None,
 ):
-    """max_l f_l on a grid around ``centre`` in the plane of ``axes`` (through ``centre`` in 3D)."""
+    """max_l f_l on a grid around ``centre`` in the plane of ``axes``.
+
+    In 3D with ``depth = (lo, hi, k)`` its minimum over k values of the third coordinate
+    from lo to hi: the region's projection (shadow) on the plane, whose outline holds the
+    projection of every robot inside the region (a section through one x3 did not: a trial's
+    robots inside a tilted torus were drawn far outside its outline).  Without ``depth``,
+    the section through ``centre``.
+    """
     a, b = axes
     g1 = np.linspace(centre[a] - half, centre[a] + half, res)
     g2 = np.linspace(centre[b] - half, centre[b] + half, res)
     G1, G2 = np.meshgrid(g1, g2)
     pts = np.tile(np.asarray(centre, dtype=float)[:n], (res * res, 1))
     pts[:, a], pts[:, b] = G1.ravel(), G2.ravel()
-    vals = fn(t, pts)
-    return G1, G2, np.max(vals, axis=1).reshape(res, res)
+    if depth is None or n == 2:
+        return G1, G2, np.max(fn(t, pts), axis=1).reshape(res, res)
+    other = 3 - a - b
+    F = np.full(res * res, np.inf)
+    for x in np.linspace(*depth):
+        pts[:, other] = x
+        F = np.fmin(F, np.max(fn(t, pts), axis=1))
+    return G1, G2, F.reshape(res, res)
 
 
-def _view(result: Result, k: int) -> tuple[np.ndarray, float]:
-    """Centre and half-width of a view holding the region at sample k and the swarm."""
+def _extent(result: Result, k: int) -> tuple[np.ndarray, float]:
+    """The region's centre (world frame) at sample k and a radius about it that holds the region."""
     ctrl = result.controller
     t = float(result.times[k])
     geo = _geometry(result)
     A = ctrl.motion.body_map_at(t)
     xo = ctrl.path.at(t)[0]
-    centre_region = xo + np.linalg.solve(A, geo.interior_point)
-    reach = geo.bounding_radius * float(np.linalg.norm(np.linalg.inv(A), 2))
+    return xo + np.linalg.solve(A, geo.interior_point), geo.bounding_radius * float(np.linalg.norm(np.linalg.inv(A), 2))
+
+
+def _body_outline(result: Result, fn: RegionFunction) -> np.ndarray:
+    """Points in body coordinates z = A(t)(x − x_o(t)) whose hull holds the region, (m, n), from a grid at t = 0.
+
+    The vertices of the convex hull of the grid points inside the region, padded by a grid
+    step: an affine map takes a hull to the hull of its image, so mapped to the world frame
+    at any sample they give the region's extent there.  Tighter than the sphere of the
+    bounding radius about the interior point, which for a region whose interior point is off
+    its middle (a trial's annulus sector) is up to twice its size and left half of the
+    animation's frame empty.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    ctrl = result.controller
+    n = ctrl.dimension
+    centre, reach = _extent(result, 0)
+    res = 120 if n == 2 else 36
+    axes = [np.linspace(c - 1.05 * reach, c + 1.05 * reach, res) for c in centre]
+    pts = np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=1)
+    with np.errstate(all="ignore"):
+        inside = pts[np.max(fn(0.0, pts), axis=1) <= 0]
+    A, xo = ctrl.motion.body_map_at(0.0), ctrl.path.at(0.0)[0]
+    if len(inside) <= n:  # a region thinner than the grid: the sphere's box
+        z = A @ (centre - xo)
+        corners = np.stack([g.ravel() for g in np.meshgrid(*[(-reach, reach)] * n, indexing="ij")], axis=1)
+        return z + corners
+    step = 2.1 * reach / (res - 1)
+    Z = (inside - xo) @ A.T
+    pad = np.stack([g.ravel() for g in np.meshgrid(*[(-step, step)] * n, indexing="ij")], axis=1)
+    try:
+        Z = Z[ConvexHull(Z).vertices]
+    except QhullError:  # flat (all on a line or plane): its points as they are
+        pass
+    return (Z[:, None, :] + pad[None, :, :]).reshape(-1, n)
+
+
+def _view(result: Result, k: int, outline: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """Centre and half-width of a view holding the region at sample k and the swarm.
+
+    With ``outline`` (:func:`_body_outline`) the region is those points mapped to the world
+    frame at sample k, else the sphere of :func:`_extent`.
+    """
+    ctrl = result.controller
     X = result.X[k]
-    lo = np.minimum(X.min(axis=0), centre_region - reach)
-    hi = np.maximum(X.max(axis=0), centre_region + reach)
+    if outline is None:
+        centre_region, reach = _extent(result, k)
+        lo_r, hi_r = centre_region - reach, centre_region + reach
+    else:
+        t = float(result.times[k])
+        W = ctrl.path.at(t)[0] + np.linalg.solve(ctrl.motion.body_map_at(t), outline.T).T
+        lo_r, hi_r = W.min(axis=0), W.max(axis=0)
+    lo = np.minimum(X.min(axis=0), lo_r)
+    hi = np.maximum(X.max(axis=0), hi_r)
     centre = (lo + hi) / 2
-    if ctrl.dimension == 3:
-        centre[2] = np.median(X[:, 2])
     return centre, float(np.max(hi - lo) / 2 * 1.08 + 0.05)
+
+
+def _depth(result: Result, k: int, axes: tuple[int, int], count: int) -> tuple[float, float, int]:
+    """The third coordinate's range the region spans at sample k, sampled ``count`` times (3D shadows)."""
+    centre_region, reach = _extent(result, k)
+    other = 3 - axes[0] - axes[1]
+    return float(centre_region[other] - reach), float(centre_region[other] + reach), count
 
 
 def _geometry(result: Result):
@@ -89,7 +164,7 @@ def _geometry(result: Result):
     return geometry(result.controller.region)
 
 
-def _region_function(result: Result) -> RegionFunction:
+def region_function(result: Result) -> RegionFunction:
     """The objectives f_l(t, x) (2) of the run's region, vectorised over points (built once per figure)."""
     ctrl = result.controller
     fl = sp.lambdify([ctrl.t, *ctrl.x], list(ctrl.regional.f), modules="numpy")
@@ -112,19 +187,19 @@ def _path_points(result: Result, t0: float, t1: float) -> np.ndarray:
 def snapshots_figure(result: Result, count: int = 6) -> Figure:
     """The swarm at several times along the path with the region's outline (Figs. 4–8).
 
-    In 3D two projections, on x1–x2 and on x1–x3, each outline a section through the
-    swarm's median.  A :class:`matplotlib.figure.Figure` not registered with pyplot (save
-    it with ``savefig``).
+    In 3D two projections, on x1–x2 and on x1–x3, each with the outline of the region's
+    projection on that plane.  A :class:`matplotlib.figure.Figure` not registered with
+    pyplot (save it with ``savefig``).
     """
     S = len(result.times)
     idx = sorted({round(k) for k in np.linspace(0, S - 1, min(count, S))})
     n = result.controller.dimension
     planes = [(0, 1)] if n == 2 else [(0, 1), (0, 2)]
     path = _path_points(result, 0.0, float(result.times[-1]) if S else 0.0)
-    fig = Figure(figsize=(11, 4.8 * len(planes)), layout="constrained")
+    fig = Figure(layout="constrained")
     axes = np.atleast_1d(fig.subplots(len(planes), 1))
     colors = matplotlib.colormaps["viridis"](np.linspace(0, 0.9, len(idx)))
-    fn = _region_function(result)
+    fn = region_function(result)
     aspects = []
     for ax, (a, b) in zip(axes, planes):
         ax.plot(path[:, a], path[:, b], color="0.7", lw=1, zorder=0, label="path $x_o(t)$")
@@ -133,14 +208,16 @@ def snapshots_figure(result: Result, count: int = 6) -> Figure:
             t = float(result.times[k])
             X = result.X[k]
             centre, half = _view(result, k)
-            G1, G2, F = _region_grid(fn, n, t, centre, half, (a, b))
+            depth = _depth(result, k, (a, b), 40) if n == 3 else None
+            G1, G2, F = region_grid(fn, n, t, centre, half, (a, b), res=160 if n == 3 else 220, depth=depth)
             if np.nanmin(F) <= 0 <= np.nanmax(F):
                 outline = ax.contour(G1, G2, F, levels=[0.0], colors=[c], linewidths=1.2)
                 drawn += [p.vertices for p in outline.get_paths() if len(p.vertices)]
-            ax.scatter(X[:, a], X[:, b], s=6, color=c, label=f"t = {t:.3g} s")
+            marker = {"s": 6} if S > 1 else {"s": 14, "marker": "o"}
+            ax.scatter(X[:, a], X[:, b], color=c, label=f"t = {t:.3g} s", **marker)
             drawn.append(X[:, [a, b]])
-        # The limits are what is drawn, not the outline's sampling grid (a 3D section's grid is
-        # the swarm's whole extent: the torus's panels were half empty).
+        # The limits are what is drawn, not the outline's sampling grid (a 3D grid is the
+        # swarm's whole extent: the torus's panels were half empty).
         pts = np.concatenate(drawn)
         lo, hi = np.nanmin(pts, axis=0), np.nanmax(pts, axis=0)
         pad = 0.04 * float(np.max(hi - lo)) + 1e-9
@@ -150,17 +227,22 @@ def snapshots_figure(result: Result, count: int = 6) -> Figure:
         ax.set_aspect("equal")
         ax.set_xlabel(f"$x_{a + 1}$ (m)")
         ax.set_ylabel(f"$x_{b + 1}$ (m)")
-    # Each panel as tall as its drawing at equal aspect (a fixed 4.8 in left bands of white above
-    # and below a swarm spread along x1): ~7 in of the 11 are the axes' width, the legend and the
-    # labels the rest (8 in left constrained layout no room, and it clipped them).
-    heights = [min(6.0, max(1.5, 7.0 * r)) + 1.0 for r in aspects]
-    fig.set_size_inches(11, sum(heights))
+    # The figure sized to the drawings at equal aspect: a panel is 7 in wide and as tall as its
+    # aspect makes it (at most 6 in), narrower when taller than that (a trial's tall sector left
+    # a quarter of a fixed 11 in width blank); the labels, the title and the legend around them.
+    widths = [7.0 if 7.0 * r <= 6.0 else max(2.5, 6.0 / r) for r in aspects]
+    heights = [max(1.5, w * r) + 0.9 for w, r in zip(widths, aspects)]
+    fig.set_size_inches(max(widths) + 3.2, sum(heights) + 0.5)
     axes[0].get_gridspec().set_height_ratios(heights)
     title = f"{result.name}: {result.X.shape[1]} robots, status {result.status}"
+    if S == 1:  # nothing but the start was saved: said, not left to an empty-looking panel
+        title += f"\nonly t = 0 saved: the run stopped at t = {result.t_end:.3g} s, before the first output step"
     if n == 3:
-        title += " (projections on $x_1$–$x_2$ and $x_1$–$x_3$; outlines: sections through the swarm's centre)"
-    axes[0].set_title(title)
-    axes[0].legend(loc="upper left", fontsize=8, ncol=2, bbox_to_anchor=(1.01, 1.0))
+        title += "\nprojections on $x_1$–$x_2$ and $x_1$–$x_3$; outlines: the region's projection on each plane"
+    fig.suptitle(title, fontsize=10)
+    # a figure legend outside the panels: constrained layout makes room for it (an axes legend
+    # anchored beyond its axes was clipped at the right edge, in a trial's 3D figure)
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside right upper", fontsize=8)
     return fig
 
 
@@ -174,15 +256,22 @@ def lyapunov_figure(result: Result) -> Figure:
     a1, a2 = fig.subplots(2, 1, sharex=True)
     V = np.maximum(result.lyapunov, 1e-300)
     seen = V[np.isfinite(V)]
+    # one sample is a point, which a line does not draw (a trial's run diverged before its first output step)
+    mark = {"marker": "o"} if len(result.times) == 1 else {}
     if len(seen) and seen.max() < 10 * seen.min():
         # within a decade a log axis labels every tick 3.07×10¹, 3.06×10¹, ...: plain numbers read better
-        a1.plot(result.times, V, color="C0")
+        a1.plot(result.times, V, color="C0", **mark)
         a1.ticklabel_format(axis="y", useOffset=False)
     else:
-        a1.semilogy(result.times, V, color="C0")
+        a1.semilogy(result.times, V, color="C0", **mark)
     a1.set_ylabel("V (23)")
-    a1.set_title(f"{result.name}: Lyapunov-like function (status {result.status})")
-    a2.plot(result.times, result.vdot, color="C3")
+    title = f"{result.name}: Lyapunov-like function (status {result.status})"
+    if len(result.times) == 1:
+        title += f"\nonly t = 0 saved: the run stopped at t = {result.t_end:.3g} s, before the first output step"
+        if result.t_end > 0:
+            a1.set_xlim(-0.05 * result.t_end, 1.05 * result.t_end)  # the span the run did cover
+    a1.set_title(title, fontsize=10)
+    a2.plot(result.times, result.vdot, color="C3", **mark)
     a2.set_yscale("symlog", linthresh=VDOT_LINEAR)
     # symlog's band around 0 has no tick but 0: said, or a V̇ of -1e-4 reads as zero (from a trial)
     a2.set_ylabel(f"closed-form V̇ (29)\nlog scale, linear within ±{VDOT_LINEAR:g}")
@@ -195,26 +284,34 @@ def lyapunov_figure(result: Result) -> Figure:
 
 
 def animation_gif(result: Result, path: Path, frames: int = 120) -> None:
-    """An animation of the whole run with the moving region (Pillow GIF)."""
+    """An animation of the whole run with the moving region and the path (Pillow GIF).
+
+    In 3D, as the snapshots, two projections (x1–x2 and x1–x3), each with the outline of the
+    region's projection on that plane.  The camera follows the swarm and the region at a
+    fixed zoom: the largest over the frames of what each frame shows.
+    """
     from matplotlib.animation import FuncAnimation, PillowWriter
 
     S = len(result.times)
     idx = np.unique(np.linspace(0, S - 1, min(frames, S)).astype(int))
     X = result.X
-    fn, n = _region_function(result), result.controller.dimension
-    # in 3D, as the snapshots, two projections (x1–x2 and x1–x3), each outline a section
-    # through the swarm's median: a rotation about x1 shows in the second (from a trial)
+    fn, n = region_function(result), result.controller.dimension
     planes = [(0, 1)] if n == 2 else [(0, 1), (0, 2)]
     fig = Figure(figsize=(6 * len(planes), 6))  # no layout engine: it would lay out each of the frames again
     axes = np.atleast_1d(fig.subplots(1, len(planes)))
-    half = max(_view(result, int(k))[1] for k in idx)
+    outline = _body_outline(result, fn)
+    views = {int(k): _view(result, int(k), outline) for k in idx}
+    half = max(h for _, h in views.values())
+    trail = _path_points(result, 0.0, float(result.times[-1]))
 
     def draw(k: int):
         t = float(result.times[k])
-        centre, _ = _view(result, k)
+        centre, _ = views[k]
         for ax, (a, b) in zip(axes, planes):
             ax.clear()
-            G1, G2, F = _region_grid(fn, n, t, centre, half, (a, b), res=120)
+            ax.plot(trail[:, a], trail[:, b], color="0.75", lw=1, zorder=0)
+            depth = _depth(result, k, (a, b), 24) if n == 3 else None
+            G1, G2, F = region_grid(fn, n, t, centre, half, (a, b), res=120, depth=depth)
             if np.nanmin(F) <= 0 <= np.nanmax(F):
                 ax.contour(G1, G2, F, levels=[0.0], colors=["C1"])
             ax.scatter(X[k][:, a], X[k][:, b], s=8, color="C0")
@@ -223,11 +320,8 @@ def animation_gif(result: Result, path: Path, frames: int = 120) -> None:
             ax.set_aspect("equal")
             ax.set_xlabel(f"$x_{a + 1}$ (m)")
             ax.set_ylabel(f"$x_{b + 1}$ (m)")
-            if n == 3:  # robots inside the region can fall outside a section's outline: said
-                other = 3 - a - b
-                ax.set_title(
-                    f"projection on $x_{a + 1}$–$x_{b + 1}$, outline at $x_{other + 1}$ = {centre[other]:.2f} m", fontsize=9
-                )
+            if n == 3:
+                ax.set_title(f"projection on $x_{a + 1}$–$x_{b + 1}$ (outline: the region's)", fontsize=9)
         if n == 3:
             fig.suptitle(f"{result.name}  t = {t:.2f} s")
         else:

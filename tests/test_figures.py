@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import swarmshape.symbolic as S
 from designs import gains
-from swarmshape.sim.output import lyapunov_figure, snapshots_figure
+from swarmshape.sim.output import lyapunov_figure, region_function, region_grid, snapshots_figure
 
 from swarmshape import sim
 from swarmshape.campaign import summary_figure
@@ -26,6 +26,55 @@ def test_3d_snapshots_show_the_x1_x2_and_x1_x3_projections():
     # each projection draws the robots' own coordinates: the x1–x3 panel's points are (x1, x3)
     res_pts = [np.concatenate([c.get_offsets() for c in ax.collections if hasattr(c, "get_offsets")]) for ax in fig.axes]
     assert all(len(p) >= 6 for p in res_pts)
+
+
+def test_a_3d_outline_is_the_region_s_projection_not_a_section():
+    # From a trial: outlines were sections through the swarm's median x3 while the robots are
+    # projections, so robots inside a tilted torus were drawn far outside every outline. The
+    # ball ‖x‖ ≤ 1.5 at the origin: its section at x3 = 1.2 is the disc of radius
+    # sqrt(1.5² − 1.2²) = 0.9, its projection on x1–x2 the disc of radius 1.5; (1.4, 0) is in
+    # the second only.
+    run = _short_circle_run()
+    ball = dataclasses.replace(run, controller=S.derive(S.ball(1.5), path=S.Path((S.TIME * 0, S.TIME * 0, S.TIME * 0))))
+    fn = region_function(ball)
+    centre, half = np.array([0.0, 0.0, 1.2]), 2.0
+    G1, G2, section = region_grid(fn, 3, 0.0, centre, half, (0, 1), res=201)
+    _, _, shadow = region_grid(fn, 3, 0.0, centre, half, (0, 1), res=201, depth=(-1.6, 1.6, 161))
+    at = (np.abs(G1 - 1.4) < 1e-9) & (np.abs(G2) < 1e-9)  # the grid holds (1.4, 0): spacing 0.02
+    assert at.sum() == 1 and section[at][0] > 0 > shadow[at][0]
+    # where the grid point is off the ball's projection, the shadow says so too
+    far = (np.abs(G1 - 1.6) < 1e-9) & (np.abs(G2) < 1e-9)
+    assert shadow[far][0] > 0
+
+
+def test_3d_snapshots_draw_every_robot_inside_within_its_outline():
+    # The property the projections' outlines exist for: a robot inside the region at a sample
+    # is drawn inside that sample's outline, on both planes (an ellipsoid tumbling about x1).
+    from matplotlib.contour import ContourSet
+    from matplotlib.path import Path as MplPath
+
+    motion = S.Motion(3, angle=S.TIME, axis=(1, 0, 0), feedforward=True)
+    ctrl = S.derive(S.ellipsoid(1.6, 1.0, 0.5), path=S.Path.paper(3), motion=motion)
+    setup = sim.Setup(
+        name="tumbling", controller=ctrl, gains=gains(), count=12, estimate=(0.5, 0.0), initial="inside",
+        initial_velocity="zero", seed=1, alpha=np.full(12, 70.0), settings=sim.Settings(duration=0.6, output_step=0.3),
+    )  # fmt: skip
+    run = sim.simulate(setup)
+    fn = region_function(run)
+    checked = 0
+    for ax, (a, b) in zip(snapshots_figure(run).axes, [(0, 1), (0, 2)]):
+        outline = None
+        k = 0
+        for c in ax.collections:  # in drawing order: each sample's outline, then its robots
+            if isinstance(c, ContourSet):
+                outline = [MplPath(v) for p in c.get_paths() for v in p.to_polygons()]
+                continue
+            X = run.X[k]
+            for x in X[np.max(fn(float(run.times[k]), X), axis=1) <= -1e-3]:
+                assert any(p.contains_point((x[a], x[b])) for p in outline), (k, x)
+                checked += 1
+            k += 1
+    assert checked >= 30
 
 
 def _short_circle_run() -> sim.Result:
