@@ -133,6 +133,13 @@ def test_exact_zeros_on_a_log_panel_are_stated_not_drawn_at_1e_300():
     assert log_plot(ax, t, np.zeros(5), "‖Σ Δρ_i‖") == 5
     assert ax.get_yscale() == "linear" and list(ax.get_lines()[0].get_ydata()) == [0.0] * 5
     assert any("= 0 exactly at every sample" in txt.get_text() for txt in ax.texts)
+    # Positive within a decade (a trial's V from 96 to 79): linear, plain numbers; over more, log.
+    ax = Figure().subplots()
+    assert log_plot(ax, t, np.array([96.0, 85, 80, 79.5, 79]), "V (23)") == 0
+    assert ax.get_yscale() == "linear"
+    ax = Figure().subplots()
+    log_plot(ax, t, np.array([960.0, 85, 80, 79.5, 79]), "V (23)")
+    assert ax.get_yscale() == "log"
 
 
 def test_the_summary_says_what_holds_what_fails_and_why():

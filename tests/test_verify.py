@@ -179,6 +179,23 @@ def test_trajectory_integral_of_vdot_matches_v_and_catches_a_flip():
     assert good.reason == "" and "V(t) − V(t_s) and ∫ V̇ (29) dt differ by 1.98e+00" in bad.reason, bad.reason
 
 
+def test_the_report_draws_the_gap_the_trajectory_check_judges():
+    # From a trial: the report drew V(t) − V(0) and ∫ V̇ from t = 0 on one symlog axis, where a
+    # failing 48 % gap after t_s could not be seen. Its difference panel is the checked quantity:
+    # its largest |value| is the check's value (the flipped law's ~2), with the tolerance drawn.
+    from swarmshape.verify.report import trajectory_figure
+
+    ctrl = _flipped_adaptation(S.derive(S.circle(1.5)))
+    setup = _setup(ctrl, 20, sim.Settings(duration=2.0, output_step=0.01))
+    ctx = verify.Context(name="t", controller=ctrl, gains=gains(), count=20, alpha=setup.alpha, setup=setup)
+    (check,) = verify.run_checks(ctx, only=["vdot_nonpositive_trajectory"])
+    fig = trajectory_figure(ctx.run, check)
+    assert len(fig.axes) == 4 and fig.axes[1].get_title().startswith("from t_s = 0.25 s")
+    gap, *tolerances = fig.axes[2].get_lines()
+    assert np.max(np.abs(gap.get_ydata())) == pytest.approx(check.value, rel=1e-12) and check.value > 1
+    assert sorted(float(line.get_ydata()[0]) for line in tolerances) == [-1e-3, 1e-3]
+
+
 def _explained(c: verify.Check) -> float:
     return float(c.detail.split("explains the residual to ")[1].split()[0].rstrip(";"))
 

@@ -1065,7 +1065,7 @@ def vdot_nonpositive_trajectory(ctx: Context) -> Check:
         f"from t_s = {t[s]:.3g} s, {against} {gap:.2e} of the change {scale:.3g} "
         f"(tolerance {tol_gap:g}), worst at t = {t[s + k]:.3g} s; from t = 0: {whole:.2e} of V(0) = {V[0]:.3g}"
     )
-    data = {"t": t, "V": V, "fd": np.gradient(V, t), "closed": closed, "integral": q}
+    data = {"t": t, "V": V, "fd": np.gradient(V, t), "closed": closed, "integral": q, "t_s": s, "tolerance": tol_gap}
     if (why := stopped(traj)) and status == Verdict.PASSED:
         status, detail = Verdict.INCONCLUSIVE, f"{why}: {detail}"
     broke = [f"V rose by {incr:.2e} of itself between samples (tolerance 1e-6)"] if incr > 1e-6 else []

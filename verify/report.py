@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 from swarmshape.sim.output import OutputError, prepare_directory
 from swarmshape.symbolic.display import display_terms
 from swarmshape.symbolic.files import atomic_write
@@ -94,7 +95,9 @@ def log_plot(ax, t: np.ndarray, y: np.ndarray, label: str) -> int:
     The positive samples are drawn on a logarithmic axis; the samples where ``y`` is exactly
     0 (which a log axis cannot show) are marked as ticks along the bottom of the axes and
     counted in a sentence on it ("exactly 0 at 12 of 40 samples").  When every sample is 0
-    the axis is linear and the line lies on 0.
+    the axis is linear and the line lies on 0; when every sample is positive and within a
+    decade of the others it is linear too, in plain numbers (a trial's V from 79 to 96 was
+    drawn on a log axis ticked 8×10¹, 9×10¹; ``lyapunov.png`` does the same).
 
     Returns
     -------
@@ -109,6 +112,11 @@ def log_plot(ax, t: np.ndarray, y: np.ndarray, label: str) -> int:
         ax.set_ylim(-1, 1)
         ax.text(0.02, 0.9, f"{label} = 0 exactly at every sample", transform=ax.transAxes, va="top")
         return int(zero.sum())
+    seen = y[np.isfinite(y) & ~zero]
+    if not zero.any() and len(seen) and seen.min() > 0 and seen.max() < 10 * seen.min():
+        ax.plot(t, y)
+        ax.ticklabel_format(axis="y", useOffset=False)
+        return 0
     ax.semilogy(np.where(zero, np.nan, t), np.where(zero, np.nan, y))
     if zero.any():
         ax.plot(t[zero], np.zeros(int(zero.sum())), "|", color="C3", markersize=8, transform=ax.get_xaxis_transform())
@@ -119,24 +127,53 @@ def log_plot(ax, t: np.ndarray, y: np.ndarray, label: str) -> int:
     return int(zero.sum())
 
 
+def trajectory_figure(traj, check: Check | None) -> Figure:
+    """V (23) along the run, its change against the integral of (29), and ‖Σ Δρ_i‖.
+
+    With ``vdot_nonpositive_trajectory``'s ``check`` the middle panels show what it judges:
+    V(t) − V(t_s) against ∫ (29) from its t_s, and their difference over the change with the
+    tolerance.
+    """
+    judged = check.data if check is not None and "t_s" in check.data else None
+    fig = Figure(figsize=(7, 10.5 if judged else 8), layout="constrained")
+    a, b, *rest = fig.subplots(4 if judged else 3, 1, sharex=True)
+    log_plot(a, traj.times, traj.lyapunov, "V (23)")
+    if judged:
+        # what vdot_nonpositive_trajectory judges, from its t_s: V(t) − V(t_s) against
+        # ∫ (29) from t_s, and their difference over the change; drawn from t = 0 on one
+        # symlog axis the curves hid a trial's failing 48 % gap
+        t, V, q, k = judged["t"], judged["V"], judged["integral"], int(judged["t_s"])  # the check's own samples
+        drop, integral = V[k:] - V[k], q[k:] - q[k]
+        b.plot(t[k:], drop, label="V(t) − V(t_s)")
+        b.plot(t[k:], integral, "--", label="∫ V̇ dt from t_s, V̇ from (29)")
+        b.set_title(f"from t_s = {t[k]:.3g} s, where vdot_nonpositive_trajectory judges", fontsize=9)
+        d = rest[0]
+        scale = max(float(np.max(np.abs(drop))), float(np.max(np.abs(integral))), 1e-300)
+        d.plot(t[k:], (drop - integral) / scale, color="C2")
+        for sign in (1, -1):
+            d.axhline(sign * judged["tolerance"], color="C3", ls=":", lw=1)
+        d.set_ylabel("difference / change\n(tolerance dotted)")
+    elif traj.vdot_integral is not None:
+        b.plot(traj.times, traj.lyapunov - traj.lyapunov[0], label="V(t) − V(0)")
+        b.plot(traj.times, traj.vdot_integral, "--", label="∫ V̇ dt, V̇ from (29)")
+        b.set_yscale("symlog", linthresh=1e-3)
+    else:
+        b.plot(traj.times, np.gradient(traj.lyapunov, traj.times), label="finite-difference dV/dt")
+        b.plot(traj.times, traj.vdot, "--", label="closed form (29)")
+        b.set_yscale("symlog", linthresh=1e-3)
+    b.legend()
+    c = rest[-1]
+    log_plot(c, traj.times, traj.force_sum, "‖Σ Δρ_i‖")
+    c.set_xlabel("t (s)")
+    return fig
+
+
 def report_figures(ctx: Context, checks: list[Check]) -> list[tuple[str, str]]:
     figs = []
     by = {c.name: c for c in checks}
     traj = ctx.run  # only a run the checks made or were given: never simulate for a figure
     if traj is not None and len(traj.times) > 1:
-        fig = Figure(figsize=(7, 8), layout="constrained")
-        a, b, c = fig.subplots(3, 1, sharex=True)
-        log_plot(a, traj.times, traj.lyapunov, "V (23)")
-        if traj.vdot_integral is not None:
-            b.plot(traj.times, traj.lyapunov - traj.lyapunov[0], label="V(t) − V(0)")
-            b.plot(traj.times, traj.vdot_integral, "--", label="∫ V̇ dt, V̇ from (29)")
-        else:
-            b.plot(traj.times, np.gradient(traj.lyapunov, traj.times), label="finite-difference dV/dt")
-            b.plot(traj.times, traj.vdot, "--", label="closed form (29)")
-        b.set_yscale("symlog", linthresh=1e-3)
-        b.legend()
-        log_plot(c, traj.times, traj.force_sum, "‖Σ Δρ_i‖")
-        c.set_xlabel("t (s)")
+        fig = trajectory_figure(traj, by.get("vdot_nonpositive_trajectory"))
         figs.append(("V(t), its change against the integral of the closed-form V̇, and ‖Σ Δρ_i‖ along the trajectory", _png(fig)))
         from swarmshape.sim.output import snapshots_figure
 
@@ -150,6 +187,7 @@ def report_figures(ctx: Context, checks: list[Check]) -> list[tuple[str, str]]:
         ax.hist(np.log10(res[res > 0]), bins=40)
         ax.set_xlabel("log10 relative residual of the V̇ identity")
         ax.set_ylabel("states")
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # counts (a trial's axis read 0.25, 1.75)
         if exact:
             ax.set_title(f"{exact} of {len(res)} states with residual exactly 0 (not on the log scale)", fontsize=9)
         figs.append(("Residuals of the V̇ identity at random states", _png(fig)))
