@@ -397,11 +397,16 @@ def _no_noise_zoom(ax, ys: list[float]) -> None:
     ax.ticklabel_format(axis="y", useOffset=False)
 
 
-def summary_figure(rows: list[dict[str, Any]], varied: Sequence[str]):
+#: The units of the summary's metric panels (max_region_violation is a value of f_l, V has its own).
+METRIC_UNITS = {"min_pair_distance": "m", "max_velocity_error": "m/s", "integration_wall_s": "s"}
+
+
+def summary_figure(rows: list[dict[str, Any]], varied: Sequence[str], name: str | None = None):
     """Success rate and the key metrics against each varied key (one column per key).
 
     Seeds are repetitions, not a parameter: against ``seed`` the runs are points, with the
     mean over all seeds as a horizontal line, never a line joining one seed to the next.
+    One legend for every panel, below them; ``name`` (the scenario) in the title.
     A :class:`matplotlib.figure.Figure` not registered with pyplot (save it with ``savefig``).
     """
     from matplotlib.figure import Figure
@@ -444,14 +449,21 @@ def summary_figure(rows: list[dict[str, Any]], varied: Sequence[str]):
                     ax.plot(*zip(*bad), "x", color="C3", label="not ok")
                 if pts:
                     _no_noise_zoom(ax, [y for _, y in pts])
-            ax.set_ylabel(panel, fontsize=8)
+            ax.set_ylabel(f"{panel} ({METRIC_UNITS[panel]})" if panel in METRIC_UNITS else panel, fontsize=8)
             if not numeric:
                 ax.set_xticks(list(pos.values()), [str(v) for v in xs], fontsize=7)
             elif all(isinstance(v, int) for v in xs):
                 ax.xaxis.get_major_locator().set_params(integer=True)
             if i == len(panels) - 1:
                 ax.set_xlabel(key)
-    fig.suptitle(f"campaign: {len(rows)} runs")
+    fig.suptitle(f"{name + ': ' if name else ''}campaign of {len(rows)} run{'s' if len(rows) != 1 else ''}")
+    # one legend for all panels (a trial found the mean's orange line unexplained)
+    shown: dict[str, Any] = {}
+    for ax in np.ravel(axes):
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            shown.setdefault(label, handle)
+    if shown:
+        fig.legend(list(shown.values()), list(shown), loc="outside lower center", ncol=len(shown), fontsize=8)
     return fig
 
 
@@ -466,7 +478,8 @@ def write_outputs(
     text = json.dumps(finite_or_none(summary), indent=2) + "\n"
     written.append(atomic_write(out / "summary.json", text))
     if rows:
-        fig = summary_figure(rows, varied)
+        spec = extra.get("scenario")
+        fig = summary_figure(rows, varied, name=Path(str(spec)).name if spec else None)
         written.append(atomic_write(out / "summary.png", lambda tmp: fig.savefig(tmp, dpi=100)))
     return written
 

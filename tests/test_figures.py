@@ -106,8 +106,14 @@ def test_seeds_are_points_with_their_mean_not_a_joined_line():
             joined = line.get_linestyle() not in ("None", "", " ") and len(set(xs)) > 1 and line.get_label() != "mean over seeds"
             assert not joined, (ax.get_ylabel(), line.get_label())
     # a varied parameter is still drawn as a line through its means
-    fig = summary_figure(_rows("controller.alpha"), ["controller.alpha"])
+    fig = summary_figure(_rows("controller.alpha"), ["controller.alpha"], name="egg.toml")
     assert any(line.get_label() == "mean" and line.get_linestyle() == "-" for ax in fig.axes for line in ax.get_lines())
+    # one legend says what the marks and lines are (a trial found the mean's line unexplained),
+    # the title names the scenario and a metric its unit
+    (legend,) = fig.legends
+    assert [t.get_text() for t in legend.get_texts()] == ["run", "mean"]
+    assert fig.get_suptitle() == "egg.toml: campaign of 5 runs"
+    assert "min_pair_distance (m)" in [ax.get_ylabel() for ax in fig.axes]
 
 
 def test_a_metric_equal_up_to_rounding_is_drawn_flat_without_an_offset():
@@ -119,7 +125,7 @@ def test_a_metric_equal_up_to_rounding_is_drawn_flat_without_an_offset():
         r["min_pair_distance"] = 0.3 + k * 1e-12
     fig = summary_figure(rows, ["controller.alpha"])
     fig.canvas.draw()
-    (ax,) = [a for a in fig.axes if a.get_ylabel() == "min_pair_distance"]
+    (ax,) = [a for a in fig.axes if a.get_ylabel() == "min_pair_distance (m)"]
     lo, hi = ax.get_ylim()
     assert lo < 0.3 * 0.96 and hi > 0.3 * 1.04  # ±5 % of the value, not ±1e-12
     assert ax.yaxis.get_offset_text().get_text() == ""
