@@ -65,7 +65,7 @@ _NUMBER = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
 
 
 def parse_vary(spec: str) -> Vary:
-    """Parse ``seed``, ``KEY=V1,V2,...`` or ``KEY=START:STOP:STEP`` (STOP included).
+    """Parse ``seed``, ``KEY=V1,V2,...`` or ``KEY=START:STOP:STEP`` (STOP included); ``seed=...`` is ``robots.seed=...``.
 
     Raises
     ------
@@ -78,6 +78,8 @@ def parse_vary(spec: str) -> Vary:
     if "=" not in spec:
         raise CampaignError(f"--vary: expected seed, KEY=V1,V2,... or KEY=START:STOP:STEP, got {spec!r}")
     key, text = (s.strip() for s in spec.split("=", 1))
+    if key == "seed":  # seed=0,1 is the seeds' own key (a trial's read "unknown key 'seed'")
+        key = "robots.seed"
     try:
         split_key(key, option="--vary")
     except ScenarioError as exc:

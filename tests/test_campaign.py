@@ -30,6 +30,8 @@ def test_vary_lists_ranges_and_seed():
     # A float range: 0.1 + k 0.05 for k = 0..2 (0.2 within rounding of the count).
     assert [round(v, 12) for _, v in cp.parse_vary("controller.kp=0.1:0.2:0.05").values] == [0.1, 0.15, 0.2]
     assert cp.parse_vary("seed") == cp.Vary("seed", None)
+    # given seeds are the scenario's robots.seed (a trial's seed=0,1 read "unknown key 'seed'")
+    assert cp.parse_vary("seed=0,1") == cp.parse_vary("robots.seed=0,1") == cp.Vary("robots.seed", (("0", 0), ("1", 1)))
     for bad, what in [
         ("alpha", "expected seed"),
         ("robots.count=1:5", "three numbers"),
