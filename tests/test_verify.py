@@ -253,6 +253,29 @@ def test_a_steep_rotating_region_without_feedforward_fails_at_any_state_count(st
             assert moving.data["cause"] == "no feedforward" and _explained(moving) < 1e-12
 
 
+def test_an_order_one_left_over_beside_large_terms_fails_vdot_identity():
+    """From a trial: a scaling Cassini oval with feedforward leaves the pair term
+    −2 γ k_p k_ij (ṡ/s) Σ_pairs max(0, g_ij)‖x_i − x_j‖² in V̇ − (29): of order 1 (γ = 150,
+    overlaps ~0.1 m, ṡ/s ~ 0.2) at states whose quartic terms reach 1e9. Against max(|V̇|, |(29)|)
+    it read 2.75e-10 at 10 states and passed the 1e-9 tolerance; against the summed terms'
+    magnitude (the scale of their rounding) at 1e-11 it fails, and the sound rotating oval's
+    1e-16 passes."""
+    x1, x2 = S.body_symbols(2)
+    a, c = sp.Rational(6, 5), sp.Integer(1)
+    oval = S.Region((S.Objective((x1**2 + x2**2) ** 2 - 2 * c**2 * (x1**2 - x2**2) + c**4 - a**4, 2),), "oval")
+    for motion, holds in [
+        (S.Motion(2, scale=1 + sp.sin(S.TIME) / 5, feedforward=True), False),
+        (S.Motion(2, angle=3 * S.TIME / 10, feedforward=True), True),
+    ]:
+        ctrl = S.derive(oval, motion=motion)
+        ctx = verify.Context(name="o", controller=ctrl, gains=gains(), count=12, alpha=np.full(12, 70.0), states=10, robots=12)
+        (vdot,) = verify.run_checks(ctx, only=["vdot_identity"])
+        if holds:
+            assert vdot.status == "passed" and vdot.value < 1e-14, vdot.detail
+        else:
+            assert vdot.status == "failed" and vdot.value > 5 * vdot.tolerance, vdot.detail
+
+
 def test_scaling_with_feedforward_leaves_the_pair_term_and_says_so():
     """Feedforward removes the region term; scaling with overlapping pairs still breaks (29) by
     −2 γ k_p k_ij (ṡ/s) Σ_pairs max(0, g_ij)‖x_i − x_j‖², which the check names and evaluates."""

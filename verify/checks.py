@@ -29,7 +29,13 @@ from swarmshape import codegen, sim
 from .remainder import identity_normal_form, judge_remainder, screen_cases, shorten_expression
 from .verdict import Verdict
 
-VDOT_TOL = 1e-9
+#: The V̇ identity's tolerance on |dV/dt − (29)| over the summed terms' magnitude (the scale of
+#: their rounding; :attr:`VdotEvaluator.magnitude`).  Measured at 60 random states: 1.4e-16 to
+#: 3.1e-16 for every shipped, paper and trial design whose (29) holds, 2.0e-13 for the bounded
+#: potential k(√(1 + f²) − 1) (its cancellation); a left-over term of order 1 beside terms of
+#: order 1e9 (a scaling Cassini oval, fed forward: −2γk_pk_ij(ṡ/s)Σ max(0, g)‖x_ij‖²) reads
+#: 1e-10 to 8e-9.  Measured against max(|V̇|, |(29)|) at 1e-9 that term passed at 10 states.
+VDOT_TOL = 1e-11
 ROUNDING_TOL = 1e-12
 
 
@@ -550,7 +556,15 @@ class VdotEvaluator:
     ----------
     ctx
         The design, gains and sampling settings.
+
+    Attributes
+    ----------
+    magnitude
+        After a call, the sum of the absolute values of every term summed into dV/dt and
+        into (29): the scale their rounding error is relative to.
     """
+
+    magnitude: float = 0.0
 
     def __init__(self, ctx: Context) -> None:
         d = ctx.design
@@ -632,6 +646,12 @@ class VdotEvaluator:
         half = 0.5 * g.gamma * g.kp
         dV += half * float(np.sum(dQi * V[pi]) + np.sum(dQj * V[pj]))
         Vtot = float(np.sum(Vi))
+        # the size of what was summed: the scale of the rounding in dV and (29)
+        self.magnitude = float(
+            np.sum(np.abs(dt)) + np.sum(np.abs(dx * V)) + np.sum(np.abs(dv * acc)) + np.sum(np.abs(dth * thd))
+            + np.sum(np.abs(drho * rho_true)) + half * (np.sum(np.abs(dQi * V[pi])) + np.sum(np.abs(dQj * V[pj])))
+            + np.sum(np.abs(vdot))
+        )  # fmt: skip
         return dV, float(np.sum(vdot)), Vtot
 
 
@@ -706,8 +726,9 @@ def _vdot_residuals(ctx: Context, K: int, salt: int):
 
     With parameter bounds a third of the states have every bounded θ̂_k on a bound and a
     third beyond one (:func:`on_the_bounds`, from a generator of its own, so the states of
-    a design without bounds are today's).  Returns the relative residuals of
-    V̇ = (29) + Π, V̇, (29), and per state the summed Π and the number of robots with Π ≠ 0.
+    a design without bounds are today's).  Returns the residuals of V̇ = (29) + Π
+    relative to the summed terms' magnitude, V̇, (29), and per state the summed Π and the
+    number of robots with Π ≠ 0.
     """
     ev = VdotEvaluator(ctx)
     rng = _rng(ctx, salt)
@@ -722,7 +743,7 @@ def _vdot_residuals(ctx: Context, K: int, salt: int):
         dV, closed, _ = ev(t, X, V, H, alpha, theta, pi, pj)
         proj = ev.projection()
         Pi = float(np.sum(proj))
-        res.append(abs(dV - closed - Pi) / max(abs(closed), abs(dV), 1.0))
+        res.append(abs(dV - closed - Pi) / max(ev.magnitude, 1.0))
         dvs.append(dV)
         cls.append(closed)
         pis.append(Pi)
@@ -755,7 +776,8 @@ def vdot_identity(ctx: Context) -> Check:
     status = Verdict.PASSED if worst <= VDOT_TOL else Verdict.FAILED
     detail = (
         f"{ctx.states} random states of {ctx.robots} robots (t random; robots in and out of the region, every other "
-        f"state a swarm at it; pairs closer than r, random velocities and estimates): largest relative residual {worst:.2e}"
+        f"state a swarm at it; pairs closer than r, random velocities and estimates): largest relative residual {worst:.2e} (|dV/dt − (29)| over "
+        f"the summed terms' magnitude)"
     )
     if ctx.controller.bounds:
         box = ", ".join(f"{k} in [{lo:g}, {hi:g}]" for k, (lo, hi) in ctx.controller.bounds.items())
@@ -777,7 +799,7 @@ def vdot_identity(ctx: Context) -> Check:
     else:
         reason = ""
     if status == Verdict.FAILED and not reason:
-        reason = f"largest relative residual {worst:.2e} of (29) (tolerance {VDOT_TOL:g})"
+        reason = f"largest relative residual {worst:.2e} of (29) (tolerance {VDOT_TOL:g} of the summed terms)"
     data = {"residuals": res, "numeric": dv, "closed": closed, "projection": pis}
     return Check("vdot_identity", status, worst, VDOT_TOL, detail, data, reason=reason)
 
@@ -1315,7 +1337,7 @@ def moving_region_identity(ctx: Context) -> Check:
         t, X, V, H, alpha, theta, pi, pj = random_state(ctx, rng, ctx.robots, NEAR if k % 2 else FAR)  # as vdot_identity's
         dV, closed, _ = ev(t, X, V, H, alpha, theta, pi, pj)
         L = left_over(t, X, alpha)
-        scale = max(abs(closed), abs(dV), 1.0)
+        scale = max(ev.magnitude, 1.0)  # as vdot_identity's
         resid.append(abs(dV - closed) / scale)
         unexplained.append(abs(dV - closed - L) / scale)
         sizes.append(abs(L))

@@ -185,7 +185,9 @@ def report_figures(ctx: Context, checks: list[Check]) -> list[tuple[str, str]]:
         res = np.asarray(vd.data["residuals"], dtype=float)
         exact = int(np.sum(res == 0))
         ax.hist(np.log10(res[res > 0]), bins=40)
-        ax.set_xlabel("log10 relative residual of the V̇ identity")
+        ax.set_xlabel("log10 relative residual of the V̇ identity (over the summed terms)")
+        ax.axvline(np.log10(vd.tolerance), color="C3", ls=":", lw=1, label=f"tolerance {vd.tolerance:g}")
+        ax.legend(fontsize=8)
         ax.set_ylabel("states")
         ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # counts (a trial's axis read 0.25, 1.75)
         if exact:
