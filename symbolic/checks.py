@@ -115,6 +115,35 @@ def _towards_edge(f_num, p: np.ndarray, inward: np.ndarray) -> tuple[str, float]
     return "finite", float(vals[-1])
 
 
+def _kink_points(u: sp.Expr, z, rng: np.random.Generator, box: float, samples: int):
+    """Points on the set u = 0 and a unit normal there: ``samples`` uniform points of the box
+    [-box, box]^n, each moved onto the set by Newton's steps on u (those that do not reach it
+    within 1e-9 are left out)."""
+    u_fn = sp.lambdify(z, u, modules="numpy")
+    du_fn = sp.lambdify(z, sp.Matrix([u]).jacobian(z), modules="numpy")
+    for p in rng.uniform(-box, box, size=(samples, len(z))):
+        with np.errstate(all="ignore"):
+            for _ in range(80):
+                uv = float(u_fn(*p))
+                du = np.asarray(du_fn(*p), dtype=float).ravel()
+                nd = float(du @ du)
+                if not np.isfinite(uv) or nd == 0 or abs(uv) < 1e-13:
+                    break
+                p = p - uv * du / nd
+            uv = float(u_fn(*p))
+        if not np.isfinite(uv) or abs(uv) > 1e-9:
+            continue
+        normal = du / np.sqrt(nd) if nd > 0 and np.all(np.isfinite(du)) else rng.normal(size=len(z))
+        yield p, normal / np.linalg.norm(normal)
+
+
+#: Distances from a kink set at which the gradient's jump across it is measured: a jump that
+#: shrinks at each, by 15 % or more over the three decades (|x|^1.5: by 10^-0.5 a decade), is a
+#: continuous gradient, one that keeps its size is not.  None below 1e-6: Newton's steps leave a
+#: point kink (‖x‖ at the origin) ~3e-7 away, and closer offsets no longer straddle it.
+JUMP_DISTANCES = (1e-3, 1e-4, 1e-5, 1e-6)
+
+
 def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, seed: int = 0) -> list[SmoothnessIssue]:
     """Points where ∇f_l is not continuous, or where f_l stops being defined, found by sampling the kink sets.
 
@@ -135,26 +164,11 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
         # decided before, and a disc cut by a chord, Max(x1 + x2 − 1, ‖x‖²/R² − 1), whose kink
         # set also runs outside the region, was accepted as masked from the seed's first sample.
         kink: SmoothnessIssue | None = None
-        u_fn = sp.lambdify(z, u, modules="numpy")
-        du_fn = sp.lambdify(z, sp.Matrix([u]).jacobian(z), modules="numpy")
-        for p in rng.uniform(-box, box, size=(samples, len(z))):
-            with np.errstate(all="ignore"):
-                for _ in range(80):
-                    uv = float(u_fn(*p))
-                    du = np.asarray(du_fn(*p), dtype=float).ravel()
-                    nd = float(du @ du)
-                    if not np.isfinite(uv) or nd == 0 or abs(uv) < 1e-13:
-                        break
-                    p = p - uv * du / nd
-                uv = float(u_fn(*p))
-            if not np.isfinite(uv) or abs(uv) > 1e-9:
-                continue
-            normal = du / np.sqrt(nd) if nd > 0 and np.all(np.isfinite(du)) else rng.normal(size=len(z))
-            normal = normal / np.linalg.norm(normal)
+        for p, normal in _kink_points(u, z, rng, box, samples):
             jumps, sizes = [], []
             finite = True
             domain_edge = False
-            for eps in (1e-4, 1e-6):
+            for eps in JUMP_DISTANCES:
                 with np.errstate(all="ignore"):
                     ga = np.asarray(g_fn(*(p + eps * normal)), dtype=float).ravel()
                     gb = np.asarray(g_fn(*(p - eps * normal)), dtype=float).ravel()
@@ -179,7 +193,10 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
                 desc = f"{obj.label or 'f'} is not defined beyond {u} = 0 (robots there make a run diverge; {how})"
                 kink = SmoothnessIssue(desc, p, True, edge=True, barrier=barrier)
                 break
-            if finite and (jumps[1] < 1e-3 or jumps[1] < 0.05 * jumps[0]):
+            # continuous: no jump left, or one that shrinks towards the set (10 |x1|^1.5's by 10
+            # per step was refused as "jumps by 0.00456": a trial's C¹ objective)
+            shrinks = all(b < a for a, b in itertools.pairwise(jumps)) and jumps[-1] < 0.85 * jumps[0]
+            if finite and (jumps[-1] < 1e-3 or shrinks):
                 continue
             with np.errstate(all="ignore"):
                 here = float(f_num(p))
@@ -188,12 +205,12 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
             # identity's activation cases take its step H(f/2) and max(0, f) as independent and
             # call the design failed: refused, and said to be on the boundary.
             on = " (on the boundary f = 0 itself)" if abs(here) <= 1e-9 else ""
-            what = "is not finite" if not finite else f"jumps by {jumps[1]:.3g} (relative)"
-            if finite and sizes[1] > 1.5 * sizes[0] and sizes[1] > 10:
+            what = "is not finite" if not finite else f"jumps by {jumps[-1]:.3g} (relative)"
+            if finite and sizes[3] > 1.5 * sizes[1] and sizes[3] > 10:
                 # |x|^0.7: |∇f| = 0.7 δ^-0.3 grows towards the kink (a bounded jump keeps its size):
                 # "jumps by 0.987 (relative)" read as finite (from a trial)
                 what = "is unbounded"
-                on += f" (|∇f| = {sizes[0]:.3g} at 1e-4 from it, {sizes[1]:.3g} at 1e-6)"
+                on += f" (|∇f| = {sizes[1]:.3g} at 1e-4 from it, {sizes[3]:.3g} at 1e-6)"
             found = SmoothnessIssue(f"the gradient of {obj.label or 'f'} {what} where {u} = 0{on}", p, masked)
             if not masked:
                 kink = found
@@ -202,6 +219,48 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
         if kink is not None:
             issues.append(kink)
     return issues
+
+
+def curvature_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, seed: int = 0) -> list[SmoothnessIssue]:
+    """A kink set where ∇²f_l grows without bound where f_l ≥ 0 (the first found; none: an empty list).
+
+    Section 2 asks ∇²f_l bounded where f_l is: Δξ̇ and ẍ_r (13) carry P′(f)∇²f ẋ, which is
+    unbounded there.  10 |x1|^1.5 + x2² − 1 is C¹ (its gradient 15 |x1|^0.5 sign(x1) is
+    continuous) but ∂²f/∂x1² = 7.5 |x1|^-0.5 is unbounded on x1 = 0, also where |x2| ≥ 1 and
+    f ≥ 0; the sampled max |∇²f| of ``objective_conditions`` read a finite 13.7 there (from a
+    trial).  Its size at 1e-4 and 1e-6 from the set: growing by 1.5 and past 10 is unbounded.
+    """
+    z = obj.symbols
+    kinks = _kink_arguments(obj.expr)
+    if not kinks:  # a smooth f: nothing to differentiate twice here
+        return []
+    hess = sp.hessian(obj.expr, z).applyfunc(lambda e: e.replace(sp.DiracDelta, lambda *a: sp.Integer(0)))
+    f_num = _lambdify(obj.expr, z)
+    h_fn = sp.lambdify(z, hess, modules="numpy")
+    rng = np.random.default_rng(seed)
+    for u in kinks:
+        for p, normal in _kink_points(u, z, rng, box, samples):
+            with np.errstate(all="ignore"):
+                if not float(f_num(p)) >= -1e-9:  # where f < 0, P′(f) = 0 masks ∇²f
+                    continue
+                near = [float(f_num(p + sign * eps * normal)) for sign in (1, -1) for eps in (1e-4, 1e-6)]
+                # an edge of f's domain (log(x1 + 2)) is smoothness_issues'; where f itself
+                # moves by more than 1 towards the set it is not bounded there, and the premise
+                # is about bounded f
+                if not np.all(np.isfinite(near)) or max(near) - min(near) > 1.0:
+                    continue
+                sizes = [
+                    max(float(np.linalg.norm(np.asarray(h_fn(*(p + sign * eps * normal)), dtype=float))) for sign in (1, -1))
+                    for eps in (1e-4, 1e-6)
+                ]
+            if np.all(np.isfinite(sizes)) and sizes[1] > 1.5 * sizes[0] and sizes[1] > 10:
+                where = "[" + ", ".join(f"{v:.4g}" for v in p) + "]"
+                desc = (
+                    f"∇²{obj.label or 'f'} grows without bound towards {u} = 0 where f >= 0 (|∇²f| = {sizes[0]:.3g} "
+                    f"at 1e-4 from it, {sizes[1]:.3g} at 1e-6), e.g. at body point {where}"
+                )
+                return [SmoothnessIssue(desc, p, False)]  # one is enough: Abs(x1) and x1 say the same
+    return []
 
 
 def check_smoothness(region: Region, *, strict: bool = True) -> None:

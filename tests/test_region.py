@@ -236,3 +236,26 @@ def test_an_unbounded_gradient_is_said_to_be_unbounded():
         assert m is not None, issue.description
         near, nearer = (float(v) for v in m.groups())
         assert near >= 11.0 and 3.5 < nearer / near < 4.0, issue.description
+
+
+@pytest.mark.parametrize(("c", "p"), [(10, sp.Rational(3, 2)), (1, sp.Rational(3, 2)), (1, sp.Rational(6, 5))])
+def test_a_power_of_abs_above_one_is_c1_and_its_unbounded_hessian_is_found(c, p):
+    # From a trial: 10 |x1|^1.5 + x2² − 1 was refused ("jumps by 0.00456"), |x1|^1.5 + x2² − 1
+    # accepted with two spurious kink warnings. ∂f/∂x1 = c p |x1|^(p−1) sign(x1) is continuous
+    # (0 at x1 = 0) for p > 1, so f is C¹; but ∂²f/∂x1² = c p (p − 1) |x1|^(p−2) is unbounded
+    # on x1 = 0, also where |x2| ≥ 1 and f ≥ 0 (Section 2 wants ∇²f bounded where f is): at
+    # δ = 1e-4 and 1e-6 from it c p (p − 1) δ^(p−2), 75 and 750 for c = 1, p = 3/2 (a ratio of 100^(2 − p)).
+    from swarmshape.symbolic.checks import curvature_issues, smoothness_issues
+
+    obj = S.Objective(c * sp.Abs(X1) ** p + X2**2 - 1, 2)
+    assert smoothness_issues(obj) == []
+    S.check_smoothness(S.Region((obj,)))  # no refusal, no warning (filterwarnings = error)
+    (issue,) = curvature_issues(obj)
+    m = re.search(r"\(\|∇²f\| = (\S+) at 1e-4 from it, (\S+) at 1e-6\)", issue.description)
+    near, nearer = (float(v) for v in m.groups())
+    k = float(c * p * (p - 1))
+    # sampled at most δ from the set along its normal, so at least that; growing by 100^(2 − p)
+    assert near >= 0.95 * k * 1e-4 ** float(p - 2) and nearer / near == pytest.approx(100 ** float(2 - p), rel=0.05)
+    assert float(issue.point[1]) ** 2 >= 1 - 1e-9  # where f >= 0
+    # |x1|^3: ∂²f/∂x1² = 6|x1| is bounded: nothing to say
+    assert curvature_issues(S.Objective(sp.Abs(X1) ** 3 + X2**2 - 1, 2)) == []

@@ -21,7 +21,7 @@ import numpy as np
 import sympy as sp
 from swarmshape.sim.neighbours import both_orders
 from swarmshape.symbolic import Controller, Gains, RegionError, almost_everywhere, geometry, potentials
-from swarmshape.symbolic.checks import region_values, smoothness_issues
+from swarmshape.symbolic.checks import curvature_issues, region_values, smoothness_issues
 from swarmshape.symbolic.model import definiteness, reference_symbols
 
 from swarmshape import codegen, sim
@@ -416,7 +416,7 @@ def objective_conditions(ctx: Context) -> Check:
     """C¹ objectives, radially unbounded potential, bounded f ⇒ bounded ∇f, ∇²f (Section 2)."""
     region = ctx.controller.region
     notes, failed, warn = [], False, False
-    kinked, broken = set(), []  # broken: the notes that fail it, for the summary
+    kinked, unbounded, broken = set(), set(), []  # broken: the notes that fail it, for the summary
     for l, obj in enumerate(region.objectives):
         for issue in smoothness_issues(obj):
             # A kink where f < 0 is masked by max(0, f); an edge of f's domain is harmless only
@@ -431,6 +431,11 @@ def objective_conditions(ctx: Context) -> Check:
                 broken.append(notes[-1])
             if not issue.masked:
                 kinked.add(l)
+        for issue in curvature_issues(obj):  # C¹ but not bounded in ∇²f where f ≥ 0 (Section 2)
+            notes.append(f"objective {l + 1}: {issue.description}")
+            broken.append(notes[-1])
+            failed = True
+            unbounded.add(l)  # no finite Hessian bound to sample
     try:
         geo = geometry(region)
     except RegionError as exc:
@@ -446,8 +451,8 @@ def objective_conditions(ctx: Context) -> Check:
     worst_g = worst_h = 0.0
     rng = _rng(ctx, 2)
     for l, obj in enumerate(region.objectives):
-        if l in kinked:  # its Hessian has DiracDelta terms: no finite bound to sample
-            notes.append(f"objective {l + 1}: derivative bounds not sampled (not C¹)")
+        if l in kinked or l in unbounded:  # its Hessian has DiracDelta terms, or grows without bound
+            notes.append(f"objective {l + 1}: derivative bounds not sampled ({'not C¹' if l in kinked else '∇²f unbounded'})")
             continue
         z = obj.symbols
         grad = sp.Matrix([obj.expr]).jacobian(z)
