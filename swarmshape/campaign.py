@@ -673,6 +673,15 @@ def load_campaign(spec: str, overrides: Iterable[str], runs: int, varies: Sequen
     base = source.scenario()
     vs = [parse_vary(v) for v in varies]
     runs_ = plan(runs, vs, base.seed)
+    # given seeds are left out of the points below (a seed changes no validation but its own):
+    # each is validated once here (a trial's seed=0,x ran, and recorded a failed row)
+    for v in vs:
+        if v.key == "robots.seed":
+            for text, _ in v.values or ():
+                try:
+                    source.scenario((f"robots.seed={text}",))
+                except ScenarioError as exc:
+                    raise CampaignError(f"--vary: {exc}") from None
     seen: set[tuple[str, ...]] = set()
     for r in runs_:
         point = tuple(o for o in r.overrides if not o.startswith("robots.seed="))

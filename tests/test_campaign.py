@@ -374,3 +374,11 @@ def test_a_campaigns_refusals_say_what_the_command_line_set(sets, vary, ending):
     with pytest.raises(ScenarioError) as info:
         source.scenario(vary)
     assert str(info.value).startswith("paper-circle: ") and str(info.value).endswith(ending), str(info.value)
+
+
+@pytest.mark.parametrize(("vary", "said"), [("seed=0,x", "got 'x'"), ("robots.seed=0,-1", "got -1"), ("seed=0,1.5", "got 1.5")])
+def test_given_seeds_are_validated_before_any_run(vary, said):
+    # From a trial: seeds were left out of the grid's validation, so --vary seed=0,x ran and
+    # recorded a failed row, where any other bad value is refused up front.
+    with pytest.raises(cp.CampaignError, match=rf"--vary: paper-circle: robots.seed: expected an integer.*{said}"):
+        cp.load_campaign("paper-circle", [], 1, [vary], False, 10)
