@@ -321,7 +321,7 @@ def animation_gif(result: Result, path: Path, frames: int = 120) -> None:
             ax.set_xlabel(f"$x_{a + 1}$ (m)")
             ax.set_ylabel(f"$x_{b + 1}$ (m)")
             if n == 3:
-                ax.set_title(f"projection on $x_{a + 1}$–$x_{b + 1}$ (outline: the region's)", fontsize=9)
+                ax.set_title(f"projection on $x_{a + 1}$–$x_{b + 1}$ (outline: the region's projection)", fontsize=9)
         if n == 3:
             fig.suptitle(f"{result.name}  t = {t:.2f} s")
         else:

@@ -1171,4 +1171,10 @@ def read_positions_csv(path: FsPath, n: int, count: int | None, key: str = "init
                 raise ScenarioError(f"{key}: expected a number in {where(i)} column {j + 1}, got {cell.strip()!r}") from None
             if not math.isfinite(out[i, j]):
                 raise ScenarioError(f"{key}: expected a finite number in {where(i)} column {j + 1}, got {cell.strip()!r}")
+    # two robots at one point: the pair force's direction Δx_ij is 0 there, so they never part (from a trial)
+    _, first, counts = np.unique(out, axis=0, return_index=True, return_counts=True)
+    if np.any(counts > 1):
+        i = int(first[np.argmax(counts > 1)])
+        j = next(k for k in range(i + 1, len(out)) if np.array_equal(out[k], out[i]))
+        raise ScenarioError(f"{key}: expected distinct positions, got {where(i)} and line {lines[j]} (robot {j + 1}) equal")
     return out

@@ -96,6 +96,17 @@ class SmoothnessIssue(NamedTuple):
     barrier: bool = False
 
 
+def _said(u: sp.Expr) -> sp.Expr:
+    """A kink set's expression as a person reads it: (x1 − 1/2)² − (x1 + 1/2)² is −2 x1 (from a trial)."""
+    return sp.factor_terms(sp.expand(u))
+
+
+def point_text(p: np.ndarray) -> str:
+    """A body point to 4 digits, with the rounding left by Newton's steps shown as 0 (1.11e-16, -5.17e-26: a trial)."""
+    scale = max(1.0, float(np.max(np.abs(p))))
+    return "[" + ", ".join(f"{(0.0 if abs(v) < 1e-12 * scale else v):.4g}" for v in p) + "]"
+
+
 #: Distances from a domain edge at which f_l is evaluated to tell whether it grows without bound towards it.
 EDGE_DISTANCES = (1e-3, 1e-6, 1e-9, 1e-12)
 
@@ -190,7 +201,7 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
                     "falls": "f falls without bound towards it: robots in the region can reach it",
                     "finite": f"f stays finite towards it ({near:.3g} at 1e-12 from it): robots can reach it",
                 }[trend]
-                desc = f"{obj.label or 'f'} is not defined beyond {u} = 0 (robots there make a run diverge; {how})"
+                desc = f"{obj.label or 'f'} is not defined beyond {_said(u)} = 0 (robots there make a run diverge; {how})"
                 kink = SmoothnessIssue(desc, p, True, edge=True, barrier=barrier)
                 break
             # continuous: no jump left, or one that shrinks towards the set (10 |x1|^1.5's by 10
@@ -211,7 +222,7 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
                 # "jumps by 0.987 (relative)" read as finite (from a trial)
                 what = "is unbounded"
                 on += f" (|∇f| = {sizes[1]:.3g} at 1e-4 from it, {sizes[3]:.3g} at 1e-6)"
-            found = SmoothnessIssue(f"the gradient of {obj.label or 'f'} {what} where {u} = 0{on}", p, masked)
+            found = SmoothnessIssue(f"the gradient of {obj.label or 'f'} {what} where {_said(u)} = 0{on}", p, masked)
             if not masked:
                 kink = found
                 break
@@ -254,9 +265,9 @@ def curvature_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, see
                     for eps in (1e-4, 1e-6)
                 ]
             if np.all(np.isfinite(sizes)) and sizes[1] > 1.5 * sizes[0] and sizes[1] > 10:
-                where = "[" + ", ".join(f"{v:.4g}" for v in p) + "]"
+                where = point_text(p)
                 desc = (
-                    f"∇²{obj.label or 'f'} grows without bound towards {u} = 0 where f >= 0 (|∇²f| = {sizes[0]:.3g} "
+                    f"∇²{obj.label or 'f'} grows without bound towards {_said(u)} = 0 where f >= 0 (|∇²f| = {sizes[0]:.3g} "
                     f"at 1e-4 from it, {sizes[1]:.3g} at 1e-6), e.g. at body point {where}"
                 )
                 return [SmoothnessIssue(desc, p, False)]  # one is enough: Abs(x1) and x1 say the same
@@ -273,7 +284,7 @@ def check_smoothness(region: Region, *, strict: bool = True) -> None:
     """
     for l, obj in enumerate(region.objectives):
         for issue in smoothness_issues(obj):
-            where = "[" + ", ".join(f"{v:.4g}" for v in issue.point) + "]"
+            where = point_text(issue.point)
             expected = "an objective defined everywhere" if issue.edge else "continuous first partials (C¹)"
             msg = f"objective[{l + 1}].expr: expected {expected}, but {issue.description}, e.g. at body point {where}"
             if strict and not issue.masked:

@@ -241,8 +241,13 @@ def test_missing_region():
             r"expected the header x1,x2 \(or none\) in start.csv for 2D positions, got x1,x2,x3",
         ),
         ("\n".join(["1,2,3"] * 11), r"expected 2 columns in start.csv line 1 \(robot 1\), got 3"),  # columns said before rows
-        ("x1,x2\n" + "\n".join(["1,2"] * 10), None),  # the header is skipped
-        ("\ufeffx1,x2\n" + "\n".join(["1,2"] * 10), None),  # behind a byte-order mark too (a trial's Excel CSV)
+        ("x1,x2\n" + "\n".join(f"{k},2" for k in range(10)), None),  # the header is skipped
+        ("\ufeffx1,x2\n" + "\n".join(f"{k},2" for k in range(10)), None),  # behind a byte-order mark too (a trial's Excel CSV)
+        # From a trial: two robots at one point were accepted (their pair force has no direction)
+        (
+            "x1,x2\n" + "\n".join(f"{k % 9},2" for k in range(10)),
+            r"expected distinct positions, got start.csv line 2 \(robot 1\) and line 11 \(robot 10\) equal",
+        ),
         (
             "abc,2\n" + "\n".join(["1,2"] * 9),
             r"expected a number in start.csv line 1 \(robot 1\) column 1, got 'abc'",

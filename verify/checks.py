@@ -1323,7 +1323,7 @@ def _moving_verdict(ctx: Context, r: float, u: float, size: float, states: int) 
         )
     return "no feedforward", (
         f"computed: (29) does not hold. V̇ = (29) + {REGION_TERM}, a term of either sign that vanishes only when "
-        f"∂f_l/∂t = −∇f_l·ẋ_o (pure translation). {measured}; with [motion] feedforward = true the region's material "
+        f"∂f_l/∂t = −∇f_l·ẋ_o (a pure translation, or a rotation about an axis of the region's symmetry). {measured}; with [motion] feedforward = true the region's material "
         f"velocity is fed forward in ẋ_r and rotation keeps (29)"
     )
 

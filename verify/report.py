@@ -57,7 +57,8 @@ def moving_region_note(checks: list[Check]) -> str | None:
     moving = by.get("moving_region_identity")
     if moving is None or moving.status != "failed" or not moving.data.get("explained"):
         return None
-    names = ", ".join(f"`{n}`" for n in IDENTITY_CHECKS if n in by and by[n].status == "failed")
+    failed = [f"`{n}`" for n in IDENTITY_CHECKS if n in by and by[n].status == "failed"]
+    names = ", ".join(failed)
     if moving.data.get("cause") == "scaling":
         remedy = (
             "the material velocity is already fed forward, so rotation leaves nothing; the term is the scaling's and "
@@ -69,7 +70,7 @@ def moving_region_note(checks: list[Check]) -> str | None:
             "velocity forward in ẋ_r: rotation then keeps (29), scaling leaves only a pair term"
         )
     return (
-        f"{names} fail for one cause, the region's motion (33): V̇ differs from (29) by the term `moving_region_identity` "
+        f"{names} fail{'s' if len(failed) == 1 else ''} for one cause, the region's motion (33): V̇ differs from (29) by the term `moving_region_identity` "
         f"names, which explains the whole residual; {remedy}."
     )
 
@@ -177,7 +178,7 @@ def report_figures(ctx: Context, checks: list[Check]) -> list[tuple[str, str]]:
         figs.append(("V(t), its change against the integral of the closed-form V̇, and ‖Σ Δρ_i‖ along the trajectory", _png(fig)))
         from swarmshape.sim.output import snapshots_figure
 
-        figs.append(("Final configuration with the region", _png(snapshots_figure(traj, count=2))))
+        figs.append(("Initial and final configuration with the region", _png(snapshots_figure(traj, count=2))))
     vd = by.get("vdot_identity")
     if vd is not None and "residuals" in vd.data:
         fig = Figure(figsize=(6, 3.5), layout="constrained")
