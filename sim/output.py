@@ -23,6 +23,7 @@ import matplotlib
 import numpy as np
 import sympy as sp
 from matplotlib.figure import Figure
+from matplotlib.ticker import SymmetricalLogLocator
 from swarmshape.symbolic import SwarmshapeError
 from swarmshape.symbolic.files import atomic_write, prepare_output_dir
 
@@ -273,6 +274,9 @@ def lyapunov_figure(result: Result) -> Figure:
     a1.set_title(title, fontsize=10)
     a2.plot(result.times, result.vdot, color="C3", **mark)
     a2.set_yscale("symlog", linthresh=VDOT_LINEAR)
+    # minor ticks at 2..9 of each decade: a plateau at −0.3 between the −10⁰ and −10⁻¹ labels
+    # could not be read (from a trial)
+    a2.yaxis.set_minor_locator(SymmetricalLogLocator(base=10, linthresh=VDOT_LINEAR, subs=np.arange(2, 10)))
     # symlog's band around 0 has no tick but 0: said, or a V̇ of -1e-4 reads as zero (from a trial)
     a2.set_ylabel(f"closed-form V̇ (29)\nlog scale, linear within ±{VDOT_LINEAR:g}")
     if why := premise(result.controller):  # (29) is then not dV/dt: said where the curve is (from a trial)

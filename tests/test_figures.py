@@ -152,8 +152,13 @@ def test_the_lyapunov_figure_says_when_29_is_not_v_dot():
     # that (29) leaves a term there (verify's moving_region_identity names it).
     run = _short_circle_run()
     assert lyapunov_figure(run).axes[1].get_title() == ""
-    # its symmetric log axis says where it is linear (only 0 is ticked there)
-    assert lyapunov_figure(run).axes[1].get_ylabel().endswith("log scale, linear within ±0.001")
+    # its symmetric log axis says where it is linear (only 0 is ticked there), and has minor
+    # ticks at 2..9 of each decade (a trial's plateau at −0.3 read between −10⁰ and −10⁻¹)
+    vdot_axis = lyapunov_figure(run).axes[1]
+    assert vdot_axis.get_ylabel().endswith("log scale, linear within ±0.001")
+    lo, hi = vdot_axis.get_ylim()
+    minor = [v for v in vdot_axis.yaxis.get_minorticklocs() if lo <= v <= hi]
+    assert any(np.isclose(abs(v), 0.3) or np.isclose(abs(v), 3.0) for v in minor), minor
     unfed = dataclasses.replace(run, controller=S.derive(S.circle(1.5), motion=S.Motion(2, angle=S.TIME / 5)))
     title = lyapunov_figure(unfed).axes[1].get_title()
     assert title == "(29) is not dV/dt for this design: the region rotates without its motion fed forward", title
