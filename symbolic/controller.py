@@ -28,6 +28,7 @@ import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 
+import numpy as np
 import sympy as sp
 
 from . import potentials
@@ -398,6 +399,33 @@ class Controller:
         L = _broadcast(gains.L, p, "controller.L")
         nums = [*Ks, gains.kp, gains.gamma, *L, *(o.k for o in self.region.objectives), gains.r, gains.kij]
         return dict(zip(self.gain_symbols, nums))
+
+    def rates_along_the_path(self) -> list[sp.Expr]:
+        """∂f_l/∂t + ∇f_l·ẋ_o for each objective: how fast f_l changes at a point carried by the path.
+
+        Without feedforward it multiplies the left-over term of a moving region,
+        V̇ = (29) + Σ_i α_i k_p Σ_l k_l max(0, f_l)(∂f_l/∂t + ∇f_l·ẋ_o) (docs/theory.md §7):
+        0 for a pure translation, and for a rotation about a centre the region is symmetric
+        about (a circle turning about its centre).
+        """
+        return [sp.diff(f, self.t) + (g.T * self.path.velocity)[0] for f, g in zip(self.regional.f, self.regional.grad_f)]
+
+    def rotation_leaves_nothing(self, samples: int = 8, seed: int = 0) -> bool:
+        """Whether every :meth:`rates_along_the_path` is 0: false at once where one is not at a
+        random (t, x) (relative 1e-9), else SymPy's ``simplify`` must prove each 0."""
+        rates = self.rates_along_the_path()
+        args = [self.t, *self.x]
+        pairs = [
+            (sp.lambdify(args, r, modules="numpy"), sp.lambdify(args, f, modules="numpy")) for r, f in zip(rates, self.regional.f)
+        ]
+        rng = np.random.default_rng(seed)
+        with np.errstate(all="ignore"):
+            for point in rng.uniform(-2.0, 2.0, size=(samples, len(args))):
+                for rate, f in pairs:
+                    v = float(rate(*point))
+                    if np.isfinite(v) and abs(v) > 1e-9 * (1.0 + abs(float(f(*point)))):
+                        return False
+        return all(sp.simplify(r) == 0 for r in rates)
 
     def _repr_latex_(self) -> str:
         """LaTeX for a notebook (:func:`~swarmshape.symbolic.latex.controller_latex`)."""

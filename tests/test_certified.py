@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import swarmshape.codegen as cg
 import swarmshape.symbolic as S
+import sympy as sp
 from designs import gains
 from swarmshape.sim import certified
 
@@ -98,7 +99,7 @@ def test_a_tampered_trajectory_breaks_the_region_bounds():
 
 
 def test_nothing_is_certified_when_v_may_increase():
-    res = _run(S.derive(S.circle(1.5), motion=S.Motion(2, angle=S.TIME / 5)), duration=0.3)
+    res = _run(S.derive(S.ellipse(2.0, 1.0), motion=S.Motion(2, angle=S.TIME / 5)), duration=0.3)
     assert not res.certified.applies and "rotates without its motion fed forward" in res.certified.reason
     ctx = verify.Context(name="unfed", controller=res.controller, gains=gains(), count=COUNT, alpha=np.full(COUNT, 70.0), run=res)
     (check,) = verify.run_checks(ctx, only=["certified_bounds"])
@@ -123,3 +124,15 @@ def test_looseness_is_none_unless_both_are_positive():
     b = certified.Bound(quantity="f_1", kind="max", bound=2.0, observed=-0.5, how="")
     assert b.looseness is None and not b.broken
     assert certified.Bound(quantity="f_1", kind="max", bound=2.0, observed=0.5, how="").looseness == 4.0
+
+
+def test_a_circle_turning_about_its_centre_is_certified_without_feedforward():
+    # From a trial: the certificate was withheld for any rotation without feedforward, while
+    # verify's identities passed. For f = ‖z‖² − R², z = Rᵀ(x − x_o): ∂f/∂t + ∇f·ẋ_o =
+    # 2(x − x_o)ᵀ R Ṙᵀ (x − x_o) = 0 (R Ṙᵀ is skew), so the left-over term of (29) vanishes.
+    ctrl = S.derive(S.circle(1.5), motion=S.Motion(2, angle=S.TIME / 5))
+    assert ctrl.rotation_leaves_nothing() and all(sp.simplify(r) == 0 for r in ctrl.rates_along_the_path())
+    res = _run(ctrl, duration=0.3)
+    assert res.certified.applies, res.certified.reason
+    # an ellipse turning about its centre is not symmetric about the rotation
+    assert not S.derive(S.ellipse(2.0, 1.0), motion=S.Motion(2, angle=S.TIME / 5)).rotation_leaves_nothing()

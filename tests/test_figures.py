@@ -159,9 +159,13 @@ def test_the_lyapunov_figure_says_when_29_is_not_v_dot():
     lo, hi = vdot_axis.get_ylim()
     minor = [v for v in vdot_axis.yaxis.get_minorticklocs() if lo <= v <= hi]
     assert any(np.isclose(abs(v), 0.3) or np.isclose(abs(v), 3.0) for v in minor), minor
-    unfed = dataclasses.replace(run, controller=S.derive(S.circle(1.5), motion=S.Motion(2, angle=S.TIME / 5)))
+    unfed = dataclasses.replace(run, controller=S.derive(S.ellipse(2.0, 1.0), motion=S.Motion(2, angle=S.TIME / 5)))
     title = lyapunov_figure(unfed).axes[1].get_title()
     assert title == "(29) is not dV/dt for this design: the region rotates without its motion fed forward", title
+    # From a trial: a circle turning about its centre leaves no term (∂f/∂t + ∇f·ẋ_o =
+    # 2(x − x_o)ᵀ R Ṙᵀ (x − x_o) = 0, R Ṙᵀ skew), as moving_region_identity computes: no title there
+    turning = dataclasses.replace(run, controller=S.derive(S.circle(1.5), motion=S.Motion(2, angle=S.TIME / 5)))
+    assert lyapunov_figure(turning).axes[1].get_title() == ""
 
 
 def test_a_3d_animation_shows_both_projections(tmp_path):

@@ -467,9 +467,14 @@ def objective_conditions(ctx: Context) -> Check:
                 worst_h = max(worst_h, float(np.linalg.norm(np.asarray(h, dtype=float))))
     bounded = math.isfinite(worst_g) and math.isfinite(worst_h)
     failed |= not bounded
-    notes.append(f"where |f_l| <= 10 on a box of twice the region's extent: max |∇f| = {worst_g:.3g}, max |∇²f| = {worst_h:.3g}")
-    if not bounded:
-        broken.append(notes[-1])
+    sampled = len(region.objectives) - len(kinked | unbounded)
+    if sampled:  # "max |∇²f| = 0" of no objective read as a bound (from a trial)
+        others = " of the others" if sampled < len(region.objectives) else ""
+        notes.append(
+            f"where |f_l| <= 10 on a box of twice the region's extent: max |∇f|{others} = {worst_g:.3g}, max |∇²f| = {worst_h:.3g}"
+        )
+        if not bounded:
+            broken.append(notes[-1])
     status = Verdict.FAILED if failed else Verdict.WARNING if warn else Verdict.PASSED
     return Check("objective_conditions", status, worst_g, None, "; ".join(notes), reason="; ".join(broken))
 
@@ -1292,12 +1297,9 @@ def _moving_left_over(ctx: Context) -> Callable[[float, np.ndarray, np.ndarray],
             return float(-2 * g.gamma * g.kp * g.kij * float(rate(t)) * np.sum(np.maximum(0.0, g.r**2 - d2) * d2))
 
         return pairs_term
-    f, grad_f = c.regional.f, c.regional.grad_f
+    rates = c.rates_along_the_path()
     left = sum(
-        (
-            c.alpha * c.kp * c.k[l] * sp.Max(0, f[l]) * (sp.diff(f[l], c.t) + (grad_f[l].T * c.path.velocity)[0])
-            for l in range(len(c.k))
-        ),
+        (c.alpha * c.kp * c.k[l] * sp.Max(0, c.regional.f[l]) * rates[l] for l in range(len(c.k))),
         sp.Integer(0),
     )
     fn = sp.lambdify([c.t, *c.x, c.alpha, *c.gain_symbols], left, modules=[{"Max": np.maximum}, "numpy"])
@@ -1324,7 +1326,8 @@ def _moving_verdict(ctx: Context, r: float, u: float, size: float, states: int) 
     return "no feedforward", (
         f"computed: (29) does not hold. V̇ = (29) + {REGION_TERM}, a term of either sign that vanishes only when "
         f"∂f_l/∂t = −∇f_l·ẋ_o (a pure translation, or a rotation about an axis of the region's symmetry). {measured}; with [motion] feedforward = true the region's material "
-        f"velocity is fed forward in ẋ_r and rotation keeps (29)"
+        f"velocity is fed forward in ẋ_r, which cancels this term (a rotation then keeps (29), a scaling leaves "
+        f"{SCALING_TERM} while pairs overlap)"
     )
 
 

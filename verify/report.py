@@ -61,8 +61,8 @@ def moving_region_note(checks: list[Check]) -> str | None:
     names = ", ".join(failed)
     if moving.data.get("cause") == "scaling":
         remedy = (
-            "the material velocity is already fed forward, so rotation leaves nothing; the term is the scaling's and "
-            "vanishes once no pair is closer than r (a region of constant scale keeps (29))"
+            "the material velocity is already fed forward (a rotation would leave nothing); the term is the scaling's "
+            "and vanishes once no pair is closer than r (a region of constant scale keeps (29))"
         )
     else:
         remedy = (
