@@ -415,16 +415,20 @@ class Controller:
         random (t, x) (relative 1e-9), else SymPy's ``simplify`` must prove each 0."""
         rates = self.rates_along_the_path()
         args = [self.t, *self.x]
-        pairs = [
-            (sp.lambdify(args, r, modules="numpy"), sp.lambdify(args, f, modules="numpy")) for r, f in zip(rates, self.regional.f)
-        ]
         rng = np.random.default_rng(seed)
-        with np.errstate(all="ignore"):
-            for point in rng.uniform(-2.0, 2.0, size=(samples, len(args))):
-                for rate, f in pairs:
-                    v = float(rate(*point))
-                    if np.isfinite(v) and abs(v) > 1e-9 * (1.0 + abs(float(f(*point)))):
-                        return False
+        try:
+            pairs = [
+                (sp.lambdify(args, r, modules="numpy"), sp.lambdify(args, f, modules="numpy"))
+                for r, f in zip(rates, self.regional.f)
+            ]
+            with np.errstate(all="ignore"):
+                for point in rng.uniform(-2.0, 2.0, size=(samples, len(args))):
+                    for rate, f in pairs:
+                        v = float(rate(*point))
+                        if np.isfinite(v) and abs(v) > 1e-9 * (1.0 + abs(float(f(*point)))):
+                            return False
+        except (NameError, TypeError, ValueError, ArithmeticError):  # not evaluable here: not shown to vanish
+            return False
         return all(sp.simplify(r) == 0 for r in rates)
 
     def _repr_latex_(self) -> str:
