@@ -110,7 +110,7 @@ def premise(ctrl: Controller) -> str:
         return "the region scales: (29) keeps a left-over term, V may increase"
     # a region symmetric about its rotation (a circle turning about its centre) leaves no term:
     # decided from the term itself, as verify's moving_region_identity (from a trial)
-    if not m.feedforward and not sp.diff(m.angle, ctrl.t).is_zero and not ctrl.rotation_leaves_nothing():
+    if not m.feedforward and not sp.diff(m.angle, ctrl.t).is_zero and not ctrl.rotation_leaves_nothing:
         return "the region rotates without its motion fed forward: (29) keeps a left-over term, V may increase"
     return ""
 

@@ -159,6 +159,11 @@ def _depth(result: Result, k: int, axes: tuple[int, int], count: int) -> tuple[f
     return float(centre_region[other] - reach), float(centre_region[other] + reach), count
 
 
+def _only_the_start(result: Result) -> str:
+    """What a figure of a run with one saved sample says (a trial's read as empty panels)."""
+    return f"only t = 0 saved: the run stopped at t = {result.t_end:.3g} s, before the first output step"
+
+
 def _geometry(result: Result):
     from swarmshape.symbolic import geometry
 
@@ -237,7 +242,7 @@ def snapshots_figure(result: Result, count: int = 6) -> Figure:
     axes[0].get_gridspec().set_height_ratios(heights)
     title = f"{result.name}: {result.X.shape[1]} robots, status {result.status}"
     if S == 1:  # nothing but the start was saved: said, not left to an empty-looking panel
-        title += f"\nonly t = 0 saved: the run stopped at t = {result.t_end:.3g} s, before the first output step"
+        title += "\n" + _only_the_start(result)
     if n == 3:
         title += "\nprojections on $x_1$–$x_2$ and $x_1$–$x_3$; outlines: the region's projection on each plane"
     fig.suptitle(title, fontsize=10)
@@ -268,7 +273,7 @@ def lyapunov_figure(result: Result) -> Figure:
     a1.set_ylabel("V (23)")
     title = f"{result.name}: Lyapunov-like function (status {result.status})"
     if len(result.times) == 1:
-        title += f"\nonly t = 0 saved: the run stopped at t = {result.t_end:.3g} s, before the first output step"
+        title += "\n" + _only_the_start(result)
         if result.t_end > 0:
             a1.set_xlim(-0.05 * result.t_end, 1.05 * result.t_end)  # the span the run did cover
     a1.set_title(title, fontsize=10)

@@ -27,6 +27,7 @@ import math
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
+from functools import cached_property
 
 import numpy as np
 import sympy as sp
@@ -410,19 +411,20 @@ class Controller:
         """
         return [sp.diff(f, self.t) + (g.T * self.path.velocity)[0] for f, g in zip(self.regional.f, self.regional.grad_f)]
 
-    def rotation_leaves_nothing(self, samples: int = 8, seed: int = 0) -> bool:
-        """Whether every :meth:`rates_along_the_path` is 0: false at once where one is not at a
-        random (t, x) (relative 1e-9), else SymPy's ``simplify`` must prove each 0."""
+    @cached_property  # asked by a run's warnings, its certificate and its figure
+    def rotation_leaves_nothing(self) -> bool:
+        """Whether every :meth:`rates_along_the_path` is 0: false at once where one is not at one
+        of 8 random (t, x) (relative 1e-9), else SymPy's ``simplify`` must prove each 0."""
         rates = self.rates_along_the_path()
         args = [self.t, *self.x]
-        rng = np.random.default_rng(seed)
+        rng = np.random.default_rng(0)
         try:
             pairs = [
                 (sp.lambdify(args, r, modules="numpy"), sp.lambdify(args, f, modules="numpy"))
                 for r, f in zip(rates, self.regional.f)
             ]
             with np.errstate(all="ignore"):
-                for point in rng.uniform(-2.0, 2.0, size=(samples, len(args))):
+                for point in rng.uniform(-2.0, 2.0, size=(8, len(args))):
                     for rate, f in pairs:
                         v = float(rate(*point))
                         if np.isfinite(v) and abs(v) > 1e-9 * (1.0 + abs(float(f(*point)))):

@@ -131,8 +131,8 @@ def test_a_circle_turning_about_its_centre_is_certified_without_feedforward():
     # verify's identities passed. For f = ‖z‖² − R², z = Rᵀ(x − x_o): ∂f/∂t + ∇f·ẋ_o =
     # 2(x − x_o)ᵀ R Ṙᵀ (x − x_o) = 0 (R Ṙᵀ is skew), so the left-over term of (29) vanishes.
     ctrl = S.derive(S.circle(1.5), motion=S.Motion(2, angle=S.TIME / 5))
-    assert ctrl.rotation_leaves_nothing() and all(sp.simplify(r) == 0 for r in ctrl.rates_along_the_path())
+    assert ctrl.rotation_leaves_nothing and all(sp.simplify(r) == 0 for r in ctrl.rates_along_the_path())
     res = _run(ctrl, duration=0.3)
     assert res.certified.applies, res.certified.reason
     # an ellipse turning about its centre is not symmetric about the rotation
-    assert not S.derive(S.ellipse(2.0, 1.0), motion=S.Motion(2, angle=S.TIME / 5)).rotation_leaves_nothing()
+    assert not S.derive(S.ellipse(2.0, 1.0), motion=S.Motion(2, angle=S.TIME / 5)).rotation_leaves_nothing

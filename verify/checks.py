@@ -670,6 +670,16 @@ class VdotEvaluator:
 FAR, NEAR = 0.8, 0.25
 
 
+def spread_of_state(k: int) -> float:
+    """The scatter of the identities' k-th random state: every other one a swarm at the region.
+
+    Far out the terms of a steep f (a quartic's α k_p |Δξ|² reaches 1e18) dilute a left-over
+    term to 1e-10 of (29) (from a trial), so ``vdot_identity`` and ``moving_region_identity``
+    judge states at the region too.
+    """
+    return NEAR if k % 2 else FAR
+
+
 def random_state(ctx: Context, rng: np.random.Generator, N: int, spread: float = FAR) -> tuple:
     """A random state of N robots at which the identities of the paper are sampled.
 
@@ -745,9 +755,7 @@ def _vdot_residuals(ctx: Context, K: int, salt: int):
     placer = _rng(ctx, salt + 1000)
     res, dvs, cls, pis, active = [], [], [], [], []
     for k in range(K):
-        # every other state a swarm at the region: far out the terms of a steep f (a quartic's
-        # α k_p |Δξ|² reaches 1e18) dilute a left-over term to 1e-10 of (29) (from a trial)
-        t, X, V, H, alpha, theta, pi, pj = random_state(ctx, rng, ctx.robots, NEAR if k % 2 else FAR)
+        t, X, V, H, alpha, theta, pi, pj = random_state(ctx, rng, ctx.robots, spread_of_state(k))
         if ctx.controller.bounds and k % 3:
             H = on_the_bounds(ctx, H, placer, beyond=k % 3 == 2)
         dV, closed, _ = ev(t, X, V, H, alpha, theta, pi, pj)
@@ -1097,7 +1105,9 @@ def vdot_nonpositive_trajectory(ctx: Context) -> Check:
         f"from t_s = {t[s]:.3g} s, {against} {gap:.2e} of the change {scale:.3g} "
         f"(tolerance {tol_gap:g}), worst at t = {t[s + k]:.3g} s; from t = 0: {whole:.2e} of V(0) = {V[0]:.3g}"
     )
-    data = {"t": t, "V": V, "fd": np.gradient(V, t), "closed": closed, "integral": q, "t_s": s, "tolerance": tol_gap}
+    data = {
+        "t": t, "V": V, "fd": np.gradient(V, t), "closed": closed, "integral": q, "t_s": s, "change": scale, "tolerance": tol_gap,
+    }  # fmt: skip
     if (why := stopped(traj)) and status == Verdict.PASSED:
         status, detail = Verdict.INCONCLUSIVE, f"{why}: {detail}"
     broke = [f"V rose by {incr:.2e} of itself between samples (tolerance 1e-6)"] if incr > 1e-6 else []
@@ -1342,7 +1352,7 @@ def moving_region_identity(ctx: Context) -> Check:
     rng = _rng(ctx, 20)
     resid, unexplained, sizes = [], [], []
     for k in range(max(20, ctx.states // 10)):
-        t, X, V, H, alpha, theta, pi, pj = random_state(ctx, rng, ctx.robots, NEAR if k % 2 else FAR)  # as vdot_identity's
+        t, X, V, H, alpha, theta, pi, pj = random_state(ctx, rng, ctx.robots, spread_of_state(k))
         dV, closed, _ = ev(t, X, V, H, alpha, theta, pi, pj)
         L = left_over(t, X, alpha)
         scale = max(ev.magnitude, 1.0)  # as vdot_identity's

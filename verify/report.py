@@ -149,8 +149,7 @@ def trajectory_figure(traj, check: Check | None) -> Figure:
         b.plot(t[k:], integral, "--", label="∫ V̇ dt from t_s, V̇ from (29)")
         b.set_title(f"from t_s = {t[k]:.3g} s, where vdot_nonpositive_trajectory judges", fontsize=9)
         d = rest[0]
-        scale = max(float(np.max(np.abs(drop))), float(np.max(np.abs(integral))), 1e-300)
-        d.plot(t[k:], (drop - integral) / scale, color="C2")
+        d.plot(t[k:], (drop - integral) / judged["change"], color="C2")
         for sign in (1, -1):
             d.axhline(sign * judged["tolerance"], color="C3", ls=":", lw=1)
         d.set_ylabel("difference / change\n(tolerance dotted)")
