@@ -75,19 +75,23 @@ class Settings:
     list_radius: float | None = None
 
 
-#: The default list radius in units of r from LIST_RADIUS_FROM robots (``Settings.list_radius``): pairs
-#: beyond r add nothing, so a list of radius r_N = 2r (the paper's) scans 4 times the pairs that can
-#: interact in 2-D.  1.25 r, rebuilt after a robot moved 0.125 r, took 0.82–0.90 s where 2 r took
-#: 1.16 s (1,000 robots, 1 s, multirate) and 4.3–4.7 s where 2 r took 6.5 s (10,000 robots, 0.25 s).
-#: A rebuild also costs a fixed ~0.2 ms in Python, which fewer robots do not amortise: paper-circle
-#: (100 robots) rebuilt 889 times at 1.25 r (0.21 s of its 1.1 s) and ran faster at r_N.
+#: The default list radius in units of r (``Settings.list_radius``): pairs beyond r add nothing, so a
+#: list of radius r_N = 2r (the paper's) scans 4 times the pairs that can interact in 2-D.  1.25 r,
+#: rebuilt after a robot moved 0.125 r, took 0.82–0.90 s where 2 r took 1.16 s (1,000 robots, 1 s,
+#: multirate) and 4.3–4.7 s where 2 r took 6.5 s (10,000 robots, 0.25 s).  The whole-step C methods
+#: rebuild the list themselves, so it pays at 100 robots too (session 19, the same steps bit for bit):
+#: paper-circle-outside, T = 20 s, 9.98–10.54 s against 11.47–11.49 s at r_N (1,906 rebuilds against
+#: 473), paper-circle 0.23–0.24 s against 0.25–0.26 s.  A step in Python rebuilds it in Python, a
+#: fixed ~0.2 ms that fewer robots do not amortise (scipy's dopri5 on paper-circle: 1.15 s against
+#: 1.08–1.09 s at r_N), so there r_N stays below LIST_RADIUS_FROM robots.
 LIST_RADIUS = 1.25
 LIST_RADIUS_FROM = 1000
 
 
-def list_radius(gains: Gains, settings: Settings, count: int) -> float:
-    """The neighbour list's radius: ``settings.list_radius``, or r_N below :data:`LIST_RADIUS_FROM`
-    robots and min(r_N, :data:`LIST_RADIUS` r) from there.
+def list_radius(gains: Gains, settings: Settings, count: int, c_step: bool = True) -> float:
+    """The neighbour list's radius: ``settings.list_radius``, or by default min(r_N, :data:`LIST_RADIUS` r)
+    where the step is C (``c_step``: it rebuilds the list itself) or from :data:`LIST_RADIUS_FROM` robots,
+    and r_N for a step in Python below that.
 
     Raises
     ------
@@ -95,7 +99,7 @@ def list_radius(gains: Gains, settings: Settings, count: int) -> float:
         ``settings.list_radius`` is not greater than r.
     """
     if settings.list_radius is None:
-        return gains.rN if count < LIST_RADIUS_FROM else min(gains.rN, LIST_RADIUS * gains.r)
+        return min(gains.rN, LIST_RADIUS * gains.r) if c_step or count >= LIST_RADIUS_FROM else gains.rN
     if not settings.list_radius > gains.r:
         raise FieldError(f"simulation.list_radius: expected a number > controller.r = {gains.r:g}, got {settings.list_radius!r}")
     return float(settings.list_radius)
@@ -483,7 +487,8 @@ class _Problem:
 def _flat_rhs(setup: Setup, backend: codegen.Backend, alpha: np.ndarray) -> FlatRHS:
     """The swarm right-hand side over an exact neighbour list, reused while every robot stays within its margin."""
     swarm = codegen.Swarm(alpha, np.tile(setup.controller.model.true_values, (setup.count, 1)))
-    nl = NeighbourList(setup.gains.r, list_radius(setup.gains, setup.settings, setup.count))
+    c_step = isinstance(backend, codegen.CompiledBackend) and setup.settings.method not in ("dopri5-scipy", "rosenbrock")
+    nl = NeighbourList(setup.gains.r, list_radius(setup.gains, setup.settings, setup.count, c_step))
     return FlatRHS(backend, swarm, nl, nl.max_displacement, symmetric=True)
 
 
@@ -860,7 +865,7 @@ def _collect(
         rhs_evaluations=problem.flat.evaluations,
         steps=steps.count,
         rebuilds=problem.flat.rebuilds,
-        list_radius=list_radius(setup.gains, setup.settings, setup.count),
+        list_radius=problem.flat.neighbours.rN,
         integration_wall_s=run.wall_s,
         total_wall_s=time.perf_counter() - wall0,
         controller=setup.controller,

@@ -321,6 +321,10 @@ class _Reader:
     def number(self, value: object, key: str, *, positive: bool = False) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.fail(key, "a number", value if not isinstance(value, (dict, list)) else f"<{type(value).__name__}>")
+        if math.isinf(value):  # what the user wrote may have been 1e400
+            raise ScenarioError(
+                f"{self.source}: {key}: expected a finite number, got {value!r} (TOML reads a number beyond ±1.8e308 as inf)"
+            )
         if not math.isfinite(value):
             raise self.fail(key, "a finite number", value)
         if positive and value <= 0:
@@ -1159,7 +1163,10 @@ def read_positions_csv(path: FsPath, n: int, count: int | None, key: str = "init
         if len(row) != n:
             raise ScenarioError(f"{key}: expected {n} columns in {where(i)}, got {len(row)}")
     if count is not None and len(rows) != count:
-        raise ScenarioError(f"{key}: expected {count} rows of {n} numbers in {path.name}, got {len(rows)} rows")
+        raise ScenarioError(
+            f"{key}: expected {count} rows of {n} numbers in {path.name}, one per robot (robots.count = {count}, "
+            f"which --robots sets), got {len(rows)} rows"
+        )
     if not rows:
         raise ScenarioError(f"{key}: expected rows of {n} numbers in {path.name}, got none")
     out = np.empty((len(rows), n))

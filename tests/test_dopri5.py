@@ -215,12 +215,21 @@ def test_a_list_radius_not_above_r_is_refused(radius):
         sim.simulate(bad)
 
 
-def test_the_default_list_radius_is_r_n_below_1000_robots_and_1_25_r_from_there():
+def test_the_default_list_radius_is_1_25_r_for_a_c_step_and_r_n_for_a_python_step_below_1000_robots():
     gains = load_scenario("paper-circle").setup().gains  # r = 0.3, r_N = 0.6
     st = sim.Settings()
-    assert list_radius(gains, st, 999) == 0.6 and list_radius(gains, st, 1000) == 1.25 * 0.3
+    assert list_radius(gains, st, 100) == list_radius(gains, st, 1000) == 1.25 * 0.3  # the C rebuilds the list
+    assert list_radius(gains, st, 999, c_step=False) == 0.6 and list_radius(gains, st, 1000, c_step=False) == 1.25 * 0.3
     assert list_radius(replace(gains, rN=0.35), st, 1000) == 0.35  # never beyond r_N by default
     assert list_radius(gains, replace(st, list_radius=0.5), 1000) == 0.5
+    assert list_radius(gains, replace(st, list_radius=0.5), 10, c_step=False) == 0.5
+
+
+@pytest.mark.parametrize(("method", "radius"), [("auto", 0.375), ("dopri5", 0.375), ("rkc", 0.375), ("dopri5-scipy", 0.6)])
+def test_a_run_records_the_list_radius_its_step_used(method, radius):
+    sets = ["robots.count=6", "simulation.duration=0.05", f"simulation.method={method}"]
+    res = sim.simulate(load_scenario("paper-circle", sets).setup())
+    assert res.status == sim.Status.OK and res.metrics()["neighbour_list_radius"] == radius
 
 
 def test_dopri5_off_the_compiled_backend_is_scipys_and_is_recorded_so():

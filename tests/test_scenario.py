@@ -154,7 +154,11 @@ MALFORMED = [
     ("controller.kp", 0, r"controller.kp: expected a number > 0, got 0"),
     ("controller.gamma", -150, r"controller.gamma: expected a number > 0, got -150"),
     ("controller.kij", float("nan"), r"controller.kij: expected a finite number, got nan"),
-    ("controller.alpha", float("inf"), r"controller.alpha: expected a finite number, got inf"),
+    (
+        "controller.alpha",
+        float("inf"),
+        r"controller.alpha: expected a finite number, got inf \(TOML reads a number beyond ±1\.8e308 as inf\)",
+    ),
     ("controller.Ks", [30, 30, 30], r"controller.Ks: expected 1 number or a list of 2 numbers"),
     ("controller.alpha", [70, 70], r"controller.alpha: expected 1 number or a list of 10 numbers"),
     ("controller.L", "0.05", r"controller.L: expected a number, got '0.05'"),
@@ -228,7 +232,10 @@ def test_missing_region():
 @pytest.mark.parametrize(
     ("content", "match"),
     [
-        ("1,2\n3,4\n", r"expected 10 rows of 2 numbers in start.csv, got 2 rows"),
+        (
+            "1,2\n3,4\n",
+            r"expected 10 rows of 2 numbers in start.csv, one per robot \(robots.count = 10, which --robots sets\), got 2 rows",
+        ),
         ("\n".join(["1,2,3"] * 10), r"expected 2 columns in start.csv line 1 \(robot 1\), got 3"),
         ("\n".join(["1,2"] * 9 + ["1,abc"]), r"expected a number in start.csv line 10 \(robot 10\) column 2, got 'abc'"),
         ("\n".join(["1,2"] * 9 + ["1,nan"]), r"expected a finite number in start.csv line 10 \(robot 10\) column 2"),

@@ -1324,7 +1324,8 @@ def _moving_left_over(ctx: Context) -> Callable[[float, np.ndarray, np.ndarray],
 def _moving_verdict(ctx: Context, r: float, u: float, size: float, states: int) -> tuple[str, str]:
     """(cause, detail) of a failed ``moving_region_identity``: which term is left, how large."""
     measured = (
-        f"At {states} random states it reaches {size:.3g} (relative residual of (29) up to {r:.2e}); "
+        f"At {states} random states (this check takes max(20, --states/10)) it reaches {size:.3g} "
+        f"(relative residual of (29) up to {r:.2e}); "
         f"the named term explains the residual to {u:.2e}"
     )
     if ctx.controller.motion.feedforward:
@@ -1366,7 +1367,10 @@ def moving_region_identity(ctx: Context) -> Check:
             how = "with the region's material velocity fed forward in ẋ_r, (29) holds: rotation leaves nothing (Ṙ Rᵀ is skew)"
             if not c.motion.scales:
                 how += f" and the region does not scale, so the scaling term {SCALING_TERM} is 0"
-        return Check("moving_region_identity", "passed", r, VDOT_TOL, f"computed: {how} (largest relative residual {r:.2e})")
+        return Check(
+            "moving_region_identity", "passed", r, VDOT_TOL,
+            f"computed: {how} (largest relative residual {r:.2e} at {len(resid)} random states, max(20, --states/10))",
+        )  # fmt: skip
     cause, verdict = _moving_verdict(ctx, r, u, max(sizes), len(resid))
     traj = ctx.trajectory
     if traj is not None and len(traj.times):
