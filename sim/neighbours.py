@@ -11,7 +11,9 @@ inequality ‖x_i − x_j‖ ≥ ‖x_i⁰ − x_j⁰‖ − ‖x_i − x_i⁰�
 δ < (r_N − r)/2 this is > r: every pair missing from the list is farther apart than r
 and contributes exactly zero.  The list is therefore exact, not approximate, until some
 robot has moved (r_N − r)/2; then it is rebuilt (the check runs at every evaluation of
-the right-hand side, inside the compiled code).
+the right-hand side, inside the compiled code).  Here r_N is the list's radius
+(``simulation.list_radius``, by default min(r_N, 1.25 r) of the paper's r_N: see
+:func:`sim.simulate.list_radius`).
 """
 
 from __future__ import annotations
