@@ -166,3 +166,34 @@ def scipy_dopri5(flat, y0: np.ndarray, t0: float, t1: float, rtol: float, atol: 
             y = solver.integrate(t1)
     assert solver.successful()
     return y
+
+
+# The paper's five scenarios (docs/theory.md §9), 100 robots, 20 s.  Tolerances, measured
+# and documented: "within a margin" is max_l f_l at the final time, converted to metres by
+# dividing by |∇f| = 2 x radius.  Capacity: the circle holds ~90-110 robots at 0.3 m
+# (hexagonal packing), the fine ring is 100 x 0.3 m around, the crescent holds ~85: they
+# are at or over capacity, so a few robots sit a few millimetres outside, pushed out by
+# their neighbours, and the spacing ends near, not at, r.
+PAPER = {
+    # name: (margin on f, min final spacing, max velocity error)
+    "paper-circle": (0.02, 0.26, 0.1),  # 0.02 / 3.0 m: 7 mm outside at most
+    "paper-ring": (0.02, 0.27, 0.1),  # 0.02 / 3.4: 6 mm
+    "paper-fine-ring": (0.002, 0.27, 0.1),  # 0.002 / 9.56: 0.2 mm
+    "paper-crescent": (0.06, 0.26, 0.1),  # 0.06 / 2.2: 3 cm into the inner disk at most
+}
+
+
+def check_paper_run(name: str, res) -> None:
+    """What a run of the paper scenario ``name`` (defaults: 100 robots, 20 s) must reach, whatever the method."""
+    margin, spacing, vel = PAPER[name]
+    m = res.metrics()
+    assert m["status"] == "ok" and m["duration"] == 20.0 and m["robots"] == 100, m["reason"]
+    assert m["max_region_violation"] <= margin
+    assert m["min_pair_distance"] >= spacing
+    assert m["max_velocity_error"] <= vel
+    assert m["lyapunov_max_increase"] <= 1e-6  # V never increases beyond integration error
+    assert np.all(np.diff(res.lyapunov) <= 1e-6 * np.abs(res.lyapunov[:-1]))
+    assert m["max_force_sum"] <= 1e-12  # Σ Δρ_i = 0 to rounding
+    assert m["lyapunov_final"] < m["lyapunov_initial"]
+    # At capacity, not over it; no pair closer than r/10, no estimate swept away (sim.diagnose).
+    assert not {"over_capacity", "near_collision", "estimate_drift"} & {w.kind for w in res.warnings}

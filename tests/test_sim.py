@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import swarmshape.symbolic as S
+from designs import PAPER, check_paper_run
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.distance import pdist, squareform
@@ -159,37 +160,10 @@ def test_reused_neighbour_list_matches_rebuilding_every_time(monkeypatch):
     np.testing.assert_allclose(reused.X[-1], every.X[-1], rtol=0, atol=1e-8)
 
 
-# The paper's five scenarios (docs/theory.md §9), 100 robots, 20 s.  Tolerances, measured
-# and documented: "within a margin" is max_l f_l at the final time, converted to metres by
-# dividing by |∇f| = 2 x radius.  Capacity: the circle holds ~90-110 robots at 0.3 m
-# (hexagonal packing), the fine ring is 100 x 0.3 m around, the crescent holds ~85: they
-# are at or over capacity, so a few robots sit a few millimetres outside, pushed out by
-# their neighbours, and the spacing ends near, not at, r.
-PAPER = {
-    # name: (margin on f, min final spacing, max velocity error)
-    "paper-circle": (0.02, 0.26, 0.1),  # 0.02 / 3.0 m: 7 mm outside at most
-    "paper-ring": (0.02, 0.27, 0.1),  # 0.02 / 3.4: 6 mm
-    "paper-fine-ring": (0.002, 0.27, 0.1),  # 0.002 / 9.56: 0.2 mm
-    "paper-crescent": (0.06, 0.26, 0.1),  # 0.06 / 2.2: 3 cm into the inner disk at most
-}
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("name", list(PAPER))
 def test_paper_scenarios_reproduce(name):
-    margin, spacing, vel = PAPER[name]
-    res = sim.simulate(load_scenario(name).setup())
-    m = res.metrics()
-    assert m["status"] == "ok" and m["duration"] == 20.0 and m["robots"] == 100
-    assert m["max_region_violation"] <= margin
-    assert m["min_pair_distance"] >= spacing
-    assert m["max_velocity_error"] <= vel
-    assert m["lyapunov_max_increase"] <= 1e-6  # V never increases beyond integration error
-    assert np.all(np.diff(res.lyapunov) <= 1e-6 * np.abs(res.lyapunov[:-1]))
-    assert m["max_force_sum"] <= 1e-12  # Σ Δρ_i = 0 to rounding
-    assert m["lyapunov_final"] < m["lyapunov_initial"]
-    # At capacity, not over it; no pair closer than r/10, no estimate swept away (sim.diagnose).
-    assert not {"over_capacity", "near_collision", "estimate_drift"} & {w.kind for w in res.warnings}
+    check_paper_run(name, sim.simulate(load_scenario(name).setup()))
 
 
 @pytest.mark.slow
