@@ -25,7 +25,7 @@ Run:  python benchmarks/bench_sim.py [--skip-100k] [--max-robots N] [--parts pap
    DOPRI5 and with the multirate scheme (sim.multirate; "refined" counts its
    refinement work in full evaluations), and for the paper's f = ‖Δx‖² − R² (1,000 and
    10,000 only, DOPRI5), whose stiffness grows with R².  16 minutes in all on 2026-12-19,
-   21 on 2026-12-20 (a slower machine).
+   21 on 2026-12-20 (a slower machine), 13 on 2026-12-24.
 
 All figures come from one run on this machine (shared: compare ratios).
 """
@@ -160,6 +160,16 @@ def process() -> None:
     with tempfile.TemporaryDirectory() as out:
         stages = subprocess.run([sys.executable, "-P", "-c", _STAGES, out], check=True, capture_output=True, text=True)
     print(f"the same steps in one process: {stages.stdout.strip()}")
+    # What any run path that writes the figures pays before its first step, SymPy, CasADi and
+    # SciPy aside: the interpreter, numpy and matplotlib's Agg figure (the target's floor).
+    floor = math.inf
+    for _ in range(REPEATS):
+        t0 = time.perf_counter()
+        subprocess.run(
+            [sys.executable, "-P", "-c", "import numpy, matplotlib.figure, matplotlib.backends.backend_agg"], check=True
+        )
+        floor = min(floor, time.perf_counter() - t0)
+    print(f"a process importing only numpy and matplotlib's Agg figure (best of {REPEATS}): {floor:.2f} s")
 
 
 #: The CLI's steps for ``simulate paper-circle``, each timed (run in a fresh process, warm cache).

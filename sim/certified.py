@@ -107,6 +107,8 @@ def premise(ctrl: Controller) -> str:
     """Why V may increase for this design ('' when the derivation gives V̇ ≤ (29) ≤ 0)."""
     m = ctrl.motion
     if m.scale != 1 and not sp.diff(m.scale, ctrl.t).is_zero:
+        if m.feedforward:  # the region's part cancels; the pairs' (verify's SCALING_TERM) is left
+            return "the region scales: (29) keeps a left-over term where pairs overlap, V may increase while it shrinks"
         return "the region scales: (29) keeps a left-over term, V may increase"
     # a region symmetric about its rotation (a circle turning about its centre) leaves no term:
     # decided from the term itself, as verify's moving_region_identity (from a trial)

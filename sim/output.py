@@ -285,7 +285,9 @@ def lyapunov_figure(result: Result) -> Figure:
     # symlog's band around 0 has no tick but 0: said, or a V̇ of -1e-4 reads as zero (from a trial)
     a2.set_ylabel(f"closed-form V̇ (29)\nlog scale, linear within ±{VDOT_LINEAR:g}")
     if why := premise(result.controller):  # (29) is then not dV/dt: said where the curve is (from a trial)
-        a2.set_title(f"(29) is not dV/dt for this design: {why.split(':')[0]}", fontsize=9)
+        # fed forward, a scaling region leaves only the pair term: nothing while no pair is within r
+        where = "where pairs overlap" if "where pairs overlap" in why else "for this design"
+        a2.set_title(f"(29) is not dV/dt {where}: {why.split(':')[0]}", fontsize=9)
     a2.set_xlabel("t (s)")
     for a in (a1, a2):
         a.grid(alpha=0.3)

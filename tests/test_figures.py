@@ -166,6 +166,13 @@ def test_the_lyapunov_figure_says_when_29_is_not_v_dot():
     # 2(x − x_o)ᵀ R Ṙᵀ (x − x_o) = 0, R Ṙᵀ skew), as moving_region_identity computes: no title there
     turning = dataclasses.replace(run, controller=S.derive(S.circle(1.5), motion=S.Motion(2, angle=S.TIME / 5)))
     assert lyapunov_figure(turning).axes[1].get_title() == ""
+    # fed forward, a scaling region leaves only the pair term, −2 γ k_p k_ij (ṡ/s) Σ max(0, g_ij) ‖Δx‖²
+    # (verify's moving_region_identity): the title says where; without feedforward, for the design
+    fed = S.Motion(2, scale=1 + S.TIME / 5, feedforward=True)
+    scaling = dataclasses.replace(run, controller=S.derive(S.circle(1.5), motion=fed))
+    assert lyapunov_figure(scaling).axes[1].get_title() == "(29) is not dV/dt where pairs overlap: the region scales"
+    unfed_scaling = dataclasses.replace(run, controller=S.derive(S.circle(1.5), motion=S.Motion(2, scale=1 + S.TIME / 5)))
+    assert lyapunov_figure(unfed_scaling).axes[1].get_title() == "(29) is not dV/dt for this design: the region scales"
 
 
 def test_a_3d_animation_shows_both_projections(tmp_path):

@@ -211,10 +211,9 @@ def test_a_rise_of_v_in_a_design_that_allows_one_says_why_not_a_guess():
     )  # fmt: skip
     res = sim.simulate(setup)
     (w,) = [w for w in res.warnings if w.kind == WarningKind.LYAPUNOV_INCREASE]
-    assert w.message.endswith("as this design allows: the region scales: (29) keeps a left-over term, V may increase")
-    assert (
-        "rules out" not in w.message and res.certified.reason == "the region scales: (29) keeps a left-over term, V may increase"
-    )
+    said = "the region scales: (29) keeps a left-over term where pairs overlap, V may increase while it shrinks"
+    assert w.message.endswith(f"as this design allows: {said}")
+    assert "rules out" not in w.message and res.certified.reason == said
 
 
 def test_v_rising_through_an_explosive_outside_start_is_warned_about(tmp_path):
