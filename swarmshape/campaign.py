@@ -385,15 +385,21 @@ def summarise(rows: list[dict[str, Any]], varied: Sequence[str], planned: int, e
     }
 
 
+#: Runs whose metric agrees to this (relative) are drawn as one value: the default rtol, below
+#: which two runs' metrics differ by their integration error, not by what was varied.
+SAME_METRIC = 1e-6
+
+
 def _no_noise_zoom(ax, ys: list[float]) -> None:
-    """A metric equal across runs to 1e-9 (relative) is drawn as one value: matplotlib would
-    zoom into the difference and label the axis with an offset ("1e-12 + 3e-1")."""
+    """A metric equal across runs to :data:`SAME_METRIC` (relative) is drawn as one value:
+    matplotlib would zoom into the difference and label the axis with an offset
+    ("1e-12 + 3e-1"), and a trial read a spread of 1e-7 m/s as a spread."""
     ys = [y for y in ys if math.isfinite(y)]
     if not ys:
         return
     lo, hi = min(ys), max(ys)
     scale = max(abs(lo), abs(hi))
-    if hi - lo <= 1e-9 * scale:
+    if hi - lo <= SAME_METRIC * scale:
         pad = 0.05 * scale if scale > 0 else 1.0
         ax.set_ylim(lo - pad, hi + pad)
     ax.ticklabel_format(axis="y", useOffset=False)

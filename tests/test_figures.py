@@ -132,6 +132,16 @@ def test_a_metric_equal_up_to_rounding_is_drawn_flat_without_an_offset():
     # a real spread is left to matplotlib (lyapunov_final 100..104)
     (lv,) = [a for a in fig.axes if a.get_ylabel() == "lyapunov_final"]
     assert 99 < lv.get_ylim()[0] < 100 and 104 < lv.get_ylim()[1] < 105
+    # From a trial: a spread of 1e-7 m/s (here 4e-8 m/s, 4e-7 relative, below the default rtol 1e-6: the
+    # runs' integration error) was drawn as a spread; 4e-5 relative is drawn as a spread.
+    for step, flat in ((1e-8, True), (1e-6, False)):
+        for k, r in enumerate(rows):
+            r["max_velocity_error"] = 0.1 + k * step
+        fig = summary_figure(rows, ["controller.alpha"])
+        fig.canvas.draw()
+        (ax,) = [a for a in fig.axes if a.get_ylabel() == "max_velocity_error (m/s)"]
+        lo, hi = ax.get_ylim()
+        assert (lo < 0.1 * 0.96 and hi > 0.1 * 1.04) == flat, (step, lo, hi)
 
 
 def test_v_within_a_decade_is_drawn_on_a_linear_axis_and_otherwise_on_a_log_one():

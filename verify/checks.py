@@ -1324,7 +1324,7 @@ def _moving_left_over(ctx: Context) -> Callable[[float, np.ndarray, np.ndarray],
 def _moving_verdict(ctx: Context, r: float, u: float, size: float, states: int) -> tuple[str, str]:
     """(cause, detail) of a failed ``moving_region_identity``: which term is left, how large."""
     measured = (
-        f"At {states} random states (this check takes max(20, --states/10)) it reaches {size:.3g} "
+        f"At {states} random states (this check takes max(20, states/10)) it reaches {size:.3g} "
         f"(relative residual of (29) up to {r:.2e}); "
         f"the named term explains the residual to {u:.2e}"
     )
@@ -1369,7 +1369,7 @@ def moving_region_identity(ctx: Context) -> Check:
                 how += f" and the region does not scale, so the scaling term {SCALING_TERM} is 0"
         return Check(
             "moving_region_identity", "passed", r, VDOT_TOL,
-            f"computed: {how} (largest relative residual {r:.2e} at {len(resid)} random states, max(20, --states/10))",
+            f"computed: {how} (largest relative residual {r:.2e} at {len(resid)} random states, max(20, states/10))",
         )  # fmt: skip
     cause, verdict = _moving_verdict(ctx, r, u, max(sizes), len(resid))
     traj = ctx.trajectory
