@@ -191,8 +191,20 @@ def certify(
         _s_bound(controller, backend, swarm, gains, V0, times, X, V, H, max_s),
         _theta_bound(gains, swarm, V0, H),
         _pair_bound(controller, values, gains, V0, min_distance),
+        _lyapunov_bound(V0, lyapunov),
     ]
     return Certificate(lyapunov_initial=V0, applies=True, reason="V(t) ≤ V(0): V̇ ≤ (29) ≤ 0", bounds=tuple(bounds))
+
+
+def _lyapunov_bound(V0: float, lyapunov: np.ndarray) -> Bound:
+    """V(t) ≤ V(0) itself, at the samples: every other bound rests on it, so a run whose V
+    rose past V(0) (an integration error, a trial's explosive start: 1.9 %) says so here."""
+    finite = np.asarray(lyapunov, dtype=float)
+    finite = finite[np.isfinite(finite)]
+    return Bound(
+        quantity="V(t)", kind="max", bound=V0, observed=float(np.max(finite)) if len(finite) else float("nan"),
+        how="V̇ ≤ (29) ≤ 0 for the exact solution; past V(0) at a sample: the integration's error",
+    )  # fmt: skip
 
 
 def _region_potentials(ctrl: Controller) -> tuple[sp.Expr, ...]:

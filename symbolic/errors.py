@@ -29,9 +29,22 @@ class DesignError(SwarmshapeError, ValueError):
 
 
 def positive_number(value: object, field: str, cls: type[SwarmshapeError]) -> float:
-    """``value`` as a float if it is a finite number > 0, else ``cls`` naming ``field``."""
+    """``value`` as a float if it is a finite real number > 0 (a Python, numpy or SymPy number:
+    ``sp.Rational(1, 10)``, ``sp.sqrt(2)``), else ``cls`` naming ``field``."""
     import math
+    import numbers
 
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise cls(f"{field}: expected a finite number > 0, got {value!r}")
-    return float(value)
+    import sympy as sp
+
+    if isinstance(value, bool):
+        number = None
+    elif isinstance(value, numbers.Real):
+        number = float(value)
+    elif isinstance(value, sp.Basic) and value.is_number and value.is_extended_real:
+        number = float(value)
+    else:
+        number = None
+    if number is None or not math.isfinite(number) or number <= 0:
+        shown = f"the {type(value).__name__} {value!r}" if number is None and not isinstance(value, (bool, str)) else repr(value)
+        raise cls(f"{field}: expected a finite number > 0, got {shown}")
+    return number

@@ -97,6 +97,13 @@ class Growth:
         return directions_in_words(self.bounded_along)
 
 
+def expression_text(e: sp.Expr) -> str:
+    """An expression as a report shows it: a rational of more than 12 characters (a decimal
+    constant made exact, 43749999999999997975071387929249/10^32 for 0.4375) as a 6-digit float."""
+    long = {q: sp.Float(q, 6) for q in e.atoms(sp.Rational) if len(str(q)) > 12}
+    return str(e.xreplace(long)) if long else str(e)
+
+
 def directions_in_words(dirs: Sequence[Sequence[float]], limit: int = 4) -> str:
     """Name directions: a coordinate axis when u = ±e_i (both signs: "the x3 axis"), else the vector."""
     units = [np.asarray(u, dtype=float) / np.linalg.norm(u) for u in dirs]
@@ -367,16 +374,16 @@ def polynomial_growth(expr: sp.Expr, z: tuple[sp.Symbol, ...]) -> Growth | None:
         return Growth(unbounded=False, sign=0, proved=True, how="proved by SymPy: f_l is constant")
     if d % 2 == 1:
         if d == 1:
-            how = f"proved by SymPy: f_l is affine (leading term {fd.as_expr()}), constant along its level lines"
+            how = f"proved by SymPy: f_l is affine (leading term {expression_text(fd.as_expr())}), constant along its level lines"
             return Growth(unbounded=False, sign=0, proved=True, how=how, bounded_along=_affine_level_directions(fd))
-        how = f"proved by SymPy: the leading term {fd.as_expr()} has odd degree {d}, so f_l changes sign far out"
+        how = f"proved by SymPy: the leading term {expression_text(fd.as_expr())} has odd degree {d}, so f_l changes sign far out"
         return Growth(unbounded=False, sign=0, proved=True, how=how)
     kind, exact, method = definiteness(fd)
     if kind in ("positive", "negative"):
-        how = f"{'proved by SymPy' if exact else 'sampled'}: the leading term {fd.as_expr()} is {kind} definite ({method})"
+        how = f"{'proved by SymPy' if exact else 'sampled'}: the leading term {expression_text(fd.as_expr())} is {kind} definite ({method})"
         return Growth(unbounded=True, sign=1 if kind == "positive" else -1, proved=exact, how=how)
     if kind == "indefinite":
-        how = f"proved by SymPy: the leading term {fd.as_expr()} takes both signs ({method}), so f_l vanishes far out"
+        how = f"proved by SymPy: the leading term {expression_text(fd.as_expr())} takes both signs ({method}), so f_l vanishes far out"
         return Growth(unbounded=False, sign=0, proved=exact, how=how)
     if d == 2:
         return _singular_quadratic(expr, fd, z)
@@ -411,7 +418,7 @@ def _singular_quadratic(expr: sp.Expr, fd: sp.Poly, z: tuple[sp.Symbol, ...]) ->
             if abs(float(slope)) <= 1e-12:
                 bounded.append(tuple(s * u))
     how = (
-        f"proved by SymPy: the leading term {fd.as_expr()} vanishes along {directions_in_words([w * u for u in kernel for w in (1, -1)])} "
+        f"proved by SymPy: the leading term {expression_text(fd.as_expr())} vanishes along {directions_in_words([w * u for u in kernel for w in (1, -1)])} "
         f"(a zero eigenvalue of its matrix), where f_l is at most affine"
     )
     return Growth(unbounded=False, sign=0, proved=True, how=how, bounded_along=tuple(bounded))
@@ -544,7 +551,7 @@ def potential_growth(
             kind, exact, method = definiteness(total)
             if kind == "positive":
                 how = (
-                    f"{'proved by SymPy' if exact else 'sampled'}: the leading term of the objectives' sum, {total.as_expr()}, "
+                    f"{'proved by SymPy' if exact else 'sampled'}: the leading term of the objectives' sum, {expression_text(total.as_expr())}, "
                     f"is positive definite ({method}), and max_l f_l is at least their mean"
                 )
                 return Growth(unbounded=True, sign=1, proved=exact, how=how)

@@ -74,7 +74,7 @@ def test_a_wrong_right_hand_side_breaks_a_bound_and_fails_the_check():
     wrong = replace(ctrl, plant=replace(ctrl.plant, force=ctrl.plant.force + 400 * (ctrl.x - ctrl.path.position)))
     res = _run(wrong, duration=2.0)
     broken = {b.quantity for b in res.certified.broken}
-    assert {"‖s_i‖", "‖θ̂_i − θ_i‖"} <= broken, broken
+    assert {"‖s_i‖", "‖θ̂_i − θ_i‖", "V(t)"} <= broken, broken
     ctx = verify.Context(name="wrong", controller=wrong, gains=gains(), count=COUNT, alpha=np.full(COUNT, 70.0), run=res)
     (check,) = verify.run_checks(ctx, only=["certified_bounds"])
     assert check.status == "failed" and "BROKEN" in check.detail and "‖s_i‖ reached" in check.detail
@@ -136,3 +136,20 @@ def test_a_circle_turning_about_its_centre_is_certified_without_feedforward():
     assert res.certified.applies, res.certified.reason
     # an ellipse turning about its centre is not symmetric about the rotation
     assert not S.derive(S.ellipse(2.0, 1.0), motion=S.Motion(2, angle=S.TIME / 5)).rotation_leaves_nothing
+
+
+def test_a_run_whose_v_rose_past_v0_breaks_the_bound_every_other_rests_on():
+    # From a trial: an explosive outside start rose 1.9 % above V(0) by integration error, and its
+    # certificate still listed no broken bound.  V(t) ≤ V(0) is itself a bound: with V(0) = 90 by
+    # hand (above), a V(t) of 1.02 V(0) at one sample breaks it, and only it.
+    res = _run(S.derive(S.circle(1.5)), duration=0.5)
+    assert _bounds(res)["V(t)"].observed <= V0 * (1 + 1e-9) and not res.certified.broken
+    V = res.lyapunov.copy()
+    V[len(V) // 2] = 1.02 * V0
+    cert = certified.certify(
+        controller=res.controller, gains=res.gains, backend=sim.make_backend(cg.build(res.controller, res.gains)),
+        swarm=cg.Swarm(np.full(COUNT, 70.0), np.tile((1.0, 0.5), (COUNT, 1))), times=res.times, X=res.X, V=res.V, H=res.H,
+        lyapunov=V, min_distance=res.min_distance,
+    )  # fmt: skip
+    assert cert.lyapunov_initial == pytest.approx(V0, rel=1e-12)
+    assert [b.quantity for b in cert.broken] == ["V(t)"] and cert.broken[0].observed == pytest.approx(1.02 * V0)

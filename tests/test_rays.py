@@ -9,7 +9,15 @@ import pytest
 import swarmshape.symbolic as S
 import sympy as sp
 from designs import egg, gains
-from swarmshape.symbolic.rays import RHO, definiteness, objective_growth, radial_growth, ray_limit, sphere_directions
+from swarmshape.symbolic.rays import (
+    RHO,
+    definiteness,
+    expression_text,
+    objective_growth,
+    radial_growth,
+    ray_limit,
+    sphere_directions,
+)
 
 from swarmshape import verify
 
@@ -234,3 +242,15 @@ def test_objective_conditions_fails_when_the_potential_is_bounded_and_passes_on_
     (c,) = verify.run_checks(_context(cylinder()), only=["objective_conditions"])
     assert c.status == "passed", c.detail
     assert "objective 2 stays bounded along the x3 axis" in c.detail and "P_G is radially unbounded (proved" in c.detail
+
+
+def test_a_decimal_constant_made_exact_is_reported_as_a_decimal():
+    # From a trial: c = 0.8660254037844386 (√3/2 as a float) became exact, and the report said the
+    # leading term "43749999999999997975071387929249*x1**2/100000000000000000000000000000000"; shown
+    # to 6 digits it is 0.4375, as the user's decimals give it. Short rationals stay exact.
+    q = sp.Rational(43749999999999997975071387929249, 10**32)
+    assert expression_text(q * X1**2 + X2**2) == "0.4375*x1**2 + x2**2"
+    assert expression_text(sp.Rational(1, 3) * X1**2 - 2 * X2) == str(sp.Rational(1, 3) * X1**2 - 2 * X2)
+    c = 0.8660254037844386
+    (growth,), _ = radial_growth(S.Region((S.Objective(sp.Rational(c * c / 3) * X1**2 + X2**2 - 1, 2),)))  # 0.2499..97
+    assert growth.unbounded and "the leading term 0.25*x1**2 + x2**2 is positive definite" in growth.how, growth.how

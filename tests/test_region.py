@@ -71,6 +71,17 @@ def test_bad_shape_parameters(build, kwargs, match):
         build(**kwargs)
 
 
+def test_a_gain_may_be_any_real_number_sympy_and_numpy_alike():
+    # From a trial: k = sp.Rational(1, 10) was refused as "expected a finite number > 0, got 1/10".
+    # SymPy's and numpy's real numbers are numbers; a symbol, an imaginary or an infinite one is not.
+    f = 1 - X1**2 - X2**2
+    assert S.Objective(f, 2, k=sp.Rational(1, 10)).k == 0.1 and S.Objective(f, 2, k=sp.sqrt(2)).k == 2**0.5
+    assert S.Objective(f, 2, k=np.float32(0.5)).k == 0.5 and S.circle(radius=sp.Rational(3, 2)) == S.circle(1.5)
+    for bad, shown in [(sp.Rational(-1, 10), "-1/10"), (X1, "the Symbol x1"), (sp.I, "the ImaginaryUnit I"), (sp.oo, "oo")]:
+        with pytest.raises(S.RegionError, match=rf"objective\.k: expected a finite number > 0, got {re.escape(shown)}$"):
+            S.Objective(f, 2, k=bad)
+
+
 def test_objective_refuses_foreign_symbols():
     with pytest.raises(S.RegionError, match="time dependence goes in the path"):
         S.Objective(X1**2 + S.TIME, 2)

@@ -360,7 +360,10 @@ def test_the_cli_names_the_method_and_its_hand_overs(tmp_path):
     m = json.loads((out / "result.json").read_text())
     assert m["method"] == "dopri5+rkc" and m["method_switches"] == len(m["method_switch_times"]) >= 3
     assert 0 < m["method_switch_times"][0] < m["method_switch_times"][1] < 6
-    assert f"(dopri5+rkc, {m['method_switches']} hand-overs at t = " in proc.stdout
+    assert (
+        f"(auto: dopri5+rkc, {m['method_switches']} hand-overs at t = " in proc.stdout
+        and "neighbour list 0.375 m)" in proc.stdout
+    )
 
 
 def test_rkc_without_a_c_compiler_is_refused_and_auto_runs_scipys_dopri5(tmp_path, monkeypatch):

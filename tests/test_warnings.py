@@ -389,3 +389,31 @@ def test_the_distance_outside_is_the_distance_where_the_gradient_vanishes_on_the
     assert dist == pytest.approx([0.0409, 0.2, 0.0], abs=1e-9) and fmax[2] < 0
     circle = S.derive(S.circle(1.5), path=still)
     assert distance_outside(circle, 0.0, np.array([[1.55, 0.0]]))[1] == pytest.approx([0.05], abs=1e-12)
+
+
+def test_the_distance_outside_where_the_descent_line_misses_the_region():
+    # From a trial: in the upper half of the annulus 1 ≤ ‖x‖ ≤ 2.2, a robot in the hole below the
+    # x1 axis walks along −∇(1 − ‖x‖²), radially outwards in the lower half-plane, which never
+    # reaches the region; the first-order f/|∇f| was then reported (6.68 m where 0.93 m is right).
+    # By hand, the nearest point of the region is a corner of the sector for a robot below the
+    # axis and inside the hole: from (0.2, −0.3) the corner (1, 0) at √(0.8² + 0.3²) = 0.8544; from
+    # (−0.074, −0.002) the corner (−1, 0) at √(0.926² + 0.002²) = 0.92600; from the centre, where
+    # ∇(1 − ‖x‖²) = 0, every point of the unit half-circle at 1; from (3, 0) the point (2.2, 0) at
+    # 0.8. The result is an upper bound (a length to a point of the region), within a grid step
+    # (2 × bounding radius / 399, here < 0.03) of the distance.
+    x1, x2 = S.body_symbols(2)
+    still = S.Path((sp.Integer(0), sp.Integer(0)))
+    sector = S.Region(
+        (S.Objective(1 - x1**2 - x2**2, 2), S.Objective(x1**2 + x2**2 - sp.Rational(121, 25), 2), S.Objective(-x2, 2)), "sector"
+    )
+    ctrl = S.derive(sector, path=still)
+    X = np.array([[0.2, -0.3], [-0.074, -0.002], [0.0, 0.0], [3.0, 0.0], [0.0, 1.5]])
+    exact = np.array([np.hypot(0.8, 0.3), np.hypot(0.926, 0.002), 1.0, 0.8, 0.0])
+    _, dist = distance_outside(ctrl, 0.0, X)
+    assert np.all(dist >= exact - 1e-12) and np.all(dist <= exact + 0.03), dist
+    assert dist[2:] == pytest.approx(exact[2:], abs=1e-12)  # along −∇f exact for (3, 0), and the centre's segment
+    # the same sector turned by 90° and moved: the distance is a world distance, the same numbers
+    turned = S.derive(sector, path=S.Path((S.TIME, sp.Integer(2))), motion=S.Motion(2, angle=sp.pi / 2))
+    R = np.array([[0.0, -1.0], [1.0, 0.0]])
+    _, moved = distance_outside(turned, 0.5, X @ R.T + [0.5, 2.0])
+    assert moved == pytest.approx(dist, abs=1e-9)
