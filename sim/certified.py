@@ -32,6 +32,7 @@ from swarmshape.symbolic.potentials import D, F
 
 from swarmshape import codegen
 
+from .distance import distance_outside
 from .neighbours import both_orders, pairs_within
 
 #: An observed value may exceed its bound by this fraction (integration error in V(t) ≤ V(0)).
@@ -185,9 +186,12 @@ def certify(
     fbar = [_inverse_increasing(_potential(P, values), V0 / (alpha_min * gains.kp)) for P in _region_potentials(controller)]
     objective = _objective_values(controller)
     reached, outside = _reach(controller, objective, times, X)
+    observed = _observed_outside(controller, times, X, outside)
+    to_world = float(np.linalg.norm(np.linalg.inv(controller.motion.body_map_at(float(times[0]))), 2))
+    to_world = 1.0 if abs(to_world - 1.0) < 1e-12 else to_world  # a rotation's, to rounding
     bounds = [
         *_objective_bounds(controller, fbar, reached),
-        _distance_outside(controller, objective, fbar, _body(controller, float(times[0]), X[0]), outside),
+        _distance_outside(controller, objective, fbar, _body(controller, float(times[0]), X[0]), observed, to_world),
         _s_bound(controller, backend, swarm, gains, V0, times, X, V, H, max_s),
         _theta_bound(gains, swarm, V0, H),
         _pair_bound(controller, values, gains, V0, min_distance),
@@ -281,17 +285,16 @@ OUTSIDE_POINTS = 100_000
 
 
 def _reach(ctrl: Controller, values, times, X) -> tuple[np.ndarray, np.ndarray]:
-    """The largest f_l reached, per objective, and the body positions of robots outside at any sample."""
+    """The largest f_l reached, per objective, and (sample, robot) of the robots outside at any sample."""
     top = np.full(len(ctrl.region.objectives), -np.inf)
-    outside, worst = [], []
+    where, worst = [np.zeros((0, 2), dtype=int)], [np.zeros(0)]
     for k, t in enumerate(times):
-        rel = _body(ctrl, float(t), X[k])
-        f = values(rel)
+        f = values(_body(ctrl, float(t), X[k]))
         top = np.maximum(top, f.max(axis=1))
-        out = np.any(f > 0, axis=0)
-        outside.append(rel[out])
+        out = np.flatnonzero(np.any(f > 0, axis=0))
+        where.append(np.stack([np.full(len(out), k), out], axis=1))
         worst.append(f.max(axis=0)[out])
-    pts, w = np.concatenate(outside), np.concatenate(worst)
+    pts, w = np.concatenate(where), np.concatenate(worst)
     if len(pts) > OUTSIDE_POINTS:
         pts = pts[np.argsort(w)[-OUTSIDE_POINTS:]]
     return top, pts
@@ -311,10 +314,13 @@ def _grid(lo: np.ndarray, hi: np.ndarray, n: int) -> tuple[np.ndarray, float, tu
     return np.stack([m.ravel() for m in mesh], axis=1), float(np.max((hi - lo) / (n - 1))), tuple([n] * len(lo))
 
 
-def _distance_outside(ctrl: Controller, values, fbar, start: np.ndarray, outside: np.ndarray) -> Bound:
-    """How far E = ∩ {f_l ≤ f̄_l} reaches outside the region, on a grid (plus its diagonal)."""
+def _distance_outside(ctrl: Controller, values, fbar, start: np.ndarray, observed: float, to_world: float) -> Bound:
+    """How far E = ∩ {f_l ≤ f̄_l} reaches outside the region, on a grid (plus its diagonal).
+
+    E is found in the body frame z = A(x − x_o); ``to_world`` = ‖A⁻¹‖₂ turns its distance into
+    the world's (exactly for A = Rᵀ/s: the premise leaves only a constant scale s).
+    """
     quantity = "distance outside the region"
-    observed = _observed_outside(ctrl, values, outside)
     if any(f is None for f in fbar):
         return Bound(quantity=quantity, kind="max", bound=None, observed=observed, how="an objective is not bounded")
     fb = np.array(fbar)[:, None]
@@ -348,7 +354,9 @@ def _distance_outside(ctrl: Controller, values, fbar, start: np.ndarray, outside
         f"the farthest point of E = ∩ {{f_l ≤ f̄_l}} from the region, on grids of spacing {h:.2g} m (E) "
         f"and {hr:.2g} m (the region), plus their diagonals"
     )
-    return Bound(quantity=quantity, kind="max", bound=float(np.max(far)) + diag, observed=observed, how=how)
+    if to_world != 1.0:
+        how += f", in the body frame, times ‖A⁻¹‖ = {to_world:.6g} into the world's metres"
+    return Bound(quantity=quantity, kind="max", bound=(float(np.max(far)) + diag) * to_world, observed=observed, how=how)
 
 
 #: Grid points the region is sampled with at least, for the distance of E (zooming in on a small region).
@@ -370,18 +378,18 @@ def _region_samples(values, pts: np.ndarray, f: np.ndarray, h: float) -> tuple[n
     return inside, h
 
 
-def _observed_outside(ctrl: Controller, values, outside: np.ndarray) -> float:
-    """The largest distance of a robot from the region at a sample, to a grid of the region (less its diagonal)."""
-    if not len(outside):
+def _observed_outside(ctrl: Controller, times, X, where: np.ndarray) -> float:
+    """The largest distance of a robot from the region at a sample: the run warnings' measure
+    (:func:`~swarmshape.sim.distance.distance_outside`, exact near the boundary, else at most a
+    grid step of the region above), so the certificate and the warnings read the same number."""
+    if not len(where):
         return 0.0
-    n = ctrl.dimension
-    lo, hi = outside.min(axis=0), outside.max(axis=0)
-    span = float(np.max(hi - lo)) + 1.0
-    pts, h, _ = _grid(lo - span, hi + span, GRID[n])
-    region = pts[np.all(values(pts) <= 0, axis=0)]
-    if not len(region):
-        return float("nan")
-    return max(0.0, float(np.max(cKDTree(region).query(outside)[0])) - h * math.sqrt(n))
+    where = where[np.argsort(where[:, 0], kind="stable")]
+    samples, first = np.unique(where[:, 0], return_index=True)
+    far = 0.0
+    for k, rows in zip(samples, np.split(where[:, 1], first[1:])):
+        far = max(far, float(np.max(distance_outside(ctrl, float(times[k]), X[k][rows])[1])))
+    return far
 
 
 def _s_bound(ctrl: Controller, backend, swarm, gains: Gains, V0: float, times, X, V, H, max_s=None) -> Bound:

@@ -26,6 +26,7 @@ from swarmshape.symbolic.store import stored
 from swarmshape import codegen
 
 from .certified import premise
+from .distance import distance_outside
 from .initial import inside
 from .neighbours import both_orders, pairs_within
 
@@ -260,7 +261,7 @@ def near_collisions(times: np.ndarray, X: np.ndarray, min_distance: np.ndarray, 
         kind=WarningKind.NEAR_COLLISION,
         message=(
             f"{len(seen)} pair{'s' if len(seen) != 1 else ''} came closer than r/10 = {limit:g} m, "
-            f"from t = {float(times[close[0]]):g} s; closest {best:.3g} m (robots {i} and {j}, t = {best_t:g} s)"
+            f"from t = {float(times[close[0]]):g} s; closest {best:.3g} m (robots {i + 1} and {j + 1}, t = {best_t:g} s)"
         ),
     )
 
@@ -287,7 +288,7 @@ def estimate_drift(controller: Controller, H: np.ndarray, times: np.ndarray) -> 
     for j in np.flatnonzero(worst > DRIFT_FACTOR * ref):
         k, i = np.unravel_index(int(np.argmax(err[:, :, j])), err.shape[:2])
         parts.append(
-            f"{names[j]} estimate reached {H[k, i, j]:.4g} (robot {int(i)}, t = {float(times[k]):g} s; "
+            f"{names[j]} estimate reached {H[k, i, j]:.4g} (robot {int(i) + 1}, t = {float(times[k]):g} s; "
             f"true {theta[j]:g}, initial {H[0, i, j]:g}): {worst[j] / ref[j]:.3g} times its reference distance {ref[j]:.3g}"
         )
     if not parts:
@@ -296,94 +297,6 @@ def estimate_drift(controller: Controller, H: np.ndarray, times: np.ndarray) -> 
 
 
 # ----------------------------------------------------------------------------- region
-
-
-def distance_outside(controller: Controller, t: float, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """max_l f_l of each robot and its distance outside the region at time t.
-
-    0 inside (every f_l ≤ 0).  Outside, an upper bound of the distance, exact where the
-    gradient points at the nearest point (a circle) and within a grid step of it elsewhere:
-    the least of two lengths to a point of the region, each found by bisection along a line
-    (50 halvings),
-    - along −∇_x f_l of the objective that gives the first-order estimate max_l f_l/|∇_x f_l|
-      (2) (∇ by central differences in the body frame z = A(t)(x − x_o(t)), mapped by A(t)
-      (33)), doubling from that estimate, when that line reaches the region;
-    - along the segment to the nearest of the region's grid points (:func:`region_points`),
-      which always does.
-
-    Returns
-    -------
-    (numpy.ndarray, numpy.ndarray)
-        max_l f_l (N,) and the distances (N,), m.
-    """
-    A = controller.motion.body_map_at(t)
-    xo = controller.path.at(t)[0]
-    Z = (X - xo) @ A.T
-    values = region_values(controller.region)
-    h = 1e-6 * max(1.0, geometry(controller.region).bounding_radius)
-    with np.errstate(all="ignore"):
-        f = values(Z)
-        grads = [(values(Z + h * e) - values(Z - h * e)) / (2 * h) for e in np.eye(Z.shape[1])]
-    G = np.stack(grads, axis=-1) @ A  # (N, m, n): ∇_x f_l = Aᵀ ∇_z f_l, as rows
-    norm = np.maximum(np.linalg.norm(G, axis=-1), 1e-300)
-    first = np.where(f > 0, f / norm, 0.0)
-    dist = np.max(first, axis=1)
-    out = np.flatnonzero((dist > 0) & np.all(np.isfinite(f), axis=1))
-    if not len(out):
-        return np.max(f, axis=1), dist
-
-    def inside(x: np.ndarray) -> np.ndarray:
-        with np.errstate(all="ignore"):
-            return np.all(values((x - xo) @ A.T) <= 0, axis=1)
-
-    def bisect(u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """A length along the unit rows u from X[out] to a point inside, between lo (outside) and hi (inside)."""
-        for _ in range(50):
-            mid = 0.5 * (lo + hi)
-            ins = inside(X[out] - mid[:, None] * u)
-            lo, hi = np.where(ins, lo, mid), np.where(ins, mid, hi)
-        return hi
-
-    # f_l/|∇f_l| is first order: where ∇f_l vanishes on the boundary it is far off ((‖x‖² − 1)³
-    # reads a third of the distance, a trial's 13.4 mm for 40.9 mm), and where the descent line
-    # misses the region (a robot in an annulus sector's hole, a trial's 6.68 m for 0.93 m) it is
-    # no bound at all: it is never the answer.
-    l = np.argmax(first[out], axis=1)
-    u = G[out, l] / norm[out, l][:, None]
-    lo, hi = np.zeros(len(out)), dist[out].copy()
-    # a gradient that vanishes (a robot at the centre of a disk's hole) gives 1e300 and overflows:
-    # that line finds nothing, and the segment below answers
-    with np.errstate(over="ignore", invalid="ignore"):
-        found = inside(X[out] - hi[:, None] * u)
-        for _ in range(30):  # double until inside: 2^30 times the first-order estimate at most
-            if found.all():
-                break
-            lo = np.where(found, lo, hi)
-            hi = np.where(found, hi, 2 * hi)
-            found = inside(X[out] - hi[:, None] * u)
-        along = np.where(found, bisect(u, lo, hi), np.inf)
-    points, tree = region_points(controller.region)
-    nearest = xo + points[tree.query(Z[out])[1]] @ np.linalg.inv(A).T  # in the world
-    to = X[out] - nearest
-    length = np.linalg.norm(to, axis=1)
-    segment = bisect(to / np.maximum(length, 1e-300)[:, None], np.zeros(len(out)), length)
-    dist[out] = np.minimum(along, segment)
-    return np.max(f, axis=1), dist
-
-
-@lru_cache(maxsize=16)
-def region_points(region: Region) -> tuple[np.ndarray, cKDTree]:
-    """Points of the region (body frame) on a grid of 400 × 400 (2D) or 80³ (3D) over the ball of
-    its sampled bounding radius about its interior point (``geometry``), and their KD-tree:
-    the nearest one is a point of the region within about a grid step of the nearest point."""
-    geo = geometry(region)
-    k = 400 if region.dimension == 2 else 80
-    axes = [np.linspace(c - geo.bounding_radius, c + geo.bounding_radius, k) for c in geo.interior_point]
-    pts = np.stack([m.ravel() for m in np.meshgrid(*axes, indexing="ij")], axis=1)
-    with np.errstate(all="ignore"):
-        pts = pts[np.all(region_values(region)(pts) <= 0, axis=1)]
-    pts = np.concatenate([pts, geo.interior_point[None, :]])  # never empty
-    return pts, cKDTree(pts)
 
 
 def outside_at_end(controller: Controller, t: float, X: np.ndarray) -> RunWarning | None:
@@ -397,7 +310,7 @@ def outside_at_end(controller: Controller, t: float, X: np.ndarray) -> RunWarnin
         kind=WarningKind.OUTSIDE_AT_END,
         message=(
             f"{out.size} robot{'s' if out.size != 1 else ''} more than {INSIDE_TOL * 1e3:g} mm outside the region "
-            f"at the end, t = {t:g} s (up to {_length(float(dist[i]))}, robot {i}; distance to the region along −∇f_l)"
+            f"at the end, t = {t:g} s (up to {_length(float(dist[i]))}, robot {i + 1}; distance to the region along −∇f_l)"
         ),
     )
 
@@ -527,7 +440,7 @@ def collapse_reason(
     if (edge := _leaving_the_domain(ctrl, t, X, V)) is not None:
         i, ahead = edge
         return (
-            f"{reason}: robot {int(perm[i])} (at x = {(np.round(X[i], 4) + 0.0).tolist()}) is about to leave where the "
+            f"{reason}: robot {int(perm[i]) + 1} (at x = {(np.round(X[i], 4) + 0.0).tolist()}) is about to leave where the "
             f"objectives are defined (an f_l has no real value {ahead:g} s ahead along its velocity); "
             "an objective defined everywhere, or one that rises without bound towards the edge (verify's objective_conditions)"
         )
@@ -558,7 +471,7 @@ def collapse_reason(
     est = ", ".join(f"{nm} {h:.4g}" for nm, h in zip(names, H[k]))
     true = ", ".join(f"{th:g}" for th in ctrl.model.true_values)
     return (
-        f"{reason}; fastest robot {int(perm[k])}: local rate {rates[k]:.2g} 1/s (largest |eigenvalue| of its own "
+        f"{reason}; fastest robot {int(perm[k]) + 1}: local rate {rates[k]:.2g} 1/s (largest |eigenvalue| of its own "
         f"Jacobian), max f_l = {fmax[0]:.3g} ({where}), |ẋ_r| = {xr:.3g} m/s, θ̂ = ({est}) for θ = ({true}){jump}; "
         f"{remedies}"
     )

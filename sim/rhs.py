@@ -116,6 +116,8 @@ class FlatRHS:
         self.nonfinite_robot: int | None = None
         self.nonfinite_pair: tuple[int, int] | None = None
         self.vdot = math.nan
+        #: The caller's index of each row of ``y`` (for messages); None: the rows are the caller's.
+        self.labels: np.ndarray | None = None
 
     @property
     def pairs(self) -> tuple[np.ndarray, np.ndarray]:
@@ -183,7 +185,7 @@ class FlatRHS:
             self.nonfinite_pair = (int(self._where[0]), int(self._where[1]))
             return np.full(self.size, np.nan)
         if status != CStatus.OK:
-            raise CodegenError(failure_message(status, self._where))
+            raise CodegenError(failure_message(status, self._where, self.labels))
         self.vdot = float(self._work[-1])
         return self._dy.copy()
 
@@ -213,12 +215,20 @@ def _first_nonfinite_pair(backend: codegen.Backend, X, V, pi, pj) -> int | None:
     return int(np.argmax(bad)) if bad.any() else None
 
 
-def failure_message(status: int, where: np.ndarray) -> str:
-    """The message of a compiled right-hand side that could not evaluate."""
+def failure_message(status: int, where: np.ndarray, labels: np.ndarray | None = None) -> str:
+    """The message of a compiled right-hand side that could not evaluate.
+
+    ``where`` holds rows of the state; ``labels[row]`` is the caller's index of that robot (the
+    simulator's Morton order, undone), and robots are numbered from 1, as every message does.
+    """
+
+    def robot(k: int) -> int:
+        return (int(labels[k]) if labels is not None else int(k)) + 1
+
     if status == CStatus.ROBOT_FAILED:
-        return f"compiled right-hand side: the robot function failed for robot {int(where[0])}"
+        return f"compiled right-hand side: the robot function failed for robot {robot(where[0])}"
     if status == CStatus.PAIR_FAILED:
-        return f"compiled right-hand side: the pair function failed for robots {int(where[0])} and {int(where[1])}"
+        return f"compiled right-hand side: the pair function failed for robots {robot(where[0])} and {robot(where[1])}"
     name = CStatus(status).name if status in {int(s) for s in CStatus} else status
     return f"compiled right-hand side returned error {name}"
 

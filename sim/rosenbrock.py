@@ -306,7 +306,8 @@ class SwarmJacobian:
             rr.ctypes.data, rr[1].ctypes.data, Jp.ctypes.data, Jr.ctypes.data,
         )  # fmt: skip
         if st:
-            what = f"pair ({pi[st - 1]}, {pj[st - 1]})" if st <= P else f"robot {st - P - 1}"
+            lab = self.flat.labels if self.flat.labels is not None else np.arange(N)
+            what = f"robots {lab[pi[st - 1]] + 1} and {lab[pj[st - 1]] + 1}" if st <= P else f"robot {lab[st - P - 1] + 1}"
             raise codegen.CodegenError(f"Jacobian blocks: the CasADi function failed for {what}")
         return rr[0], rr[1], Jp.transpose(0, 2, 1), Jr.transpose(0, 2, 1)
 

@@ -515,6 +515,7 @@ def _build_problem(setup: Setup, vdot_integral: bool) -> _Problem:
     perm = spatial_order(X0, gains.rN)
     X0, V0, H0 = X0[perm], V0[perm], H0[perm]
     flat = _flat_rhs(setup, backend, setup.alphas[perm])
+    flat.labels = perm
     swarm = flat.swarm
     layout = StateLayout(N=N, n=ctrl.dimension, p=len(ctrl.model.parameters))
     y0 = np.concatenate([layout.join(X0, V0, H0), [0.0] if vdot_integral else []])
@@ -539,11 +540,11 @@ class _Fault:
 
 
 def _rhs_failure_reason(flat: FlatRHS, perm: np.ndarray) -> str:
-    """What a non-finite right-hand side says about its cause, robots in the caller's numbering."""
+    """What a non-finite right-hand side says about its cause, robots in the caller's order, numbered from 1."""
     if flat.nonfinite_robot is not None:
-        return f"objective values of robot {int(perm[flat.nonfinite_robot])} not finite"
+        return f"objective values of robot {int(perm[flat.nonfinite_robot]) + 1} not finite"
     if flat.nonfinite_pair is not None:
-        i, j = sorted(int(perm[k]) for k in flat.nonfinite_pair)
+        i, j = sorted(int(perm[k]) + 1 for k in flat.nonfinite_pair)
         return f"pair force of robots {i} and {j} not finite"
     return "non-finite right-hand side"
 
@@ -740,7 +741,7 @@ def _compiled_stopped(code: int, solver: CompiledDopri5, fault: _Fault, problem:
         fault.t, fault.what = solver.t_fail, _rhs_failure_reason(flat, problem.perm)
         return Status.DIVERGED, f"{fault.what} at t = {fault.t:.6g} s"
     if code in (CStatus.ROBOT_FAILED, CStatus.PAIR_FAILED):
-        fault.error = failure_message(code, solver.where_array)
+        fault.error = failure_message(code, solver.where_array, problem.perm)
         return Status.FAILED, f"right-hand side failed at t = {solver.t_fail:.6g} s: {fault.error}"
     if getattr(solver, "nonfinite_state", False):
         fault.t, fault.what = solver.t_fail, "non-finite positions in a step"

@@ -133,10 +133,32 @@ def parse_expression(
     count = sum(1 for _ in ast.walk(tree))
     if count > MAX_NODES:
         raise ExpressionError(f"{field}: expected at most {MAX_NODES} syntax nodes, got {count}")
+    _refuse_detached_sign(tree, text.strip(), field)
     result = _Builder(names, field).build(tree.body, 0)
     if result.has(sp.I, sp.zoo, sp.nan, sp.oo, -sp.oo):
         raise ExpressionError(f"{field}: expected a real, finite expression, got {result}")
     return result
+
+
+def _refuse_detached_sign(tree: ast.AST, text: str, field: str) -> None:
+    """Refuse ``y** - 1``: Python reads it as y**(-1), where a missing exponent (``y**2 - 1``) is
+    far likelier than a sign written apart from its operand; ``y**-1`` and ``y**(-1)`` pass."""
+    for node in ast.walk(tree):
+        sign = node.right if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Pow) else None
+        if not isinstance(sign, ast.UnaryOp) or not isinstance(sign.op, (ast.USub, ast.UAdd)):
+            continue
+        gap = sign.operand.lineno != sign.lineno or sign.operand.col_offset > sign.col_offset + 1
+        if gap:
+            part = ast.get_source_segment(text, node) or text
+            base = ast.get_source_segment(text, node.left) or "x"
+            operand = ast.get_source_segment(text, sign.operand) or "1"
+            if not isinstance(sign.operand, (ast.Name, ast.Constant, ast.Call)):
+                operand = f"({operand})"
+            s = "-" if isinstance(sign.op, ast.USub) else "+"
+            raise ExpressionError(
+                f"{field}: expected an exponent after ** (col {sign.col_offset + 1}), got {_shorten(part)!r}, which "
+                f"reads as {base}**({s}{operand}); write {base}**({s}{operand}) if that is meant, else the missing exponent"
+            )
 
 
 def _number(value: int | float, field: str) -> sp.Expr:

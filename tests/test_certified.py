@@ -153,3 +153,36 @@ def test_a_run_whose_v_rose_past_v0_breaks_the_bound_every_other_rests_on():
     )  # fmt: skip
     assert cert.lyapunov_initial == pytest.approx(V0, rel=1e-12)
     assert [b.quantity for b in cert.broken] == ["V(t)"] and cert.broken[0].observed == pytest.approx(1.02 * V0)
+
+
+def test_the_observed_distance_outside_is_the_warnings_measure_a_millimetre_out():
+    """A robot 2 mm outside the circle reads 2 mm (the grid's lower estimate read 0.0 beside a
+    warning of 2.11 mm): the circle's −∇f line is the way to its nearest point, so it is exact."""
+    res = _run(S.derive(S.circle(1.5)), duration=0.5)
+    X = res.X.copy()
+    X[-1, 3] = res.controller.path.at(float(res.times[-1]))[0] + (0.0, -1.502)
+    cert = certified.certify(
+        controller=res.controller, gains=res.gains, backend=sim.make_backend(cg.build(res.controller, res.gains)),
+        swarm=cg.Swarm(np.full(COUNT, 70.0), np.tile((1.0, 0.5), (COUNT, 1))), times=res.times, X=X, V=res.V, H=res.H,
+        lyapunov=res.lyapunov, min_distance=res.min_distance,
+    )  # fmt: skip
+    b = {x.quantity.split(" (")[0]: x for x in cert.bounds}
+    assert b["distance outside the region"].observed == pytest.approx(0.002, abs=1e-9)
+    # f = |z|² − R² at |z| = 1.502: 1.502² − 1.5² = 0.006004 (unless a robot of the run went farther)
+    assert b["f_1"].observed >= 0.006004 - 1e-12
+
+
+def test_a_constant_scale_bounds_the_distance_in_the_world():
+    """Scale s = 2: z = (x − x_o)/s, so the world's region is the disk of radius s R and E's reach
+    outside it is s (√(R² + f̄) − R); a robot at body f reads s (√(R² + f) − R) in the world."""
+    s, R = 2.0, 1.5
+    res = _run(S.derive(S.circle(R), motion=S.Motion(2, scale=s)))
+    b = _bounds(res)
+    assert res.certified.applies and not res.certified.broken
+    fbar = math.sqrt(2 * res.certified.lyapunov_initial / 70.0)
+    exact = s * (math.sqrt(R**2 + fbar) - R)
+    h = b["distance outside the region"]
+    assert exact <= h.bound <= exact + s * 0.06, (h.bound, exact)  # s times the unscaled test's grid allowance
+    top = b["f_1"].observed
+    assert top > 0  # robots start near the boundary and overshoot it: the case is not vacuous
+    assert h.observed == pytest.approx(s * (math.sqrt(R**2 + top) - R), rel=1e-9)

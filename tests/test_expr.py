@@ -33,6 +33,22 @@ def test_functions_and_unary_minus():
 
 
 @pytest.mark.parametrize(
+    ("text", "reads"),
+    [("x1**2 + x2** - 1", "x2**(-1)"), ("x1** - a**2", "x1**(-(a**2))"), ("x1**+ 2", "x1**(+2)")],
+)
+def test_a_sign_apart_from_its_operand_after_a_power_is_a_missing_exponent(text, reads):
+    # Python reads "x2** - 1" as x2**(-1): a shape x1² + 1/x2 where x1² + x2² − 1 was meant
+    with pytest.raises(ExpressionError, match=r"region\.f: expected an exponent after \*\*") as err:
+        parse_expression(text, NAMES, field="region.f")
+    assert f"reads as {reads}" in str(err.value)
+
+
+def test_a_negative_exponent_written_as_such_is_one():
+    assert parse_expression("x1**-1", NAMES) == 1 / X1
+    assert parse_expression("x1 ** -2 + x2**(-1)", NAMES) == X1**-2 + 1 / X2
+
+
+@pytest.mark.parametrize(
     ("text", "match"),
     [
         ("x1.__class__", "Attribute syntax is not allowed"),

@@ -12,7 +12,7 @@ import swarmshape.codegen as cg
 import swarmshape.symbolic as S
 import sympy as sp
 from designs import gains
-from swarmshape.sim.rhs import REFINE, FlatRHS, SubsetRHS, make_backend, refinement_source
+from swarmshape.sim.rhs import REFINE, FlatRHS, SubsetRHS, failure_message, make_backend, refinement_source
 
 from swarmshape import load_scenario, sim
 
@@ -95,7 +95,7 @@ def test_a_run_meeting_a_nonfinite_pair_force_diverges_naming_the_pair(backend):
     setup = replace(setup, initial=X, settings=replace(setup.settings, duration=0.02, output_step=0.01, backend=backend))
     res = sim.simulate(replace(setup, controller=_unit_vector_pair(setup.controller)))
     assert res.status == "diverged", res.reason
-    assert res.reason == "pair force of robots 3 and 7 not finite at t = 0 s"
+    assert res.reason == "pair force of robots 4 and 8 not finite at t = 0 s"  # rows 3 and 7, numbered from 1
     assert res.rebuilds == 1  # not mistaken for a stale neighbour list
     # The paper's force (12) is finite at coincidence (Δx = 0): the same start runs.
     assert sim.simulate(setup).status == "ok"
@@ -122,3 +122,15 @@ def test_a_signature_that_disagrees_with_the_c_is_a_compile_error(tmp_path, monk
     source = cg.generate_source(cg.build(S.derive(S.circle(1.5)), gains()))
     with pytest.raises(cg.CodegenError, match="conflicting types for .ss_swarm_rhs"):
         cg.compile_shared(source.replace(cg.SWARM_RHS.declaration(), wrong.declaration()), "ss_wrong")
+
+
+def test_a_failed_compiled_function_names_the_robots_in_the_callers_numbering():
+    """The solver integrates rows in Morton order; row k is the caller's robot labels[k], said from 1."""
+    from swarmshape.codegen import CStatus
+
+    labels = np.array([4, 0, 2, 1, 3])  # row 0 holds the caller's robot index 4, i.e. robot 5
+    robot = failure_message(CStatus.ROBOT_FAILED, np.array([0, -1]), labels)
+    assert robot.endswith("the robot function failed for robot 5")
+    pair = failure_message(CStatus.PAIR_FAILED, np.array([1, 3]), labels)
+    assert pair.endswith("the pair function failed for robots 1 and 2")
+    assert failure_message(CStatus.ROBOT_FAILED, np.array([0, -1])).endswith("for robot 1")  # rows are the caller's

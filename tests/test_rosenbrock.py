@@ -202,7 +202,7 @@ def test_superellipse_outside_after_its_transient_takes_far_fewer_evaluations():
 # the integrator's); in a subprocess, as tests/test_sim.py runs this case, it goes unseen.
 @pytest.mark.filterwarnings("ignore:invalid value encountered in log:RuntimeWarning")
 def test_non_finite_objective_is_diverged_with_the_robot(tmp_path):
-    # f = ‖x‖² − 2 + log(x1 + 1.2) is not defined for x1 ≤ −1.2; robots 2 and 3 start there.
+    # f = ‖x‖² − 2 + log(x1 + 1.2) is not defined for x1 ≤ −1.2; robots 3 and 4 (lines 3, 4) start there.
     scen = tmp_path / "logx.toml"
     scen.write_text(
         'dimension = 2\n[[objective]]\nexpr = "x1**2 + x2**2 - 2 + log(x1 + 1.2)"\n[robots]\ncount = 4\ninitial = "start.csv"\n'
@@ -212,7 +212,7 @@ def test_non_finite_objective_is_diverged_with_the_robot(tmp_path):
     with pytest.warns(RegionWarning, match="not defined"):
         setup = load_scenario(str(scen)).setup()
     res = sim.simulate(setup)
-    assert res.status == "diverged" and "objective values of robot 2 not finite at t = 0" in res.reason
+    assert res.status == "diverged" and "objective values of robot 3 not finite at t = 0" in res.reason  # start.csv line 3
     assert np.all(np.isfinite(res.X))
 
 

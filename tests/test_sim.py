@@ -357,7 +357,7 @@ def test_non_finite_objective_is_diverged_not_nan(tmp_path, method):
     proc = _run("simulate", str(scen), "--duration", "1", "--out", str(out), "--set", f"simulation.method={method}")
     assert proc.returncode == 3, proc.stderr
     m = json.loads((out / "result.json").read_text())
-    assert m["status"] == "diverged" and "objective values of robot 2 not finite at t = 0" in m["reason"]
+    assert m["status"] == "diverged" and "objective values of robot 3 not finite at t = 0" in m["reason"]  # line 3
     text = (out / "result.json").read_text()
     assert "NaN" not in text and "Infinity" not in text
 
@@ -478,7 +478,9 @@ def test_a_start_where_an_objective_is_undefined_has_no_lyapunov_value_and_no_ce
     argv = ["simulate", str(tmp_path / "logtip.toml"), "--initial", str(tmp_path / "left.csv"), "--out", str(out)]
     assert main(argv) == 3
     m = json.loads((out / "result.json").read_text())
-    assert m["status"] == "diverged" and m["reason"].startswith("objective values of robot 0 not finite at t = 0")
+    assert m["status"] == "diverged" and m["reason"].startswith(
+        "objective values of robot 1 not finite at t = 0"
+    )  # left.csv line 1
     assert m["lyapunov_initial"] is None and m["fraction_inside"] == pytest.approx(4 / 6)
     assert m["certified"]["applies"] is False
     assert m["certified"]["reason"] == "V(0) is not finite: an f_l is not defined where a robot starts"

@@ -129,7 +129,8 @@ def test_a_pair_closer_than_a_tenth_of_r_is_a_near_collision():
     close = sim.simulate(replace(setup, initial=_ring_start(1e-3)))
     message = _by_kind(close)[WarningKind.NEAR_COLLISION]
     assert (
-        message.startswith("1 pair came closer than r/10 = 0.03 m, from t = 0 s; closest ") and "(robots 0 and 1, t = " in message
+        message.startswith("1 pair came closer than r/10 = 0.03 m, from t = 0 s; closest ")
+        and "(robots 1 and 2, t = " in message  # rows 0 and 1, numbered from 1
     )
     closest = float(re.search(r"closest (\S+) m", message).group(1))
     assert closest == pytest.approx(float(np.min(close.min_distance)), rel=1e-3) and closest <= 1e-3
@@ -168,7 +169,9 @@ def test_drift_of_an_estimate_that_starts_exact_is_judged_against_the_true_value
     assert estimate_drift(ctrl, H, times) is None
     H[2, 3, 0] = 1 + 11.0
     w = estimate_drift(ctrl, H, times)
-    assert w.message == "M estimate reached 12 (robot 3, t = 1 s; true 1, initial 1): 11 times its reference distance 1"
+    assert (
+        w.message == "M estimate reached 12 (robot 4, t = 1 s; true 1, initial 1): 11 times its reference distance 1"
+    )  # H[:, 3]: the fourth robot
 
 
 def test_warnings_in_the_cli_and_the_campaign_row(tmp_path, capsys):
@@ -372,7 +375,7 @@ def test_a_step_that_collapses_at_the_edge_of_an_objectives_domain_names_the_rob
     assert said and "is about to leave where the objectives are defined" in res.reason, res.reason
     i = int(said.group(1))
     # that robot is the one nearest the edge at the start: smallest body x1 = x1 − t at t = 0
-    assert i == int(np.argmin(res.X[0][:, 0])), (i, res.X[0][:, 0].min())
+    assert i == int(np.argmin(res.X[0][:, 0])) + 1, (i, res.X[0][:, 0].min())  # numbered from 1
     assert "controller.alpha" not in res.reason
 
 
