@@ -14,8 +14,6 @@ import contextlib
 import html
 import io
 import json
-import signal
-import threading
 from collections.abc import Callable
 from pathlib import Path
 
@@ -28,6 +26,7 @@ from swarmshape.symbolic import SwarmshapeError
 from swarmshape.symbolic.files import atomic_write, prepare_output_dir
 
 from .certified import premise
+from .sigint import HeldSigint
 from .simulate import Result
 
 #: The region's objective values max over l of f_l(t, x) at many points: (t, (K, n)) -> (K, m).
@@ -372,7 +371,9 @@ def write_outputs(result: Result, out_dir: Path, animate: bool = False, scenario
         return buf.getvalue()
 
     written = []
-    with _sigint_deferred() as hit, _output_errors(out_dir):
+    # Each file is replaced atomically, but the set is not: a trial's Ctrl-C during the figures
+    # left a new trajectory.npz beside the previous run's result.json, which said ``ok``.
+    with HeldSigint() as held, _output_errors(out_dir):
         written.append(atomic_write(out_dir / "trajectory.npz", save_npz))
         if len(result.times):
             written.append(atomic_write(out_dir / "snapshots.png", png(snapshots_figure)))
@@ -382,7 +383,7 @@ def write_outputs(result: Result, out_dir: Path, animate: bool = False, scenario
         # result.json last: its presence says the rest of the run's files are complete.
         text = json.dumps(payload, indent=2, default=float, allow_nan=False) + "\n"
         written.append(atomic_write(out_dir / "result.json", text))
-    if hit:
+    if held.hit:
         raise KeyboardInterrupt  # after the last file: the directory holds one run, whole
     return written
 
@@ -393,34 +394,6 @@ def _output_errors(out_dir: Path):
         yield
     except OSError as exc:
         raise OutputError(f"--out: cannot write to {str(out_dir)!r}: {exc.strerror or exc}") from None
-
-
-@contextlib.contextmanager
-def _sigint_deferred():
-    """SIGINT held back while a run's files are written (yields a list that is non-empty if one came).
-
-    Each file is replaced atomically, but the set is not: a trial's Ctrl-C during the
-    figures left a new trajectory.npz beside the previous run's result.json, which said
-    ``ok``.  A second SIGINT is not held back (an animation can take a while).  Held even
-    where SIGINT was ignored (a job a shell without job control started in the background),
-    as the run's own handler takes it (``sim.simulate``).  In the main thread only (signal
-    handlers cannot be set elsewhere).
-    """
-    hit: list[int] = []
-    if threading.current_thread() is not threading.main_thread():
-        yield hit
-        return
-
-    def held(signum, frame) -> None:
-        if hit:
-            raise KeyboardInterrupt
-        hit.append(signum)
-
-    previous = signal.signal(signal.SIGINT, held)
-    try:
-        yield hit
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 #: The metrics a notebook shows of a run, with their units.

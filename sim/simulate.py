@@ -16,8 +16,6 @@ budget is ``failed``, a SIGINT is ``interrupted``; what was saved until then is 
 from __future__ import annotations
 
 import math
-import signal
-import threading
 import time
 import warnings
 from collections.abc import Callable
@@ -39,6 +37,7 @@ from .multirate import CompiledMultirate, MultirateDopri5
 from .neighbours import NeighbourList, both_orders, min_pair_distance, pairs_within, spatial_order
 from .rhs import FlatRHS, failure_message, make_backend
 from .rkc import AutoStepper, CompiledRKC
+from .sigint import HeldSigint
 from .state import FLOOR_ATTEMPTS, StateLayout, Status
 
 # From about this many robots the multirate scheme is faster than DOPRI5 (benchmarks/
@@ -346,34 +345,6 @@ def initial_state(setup: Setup) -> tuple[np.ndarray, np.ndarray, np.ndarray, flo
     return X, V, H, spacing
 
 
-class _Interrupt:
-    """SIGINT sets a flag that the integrator checks after every step (main thread only).
-
-    Held from the start of the integration to the end of the metrics, so that a SIGINT
-    after the last step does not discard a finished run; once the integration has ended
-    (``ended``), a second SIGINT goes through.
-    """
-
-    def __init__(self) -> None:
-        self.hit = False
-        self.ended = False
-        self._old = None
-
-    def __enter__(self) -> _Interrupt:
-        if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handle)
-        return self
-
-    def _handle(self, signum, frame) -> None:
-        if self.hit and self.ended:
-            raise KeyboardInterrupt
-        self.hit = True
-
-    def __exit__(self, *exc: object) -> None:
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
-
-
 def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot_integral: bool = False) -> Result:
     """Integrate the closed loop (1), (20), (21) of every robot from t = 0 to the duration.
 
@@ -412,7 +383,7 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
         )
     if method in ("dopri5", "dopri5+rkc") and not compiled:
         method = "dopri5-scipy"  # the whole step in C needs the compiled backend: scipy's dopri5 runs, and is recorded
-    fault, steps, interrupt = _Fault(), _Steps(), _Interrupt()
+    fault, steps, interrupt = _Fault(), _Steps(), HeldSigint(second_passes=False)
     with interrupt:
         result = _run(setup, problem, method, st, fault, steps, interrupt, progress, vdot_integral, wall0)
     # a SIGINT after the last step: the run is whole and kept, and says the SIGINT came
@@ -443,7 +414,7 @@ def _run(setup, problem, method, st, fault, steps, interrupt, progress, vdot_int
         solver.set_solout(_make_solout(steps, fault, interrupt, st, floor=method == "dopri5-scipy"))
         solver.set_initial_value(problem.y0, 0.0)
         integration = _integrate(solver, problem.y0, _output_grid(st), steps, fault, st, progress)
-    interrupt.ended = True
+    interrupt.second_passes = True  # the integration has ended: a second SIGINT goes through
     if steps.status == Status.DIVERGED and not fault.hit:
         steps.reason = _explain_collapse(steps.reason, problem, setup, solver)
     return _collect(setup, problem, integration, steps, method, solver, wall0, vdot_integral)
@@ -590,7 +561,7 @@ class _Steps:
 
 
 def _make_solout(
-    steps: _Steps, fault: _Fault, interrupt: _Interrupt, st: Settings, floor: bool = False
+    steps: _Steps, fault: _Fault, interrupt: HeldSigint, st: Settings, floor: bool = False
 ) -> Callable[[float, np.ndarray], int]:
     """The integrator's per-step callback: counts steps and stops the run when it must.
 
@@ -688,7 +659,7 @@ def _integrate(solver, y0: np.ndarray, grid: list[float], steps: _Steps, fault: 
 
 
 def _integrate_compiled(
-    solver: CompiledDopri5, grid: list[float], steps: _Steps, fault: _Fault, interrupt: _Interrupt, problem: _Problem,
+    solver: CompiledDopri5, grid: list[float], steps: _Steps, fault: _Fault, interrupt: HeldSigint, problem: _Problem,
     st: Settings, progress,
 ) -> _Integration:  # fmt: skip
     """:func:`_integrate` for :class:`sim.dopri5.CompiledDopri5` and :class:`sim.multirate.CompiledMultirate`: one C call per output time."""
