@@ -310,7 +310,7 @@ def outside_at_end(controller: Controller, t: float, X: np.ndarray) -> RunWarnin
         kind=WarningKind.OUTSIDE_AT_END,
         message=(
             f"{out.size} robot{'s' if out.size != 1 else ''} more than {INSIDE_TOL * 1e3:g} mm outside the region "
-            f"at the end, t = {t:g} s (up to {_length(float(dist[i]))}, robot {i + 1}; distance to the region along −∇f_l)"
+            f"at the end, t = {t:g} s (up to {_length(float(dist[i]))}, robot {i + 1})"
         ),
     )
 
@@ -465,7 +465,7 @@ def collapse_reason(
             "yet (a robot reaching f_l = 0, a pair reaching r)"
         )
     fmax, dist = distance_outside(ctrl, t, X[k : k + 1])
-    where = f"{_length(float(dist[0]))} outside (along −∇f_l)" if dist[0] > 0 else "inside"
+    where = f"{_length(float(dist[0]))} outside" if dist[0] > 0 else "inside"
     xr = float(np.linalg.norm(V[k] - terms["s"][k]))  # s = ẋ − ẋ_r (20)
     names = [str(p) for p in ctrl.model.parameters]
     est = ", ".join(f"{nm} {h:.4g}" for nm, h in zip(names, H[k]))

@@ -190,6 +190,9 @@ class CStepper:
     ) -> None:
         self.flat = flat
         self.threads = max(1, int(threads))
+        self.threads_used: int | None = (
+            None  # what the C was given at the last advance (1 in a child forked after a parallel region)
+        )
         self._alpha = np.ascontiguousarray(flat.swarm.alpha, dtype=float)
         self._theta = np.ascontiguousarray(flat.swarm.theta, dtype=float)
         self._dp = np.zeros(len(self.DP))
@@ -295,7 +298,7 @@ class CStepper:
         end the run.
         """
         flat = self.flat
-        threads = usable_threads(self.threads)
+        threads = self.threads_used = usable_threads(self.threads)
         before = int(self._ip[self.IP["evals"]])
         while True:
             status = self._call(float(T), threads)

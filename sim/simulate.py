@@ -221,6 +221,7 @@ class Result:
     rebuilds: int
     integration_wall_s: float
     list_radius: float | None = None  # the neighbour list's radius the run used (Settings.list_radius), m
+    threads: int | None = None  # threads the whole-step C was given (Settings.threads); None: a step in Python
     total_wall_s: float = 0.0
     controller: Controller | None = field(default=None, repr=False)
     gains: Gains | None = field(default=None, repr=False)
@@ -304,6 +305,7 @@ class Result:
             "steps": self.steps,
             "neighbour_rebuilds": self.rebuilds,
             "neighbour_list_radius": self.list_radius,
+            "threads": self.threads,
             "stiffness_warnings": self.stiff_restarts,
             "steps_below_floor": self.steps_below_floor,
             "integration_wall_s": self.integration_wall_s,
@@ -415,8 +417,11 @@ def _run(setup, problem, method, st, fault, steps, interrupt, progress, vdot_int
         solver.set_initial_value(problem.y0, 0.0)
         integration = _integrate(solver, problem.y0, _output_grid(st), steps, fault, st, progress)
     interrupt.second_passes = True  # the integration has ended: a second SIGINT goes through
-    if steps.status == Status.DIVERGED and not fault.hit:
+    budget = steps.status == Status.FAILED and steps.reason.startswith(BUDGET_SPENT)
+    if (steps.status == Status.DIVERGED or budget) and not fault.hit:
         steps.reason = _explain_collapse(steps.reason, problem, setup, solver)
+        if budget:  # a budget spent in tiny steps is a collapse that the budget stopped first
+            steps.reason += f"; or a larger simulation.max_steps (now {st.max_steps:g})"
     return _collect(setup, problem, integration, steps, method, solver, wall0, vdot_integral)
 
 
@@ -584,7 +589,7 @@ def _make_solout(
         if interrupt.hit:
             return steps.stop(Status.INTERRUPTED, f"interrupted (SIGINT) at t = {t:.6g} s")
         if steps.count > st.max_steps:
-            return steps.stop(Status.FAILED, f"step budget exhausted: {st.max_steps} steps by t = {t:.6g} s")
+            return steps.stop(Status.FAILED, f"{BUDGET_SPENT}: {st.max_steps} steps by t = {t:.6g} s")
         if not floor:
             return 0
         # A step cut short to land on an output time is not a collapse of the step size.
@@ -700,7 +705,7 @@ def _compiled_stopped(code: int, solver: CompiledDopri5, fault: _Fault, problem:
     if code == CStatus.BUDGET:
         # multirate: global or refinement steps; DOPRI5 and RKC count attempts, as dopri5.f's nstep
         spent = getattr(solver, "budget_kind", None) or f"step attempts ({solver.accepted} accepted)"
-        return Status.FAILED, f"step budget exhausted: {st.max_steps} {spent} by t = {t:.6g} s"
+        return Status.FAILED, f"{BUDGET_SPENT}: {st.max_steps} {spent} by t = {t:.6g} s"
     if code == CStatus.STEP_TOO_SMALL:
         return Status.DIVERGED, _collapse_said(solver.floor_run, st.min_step, t)
     i, j = solver.where
@@ -764,10 +769,14 @@ def _integrator_stopped(code: int, solver, fault: _Fault, st: Settings) -> tuple
     if fault.t is not None:
         return Status.DIVERGED, f"{fault.what} at t = {fault.t:.6g} s"
     if code == -7:
-        return Status.FAILED, f"step budget exhausted: {st.max_steps} refinement steps by t = {t:.6g} s"
+        return Status.FAILED, f"{BUDGET_SPENT}: {st.max_steps} refinement steps by t = {t:.6g} s"
     if code == -CStatus.STEP_TOO_SMALL and hasattr(solver, "floor_run"):  # sim.multirate.OdeStepper's floor
         return Status.DIVERGED, _collapse_said(solver.floor_run, st.min_step, t)
     return Status.DIVERGED, f"integrator stopped at t = {t:.6g} s: {_INTEGRATOR_CODES.get(code, f'code {code}')}"
+
+
+#: How a run that spent ``simulation.max_steps`` says so.
+BUDGET_SPENT = "step budget exhausted"
 
 
 def _explain_collapse(reason: str, problem: _Problem, setup: Setup, solver) -> str:
@@ -838,6 +847,7 @@ def _collect(
         steps=steps.count,
         rebuilds=problem.flat.rebuilds,
         list_radius=problem.flat.neighbours.rN,
+        threads=getattr(solver, "threads_used", None),
         integration_wall_s=run.wall_s,
         total_wall_s=time.perf_counter() - wall0,
         controller=setup.controller,

@@ -133,32 +133,86 @@ def parse_expression(
     count = sum(1 for _ in ast.walk(tree))
     if count > MAX_NODES:
         raise ExpressionError(f"{field}: expected at most {MAX_NODES} syntax nodes, got {count}")
-    _refuse_detached_sign(tree, text.strip(), field)
-    result = _Builder(names, field).build(tree.body, 0)
+    _refuse_misread_signs(tree, text.strip(), field)
+    result = _Builder(names, field, text.strip()).build(tree.body, 0)
     if result.has(sp.I, sp.zoo, sp.nan, sp.oo, -sp.oo):
         raise ExpressionError(f"{field}: expected a real, finite expression, got {result}")
     return result
 
 
-def _refuse_detached_sign(tree: ast.AST, text: str, field: str) -> None:
-    """Refuse ``y** - 1``: Python reads it as y**(-1), where a missing exponent (``y**2 - 1``) is
-    far likelier than a sign written apart from its operand; ``y**-1`` and ``y**(-1)`` pass."""
+def _column_after(text: str, node: ast.AST) -> tuple[int, int]:
+    """(line, column), from 1, of the first character after ``node`` that is neither a space nor
+    a closing bracket: the operator or comma that follows an operand."""
+    lines = text.splitlines() or [""]
+    line, col = node.end_lineno - 1, node.end_col_offset
+    while line < len(lines):
+        rest = lines[line][col:]
+        skip = len(rest) - len(rest.lstrip(" \t)]"))
+        if skip < len(rest):
+            return line + 1, col + skip + 1
+        line, col = line + 1, 0
+    return node.end_lineno, node.end_col_offset + 1
+
+
+def _column(text: str, node: ast.AST) -> int:
+    """The column, from 1, of what a refusal of ``node`` points at: an operator or comma where
+    the node has one after its first operand, else the node's start."""
+    first = None
+    if isinstance(node, (ast.BinOp, ast.Compare)):
+        first = node.left
+    elif isinstance(node, ast.BoolOp):
+        first = node.values[0]
+    elif isinstance(node, ast.Tuple) and node.elts:
+        first = node.elts[0]
+    elif isinstance(node, ast.IfExp):
+        first = node.body
+    return _column_after(text, first)[1] if first is not None else getattr(node, "col_offset", 0) + 1
+
+
+def _operand_text(text: str, node: ast.AST) -> str:
+    """The source of an operand, bracketed unless it is a name, number or call."""
+    got = ast.get_source_segment(text, node) or "..."
+    return got if isinstance(node, (ast.Name, ast.Constant, ast.Call)) else f"({got})"
+
+
+_SIGNS = {(ast.Add, ast.UAdd): "+", (ast.Add, ast.USub): "-", (ast.Sub, ast.UAdd): "-", (ast.Sub, ast.USub): "+"}
+
+
+def _refuse_misread_signs(tree: ast.AST, text: str, field: str) -> None:
+    """Refuse two spellings Python reads otherwise than a person likely meant:
+
+    - ``y** - 1``, read as y**(-1), where a missing exponent (``y**2 - 1``) is far likelier
+      than a sign written apart from its operand; ``y**-1`` and ``y**(-1)`` pass;
+    - ``a -- 1`` (two operators side by side), read as a + 1; ``a - -1`` and ``a - (-1)`` pass.
+    """
     for node in ast.walk(tree):
-        sign = node.right if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Pow) else None
+        if not isinstance(node, ast.BinOp):
+            continue
+        sign = node.right
         if not isinstance(sign, ast.UnaryOp) or not isinstance(sign.op, (ast.USub, ast.UAdd)):
             continue
-        gap = sign.operand.lineno != sign.lineno or sign.operand.col_offset > sign.col_offset + 1
-        if gap:
+        s = "-" if isinstance(sign.op, ast.USub) else "+"
+        if isinstance(node.op, ast.Pow):
+            gap = sign.operand.lineno != sign.lineno or sign.operand.col_offset > sign.col_offset + 1
+            if not gap:
+                continue
             part = ast.get_source_segment(text, node) or text
             base = ast.get_source_segment(text, node.left) or "x"
-            operand = ast.get_source_segment(text, sign.operand) or "1"
-            if not isinstance(sign.operand, (ast.Name, ast.Constant, ast.Call)):
-                operand = f"({operand})"
-            s = "-" if isinstance(sign.op, ast.USub) else "+"
+            operand = _operand_text(text, sign.operand)
             raise ExpressionError(
                 f"{field}: expected an exponent after ** (col {sign.col_offset + 1}), got {_shorten(part)!r}, which "
                 f"reads as {base}**({s}{operand}); write {base}**({s}{operand}) if that is meant, else the missing exponent"
             )
+        meant = _SIGNS.get((type(node.op), type(sign.op)))
+        line, col = _column_after(text, node.left)
+        if meant is None or (line, col) != (sign.lineno, sign.col_offset):  # the sign right after the operator
+            continue
+        pair = text.splitlines()[line - 1][col - 1 : col + 1]
+        operand = _shorten(_operand_text(text, sign.operand), 24)
+        raise ExpressionError(
+            f"{field}: expected one operator at col {col}, got {pair!r}, which reads as {meant!r}; write {meant} "
+            f"if that is meant, or {pair[0]} ({s}{operand})"
+        )
 
 
 def _number(value: int | float, field: str) -> sp.Expr:
@@ -175,13 +229,23 @@ def _number(value: int | float, field: str) -> sp.Expr:
     return sp.Integer(value)
 
 
+#: What a refused kind of syntax is called in a message, and what to write instead.
+_SYNTAX = {
+    ast.Tuple: ("a comma (a tuple)", ""),
+    ast.Compare: ("a comparison", "; write the objective f alone: it means the region f <= 0"),
+    ast.BoolOp: ("'and'/'or'", "; a region of several objectives is the intersection of their f <= 0"),
+    ast.IfExp: ("'if ... else'", "; Min, Max or Abs write a piecewise expression"),
+}
+
+
 class _Builder:
-    def __init__(self, names: Mapping[str, sp.Expr], field: str) -> None:
+    def __init__(self, names: Mapping[str, sp.Expr], field: str, text: str) -> None:
         self.names = names
         self.field = field
+        self.text = text
 
-    def fail(self, node: ast.AST, what: str) -> ExpressionError:
-        return ExpressionError(f"{self.field}: {what} is not allowed (col {getattr(node, 'col_offset', 0) + 1})")
+    def fail(self, node: ast.AST, what: str, hint: str = "") -> ExpressionError:
+        return ExpressionError(f"{self.field}: {what} is not allowed (col {_column(self.text, node)}){hint}")
 
     def build(self, node: ast.AST, depth: int) -> sp.Expr:
         if depth > MAX_DEPTH:
@@ -206,9 +270,9 @@ class _Builder:
                 return self.power(node, left, right)
             op = _BINOPS.get(type(node.op))
             if isinstance(node.op, ast.BitXor):
-                raise ExpressionError(
-                    f"{self.field}: the operator ^ (BitXor) is not allowed (col {node.col_offset + 1}); "
-                    "write a power with ** (x1**2)"
+                # not the node's operands: ^ binds more loosely than + in Python ("x1^2 + 1" is x1^(2 + 1))
+                raise self.fail(
+                    node, "the operator ^ (BitXor)", f"; write a power with **: {_shorten(self.text.replace('^', '**'))!r}"
                 )
             if op is None:
                 raise self.fail(node, f"the operator {type(node.op).__name__}")
@@ -217,7 +281,8 @@ class _Builder:
             return op(left, right)
         if isinstance(node, ast.Call):
             return self.call(node, depth)
-        raise self.fail(node, f"{type(node).__name__} syntax")
+        what, hint = _SYNTAX.get(type(node), (f"{type(node).__name__} syntax", ""))
+        raise self.fail(node, what, hint)
 
     def name(self, node: ast.Name) -> sp.Expr:
         ident = node.id

@@ -122,6 +122,7 @@ def test_trajectories_do_not_depend_on_the_thread_count(threads, parallel_from):
         assert res.status == sim.Status.OK
         runs.append(res)
     a, b = runs
+    assert (a.metrics()["threads"], b.metrics()["threads"]) == (1, threads)  # recorded in result.json
     assert a.rhs_evaluations == b.rhs_evaluations and a.steps == b.steps and a.rebuilds == b.rebuilds > 3
     for name in ("X", "V", "H", "lyapunov"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
@@ -225,11 +226,15 @@ def test_the_default_list_radius_is_1_25_r_for_a_c_step_and_r_n_for_a_python_ste
     assert list_radius(gains, replace(st, list_radius=0.5), 10, c_step=False) == 0.5
 
 
-@pytest.mark.parametrize(("method", "radius"), [("auto", 0.375), ("dopri5", 0.375), ("rkc", 0.375), ("dopri5-scipy", 0.6)])
-def test_a_run_records_the_list_radius_its_step_used(method, radius):
+@pytest.mark.parametrize(
+    ("method", "radius"), [("auto", 0.375), ("dopri5", 0.375), ("rkc", 0.375), ("multirate", 0.375), ("dopri5-scipy", 0.6)]
+)
+def test_a_run_records_the_list_radius_and_threads_its_step_used(method, radius):
     sets = ["robots.count=6", "simulation.duration=0.05", f"simulation.method={method}"]
-    res = sim.simulate(load_scenario("paper-circle", sets).setup())
+    res = sim.simulate(load_scenario("paper-circle", [*sets, "simulation.threads=2"]).setup())
     assert res.status == sim.Status.OK and res.metrics()["neighbour_list_radius"] == radius
+    # the threads the whole-step C was given; a step in Python has none of its own
+    assert res.metrics()["threads"] == (None if method == "dopri5-scipy" else 2)
 
 
 def test_dopri5_off_the_compiled_backend_is_scipys_and_is_recorded_so():

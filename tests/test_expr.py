@@ -43,6 +43,35 @@ def test_a_sign_apart_from_its_operand_after_a_power_is_a_missing_exponent(text,
     assert f"reads as {reads}" in str(err.value)
 
 
+@pytest.mark.parametrize(
+    ("text", "said"),
+    [
+        # the column is the operator's or comma's, counted from 1 in the text as written
+        ("x1^2 + x2^2 - 1", "the operator ^ (BitXor) is not allowed (col 3); write a power with **: 'x1**2 + x2**2 - 1'"),
+        ("(x1 + 1)^2", "(col 9); write a power with **: '(x1 + 1)**2'"),
+        ("x1**2 + x2**2 - 1,", "a comma (a tuple) is not allowed (col 18)"),
+        ("x1**2 + x2**2 - 1 <= 0", "a comparison is not allowed (col 19); write the objective f alone"),
+        ("x1 % 2", "the operator Mod is not allowed (col 4)"),
+        (
+            "x1**2 + x2**2 -- 1",
+            "expected one operator at col 15, got '--', which reads as '+'; write + if that is meant, or - (-1)",
+        ),
+        ("x1 +- (x2 + 1)", "got '+-', which reads as '-'; write - if that is meant, or + (-(x2 + 1))"),
+    ],
+)
+def test_a_refusal_points_at_the_operator_and_says_what_to_write(text, said):
+    with pytest.raises(ExpressionError) as err:
+        parse_expression(text, NAMES, field="objective[1].expr")
+    assert str(err.value).startswith("objective[1].expr: ") and said in str(err.value), str(err.value)
+
+
+def test_a_sign_after_an_operator_with_a_space_between_is_the_sign_it_says():
+    # "x1 - -1" and "x1 - (-1)" are x1 + 1 as written: only two operators side by side are refused
+    assert parse_expression("x1 - -1", NAMES) == X1 + 1
+    assert parse_expression("x1 - (-1)", NAMES) == X1 + 1
+    assert parse_expression("x1 * -x2", NAMES) == -X1 * X2
+
+
 def test_a_negative_exponent_written_as_such_is_one():
     assert parse_expression("x1**-1", NAMES) == 1 / X1
     assert parse_expression("x1 ** -2 + x2**(-1)", NAMES) == X1**-2 + 1 / X2
@@ -57,8 +86,8 @@ def test_a_negative_exponent_written_as_such_is_one():
         ("lambda: 1", "Lambda syntax"),
         ("'abc'", "literal 'abc'"),
         ("[x1 for x1 in (1, 2)]", "ListComp syntax"),
-        ("x1 if x2 else 0", "IfExp syntax"),
-        ("x1 < 2", "Compare syntax"),
+        ("x1 if x2 else 0", "'if ... else' is not allowed"),
+        ("x1 < 2", "a comparison is not allowed"),
         ("x1 // 2", "FloorDiv"),
         ("x1 @ x2", "MatMult"),
         ("sin(x=1)", "keyword argument"),

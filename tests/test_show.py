@@ -48,7 +48,8 @@ def test_x3_in_a_2d_design_names_the_dimension_and_caret_suggests_power():
     ):
         parse_expression("x1**2 + x3**2 - 1", names, field="region.expr")
     with pytest.raises(
-        ExpressionError, match=r"region.expr: the operator \^ \(BitXor\) is not allowed \(col 1\); write a power with \*\*"
+        ExpressionError,
+        match=r"region.expr: the operator \^ \(BitXor\) is not allowed \(col 3\); write a power with \*\*: 'x1\*\*2 - 1'$",
     ):
         parse_expression("x1^2 - 1", names, field="region.expr")
     with pytest.raises(ExpressionError, match=r"unknown name 'y'; expected one of"):

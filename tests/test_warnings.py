@@ -294,6 +294,22 @@ def test_the_outside_start_that_diverges_says_which_robot_and_what_to_change(tmp
     assert "at the last saved sample, t = 0 s;" in capsys.readouterr().out
 
 
+def test_a_step_budget_spent_in_tiny_steps_says_which_robot_and_what_to_change():
+    """From a trial: a rounded rectangle with α = 1e5 spent its budget by t = 3.6e-7 s and the
+    reason named nobody.  The same account as a collapse, and the budget as one more remedy:
+    superellipse-outside (12 robots 0.8 m outside a quartic), α = 1e3, 300 steps."""
+    sets = ["simulation.duration=1e-3", "controller.alpha=1e3", "simulation.max_steps=300", "simulation.method=dopri5"]
+    res = sim.simulate(load_scenario(str(EXAMPLES / "superellipse-outside.toml"), sets).setup())
+    assert res.status == "failed" and res.reason.startswith("step budget exhausted: 300 step attempts ("), res.reason
+    said = re.search(r"fastest robot (\d+): local rate (\S+) 1/s", res.reason)
+    assert said, res.reason
+    # the rate is a stability estimate: 3.3/rate is about the step DOPRI5 can take, and 300
+    # such steps do not reach t = 1 ms (why the budget ran out)
+    assert 300 * 3.3 / float(said.group(2)) < 1e-3
+    assert 1 <= int(said.group(1)) <= 12 and "controller.alpha" in res.reason
+    assert res.reason.endswith("; or a larger simulation.max_steps (now 300)")
+
+
 @pytest.mark.parametrize("method", ["dopri5", "dopri5-scipy"])
 def test_a_step_that_dips_below_the_floor_to_pass_a_jump_goes_on(method):
     """The superellipse example at rtol 1e-10: at t = 8.5 µs a robot's step must pass a jump of

@@ -1252,7 +1252,7 @@ def steady_state(ctx: Context) -> Check:
         ("Δ_i → 0", "max", float(np.max(delta)), 0.05, np.where(delta > 0.05)[0]),
         ("ẋ_i − w(x_i) → 0" if motion.feedforward else "Δẋ_i → 0", "max", float(np.max(verr)), 0.1, np.where(verr > 0.1)[0]),
         (
-            f"inside, to {INSIDE_TOL * 1e3:g} mm (distance to the region along −∇f_l; max f_l {np.max(fmax):.3g})",
+            f"inside, to {INSIDE_TOL * 1e3:g} mm (distance to the region, sim.distance; max f_l {np.max(fmax):.3g})",
             "max",
             float(np.max(outside)),
             INSIDE_TOL,
