@@ -13,8 +13,9 @@ projection), so every term stays below V(0) for the whole run:
 
 The f_l bounds together confine every robot to E = ∩_l {f_l ≤ f̄_l}; how far E reaches
 outside the region is measured on a grid (its spacing added, so it errs on the safe
-side).  The bounds need V non-increasing, which the derivation gives unless the region
-scales, or rotates without its motion fed forward (moving_region_identity's left-over
+side; in the world's metres, times max_t ‖A(t)⁻¹‖ = s).  The bounds need V non-increasing,
+which the derivation gives unless the region scales (fed forward: unless it shrinks during
+the run), or rotates without its motion fed forward (moving_region_identity's left-over
 terms): then nothing is certified, and :class:`Certificate` says why.
 """
 
@@ -28,6 +29,7 @@ import numpy as np
 import sympy as sp
 from scipy.spatial import cKDTree
 from swarmshape.symbolic import Controller, Gains, body_symbols
+from swarmshape.symbolic.motion import GROWTH_SAMPLES
 from swarmshape.symbolic.potentials import D, F
 
 from swarmshape import codegen
@@ -104,11 +106,20 @@ class Certificate:
         }
 
 
-def premise(ctrl: Controller) -> str:
-    """Why V may increase for this design ('' when the derivation gives V̇ ≤ (29) ≤ 0)."""
+def premise(ctrl: Controller, duration: float | None = None) -> str:
+    """Why V may increase for this design ('' when the derivation gives V̇ ≤ (29) ≤ 0).
+
+    With ``duration``, over a run of that length: a scaling region fed forward leaves
+    V̇ = (29) + γ k_p (ṡ/s) Σ_pairs Q′(d_ij) d_ij (docs/theory.md §7, the paper's Q giving
+    −2 γ k_p k_ij (ṡ/s) Σ max(0, g_ij) d_ij²), each term ≤ 0 while ṡ ≥ 0 since Q′ ≤ 0 on
+    (0, r) (which ``derive`` requires), so a region that grows over the whole run
+    (:meth:`~swarmshape.symbolic.Motion.grows_over`) keeps V̇ ≤ (29) ≤ 0.
+    """
     m = ctrl.motion
     if m.scale != 1 and not sp.diff(m.scale, ctrl.t).is_zero:
         if m.feedforward:  # the region's part cancels; the pairs' (verify's SCALING_TERM) is left
+            if duration is not None and m.grows_over(duration):
+                return ""
             return "the region scales: (29) keeps a left-over term where pairs overlap, V may increase while it shrinks"
         return "the region scales: (29) keeps a left-over term, V may increase"
     # a region symmetric about its rotation (a circle turning about its centre) leaves no term:
@@ -176,7 +187,7 @@ def certify(
         With ``applies`` False (and no bounds) when the design's V may increase.
     """
     V0 = float(lyapunov[0]) if len(lyapunov) else float("nan")
-    why = premise(controller) or _outside_bounds(controller, swarm)
+    why = premise(controller, float(times[-1]) if len(times) else None) or _outside_bounds(controller, swarm)
     if why or not math.isfinite(V0):
         if not why:
             why = "V(0) is not finite: an f_l is not defined where a robot starts" if len(lyapunov) else "no samples"
@@ -187,7 +198,8 @@ def certify(
     objective = _objective_values(controller)
     reached, outside = _reach(controller, objective, times, X)
     observed = _observed_outside(controller, times, X, outside)
-    to_world = float(np.linalg.norm(np.linalg.inv(controller.motion.body_map_at(float(times[0]))), 2))
+    # ‖A(t)⁻¹‖₂ = s(t): constant, or growing (the premise's cases), so its largest is at a sample's end
+    to_world = max(float(np.linalg.norm(np.linalg.inv(controller.motion.body_map_at(float(t))), 2)) for t in times[[0, -1]])
     to_world = 1.0 if abs(to_world - 1.0) < 1e-12 else to_world  # a rotation's, to rounding
     bounds = [
         *_objective_bounds(controller, fbar, reached),
@@ -197,7 +209,17 @@ def certify(
         _pair_bound(controller, values, gains, V0, min_distance),
         _lyapunov_bound(V0, lyapunov),
     ]
-    return Certificate(lyapunov_initial=V0, applies=True, reason="V(t) ≤ V(0): V̇ ≤ (29) ≤ 0", bounds=tuple(bounds))
+    reason = "V(t) ≤ V(0): V̇ ≤ (29) ≤ 0"
+    if controller.motion.scales:
+        reason += (
+            f" (the region grows over [0, {float(times[-1]):g}] s, ṡ ≥ 0 {_growth_how(controller)}: the pairs' "
+            "left-over term, fed forward, is ≤ 0)"
+        )
+    return Certificate(lyapunov_initial=V0, applies=True, reason=reason, bounds=tuple(bounds))
+
+
+def _growth_how(ctrl: Controller) -> str:
+    return "proved" if ctrl.motion.scale.diff(ctrl.t).is_nonnegative else f"at {GROWTH_SAMPLES:,} times, sampled"
 
 
 def _lyapunov_bound(V0: float, lyapunov: np.ndarray) -> Bound:

@@ -108,7 +108,7 @@ def run_warnings(
         near_collisions(times, X, min_distance, gains.r),
         estimate_drift(controller, H, times),
         outside_at_end(controller, t_end, X[-1]) if completed else None,
-        lyapunov_increase(times, lyapunov, premise(controller)) if lyapunov is not None else None,
+        lyapunov_increase(times, lyapunov, premise(controller, t_end)) if lyapunov is not None else None,
     ]
     return tuple(w for w in found if w is not None)
 

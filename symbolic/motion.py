@@ -129,6 +129,10 @@ def _as_expr(value: object, field: str) -> sp.Expr:
     return sp.Integer(value) if isinstance(value, int) else sp.Rational(repr(value))
 
 
+#: Times on [0, T] at which :meth:`Motion.grows_over` samples ṡ(t) ≥ 0.
+GROWTH_SAMPLES = 10_001
+
+
 @dataclass(frozen=True)
 class Motion:
     """Rotation angle(t) (about ``axis`` in 3D) and scale(t) of the region, remark (33).
@@ -178,6 +182,18 @@ class Motion:
     @property
     def scales(self) -> bool:
         return not self.scale.is_number
+
+    def grows_over(self, duration: float) -> bool:
+        """Whether the scale never decreases on [0, duration]: ṡ(t) ≥ 0 where SymPy proves it
+        (a rate it knows non-negative), else at :data:`GROWTH_SAMPLES` evenly spaced times
+        (sampled, not proved; a non-finite rate there is not growth)."""
+        rate = self.scale.diff(TIME)
+        if rate.is_nonnegative:
+            return True
+        ts = np.linspace(0.0, float(duration), GROWTH_SAMPLES)
+        with np.errstate(all="ignore"):
+            values = np.asarray(sp.lambdify(TIME, rate, modules="numpy")(ts), dtype=float) * np.ones_like(ts)
+        return bool(np.all(np.isfinite(values)) and np.all(values >= 0))
 
     @property
     def body_map(self) -> sp.Matrix:

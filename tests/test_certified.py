@@ -186,3 +186,44 @@ def test_a_constant_scale_bounds_the_distance_in_the_world():
     top = b["f_1"].observed
     assert top > 0  # robots start near the boundary and overshoot it: the case is not vacuous
     assert h.observed == pytest.approx(s * (math.sqrt(R**2 + top) - R), rel=1e-9)
+
+
+def _scaling_run(scale: sp.Expr) -> sim.Result:
+    ctrl = S.derive(S.circle(1.5), motion=S.Motion(2, scale=scale, feedforward=True))
+    setup = sim.Setup(
+        name="scaling", controller=ctrl, gains=gains(), count=30, estimate=(1.0, 0.5), initial="inside",
+        initial_velocity="path", seed=0, alpha=np.full(30, 70.0), settings=sim.Settings(duration=10.0),
+    )  # fmt: skip
+    return sim.simulate(setup)
+
+
+def test_a_growing_region_fed_forward_is_certified_and_a_shrinking_one_is_not():
+    """Fed forward, V̇ = (29) + γ k_p (ṡ/s) Σ_pairs Q′(d) d (docs/theory.md §7), with Q′ ≤ 0:
+    below (29) while the region grows, above it where pairs overlap while it shrinks.  30
+    robots r apart in the paper's circle, estimates exact, at the path's velocity: V(0) is
+    ½ Σ ‖(ṡ/s)(x_i − x_o)‖² (s_i = ẋ_i − w(x_i) + Δ_i, w the material velocity) alone."""
+    t = S.TIME
+    shrink = _scaling_run(1 / (1 + t / 5))  # to a third: 30 robots in room for about 12 at r
+    assert not shrink.certified.applies and "while it shrinks" in shrink.certified.reason
+    # the premise is what stands between the bounds and this run: V climbs far past V(0)
+    assert shrink.lyapunov.max() > 5 * shrink.lyapunov[0]
+
+    s_end, R = 3.0, 1.5
+    grow = _scaling_run(1 + t / 5)  # to 3 times
+    cert = grow.certified
+    assert cert.applies and "the region grows over [0, 10] s, ṡ ≥ 0 proved" in cert.reason, cert.reason
+    assert not cert.broken and np.all(np.diff(grow.lyapunov) <= 1e-9 * grow.lyapunov[0])
+    b = _bounds(grow)
+    # E in the body frame is |z|² ≤ R² + f̄; in the world s(t) times as far out, largest at T
+    fbar = math.sqrt(2 * cert.lyapunov_initial / 70.0)
+    assert b["f_1"].bound == pytest.approx(fbar, rel=1e-10)
+    exact = s_end * (math.sqrt(R**2 + fbar) - R)
+    assert exact <= b["distance outside the region"].bound <= exact + s_end * 0.06
+
+
+def test_growth_is_proved_where_sympy_can_and_sampled_elsewhere():
+    t = S.TIME
+    assert S.Motion(2, scale=1 + t / 5, feedforward=True).grows_over(10.0)
+    wave = S.Motion(2, scale=1 + sp.sin(t) / 2, feedforward=True)  # ṡ = cos(t)/2: < 0 past π/2
+    assert wave.grows_over(1.5) and not wave.grows_over(1.6)
+    assert not S.Motion(2, scale=1 / (1 + t), feedforward=True).grows_over(1.0)
