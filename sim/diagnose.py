@@ -12,6 +12,7 @@ which robot was fastest and why, and what a user can change.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from functools import lru_cache
@@ -47,6 +48,7 @@ class WarningKind(StrEnum):
     ESTIMATE_DRIFT = "estimate_drift"  #: θ̂ far beyond its initial distance from θ
     OUTSIDE_AT_END = "outside_at_end"  #: robots more than 1 mm outside at the last sample
     LYAPUNOV_INCREASE = "lyapunov_increase"  #: V rose between samples by more than LYAPUNOV_RISE
+    EXPLOSIVE_START = "explosive_start"  #: most of the run's evaluations went to its first moments
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -72,6 +74,7 @@ def run_warnings(
     completed: bool = True,
     lyapunov: np.ndarray | None = None,
     spacing: float | None = None,
+    evaluations: Sequence[int] | None = None,
 ) -> tuple[RunWarning, ...]:
     """Every warning the saved samples of a run give, in the order of :class:`WarningKind`.
 
@@ -94,6 +97,9 @@ def run_warnings(
         V (23) at the samples (S,), if it is to be checked (:func:`lyapunov_increase`).
     spacing
         The closest distance the start placed the robots at, said with an over-capacity warning.
+    evaluations
+        RHS evaluations so far at each sample (S,), if the run's cost is to be looked at
+        (:func:`explosive_start`).
 
     Returns
     -------
@@ -109,8 +115,57 @@ def run_warnings(
         estimate_drift(controller, H, times),
         outside_at_end(controller, t_end, X[-1]) if completed else None,
         lyapunov_increase(times, lyapunov, premise(controller, t_end)) if lyapunov is not None else None,
+        explosive_start(controller, times, evaluations, lyapunov) if evaluations is not None else None,
     ]
     return tuple(w for w in found if w is not None)
+
+
+#: A run is said to start explosively when more than this share of its RHS evaluations went to
+#: the samples up to EXPLOSIVE_WINDOW of its duration (and it took EXPLOSIVE_MIN evaluations at least).
+EXPLOSIVE_SHARE = 2 / 3
+EXPLOSIVE_WINDOW = 0.05
+EXPLOSIVE_MIN = 500_000
+
+
+def explosive_start(
+    controller: Controller, times: np.ndarray, evaluations: Sequence[int], lyapunov: np.ndarray | None = None
+) -> RunWarning | None:
+    """A warning when most of a run's cost went to its first moments (an outside start whose
+    region term sweeps the estimates: README, outside starts), with the design's remedies.
+
+    Looked at up to the first sample at or after :data:`EXPLOSIVE_WINDOW` of the run's
+    duration; said when that share is above :data:`EXPLOSIVE_SHARE` of at least
+    :data:`EXPLOSIVE_MIN` evaluations.
+    """
+    ev = np.asarray(evaluations, dtype=float)
+    if len(ev) < 3 or len(ev) != len(times):
+        return None
+    total = ev[-1] - ev[0]
+    T = float(times[-1] - times[0])
+    k = int(np.searchsorted(times, times[0] + EXPLOSIVE_WINDOW * T))
+    if not (total >= EXPLOSIVE_MIN and 0 < k < len(ev) - 1):
+        return None
+    early = ev[k] - ev[0]
+    if not early > EXPLOSIVE_SHARE * total:
+        return None
+    remedies = []
+    if any(isinstance(o.potential, str) and o.potential == "paper" for o in controller.region.objectives):
+        remedies.append(
+            'a region potential of bounded slope ([[objective]] potential = "bounded": a pull of at most '
+            "α k |∇f| however far out; docs/theory.md §8)"
+        )
+    remedies += ["a start nearer the region", "a smaller controller.alpha or controller.L"]
+    if not controller.bounds:
+        remedies.append("bounds on the estimates ([robots] bounds: the adaptation sweeps them there)")
+    v0 = f" (V(0) = {lyapunov[0]:.3g})" if lyapunov is not None and len(lyapunov) and np.isfinite(lyapunov[0]) else ""
+    return RunWarning(
+        kind=WarningKind.EXPLOSIVE_START,
+        message=(
+            f"{100 * early / total:.3g} % of the RHS evaluations ({int(early):,} of {int(total):,}) went to the first "
+            f"{float(times[k] - times[0]):g} s of {T:g} s: an explosive start{v0}, which every method, a stiff one too, "
+            f"resolves in tiny steps; remedies: {', '.join(remedies[:-1])}, or {remedies[-1]}"
+        ),
+    )
 
 
 #: Relative rise of V between consecutive samples above which a run is warned about.

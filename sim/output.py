@@ -358,11 +358,12 @@ def write_outputs(result: Result, out_dir: Path, animate: bool = False, scenario
         payload["scenario_table"] = scenario_raw
 
     def save_npz(p: Path) -> None:
+        cost = {} if result.sample_evaluations is None else {"rhs_evaluations": result.sample_evaluations}
         with open(p, "wb") as fh:
             np.savez_compressed(
                 fh, times=result.times, positions=result.X, velocities=result.V, estimates=result.H,
                 lyapunov=result.lyapunov, vdot_closed_form=result.vdot, force_sum=result.force_sum,
-                min_pair_distance=result.min_distance,
+                min_pair_distance=result.min_distance, **cost,
             )  # fmt: skip
 
     def png(make: Callable[[Result], Figure]) -> bytes:

@@ -222,6 +222,7 @@ class Result:
     integration_wall_s: float
     list_radius: float | None = None  # the neighbour list's radius the run used (Settings.list_radius), m
     threads: int | None = None  # threads the whole-step C was given (Settings.threads); None: a step in Python
+    sample_evaluations: np.ndarray | None = field(default=None, repr=False)  # RHS evaluations so far at each sample
     total_wall_s: float = 0.0
     controller: Controller | None = field(default=None, repr=False)
     gains: Gains | None = field(default=None, repr=False)
@@ -415,7 +416,7 @@ def _run(setup, problem, method, st, fault, steps, interrupt, progress, vdot_int
         solver = _make_solver(method, _make_rhs(problem, fault, vdot_integral), problem.flat, setup.gains.r, st)
         solver.set_solout(_make_solout(steps, fault, interrupt, st, floor=method == "dopri5-scipy"))
         solver.set_initial_value(problem.y0, 0.0)
-        integration = _integrate(solver, problem.y0, _output_grid(st), steps, fault, st, progress)
+        integration = _integrate(solver, problem.y0, _output_grid(st), steps, fault, st, progress, problem.flat)
     interrupt.second_passes = True  # the integration has ended: a second SIGINT goes through
     budget = steps.status == Status.FAILED and steps.reason.startswith(BUDGET_SPENT)
     if (steps.status == Status.DIVERGED or budget) and not fault.hit:
@@ -633,11 +634,14 @@ class _Integration:
     wall_s: float = 0.0
     stiff_restarts: int = 0
     below_floor: int = 0  # step attempts below min_step (whole-step DOPRI5, RKC; scipy's dopri5: accepted steps)
+    evaluations: list[int] = field(default_factory=list)  # RHS evaluations so far, at each saved sample
 
 
-def _integrate(solver, y0: np.ndarray, grid: list[float], steps: _Steps, fault: _Fault, st: Settings, progress) -> _Integration:
+def _integrate(
+    solver, y0: np.ndarray, grid: list[float], steps: _Steps, fault: _Fault, st: Settings, progress, flat: FlatRHS
+) -> _Integration:
     """Integrate from one output time to the next, saving each, until the end or a stop."""
-    out = _Integration(times=[0.0], states=[y0.copy()])
+    out = _Integration(times=[0.0], states=[y0.copy()], evaluations=[flat.evaluations])
     for T in grid[1:]:
         steps.target = T
         t0 = time.perf_counter()
@@ -656,6 +660,7 @@ def _integrate(solver, y0: np.ndarray, grid: list[float], steps: _Steps, fault: 
             break
         out.times.append(T)
         out.states.append(y.copy())
+        out.evaluations.append(flat.evaluations)
         out.t_end = T
         if progress is not None:
             progress(T)
@@ -668,7 +673,7 @@ def _integrate_compiled(
     st: Settings, progress,
 ) -> _Integration:  # fmt: skip
     """:func:`_integrate` for :class:`sim.dopri5.CompiledDopri5` and :class:`sim.multirate.CompiledMultirate`: one C call per output time."""
-    out = _Integration(times=[0.0], states=[solver.y.copy()])
+    out = _Integration(times=[0.0], states=[solver.y.copy()], evaluations=[problem.flat.evaluations])
     for T in grid[1:]:
         t0 = time.perf_counter()
         code = solver.advance(T)
@@ -688,6 +693,7 @@ def _integrate_compiled(
             break
         out.times.append(T)
         out.states.append(solver.y_out.copy())
+        out.evaluations.append(problem.flat.evaluations)
         out.t_end = T
         if progress is not None:
             progress(T)
@@ -848,6 +854,7 @@ def _collect(
         rebuilds=problem.flat.rebuilds,
         list_radius=problem.flat.neighbours.rN,
         threads=getattr(solver, "threads_used", None),
+        sample_evaluations=np.asarray(run.evaluations, dtype=np.int64),
         integration_wall_s=run.wall_s,
         total_wall_s=time.perf_counter() - wall0,
         controller=setup.controller,
@@ -869,6 +876,7 @@ def _collect(
             completed=steps.status == Status.OK,
             lyapunov=series["lyapunov"],
             spacing=problem.spacing,
+            evaluations=run.evaluations,
         ),
         certified=certified,
     )

@@ -209,9 +209,13 @@ def test_paper_circle_outside_states_what_is_reached():
         others = np.sort(dist[(dist > 1e-3)])[:6]
         ring.append(np.mean((others > r * math.sqrt(2 / 3)) & (others < r)))
     assert np.median(ring) >= 5 / 6
-    # What the status does not say, the warnings do: the pairs and the drift, not capacity.
+    # What the status does not say, the warnings do: the pairs, the drift and the cost of the
+    # start (about 3/4 of the evaluations before t = 1 s), not capacity.
     kinds = {w.kind for w in res.warnings}
-    assert {"near_collision", "estimate_drift"} <= kinds and "over_capacity" not in kinds
+    assert {"near_collision", "estimate_drift", "explosive_start"} <= kinds and "over_capacity" not in kinds
+    ev = res.sample_evaluations  # cumulative, at the samples
+    k = int(np.searchsorted(res.times, 1.0))
+    assert ev[0] <= ev[k] and (ev[k] - ev[0]) > 2 / 3 * (ev[-1] - ev[0]) and ev[-1] == res.rhs_evaluations
     # The drag state at the end: |ẋ_r| small beside |ẋ_o|, Δ carrying the motion.
     design = codegen.build(res.controller, res.gains)
     pi, pj = both_orders(pairs_within(res.X[-1], res.gains.rN))
@@ -294,7 +298,9 @@ def test_simulate_writes_every_file(tmp_path):
     assert keys <= set(m) and m["status"] == "ok" and m["robots"] == 30 and m["duration"] == 1.0
     with np.load(out / "trajectory.npz") as d:
         assert d["positions"].shape == (21, 30, 2) and d["estimates"].shape == (21, 30, 2)
-        assert set(d.files) >= {"times", "positions", "velocities", "estimates", "lyapunov"}
+        assert set(d.files) >= {"times", "positions", "velocities", "estimates", "lyapunov", "rhs_evaluations"}
+        ev = d["rhs_evaluations"]  # the cost so far at each sample: from 0, never falling, to the run's count
+        assert ev.shape == (21,) and ev[0] == 0 and np.all(np.diff(ev) >= 0) and ev[-1] == m["rhs_evaluations"]
     assert (out / "snapshots.png").read_bytes()[:4] == b"\x89PNG"
     assert (out / "animation.gif").read_bytes()[:3] == b"GIF"
 

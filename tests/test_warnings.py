@@ -18,6 +18,7 @@ from swarmshape.sim.diagnose import (
     WarningKind,
     distance_outside,
     estimate_drift,
+    explosive_start,
     lyapunov_increase,
     over_capacity,
     region_capacity,
@@ -292,6 +293,36 @@ def test_the_outside_start_that_diverges_says_which_robot_and_what_to_change(tmp
     assert 'robots.initial = "inside"' in reason and "controller.alpha" in reason and "controller.L" in reason
     # The summary's metrics are those of the last saved sample, and it says so.
     assert "at the last saved sample, t = 0 s;" in capsys.readouterr().out
+
+
+def test_an_explosive_start_is_said_with_the_designs_remedies():
+    """explosive_start on made-up counts: 21 samples over 1 s, the window 5 % of it ends at the
+    first sample (0.05 s); 900,000 there of 900,000 + 19 · 5,000 = 995,000 is 90.45 % > 2/3."""
+    ctrl = S.derive(S.circle(1.5))
+    times = np.linspace(0.0, 1.0, 21)
+    ev = np.concatenate([[0], 900_000 + 5_000 * np.arange(20)]) + 7  # a count that did not start at 0
+    w = explosive_start(ctrl, times, ev, np.full(21, 4.0e9))
+    assert w is not None and w.kind == "explosive_start"
+    assert w.message.startswith("90.5 % of the RHS evaluations (900,000 of 995,000) went to the first 0.05 s of 1 s: ")
+    assert "(V(0) = 4e+09)" in w.message and 'potential = "bounded"' in w.message and "[robots] bounds" in w.message
+    # 60 % (1.8 of 3 million) is not more than 2/3; 99,500 evaluations in all are not worth a warning
+    assert explosive_start(ctrl, times, np.concatenate([[0], np.linspace(1.8e6, 3e6, 20)]), None) is None
+    assert explosive_start(ctrl, times, ev // 10, None) is None
+    # a design with the remedies already in it is not told to take them
+    bounded = S.Region((S.Objective(S.circle(1.5).objectives[0].expr, 2, 1.0, potential="bounded"),), "circle")
+    told = explosive_start(S.derive(bounded, bounds={"M": (0.1, 10.0)}), times, ev, None).message
+    assert "potential" not in told and "[robots] bounds" not in told and "a start nearer the region" in told
+
+
+def test_an_explosive_start_through_a_run_and_a_bounded_potential_that_removes_it():
+    """superellipse-outside (12 robots 0.8 m outside a quartic, T = 3 s): 97 % of 1.6 million
+    evaluations in its first 0.15 s; with the bounded potential the start is mild."""
+    res = sim.simulate(load_scenario(str(EXAMPLES / "superellipse-outside.toml")).setup())
+    said = _by_kind(res)[WarningKind.EXPLOSIVE_START]
+    share = float(re.match(r"(\S+) % of the RHS evaluations", said).group(1))
+    assert share > 90 and "went to the first 0.15 s of 3 s" in said, said
+    mild = sim.simulate(load_scenario(str(EXAMPLES / "superellipse-outside.toml"), ["objective.1.potential=bounded"]).setup())
+    assert WarningKind.EXPLOSIVE_START not in _by_kind(mild) and mild.rhs_evaluations < res.rhs_evaluations / 5
 
 
 def test_a_step_budget_spent_in_tiny_steps_says_which_robot_and_what_to_change():
