@@ -340,7 +340,8 @@ def _distance_outside(ctrl: Controller, values, fbar, start: np.ndarray, observe
     """How far E = ∩ {f_l ≤ f̄_l} reaches outside the region, on a grid (plus its diagonal).
 
     E is found in the body frame z = A(x − x_o); ``to_world`` = ‖A⁻¹‖₂ turns its distance into
-    the world's (exactly for A = Rᵀ/s: the premise leaves only a constant scale s).
+    the world's: exactly s for A = Rᵀ/s, and the largest s(t) of the run where the region
+    grows (the premise leaves a constant scale or a growing one), so it holds at every t.
     """
     quantity = "distance outside the region"
     if any(f is None for f in fbar):

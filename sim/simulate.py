@@ -422,7 +422,7 @@ def _run(setup, problem, method, st, fault, steps, interrupt, progress, vdot_int
     if (steps.status == Status.DIVERGED or budget) and not fault.hit:
         steps.reason = _explain_collapse(steps.reason, problem, setup, solver)
         if budget:  # a budget spent in tiny steps is a collapse that the budget stopped first
-            steps.reason += f"; or a larger simulation.max_steps (now {st.max_steps:g})"
+            steps.reason += f"; or a larger simulation.max_steps (now {int(st.max_steps)})"
     return _collect(setup, problem, integration, steps, method, solver, wall0, vdot_integral)
 
 
