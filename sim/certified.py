@@ -34,7 +34,7 @@ from swarmshape.symbolic.potentials import D, F
 
 from swarmshape import codegen
 
-from .distance import distance_outside
+from .distance import body_distance
 from .neighbours import both_orders, pairs_within
 
 #: An observed value may exceed its bound by this fraction (integration error in V(t) ≤ V(0)).
@@ -196,8 +196,8 @@ def certify(
     alpha_min = float(np.min(swarm.alpha))
     fbar = [_inverse_increasing(_potential(P, values), V0 / (alpha_min * gains.kp)) for P in _region_potentials(controller)]
     objective = _objective_values(controller)
-    reached, outside = _reach(controller, objective, times, X)
-    observed = _observed_outside(controller, times, X, outside)
+    reached, outside, scale = _reach(controller, objective, times, X)
+    observed = _observed_outside(controller, outside, scale)
     # ‖A(t)⁻¹‖₂ = s(t): constant, or growing (the premise's cases), so its largest is at a sample's end
     to_world = max(float(np.linalg.norm(np.linalg.inv(controller.motion.body_map_at(float(t))), 2)) for t in times[[0, -1]])
     to_world = 1.0 if abs(to_world - 1.0) < 1e-12 else to_world  # a rotation's, to rounding
@@ -306,20 +306,25 @@ def _body(ctrl: Controller, t: float, x: np.ndarray) -> np.ndarray:
 OUTSIDE_POINTS = 100_000
 
 
-def _reach(ctrl: Controller, values, times, X) -> tuple[np.ndarray, np.ndarray]:
-    """The largest f_l reached, per objective, and (sample, robot) of the robots outside at any sample."""
+def _reach(ctrl: Controller, values, times, X) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The largest f_l reached, per objective; the body positions of robots outside at any
+    sample (the :data:`OUTSIDE_POINTS` farthest by f) and s(t) = ‖A(t)⁻¹‖₂ at their samples."""
     top = np.full(len(ctrl.region.objectives), -np.inf)
-    where, worst = [np.zeros((0, 2), dtype=int)], [np.zeros(0)]
+    outside, scale, worst = [np.zeros((0, ctrl.dimension))], [np.zeros(0)], [np.zeros(0)]
     for k, t in enumerate(times):
-        f = values(_body(ctrl, float(t), X[k]))
+        A = ctrl.motion.body_map_at(float(t))
+        rel = (X[k] - ctrl.path.at(float(t))[0]) @ A.T
+        f = values(rel)
         top = np.maximum(top, f.max(axis=1))
-        out = np.flatnonzero(np.any(f > 0, axis=0))
-        where.append(np.stack([np.full(len(out), k), out], axis=1))
+        out = np.any(f > 0, axis=0)
+        outside.append(rel[out])
+        scale.append(np.full(int(out.sum()), np.linalg.norm(np.linalg.inv(A), 2)))
         worst.append(f.max(axis=0)[out])
-    pts, w = np.concatenate(where), np.concatenate(worst)
+    pts, s, w = np.concatenate(outside), np.concatenate(scale), np.concatenate(worst)
     if len(pts) > OUTSIDE_POINTS:
-        pts = pts[np.argsort(w)[-OUTSIDE_POINTS:]]
-    return top, pts
+        keep = np.argsort(w)[-OUTSIDE_POINTS:]
+        pts, s = pts[keep], s[keep]
+    return top, pts, s
 
 
 def _objective_bounds(ctrl: Controller, fbar, reached: np.ndarray) -> list[Bound]:
@@ -401,18 +406,13 @@ def _region_samples(values, pts: np.ndarray, f: np.ndarray, h: float) -> tuple[n
     return inside, h
 
 
-def _observed_outside(ctrl: Controller, times, X, where: np.ndarray) -> float:
+def _observed_outside(ctrl: Controller, outside: np.ndarray, scale: np.ndarray) -> float:
     """The largest distance of a robot from the region at a sample: the run warnings' measure
-    (:func:`~swarmshape.sim.distance.distance_outside`, exact near the boundary, else at most a
-    grid step of the region above), so the certificate and the warnings read the same number."""
-    if not len(where):
+    (:func:`~swarmshape.sim.distance.body_distance`, exact near the boundary, else at most a
+    grid step of the region above), in one batch, times s(t) into the world's metres."""
+    if not len(outside):
         return 0.0
-    where = where[np.argsort(where[:, 0], kind="stable")]
-    samples, first = np.unique(where[:, 0], return_index=True)
-    far = 0.0
-    for k, rows in zip(samples, np.split(where[:, 1], first[1:])):
-        far = max(far, float(np.max(distance_outside(ctrl, float(times[k]), X[k][rows])[1])))
-    return far
+    return float(np.max(body_distance(ctrl.region, outside)[1] * scale))
 
 
 def _s_bound(ctrl: Controller, backend, swarm, gains: Gains, V0: float, times, X, V, H, max_s=None) -> Bound:

@@ -15,17 +15,10 @@ from swarmshape.symbolic.checks import region_values
 
 
 def distance_outside(controller: Controller, t: float, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """max_l f_l of each robot and its distance outside the region at time t.
+    """max_l f_l of each robot and its distance outside the region at time t (world positions).
 
-    0 inside (every f_l ≤ 0).  Outside, an upper bound of the distance, exact where the
-    gradient points at the nearest point (a circle) and within a grid step of it elsewhere:
-    the least of two lengths to a point of the region, each found by bisection along a line
-    (50 halvings),
-    - along −∇_x f_l of the objective that gives the first-order estimate max_l f_l/|∇_x f_l|
-      (2) (∇ by central differences in the body frame z = A(t)(x − x_o(t)), mapped by A(t)
-      (33)), doubling from that estimate, when that line reaches the region;
-    - along the segment to the nearest of the region's grid points (:func:`region_points`),
-      which always does.
+    :func:`body_distance` in the body frame z = A(t)(x − x_o(t)) (33), times s(t) = ‖A(t)⁻¹‖₂:
+    A = Rᵀ/s is a similarity, so world lengths are s times the body's.
 
     Returns
     -------
@@ -33,30 +26,48 @@ def distance_outside(controller: Controller, t: float, X: np.ndarray) -> tuple[n
         max_l f_l (N,) and the distances (N,), m.
     """
     A = controller.motion.body_map_at(t)
-    xo = controller.path.at(t)[0]
-    Z = (X - xo) @ A.T
-    values = region_values(controller.region)
-    h = 1e-6 * max(1.0, geometry(controller.region).bounding_radius)
+    fmax, dist = body_distance(controller.region, (X - controller.path.at(t)[0]) @ A.T)
+    return fmax, dist * float(np.linalg.norm(np.linalg.inv(A), 2))
+
+
+def body_distance(region: Region, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """max_l f_l of each body position and its distance outside the region, in the body frame.
+
+    0 inside (every f_l ≤ 0).  Outside, an upper bound of the distance, exact where the
+    gradient points at the nearest point (a circle) and within a grid step of it elsewhere:
+    the least of two lengths to a point of the region, each found by bisection along a line
+    (50 halvings),
+    - along −∇f_l of the objective that gives the first-order estimate max_l f_l/|∇f_l| (2)
+      (∇ by central differences), doubling from that estimate, when that line reaches the region;
+    - along the segment to the nearest of the region's grid points (:func:`region_points`),
+      which always does.
+
+    Batched: positions of many robots and times at once (the certificate's observed distance).
+    """
+    Z = np.asarray(Z, dtype=float)
+    values = region_values(region)
+    h = 1e-6 * max(1.0, geometry(region).bounding_radius)
     with np.errstate(all="ignore"):
         f = values(Z)
         grads = [(values(Z + h * e) - values(Z - h * e)) / (2 * h) for e in np.eye(Z.shape[1])]
-    G = np.stack(grads, axis=-1) @ A  # (N, m, n): ∇_x f_l = Aᵀ ∇_z f_l, as rows
+    G = np.stack(grads, axis=-1)  # (N, m, n): ∇_z f_l as rows
     norm = np.maximum(np.linalg.norm(G, axis=-1), 1e-300)
     first = np.where(f > 0, f / norm, 0.0)
     dist = np.max(first, axis=1)
     out = np.flatnonzero((dist > 0) & np.all(np.isfinite(f), axis=1))
     if not len(out):
         return np.max(f, axis=1), dist
+    Zo = Z[out]
 
-    def inside(x: np.ndarray) -> np.ndarray:
+    def inside(z: np.ndarray) -> np.ndarray:
         with np.errstate(all="ignore"):
-            return np.all(values((x - xo) @ A.T) <= 0, axis=1)
+            return np.all(values(z) <= 0, axis=1)
 
     def bisect(u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """A length along the unit rows u from X[out] to a point inside, between lo (outside) and hi (inside)."""
+        """A length along the unit rows u from Zo to a point inside, between lo (outside) and hi (inside)."""
         for _ in range(50):
             mid = 0.5 * (lo + hi)
-            ins = inside(X[out] - mid[:, None] * u)
+            ins = inside(Zo - mid[:, None] * u)
             lo, hi = np.where(ins, lo, mid), np.where(ins, mid, hi)
         return hi
 
@@ -70,17 +81,16 @@ def distance_outside(controller: Controller, t: float, X: np.ndarray) -> tuple[n
     # a gradient that vanishes (a robot at the centre of a disk's hole) gives 1e300 and overflows:
     # that line finds nothing, and the segment below answers
     with np.errstate(over="ignore", invalid="ignore"):
-        found = inside(X[out] - hi[:, None] * u)
+        found = inside(Zo - hi[:, None] * u)
         for _ in range(30):  # double until inside: 2^30 times the first-order estimate at most
             if found.all():
                 break
             lo = np.where(found, lo, hi)
             hi = np.where(found, hi, 2 * hi)
-            found = inside(X[out] - hi[:, None] * u)
+            found = inside(Zo - hi[:, None] * u)
         along = np.where(found, bisect(u, lo, hi), np.inf)
-    points, tree = region_points(controller.region)
-    nearest = xo + points[tree.query(Z[out])[1]] @ np.linalg.inv(A).T  # in the world
-    to = X[out] - nearest
+    points, tree = region_points(region)
+    to = Zo - points[tree.query(Zo)[1]]
     length = np.linalg.norm(to, axis=1)
     segment = bisect(to / np.maximum(length, 1e-300)[:, None], np.zeros(len(out)), length)
     dist[out] = np.minimum(along, segment)
