@@ -255,10 +255,11 @@ def test_a_steep_rotating_region_without_feedforward_fails_at_any_state_count(st
 
 def test_an_order_one_left_over_beside_large_terms_fails_vdot_identity():
     """From a trial: a scaling Cassini oval with feedforward leaves the pair term
-    −2 γ k_p k_ij (ṡ/s) Σ_pairs max(0, g_ij)‖x_i − x_j‖² in V̇ − (29): of order 1 (γ = 150,
-    overlaps ~0.1 m, ṡ/s ~ 0.2) at states whose quartic terms reach 1e9. Against max(|V̇|, |(29)|)
-    it read 2.75e-10 at 10 states and passed the 1e-9 tolerance; against the summed terms'
-    magnitude (the scale of their rounding) at 1e-11 it fails, and the sound rotating oval's
+    L = γ k_p (ṡ/s) Σ_pairs Q′(d) d in V̇ − (29): of order 1 (γ = 150, overlaps ~0.1 m,
+    ṡ/s ~ 0.2) at states whose quartic terms reach 1e9. Against max(|V̇|, |(29)|) it read
+    2.75e-10 at 10 states and passed the 1e-9 tolerance.  Now V̇ = (29) + L is the identity
+    checked (to rounding, 1e-16), and L itself must be ≤ 0: the oval's scale 1 + sin(t)/5
+    shrinks on (π/2, 3π/2), so L > 0 there and the check fails; the sound rotating oval's
     1e-16 passes."""
     x1, x2 = S.body_symbols(2)
     a, c = sp.Rational(6, 5), sp.Integer(1)
@@ -270,24 +271,74 @@ def test_an_order_one_left_over_beside_large_terms_fails_vdot_identity():
         ctrl = S.derive(oval, motion=motion)
         ctx = verify.Context(name="o", controller=ctrl, gains=gains(), count=12, alpha=np.full(12, 70.0), states=10, robots=12)
         (vdot,) = verify.run_checks(ctx, only=["vdot_identity"])
+        assert vdot.value < 1e-14, vdot.detail  # (29) + L (L = 0 without scaling) is V̇ to rounding
         if holds:
-            assert vdot.status == "passed" and vdot.value < 1e-14, vdot.detail
+            assert vdot.status == "passed", vdot.detail
         else:
-            assert vdot.status == "failed" and vdot.value > 5 * vdot.tolerance, vdot.detail
+            assert vdot.status == "failed" and vdot.reason.startswith("L > 0 at "), vdot.detail
+            assert float(np.max(vdot.data["scaling"])) > 0.1  # of order 1, as the trial's
 
 
-def test_scaling_with_feedforward_leaves_the_pair_term_and_says_so():
-    """Feedforward removes the region term; scaling with overlapping pairs still breaks (29) by
-    −2 γ k_p k_ij (ṡ/s) Σ_pairs max(0, g_ij)‖x_i − x_j‖², which the check names and evaluates."""
-    ctrl = S.derive(S.ellipse(2.0, 1.0), motion=S.Motion(2, angle=S.TIME / 2, scale=1 + S.TIME / 5, feedforward=True))
-    checks = verify.run_checks(ctx_for(ctrl), only=["vdot_identity", "moving_region_identity"])
+def test_a_growing_region_fed_forward_leaves_a_pair_term_never_positive_and_a_shrinking_one_fails():
+    """Feedforward removes the region term; scaling with overlapping pairs leaves
+    L = γ k_p (ṡ/s) Σ_pairs Q′(d) d in V̇ − (29), which the check names and evaluates: ≤ 0 while
+    the region grows (V̇ ≤ (29) ≤ 0, passed, as with projection), > 0 while it shrinks (failed)."""
+    grow = S.derive(S.ellipse(2.0, 1.0), motion=S.Motion(2, angle=S.TIME / 2, scale=1 + S.TIME / 5, feedforward=True))
+    checks = verify.run_checks(ctx_for(grow), only=["vdot_identity", "moving_region_identity"])
+    for c in checks:
+        assert c.status == "passed", (c.name, c.detail)
     c = checks[1]
+    assert "V̇ = (29) + L with L = γ k_p (ṡ/s) Σ_pairs Q′(d_ij) d_ij" in c.detail and "grows over [0, 10] s" in c.detail
     # Measured: the term reaches 0.23 against a closed form (29) of order 1e6 (γ = 150, α = 70).
+    assert c.value < 1e-12 and c.data["left_over"] > 0.1
+    assert verify.moving_region_note(checks) is None
+    shrink = S.derive(S.ellipse(2.0, 1.0), motion=S.Motion(2, angle=S.TIME / 2, scale=1 - S.TIME / 20, feedforward=True))
+    checks = verify.run_checks(ctx_for(shrink), only=["vdot_identity", "moving_region_identity"])
+    c = checks[1]
     assert c.status == "failed" and c.value > 100 * c.tolerance and c.data["cause"] == "scaling"
-    assert "scaling leaves V̇ = (29) −2 γ k_p k_ij (ṡ/s) Σ_pairs max(0, g_ij) ‖x_i − x_j‖²" in c.detail
+    assert "scaling leaves V̇ = (29) + γ k_p (ṡ/s) Σ_pairs Q′(d_ij) d_ij" in c.detail
     assert _explained(c) < 1e-12 and c.data["left_over"] > 0.1
+    assert checks[0].status == "failed" and checks[0].reason.startswith("L > 0 at ")
     note = verify.moving_region_note(checks)
     assert "`vdot_identity`, `moving_region_identity` fail for one cause" in note and "scaling" in note
+
+
+@pytest.mark.parametrize("pair", ["paper", "barrier"])
+def test_the_scaling_term_is_proved_symbolically_with_the_designs_own_pair_potential(pair):
+    """V̇ − (29) − L ≡ 0 for N = 2 in every activation case, L = γ k_p (ṡ/s) Σ_pairs Q′(d) d
+    written through the design's pair force, for the paper's Q and the barrier (1/d² terms).
+    Without L the identity fails (the numeric checks put L at order 1 beside it), so the proof
+    pins its form and sign; it holds whether the region grows or shrinks (an identity), and
+    vdot_identity judges L's sign."""
+    ctrl = S.derive(S.circle(1.5), motion=S.Motion(2, scale=1 + S.TIME / 5, feedforward=True), pair_potential=pair)
+    ctx = verify.Context(
+        name="s", controller=ctrl, gains=gains(), count=12, alpha=np.full(12, 70.0), states=10, robots=12, symbolic_robots=(2,)
+    )
+    got = {c.name: c for c in verify.run_checks(ctx, only=["symbolic_vdot_identity", "vdot_identity"])}
+    sym, vdot = got["symbolic_vdot_identity"], got["vdot_identity"]
+    assert sym.status == "passed" and "N = 2: all 8 activation cases proved" in sym.detail, sym.detail
+    assert "less L = γ k_p (ṡ/s) Σ_pairs Q′(d_ij) d_ij" in sym.detail
+    L = vdot.data["scaling"]  # never positive while the region grows, and not negligible
+    assert vdot.status == "passed" and np.all(L <= 0) and float(np.min(L)) < -0.05
+
+
+def test_along_a_run_a_growing_region_fed_forward_passes_and_a_shrinking_one_fails():
+    """From a trial: a circle growing 2x in 4 s failed vdot_nonpositive_trajectory at 1.6e-3
+    (tolerance 1e-3) while V never rose: V(t) − V(t_s) = ∫ (29) + L dt with L ≤ 0 is one-sided,
+    as with projection.  Shrinking 2x, L > 0 where pairs overlap and the one-sided check fails."""
+    out = {}
+    for name, scale in [("grow", 1 + S.TIME / 4), ("shrink", 1 - S.TIME / 8)]:
+        ctrl = S.derive(S.circle(1.5), motion=S.Motion(2, scale=scale, feedforward=True))
+        setup = _setup(ctrl, 40, sim.Settings(duration=4.0, output_step=0.01))
+        ctx = verify.Context(
+            name=name, controller=ctrl, gains=gains(), count=40, alpha=setup.alpha, setup=setup, states=10, robots=12
+        )
+        out[name] = {c.name: c for c in verify.run_checks(ctx, only=["vdot_nonpositive_trajectory", "certified_bounds"])}
+    grow, shrink = out["grow"], out["shrink"]
+    assert grow["vdot_nonpositive_trajectory"].status == "passed", grow["vdot_nonpositive_trajectory"].detail
+    assert "L ≤ 0 while the region grows" in grow["vdot_nonpositive_trajectory"].detail
+    assert grow["certified_bounds"].status == "passed"
+    assert shrink["vdot_nonpositive_trajectory"].status == "failed" and shrink["certified_bounds"].status == "not applicable"
 
 
 def test_rotation_with_feedforward_keeps_29_in_every_numeric_identity():

@@ -326,6 +326,20 @@ def sampled_horizon(ctx: Context) -> float:
     return max(10.0, _run_duration(ctx))
 
 
+def identity_horizon(ctx: Context) -> float:
+    """The times t in [0, horizon] of :func:`random_state`: the scenario's run where it is
+    known (a motion need not be defined past it: a scale 1 − t/9 of a 4 s run is 0 at 9 s),
+    else 10 s."""
+    return _run_duration(ctx) or 10.0
+
+
+def grows_fed_forward(ctx: Context) -> bool:
+    """A region fed forward that scales and grows over :func:`identity_horizon`: V̇ = (29) + L
+    with L, the pairs' scaling term (:data:`SCALING_TERM`), ≤ 0 (docs/theory.md §7)."""
+    m = ctx.controller.motion
+    return bool(m.feedforward and m.scales and m.grows_over(identity_horizon(ctx)))
+
+
 def _run_duration(ctx: Context) -> float:
     """The run's duration: the context's, else its setup's (the first 5 s only), else 0."""
     return float(ctx.duration if ctx.duration is not None else ctx.setup.settings.duration if ctx.setup is not None else 0.0)
@@ -699,7 +713,7 @@ def random_state(ctx: Context, rng: np.random.Generator, N: int, spread: float =
     """
     c = ctx.controller
     n, p = c.dimension, len(c.theta_hat)
-    t = float(rng.uniform(0, 10))
+    t = float(rng.uniform(0, identity_horizon(ctx)))
     geo = ctx.geometry
     A = c.motion.body_map_at(t)
     xo, vo, _ = c.path.at(t)
@@ -746,14 +760,17 @@ def _vdot_residuals(ctx: Context, K: int, salt: int):
 
     With parameter bounds a third of the states have every bounded θ̂_k on a bound and a
     third beyond one (:func:`on_the_bounds`, from a generator of its own, so the states of
-    a design without bounds are today's).  Returns the residuals of V̇ = (29) + Π
-    relative to the summed terms' magnitude, V̇, (29), and per state the summed Π and the
-    number of robots with Π ≠ 0.
+    a design without bounds are today's).  Returns the residuals of V̇ = (29) + Π (+ L)
+    relative to the summed terms' magnitude, V̇, (29), per state the summed Π and the
+    number of robots with Π ≠ 0, and the scaling term L of a region fed forward that
+    scales (:func:`_moving_left_over`; 0 otherwise).
     """
     ev = VdotEvaluator(ctx)
     rng = _rng(ctx, salt)
     placer = _rng(ctx, salt + 1000)
-    res, dvs, cls, pis, active = [], [], [], [], []
+    m = ctx.controller.motion
+    left_over = _moving_left_over(ctx) if m.feedforward and m.scales else None
+    res, dvs, cls, pis, active, lefts = [], [], [], [], [], []
     for k in range(K):
         t, X, V, H, alpha, theta, pi, pj = random_state(ctx, rng, ctx.robots, spread_of_state(k))
         if ctx.controller.bounds and k % 3:
@@ -761,14 +778,16 @@ def _vdot_residuals(ctx: Context, K: int, salt: int):
         dV, closed, _ = ev(t, X, V, H, alpha, theta, pi, pj)
         proj = ev.projection()
         Pi = float(np.sum(proj))
-        res.append(abs(dV - closed - Pi) / max(ev.magnitude, 1.0))
+        L = left_over(t, X, alpha) if left_over is not None else 0.0
+        res.append(abs(dV - closed - Pi - L) / max(ev.magnitude, 1.0))
         dvs.append(dV)
         cls.append(closed)
         pis.append(Pi)
         active.append(int(np.count_nonzero(proj)))
+        lefts.append(L)
         if ctx.progress and k % 50 == 0:
             ctx.progress(f"vdot_identity {k}/{K}")
-    return np.array(res), np.array(dvs), np.array(cls), np.array(pis), np.array(active)
+    return np.array(res), np.array(dvs), np.array(cls), np.array(pis), np.array(active), np.array(lefts)
 
 
 def bounds_violations(ctx: Context) -> list[str]:
@@ -789,7 +808,7 @@ def vdot_identity(ctx: Context) -> Check:
     must be ≤ 0, which holds when every true θ_k lies in its bounds: a true parameter
     outside them fails the check, named.
     """
-    res, dv, closed, pis, active = _vdot_residuals(ctx, ctx.states, 10)
+    res, dv, closed, pis, active, lefts = _vdot_residuals(ctx, ctx.states, 10)
     worst = float(np.max(res))
     status = Verdict.PASSED if worst <= VDOT_TOL else Verdict.FAILED
     detail = (
@@ -816,9 +835,22 @@ def vdot_identity(ctx: Context) -> Check:
         detail += f"; {reason}" if reason else ""
     else:
         reason = ""
+    m = ctx.controller.motion
+    if m.feedforward and m.scales:
+        # as Π: V̇ = (29) + L, and V̇ ≤ (29) needs L ≤ 0, which holds while the region grows
+        T = identity_horizon(ctx)
+        detail = detail.replace("|dV/dt − (29)|", "|dV/dt − (29) − L|")
+        detail += (
+            f"; of V̇ = (29) + L, L = {SCALING_TERM} the scaling region's term (fed forward), from {float(np.min(lefts)):.3g} "
+            f"to {float(np.max(lefts)):.3g} at t in [0, {T:g}] s (must be <= 0)"
+        )
+        if float(np.max(lefts)) > 0 and status == Verdict.PASSED:
+            status = Verdict.FAILED
+            reason = f"L > 0 at {int(np.sum(lefts > 0))} states: the region shrinks at t in [0, {T:g}] s, so V may increase"
+            detail += f"; {reason}"
     if status == Verdict.FAILED and not reason:
         reason = f"largest relative residual {worst:.2e} of (29) (tolerance {VDOT_TOL:g} of the summed terms)"
-    data = {"residuals": res, "numeric": dv, "closed": closed, "projection": pis}
+    data = {"residuals": res, "numeric": dv, "closed": closed, "projection": pis, "scaling": lefts}
     return Check("vdot_identity", status, worst, VDOT_TOL, detail, data, reason=reason)
 
 
@@ -951,6 +983,16 @@ def symbolic_difference(ctx: Context, N: int) -> tuple[sp.Expr, list[sp.Symbol]]
     theta_vals = dict(zip(c.theta, c.model.true_values))
     dV = sp.diff(V, c.t) + sum(sp.diff(V, s) * f for s, f in zip(state, field_))
     closed = sum((e["Vdot"] for e in exprs), sp.Integer(0))
+    if c.motion.feedforward and c.motion.scales:
+        # L = γ k_p (ṡ/s) Σ_pairs Q′(d) d (SCALING_TERM), written as γ k_p (ṡ/s) Σ_pairs F_ijᵀ (x_i − x_j)
+        # with F_ij = ∂Q/∂x_i the design's own pair force (its atoms, 1/d² of a barrier, are then
+        # those of V̇), each pair with its activation b_ij
+        rate = c.motion.scale.diff(c.t) / c.motion.scale
+        for (i, j), key in act_g.items():
+            Xi, Xj = robots[i][0], robots[j][0]
+            sub = {**dict(zip(p.xi, Xi)), **dict(zip(p.xj, Xj)), **dict(zip(p.vi, robots[i][1])), **dict(zip(p.vj, robots[j][1]))}
+            F = activate(p.force.xreplace(sub), [(p.g.xreplace(sub), key)])
+            closed += (values[c.gamma] * values[c.kp] * rate * (F.T * (Xi - Xj))[0]).xreplace(values)
     diff = (dV - closed).xreplace({**alpha_vals, **{k: sp.Rational(repr(v)) for k, v in theta_vals.items()}})
     acts_all = [a for row in act_f for a in row] + list(act_g.values())
     return diff, acts_all
@@ -1052,7 +1094,10 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
         if undecided
         else Verdict.PASSED
     )
-    return Check("symbolic_vdot_identity", status, float(shown), 0.0, "; ".join(lines), {"files": files})
+    detail = "; ".join(lines)
+    if c.motion.feedforward and c.motion.scales:
+        detail += f" (here V̇ − (29) less L = {SCALING_TERM}, the scaling region's pair term, each pair with its activation)"
+    return Check("symbolic_vdot_identity", status, float(shown), 0.0, detail, {"files": files})
 
 
 # ----------------------------------------------------------------------------- trajectory
@@ -1084,8 +1129,11 @@ def vdot_nonpositive_trajectory(ctx: Context) -> Check:
         s = 0
     drop, integral = V[s:] - V[s], q[s:] - q[s]
     scale = max(float(np.max(np.abs(drop))), float(np.max(np.abs(integral))), 1e-300)
-    # With projection V̇ = (29) + Π, Π ≤ 0: V(t) − V(t_s) ≤ ∫ (29) dt, the difference being ∫ Π.
-    projected = bool(ctx.controller.bounds)
+    # With projection V̇ = (29) + Π, Π ≤ 0: V(t) − V(t_s) ≤ ∫ (29) dt, the difference being ∫ Π;
+    # a scaling region fed forward adds L (SCALING_TERM), ≤ 0 while it grows: one-sided the same way
+    m = ctx.controller.motion
+    scaling = bool(m.feedforward and m.scales)
+    projected = bool(ctx.controller.bounds) or scaling
     excess = np.maximum(drop - integral, 0.0) if projected else np.abs(drop - integral)
     k = int(np.argmax(excess))
     gap = float(excess[k] / scale)
@@ -1094,8 +1142,9 @@ def vdot_nonpositive_trajectory(ctx: Context) -> Check:
     # scenarios and ball3d; fine ring worst); a sign-flipped adaptation law gives ~2.
     tol_gap = 1e-3
     status = Verdict.PASSED if incr <= 1e-6 and gap <= tol_gap else Verdict.FAILED
+    extra = "Π, Π ≤ 0" if not scaling else "L, L ≤ 0 while the region grows" if not ctx.controller.bounds else "Π + L"
     against = (
-        "V(t) − V(t_s) ≤ ∫ V̇ (29) dt (projection: V̇ = (29) + Π, Π ≤ 0; the difference ∫ Π is "
+        f"V(t) − V(t_s) ≤ ∫ V̇ (29) dt (V̇ = (29) + {extra}; the difference is "
         f"{float(np.min(drop - integral)) / scale:.2e} of the change): largest excess"
         if projected
         else "V(t) − V(t_s) against ∫ V̇ (29) dt: max difference"
@@ -1283,7 +1332,7 @@ def steady_state(ctx: Context) -> Check:
 
 #: The left-over terms of (29) under region motion (docs/theory.md §7), as the report names them.
 REGION_TERM = "Σ_i α_i k_p Σ_l k_l max(0, f_l)(∂f_l/∂t + ∇f_l·ẋ_o)"
-SCALING_TERM = "−2 γ k_p k_ij (ṡ/s) Σ_pairs max(0, g_ij) ‖x_i − x_j‖²"
+SCALING_TERM = "γ k_p (ṡ/s) Σ_pairs Q′(d_ij) d_ij"
 
 
 def _moving_left_over(ctx: Context) -> Callable[[float, np.ndarray, np.ndarray], float]:
@@ -1292,19 +1341,24 @@ def _moving_left_over(ctx: Context) -> Callable[[float, np.ndarray, np.ndarray],
     Without feedforward, Σ_i α_i k_p Σ_l k_l max(0, f_l)(∂f_l/∂t + ∇f_l·ẋ_o), from the
     derived f_l.  With the material velocity fed forward the region part cancels exactly
     and only the pair part γ k_p Σ_i Δρ_iᵀ w(x_i) is left, which regrouped by pairs is
-    −2 γ k_p k_ij (ṡ/s) Σ_pairs max(0, g_ij)‖x_i − x_j‖² (each overlapping pair once; the
-    rotation part vanishes because Ṙ Rᵀ is skew); it is evaluated here from the positions.
+    γ k_p (ṡ/s) Σ_pairs Q′(d_ij) d_ij (each pair within r once; the paper's Q gives
+    −2 γ k_p k_ij (ṡ/s) Σ_pairs max(0, g_ij) d_ij²; the rotation part vanishes because Ṙ Rᵀ
+    is skew); it is evaluated here from the positions, with the design's Q.
     """
     c = ctx.controller
     values = c.values(ctx.gains)
     if c.motion.feedforward:
         rate = sp.lambdify(c.t, c.motion.scale.diff(c.t) / c.motion.scale, modules="numpy")
         g = ctx.gains
+        Q = c.pair.distance_potential.xreplace({potentials.R: sp.Float(g.r), potentials.KIJ: sp.Float(g.kij)})
+        slope = sp.lambdify(potentials.D, sp.diff(Q, potentials.D) * potentials.D, modules="numpy")
 
         def pairs_term(t: float, X: np.ndarray, alpha: np.ndarray) -> float:
             pairs = sim.pairs_within(X, g.r)
-            d2 = np.sum((X[pairs[:, 0]] - X[pairs[:, 1]]) ** 2, axis=1)
-            return float(-2 * g.gamma * g.kp * g.kij * float(rate(t)) * np.sum(np.maximum(0.0, g.r**2 - d2) * d2))
+            d = np.linalg.norm(X[pairs[:, 0]] - X[pairs[:, 1]], axis=1)
+            d = d[d < g.r]
+            each = np.broadcast_to(np.asarray(slope(d), dtype=float), d.shape) if len(d) else np.zeros(0)
+            return float(g.gamma * g.kp * float(rate(t)) * np.sum(each))
 
         return pairs_term
     rates = c.rates_along_the_path()
@@ -1331,7 +1385,7 @@ def _moving_verdict(ctx: Context, r: float, u: float, size: float, states: int) 
     if ctx.controller.motion.feedforward:
         return "scaling", (
             f"computed: (29) does not hold. With the region's material velocity fed forward the region part cancels and "
-            f"rotation leaves nothing, but scaling leaves V̇ = (29) {SCALING_TERM} (each overlapping pair once): negative while "
+            f"rotation leaves nothing, but scaling leaves V̇ = (29) + {SCALING_TERM} (each pair within r once): negative while "
             f"the region grows, positive while it shrinks, zero once no pair is closer than r. {measured}"
         )
     return "no feedforward", (
@@ -1370,6 +1424,17 @@ def moving_region_identity(ctx: Context) -> Check:
         return Check(
             "moving_region_identity", "passed", r, VDOT_TOL,
             f"computed: {how} (largest relative residual {r:.2e} at {len(resid)} random states, max(20, states/10))",
+        )  # fmt: skip
+    if u <= VDOT_TOL and grows_fed_forward(ctx):
+        T = identity_horizon(ctx)
+        how = "proved" if c.motion.scale.diff(c.t).is_nonnegative else "sampled at 10,001 times"
+        return Check(
+            "moving_region_identity", "passed", u, VDOT_TOL,
+            f"computed: V̇ = (29) + L with L = {SCALING_TERM}, the scaling region's pair term (fed forward; the region "
+            f"part cancels and rotation leaves nothing), which explains the residual of (29) to {u:.2e} at {len(resid)} "
+            f"random states (max(20, states/10)); L ≤ 0 because Q′ ≤ 0 and the region grows over [0, {T:g}] s "
+            f"(ṡ ≥ 0 {how}), so V̇ ≤ (29) ≤ 0 as with projection; |L| reaches {max(sizes):.3g}",
+            {"cause": "scaling", "explained": True, "left_over": max(sizes)},
         )  # fmt: skip
     cause, verdict = _moving_verdict(ctx, r, u, max(sizes), len(resid))
     traj = ctx.trajectory
