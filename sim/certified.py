@@ -80,6 +80,7 @@ class Bound:
             "bound": self.bound,
             "observed": self.observed,
             "looseness": self.looseness,
+            "broken": self.broken,
             "how": self.how,
         }
 
@@ -103,6 +104,7 @@ class Certificate:
             "applies": self.applies,
             "reason": self.reason,
             "bounds": [b.as_dict() for b in self.bounds],
+            "broken": [b.quantity for b in self.broken],
         }
 
 

@@ -26,7 +26,7 @@ from swarmshape.symbolic.store import stored
 
 from swarmshape import codegen
 
-from .certified import premise
+from .certified import Certificate, premise
 from .distance import distance_outside
 from .initial import inside
 from .neighbours import both_orders, pairs_within
@@ -49,6 +49,7 @@ class WarningKind(StrEnum):
     OUTSIDE_AT_END = "outside_at_end"  #: robots more than 1 mm outside at the last sample
     LYAPUNOV_INCREASE = "lyapunov_increase"  #: V rose between samples by more than LYAPUNOV_RISE
     EXPLOSIVE_START = "explosive_start"  #: most of the run's evaluations went to its first moments
+    CERTIFICATE_BROKEN = "certificate_broken"  #: the run went past a bound V(t) ≤ V(0) certifies
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -75,6 +76,7 @@ def run_warnings(
     lyapunov: np.ndarray | None = None,
     spacing: float | None = None,
     evaluations: Sequence[int] | None = None,
+    certificate: Certificate | None = None,
 ) -> tuple[RunWarning, ...]:
     """Every warning the saved samples of a run give, in the order of :class:`WarningKind`.
 
@@ -100,6 +102,8 @@ def run_warnings(
     evaluations
         RHS evaluations so far at each sample (S,), if the run's cost is to be looked at
         (:func:`explosive_start`).
+    certificate
+        What V(t) ≤ V(0) certifies for the run (:func:`certificate_broken`).
 
     Returns
     -------
@@ -116,6 +120,7 @@ def run_warnings(
         outside_at_end(controller, t_end, X[-1]) if completed else None,
         lyapunov_increase(times, lyapunov, premise(controller, t_end)) if lyapunov is not None else None,
         explosive_start(controller, times, evaluations, lyapunov) if evaluations is not None else None,
+        certificate_broken(certificate) if certificate is not None else None,
     ]
     return tuple(w for w in found if w is not None)
 
@@ -143,27 +148,38 @@ def explosive_start(
     total = ev[-1] - ev[0]
     T = float(times[-1] - times[0])
     k = int(np.searchsorted(times, times[0] + EXPLOSIVE_WINDOW * T))
-    if not (total >= EXPLOSIVE_MIN and 0 < k < len(ev) - 1):
-        return None
+    if not (total >= EXPLOSIVE_MIN and 0 < k < len(ev) - 1 and times[k] - times[0] <= 0.25 * T):
+        return None  # (a window of most of the run, from coarse samples, says nothing of its start)
     early = ev[k] - ev[0]
     if not early > EXPLOSIVE_SHARE * total:
         return None
-    remedies = []
-    if any(isinstance(o.potential, str) and o.potential == "paper" for o in controller.region.objectives):
-        remedies.append(
-            'a region potential of bounded slope ([[objective]] potential = "bounded": a pull of at most '
-            "α k |∇f| however far out; docs/theory.md §8)"
-        )
-    remedies += ["a start nearer the region", "a smaller controller.alpha or controller.L"]
-    if not controller.bounds:
-        remedies.append("bounds on the estimates ([robots] bounds: the adaptation sweeps them there)")
     v0 = f" (V(0) = {lyapunov[0]:.3g})" if lyapunov is not None and len(lyapunov) and np.isfinite(lyapunov[0]) else ""
     return RunWarning(
         kind=WarningKind.EXPLOSIVE_START,
         message=(
             f"{100 * early / total:.3g} % of the RHS evaluations ({int(early):,} of {int(total):,}) went to the first "
             f"{float(times[k] - times[0]):g} s of {T:g} s: an explosive start{v0}, which every method, a stiff one too, "
-            f"resolves in tiny steps; remedies: {', '.join(remedies[:-1])}, or {remedies[-1]}"
+            f"resolves in tiny steps; {design_remedies(controller, started_inside=False)}"
+        ),
+    )
+
+
+def certificate_broken(certificate: Certificate) -> RunWarning | None:
+    """A warning when the run went past a bound its own start certifies (:mod:`sim.certified`):
+    V(t) ≤ V(0) holds for the exact solution, so the integration's error (an explosive start)
+    or a derivation that is not the right-hand side's (``swarmshape verify``)."""
+    if not certificate.applies or not certificate.broken:
+        return None
+    parts = [
+        f"{b.quantity} reached {b.observed:.4g} {'above' if b.kind == 'max' else 'below'} its bound {b.bound:.4g}"
+        for b in certificate.broken
+    ]
+    return RunWarning(
+        kind=WarningKind.CERTIFICATE_BROKEN,
+        message=(
+            f"the run went past what V(t) ≤ V(0) certifies: {'; '.join(parts)}. The exact solution cannot: an integration "
+            "error (a smaller simulation.rtol, or a design that makes the start milder) or a right-hand side that is not the "
+            "derived one (swarmshape verify)"
         ),
     )
 
@@ -409,12 +425,29 @@ def local_rates(backend: codegen.Backend, swarm: codegen.Swarm, t: float, X, V, 
 RESOLVED_FRACTION = 0.1
 #: The default step floor, s (``simulation.min_step``, sim.Settings).
 DEFAULT_MIN_STEP = 1e-12
-_REMEDIES = (
-    'remedies: start nearer the region (robots.initial = "inside"), a smaller controller.alpha, '
-    "or a smaller controller.L (slower estimates)"
-)
-#: The remedies for a swarm that started inside the region: a start nearer it is no remedy.
-_REMEDIES_INSIDE = "remedies: a smaller controller.alpha, or a smaller controller.L (slower estimates)"
+
+
+def design_remedies(controller: Controller, started_inside: bool) -> str:
+    """The remedies a designer has for a start that is explosive or a step that collapses.
+
+    A start nearer the region, a smaller α (the boundary rate α k_p k_l |∇f_l|² is
+    proportional to it, docs/theory.md §9) or L (estimates swept far from θ make the loop
+    faster still); from a start outside, also a region potential of bounded slope where an
+    objective has the paper's, and bounds on the estimates where there are none (a trial's
+    quartic from outside diverged at 1.2 µs and completed in 0.33 s with the first).  A swarm
+    that started inside is offered neither a start nearer the region nor these two.
+    """
+    items = [] if started_inside else ['start nearer the region (robots.initial = "inside")']
+    items += ["a smaller controller.alpha", "a smaller controller.L (slower estimates)"]
+    if not started_inside:
+        if any(isinstance(o.potential, str) and o.potential == "paper" for o in controller.region.objectives):
+            items.append(
+                'a region potential of bounded slope ([[objective]] potential = "bounded": a pull of at most '
+                "α k |∇f| however far out; docs/theory.md §8)"
+            )
+        if not controller.bounds:
+            items.append("bounds on the estimates ([robots] bounds: the adaptation sweeps them there)")
+    return "remedies: " + ", ".join(items[:-1]) + ", or " + items[-1]
 
 
 #: Times ahead (s) at which a robot's straight-line position is tried against the objectives' domain.
@@ -479,7 +512,7 @@ def collapse_reason(
     steps below the default floor, a raised floor's remedy comes with the design's.  A run of
     ``method`` "rkc" is also pointed to ``auto`` (DOPRI5 where RKC's step collapses).
     """
-    design = _REMEDIES_INSIDE if started_inside else _REMEDIES
+    design = design_remedies(backend.design.controller, started_inside)
     raised = floor_stopped and min_step > DEFAULT_MIN_STEP
     remedies = design
     if raised:

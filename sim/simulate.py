@@ -877,6 +877,7 @@ def _collect(
             lyapunov=series["lyapunov"],
             spacing=problem.spacing,
             evaluations=run.evaluations,
+            certificate=certified,
         ),
         certified=certified,
     )

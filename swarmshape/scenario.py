@@ -773,6 +773,19 @@ def _defined_over_the_run(source: str, path: symbolic.Path, motion: symbolic.Mot
                 f"{source}: {key}: expected a path and motion with a continuous velocity for t in [0, {duration:g}] s, "
                 f"got a kink of {sp.sstr(e)} at t = {kinks[0][1]:g} s (its velocity jumps there)"
             )
+    if motion.scales:  # A = Rᵀ/s (33): s must stay positive (a zero is a pole of A, a sign change a reflection)
+        zero = _first_singularity(1 / motion.scale, duration)
+        ts = np.linspace(0.0, duration, 10 * PATH_CHECK_TIMES + 1)
+        with np.errstate(all="ignore"):
+            sampled = np.asarray(sp.lambdify(TIME, motion.scale, modules="numpy")(ts), dtype=float) * np.ones_like(ts)
+        bad = np.flatnonzero(~(sampled > 0))
+        if zero is not None or len(bad):
+            pole = zero is not None and (not len(bad) or zero <= ts[bad[0]])
+            at, value = (zero, "0") if pole else (float(ts[bad[0]]), f"{sampled[bad[0]]:.3g}")
+            raise ScenarioError(
+                f"{source}: motion.scale: expected a scale > 0 for t in [0, {duration:g}] s, got "
+                f"{sp.sstr(motion.scale)} = {value} at t = {at:g} s"
+            )
     parts = [("path.x", path.at)]
     if not motion.is_static:
         parts += [("motion", motion.body_map_at), ("motion", motion.velocity_gradient_at)]

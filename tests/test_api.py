@@ -123,6 +123,22 @@ def test_from_region_refuses_what_a_file_would():
             Scenario.from_region(region, count=4)
 
 
+def test_a_scale_that_reaches_zero_or_turns_negative_in_the_run_is_refused():
+    """From a trial: Motion(scale=1 − t/2) over 3 s ran in Python, diverged at t = 2 s (A = Rᵀ/s has a
+    pole there) and was told to lower α; the 101 sampled times of [0, 3] s miss t = 2 exactly."""
+    shrink = S.Motion(2, scale=1 - S.TIME / 2, feedforward=True)
+    with pytest.raises(
+        ScenarioError, match=r"motion\.scale: expected a scale > 0 for t in \[0, 3\] s, got 1 - t/2 = 0 at t = 2 s"
+    ):
+        Scenario.from_region(S.circle(1.5), count=4, motion=shrink, duration=3.0)
+    sc = Scenario.from_region(S.circle(1.5), count=4, motion=shrink, duration=1.0)  # s ≥ 1/2 over [0, 1] s
+    with pytest.raises(ScenarioError, match=r"at t = 2 s"):
+        sc.simulate(duration=3.0)
+    # the earliest of a pole and a sampled non-positive scale is said: t − 1/2 is −1/2 at t = 0
+    with pytest.raises(ScenarioError, match=r"got t - 1/2 = -0.5 at t = 0 s"):
+        Scenario.from_region(S.circle(1.5), count=4, motion=S.Motion(2, scale=S.TIME - sp.Rational(1, 2)), duration=1.0)
+
+
 def test_a_kinked_path_is_refused_inside_the_run_and_runs_outside_it():
     # From a trial: any Abs/Max/Min in the path ended in "NameError: name 'DiracDelta' is not
     # defined" (its second derivative). A kink inside the run makes ẋ_o jump: refused, in words;

@@ -75,6 +75,11 @@ def test_a_wrong_right_hand_side_breaks_a_bound_and_fails_the_check():
     res = _run(wrong, duration=2.0)
     broken = {b.quantity for b in res.certified.broken}
     assert {"‖s_i‖", "‖θ̂_i − θ_i‖", "V(t)"} <= broken, broken
+    # said: in result.json's table and as a warning of the run
+    table = res.metrics()["certified"]
+    assert set(table["broken"]) == broken and all(b["broken"] == (b["quantity"] in broken) for b in table["bounds"])
+    (said,) = [w.message for w in res.warnings if w.kind == "certificate_broken"]
+    assert said.startswith("the run went past what V(t) ≤ V(0) certifies: ") and "‖s_i‖ reached " in said
     ctx = verify.Context(name="wrong", controller=wrong, gains=gains(), count=COUNT, alpha=np.full(COUNT, 70.0), run=res)
     (check,) = verify.run_checks(ctx, only=["certified_bounds"])
     assert check.status == "failed" and "BROKEN" in check.detail and "‖s_i‖ reached" in check.detail
@@ -82,6 +87,7 @@ def test_a_wrong_right_hand_side_breaks_a_bound_and_fails_the_check():
     ctx = verify.Context(name="sound", controller=ctrl, gains=gains(), count=COUNT, alpha=np.full(COUNT, 70.0), run=sound)
     (check,) = verify.run_checks(ctx, only=["certified_bounds"])
     assert check.status == "passed" and "× loose" in check.detail, check.detail
+    assert "certificate_broken" not in {w.kind for w in sound.warnings} and sound.metrics()["certified"]["broken"] == []
 
 
 def test_a_tampered_trajectory_breaks_the_region_bounds():

@@ -291,6 +291,8 @@ def test_the_outside_start_that_diverges_says_which_robot_and_what_to_change(tmp
     rate = float(re.search(r"local rate (\S+) 1/s", reason).group(1))
     assert rate > 3.3 / 1e-12  # the rate the floor cannot resolve: why this is a collapse
     assert 'robots.initial = "inside"' in reason and "controller.alpha" in reason and "controller.L" in reason
+    # from outside, the design's own remedies too (a trial's quartic: 1.2 µs diverged, 0.33 s with the first)
+    assert 'potential = "bounded"' in reason and "[robots] bounds" in reason
     # The summary's metrics are those of the last saved sample, and it says so.
     assert "at the last saved sample, t = 0 s;" in capsys.readouterr().out
 
@@ -311,7 +313,7 @@ def test_an_explosive_start_is_said_with_the_designs_remedies():
     # a design with the remedies already in it is not told to take them
     bounded = S.Region((S.Objective(S.circle(1.5).objectives[0].expr, 2, 1.0, potential="bounded"),), "circle")
     told = explosive_start(S.derive(bounded, bounds={"M": (0.1, 10.0)}), times, ev, None).message
-    assert "potential" not in told and "[robots] bounds" not in told and "a start nearer the region" in told
+    assert "potential" not in told and "[robots] bounds" not in told and "start nearer the region" in told
 
 
 def test_an_explosive_start_through_a_run_and_a_bounded_potential_that_removes_it():
