@@ -26,6 +26,7 @@ from .scenario import (
     Scenario,
     ScenarioError,
     build_scenario,
+    command_line_error,
     distinct_assignments,
     one_value,
     parse_assignment,
@@ -76,10 +77,14 @@ def with_overrides(
     raw = copy.deepcopy(dict(sc.raw))
     for key, value in pairs:
         set_key(raw, key, value)
-    if sc.built:
-        box = {name: (lo, hi) for name, lo, hi in sc.bounds}
-        return build_scenario(raw, sc.region, sc.path, sc.motion, sc.model, sc.pair_potential, box)
-    return parse_scenario(raw, source=sc.source, base_dir=sc.base_dir)
+    try:
+        if sc.built:
+            box = {name: (lo, hi) for name, lo, hi in sc.bounds}
+            return build_scenario(raw, sc.region, sc.path, sc.motion, sc.model, sc.pair_potential, box)
+        return parse_scenario(raw, source=sc.source, base_dir=sc.base_dir)
+    except ScenarioError as exc:  # sc itself was accepted: the overrides are why, said as the CLI says it
+        said = [f"{key}={value!r}" for key, value in pairs]
+        raise command_line_error(exc, sc.source, said, lambda: sc, python=True) from None
 
 
 def simulate(sc: Scenario, progress: Callable[[float], None] | None = None) -> sim.Result:

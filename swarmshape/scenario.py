@@ -674,13 +674,17 @@ def parse_with_overrides(
         raise command_line_error(exc, source, overrides, alone) from None
 
 
-def command_line_error(exc: ScenarioError, source: str, overrides: Sequence[str], alone: Callable[[], object]) -> ScenarioError:
+def command_line_error(
+    exc: ScenarioError, source: str, overrides: Sequence[str], alone: Callable[[], object], *, python: bool = False
+) -> ScenarioError:
     """``exc`` saying so when the command line's values, not ``source``, are why it was refused.
 
     The key the error names was set on the command line; or the error is about how keys
     fit together (r_N against r, α's length against the count, a region left empty) and
-    ``alone()``, the scenario without the command line's values, is accepted.
+    ``alone()``, the scenario without the command line's values, is accepted.  ``python``:
+    the values came from ``Scenario.simulate(set=...)`` and the other overrides in Python.
     """
+    set_on, with_ = ("in Python", "the overrides'") if python else ("on the command line", "the command line's")
     message, head = str(exc), f"{source}: "
     unknown = re.match(r"unknown key '([^']+)'", message[len(head) :]) if message.startswith(head) else None
     if unknown or (message.startswith(head) and ": " in message[len(head) :]):
@@ -689,12 +693,12 @@ def command_line_error(exc: ScenarioError, source: str, overrides: Sequence[str]
         for assignment in overrides:
             key = assignment.split("=", 1)[0]
             if dotted == key or dotted.startswith(key + ".") or key.startswith(dotted + "."):
-                return ScenarioError(f"{message} (set on the command line: {assignment})")
+                return ScenarioError(f"{message} (set {set_on}: {assignment})")
     try:
         alone()
     except ScenarioError:
         return exc  # the file is refused on its own too
-    return ScenarioError(f"{message} (with the command line's {', '.join(overrides)}; the scenario alone is accepted)")
+    return ScenarioError(f"{message} (with {with_} {', '.join(overrides)}; the scenario alone is accepted)")
 
 
 def parse_scenario(raw: dict[str, Any], source: str = "scenario", base_dir: FsPath | None = None) -> Scenario:

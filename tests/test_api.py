@@ -123,6 +123,22 @@ def test_from_region_refuses_what_a_file_would():
             Scenario.from_region(region, count=4)
 
 
+def test_a_refusal_caused_by_pythons_overrides_says_so_as_the_cli_does():
+    """From a trial: simulate(set={"controller.r": 0.7}) blamed controller.rN (0.6, the scenario's)
+    with nothing saying the override was why; the CLI said "(with the command line's ...)"."""
+    sc = Scenario.from_region(S.circle(1.5), count=6)
+    with pytest.raises(ScenarioError) as err:
+        sc.simulate(set={"controller.r": 0.7})
+    assert str(err.value).endswith(
+        "controller.rN: expected a number > controller.r = 0.7, got 0.6 (with the overrides' controller.r=0.7; "
+        "the scenario alone is accepted)"
+    )
+    with pytest.raises(
+        ScenarioError, match=r"controller\.alpha: expected a number > 0, got 0 \(set in Python: controller\.alpha=0\)$"
+    ):
+        load_scenario("paper-circle").simulate(set={"controller.alpha": 0})
+
+
 def test_a_scale_that_reaches_zero_or_turns_negative_in_the_run_is_refused():
     """From a trial: Motion(scale=1 − t/2) over 3 s ran in Python, diverged at t = 2 s (A = Rᵀ/s has a
     pole there) and was told to lower α; the 101 sampled times of [0, 3] s miss t = 2 exactly."""

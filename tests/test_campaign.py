@@ -275,7 +275,16 @@ def test_a_killed_worker_loses_no_run(tmp_path, dask_cluster):
 @pytest.mark.slow
 def test_interrupted_campaign_resumes_where_it_stopped(tmp_path):
     out = tmp_path / "c"
-    argv = ("--runs", "6", "--robots", "60", "--duration", "3", "--workers", "1")
+    argv = (
+        "--runs",
+        "10",
+        "--robots",
+        "60",
+        "--duration",
+        "3",
+        "--workers",
+        "1",
+    )  # 10: on a loaded machine 6 had all ended before the SIGINT came
     # Started with SIGINT ignored, as a shell without job control starts `cmd &` (CI here
     # once did): the campaign still stops on kill -INT, as simulate does.  The SIGINT goes
     # to the whole process group, as a terminal's Ctrl-C: from a trial, each Dask worker
@@ -292,17 +301,17 @@ def test_interrupted_campaign_resumes_where_it_stopped(tmp_path):
     assert proc.returncode == 130, stderr
     assert "--resume" in stderr and "Traceback" not in stderr and len(stderr.splitlines()) == 1, stderr
     before = (out / cp.JOURNAL).read_text().splitlines()
-    assert 2 <= len(before) < 6
+    assert 2 <= len(before) < 10
     assert json.loads((out / "summary.json").read_text())["interrupted"] is True
     # A crash mid-write leaves a torn line: it is ignored and that run is redone.
     with open(out / cp.JOURNAL, "a") as fh:
-        fh.write('{"run": 5, "status": "o')
+        fh.write('{"run": 9, "status": "o')
     proc = _campaign_process(out, *argv, "--resume")
     stdout, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 0, stderr
-    assert f"6 runs ({len(before)} already done)" in stdout
+    assert f"10 runs ({len(before)} already done)" in stdout
     rows = cp.read_journal(out)
-    assert sorted(r["run"] for r in rows) == list(range(6))
+    assert sorted(r["run"] for r in rows) == list(range(10))
     assert (out / cp.JOURNAL).read_text().splitlines()[: len(before)] == before  # finished runs kept, not redone
 
 
