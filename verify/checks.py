@@ -23,6 +23,7 @@ from swarmshape.sim.neighbours import both_orders
 from swarmshape.symbolic import Controller, Gains, RegionError, almost_everywhere, geometry, potentials
 from swarmshape.symbolic.checks import curvature_issues, region_values, smoothness_issues
 from swarmshape.symbolic.model import definiteness, reference_symbols
+from swarmshape.symbolic.motion import GROWTH_SAMPLES
 
 from swarmshape import codegen, sim
 
@@ -1427,7 +1428,7 @@ def moving_region_identity(ctx: Context) -> Check:
         )  # fmt: skip
     if u <= VDOT_TOL and grows_fed_forward(ctx):
         T = identity_horizon(ctx)
-        how = "proved" if c.motion.scale.diff(c.t).is_nonnegative else "sampled at 10,001 times"
+        how = "proved" if c.motion.scale.diff(c.t).is_nonnegative else f"sampled at {GROWTH_SAMPLES:,} times"
         return Check(
             "moving_region_identity", "passed", u, VDOT_TOL,
             f"computed: V̇ = (29) + L with L = {SCALING_TERM}, the scaling region's pair term (fed forward; the region "
