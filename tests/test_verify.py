@@ -336,7 +336,7 @@ def test_along_a_run_a_growing_region_fed_forward_passes_and_a_shrinking_one_fai
         out[name] = {c.name: c for c in verify.run_checks(ctx, only=["vdot_nonpositive_trajectory", "certified_bounds"])}
     grow, shrink = out["grow"], out["shrink"]
     assert grow["vdot_nonpositive_trajectory"].status == "passed", grow["vdot_nonpositive_trajectory"].detail
-    assert "L ≤ 0 while the region grows" in grow["vdot_nonpositive_trajectory"].detail
+    assert "V̇ = (29) + L, and L ≤ 0 where the premise holds" in grow["vdot_nonpositive_trajectory"].detail
     assert grow["certified_bounds"].status == "passed"
     assert shrink["vdot_nonpositive_trajectory"].status == "failed" and shrink["certified_bounds"].status == "not applicable"
 

@@ -847,7 +847,7 @@ def vdot_identity(ctx: Context) -> Check:
         )
         if float(np.max(lefts)) > 0 and status == Verdict.PASSED:
             status = Verdict.FAILED
-            reason = f"L > 0 at {int(np.sum(lefts > 0))} states: the region shrinks at t in [0, {T:g}] s, so V may increase"
+            reason = f"L > 0 at {int(np.sum(lefts > 0))} states: the region shrinks during [0, {T:g}] s, so V may increase"
             detail += f"; {reason}"
     if status == Verdict.FAILED and not reason:
         reason = f"largest relative residual {worst:.2e} of (29) (tolerance {VDOT_TOL:g} of the summed terms)"
@@ -1096,6 +1096,8 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
         else Verdict.PASSED
     )
     detail = "; ".join(lines)
+    if c.bounds:
+        detail += " (here V̇ − (29) less Π, the projection's share, with its steps in θ̂ and τ)"
     if c.motion.feedforward and c.motion.scales:
         detail += f" (here V̇ − (29) less L = {SCALING_TERM}, the scaling region's pair term, each pair with its activation)"
     return Check("symbolic_vdot_identity", status, float(shown), 0.0, detail, {"files": files})
@@ -1143,9 +1145,10 @@ def vdot_nonpositive_trajectory(ctx: Context) -> Check:
     # scenarios and ball3d; fine ring worst); a sign-flipped adaptation law gives ~2.
     tol_gap = 1e-3
     status = Verdict.PASSED if incr <= 1e-6 and gap <= tol_gap else Verdict.FAILED
-    extra = "Π, Π ≤ 0" if not scaling else "L, L ≤ 0 while the region grows" if not ctx.controller.bounds else "Π + L"
+    extra = "Π" if not scaling else "L" if not ctx.controller.bounds else "Π + L"
     against = (
-        f"V(t) − V(t_s) ≤ ∫ V̇ (29) dt (V̇ = (29) + {extra}; the difference is "
+        f"V(t) − V(t_s) ≤ ∫ V̇ (29) dt (V̇ = (29) + {extra}, and {extra} ≤ 0 where the premise holds: "
+        "projection onto bounds holding θ, a region that grows; the smallest V(t) − V(t_s) − ∫ (29) dt is "
         f"{float(np.min(drop - integral)) / scale:.2e} of the change): largest excess"
         if projected
         else "V(t) − V(t_s) against ∫ V̇ (29) dt: max difference"
@@ -1190,7 +1193,9 @@ def certified_bounds(ctx: Context) -> Check:
             loose = f", {b.looseness:.3g}× loose" if b.looseness else ""
             parts.append(f"{b.quantity} {sign} {b.bound:.3g} (reached {b.observed:.3g}{loose})")
     broken = cert.broken
-    head = f"V(0) = {cert.lyapunov_initial:.4g} over {traj.times[-1]:.3g} s: "
+    whole = _run_duration(ctx)
+    part = f" (verify's run, of the scenario's {whole:g} s)" if whole > float(traj.times[-1]) + 1e-9 else ""
+    head = f"V(0) = {cert.lyapunov_initial:.4g} over {traj.times[-1]:.3g} s{part}: "
     if broken:
         names = ", ".join(f"{b.quantity} reached {b.observed:.6g} past {b.bound:.6g}" for b in broken)
         return Check("certified_bounds", Verdict.FAILED, float(len(broken)), 0.0, head + f"BROKEN: {names}; " + "; ".join(parts))
