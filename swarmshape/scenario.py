@@ -294,29 +294,32 @@ class Scenario:
         return export(self, FsPath(out_dir), neighbours, prefix)
 
     def _repr_latex_(self) -> str:
-        """The design in a notebook, as ``swarmshape show --summary``: objectives, path, motion,
-        model, swarm.  The derived terms are ``scenario.controller``'s (the egg's run to 21 kB)."""
-        rows = [
-            (rf"f_{{{l + 1}}}(z)", rf"{sp.latex(o.expr)} \le 0 \quad (k_{{{l + 1}}} = {o.k:g})")
-            for l, o in enumerate(self.region.objectives)
-        ]
-        rows.append((r"x_o(t)", sp.latex(sp.Matrix(self.path.coordinates).T)))
-        if not self.motion.is_static:
-            fed = r",\ \text{fed forward}" if self.motion.feedforward else ""
-            rows.append(
-                (
-                    r"z",
-                    rf"R(t)^T (x - x_o(t)) / s(t),\ \text{{angle}} = {sp.latex(self.motion.angle)},\ s = {sp.latex(self.motion.scale)}{fed}",
-                )
-            )
-        m = self.model
-        theta = ", ".join(f"{sp.latex(p)} = {v:g}" for p, v in zip(m.parameters, m.true_values))
-        rows.append((r"M,\ D", rf"{sp.latex(m.M)},\ {sp.latex(m.D)} \quad ({theta})"))
+        return scenario_latex(self)
+
+
+def scenario_latex(sc: Scenario) -> str:
+    """A scenario's notebook LaTeX (its ``_repr_latex_``), as ``swarmshape show --summary``:
+    objectives (2), path x_o(t), motion (33), model (1), swarm.  The derived terms are
+    ``scenario.controller``'s (the egg's run to 21 kB)."""
+    rows = [
+        (rf"f_{{{l + 1}}}(z)", rf"{sp.latex(o.expr)} \le 0 \quad (k_{{{l + 1}}} = {o.k:g})")
+        for l, o in enumerate(sc.region.objectives)
+    ]
+    rows.append((r"x_o(t)", sp.latex(sp.Matrix(sc.path.coordinates).T)))
+    if not sc.motion.is_static:
+        fed = r",\ \text{fed forward}" if sc.motion.feedforward else ""
         rows.append(
-            (r"N", rf"{self.count},\ T = {self.duration:g}\,\text{{s}},\ r = {self.gains.r:g}\,\text{{m}}")
+            (
+                r"z",
+                rf"R(t)^T (x - x_o(t)) / s(t),\ \text{{angle}} = {sp.latex(sc.motion.angle)},\ s = {sp.latex(sc.motion.scale)}{fed}",
+            )
         )
-        body = r" \\ ".join(f"{left} &= {right}" for left, right in rows)
-        return rf"$$\text{{{self.name}}}\quad \begin{{aligned}} {body} \end{{aligned}}$$"
+    m = sc.model
+    theta = ", ".join(f"{sp.latex(p)} = {v:g}" for p, v in zip(m.parameters, m.true_values))
+    rows.append((r"M,\ D", rf"{sp.latex(m.M)},\ {sp.latex(m.D)} \quad ({theta})"))
+    rows.append((r"N", rf"{sc.count},\ T = {sc.duration:g}\,\text{{s}},\ r = {sc.gains.r:g}\,\text{{m}}"))
+    body = r" \\ ".join(f"{left} &= {right}" for left, right in rows)
+    return rf"$$\text{{{sc.name}}}\quad \begin{{aligned}} {body} \end{{aligned}}$$"
 
 
 class _Reader:

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 import swarmshape.symbolic as S
 import sympy as sp
-from swarmshape.symbolic.latex import model_latex, objective_latex, region_latex, term_name
+from swarmshape.symbolic.latex import controller_latex, model_latex, objective_latex, region_latex, term_name
 
 from swarmshape import Scenario, ScenarioError, load_scenario, sim, verify
+from swarmshape.scenario import scenario_latex
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -87,12 +88,13 @@ def test_simulate_save_verify_report_and_codegen(tmp_path):
 def test_a_scenario_shows_its_design_in_brief_and_its_controller_in_full():
     """A scenario's notebook LaTeX had been its controller's derived terms, 21 kB for the egg."""
     sc = load_scenario(str(EXAMPLES / "egg.toml"))
-    brief = sc._repr_latex_()
+    brief = scenario_latex(sc)
     assert len(brief) < 1500 and brief.startswith(r"$$\text{egg}")
     # x1²/a² with a = 9/5 is 25 x1²/81; the path (t, 2 sin t); the turning region fed forward; the swarm
     for part in (r"\frac{25 x_{1}^{2}}{81}", r"x_o(t)", r"\text{angle} = \frac{t}{5}", r"\text{fed forward}", r"N &= 60"):
         assert part in brief, part
-    assert r"\Delta \xi" in sc.controller._repr_latex_() and len(sc.controller._repr_latex_()) > 10 * len(brief)
+    full = controller_latex(sc.controller)
+    assert r"\Delta \xi" in full and len(full) > 10 * len(brief)
 
 
 def test_latex_of_the_design():
