@@ -13,7 +13,7 @@ projection), so every term stays below V(0) for the whole run:
 
 The f_l bounds together confine every robot to E = ∩_l {f_l ≤ f̄_l}; how far E reaches
 outside the region is measured on a grid (its spacing added, so it errs on the safe
-side; in the world's metres, times max_t ‖A(t)⁻¹‖ = s).  The bounds need V non-increasing,
+side; in the world's metres, times the largest s(t)).  The bounds need V non-increasing,
 which the derivation gives unless the region scales (fed forward: unless it shrinks during
 the run), or rotates without its motion fed forward (moving_region_identity's left-over
 terms): then nothing is certified, and :class:`Certificate` says why.
@@ -34,7 +34,7 @@ from swarmshape.symbolic.potentials import D, F
 
 from swarmshape import codegen
 
-from .distance import body_distance
+from .distance import body_distance, world_scale
 from .neighbours import both_orders, pairs_within
 
 #: An observed value may exceed its bound by this fraction (integration error in V(t) ≤ V(0)).
@@ -198,10 +198,9 @@ def certify(
     alpha_min = float(np.min(swarm.alpha))
     fbar = [_inverse_increasing(_potential(P, values), V0 / (alpha_min * gains.kp)) for P in _region_potentials(controller)]
     objective = _objective_values(controller)
-    reached, outside, scale = _reach(controller, objective, times, X)
+    # s(t) is constant or growing (the premise's cases), so the samples' largest is that of the run
+    reached, outside, scale, to_world = _reach(controller, objective, times, X)
     observed = _observed_outside(controller, outside, scale)
-    # ‖A(t)⁻¹‖₂ = s(t): constant, or growing (the premise's cases), so its largest is at a sample's end
-    to_world = max(float(np.linalg.norm(np.linalg.inv(controller.motion.body_map_at(float(t))), 2)) for t in times[[0, -1]])
     to_world = 1.0 if abs(to_world - 1.0) < 1e-12 else to_world  # a rotation's, to rounding
     bounds = [
         *_objective_bounds(controller, fbar, reached),
@@ -308,25 +307,26 @@ def _body(ctrl: Controller, t: float, x: np.ndarray) -> np.ndarray:
 OUTSIDE_POINTS = 100_000
 
 
-def _reach(ctrl: Controller, values, times, X) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _reach(ctrl: Controller, values, times, X) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """The largest f_l reached, per objective; the body positions of robots outside at any
-    sample (the :data:`OUTSIDE_POINTS` farthest by f) and s(t) = ‖A(t)⁻¹‖₂ at their samples."""
+    sample (the :data:`OUTSIDE_POINTS` farthest by f) and s(t) (:func:`world_scale`) at their
+    samples; the largest s(t) of the samples."""
     top = np.full(len(ctrl.region.objectives), -np.inf)
-    outside, scale, worst = [np.zeros((0, ctrl.dimension))], [np.zeros(0)], [np.zeros(0)]
+    outside, scale, worst, largest = [np.zeros((0, ctrl.dimension))], [np.zeros(0)], [np.zeros(0)], 0.0
     for k, t in enumerate(times):
-        A = ctrl.motion.body_map_at(float(t))
-        rel = (X[k] - ctrl.path.at(float(t))[0]) @ A.T
-        f = values(rel)
+        s = world_scale(ctrl, float(t))
+        largest = max(largest, s)
+        f = values(rel := _body(ctrl, float(t), X[k]))
         top = np.maximum(top, f.max(axis=1))
         out = np.any(f > 0, axis=0)
         outside.append(rel[out])
-        scale.append(np.full(int(out.sum()), np.linalg.norm(np.linalg.inv(A), 2)))
+        scale.append(np.full(int(out.sum()), s))
         worst.append(f.max(axis=0)[out])
     pts, s, w = np.concatenate(outside), np.concatenate(scale), np.concatenate(worst)
     if len(pts) > OUTSIDE_POINTS:
         keep = np.argsort(w)[-OUTSIDE_POINTS:]
         pts, s = pts[keep], s[keep]
-    return top, pts, s
+    return top, pts, s, largest
 
 
 def _objective_bounds(ctrl: Controller, fbar, reached: np.ndarray) -> list[Bound]:
@@ -346,7 +346,7 @@ def _grid(lo: np.ndarray, hi: np.ndarray, n: int) -> tuple[np.ndarray, float, tu
 def _distance_outside(ctrl: Controller, values, fbar, start: np.ndarray, observed: float, to_world: float) -> Bound:
     """How far E = ∩ {f_l ≤ f̄_l} reaches outside the region, on a grid (plus its diagonal).
 
-    E is found in the body frame z = A(x − x_o); ``to_world`` = ‖A⁻¹‖₂ turns its distance into
+    E is found in the body frame z = A(x − x_o); ``to_world``, the largest s(t), turns its distance into
     the world's: exactly s for A = Rᵀ/s, and the largest s(t) of the run where the region
     grows (the premise leaves a constant scale or a growing one), so it holds at every t.
     """
@@ -385,7 +385,7 @@ def _distance_outside(ctrl: Controller, values, fbar, start: np.ndarray, observe
         f"and {hr:.2g} m (the region), plus their diagonals"
     )
     if to_world != 1.0:
-        how += f", in the body frame, times ‖A⁻¹‖ = {to_world:.6g} into the world's metres"
+        how += f", in the body frame, times s = {to_world:.6g} into the world's metres"
     return Bound(quantity=quantity, kind="max", bound=(float(np.max(far)) + diag) * to_world, observed=observed, how=how)
 
 

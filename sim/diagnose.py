@@ -27,7 +27,7 @@ from swarmshape.symbolic.store import stored
 from swarmshape import codegen
 
 from .certified import Certificate, premise
-from .distance import distance_outside
+from .distance import distance_outside, world_scale
 from .initial import inside
 from .neighbours import both_orders, pairs_within
 
@@ -257,11 +257,6 @@ def _grown_measure(region: Region, radius: float) -> float:
         hit = np.all(values(box) <= 0, axis=1)
     d, _ = cKDTree(np.vstack([cloud, box[hit]])).query(box[~hit], k=1, distance_upper_bound=radius)
     return float((hit.sum() + np.isfinite(d).sum()) / len(box) * (2 * b) ** n)
-
-
-def world_scale(controller: Controller, t: float) -> float:
-    """s(t) = |det A(t)|^(-1/n): the world region is s(t) times the body region (33)."""
-    return abs(float(np.linalg.det(controller.motion.body_map_at(t)))) ** (-1.0 / controller.dimension)
 
 
 def region_capacity(controller: Controller, r: float, t: float) -> float:

@@ -14,11 +14,17 @@ from swarmshape.symbolic import Controller, Region, geometry
 from swarmshape.symbolic.checks import region_values
 
 
+def world_scale(controller: Controller, t: float) -> float:
+    """s(t) = |det A(t)|^(-1/n): the world region is s(t) times the body region (33), and a
+    body length s(t) times a world one's (A = Rᵀ/s is a similarity)."""
+    return abs(float(np.linalg.det(controller.motion.body_map_at(t)))) ** (-1.0 / controller.dimension)
+
+
 def distance_outside(controller: Controller, t: float, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """max_l f_l of each robot and its distance outside the region at time t (world positions).
 
-    :func:`body_distance` in the body frame z = A(t)(x − x_o(t)) (33), times s(t) = ‖A(t)⁻¹‖₂:
-    A = Rᵀ/s is a similarity, so world lengths are s times the body's.
+    :func:`body_distance` in the body frame z = A(t)(x − x_o(t)) (33), times
+    :func:`world_scale` s(t): A = Rᵀ/s is a similarity, so world lengths are s times the body's.
 
     Returns
     -------
@@ -27,7 +33,7 @@ def distance_outside(controller: Controller, t: float, X: np.ndarray) -> tuple[n
     """
     A = controller.motion.body_map_at(t)
     fmax, dist = body_distance(controller.region, (X - controller.path.at(t)[0]) @ A.T)
-    return fmax, dist * float(np.linalg.norm(np.linalg.inv(A), 2))
+    return fmax, dist * world_scale(controller, t)
 
 
 def body_distance(region: Region, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -190,9 +190,8 @@ class CStepper:
     ) -> None:
         self.flat = flat
         self.threads = max(1, int(threads))
-        self.threads_used: int | None = (
-            None  # what the C was given at the last advance (1 in a child forked after a parallel region)
-        )
+        # what the C was given at the last advance (1 in a child forked after a parallel region)
+        self.threads_used: int | None = None
         self._alpha = np.ascontiguousarray(flat.swarm.alpha, dtype=float)
         self._theta = np.ascontiguousarray(flat.swarm.theta, dtype=float)
         self._dp = np.zeros(len(self.DP))

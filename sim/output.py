@@ -285,8 +285,7 @@ def lyapunov_figure(result: Result) -> Figure:
     a2.set_ylabel(f"closed-form V̇ (29)\nlog scale, linear within ±{VDOT_LINEAR:g}")
     if why := premise(result.controller):  # (29) is then not dV/dt: said where the curve is (from a trial)
         # fed forward, a scaling region leaves only the pair term: nothing while no pair is within r
-        m = result.controller.motion
-        where = "where pairs overlap" if m.feedforward and m.scales else "for this design"
+        where = "where pairs overlap" if result.controller.motion.leaves_pair_term else "for this design"
         a2.set_title(f"(29) is not dV/dt {where}: {why.split(':')[0]}", fontsize=9)
     a2.set_xlabel("t (s)")
     for a in (a1, a2):

@@ -215,20 +215,20 @@ def _first_nonfinite_pair(backend: codegen.Backend, X, V, pi, pj) -> int | None:
     return int(np.argmax(bad)) if bad.any() else None
 
 
+def robot_number(row: int, labels: np.ndarray | None = None) -> int:
+    """The number a message gives the robot in ``row`` of the state: ``labels[row]`` is the
+    caller's index of it (the simulator's Morton order undone, :attr:`FlatRHS.labels`), and
+    robots are numbered from 1, as every message does."""
+    return (int(labels[row]) if labels is not None else int(row)) + 1
+
+
 def failure_message(status: int, where: np.ndarray, labels: np.ndarray | None = None) -> str:
-    """The message of a compiled right-hand side that could not evaluate.
-
-    ``where`` holds rows of the state; ``labels[row]`` is the caller's index of that robot (the
-    simulator's Morton order, undone), and robots are numbered from 1, as every message does.
-    """
-
-    def robot(k: int) -> int:
-        return (int(labels[k]) if labels is not None else int(k)) + 1
-
+    """The message of a compiled right-hand side that could not evaluate (robots :func:`robot_number`'s)."""
+    i, j = (robot_number(k, labels) for k in where[:2])
     if status == CStatus.ROBOT_FAILED:
-        return f"compiled right-hand side: the robot function failed for robot {robot(where[0])}"
+        return f"compiled right-hand side: the robot function failed for robot {i}"
     if status == CStatus.PAIR_FAILED:
-        return f"compiled right-hand side: the pair function failed for robots {robot(where[0])} and {robot(where[1])}"
+        return f"compiled right-hand side: the pair function failed for robots {i} and {j}"
     name = CStatus(status).name if status in {int(s) for s in CStatus} else status
     return f"compiled right-hand side returned error {name}"
 

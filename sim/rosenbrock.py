@@ -64,7 +64,7 @@ from swarmshape.codegen import CSignature, CStatus
 from swarmshape import codegen
 
 from .multirate import OdeStepper
-from .rhs import FlatRHS
+from .rhs import FlatRHS, robot_number
 
 
 @dataclass(frozen=True)
@@ -306,8 +306,12 @@ class SwarmJacobian:
             rr.ctypes.data, rr[1].ctypes.data, Jp.ctypes.data, Jr.ctypes.data,
         )  # fmt: skip
         if st:
-            lab = self.flat.labels if self.flat.labels is not None else np.arange(N)
-            what = f"robots {lab[pi[st - 1]] + 1} and {lab[pj[st - 1]] + 1}" if st <= P else f"robot {lab[st - P - 1] + 1}"
+            lab = self.flat.labels
+            what = (
+                f"robots {robot_number(pi[st - 1], lab)} and {robot_number(pj[st - 1], lab)}"
+                if st <= P
+                else f"robot {robot_number(st - P - 1, lab)}"
+            )
             raise codegen.CodegenError(f"Jacobian blocks: the CasADi function failed for {what}")
         return rr[0], rr[1], Jp.transpose(0, 2, 1), Jr.transpose(0, 2, 1)
 

@@ -35,7 +35,7 @@ from .dopri5 import PARALLEL_FROM, CompiledDopri5, available_threads
 from .initial import Placement, inside, outside
 from .multirate import CompiledMultirate, MultirateDopri5
 from .neighbours import NeighbourList, both_orders, min_pair_distance, pairs_within, spatial_order
-from .rhs import FlatRHS, failure_message, make_backend
+from .rhs import FlatRHS, failure_message, make_backend, robot_number
 from .rkc import AutoStepper, CompiledRKC
 from .sigint import HeldSigint
 from .state import FLOOR_ATTEMPTS, StateLayout, Status
@@ -516,19 +516,19 @@ class _Fault:
         return self.t is not None or self.error is not None
 
 
-def _rhs_failure_reason(flat: FlatRHS, perm: np.ndarray) -> str:
-    """What a non-finite right-hand side says about its cause, robots in the caller's order, numbered from 1."""
+def _rhs_failure_reason(flat: FlatRHS) -> str:
+    """What a non-finite right-hand side says about its cause, robots as :func:`sim.rhs.robot_number` says them."""
     if flat.nonfinite_robot is not None:
-        return f"objective values of robot {int(perm[flat.nonfinite_robot]) + 1} not finite"
+        return f"objective values of robot {robot_number(flat.nonfinite_robot, flat.labels)} not finite"
     if flat.nonfinite_pair is not None:
-        i, j = sorted(int(perm[k]) + 1 for k in flat.nonfinite_pair)
+        i, j = sorted(robot_number(k, flat.labels) for k in flat.nonfinite_pair)
         return f"pair force of robots {i} and {j} not finite"
     return "non-finite right-hand side"
 
 
 def _make_rhs(problem: _Problem, fault: _Fault, vdot_integral: bool) -> Callable[[float, np.ndarray], np.ndarray]:
     """dy/dt of the flat state (and of q), which never raises: a failure goes to ``fault``."""
-    flat, size, q_unit, perm = problem.flat, problem.layout.size, problem.q_unit, problem.perm
+    flat, size, q_unit = problem.flat, problem.layout.size, problem.q_unit
 
     def f(t: float, y: np.ndarray) -> np.ndarray:
         try:
@@ -541,7 +541,7 @@ def _make_rhs(problem: _Problem, fault: _Fault, vdot_integral: bool) -> Callable
         if not np.all(np.isfinite(dy)):
             if fault.t is None:
                 fault.t = t
-                fault.what = _rhs_failure_reason(flat, perm)
+                fault.what = _rhs_failure_reason(flat)
             return np.zeros_like(dy)  # the run stops at the next step boundary
         return dy
 
@@ -720,10 +720,10 @@ def _compiled_stopped(code: int, solver: CompiledDopri5, fault: _Fault, problem:
             flat.nonfinite_robot = i
         else:
             flat.nonfinite_pair = (i, j)
-        fault.t, fault.what = solver.t_fail, _rhs_failure_reason(flat, problem.perm)
+        fault.t, fault.what = solver.t_fail, _rhs_failure_reason(flat)
         return Status.DIVERGED, f"{fault.what} at t = {fault.t:.6g} s"
     if code in (CStatus.ROBOT_FAILED, CStatus.PAIR_FAILED):
-        fault.error = failure_message(code, solver.where_array, problem.perm)
+        fault.error = failure_message(code, solver.where_array, problem.flat.labels)
         return Status.FAILED, f"right-hand side failed at t = {solver.t_fail:.6g} s: {fault.error}"
     if getattr(solver, "nonfinite_state", False):
         fault.t, fault.what = solver.t_fail, "non-finite positions in a step"

@@ -183,6 +183,12 @@ class Motion:
     def scales(self) -> bool:
         return not self.scale.is_number
 
+    @property
+    def leaves_pair_term(self) -> bool:
+        """Fed forward and scaling: V̇ = (29) + L with L = γ k_p (ṡ/s) Σ_pairs Q′(d) d, the pairs'
+        term, ≤ 0 while the region grows (docs/theory.md §7)."""
+        return bool(self.feedforward and self.scales)
+
     def grows_over(self, duration: float) -> bool:
         """Whether the scale never decreases on [0, duration]: ṡ(t) ≥ 0 where SymPy proves it
         (a rate it knows non-negative), else at :data:`GROWTH_SAMPLES` evenly spaced times

@@ -338,7 +338,7 @@ def grows_fed_forward(ctx: Context) -> bool:
     """A region fed forward that scales and grows over :func:`identity_horizon`: V̇ = (29) + L
     with L, the pairs' scaling term (:data:`SCALING_TERM`), ≤ 0 (docs/theory.md §7)."""
     m = ctx.controller.motion
-    return bool(m.feedforward and m.scales and m.grows_over(identity_horizon(ctx)))
+    return m.leaves_pair_term and m.grows_over(identity_horizon(ctx))
 
 
 def _run_duration(ctx: Context) -> float:
@@ -769,8 +769,7 @@ def _vdot_residuals(ctx: Context, K: int, salt: int):
     ev = VdotEvaluator(ctx)
     rng = _rng(ctx, salt)
     placer = _rng(ctx, salt + 1000)
-    m = ctx.controller.motion
-    left_over = _moving_left_over(ctx) if m.feedforward and m.scales else None
+    left_over = _moving_left_over(ctx) if ctx.controller.motion.leaves_pair_term else None
     res, dvs, cls, pis, active, lefts = [], [], [], [], [], []
     for k in range(K):
         t, X, V, H, alpha, theta, pi, pj = random_state(ctx, rng, ctx.robots, spread_of_state(k))
@@ -836,8 +835,7 @@ def vdot_identity(ctx: Context) -> Check:
         detail += f"; {reason}" if reason else ""
     else:
         reason = ""
-    m = ctx.controller.motion
-    if m.feedforward and m.scales:
+    if ctx.controller.motion.leaves_pair_term:
         # as Π: V̇ = (29) + L, and V̇ ≤ (29) needs L ≤ 0, which holds while the region grows
         T = identity_horizon(ctx)
         detail = detail.replace("|dV/dt − (29)|", "|dV/dt − (29) − L|")
@@ -984,7 +982,7 @@ def symbolic_difference(ctx: Context, N: int) -> tuple[sp.Expr, list[sp.Symbol]]
     theta_vals = dict(zip(c.theta, c.model.true_values))
     dV = sp.diff(V, c.t) + sum(sp.diff(V, s) * f for s, f in zip(state, field_))
     closed = sum((e["Vdot"] for e in exprs), sp.Integer(0))
-    if c.motion.feedforward and c.motion.scales:
+    if c.motion.leaves_pair_term:
         # L = γ k_p (ṡ/s) Σ_pairs Q′(d) d (SCALING_TERM), written as γ k_p (ṡ/s) Σ_pairs F_ijᵀ (x_i − x_j)
         # with F_ij = ∂Q/∂x_i the design's own pair force (its atoms, 1/d² of a barrier, are then
         # those of V̇), each pair with its activation b_ij
@@ -1098,7 +1096,7 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
     detail = "; ".join(lines)
     if c.bounds:
         detail += " (here V̇ − (29) less Π, the projection's share, with its steps in θ̂ and τ)"
-    if c.motion.feedforward and c.motion.scales:
+    if c.motion.leaves_pair_term:
         detail += f" (here V̇ − (29) less L = {SCALING_TERM}, the scaling region's pair term, each pair with its activation)"
     return Check("symbolic_vdot_identity", status, float(shown), 0.0, detail, {"files": files})
 
@@ -1134,8 +1132,7 @@ def vdot_nonpositive_trajectory(ctx: Context) -> Check:
     scale = max(float(np.max(np.abs(drop))), float(np.max(np.abs(integral))), 1e-300)
     # With projection V̇ = (29) + Π, Π ≤ 0: V(t) − V(t_s) ≤ ∫ (29) dt, the difference being ∫ Π;
     # a scaling region fed forward adds L (SCALING_TERM), ≤ 0 while it grows: one-sided the same way
-    m = ctx.controller.motion
-    scaling = bool(m.feedforward and m.scales)
+    scaling = ctx.controller.motion.leaves_pair_term
     projected = bool(ctx.controller.bounds) or scaling
     excess = np.maximum(drop - integral, 0.0) if projected else np.abs(drop - integral)
     k = int(np.argmax(excess))
