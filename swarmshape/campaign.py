@@ -582,9 +582,22 @@ def _client(scheduler: str | None, workers: int | None):
     # a terminal's Ctrl-C reaches the whole process group, and each worker printed a
     # KeyboardInterrupt traceback while this process stopped the campaign and closed them.
     with _sigint(signal.SIG_IGN):
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+        cluster = LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, preload=[__name__]
+        )  # preload: dask_setup below, in each worker
     with cluster, Client(cluster) as client:
         yield client
+
+
+def dask_setup(worker: object) -> None:
+    """Dask's preload hook, run in each local worker (``LocalCluster(preload=[...])``): its
+    logger is held to CRITICAL.  On an interrupt the scheduler closes first, and a worker's
+    heartbeat in between printed "Failed to communicate with scheduler during heartbeat" and
+    a traceback beside the one line a campaign says (seen in CI); a run's own failure reaches
+    the client as its future's exception, not through this log."""
+    import logging
+
+    logging.getLogger("distributed.worker").setLevel(logging.CRITICAL)
 
 
 @contextlib.contextmanager
