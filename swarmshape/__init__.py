@@ -13,16 +13,17 @@ on top of all four.  Its scenario names are loaded on first use, so importing
 from __future__ import annotations
 
 import importlib
+import importlib.util
 from pathlib import Path
 from typing import Any
 
 __version__ = "0.1.0"
 
-if not (Path(__file__).parent / "symbolic").is_dir():  # pragma: no cover - only from a source checkout
+if importlib.util.find_spec(f"{__name__}.symbolic") is None:  # pragma: no cover - a source checkout shadows the install
     raise ImportError(
         f"swarmshape was imported from its source folder {Path(__file__).parent}, which does not hold "
-        "the subpackages (they are installed from the top-level folders symbolic/, codegen/, sim/, verify/). "
-        "Install it (pip install .) and run from another directory, or with python -P"
+        "the subpackages (they live in the top-level folders symbolic/, codegen/, sim/, verify/). "
+        "Install it (pip install -e . or pip install .), or run with python -P from the clone's root"
     )
 
 _SCENARIO_NAMES = ("BUILTIN_SCENARIOS", "Scenario", "ScenarioError", "apply_override", "load_scenario", "parse_scenario")
