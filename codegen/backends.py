@@ -218,7 +218,7 @@ class CompiledBackend(CasadiBackend):
 
     def __init__(self, design: Design, extra_sources: Sequence[str] = ()) -> None:
         self.library: Library = compile_shared(generate_source(design, extra_sources), f"ss_{design.key}", openmp=True)
-        path = str(self.library.path)
+        path = self.library.loadable  # the checked file, not whatever the cache's path names now
         super().__init__(design, ca.external("ss_robot", path), ca.external("ss_pair", path))
         self._lib = ctypes.CDLL(path)
         self.swarm_rhs = SWARM_RHS.bind(self._lib)

@@ -4,16 +4,19 @@ Three steps, kept apart (as PyDy does): the caller produces source text; :func:`
 writes it into a fresh temporary directory and runs the compiler there; the shared
 library is moved into the cache under a name that hashes the source, the compiler's
 identity and the flags.  A library is only ever loaded after its recorded SHA-256 digest
-matches the bytes on disk, so a truncated or corrupt file is rebuilt, never loaded;
-two processes building the same design at once each compile privately and the last
-``os.replace`` wins with identical bytes.
+matches the bytes read from the descriptor that is then loaded, so a truncated or corrupt
+file is rebuilt, never loaded; two processes building the same design at once each
+compile privately and the last ``os.replace`` wins with identical bytes.
 
 The cache is ``$SWARMSHAPE_CACHE``, else ``$XDG_CACHE_HOME/swarmshape``, else
-``~/.cache/swarmshape``.
+``~/.cache/swarmshape``, used only when it is the user's own
+(:mod:`swarmshape.symbolic.cachedir`): a library or digest another user could have
+written is never loaded.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 import shutil
@@ -24,8 +27,16 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
-from swarmshape.symbolic.files import atomic_write
-from swarmshape.symbolic.store import cache_dir
+from swarmshape.symbolic.cachedir import (
+    CacheFolder,
+    Untrusted,
+    cache_folder,
+    distrust,
+    private_folder,
+    refused,
+    unwritable,
+)
+from swarmshape.symbolic.store import cache_dir as cache_dir
 
 from .translate import CodegenError
 
@@ -82,46 +93,112 @@ def warn_no_compiler() -> None:
 
 @dataclass(frozen=True)
 class Library:
-    """A compiled shared library in the cache, and whether this call built it."""
+    """A compiled shared library in the cache, checked, and whether this call built it.
+
+    Attributes
+    ----------
+    path
+        Its file in the cache.
+    built
+        Whether this call compiled it.
+    key
+        The hash in its name (of the source, the compiler and the flags).
+    loadable
+        The name to load it by (``ctypes.CDLL``, ``casadi.external``): a link, in this
+        process's private folder, to the descriptor whose owner, mode and bytes were
+        checked, so the file loaded is the file checked even if the cache's path changes
+        meanwhile.  ``path`` itself where ``/proc/self/fd`` does not exist.
+    """
 
     path: Path
     built: bool
     key: str
+    loadable: str
 
 
-def _digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+#: The checked libraries of this process: (path, digest) -> the name they are loaded by.
+#: Their descriptors stay open, so a name never comes to mean another file.
+_loadable: dict[tuple[str, str], str] = {}
 
 
-def _location(source: str, name: str, cc: str, flags: tuple[str, ...]) -> tuple[str, Path]:
-    key = hashlib.sha256("\0".join([source, _compiler_identity(cc), *flags]).encode()).hexdigest()[:24]
-    return key, cache_dir() / f"{name}-{key}.so"
+def _key(source: str, cc: str, flags: tuple[str, ...]) -> str:
+    return hashlib.sha256("\0".join([source, _compiler_identity(cc), *flags]).encode()).hexdigest()[:24]
+
+
+def _load_name(folder: CacheFolder, file: str, fd: int, digest: str) -> str:
+    """The name :attr:`Library.loadable` for the checked descriptor ``fd`` (taken over)."""
+    memo = (str(folder.path / file), digest)
+    if memo in _loadable:
+        os.close(fd)  # the same bytes are loaded already, from a descriptor held open
+        return _loadable[memo]
+    if not os.path.isdir("/proc/self/fd"):
+        os.close(fd)
+        name = str(folder.path / file)
+    else:
+        private = private_folder()
+        link = f"{Path(file).stem}.fd{fd}.so"  # casadi.external appends .so to a name without it
+        os.symlink(f"/proc/self/fd/{fd}", link, dir_fd=private.fd)
+        name = str(private.path / link)
+    _loadable[memo] = name
+    return name
+
+
+def _checked(folder: CacheFolder, name: str, key: str) -> Library | None:
+    """The library ``name`` of ``folder`` if it is the user's own file and matches its recorded digest.
+
+    Raises
+    ------
+    Untrusted
+        When the library or its digest is a link or not the user's own file.
+    """
+    lib = f"{name}-{key}.so"
+    try:
+        recorded = folder.read(f"{name}-{key}.sha256")
+        fd = folder.open(lib) if recorded is not None else None
+    except OSError:
+        return None  # unreadable: built again and replaced
+    if fd is None:
+        return None
+    try:
+        with open(fd, "rb", closefd=False) as fh:
+            digest = hashlib.sha256(fh.read()).hexdigest()
+    except BaseException:
+        os.close(fd)
+        raise
+    if recorded.decode("ascii", "replace").strip() != digest:
+        os.close(fd)
+        return None
+    return Library(folder.path / lib, False, key, _load_name(folder, lib, fd, digest))
 
 
 def _cached(source: str, name: str, cc: str, flags: tuple[str, ...]) -> Library | None:
-    """The verified library of these flags in the cache, if there is one."""
-    key, lib = _location(source, name, cc, flags)
-    digest_file = lib.with_suffix(".sha256")
-    if lib.exists() and digest_file.exists():
-        try:
-            if digest_file.read_text().strip() == _digest(lib):
-                return Library(lib, False, key)
-        except OSError:
-            pass
-    return None
+    """The checked library of these flags in the cache, if there is one."""
+    key = _key(source, cc, flags)
+    folder = cache_folder()
+    try:
+        return _checked(folder, name, key)
+    except Untrusted as exc:
+        distrust(exc)  # raises for $SWARMSHAPE_CACHE; else the private folder, empty
+        return None
 
 
 def compile_shared(source: str, name: str, extra_flags: tuple[str, ...] = (), openmp: bool = False) -> Library:
-    """Compile ``source`` into ``<cache>/<name>-<hash>.so`` unless a verified copy exists.
+    """Compile ``source`` into ``<cache>/<name>-<hash>.so`` unless a checked copy exists.
 
     ``openmp``: with ``-fopenmp`` (the generated C's ``#pragma omp`` loops), or, when the
     compiler refuses it, without (the same loops on one thread); either library in the
     cache is used as it is.
 
+    The cache is :func:`~swarmshape.symbolic.cachedir.cache_folder`: a library is loaded
+    only from the user's own folder and file (see :class:`Library`); a cache that cannot
+    be written is replaced by a private temporary folder, said once.
+
     Raises
     ------
     CodegenError
         When no compiler is found, or with the compiler's own message when it fails.
+    CacheError
+        When ``$SWARMSHAPE_CACHE``, or a file in it, is not the user's own.
     """
     cc = find_compiler()
     if cc is None:
@@ -139,10 +216,7 @@ def compile_shared(source: str, name: str, extra_flags: tuple[str, ...] = (), op
     cached = _cached(source, name, cc, flags)
     if cached is not None:
         return cached
-    key, lib = _location(source, name, cc, flags)
-    root = lib.parent
-    digest_file = lib.with_suffix(".sha256")
-    root.mkdir(parents=True, exist_ok=True)
+    key = _key(source, cc, flags)
     with tempfile.TemporaryDirectory(prefix="swarmshape-build-") as tmp:
         src = Path(tmp) / f"{name}.c"
         src.write_text(source, encoding="utf-8")
@@ -152,7 +226,22 @@ def compile_shared(source: str, name: str, extra_flags: tuple[str, ...] = (), op
             msg = (proc.stderr or proc.stdout).strip()
             raise CodegenError(f"compiler {os.path.basename(cc)} failed (exit {proc.returncode}): {msg[-4000:]}")
         data = out.read_bytes()
-        # The library first, then its digest: a digest on disk always describes a complete library.
-        atomic_write(lib, data)
-        atomic_write(digest_file, hashlib.sha256(data).hexdigest() + "\n")
-    return Library(lib, True, key)
+    digest = hashlib.sha256(data).hexdigest()
+    folder = cache_folder()
+    for _ in range(2):  # the cache's folder, else (said once) the private one
+        try:
+            # The library first, then its digest: a digest on disk always describes a complete library.
+            folder.write(f"{name}-{key}.so", data)
+            folder.write(f"{name}-{key}.sha256", (digest + "\n").encode())
+            break
+        except OSError as exc:
+            folder = unwritable(folder, exc)
+    for _ in range(100):
+        try:
+            lib = _checked(folder, name, key)
+        except Untrusted as exc:
+            raise refused(exc) from None  # replaced meanwhile by a file that is not the user's own
+        if lib is not None:
+            return dataclasses.replace(lib, built=True)
+        # Another process replaced the library between its digest and our reading of it: read again.
+    raise CodegenError(f"{name}: the library in {str(folder.path)!r} changes faster than it can be checked")

@@ -408,7 +408,7 @@ def _compiled(design: codegen.Design, robot: ca.Function, pair: ca.Function) -> 
             codegen.package_c(__package__, "ss_jacobian.c"),
         ]
     )
-    lib = ctypes.CDLL(str(codegen.compile_shared(source, f"ss_jac_{design.key}").path))
+    lib = ctypes.CDLL(codegen.compile_shared(source, f"ss_jac_{design.key}").loadable)
     return JACOBIAN_BLOCKS.bind(lib)
 
 

@@ -22,20 +22,27 @@ The canonical text is stored with the result and compared on reading, so a resul
 returned only for exactly the inputs it was computed from.  Inputs that have no
 canonical text (a callable, an unknown type) are computed and not stored; a file that
 cannot be read back (truncated, from an incompatible pickle) is computed again and
-replaced; a cache that cannot be written is only not written.  Files are written by
-:func:`~swarmshape.symbolic.files.atomic_write`.
+replaced; a cache that cannot be written is only not written.
 
-The files are pickles, read only from the user's own cache directory, the same trust as
-the shared libraries loaded from it.  ``SWARMSHAPE_STORE=0`` turns the store off (every
-result computed, nothing read or written).
+A pickle runs code when it is loaded, so a file is unpickled only when three things
+hold, checked on its bytes first (:func:`unseal`): it is read from a descriptor of the
+user's own file in the user's own folder (:mod:`~swarmshape.symbolic.cachedir`), its key
+text is the inputs' canonical text, and its HMAC-SHA256 (over its name and bytes, with a
+per-user secret kept 0600 beside the results, :data:`KEY_FILE`) is right.  A file that
+fails the last two is computed again and replaced; one that fails the first is refused
+(see :func:`~swarmshape.symbolic.cachedir.distrust`).  ``SWARMSHAPE_STORE=0`` turns the
+store off (every result computed, nothing read or written).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
+import hmac
 import os
 import pickle
+import secrets
 import sys
 from collections.abc import Callable, Mapping
 from functools import lru_cache
@@ -46,7 +53,7 @@ from typing import TypeVar
 import numpy as np
 import sympy as sp
 
-from .files import atomic_write
+from .cachedir import CacheFolder, Untrusted, cache_folder, configured, distrust, private_folder
 
 T = TypeVar("T")
 
@@ -55,13 +62,11 @@ STORE_DIR = "derived"
 
 
 def cache_dir() -> Path:
-    """The cache directory: ``$SWARMSHAPE_CACHE``, else ``$XDG_CACHE_HOME/swarmshape``, else
-    ``~/.cache/swarmshape`` (created by the first write)."""
-    env = os.environ.get("SWARMSHAPE_CACHE")
-    if env:
-        return Path(env)
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    return (Path(xdg) if xdg else Path.home() / ".cache") / "swarmshape"
+    """The cache directory asked for: ``$SWARMSHAPE_CACHE``, else ``$XDG_CACHE_HOME/swarmshape``,
+    else ``~/.cache/swarmshape`` (:func:`~swarmshape.symbolic.cachedir.configured`; the
+    folder used is :func:`~swarmshape.symbolic.cachedir.cache_folder`, created by the first
+    use, or a private one when this is not the user's own)."""
+    return configured()[0]
 
 
 def canonical(obj: object) -> str:
@@ -125,10 +130,74 @@ def enabled() -> bool:
     return os.environ.get("SWARMSHAPE_STORE", "1") != "0"
 
 
-def location(kind: str, key: str) -> Path:
-    """Where the result of ``kind`` for the canonical text ``key`` is kept."""
+#: The first bytes of a stored result; then its MAC, the length and text of its key, the pickle.
+MAGIC = b"swarmshape-derived-1\n"
+#: The per-user secret of the MACs, in :data:`STORE_DIR` (mode 0600, created once).
+KEY_FILE = "hmac.key"
+_MAC_SIZE = 32
+
+
+def file_name(kind: str, key: str) -> str:
+    """The file name of the result of ``kind`` for the canonical text ``key`` (in :data:`STORE_DIR`)."""
     digest = hashlib.sha256(f"{kind}\0{fingerprint()}\0{key}".encode()).hexdigest()[:32]
-    return cache_dir() / STORE_DIR / f"{kind}-{digest}.pickle"
+    return f"{kind}-{digest}.pickle"
+
+
+def location(kind: str, key: str) -> Path:
+    """Where the result of ``kind`` for the canonical text ``key`` is kept (in the configured cache)."""
+    return cache_dir() / STORE_DIR / file_name(kind, key)
+
+
+def _secret(folder: CacheFolder) -> bytes:
+    """The MAC key of ``folder``: read, or made (32 random bytes, 0600) by the first process to need it."""
+    for _ in range(3):
+        kept = folder.read(KEY_FILE)
+        if kept is not None and len(kept) == _MAC_SIZE:
+            return kept
+        if kept is not None:  # damaged: only this user can write here, so replace it
+            os.unlink(KEY_FILE, dir_fd=folder.fd)
+        with contextlib.suppress(FileExistsError):
+            folder.write(KEY_FILE, secrets.token_bytes(_MAC_SIZE), exclusive=True)
+    raise OSError(f"{str(folder.path / KEY_FILE)!r}: cannot be made")
+
+
+def _mac(secret: bytes, name: str, body: bytes) -> bytes:
+    return hmac.new(secret, name.encode() + b"\0" + body, hashlib.sha256).digest()
+
+
+def seal(secret: bytes, name: str, key: str, data: bytes) -> bytes:
+    """The file ``name`` holding ``data`` (a pickle) for the canonical text ``key``, MAC'd with ``secret``."""
+    text = key.encode()
+    body = len(text).to_bytes(8, "big") + text + data
+    return MAGIC + _mac(secret, name, body) + body
+
+
+def unseal(secret: bytes, name: str, key: str, blob: bytes) -> bytes | None:
+    """The pickle in ``blob`` when it is the file ``name`` for ``key`` and its MAC is right, else None.
+
+    Nothing in ``blob`` is unpickled: the key is compared as text and the MAC over the
+    bytes, so only a file this user's processes wrote for exactly these inputs passes.
+    """
+    if not blob.startswith(MAGIC) or len(blob) < len(MAGIC) + _MAC_SIZE + 8:
+        return None
+    mac, body = blob[len(MAGIC) : len(MAGIC) + _MAC_SIZE], blob[len(MAGIC) + _MAC_SIZE :]
+    size = int.from_bytes(body[:8], "big")
+    if body[8 : 8 + size] != key.encode():
+        return None
+    if not hmac.compare_digest(mac, _mac(secret, name, body)):
+        return None
+    return body[8 + size :]
+
+
+def _folder() -> CacheFolder:
+    """The checked :data:`STORE_DIR` of the cache (the private folder after a refusal, said once)."""
+    for _ in range(2):
+        root = cache_folder()
+        try:
+            return root.subfolder(STORE_DIR)
+        except Untrusted as exc:
+            distrust(exc)
+    return private_folder().subfolder(STORE_DIR)
 
 
 def stored(kind: str, inputs: object, compute: Callable[[], T]) -> T:
@@ -143,6 +212,11 @@ def stored(kind: str, inputs: object, compute: Callable[[], T]) -> T:
         the result).
     compute
         The derivation; what it raises propagates and nothing is stored.
+
+    Raises
+    ------
+    CacheError
+        When ``$SWARMSHAPE_CACHE``, its :data:`STORE_DIR` or the file is not the user's own.
     """
     if not enabled():
         return compute()
@@ -150,22 +224,38 @@ def stored(kind: str, inputs: object, compute: Callable[[], T]) -> T:
         key = canonical(inputs)
     except TypeError:
         return compute()
-    path = location(kind, key)
+    name = file_name(kind, key)
     try:
-        with open(path, "rb") as fh:
-            kept_key, value = pickle.load(fh)
-        if kept_key == key:
-            return value
-    except Exception:  # noqa: BLE001 - a missing or unreadable file of any kind is computed again
-        pass
+        folder: CacheFolder | None = _folder()
+    except OSError:
+        folder = None  # the store's folder cannot be made: computed, not stored
+    data = secret = None
+    for _ in range(2):  # the cache's folder, else (a file refused, said once) the private one
+        if folder is None:
+            break
+        try:
+            secret = _secret(folder)
+            blob = folder.read(name)
+            data = unseal(secret, name, key, blob) if blob is not None else None
+            break
+        except Untrusted as exc:
+            folder, secret = distrust(exc).subfolder(STORE_DIR), None
+        except OSError:
+            break  # unreadable (or no secret can be made): computed again
+    if data is not None:
+        try:
+            return pickle.loads(data)
+        except Exception:  # noqa: BLE001 - this user's own file from an incompatible pickle: computed again
+            pass
     value = compute()
+    if folder is None or secret is None:
+        return value
     try:
-        data = pickle.dumps((key, value), protocol=pickle.HIGHEST_PROTOCOL)
+        data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
     except Exception:  # noqa: BLE001 - a result holding something unpicklable is only not stored
         return value
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(path, data)
+        folder.write(name, seal(secret, name, key, data))
     except OSError:
-        pass
+        pass  # a cache that cannot be written is only not written
     return value
