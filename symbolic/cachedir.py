@@ -95,7 +95,7 @@ def check(path: Path, st: os.stat_result, *, folder: bool) -> None:
         raise Untrusted(path, f"not a {'folder' if folder else 'regular file'}", fix)
     me = os.geteuid()
     if st.st_uid != me:
-        raise Untrusted(path, f"the {kind} is owned by {_owner(st.st_uid)}, not by you ({_owner(me)})", fix)
+        raise Untrusted(path, f"the {kind} is owned by {_owner(st.st_uid)}, not by you (uid {me})", fix)
     if st.st_mode & 0o022:
         mode = stat.S_IMODE(st.st_mode)
         raise Untrusted(path, f"the {kind} is writable by group or others (mode {mode:04o})", f"chmod go-w it, or {fix}")

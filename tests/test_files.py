@@ -180,14 +180,14 @@ def test_campaign_outputs_are_ordinary_files(tmp_path, umask, mask, expected):
     assert (tmp_path / "summary.png").read_bytes()[:4] == b"\x89PNG"
 
 
-def test_the_cache_writes_ordinary_files(tmp_path, umask, monkeypatch):
+def test_the_cache_writes_private_files_whatever_the_umask(tmp_path, umask, monkeypatch):
     if codegen.find_compiler() is None:
         pytest.skip("no C compiler")
     monkeypatch.setenv("SWARMSHAPE_CACHE", str(tmp_path))
-    umask(0o002)
+    umask(0o000)  # would give 0666 to an ordinary file
     lib = codegen.compile_shared("double ss_twice(double x) { return 2.0 * x; }\n", "twice")
     digest = lib.path.with_suffix(".sha256")
-    assert lib.built and _mode(lib.path) == 0o664 and _mode(digest) == 0o664
+    assert lib.built and _mode(lib.path) == 0o600 and _mode(digest) == 0o600
     import hashlib
 
     assert digest.read_text() == hashlib.sha256(lib.path.read_bytes()).hexdigest() + "\n"

@@ -12,6 +12,7 @@ import pytest
 import sympy as sp
 from swarmshape.codegen.functions import pair_antisymmetric
 from swarmshape.symbolic import store
+from swarmshape.symbolic.cachedir import CacheWarning
 
 from swarmshape import symbolic
 
@@ -118,7 +119,9 @@ def test_the_store_can_be_turned_off_and_survives_an_unwritable_cache(own_store,
     blocker = tmp_path / "a-file"
     blocker.write_text("")
     monkeypatch.setenv("SWARMSHAPE_CACHE", str(blocker))  # the store's folder cannot be made
-    assert store.stored("demo", "x", compute) == 5
+    private = r"using the private temporary folder '.*swarmshape-cache-.*' for this run \(removed at exit\)$"
+    with pytest.warns(CacheWarning, match=rf"^cache: cannot create '.*a-file' \(Not a directory\); {private}"):
+        assert store.stored("demo", "x", compute) == 5
 
 
 def test_the_stored_geometry_and_proof_are_the_computed_ones(own_store, monkeypatch):
