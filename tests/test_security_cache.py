@@ -245,24 +245,24 @@ def test_a_file_the_attackers_group_can_write_is_refused(attacker, shared, prime
 
 
 def test_tampered_pickles_in_ones_own_cache_are_not_unpickled(primed, markers, tmp_path):
-    """Valid names, the user's own files: a plain pickle, and a sealed file whose pickle was swapped (its MAC no longer fits)."""
+    """Valid names, the user's own files: plain pickles, then sealed files whose pickle was swapped (the MAC no longer fits)."""
     cache = _own_copy(primed, tmp_path / "cache")
     pickles = sorted((cache / store.STORE_DIR).glob("*.pickle"))
-    assert len(pickles) >= 2
+    sealed = {p: p.read_bytes() for p in pickles}
     evil = pickle.dumps(("any key", Planted(markers[1])))
-    pickles[0].write_bytes(evil)
-    sealed = pickles[1].read_bytes()
-    assert sealed.startswith(store.MAGIC)
-    size = int.from_bytes(sealed[len(store.MAGIC) + 32 : len(store.MAGIC) + 40], "big")
-    pickles[1].write_bytes(sealed[: len(store.MAGIC) + 40 + size] + evil)  # magic, MAC and key kept
-    for p in pickles[:2]:
-        p.chmod(0o600)
+    for p in pickles:
+        p.write_bytes(evil)
     proc = _victim(cache, tmp_path / "out")
     _assert_not_run(markers)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
-    assert all(
-        p.read_bytes().startswith(store.MAGIC) and evil not in p.read_bytes() for p in pickles[:2]
-    )  # computed and sealed again
+    for p in pickles:
+        assert p.read_bytes() == sealed[p]  # computed and sealed again, the same bytes
+        size = int.from_bytes(sealed[p][len(store.MAGIC) + 32 : len(store.MAGIC) + 40], "big")
+        p.write_bytes(sealed[p][: len(store.MAGIC) + 40 + size] + evil)  # magic, MAC and key kept
+    proc = _victim(cache, tmp_path / "out")
+    _assert_not_run(markers)
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    assert all(p.read_bytes() == sealed[p] for p in pickles)
 
 
 def test_an_unwritable_cache_compiles_into_a_private_folder(tmp_path, markers):
