@@ -263,12 +263,17 @@ _folders: dict[tuple[str, bool], CacheFolder] = {}
 _private: CacheFolder | None = None
 
 
+def _remove(path: Path, creator: int) -> None:
+    if os.getpid() == creator:  # a forked child that exits normally leaves its parent's folder
+        shutil.rmtree(path, ignore_errors=True)
+
+
 def private_folder() -> CacheFolder:
     """This process's private temporary folder (``mkdtemp``: 0700, removed at exit)."""
     global _private
     if _private is None:
         path = Path(tempfile.mkdtemp(prefix="swarmshape-cache-"))
-        atexit.register(shutil.rmtree, path, ignore_errors=True)
+        atexit.register(_remove, path, os.getpid())
         _private = CacheFolder(path, _open_folder(path, None, path))
     return _private
 
