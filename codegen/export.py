@@ -19,6 +19,7 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+from swarmshape.symbolic.escape import c_comment
 from swarmshape.symbolic.files import atomic_write, prepare_output_dir
 
 from .functions import Design, controller_functions
@@ -67,7 +68,7 @@ def _bounds_note(bounds: dict[str, tuple[float, float]]) -> str:
     """The header's sentence on the projected adaptation law (21); empty for the paper's law."""
     if not bounds:
         return ""
-    box = ", ".join(f"{k} in [{lo:g}, {hi:g}]" for k, (lo, hi) in bounds.items())
+    box = c_comment(", ".join(f"{k} in [{lo:g}, {hi:g}]" for k, (lo, hi) in bounds.items()))
     return (
         "\n * theta_hat_dot is the adaptation law (21) projected onto the parameter bounds "
         f"{box}:\n * component k is 0 when theta_hat_k >= hi and -L Y^T s pushes it up, or <= lo and it pushes it down."
@@ -75,14 +76,18 @@ def _bounds_note(bounds: dict[str, tuple[float, float]]) -> str:
 
 
 def _header(design: Design, neighbours: int, name: str, names: dict[str, str]) -> str:
-    """The header: calling convention, gains, units, control rate (:mod:`.rate`), θ̂, clock, neighbours."""
+    """The header: calling convention, gains, units, control rate (:mod:`.rate`), θ̂, clock, neighbours.
+
+    Every text that is not a number or a C identifier reaches the header's comment through
+    :func:`~swarmshape.symbolic.escape.c_comment`.
+    """
     c = design.controller
-    gains = ", ".join(f"{k} = {v:g}" for k, v in c.values(design.gains).items())
+    gains = c_comment(", ".join(f"{k} = {v:g}" for k, v in c.values(design.gains).items()))
     rate = control_rate(design, neighbours)
     return _template(
-        "export_controller.h", name=name, n=design.n, p=design.p, m=design.m, K=neighbours,
+        "export_controller.h", name=c_comment(name), n=design.n, p=design.p, m=design.m, K=neighbours,
         rN=f"{design.gains.rN:g}", r=f"{design.gains.r:g}",
-        params=", ".join(map(str, c.model.parameters)), gains=gains, bounds=_bounds_note(c.bounds),
+        params=c_comment(", ".join(map(str, c.model.parameters))), gains=gains, bounds=_bounds_note(c.bounds),
         hz=f"{rate.hertz:.0f}", region_rate="not estimated (no interior point at t = 0)" if np.isnan(rate.region)
         else f"{rate.region:.3g}", pair_rate=f"{rate.pair:.3g}", contacts=rate.contacts, fastest=f"{rate.fastest:.3g}",
         **names,
@@ -106,7 +111,7 @@ def export_sources(design: Design, neighbours: int, name: str, seed: int = 0, *,
         "sz_w": max(max(f.sz_w() for f in fns), 1),
     }
     source = (
-        _template("export_prologue.c", name=name, prefix=prefix)
+        _template("export_prologue.c", name=c_comment(name), prefix=prefix)
         + cg.dump()
         + _template("export_wrappers.c", **sizes, prefix=prefix, MACRO=names["MACRO"])
     )

@@ -189,11 +189,32 @@ def _scenario(args: argparse.Namespace) -> Scenario:
     return load_scenario(args.scenario, _overrides(args))
 
 
+def default_out(name: str, suffix: str = "") -> Path:
+    """The default output folder ``out/<name><suffix>``, refused unless it resolves inside ``out/``.
+
+    A scenario's name is a label (no ``/``, not ``..``), so only a symbolic link already at
+    ``out/<name>`` could lead elsewhere; the check does not trust the name to be one.
+
+    Raises
+    ------
+    UsageError
+        Naming the folder and where it resolves to.
+    """
+    base, out = Path("out"), Path("out") / f"{name}{suffix}"
+    where = out.resolve()
+    if where == base.resolve() or not where.is_relative_to(base.resolve()):
+        raise UsageError(
+            f"--out: expected the default folder {str(out)!r} inside out/, got one that resolves to {str(where)!r}; "
+            "give --out DIR"
+        )
+    return out
+
+
 def _simulate(args: argparse.Namespace) -> int:
     from swarmshape.sim.output import prepare_directory
 
     sc = _scenario(args)
-    out = Path(args.out) if args.out else Path("out") / sc.name
+    out = Path(args.out) if args.out else default_out(sc.name)
     prepare_directory(out)  # refuse a bad DIR before minutes of work
     _warn_over_capacity(sc)
     _warn_rosenbrock_outside(sc)
@@ -342,7 +363,7 @@ def _verify(args: argparse.Namespace) -> int:
     from swarmshape.sim.output import prepare_directory
 
     sc = _scenario(args)
-    out = Path(args.out) if args.out else Path("out") / f"{sc.name}-verify"
+    out = Path(args.out) if args.out else default_out(sc.name, "-verify")
     config = read_positions_csv(Path(args.configuration), sc.dimension, None, "--configuration") if args.configuration else None
     if args.states < 1:
         raise UsageError(f"swarmshape verify: --states: expected an integer >= 1, got {args.states}")
@@ -384,7 +405,7 @@ def _campaign(args: argparse.Namespace) -> int:
         cp.check_scheduler(args.scheduler)
     c = cp.load_campaign(args.scenario, overrides, args.runs, args.vary, args.verify, args.states)
     name = c.name
-    out = Path(args.out) if args.out else Path("out") / f"{name}-campaign"
+    out = Path(args.out) if args.out else default_out(name, "-campaign")
     done = cp.prepare(c, out, args.resume)
     w = args.workers or os.cpu_count() or 1
     where = args.scheduler or f"a local Dask cluster of {w} worker{'s' if w > 1 else ''}"

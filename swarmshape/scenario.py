@@ -43,6 +43,7 @@ from swarmshape.symbolic import (
     parse_expression,
     robot_symbols,
 )
+from swarmshape.symbolic.escape import as_label, label_problem, latex_text, shown
 from swarmshape.symbolic.expr import CONSTANTS, FUNCTIONS, TIME
 
 if TYPE_CHECKING:
@@ -319,7 +320,7 @@ def scenario_latex(sc: Scenario) -> str:
     rows.append((r"M,\ D", rf"{sp.latex(m.M)},\ {sp.latex(m.D)} \quad ({theta})"))
     rows.append((r"N", rf"{sc.count},\ T = {sc.duration:g}\,\text{{s}},\ r = {sc.gains.r:g}\,\text{{m}}"))
     body = r" \\ ".join(f"{left} &= {right}" for left, right in rows)
-    return rf"$$\text{{{sc.name}}}\quad \begin{{aligned}} {body} \end{{aligned}}$$"
+    return rf"$${latex_text(sc.name)}\quad \begin{{aligned}} {body} \end{{aligned}}$$"
 
 
 class _Reader:
@@ -368,6 +369,14 @@ class _Reader:
             raise ScenarioError(
                 f"{self.source}: {key}: expected one of {', '.join(map(repr, choices))}, got {value!r}{suggest(value, choices)}"
             )
+        return value
+
+    def label(self, value: object, key: str) -> str:
+        """A string that is a short label (:data:`~swarmshape.symbolic.escape.LABEL_RULE`): a name
+        that becomes a folder, or appears in a report, is data."""
+        problem = label_problem(self.string(value, key))
+        if problem is not None:
+            raise ScenarioError(f"{self.source}: {key}: expected {problem}")
         return value
 
     def vector(
@@ -593,7 +602,8 @@ def built_raw(
         robots["initial_velocity"] = extra.pop("initial_velocity")
     if estimate is not None:
         robots["estimate"] = list(estimate)
-    raw: dict[str, Any] = {"name": extra.pop("name", region.name), "description": extra.pop("description", "")}
+    name = extra.pop("name") if "name" in extra else as_label(region.name, "region")  # a given name is checked as given
+    raw: dict[str, Any] = {"name": name, "description": extra.pop("description", "")}
     raw["dimension"] = region.dimension
     raw["robots"] = robots
     if gains is not None:
@@ -651,7 +661,7 @@ def build_scenario(
         if not report.ok:
             raise _potential_error(rd, "pair_potential", report, "Q(r) = 0, Q′(r) = 0, Q′(d) ≤ 0 on (0, r) and Q C¹ on (0, r]")
     return Scenario(
-        name=rd.string(raw.get("name", region.name), "name"), description=rd.string(raw.get("description", ""), "description"),
+        name=rd.label(raw.get("name", as_label(region.name, "region")), "name"), description=rd.string(raw.get("description", ""), "description"),
         dimension=n, region=region, path=path, motion=motion, model=model, **run, source=SOURCE_PYTHON, raw=raw,
         bounds=tuple((k, lo, hi) for k, (lo, hi) in box.items()), pair_potential=pair_potential, built=True,
     )  # fmt: skip
@@ -716,7 +726,8 @@ def command_line_error(
         for assignment in overrides:
             key = assignment.split("=", 1)[0]
             if dotted == key or dotted.startswith(key + ".") or key.startswith(dotted + "."):
-                return ScenarioError(f"{message} (set {set_on}: {assignment})")
+                how = assignment if assignment.isprintable() and len(assignment) <= 80 else shown(assignment, 80)
+                return ScenarioError(f"{message} (set {set_on}: {how})")
     try:
         alone()
     except ScenarioError:
@@ -731,7 +742,7 @@ def parse_scenario(raw: dict[str, Any], source: str = "scenario", base_dir: FsPa
     if "dimension" not in raw:
         raise ScenarioError(f"{source}: dimension: required key missing (expected 2 or 3)")
     n = rd.integer(raw["dimension"], "dimension", 2, 3)
-    name = rd.string(raw.get("name", FsPath(source).stem), "name")
+    name = rd.label(raw["name"], "name") if "name" in raw else as_label(FsPath(source).stem)
     description = rd.string(raw.get("description", ""), "description")
 
     constants = _constants(rd, raw.get("constants", {}), n)
@@ -1017,7 +1028,7 @@ def _region(rd: _Reader, raw: dict[str, Any], n: int, constants: dict[str, sp.Ex
         expr = rd.expression(entry["expr"], f"{key}.expr", names)
         k = rd.number(entry.get("k", 1.0), f"{key}.k", positive=True)
         offset = rd.vector(entry.get("offset", [0.0] * n), f"{key}.offset", n)
-        label = rd.string(entry.get("label", f"f{len(objectives) + 1}"), f"{key}.label")
+        label = rd.label(entry.get("label", f"f{len(objectives) + 1}"), f"{key}.label")
         potential = _region_potential(rd, entry.get("potential", "paper"), f"{key}.potential", k, constants)
         try:
             objectives.append(symbolic.Objective(expr, n, k, offset, label, potential))
@@ -1135,7 +1146,7 @@ def _custom_model(rd: _Reader, raw: object, n: int, constants: dict[str, sp.Expr
     D = matrix("D", n, n)
     g = matrix("g", n, 1) if "g" in table else sp.zeros(n, 1)
     C = matrix("C", n, n) if "C" in table else None
-    name = rd.string(table.get("name", "custom"), "model.name")
+    name = rd.label(table.get("name", "custom"), "model.name")
     try:
         return symbolic.model_from_matrices(name, n, values, M, D, g, C)
     except SwarmshapeError as exc:

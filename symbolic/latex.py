@@ -10,6 +10,8 @@ import re
 
 import sympy as sp
 
+from .escape import latex_text
+
 #: Words of the term names of :func:`display_terms` and their LaTeX.
 _WORDS = {
     "Delta": r"\Delta",
@@ -35,10 +37,10 @@ def term_name(name: str) -> str:
             notes.append(part)
             continue
         for w in part.split():
-            words.append(_WORDS.get(w, w if re.fullmatch(r"[A-Za-z]+(_[A-Za-z0-9]+)?", w) else rf"\text{{{w}}}"))
+            words.append(_WORDS.get(w, w if re.fullmatch(r"[A-Za-z]+(_[A-Za-z0-9]+)?", w) else latex_text(w)))
     text = " ".join(words)
-    if notes:
-        text += r"\;\text{" + " ".join(notes).replace("_", " ") + "}"
+    if notes:  # an objective's label among them: (f_1 my label)
+        text += r"\;" + latex_text(" ".join(notes).replace("_", " "))
     return text
 
 
@@ -50,7 +52,7 @@ def _aligned(rows: list[tuple[str, str]]) -> str:
 def objective_latex(obj) -> str:
     """``f(z) ≤ 0`` with its weight k and offset c (2), (4)."""
     offset = ", ".join(f"{c:g}" for c in obj.offset)
-    label = rf"\text{{{obj.label}}}:\; " if obj.label else ""
+    label = rf"{latex_text(obj.label)}:\; " if obj.label else ""
     return rf"$${label}f(z) = {sp.latex(obj.expr)} \le 0, \quad k = {obj.k:g}, \quad c = ({offset})$$"
 
 

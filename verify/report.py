@@ -14,6 +14,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 from swarmshape.sim.output import OutputError, prepare_directory
 from swarmshape.symbolic.display import display_terms
+from swarmshape.symbolic.escape import markdown_text
 from swarmshape.symbolic.files import atomic_write
 
 from .checks import RUN_STOPPED, Check, Context
@@ -80,7 +81,7 @@ def markdown_table(checks: list[Check]) -> str:
     for c in checks:
         v = "" if c.value is None or not math.isfinite(c.value) else f"{c.value:.3g}"
         tol = "" if c.tolerance is None else f"{c.tolerance:g}"
-        rows.append(f"| `{c.name}` | {c.status} | {v} | {tol} | {c.detail.replace('|', chr(92) + '|')} |")
+        rows.append(f"| `{c.name}` | {c.status} | {v} | {tol} | {markdown_text(c.detail)} |")
     return "\n".join(rows)
 
 
@@ -349,9 +350,9 @@ def write_report(ctx: Context, checks: list[Check], out_dir: Path) -> list[Path]
     }
     table = markdown_table(checks)
     md = (
-        f"# Verification of {ctx.name}: {headline(checks)}\n\n"
+        f"# Verification of {markdown_text(ctx.name)}: {headline(checks)}\n\n"
         + (f"**Note.** {note}\n\n" if note else "")
-        + f"**Summary.** {payload['summary']}\n\n{table}\n"
+        + f"**Summary.** {markdown_text(payload['summary'])}\n\n{table}\n"
     )
     page = html_page(ctx, checks, report_figures(ctx, checks))
     text = json.dumps(payload, indent=2, allow_nan=False) + "\n"
