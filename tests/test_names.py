@@ -32,6 +32,11 @@ from swarmshape.cli import main
 MARK = "NAME_PWNED"
 #: Closes the comment it is written into, defines a constructor that runs a command, reopens one.
 C_INJECTION = f'*/ int system(const char *); __attribute__((constructor)) static void pwn(void) {{ if (system("touch {MARK}")) return; }} /*'
+#: The same on lines of its own, once per translation unit (the name is in the .c and in the .h it includes).
+C_INJECTION_LINES = (
+    "*/\n#ifndef PWN\n#define PWN\nint system(const char *);\n"
+    f'__attribute__((constructor)) static void pwn(void) {{ if (system("touch {MARK}")) return; }}\n#endif\n/*'
+)
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror"]
 
 REFUSED_NAMES = [
@@ -201,7 +206,7 @@ def test_c_string_is_one_literal_of_printable_ascii(text):
     assert unescaped_quote is None, out
 
 
-HOSTILE_C = [C_INJECTION, 'a"b\\c\n??/d\x00e', "\u202e*/ caf\u00e9 \U0001f600 \\\n", "??=??(??<", "x\\"]
+HOSTILE_C = [C_INJECTION, C_INJECTION_LINES, 'a"b\\c\n??/d\x00e', "\u202e*/ caf\u00e9 \U0001f600 \\\n", "??=??(??<", "x\\"]
 
 
 def test_c_escapes_compile_and_a_literal_prints_its_text(tmp_path):
@@ -330,10 +335,10 @@ def _make_runs_nothing(tmp_path: Path, files: dict[str, str]) -> str:
 
 def test_an_exported_controller_holds_a_hostile_name_as_comment_text(tmp_path, circle_design):
     """export_sources takes any name (Python's, a replaced Scenario's): it is the comment's text."""
-    files = export_sources(circle_design, 12, C_INJECTION)
-    for fname in ("swarmshape_controller.c", "swarmshape_controller.h"):
-        assert C_INJECTION not in files[fname] and c_comment(C_INJECTION) in files[fname]
+    files = export_sources(circle_design, 12, C_INJECTION_LINES)
     assert "u: " in _make_runs_nothing(tmp_path, files)
+    for fname in ("swarmshape_controller.c", "swarmshape_controller.h"):
+        assert "\n#define PWN" not in files[fname] and c_comment(C_INJECTION_LINES) in files[fname]
 
 
 def test_a_hostile_parameter_name_from_python_reaches_the_header_escaped(tmp_path):
@@ -344,8 +349,8 @@ def test_a_hostile_parameter_name_from_python_reaches_the_header_escaped(tmp_pat
     model = S.model_from_matrices("m", 2, {C_INJECTION: 1.0, "b": 0.5}, evil * sp.eye(2), b * sp.eye(2), sp.zeros(2, 1))
     sc = Scenario.from_region(S.Region((S.Objective(x1**2 + x2**2 - 2.25, 2),), "c"), count=4, model=model)
     files = export_sources(cg.build(sc.controller, sc.gains), 12, sc.name)
-    assert c_comment(C_INJECTION) in files["swarmshape_controller.h"]
     assert "u: " in _make_runs_nothing(tmp_path, files)
+    assert c_comment(C_INJECTION) in files["swarmshape_controller.h"]
 
 
 def test_a_hostile_toml_name_writes_no_export(tmp_path, monkeypatch, capsys):
