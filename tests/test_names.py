@@ -8,6 +8,7 @@ directly (property tests) and through the outputs: an exported controller compil
 
 from __future__ import annotations
 
+import copy
 import html
 import re
 import subprocess
@@ -24,10 +25,11 @@ from swarmshape.symbolic.escape import as_label, c_comment, c_string, label_prob
 from swarmshape.symbolic.latex import controller_latex, objective_latex
 from swarmshape.verify.checks import Check
 from swarmshape.verify.report import markdown_table
-from test_hardening import BASE, CUSTOM, _set, toml_text
+from test_hardening import BASE, CUSTOM, toml_text
 
 from swarmshape import Scenario, ScenarioError, load_scenario
 from swarmshape.cli import main
+from swarmshape.scenario import scenario_latex
 
 MARK = "NAME_PWNED"
 #: Closes the comment it is written into, defines a constructor that runs a command, reopens one.
@@ -74,6 +76,17 @@ def _one_line_refusal(capsys, fragment: str) -> str:
 # ---- the label rule, where a name is read ----
 
 
+def with_key(data: dict, path: str, value: object) -> dict:
+    """A copy of ``data`` with the dotted ``path`` (list entries 0-based) set to ``value``."""
+    data = copy.deepcopy(data)
+    *parents, last = path.split(".")
+    node = data
+    for p in parents:
+        node = node[int(p)] if p.isdigit() else node.setdefault(p, {})
+    node[last] = value
+    return data
+
+
 @pytest.mark.parametrize("name", REFUSED_NAMES)
 def test_a_scenario_name_that_is_not_a_label_is_refused_in_one_line_and_nothing_is_written(tmp_path, monkeypatch, capsys, name):
     monkeypatch.chdir(tmp_path)
@@ -112,7 +125,7 @@ def test_an_absolute_name_writes_nothing_outside_out(tmp_path, monkeypatch, caps
 @pytest.mark.parametrize("value", ["a|b", "x}\\y", "*/ /*", "a\nb"])
 def test_labels_and_model_names_follow_the_rule(tmp_path, monkeypatch, capsys, key, field, value):
     monkeypatch.chdir(tmp_path)
-    (tmp_path / "s.toml").write_text(toml_text(_set(CUSTOM, key, value)), encoding="utf-8")
+    (tmp_path / "s.toml").write_text(toml_text(with_key(CUSTOM, key, value)), encoding="utf-8")
     with pytest.raises(
         ScenarioError, match=rf"^s\.toml: {re.escape(field)}: expected a short label .*, got {re.escape(repr(value))}$"
     ):
@@ -165,7 +178,7 @@ def test_a_valid_name_with_spaces_dots_and_dashes_round_trips(tmp_path, monkeypa
     assert label_problem(name) is None
     sc = load_scenario("paper-circle").with_overrides(set={"name": name}, robots=3, duration=0.05)
     assert sc.name == name
-    tex = sc._repr_latex_()
+    tex = scenario_latex(sc)
     assert tex.startswith(r"$$\_\text{draft run-2.0 b}\_\text{c}\quad ")
     assert _unlatex(tex[2 : tex.index(r"\quad")]) == name
     report = sc.verify(only=["model_structure"], budget=None)
