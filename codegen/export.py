@@ -7,9 +7,10 @@ file-local, and the controller), ``main.c`` (one controller step on numbers it p
 program ``PREFIX_example``).  ``--prefix`` names the files, the functions
 ``PREFIX_control``, ``PREFIX_region``, ``PREFIX_pair`` and the macros ``PREFIX_DIM``... (upper
 case); the default ``swarmshape`` keeps the names of earlier versions: functions
-``swarmshape_*``, macros ``SS_*``.  Everything is generated in memory first, then each file
-is written atomically (:func:`~swarmshape.symbolic.files.atomic_write`), so an existing
-DIR is updated file by file and never holds a half-written file.
+``swarmshape_*``, macros ``SS_*``.  Everything is generated in memory first, then the files
+are written as one set (:func:`~swarmshape.symbolic.files.write_set`): an existing DIR holds
+the previous export or the new one, never a mix; its other files (a build's objects, a
+user's own) are kept.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-from swarmshape.symbolic.files import atomic_write, prepare_output_dir
+from swarmshape.symbolic.files import prepare_output_dir, write_set
 
 from .functions import Design, controller_functions
 from .rate import control_rate
@@ -135,8 +136,8 @@ def export_sources(design: Design, neighbours: int, name: str, seed: int = 0, *,
 def export_controller(design: Design, out_dir: Path, neighbours: int, name: str, *, prefix: str = DEFAULT_PREFIX) -> list[Path]:
     """Write the C99 controller for ``design`` into ``out_dir`` (see module docstring).
 
-    Every file is generated before anything is written, then each is written with
-    :func:`~swarmshape.symbolic.files.atomic_write` (mode 0666 less the umask).
+    Every file is generated before anything is written, then the set is written with
+    :func:`~swarmshape.symbolic.files.write_set` (each file mode 0666 less the umask).
 
     Raises
     ------
@@ -147,6 +148,6 @@ def export_controller(design: Design, out_dir: Path, neighbours: int, name: str,
     files = export_sources(design, neighbours, name, prefix=prefix)
     directory = prepare_output_dir(out_dir, error=CodegenError)
     try:
-        return [atomic_write(directory / fname, text) for fname, text in files.items()]
+        return write_set(directory, files)
     except OSError as exc:
         raise CodegenError(f"--out: cannot write to {str(directory)!r}: {exc.strerror or exc}") from None

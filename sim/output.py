@@ -1,9 +1,10 @@
 """Writing a run: ``result.json``, ``trajectory.npz``, figures and an animation.
 
-Each file is written with :func:`~swarmshape.symbolic.files.atomic_write` (a temporary
-name in the output directory, moved into place with ``os.replace``), so an interrupted
-or failed write never leaves a half-written file, and an earlier good result elsewhere
-is never touched.  Figures are :class:`matplotlib.figure.Figure` objects drawn by the
+The run's files are one set, written with :func:`~swarmshape.symbolic.files.write_set`:
+all of them into a staging folder beside the output folder, which then takes the output
+folder's place by a rename.  An interrupted or failed write (a full disk, a file size
+limit, a second SIGINT or SIGTERM) leaves the previous run's files byte for byte and no
+temporary file; a user's own files in the folder are carried over.  Figures are :class:`matplotlib.figure.Figure` objects drawn by the
 Agg canvas: nothing here registers a figure with pyplot or changes matplotlib's backend.
 """
 
@@ -23,7 +24,7 @@ import sympy as sp
 from matplotlib.figure import Figure
 from matplotlib.ticker import SymmetricalLogLocator
 from swarmshape.symbolic import SwarmshapeError
-from swarmshape.symbolic.files import atomic_write, prepare_output_dir
+from swarmshape.symbolic.files import prepare_output_dir, write_set
 
 from .certified import premise
 from .sigint import HeldSigint
@@ -342,14 +343,24 @@ def animation_gif(result: Result, path: Path, frames: int = 120) -> None:
     anim.save(str(path), writer=PillowWriter(fps=15))
 
 
+#: Every file a run writes (:func:`write_outputs`): an earlier run's that this one does not write go.
+RUN_FILES = ("trajectory.npz", "snapshots.png", "lyapunov.png", "animation.gif", "result.json")
+
+
 def write_outputs(result: Result, out_dir: Path, animate: bool = False, scenario_raw: dict | None = None) -> list[Path]:
-    """Write every output of a run into ``out_dir`` (each file atomically, ``result.json`` last).
+    """Write every output of a run into ``out_dir``, as one set (:func:`~swarmshape.symbolic.files.write_set`).
+
+    The folder then holds this run's files and no earlier run's (an ``animation.gif`` of a run
+    with ``animate`` is removed by one without); other files in it are kept.  A SIGINT or
+    SIGTERM while the files are written is held until the set is in place, then raised as
+    :class:`~swarmshape.symbolic.files.Interrupted`; a second one goes through, and the
+    previous set stays.
 
     Raises
     ------
     OutputError
         Naming ``--out`` when the directory cannot be created or written; files already
-        there from an earlier run are then left as they were.
+        there from an earlier run are then left as they were, byte for byte.
     """
     out_dir = prepare_directory(out_dir)
     payload = dict(result.metrics())
@@ -370,21 +381,16 @@ def write_outputs(result: Result, out_dir: Path, animate: bool = False, scenario
         make(result).savefig(buf, format="png", dpi=110)
         return buf.getvalue()
 
-    written = []
-    # Each file is replaced atomically, but the set is not: a trial's Ctrl-C during the figures
-    # left a new trajectory.npz beside the previous run's result.json, which said ``ok``.
+    files: dict[str, object] = {"trajectory.npz": save_npz}
     with HeldSigint() as held, _output_errors(out_dir):
-        written.append(atomic_write(out_dir / "trajectory.npz", save_npz))
         if len(result.times):
-            written.append(atomic_write(out_dir / "snapshots.png", png(snapshots_figure)))
-            written.append(atomic_write(out_dir / "lyapunov.png", png(lyapunov_figure)))
+            files["snapshots.png"] = png(snapshots_figure)
+            files["lyapunov.png"] = png(lyapunov_figure)
             if animate:
-                written.append(atomic_write(out_dir / "animation.gif", lambda p: animation_gif(result, p)))
-        # result.json last: its presence says the rest of the run's files are complete.
-        text = json.dumps(payload, indent=2, default=float, allow_nan=False) + "\n"
-        written.append(atomic_write(out_dir / "result.json", text))
-    if held.hit:
-        raise KeyboardInterrupt  # after the last file: the directory holds one run, whole
+                files["animation.gif"] = lambda p: animation_gif(result, p)
+        files["result.json"] = json.dumps(payload, indent=2, default=float, allow_nan=False) + "\n"
+        written = write_set(out_dir, files, owned=RUN_FILES)
+    held.raise_held()  # after the set is in place: the directory holds one run, whole
     return written
 
 

@@ -1,15 +1,22 @@
-"""SIGINT held back over work that must not be cut: a run's integration and metrics
-(:func:`sim.simulate`), and the writing of its files (:func:`sim.output.save`)."""
+"""SIGINT and SIGTERM held back over work that must not be cut: a run's integration and metrics
+(:func:`sim.simulate`), and the writing of its files (:func:`sim.output.save`).
+
+SIGTERM (what ``timeout``, systemd and batch schedulers send) is held as SIGINT is: the run
+stops at its next step with what it saved, and its files are written whole.
+"""
 
 from __future__ import annotations
 
 import signal
 import threading
 
+from swarmshape.symbolic.files import INTERRUPTS, Interrupted
+
 
 class HeldSigint:
-    """While entered, a SIGINT sets ``hit`` instead of raising; a second one raises
-    KeyboardInterrupt once ``second_passes`` is True (an animation can take a while).
+    """While entered, a SIGINT or SIGTERM sets ``hit`` (and ``signum``, the first one's number)
+    instead of raising; a second one raises :class:`~swarmshape.symbolic.files.Interrupted`
+    (a KeyboardInterrupt) once ``second_passes`` is True (an animation can take a while).
 
     Held even where SIGINT was ignored (a job that a shell without job control started in the
     background).  In the main thread only: signal handlers cannot be set elsewhere, and there
@@ -18,23 +25,34 @@ class HeldSigint:
 
     def __init__(self, *, second_passes: bool = True) -> None:
         self.hit = False
+        self.signum: int | None = None
         self.second_passes = second_passes
-        self._entered = False
-        self._previous = None
+        self._previous: dict[int, object] = {}
+
+    @property
+    def name(self) -> str:
+        """The held signal's name, ``SIGINT`` or ``SIGTERM`` (``SIGINT`` when none came)."""
+        return signal.Signals(self.signum or signal.SIGINT).name
 
     def __enter__(self) -> HeldSigint:
         if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handle)
-            self._entered = True
+            self._previous = {s: signal.signal(s, self._handle) for s in INTERRUPTS}
         return self
 
     def _handle(self, signum, frame) -> None:
         if self.hit and self.second_passes:
-            raise KeyboardInterrupt
+            raise Interrupted(signum)
+        if not self.hit:
+            self.signum = signum
         self.hit = True
 
     def __exit__(self, *exc: object) -> None:
-        if self._entered:
-            # None: the handler before was not set from Python; the default is the nearest to it
-            signal.signal(signal.SIGINT, signal.SIG_DFL if self._previous is None else self._previous)
-            self._entered = False
+        # None: the handler before was not set from Python; the default is the nearest to it
+        for s, previous in self._previous.items():
+            signal.signal(s, signal.SIG_DFL if previous is None else previous)
+        self._previous = {}
+
+    def raise_held(self) -> None:
+        """Raise the held interrupt (:class:`~swarmshape.symbolic.files.Interrupted`), if one came."""
+        if self.hit:
+            raise Interrupted(self.signum or signal.SIGINT)

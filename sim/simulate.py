@@ -10,7 +10,7 @@ calling the compiled whole-swarm right-hand side, whose
 neighbour list is rebuilt whenever it could stop being exact (:mod:`sim.neighbours`).
 States are saved on a fixed output grid.  A run that cannot go on stops and says why:
 a non-finite right-hand side or a collapsed step is ``diverged``, an exhausted step
-budget is ``failed``, a SIGINT is ``interrupted``; what was saved until then is kept.
+budget is ``failed``, a SIGINT or SIGTERM is ``interrupted``; what was saved until then is kept.
 """
 
 from __future__ import annotations
@@ -239,6 +239,8 @@ class Result:
     # a SIGINT came after the run's last step, while its metrics were computed: the run is
     # whole (its status stands), and `swarmshape simulate` writes it and exits 130
     interrupted_at_end: bool = field(default=False, repr=False, compare=False)
+    # the signal that interrupted the run (status interrupted) or came after its last step: SIGINT 2, SIGTERM 15
+    interrupt_signal: int | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         try:
@@ -391,6 +393,7 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
         result = _run(setup, problem, method, st, fault, steps, interrupt, progress, vdot_integral, wall0)
     # a SIGINT after the last step: the run is whole and kept, and says the SIGINT came
     result.interrupted_at_end = interrupt.hit and result.status != Status.INTERRUPTED
+    result.interrupt_signal = interrupt.signum if interrupt.hit else None
     return result
 
 
@@ -588,7 +591,7 @@ def _make_solout(
         if fault.t is not None:
             return steps.stop(Status.DIVERGED, f"{fault.what} at t = {fault.t:.6g} s")
         if interrupt.hit:
-            return steps.stop(Status.INTERRUPTED, f"interrupted (SIGINT) at t = {t:.6g} s")
+            return steps.stop(Status.INTERRUPTED, f"interrupted ({interrupt.name}) at t = {t:.6g} s")
         if steps.count > st.max_steps:
             return steps.stop(Status.FAILED, f"{BUDGET_SPENT}: {st.max_steps} steps by t = {t:.6g} s")
         if not floor:
@@ -684,7 +687,7 @@ def _integrate_compiled(
         out.stiff_restarts = solver.stiff
         out.below_floor = solver.floor_steps
         if code != CStatus.OK:
-            steps.stop(*_compiled_stopped(code, solver, fault, problem, st))
+            steps.stop(*_compiled_stopped(code, solver, fault, problem, st, interrupt.name))
             out.t_end = solver.t
             break
         if not np.all(np.isfinite(solver.y_out)):
@@ -698,16 +701,18 @@ def _integrate_compiled(
         if progress is not None:
             progress(T)
         if interrupt.hit:  # a SIGINT during a call that reached its sample: stop here, the sample kept
-            steps.stop(Status.INTERRUPTED, f"interrupted (SIGINT) at t = {T:.6g} s")
+            steps.stop(Status.INTERRUPTED, f"interrupted ({interrupt.name}) at t = {T:.6g} s")
             break
     return out
 
 
-def _compiled_stopped(code: int, solver: CompiledDopri5, fault: _Fault, problem: _Problem, st: Settings) -> tuple[Status, str]:
+def _compiled_stopped(
+    code: int, solver: CompiledDopri5, fault: _Fault, problem: _Problem, st: Settings, interrupt: str = "SIGINT"
+) -> tuple[Status, str]:
     """Status and reason of a compiled DOPRI5 run that stopped with ``code`` (a CStatus)."""
     t, flat = solver.t, problem.flat
     if code == CStatus.PAUSE:
-        return Status.INTERRUPTED, f"interrupted (SIGINT) at t = {t:.6g} s"
+        return Status.INTERRUPTED, f"interrupted ({interrupt}) at t = {t:.6g} s"
     if code == CStatus.BUDGET:
         # multirate: global or refinement steps; DOPRI5 and RKC count attempts, as dopri5.f's nstep
         spent = getattr(solver, "budget_kind", None) or f"step attempts ({solver.accepted} accepted)"

@@ -12,7 +12,9 @@ task rescheduled by the Dask scheduler.
 Nothing is lost: the client appends every finished row to ``runs.jsonl`` (flushed and
 fsynced) as it arrives, so ``--resume`` reruns only what is missing;
 ``campaign.parquet`` (CSV without pyarrow), ``summary.json`` and ``summary.png`` are
-rewritten atomically from the journal at the end, also after an interruption.
+rewritten from the journal at the end, also after an interruption (SIGINT or SIGTERM), as
+one set (:func:`~swarmshape.symbolic.files.write_set`): a failure at any of them leaves
+the previous summary byte for byte, and the journal and ``campaign.json`` are carried over.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ import numpy as np
 
 from swarmshape.sim.state import Status
 from swarmshape.symbolic import SwarmshapeError
-from swarmshape.symbolic.files import atomic_write, finite_or_none
+from swarmshape.symbolic.files import atomic_write, finite_or_none, write_set
 
 from .scenario import ScenarioError, apply_override, parse_toml_value, parse_with_overrides, read_toml, split_key
 
@@ -306,6 +308,12 @@ def _columns(rows: list[dict[str, Any]]) -> list[str]:
 
 def write_table(rows: list[dict[str, Any]], out: Path) -> Path:
     """``campaign.parquet`` (pyarrow) or ``campaign.csv``, one row per run, atomically."""
+    name, writer = _table(rows)
+    return atomic_write(out / name, writer)
+
+
+def _table(rows: list[dict[str, Any]]) -> tuple[str, Callable[[Path], None]]:
+    """The table's file name, ``campaign.parquet`` (pyarrow) or ``campaign.csv``, and its writer."""
     rows = sorted(rows, key=lambda r: r["run"])
     cols = _columns(rows)
     try:
@@ -321,7 +329,7 @@ def write_table(rows: list[dict[str, Any]], out: Path) -> Path:
                 for r in rows:
                     w.writerow({c: "" if r.get(c) is None else r.get(c) for c in cols})
 
-        return atomic_write(out / "campaign.csv", write_csv)
+        return "campaign.csv", write_csv
 
     def column(c: str) -> list:
         vals = [r.get(c) for r in rows]
@@ -333,7 +341,7 @@ def write_table(rows: list[dict[str, Any]], out: Path) -> Path:
         return vals
 
     table = pa.table({c: column(c) for c in cols})
-    return atomic_write(out / "campaign.parquet", lambda tmp: pq.write_table(table, tmp))
+    return "campaign.parquet", lambda tmp: pq.write_table(table, tmp)
 
 
 def _order(value: Any) -> tuple:
@@ -478,18 +486,26 @@ def summary_figure(rows: list[dict[str, Any]], varied: Sequence[str], name: str 
 def write_outputs(
     rows: list[dict[str, Any]], out: Path, varied: Sequence[str], planned: int, extra: dict[str, Any]
 ) -> list[Path]:
-    """The table, ``summary.json`` and ``summary.png`` from the journal's rows (atomically)."""
-    written = []
+    """The table, ``summary.json`` and ``summary.png`` from the journal's rows, as one set
+    (:func:`~swarmshape.symbolic.files.write_set`; the journal and ``campaign.json`` are kept)."""
+    files: dict[str, Any] = {}
     if rows:
-        written.append(write_table(rows, out))
+        name, writer = _table(rows)
+        files[name] = writer
     summary = summarise(rows, varied, planned, extra)
-    text = json.dumps(finite_or_none(summary), indent=2) + "\n"
-    written.append(atomic_write(out / "summary.json", text))
+    files["summary.json"] = json.dumps(finite_or_none(summary), indent=2) + "\n"
     if rows:
         spec = extra.get("scenario")
         fig = summary_figure(rows, varied, name=Path(str(spec)).name if spec else None)
-        written.append(atomic_write(out / "summary.png", lambda tmp: fig.savefig(tmp, dpi=100)))
-    return written
+        files["summary.png"] = lambda tmp: fig.savefig(tmp, dpi=100)
+    try:
+        return write_set(out, files, owned=SUMMARY_FILES)
+    except OSError as exc:
+        raise CampaignError(f"--out: cannot write to {str(out)!r}: {exc.strerror or exc}") from None
+
+
+#: The files of a campaign's summary (:func:`write_outputs`); the journal and campaign.json are not among them.
+SUMMARY_FILES = ("campaign.parquet", "campaign.csv", "summary.json", "summary.png")
 
 
 # ----------------------------------------------------------------------------- running

@@ -2,18 +2,25 @@
 
 Exit status: 0 on success, 2 on bad input (one line on stderr, no traceback); ``simulate``
 and ``verify`` add their own (3: a run diverged or failed; 1: a check failed, 4: no check
-failed but one raised).
+failed but one raised).  An interrupt is 128 plus its signal's number, 130 for SIGINT and
+143 for SIGTERM (what ``timeout``, systemd and batch schedulers send), and SIGTERM is handled
+as SIGINT everywhere: a run stops with what it saved and its files are written as a set,
+``verify`` stops its check (whose child process dies with it) and writes no report, a
+campaign keeps its journal and writes its summary (:mod:`swarmshape.symbolic.files`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
+import signal
 import sys
 import textwrap
+import threading
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import NoReturn
@@ -22,6 +29,7 @@ from swarmshape import symbolic
 from swarmshape.sim.state import Status
 from swarmshape.symbolic import SwarmshapeError
 from swarmshape.symbolic.display import display_terms
+from swarmshape.symbolic.files import exit_status, raise_interrupted
 
 from .api import DEFAULT_BUDGET
 from .scenario import (
@@ -203,19 +211,26 @@ def _simulate(args: argparse.Namespace) -> int:
     finally:
         if bar:
             bar.close()
-    interrupted = f"swarmshape: interrupted; {result.name}'s outputs ({result.status}) were all written to {out}"
+
+    def interrupted(signum: int) -> int:
+        said = "" if signum == signal.SIGINT else f" ({signal.Signals(signum).name})"
+        print(
+            f"swarmshape: interrupted{said}; {result.name}'s outputs ({result.status}) were all written to {out}", file=sys.stderr
+        )
+        return exit_status(signum)
+
     try:
         written = result.save(out, animate=args.animate)
-    except KeyboardInterrupt:  # held back until the run's files were all written (sim.output)
+    except KeyboardInterrupt as exc:  # held back until the run's files were all written (sim.output)
         _summary(sc, result)  # the run is whole: its summary and warnings, then the interrupt
-        print(interrupted, file=sys.stderr)
-        return 130
+        return interrupted(getattr(exc, "signum", signal.SIGINT))
     _summary(sc, result)
     if result.interrupted_at_end:  # after the last step: held back by sim.simulate, the run kept
-        print(interrupted, file=sys.stderr)
-        return 130
+        return interrupted(result.interrupt_signal or signal.SIGINT)
     print(f"wrote {', '.join(p.name for p in written)} to {out}")
-    return {Status.OK: 0, Status.INTERRUPTED: 130}.get(result.status, 3)
+    if result.status == Status.INTERRUPTED:
+        return exit_status(result.interrupt_signal or signal.SIGINT)
+    return 0 if result.status == Status.OK else 3
 
 
 def _warn_over_capacity(sc: Scenario) -> None:
@@ -402,16 +417,16 @@ def _campaign(args: argparse.Namespace) -> int:
             bar.update(1)
             bar.set_postfix_str(f"not ok {bad[0]}")
 
-    rows, facts, interrupted = list(done), {"scenario": c.spec, "varied": c.varied, "verify": c.check}, False
+    rows, facts, interrupted = list(done), {"scenario": c.spec, "varied": c.varied, "verify": c.check}, None
     try:
         rows, facts = cp.execute(c, out, done, scheduler=args.scheduler, workers=args.workers, on_row=row_done)
-    except KeyboardInterrupt:
-        interrupted = True
+    except KeyboardInterrupt as exc:
+        interrupted = exc
         rows = cp.read_journal(out)
     finally:
         if bar:
             bar.close()
-    facts["interrupted"] = interrupted
+    facts["interrupted"] = interrupted is not None
     written = cp.write_outputs(rows, out, c.varied, len(c.runs), facts)
     ok = sum(r.get("status") == Status.OK for r in rows)
     rate = facts.get("runs_per_minute")
@@ -419,9 +434,10 @@ def _campaign(args: argparse.Namespace) -> int:
     print(
         f"{name}: {len(rows)} of {len(c.runs)} runs done, {ok} ok, {len(rows) - ok} not ok{speed}; wrote {', '.join(p.name for p in written)} to {out}"
     )
-    if interrupted:
-        print(f"swarmshape: interrupted; {len(c.runs) - len(rows)} runs left, continue with --resume", file=sys.stderr)
-        return 130
+    if interrupted is not None:
+        said = "" if exit_status(interrupted) == exit_status(signal.SIGINT) else f" ({interrupted})"
+        print(f"swarmshape: interrupted{said}; {len(c.runs) - len(rows)} runs left, continue with --resume", file=sys.stderr)
+        return exit_status(interrupted)
     return 0
 
 
@@ -524,7 +540,30 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status."""
+    """Run the command line; returns the exit status.
+
+    SIGTERM raises :class:`~swarmshape.symbolic.files.Interrupted` as SIGINT raises
+    KeyboardInterrupt, for as long as this runs (in the main thread; a SIGTERM someone
+    ignores or handles already is left so).
+    """
+    with _sigterm_as_sigint():
+        return _main(argv)
+
+
+@contextlib.contextmanager
+def _sigterm_as_sigint() -> Iterator[None]:
+    """SIGTERM raises :class:`~swarmshape.symbolic.files.Interrupted` for the block, then as before."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+        yield
+        return
+    signal.signal(signal.SIGTERM, raise_interrupted)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     try:
         args = build_parser().parse_args(argv)
         with warnings.catch_warnings():
@@ -534,9 +573,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SwarmshapeError as exc:
         print(f"swarmshape: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("swarmshape: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        said = "" if exit_status(exc) == exit_status(signal.SIGINT) else f" ({exc})"
+        print(f"swarmshape: interrupted{said}", file=sys.stderr)
+        return exit_status(exc)
     except BrokenPipeError:  # `swarmshape show ... | head`: the reader has all it wanted
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's final flush does not fail again

@@ -1,4 +1,4 @@
-"""Files written safely: atomic replacement, output folders, JSON-safe numbers.
+"""Files written safely: atomic replacement of a file and of a set of files, output folders, JSON-safe numbers.
 
 A leaf module: it imports nothing else of swarmshape, so every layer that writes files
 (the code-generation cache and C export, the simulator's outputs, verification reports,
@@ -10,15 +10,59 @@ file or the new one, never a half-written one, and a failed write leaves the old
 and no temporary file behind.  The new file gets the mode any ordinary ``open(path,
 "w")`` gives, 0666 less the process umask (0644 under the usual umask 022), read
 without changing the umask.
+
+:func:`write_set` replaces a *set* of files (a run's ``result.json``, ``trajectory.npz``
+and figures; a report's three files; an exported controller; a campaign's summary) as
+one: the new set is written whole into a staging folder beside the output folder, then
+the two folders are swapped by renames, so the output folder holds the previous set or
+the new one, never a mix.  In order:
+
+1. A lock file ``.DIR.XXXXXXXXXXXX.lock`` (a random token) is created in DIR's parent and
+   held with ``flock`` while the set is written; leftovers of writers that died (their lock
+   is free: a killed process holds no lock) are removed first, and an output folder a
+   killed writer had renamed away is put back.
+2. Every file of the set is written into the staging folder ``.DIR.new-XXXXXXXXXXXX``
+   (mode 0700 while written, DIR's own mode once complete), each fsynced.
+3. Everything else in DIR is carried over into the staging folder: files by hard link
+   (a copy where the file system refuses a link), symbolic links as links, folders
+   recreated with their files linked.  Only the writer's own names (``owned``: the files
+   of its earlier sets, e.g. an ``animation.gif`` the new run does not write) are left out.
+   A user's file in DIR is therefore kept, never deleted; a FIFO, socket or device in DIR
+   is refused before anything is written.
+4. The folders are swapped atomically with ``renameat2(RENAME_EXCHANGE)`` (Linux), else by
+   two renames (DIR to ``.DIR.old-XXXXXXXXXXXX``, the staging folder to DIR); SIGINT and
+   SIGTERM are held over the swap.  The old folder, which now holds only the previous set
+   and links to what was carried, is removed, then the lock.
+
+A failure at any step before the swap (a full disk, ``RLIMIT_FSIZE``, a writer that
+raises, SIGINT or SIGTERM) removes the staging folder and the lock and leaves DIR byte for
+byte as it was.  A process killed outright (SIGKILL) cannot clean up: its staging folder
+and lock are left in DIR's parent and the next :func:`write_set` of DIR removes them (and
+restores DIR if it was killed between the two fallback renames).  DIR is refused when it
+is a mount point or is (or holds) the working directory, which a rename would move.
+
+SIGTERM, which ``timeout``, systemd and batch schedulers send, is handled as SIGINT:
+:class:`Interrupted` is the KeyboardInterrupt it raises, and :func:`exit_status` is the
+exit status of an interrupted command, 128 plus the signal's number (130 for SIGINT, 143
+for SIGTERM), what a shell reports of a process the signal ended.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
+import errno
+import fcntl
+import fnmatch
 import math
 import os
 import secrets
-from collections.abc import Callable
+import shutil
+import signal
+import stat
+import threading
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -145,6 +189,10 @@ def prepare_output_dir(path: str | os.PathLike[str], *, error: type[Exception] =
         raise error(f"{option}: cannot create {str(path)!r}: {exc.strerror or exc}") from None
     if not os.access(path, os.W_OK | os.X_OK):
         raise error(f"{option}: cannot write to {str(path)!r}: permission denied")
+    try:
+        _replaceable(path)
+    except OSError as exc:
+        raise error(f"{option}: {exc}") from None
     return path
 
 
@@ -171,3 +219,339 @@ def finite_or_none(value: object) -> object:
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
+
+
+# ----------------------------------------------------------------------------- interrupts
+
+#: The signals that interrupt a command: a terminal's Ctrl-C, and what ``timeout``, systemd and Slurm send.
+INTERRUPTS = (signal.SIGINT, signal.SIGTERM)
+
+
+class Interrupted(KeyboardInterrupt):
+    """The KeyboardInterrupt of a SIGINT or a SIGTERM, with the signal's number in ``signum``."""
+
+    def __init__(self, signum: int = signal.SIGINT) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+
+def exit_status(interrupt: BaseException | int) -> int:
+    """The exit status of a command an interrupt ended: 128 plus the signal's number.
+
+    Parameters
+    ----------
+    interrupt
+        A KeyboardInterrupt (an :class:`Interrupted` names its signal; any other is SIGINT's)
+        or a signal's number.
+
+    Returns
+    -------
+    int
+        130 for SIGINT, 143 for SIGTERM: what a shell reports of a process the signal ended.
+    """
+    signum = interrupt if isinstance(interrupt, int) else getattr(interrupt, "signum", signal.SIGINT)
+    return 128 + int(signum)
+
+
+def raise_interrupted(signum: int, frame: object) -> None:
+    """A signal handler that raises :class:`Interrupted` (SIGTERM as SIGINT's KeyboardInterrupt)."""
+    raise Interrupted(signum)
+
+
+def _in_main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+@contextlib.contextmanager
+def _sigterm_raises() -> Iterator[None]:
+    """SIGTERM raises :class:`Interrupted` in the block where it would end the process at once
+    (its default action), so that the block cleans up; the process then ends as by SIGTERM.
+    A SIGTERM someone handles or ignores is left to them."""
+    if not _in_main_thread() or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+        yield
+        return
+    signal.signal(signal.SIGTERM, raise_interrupted)
+    try:
+        yield
+    except Interrupted as exc:
+        if exc.signum != signal.SIGTERM:
+            raise
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGTERM)  # the end the signal would have given, its cleanup done
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+@contextlib.contextmanager
+def _deferred() -> Iterator[None]:
+    """SIGINT and SIGTERM held over the block and delivered again to their own handlers after it."""
+    if not _in_main_thread():
+        yield
+        return
+    came: list[int] = []
+    previous = {s: signal.signal(s, lambda signum, frame: came.append(signum)) for s in INTERRUPTS}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
+        if came:
+            signal.raise_signal(came[0])
+
+
+# ----------------------------------------------------------------------------- sets of files
+
+#: A file of a set: its contents, or a function that writes them to the path it is given.
+Member = bytes | str | Writer
+
+#: The temporary names :func:`atomic_write` gives: leftovers of a killed writer, never carried over.
+_ATOMIC_LEFTOVER = ".*.[0-9a-f][0-9a-f][0-9a-f][0-9a-f][0-9a-f][0-9a-f][0-9a-f][0-9a-f][0-9a-f][0-9a-f][0-9a-f][0-9a-f].tmp*"
+
+_AT_FDCWD = -100
+_RENAME_EXCHANGE = 2
+
+
+def _renameat2() -> Callable[..., int] | None:
+    """libc's renameat2, or None where it has none (not Linux, a C library before glibc 2.28)."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+    except OSError:
+        return None
+    return getattr(libc, "renameat2", None)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap the folders ``a`` and ``b`` atomically; False where the system or file system cannot."""
+    fn = _renameat2()
+    if fn is None:
+        return False
+    if fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP, errno.ENOTSUP):
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def _swap(staging: Path, target: Path, old: Path) -> None:
+    """Put ``staging`` in ``target``'s place; the previous ``target`` ends at ``staging`` or ``old``."""
+    if _exchange(staging, target):
+        return
+    os.rename(target, old)
+    try:
+        os.rename(staging, target)
+    except BaseException:
+        os.rename(old, target)
+        raise
+
+
+def _replaceable(path: Path) -> None:
+    """Refuse an output folder that a rename cannot replace, in words for ``--out``.
+
+    Raises
+    ------
+    OSError
+        ``path`` is (or holds) the working directory, is a mount point, or its parent
+        (where the set is staged) cannot be written.
+    """
+    real = Path(path).resolve()
+    with contextlib.suppress(OSError):  # a working directory that no longer exists holds nothing
+        cwd = Path.cwd().resolve()
+        if cwd == real or real in cwd.parents:
+            raise OSError(
+                f"{str(path)!r} is (or holds) the working directory, which replacing the output folder would move: "
+                "choose a folder of its own, e.g. out/NAME"
+            )
+    parent = real.parent
+    if parent == real or (real.exists() and os.stat(real).st_dev != os.stat(parent).st_dev):
+        raise OSError(f"{str(path)!r} is a mount point, which a rename cannot replace: choose a folder inside it")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OSError(
+            f"cannot write to {str(parent)!r}, where the new output set is staged beside {str(path)!r}: permission denied"
+        )
+
+
+class _Lock:
+    """The lock file of one :func:`write_set` in the output folder's parent, held with flock while it writes."""
+
+    def __init__(self, parent: Path, base: str) -> None:
+        self.parent, self.base = parent, base
+        clean_leftovers(parent / base)
+        for _ in range(100):
+            self.token = secrets.token_hex(6)
+            self.path = parent / f".{base}.{self.token}.lock"
+            try:
+                self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o600)
+                break
+            except FileExistsError:
+                continue
+        else:
+            raise FileExistsError(f"no free lock name beside {str(parent / base)!r}")
+        fcntl.flock(self.fd, fcntl.LOCK_EX)
+
+    @property
+    def staging(self) -> Path:
+        return self.parent / f".{self.base}.new-{self.token}"
+
+    @property
+    def old(self) -> Path:
+        return self.parent / f".{self.base}.old-{self.token}"
+
+    def release(self) -> None:
+        """Remove the staging and old folders and the lock file (the target is never touched)."""
+        for folder in (self.staging, self.old):
+            _remove_tree(folder)
+        self.path.unlink(missing_ok=True)
+        os.close(self.fd)
+
+
+def _remove_tree(folder: Path) -> None:
+    if os.path.lexists(folder):
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def clean_leftovers(directory: str | os.PathLike[str]) -> list[Path]:
+    """Remove what writers of ``directory``'s sets that were killed (SIGKILL, a power cut) left.
+
+    A writer's lock file that nobody holds any more marks its staging and old folders as
+    leftovers; when the output folder itself is missing (killed between the two fallback
+    renames), the old folder is the previous set and is put back first.
+
+    Returns
+    -------
+    list of Path
+        The folders and lock files removed.
+    """
+    target = Path(directory)
+    parent, base = target.parent, target.name
+    removed: list[Path] = []
+    try:
+        locks = [e.name for e in os.scandir(parent) if e.name.startswith(f".{base}.") and e.name.endswith(".lock")]
+    except OSError:
+        return removed
+    for name in locks:
+        token = name[len(base) + 2 : -len(".lock")]
+        if len(token) != 12 or any(c not in "0123456789abcdef" for c in token):
+            continue
+        lock = parent / name
+        try:
+            fd = os.open(lock, os.O_RDONLY | os.O_CLOEXEC)
+        except OSError:
+            continue
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:  # a live writer holds it
+                continue
+            old, new = parent / f".{base}.old-{token}", parent / f".{base}.new-{token}"
+            if not os.path.lexists(target) and old.is_dir():
+                os.rename(old, target)
+            for folder in (new, old):
+                if os.path.lexists(folder):
+                    _remove_tree(folder)
+                    removed.append(folder)
+            lock.unlink(missing_ok=True)
+            removed.append(lock)
+        finally:
+            os.close(fd)
+    return removed
+
+
+def _write_member(path: Path, data: Member, encoding: str) -> None:
+    """One file of a set, written whole into the staging folder and fsynced."""
+    if callable(data):
+        data(path)
+        _fsync_file(path)
+        return
+    payload = data.encode(encoding) if isinstance(data, str) else bytes(data)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, FILE_MODE)
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(payload)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def _carry(src: str, dst: Path) -> None:
+    """``src`` into the new folder as ``dst``: a file by hard link (a copy where none can be made),
+    a symbolic link as a link, a folder recreated with its entries carried."""
+    st = os.lstat(src)
+    if stat.S_ISLNK(st.st_mode):
+        os.symlink(os.readlink(src), dst)
+    elif stat.S_ISREG(st.st_mode):
+        try:
+            os.link(src, dst, follow_symlinks=False)
+        except OSError:
+            shutil.copy2(src, dst, follow_symlinks=False)
+    elif stat.S_ISDIR(st.st_mode):
+        os.mkdir(dst, 0o700)
+        for entry in os.scandir(src):
+            _carry(entry.path, dst / entry.name)
+        os.chmod(dst, stat.S_IMODE(st.st_mode))
+    else:
+        raise OSError(f"{src!r} is not a file, a link or a folder, and cannot be carried into the new output set: move it out")
+
+
+def write_set(
+    directory: str | os.PathLike[str],
+    files: Mapping[str, Member],
+    *,
+    owned: Iterable[str] = (),
+    encoding: str = "utf-8",
+) -> list[Path]:
+    """Replace the set of files in ``directory`` by ``files``, as one (see the module docstring).
+
+    Parameters
+    ----------
+    directory
+        The output folder; created (with its parents) when missing.
+    files
+        The new set: file name -> contents (``str`` is encoded with ``encoding``) or a
+        function that writes the file at the path it is given.  Written in this order.
+    owned
+        Names (shell patterns) of files of the writer's earlier sets that this set does not
+        write (e.g. ``animation.gif``): left out of the new folder.  Every other entry of
+        ``directory`` is carried over.
+    encoding
+        Encoding of a ``str``.
+
+    Returns
+    -------
+    list of Path
+        ``directory / name`` for each file of ``files``.
+
+    Raises
+    ------
+    OSError
+        When a file cannot be written (a full disk, a file size limit, permissions), an entry
+        cannot be carried, or ``directory`` cannot be replaced by a rename (:func:`_replaceable`);
+        also whatever a writer raises, and :class:`Interrupted`.  ``directory`` is then as it
+        was, and no staging folder or lock is left.
+    """
+    names = list(files)
+    for name in names:
+        if not name or name in (".", "..") or "/" in name or os.sep in name:
+            raise ValueError(f"files: expected plain file names, got {name!r}")
+    target = Path(directory)
+    target.mkdir(parents=True, exist_ok=True)
+    real = target.resolve()
+    _replaceable(real)
+    left_out = [*names, *owned, _ATOMIC_LEFTOVER]
+    with _sigterm_raises():
+        lock = _Lock(real.parent, real.name)
+        try:
+            staging = lock.staging
+            os.mkdir(staging, 0o700)
+            for name in names:
+                _write_member(staging / name, files[name], encoding)
+            for entry in os.scandir(real):
+                if not any(fnmatch.fnmatchcase(entry.name, p) for p in left_out):
+                    _carry(entry.path, staging / entry.name)
+            os.chmod(staging, stat.S_IMODE(os.stat(real).st_mode))
+            _fsync_directory(staging)
+            with _deferred():
+                _swap(staging, real, lock.old)
+                _fsync_directory(real.parent)
+        finally:
+            lock.release()
+    return [target / name for name in names]

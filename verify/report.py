@@ -14,7 +14,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 from swarmshape.sim.output import OutputError, prepare_directory
 from swarmshape.symbolic.display import display_terms
-from swarmshape.symbolic.files import atomic_write
+from swarmshape.symbolic.files import write_set
 
 from .checks import RUN_STOPPED, Check, Context
 from .run import errored, passed
@@ -327,9 +327,15 @@ def html_page(ctx: Context, checks: list[Check], figs: list[tuple[str, str]]) ->
 """
 
 
+#: The files of a report (:func:`write_report`): an earlier report's that this one does not write go.
+REPORT_FILES = ("report.json", "report.md", "report.html", "symbolic_remainder_*.txt")
+
+
 def write_report(ctx: Context, checks: list[Check], out_dir: Path) -> list[Path]:
-    """Write report.json, report.md and report.html into ``out_dir`` (atomically), and the
-    files the checks carry in ``data["files"]`` (e.g. ``symbolic_remainder_*.txt``) beside them.
+    """Write report.json, report.md and report.html into ``out_dir``, and the files the checks
+    carry in ``data["files"]`` (e.g. ``symbolic_remainder_*.txt``) beside them, as one set
+    (:func:`~swarmshape.symbolic.files.write_set`: a failure at any file leaves the previous
+    report byte for byte; a user's own files in the folder are kept).
 
     Raises
     ------
@@ -357,9 +363,8 @@ def write_report(ctx: Context, checks: list[Check], out_dir: Path) -> list[Path]
     text = json.dumps(payload, indent=2, allow_nan=False) + "\n"
     extra = [(name, body) for c in checks for name, body in c.data.get("files", {}).items()]
     try:
-        return [
-            atomic_write(out_dir / name, data)
-            for name, data in (*extra, ("report.json", text), ("report.md", md), ("report.html", page))
-        ]
+        return write_set(
+            out_dir, dict([*extra, ("report.json", text), ("report.md", md), ("report.html", page)]), owned=REPORT_FILES
+        )
     except OSError as exc:
         raise OutputError(f"--out: cannot write to {str(out_dir)!r}: {exc.strerror or exc}") from None

@@ -10,13 +10,22 @@ segmentation fault) becomes that check's ``error`` instead of ending ``verify``.
 (not 'spawn' or 'forkserver') because the child then inherits the Context as it is, with
 the compiled design, and nothing needs pickling but the finished :class:`Check` (and the
 trajectory a check simulated, handed back so the next check does not simulate again).
+
+A child dies with its parent: it asks the kernel for SIGKILL when the parent ends
+(``prctl(PR_SET_PDEATHSIG)``, Linux; elsewhere a thread of the child watches the parent's
+pid), so a ``verify`` killed by SIGKILL leaves no check running, and one stopped by SIGINT
+or SIGTERM stops its child before it exits.  The child takes SIGTERM's default action
+(``terminate`` ends it) and ignores SIGINT, which a terminal sends the whole process group.
 """
 
 from __future__ import annotations
 
+import ctypes
 import difflib
 import multiprocessing
+import os
 import signal
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -88,10 +97,36 @@ def _restored(ctx: Context, run):
     return run
 
 
-def _child(ctx: Context, name: str, fn: Callable[[Context], Check], send) -> None:
+#: prctl(2)'s option that sets the signal a process gets when its parent ends.
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent(parent: int) -> None:
+    """End this process when ``parent`` ends: SIGKILL from the kernel (Linux), else a watching thread."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        held = libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
+    except (OSError, AttributeError):  # no prctl: not Linux
+        held = False
+    if not held:
+
+        def watch() -> None:
+            while os.getppid() == parent:
+                time.sleep(0.5)
+            os._exit(1)
+
+        threading.Thread(target=watch, name="verify-parent-watch", daemon=True).start()
+    if os.getppid() != parent:  # the parent ended before the request: nothing would signal it
+        os._exit(1)
+
+
+def _child(ctx: Context, name: str, fn: Callable[[Context], Check], send, parent: int) -> None:
+    _die_with_parent(parent)
     # Ctrl-C reaches the whole process group: the parent stops this child, which must not
-    # print a traceback of its own.
+    # print a traceback of its own; SIGTERM (the parent's terminate) ends it at once, whatever
+    # handler the parent had (the command's raises KeyboardInterrupt).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     had_run = ctx.run is not None
     ctx.progress = lambda note: send.send((_NOTE, note))  # the parent keeps the last note, for a budget stop
     check = _guarded(ctx, name, fn)
@@ -143,7 +178,7 @@ def _run_budgeted(ctx: Context, name: str, fn: Callable[[Context], Check], budge
     """
     mp = multiprocessing.get_context("fork")
     recv, send = mp.Pipe(duplex=False)
-    proc = mp.Process(target=_child, args=(ctx, name, fn, send), name=f"verify-{name}", daemon=True)
+    proc = mp.Process(target=_child, args=(ctx, name, fn, send, os.getpid()), name=f"verify-{name}", daemon=True)
     proc.start()
     send.close()
     notes: list[str] = []
