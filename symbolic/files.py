@@ -356,13 +356,15 @@ def _replaceable(path: Path) -> None:
         (where the set is staged) cannot be written.
     """
     real = Path(path).resolve()
-    with contextlib.suppress(OSError):  # a working directory that no longer exists holds nothing
+    try:
         cwd = Path.cwd().resolve()
-        if cwd == real or real in cwd.parents:
-            raise OSError(
-                f"{str(path)!r} is (or holds) the working directory, which replacing the output folder would move: "
-                "choose a folder of its own, e.g. out/NAME"
-            )
+    except OSError:  # a working directory that no longer exists holds nothing
+        cwd = None
+    if cwd is not None and (cwd == real or real in cwd.parents):
+        raise OSError(
+            f"{str(path)!r} is (or holds) the working directory, which replacing the output folder would move: "
+            "choose a folder of its own, e.g. out/NAME"
+        )
     parent = real.parent
     if parent == real or (real.exists() and os.stat(real).st_dev != os.stat(parent).st_dev):
         raise OSError(f"{str(path)!r} is a mount point, which a rename cannot replace: choose a folder inside it")
@@ -427,7 +429,8 @@ def clean_leftovers(directory: str | os.PathLike[str]) -> list[Path]:
     parent, base = target.parent, target.name
     removed: list[Path] = []
     try:
-        locks = [e.name for e in os.scandir(parent) if e.name.startswith(f".{base}.") and e.name.endswith(".lock")]
+        with os.scandir(parent) as entries:
+            locks = [e.name for e in entries if e.name.startswith(f".{base}.") and e.name.endswith(".lock")]
     except OSError:
         return removed
     for name in locks:
@@ -485,8 +488,9 @@ def _carry(src: str, dst: Path) -> None:
             shutil.copy2(src, dst, follow_symlinks=False)
     elif stat.S_ISDIR(st.st_mode):
         os.mkdir(dst, 0o700)
-        for entry in os.scandir(src):
-            _carry(entry.path, dst / entry.name)
+        with os.scandir(src) as entries:
+            for entry in entries:
+                _carry(entry.path, dst / entry.name)
         os.chmod(dst, stat.S_IMODE(st.st_mode))
     else:
         raise OSError(f"{src!r} is not a file, a link or a folder, and cannot be carried into the new output set: move it out")
@@ -544,9 +548,10 @@ def write_set(
             os.mkdir(staging, 0o700)
             for name in names:
                 _write_member(staging / name, files[name], encoding)
-            for entry in os.scandir(real):
-                if not any(fnmatch.fnmatchcase(entry.name, p) for p in left_out):
-                    _carry(entry.path, staging / entry.name)
+            with os.scandir(real) as entries:
+                for entry in entries:
+                    if not any(fnmatch.fnmatchcase(entry.name, p) for p in left_out):
+                        _carry(entry.path, staging / entry.name)
             os.chmod(staging, stat.S_IMODE(os.stat(real).st_mode))
             _fsync_directory(staging)
             with _deferred():
