@@ -4,6 +4,7 @@ code goes to a per-session cache directory, never to the working tree or ~/.cach
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 
 import numpy as np
@@ -32,3 +33,19 @@ os.environ["SWARMSHAPE_CACHE"] = _CACHE
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+def require_program(name: str, *, package: str) -> str:
+    """The path of the program ``name``; without it, skip the test, or fail it under ``CI=true``.
+
+    A machine with only Python, pip and gcc runs the suite green: a test that needs
+    Chromium or CMake is skipped with one line naming the Debian package.  ``.ci/run``
+    installs both and sets ``CI=true``, where a missing program is a failure, so CI
+    never skips them.
+    """
+    path = shutil.which(name)
+    if path is not None:
+        return path
+    if os.environ.get("CI", "").strip().lower() in ("true", "1"):
+        pytest.fail(f"{name} is not on PATH under CI=true: .ci/run installs it (apt-get install {package})", pytrace=False)
+    pytest.skip(f"{name} is not on PATH (Debian package: {package}; .ci/run installs it)")

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import swarmshape.codegen as cg
+from conftest import require_program
 from swarmshape.codegen.functions import controller_functions
 
 from swarmshape import load_scenario
@@ -34,9 +35,10 @@ def test_cmake_builds_the_library_and_the_example_as_make_does(tmp_path):
     out = tmp_path / "ctrl"
     assert main(["codegen", "paper-crescent", "--out", str(out)]) == 0
     assert (out / "CMakeLists.txt").exists()
+    cmake = require_program("cmake", package="cmake")
     by_make = _run(["make", "-C", str(out), "-s", "run"]).stdout
-    _run(["cmake", "-S", str(out), "-B", str(tmp_path / "build")])
-    _run(["cmake", "--build", str(tmp_path / "build")])
+    _run([cmake, "-S", str(out), "-B", str(tmp_path / "build")])
+    _run([cmake, "--build", str(tmp_path / "build")])
     assert (tmp_path / "build" / "libswarmshape_controller.a").exists()
     by_cmake = _run([str(tmp_path / "build" / "swarmshape_example")]).stdout
     got, want = _lines(by_cmake), _lines(by_make)

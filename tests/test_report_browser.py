@@ -1,6 +1,6 @@
-"""report.html in a real browser (issue 15, item 3): offline, equations as MathML, every figure drawn.
+"""report.html in a real browser: offline, equations as MathML, every figure drawn.
 
-Headless Chromium (Debian's ``chromium``; ``.ci/run`` installs it when missing) opens a copy
+Headless Chromium (Debian's ``chromium``; skipped without it, except under ``CI=true``) opens a copy
 of the report with a probe script appended that writes what the browser rendered into the
 DOM before ``--dump-dom``: the ``<math>`` elements and their laid-out size, each image's
 ``naturalWidth``, the resources the page fetched and the page's width at a 1200 px window.
@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 import subprocess
 
 import numpy as np
 import pytest
 import swarmshape.symbolic as S
+from conftest import require_program
 from designs import gains
 from matplotlib.figure import Figure
 from swarmshape.verify.report import log_plot, summary
@@ -70,8 +70,7 @@ def report(tmp_path_factory):
 
 
 def _chromium(page, *extra: str) -> subprocess.CompletedProcess:
-    exe = shutil.which("chromium")
-    assert exe, "chromium is not installed: .ci/run installs it (apt-get install chromium)"
+    exe = require_program("chromium", package="chromium")
     args = [
         exe, "--headless", "--no-sandbox", "--disable-gpu", "--proxy-server=127.0.0.1:9", "--window-size=1200,900",
         f"--user-data-dir={page.parent / 'chromium-profile'}", "--virtual-time-budget=10000", *extra,
