@@ -1,4 +1,4 @@
-"""The README's worked examples run as written."""
+"""The worked examples of the README and of the documentation pages run as written."""
 
 from __future__ import annotations
 
@@ -12,17 +12,20 @@ import pytest
 from swarmshape import load_scenario, parse_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-README = (ROOT / "README.md").read_text(encoding="utf-8")
+README = ROOT / "README.md"
+TUTORIAL = ROOT / "docs" / "tutorial.md"
+CAMPAIGNS = ROOT / "docs" / "guide" / "campaigns.md"
 
 
-def _blocks(lang: str) -> list[str]:
-    return re.findall(rf"```{lang}\n(.*?)```", README, flags=re.S)
+def _blocks(lang: str, page: Path = README) -> list[str]:
+    return re.findall(rf"```{lang}\n(.*?)```", page.read_text(encoding="utf-8"), flags=re.S)
 
 
-def test_python_example_runs(capsys, monkeypatch):
-    code = _blocks("python")[0]
+@pytest.mark.parametrize("page", [README, TUTORIAL], ids=["readme", "tutorial"])
+def test_python_example_runs(page, capsys, monkeypatch):
+    code = _blocks("python", page)[0]
     monkeypatch.chdir(ROOT)  # the example names examples/egg.toml relative to the clone
-    exec(compile(code, "README.md", "exec"), {})
+    exec(compile(code, str(page.relative_to(ROOT)), "exec"), {})
     out = capsys.readouterr().out
     assert "summed potential radially unbounded: yes" in out
     assert "\nok " in out  # the 1 s run of 20 robots completed
@@ -30,8 +33,9 @@ def test_python_example_runs(capsys, monkeypatch):
     assert "| `vdot_identity` | passed |" in out and "| `moving_region_identity` | passed |" in out
 
 
-def test_toml_example_is_the_shipped_file_and_loads():
-    (text,) = _blocks("toml")
+@pytest.mark.parametrize("page", [README, TUTORIAL], ids=["readme", "tutorial"])
+def test_toml_example_is_the_shipped_file_and_loads(page):
+    (text,) = _blocks("toml", page)
     shipped = (ROOT / "examples" / "egg.toml").read_text(encoding="utf-8")
     assert tomllib.loads(text) == tomllib.loads(shipped)
     sc = parse_scenario(tomllib.loads(text), "egg.toml")
@@ -45,7 +49,15 @@ def test_readme_opens_with_two_commands():
     assert len(commands) == 2
     assert "pytest" in commands[1]
     ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
-    assert commands[1] in ci
+    assert commands[1] in ci.splitlines()  # .ci/run's test line is the README's, whole
+
+
+def test_readme_fits_two_screens_and_links_only_to_files_that_exist():
+    text = README.read_text(encoding="utf-8")
+    assert len(text.splitlines()) <= 250
+    targets = re.findall(r"\]\(([^)#]+)(?:#[^)]*)?\)", text)
+    assert "docs/guide/scenario.md" in targets and "CONTRIBUTING.md" in targets
+    assert [t for t in targets if not (ROOT / t).exists()] == []
 
 
 @pytest.mark.slow
@@ -55,7 +67,7 @@ def test_campaign_command_runs_as_written(tmp_path, monkeypatch, capsys):
     from swarmshape import campaign as cp
     from swarmshape.cli import main
 
-    (command,) = [b.strip() for b in _blocks("sh") if "swarmshape campaign" in b]
+    (command,) = [b.strip() for b in _blocks("sh", CAMPAIGNS) if "swarmshape campaign" in b]
     argv = shlex.split(command)
     assert argv[0] == ".venv/bin/swarmshape"
     monkeypatch.chdir(tmp_path)  # the default DIR is out/<name>-campaign under the working directory
@@ -65,10 +77,10 @@ def test_campaign_command_runs_as_written(tmp_path, monkeypatch, capsys):
     assert sorted(r["seed"] for r in rows) == list(range(8)) and all(r["status"] == "ok" for r in rows)
     for name in ("campaign.parquet", "summary.json", "summary.png"):
         assert (out / name).stat().st_size > 0
-    # the README's way to read campaign.parquet, with what the install brings
-    (reader,) = [b for b in _blocks("python") if "campaign.parquet" in b]
+    # the page's way to read campaign.parquet, with what the install brings
+    (reader,) = [b for b in _blocks("python", CAMPAIGNS) if "campaign.parquet" in b]
     capsys.readouterr()  # the campaign's own lines
-    exec(compile(reader, "README.md", "exec"), {})
+    exec(compile(reader, "docs/guide/campaigns.md", "exec"), {})
     printed = capsys.readouterr().out
     assert printed.startswith("8 ") and "max_velocity_error" not in printed.splitlines()[0]
 
