@@ -6,10 +6,16 @@ nitpicky mode and MyST's heading anchors make a broken internal link or referenc
 
 from __future__ import annotations
 
+import shutil
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent / "_ext"))
+HERE = Path(__file__).parent
+sys.path.insert(0, str(HERE / "_ext"))
+
+# The tour lives in examples/; Sphinx reads only its source folder, so each build takes a copy
+# (docs/tour.ipynb, ignored by git).
+shutil.copyfile(HERE.parent / "examples" / "tour.ipynb", HERE / "tour.ipynb")
 
 project = "swarmshape"
 author = "swarmshape contributors"

@@ -7,9 +7,9 @@ import re
 from pathlib import Path
 
 import pytest
+from swarmshape.verify.checks import REGISTRY
 
 from swarmshape import scenario
-from swarmshape.verify.checks import REGISTRY
 
 ROOT = Path(__file__).resolve().parents[1]
 

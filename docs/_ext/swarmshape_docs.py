@@ -164,7 +164,9 @@ def _resolve_short(app: Any, env: Any, node: Any, contnode: Any) -> Any:
         from sphinx.util.nodes import make_refnode
 
         name = min(names, key=len)
-        return make_refnode(app.builder, node["refdoc"], domain.objects[name].docname, domain.objects[name].node_id, contnode, name)
+        return make_refnode(
+            app.builder, node["refdoc"], domain.objects[name].docname, domain.objects[name].node_id, contnode, name
+        )
     return contnode  # a name the reference does not document (a module's helper): shown as code
 
 
