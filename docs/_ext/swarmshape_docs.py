@@ -147,7 +147,7 @@ EXTERNAL = ("enum.", "scipy.", "numpy.", "np.", "sympy.", "sp.", "casadi.", "ca.
 def _escape_bars(app: Any, what: str, name: str, obj: Any, options: Any, lines: list[str]) -> None:
     """|x| in a docstring's prose is a norm, not a reST substitution: escape it outside tables."""
     for i, line in enumerate(lines):
-        if "|" in line and not line.lstrip().startswith(("|", "+")):
+        if "|" in line and not line.lstrip().startswith(("| ", "+-", "+=")):  # reST line blocks and grid tables
             lines[i] = re.sub(r"(?<!\\)\|", r"\\|", line)
 
 
