@@ -12,11 +12,15 @@ what was reached.  Robots closer than r then repel; near-coincident robots barel
 from __future__ import annotations
 
 import math
+import os
+import re
+import stat
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
-from swarmshape.symbolic import Region, RegionError, geometry
+from swarmshape.symbolic import Region, RegionError, SwarmshapeError, geometry
 from swarmshape.symbolic.checks import region_values
 
 
@@ -251,3 +255,117 @@ def outside(region: Region, count: int, r: float, rng: np.random.Generator) -> P
         f"got no place for {count} robots there (f_l undefined or the region again, out to "
         f"{11 * geo.bounding_radius:.3g} m beyond it); place them with a CSV file"
     )
+
+
+# ----------------------------------------------------------------------------- start files
+
+
+class StartFileError(SwarmshapeError, ValueError):
+    """A start file (initial positions, a configuration) is not one to read, or holds a bad value."""
+
+
+#: Bytes a start file may hold: 50 MB is a million robots in 3D at 16 digits a coordinate.
+MAX_START_BYTES = 50_000_000
+#: Characters a number's cell may hold (a float's 17 digits, sign, point and exponent fit in 30).
+MAX_CELL = 64
+#: Largest |coordinate| of a start position, m: beyond it the neighbour search and the
+#: controller's squared distances lose every digit of a 0.1 m spacing.
+MAX_COORDINATE = 1e6
+#: Robots closer than this times r in a start are refused: the pair force 2k max(0, g)‖Δx‖
+#: vanishes as Δx → 0, so they never part (from a trial: 1e-300 apart, "ok").
+COINCIDENT = 1e-9
+
+_KINDS = {
+    stat.S_ISDIR: "a directory",
+    stat.S_ISFIFO: "a FIFO (named pipe)",
+    stat.S_ISCHR: "a character device",
+    stat.S_ISBLK: "a block device",
+    stat.S_ISSOCK: "a socket",
+}
+
+
+def _kind(mode: int) -> str:
+    return next((name for test, name in _KINDS.items() if test(mode)), "not a regular file")
+
+
+def read_start_text(path: Path, limit: int = MAX_START_BYTES) -> str:
+    """The text of a start file: a regular file (by type, not by size) of at most ``limit`` bytes.
+
+    A FIFO would block the open and the read for ever, and a device (``/dev/zero``) reports size 0
+    and reads without end: both are refused by their type.  The file is opened without blocking
+    (a FIFO put in its place after the first look cannot hang the open), looked at again through
+    the open descriptor, and read with a hard cap of ``limit`` + 1 bytes.
+
+    Raises
+    ------
+    StartFileError
+        For anything but a regular file, or one over ``limit`` bytes.
+    OSError, UnicodeDecodeError
+        When it cannot be opened or read, or is not UTF-8.
+    """
+    mode = os.stat(path).st_mode
+    if not stat.S_ISREG(mode):
+        raise StartFileError(f"expected a regular file, got {str(path)!r}, which is {_kind(mode)}")
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    with open(fd, "rb", closefd=True) as fh:
+        info = os.fstat(fh.fileno())
+        if not stat.S_ISREG(info.st_mode):
+            raise StartFileError(f"expected a regular file, got {str(path)!r}, which is {_kind(info.st_mode)}")
+        if info.st_size > limit:
+            raise StartFileError(f"expected a CSV of at most {limit // 1_000_000} MB, got {info.st_size} bytes")
+        data = fh.read(limit + 1)
+    if len(data) > limit:
+        raise StartFileError(f"expected a CSV of at most {limit // 1_000_000} MB, got more (it grew while read)")
+    # utf-8-sig: a byte-order mark (Excel's CSVs have one) is not part of the header
+    return data.decode("utf-8-sig")
+
+
+#: A decimal number as a start file writes one: Python's float() also takes '1_0' (10), 'inf', 'nan'.
+_DECIMAL = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
+
+
+def start_value(cell: str) -> float:
+    """One coordinate of a start file, in metres.
+
+    Raises
+    ------
+    StartFileError
+        With what is wrong ('expected ...'); the caller adds where.
+    """
+    text = cell.strip()
+    if len(text) > MAX_CELL:
+        raise StartFileError(f"expected a number of at most {MAX_CELL} characters, got {len(text):,}")
+    if not _DECIMAL.fullmatch(text):
+        try:
+            value = float(text)
+        except ValueError:
+            raise StartFileError(f"expected a number, got {text!r}") from None
+        if math.isfinite(value):  # '1_0', ' 1 0'...: float() reads what a person may not mean
+            raise StartFileError(f"expected a decimal number (digits, '.', an exponent; no '_'), got {text!r}")
+        raise StartFileError(f"expected a finite number, got {text!r}")
+    value = float(text)
+    if not math.isfinite(value):
+        raise StartFileError(f"expected a finite number, got {text!r}")
+    if abs(value) > MAX_COORDINATE:
+        raise StartFileError(f"expected a coordinate within ±{MAX_COORDINATE:g} m, got {text!r}")
+    return value
+
+
+def closest_pair(points: np.ndarray, distance: float) -> tuple[int, int, float] | None:
+    """(i, j, ‖x_i − x_j‖) with i < j for the closest pair nearer than ``distance``, None if none is.
+
+    Each point's nearest other point, from a KD-tree (no loop over pairs: N log N for any N,
+    even when every point is the same one).
+    """
+    points = np.asarray(points, dtype=float)
+    if len(points) < 2:
+        return None
+    dist, idx = cKDTree(points).query(points, k=2)
+    own = np.arange(len(points))
+    other = np.where(idx[:, 0] == own, idx[:, 1], idx[:, 0])  # duplicates may list the other first
+    near = np.where(idx[:, 0] == own, dist[:, 1], dist[:, 0])
+    k = int(np.argmin(near))
+    if not near[k] < distance:
+        return None
+    i, j = sorted((k, int(other[k])))
+    return i, j, float(near[k])

@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import csv
 import difflib
+import io
 import keyword
 import math
 import re
@@ -861,6 +862,8 @@ def _run_part(rd: _Reader, raw: dict[str, Any], robots: dict[str, Any], n: int, 
         gains = Gains(Ks=Ks, L=L, alpha=alpha, **scalars)  # checks r_N > r
     except SwarmshapeError as exc:
         raise ScenarioError(f"{rd.source}: {exc}") from None
+    if isinstance(initial, np.ndarray):
+        _refuse_coincident(rd, initial, gains.r)
     settings = _settings(rd, raw)
     if settings.list_radius is not None and not settings.list_radius > gains.r:
         raise rd.fail("simulation.list_radius", f"a number > controller.r = {gains.r:g}", settings.list_radius)
@@ -1154,6 +1157,20 @@ def _initial(rd: _Reader, value: object, n: int, count: int) -> str | np.ndarray
     return read_positions_csv(path, n, count, key=f"{rd.source}: robots.initial")
 
 
+def _refuse_coincident(rd: _Reader, initial: np.ndarray, r: float) -> None:
+    """Refuse a start with two robots closer than :data:`sim.initial.COINCIDENT` r (numbered from 1)."""
+    from swarmshape.sim.initial import COINCIDENT, closest_pair
+
+    pair = closest_pair(initial, COINCIDENT * r)
+    if pair is not None:
+        i, j, dist = pair
+        raise ScenarioError(
+            f"{rd.source}: robots.initial: expected robots at least {COINCIDENT:g} r = {COINCIDENT * r:.3g} m apart "
+            f"(the pair force vanishes as they meet, so they would never part), got robots {i + 1} and {j + 1} "
+            f"{dist:.3g} m apart"
+        )
+
+
 def _initial_array(rd: _Reader, value: np.ndarray, n: int, count: int) -> np.ndarray:
     a = np.asarray(value, dtype=float)
     if a.shape != (count, n):
@@ -1172,16 +1189,22 @@ def _is_number(cell: str) -> bool:
 
 
 def read_positions_csv(path: FsPath, n: int, count: int | None, key: str = "initial") -> np.ndarray:
-    """Read ``count`` rows of ``x1,..,xn`` (an optional header row of names is skipped)."""
+    """Read ``count`` rows of ``x1,..,xn`` (an optional header row of names is skipped).
+
+    The file must be a regular file of at most 50 MB (:func:`sim.initial.read_start_text`), each
+    value a decimal number within ±1e6 m (:func:`sim.initial.start_value`).
+    """
+    from swarmshape.sim.initial import StartFileError, read_start_text, start_value
+
     try:
-        if path.stat().st_size > 50_000_000:
-            raise ScenarioError(f"{key}: expected a CSV of at most 50 MB, got {path.stat().st_size} bytes")
-        # utf-8-sig: a byte-order mark (Excel's CSVs have one) is not part of the header
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            reader = csv.reader(fh)
-            # each row with its line in the file: blank and comment lines and the header are not robots
-            kept = [(reader.line_num, r) for r in reader if r and not r[0].lstrip().startswith("#")]
+        reader = csv.reader(io.StringIO(read_start_text(path), newline=""))
+        # each row with its line in the file: blank and comment lines and the header are not robots
+        kept = [(reader.line_num, r) for r in reader if r and not r[0].lstrip().startswith("#")]
         lines, rows = [k for k, _ in kept], [r for _, r in kept]
+    except StartFileError as exc:
+        raise ScenarioError(f"{key}: {exc}") from None
+    except csv.Error as exc:  # a cell over the csv module's field limit (131,072 characters), a NUL
+        raise ScenarioError(f"{key}: expected a CSV of numbers in {path.name}, got line {reader.line_num + 1}: {exc}") from None
     except OSError as exc:
         raise ScenarioError(f"{key}: cannot read {str(path)!r}: {exc.strerror or exc}") from None
     except UnicodeDecodeError:
@@ -1213,11 +1236,10 @@ def read_positions_csv(path: FsPath, n: int, count: int | None, key: str = "init
     for i, row in enumerate(rows):
         for j, cell in enumerate(row):
             try:
-                out[i, j] = float(cell)
-            except ValueError:
-                raise ScenarioError(f"{key}: expected a number in {where(i)} column {j + 1}, got {cell.strip()!r}") from None
-            if not math.isfinite(out[i, j]):
-                raise ScenarioError(f"{key}: expected a finite number in {where(i)} column {j + 1}, got {cell.strip()!r}")
+                out[i, j] = start_value(cell)
+            except StartFileError as exc:
+                said = str(exc).removeprefix("expected ").split(", got ", 1)
+                raise ScenarioError(f"{key}: expected {said[0]} in {where(i)} column {j + 1}, got {said[1]}") from None
     # two robots at one point: the pair force's direction Δx_ij is 0 there, so they never part (from a trial)
     _, first, counts = np.unique(out, axis=0, return_index=True, return_counts=True)
     if np.any(counts > 1):

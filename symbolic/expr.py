@@ -4,7 +4,9 @@ User strings never reach ``eval``, ``sympify`` or ``parse_expr`` (each of them r
 Python code).  A string is parsed with :mod:`ast` and every node is checked against an
 allowlist: numbers, declared names, ``+ - * / **``, unary minus and calls to a fixed set
 of functions.  The SymPy tree is then built node by node.  Size limits (length, nesting
-depth, exponent magnitude) are checked before any work that could grow with them.
+depth, exponent magnitude) are checked before any work that could grow with them, and the
+built tree's polynomial degree and expanded size are bounded before anything expands it
+(:func:`expansion_bound`); a constant beyond a float's range is refused where it is read.
 """
 
 from __future__ import annotations
@@ -25,6 +27,11 @@ MAX_NODES = 2000
 #: digits a constant power may produce (``10**1000`` is refused, ``x1**100`` allowed).
 MAX_EXPONENT = 100
 MAX_CONSTANT_DIGITS = 400
+#: Largest polynomial degree of an expression (SymPy folds ``(x1**100)**100`` to x1**10000 at
+#: once; expanding or factoring such a power, as the radial test does, takes gigabytes), and the
+#: most terms its full expansion may have (``(x1 + x2 + 1)**300`` has 45,451).
+MAX_DEGREE = 1000
+MAX_TERMS = 20_000
 
 FUNCTIONS: dict[str, object] = {
     "sin": sp.sin,
@@ -137,7 +144,156 @@ def parse_expression(
     result = _Builder(names, field, text.strip()).build(tree.body, 0)
     if result.has(sp.I, sp.zoo, sp.nan, sp.oo, -sp.oo):
         raise ExpressionError(f"{field}: expected a real, finite expression, got {result}")
+    degree, terms = expansion_bound(result)
+    if degree > MAX_DEGREE:
+        raise ExpressionError(
+            f"{field}: expected a polynomial degree at most {MAX_DEGREE}, got {_count(degree)} "
+            f"(the product of the exponents along nested powers) in {_shorten(text.strip())!r}"
+        )
+    if terms > MAX_TERMS:
+        raise ExpressionError(
+            f"{field}: expected at most {MAX_TERMS:,} terms once expanded, got {_count(terms)} in {_shorten(text.strip())!r}"
+        )
+    _refuse_overflow(result, field)
     return result
+
+
+def _count(value: float) -> str:
+    return f"{value:,.0f}" if value < 1e9 else f"about {value:.3g}"
+
+
+def expansion_bound(expr: sp.Basic) -> tuple[float, float]:
+    """Upper bounds on the polynomial degree of ``expr`` and on the number of terms of its expansion.
+
+    Read off the tree without expanding anything: a symbol has degree 1 and one term, a sum
+    the largest degree and the sum of the terms, a product the sum of the degrees and the
+    product of the terms, and ``b**p`` for a number p the degree times |p| and, for an
+    integer p, the terms of a full expansion of b's m terms, C(m + |p| − 1, |p|).  A
+    function's or a symbolic exponent's arguments count as they are (what ``expand``
+    expands inside them).  Returns floats (a bound may exceed any integer a float holds).
+    """
+    memo: dict[sp.Basic, tuple[float, float]] = {}
+
+    def walk(e: sp.Basic) -> tuple[float, float]:
+        if e in memo:
+            return memo[e]
+        if e.is_Symbol:
+            out = (1.0, 1.0)
+        elif not e.free_symbols:
+            out = (0.0, 1.0)
+        elif e.is_Add:
+            parts = [walk(a) for a in e.args]
+            out = (max(d for d, _ in parts), sum(t for _, t in parts))
+        elif e.is_Mul:
+            parts = [walk(a) for a in e.args]
+            out = (sum(d for d, _ in parts), math.prod(t for _, t in parts))
+        elif e.is_Pow and e.exp.is_number:
+            d, t = walk(e.base)
+            p = abs(float(e.exp))
+            terms = t
+            if e.exp.is_integer and t > 1:
+                terms = _binomial(t + p - 1, p)
+            out = (d * p, terms)
+        else:  # a function, or a power with a symbolic exponent: its arguments as they are
+            parts = [walk(a) for a in e.args]
+            out = (max(d for d, _ in parts), max(t for _, t in parts))
+        memo[e] = out
+        return out
+
+    return walk(expr)
+
+
+def _binomial(n: float, k: float) -> float:
+    """C(n, k) for real n >= k >= 0, as a float (inf when it is beyond a float)."""
+    try:
+        return math.exp(math.lgamma(n + 1) - math.lgamma(k + 1) - math.lgamma(n - k + 1))
+    except OverflowError:
+        return math.inf
+
+
+#: The largest magnitude a float holds.
+FLOAT_MAX = 1.7976931348623157e308
+
+
+def _refuse_overflow(expr: sp.Basic, field: str) -> None:
+    """Refuse a constant of ``expr`` (a number, or a part without symbols such as exp(exp(9))) whose
+    value is beyond a float's range: every backend evaluates it as a float (lambdify, C, CasADi)."""
+    stack = [expr]
+    while stack:
+        e = stack.pop()
+        if e.free_symbols:
+            stack.extend(a for a in e.args if isinstance(a, sp.Basic))
+            continue
+        if _float_value(e) is None:
+            raise ExpressionError(
+                f"{field}: expected constants within a float's range (|value| <= {FLOAT_MAX:.4g}), got {_shorten(_said(e))}"
+            )
+
+
+def _said(e: sp.Basic) -> str:
+    """A constant as a message shows it: a number beyond a float in 4 digits (-1.000e+616), else as written."""
+    return sp.sstr(sp.Float(e, 4)) if e.is_Number else sp.sstr(e)
+
+
+def _float_value(e: sp.Basic) -> float | None:
+    """The value of a constant expression in float arithmetic, None when a step overflows (never
+    evaluated beyond a float, so exp(exp(exp(exp(9)))) costs four calls); a value that is not real
+    in floats (log of a negative number) counts as fine here: :func:`parse_expression` refuses
+    complex values itself."""
+    try:
+        if e.is_Number:
+            v = float(e)
+        elif e is sp.pi or e is sp.E:
+            v = float(e)
+        elif e.is_Add:
+            v = math.fsum(_checked(_float_value(a)) for a in e.args)
+        elif e.is_Mul:
+            v = math.prod(_checked(_float_value(a)) for a in e.args)
+        elif e.is_Pow:
+            base, exp = _checked(_float_value(e.base)), _checked(_float_value(e.exp))
+            v = base**exp
+            if isinstance(v, complex):
+                return 0.0
+        elif isinstance(e, sp.Function) and (fn := _MATH.get(type(e).__name__)) is not None:
+            v = fn(*(_checked(_float_value(a)) for a in e.args))
+        else:
+            return 0.0  # not a function this parser builds: left to the later checks
+    except _Overflow:
+        return None
+    except OverflowError:
+        return None
+    except (ValueError, ZeroDivisionError, TypeError):
+        return 0.0
+    return v if math.isfinite(v) else None
+
+
+class _Overflow(Exception):
+    pass
+
+
+def _checked(v: float | None) -> float:
+    if v is None:
+        raise _Overflow
+    return v
+
+
+_MATH = {
+    "sin": math.sin,
+    "cos": math.cos,
+    "tan": math.tan,
+    "asin": math.asin,
+    "acos": math.acos,
+    "atan": math.atan,
+    "atan2": math.atan2,
+    "sinh": math.sinh,
+    "cosh": math.cosh,
+    "tanh": math.tanh,
+    "exp": math.exp,
+    "log": math.log,
+    "Abs": abs,
+    "Min": min,
+    "Max": max,
+}
 
 
 def _column_after(text: str, node: ast.AST) -> tuple[int, int]:

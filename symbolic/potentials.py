@@ -27,10 +27,11 @@ from dataclasses import dataclass
 import mpmath
 import numpy as np
 import sympy as sp
-from sympy.calculus.util import continuous_domain
+from sympy.calculus.util import continuous_domain, singularities
 
 from .errors import DesignError, RegionError, SwarmshapeError
 from .expr import parse_expression
+from .limits import STEP_SECONDS, TimeLimitReached, time_limit, within
 
 F = sp.Symbol("f", positive=True)
 """The objective value f_l > 0 in a region potential P(f)."""
@@ -75,7 +76,28 @@ DIGITS = 50
 JUMP_TOL = 1e-8
 
 _NONSMOOTH = (sp.Abs, sp.Max, sp.Min, sp.Heaviside, sp.sign, sp.Piecewise, sp.DiracDelta)
+#: Largest |argument| of exp, sinh and cosh evaluated when sampling: mpmath works at a precision
+#: that grows with log2 of the argument, so exp(exp(exp(f))) at f = 1e9 asks for 10^8-digit
+#: arithmetic (minutes, gigabytes); beyond it the value is +inf (e^(1.8e19), far beyond a float).
+EXP_ARGUMENT = 2.0**64
+#: Seconds the conditions of one potential may take in all (symbolic steps and sampling).
+CONDITIONS_SECONDS = 20.0
+
+
+def _capped(fn: Callable, odd: bool) -> Callable:
+    def call(x):
+        x = mpmath.mpmathify(x)
+        if isinstance(x, mpmath.mpf) and abs(x) > EXP_ARGUMENT:
+            return mpmath.inf if x > 0 or not odd else -mpmath.inf
+        return fn(x)
+
+    return call
+
+
 _MPMATH = {
+    "exp": lambda x: mpmath.mpf(0) if isinstance(x, mpmath.mpf) and x < -EXP_ARGUMENT else _capped(mpmath.exp, False)(x),
+    "sinh": _capped(mpmath.sinh, True),
+    "cosh": _capped(mpmath.cosh, False),
     "Heaviside": lambda u, h=None: mpmath.mpf(u > 0) if u != 0 else mpmath.mpf(h if h is not None else 0.5),
     "DiracDelta": lambda *a: mpmath.mpf(0),
     "sign": mpmath.sign,
@@ -177,7 +199,9 @@ def _is_zero(value: sp.Expr) -> bool | None:
     """True/False when SymPy decides ``value == 0``, None when it cannot."""
     if value.has(sp.nan, sp.zoo, sp.oo, -sp.oo):
         return False
-    simplified = sp.simplify(value)
+    simplified = within(STEP_SECONDS, sp.simplify, value)
+    if simplified is None:  # not decided within the limit: sampled instead
+        return None
     if simplified == 0:
         return True
     if simplified.is_number:
@@ -206,7 +230,12 @@ def _value_at(expr: sp.Expr, var: sp.Symbol, at: sp.Expr, what: str, sample: Cal
     decided = _is_zero(expr.xreplace({var: at}))
     if decided is not None:
         value = expr.xreplace({var: at})
-        return Condition(name=what, holds=decided, how="proved", detail=f"it is {sp.sstr(sp.simplify(value))}")
+        return Condition(
+            name=what,
+            holds=decided,
+            how="proved",
+            detail=f"it is {sp.sstr(within(STEP_SECONDS, sp.simplify, value, default=value))}",
+        )
     with mpmath.workdps(DIGITS):
         v = sample(mpmath.mpmathify(float(at)))[index]
         ok = _real(v) and abs(v) <= mpmath.mpf(10) ** (-DIGITS // 2)
@@ -215,8 +244,9 @@ def _value_at(expr: sp.Expr, var: sp.Symbol, at: sp.Expr, what: str, sample: Cal
 
 def _limit_zero(expr: sp.Expr, var: sp.Symbol, at: sp.Expr, what: str) -> Condition:
     try:
-        lim = sp.limit(expr, var, at, "+" if at == 0 else "-")
-    except (NotImplementedError, ValueError, TypeError):
+        with time_limit(STEP_SECONDS):
+            lim = sp.limit(expr, var, at, "+" if at == 0 else "-")
+    except (NotImplementedError, ValueError, TypeError, TimeLimitReached):
         lim = None
     if lim is not None and lim.is_number:
         return Condition(name=what, holds=bool(lim == 0), how="proved", detail=f"the limit is {sp.sstr(lim)}")
@@ -228,9 +258,57 @@ def _smooth_on(exprs: list[sp.Expr], var: sp.Symbol, domain: sp.Interval) -> boo
     if any(e.has(*_NONSMOOTH) for e in exprs):
         return False
     try:
-        return all(domain.is_subset(continuous_domain(e, var, domain)) for e in exprs)
-    except (NotImplementedError, ValueError, TypeError):
+        with time_limit(STEP_SECONDS):
+            return all(domain.is_subset(continuous_domain(e, var, domain)) for e in exprs)
+    except (NotImplementedError, ValueError, TypeError, TimeLimitReached):
         return False
+
+
+#: Points of the uniform scan of (0, r] for a pole where SymPy cannot show Q continuous.
+DENSE = 4000
+
+
+def _discontinuity(exprs: list[sp.Expr], var: sp.Symbol, domain: sp.Interval, name: str) -> str:
+    """Where in ``domain`` SymPy finds an expression not continuous (a pole, a jump), in words; '' when
+    it finds none or cannot tell (within :data:`STEP_SECONDS` each)."""
+    for label, e in zip(("the potential", "its derivative"), exprs):
+        try:
+            with time_limit(STEP_SECONDS):
+                if e.has(*_NONSMOOTH):
+                    gap = singularities(e, var, domain)
+                else:
+                    gap = domain - continuous_domain(e, var, domain)
+                empty = gap.is_empty
+        except (NotImplementedError, ValueError, TypeError, AttributeError, TimeLimitReached):
+            continue
+        if empty is False:
+            where = sp.sstr(gap) if not isinstance(gap, sp.FiniteSet) else ", ".join(sp.sstr(p) for p in list(gap)[:3])
+            return f"{label} is not continuous (a pole or a jump) at {name} = {where}, inside where it acts"
+    return ""
+
+
+def _dense_scan(Qn: sp.Expr, var: sp.Symbol, points: list, passed: Condition) -> Condition:
+    """``passed`` unless Q, Q′ or a real root of a denominator is not finite on the uniform ``points``:
+    a pole between the logarithmic grid's points (d = r/2) is missed by it."""
+    exprs = [Qn, sp.diff(Qn, var)]
+    for e in exprs:
+        den = sp.fraction(within(STEP_SECONDS, sp.together, e, default=e))[1]
+        roots = within(STEP_SECONDS, lambda den=den: sp.Poly(den, var).real_roots() if den.is_polynomial(var) else [], default=[])
+        inside = [x for x in roots or [] if 0 < float(x) <= float(points[-1])]
+        if inside:
+            return Condition(
+                name=passed.name, holds=False, how="proved",
+                detail=f"a denominator vanishes at {var} = {sp.sstr(inside[0])}, inside where it acts (a pole)",
+            )  # fmt: skip
+    sample = _sampler(exprs, var)
+    with mpmath.workdps(DIGITS):
+        for x in points:
+            if not all(_real(v) for v in sample(x)):
+                return Condition(
+                    name=passed.name, holds=False, how=f"sampled at {len(points)} uniform points",
+                    detail=f"the potential or its derivative is not a finite real at {var} = {mpmath.nstr(x, 6)}",
+                )  # fmt: skip
+    return passed
 
 
 def _kinks(exprs: list[sp.Expr]) -> list[sp.Expr]:
@@ -290,9 +368,13 @@ def _sampled_smoothness(P: sp.Expr, var: sp.Symbol, grid: list, deriv_name: str)
 
 def _sign_condition(expr: sp.Expr, var: sp.Symbol, grid: list, name: str, *, positive: bool, proof: sp.Expr) -> Condition:
     """``expr > 0`` (positive) or ``expr ≤ 0`` on the grid's interval; ``proof`` is expr in a positive variable."""
-    decided = proof.is_positive if positive else proof.is_nonpositive
-    if decided is None:
-        decided = (sp.factor(proof).is_positive if positive else sp.factor(proof).is_nonpositive) or None
+    try:
+        with time_limit(STEP_SECONDS):
+            decided = proof.is_positive if positive else proof.is_nonpositive
+            if decided is None:
+                decided = (sp.factor(proof).is_positive if positive else sp.factor(proof).is_nonpositive) or None
+    except TimeLimitReached:
+        decided = None  # sampled instead
     if decided:
         return Condition(name=name, holds=True, how="proved")
     sample = _sampler([expr], var)
@@ -324,7 +406,31 @@ def _log_grid(lo: float, hi: float, count: int) -> list:
         return [mpmath.mpmathify(10) ** mpmath.mpf(e) for e in np.linspace(np.log10(lo), np.log10(hi), count)]
 
 
+def _undecided(subject: str, expression: sp.Expr) -> PotentialReport:
+    return PotentialReport(
+        subject=subject,
+        expression=expression,
+        conditions=(
+            Condition(
+                name="decided",
+                holds=False,
+                how=f"time limit {CONDITIONS_SECONDS:g} s",
+                detail=f"could not decide the conditions within {CONDITIONS_SECONDS:g} s (SymPy, then sampling); refused",
+            ),
+        ),
+    )
+
+
 def region_conditions(P: sp.Expr, k: float | sp.Expr = K, *, subject: str = "P(f)") -> PotentialReport:
+    """:func:`_region_conditions` within :data:`CONDITIONS_SECONDS` (not decided then: a report that fails)."""
+    try:
+        with time_limit(CONDITIONS_SECONDS):
+            return _region_conditions(P, k, subject=subject)
+    except TimeLimitReached:
+        return _undecided(subject, P)
+
+
+def _region_conditions(P: sp.Expr, k: float | sp.Expr = K, *, subject: str = "P(f)") -> PotentialReport:
     """Check a region potential P(f) (module docstring): P(0) = 0, P′(0⁺) = 0, P′ > 0, C¹.
 
     Parameters
@@ -356,7 +462,10 @@ def region_conditions(P: sp.Expr, k: float | sp.Expr = K, *, subject: str = "P(f
         _value_finite(P2, F, sp.Integer(0), "P″(0) finite", sample, 2),
         _sign_condition(sp.diff(Pn, F), F, grid, "P′(f) > 0 for f > 0", positive=True, proof=P1),
     ]
-    if _smooth_on([Pk, P1, P2], F, sp.Interval.open(0, sp.oo)):
+    gap = _discontinuity([Pk, P1], F, sp.Interval.open(0, sp.oo), "f")
+    if gap:
+        conditions.append(Condition(name="C¹ with P″ a.e.", holds=False, how="proved", detail=gap))
+    elif _smooth_on([Pk, P1, P2], F, sp.Interval.open(0, sp.oo)):
         conditions.append(Condition(name="C¹ with P″ a.e.", holds=True, how="proved"))
     else:
         conditions.append(_sampled_smoothness(Pn, F, grid, "P″"))
@@ -365,7 +474,7 @@ def region_conditions(P: sp.Expr, k: float | sp.Expr = K, *, subject: str = "P(f
 
 def _value_finite(expr: sp.Expr, var: sp.Symbol, at: sp.Expr, what: str, sample: Callable, index: int) -> Condition:
     value = expr.xreplace({var: at})
-    finite = False if value.has(sp.nan, sp.zoo, sp.oo, -sp.oo) else value.is_finite
+    finite = False if value.has(sp.nan, sp.zoo, sp.oo, -sp.oo) else within(STEP_SECONDS, lambda: value.is_finite)
     if finite is not None:
         said = "infinite (SymPy's zoo, complex infinity)" if value.has(sp.zoo) else sp.sstr(value)
         return Condition(name=what, holds=finite, how="proved", detail=f"it is {said} (Δξ̇ (15) evaluates it for f ≤ 0)")
@@ -380,6 +489,15 @@ def _merge_limits(conditions: list[Condition]) -> tuple[Condition, ...]:
 
 
 def pair_conditions(Q: sp.Expr, r: float | sp.Expr = R, kij: float | sp.Expr = KIJ, *, subject: str = "Q(d)") -> PotentialReport:
+    """:func:`_pair_conditions` within :data:`CONDITIONS_SECONDS` (not decided then: a report that fails)."""
+    try:
+        with time_limit(CONDITIONS_SECONDS):
+            return _pair_conditions(Q, r, kij, subject=subject)
+    except TimeLimitReached:
+        return _undecided(subject, Q)
+
+
+def _pair_conditions(Q: sp.Expr, r: float | sp.Expr = R, kij: float | sp.Expr = KIJ, *, subject: str = "Q(d)") -> PotentialReport:
     """Check a pair potential Q(d) (module docstring): Q(r) = 0, Q′(r) = 0, Q′ ≤ 0 on (0, r), C¹ on (0, r].
 
     Parameters
@@ -415,10 +533,16 @@ def pair_conditions(Q: sp.Expr, r: float | sp.Expr = R, kij: float | sp.Expr = K
         _value_at(Q1, D, exact(r), "Q′(r) = 0", sample, 1),
         _sign_condition(Q1n, D, grid, "Q′(d) ≤ 0 on (0, r)", positive=False, proof=Q1.xreplace({D: exact(r) / (1 + w)})),
     ]
-    if _smooth_on([Qs, Q1], D, sp.Interval.Lopen(0, exact(r) if exact(r).is_number else sp.oo)):
+    domain = sp.Interval.Lopen(0, exact(r) if exact(r).is_number else sp.oo)
+    gap = _discontinuity([Qs, Q1], D, domain, "d")
+    if gap:
+        conditions.append(Condition(name="C¹ on (0, r]", holds=False, how="proved", detail=gap))
+    elif _smooth_on([Qs, Q1], D, domain):
         conditions.append(Condition(name="C¹ on (0, r]", holds=True, how="proved"))
     else:
-        conditions.append(_sampled_smoothness(Qn, D, [*grid, mpmath.mpf(rnum)], "Q″"))
+        smooth = _sampled_smoothness(Qn, D, [*grid, mpmath.mpf(rnum)], "Q″")
+        dense = [mpmath.mpf(rnum) * (i + 1) / DENSE for i in range(DENSE)]
+        conditions.append(smooth if not smooth.holds else _dense_scan(Qn, D, dense, smooth))
     beyond = _sampler([Qn, Q1n], D)
     outside = [mpmath.mpf(rnum) * (1 + 9 * x) for x in _log_grid(1e-6, 1.0, 50)]
     with mpmath.workdps(DIGITS):
@@ -437,6 +561,7 @@ def pair_conditions(Q: sp.Expr, r: float | sp.Expr = R, kij: float | sp.Expr = K
 def unbounded_at_zero(Q: sp.Expr) -> bool:
     """Whether Q(d) → ∞ as d → 0⁺ (``sp.limit``), e.g. for ``"barrier"``."""
     try:
-        return sp.limit(Q, D, 0, "+") is sp.oo
-    except (NotImplementedError, ValueError, TypeError):
+        with time_limit(STEP_SECONDS):
+            return sp.limit(Q, D, 0, "+") is sp.oo
+    except (NotImplementedError, ValueError, TypeError, TimeLimitReached):
         return False

@@ -53,6 +53,7 @@ import numpy as np
 import sympy as sp
 from sympy.polys.polyerrors import BasePolynomialError
 
+from .limits import STEP_SECONDS, TimeLimitReached, time_limit
 from .region import Objective, Region
 
 RHO = sp.Symbol("rho", positive=True)
@@ -262,7 +263,8 @@ def ray_limit(g: sp.Expr, rho: sp.Symbol = RHO) -> sp.Expr | None:
 def _real_far(g: sp.Expr, rho: sp.Symbol = RHO) -> bool:
     """Whether g(ρ) has a real value at ρ = 10⁶ (False for log or sqrt of a negative number there)."""
     try:
-        v = complex(sp.N(g.subs(rho, 10**6), 30))
+        # evaluated, not substituted: rho**(rho**100) at an Integer 10**6 is an exact power of 600-digit exponent
+        v = complex(sp.N(g, 30, subs={rho: sp.Integer(10**6)}))
     except (TypeError, ValueError, ZeroDivisionError, OverflowError):
         return True  # not evaluable here: ray_limit decides, or leaves it to the sampling
     return abs(v.imag) <= 1e-12 * max(1.0, abs(v.real)) if math.isfinite(v.real) and math.isfinite(v.imag) else True
@@ -503,9 +505,13 @@ def objective_growth(obj: Objective, dirs: np.ndarray, reach: float, logv: LogVa
     exact: dict[tuple[int, ...], sp.Expr] = {}
     for u in exact_directions(len(z)):
         ray = obj.expr.subs(dict(zip(z, (c * RHO for c in u))), simultaneous=True)
-        if not _real_far(ray):
-            continue  # log(1 − ρ): SymPy's limit is oo (of a complex value); the sampling says it has none
-        lim = ray_limit(ray)
+        try:
+            with time_limit(STEP_SECONDS):
+                if not _real_far(ray):
+                    continue  # log(1 − ρ): SymPy's limit is oo (of a complex value); the sampling says it has none
+                lim = ray_limit(ray)
+        except TimeLimitReached:
+            break  # SymPy cannot decide this direction within the limit: this and the rest are sampled
         if lim is not None:
             exact[u] = lim
     finite = [u for u, lim in exact.items() if lim not in (sp.oo, -sp.oo)]

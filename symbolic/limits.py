@@ -1,0 +1,94 @@
+"""A wall-clock limit on a definition-time symbolic step (SymPy's limits, simplification, solving).
+
+Some steps SymPy takes at definition time have no useful bound on their work: a limit or a
+simplification of a nested exponential can run for minutes.  :func:`time_limit` stops such a
+step after a number of seconds by raising :class:`TimeLimitReached` inside it, and the caller
+turns that into "could not decide": it falls back to its numeric test, or refuses the input
+saying so.
+
+The interruption is SIGALRM (``setitimer(ITIMER_REAL)``), which stops pure-Python work, which
+SymPy's is; a single long call into C is not interrupted, which is why the parser bounds the
+sizes that could make one (:mod:`symbolic.expr`: degree, terms, constants within a float).
+Signals reach only the main thread: elsewhere (a campaign's Dask worker) the step runs
+without a limit, as it did before.  Limits nest: an inner one never outlasts an outer one.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+#: Seconds a single definition-time symbolic step may take (a limit, a simplification, a
+#: continuity domain); measured: the slowest step of the built-in shapes and examples takes
+#: under 1 s, so this leaves room for a loaded machine.
+STEP_SECONDS = 5.0
+
+
+class TimeLimitReached(BaseException):
+    """A step ran past its :func:`time_limit`.
+
+    A ``BaseException`` so that SymPy's own ``except Exception`` handlers, which would read it
+    as "this method failed, try the next one", let it through.
+    """
+
+
+_deadlines: list[float] = []
+
+
+def _raise(signum: int, frame: object) -> None:
+    raise TimeLimitReached
+
+
+@contextmanager
+def time_limit(seconds: float = STEP_SECONDS) -> Iterator[None]:
+    """Raise :class:`TimeLimitReached` in the block once it has run ``seconds`` of wall-clock time.
+
+    Parameters
+    ----------
+    seconds
+        The limit; an enclosing limit that ends sooner wins.
+
+    Notes
+    -----
+    In a thread other than the main one, and when another SIGALRM handler is installed, the
+    block runs without a limit.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.getsignal(signal.SIGALRM)
+    if previous not in (signal.SIG_DFL, signal.SIG_IGN, None, _raise):
+        yield
+        return
+    now = time.monotonic()
+    deadline = min([now + seconds, *_deadlines])
+    _deadlines.append(deadline)
+    signal.signal(signal.SIGALRM, _raise)
+    try:
+        signal.setitimer(signal.ITIMER_REAL, max(deadline - now, 1e-3))
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        _deadlines.pop()
+        if _deadlines:  # the enclosing limit again
+            signal.setitimer(signal.ITIMER_REAL, max(_deadlines[-1] - time.monotonic(), 1e-3))
+        else:
+            signal.signal(signal.SIGALRM, previous)
+
+
+def within(seconds: float, fn, *args, default=None, **kwargs):
+    """``fn(*args, **kwargs)``, or ``default`` when it runs past ``seconds`` (:func:`time_limit`)."""
+    try:
+        with time_limit(seconds):
+            return fn(*args, **kwargs)
+    except TimeLimitReached:
+        return default
+
+
+def remaining() -> float:
+    """Seconds left of the innermost limit (inf when there is none)."""
+    return _deadlines[-1] - time.monotonic() if _deadlines else math.inf
