@@ -445,6 +445,33 @@ def design_remedies(controller: Controller, started_inside: bool) -> str:
     return "remedies: " + ", ".join(items[:-1]) + ", or " + items[-1]
 
 
+def force_culprit(controller: Controller, xi: np.ndarray, rho: np.ndarray) -> str:
+    """A remedy naming the potential whose force blew up on a robot, or ''.
+
+    The larger of the robot's region term Δξ_i (7) and pair term Δρ_i (12), when it comes from a
+    potential the scenario chose (an expression, or the pair ``"barrier"``, whose force grows
+    without bound as robots meet): the step collapsed on that force, not on the gains.
+    """
+    with np.errstate(all="ignore"):
+        region, pair = float(np.linalg.norm(xi)), float(np.linalg.norm(rho))
+    if math.isnan(pair) or math.isnan(region):
+        return ""
+    if pair > region and controller.pair.potential_name != "paper":
+        return (
+            f"remedies: the pair force on it (|Δρ| = {pair:.3g}, against |Δξ| = {region:.3g} from the region) comes from "
+            f"the pair potential Q(d) = {controller.pair.distance_potential} ([pair] potential = "
+            f"{controller.pair.potential_name!r}): a pair potential whose force stays bounded as robots meet ('paper')"
+        )
+    chosen = [l for l, o in enumerate(controller.region.objectives) if o.potential_name == "expression"]
+    if region >= pair and chosen:
+        which = ", ".join(f"objective[{l + 1}].potential = {controller.region.objectives[l].potential}" for l in chosen)
+        return (
+            f"remedies: the region term on it (|Δξ| = {region:.3g}) comes from the region potential {which}: "
+            'one of bounded slope (potential = "bounded")'
+        )
+    return ""
+
+
 #: Times ahead (s) at which a robot's straight-line position is tried against the objectives' domain.
 EDGE_AHEAD = (1e-9, 1e-7, 1e-5, 1e-3)
 
@@ -547,6 +574,9 @@ def collapse_reason(
             f"{step_bound:.2g} s): the cause is likely a jump of the right-hand side the last accepted state does not show "
             "yet (a robot reaching f_l = 0, a pair reaching r)"
         )
+    culprit = force_culprit(ctrl, np.asarray(terms["xi"])[k], np.asarray(terms["rho"])[k])
+    if culprit:
+        remedies = f"{culprit}; or {remedies.removeprefix('remedies: ')}"
     fmax, dist = distance_outside(ctrl, t, X[k : k + 1])
     where = f"{_length(float(dist[0]))} outside" if dist[0] > 0 else "inside"
     xr = float(np.linalg.norm(V[k] - terms["s"][k]))  # s = ẋ − ẋ_r (20)

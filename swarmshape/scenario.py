@@ -1204,7 +1204,7 @@ def read_positions_csv(path: FsPath, n: int, count: int | None, key: str = "init
     except StartFileError as exc:
         raise ScenarioError(f"{key}: {exc}") from None
     except csv.Error as exc:  # a cell over the csv module's field limit (131,072 characters), a NUL
-        raise ScenarioError(f"{key}: expected a CSV of numbers in {path.name}, got line {reader.line_num + 1}: {exc}") from None
+        raise ScenarioError(f"{key}: expected a CSV of numbers in {path.name}, got line {reader.line_num}: {exc}") from None
     except OSError as exc:
         raise ScenarioError(f"{key}: cannot read {str(path)!r}: {exc.strerror or exc}") from None
     except UnicodeDecodeError:

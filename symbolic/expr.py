@@ -205,6 +205,8 @@ def expansion_bound(expr: sp.Basic) -> tuple[float, float]:
 
 def _binomial(n: float, k: float) -> float:
     """C(n, k) for real n >= k >= 0, as a float (inf when it is beyond a float)."""
+    if n < 1e6 and float(n).is_integer() and float(k).is_integer():
+        return float(math.comb(int(n), int(k)))
     try:
         return math.exp(math.lgamma(n + 1) - math.lgamma(k + 1) - math.lgamma(n - k + 1))
     except OverflowError:
