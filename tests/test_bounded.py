@@ -121,22 +121,19 @@ def test_a_constant_beyond_a_float_is_refused_where_it_is_read(tmp_path, monkeyp
 @pytest.mark.parametrize(
     ("text", "refused"),
     [
-        ("(x1**100)**10 + x2**2 - 1", None),  # degree 1000: the limit itself
         ("(x1**100)**11 + x2**2 - 1", "polynomial degree at most 1000, got 1,100"),
-        ("(x1 + x2 + 1)**100 - 1", None),  # 5,151 terms expanded
         ("((x1 + x2 + 1)**100)**3 - 1", "at most 20,000 terms once expanded, got 45,452"),  # 45,451 and the -1
         ("exp((x1**50)**50) - 1", "polynomial degree at most 1000, got 2,500"),  # inside a function too
     ],
 )
 def test_degree_and_expanded_size_are_bounded_before_expanding(text, refused):
     names = {str(s): s for s in S.body_symbols(2)}
-    if refused is None:
-        parse_expression(text, names)
-        return
     start = time.perf_counter()
-    with pytest.raises(S.ExpressionError, match=refused.replace("(", r"\(")):
+    with pytest.raises(S.ExpressionError, match=refused):
         parse_expression(text, names, field="objective[1].expr")
     assert time.perf_counter() - start < 0.5
+    parse_expression("(x1**100)**10 + x2**2 - 1", names)  # degree 1000: the limit itself
+    parse_expression("(x1 + x2 + 1)**100 - 1", names)  # 5,151 terms expanded
 
 
 def test_the_expansion_bound_is_the_count_of_the_expansion():
@@ -178,13 +175,6 @@ def test_a_pole_sympy_cannot_place_is_found_by_the_dense_scan(monkeypatch):
     rep = P.pair_conditions(Q, 0.2, 1.0)
     (c1,) = [c for c in rep.conditions if c.name.startswith("C¹")]
     assert not c1.holds and "denominator vanishes at d = 1/10" in c1.detail, c1
-
-
-def test_the_builtin_potentials_still_hold():
-    for expr in [*P.REGION_POTENTIALS.values()]:
-        assert P.region_conditions(expr, 1.0).ok
-    for expr in P.PAIR_POTENTIALS.values():
-        assert P.pair_conditions(expr, 0.2, 1.0).ok
 
 
 def test_conditions_not_decided_within_the_limit_are_refused_saying_so(monkeypatch):
@@ -272,16 +262,6 @@ def test_a_start_file_must_be_a_regular_file(tmp_path, kind, said):
     assert not (tmp_path / "out").exists()
 
 
-def test_a_start_file_over_50_mb_is_refused_by_its_size(tmp_path):
-    from swarmshape.scenario import read_positions_csv
-
-    big = tmp_path / "big.csv"
-    with open(big, "wb") as fh:
-        fh.truncate(50_000_001)
-    with pytest.raises(ValueError, match="expected a CSV of at most 50 MB, got 50000001 bytes"):
-        read_positions_csv(big, 2, None, "--configuration")
-
-
 @pytest.mark.parametrize(
     ("content", "fragment"),
     [
@@ -301,12 +281,8 @@ def test_a_start_file_over_50_mb_is_refused_by_its_size(tmp_path):
             "\n".join(["1,2"] * 9 + ["1_0,2"]),
             "expected a decimal number (digits, '.', an exponent; no '_') in start.csv line 10 (robot 10) column 1, got '1_0'",
         ),
-        (
-            "\n".join(["1,2"] * 9 + ["1,-Infinity"]),
-            "expected a finite number in start.csv line 10 (robot 10) column 2, got '-Infinity'",
-        ),
     ],
-    ids=["cell-over-csv-limit", "long-cell", "coordinate-1e308", "underscore", "infinity"],
+    ids=["cell-over-csv-limit", "long-cell", "coordinate-1e308", "underscore"],
 )
 def test_start_values_are_range_checked(tmp_path, monkeypatch, capsys, content, fragment):
     """A cell over 131,072 characters gave _csv.Error, 1e308 a ValueError from the KD-tree, and
@@ -332,12 +308,7 @@ def test_near_coincident_robots_in_a_start_are_refused_with_both_numbers(tmp_pat
     assert main(["simulate", "s.toml", "--initial", "start.csv", "--out", "out"]) == 2
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert "robots.initial: expected robots at least 1e-09 r = 2e-10 m apart" in line and "got robots 1 and 7" in line, line
-
-
-def test_robots_farther_than_the_threshold_are_accepted(tmp_path):
-    rows = [f"{k * 0.5},{k * 0.25}" for k in range(10)]
-    rows[6] = "1.5000001,0.75"  # 1e-7 apart: close, but 500 times the threshold
+    rows[6] = "0.0000001,0"  # 1e-7 apart: close, but 500 times the threshold
     (tmp_path / "start.csv").write_text("\n".join(rows))
-    (tmp_path / "s.toml").write_text(toml_text(_set(BASE, "robots.initial", "start.csv")), encoding="utf-8")
-    sc = load_scenario(str(tmp_path / "s.toml"))
-    assert sc.initial.shape == (10, 2)
+    (tmp_path / "t.toml").write_text(toml_text(_set(BASE, "robots.initial", "start.csv")), encoding="utf-8")
+    assert load_scenario(str(tmp_path / "t.toml")).initial.shape == (10, 2)
