@@ -23,8 +23,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 #: Seconds a single definition-time symbolic step may take (a limit, a simplification, a
-#: continuity domain); measured: the slowest step of the built-in shapes and examples takes
-#: under 1 s, so this leaves room for a loaded machine.
+#: continuity domain) before it counts as not decided.
 STEP_SECONDS = 5.0
 
 
