@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import mpmath
 import numpy as np
 import sympy as sp
-from sympy.calculus.util import continuous_domain, singularities
+from sympy.calculus.util import continuous_domain
 
 from .errors import DesignError, RegionError, SwarmshapeError
 from .expr import parse_expression
@@ -272,12 +272,11 @@ def _discontinuity(exprs: list[sp.Expr], var: sp.Symbol, domain: sp.Interval, na
     """Where in ``domain`` SymPy finds an expression not continuous (a pole, a jump), in words; '' when
     it finds none or cannot tell (within :data:`STEP_SECONDS` each)."""
     for label, e in zip(("the potential", "its derivative"), exprs):
+        if e.has(*_NONSMOOTH):  # continuous_domain does not take Max, Abs...: the sampling's kink test does
+            continue
         try:
             with time_limit(STEP_SECONDS):
-                if e.has(*_NONSMOOTH):
-                    gap = singularities(e, var, domain)
-                else:
-                    gap = domain - continuous_domain(e, var, domain)
+                gap = domain - continuous_domain(e, var, domain)
                 empty = gap.is_empty
         except (NotImplementedError, ValueError, TypeError, AttributeError, TimeLimitReached):
             continue
