@@ -53,7 +53,7 @@ import numpy as np
 import sympy as sp
 from sympy.polys.polyerrors import BasePolynomialError
 
-from .limits import STEP_SECONDS, TimeLimitReached, time_limit
+from .limits import STEP_SECONDS, TimeLimitReached, time_limit, within
 from .region import Objective, Region
 
 RHO = sp.Symbol("rho", positive=True)
@@ -279,10 +279,13 @@ def exact_directions(n: int) -> list[tuple[int, ...]]:
 # ----------------------------------------------------------------------------- polynomial objectives
 
 
+@lru_cache(maxsize=256)
 def _leading_form(expr: sp.Expr, z: tuple[sp.Symbol, ...]) -> tuple[sp.Poly, int] | None:
+    """f's leading form and degree, None for a non-polynomial or one SymPy does not expand within the step limit."""
     try:
-        poly = sp.Poly(expr, *z)
-    except BasePolynomialError:
+        with time_limit(STEP_SECONDS):
+            poly = sp.Poly(expr, *z)
+    except (BasePolynomialError, TimeLimitReached):
         return None
     d = poly.total_degree()
     terms = {m: c for m, c in poly.terms() if sum(m) == d}
@@ -367,7 +370,17 @@ def _definite_2d(form: sp.Poly) -> str | None:
 
 @lru_cache(maxsize=256)  # asked twice per objective by geometry (the exact lines, then the verdict)
 def polynomial_growth(expr: sp.Expr, z: tuple[sp.Symbol, ...]) -> Growth | None:
-    """The verdict of method 1 (module docstring) for a polynomial f, or None when it does not decide."""
+    """The verdict of method 1 (module docstring) for a polynomial f, or None when it does not decide
+    (also when SymPy does not decide within :data:`~swarmshape.symbolic.limits.STEP_SECONDS` for the
+    expansion and as many for the rest: the other methods, then sampling, decide)."""
+    try:
+        with time_limit(2 * STEP_SECONDS):
+            return _polynomial_growth(expr, z)
+    except TimeLimitReached:
+        return None
+
+
+def _polynomial_growth(expr: sp.Expr, z: tuple[sp.Symbol, ...]) -> Growth | None:
     lead = _leading_form(expr, z)
     if lead is None:
         return None
@@ -554,7 +567,7 @@ def potential_growth(
         top = max(d for _, d in leads)
         total = sum((f for f, d in leads if d == top), sp.Poly(0, *region.objectives[0].symbols))
         if top % 2 == 0 and not total.is_zero and total.total_degree() == top:
-            kind, exact, method = definiteness(total)
+            kind, exact, method = within(STEP_SECONDS, definiteness, total, default=("undecided", False, ""))
             if kind == "positive":
                 how = (
                     f"{'proved by SymPy' if exact else 'sampled'}: the leading term of the objectives' sum, {expression_text(total.as_expr())}, "

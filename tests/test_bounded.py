@@ -89,10 +89,16 @@ def test_a_bomb_is_refused_in_bounded_time_and_memory(tmp_path, case, data, frag
     assert elapsed < SECONDS and peak < BYTES, (elapsed, peak)
 
 
-def test_a_symbolic_exponent_is_decided_in_bounded_time(tmp_path):
+@pytest.mark.parametrize(
+    "text",
+    ["x1**(x2**100) + x2**2 - 1", "((x1 + x2)**100)**10 - 1"],
+    ids=["symbolic-exponent", "degree-1000-in-two-variables"],
+)
+def test_an_objective_sympy_is_slow_on_is_decided_in_bounded_time(tmp_path, text):
     """x1**(x2**100): SymPy's subs of ρ = 10**6 computed an exact power with a 600-digit exponent
-    (more than 120 s); the test is evaluated instead and each exact limit has a time limit."""
-    (tmp_path / "s.toml").write_text(toml_text(_set(BASE, "objective.0.expr", "x1**(x2**100) + x2**2 - 1")), encoding="utf-8")
+    (more than 120 s); ((x1 + x2)**100)**10, within the degree limit, expanded for minutes in the
+    leading-form test.  Now ρ is evaluated, and each SymPy step has a limit past which sampling decides."""
+    (tmp_path / "s.toml").write_text(toml_text(_set(BASE, "objective.0.expr", text)), encoding="utf-8")
     proc, elapsed, peak = _child(LOAD, tmp_path)
     assert proc.returncode in (0, 2) and len(proc.stdout.strip().splitlines()) == 1, proc.stdout + proc.stderr
     assert "Traceback" not in proc.stderr
