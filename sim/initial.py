@@ -261,7 +261,17 @@ def outside(region: Region, count: int, r: float, rng: np.random.Generator) -> P
 
 
 class StartFileError(SwarmshapeError, ValueError):
-    """A start file (initial positions, a configuration) is not one to read, or holds a bad value."""
+    """A start file (initial positions, a configuration) is not one to read, or holds a bad value.
+
+    ``expected`` and ``given`` are the message's two parts, for a caller that says where in between.
+    """
+
+    def __init__(self, expected: str, given: str) -> None:
+        super().__init__(f"expected {expected}, got {given}")
+        self.expected, self.given = expected, given
+
+    def __reduce__(self):  # pickled with both parts (a campaign's worker sends it back)
+        return type(self), (self.expected, self.given)
 
 
 #: Bytes a start file may hold: 50 MB is a million robots in 3D at 16 digits a coordinate.
@@ -305,17 +315,17 @@ def read_start_text(path: Path, limit: int = MAX_START_BYTES) -> str:
     """
     mode = os.stat(path).st_mode
     if not stat.S_ISREG(mode):
-        raise StartFileError(f"expected a regular file, got {str(path)!r}, which is {_kind(mode)}")
+        raise StartFileError("a regular file", f"{str(path)!r}, which is {_kind(mode)}")
     fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     with open(fd, "rb", closefd=True) as fh:
         info = os.fstat(fh.fileno())
         if not stat.S_ISREG(info.st_mode):
-            raise StartFileError(f"expected a regular file, got {str(path)!r}, which is {_kind(info.st_mode)}")
+            raise StartFileError("a regular file", f"{str(path)!r}, which is {_kind(info.st_mode)}")
         if info.st_size > limit:
-            raise StartFileError(f"expected a CSV of at most {limit // 1_000_000} MB, got {info.st_size} bytes")
+            raise StartFileError(f"a CSV of at most {limit // 1_000_000} MB", f"{info.st_size} bytes")
         data = fh.read(limit + 1)
     if len(data) > limit:
-        raise StartFileError(f"expected a CSV of at most {limit // 1_000_000} MB, got more (it grew while read)")
+        raise StartFileError(f"a CSV of at most {limit // 1_000_000} MB", "more (it grew while read)")
     # utf-8-sig: a byte-order mark (Excel's CSVs have one) is not part of the header
     return data.decode("utf-8-sig")
 
@@ -334,20 +344,20 @@ def start_value(cell: str) -> float:
     """
     text = cell.strip()
     if len(text) > MAX_CELL:
-        raise StartFileError(f"expected a number of at most {MAX_CELL} characters, got {len(text):,}")
+        raise StartFileError(f"a number of at most {MAX_CELL} characters", f"{len(text):,}")
     if not _DECIMAL.fullmatch(text):
         try:
             value = float(text)
         except ValueError:
-            raise StartFileError(f"expected a number, got {text!r}") from None
+            raise StartFileError("a number", f"{text!r}") from None
         if math.isfinite(value):  # '1_0', ' 1 0'...: float() reads what a person may not mean
-            raise StartFileError(f"expected a decimal number (digits, '.', an exponent; no '_'), got {text!r}")
-        raise StartFileError(f"expected a finite number, got {text!r}")
+            raise StartFileError("a decimal number (digits, '.', an exponent; no '_')", f"{text!r}")
+        raise StartFileError("a finite number", f"{text!r}")
     value = float(text)
     if not math.isfinite(value):
-        raise StartFileError(f"expected a finite number, got {text!r}")
+        raise StartFileError("a finite number", f"{text!r}")
     if abs(value) > MAX_COORDINATE:
-        raise StartFileError(f"expected a coordinate within ±{MAX_COORDINATE:g} m, got {text!r}")
+        raise StartFileError(f"a coordinate within ±{MAX_COORDINATE:g} m", f"{text!r}")
     return value
 
 

@@ -1238,8 +1238,7 @@ def read_positions_csv(path: FsPath, n: int, count: int | None, key: str = "init
             try:
                 out[i, j] = start_value(cell)
             except StartFileError as exc:
-                said = str(exc).removeprefix("expected ").split(", got ", 1)
-                raise ScenarioError(f"{key}: expected {said[0]} in {where(i)} column {j + 1}, got {said[1]}") from None
+                raise ScenarioError(f"{key}: expected {exc.expected} in {where(i)} column {j + 1}, got {exc.given}") from None
     # two robots at one point: the pair force's direction Δx_ij is 0 there, so they never part (from a trial)
     _, first, counts = np.unique(out, axis=0, return_index=True, return_counts=True)
     if np.any(counts > 1):
