@@ -53,6 +53,7 @@ import numpy as np
 import sympy as sp
 from sympy.polys.polyerrors import BasePolynomialError
 
+from .limits import STEP_SECONDS, TimeLimitReached, time_limit, within
 from .region import Objective, Region
 
 RHO = sp.Symbol("rho", positive=True)
@@ -262,7 +263,8 @@ def ray_limit(g: sp.Expr, rho: sp.Symbol = RHO) -> sp.Expr | None:
 def _real_far(g: sp.Expr, rho: sp.Symbol = RHO) -> bool:
     """Whether g(ρ) has a real value at ρ = 10⁶ (False for log or sqrt of a negative number there)."""
     try:
-        v = complex(sp.N(g.subs(rho, 10**6), 30))
+        # evaluated, not substituted: rho**(rho**100) at an Integer 10**6 is an exact power of 600-digit exponent
+        v = complex(sp.N(g, 30, subs={rho: sp.Integer(10**6)}))
     except (TypeError, ValueError, ZeroDivisionError, OverflowError):
         return True  # not evaluable here: ray_limit decides, or leaves it to the sampling
     return abs(v.imag) <= 1e-12 * max(1.0, abs(v.real)) if math.isfinite(v.real) and math.isfinite(v.imag) else True
@@ -277,10 +279,13 @@ def exact_directions(n: int) -> list[tuple[int, ...]]:
 # ----------------------------------------------------------------------------- polynomial objectives
 
 
+@lru_cache(maxsize=256)
 def _leading_form(expr: sp.Expr, z: tuple[sp.Symbol, ...]) -> tuple[sp.Poly, int] | None:
+    """f's leading form and degree, None for a non-polynomial or one SymPy does not expand within the step limit."""
     try:
-        poly = sp.Poly(expr, *z)
-    except BasePolynomialError:
+        with time_limit(STEP_SECONDS):
+            poly = sp.Poly(expr, *z)
+    except (BasePolynomialError, TimeLimitReached):
         return None
     d = poly.total_degree()
     terms = {m: c for m, c in poly.terms() if sum(m) == d}
@@ -365,7 +370,17 @@ def _definite_2d(form: sp.Poly) -> str | None:
 
 @lru_cache(maxsize=256)  # asked twice per objective by geometry (the exact lines, then the verdict)
 def polynomial_growth(expr: sp.Expr, z: tuple[sp.Symbol, ...]) -> Growth | None:
-    """The verdict of method 1 (module docstring) for a polynomial f, or None when it does not decide."""
+    """The verdict of method 1 (module docstring) for a polynomial f, or None when it does not decide
+    (also when SymPy does not decide within :data:`~swarmshape.symbolic.limits.STEP_SECONDS` for the
+    expansion and as many for the rest: the other methods, then sampling, decide)."""
+    try:
+        with time_limit(2 * STEP_SECONDS):
+            return _polynomial_growth(expr, z)
+    except TimeLimitReached:
+        return None
+
+
+def _polynomial_growth(expr: sp.Expr, z: tuple[sp.Symbol, ...]) -> Growth | None:
     lead = _leading_form(expr, z)
     if lead is None:
         return None
@@ -503,9 +518,13 @@ def objective_growth(obj: Objective, dirs: np.ndarray, reach: float, logv: LogVa
     exact: dict[tuple[int, ...], sp.Expr] = {}
     for u in exact_directions(len(z)):
         ray = obj.expr.subs(dict(zip(z, (c * RHO for c in u))), simultaneous=True)
-        if not _real_far(ray):
-            continue  # log(1 − ρ): SymPy's limit is oo (of a complex value); the sampling says it has none
-        lim = ray_limit(ray)
+        try:
+            with time_limit(STEP_SECONDS):
+                if not _real_far(ray):
+                    continue  # log(1 − ρ): SymPy's limit is oo (of a complex value); the sampling says it has none
+                lim = ray_limit(ray)
+        except TimeLimitReached:
+            break  # SymPy cannot decide this direction within the limit: this and the rest are sampled
         if lim is not None:
             exact[u] = lim
     finite = [u for u, lim in exact.items() if lim not in (sp.oo, -sp.oo)]
@@ -548,7 +567,7 @@ def potential_growth(
         top = max(d for _, d in leads)
         total = sum((f for f, d in leads if d == top), sp.Poly(0, *region.objectives[0].symbols))
         if top % 2 == 0 and not total.is_zero and total.total_degree() == top:
-            kind, exact, method = definiteness(total)
+            kind, exact, method = within(STEP_SECONDS, definiteness, total, default=("undecided", False, ""))
             if kind == "positive":
                 how = (
                     f"{'proved by SymPy' if exact else 'sampled'}: the leading term of the objectives' sum, {expression_text(total.as_expr())}, "
