@@ -1,4 +1,4 @@
-"""A wall-clock limit on a definition-time symbolic step (SymPy's limits, simplification, solving).
+"""A limit on the processor time of a definition-time symbolic step (SymPy's limits, simplification, solving).
 
 Some steps SymPy takes at definition time have no useful bound on their work: a limit or a
 simplification of a nested exponential can run for minutes.  :func:`time_limit` stops such a
@@ -6,7 +6,9 @@ step after a number of seconds by raising :class:`TimeLimitReached` inside it, a
 turns that into "could not decide": it falls back to its numeric test, or refuses the input
 saying so.
 
-The interruption is SIGALRM (``setitimer(ITIMER_REAL)``), which stops pure-Python work, which
+The limit counts this process's processor time, not the wall clock, so a busy machine (a
+test run on every core) does not turn a valid input into "could not decide".  The
+interruption is SIGPROF (``setitimer(ITIMER_PROF)``), which stops pure-Python work, which
 SymPy's is; a single long call into C is not interrupted, which is why the parser bounds the
 sizes that could make one (:mod:`symbolic.expr`: degree, terms, constants within a float).
 Signals reach only the main thread: elsewhere (a campaign's Dask worker) the step runs
@@ -44,7 +46,7 @@ def _raise(signum: int, frame: object) -> None:
 
 @contextmanager
 def time_limit(seconds: float = STEP_SECONDS) -> Iterator[None]:
-    """Raise :class:`TimeLimitReached` in the block once it has run ``seconds`` of wall-clock time.
+    """Raise :class:`TimeLimitReached` in the block once it has used ``seconds`` of processor time.
 
     Parameters
     ----------
@@ -53,30 +55,30 @@ def time_limit(seconds: float = STEP_SECONDS) -> Iterator[None]:
 
     Notes
     -----
-    In a thread other than the main one, and when another SIGALRM handler is installed, the
-    block runs without a limit.
+    In a thread other than the main one, and when another SIGPROF handler is installed (a
+    profiler), the block runs without a limit.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.getsignal(signal.SIGALRM)
+    previous = signal.getsignal(signal.SIGPROF)
     if previous not in (signal.SIG_DFL, signal.SIG_IGN, None, _raise):
         yield
         return
-    now = time.monotonic()
+    now = time.process_time()
     deadline = min([now + seconds, *_deadlines])
     _deadlines.append(deadline)
-    signal.signal(signal.SIGALRM, _raise)
+    signal.signal(signal.SIGPROF, _raise)
     try:
-        signal.setitimer(signal.ITIMER_REAL, max(deadline - now, 1e-3))
+        signal.setitimer(signal.ITIMER_PROF, max(deadline - now, 1e-3))
         yield
     finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.setitimer(signal.ITIMER_PROF, 0)
         _deadlines.pop()
         if _deadlines:  # the enclosing limit again
-            signal.setitimer(signal.ITIMER_REAL, max(_deadlines[-1] - time.monotonic(), 1e-3))
+            signal.setitimer(signal.ITIMER_PROF, max(_deadlines[-1] - time.process_time(), 1e-3))
         else:
-            signal.signal(signal.SIGALRM, previous)
+            signal.signal(signal.SIGPROF, previous)
 
 
 def within(seconds: float, fn, *args, default=None, **kwargs):
@@ -89,5 +91,5 @@ def within(seconds: float, fn, *args, default=None, **kwargs):
 
 
 def remaining() -> float:
-    """Seconds left of the innermost limit (inf when there is none)."""
-    return _deadlines[-1] - time.monotonic() if _deadlines else math.inf
+    """Processor seconds left of the innermost limit (inf when there is none)."""
+    return _deadlines[-1] - time.process_time() if _deadlines else math.inf

@@ -189,18 +189,31 @@ def test_conditions_not_decided_within_the_limit_are_refused_saying_so(monkeypat
     assert not rep.ok and "could not decide the conditions within 0.01 s" in rep.failure(), rep.failure()
 
 
+def _spin(seconds: float) -> str:
+    """Busy for up to ``seconds`` of wall time (processor time is what a limit counts)."""
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        sum(range(1000))
+    return "spun"
+
+
 def test_a_time_limit_stops_a_step_and_nests():
     start = time.perf_counter()
-    assert limits.within(0.3, time.sleep, 5, default="undecided") == "undecided"
-    assert time.perf_counter() - start < 2
+    assert limits.within(0.3, _spin, 5, default="undecided") == "undecided"
+    assert time.perf_counter() - start < 4
     start = time.perf_counter()
     with pytest.raises(limits.TimeLimitReached):
         with limits.time_limit(0.2):
-            assert limits.within(10, time.sleep, 5, default="cut") == "cut"  # the outer, shorter limit wins
-            assert time.perf_counter() - start < 2
-            time.sleep(5)  # and the outer block is stopped too
-    assert time.perf_counter() - start < 2
+            assert limits.within(10, _spin, 5, default="cut") == "cut"  # the outer, shorter limit wins
+            assert time.perf_counter() - start < 4
+            _spin(5)  # and the outer block is stopped too
+    assert time.perf_counter() - start < 4
     assert limits.within(5, lambda: 7) == 7
+
+
+def test_a_time_limit_counts_processor_time_not_waiting():
+    """A step that waits (a loaded machine: the process is not scheduled) is not cut short."""
+    assert limits.within(0.2, lambda: time.sleep(0.5) or "waited") == "waited"
 
 
 def test_the_remedy_names_the_pair_potential_whose_force_blew_up(tmp_path):
