@@ -9,7 +9,22 @@ from :func:`make_backend` (codegen's, with the simulator's multirate C compiled 
 """
 
 from .certified import Bound, Certificate
-from .diagnose import RunWarning, WarningKind, run_warnings
+from .diagnose import (
+    WARNING_CLASSES,
+    CertificateBrokenWarning,
+    CheckWarning,
+    EstimateDriftWarning,
+    ExplosiveStartWarning,
+    LyapunovIncreaseWarning,
+    NearCollisionWarning,
+    OutsideAtEndWarning,
+    OverCapacityWarning,
+    RunWarning,
+    SwarmshapeWarning,
+    WarningKind,
+    issue_warnings,
+    run_warnings,
+)
 from .neighbours import NeighbourList, min_pair_distance, pairs_within
 from .rhs import FlatRHS, SubsetRHS, closed_loop, make_backend
 from .simulate import (
@@ -29,8 +44,18 @@ from .state import StateLayout, Status
 
 __all__ = [
     "AUTO_MULTIRATE",
+    "WARNING_CLASSES",
     "Bound",
     "Certificate",
+    "CertificateBrokenWarning",
+    "CheckWarning",
+    "EstimateDriftWarning",
+    "ExplosiveStartWarning",
+    "LyapunovIncreaseWarning",
+    "NearCollisionWarning",
+    "OutsideAtEndWarning",
+    "OverCapacityWarning",
+    "SwarmshapeWarning",
     "FieldError",
     "FlatRHS",
     "NeighbourList",
@@ -46,6 +71,7 @@ __all__ = [
     "check_same_alpha",
     "closed_loop",
     "initial_state",
+    "issue_warnings",
     "make_backend",
     "min_pair_distance",
     "pairs_within",

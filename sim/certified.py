@@ -12,8 +12,9 @@ projection), so every term stays below V(0) for the whole run:
   d_ij ≥ Q⁻¹(V(0) / (γ k_p)).
 
 The f_l bounds together confine every robot to E = ∩_l {f_l ≤ f̄_l}; how far E reaches
-outside the region is measured on a grid (its spacing added, so it errs on the safe
-side; in the world's metres, times the largest s(t)).  The bounds need V non-increasing,
+outside the region is measured on rays and a grid (its spacing added, so it errs on the
+safe side; in the world's metres, times the largest s(t)), with no value of f_l read from
+an overflow and an undecided one counted in E (:func:`_distance_outside`).  The bounds need V non-increasing,
 which the derivation gives unless the region scales (fed forward: unless it shrinks during
 the run), or rotates without its motion fed forward (moving_region_identity's left-over
 terms): then nothing is certified, and :class:`Certificate` says why.
@@ -28,8 +29,10 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 from scipy.spatial import cKDTree
-from swarmshape.symbolic import Controller, Gains, body_symbols
+from swarmshape.symbolic import Controller, Gains, body_symbols, geometry
 from swarmshape.symbolic.motion import GROWTH_SAMPLES
+from swarmshape.symbolic.numeric import robust_lambdify
+from swarmshape.symbolic.rays import FAR, sphere_directions
 from swarmshape.symbolic.potentials import D, F
 
 from swarmshape import codegen
@@ -283,18 +286,24 @@ def _objective_values(ctrl: Controller):
     """f_l of body positions rel = A(t)(x − x_o(t)) (before each objective's offset), vectorised."""
     n = ctrl.dimension
     zs = body_symbols(n)
-    fns = [sp.lambdify(zs, obj.expr, modules="numpy") for obj in ctrl.region.objectives]
+    fns = [robust_lambdify(obj.expr, zs) for obj in ctrl.region.objectives]
     offsets = [np.array(obj.offset) for obj in ctrl.region.objectives]
 
-    def values(rel: np.ndarray) -> np.ndarray:
+    def values(rel: np.ndarray, unknown: bool = False):
+        """f_l at ``rel`` (L × K), and with ``unknown`` where no evaluation decides it (L × K).
+
+        Where f_l is not defined (log(x1) at x1 < 0 on the grid) it is NaN, which no
+        comparison takes into E; where numpy overflows it is evaluated again
+        (:func:`~swarmshape.symbolic.numeric.robust_lambdify`), and where that does not
+        decide it either it is unknown.
+        """
         out = np.empty((len(fns), rel.shape[0]))
-        # where f_l is not defined (log(x1) at x1 < 0 on the grid) it is NaN, which no
-        # comparison takes into E: numpy's warning about it would reach the user as noise
-        with np.errstate(invalid="ignore", divide="ignore"):
-            for l, (fn, c) in enumerate(zip(fns, offsets)):
-                z = rel - c
-                out[l] = np.broadcast_to(fn(*z.T), rel.shape[0])
-        return out
+        unk = np.zeros(out.shape, dtype=bool)
+        for l, (fn, c) in enumerate(zip(fns, offsets)):
+            z = rel - c
+            v, u = fn.evaluate(*z.T)
+            out[l], unk[l] = np.broadcast_to(v, rel.shape[0]), np.broadcast_to(u, rel.shape[0])
+        return (out, unk) if unknown else out
 
     return values
 
@@ -343,47 +352,95 @@ def _grid(lo: np.ndarray, hi: np.ndarray, n: int) -> tuple[np.ndarray, float, tu
     return np.stack([m.ravel() for m in mesh], axis=1), float(np.max((hi - lo) / (n - 1))), tuple([n] * len(lo))
 
 
-def _distance_outside(ctrl: Controller, values, fbar, start: np.ndarray, observed: float, to_world: float) -> Bound:
-    """How far E = ∩ {f_l ≤ f̄_l} reaches outside the region, on a grid (plus its diagonal).
+def _in_e(values, pts: np.ndarray, fb: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """(f at ``pts``, whether each is in E, how many of them are counted in E unevaluated)."""
+    f, unknown = values(pts, unknown=True)
+    return f, np.all((f <= fb) | unknown, axis=0), int(np.any(unknown, axis=0).sum())
 
-    E is found in the body frame z = A(x − x_o); ``to_world``, the largest s(t), turns its distance into
-    the world's: exactly s for A = Rᵀ/s, and the largest s(t) of the run where the region
-    grows (the premise leaves a constant scale or a growing one), so it holds at every t.
+
+#: Radii per ray from the region's interior point at which E is looked for beyond the grid.
+RAY_RADII = 400
+
+
+def _rays_in_e(ctrl: Controller, values, fb: np.ndarray) -> tuple[np.ndarray, int]:
+    """The points of E on rays from the region's interior point, out to 10⁶ times the region's reach
+    (720 rays in 2D, 2,000 in 3D, :data:`RAY_RADII` radii on each), and how many were counted unevaluated."""
+    g = geometry(ctrl.region)
+    n = ctrl.dimension
+    dirs = sphere_directions(n, 720 if n == 2 else 2000)
+    reach = max(g.bounding_radius, 1e-6)
+    radii = np.geomspace(1e-3 * reach, FAR[-1] * reach, RAY_RADII)
+    pts = (g.interior_point + radii[None, :, None] * dirs[:, None, :]).reshape(-1, n)
+    _, in_e, unknown = _in_e(values, pts, fb)
+    return pts[in_e], unknown
+
+
+def _distance_outside(ctrl: Controller, values, fbar, start: np.ndarray, observed: float, to_world: float) -> Bound:
+    """How far E = ∩ {f_l ≤ f̄_l} reaches outside the region: an upper bound, as far as sampling can tell.
+
+    E is found in the body frame z = A(x − x_o), where f_l is evaluated with no value read
+    from an overflow (:func:`~swarmshape.symbolic.numeric.robust_lambdify`: a stable
+    log-sum-exp, then mpmath where numpy is not finite), and a point where f_l still has no
+    decided value is counted *in* E, so that a part of E cannot be lost to the evaluation:
+
+    1. rays from the region's interior point out to 10⁶ times its reach (:func:`_rays_in_e`)
+       find the points of E along them, a part of E far from the start among them;
+    2. a grid around the start grows until E does not touch its faces, then a grid of
+       :data:`GRID` points per axis over E (and over the points of step 1 outside it) gives
+       E's points;
+    3. the bound is the largest distance from the region (sampled on a grid of its own) of
+       E's points on the grid and of step 1's beyond it, plus both grids' diagonals.
+
+    A region whose E reaches the box's faces at every size, or whose f_l cannot be
+    evaluated there, certifies nothing (``bound`` None, ``how`` says why).  ``to_world``, the
+    largest s(t), turns the body frame's distance into the world's: exactly s for A = Rᵀ/s,
+    and the largest s(t) of the run where the region grows (the premise leaves a constant
+    scale or a growing one), so it holds at every t.
     """
     quantity = "distance outside the region"
     if any(f is None for f in fbar):
         return Bound(quantity=quantity, kind="max", bound=None, observed=observed, how="an objective is not bounded")
     fb = np.array(fbar)[:, None]
     n = ctrl.dimension
+    on_rays, unknown_rays = _rays_in_e(ctrl, values, fb)
     centre = start.mean(axis=0)
     half = float(np.max(np.abs(start - centre))) + 1.0
     for _ in range(40):  # grow the box until E does not touch its faces
         pts, h, shape = _grid(centre - half, centre + half, GRID[n] // 2)
-        inside_e = np.all(values(pts) <= fb, axis=0).reshape(shape)
+        _, inside_e, unknown = _in_e(values, pts, fb)
+        inside_e = inside_e.reshape(shape)
         faces = [np.take(inside_e, i, axis=a) for a in range(n) for i in (0, -1)]
         if not any(f.any() for f in faces):
             break
         half *= 2.0
     else:
-        return Bound(quantity=quantity, kind="max", bound=None, observed=observed, how="E reaches beyond 1e12 m")
+        why = "E reaches beyond 1e12 m"
+        if unknown:
+            why += f" (or f_l could not be evaluated at {unknown:,} grid points, counted in E)"
+        return Bound(quantity=quantity, kind="max", bound=None, observed=observed, how=f"not certified: {why}")
     e_pts = pts[inside_e.ravel()]
     lo, hi = e_pts.min(axis=0) - 2 * h, e_pts.max(axis=0) + 2 * h
+    # a part of E the rays find beyond the grid (far from the start, cut off by an overflow)
+    missed = on_rays[np.any((on_rays < lo) | (on_rays > hi), axis=1)]
+    if len(missed):
+        lo, hi = np.minimum(lo, missed.min(axis=0) - 2 * h), np.maximum(hi, missed.max(axis=0) + 2 * h)
     pts, h, _ = _grid(lo, hi, GRID[n])
-    f = values(pts)
-    in_e = np.all(f <= fb, axis=0)
+    f, in_e, unknown = _in_e(values, pts, fb)
     region, hr = _region_samples(values, pts, f, h)
     if not len(region):
         return Bound(quantity=quantity, kind="max", bound=None, observed=observed, how="the region has no grid point")
     # dist(·, region) has no local maximum outside the region: its max over E is on E's boundary.
     # A grid point of E inside the region is at distance 0 (exactly, not the distance to the
     # nearest sample), so only E's points outside it are looked up (paper-circle: 0.12 s -> 0.09 s).
-    beyond = pts[in_e & ~np.all(f <= 0, axis=0)]
+    beyond = np.vstack([pts[in_e & ~np.all(f <= 0, axis=0)], missed])
     far = cKDTree(region).query(beyond)[0] if len(beyond) else np.zeros(1)
     diag = (h + hr) * math.sqrt(n)
     how = (
         f"the farthest point of E = ∩ {{f_l ≤ f̄_l}} from the region, on grids of spacing {h:.2g} m (E) "
-        f"and {hr:.2g} m (the region), plus their diagonals"
+        f"and {hr:.2g} m (the region), plus their diagonals, and on rays from its interior point"
     )
+    if unknown or unknown_rays:
+        how += f" ({unknown + unknown_rays:,} points where f_l could not be evaluated counted in E)"
     if to_world != 1.0:
         how += f", in the body frame, times s = {to_world:.6g} into the world's metres"
     return Bound(quantity=quantity, kind="max", bound=(float(np.max(far)) + diag) * to_world, observed=observed, how=how)

@@ -12,6 +12,7 @@ which robot was fastest and why, and what a user can change.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
@@ -50,6 +51,81 @@ class WarningKind(StrEnum):
     LYAPUNOV_INCREASE = "lyapunov_increase"  #: V rose between samples by more than LYAPUNOV_RISE
     EXPLOSIVE_START = "explosive_start"  #: most of the run's evaluations went to its first moments
     CERTIFICATE_BROKEN = "certificate_broken"  #: the run went past a bound V(t) ≤ V(0) certifies
+
+
+class SwarmshapeWarning(UserWarning):
+    """A warning about a run or a verification, issued through :mod:`warnings` by
+    ``Scenario.simulate`` and ``Scenario.verify``; one subclass per kind, to filter by."""
+
+    kind: str = ""
+
+
+class OverCapacityWarning(SwarmshapeWarning):
+    """More robots than the region holds at spacing r (``over_capacity``)."""
+
+    kind = "over_capacity"
+
+
+class NearCollisionWarning(SwarmshapeWarning):
+    """Pairs closer than r/10 at some sample (``near_collision``)."""
+
+    kind = "near_collision"
+
+
+class EstimateDriftWarning(SwarmshapeWarning):
+    """θ̂ far beyond its initial distance from θ (``estimate_drift``)."""
+
+    kind = "estimate_drift"
+
+
+class OutsideAtEndWarning(SwarmshapeWarning):
+    """Robots more than 1 mm outside at the last sample (``outside_at_end``)."""
+
+    kind = "outside_at_end"
+
+
+class LyapunovIncreaseWarning(SwarmshapeWarning):
+    """V rose between samples (``lyapunov_increase``)."""
+
+    kind = "lyapunov_increase"
+
+
+class ExplosiveStartWarning(SwarmshapeWarning):
+    """Most of the run's evaluations went to its first moments (``explosive_start``)."""
+
+    kind = "explosive_start"
+
+
+class CertificateBrokenWarning(SwarmshapeWarning):
+    """The run went past a bound V(t) ≤ V(0) certifies (``certificate_broken``)."""
+
+    kind = "certificate_broken"
+
+
+class CheckWarning(SwarmshapeWarning):
+    """A verification check whose status is ``warning`` (``Scenario.verify``)."""
+
+    kind = "check"
+
+
+#: The :class:`SwarmshapeWarning` subclass of each :class:`WarningKind`.
+WARNING_CLASSES: dict[WarningKind, type[SwarmshapeWarning]] = {
+    WarningKind(cls.kind): cls
+    for cls in (
+        OverCapacityWarning, NearCollisionWarning, EstimateDriftWarning, OutsideAtEndWarning,
+        LyapunovIncreaseWarning, ExplosiveStartWarning, CertificateBrokenWarning,
+    )
+}  # fmt: skip
+
+
+def issue_warnings(found: Sequence[RunWarning], prefix: str = "", stacklevel: int = 2) -> None:
+    """Each kind of ``found`` once through :func:`warnings.warn`, as its :data:`WARNING_CLASSES` class
+    (the messages of one kind joined), ``prefix`` before each message."""
+    by_kind: dict[WarningKind, list[str]] = {}
+    for w in found:
+        by_kind.setdefault(WarningKind(w.kind), []).append(w.message)
+    for kind, messages in by_kind.items():
+        warnings.warn(prefix + "; ".join(messages), WARNING_CLASSES[kind], stacklevel=stacklevel + 1)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -414,8 +414,9 @@ HTML_METRICS = (
 
 
 def result_html(result: Result) -> str:
-    """A run as HTML for a notebook: its key metrics (:meth:`Result.metrics`) and the snapshot
-    figure embedded as a base64 PNG (no file, no pyplot)."""
+    """A run as HTML for a notebook: its status (green only when ``ok`` with no warning), its
+    warnings, its key metrics (:meth:`Result.metrics`) and the snapshot figure embedded as a
+    base64 PNG (no file, no pyplot)."""
     m = result.metrics()
 
     def shown(v: object) -> str:
@@ -426,7 +427,14 @@ def result_html(result: Result) -> str:
         f"{' ' + unit if unit and m.get(k) is not None else ''}</td></tr>"
         for k, unit in HTML_METRICS
     )
-    colour = "#070" if result.status == "ok" else "#b00"
+    # green only for a run that is ok with no warning standing (V rising, robots left outside ...)
+    colour = "#b00" if result.status != "ok" else "#a60" if result.warnings else "#070"
+    said = html.escape(str(result.status)) + (f", {len(result.warnings)} warning{'s' if len(result.warnings) != 1 else ''}" if result.warnings else "")
+    listed = "".join(
+        f"<li class='warning {html.escape(str(w.kind))}'><code>{html.escape(str(w.kind))}</code>: {html.escape(w.message)}</li>"
+        for w in result.warnings
+    )
+    listed = f"<ul class='warnings' style='color:#a60'>{listed}</ul>" if listed else ""
     img = ""
     if len(result.times):
         buf = io.BytesIO()
@@ -434,6 +442,6 @@ def result_html(result: Result) -> str:
         img = f"<img alt='snapshots' src='data:image/png;base64,{base64.b64encode(buf.getvalue()).decode()}'>"
     return (
         f"<div class='swarmshape-result'><p><b>Run {html.escape(result.name)}</b>: "
-        f"<span class='status' style='color:{colour};font-weight:bold'>status {html.escape(str(result.status))}</span></p>"
-        f"<table>{rows}</table>{img}</div>"
+        f"<span class='status' style='color:{colour};font-weight:bold'>status {said}</span></p>"
+        f"{listed}<table>{rows}</table>{img}</div>"
     )

@@ -10,6 +10,7 @@ and ``set`` (``{"controller.alpha": 50}`` or ``["controller.alpha=50"]``).
 from __future__ import annotations
 
 import copy
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -88,9 +89,14 @@ def with_overrides(
 
 
 def simulate(sc: Scenario, progress: Callable[[float], None] | None = None) -> sim.Result:
-    """Simulate ``sc`` (:func:`sim.simulate` of ``sc.setup()``); the result records the scenario's table."""
+    """Simulate ``sc`` (:func:`sim.simulate` of ``sc.setup()``); the result records the scenario's table.
+
+    Each kind of the run's warnings (``result.warnings``) is issued once through :mod:`warnings`,
+    as its :class:`~swarmshape.sim.SwarmshapeWarning` subclass (``EstimateDriftWarning``, ...).
+    """
     result = sim.simulate(sc.setup(), progress=progress)
     result.scenario_table = dict(sc.raw)
+    sim.issue_warnings(result.warnings, f"{sc.name}: ", stacklevel=3)
     return result
 
 
@@ -118,6 +124,8 @@ def verify(
 
     Each check runs in a forked child stopped after ``budget`` seconds (:data:`DEFAULT_BUDGET`, the
     CLI's; then ``inconclusive``); ``budget=None`` runs them in this process without a limit.
+    A check whose status is ``warning`` is issued as a :class:`~swarmshape.sim.CheckWarning`, and each
+    kind of the warnings of the run the checks judged as its :class:`~swarmshape.sim.SwarmshapeWarning`.
 
     Raises
     ------
@@ -135,7 +143,13 @@ def verify(
     checks = vf.run_checks(
         ctx, only=list(only) if only else None, skip=list(skip) if skip else None, budget=budget, progress=progress, done=done
     )
-    return vf.Report(context=ctx, checks=checks)
+    report = vf.Report(context=ctx, checks=checks)
+    for check in checks:
+        if check.status == vf.Verdict.WARNING:
+            warnings.warn(f"{sc.name}: {check.name}: {check.detail}", sim.CheckWarning, stacklevel=3)
+    if ctx.run is not None:
+        sim.issue_warnings(ctx.run.warnings, f"{sc.name} (verify's run of {float(ctx.run.times[-1]):g} s): ", stacklevel=3)
+    return report
 
 
 def export(sc: Scenario, out_dir: Path, neighbours: int = 12, prefix: str = "swarmshape") -> list[Path]:

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import NoReturn
 
 from swarmshape import symbolic
+from swarmshape.sim.diagnose import SwarmshapeWarning
 from swarmshape.sim.state import Status
 from swarmshape.symbolic import SwarmshapeError
 from swarmshape.symbolic.display import display_terms
@@ -199,7 +200,9 @@ def _simulate(args: argparse.Namespace) -> int:
     _warn_rosenbrock_outside(sc)
     bar = _progress(sc.duration, f"{sc.name} ({sc.count} robots)")
     try:
-        result = sc.simulate(progress=bar.update if bar else None)
+        with warnings.catch_warnings():  # the summary prints the run's warnings, each on its line
+            warnings.simplefilter("ignore", SwarmshapeWarning)
+            result = sc.simulate(progress=bar.update if bar else None)
     finally:
         if bar:
             bar.close()
@@ -359,10 +362,12 @@ def _verify(args: argparse.Namespace) -> int:
             bar.write(f"  {check.name}: {check.status} ({check.seconds:.1f} s)")
 
     try:
-        report = sc.verify(
+        with warnings.catch_warnings():  # the table says each check's status, warnings among them
+            warnings.simplefilter("ignore", SwarmshapeWarning)
+            report = sc.verify(
             states=args.states, configuration=config, symbolic_robots=tuple(args.symbolic_robots), only=args.only,
-            skip=args.skip, budget=args.budget or None, progress=bar.set_label if bar else None, done=done,
-        )  # fmt: skip
+                skip=args.skip, budget=args.budget or None, progress=bar.set_label if bar else None, done=done,
+            )  # fmt: skip
     finally:
         if bar:
             bar.close()

@@ -26,6 +26,7 @@ import numpy as np
 import sympy as sp
 
 from .errors import RegionError
+from .numeric import robust_lambdify
 from .rays import Growth, polynomial_growth, radial_growth, sphere_directions
 from .region import Objective, Region
 from .store import stored
@@ -36,14 +37,14 @@ class RegionWarning(UserWarning):
 
 
 def _lambdify(expr: sp.Expr, symbols: tuple[sp.Symbol, ...]):
-    """A scalar expression as a numpy function of points ``z`` of shape (..., n)."""
-    fn = sp.lambdify(symbols, expr, modules="numpy")
+    """A scalar expression as a numpy function of points ``z`` of shape (..., n); an infinite value
+    (an overflow) is evaluated again (:func:`~swarmshape.symbolic.numeric.robust_lambdify`), NaN where
+    that does not decide it."""
+    fn = robust_lambdify(expr, symbols)
 
     def call(z: np.ndarray) -> np.ndarray:
         z = np.asarray(z, dtype=float)
-        with np.errstate(all="ignore"):
-            out = fn(*np.moveaxis(z, -1, 0))
-        return np.broadcast_to(np.asarray(out, dtype=float), z.shape[:-1])
+        return np.broadcast_to(fn(*np.moveaxis(z, -1, 0)), z.shape[:-1])
 
     return call
 
@@ -144,8 +145,28 @@ def _kink_points(u: sp.Expr, z, rng: np.random.Generator, box: float, samples: i
             uv = float(u_fn(*p))
         if not np.isfinite(uv) or abs(uv) > 1e-9:
             continue
+        if (uv == 0 and nd == 0) or not np.all(np.isfinite(du)):
+            # an underflow, not a zero: Newton's steps on exp(-4 f1) + exp(-4 f2) (a log's
+            # argument, positive everywhere) run far out until it reads 0; at 30 digits its
+            # Newton distance |u|/|∇u| stays ~1/(4|∇f|) there, and is 0 on a true zero set
+            if not _on_zero_set(u, z, p):
+                continue
         normal = du / np.sqrt(nd) if nd > 0 and np.all(np.isfinite(du)) else rng.normal(size=len(z))
         yield p, normal / np.linalg.norm(normal)
+
+
+def _on_zero_set(u: sp.Expr, z, p: np.ndarray) -> bool:
+    """Whether ``p`` is on u = 0 at 30 digits: u is 0 there, or its Newton distance |u|/|∇u| is below 1e-9."""
+    at = {s: sp.Float(float(c), 30) for s, c in zip(z, p)}
+    try:
+        uv = sp.N(u.xreplace(at), 30)
+        if uv == 0:
+            return True
+        du = [sp.N(sp.diff(u, s).xreplace(at), 30) for s in z]
+        norm = sp.sqrt(sum(d**2 for d in du))
+        return bool(norm != 0 and abs(uv) / norm < 1e-9)
+    except (TypeError, ValueError, ZeroDivisionError):
+        return False
 
 
 #: Distances from a kink set at which the gradient's jump across it is measured: a jump that
@@ -167,7 +188,18 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
     z = obj.symbols
     grad = sp.Matrix([obj.expr]).jacobian(z)
     f_num = _lambdify(obj.expr, z)
-    g_fn = sp.lambdify(z, grad, modules="numpy")
+    g_fast = sp.lambdify(z, grad, modules="numpy")
+    g_each = [robust_lambdify(g, z) for g in grad]
+
+    def g_fn(*p: float) -> np.ndarray:
+        """∇f at p; a component that is not finite in floats evaluated again (its ratio of underflowed exponentials)."""
+        with np.errstate(all="ignore"):
+            g = np.asarray(g_fast(*p), dtype=float).ravel()
+        bad = ~np.isfinite(g)
+        for i in np.flatnonzero(bad):
+            g[i] = float(g_each[i](*p))
+        return g
+
     rng = np.random.default_rng(seed)
     issues = []
     for u in _kink_arguments(obj.expr):
@@ -206,7 +238,7 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
                 break
             # continuous: no jump left, or one that shrinks towards the set (10 |x1|^1.5's by 10
             # per step was refused as "jumps by 0.00456": a trial's C¹ objective)
-            shrinks = all(b < a for a, b in itertools.pairwise(jumps)) and jumps[-1] < 0.85 * jumps[0]
+            shrinks = bool(jumps) and all(b < a for a, b in itertools.pairwise(jumps)) and jumps[-1] < 0.85 * jumps[0]
             if finite and (jumps[-1] < 1e-3 or shrinks):
                 continue
             with np.errstate(all="ignore"):

@@ -430,9 +430,11 @@ def _singular_quadratic(expr: sp.Expr, fd: sp.Poly, z: tuple[sp.Symbol, ...]) ->
 class LogValues:
     """log|f_l| and sign f_l at points, overflow-safe.
 
-    A float that overflows to ±inf is kept (log|f| = +inf: it grows); a NaN, which
-    overflow makes of ``0 * inf`` or ``inf - inf`` (``x2² e^{x1}`` on the x1 axis), is
-    evaluated again in mpmath, whose exponent range is unbounded.
+    A value that is not finite is evaluated again in mpmath, whose exponent range is
+    unbounded: a NaN, which overflow makes of ``0 * inf`` or ``inf - inf`` (``x2² e^{x1}``
+    on the x1 axis), and ±inf, whose sign an overflow inside the expression can turn
+    (``f1 − log(1 + exp(−16 x2))/4`` reads −inf far along −x2, where it grows to +inf);
+    ±inf is kept (it grows) where mpmath cannot evaluate either.
     """
 
     def __init__(self, objectives: Sequence[Objective]) -> None:
@@ -450,7 +452,7 @@ class LogValues:
             with np.errstate(all="ignore"):
                 v = np.broadcast_to(np.asarray(fast(*np.moveaxis(p, -1, 0)), dtype=float), p.shape[:-1]).copy()
                 logs[..., l], signs[..., l] = np.log(np.abs(v)), np.sign(v)
-            for idx in zip(*np.nonzero(np.isnan(v))):
+            for idx in zip(*np.nonzero(~np.isfinite(v))):  # ±inf too: exp's overflow in log(1 + exp(·)) reads −inf
                 logs[(*idx, l)], signs[(*idx, l)] = _mp_log_abs(slow, p[idx], v[idx])
         return logs, signs
 

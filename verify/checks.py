@@ -148,6 +148,8 @@ class Context:
     seed: int = 0
     configuration: np.ndarray | None = None
     progress: Callable[[str], None] | None = None
+    #: Called with ``{file name: text}`` a check's progress note names (the budgeted run keeps them).
+    keep_files: Callable[[dict[str, str]], None] | None = None
     symbolic_robots: tuple[int, ...] = (2, 3)
     run: sim.Result | None = None  # a finished ``simulate(setup, vdot_integral=True)``, else simulated on demand
     duration: float | None = None  # the scenario's whole run (from_setup; ``setup`` is its first 5 s at most)
@@ -1006,8 +1008,8 @@ def _symbolic_for(
 ) -> tuple[str, int, int, dict[str, str]]:
     """One swarm size of ``symbolic_vdot_identity``: (line, cases shown non-zero, cases left undecided, files)."""
     diff, acts = symbolic_difference(ctx, N)
-    screened = screen_cases(diff, acts, rng, SYMBOLIC_POINTS)
-    total = len(screened)
+    screened = screen_cases(diff, acts, rng, SYMBOLIC_POINTS, first_nonzero=True)
+    total = 2 ** len(acts)
     shown = [(case, j) for case, j in screened if j.nonzero]
     if not shown:
         note(
@@ -1019,9 +1021,10 @@ def _symbolic_for(
         rem = diff.xreplace(dict(zip(acts, case)))
         name = f"symbolic_remainder_N{N}_" + _case_label(acts, case).replace(",", "_").replace("=", "-") + ".txt"
         text = f"# V̇ − (29), N = {N}, case [{_case_label(acts, case)}], unexpanded ({j.describe()})\n{sp.sstr(rem)}\n"
+        rest = f"; the other {total - len(screened):,} cases are not screened" if len(screened) < total else ""
         line = (
-            f"N = {N}: {len(shown)} of {total} cases shown non-zero, e.g. [{_case_label(acts, case)}]: {j.describe()}; "
-            f"the remainder (unexpanded, in {name}): {shorten_expression(sp.sstr(rem), 200)}"
+            f"N = {N}: case {len(screened):,} of {total:,}, [{_case_label(acts, case)}], is shown non-zero: {j.describe()}"
+            f"{rest}; the remainder (unexpanded, in {name}): {shorten_expression(sp.sstr(rem), 200)}"
         )
         return line, len(shown), 0, {name: text}
     normal = identity_normal_form(diff, acts)
@@ -1058,14 +1061,16 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
 
     Π is the projection's share (:func:`symbolic_difference`; 0 for the paper's law (21)).
 
-    Each case is first evaluated at random rational points at 50 digits: one shown
-    non-zero fails the check without any expansion.  Otherwise V̇ − (29) is expanded as a
+    Each case is first evaluated at random rational points at 50 digits: the first one shown
+    non-zero fails the check at once, without any expansion, the remaining cases and swarm
+    sizes not run (whatever the time budget left).  Otherwise V̇ − (29) is expanded as a
     polynomial and reduced modulo a² = a and sin² + cos² = 1
     (:func:`~swarmshape.verify.remainder.identity_normal_form`): ``passed`` when it reduces
     to 0, ``failed`` when a case's remainder is shown non-zero at a random rational point,
     ``inconclusive`` when every remainder left evaluates to 0 there (a zero the reduction
     cannot see).  The first remainder per N is in
-    ``data["files"]``, written beside the report.
+    ``data["files"]``, written beside the report, and handed to the report as soon as a
+    line names it (``ctx.keep_files``), so that a check stopped by its budget keeps it.
     """
     c = ctx.controller
     rng = _rng(ctx, 13)
@@ -1076,6 +1081,9 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
             ctx.progress(text)
 
     for N in (2, 3):
+        if shown:
+            lines.append(f"N = {N}: not run (a smaller swarm already shows V̇ − (29) non-zero)")
+            continue
         if N not in ctx.symbolic_robots:
             terms = len(c.k) * N + N * (N - 1) // 2
             lines.append(f"N = {N}: not run ({2**terms} activation cases; ask with --symbolic-robots 2 3)")
@@ -1083,6 +1091,8 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
         line, bad, left, written = _symbolic_for(ctx, N, rng, lambda text: note("; ".join([*lines, text])))
         lines.append(line)
         shown, undecided, total, files = shown + bad, undecided + left, total + 1, {**files, **written}
+        if written and ctx.keep_files:
+            ctx.keep_files(written)
         note("; ".join(lines))
     status = (
         Verdict.NOT_APPLICABLE

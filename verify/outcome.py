@@ -83,7 +83,9 @@ class Report:
         return self.to_html()
 
     def to_html(self) -> str:
-        """The headline, the table (each status coloured) and the report's plots, as HTML (what a notebook shows)."""
+        """The headline (green only when every check passed or does not apply and no warning stands),
+        the warnings (checks whose status is ``warning``, and the judged run's), the table (each status
+        coloured) and the report's plots, as HTML (what a notebook shows)."""
         rows = []
         for c in self.checks:
             colour = STATUS_COLOURS.get(str(c.status), "#000")
@@ -95,12 +97,24 @@ class Report:
                 f"<td style='text-align:left'>{html.escape(c.detail)}</td></tr>"
             )
         note = f"<p><b>Note.</b> {html.escape(self.note)}</p>" if self.note else ""
+        run = self.context.run
+        standing = [f"<code>{html.escape(c.name)}</code>: {html.escape(c.detail)}" for c in self.checks if c.status == "warning"]
+        standing += [f"<code>{html.escape(str(w.kind))}</code> (the run judged): {html.escape(w.message)}" for w in (run.warnings if run else ())]
+        warned = (
+            "<ul class='warnings' style='color:#a60'>" + "".join(f"<li class='warning'>{w}</li>" for w in standing) + "</ul>"
+            if standing
+            else ""
+        )
+        # green only when every check passed or does not apply and no warning stands
+        clean = all(str(c.status) in ("passed", "not applicable") for c in self.checks) and not standing
+        colour = "#b00" if not self.passed or self.errored else "#070" if clean else "#a60"
         plots = "".join(
             f"<p>{html.escape(title)}</p><img alt='{html.escape(title)}' src='data:image/png;base64,{png}'>"
             for title, png in report_figures(self.context, self.checks)
         )
         return (
             f"<div class='swarmshape-report'><p><b>Verification of {html.escape(self.context.name)}: "
-            f"{html.escape(self.headline)}</b></p>{note}<table><tr><th>check</th><th>status</th><th>value</th>"
+            f"<span class='headline' style='color:{colour}'>{html.escape(self.headline)}</span>"
+            f"{f', {len(standing)} warning' + ('s' if len(standing) != 1 else '') if standing else ''}</b></p>{note}{warned}<table><tr><th>check</th><th>status</th><th>value</th>"
             f"<th>tolerance</th><th>detail</th></tr>{''.join(rows)}</table>{plots}</div>"
         )

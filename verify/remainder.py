@@ -109,7 +109,7 @@ _MPMATH_AE = {"Heaviside": lambda u, h=None: mpmath.mpf(u > 0), "DiracDelta": la
 
 
 def screen_cases(
-    diff: sp.Expr, activations: list[sp.Symbol], rng: np.random.Generator, points: int = 3
+    diff: sp.Expr, activations: list[sp.Symbol], rng: np.random.Generator, points: int = 3, *, first_nonzero: bool = False
 ) -> list[tuple[tuple[int, ...], RemainderJudgement]]:
     """Every activation case of ``diff`` evaluated at :data:`DIGITS` digits at random rational points.
 
@@ -118,10 +118,15 @@ def screen_cases(
     whatever SymPy's expansion would leave.  The same ``points`` random points of the
     other free symbols serve every case (each activation 0 or 1).
 
+    With ``first_nonzero`` the screening stops at the first case shown non-zero: one is
+    a counterexample, and the remaining cases (2^13 of a hexagon's two robots) would
+    only take time.
+
     Returns
     -------
     list of (tuple of int, RemainderJudgement)
-        Per case, in ``itertools.product((0, 1), ...)`` order.
+        Per case, in ``itertools.product((0, 1), ...)`` order (with ``first_nonzero``, up
+        to and including the first one shown non-zero).
     """
     others = sorted(diff.free_symbols - set(activations), key=str)
     terms = list(sp.Add.make_args(diff))
@@ -148,6 +153,8 @@ def screen_cases(
                 worst, worst_rel = max(worst, float(abs(value))), max(worst_rel, rel)
             if shown is not None:
                 out.append((case, RemainderJudgement(nonzero=True, points=seen, exact=False, value=shown[0], relative=shown[1])))
+                if first_nonzero:
+                    break
             else:
                 out.append((case, RemainderJudgement(nonzero=False, points=seen, exact=False, value=worst, relative=worst_rel)))
     return out

@@ -94,6 +94,7 @@ def _child(ctx: Context, name: str, fn: Callable[[Context], Check], send) -> Non
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     had_run = ctx.run is not None
     ctx.progress = lambda note: send.send((_NOTE, note))  # the parent keeps the last note, for a budget stop
+    ctx.keep_files = lambda files: send.send((_FILES, dict(files)))  # and the files a note names
     check = _guarded(ctx, name, fn)
     run = None if had_run else ctx.run
     for message in ((check, _portable(run)), (check, None)):
@@ -118,16 +119,25 @@ def _stop(proc) -> None:
 
 #: A message from the child that is a progress note, not the result.
 _NOTE = "note"
+#: A message from the child that carries files its notes name.
+_FILES = "files"
 
 
-def _receive(recv, deadline: float, notes: list[str], forward: Callable[[str], None] | None):
-    """The child's result, or None when the deadline passes first; progress notes go to ``notes`` (and ``forward``)."""
+def _receive(
+    recv, deadline: float, notes: list[str], forward: Callable[[str], None] | None, files: dict[str, str] | None = None
+):
+    """The child's result, or None when the deadline passes first; progress notes go to ``notes``
+    (and ``forward``), the files they name to ``files``."""
     while True:
         left = deadline - time.perf_counter()
         if left <= 0 or not recv.poll(left):
             return None
         message = recv.recv()
-        if message[0] == _NOTE:
+        if isinstance(message[0], str) and message[0] == _FILES:
+            if files is not None:
+                files.update(message[1])
+            continue
+        if isinstance(message[0], str) and message[0] == _NOTE:
             notes.append(str(message[1]))
             if forward:
                 forward(notes[-1])
@@ -139,7 +149,8 @@ def _run_budgeted(ctx: Context, name: str, fn: Callable[[Context], Check], budge
     """``fn(ctx)`` in a forked child, terminated after ``budget`` seconds (then ``inconclusive``).
 
     The check's progress notes (``ctx.progress``) come back as it goes: a stopped check's
-    detail ends with the last one, so what it had established is not lost.
+    detail ends with the last one, so what it had established is not lost, and keeps the
+    files those notes name (``ctx.keep_files``).
     """
     mp = multiprocessing.get_context("fork")
     recv, send = mp.Pipe(duplex=False)
@@ -147,9 +158,10 @@ def _run_budgeted(ctx: Context, name: str, fn: Callable[[Context], Check], budge
     proc.start()
     send.close()
     notes: list[str] = []
+    files: dict[str, str] = {}
     try:
         try:
-            message = _receive(recv, time.perf_counter() + budget, notes, ctx.progress)
+            message = _receive(recv, time.perf_counter() + budget, notes, ctx.progress, files)
         except EOFError:
             proc.join(2.0)
             return Check(
@@ -163,6 +175,7 @@ def _run_budgeted(ctx: Context, name: str, fn: Callable[[Context], Check], budge
                 None,
                 None,
                 f"time budget: {budget:g} s ran out; stopped (raise it with --budget or budget=, or skip {name}){so_far}",
+                {"files": files} if files else {},
             )
         check, run = message
         if run is not None and ctx.run is None:
