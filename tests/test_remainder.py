@@ -3,6 +3,8 @@ relations it knows (a² = a, H² = H, sin² + cos² = 1, Max/Min/Abs as steps)."
 
 from __future__ import annotations
 
+import re
+
 import sympy as sp
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -80,3 +82,70 @@ def test_the_normal_form_of_p_plus_the_ideal_is_p(p, q1, q2, q3):
     ideal = qs[0] * (a**2 - a) + qs[1] * (S**2 + C**2 - 1) + qs[2] * (H**2 - H)
     got = identity_normal_form(sp.expand(poly + ideal), [a])
     assert sp.expand(with_heavisides(got) - with_heavisides(poly)) == 0
+
+
+# ----------------------------------------------------------------------------- the check's verdict
+
+
+def _hexagon_turning_without_feedforward():
+    import math
+
+    import swarmshape.symbolic as S
+
+    verts = [(math.cos(math.pi * k / 3), math.sin(math.pi * k / 3)) for k in range(6)]
+    return S.derive(S.polygon(verts), motion=S.Motion(2, angle=S.TIME / 2))
+
+
+def _context(ctrl, **kw):
+    import numpy as np
+    from designs import gains
+
+    from swarmshape import verify
+
+    return verify.Context(name="t", controller=ctrl, gains=gains(), count=20, alpha=np.full(20, 70.0), states=20, robots=8, **kw)
+
+
+def test_a_turning_hexagon_fails_at_its_first_case_shown_non_zero_within_the_default_budget(tmp_path):
+    """A hexagon turning at 0.5 rad/s without feedforward: (29) keeps a left-over term, and the
+    2^13 activation cases of two robots are not all screened once one is shown non-zero."""
+    import json
+
+    from swarmshape.api import DEFAULT_BUDGET
+
+    from swarmshape import verify
+
+    ctx = _context(_hexagon_turning_without_feedforward())
+    (c,) = verify.run_checks(ctx, only=["symbolic_vdot_identity"], budget=DEFAULT_BUDGET)
+    assert c.status == "failed", c.detail
+    assert "of 8,192, [" in c.detail and "is shown non-zero" in c.detail and "N = 3: not run" in c.detail
+    assert c.seconds < DEFAULT_BUDGET
+    verify.write_report(ctx, [c], tmp_path)
+    listed = json.loads((tmp_path / "report.json").read_text())
+    (row,) = [r for r in listed["checks"] if r["name"] == "symbolic_vdot_identity"]
+    named = set(re.findall(r"symbolic_remainder_\S+?\.txt", c.detail))
+    assert named and named <= set(row["files"])
+    assert all((tmp_path / name).is_file() for name in named)
+
+
+def test_a_check_stopped_by_its_budget_keeps_the_files_its_detail_names(monkeypatch, tmp_path):
+    import json
+    import time
+
+    import swarmshape.symbolic as S
+    from swarmshape.verify import checks
+
+    from swarmshape import verify
+
+    def slow(ctx, N, rng, note):
+        if N == 3:
+            time.sleep(60)  # stopped by the budget
+        return "N = 2: undecided, remainder in symbolic_remainder_N2_x.txt", 0, 1, {"symbolic_remainder_N2_x.txt": "0\n"}
+
+    monkeypatch.setattr(checks, "_symbolic_for", slow)
+    ctx = _context(S.derive(S.circle()))
+    (c,) = verify.run_checks(ctx, only=["symbolic_vdot_identity"], budget=5)
+    assert c.status == "inconclusive" and "symbolic_remainder_N2_x.txt" in c.detail, c.detail
+    verify.write_report(ctx, [c], tmp_path)
+    (row,) = json.loads((tmp_path / "report.json").read_text())["checks"]
+    assert row["files"] == ["symbolic_remainder_N2_x.txt"]
+    assert (tmp_path / "symbolic_remainder_N2_x.txt").read_text() == "0\n"

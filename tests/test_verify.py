@@ -389,7 +389,8 @@ def test_symbolic_vdot_identity_proves_the_circle_and_catches_a_flip():
     # non-zero remainder is a large polynomial, so N = 3 would take minutes).
     bad = _flipped_adaptation(ctrl)
     c = statuses(ctx_for(bad, symbolic_robots=(2,)), ["symbolic_vdot_identity"])["symbolic_vdot_identity"]
-    assert c.status == "failed" and "8 of 8 cases shown non-zero" in c.detail and "N = 3: not run" in c.detail
+    assert c.status == "failed" and "N = 2: case 1 of 8, [a0_0=0,a1_0=0,b0_1=0], is shown non-zero" in c.detail
+    assert "the other 7 cases are not screened" in c.detail and "N = 3: not run" in c.detail
 
 
 def test_cancellation_certificate_separates_or_balances():

@@ -141,7 +141,7 @@ def _symbolic(ctx) -> verify.Check:
 def test_symbolic_identity_fails_only_on_a_remainder_shown_non_zero(tmp_path):
     ctx = ctx_for(_flipped_adaptation(S.derive(S.circle())), symbolic_robots=(2,))
     c = _symbolic(ctx)
-    assert c.status == "failed" and "N = 2: 8 of 8 cases shown non-zero" in c.detail, c.detail
+    assert c.status == "failed" and "N = 2: case 1 of 8, [a0_0=0,a1_0=0,b0_1=0], is shown non-zero" in c.detail, c.detail
     (name,) = c.data["files"]
     quoted = c.detail.split(f"(unexpanded, in {name}): ")[1].split(";")[0]
     assert quoted.endswith("…") and quoted.count("(") == quoted.count(")")

@@ -469,3 +469,66 @@ def test_the_distance_outside_where_the_descent_line_misses_the_region():
     R = np.array([[0.0, -1.0], [1.0, 0.0]])
     _, moved = distance_outside(turned, 0.5, X @ R.T + [0.5, 2.0])
     assert moved == pytest.approx(dist, abs=1e-9)
+
+
+# ----------------------------------------------------------------------------- in Python
+
+
+def _drifting_start() -> tuple[sim.Result, list]:
+    """10 robots metres outside the paper's circle for 2 ms, simulated through the Python API, and its warnings."""
+    sc = load_scenario("paper-circle-outside")
+    with pytest.warns(sim.SwarmshapeWarning) as record:
+        res = sc.simulate(robots=10, duration=0.002, set=["simulation.output_step=0.001"])
+    return res, list(record)
+
+
+def test_simulate_issues_each_run_warning_once_through_python_warnings():
+    res, record = _drifting_start()
+    kinds = {w.kind for w in res.warnings}
+    assert {WarningKind.ESTIMATE_DRIFT, WarningKind.OUTSIDE_AT_END} <= kinds
+    issued = [w.category for w in record if issubclass(w.category, sim.SwarmshapeWarning)]
+    # one per kind of the run, each its own class, with the message the CLI prints
+    assert sorted(c.__name__ for c in issued) == sorted(sim.WARNING_CLASSES[k].__name__ for k in kinds)
+    assert sim.EstimateDriftWarning in issued and sim.OutsideAtEndWarning in issued
+    drift = next(w for w in record if w.category is sim.EstimateDriftWarning)
+    assert str(drift.message) == f"paper-circle-outside: {_by_kind(res)[WarningKind.ESTIMATE_DRIFT]}"
+    assert all(issubclass(c, UserWarning) for c in sim.WARNING_CLASSES.values())
+    assert len(set(sim.WARNING_CLASSES.values())) == len(WarningKind)
+
+
+def test_a_run_warning_is_filterable_by_its_class():
+    import warnings
+
+    sc = load_scenario("paper-circle-outside")
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        warnings.filterwarnings("ignore", category=sim.EstimateDriftWarning)
+        sc.simulate(robots=10, duration=0.002, set=["simulation.output_step=0.001"])
+    issued = {w.category for w in record}
+    assert sim.EstimateDriftWarning not in issued and sim.OutsideAtEndWarning in issued
+
+
+def test_the_notebook_view_of_a_run_with_warnings_is_not_green_and_lists_them():
+    res, _ = _drifting_start()
+    page = res._repr_html_()
+    status = re.search(r"<span class='status' style='color:(#[0-9a-f]+)", page).group(1)
+    assert status != "#070" and "status ok, " in page
+    for w in res.warnings:
+        assert f"<code>{w.kind}</code>" in page
+    # a run without warnings stays green
+    clean = replace(res, warnings=())
+    assert "color:#070" in clean._repr_html_()
+
+
+def test_verify_issues_a_check_warning_and_its_report_is_not_green():
+    from swarmshape import verify
+
+    sc = load_scenario("paper-circle")  # 100 robots in a circle that holds about 110: capacity is tight
+    with pytest.warns(sim.CheckWarning, match="capacity: tight"):
+        report = sc.verify(only=["capacity"], budget=None)
+    assert report["capacity"].status == "warning"
+    page = report._repr_html_()
+    assert re.search(r"<span class='headline' style='color:(#[0-9a-f]+)'", page).group(1) != "#070"
+    assert "<li class='warning'><code>capacity</code>: tight" in page
+    passed = verify.Report(context=report.context, checks=[replace(report["capacity"], status="passed")])
+    assert "class='headline' style='color:#070'" in passed._repr_html_()
