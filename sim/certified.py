@@ -32,8 +32,8 @@ from scipy.spatial import cKDTree
 from swarmshape.symbolic import Controller, Gains, body_symbols, geometry
 from swarmshape.symbolic.motion import GROWTH_SAMPLES
 from swarmshape.symbolic.numeric import robust_lambdify
-from swarmshape.symbolic.rays import FAR, sphere_directions
 from swarmshape.symbolic.potentials import D, F
+from swarmshape.symbolic.rays import FAR, sphere_directions
 
 from swarmshape import codegen
 

@@ -429,7 +429,9 @@ def result_html(result: Result) -> str:
     )
     # green only for a run that is ok with no warning standing (V rising, robots left outside ...)
     colour = "#b00" if result.status != "ok" else "#a60" if result.warnings else "#070"
-    said = html.escape(str(result.status)) + (f", {len(result.warnings)} warning{'s' if len(result.warnings) != 1 else ''}" if result.warnings else "")
+    said = html.escape(str(result.status)) + (
+        f", {len(result.warnings)} warning{'s' if len(result.warnings) != 1 else ''}" if result.warnings else ""
+    )
     listed = "".join(
         f"<li class='warning {html.escape(str(w.kind))}'><code>{html.escape(str(w.kind))}</code>: {html.escape(w.message)}</li>"
         for w in result.warnings

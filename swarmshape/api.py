@@ -147,7 +147,7 @@ def verify(
     for check in checks:
         if check.status == vf.Verdict.WARNING:
             warnings.warn(f"{sc.name}: {check.name}: {check.detail}", sim.CheckWarning, stacklevel=3)
-    if ctx.run is not None:
+    if isinstance(ctx.run, sim.Result):
         sim.issue_warnings(ctx.run.warnings, f"{sc.name} (verify's run of {float(ctx.run.times[-1]):g} s): ", stacklevel=3)
     return report
 

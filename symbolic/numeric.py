@@ -84,7 +84,7 @@ def stable_form(expr: sp.Expr) -> sp.Expr:
     return rewrite(expr)
 
 
-def _can_overflow(expr: sp.Expr) -> bool:
+def can_overflow(expr: sp.Expr) -> bool:
     """Whether ``expr`` holds an exponential (or a power with a variable exponent), the atoms whose
     overflow makes a NaN of a finite value."""
     return any(
@@ -105,7 +105,7 @@ class RobustFunction:
         # NaN is also numpy's value where f has none (log(x1) at x1 < 0): evaluated again only
         # when f can overflow on the way to a finite value (inf − inf, 0 · inf), not for every
         # point of a domain's far side
-        self._nan_again = _can_overflow(self.expr)
+        self._nan_again = can_overflow(self.expr)
 
     def _mp(self, coords: Sequence[float]) -> tuple[float, bool]:
         """(value, unknown) at one point, in mpmath."""

@@ -3,12 +3,22 @@ relations it knows (a² = a, H² = H, sin² + cos² = 1, Max/Min/Abs as steps)."
 
 from __future__ import annotations
 
+import json
+import math
 import re
+import time
 
+import numpy as np
+import swarmshape.symbolic as symbolic
 import sympy as sp
+from designs import gains
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from swarmshape.verify import checks
 from swarmshape.verify.remainder import identity_normal_form, with_heavisides
+
+from swarmshape import verify
+from swarmshape.api import DEFAULT_BUDGET
 
 x, y, t = sp.symbols("x y t", real=True)
 a, b = sp.symbols("a b")
@@ -88,32 +98,17 @@ def test_the_normal_form_of_p_plus_the_ideal_is_p(p, q1, q2, q3):
 
 
 def _hexagon_turning_without_feedforward():
-    import math
-
-    import swarmshape.symbolic as S
-
     verts = [(math.cos(math.pi * k / 3), math.sin(math.pi * k / 3)) for k in range(6)]
-    return S.derive(S.polygon(verts), motion=S.Motion(2, angle=S.TIME / 2))
+    return symbolic.derive(symbolic.polygon(verts), motion=symbolic.Motion(2, angle=symbolic.TIME / 2))
 
 
 def _context(ctrl, **kw):
-    import numpy as np
-    from designs import gains
-
-    from swarmshape import verify
-
     return verify.Context(name="t", controller=ctrl, gains=gains(), count=20, alpha=np.full(20, 70.0), states=20, robots=8, **kw)
 
 
 def test_a_turning_hexagon_fails_at_its_first_case_shown_non_zero_within_the_default_budget(tmp_path):
     """A hexagon turning at 0.5 rad/s without feedforward: (29) keeps a left-over term, and the
     2^13 activation cases of two robots are not all screened once one is shown non-zero."""
-    import json
-
-    from swarmshape.api import DEFAULT_BUDGET
-
-    from swarmshape import verify
-
     ctx = _context(_hexagon_turning_without_feedforward())
     (c,) = verify.run_checks(ctx, only=["symbolic_vdot_identity"], budget=DEFAULT_BUDGET)
     assert c.status == "failed", c.detail
@@ -128,21 +123,13 @@ def test_a_turning_hexagon_fails_at_its_first_case_shown_non_zero_within_the_def
 
 
 def test_a_check_stopped_by_its_budget_keeps_the_files_its_detail_names(monkeypatch, tmp_path):
-    import json
-    import time
-
-    import swarmshape.symbolic as S
-    from swarmshape.verify import checks
-
-    from swarmshape import verify
-
     def slow(ctx, N, rng, note):
         if N == 3:
             time.sleep(60)  # stopped by the budget
         return "N = 2: undecided, remainder in symbolic_remainder_N2_x.txt", 0, 1, {"symbolic_remainder_N2_x.txt": "0\n"}
 
     monkeypatch.setattr(checks, "_symbolic_for", slow)
-    ctx = _context(S.derive(S.circle()))
+    ctx = _context(symbolic.derive(symbolic.circle()))
     (c,) = verify.run_checks(ctx, only=["symbolic_vdot_identity"], budget=5)
     assert c.status == "inconclusive" and "symbolic_remainder_N2_x.txt" in c.detail, c.detail
     verify.write_report(ctx, [c], tmp_path)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import casadi as ca
+import mpmath
 import numpy as np
 import sympy as sp
 from swarmshape.sim.neighbours import both_orders
@@ -24,6 +25,7 @@ from swarmshape.symbolic import Controller, Gains, RegionError, almost_everywher
 from swarmshape.symbolic.checks import curvature_issues, region_values, smoothness_issues
 from swarmshape.symbolic.model import definiteness, reference_symbols
 from swarmshape.symbolic.motion import GROWTH_SAMPLES
+from swarmshape.symbolic.numeric import can_overflow
 
 from swarmshape import codegen, sim
 
@@ -466,6 +468,7 @@ def objective_conditions(ctx: Context) -> Check:
         notes.append("not every |f_l| -> inf, but their summed potential does: " + "; ".join(geo.bounded_objectives()))
     # Bounded f ⇒ bounded derivatives, on a box of twice the region's extent.
     worst_g = worst_h = 0.0
+    undecided = 0  # sampled points where f, ∇f or ∇²f has no decided value
     rng = _rng(ctx, 2)
     for l, obj in enumerate(region.objectives):
         if l in kinked or l in unbounded:  # its Hessian has DiracDelta terms, or grows without bound
@@ -475,13 +478,24 @@ def objective_conditions(ctx: Context) -> Check:
         grad = sp.Matrix([obj.expr]).jacobian(z)
         hess = almost_everywhere(sp.hessian(obj.expr, z))  # C¹ here: the kinks are a null set
         fn = sp.lambdify(z, [obj.expr, grad, hess], modules="numpy")
+        slow, overflows = None, can_overflow(obj.expr)
         pts = geo.interior_point + rng.uniform(-2, 2, size=(2000, len(z))) * geo.bounding_radius + np.asarray(obj.offset)
         for p in pts:
             with np.errstate(all="ignore"):
                 f, g, h = fn(*p)
+                g, h = np.asarray(g, dtype=float), np.asarray(h, dtype=float)
+            infinite = np.isinf(f) or np.any(np.isinf(g)) or np.any(np.isinf(h))
+            if infinite or (overflows and not (np.isfinite(f) and np.all(np.isfinite(g)) and np.all(np.isfinite(h)))):
+                # a ratio of underflowed exponentials (a soft union's gradient far out) is 0/0 in
+                # floats: evaluated again at 30 digits, and where that does not decide, said so
+                slow = slow or sp.lambdify(z, [obj.expr, grad, hess], modules="mpmath")
+                f, g, h, known = _at_30_digits(slow, p, f, g, h)
+                if not known:
+                    undecided += 1
+                    continue
             if np.isfinite(f) and abs(f) <= 10:
-                worst_g = max(worst_g, float(np.linalg.norm(np.asarray(g, dtype=float))))
-                worst_h = max(worst_h, float(np.linalg.norm(np.asarray(h, dtype=float))))
+                worst_g = max(worst_g, float(np.linalg.norm(g)))
+                worst_h = max(worst_h, float(np.linalg.norm(h)))
     bounded = math.isfinite(worst_g) and math.isfinite(worst_h)
     failed |= not bounded
     sampled = len(region.objectives) - len(kinked | unbounded)
@@ -492,8 +506,35 @@ def objective_conditions(ctx: Context) -> Check:
         )
         if not bounded:
             broken.append(notes[-1])
-    status = Verdict.FAILED if failed else Verdict.WARNING if warn else Verdict.PASSED
-    return Check("objective_conditions", status, worst_g, None, "; ".join(notes), reason="; ".join(broken))
+    if undecided:
+        notes.append(f"could not decide f, ∇f or ∇²f at {undecided} of the sampled points (not finite, nor at 30 digits)")
+    status = Verdict.FAILED if failed else Verdict.INCONCLUSIVE if undecided else Verdict.WARNING if warn else Verdict.PASSED
+    return Check(
+        "objective_conditions",
+        status,
+        worst_g,
+        None,
+        "; ".join(notes),
+        reason="; ".join(broken) or (notes[-1] if undecided else ""),
+    )
+
+
+def _at_30_digits(fn, p: np.ndarray, f, g: np.ndarray, h: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, bool]:
+    """(f, ∇f, ∇²f, known) at ``p`` in mpmath: an infinite float value stays (a true pole) where mpmath
+    cannot evaluate it, a NaN is not known."""
+    try:
+        with mpmath.workdps(30):
+            vals = fn(*(mpmath.mpf(float(c)) for c in p))
+            flat = [vals[0], *np.asarray(vals[1], dtype=object).ravel(), *np.asarray(vals[2], dtype=object).ravel()]
+            if any(isinstance(v, mpmath.mpc) and abs(v.imag) > 1e-25 * max(1, abs(v.real)) for v in flat):
+                return math.nan, g, h, True  # no real value here (log of a negative number): not sampled
+            flat = [float(mpmath.re(v)) for v in flat]
+        f2, g2, h2 = flat[0], np.array(flat[1 : 1 + g.size]).reshape(g.shape), np.array(flat[1 + g.size :]).reshape(h.shape)
+    except (ZeroDivisionError, ValueError, TypeError, OverflowError):
+        nan = np.isnan(f) or np.any(np.isnan(g)) or np.any(np.isnan(h))
+        return float(f), g, h, not nan
+    known = not (math.isnan(f2) or np.any(np.isnan(g2)) or np.any(np.isnan(h2)))
+    return f2, g2, h2, known
 
 
 @check("potential_conditions")

@@ -99,7 +99,10 @@ class Report:
         note = f"<p><b>Note.</b> {html.escape(self.note)}</p>" if self.note else ""
         run = self.context.run
         standing = [f"<code>{html.escape(c.name)}</code>: {html.escape(c.detail)}" for c in self.checks if c.status == "warning"]
-        standing += [f"<code>{html.escape(str(w.kind))}</code> (the run judged): {html.escape(w.message)}" for w in (run.warnings if run else ())]
+        standing += [
+            f"<code>{html.escape(str(w.kind))}</code> (the run judged): {html.escape(w.message)}"
+            for w in getattr(run, "warnings", ())
+        ]
         warned = (
             "<ul class='warnings' style='color:#a60'>" + "".join(f"<li class='warning'>{w}</li>" for w in standing) + "</ul>"
             if standing

@@ -123,9 +123,7 @@ _NOTE = "note"
 _FILES = "files"
 
 
-def _receive(
-    recv, deadline: float, notes: list[str], forward: Callable[[str], None] | None, files: dict[str, str] | None = None
-):
+def _receive(recv, deadline: float, notes: list[str], forward: Callable[[str], None] | None, files: dict[str, str] | None = None):
     """The child's result, or None when the deadline passes first; progress notes go to ``notes``
     (and ``forward``), the files they name to ``files``."""
     while True:
