@@ -116,8 +116,8 @@ class Report:
             for title, png in report_figures(self.context, self.checks)
         )
         return (
-            f"<div class='swarmshape-report'><p><b>Verification of {html.escape(self.context.name)}: "
-            f"<span class='headline' style='color:{colour}'>{html.escape(self.headline)}</span>"
+            f"<div class='swarmshape-report'><p><b><span class='headline' style='color:{colour}'>"
+            f"Verification of {html.escape(self.context.name)}: {html.escape(self.headline)}</span>"
             f"{f', {len(standing)} warning' + ('s' if len(standing) != 1 else '') if standing else ''}</b></p>{note}{warned}<table><tr><th>check</th><th>status</th><th>value</th>"
             f"<th>tolerance</th><th>detail</th></tr>{''.join(rows)}</table>{plots}</div>"
         )
