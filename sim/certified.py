@@ -14,8 +14,8 @@ projection), so every term stays below V(0) for the whole run:
 The f_l bounds together confine every robot to E = ∩_l {f_l ≤ f̄_l}; how far E reaches
 outside the region is measured on rays and a grid (its spacing added, so it errs on the
 safe side; in the world's metres, times the largest s(t)), with no value of f_l read from
-an overflow and an undecided one counted in E (:func:`_distance_outside`).  The bounds need V non-increasing,
-which the derivation gives unless the region scales (fed forward: unless it shrinks during
+an overflow and an undecided one counted in E (:func:`_distance_outside`).  The bounds
+need V non-increasing, which the derivation gives unless the region scales (fed forward: unless it shrinks during
 the run), or rotates without its motion fed forward (moving_region_identity's left-over
 terms): then nothing is certified, and :class:`Certificate` says why.
 """
