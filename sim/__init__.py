@@ -9,7 +9,22 @@ from :func:`make_backend` (codegen's, with the simulator's multirate C compiled 
 """
 
 from .certified import Bound, Certificate
-from .diagnose import RunWarning, WarningKind, run_warnings
+from .diagnose import (
+    WARNING_CLASSES,
+    CertificateBrokenWarning,
+    CheckWarning,
+    EstimateDriftWarning,
+    ExplosiveStartWarning,
+    LyapunovIncreaseWarning,
+    NearCollisionWarning,
+    OutsideAtEndWarning,
+    OverCapacityWarning,
+    RunWarning,
+    SwarmshapeWarning,
+    WarningKind,
+    issue_warnings,
+    run_warnings,
+)
 from .neighbours import NeighbourList, min_pair_distance, pairs_within
 from .rhs import FlatRHS, SubsetRHS, closed_loop, make_backend
 from .simulate import (
@@ -29,11 +44,20 @@ from .state import StateLayout, Status
 
 __all__ = [
     "AUTO_MULTIRATE",
+    "WARNING_CLASSES",
     "Bound",
     "Certificate",
+    "CertificateBrokenWarning",
+    "CheckWarning",
+    "EstimateDriftWarning",
+    "ExplosiveStartWarning",
     "FieldError",
     "FlatRHS",
+    "LyapunovIncreaseWarning",
+    "NearCollisionWarning",
     "NeighbourList",
+    "OutsideAtEndWarning",
+    "OverCapacityWarning",
     "Result",
     "RunWarning",
     "Settings",
@@ -41,11 +65,13 @@ __all__ = [
     "StateLayout",
     "Status",
     "SubsetRHS",
+    "SwarmshapeWarning",
     "WarningKind",
     "alpha_values",
     "check_same_alpha",
     "closed_loop",
     "initial_state",
+    "issue_warnings",
     "make_backend",
     "min_pair_distance",
     "pairs_within",
