@@ -8,7 +8,9 @@ Switching conventions, identical in every backend: ``Max(0, f)`` is ``fmax(0, f)
 ``Heaviside(f, h0)`` is 1 for f > 0, h0 at f = 0 and 0 for f < 0 (the symbolic layer
 uses h0 = 0 for max(0, f_l) and max(0, g_ij); SymPy writes h0 = 1/2 for the derivative
 of a ``Max``/``Min`` inside an objective); ``sign(0)`` is 0 and ``Abs`` is ``fabs``;
-``Piecewise`` is a chain of ``if_else`` taken in order.  A ``DiracDelta`` is refused:
+``Piecewise`` is a chain of ``if_else`` taken in order.  A soft minimum or maximum
+(``LogSumExp(s, f_1, ..., f_n)``) is ``(M + log Σ exp(s f_i − M))/s`` with ``M = max s f_i``,
+written out node by node so the generated C holds the stable form.  A ``DiracDelta`` is refused:
 the symbolic layer has removed those of C¹ objectives (``symbolic.kinks``).
 """
 
@@ -20,6 +22,7 @@ from functools import reduce
 import casadi as ca
 import sympy as sp
 from swarmshape.symbolic.errors import SwarmshapeError
+from swarmshape.symbolic.smooth import LogSumExp
 
 
 class CodegenError(SwarmshapeError, ValueError):
@@ -102,6 +105,11 @@ class Translator:
             return reduce(ca.fmax, (self(a) for a in e.args))
         if func is sp.Min:
             return reduce(ca.fmin, (self(a) for a in e.args))
+        if func is LogSumExp:
+            s = float(e.args[0])
+            scaled = [s * self(a) for a in e.args[1:]]
+            m = reduce(ca.fmax, scaled)
+            return (m + ca.log(reduce(lambda a, b: a + b, (ca.exp(v - m) for v in scaled)))) / s
         if func is sp.Heaviside:
             arg = self(e.args[0])
             h0 = float(e.args[1]) if len(e.args) > 1 else 0.5

@@ -206,7 +206,7 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
                 break
             # continuous: no jump left, or one that shrinks towards the set (10 |x1|^1.5's by 10
             # per step was refused as "jumps by 0.00456": a trial's C¹ objective)
-            shrinks = all(b < a for a, b in itertools.pairwise(jumps)) and jumps[-1] < 0.85 * jumps[0]
+            shrinks = bool(jumps) and all(b < a for a, b in itertools.pairwise(jumps)) and jumps[-1] < 0.85 * jumps[0]
             if finite and (jumps[-1] < 1e-3 or shrinks):
                 continue
             with np.errstate(all="ignore"):
@@ -282,7 +282,13 @@ def check_smoothness(region: Region, *, strict: bool = True) -> None:
     RegionError
         When ``strict`` and a discontinuity lies where f ≥ 0 (where it reaches Δξ).
     """
+    from .minmax import minmax_kink
+
     for l, obj in enumerate(region.objectives):
+        # Min/Max/Abs kinks first, numerically: a nest's symbolic derivatives take minutes or fail
+        kink = minmax_kink(obj) if strict else None
+        if kink is not None:
+            raise RegionError(kink.message(f"objective[{l + 1}].expr", obj.label or "f"))
         for issue in smoothness_issues(obj):
             where = point_text(issue.point)
             expected = "an objective defined everywhere" if issue.edge else "continuous first partials (C¹)"

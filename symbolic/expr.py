@@ -17,6 +17,7 @@ from collections.abc import Mapping
 import sympy as sp
 
 from .errors import ExpressionError
+from .smooth import DEFAULT_SHARPNESS, smooth_max, smooth_min, stable_log_sum_exp
 
 MAX_LENGTH = 4000
 MAX_DEPTH = 60
@@ -46,9 +47,15 @@ FUNCTIONS: dict[str, object] = {
     "Max": sp.Max,
     "min": sp.Min,
     "max": sp.Max,
+    "union": smooth_min,
+    "smooth_min": smooth_min,
+    "smooth_max": smooth_max,
 }
+#: The functions that take the keyword ``sharpness`` (a positive number, DEFAULT_SHARPNESS if not given).
+SOFT = ("union", "smooth_min", "smooth_max")
 ARITY: dict[str, tuple[int, int | None]] = {name: (1, 1) for name in FUNCTIONS}
 ARITY.update({"atan2": (2, 2), "Min": (2, None), "Max": (2, None), "min": (2, None), "max": (2, None)})
+ARITY.update(dict.fromkeys(SOFT, (2, None)))
 CONSTANTS: dict[str, sp.Expr] = {"pi": sp.pi}
 
 _BINOPS = {
@@ -134,7 +141,7 @@ def parse_expression(
     if count > MAX_NODES:
         raise ExpressionError(f"{field}: expected at most {MAX_NODES} syntax nodes, got {count}")
     _refuse_misread_signs(tree, text.strip(), field)
-    result = _Builder(names, field, text.strip()).build(tree.body, 0)
+    result = stable_log_sum_exp(_Builder(names, field, text.strip()).build(tree.body, 0))
     if result.has(sp.I, sp.zoo, sp.nan, sp.oo, -sp.oo):
         raise ExpressionError(f"{field}: expected a real, finite expression, got {result}")
     return result
@@ -323,7 +330,13 @@ class _Builder:
         fname = node.func.id
         if fname not in FUNCTIONS:
             raise ExpressionError(f"{self.field}: unknown function {fname!r}; expected one of {', '.join(sorted(FUNCTIONS))}")
-        if node.keywords:
+        sharpness = None
+        if node.keywords and fname in SOFT:
+            extra = [k.arg for k in node.keywords if k.arg != "sharpness"]
+            if extra or len(node.keywords) > 1:
+                raise self.fail(node, f"the keyword argument {(extra or ['sharpness'])[0]!r}", f"; {fname} takes sharpness=c only")
+            sharpness = self.build(node.keywords[0].value, depth + 1)
+        elif node.keywords:
             raise self.fail(node, "a keyword argument")
         if any(isinstance(a, ast.Starred) for a in node.args):
             raise self.fail(node, "a starred argument")
@@ -332,6 +345,9 @@ class _Builder:
             want = f"{lo}" if lo == hi else f"at least {lo}"
             raise ExpressionError(f"{self.field}: {fname} takes {want} argument(s), got {len(node.args)}")
         args = [self.build(a, depth + 1) for a in node.args]
+        if fname in SOFT:
+            where = f"{self.field}: {fname}"
+            return FUNCTIONS[fname](*args, sharpness=DEFAULT_SHARPNESS if sharpness is None else sharpness, field=where)  # type: ignore[operator]
         return FUNCTIONS[fname](*args)  # type: ignore[operator]
 
 

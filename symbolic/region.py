@@ -3,8 +3,8 @@
 An :class:`Objective` is one inequality ``f_l(z) ≤ 0`` written in body coordinates
 ``x1..xn`` with its weight ``k_l`` of the potential (4) and its reference-point offset
 ``c_l`` (so ``x_ol = x_o + c_l``).  A :class:`Region` is the intersection of its
-objectives; ``a & b`` intersects two regions.  The built-in shapes are in
-:data:`SHAPES`.
+objectives; ``a & b`` intersects two regions and ``a | b`` is their smooth union
+(:func:`union`).  The built-in shapes are in :data:`SHAPES`.
 """
 
 from __future__ import annotations
@@ -16,8 +16,9 @@ from dataclasses import dataclass, field, replace
 import sympy as sp
 
 from . import potentials
-from .errors import RegionError, positive_number
+from .errors import ExpressionError, RegionError, positive_number
 from .expr import body_symbols
+from .smooth import DEFAULT_SHARPNESS, LogSumExp, smooth_max, smooth_min
 
 
 def exact(value: float | int | sp.Expr, field_name: str = "value") -> sp.Expr:
@@ -132,6 +133,9 @@ class Region:
 
     objectives: tuple[Objective, ...]
     name: str = "region"
+    #: What a reader of ``show`` should know about how the objectives approximate the shape
+    #: asked for (a polygon's measured distance between its zero set and its boundary).
+    notes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         objectives = tuple(self.objectives)
@@ -149,7 +153,13 @@ class Region:
     def __and__(self, other: Region) -> Region:
         if not isinstance(other, Region):
             return NotImplemented
-        return Region(self.objectives + other.objectives, name=f"{self.name} & {other.name}")
+        return Region(self.objectives + other.objectives, name=f"{self.name} & {other.name}", notes=self.notes + other.notes)
+
+    def __or__(self, other: Region) -> Region:
+        """The smooth union of two regions, sharpness :data:`~swarmshape.symbolic.smooth.DEFAULT_SHARPNESS` (:func:`union`)."""
+        if not isinstance(other, Region):
+            return NotImplemented
+        return union(self, other)
 
     def __len__(self) -> int:
         return len(self.objectives)
@@ -166,6 +176,56 @@ class Region:
         from .latex import region_latex
 
         return region_latex(self)
+
+
+def _one_objective(region: Region, sharpness: float) -> sp.Expr:
+    """The region as one f ≤ 0 in body coordinates: its objective, or the smooth maximum of its objectives (offsets applied)."""
+    z = region.objectives[0].symbols
+    exprs = [
+        o.expr.xreplace({zi: zi - exact(ci) for zi, ci in zip(z, o.offset) if ci != 0}) if any(o.offset) else o.expr
+        for o in region.objectives
+    ]
+    return exprs[0] if len(exprs) == 1 else smooth_max(*exprs, sharpness=sharpness, field="union.sharpness")
+
+
+def union(*regions: Region, sharpness: float = DEFAULT_SHARPNESS, name: str | None = None) -> Region:
+    """The smooth union of regions: one objective, the soft minimum of the regions' objectives.
+
+    ``f = smooth_min(F_1, ..., F_n; c) = −log(Σ exp(−c F_i))/c`` with F_i the region's
+    objective (a region of several objectives is first their soft maximum, a rounded
+    intersection).  ``min F_i − log(n)/c ≤ f ≤ min F_i``: the union grows by at most
+    log(n)/(c |∇f|) beyond the regions (and a rounded intersection shrinks by at most
+    log(m)/(c |∇f|)).  ``a | b`` is ``union(a, b)`` with c = 8 (gap log 2/8 = 0.087).
+
+    The union's weight k is the largest of the pieces' and its potential their common one.
+
+    Raises
+    ------
+    RegionError
+        For fewer than two regions, mixed dimensions, a sharpness that is not a positive
+        number or pieces with different potentials.
+    """
+    if len(regions) < 2 or not all(isinstance(r, Region) for r in regions):
+        raise RegionError(f"union: expected two or more regions, got {[type(r).__name__ for r in regions]}")
+    dims = {r.dimension for r in regions}
+    if len(dims) != 1:
+        raise RegionError(f"union: expected regions of one dimension, got {sorted(dims)}")
+    objectives = [o for r in regions for o in r.objectives]
+    pots = {sp.srepr(o.potential) if isinstance(o.potential, sp.Expr) else o.potential for o in objectives}
+    if len(pots) != 1:
+        raise RegionError(f"union: expected one potential for every piece, got {sorted(pots)}")
+    try:
+        c = _positive(sharpness, "union.sharpness")
+        f = smooth_min(*(_one_objective(r, c) for r in regions), sharpness=c, field="union.sharpness")
+    except ExpressionError as exc:
+        raise RegionError(str(exc)) from None
+    k = max(o.k for o in objectives)
+    label = name or " | ".join(r.name for r in regions)
+    obj = Objective(f, dims.pop(), k, (), label, objectives[0].potential)
+    gap = f.gap if isinstance(f, LogSumExp) else 0.0
+    note = f"smooth union (sharpness {c:g}): f lies within log(n)/c = {gap:.3g} below the min of the pieces' f"
+    notes = tuple(n for r in regions for n in r.notes) + (note,)
+    return Region((obj,), label, notes)
 
 
 def _sq(z: Sequence[sp.Expr]) -> sp.Expr:
@@ -245,12 +305,24 @@ def half_plane(normal: Sequence[float] = (1.0, 0.0), distance: float = 1.0, k: f
     return Region((Objective(lin - exact(distance, "half_plane.distance"), len(n), k, (), "half-plane"),), "half-plane")
 
 
-def polygon(vertices: Sequence[Sequence[float]], k: float = 1.0) -> Region:
-    """Convex polygon from its vertices: one half-plane objective per edge.
+def polygon(vertices: Sequence[Sequence[float]], k: float = 1.0, sharpness: float | None = None) -> Region:
+    """Simple polygon from its vertices, convex or not, in either orientation.
 
-    Vertices may be given in either orientation; the polygon must be convex and
-    non-degenerate.  Each edge is ``n_e·(Δx − v_e) ≤ 0`` with the outward unit normal
-    ``n_e``: no edge potential is radially unbounded on its own, their sum is.
+    A convex polygon is one half-plane objective per edge, ``n_e·(Δx − v_e) ≤ 0`` with the
+    outward unit normal ``n_e`` (no edge potential is radially unbounded on its own, their
+    sum is).  A non-convex one is one C^∞ objective: the polygon is cut into convex pieces
+    (a constrained Delaunay triangulation whose triangles are merged while they stay
+    convex), each piece the soft maximum of its edges' signed distances and the pieces
+    joined by their soft minimum, all of sharpness c (1/length; default 50/diameter).  The
+    zero set then lies within log(m)/c of each piece's boundary; the distance between the
+    zero set and the polygon's boundary is measured (Hausdorff, sampled) and stated in
+    ``show``'s summary (:attr:`Region.notes`).
+
+    Raises
+    ------
+    RegionError
+        For fewer than 3 vertices, repeated vertices, a polygon of zero area, or one whose
+        edges cross (naming the edges: edge i runs from vertex i to vertex i + 1).
     """
     pts = [_vector(v, 2, f"polygon.vertices[{i}]") for i, v in enumerate(vertices)]
     if len(pts) < 3:
@@ -265,7 +337,7 @@ def polygon(vertices: Sequence[Sequence[float]], k: float = 1.0) -> Region:
     elif all(c < 0 for c in crosses):
         orientation = -1.0
     else:
-        raise RegionError(f"polygon.vertices: expected a convex polygon without repeated or collinear vertices, got {pts}")
+        return _nonconvex_polygon(pts, _positive(k, "polygon.k"), sharpness)
     z = body_symbols(2)
     objectives = []
     for i in range(m):
@@ -277,6 +349,163 @@ def polygon(vertices: Sequence[Sequence[float]], k: float = 1.0) -> Region:
         f = exact(nx) * (z[0] - exact(ax)) + exact(ny) * (z[1] - exact(ay))
         objectives.append(Objective(sp.expand(f), 2, k, (), f"edge{i + 1}"))
     return Region(tuple(objectives), "polygon")
+
+
+#: A non-convex polygon's default sharpness times its diameter: the corner gap log 2/c is 1.4 % of it.
+POLYGON_SHARPNESS = 50.0
+
+
+def _edge_crossing(pts: list[tuple[float, float]]) -> str | None:
+    """The first pair of edges that meet other than at a shared end, as text, or None (an STRtree query)."""
+    import shapely
+
+    m = len(pts)
+    edges = shapely.linestrings([[pts[i], pts[(i + 1) % m]] for i in range(m)])
+    tree = shapely.STRtree(edges)
+    left, right = tree.query(edges, predicate="intersects")
+    for i, j in sorted(zip(left.tolist(), right.tolist())):
+        if j <= i:
+            continue
+        meet = shapely.intersection(edges[i], edges[j])
+        if (j - i) % m in (1, m - 1) and meet.geom_type == "Point":
+            continue  # neighbours meet at their shared vertex
+        where = meet.representative_point()
+        return (
+            f"edge {i + 1} (vertex {i + 1} to {(i + 1) % m + 1}) and edge {j + 1} (vertex {j + 1} to {(j + 1) % m + 1}) "
+            f"meet at [{where.x:.4g}, {where.y:.4g}]"
+        )
+    return None
+
+
+def _convex_pieces(pts: list[tuple[float, float]]) -> list[list[int]]:
+    """Counter-clockwise convex pieces (vertex indices) covering a simple counter-clockwise polygon.
+
+    Hertel–Mehlhorn: the triangles of a constrained Delaunay triangulation, two pieces
+    across a diagonal merged whenever the merged piece is still strictly convex (at most
+    4 times as many pieces as the fewest possible).
+    """
+    import shapely
+
+    index = {p: i for i, p in enumerate(pts)}
+    tris = shapely.constrained_delaunay_triangles(shapely.Polygon(pts))
+    pieces: list[list[int] | None] = []
+    for tri in shapely.get_parts(tris):
+        ring = [index[(float(x), float(y))] for x, y in list(tri.exterior.coords)[:-1]]
+        if _signed_area([pts[i] for i in ring]) < 0:
+            ring.reverse()
+        pieces.append(ring)
+
+    def convex(ring: list[int]) -> bool:
+        n = len(ring)
+        for a in range(n):
+            (ax, ay), (bx, by), (cx, cy) = (pts[ring[(a + d) % n]] for d in range(3))
+            if (bx - ax) * (cy - by) - (by - ay) * (cx - bx) <= 1e-12 * (1 + abs(ax) + abs(bx) + abs(cx)) ** 2:
+                return False
+        return True
+
+    merged = True
+    while merged:
+        merged = False
+        owner: dict[tuple[int, int], int] = {}
+        for pi, ring in enumerate(pieces):
+            if ring is None:
+                continue
+            for a, b in zip(ring, ring[1:] + ring[:1]):
+                q = owner.get((b, a))
+                if q is None:
+                    owner[(a, b)] = pi
+                    continue
+                other = pieces[q]
+                # ring holds a -> b, other holds b -> a: ring from b round to a, then other's inside of a -> b
+                ra, ob = ring.index(a), other.index(b)
+                walk = ring[ring.index(b) :] + ring[: ring.index(b)]
+                walk = walk[: walk.index(a) + 1]
+                back = other[other.index(a) :] + other[: other.index(a)]
+                candidate = walk + back[1 : back.index(b)]
+                del ra, ob
+                if convex(candidate):
+                    pieces[q], pieces[pi] = candidate, None
+                    merged = True
+                    break
+            if merged:
+                break
+    return [r for r in pieces if r is not None]
+
+
+def _signed_area(ring: Sequence[tuple[float, float]]) -> float:
+    return 0.5 * sum(ax * by - bx * ay for (ax, ay), (bx, by) in zip(ring, list(ring[1:]) + list(ring[:1])))
+
+
+def _nonconvex_polygon(pts: list[tuple[float, float]], k: float, sharpness: float | None) -> Region:
+    import shapely
+
+    if len(set(pts)) != len(pts):
+        twice = next(p for p in pts if pts.count(p) > 1)
+        at = [i + 1 for i, p in enumerate(pts) if p == twice]
+        raise RegionError(f"polygon.vertices: expected distinct vertices, got {list(twice)} as vertices {at}")
+    crossing = _edge_crossing(pts)
+    if crossing is not None:
+        raise RegionError(f"polygon.vertices: expected a simple polygon (edges that meet only at shared vertices), got {crossing}")
+    area = _signed_area(pts)
+    if abs(area) <= 1e-12:
+        raise RegionError(f"polygon.vertices: expected a polygon of non-zero area, got {pts}")
+    if area < 0:
+        pts = pts[::-1]
+    outline = shapely.Polygon(pts)
+    xs, ys = [p[0] for p in pts], [p[1] for p in pts]
+    diameter = math.hypot(max(xs) - min(xs), max(ys) - min(ys))
+    c = POLYGON_SHARPNESS / diameter if sharpness is None else _positive(sharpness, "polygon.sharpness")
+    z = body_symbols(2)
+    vx = [_decimal(p[0]) for p in pts]
+    vy = [_decimal(p[1]) for p in pts]
+    pieces = []
+    for ring in _convex_pieces(pts):
+        sides = []
+        for a, b in zip(ring, ring[1:] + ring[:1]):
+            ex, ey = pts[b][0] - pts[a][0], pts[b][1] - pts[a][1]
+            length = math.hypot(ex, ey)
+            nx, ny = _decimal(ey / length), _decimal(-ex / length)
+            sides.append(nx * (z[0] - vx[a]) + ny * (z[1] - vy[a]))
+        pieces.append(smooth_max(*sides, sharpness=c, field="polygon.sharpness"))
+    f = pieces[0] if len(pieces) == 1 else smooth_min(*pieces, sharpness=c, field="polygon.sharpness")
+    gap = zero_set_distance(f, outline)
+    note = (
+        f"polygon of {len(pts)} vertices as {len(pieces)} convex pieces, smooth union and rounded corners of sharpness {c:.3g}: "
+        f"its zero set lies within {gap:.3g} of the polygon's boundary (Hausdorff distance, sampled)"
+    )
+    return Region((Objective(f, 2, k, (), "polygon"),), "polygon", (note,))
+
+
+def _decimal(value: float) -> sp.Expr:
+    """A coordinate as a 15-digit Float: shown as 0.866025, not 866025/1000000 or a 16-digit rational."""
+    return sp.Float(float(f"{value:.15g}"), 15)
+
+
+def zero_set_distance(f: sp.Expr, outline: object, resolution: int = 500) -> float:
+    """Hausdorff distance between the zero set of f(x1, x2) and a shapely polygon's boundary.
+
+    The zero set is the 0-contour of f on a ``resolution``² grid over the polygon's box
+    widened by a fifth (contourpy), so the distance is sampled: within about the grid
+    spacing squared times the curvature of the true one.
+    """
+    import contourpy
+    import numpy as np
+    import shapely
+
+    x1, x2 = body_symbols(2)
+    fn = sp.lambdify((x1, x2), f, modules="numpy")
+    lo_x, lo_y, hi_x, hi_y = outline.bounds
+    pad = 0.2 * max(hi_x - lo_x, hi_y - lo_y)
+    gx = np.linspace(lo_x - pad, hi_x + pad, resolution)
+    gy = np.linspace(lo_y - pad, hi_y + pad, resolution)
+    X, Y = np.meshgrid(gx, gy)
+    with np.errstate(all="ignore"):
+        F = np.broadcast_to(np.asarray(fn(X, Y), dtype=float), X.shape)
+    lines = [ln for ln in contourpy.contour_generator(gx, gy, F).lines(0.0) if len(ln) >= 2]
+    if not lines:
+        return math.inf
+    zero = shapely.multilinestrings([shapely.linestrings(ln) for ln in lines])
+    return float(shapely.hausdorff_distance(zero, outline.exterior, densify=0.01))
 
 
 def triangle(circumradius: float = 1.5, k: float = 1.0) -> Region:
@@ -359,7 +588,7 @@ SHAPES: dict[str, Shape] = {
         _shape("ring", ring, 2, inner=0.8, outer=1.7, k=0.1),
         _shape("crescent", crescent, 2, outer=1.75, inner=1.1, shift=[-0.8, -0.8], k=0.1),
         _shape("half-plane", half_plane, 2, normal=[1.0, 0.0], distance=1.0, k=1.0),
-        _shape("polygon", polygon, 2, vertices=[[-1.0, -1.0], [1.0, -1.0], [0.0, 1.0]], k=1.0),
+        _shape("polygon", polygon, 2, vertices=[[-1.0, -1.0], [1.0, -1.0], [0.0, 1.0]], k=1.0, sharpness="auto"),
         _shape("triangle", triangle, 2, circumradius=1.5, k=1.0),
         _shape("square", square, 2, side=2.5, k=1.0),
         _shape("superellipse", superellipse, 2, a=1.5, b=1.5, p=4.0, k=1.0),
