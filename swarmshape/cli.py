@@ -18,10 +18,13 @@ from importlib import metadata
 from pathlib import Path
 from typing import NoReturn
 
+import sympy as sp
+
 from swarmshape import symbolic
 from swarmshape.sim.state import Status
 from swarmshape.symbolic import SwarmshapeError
-from swarmshape.symbolic.display import display_terms
+from swarmshape.symbolic.display import display_terms, readable
+from swarmshape.symbolic.smooth import gap_lines
 
 from .api import DEFAULT_BUDGET
 from .scenario import (
@@ -78,8 +81,10 @@ def _show(args: argparse.Namespace) -> int:
     lines = [f"Scenario {sc.name} ({sc.source}): {sc.description}".rstrip(": "), ""]
     lines.append(f"Region (dimension {sc.dimension}), body coordinates z_l = A(t)(x_i - x_o(t)) - c_l:")
     for l, obj in enumerate(sc.region.objectives):
-        lines.append(f"  f_{l + 1} [{obj.label}]: {obj.expr} <= 0   k_{l + 1} = {obj.k:g}, offset c_{l + 1} = {list(obj.offset)}")
+        shown = sp.sstr(readable(obj.expr), full_prec=False)
+        lines.append(f"  f_{l + 1} [{obj.label}]: {shown} <= 0   k_{l + 1} = {obj.k:g}, offset c_{l + 1} = {list(obj.offset)}")
     lines.append("  " + symbolic.geometry(sc.region).summary())
+    lines.extend(f"  {note}" for note in (*gap_lines([o.expr for o in sc.region.objectives]), *sc.region.notes))
     for l, (obj, P) in enumerate(zip(sc.region.objectives, ctrl.regional.objective_potentials)):
         lines.append(f"Region potential (4) of f_{l + 1}: {obj.potential_name}, P_{l + 1}(f) = {P} for f > 0 (0 for f <= 0)")
     pair = ctrl.pair

@@ -43,6 +43,7 @@ from swarmshape.symbolic import (
     parse_expression,
     robot_symbols,
 )
+from swarmshape.symbolic.display import readable
 from swarmshape.symbolic.expr import CONSTANTS, FUNCTIONS, TIME
 
 if TYPE_CHECKING:
@@ -302,7 +303,7 @@ def scenario_latex(sc: Scenario) -> str:
     objectives (2), path x_o(t), motion (33), model (1), swarm.  The derived terms are
     ``scenario.controller``'s (the egg's run to 21 kB)."""
     rows = [
-        (rf"f_{{{l + 1}}}(z)", rf"{sp.latex(o.expr)} \le 0 \quad (k_{{{l + 1}}} = {o.k:g})")
+        (rf"f_{{{l + 1}}}(z)", rf"{sp.latex(readable(o.expr), full_prec=False)} \le 0 \quad (k_{{{l + 1}}} = {o.k:g})")
         for l, o in enumerate(sc.region.objectives)
     ]
     rows.append((r"x_o(t)", sp.latex(sp.Matrix(sc.path.coordinates).T)))
@@ -969,6 +970,7 @@ _SHAPE_FN_NAMES = {"half-plane": "half_plane"}
 
 def _region(rd: _Reader, raw: dict[str, Any], n: int, constants: dict[str, sp.Expr]) -> Region:
     objectives: list[symbolic.Objective] = []
+    notes: list[str] = []
     regions = raw.get("region", [])
     regions = [regions] if isinstance(regions, dict) else regions
     if not isinstance(regions, list):
@@ -1005,6 +1007,7 @@ def _region(rd: _Reader, raw: dict[str, Any], n: int, constants: dict[str, sp.Ex
             k = reg.objectives[0].k
             reg = reg.with_potential(_region_potential(rd, entry["potential"], f"{key}.potential", k, constants))
         objectives.extend(reg.objectives)
+        notes.extend(reg.notes)
     objs = raw.get("objective", [])
     if not isinstance(objs, list):
         raise rd.fail("objective", "an array of tables [[objective]]", f"<{type(objs).__name__}>")
@@ -1025,7 +1028,7 @@ def _region(rd: _Reader, raw: dict[str, Any], n: int, constants: dict[str, sp.Ex
             raise ScenarioError(f"{rd.source}: {str(exc).replace('objective.', f'{key}.', 1)}") from None
     if not objectives:
         raise ScenarioError(f"{rd.source}: region: required key missing (expected [region] or at least one [[objective]])")
-    region = Region(tuple(objectives), name=str(raw.get("name", "region")))
+    region = Region(tuple(objectives), name=str(raw.get("name", "region")), notes=tuple(notes))
     try:
         symbolic.check_smoothness(region)
         symbolic.geometry(region)

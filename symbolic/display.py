@@ -18,6 +18,13 @@ _H = sp.Function("H")
 _LATEX_LETTERS = {"Δ": r"\Delta ", "ξ": r"\xi ", "θ": r"\theta "}
 
 
+def readable(expr: sp.Basic) -> sp.Basic:
+    """``expr`` for a reader: every rational of more than 6 digits as a 6-digit decimal
+    (a polygon's ``8660253861716607*x1/10000000000000000`` is ``0.866025*x1``); display only."""
+    long = {r: sp.Float(float(f"{float(r):.6g}")) for r in expr.atoms(sp.Rational) if r.q > 10**6 or abs(r.p) > 10**12}
+    return expr.xreplace(long) if long else expr
+
+
 def display_terms(ctrl: Controller, latex: bool = False, *, width: int | None = None) -> list[tuple[str, str]]:
     """(name, formatted term) for the objectives' values and every derived term.
 
@@ -62,7 +69,7 @@ def display_terms(ctrl: Controller, latex: bool = False, *, width: int | None = 
             text = text.replace(letter, command)
         return text
 
-    out = [(f"f_{l + 1} ({obj.label})", fmt(fv)) for l, (obj, fv) in enumerate(zip(ctrl.region.objectives, f_vals))]
+    out = [(f"f_{l + 1} ({obj.label})", fmt(readable(fv))) for l, (obj, fv) in enumerate(zip(ctrl.region.objectives, f_vals))]
     out.append(("P_G (4)", fmt(in_offsets(ctrl.regional.potential, to_offsets, f_vals, f_sym))))
     for name, _, definition in ctrl.layered.definitions:
         out.append((name, fmt(in_offsets(definition, to_offsets, f_vals, f_sym))))

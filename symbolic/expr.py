@@ -334,7 +334,9 @@ class _Builder:
         if node.keywords and fname in SOFT:
             extra = [k.arg for k in node.keywords if k.arg != "sharpness"]
             if extra or len(node.keywords) > 1:
-                raise self.fail(node, f"the keyword argument {(extra or ['sharpness'])[0]!r}", f"; {fname} takes sharpness=c only")
+                raise self.fail(
+                    node, f"the keyword argument {(extra or ['sharpness'])[0]!r}", f"; {fname} takes sharpness=c only"
+                )
             sharpness = self.build(node.keywords[0].value, depth + 1)
         elif node.keywords:
             raise self.fail(node, "a keyword argument")

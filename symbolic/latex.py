@@ -51,13 +51,17 @@ def objective_latex(obj) -> str:
     """``f(z) ≤ 0`` with its weight k and offset c (2), (4)."""
     offset = ", ".join(f"{c:g}" for c in obj.offset)
     label = rf"\text{{{obj.label}}}:\; " if obj.label else ""
-    return rf"$${label}f(z) = {sp.latex(obj.expr)} \le 0, \quad k = {obj.k:g}, \quad c = ({offset})$$"
+    from .display import readable
+
+    return rf"$${label}f(z) = {sp.latex(readable(obj.expr), full_prec=False)} \le 0, \quad k = {obj.k:g}, \quad c = ({offset})$$"
 
 
 def region_latex(region) -> str:
     """Every objective f_l(z) ≤ 0 of the region (2), with z_l = A(t)(x_i − x_o(t)) − c_l."""
+    from .display import readable
+
     rows = [
-        (f"f_{{{l + 1}}}(z)", rf"{sp.latex(o.expr)} \le 0 \quad (k_{{{l + 1}}} = {o.k:g})")
+        (f"f_{{{l + 1}}}(z)", rf"{sp.latex(readable(o.expr), full_prec=False)} \le 0 \quad (k_{{{l + 1}}} = {o.k:g})")
         for l, o in enumerate(region.objectives)
     ]
     return _aligned(rows)

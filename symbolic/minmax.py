@@ -73,7 +73,9 @@ class Kink(NamedTuple):
         node = _short(sp.sstr(self.node), 70)
         g1, g2 = (point_text(g) for g in self.sides)
         if isinstance(self.node, sp.Min):
-            remedy = "write union(a, b, ..., sharpness=c) (a C^inf soft minimum, within log(n)/c below Min) in place of Min(a, b, ...)"
+            remedy = (
+                "write union(a, b, ..., sharpness=c) (a C^inf soft minimum, within log(n)/c below Min) in place of Min(a, b, ...)"
+            )
         elif isinstance(self.node, sp.Max):
             remedy = "write smooth_max(a, b, ..., sharpness=c) (a C^inf soft maximum, within log(n)/c above Max) in place of Max(a, b, ...)"
         else:
@@ -103,6 +105,14 @@ def _ties(expr: sp.Expr) -> list[tuple[sp.Expr, sp.Expr, sp.Expr]]:
         elif isinstance(node, sp.Abs):
             out.append((node, node.args[0], -node.args[0]))
     return out
+
+
+def _jump(f: Callable[[np.ndarray], np.ndarray], p: np.ndarray, normal: np.ndarray, eps: float):
+    """The relative jump of ∇f between p ± eps·normal, and ∇f on either side."""
+    ga = _gradient(f, p + eps * normal, eps * 1e-2)
+    gb = _gradient(f, p - eps * normal, eps * 1e-2)
+    size = 1.0 + np.linalg.norm(ga, axis=1) + np.linalg.norm(gb, axis=1)
+    return np.linalg.norm(ga - gb, axis=1) / size, ga, gb
 
 
 def minmax_kink(obj: Objective, *, box: float = 3.0, samples: int = 256, seed: int = 0) -> Kink | None:
@@ -153,20 +163,13 @@ def minmax_kink(obj: Objective, *, box: float = 3.0, samples: int = 256, seed: i
         p, normal, fv = p[outside], normal[outside], fv[outside]
         if not len(p):
             continue
-
-        def jump(eps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-            ga = _gradient(f, p + eps * normal, eps * 1e-2)
-            gb = _gradient(f, p - eps * normal, eps * 1e-2)
-            size = 1.0 + np.linalg.norm(ga, axis=1) + np.linalg.norm(gb, axis=1)
-            return np.linalg.norm(ga - gb, axis=1) / size, ga, gb
-
-        far, _, _ = jump(1e-3)
-        near, ga, gb = jump(1e-5)
+        far, _, _ = _jump(f, p, normal, 1e-3)
+        near, _, _ = _jump(f, p, normal, 1e-5)
         kinked = np.isfinite(near) & np.isfinite(far) & (near > 1e-3) & (near > 0.5 * far)
         if not kinked.any():
             continue
         i = int(np.flatnonzero(kinked)[np.argmin(fv[kinked])])
         if best is None or fv[i] < best.value:
-            _, sa, sb = jump(1e-4)
+            _, sa, sb = _jump(f, p, normal, 1e-4)
             best = Kink(node, (a, b), p[i].copy(), float(fv[i]), (sa[i].copy(), sb[i].copy()))
     return best

@@ -18,7 +18,7 @@ import sympy as sp
 from . import potentials
 from .errors import ExpressionError, RegionError, positive_number
 from .expr import body_symbols
-from .smooth import DEFAULT_SHARPNESS, LogSumExp, smooth_max, smooth_min
+from .smooth import DEFAULT_SHARPNESS, smooth_max, smooth_min
 
 
 def exact(value: float | int | sp.Expr, field_name: str = "value") -> sp.Expr:
@@ -166,7 +166,7 @@ class Region:
 
     def with_potential(self, potential: str | sp.Expr) -> Region:
         """This region with every objective's potential replaced (see :class:`Objective`)."""
-        return Region(tuple(replace(o, potential=potential) for o in self.objectives), self.name)
+        return Region(tuple(replace(o, potential=potential) for o in self.objectives), self.name, self.notes)
 
     # ---------------------------------------------------------------------------
     # Built-in shapes
@@ -222,10 +222,7 @@ def union(*regions: Region, sharpness: float = DEFAULT_SHARPNESS, name: str | No
     k = max(o.k for o in objectives)
     label = name or " | ".join(r.name for r in regions)
     obj = Objective(f, dims.pop(), k, (), label, objectives[0].potential)
-    gap = f.gap if isinstance(f, LogSumExp) else 0.0
-    note = f"smooth union (sharpness {c:g}): f lies within log(n)/c = {gap:.3g} below the min of the pieces' f"
-    notes = tuple(n for r in regions for n in r.notes) + (note,)
-    return Region((obj,), label, notes)
+    return Region((obj,), label, tuple(n for r in regions for n in r.notes))
 
 
 def _sq(z: Sequence[sp.Expr]) -> sp.Expr:
@@ -417,12 +414,10 @@ def _convex_pieces(pts: list[tuple[float, float]]) -> list[list[int]]:
                     continue
                 other = pieces[q]
                 # ring holds a -> b, other holds b -> a: ring from b round to a, then other's inside of a -> b
-                ra, ob = ring.index(a), other.index(b)
                 walk = ring[ring.index(b) :] + ring[: ring.index(b)]
                 walk = walk[: walk.index(a) + 1]
                 back = other[other.index(a) :] + other[: other.index(a)]
                 candidate = walk + back[1 : back.index(b)]
-                del ra, ob
                 if convex(candidate):
                     pieces[q], pieces[pi] = candidate, None
                     merged = True
@@ -445,7 +440,9 @@ def _nonconvex_polygon(pts: list[tuple[float, float]], k: float, sharpness: floa
         raise RegionError(f"polygon.vertices: expected distinct vertices, got {list(twice)} as vertices {at}")
     crossing = _edge_crossing(pts)
     if crossing is not None:
-        raise RegionError(f"polygon.vertices: expected a simple polygon (edges that meet only at shared vertices), got {crossing}")
+        raise RegionError(
+            f"polygon.vertices: expected a simple polygon (edges that meet only at shared vertices), got {crossing}"
+        )
     area = _signed_area(pts)
     if abs(area) <= 1e-12:
         raise RegionError(f"polygon.vertices: expected a polygon of non-zero area, got {pts}")
@@ -477,8 +474,8 @@ def _nonconvex_polygon(pts: list[tuple[float, float]], k: float, sharpness: floa
 
 
 def _decimal(value: float) -> sp.Expr:
-    """A coordinate as a 15-digit Float: shown as 0.866025, not 866025/1000000 or a 16-digit rational."""
-    return sp.Float(float(f"{value:.15g}"), 15)
+    """A coordinate or normal's component as an exact rational (``show`` prints it rounded: :func:`~swarmshape.symbolic.display.readable`)."""
+    return exact(float(value))
 
 
 def zero_set_distance(f: sp.Expr, outline: object, resolution: int = 500) -> float:

@@ -217,3 +217,26 @@ def stable_log_sum_exp(expr: sp.Expr) -> sp.Expr:
         )
 
     return expr.replace(wanted, rewrite) if expr.has(sp.log) else expr
+
+
+def gap_lines(exprs: list[sp.Expr]) -> list[str]:
+    """One line per objective holding soft minima or maxima: how many, and their gaps log(n)/c."""
+    out = []
+    for l, expr in enumerate(exprs):
+        nodes = [e for e in sp.preorder_traversal(expr) if isinstance(e, LogSumExp)]
+        if not nodes:
+            continue
+        parts = []
+        for kind, bound, grows in (
+            ("smooth_min", "min - log(n)/c <= f <= min", "grows"),
+            ("smooth_max", "max <= f <= max + log(n)/c", "shrinks"),
+        ):
+            these = [e for e in nodes if (e.sharpness.is_negative if kind == "smooth_min" else e.sharpness.is_positive)]
+            if not these:
+                continue
+            gap = max(e.gap for e in these)
+            parts.append(
+                f"{len(these)} {kind} ({bound}; log(n)/c <= {gap:.3g}, so the set {grows} by at most {gap:.3g}/|grad f| there)"
+            )
+        out.append(f"f_{l + 1} holds " + " and ".join(parts))
+    return out
