@@ -71,7 +71,8 @@ class Kink(NamedTuple):
         else:
             set_text = f"{_short(sp.sstr(a), 50)} = {_short(sp.sstr(b), 50)}"
         node = _short(sp.sstr(self.node), 70)
-        g1, g2 = (point_text(g) for g in self.sides)
+        g1, g2 = (_gradient_text(g) for g in self.sides)
+        value = "0, on the boundary" if abs(self.value) < 1e-8 else f"{self.value:.3g}"
         if isinstance(self.node, sp.Min):
             remedy = (
                 "write union(a, b, ..., sharpness=c) (a C^inf soft minimum, within log(n)/c below Min) in place of Min(a, b, ...)"
@@ -83,9 +84,15 @@ class Kink(NamedTuple):
             remedy = f"write smooth_max({u}, -({u}), sharpness=c) or sqrt(({u})**2 + e**2) in place of Abs({u})"
         return (
             f"{field}: expected continuous first partials (C¹), but the gradient of {label} jumps across the kink of {node} "
-            f"where {set_text}, outside the region: at body point {point_text(self.point)} (f = {self.value:.3g}, the "
-            f"sampled point of the kink nearest the region) grad f = {g1} on one side and {g2} on the other; {remedy}"
+            f"where {set_text}, outside the region: at body point {point_text(self.point)} (f = {value}, the "
+            f"point of the kink nearest the region found) grad f = {g1} on one side and {g2} on the other; {remedy}"
         )
+
+
+def _gradient_text(g: np.ndarray) -> str:
+    """A gradient to 4 digits, its central differences' rounding (below 1e-6 of its largest part) as 0."""
+    scale = float(np.max(np.abs(g))) if np.all(np.isfinite(g)) else 1.0
+    return "[" + ", ".join(f"{(0.0 if abs(v) < 1e-6 * scale else v):.4g}" for v in g) + "]"
 
 
 def _short(text: str, limit: int) -> str:
@@ -113,6 +120,41 @@ def _jump(f: Callable[[np.ndarray], np.ndarray], p: np.ndarray, normal: np.ndarr
     gb = _gradient(f, p - eps * normal, eps * 1e-2)
     size = 1.0 + np.linalg.norm(ga, axis=1) + np.linalg.norm(gb, axis=1)
     return np.linalg.norm(ga - gb, axis=1) / size, ga, gb
+
+
+def _project(u: Callable[[np.ndarray], np.ndarray], q: np.ndarray) -> np.ndarray | None:
+    """q moved onto u = 0 by Newton's steps, or None if it does not get there."""
+    for _ in range(30):
+        uv = float(u(q[None])[0])
+        if abs(uv) < 1e-12:
+            return q
+        du = _gradient(u, q[None], 1e-7)[0]
+        nd = float(du @ du)
+        if not (np.isfinite(uv) and np.isfinite(nd) and nd > 1e-20):
+            return None
+        q = q - uv * du / nd
+    return q if abs(float(u(q[None])[0])) < 1e-9 else None
+
+
+def _nearer(f, u, p: np.ndarray, fp: float) -> tuple[np.ndarray, float]:
+    """A point of the set u = 0 near p where f is smaller but still >= 0 (steps down f along the set)."""
+    step = 0.1
+    for _ in range(60):
+        du = _gradient(u, p[None], 1e-7)[0]
+        nu = du / np.linalg.norm(du)
+        g = 0.5 * (_gradient(f, (p + 1e-6 * nu)[None], 1e-8)[0] + _gradient(f, (p - 1e-6 * nu)[None], 1e-8)[0])
+        t = g - (g @ nu) * nu
+        if not np.all(np.isfinite(t)) or np.linalg.norm(t) < 1e-12:
+            break
+        q = _project(u, p - step * t / np.linalg.norm(t))
+        fq = float(f(q[None])[0]) if q is not None else np.nan
+        if q is not None and np.isfinite(fq) and -1e-9 <= fq < fp:
+            p, fp, step = q, fq, step * 1.5
+        else:
+            step /= 2
+            if step < 1e-9:
+                break
+    return p, fp
 
 
 def minmax_kink(obj: Objective, *, box: float = 3.0, samples: int = 256, seed: int = 0) -> Kink | None:
@@ -169,7 +211,10 @@ def minmax_kink(obj: Objective, *, box: float = 3.0, samples: int = 256, seed: i
         if not kinked.any():
             continue
         i = int(np.flatnonzero(kinked)[np.argmin(fv[kinked])])
-        if best is None or fv[i] < best.value:
-            _, sa, sb = _jump(f, p, normal, 1e-4)
-            best = Kink(node, (a, b), p[i].copy(), float(fv[i]), (sa[i].copy(), sb[i].copy()))
+        q, fq = _nearer(f, u, p[i], float(fv[i]))
+        if best is None or fq < best.value:
+            dq = _gradient(u, q[None], 1e-7)[0]
+            nq = dq / np.linalg.norm(dq) if np.all(np.isfinite(dq)) and np.linalg.norm(dq) > 0 else normal[i]
+            _, sa, sb = _jump(f, q[None], nq[None], 1e-6)
+            best = Kink(node, (a, b), q, fq, (sa[0], sb[0]))
     return best

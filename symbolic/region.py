@@ -302,7 +302,7 @@ def half_plane(normal: Sequence[float] = (1.0, 0.0), distance: float = 1.0, k: f
     return Region((Objective(lin - exact(distance, "half_plane.distance"), len(n), k, (), "half-plane"),), "half-plane")
 
 
-def polygon(vertices: Sequence[Sequence[float]], k: float = 1.0, sharpness: float | None = None) -> Region:
+def polygon(vertices: Sequence[Sequence[float]], k: float = 1.0, sharpness: float | str | None = None) -> Region:
     """Simple polygon from its vertices, convex or not, in either orientation.
 
     A convex polygon is one half-plane objective per edge, ``n_e·(Δx − v_e) ≤ 0`` with the
@@ -310,7 +310,8 @@ def polygon(vertices: Sequence[Sequence[float]], k: float = 1.0, sharpness: floa
     sum is).  A non-convex one is one C^∞ objective: the polygon is cut into convex pieces
     (a constrained Delaunay triangulation whose triangles are merged while they stay
     convex), each piece the soft maximum of its edges' signed distances and the pieces
-    joined by their soft minimum, all of sharpness c (1/length; default 50/diameter).  The
+    joined by their soft minimum, all of sharpness c (1/length; None or ``"auto"``:
+    50/diameter, which rounds a right-angled corner by log 2/c·√2 = 2 % of it).  The
     zero set then lies within log(m)/c of each piece's boundary; the distance between the
     zero set and the polygon's boundary is measured (Hausdorff, sampled) and stated in
     ``show``'s summary (:attr:`Region.notes`).
@@ -431,7 +432,7 @@ def _signed_area(ring: Sequence[tuple[float, float]]) -> float:
     return 0.5 * sum(ax * by - bx * ay for (ax, ay), (bx, by) in zip(ring, list(ring[1:]) + list(ring[:1])))
 
 
-def _nonconvex_polygon(pts: list[tuple[float, float]], k: float, sharpness: float | None) -> Region:
+def _nonconvex_polygon(pts: list[tuple[float, float]], k: float, sharpness: float | str | None) -> Region:
     import shapely
 
     if len(set(pts)) != len(pts):
@@ -451,7 +452,7 @@ def _nonconvex_polygon(pts: list[tuple[float, float]], k: float, sharpness: floa
     outline = shapely.Polygon(pts)
     xs, ys = [p[0] for p in pts], [p[1] for p in pts]
     diameter = math.hypot(max(xs) - min(xs), max(ys) - min(ys))
-    c = POLYGON_SHARPNESS / diameter if sharpness is None else _positive(sharpness, "polygon.sharpness")
+    c = POLYGON_SHARPNESS / diameter if sharpness in (None, "auto") else _positive(sharpness, "polygon.sharpness")
     z = body_symbols(2)
     vx = [_decimal(p[0]) for p in pts]
     vy = [_decimal(p[1]) for p in pts]
