@@ -10,7 +10,8 @@ uses h0 = 0 for max(0, f_l) and max(0, g_ij); SymPy writes h0 = 1/2 for the deri
 of a ``Max``/``Min`` inside an objective); ``sign(0)`` is 0 and ``Abs`` is ``fabs``;
 ``Piecewise`` is a chain of ``if_else`` taken in order.  A soft minimum or maximum
 (``LogSumExp(s, f_1, ..., f_n)``) is ``(M + log Σ exp(s f_i − M))/s`` with ``M = max s f_i``,
-written out node by node so the generated C holds the stable form.  A ``DiracDelta`` is refused:
+written out node by node so the generated C holds the stable form; its derivative's softmax
+weight ``SoftWeight(k, s, f)`` is ``exp(s f_k − M)/Σ exp(s f_i − M)``.  A ``DiracDelta`` is refused:
 the symbolic layer has removed those of C¹ objectives (``symbolic.kinks``).
 """
 
@@ -22,7 +23,7 @@ from functools import reduce
 import casadi as ca
 import sympy as sp
 from swarmshape.symbolic.errors import SwarmshapeError
-from swarmshape.symbolic.smooth import LogSumExp
+from swarmshape.symbolic.smooth import LogSumExp, SoftWeight
 
 
 class CodegenError(SwarmshapeError, ValueError):
@@ -110,6 +111,12 @@ class Translator:
             scaled = [s * self(a) for a in e.args[1:]]
             m = reduce(ca.fmax, scaled)
             return (m + ca.log(reduce(lambda a, b: a + b, (ca.exp(v - m) for v in scaled)))) / s
+        if func is SoftWeight:
+            k, s = int(e.args[0]), float(e.args[1])
+            scaled = [s * self(a) for a in e.args[2:]]
+            m = reduce(ca.fmax, scaled)
+            shifted = [ca.exp(v - m) for v in scaled]
+            return shifted[k] / reduce(lambda a, b: a + b, shifted)
         if func is sp.Heaviside:
             arg = self(e.args[0])
             h0 = float(e.args[1]) if len(e.args) > 1 else 0.5

@@ -16,9 +16,9 @@ Both are one SymPy function, :class:`LogSumExp` ``(s, f_1, ..., f_n) = log(Σ ex
 ``M/s + log(Σ exp(s f_i − M))/s`` with ``M = max_i s f_i`` on every backend, so no
 ``exp`` of a large positive number is ever taken: NumPy (``lambdify``), mpmath, CasADi
 and the C it generates (:mod:`swarmshape.codegen.translate`).  Its derivative
-∂/∂f_i = exp(s (f_i − LogSumExp)) is the softmax weight, an ``exp`` of a number ≤ 0
-(LogSumExp ≥ max f_i for s > 0, ≤ min f_i for s < 0), and so are all the higher
-derivatives SymPy takes from it.
+∂/∂f_i = exp(s (f_i − LogSumExp)) is the softmax weight (:class:`SoftWeight`), evaluated as
+exp(s f_i − M)/Σ exp(s f_j − M): every ``exp`` is of a number ≤ 0, and so are those of
+all the higher derivatives SymPy takes from it.
 """
 
 from __future__ import annotations
@@ -37,6 +37,14 @@ DEFAULT_SHARPNESS = 8.0
 
 def _stable(s: float, values: list) -> object:
     """log(Σ exp(s v_i))/s for numbers or NumPy arrays, with the largest s v_i factored out."""
+    if all(isinstance(v, float) for v in values):  # one point: the sampled checks call it per point
+        scaled = [s * v for v in values]
+        if any(math.isnan(v) for v in scaled):
+            return math.nan
+        m = max(scaled)
+        if not math.isfinite(m):
+            return m / s
+        return (m + math.log(math.fsum(math.exp(v - m) for v in scaled))) / s
     if any(isinstance(v, (mpmath.mpf, mpmath.mpc)) for v in values):
         scaled = [s * v for v in values]
         m = max(scaled)
@@ -92,8 +100,7 @@ class LogSumExp(sp.Function):
     def fdiff(self, argindex: int = 1) -> sp.Expr:
         if argindex == 1:  # the sharpness is a number (eval refuses a symbol)
             raise ArgumentIndexError(self, argindex)
-        s = self.sharpness
-        return sp.exp(s * (self.args[argindex - 1] - self))
+        return SoftWeight(sp.Integer(argindex - 2), *self.args)
 
     def _eval_evalf(self, prec: int) -> sp.Expr | None:
         vals = [a.evalf(prec) for a in self.args]
@@ -122,6 +129,71 @@ class LogSumExp(sp.Function):
     # "mpmath") evaluates the stable form, and the printed call stays one call (no argument
     # text repeated, however deep the nesting).
     _imp_ = staticmethod(lambda s, *values: _stable(s, list(values)))
+
+
+def _weights(s: float, values: list) -> list:
+    """The softmax weights exp(s v_k − M)/Σ exp(s v_j − M), M = max s v_j, for numbers, mpmath numbers or arrays."""
+    if any(isinstance(v, (mpmath.mpf, mpmath.mpc)) for v in values):
+        scaled = [s * v for v in values]
+        m = max(scaled)
+        e = [mpmath.exp(v - m) for v in scaled]
+        total = mpmath.fsum(e)
+        return [x / total for x in e]
+    arrays = np.broadcast_arrays(*[np.asarray(v, dtype=float) for v in values])
+    scaled = s * np.stack(arrays)
+    with np.errstate(all="ignore"):
+        e = np.exp(scaled - np.max(scaled, axis=0))
+        w = e / np.sum(e, axis=0)
+    return [x if x.ndim else float(x) for x in w]
+
+
+class SoftWeight(sp.Function):
+    """``SoftWeight(k, s, f_1, ..., f_n)`` = exp(s (f_k − LogSumExp(s, f))): ∂LogSumExp/∂f_k, the k-th softmax weight (from 0).
+
+    Its own derivative is written without cancellation: ∂w_k/∂f_k = s w_k Σ_{j≠k} w_j (not
+    s w_k (1 − w_k)) and ∂w_k/∂f_j = −s w_k w_j, so each term of a Hessian carries the
+    product of two different weights, small wherever one piece dominates: the Hessian is
+    exact to rounding relative to itself (s w_k (∇f_k − Σ w_j ∇f_j) lost 1e-9 of a p = 6
+    superellipse's far-out Hessian, |∇f| ~ 1e5, to cancellation).
+    """
+
+    is_real = True
+
+    @classmethod
+    def eval(cls, k: sp.Expr, s: sp.Expr, *args: sp.Expr) -> sp.Expr | None:
+        if len(args) == 1:
+            return sp.Integer(1)
+        if all(a.is_number for a in args):
+            return sp.exp(s * (args[int(k)] - LogSumExp(s, *args)))
+        return None
+
+    def fdiff(self, argindex: int = 1) -> sp.Expr:
+        if argindex <= 2:  # the index and the sharpness are numbers
+            raise ArgumentIndexError(self, argindex)
+        k, s, fs = int(self.args[0]), self.args[1], self.args[2:]
+        j = argindex - 3
+        w = [SoftWeight(sp.Integer(i), s, *fs) for i in range(len(fs))]
+        if j == k:
+            return sp.Add(*(s * w[k] * w[i] for i in range(len(fs)) if i != k))
+        return -s * w[k] * w[j]
+
+    def _eval_evalf(self, prec: int) -> sp.Expr | None:
+        vals = [a.evalf(prec) for a in self.args[1:]]
+        if not all(v.is_Number for v in vals):
+            return None
+        with mpmath.workprec(prec):
+            ws = _weights(mpmath.mpf(vals[0]._to_mpmath(prec)), [mpmath.mpf(v._to_mpmath(prec)) for v in vals[1:]])
+        return sp.Float(ws[int(self.args[0])], precision=prec)
+
+    def _sympystr(self, printer) -> str:
+        inner = ", ".join(printer._print(a) for a in self.args[2:])
+        return f"softmax_weight({printer._print(self.args[0])}, {inner}, sharpness={printer._print(self.args[1])})"
+
+    def _latex(self, printer) -> str:
+        inner = ", ".join(printer._print(a) for a in self.args[2:])
+        return rf"w_{{{printer._print(self.args[0])}}}\left({inner}\right)"
+
+    _imp_ = staticmethod(lambda k, s, *values: _weights(s, list(values))[int(k)])
 
 
 def _sharpness(value: object, field: str) -> sp.Expr:

@@ -228,7 +228,7 @@ def test_smooth_unions_load_simulate_on_every_backend_and_verify(tmp_path, name)
     for backend in cg.BACKENDS if name in ("three-shapes", "L-polygon") else ("compiled",):
         result = sc.with_overrides(set={"simulation.backend": backend}).simulate()
         assert result.status == "ok", (backend, result.status)
-    report = sc.verify(only=IDENTITIES, states=40)
+    report = sc.verify(only=IDENTITIES, states=40, symbolic_robots=[2], budget=None)
     assert {c.name: c.status for c in report.checks} == dict.fromkeys(IDENTITIES, "passed")
 
 
