@@ -49,7 +49,9 @@ from .region import (
     square,
     superellipse,
     triangle,
+    union,
 )
+from .smooth import smooth_max, smooth_min
 
 __all__ = [
     "MODELS",
@@ -99,8 +101,11 @@ __all__ = [
     "ring",
     "robot_symbols",
     "shell",
+    "smooth_max",
+    "smooth_min",
     "square",
     "superellipse",
     "time_kinks",
     "triangle",
+    "union",
 ]
