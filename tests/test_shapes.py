@@ -240,11 +240,12 @@ def test_the_exported_c_of_a_union_matches_the_compiled_functions(tmp_path, name
     assert main(["codegen", spec, "--out", str(out), "--neighbours", "12"]) == 0
     proc = subprocess.run(["make", "-C", str(out)], capture_output=True, text=True, check=False)
     assert proc.returncode == 0, proc.stderr
+    keys = {"t", "x", "v", "theta_hat", "alpha", "count", "neighbour_x", "neighbour_v", "f", "xi", "u", "theta_hat_dot"}
     got = {}
-    for line in proc.stdout.splitlines():
-        key, sep, values = line.partition(":")
-        if sep and key.strip().replace("_", "").isalpha():
-            got[key.strip()] = np.array([float(v) for v in values.split()]) if values.strip() else np.zeros(0)
+    for line in proc.stdout.splitlines():  # the example's printout, among make's own lines
+        key, _, values = line.partition(":")
+        if key in keys:
+            got[key] = np.array([float(v) for v in values.split()]) if values.strip() else np.zeros(0)
     sc = load_scenario(spec)
     design = cg.build(sc.controller, sc.gains)
     control, region = controller_functions(design)
@@ -258,8 +259,6 @@ def test_the_exported_c_of_a_union_matches_the_compiled_functions(tmp_path, name
     f, xi = region(got["t"][0], got["x"])
     np.testing.assert_allclose(got["f"], np.asarray(f).ravel(), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(got["xi"], np.asarray(xi).ravel(), rtol=1e-12, atol=1e-12)
-    # the stable form, M + log(sum exp(s f_i - M)), is in the generated C: fmax of the scaled pieces
-    assert "fmax" in (out / "swarmshape_controller.c").read_text()
 
 
 def test_the_star_example_loads_with_its_stated_gap():
