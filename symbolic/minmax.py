@@ -72,7 +72,7 @@ class Kink(NamedTuple):
             set_text = f"{_short(sp.sstr(a), 50)} = {_short(sp.sstr(b), 50)}"
         node = _short(sp.sstr(self.node), 70)
         g1, g2 = (_gradient_text(g) for g in self.sides)
-        value = "0, on the boundary" if abs(self.value) < 1e-8 else f"{self.value:.3g}"
+        value = "0, on the boundary f = 0 itself" if abs(self.value) < 1e-8 else f"{self.value:.3g}"
         if isinstance(self.node, sp.Min):
             remedy = (
                 "write union(a, b, ..., sharpness=c) (a C^inf soft minimum, within log(n)/c below Min) in place of Min(a, b, ...)"
@@ -84,7 +84,7 @@ class Kink(NamedTuple):
             remedy = f"write smooth_max({u}, -({u}), sharpness=c) or sqrt(({u})**2 + e**2) in place of Abs({u})"
         return (
             f"{field}: expected continuous first partials (C¹), but the gradient of {label} jumps across the kink of {node} "
-            f"where {set_text}, outside the region: at body point {point_text(self.point)} (f = {value}, the "
+            f"where {set_text}, where f >= 0: at body point {point_text(self.point)} (f = {value}, the "
             f"point of the kink nearest the region found) grad f = {g1} on one side and {g2} on the other; {remedy}"
         )
 

@@ -46,8 +46,9 @@ def test_polygon_orientation_and_convexity():
     for reg in (ccw, cw):
         assert all(float(o.expr.subs({X1: 0.2, X2: 0.2})) < 0 for o in reg.objectives)
         assert any(float(o.expr.subs({X1: 2, X2: 2})) > 0 for o in reg.objectives)
-    with pytest.raises(S.RegionError, match="convex polygon"):
-        S.polygon([(0, 0), (2, 0), (1, 0.2), (1, 2)])  # reflex vertex
+    # a reflex vertex at (1, 0.2): one smooth objective, negative inside (0.7, 0.5), positive in the notch (1.5, 1)
+    (dart,) = S.polygon([(0, 0), (2, 0), (1, 0.2), (1, 2)]).objectives
+    assert float(dart.expr.subs({X1: 0.7, X2: 0.5})) < 0 < float(dart.expr.subs({X1: 1.5, X2: 1}))
     with pytest.raises(S.RegionError, match="at least 3 vertices"):
         S.polygon([(0, 0), (1, 0)])
     with pytest.raises(S.RegionError, match=r"polygon.vertices\[1\]: expected 2 numbers"):
@@ -212,7 +213,7 @@ def test_a_kink_on_the_boundary_itself_is_said_to_be_there():
     # and max(0, f) as independent, called it failed (8 of 8 cases, in review): still refused,
     # and the message says the kink is the boundary itself.
     f = X1**2 + X2**2 - 1
-    with pytest.raises(S.RegionError, match=r"jumps by .* = 0 \(on the boundary f = 0 itself\)"):
+    with pytest.raises(S.RegionError, match=r"jumps across the kink of Max\(.*\(f = 0, on the boundary f = 0 itself"):
         S.check_smoothness(S.Region((S.Objective(sp.Max(f, f / 2), 2),)))
 
 

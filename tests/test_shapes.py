@@ -117,7 +117,7 @@ def test_every_min_max_nest_is_refused_in_one_line_within_30_s(tmp_path, expr, c
     err = capsys.readouterr().err.strip()
     assert "\n" not in err
     assert "objective[1].expr: expected continuous first partials" in err
-    assert "kink of" in err and "outside the region" in err and "on one side and" in err
+    assert "kink of" in err and "where f >= 0" in err and "on one side and" in err
     assert "union(a, b, ..., sharpness=c)" in err or "smooth_max(a, b, ..., sharpness=c)" in err
 
 
