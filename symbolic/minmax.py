@@ -6,7 +6,8 @@ Section 2.  Here each tie set ``a_i − a_j = 0`` of every Min/Max (and ``u = �
 ``|u|``) is sampled by Newton steps from random points, and the gradient of f itself is
 compared on both sides by central differences of f evaluated with NumPy (no symbolic
 derivative of the nest: SymPy's Piecewise derivatives of deep nests take minutes and
-fail to print).  A jump that keeps its size from 1e-3 to 1e-6 off the set is a kink.
+fail to print).  A jump that keeps its size (shrinks by less than 15 %) from 1e-3 to 1e-6
+off the set is a kink, as :func:`~swarmshape.symbolic.checks.smoothness_issues` judges it.
 """
 
 from __future__ import annotations
@@ -84,7 +85,7 @@ class Kink(NamedTuple):
             remedy = f"write smooth_max({u}, -({u}), sharpness=c) or sqrt(({u})**2 + e**2) in place of Abs({u})"
         return (
             f"{field}: expected continuous first partials (C¹), but the gradient of {label} jumps across the kink of {node} "
-            f"where {set_text}, where f >= 0: at body point {point_text(self.point)} (f = {value}, the "
+            f"on {set_text}, where f >= 0: at body point {point_text(self.point)} (f = {value}, the "
             f"point of the kink nearest the region found) grad f = {g1} on one side and {g2} on the other; {remedy}"
         )
 
@@ -206,8 +207,9 @@ def minmax_kink(obj: Objective, *, box: float = 3.0, samples: int = 256, seed: i
         if not len(p):
             continue
         far, _, _ = _jump(f, p, normal, 1e-3)
-        near, _, _ = _jump(f, p, normal, 1e-5)
-        kinked = np.isfinite(near) & np.isfinite(far) & (near > 1e-3) & (near > 0.5 * far)
+        near, _, _ = _jump(f, p, normal, 1e-6)
+        # as smoothness_issues: a jump that shrinks by 15 % over three decades is continuous (|x1|^1.1)
+        kinked = np.isfinite(near) & np.isfinite(far) & (near > 1e-3) & (near >= 0.85 * far)
         if not kinked.any():
             continue
         i = int(np.flatnonzero(kinked)[np.argmin(fv[kinked])])
