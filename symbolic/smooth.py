@@ -133,6 +133,14 @@ class LogSumExp(sp.Function):
 
 def _weights(s: float, values: list) -> list:
     """The softmax weights exp(s v_k − M)/Σ exp(s v_j − M), M = max s v_j, for numbers, mpmath numbers or arrays."""
+    if all(isinstance(v, float) for v in values):  # one point, as _stable
+        scaled = [s * v for v in values]
+        m = max(scaled)
+        if not math.isfinite(m) or any(math.isnan(v) for v in scaled):
+            return [math.nan] * len(values)
+        e = [math.exp(v - m) for v in scaled]
+        total = math.fsum(e)
+        return [x / total for x in e]
     if any(isinstance(v, (mpmath.mpf, mpmath.mpc)) for v in values):
         scaled = [s * v for v in values]
         m = max(scaled)
