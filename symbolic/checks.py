@@ -314,7 +314,13 @@ def check_smoothness(region: Region, *, strict: bool = True) -> None:
     RegionError
         When ``strict`` and a discontinuity lies where f ≥ 0 (where it reaches Δξ).
     """
+    from .minmax import minmax_kink
+
     for l, obj in enumerate(region.objectives):
+        # Min/Max/Abs kinks first, numerically: a nest's symbolic derivatives take minutes or fail
+        kink = minmax_kink(obj) if strict else None
+        if kink is not None:
+            raise RegionError(kink.message(f"objective[{l + 1}].expr", obj.label or "f"))
         for issue in smoothness_issues(obj):
             where = point_text(issue.point)
             expected = "an objective defined everywhere" if issue.edge else "continuous first partials (C¹)"
