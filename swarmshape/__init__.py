@@ -1,6 +1,6 @@
 """swarmshape: design, verify and simulate region-based shape controllers for swarms.
 
-One namespace, layered one way (see the README's Architecture section)::
+One namespace, layered one way (docs/architecture.md)::
 
     swarmshape.symbolic  ->  swarmshape.codegen  ->  swarmshape.sim  ->  swarmshape.verify
     (design, derive)         (CasADi, C)             (integrate)          (checks, reports)

@@ -1,93 +1,46 @@
 """What a :class:`~swarmshape.scenario.Scenario` does: simulate, verify, export.
 
-The methods :meth:`Scenario.simulate`, :meth:`Scenario.verify` and :meth:`Scenario.codegen`
+The methods :meth:`Scenario.simulate <swarmshape.scenario.Scenario.simulate>`,
+:meth:`~swarmshape.scenario.Scenario.verify` and :meth:`~swarmshape.scenario.Scenario.codegen`
 call these, and so does the ``swarmshape`` command (its ``simulate``, ``verify`` and
 ``codegen`` are shells over exactly these calls), so Python and the command line run the
-same code.  Overrides are the command's: ``robots``, ``duration``, ``seed``, ``initial``
-and ``set`` (``{"controller.alpha": 50}`` or ``["controller.alpha=50"]``).
+same code.  The scenario is taken as it is (:class:`ScenarioLike`, what these calls use of
+it): this module imports no scenario code, and :mod:`swarmshape.scenario` imports it.
 """
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from swarmshape import sim
+from swarmshape.symbolic import Controller, Gains
 
 if TYPE_CHECKING:  # the verifier is imported by verify() only
     from swarmshape.verify.outcome import Report
 
-from .scenario import (
-    SHORTHANDS,
-    Scenario,
-    ScenarioError,
-    build_scenario,
-    command_line_error,
-    distinct_assignments,
-    one_value,
-    parse_assignment,
-    parse_scenario,
-    set_key,
-)
+from .reading import ScenarioError
 
 
-def _assignments(assignments: Mapping[str, Any] | Sequence[str]) -> list[tuple[str, Any]]:
-    if isinstance(assignments, Mapping):
-        return list(assignments.items())
-    if isinstance(assignments, str):
-        assignments = [assignments]
-    return [parse_assignment(a) for a in assignments]
+class ScenarioLike(Protocol):
+    """What :func:`simulate`, :func:`verify` and :func:`export` use of a :class:`~swarmshape.scenario.Scenario`."""
+
+    name: str
+    raw: Mapping[str, Any]
+    gains: Gains
+
+    @property
+    def controller(self) -> Controller: ...
+
+    def setup(self) -> sim.Setup: ...
+
+    def with_overrides(self, **overrides: Any) -> ScenarioLike: ...
 
 
-def with_overrides(
-    sc: Scenario,
-    *,
-    robots: int | None = None,
-    duration: float | None = None,
-    seed: int | None = None,
-    initial: str | np.ndarray | None = None,
-    assignments: Mapping[str, Any] | Sequence[str] = (),
-) -> Scenario:
-    """``sc`` with the command's overrides (``--set`` first, then the shorthands), validated again.
-
-    Raises
-    ------
-    ScenarioError
-        Naming the key of a malformed override, or of a shorthand that ``assignments``
-        sets to another value (``robots=7`` with ``{"robots.count": 3}``), as the CLI.
-    """
-    pairs = _assignments(assignments)
-    assigned = [(key, value, f"set {key}={value!r}") for key, value in pairs]
-    distinct_assignments(assigned)
-    if isinstance(duration, int):
-        duration = float(duration)
-    if initial is not None:
-        initial = initial.tolist() if isinstance(initial, np.ndarray) else str(Path(initial).resolve())
-    given = {"robots": robots, "duration": duration, "seed": seed, "initial": initial}
-    for name, key in SHORTHANDS.items():
-        if (value := given[name]) is not None:  # as the CLI: a shorthand must not silently win over set=
-            one_value(assigned, key, value, f"{name}={value!r}")
-            pairs.append((key, value))
-    if not pairs:
-        return sc
-    raw = copy.deepcopy(dict(sc.raw))
-    for key, value in pairs:
-        set_key(raw, key, value)
-    try:
-        if sc.built:
-            box = {name: (lo, hi) for name, lo, hi in sc.bounds}
-            return build_scenario(raw, sc.region, sc.path, sc.motion, sc.model, sc.pair_potential, box)
-        return parse_scenario(raw, source=sc.source, base_dir=sc.base_dir)
-    except ScenarioError as exc:  # sc itself was accepted: the overrides are why, said as the CLI says it
-        said = [f"{key}={value!r}" for key, value in pairs]
-        raise command_line_error(exc, sc.source, said, lambda: sc, python=True) from None
-
-
-def simulate(sc: Scenario, progress: Callable[[float], None] | None = None) -> sim.Result:
+def simulate(sc: ScenarioLike, progress: Callable[[float], None] | None = None) -> sim.Result:
     """Simulate ``sc`` (:func:`sim.simulate` of ``sc.setup()``); the result records the scenario's table."""
     result = sim.simulate(sc.setup(), progress=progress)
     result.scenario_table = dict(sc.raw)
@@ -95,14 +48,14 @@ def simulate(sc: Scenario, progress: Callable[[float], None] | None = None) -> s
 
 
 #: ``verify``'s time per check (``--budget``, ``budget=``), s.  The slowest check of a shipped or
-#: README design, the symbolic identity of the rotating egg at N = 2 and 3, takes 66 s on a loaded
+#: example design, the symbolic identity of the rotating egg at N = 2 and 3, takes 66 s on a loaded
 #: machine, and the other checks together 10–40 s: every one verifies in under 80 s
 #: (benchmarks/bench_verify_all.py).
 DEFAULT_BUDGET = 90.0
 
 
 def verify(
-    sc: Scenario,
+    sc: ScenarioLike,
     *,
     states: int = 200,
     only: Sequence[str] | None = None,
@@ -138,7 +91,7 @@ def verify(
     return vf.Report(context=ctx, checks=checks)
 
 
-def export(sc: Scenario, out_dir: Path, neighbours: int = 12, prefix: str = "swarmshape") -> list[Path]:
+def export(sc: ScenarioLike, out_dir: Path, neighbours: int = 12, prefix: str = "swarmshape") -> list[Path]:
     """Write the C99 controller of ``sc`` for one robot, its example and build files into ``out_dir``
     (every exported symbol and macro named after ``prefix``)."""
     from swarmshape import codegen

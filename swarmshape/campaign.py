@@ -42,13 +42,51 @@ from swarmshape.sim.state import Status
 from swarmshape.symbolic import SwarmshapeError
 from swarmshape.symbolic.files import atomic_write, finite_or_none, write_set
 
+from .campaign_summary import (
+    KEY_METRICS,
+    METRIC_UNITS,
+    SAME_METRIC,
+    success,
+    summarise,
+    summary_figure,
+    table_file,
+    write_table,
+)
 from .scenario import ScenarioError, apply_override, parse_toml_value, parse_with_overrides, read_toml, split_key
+
+__all__ = [
+    "JOURNAL",
+    "KEY_METRICS",
+    "MAX_RUNS",
+    "METRIC_UNITS",
+    "SAME_METRIC",
+    "SPEC",
+    "SUMMARY_FILES",
+    "Campaign",
+    "CampaignError",
+    "Journal",
+    "Run",
+    "Source",
+    "Vary",
+    "check_scheduler",
+    "dask_setup",
+    "execute",
+    "load_campaign",
+    "parse_vary",
+    "plan",
+    "prepare",
+    "read_journal",
+    "run_one",
+    "success",
+    "summarise",
+    "summary_figure",
+    "write_outputs",
+    "write_table",
+]
 
 JOURNAL = "runs.jsonl"
 SPEC = "campaign.json"
 MAX_RUNS = 100_000
-#: Metrics plotted against each varied key in summary.png.
-KEY_METRICS = ("max_region_violation", "min_pair_distance", "max_velocity_error", "lyapunov_final", "integration_wall_s")
 
 
 class CampaignError(SwarmshapeError, ValueError):
@@ -80,7 +118,7 @@ def parse_vary(spec: str) -> Vary:
     if "=" not in spec:
         raise CampaignError(f"--vary: expected seed, KEY=V1,V2,... or KEY=START:STOP:STEP, got {spec!r}")
     key, text = (s.strip() for s in spec.split("=", 1))
-    if key == "seed":  # seed=0,1 is the seeds' own key (a trial's read "unknown key 'seed'")
+    if key == "seed":  # seed=0,1 is the seeds' own key (not an unknown key 'seed')
         key = "robots.seed"
     try:
         split_key(key, option="--vary")
@@ -298,191 +336,6 @@ class Journal:
 # ----------------------------------------------------------------------------- outputs
 
 
-def _columns(rows: list[dict[str, Any]]) -> list[str]:
-    first = ["run", "repetition"]
-    seen = dict.fromkeys(first)
-    for r in rows:
-        seen.update(dict.fromkeys(r))
-    return [c for c in seen if any(c in r for r in rows)]
-
-
-def write_table(rows: list[dict[str, Any]], out: Path) -> Path:
-    """``campaign.parquet`` (pyarrow) or ``campaign.csv``, one row per run, atomically."""
-    name, writer = _table(rows)
-    return atomic_write(out / name, writer)
-
-
-def _table(rows: list[dict[str, Any]]) -> tuple[str, Callable[[Path], None]]:
-    """The table's file name, ``campaign.parquet`` (pyarrow) or ``campaign.csv``, and its writer."""
-    rows = sorted(rows, key=lambda r: r["run"])
-    cols = _columns(rows)
-    try:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-    except ImportError:
-        import csv
-
-        def write_csv(tmp: Path) -> None:
-            with open(tmp, "w", newline="", encoding="utf-8") as fh:
-                w = csv.DictWriter(fh, fieldnames=cols)
-                w.writeheader()
-                for r in rows:
-                    w.writerow({c: "" if r.get(c) is None else r.get(c) for c in cols})
-
-        return "campaign.csv", write_csv
-
-    def column(c: str) -> list:
-        vals = [r.get(c) for r in rows]
-        kinds = {type(v) for v in vals if v is not None}
-        if kinds <= {int, float} and float in kinds:
-            return [None if v is None else float(v) for v in vals]
-        if len(kinds) > 1:  # a varied key with numbers and strings: keep it as text
-            return [None if v is None else str(v) for v in vals]
-        return vals
-
-    table = pa.table({c: column(c) for c in cols})
-    return "campaign.parquet", lambda tmp: pq.write_table(table, tmp)
-
-
-def _order(value: Any) -> tuple:
-    """Numbers first, in numeric order, then everything else as text."""
-    return (0, value, "") if isinstance(value, (int, float)) and not isinstance(value, bool) else (1, 0, str(value))
-
-
-def success(row: dict[str, Any]) -> bool:
-    """A run succeeded: status ok and, with --verify, no check failed."""
-    from swarmshape.verify.verdict import Verdict
-
-    return row.get("status") == Status.OK and not any(v == Verdict.FAILED for k, v in row.items() if k.startswith("check."))
-
-
-def summarise(rows: list[dict[str, Any]], varied: Sequence[str], planned: int, extra: dict[str, Any]) -> dict[str, Any]:
-    """Counts by status, success rate overall and per varied value, key metric statistics."""
-    from swarmshape.verify.verdict import Verdict
-
-    ok = success
-    statuses: dict[str, int] = {}
-    for r in rows:
-        statuses[str(r.get("status"))] = statuses.get(str(r.get("status")), 0) + 1
-    per_key = {}
-    for key in varied:
-        groups: dict[str, list[dict[str, Any]]] = {}
-        for r in rows:
-            groups.setdefault(json.dumps(r.get(key)), []).append(r)
-        order = sorted(groups, key=lambda v: _order(json.loads(v)))
-        per_key[key] = [
-            {"value": json.loads(v), "runs": len(groups[v]), "success_rate": sum(map(ok, groups[v])) / len(groups[v])}
-            for v in order
-        ]
-    metrics = {}
-    for m in KEY_METRICS:
-        vals = [float(r[m]) for r in rows if isinstance(r.get(m), (int, float))]
-        if vals:
-            metrics[m] = {"min": min(vals), "mean": float(np.mean(vals)), "max": max(vals)}
-    checks = sorted({k for r in rows for k in r if k.startswith("check.")})
-    return {
-        "planned_runs": planned,
-        "completed_runs": len(rows),
-        "statuses": statuses,
-        "success_rate": sum(map(ok, rows)) / len(rows) if rows else None,
-        "success": "status ok and, with --verify, no check failed",
-        "by_varied_key": per_key,
-        "metrics": metrics,
-        "checks_failed": {c[6:]: sum(r.get(c) == Verdict.FAILED for r in rows) for c in checks},
-        **extra,
-    }
-
-
-#: Runs whose metric agrees to this (relative) are drawn as one value: the default rtol, below
-#: which two runs' metrics differ by their integration error, not by what was varied.
-SAME_METRIC = 1e-6
-
-
-def _no_noise_zoom(ax, ys: list[float]) -> None:
-    """A metric equal across runs to :data:`SAME_METRIC` (relative) is drawn as one value:
-    matplotlib would zoom into the difference and label the axis with an offset
-    ("1e-12 + 3e-1"), and a trial read a spread of 1e-7 m/s as a spread."""
-    ys = [y for y in ys if math.isfinite(y)]
-    if not ys:
-        return
-    lo, hi = min(ys), max(ys)
-    scale = max(abs(lo), abs(hi))
-    if hi - lo <= SAME_METRIC * scale:
-        pad = 0.05 * scale if scale > 0 else 1.0
-        ax.set_ylim(lo - pad, hi + pad)
-    ax.ticklabel_format(axis="y", useOffset=False)
-
-
-#: The units of the summary's metric panels (max_region_violation is a value of f_l, V has its own).
-METRIC_UNITS = {"min_pair_distance": "m", "max_velocity_error": "m/s", "integration_wall_s": "s"}
-
-
-def summary_figure(rows: list[dict[str, Any]], varied: Sequence[str], name: str | None = None):
-    """Success rate and the key metrics against each varied key (one column per key).
-
-    Seeds are repetitions, not a parameter: against ``seed`` the runs are points, with the
-    mean over all seeds as a horizontal line, never a line joining one seed to the next.
-    One legend for every panel, below them; ``name`` (the scenario) in the title.
-    A :class:`matplotlib.figure.Figure` not registered with pyplot (save it with ``savefig``).
-    """
-    from matplotlib.figure import Figure
-
-    keys = list(varied) or ["run"]
-    panels = ["success rate", *KEY_METRICS[:4]]
-    fig = Figure(figsize=(4.2 * len(keys), 2.1 * len(panels)), layout="constrained")
-    axes = fig.subplots(len(panels), len(keys), squeeze=False)
-    for j, key in enumerate(keys):
-        xs = sorted({r.get(key) for r in rows if r.get(key) is not None}, key=_order)
-        numeric = all(isinstance(v, (int, float)) for v in xs)
-        pos = {v: (v if numeric else k) for k, v in enumerate(xs)}
-        seeds = key in ("seed", "robots.seed")
-        for i, panel in enumerate(panels):
-            ax = axes[i][j]
-            if panel == "success rate":
-                rate = []
-                for v in xs:
-                    g = [r for r in rows if r.get(key) == v]
-                    rate.append(sum(map(success, g)) / len(g))
-                ax.plot([pos[v] for v in xs], rate, "o" if seeds else "o-")
-                if seeds and rate:
-                    ax.axhline(float(np.mean(rate)), color="C1", lw=1, label="mean over seeds")
-                ax.set_ylim(-0.05, 1.05)
-            else:
-                pts = [(pos[r[key]], r[panel]) for r in rows if r.get(key) in pos and isinstance(r.get(panel), (int, float))]
-                bad = [
-                    (pos[r[key]], r[panel])
-                    for r in rows
-                    if r.get(key) in pos and not success(r) and isinstance(r.get(panel), (int, float))
-                ]
-                if pts:
-                    ax.plot(*zip(*pts), "o", alpha=0.5, label="run")
-                    if seeds:
-                        ax.axhline(float(np.mean([y for _, y in pts])), color="C1", lw=1, label="mean over seeds")
-                    else:
-                        means = [(x, float(np.mean([y for px, y in pts if px == x]))) for x in sorted({px for px, _ in pts})]
-                        ax.plot(*zip(*means), "-", color="C1", label="mean")
-                if bad:
-                    ax.plot(*zip(*bad), "x", color="C3", label="not ok")
-                if pts:
-                    _no_noise_zoom(ax, [y for _, y in pts])
-            ax.set_ylabel(f"{panel} ({METRIC_UNITS[panel]})" if panel in METRIC_UNITS else panel, fontsize=8)
-            if not numeric:
-                ax.set_xticks(list(pos.values()), [str(v) for v in xs], fontsize=7)
-            elif all(isinstance(v, int) for v in xs):
-                ax.xaxis.get_major_locator().set_params(integer=True)
-            if i == len(panels) - 1:
-                ax.set_xlabel(key)
-    fig.suptitle(f"{name + ': ' if name else ''}campaign of {len(rows)} run{'s' if len(rows) != 1 else ''}")
-    # one legend for all panels (a trial found the mean's orange line unexplained)
-    shown: dict[str, Any] = {}
-    for ax in np.ravel(axes):
-        for handle, label in zip(*ax.get_legend_handles_labels()):
-            shown.setdefault(label, handle)
-    if shown:
-        fig.legend(list(shown.values()), list(shown), loc="outside lower center", ncol=len(shown), fontsize=8)
-    return fig
-
-
 def write_outputs(
     rows: list[dict[str, Any]], out: Path, varied: Sequence[str], planned: int, extra: dict[str, Any]
 ) -> list[Path]:
@@ -490,7 +343,7 @@ def write_outputs(
     (:func:`~swarmshape.symbolic.files.write_set`; the journal and ``campaign.json`` are kept)."""
     files: dict[str, Any] = {}
     if rows:
-        name, writer = _table(rows)
+        name, writer = table_file(rows)
         files[name] = writer
     summary = summarise(rows, varied, planned, extra)
     files["summary.json"] = json.dumps(finite_or_none(summary), indent=2) + "\n"
@@ -595,8 +448,8 @@ def _client(scheduler: str | None, workers: int | None):
         return
     n = workers or os.cpu_count() or 1
     # The workers start with SIGINT ignored (a started process keeps an ignored signal):
-    # a terminal's Ctrl-C reaches the whole process group, and each worker printed a
-    # KeyboardInterrupt traceback while this process stopped the campaign and closed them.
+    # a terminal's Ctrl-C reaches the whole process group, and each worker would print a
+    # KeyboardInterrupt traceback while this process stops the campaign and closes them.
     with _sigint(signal.SIG_IGN):
         cluster = LocalCluster(
             n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, preload=[__name__]
@@ -608,8 +461,8 @@ def _client(scheduler: str | None, workers: int | None):
 def dask_setup(worker: object) -> None:
     """Dask's preload hook, run in each local worker (``LocalCluster(preload=[...])``): its
     logger is held to CRITICAL.  On an interrupt the scheduler closes first, and a worker's
-    heartbeat in between printed "Failed to communicate with scheduler during heartbeat" and
-    a traceback beside the one line a campaign says (seen in CI); a run's own failure reaches
+    heartbeat in between would print "Failed to communicate with scheduler during heartbeat"
+    and a traceback beside the one line a campaign says; a run's own failure reaches
     the client as its future's exception, not through this log."""
     import logging
 
@@ -619,7 +472,7 @@ def dask_setup(worker: object) -> None:
 @contextlib.contextmanager
 def _sigint(handler):
     """SIGINT handled by ``handler`` (``signal.SIG_IGN``, ``signal.default_int_handler``) for the
-    block, then as before; in the main thread only (signal handlers cannot be set elsewhere)."""
+    block, then the handler it had; in the main thread only (signal handlers cannot be set elsewhere)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -709,7 +562,7 @@ def load_campaign(spec: str, overrides: Iterable[str], runs: int, varies: Sequen
     vs = [parse_vary(v) for v in varies]
     runs_ = plan(runs, vs, base.seed)
     # given seeds are left out of the points below (a seed changes no validation but its own):
-    # each is validated once here (a trial's seed=0,x ran, and recorded a failed row)
+    # each is validated once here, so seed=0,x is refused before any run, not a failed row
     for v in vs:
         if v.key == "robots.seed":
             for text, _ in v.values or ():
