@@ -27,6 +27,7 @@ import sympy as sp
 from swarmshape.symbolic import SwarmshapeError, parse_expression
 from swarmshape.symbolic.escape import label_problem, shown
 
+#: The largest scenario file read, bytes.
 MAX_FILE_BYTES = 1_000_000
 
 
@@ -34,6 +35,7 @@ class ScenarioError(SwarmshapeError, ValueError):
     """A scenario file or name was refused; the message names the key."""
 
 
+#: The scenarios shipped with the package (``swarmshape/scenarios/NAME.toml``), by name.
 BUILTIN_SCENARIOS = (
     "paper-circle",
     "paper-circle-outside",
@@ -43,6 +45,7 @@ BUILTIN_SCENARIOS = (
     "paper-circle-outside-designed",
 )
 
+#: The top-level keys and tables of a scenario file.
 TOP_KEYS = {
     "name",
     "description",
@@ -58,6 +61,8 @@ TOP_KEYS = {
     "pair",
     "simulation",
 }
+#: The keys of each table of fixed keys (``[[objective]]``'s of each entry); ``[region]``'s depend on its
+#: shape and ``[constants]`` names its own.
 TABLE_KEYS = {
     "path": {"x"},
     "objective": {"expr", "k", "offset", "label", "potential"},

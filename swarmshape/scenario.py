@@ -8,8 +8,8 @@ the key, what was expected and what was given.  Expression strings go through
 
 This module holds the :class:`Scenario` and the entry points; the reading of the TOML text,
 the key table and the overrides live in :mod:`swarmshape.reading`, the validation of each
-part in :mod:`swarmshape.parts`, and what a scenario runs in :mod:`swarmshape.api`.  Their
-public names are this module's too.
+part in :mod:`swarmshape.parts`, and what a scenario runs in :mod:`swarmshape.api`.  The
+names of reading and parts that other code uses are importable from here too (``__all__``).
 """
 
 from __future__ import annotations
