@@ -6,8 +6,9 @@ overflows (x2 < −44): a soft union read as outside, or as inside, far from whe
 :func:`robust_lambdify` evaluates in three steps:
 
 1. a stable rewrite: every ``log`` of a sum of positive multiples of exponentials (a
-   positive constant is c·e⁰) is evaluated as a log-sum-exp (the largest exponent taken
-   out, :func:`numpy.logaddexp`), which neither overflows nor underflows;
+   positive constant is c·e⁰) is evaluated as a log-sum-exp with the largest exponent
+   taken out (:func:`symbolic.smooth.stable_log_sum_exp`, the parser's own rewrite), which
+   neither overflows nor underflows;
 2. numpy at every point;
 3. mpmath (exponent range unbounded, 30 digits) at the points where numpy's value is
    infinite (and NaN, for an expression with an exponential), through ``sympy.lambdify(modules="mpmath")``: a true value beyond a double is
@@ -28,60 +29,10 @@ import mpmath
 import numpy as np
 import sympy as sp
 
+from .smooth import stable_log_sum_exp
+
 #: Digits of the mpmath evaluation at the points numpy does not evaluate finitely.
 DIGITS = 30
-
-
-class _LogSumExp(sp.Function):
-    """log Σ e^{a_i}, evaluated with the largest a_i taken out (numeric only: never shown)."""
-
-
-def _logsumexp(*args: np.ndarray) -> np.ndarray:
-    out = np.asarray(args[0], dtype=float)
-    for a in args[1:]:
-        out = np.logaddexp(out, a)
-    return out
-
-
-def _mp_logsumexp(*args):
-    top = max(args)
-    return top + mpmath.log(mpmath.fsum(mpmath.exp(a - top) for a in args))
-
-
-def _exponent(term: sp.Expr) -> sp.Expr | None:
-    """``a`` with term = e^a (a product of exponentials and a positive constant c: a + log c), else None."""
-    c, rest = term.as_coeff_Mul()
-    if not (c.is_number and c > 0):
-        return None
-    a = sp.log(c)
-    for fac in sp.Mul.make_args(rest):
-        if fac == 1:
-            continue
-        if isinstance(fac, sp.exp):
-            a += fac.args[0]
-        elif fac.is_Pow and fac.base == sp.E:
-            a += fac.exp
-        elif fac.is_Pow and isinstance(fac.base, sp.exp) and fac.exp.is_number:
-            a += fac.base.args[0] * fac.exp
-        else:
-            return None
-    return a
-
-
-def stable_form(expr: sp.Expr) -> sp.Expr:
-    """``expr`` with each ``log(Σ c_i e^{a_i})`` (c_i > 0) as a log-sum-exp of a_i + log c_i (module docstring, step 1)."""
-
-    def rewrite(node: sp.Expr) -> sp.Expr:
-        if not node.args:
-            return node
-        args = [rewrite(a) for a in node.args]
-        if isinstance(node, sp.log) and isinstance(args[0], sp.Add):
-            exps = [_exponent(t) for t in sp.Add.make_args(args[0])]
-            if all(e is not None for e in exps) and any(e.free_symbols for e in exps):
-                return _LogSumExp(*exps)
-        return node.func(*args) if args != list(node.args) else node
-
-    return rewrite(expr)
 
 
 def can_overflow(expr: sp.Expr) -> bool:
@@ -99,8 +50,8 @@ class RobustFunction:
     def __init__(self, expr: sp.Expr, symbols: Sequence[sp.Symbol]) -> None:
         self.expr = sp.sympify(expr)
         self.symbols = tuple(symbols)
-        stable = stable_form(self.expr)
-        self._fast = sp.lambdify(self.symbols, stable, modules=[{"_LogSumExp": _logsumexp}, "numpy"])
+        self._stable = stable_log_sum_exp(self.expr)
+        self._fast = sp.lambdify(self.symbols, self._stable, modules="numpy")
         self._slow = None
         # NaN is also numpy's value where f has none (log(x1) at x1 < 0): evaluated again only
         # when f can overflow on the way to a finite value (inf − inf, 0 · inf), not for every
@@ -110,7 +61,7 @@ class RobustFunction:
     def _mp(self, coords: Sequence[float]) -> tuple[float, bool]:
         """(value, unknown) at one point, in mpmath."""
         if self._slow is None:
-            self._slow = sp.lambdify(self.symbols, stable_form(self.expr), modules=[{"_LogSumExp": _mp_logsumexp}, "mpmath"])
+            self._slow = sp.lambdify(self.symbols, self._stable, modules="mpmath")
         try:
             with mpmath.workdps(DIGITS):
                 v = self._slow(*(mpmath.mpf(float(c)) for c in coords))
