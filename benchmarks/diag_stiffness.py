@@ -2,7 +2,7 @@
 
 Run:  python benchmarks/diag_stiffness.py [--part spectra|windows|runs|all]   (all: about 15 min)
 
-1. spectra: the exact Jacobian J of dy/dt (sim.rosenbrock.SwarmJacobian: CasADi's
+1. spectra: the exact Jacobian J of dy/dt (sim.jacobian.SwarmJacobian: CasADi's
    derivatives of the robot and pair functions; checked against central differences of
    the compiled right-hand side at the first state) at the start of paper-circle, at
    its state after 5 s, at the start of paper-circle-outside and later in it, at a start
@@ -44,7 +44,8 @@ from scipy.integrate import ode
 
 os.environ.setdefault("SWARMSHAPE_CACHE", tempfile.mkdtemp(prefix="swarmshape-bench-"))
 
-from swarmshape.sim.rosenbrock import Rosenbrock, SwarmJacobian, rows_index
+from swarmshape.sim.jacobian import SwarmJacobian, rows_index
+from swarmshape.sim.rosenbrock import Rosenbrock
 
 from swarmshape import load_scenario, sim
 

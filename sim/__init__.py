@@ -9,9 +9,10 @@ from :func:`make_backend` (codegen's, with the simulator's multirate C compiled 
 """
 
 from .certified import Bound, Certificate
+from .csource import make_backend
 from .diagnose import RunWarning, WarningKind, run_warnings
 from .neighbours import NeighbourList, min_pair_distance, pairs_within
-from .rhs import FlatRHS, SubsetRHS, closed_loop, make_backend
+from .rhs import FlatRHS, SubsetRHS, closed_loop
 from .simulate import (
     AUTO_MULTIRATE,
     FieldError,

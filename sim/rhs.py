@@ -4,74 +4,21 @@
 robot over a neighbour list kept exact; :class:`SubsetRHS` evaluates a few robots whose
 neighbours' states are given (the multirate refinement's Python path).  Both run on any
 :mod:`codegen` backend; on the compiled one each evaluation is one call of the C driver
-``ss_swarm_rhs``.  :func:`make_backend` builds a backend whose library also holds the
-simulator's own C: the multirate refinement ``ss_refine`` (``sim/c/ss_refine.c``) and
-the whole-step DOPRI5 ``ss_dopri5`` (``sim/c/ss_dopri5.c``) and the whole-step multirate
-scheme ``ss_multirate`` (``sim/c/ss_multirate.c``).
+``ss_swarm_rhs``.  The steppers build on this module; the simulator's own C is compiled
+in by :func:`sim.csource.make_backend`.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from functools import cache
 
 import numpy as np
-from swarmshape.codegen import CodegenError, CSignature, CStatus
+from swarmshape.codegen import CodegenError, CStatus
 
 from swarmshape import codegen
 
-from .state import FLOOR_ATTEMPTS, StateLayout
-from .tableau import DOPRI5
-
-#: ``ss_refine`` of ``sim/c/ss_refine.c``: the multirate refinement of a set of robots
-#: over one global step (:meth:`sim.multirate.MultirateDopri5`).
-REFINE = CSignature(
-    "ss_refine",
-    "int",
-    (
-        ("long long", "N"),
-        ("const double*", "Y0"),  # N x W rows [x, v, thetahat] at t0
-        ("const double*", "Kg"),  # 7 x N x W stages of the global step
-        ("double", "t0"),
-        ("double", "h"),
-        ("long long", "nf"),
-        ("const long long*", "F"),  # nf sorted robots to refine
-        ("const long long*", "indptr"),  # N + 1, CSR neighbour list (both orders)
-        ("const long long*", "nbr"),
-        ("const double*", "X0"),  # N x n positions the list was built at
-        ("double", "max_disp2"),
-        ("double", "r_contact"),
-        ("const double*", "alpha"),
-        ("const double*", "theta"),
-        ("double", "rtol"),
-        ("double", "atol"),
-        ("double", "min_step"),
-        ("double*", "zF"),  # nf x W rows at t0 + h
-        ("long long*", "counters"),  # robot evaluations, level steps, step budget left, floor attempts in a row, in all
-    ),
-)
-
-
-@cache
-def refinement_source() -> str:
-    """The C of the multirate refinement: the DOPRI5 tableau, the declaration of
-    :data:`REFINE`, then ``sim/c/ss_refine.c`` (appended after the driver)."""
-    prelude = "\n/* ---- swarmshape refinement prelude: generated from sim.tableau.DOPRI5 ---- */\n"
-    floor = codegen.c_defines({"FLOOR_ATTEMPTS": FLOOR_ATTEMPTS})  # ss_floor_attempt, used by every compiled method
-    return prelude + DOPRI5.c_source() + floor + REFINE.declaration() + codegen.package_c(__package__, "ss_refine.c")
-
-
-def make_backend(design: codegen.Design, name: str = "compiled") -> codegen.Backend:
-    """:func:`codegen.make_backend` with the simulator's C (``ss_refine``, ``ss_dopri5``, ``ss_multirate``) compiled in.
-
-    The backend :func:`sim.simulate` and the verifier use, so that one design has one
-    library in the cache.
-    """
-    from .dopri5 import step_source  # sim.dopri5 and sim.multirate build on this module
-    from .multirate import multirate_source
-
-    return codegen.make_backend(design, name, extra_c=(refinement_source(), step_source(), multirate_source()))
+from .state import StateLayout
 
 
 class FlatRHS:

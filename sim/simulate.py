@@ -30,12 +30,13 @@ from swarmshape.symbolic.files import finite_or_none
 from swarmshape import codegen
 
 from .certified import Certificate, certify_or_say_why
+from .csource import make_backend
 from .diagnose import DEFAULT_MIN_STEP, RunWarning, collapse_reason, distance_outside, run_warnings
 from .dopri5 import PARALLEL_FROM, CompiledDopri5, available_threads
 from .initial import Placement, inside, outside
 from .multirate import CompiledMultirate, MultirateDopri5
 from .neighbours import NeighbourList, both_orders, min_pair_distance, pairs_within, spatial_order
-from .rhs import FlatRHS, failure_message, make_backend, robot_number
+from .rhs import FlatRHS, failure_message, robot_number
 from .rkc import AutoStepper, CompiledRKC
 from .sigint import HeldSigint
 from .state import FLOOR_ATTEMPTS, StateLayout, Status
@@ -577,7 +578,7 @@ def _make_solout(
     ``floor`` (scipy's dopri5, whose rejected attempts are not seen here): the run stops when
     :data:`sim.state.FLOOR_ATTEMPTS` accepted steps in a row were below ``min_step``, as the
     other methods do with their attempts (the multirate scheme and the Rosenbrock method
-    check their own, :meth:`sim.multirate.OdeStepper._floor`).
+    check their own, :meth:`sim.onestep.OdeStepper._floor`).
     """
 
     def solout(t: float, y: np.ndarray) -> int:
@@ -781,7 +782,7 @@ def _integrator_stopped(code: int, solver, fault: _Fault, st: Settings) -> tuple
         return Status.DIVERGED, f"{fault.what} at t = {fault.t:.6g} s"
     if code == -7:
         return Status.FAILED, f"{BUDGET_SPENT}: {st.max_steps} refinement steps by t = {t:.6g} s"
-    if code == -CStatus.STEP_TOO_SMALL and hasattr(solver, "floor_run"):  # sim.multirate.OdeStepper's floor
+    if code == -CStatus.STEP_TOO_SMALL and hasattr(solver, "floor_run"):  # sim.onestep.OdeStepper's floor
         return Status.DIVERGED, _collapse_said(solver.floor_run, st.min_step, t)
     return Status.DIVERGED, f"integrator stopped at t = {t:.6g} s: {_INTEGRATOR_CODES.get(code, f'code {code}')}"
 

@@ -12,7 +12,9 @@ import swarmshape.codegen as cg
 import swarmshape.symbolic as S
 import sympy as sp
 from designs import gains
-from swarmshape.sim.rhs import REFINE, FlatRHS, SubsetRHS, failure_message, make_backend, refinement_source
+from swarmshape.sim.csource import make_backend, refinement_source
+from swarmshape.sim.multirate import REFINE
+from swarmshape.sim.rhs import FlatRHS, SubsetRHS, failure_message
 
 from swarmshape import load_scenario, sim
 

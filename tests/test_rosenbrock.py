@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from designs import scipy_dopri5
 from scipy.integrate import solve_ivp
-from swarmshape.sim.rosenbrock import ROS34PW2, Rosenbrock, SwarmJacobian, rosenbrock_step, rows_index
+from swarmshape.sim.jacobian import SwarmJacobian, rows_index
+from swarmshape.sim.rosenbrock import ROS34PW2, Rosenbrock, rosenbrock_step
 from swarmshape.symbolic.checks import RegionWarning
 
 from swarmshape import load_scenario, sim
