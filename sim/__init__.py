@@ -12,20 +12,10 @@ from .certified import Bound, Certificate
 from .csource import make_backend
 from .diagnose import RunWarning, WarningKind, run_warnings
 from .neighbours import NeighbourList, min_pair_distance, pairs_within
+from .result import Result, sample_metrics
 from .rhs import FlatRHS, SubsetRHS, closed_loop
-from .simulate import (
-    AUTO_MULTIRATE,
-    FieldError,
-    Result,
-    Settings,
-    Setup,
-    alpha_values,
-    check_same_alpha,
-    initial_state,
-    sample_metrics,
-    simulate,
-    swarm_rhs,
-)
+from .setup import AUTO_MULTIRATE, FieldError, Settings, Setup, alpha_values, check_same_alpha, initial_state
+from .simulate import simulate, swarm_rhs
 from .state import StateLayout, Status
 
 __all__ = [

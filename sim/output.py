@@ -17,6 +17,7 @@ import io
 import json
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 import numpy as np
@@ -28,7 +29,9 @@ from swarmshape.symbolic.files import prepare_output_dir, write_set
 
 from .certified import premise
 from .sigint import HeldSigint
-from .simulate import Result
+
+if TYPE_CHECKING:  # annotations only: Result.save and Result._repr_html_ call this module
+    from .result import Result
 
 #: The region's objective values max over l of f_l(t, x) at many points: (t, (K, n)) -> (K, m).
 RegionFunction = Callable[[float, np.ndarray], np.ndarray]

@@ -10,7 +10,7 @@ calling the compiled whole-swarm right-hand side, whose
 neighbour list is rebuilt whenever it could stop being exact (:mod:`sim.neighbours`).
 States are saved on a fixed output grid.  A run that cannot go on stops and says why:
 a non-finite right-hand side or a collapsed step is ``diverged``, an exhausted step
-budget is ``failed``, a SIGINT or SIGTERM is ``interrupted``; what was saved until then is kept.
+budget is ``failed``, a SIGINT or SIGTERM is ``interrupted``; the samples saved up to the stop are kept.
 """
 
 from __future__ import annotations
@@ -20,335 +20,24 @@ import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from swarmshape.codegen import CStatus
-from swarmshape.symbolic import Controller, Gains, SwarmshapeError
-from swarmshape.symbolic.files import finite_or_none
 
 from swarmshape import codegen
 
-from .certified import Certificate, certify_or_say_why
+from .certified import certify_or_say_why
 from .csource import make_backend
-from .diagnose import DEFAULT_MIN_STEP, RunWarning, collapse_reason, distance_outside, run_warnings
-from .dopri5 import PARALLEL_FROM, CompiledDopri5, available_threads
-from .initial import Placement, inside, outside
+from .diagnose import collapse_reason, distance_outside, run_warnings
+from .dopri5 import CompiledDopri5, available_threads
 from .multirate import CompiledMultirate, MultirateDopri5
-from .neighbours import NeighbourList, both_orders, min_pair_distance, pairs_within, spatial_order
+from .neighbours import NeighbourList, spatial_order
+from .result import Result, sample_metrics, sample_series
 from .rhs import FlatRHS, failure_message, robot_number
 from .rkc import AutoStepper, CompiledRKC
+from .setup import AUTO_MULTIRATE, FieldError, Settings, Setup, initial_state, list_radius
 from .sigint import HeldSigint
 from .state import FLOOR_ATTEMPTS, StateLayout, Status
-
-# From about this many robots the multirate scheme is faster than DOPRI5 (benchmarks/
-# bench_sim.py: 1.3x at 1,000, 2.7x at 10,000, 3.6x at 100,000); below, DOPRI5's norm over
-# the whole swarm is cheaper than holding every robot to the tolerance.
-AUTO_MULTIRATE = 1000
-
-
-class FieldError(SwarmshapeError, ValueError):
-    """A field of a :class:`Setup` or :class:`Result` whose shape, length or value does not fit the rest."""
-
-
-@dataclass(frozen=True, kw_only=True)
-class Settings:
-    """Integration and output settings (the scenario's ``[simulation]`` table)."""
-
-    duration: float = 20.0
-    output_step: float = 0.05
-    rtol: float = 1e-6
-    atol: float = 1e-9
-    max_steps: int = 5_000_000
-    min_step: float = DEFAULT_MIN_STEP
-    backend: str = "compiled"
-    # "dopri5" (in C on the compiled backend: sim.dopri5), "rkc" (sim.rkc), "multirate" (sim.multirate),
-    # "rosenbrock" (sim.rosenbrock), "dopri5-scipy" (scipy's dopri5 over the same right-hand side: the
-    # reference the C step is checked against), or "auto": multirate from AUTO_MULTIRATE robots, else
-    # dopri5 handing stiff stretches over to rkc (sim.rkc.AutoStepper).
-    method: str = "auto"
-    threads: int | None = None  # threads of the compiled DOPRI5's right-hand side; None: every core (sim.dopri5)
-    # The thread count from which the compiled methods run their parallel loops (sim.dopri5.PARALLEL_FROM).
-    parallel_from: int = PARALLEL_FROM
-    # Radius of the neighbour list (m), > r: only its cost depends on it, not the forces (sim.neighbours);
-    # None: see list_radius.
-    list_radius: float | None = None
-
-
-#: The default list radius in units of r (``Settings.list_radius``): pairs beyond r add nothing, so a
-#: list of radius r_N = 2r (the paper's) scans 4 times the pairs that can interact in 2-D.  1.25 r,
-#: rebuilt after a robot moved 0.125 r, took 0.82–0.90 s where 2 r took 1.16 s (1,000 robots, 1 s,
-#: multirate) and 4.3–4.7 s where 2 r took 6.5 s (10,000 robots, 0.25 s).  The whole-step C methods
-#: rebuild the list themselves, so it pays at 100 robots too (session 19, the same steps bit for bit):
-#: paper-circle-outside, T = 20 s, 9.98–10.54 s against 11.47–11.49 s at r_N (1,906 rebuilds against
-#: 473), paper-circle 0.23–0.24 s against 0.25–0.26 s.  A step in Python rebuilds it in Python, a
-#: fixed ~0.2 ms that fewer robots do not amortise (scipy's dopri5 on paper-circle: 1.15 s against
-#: 1.08–1.09 s at r_N), so there r_N stays below LIST_RADIUS_FROM robots.
-LIST_RADIUS = 1.25
-LIST_RADIUS_FROM = 1000
-
-
-def list_radius(gains: Gains, settings: Settings, count: int, c_step: bool = True) -> float:
-    """The neighbour list's radius: ``settings.list_radius``, or by default min(r_N, :data:`LIST_RADIUS` r)
-    where the step is C (``c_step``: it rebuilds the list itself) or from :data:`LIST_RADIUS_FROM` robots,
-    and r_N for a step in Python below that.
-
-    Raises
-    ------
-    FieldError
-        ``settings.list_radius`` is not greater than r.
-    """
-    if settings.list_radius is None:
-        return min(gains.rN, LIST_RADIUS * gains.r) if c_step or count >= LIST_RADIUS_FROM else gains.rN
-    if not settings.list_radius > gains.r:
-        raise FieldError(f"simulation.list_radius: expected a number > controller.r = {gains.r:g}, got {settings.list_radius!r}")
-    return float(settings.list_radius)
-
-
-@dataclass(frozen=True, kw_only=True)
-class Setup:
-    """Everything a run needs: the design, the swarm and the settings.
-
-    α_i of (13) has one source, ``gains.alpha`` (the scenario's ``controller.alpha``): one
-    number for every robot, or ``count`` of them.  ``alpha`` is kept for older callers and
-    may be left out (the default); when given it must equal ``gains.alpha`` for every
-    robot, so that the two can never disagree silently.  :attr:`alphas` is α_i of every robot.
-
-    Raises
-    ------
-    FieldError
-        ``gains.alpha`` or ``alpha`` is neither one value nor ``count`` of them, or ``alpha``
-        differs from ``gains.alpha``; one line naming the field, the expected and the given.
-    """
-
-    name: str
-    controller: Controller
-    gains: Gains
-    count: int
-    estimate: tuple[float, ...]
-    initial: str | np.ndarray
-    initial_velocity: str
-    seed: int
-    alpha: np.ndarray | float | None = None
-    settings: Settings = field(default_factory=Settings)
-
-    def __post_init__(self) -> None:
-        from_gains = alpha_values(self.gains.alpha, self.count)
-        if self.alpha is None:
-            return
-        shape = np.shape(self.alpha)
-        if len(shape) > 1 or (len(shape) == 1 and shape[0] not in (1, self.count)):
-            given = f"{shape[0]} values" if len(shape) == 1 else f"shape {shape}"
-            raise FieldError(f"alpha: expected a scalar or count = {self.count} values (one per robot), got {given}")
-        check_same_alpha(self.alpha, from_gains, "alpha")
-
-    @property
-    def alphas(self) -> np.ndarray:
-        """α_i of (13) for every robot, shape (count,), from ``gains.alpha``."""
-        return alpha_values(self.gains.alpha, self.count)
-
-
-def alpha_values(alpha: object, count: int, key: str = "controller.alpha") -> np.ndarray:
-    """α_i of (13) for ``count`` robots from one value for all or one per robot.
-
-    Raises
-    ------
-    FieldError
-        One line naming ``key``, the expected length (1 or ``count``) and the given one,
-        instead of numpy's broadcast error.
-    """
-    a = np.asarray(alpha, dtype=float)
-    if a.ndim > 1 or (a.ndim == 1 and a.size not in (1, count)):
-        given = f"{a.size} values" if a.ndim == 1 else f"shape {a.shape}"
-        raise FieldError(f"{key}: expected 1 value or count = {count} values (one per robot), got {given}")
-    return np.full(count, float(a.ravel()[0])) if a.size == 1 else a.astype(float).copy()
-
-
-def check_same_alpha(given: object, from_gains: np.ndarray, key: str) -> None:
-    """Refuse an α_i given beside ``gains.alpha`` that differs from it (α has one source, (13))."""
-    a = np.broadcast_to(np.asarray(given, dtype=float), from_gains.shape)
-    if not np.array_equal(a, from_gains):
-
-        def shown(v: np.ndarray) -> str:
-            return f"{v[0]:g}" if np.all(v == v[0]) else "per-robot values " + ", ".join(f"{x:g}" for x in v[:3]) + ", ..."
-
-        raise FieldError(
-            f"{key}: expected nothing or gains.alpha's α_i = {shown(from_gains)} (α has one source: Gains.alpha, "
-            f"the scenario's controller.alpha), got {shown(np.asarray(a))}"
-        )
-
-
-#: The Result fields with one value per saved sample, and the key of sample_metrics for each.
-SAMPLE_SERIES = {
-    "lyapunov": "V",
-    "vdot": "Vdot",
-    "force_sum": "force_sum",
-    "min_distance": "min_distance",
-    "fraction_inside": "fraction_inside",
-    "max_violation": "max_violation",
-}
-
-
-@dataclass(kw_only=True)
-class Result:
-    """A run: the saved samples, how it ended, and the derived metrics.
-
-    S samples of N robots in n dimensions with p parameters.
-
-    Raises
-    ------
-    FieldError
-        An array whose shape does not match ``times`` and ``X`` (naming the field, the
-        expected shape and the given one), or a status outside :class:`Status`.
-    """
-
-    name: str
-    status: Status
-    reason: str
-    t_end: float
-    times: np.ndarray  # (S,)
-    X: np.ndarray  # (S, N, n)
-    V: np.ndarray  # (S, N, n)
-    H: np.ndarray  # (S, N, p)
-    lyapunov: np.ndarray  # V (23) at the samples
-    vdot: np.ndarray  # closed form (29) at the samples
-    force_sum: np.ndarray  # ‖Σ_i Δρ_i‖ at the samples
-    min_distance: np.ndarray  # smallest pair distance at the samples
-    fraction_inside: np.ndarray
-    max_violation: np.ndarray  # max over robots and objectives of f_l
-    placement_spacing: float
-    rhs_evaluations: int
-    steps: int
-    rebuilds: int
-    integration_wall_s: float
-    list_radius: float | None = None  # the neighbour list's radius the run used (Settings.list_radius), m
-    threads: int | None = None  # threads the whole-step C was given (Settings.threads); None: a step in Python
-    sample_evaluations: np.ndarray | None = field(default=None, repr=False)  # RHS evaluations so far at each sample
-    total_wall_s: float = 0.0
-    controller: Controller | None = field(default=None, repr=False)
-    gains: Gains | None = field(default=None, repr=False)
-    stiff_restarts: int = 0  # times DOPRI5's stiffness test fired and the run went on
-    steps_below_floor: int = 0  # step attempts below min_step (sim.state.FLOOR_ATTEMPTS in a row stop the run)
-    vdot_integral: np.ndarray | None = None  # ∫₀ᵗ V̇ (29) dt integrated with the state, if asked for
-    method: str = "dopri5"
-    method_switches: int = 0  # "auto" below AUTO_MULTIRATE robots: hand-overs between DOPRI5 and RKC (sim.rkc)
-    method_switch_times: tuple[float, ...] = ()  # the times those hand-overs restarted the run from (s)
-    refined_robot_evaluations: int = 0  # multirate: robot evaluations in refinements (N of them = one full)
-    warnings: tuple[RunWarning, ...] = ()  # what the samples say beyond the status (sim.diagnose)
-    certified: Certificate | None = None  # what V(t) ≤ V(0) certifies, beside what the run reached (sim.certified)
-    scenario_table: dict | None = field(default=None, repr=False)  # the scenario's table, recorded in result.json
-    # a SIGINT came after the run's last step, while its metrics were computed: the run is
-    # whole (its status stands), and `swarmshape simulate` writes it and exits 130
-    interrupted_at_end: bool = field(default=False, repr=False, compare=False)
-    # the signal that interrupted the run (status interrupted) or came after its last step: SIGINT 2, SIGTERM 15
-    interrupt_signal: int | None = field(default=None, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        try:
-            self.status = Status(self.status)
-        except ValueError:
-            raise FieldError(f"status: expected one of {', '.join(Status)}, got {self.status!r}") from None
-        S = _expect_shape("times", self.times, "(S,)", 1)[0]
-        _, N, n = _expect_shape("X", self.X, f"(S, N, n) with S = {S}", 3, S)
-        _expect_shape("V", self.V, f"(S, N, n) = {(S, N, n)}", 3, S, N, n)
-        _expect_shape("H", self.H, f"(S, N, p) with S, N = {S}, {N}", 3, S, N)
-        for name in (*SAMPLE_SERIES, *(["vdot_integral"] if self.vdot_integral is not None else [])):
-            _expect_shape(name, getattr(self, name), f"(S,) = ({S},)", 1, S)
-
-    def save(self, out_dir: str | Path, animate: bool = False) -> list[Path]:
-        """Write what ``swarmshape simulate`` writes into ``out_dir``: ``trajectory.npz``, ``snapshots.png``,
-        ``lyapunov.png`` (and ``animation.gif``), ``result.json`` last (:func:`sim.output.write_outputs`)."""
-        from .output import write_outputs
-
-        return write_outputs(self, Path(out_dir), animate=animate, scenario_raw=self.scenario_table)
-
-    def _repr_html_(self) -> str:
-        from .output import result_html
-
-        return result_html(self)
-
-    def __repr__(self) -> str:
-        S = len(self.times)
-        robots = self.X.shape[1] if S else 0
-        return f"Result(name={self.name!r}, status={str(self.status)!r}, robots={robots}, samples={S}, t_end={self.t_end:g})"
-
-    def metrics(self) -> dict[str, object]:
-        """The keys of ``result.json`` (see the README); a non-finite value is None."""
-        return finite_or_none(self._metrics())
-
-    def _metrics(self) -> dict[str, object]:
-        S = len(self.times)
-        last = S - 1
-        xo_dot = self.controller.path.at(float(self.times[last]))[1] if S else None
-        vel_err = float(np.max(np.linalg.norm(self.V[last] - xo_dot, axis=1))) if S else float("nan")
-        incr = np.diff(self.lyapunov) / np.maximum(np.abs(self.lyapunov[:-1]), 1e-300) if S > 1 else np.zeros(0)
-        names = [str(p) for p in self.controller.model.parameters] if self.controller else []
-        return {
-            "scenario": self.name,
-            "robots": int(self.X.shape[1]) if S else 0,
-            "duration": float(self.times[-1] - self.times[0]) if S else 0.0,
-            "status": self.status,
-            "reason": self.reason,
-            "t_end": self.t_end,
-            "max_region_violation": float(self.max_violation[last]) if S else None,
-            "fraction_inside": float(self.fraction_inside[last]) if S else None,
-            "min_pair_distance": float(self.min_distance[last]) if S else None,
-            "min_pair_distance_over_time": float(np.min(self.min_distance)) if S else None,
-            "initial_spacing": self.placement_spacing,
-            "max_velocity_error": vel_err,
-            "lyapunov_initial": float(self.lyapunov[0]) if S else None,
-            "lyapunov_final": float(self.lyapunov[last]) if S else None,
-            "lyapunov_max_increase": float(max(0.0, np.max(incr))) if incr.size else 0.0,
-            "max_force_sum": float(np.max(self.force_sum)) if S else None,
-            "theta_hat_mean": dict(zip(names, np.mean(self.H[last], axis=0).tolist())) if S else {},
-            "rhs_evaluations": self.rhs_evaluations,
-            "method": self.method,
-            "method_switches": self.method_switches,
-            "method_switch_times": list(self.method_switch_times),
-            "refined_robot_evaluations": self.refined_robot_evaluations,
-            "steps": self.steps,
-            "neighbour_rebuilds": self.rebuilds,
-            "neighbour_list_radius": self.list_radius,
-            "threads": self.threads,
-            "stiffness_warnings": self.stiff_restarts,
-            "steps_below_floor": self.steps_below_floor,
-            "integration_wall_s": self.integration_wall_s,
-            "total_wall_s": self.total_wall_s,
-            "warnings": [w.as_dict() for w in self.warnings],
-            "certified": self.certified.as_dict() if self.certified is not None else None,
-        }
-
-
-def _expect_shape(name: str, value: object, expected: str, ndim: int, *leading: int) -> tuple[int, ...]:
-    """The shape of ``value``, refused unless it has ``ndim`` axes that start with ``leading``."""
-    shape = np.shape(value)
-    if len(shape) != ndim or shape[: len(leading)] != leading:
-        raise FieldError(f"{name}: expected shape {expected}, got {shape}")
-    return shape
-
-
-def _to_world(ctrl: Controller, t: float, z: np.ndarray) -> np.ndarray:
-    """World positions from frame z = A(t)(x − x_o(t)) (33)."""
-    return ctrl.path.at(t)[0] + np.linalg.solve(ctrl.motion.body_map_at(t), z.T).T
-
-
-def initial_state(setup: Setup) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """X(0), ẋ(0), θ̂(0) and the spacing the initial placement reached."""
-    ctrl = setup.controller
-    rng = np.random.default_rng(setup.seed)
-    n, N = ctrl.dimension, setup.count
-    if isinstance(setup.initial, np.ndarray):
-        X = np.array(setup.initial, dtype=float)
-        if X.shape != (N, n):
-            raise ValueError(f"initial: expected {N} rows of {n} numbers, got shape {X.shape}")
-        spacing = min_pair_distance(X)
-    else:
-        place: Placement = (inside if setup.initial == "inside" else outside)(ctrl.region, N, setup.gains.r, rng)
-        X = _to_world(ctrl, 0.0, place.points)
-        spacing = place.spacing
-    V = np.tile(ctrl.path.at(0.0)[1], (N, 1)) if setup.initial_velocity == "path" else np.zeros((N, n))
-    H = np.tile(np.asarray(setup.estimate, dtype=float), (N, 1))
-    return X, V, H, spacing
 
 
 def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot_integral: bool = False) -> Result:
@@ -829,7 +518,7 @@ def _collect(
     inv = np.argsort(problem.perm)
     X, V, H = (A[:, inv] for A in layout.split(Y[:, : layout.size]))
     swarm = codegen.Swarm(problem.swarm.alpha[inv], problem.swarm.theta[inv])
-    series = _sample_series(problem.backend, swarm, setup.gains, times, X, V, H)
+    series = sample_series(problem.backend, swarm, setup.gains, times, X, V, H)
     max_s = series.pop("max_s")
     certified = certify_or_say_why(
         controller=setup.controller,
@@ -887,65 +576,3 @@ def _collect(
         ),
         certified=certified,
     )
-
-
-#: Robots (samples × swarm) per batched evaluation of the metrics: one call for many samples (on the
-#: compiled backend one C loop, ss_robot_batch; at 100 robots 401 samples took 802 CasADi calls, 0.62 s),
-#: in batches that keep the outputs small.
-SERIES_ROBOTS = 1 << 16
-
-
-def _sample_series(backend: codegen.Backend, swarm: codegen.Swarm, gains: Gains, times, X, V, H) -> dict[str, np.ndarray]:
-    """The per-sample fields of a Result (:data:`SAMPLE_SERIES`) and ``max_s``: :func:`sample_metrics` at each sample."""
-    keys = {**SAMPLE_SERIES, "max_s": "max_s"}  # and max_i ‖s_i‖, for sim.certified
-    series = {name: np.zeros(len(times)) for name in keys}
-    per = max(1, SERIES_ROBOTS // max(X.shape[1], 1))
-    for a in range(0, len(times), per):
-        b = min(len(times), a + per)
-        m = _metrics(backend, swarm, gains, np.asarray(times[a:b], dtype=float), X[a:b], V[a:b], H[a:b])
-        for name, key in keys.items():
-            series[name][a:b] = m[key]
-    return series
-
-
-def sample_metrics(backend: codegen.Backend, swarm: codegen.Swarm, gains: Gains, t: float, X, V, H) -> dict[str, float]:
-    """V (23), closed-form V̇ (29), ‖Σ Δρ_i‖, spacing and region membership at one state.
-
-    The pair list is every ordered pair closer than r (the only pairs that interact);
-    V's pair part is ½ γ k_p Σ_i Σ_j Q_ij over ordered pairs, i.e. each pair once.
-    """
-    m = _metrics(backend, swarm, gains, np.array([t], dtype=float), X[None], V[None], H[None])
-    return {k: float(v[0]) for k, v in m.items()}
-
-
-def _metrics(backend: codegen.Backend, swarm: codegen.Swarm, gains: Gains, times, X, V, H) -> dict[str, np.ndarray]:
-    """:func:`sample_metrics` of K states at once (X, V, H: K × N × ·), in one batched evaluation.
-
-    The K swarms are stacked into one of K N robots with each sample's pairs among its own
-    robots, so a state's sums are over the same terms in the same order as one at a time.
-    """
-    K, N, n = X.shape
-    pairs = [both_orders(pairs_within(X[k], gains.r)) for k in range(K)]
-    ends = np.cumsum([0, *(len(pi) for pi, _ in pairs)])
-    offset = [k * N for k in range(K)]
-    pi = np.concatenate([p[0] + o for p, o in zip(pairs, offset)]).astype(np.int64)
-    pj = np.concatenate([p[1] + o for p, o in zip(pairs, offset)]).astype(np.int64)
-    stacked = codegen.Swarm(np.tile(swarm.alpha, K), np.tile(swarm.theta, (K, 1)))
-    flat = (X.reshape(K * N, n), V.reshape(K * N, n), H.reshape(K * N, H.shape[2]))
-    out = backend.all_terms(np.repeat(times, N), *flat, pi, pj, stacked)
-    f = out["f"].reshape(K, N, -1)
-    rho = out["rho"].reshape(K, N, n)
-    Vr, Vd, Q = out["V"].reshape(K, N), out["Vdot"].reshape(K, N), out["pair_Q"]
-    half = 0.5 * gains.gamma * gains.kp
-    # where an f_l is not defined at a robot (log(x1 + 2) at x1 < -2), max(0, f_l) reads
-    # NaN as 0 (C's fmax), so V and V-dot would come out finite and wrong: they are NaN
-    undefined = np.where(np.all(np.isfinite(f), axis=(1, 2)), 0.0, np.nan)
-    return {
-        "V": np.array([np.sum(Vr[k]) + half * np.sum(Q[ends[k] : ends[k + 1]]) for k in range(K)]) + undefined,
-        "Vdot": np.array([np.sum(Vd[k]) for k in range(K)]) + undefined,
-        "force_sum": np.array([np.linalg.norm(np.sum(rho[k], axis=0)) for k in range(K)]),
-        "min_distance": np.array([min_pair_distance(X[k]) for k in range(K)]),
-        "fraction_inside": np.mean(np.all(f <= 0, axis=2), axis=1),
-        "max_violation": np.max(f, axis=(1, 2)),
-        "max_s": np.max(np.linalg.norm(out["s"].reshape(K, N, n), axis=2), axis=1),
-    }

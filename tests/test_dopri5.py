@@ -23,7 +23,7 @@ from scipy.integrate import ode
 from swarmshape.codegen import CStatus
 from swarmshape.sim.dopri5 import CompiledDopri5
 from swarmshape.sim.multirate import dormand_prince_step
-from swarmshape.sim.simulate import list_radius
+from swarmshape.sim.setup import list_radius
 from swarmshape.sim.state import FLOOR_ATTEMPTS
 
 from swarmshape import ScenarioError, load_scenario, sim

@@ -23,7 +23,7 @@ from scipy.spatial.distance import pdist, squareform
 from swarmshape.sim import initial as INITIAL
 from swarmshape.sim.initial import first_come, inside, outside, rsa
 from swarmshape.sim.neighbours import both_orders, pairs_within
-from swarmshape.sim.simulate import SAMPLE_SERIES
+from swarmshape.sim.result import SAMPLE_SERIES
 from swarmshape.symbolic.checks import region_values
 
 from swarmshape import codegen, load_scenario, sim
