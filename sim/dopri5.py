@@ -1,7 +1,7 @@
 """Hairer's DOPRI5 with the whole step in generated C, on all cores (``sim/c/ss_dopri5.c``).
 
 :class:`CompiledDopri5` is the default integrator of a compiled run below
-:data:`sim.simulate.AUTO_MULTIRATE` robots.  Python is entered once per output sample
+:data:`sim.setup.AUTO_MULTIRATE` robots.  Python is entered once per output sample
 (and for the first neighbour list, when the C's arrays for a rebuilt one are too small,
 or after about :data:`CALL_SECONDS` of work so that a SIGINT is seen): the stages, the
 error norm, the step-size controller, the stiffness test, the continuous extension to
@@ -309,7 +309,7 @@ class CompiledDopri5(CStepper):
         rebuilt here whenever the C finds it stale, and its counters
         (``evaluations``, ``rebuilds``) count this integrator's work.
     rtol, atol, min_step, max_steps, duration
-        As :class:`sim.simulate.Settings`; ``max_steps`` counts attempted steps.
+        As :class:`sim.setup.Settings`; ``max_steps`` counts attempted steps.
     threads
         OpenMP threads of the right-hand side (results do not depend on it).
     parallel_from

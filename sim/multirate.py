@@ -59,8 +59,8 @@ _POWERS = np.arange(1, 5)
 #: Largest fraction of the swarm refined in one global step before the step is rejected;
 #: the step is sized for all but a quarter of it.  Measured on the scaled circle from rest
 #: (one thread, benchmarks/bench_sim.py's scaled_circle, one run each): 0.05 / 0.2 / 0.3
-#: took 1.80 / 1.36 / 1.34 s for 1,000 robots over 1 s (765 / 357 / 298 global steps),
-#: 0.05 / 0.2 took 10.1 / 7.6 s for 10,000 over 0.25 s and 73.8 / 64.4 s for 100,000 over
+#: take 1.80 / 1.36 / 1.34 s for 1,000 robots over 1 s (765 / 357 / 298 global steps),
+#: 0.05 / 0.2 take 10.1 / 7.6 s for 10,000 over 0.25 s and 73.8 / 64.4 s for 100,000 over
 #: 0.1 s: fewer global steps, more refinement, every robot still held to the tolerance.
 MAX_FRACTION = 0.2
 
@@ -433,7 +433,7 @@ class CompiledMultirate(_dopri5.CStepper):
     r
         The minimum distance (8): robots within 1.1 r of a flagged one are refined too.
     rtol, atol, min_step
-        As :class:`sim.simulate.Settings`.
+        As :class:`sim.setup.Settings`.
     max_steps
         Budget of accepted global steps, and separately of refinement (level) steps, as
         :class:`MultirateDopri5` with :func:`sim.simulate`'s step count.

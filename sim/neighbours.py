@@ -13,7 +13,7 @@ and contributes exactly zero.  The list is therefore exact, not approximate, unt
 robot has moved (r_N − r)/2; then it is rebuilt (the check runs at every evaluation of
 the right-hand side, inside the compiled code).  Here r_N is the list's radius
 (``simulation.list_radius``, by default min(r_N, 1.25 r) of the paper's r_N: see
-:func:`sim.simulate.list_radius`).
+:func:`sim.setup.list_radius`).
 """
 
 from __future__ import annotations

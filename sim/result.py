@@ -173,7 +173,7 @@ def _expect_shape(name: str, value: object, expected: str, ndim: int, *leading: 
 
 
 #: Robots (samples × swarm) per batched evaluation of the metrics: one call for many samples (on the
-#: compiled backend one C loop, ss_robot_batch; at 100 robots 401 samples took 802 CasADi calls, 0.62 s),
+#: compiled backend one C loop, ss_robot_batch; one sample at a time, 401 samples of 100 robots take 802 CasADi calls, 0.62 s),
 #: in batches that keep the outputs small.
 SERIES_ROBOTS = 1 << 16
 

@@ -23,7 +23,7 @@ on its own instead, as :mod:`sim.multirate` does, was measured: paper-circle-out
 2.7–4.5 tolerances against DOPRI5's 1.5–14 (a Python prototype, one run each).
 
 :class:`CompiledRKC` is ``simulation.method = "rkc"``.  :class:`AutoStepper` is what
-``"auto"`` runs below :data:`sim.simulate.AUTO_MULTIRATE` robots: DOPRI5, handed over to
+``"auto"`` runs below :data:`sim.setup.AUTO_MULTIRATE` robots: DOPRI5, handed over to
 RKC when dopri5.f's stiffness test fires (15 consecutive steps with h λ > 3.25, tested
 from every thousandth accepted step on), and back at an output time when RKC took no step beyond DOPRI5's
 stability boundary (h ρ ≤ 3.3) in an interval.  A run that never becomes stiff is

@@ -36,7 +36,7 @@ Wanner, *Solving ODEs II*, Section IV.7 (7.25), so that J enters only through W:
 with a = A Γ⁻¹, c = diag(1/γ) − Γ⁻¹, m = bᵀ Γ⁻¹, e = (b − b̂)ᵀ Γ⁻¹, γ_i = Σ_j γ_ij
 (A = (α_ij), Γ = (γ_ij)).  The time derivative ∂f/∂t (the region moves with x_o(t), (2))
 is exact too: a W-method would keep its order without it, but in the stiff regime the
-solution follows a slow manifold that moves with t, and leaving it out cost 11x more
+solution follows a slow manifold that moves with t, and leaving it out costs 11x more
 steps (measured on superellipse-outside over [1.0, 1.1] s).  The V̇ quadrature state q of
 :func:`sim.simulate` (``vdot_integral``) gets a zero Jacobian row, which a W-method allows.
 
@@ -207,8 +207,8 @@ class Rosenbrock(OdeStepper):
         Accepted steps one Jacobian (and ∂f/∂t) may serve (1: a fresh one every step).
         A reused one is refreshed after a rejection, and the step is held while the
         controller would change it by less than 1.2x, so that the factorisation of W is
-        reused as well.  Measured, reuse did not pay here: over paper-circle-outside
-        [5, 5.1] s, reuse 3 and 10 cut the Jacobians 2–2.6x but took 11 % more steps and
+        reused as well.  Measured, reuse does not pay: over paper-circle-outside
+        [5, 5.1] s, reuse 3 and 10 cut the Jacobians 2–2.6x but take 11 % more steps and
         70 % more rejections (2.5–2.7 s against 2.9 s, within this machine's noise).
 
     Counters: ``steps``, ``rejected``, ``jacobians`` (Jacobian evaluations),

@@ -56,9 +56,9 @@ class Settings:
 
 #: The default list radius in units of r (``Settings.list_radius``): pairs beyond r add nothing, so a
 #: list of radius r_N = 2r (the paper's) scans 4 times the pairs that can interact in 2-D.  1.25 r,
-#: rebuilt after a robot moved 0.125 r, took 0.82–0.90 s where 2 r took 1.16 s (1,000 robots, 1 s,
-#: multirate) and 4.3–4.7 s where 2 r took 6.5 s (10,000 robots, 0.25 s).  The whole-step C methods
-#: rebuild the list themselves, so it pays at 100 robots too (session 19, the same steps bit for bit):
+#: rebuilt after a robot moves 0.125 r, takes 0.82–0.90 s where 2 r takes 1.16 s (1,000 robots, 1 s,
+#: multirate) and 4.3–4.7 s where 2 r takes 6.5 s (10,000 robots, 0.25 s).  The whole-step C methods
+#: rebuild the list themselves, so it pays at 100 robots too (the same steps bit for bit):
 #: paper-circle-outside, T = 20 s, 9.98–10.54 s against 11.47–11.49 s at r_N (1,906 rebuilds against
 #: 473), paper-circle 0.23–0.24 s against 0.25–0.26 s.  A step in Python rebuilds it in Python, a
 #: fixed ~0.2 ms that fewer robots do not amortise (scipy's dopri5 on paper-circle: 1.15 s against
@@ -89,8 +89,8 @@ class Setup:
     """Everything a run needs: the design, the swarm and the settings.
 
     α_i of (13) has one source, ``gains.alpha`` (the scenario's ``controller.alpha``): one
-    number for every robot, or ``count`` of them.  ``alpha`` is kept for older callers and
-    may be left out (the default); when given it must equal ``gains.alpha`` for every
+    number for every robot, or ``count`` of them.  ``alpha`` may also be given, or
+    left out (the default); when given it must equal ``gains.alpha`` for every
     robot, so that the two can never disagree silently.  :attr:`alphas` is α_i of every robot.
 
     Raises

@@ -304,7 +304,7 @@ def _make_solver(method: str, f: Callable, flat: FlatRHS, r: float, st: Settings
 
     The Rosenbrock method and scipy's integrators are imported here, not with the module:
     the compiled methods of a run need neither (importing scipy.integrate and scipy.sparse's
-    solvers took 0.2 s of the command's start).
+    solvers takes 0.2 s of the command's start).
     """
     if method == "rosenbrock":
         from .rosenbrock import Rosenbrock
