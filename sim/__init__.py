@@ -9,6 +9,7 @@ from :func:`make_backend` (codegen's, with the simulator's multirate C compiled 
 """
 
 from .certified import Bound, Certificate
+from .csource import make_backend
 from .diagnose import (
     WARNING_CLASSES,
     CertificateBrokenWarning,
@@ -26,20 +27,10 @@ from .diagnose import (
     run_warnings,
 )
 from .neighbours import NeighbourList, min_pair_distance, pairs_within
-from .rhs import FlatRHS, SubsetRHS, closed_loop, make_backend
-from .simulate import (
-    AUTO_MULTIRATE,
-    FieldError,
-    Result,
-    Settings,
-    Setup,
-    alpha_values,
-    check_same_alpha,
-    initial_state,
-    sample_metrics,
-    simulate,
-    swarm_rhs,
-)
+from .result import Result, sample_metrics
+from .rhs import FlatRHS, SubsetRHS, closed_loop
+from .setup import AUTO_MULTIRATE, FieldError, Settings, Setup, alpha_values, check_same_alpha, initial_state
+from .simulate import simulate, swarm_rhs
 from .state import StateLayout, Status
 
 __all__ = [
