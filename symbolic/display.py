@@ -9,9 +9,9 @@ objective's value named ``f_l``, so that the circle's Δξ reads
 
 from __future__ import annotations
 
-import sympy as sp
+from typing import Any
 
-from .controller import Controller
+import sympy as sp
 
 # Heaviside is printed θ by SymPy, which reads like a parameter here: show it as H.
 _H = sp.Function("H")
@@ -25,13 +25,14 @@ def readable(expr: sp.Basic) -> sp.Basic:
     return expr.xreplace(long) if long else expr
 
 
-def display_terms(ctrl: Controller, latex: bool = False, *, width: int | None = None) -> list[tuple[str, str]]:
+def display_terms(ctrl: Any, latex: bool = False, *, width: int | None = None) -> list[tuple[str, str]]:
     """(name, formatted term) for the objectives' values and every derived term.
 
     Parameters
     ----------
     ctrl
-        A derived controller (:func:`symbolic.derive`).
+        A derived controller (:func:`symbolic.derive`); read through its attributes only, so that
+        this module imports nothing of the derivation.
     latex
         LaTeX strings instead of Unicode pretty-printing.
     width

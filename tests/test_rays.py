@@ -9,15 +9,8 @@ import pytest
 import swarmshape.symbolic as S
 import sympy as sp
 from designs import egg, gains
-from swarmshape.symbolic.rays import (
-    RHO,
-    definiteness,
-    expression_text,
-    objective_growth,
-    radial_growth,
-    ray_limit,
-    sphere_directions,
-)
+from swarmshape.symbolic.growth import RHO, definiteness, expression_text, sphere_directions
+from swarmshape.symbolic.rays import objective_growth, radial_growth, ray_limit
 
 from swarmshape import verify
 
