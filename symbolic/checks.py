@@ -26,10 +26,12 @@ import numpy as np
 import sympy as sp
 
 from .errors import RegionError
+from .minmax import minmax_kink
 from .numeric import robust_lambdify
 from .rays import Growth, polynomial_growth, radial_growth, sphere_directions
 from .region import Objective, Region
 from .store import stored
+from .wording import kink_set_text, point_text
 
 
 class RegionWarning(UserWarning):
@@ -95,17 +97,6 @@ class SmoothnessIssue(NamedTuple):
     masked: bool
     edge: bool = False
     barrier: bool = False
-
-
-def _said(u: sp.Expr) -> sp.Expr:
-    """A kink set's expression as a person reads it: (x1 − 1/2)² − (x1 + 1/2)² is −2 x1 (from a trial)."""
-    return sp.factor_terms(sp.expand(u))
-
-
-def point_text(p: np.ndarray) -> str:
-    """A body point to 4 digits, with the rounding left by Newton's steps shown as 0 (1.11e-16, -5.17e-26: a trial)."""
-    scale = max(1.0, float(np.max(np.abs(p))))
-    return "[" + ", ".join(f"{(0.0 if abs(v) < 1e-12 * scale else v):.4g}" for v in p) + "]"
 
 
 #: Distances from a domain edge at which f_l is evaluated to tell whether it grows without bound towards it.
@@ -233,7 +224,7 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
                     "falls": "f falls without bound towards it: robots in the region can reach it",
                     "finite": f"f stays finite towards it ({near:.3g} at 1e-12 from it): robots can reach it",
                 }[trend]
-                desc = f"{obj.label or 'f'} is not defined beyond {_said(u)} = 0 (robots there make a run diverge; {how})"
+                desc = f"{obj.label or 'f'} is not defined beyond {kink_set_text(u)} = 0 (robots there make a run diverge; {how})"
                 kink = SmoothnessIssue(desc, p, True, edge=True, barrier=barrier)
                 break
             # continuous: no jump left, or one that shrinks towards the set (10 |x1|^1.5's by 10
@@ -254,7 +245,7 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
                 # "jumps by 0.987 (relative)" read as finite (from a trial)
                 what = "is unbounded"
                 on += f" (|∇f| = {sizes[1]:.3g} at 1e-4 from it, {sizes[3]:.3g} at 1e-6)"
-            found = SmoothnessIssue(f"the gradient of {obj.label or 'f'} {what} where {_said(u)} = 0{on}", p, masked)
+            found = SmoothnessIssue(f"the gradient of {obj.label or 'f'} {what} where {kink_set_text(u)} = 0{on}", p, masked)
             if not masked:
                 kink = found
                 break
@@ -299,7 +290,7 @@ def curvature_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, see
             if np.all(np.isfinite(sizes)) and sizes[1] > 1.5 * sizes[0] and sizes[1] > 10:
                 where = point_text(p)
                 desc = (
-                    f"∇²{obj.label or 'f'} grows without bound towards {_said(u)} = 0 where f >= 0 (|∇²f| = {sizes[0]:.3g} "
+                    f"∇²{obj.label or 'f'} grows without bound towards {kink_set_text(u)} = 0 where f >= 0 (|∇²f| = {sizes[0]:.3g} "
                     f"at 1e-4 from it, {sizes[1]:.3g} at 1e-6), e.g. at body point {where}"
                 )
                 return [SmoothnessIssue(desc, p, False)]  # one is enough: Abs(x1) and x1 say the same
@@ -314,7 +305,6 @@ def check_smoothness(region: Region, *, strict: bool = True) -> None:
     RegionError
         When ``strict`` and a discontinuity lies where f ≥ 0 (where it reaches Δξ).
     """
-    from .minmax import minmax_kink
 
     for l, obj in enumerate(region.objectives):
         # Min/Max/Abs kinks first, numerically: a nest's symbolic derivatives take minutes or fail

@@ -21,6 +21,7 @@ import numpy as np
 import sympy as sp
 
 from .region import Objective
+from .wording import kink_set_text, point_text
 
 _MODULES = (
     {
@@ -64,11 +65,9 @@ class Kink(NamedTuple):
 
     def message(self, field: str, label: str) -> str:
         """The refusal in one line: the kink, the point, the gradients and the remedy."""
-        from .checks import _said, point_text
-
         a, b = self.pieces
         if isinstance(self.node, sp.Abs):
-            set_text = f"{_said(a)} = 0"
+            set_text = f"{kink_set_text(a)} = 0"
         else:
             set_text = f"{_short(sp.sstr(a), 50)} = {_short(sp.sstr(b), 50)}"
         node = _short(sp.sstr(self.node), 70)
