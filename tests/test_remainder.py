@@ -14,7 +14,7 @@ import sympy as sp
 from designs import gains
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from swarmshape.verify import checks
+from swarmshape.verify.checks import identities
 from swarmshape.verify.remainder import identity_normal_form, with_heavisides
 
 from swarmshape import verify
@@ -128,7 +128,7 @@ def test_a_check_stopped_by_its_budget_keeps_the_files_its_detail_names(monkeypa
             time.sleep(60)  # stopped by the budget
         return "N = 2: undecided, remainder in symbolic_remainder_N2_x.txt", 0, 1, {"symbolic_remainder_N2_x.txt": "0\n"}
 
-    monkeypatch.setattr(checks, "_symbolic_for", slow)
+    monkeypatch.setattr(identities, "_symbolic_for", slow)
     ctx = _context(symbolic.derive(symbolic.circle()))
     (c,) = verify.run_checks(ctx, only=["symbolic_vdot_identity"], budget=5)
     assert c.status == "inconclusive" and "symbolic_remainder_N2_x.txt" in c.detail, c.detail

@@ -13,6 +13,7 @@ import swarmshape.symbolic as S
 import sympy as sp
 from designs import gains
 from swarmshape.verify import checks
+from swarmshape.verify.checks import identities
 from swarmshape.verify.remainder import judge_remainder, shorten_expression
 
 from swarmshape import verify
@@ -67,6 +68,35 @@ def test_a_raising_check_is_an_error_and_the_others_still_run(registry, monkeypa
     verify.write_report(ctx_for(S.derive(S.circle())), got, tmp_path)
     report = json.loads((tmp_path / "report.json").read_text())
     assert [c["status"] for c in report["checks"]] == ["passed", "error"]
+
+
+#: The order the checks run and are reported in (the report, the documentation's sections and
+#: the campaign's columns follow it): the topic modules of verify/checks/ register in this order.
+REGISTRY_ORDER = [
+    "regressor_identity",
+    "skew_symmetry",
+    "model_structure",
+    "objective_conditions",
+    "potential_conditions",
+    "region_nonempty_bounded",
+    "capacity",
+    "vdot_identity",
+    "force_cancellation",
+    "pair_antisymmetry",
+    "symbolic_vdot_identity",
+    "vdot_nonpositive_trajectory",
+    "certified_bounds",
+    "cancellation_certificate",
+    "steady_state",
+    "moving_region_identity",
+]
+
+
+def test_the_checks_register_in_the_report_order():
+    assert [n for n, _ in verify.REGISTRY] == REGISTRY_ORDER
+    assert [n for n, _ in checks.REGISTRY] == REGISTRY_ORDER and checks.REGISTRY is verify.REGISTRY
+    # each name is its function's, re-exported by the package
+    assert all(getattr(checks, n).__name__ == n for n in REGISTRY_ORDER)
 
 
 def test_only_and_skip_select_in_registry_order():
@@ -152,13 +182,13 @@ def test_symbolic_identity_fails_only_on_a_remainder_shown_non_zero(tmp_path):
 def test_symbolic_identity_is_inconclusive_on_a_zero_sympy_cannot_see(monkeypatch):
     x = sp.Symbol("X0_1", real=True)
     zero = sp.sin(2 * x) - 2 * sp.sin(x) * sp.cos(x)  # 0, but sin(2x) is an atom of its own to the reduction
-    monkeypatch.setattr(checks, "symbolic_difference", lambda ctx, N: (zero, []))
+    monkeypatch.setattr(identities, "symbolic_difference", lambda ctx, N: (zero, []))
     c = _symbolic(ctx_for(S.derive(S.circle()), symbolic_robots=(2,)))
     assert c.status == "inconclusive" and "the reduction left a remainder in 1 that evaluates to 0" in c.detail, c.detail
     assert "at 50 digits at 3 random rational points" in c.detail
     # sin² + cos² − 1, which a rotating region brings, is rewritten exactly: proved
     pyth = sp.sin(x) ** 2 + sp.cos(x) ** 2 - 1
-    monkeypatch.setattr(checks, "symbolic_difference", lambda ctx, N: (pyth, []))
+    monkeypatch.setattr(identities, "symbolic_difference", lambda ctx, N: (pyth, []))
     assert _symbolic(ctx_for(S.derive(S.circle()), symbolic_robots=(2,))).status == "passed"
 
 
