@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import SwarmshapeError
+from .files import atomic_write_at
 
 #: Mode of the folders swarmshape creates in the cache, and of its files.
 DIR_MODE = 0o700
@@ -220,33 +221,7 @@ class CacheFolder:
         (``FileExistsError`` otherwise), so that a reader never sees a partial file and
         two writers never replace each other's.
         """
-        for _ in range(100):
-            tmp = f".{name}.{secrets.token_hex(6)}.tmp{Path(name).suffix}"
-            try:
-                fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _NOFOLLOW | _CLOEXEC, FILE_MODE, dir_fd=self.fd)
-                break
-            except FileExistsError:
-                continue
-        else:
-            raise FileExistsError(f"no free temporary name in {str(self.path)!r}")
-        try:
-            try:
-                os.fchmod(fd, FILE_MODE)
-                view = memoryview(data)
-                while view:
-                    view = view[os.write(fd, view) :]
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-            if exclusive:
-                os.link(tmp, name, src_dir_fd=self.fd, dst_dir_fd=self.fd, follow_symlinks=False)
-            else:
-                os.replace(tmp, name, src_dir_fd=self.fd, dst_dir_fd=self.fd)
-        finally:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp, dir_fd=self.fd)
-        with contextlib.suppress(OSError):
-            os.fsync(self.fd)
+        atomic_write_at(self.fd, name, data, mode=FILE_MODE, exclusive=exclusive, where=str(self.path))
 
     def writable(self) -> OSError | None:
         """None when a file can be created in this folder, else the error that prevents it."""

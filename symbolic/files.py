@@ -157,6 +157,49 @@ def atomic_write(path: str | os.PathLike[str], data: bytes | str | Writer, *, en
     return path
 
 
+def atomic_write_at(dir_fd: int, name: str, data: bytes, *, mode: int, exclusive: bool = False, where: str = "") -> None:
+    """Write ``name`` in the folder open as ``dir_fd`` (no path is looked up again): a temporary
+    file there, created without following links and with ``mode`` whatever the umask, fsync,
+    then a rename into place.
+
+    ``exclusive``: link it into place only if ``name`` does not exist yet (``FileExistsError``
+    otherwise), so that a reader never sees a partial file and two writers never replace each
+    other's.  ``where`` names the folder in an error.
+    """
+    for _ in range(100):
+        tmp = f".{name}.{secrets.token_hex(6)}.tmp{Path(name).suffix}"
+        try:
+            fd = os.open(
+                tmp,
+                os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0),
+                mode,
+                dir_fd=dir_fd,
+            )
+            break
+        except FileExistsError:
+            continue
+    else:
+        raise FileExistsError(f"no free temporary name in {where!r}")
+    try:
+        try:
+            os.fchmod(fd, mode)
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view) :]
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        if exclusive:
+            os.link(tmp, name, src_dir_fd=dir_fd, dst_dir_fd=dir_fd, follow_symlinks=False)
+        else:
+            os.replace(tmp, name, src_dir_fd=dir_fd, dst_dir_fd=dir_fd)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp, dir_fd=dir_fd)
+    with contextlib.suppress(OSError):
+        os.fsync(dir_fd)
+
+
 def prepare_output_dir(path: str | os.PathLike[str], *, error: type[Exception] = OSError, option: str = "--out") -> Path:
     """Create the output directory ``path`` (or accept an existing one) before any work is done.
 
@@ -461,7 +504,7 @@ def clean_leftovers(directory: str | os.PathLike[str]) -> list[Path]:
     return removed
 
 
-def _write_member(path: Path, data: Member, encoding: str) -> None:
+def write_member(path: Path, data: Member, encoding: str) -> None:
     """One file of a set, written whole into the staging folder and fsynced."""
     if callable(data):
         data(path)
@@ -547,7 +590,7 @@ def write_set(
             staging = lock.staging
             os.mkdir(staging, 0o700)
             for name in names:
-                _write_member(staging / name, files[name], encoding)
+                write_member(staging / name, files[name], encoding)
             with os.scandir(real) as entries:
                 for entry in entries:
                     if not any(fnmatch.fnmatchcase(entry.name, p) for p in left_out):

@@ -107,7 +107,7 @@ class LogSumExp(sp.Function):
         if not all(v.is_Number for v in vals):
             return None
         with mpmath.workprec(prec):
-            out = _stable(mpmath.mpf(vals[0]._to_mpmath(prec)), [mpmath.mpf(v._to_mpmath(prec)) for v in vals[1:]])
+            out = _stable(mpmath.mpf(vals[0]), [mpmath.mpf(v) for v in vals[1:]])
         return sp.Float(out, precision=prec)
 
     def _eval_is_finite(self) -> bool | None:
@@ -190,7 +190,7 @@ class SoftWeight(sp.Function):
         if not all(v.is_Number for v in vals):
             return None
         with mpmath.workprec(prec):
-            ws = _weights(mpmath.mpf(vals[0]._to_mpmath(prec)), [mpmath.mpf(v._to_mpmath(prec)) for v in vals[1:]])
+            ws = _weights(mpmath.mpf(vals[0]), [mpmath.mpf(v) for v in vals[1:]])
         return sp.Float(ws[int(self.args[0])], precision=prec)
 
     def _sympystr(self, printer) -> str:

@@ -22,7 +22,7 @@ import swarmshape.symbolic as S
 from swarmshape.symbolic import limits
 from swarmshape.symbolic import potentials as P
 from swarmshape.symbolic.expr import MAX_DEGREE, MAX_TERMS, expansion_bound, parse_expression
-from test_hardening import BASE, _set, toml_text
+from test_hardening import BASE, set_in, toml_text
 
 from swarmshape import load_scenario
 from swarmshape.cli import main
@@ -65,12 +65,12 @@ BOMBS = [
     # (case, scenario, fragment of the one line)
     (
         "degree 1e8 by nested powers",
-        _set(BASE, "objective.0.expr", "((((x1**100)**100)**100)**100) + x2**2 - 1"),
+        set_in(BASE, "objective.0.expr", "((((x1**100)**100)**100)**100) + x2**2 - 1"),
         "objective[1].expr: expected a polynomial degree at most 1000, got 100,000,000",
     ),
     (
         "region potential exp(exp(exp(f)))",
-        _set(BASE, "objective.0.potential", "k*(exp(exp(exp(f))) - exp(exp(1)))*f"),
+        set_in(BASE, "objective.0.potential", "k*(exp(exp(exp(f))) - exp(exp(1)))*f"),
         "objective[1].potential: expected P(0) = 0",
     ),
 ]
@@ -98,7 +98,7 @@ def test_an_objective_sympy_is_slow_on_is_decided_in_bounded_time(tmp_path, text
     """x1**(x2**100): SymPy's subs of ρ = 10**6 computed an exact power with a 600-digit exponent
     (more than 120 s); ((x1 + x2)**100)**10, within the degree limit, expanded for minutes in the
     leading-form test.  Now ρ is evaluated, and each SymPy step has a limit past which sampling decides."""
-    (tmp_path / "s.toml").write_text(toml_text(_set(BASE, "objective.0.expr", text)), encoding="utf-8")
+    (tmp_path / "s.toml").write_text(toml_text(set_in(BASE, "objective.0.expr", text)), encoding="utf-8")
     proc, elapsed, peak = _child(LOAD, tmp_path)
     assert proc.returncode in (0, 2) and len(proc.stdout.strip().splitlines()) == 1, proc.stdout + proc.stderr
     assert "Traceback" not in proc.stderr
@@ -117,7 +117,7 @@ OVERFLOWS = [
 def test_a_constant_beyond_a_float_is_refused_where_it_is_read(tmp_path, monkeypatch, capsys, case, text, given):
     """An OverflowError from lambdify in the interior-point search before."""
     monkeypatch.chdir(tmp_path)
-    (tmp_path / "s.toml").write_text(toml_text(_set(BASE, "objective.0.expr", text)), encoding="utf-8")
+    (tmp_path / "s.toml").write_text(toml_text(set_in(BASE, "objective.0.expr", text)), encoding="utf-8")
     assert main(["simulate", "s.toml", "--out", "out"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "objective[1].expr: expected constants within a float's range" in err[0], err
@@ -166,7 +166,7 @@ def sp_degree(e):
 def test_a_pole_of_the_pair_potential_inside_0_r_fails_the_load(tmp_path):
     """kij*(r - d)**2/(d - r/2) has Q(r) = Q′(r) = 0 and Q′ ≤ 0, and a pole at d = r/2 = 0.1:
     accepted before, its run diverged with remedies that blamed the gains."""
-    (tmp_path / "s.toml").write_text(toml_text(_set(BASE, "pair", {"potential": "kij*(r-d)**2/(d-r/2)"})), encoding="utf-8")
+    (tmp_path / "s.toml").write_text(toml_text(set_in(BASE, "pair", {"potential": "kij*(r-d)**2/(d-r/2)"})), encoding="utf-8")
     with pytest.raises(
         ValueError, match=r"pair\.potential: .*C¹ on \(0, r\] FAILS: the potential is not continuous .* at d = 1/10"
     ):
@@ -219,7 +219,7 @@ def test_a_time_limit_counts_processor_time_not_waiting():
 def test_the_remedy_names_the_pair_potential_whose_force_blew_up(tmp_path):
     from swarmshape.sim.diagnose import force_culprit
 
-    (tmp_path / "s.toml").write_text(toml_text(_set(BASE, "pair", {"potential": "barrier"})), encoding="utf-8")
+    (tmp_path / "s.toml").write_text(toml_text(set_in(BASE, "pair", {"potential": "barrier"})), encoding="utf-8")
     ctrl = load_scenario(str(tmp_path / "s.toml")).controller
     said = force_culprit(ctrl, np.array([1.0, 0.0]), np.array([1e9, 0.0]))
     assert "the pair potential Q(d) =" in said and "'barrier'" in said, said
@@ -271,7 +271,7 @@ def test_a_start_file_must_be_a_regular_file(tmp_path, kind, said):
         named = str(tmp_path / "zero.csv")
         os.symlink(where, named)
     (tmp_path / "s.toml").write_text(toml_text(BASE), encoding="utf-8")
-    (tmp_path / "t.toml").write_text(toml_text(_set(BASE, "robots.initial", named)), encoding="utf-8")
+    (tmp_path / "t.toml").write_text(toml_text(set_in(BASE, "robots.initial", named)), encoding="utf-8")
     for command in _start_commands(where):
         proc, elapsed, peak = _child(START, tmp_path, command, timeout=60)
         lines = proc.stderr.strip().splitlines()
@@ -329,5 +329,5 @@ def test_near_coincident_robots_in_a_start_are_refused_with_both_numbers(tmp_pat
     assert "robots.initial: expected robots at least 1e-09 r = 2e-10 m apart" in line and "got robots 1 and 7" in line, line
     rows[6] = "0.0000001,0"  # 1e-7 apart: close, but 500 times the threshold
     (tmp_path / "start.csv").write_text("\n".join(rows))
-    (tmp_path / "t.toml").write_text(toml_text(_set(BASE, "robots.initial", "start.csv")), encoding="utf-8")
+    (tmp_path / "t.toml").write_text(toml_text(set_in(BASE, "robots.initial", "start.csv")), encoding="utf-8")
     assert load_scenario(str(tmp_path / "t.toml")).initial.shape == (10, 2)

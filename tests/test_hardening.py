@@ -71,7 +71,7 @@ CUSTOM = {
 }
 
 
-def _set(data: dict, path: str, value) -> dict:
+def set_in(data: dict, path: str, value) -> dict:
     data = copy.deepcopy(data)
     node = data
     parts = path.split(".")
@@ -101,8 +101,8 @@ INJECTIONS = [
 EXPRESSION_FIELDS = [
     (BASE, "objective.0.expr", "objective[1].expr"),
     (BASE, "path.x.1", "path.x[2]"),
-    (_set(BASE, "motion.angle", "0"), "motion.angle", "motion.angle"),
-    (_set(BASE, "motion.scale", "1"), "motion.scale", "motion.scale"),
+    (set_in(BASE, "motion.angle", "0"), "motion.angle", "motion.angle"),
+    (set_in(BASE, "motion.scale", "1"), "motion.scale", "motion.scale"),
     (CUSTOM, "model.M.0.0", "model.M"),
     (CUSTOM, "model.D.1.1", "model.D"),
 ]
@@ -110,62 +110,67 @@ EXPRESSION_FIELDS = [
 CATALOGUE = [
     # (class, scenario dict, extra CLI args, fragment of the one-line message)
     *[
-        (f"injection in {where}", _set(base, path, text), [], where)
+        (f"injection in {where}", set_in(base, path, text), [], where)
         for base, path, where in EXPRESSION_FIELDS
         for text in INJECTIONS
     ],
-    ("oversize expression", _set(BASE, "objective.0.expr", "x1+" * 2000 + "x1"), [], "at most 4000 characters"),
-    ("deep nesting", _set(BASE, "objective.0.expr", "(" * 200 + "x1" + ")" * 200), [], "nesting depth"),
-    ("huge exponent", _set(BASE, "objective.0.expr", "x1**99999999 - 1"), [], "exponent of magnitude at most 100"),
-    ("tower of exponents", _set(BASE, "objective.0.expr", "9**9**9**9"), [], "exponent"),
-    ("huge integer", _set(BASE, "objective.0.expr", "1" + "0" * 500 + "*x1"), [], "below 1e400"),
+    ("oversize expression", set_in(BASE, "objective.0.expr", "x1+" * 2000 + "x1"), [], "at most 4000 characters"),
+    ("deep nesting", set_in(BASE, "objective.0.expr", "(" * 200 + "x1" + ")" * 200), [], "nesting depth"),
+    ("huge exponent", set_in(BASE, "objective.0.expr", "x1**99999999 - 1"), [], "exponent of magnitude at most 100"),
+    ("tower of exponents", set_in(BASE, "objective.0.expr", "9**9**9**9"), [], "exponent"),
+    ("huge integer", set_in(BASE, "objective.0.expr", "1" + "0" * 500 + "*x1"), [], "below 1e400"),
     *[
-        (f"SymPy name {name}", _set(BASE, "objective.0.expr", f"x1**2 + x2**2 - {name}"), [], f"unknown name '{name}'")
+        (f"SymPy name {name}", set_in(BASE, "objective.0.expr", f"x1**2 + x2**2 - {name}"), [], f"unknown name '{name}'")
         for name in ("E", "N", "S", "I", "beta")
     ],
-    ("keyword lambda", _set(BASE, "objective.0.expr", "x1**2 + lambda"), [], "objective[1].expr"),
-    ("empty region", _set(BASE, "objective.0.expr", "x1**2 + 1"), [], "region: expected a non-empty interior"),
-    ("unbounded region", _set(BASE, "objective.0.expr", "x1 - 1"), [], "region: expected a bounded region"),
-    ("objective not C1", _set(BASE, "objective.0.expr", "Abs(x1) + x2**2 - 1"), [], "expected continuous first partials"),
-    ("offset dimension", _set(BASE, "objective.0.offset", [0.0]), [], "objective[1].offset: expected a list of 2 numbers"),
-    ("path dimension", _set(BASE, "path.x", ["t"]), [], "path.x: expected a list of 2 expressions"),
-    ("axis in 2D", _set(BASE, "motion.axis", [0, 0, 1]), [], "motion.axis: expected no axis in 2D"),
-    ("estimate dimension", _set(BASE, "robots.estimate", [0.5]), [], "robots.estimate: expected a list of 2 numbers"),
-    ("Ks dimension", _set(BASE, "controller.Ks", [30, 30, 30]), [], "controller.Ks: expected 1 number or a list of 2"),
-    ("L dimension", _set(BASE, "controller.L", [0.05, 0.05, 0.05]), [], "controller.L: expected 1 number or a list of 2"),
-    ("alpha per robot", _set(BASE, "controller.alpha", [70, 70]), [], "controller.alpha: expected 1 number or a list of 10"),
-    ("model matrix shape", _set(CUSTOM, "model.M", [["m", "0"]]), [], "model.M: expected a 2x2 list"),
-    ("gravity dimension", _set(CUSTOM, "model.g", ["0"]), [], "model.g"),
+    ("keyword lambda", set_in(BASE, "objective.0.expr", "x1**2 + lambda"), [], "objective[1].expr"),
+    ("empty region", set_in(BASE, "objective.0.expr", "x1**2 + 1"), [], "region: expected a non-empty interior"),
+    ("unbounded region", set_in(BASE, "objective.0.expr", "x1 - 1"), [], "region: expected a bounded region"),
+    ("objective not C1", set_in(BASE, "objective.0.expr", "Abs(x1) + x2**2 - 1"), [], "expected continuous first partials"),
+    ("offset dimension", set_in(BASE, "objective.0.offset", [0.0]), [], "objective[1].offset: expected a list of 2 numbers"),
+    ("path dimension", set_in(BASE, "path.x", ["t"]), [], "path.x: expected a list of 2 expressions"),
+    ("axis in 2D", set_in(BASE, "motion.axis", [0, 0, 1]), [], "motion.axis: expected no axis in 2D"),
+    ("estimate dimension", set_in(BASE, "robots.estimate", [0.5]), [], "robots.estimate: expected a list of 2 numbers"),
+    ("Ks dimension", set_in(BASE, "controller.Ks", [30, 30, 30]), [], "controller.Ks: expected 1 number or a list of 2"),
+    ("L dimension", set_in(BASE, "controller.L", [0.05, 0.05, 0.05]), [], "controller.L: expected 1 number or a list of 2"),
+    ("alpha per robot", set_in(BASE, "controller.alpha", [70, 70]), [], "controller.alpha: expected 1 number or a list of 10"),
+    ("model matrix shape", set_in(CUSTOM, "model.M", [["m", "0"]]), [], "model.M: expected a 2x2 list"),
+    ("gravity dimension", set_in(CUSTOM, "model.g", ["0"]), [], "model.g"),
     *[
-        (f"gain {key} = {value}", _set(BASE, f"controller.{key}", value), [], f"controller.{key}: expected a")
+        (f"gain {key} = {value}", set_in(BASE, f"controller.{key}", value), [], f"controller.{key}: expected a")
         for key in ("kp", "kij", "gamma", "alpha", "Ks", "L")
         for value in (0, -1.0, float("nan"), float("inf"))
     ],
-    ("rN = r", _set(BASE, "controller.rN", 0.2), [], "controller.rN: expected a number > controller.r"),
-    ("rN < r", _set(BASE, "controller.rN", 0.1), [], "controller.rN: expected a number > controller.r"),
-    ("count 0", _set(BASE, "robots.count", 0), [], "robots.count: expected an integer >= 1"),
-    ("count negative", _set(BASE, "robots.count", -3), [], "robots.count: expected an integer >= 1"),
+    ("rN = r", set_in(BASE, "controller.rN", 0.2), [], "controller.rN: expected a number > controller.r"),
+    ("rN < r", set_in(BASE, "controller.rN", 0.1), [], "controller.rN: expected a number > controller.r"),
+    ("count 0", set_in(BASE, "robots.count", 0), [], "robots.count: expected an integer >= 1"),
+    ("count negative", set_in(BASE, "robots.count", -3), [], "robots.count: expected an integer >= 1"),
     ("--robots 0", BASE, ["--robots", "0"], "robots.count: expected an integer >= 1"),
-    ("count not an integer", _set(BASE, "robots.count", 2.5), [], "robots.count: expected an integer"),
-    ("model not linear in its parameters", _set(CUSTOM, "model.M", [["m**2", "0"], ["0", "m"]]), [], "linear in the parameters"),
-    ("misspelt key", _set(BASE, "controler", {"kp": 1}), [], "did you mean 'controller'"),
-    ("misspelt nested key", _set(BASE, "robots.cuont", 3), [], "did you mean 'count'"),
-    ("unknown key", _set(BASE, "simulation.steps", 10), [], "unknown key 'simulation.steps'"),
+    ("count not an integer", set_in(BASE, "robots.count", 2.5), [], "robots.count: expected an integer"),
+    (
+        "model not linear in its parameters",
+        set_in(CUSTOM, "model.M", [["m**2", "0"], ["0", "m"]]),
+        [],
+        "linear in the parameters",
+    ),
+    ("misspelt key", set_in(BASE, "controler", {"kp": 1}), [], "did you mean 'controller'"),
+    ("misspelt nested key", set_in(BASE, "robots.cuont", 3), [], "did you mean 'count'"),
+    ("unknown key", set_in(BASE, "simulation.steps", 10), [], "unknown key 'simulation.steps'"),
     (
         "unknown method",
-        _set(BASE, "simulation.method", "rk4"),
+        set_in(BASE, "simulation.method", "rk4"),
         [],
         "simulation.method: expected one of 'auto', 'dopri5', 'rkc', 'multirate'",
     ),
-    ("misspelt method", _set(BASE, "simulation.method", "multirat"), [], "did you mean 'multirate'"),
-    ("method not a string", _set(BASE, "simulation.method", 3), [], "simulation.method: expected a string"),
+    ("misspelt method", set_in(BASE, "simulation.method", "multirat"), [], "did you mean 'multirate'"),
+    ("method not a string", set_in(BASE, "simulation.method", 3), [], "simulation.method: expected a string"),
     (
         "unknown shape",
         {**{k: v for k, v in BASE.items() if k != "objective"}, "region": {"shape": "circel"}},
         [],
         "did you mean 'circle'",
     ),
-    ("unknown model", _set(BASE, "robots.model", "mass-dampr"), [], "did you mean 'mass-damper'"),
+    ("unknown model", set_in(BASE, "robots.model", "mass-dampr"), [], "did you mean 'mass-damper'"),
     ("--set to a misspelt key", BASE, ["--set", "controller.alhpa=5"], "controller.alhpa"),
     ("--set malformed", BASE, ["--set", "controller.alpha"], "expected KEY=VALUE"),
 ]
@@ -194,7 +199,7 @@ def test_bad_input_catalogue(tmp_path, monkeypatch, capsys, case, data, extra, f
 def test_every_command_refuses_an_injection_before_doing_anything(tmp_path, monkeypatch, capsys, command):
     monkeypatch.chdir(tmp_path)
     scenario = tmp_path / "s.toml"
-    scenario.write_text(toml_text(_set(BASE, "objective.0.expr", INJECTIONS[0])), encoding="utf-8")
+    scenario.write_text(toml_text(set_in(BASE, "objective.0.expr", INJECTIONS[0])), encoding="utf-8")
     assert main([command[0], str(scenario), *command[1:]]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "objective[1].expr" in err

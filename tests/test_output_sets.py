@@ -87,7 +87,7 @@ def _previous(folder: Path, result: sim.Result) -> dict[str, bytes]:
 
 def _fail_at(k: int, monkeypatch, error: int = errno.ENOSPC) -> None:
     """The k-th file of the next set is half written, then its write fails with ``error``."""
-    write = files._write_member
+    write = files.write_member
     calls = [0]
 
     def member(path, data, encoding):
@@ -97,7 +97,7 @@ def _fail_at(k: int, monkeypatch, error: int = errno.ENOSPC) -> None:
             raise OSError(error, os.strerror(error), str(path))
         write(path, data, encoding)
 
-    monkeypatch.setattr(files, "_write_member", member)
+    monkeypatch.setattr(files, "write_member", member)
 
 
 def _in_child(work) -> int:
@@ -116,7 +116,7 @@ def _in_child(work) -> int:
 
 def _signal_at(k: int, signum: int, times: int = 1) -> None:
     """In a child: ``signum`` sent to itself ``times`` times as the k-th file of the set starts."""
-    write = files._write_member
+    write = files.write_member
     calls = [0]
 
     def member(path, data, encoding):
@@ -126,7 +126,7 @@ def _signal_at(k: int, signum: int, times: int = 1) -> None:
                 os.kill(os.getpid(), signum)
         write(path, data, encoding)
 
-    files._write_member = member
+    files.write_member = member
 
 
 def _writes_run(result: sim.Result, folder: Path):

@@ -27,8 +27,10 @@ FOLDERS = ("symbolic", "codegen", "sim", "verify", "swarmshape", "tests", "bench
 PROJECT_ROOTS = {"swarmshape", "symbolic", "codegen", "sim", "verify"} | {
     p.stem for folder in ("tests", "benchmarks") for p in (ROOT / folder).glob("*.py")
 }
-#: Documented public API that happens to start with an underscore (namedtuple's).
-PUBLIC_UNDERSCORE = {"_replace", "_asdict", "_fields", "_make"}
+#: Documented public API that happens to start with an underscore: namedtuple's methods,
+#: os._exit, IPython's rich display hooks, and SymPy's printer entry point for a custom
+#: function's ``_latex``/``_sympystr`` (its printing guide calls ``printer._print(arg)``).
+PUBLIC_UNDERSCORE = {"_replace", "_asdict", "_fields", "_make", "_exit", "_repr_html_", "_repr_latex_", "_print"}
 
 
 def _private(name: str) -> bool:
