@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from swarmshape.symbolic import Controller, Gains, SwarmshapeError
 
-from .diagnose import DEFAULT_MIN_STEP
+from .collapse import DEFAULT_MIN_STEP
 from .dopri5 import PARALLEL_FROM
 from .initial import Placement, inside, outside
 from .neighbours import min_pair_distance

@@ -27,8 +27,9 @@ from swarmshape.codegen import CStatus
 from swarmshape import codegen
 
 from .certified import certify_or_say_why
+from .collapse import collapse_reason
 from .csource import make_backend
-from .diagnose import collapse_reason, distance_outside, run_warnings
+from .diagnose import distance_outside, run_warnings
 from .dopri5 import CompiledDopri5, available_threads
 from .multirate import CompiledMultirate, MultirateDopri5
 from .neighbours import NeighbourList, spatial_order
@@ -481,7 +482,7 @@ BUDGET_SPENT = "step budget exhausted"
 
 
 def _explain_collapse(reason: str, problem: _Problem, setup: Setup, solver) -> str:
-    """``reason`` with :func:`sim.diagnose.collapse_reason`'s account of the last accepted state, if it can be had."""
+    """``reason`` with :func:`sim.collapse.collapse_reason`'s account of the last accepted state, if it can be had."""
     X, V, H = problem.layout.split(np.asarray(solver.y, dtype=float)[: problem.layout.size])
     try:
         X0 = problem.layout.split(problem.y0[: problem.layout.size])[0]

@@ -217,7 +217,7 @@ def test_a_time_limit_counts_processor_time_not_waiting():
 
 
 def test_the_remedy_names_the_pair_potential_whose_force_blew_up(tmp_path):
-    from swarmshape.sim.diagnose import force_culprit
+    from swarmshape.sim.collapse import force_culprit
 
     (tmp_path / "s.toml").write_text(toml_text(set_in(BASE, "pair", {"potential": "barrier"})), encoding="utf-8")
     ctrl = load_scenario(str(tmp_path / "s.toml")).controller
