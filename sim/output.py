@@ -356,7 +356,7 @@ def write_outputs(result: Result, out_dir: Path, animate: bool = False, scenario
     The folder then holds this run's files and no earlier run's (an ``animation.gif`` of a run
     with ``animate`` is removed by one without); other files in it are kept.  A SIGINT or
     SIGTERM while the files are written is held until the set is in place, then raised as
-    :class:`~swarmshape.symbolic.files.Interrupted`; a second one goes through, and the
+    :class:`~swarmshape.symbolic.interrupts.Interrupted`; a second one goes through, and the
     previous set stays.
 
     Raises

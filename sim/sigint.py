@@ -10,12 +10,12 @@ from __future__ import annotations
 import signal
 import threading
 
-from swarmshape.symbolic.files import INTERRUPTS, Interrupted
+from swarmshape.symbolic.interrupts import INTERRUPTS, Interrupted
 
 
 class HeldSigint:
     """While entered, a SIGINT or SIGTERM sets ``hit`` (and ``signum``, the first one's number)
-    instead of raising; a second one raises :class:`~swarmshape.symbolic.files.Interrupted`
+    instead of raising; a second one raises :class:`~swarmshape.symbolic.interrupts.Interrupted`
     (a KeyboardInterrupt) once ``second_passes`` is True (an animation can take a while).
 
     Held even where SIGINT was ignored (a job that a shell without job control started in the
@@ -53,6 +53,6 @@ class HeldSigint:
         self._previous = {}
 
     def raise_held(self) -> None:
-        """Raise the held interrupt (:class:`~swarmshape.symbolic.files.Interrupted`), if one came."""
+        """Raise the held interrupt (:class:`~swarmshape.symbolic.interrupts.Interrupted`), if one came."""
         if self.hit:
             raise Interrupted(self.signum or signal.SIGINT)

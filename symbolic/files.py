@@ -42,7 +42,7 @@ restores DIR if it was killed between the two fallback renames).  DIR is refused
 is a mount point or is (or holds) the working directory, which a rename would move.
 
 SIGTERM, which ``timeout``, systemd and batch schedulers send, is handled as SIGINT:
-:class:`Interrupted` is the KeyboardInterrupt it raises, and :func:`exit_status` is the
+:class:`~symbolic.interrupts.Interrupted` is the KeyboardInterrupt it raises, and :func:`~symbolic.interrupts.exit_status` is the
 exit status of an interrupted command, 128 plus the signal's number (130 for SIGINT, 143
 for SIGTERM), what a shell reports of a process the signal ended.
 """
@@ -59,13 +59,13 @@ import math
 import os
 import secrets
 import shutil
-import signal
 import stat
-import threading
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
+
+from .interrupts import deferred, sigterm_raises
 
 #: Requested mode of a new file; the kernel removes the umask's bits (open(2)).
 FILE_MODE = 0o666
@@ -265,85 +265,6 @@ def finite_or_none(value: object) -> object:
 
 
 # ----------------------------------------------------------------------------- interrupts
-
-#: The signals that interrupt a command: a terminal's Ctrl-C, and what ``timeout``, systemd and Slurm send.
-INTERRUPTS = (signal.SIGINT, signal.SIGTERM)
-
-
-class Interrupted(KeyboardInterrupt):
-    """The KeyboardInterrupt of a SIGINT or a SIGTERM, with the signal's number in ``signum``."""
-
-    def __init__(self, signum: int = signal.SIGINT) -> None:
-        super().__init__(signal.Signals(signum).name)
-        self.signum = int(signum)
-
-
-def exit_status(interrupt: BaseException | int) -> int:
-    """The exit status of a command an interrupt ended: 128 plus the signal's number.
-
-    Parameters
-    ----------
-    interrupt
-        A KeyboardInterrupt (an :class:`Interrupted` names its signal; any other is SIGINT's)
-        or a signal's number.
-
-    Returns
-    -------
-    int
-        130 for SIGINT, 143 for SIGTERM: what a shell reports of a process the signal ended.
-    """
-    signum = interrupt if isinstance(interrupt, int) else getattr(interrupt, "signum", signal.SIGINT)
-    return 128 + int(signum)
-
-
-def raise_interrupted(signum: int, frame: object) -> None:
-    """A signal handler that raises :class:`Interrupted` (SIGTERM as SIGINT's KeyboardInterrupt)."""
-    raise Interrupted(signum)
-
-
-def _in_main_thread() -> bool:
-    return threading.current_thread() is threading.main_thread()
-
-
-@contextlib.contextmanager
-def _sigterm_raises() -> Iterator[None]:
-    """SIGTERM raises :class:`Interrupted` in the block where it would end the process at once
-    (its default action), so that the block cleans up; the process then ends as by SIGTERM.
-    A SIGTERM someone handles or ignores is left to them."""
-    if not _in_main_thread() or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
-        yield
-        return
-    signal.signal(signal.SIGTERM, raise_interrupted)
-    try:
-        yield
-    except Interrupted as exc:
-        if exc.signum != signal.SIGTERM:
-            raise
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        os.kill(os.getpid(), signal.SIGTERM)  # the end the signal would have given, its cleanup done
-        raise
-    finally:
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-
-
-@contextlib.contextmanager
-def _deferred() -> Iterator[None]:
-    """SIGINT and SIGTERM held over the block and delivered again to their own handlers after it."""
-    if not _in_main_thread():
-        yield
-        return
-    came: list[int] = []
-    previous = {s: signal.signal(s, lambda signum, frame: came.append(signum)) for s in INTERRUPTS}
-    try:
-        yield
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, signal.SIG_DFL if handler is None else handler)
-        if came:
-            signal.raise_signal(came[0])
-
-
-# ----------------------------------------------------------------------------- sets of files
 
 #: A file of a set: its contents, or a function that writes them to the path it is given.
 Member = bytes | str | Writer
@@ -572,7 +493,7 @@ def write_set(
     OSError
         When a file cannot be written (a full disk, a file size limit, permissions), an entry
         cannot be carried, or ``directory`` cannot be replaced by a rename (:func:`_replaceable`);
-        also whatever a writer raises, and :class:`Interrupted`.  ``directory`` is then as it
+        also whatever a writer raises, and :class:`~symbolic.interrupts.Interrupted`.  ``directory`` is then as it
         was, and no staging folder or lock is left.
     """
     names = list(files)
@@ -584,7 +505,7 @@ def write_set(
     real = target.resolve()
     _replaceable(real)
     left_out = [*names, *owned, _ATOMIC_LEFTOVER]
-    with _sigterm_raises():
+    with sigterm_raises():
         lock = _Lock(real.parent, real.name)
         try:
             staging = lock.staging
@@ -597,7 +518,7 @@ def write_set(
                         _carry(entry.path, staging / entry.name)
             os.chmod(staging, stat.S_IMODE(os.stat(real).st_mode))
             _fsync_directory(staging)
-            with _deferred():
+            with deferred():
                 _swap(staging, real, lock.old)
                 _fsync_directory(real.parent)
         finally:

@@ -88,3 +88,123 @@ def test_layers_import_one_way(path):
                 if LAYER_OF[layer] > LAYER_OF[own]:
                     above.append(name)
     assert not above
+
+
+MAX_MODULE_LINES = 600
+
+
+def _module_names() -> dict[str, Path]:
+    """Every product module by its installed name (``swarmshape.sim.rhs`` for sim/rhs.py)."""
+    names = {}
+    for folder in PACKAGES:
+        prefix = ["swarmshape"] if folder == "swarmshape" else ["swarmshape", folder]
+        for path in (ROOT / folder).rglob("*.py"):
+            parts = [p for p in path.relative_to(ROOT / folder).with_suffix("").parts if p != "__init__"]
+            names[".".join(prefix + parts)] = path
+    return names
+
+
+def _type_checking_only(tree: ast.AST) -> set[int]:
+    """ids of the imports under ``if TYPE_CHECKING:``: annotations for a reader and a type
+    checker, never executed, so no import order can depend on them."""
+    ids = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and ast.unparse(node.test) in ("TYPE_CHECKING", "typing.TYPE_CHECKING"):
+            ids.update(id(n) for stmt in node.body for n in ast.walk(stmt))
+    return ids
+
+
+def import_graph(names: dict[str, Path]) -> dict[str, set[str]]:
+    """Module -> the product modules it imports, at module level or inside a function."""
+    graph: dict[str, set[str]] = {}
+    for name, path in names.items():
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        skip = _type_checking_only(tree)
+        package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+        edges = set()
+        for node in ast.walk(tree):
+            if id(node) in skip:
+                continue
+            if isinstance(node, ast.ImportFrom):
+                base = package[: len(package) - node.level + 1] if node.level else []
+                module = ".".join(base + ([node.module] if node.module else [])) if node.level else node.module
+                targets = [f"{module}.{a.name}" if f"{module}.{a.name}" in names else module for a in node.names]
+            elif isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            else:
+                continue
+            edges.update(t for t in targets if t in names and t != name)
+        graph[name] = edges
+    return graph
+
+
+def circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan's algorithm, iterative)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found = []
+    for root in graph:
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            node, children = work[-1]
+            child = next(children, None)
+            if child is None:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[node])
+                if low[node] == index[node]:
+                    component = []
+                    while True:
+                        top = stack.pop()
+                        on_stack.discard(top)
+                        component.append(top)
+                        if top == node:
+                            break
+                    if len(component) > 1:
+                        found.append(sorted(component))
+            elif child not in index:
+                index[child] = low[child] = len(index)
+                stack.append(child)
+                on_stack.add(child)
+                work.append((child, iter(sorted(graph[child]))))
+            elif child in on_stack:
+                low[node] = min(low[node], index[child])
+    return found
+
+
+def test_the_circle_finder_sees_a_circle_through_a_function_level_import(tmp_path):
+    for folder in ("a", "b"):
+        (tmp_path / folder).mkdir()
+    (tmp_path / "a" / "one.py").write_text("from . import two\n")
+    (tmp_path / "a" / "two.py").write_text("def f():\n    from .three import g\n")
+    (tmp_path / "a" / "three.py").write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from . import one\n")
+    (tmp_path / "b" / "four.py").write_text("def f():\n    from swarmshape.b import five\n")
+    (tmp_path / "b" / "five.py").write_text("import swarmshape.b.four\n")
+    names = {f"swarmshape.{p.parent.name}.{p.stem}": p for p in tmp_path.rglob("*.py")}
+    assert circles(import_graph(names)) == [["swarmshape.b.five", "swarmshape.b.four"]]
+    (tmp_path / "a" / "three.py").write_text("from . import one\n")
+    assert sorted(circles(import_graph(names))) == [
+        ["swarmshape.a.one", "swarmshape.a.three", "swarmshape.a.two"],
+        ["swarmshape.b.five", "swarmshape.b.four"],
+    ]
+
+
+def test_no_import_circle():
+    """Function-level imports count (they hide a circle from Python, not from a reader)."""
+    assert circles(import_graph(_module_names())) == []
+
+
+def test_no_module_over_600_lines():
+    long = {
+        path.relative_to(ROOT).as_posix(): n
+        for path in _module_names().values()
+        if (n := len(path.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES
+    }
+    assert long == {}

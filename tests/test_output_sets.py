@@ -17,7 +17,8 @@ from pathlib import Path
 import pytest
 from swarmshape.sim import output
 from swarmshape.symbolic import files
-from swarmshape.symbolic.files import Interrupted, exit_status, write_set
+from swarmshape.symbolic.files import write_set
+from swarmshape.symbolic.interrupts import Interrupted, exit_status
 from swarmshape.verify import report
 from swarmshape.verify.checks import Check
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 from swarmshape.sim.sigint import HeldSigint
-from swarmshape.symbolic.files import Interrupted, exit_status
+from swarmshape.symbolic.interrupts import Interrupted, exit_status
 
 
 def _interrupt() -> None:
