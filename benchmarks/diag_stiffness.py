@@ -110,7 +110,7 @@ def largest_step(flat: sim.FlatRHS, t: float, y: np.ndarray, jacobian: str, rtol
     ro.J = ro.evaluate_jacobian()
     best = 0.0
     for h in np.logspace(-11, -1, 41):
-        _, err = ro.trial_step(float(h))
+        _, err = ro.attempt_step(float(h))
         if err is not None and err <= 1.0:
             best = float(h)
     return best

@@ -246,7 +246,7 @@ class Rosenbrock(OdeStepper):
     def _attempt(self, H: float, after_reject: bool) -> tuple[bool, float]:
         if self.J is None:
             self.J, self._age = self.evaluate_jacobian(), 0
-        self._y1, err = self.trial_step(H)
+        self._y1, err = self.attempt_step(H)
         if err is None:  # W singular for this h
             return False, H * 0.5
         if not math.isfinite(err):
@@ -369,7 +369,7 @@ class Rosenbrock(OdeStepper):
 
         return solve_rows
 
-    def trial_step(self, H: float) -> tuple[np.ndarray, float | None]:
+    def attempt_step(self, H: float) -> tuple[np.ndarray, float | None]:
         """One step of size H from (t, y): the new state and the error norm (None: W singular)."""
         solve = self.linear_solver(H)
         if solve is None:
