@@ -41,10 +41,10 @@ from swarmshape.symbolic.store import cache_dir as cache_dir
 from .translate import CodegenError
 
 #: -O3 and not -O2: the same numbers bit for bit (no -ffast-math, no FMA on baseline x86-64,
-#: -std=c99 keeps contraction off) and faster whole steps, measured back to back (session 15,
-#: best of 3-5): paper-circle's DOPRI5 0.355 -> 0.329 s, 1,000 robots DOPRI5 1.53 -> 1.34 s,
+#: -std=c99 keeps contraction off) and faster whole steps, measured back to back (best of
+#: 3-5): paper-circle's DOPRI5 0.355 -> 0.329 s, 1,000 robots DOPRI5 1.53 -> 1.34 s,
 #: 10,000 robots multirate 3.54 -> 3.36 s; a design's library takes 1.66 s to compile
-#: against 1.28 s.  (-march=native was tried in session 14: slower here, and its FMAs round
+#: against 1.28 s.  (-march=native is slower here, and its FMAs round
 #: differently.)
 CFLAGS = (
     "-O3",

@@ -6,8 +6,8 @@ file-local, and the controller), ``main.c`` (one controller step on numbers it p
 ``Makefile`` and a ``CMakeLists.txt`` (static library ``PREFIX_controller`` and the
 program ``PREFIX_example``).  ``--prefix`` names the files, the functions
 ``PREFIX_control``, ``PREFIX_region``, ``PREFIX_pair`` and the macros ``PREFIX_DIM``... (upper
-case); the default ``swarmshape`` keeps the names of earlier versions: functions
-``swarmshape_*``, macros ``SS_*``.  Everything is generated in memory first, then the files
+case); the default ``swarmshape`` gives functions ``swarmshape_*`` and macros
+``SS_*``.  Everything is generated in memory first, then the files
 are written as one set (:func:`~swarmshape.symbolic.files.write_set`): an existing DIR holds
 the previous export or the new one, never a mix; its other files (a build's objects, a
 user's own) are kept.

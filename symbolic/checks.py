@@ -163,7 +163,7 @@ def _on_zero_set(u: sp.Expr, z, p: np.ndarray) -> bool:
 #: Distances from a kink set at which the gradient's jump across it is measured: a jump that
 #: shrinks at each, by 15 % or more over the three decades (|x|^1.5: by 10^-0.5 a decade), is a
 #: continuous gradient, one that keeps its size is not.  None below 1e-6: Newton's steps leave a
-#: point kink (‖x‖ at the origin) ~3e-7 away, and closer offsets no longer straddle it.
+#: point kink (‖x‖ at the origin) ~3e-7 away, and closer offsets do not straddle it.
 JUMP_DISTANCES = (1e-3, 1e-4, 1e-5, 1e-6)
 
 
@@ -194,9 +194,9 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
     rng = np.random.default_rng(seed)
     issues = []
     for u in _kink_arguments(obj.expr):
-        # A kink is masked only if f ≤ 0 wherever its set is sampled: the first sample alone
-        # decided before, and a disc cut by a chord, Max(x1 + x2 − 1, ‖x‖²/R² − 1), whose kink
-        # set also runs outside the region, was accepted as masked from the seed's first sample.
+        # A kink is masked only if f ≤ 0 wherever its set is sampled, not at the first sample
+        # alone: a disc cut by a chord, Max(x1 + x2 − 1, ‖x‖²/R² − 1), has a kink set that also
+        # runs outside the region, and its first sample can be inside.
         kink: SmoothnessIssue | None = None
         for p, normal in _kink_points(u, z, rng, box, samples):
             jumps, sizes = [], []
@@ -227,8 +227,8 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
                 desc = f"{obj.label or 'f'} is not defined beyond {kink_set_text(u)} = 0 (robots there make a run diverge; {how})"
                 kink = SmoothnessIssue(desc, p, True, edge=True, barrier=barrier)
                 break
-            # continuous: no jump left, or one that shrinks towards the set (10 |x1|^1.5's by 10
-            # per step was refused as "jumps by 0.00456": a trial's C¹ objective)
+            # continuous: no jump left, or one that shrinks towards the set (10 |x1|^1.5's, by 10
+            # per step, is C¹ though its last jump reads 0.00456)
             shrinks = bool(jumps) and all(b < a for a, b in itertools.pairwise(jumps)) and jumps[-1] < 0.85 * jumps[0]
             if finite and (jumps[-1] < 1e-3 or shrinks):
                 continue
@@ -242,7 +242,7 @@ def smoothness_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, se
             what = "is not finite" if not finite else f"jumps by {jumps[-1]:.3g} (relative)"
             if finite and sizes[3] > 1.5 * sizes[1] and sizes[3] > 10:
                 # |x|^0.7: |∇f| = 0.7 δ^-0.3 grows towards the kink (a bounded jump keeps its size):
-                # "jumps by 0.987 (relative)" read as finite (from a trial)
+                # a size check, else it reads as a finite "jumps by 0.987 (relative)"
                 what = "is unbounded"
                 on += f" (|∇f| = {sizes[1]:.3g} at 1e-4 from it, {sizes[3]:.3g} at 1e-6)"
             found = SmoothnessIssue(f"the gradient of {obj.label or 'f'} {what} where {kink_set_text(u)} = 0{on}", p, masked)
@@ -261,8 +261,8 @@ def curvature_issues(obj: Objective, *, box: float = 3.0, samples: int = 64, see
     Section 2 asks ∇²f_l bounded where f_l is: Δξ̇ and ẍ_r (13) carry P′(f)∇²f ẋ, which is
     unbounded there.  10 |x1|^1.5 + x2² − 1 is C¹ (its gradient 15 |x1|^0.5 sign(x1) is
     continuous) but ∂²f/∂x1² = 7.5 |x1|^-0.5 is unbounded on x1 = 0, also where |x2| ≥ 1 and
-    f ≥ 0; the sampled max |∇²f| of ``objective_conditions`` read a finite 13.7 there (from a
-    trial).  Its size at 1e-4 and 1e-6 from the set: growing by 1.5 and past 10 is unbounded.
+    f ≥ 0; the sampled max |∇²f| of ``objective_conditions`` reads a finite 13.7 there.
+    Its size at 1e-4 and 1e-6 from the set: growing by 1.5 and past 10 is unbounded.
     """
     z = obj.symbols
     kinks = _kink_arguments(obj.expr)
@@ -566,7 +566,7 @@ def _check_bounded(
     if not np.all(np.isfinite(ex)):
         d = dirs[int(np.argmax(ex))]
         raise _extends_beyond(r_max, d, centre)
-    # A ray that leaves the region and comes back in is not bounded either: a trial's
+    # A ray that leaves the region and comes back in is not bounded either:
     # x1² + 2 x2² + 0.2 x1³ − 1.5 ≤ 0 leaves at x1 ≈ −1.1 and is inside again from x1 ≈ −5 on.
     with np.errstate(all="ignore"):
         back = np.all(values(centre + r_max * dirs) <= 0, axis=-1)

@@ -12,7 +12,7 @@ interruption is SIGPROF (``setitimer(ITIMER_PROF)``), which stops pure-Python wo
 SymPy's is; a single long call into C is not interrupted, which is why the parser bounds the
 sizes that could make one (:mod:`symbolic.expr`: degree, terms, constants within a float).
 Signals reach only the main thread: elsewhere (a campaign's Dask worker) the step runs
-without a limit, as it did before.  Limits nest: an inner one never outlasts an outer one.
+without a limit.  Limits nest: an inner one never outlasts an outer one.
 """
 
 from __future__ import annotations

@@ -378,7 +378,7 @@ def _sign_condition(expr: sp.Expr, var: sp.Symbol, grid: list, name: str, *, pos
         return Condition(name=name, holds=True, how="proved")
     sample = _sampler([expr], var)
     # The first failing sample and the worst: the first of (0, r) is at 3e-10, where a Q′ that
-    # is positive further in is still about 1e-10 (a trial took that alone for rounding).
+    # is positive further in is still about 1e-10 (that one alone would read as rounding).
     first, worst, count = None, None, 0
     with mpmath.workdps(DIGITS):
         for x in grid:

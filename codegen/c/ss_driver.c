@@ -17,10 +17,10 @@
 /* On a function whose loops call the design's functions: every call in it inlined
    (GCC's flatten), the CasADi functions included, which GCC's size limits otherwise keep
    out of line.  Their argument arrays then fold away (each load through arg[k], with its
-   null test, and each store through res[k]).  Measured back to back (session 16):
+   null test, and each store through res[k]).  Measured back to back:
    paper-circle's integration 0.285-0.325 s -> 0.25-0.26 s, paper-circle-outside 13.3-16.2
-   -> 11.3-13.2 s, the same numbers bit for bit; -finline-limit=2000 gave as much and
-   took a design's compilation from 2.0 to 3.4-4.6 s, flatten leaves it at 2.0 s. */
+   -> 11.3-13.2 s, the same numbers bit for bit; -finline-limit=2000 gives as much and
+   takes a design's compilation from 2.0 to 3.4-4.6 s, flatten leaves it at 2.0 s. */
 #if defined(__GNUC__)
 #define SS_FLATTEN __attribute__((flatten))
 #else
