@@ -128,7 +128,7 @@ def premise(ctrl: Controller, duration: float | None = None) -> str:
             return "the region scales: (29) keeps a left-over term where pairs overlap, V may increase while it shrinks"
         return "the region scales: (29) keeps a left-over term, V may increase"
     # a region symmetric about its rotation (a circle turning about its centre) leaves no term:
-    # decided from the term itself, as verify's moving_region_identity (from a trial)
+    # decided from the term itself, as verify's moving_region_identity
     if not m.feedforward and not sp.diff(m.angle, ctrl.t).is_zero and not ctrl.rotation_leaves_nothing:
         return "the region rotates without its motion fed forward: (29) keeps a left-over term, V may increase"
     return ""
@@ -228,7 +228,7 @@ def _growth_how(ctrl: Controller) -> str:
 
 def _lyapunov_bound(V0: float, lyapunov: np.ndarray) -> Bound:
     """V(t) ≤ V(0) itself, at the samples: every other bound rests on it, so a run whose V
-    rose past V(0) (an integration error, a trial's explosive start: 1.9 %) says so here."""
+    rises past V(0) (an integration error, e.g. 1.9 % on an explosive start) says so here."""
     finite = np.asarray(lyapunov, dtype=float)
     finite = finite[np.isfinite(finite)]
     return Bound(

@@ -89,8 +89,8 @@ EDGE_AHEAD = (1e-9, 1e-7, 1e-5, 1e-3)
 
 def _leaving_the_domain(controller: Controller, t: float, X: np.ndarray, V: np.ndarray) -> tuple[int, float] | None:
     """(robot, τ) for the robot whose objectives have no real value soonest at x_i + τ ẋ_i, t + τ (τ in
-    :data:`EDGE_AHEAD`), where they have one now; None when none does (from a trial: sqrt(x1) + x2² − 1
-    collapsed the step at the edge x1 = 0 and the reason named another robot and the wrong remedies)."""
+    :data:`EDGE_AHEAD`), where they have one now; None when none does (sqrt(x1) + x2² − 1
+    collapses the step at the edge x1 = 0, where the fastest robot is another one and its remedies wrong)."""
     values = region_values(controller.region)
 
     def defined(tau: float) -> np.ndarray:

@@ -464,8 +464,8 @@ def design_remedies(controller: Controller, started_inside: bool) -> str:
     A start nearer the region, a smaller α (the boundary rate α k_p k_l |∇f_l|² is
     proportional to it, docs/theory.md §9) or L (estimates swept far from θ make the loop
     faster still); from a start outside, also a region potential of bounded slope where an
-    objective has the paper's, and bounds on the estimates where there are none (a trial's
-    quartic from outside diverged at 1.2 µs and completed in 0.33 s with the first).  A swarm
+    objective has the paper's, and bounds on the estimates where there are none (a
+    quartic from outside diverges at 1.2 µs and completes in 0.33 s with the first).  A swarm
     that started inside is offered neither a start nearer the region nor these two.
     """
     items = [] if started_inside else ['start nearer the region (robots.initial = "inside")']

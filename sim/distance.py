@@ -78,8 +78,8 @@ def body_distance(region: Region, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray
         return hi
 
     # f_l/|∇f_l| is first order: where ∇f_l vanishes on the boundary it is far off ((‖x‖² − 1)³
-    # reads a third of the distance, a trial's 13.4 mm for 40.9 mm), and where the descent line
-    # misses the region (a robot in an annulus sector's hole, a trial's 6.68 m for 0.93 m) it is
+    # reads a third of the distance, 13.4 mm for 40.9 mm), and where the descent line
+    # misses the region (a robot in an annulus sector's hole: 6.68 m for 0.93 m) it is
     # no bound at all: it is never the answer.
     l = np.argmax(first[out], axis=1)
     u = G[out, l] / norm[out, l][:, None]

@@ -282,7 +282,7 @@ MAX_CELL = 64
 #: controller's squared distances lose every digit of a 0.1 m spacing.
 MAX_COORDINATE = 1e6
 #: Robots closer than this times r in a start are refused: the pair force 2k max(0, g)‖Δx‖
-#: vanishes as Δx → 0, so they never part (from a trial: 1e-300 apart, "ok").
+#: vanishes as Δx → 0, so they never part (1e-300 apart would read "ok").
 COINCIDENT = 1e-9
 
 _KINDS = {

@@ -69,8 +69,8 @@ def region_grid(
 
     In 3D with ``depth = (lo, hi, k)`` its minimum over k values of the third coordinate
     from lo to hi: the region's projection (shadow) on the plane, whose outline holds the
-    projection of every robot inside the region (a section through one x3 did not: a trial's
-    robots inside a tilted torus were drawn far outside its outline).  Without ``depth``,
+    projection of every robot inside the region (a section through one x3 does not: robots
+    inside a tilted torus would be drawn far outside its outline).  Without ``depth``,
     the section through ``centre``.
     """
     a, b = axes
@@ -106,7 +106,7 @@ def _body_outline(result: Result, fn: RegionFunction) -> np.ndarray:
     step: an affine map takes a hull to the hull of its image, so mapped to the world frame
     at any sample they give the region's extent there.  Tighter than the sphere of the
     bounding radius about the interior point, which for a region whose interior point is off
-    its middle (a trial's annulus sector) is up to twice its size and left half of the
+    its middle (an annulus sector) is up to twice its size and would leave half of the
     animation's frame empty.
     """
     from scipy.spatial import ConvexHull, QhullError
@@ -163,7 +163,7 @@ def _depth(result: Result, k: int, axes: tuple[int, int], count: int) -> tuple[f
 
 
 def _only_the_start(result: Result) -> str:
-    """What a figure of a run with one saved sample says (a trial's read as empty panels)."""
+    """What a figure of a run with one saved sample says (else it reads as empty panels)."""
     return f"only t = 0 saved: the run stopped at t = {result.t_end:.3g} s, before the first output step"
 
 
@@ -237,7 +237,7 @@ def snapshots_figure(result: Result, count: int = 6) -> Figure:
         ax.set_xlabel(f"$x_{a + 1}$ (m)")
         ax.set_ylabel(f"$x_{b + 1}$ (m)")
     # The figure sized to the drawings at equal aspect: a panel is 7 in wide and as tall as its
-    # aspect makes it (at most 6 in), narrower when taller than that (a trial's tall sector left
+    # aspect makes it (at most 6 in), narrower when taller than that (a tall sector would leave
     # a quarter of a fixed 11 in width blank); the labels, the title and the legend around them.
     widths = [7.0 if 7.0 * r <= 6.0 else max(2.5, 6.0 / r) for r in aspects]
     heights = [max(1.5, w * r) + 0.9 for w, r in zip(widths, aspects)]
@@ -250,7 +250,7 @@ def snapshots_figure(result: Result, count: int = 6) -> Figure:
         title += "\nprojections on $x_1$–$x_2$ and $x_1$–$x_3$; outlines: the region's projection on each plane"
     fig.suptitle(title, fontsize=10)
     # a figure legend outside the panels: constrained layout makes room for it (an axes legend
-    # anchored beyond its axes was clipped at the right edge, in a trial's 3D figure)
+    # anchored beyond its axes is clipped at the right edge of a 3D figure)
     fig.legend(*axes[0].get_legend_handles_labels(), loc="outside right upper", fontsize=8)
     return fig
 
@@ -265,7 +265,7 @@ def lyapunov_figure(result: Result) -> Figure:
     a1, a2 = fig.subplots(2, 1, sharex=True)
     V = np.maximum(result.lyapunov, 1e-300)
     seen = V[np.isfinite(V)]
-    # one sample is a point, which a line does not draw (a trial's run diverged before its first output step)
+    # one sample is a point, which a line does not draw (a run that diverges before its first output step)
     mark = {"marker": "o"} if len(result.times) == 1 else {}
     if len(seen) and seen.max() < 10 * seen.min():
         # within a decade a log axis labels every tick 3.07×10¹, 3.06×10¹, ...: plain numbers read better
@@ -283,11 +283,11 @@ def lyapunov_figure(result: Result) -> Figure:
     a2.plot(result.times, result.vdot, color="C3", **mark)
     a2.set_yscale("symlog", linthresh=VDOT_LINEAR)
     # minor ticks at 2..9 of each decade: a plateau at −0.3 between the −10⁰ and −10⁻¹ labels
-    # could not be read (from a trial)
+    # cannot be read otherwise
     a2.yaxis.set_minor_locator(SymmetricalLogLocator(base=10, linthresh=VDOT_LINEAR, subs=np.arange(2, 10)))
-    # symlog's band around 0 has no tick but 0: said, or a V̇ of -1e-4 reads as zero (from a trial)
+    # symlog's band around 0 has no tick but 0: said, or a V̇ of -1e-4 reads as zero
     a2.set_ylabel(f"closed-form V̇ (29)\nlog scale, linear within ±{VDOT_LINEAR:g}")
-    if why := premise(result.controller):  # (29) is then not dV/dt: said where the curve is (from a trial)
+    if why := premise(result.controller):  # (29) is then not dV/dt: said where the curve is
         # fed forward, a scaling region leaves only the pair term: nothing while no pair is within r
         where = "where pairs overlap" if result.controller.motion.leaves_pair_term else "for this design"
         a2.set_title(f"(29) is not dV/dt {where}: {why.split(':')[0]}", fontsize=9)

@@ -17,9 +17,9 @@ pairs) are not, and there DOPRI5 stays.  ``sim/c/ss_rkc.c`` says how it differs 
 
 The error norm is rkc.f's root mean square over all components, which is DOPRI5's, so
 that a run handed from one to the other is held to one tolerance.  Holding every robot
-on its own instead, as :mod:`sim.multirate` does, was measured: paper-circle-outside
-(T = 20 s, ``auto``) took 1.52 million evaluations and 31.7 s against 1.28 million and
-22.1 s (back to back), and over windows of its stiff phase the root-mean-square RKC's worst robot was
+on its own instead, as :mod:`sim.multirate` does, costs more: paper-circle-outside
+(T = 20 s, ``auto``) takes 1.52 million evaluations and 31.7 s against 1.28 million and
+22.1 s (measured back to back), and over windows of its stiff phase the root-mean-square RKC's worst robot is
 2.7–4.5 tolerances against DOPRI5's 1.5–14 (a Python prototype, one run each).
 
 :class:`CompiledRKC` is ``simulation.method = "rkc"``.  :class:`AutoStepper` is what
