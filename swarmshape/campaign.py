@@ -493,7 +493,7 @@ def execute(
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """Run what is not done yet on Dask, journalling each row as it finishes.
 
-    Returns the rows (done before and now) and run facts for summary.json; on
+    Returns the rows (those the journal holds and those run now) and run facts for summary.json; on
     KeyboardInterrupt the journal keeps every finished row and the exception propagates.
     """
     from dask.distributed import as_completed

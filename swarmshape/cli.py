@@ -140,7 +140,7 @@ def _simulate(args: argparse.Namespace) -> int:
 
     try:
         written = result.save(out, animate=args.animate)
-    except KeyboardInterrupt as exc:  # held back until the run's files were all written (sim.output)
+    except KeyboardInterrupt as exc:  # held back until the run's files are all written (sim.output)
         _summary(sc, result)  # the run is whole: its summary and warnings, then the interrupt
         return interrupted(getattr(exc, "signum", signal.SIGINT))
     _summary(sc, result)
@@ -154,7 +154,7 @@ def _simulate(args: argparse.Namespace) -> int:
 
 def _warn_over_capacity(sc: Scenario) -> None:
     """Say before the run, not only after it, that the region cannot hold the swarm at spacing r
-    (from a trial: 3,000 robots in a region for about 53 ran for minutes without a word)."""
+    (3,000 robots in a region for about 53 run for minutes before the end says so)."""
     from swarmshape.sim.diagnose import over_capacity
 
     setup = sc.setup()
@@ -164,8 +164,8 @@ def _warn_over_capacity(sc: Scenario) -> None:
 
 
 def _warn_rosenbrock_outside(sc: Scenario) -> None:
-    """Say before the run that ``rosenbrock`` will crawl through an outside start (from a trial: 25
-    robots, 170 s for 1.4e-4 s of a run DOPRI5 finished in 0.5 s, with no word off a terminal)."""
+    """Say before the run that ``rosenbrock`` will crawl through an outside start (25 robots:
+    170 s for 1.4e-4 s of a run DOPRI5 finishes in 0.5 s, and no progress bar off a terminal)."""
     setup = sc.setup()
     if setup.settings.method != "rosenbrock":
         return
@@ -473,7 +473,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 @contextlib.contextmanager
 def _sigterm_as_sigint() -> Iterator[None]:
-    """SIGTERM raises :class:`~swarmshape.symbolic.interrupts.Interrupted` for the block, then as before."""
+    """SIGTERM raises :class:`~swarmshape.symbolic.interrupts.Interrupted` for the block; outside it, its default action."""
     if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
         yield
         return

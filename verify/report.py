@@ -98,8 +98,8 @@ def log_plot(ax, t: np.ndarray, y: np.ndarray, label: str) -> int:
     0 (which a log axis cannot show) are marked as ticks along the bottom of the axes and
     counted in a sentence on it ("exactly 0 at 12 of 40 samples").  When every sample is 0
     the axis is linear and the line lies on 0; when every sample is positive and within a
-    decade of the others it is linear too, in plain numbers (a trial's V from 79 to 96 was
-    drawn on a log axis ticked 8×10¹, 9×10¹; ``lyapunov.png`` does the same).
+    decade of the others it is linear too, in plain numbers (a V from 79 to 96 on a log axis
+    would be ticked 8×10¹, 9×10¹ only; ``lyapunov.png`` does the same).
 
     Returns
     -------
@@ -143,7 +143,7 @@ def trajectory_figure(traj, check: Check | None) -> Figure:
     if judged:
         # what vdot_nonpositive_trajectory judges, from its t_s: V(t) − V(t_s) against
         # ∫ (29) from t_s, and their difference over the change; drawn from t = 0 on one
-        # symlog axis the curves hid a trial's failing 48 % gap
+        # symlog axis the curves can hide a failing 48 % gap
         t, V, q, k = judged["t"], judged["V"], judged["integral"], int(judged["t_s"])  # the check's own samples
         drop, integral = V[k:] - V[k], q[k:] - q[k]
         b.plot(t[k:], drop, label="V(t) − V(t_s)")
@@ -190,7 +190,7 @@ def report_figures(ctx: Context, checks: list[Check]) -> list[tuple[str, str]]:
         ax.axvline(np.log10(vd.tolerance), color="C3", ls=":", lw=1, label=f"tolerance {vd.tolerance:g}")
         ax.legend(fontsize=8)
         ax.set_ylabel("states")
-        ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # counts (a trial's axis read 0.25, 1.75)
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # counts (not ticks at 0.25, 1.75)
         if exact:
             ax.set_title(f"{exact} of {len(res)} states with residual exactly 0 (not on the log scale)", fontsize=9)
         figs.append(("Residuals of the V̇ identity at random states", _png(fig)))
