@@ -5,7 +5,7 @@
   call from Python (ctypes); built once per design into the cache (:mod:`.cache`).
 * ``casadi``: the same functions on CasADi's virtual machine, batched with ``map``.
 * ``numpy``: SymPy ``lambdify`` of the same expressions, vectorised over robots; an
-  independent path used to cross-check the other two.
+  independent path that cross-checks the other two.
 
 All take the swarm as arrays ``X, V`` of shape (N, n), ``H`` (N, p) for θ̂, and ordered
 pairs ``(pi, pj)``: robot ``pj[k]`` is a neighbour of robot ``pi[k]`` (list both (i, j)

@@ -196,7 +196,7 @@ def pair_antisymmetric(pt: PairTerms) -> bool:
 
     Swapping (x_i, ẋ_i) with (x_j, ẋ_j) and adding must expand to zero entry by entry.
     When it does, the swarm driver evaluates each unordered pair once and scatters ±.
-    The verdict is kept on disk (:func:`symbolic.store.stored`): expanding took 0.1 s of
+    The verdict is kept on disk (:func:`symbolic.store.stored`): expanding takes 0.1 s of
     every run of the paper's design.
     """
     return stored("antisymmetric", pt, lambda: _proved_antisymmetric(pt))

@@ -262,9 +262,9 @@ def _bisect(holds: Callable[[float], bool], lo: float, hi: float) -> tuple[float
     """Adjacent doubles lo < hi with ``holds(lo)`` and not ``holds(hi)``, from such a bracket.
 
     Bisection to the last bit (about 60 halvings from a bracket that starts at 0 or a power
-    of 2 below its end), not scipy's brentq: importing scipy.optimize took 0.15 s of each
+    of 2 below its end), not scipy's brentq: importing scipy.optimize takes 0.15 s of each
     warm run, and the bracket's ends are bounds exact to the last bit on the side that
-    keeps the certificate conservative, where brentq stopped within 1e-14 of the crossing.
+    keeps the certificate conservative, where brentq stops within 1e-14 of the crossing.
     """
     while (mid := 0.5 * (lo + hi)) > lo and mid < hi:
         if holds(mid):

@@ -38,7 +38,7 @@ def first_come(count: int, pairs: np.ndarray) -> np.ndarray:
 
     Candidate b is kept when no conflicting candidate a < b was kept: a greedy independent
     set in index order.  Decided in rounds rather than candidate by candidate (90,178
-    conflicts: 0.03 s, where a Python loop over them took 0.21 s): a candidate whose
+    conflicts: 0.03 s, where a Python loop over them takes 0.21 s): a candidate whose
     lower conflicts are all dropped is kept, one with a kept lower conflict is dropped, and
     the lowest undecided candidate is always decidable, so the rounds end, with the same set.
 

@@ -322,7 +322,7 @@ def _replaceable(path: Path) -> None:
     real = Path(path).resolve()
     try:
         cwd = Path.cwd().resolve()
-    except OSError:  # a working directory that no longer exists holds nothing
+    except OSError:  # a deleted working directory holds nothing
         cwd = None
     if cwd is not None and (cwd == real or real in cwd.parents):
         raise OSError(
@@ -380,7 +380,7 @@ def _remove_tree(folder: Path) -> None:
 def clean_leftovers(directory: str | os.PathLike[str]) -> list[Path]:
     """Remove what writers of ``directory``'s sets that were killed (SIGKILL, a power cut) left.
 
-    A writer's lock file that nobody holds any more marks its staging and old folders as
+    A writer's lock file that nobody holds marks its staging and old folders as
     leftovers; when the output folder itself is missing (killed between the two fallback
     renames), the old folder is the previous set and is put back first.
 

@@ -217,7 +217,7 @@ def _to_ring(expr: sp.Expr, images: dict[sp.Expr, object], one, cache: dict, red
     ``reduce`` is applied to every product and power once it is formed: a ring homomorphism to
     normal forms (:func:`_idempotent_reduced`), so the result's normal form is the same, and
     the products stay small (a rounded square's Max(|x1| − a, 0)² expanded before a² = a and
-    H² = H were applied took 3.5 minutes).
+    H² = H are applied takes 3.5 minutes).
     """
     memo = dict(images)
 
@@ -363,7 +363,7 @@ def identity_normal_form(diff: sp.Expr, activations: list[sp.Symbol]) -> sp.Expr
     # (the same remainder as poly.rem, in one pass instead of one division step per term).
     # The steps H(u) of a kinked objective are lowered on every product as it is formed (their
     # powers are what blows the expansion up); the activations after it (lowering them on the
-    # fly took the rotating egg from 48 s to 64 s, measured back to back).
+    # fly takes the rotating egg from 48 s to 64 s, measured back to back).
     idempotent = [ring.gens.index(images[a]) for a in [*activations, *steps] if a in images]
     on_the_fly = [ring.gens.index(images[a]) for a in steps]
     poly = _to_ring(diff, images, ring.one, cache, lambda p: _idempotent_reduced(p, on_the_fly))  # no steps: returned as is

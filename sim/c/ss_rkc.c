@@ -68,7 +68,7 @@ static double ss_rkc_norm2(long long S, const double* v) {
 /* rkc.f's error: the root mean square over all S components of e/(atol + rtol max(|a|, |b|)),
    e = 0.8 (a - b) + 0.4 h (fa + fb) -- DOPRI5's norm, so that a run handed from one to the
    other is held to one tolerance (holding every robot on its own, as sim.multirate does,
-   took 1.6x the evaluations on paper-circle-outside: sim/rkc.py). */
+   takes 1.6x the evaluations on paper-circle-outside: sim/rkc.py). */
 static double ss_rkc_error(long long S, const double* a, const double* b, const double* fa, const double* fb, double h,
                            double rtol, double atol) {
   double sum = 0.0, e, sk;
