@@ -1,9 +1,11 @@
 """The house rules of the code base, checked on the source: functions of a screen or
-less, C in C files, one atomic-write helper, layers that import one way."""
+less, C in C files, one atomic-write helper, layers that import one way, and text in the
+present tense."""
 
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -208,3 +210,49 @@ def test_no_module_over_600_lines():
         if (n := len(path.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES
     }
     assert long == {}
+
+
+#: Words that tell the code's history rather than what is true: someone's trial run, a work
+#: session, an issue or a helper by number.
+HISTORY = re.compile(r"\b(?:sessions?|trials?|issue\s+\d+|helper-\d+)\b", re.IGNORECASE)
+#: pytest's fixture scope, the one use of the word "session" that is no history.
+PYTEST_SCOPE = re.compile(r"""scope\s*=\s*["']session["']""")
+PROSE = ("symbolic", "codegen", "sim", "verify", "swarmshape", "benchmarks", "examples", "docs")
+
+
+def _prose_files() -> list[Path]:
+    files = [ROOT / "README.md", ROOT / "CONTRIBUTING.md"]
+    for folder in PROSE:
+        for path in sorted((ROOT / folder).rglob("*")):
+            parts = path.relative_to(ROOT).parts
+            if path.is_file() and "__pycache__" not in parts and parts[:2] != ("docs", "_build"):
+                files.append(path)
+    return files
+
+
+def _history_words(text: str) -> list[str]:
+    return [m.group(0) for m in HISTORY.finditer(PYTEST_SCOPE.sub("", text))]
+
+
+def test_the_product_states_what_is_true_now():
+    """No session, trial, issue N or helper-N in the product's code, text or test names."""
+    found = []
+    for path in _prose_files():
+        try:
+            text = path.read_bytes().decode("utf-8")
+        except UnicodeDecodeError:  # an image or another binary file
+            continue
+        for number, line in enumerate(text.splitlines(), 1):
+            found += [f"{path.relative_to(ROOT)}:{number}: {w}" for w in _history_words(line)]
+    for path in _modules("tests"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.name.startswith("test_"):
+                words = _history_words(node.name.replace("_", " "))
+                found += [f"{path.relative_to(ROOT)}:{node.lineno}: {node.name} ({w})" for w in words]
+    assert found == []
+
+
+def test_the_history_words_are_found_and_pytest_scope_is_not():
+    said = "A trial's seed (issue 31, helper-2) from the last Session; trial_step, issues 4"
+    assert _history_words(said) == ["trial", "issue 31", "helper-2", "Session"]
+    assert _history_words('@pytest.fixture(scope="session")') == []
