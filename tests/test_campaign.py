@@ -30,7 +30,7 @@ def test_vary_lists_ranges_and_seed():
     # A float range: 0.1 + k 0.05 for k = 0..2 (0.2 within rounding of the count).
     assert [round(v, 12) for _, v in cp.parse_vary("controller.kp=0.1:0.2:0.05").values] == [0.1, 0.15, 0.2]
     assert cp.parse_vary("seed") == cp.Vary("seed", None)
-    # given seeds are the scenario's robots.seed (a trial's seed=0,1 read "unknown key 'seed'")
+    # given seeds are the scenario's robots.seed (seed=0,1 is not "unknown key 'seed'")
     assert cp.parse_vary("seed=0,1") == cp.parse_vary("robots.seed=0,1") == cp.Vary("robots.seed", (("0", 0), ("1", 1)))
     for bad, what in [
         ("alpha", "expected seed"),
@@ -79,8 +79,8 @@ def test_bad_campaigns_are_refused_before_any_run(tmp_path, capsys, argv, messag
 
 
 def test_seeds_of_a_start_from_a_file_are_refused_as_identical_runs(tmp_path, capsys):
-    # From a trial: --vary seed --runs 2 with robots.initial from a CSV ran two bit-identical
-    # runs (the seed draws nothing but the placement, which the file gives).
+    # --vary seed --runs 2 with robots.initial from a CSV would run two bit-identical runs
+    # (the seed draws nothing but the placement, which the file gives).
     (tmp_path / "start.csv").write_text("x1,x2\n0.1,0\n-0.4,0.2\n0.5,0.5\n")
     out = tmp_path / "c"
     argv = ["campaign", "paper-circle", "--runs", "2", "--vary", "seed", "--out", str(out)]
@@ -285,11 +285,11 @@ def test_interrupted_campaign_resumes_where_it_stopped(tmp_path):
         "--workers",
         "1",
     )  # 10: on a loaded machine 6 had all ended before the SIGINT came
-    # Started with SIGINT ignored, as a shell without job control starts `cmd &` (CI here
-    # once did): the campaign still stops on kill -INT, as simulate does.  The SIGINT goes
-    # to the whole process group, as a terminal's Ctrl-C: from a trial, each Dask worker
-    # printed a KeyboardInterrupt traceback (67 lines on stderr); the workers now start
-    # with SIGINT ignored and the campaign closes them.
+    # Started with SIGINT ignored, as a shell without job control starts `cmd &` (as CI
+    # may): the campaign still stops on kill -INT, as simulate does.  The SIGINT goes
+    # to the whole process group, as a terminal's Ctrl-C: the Dask workers
+    # start with SIGINT ignored and the campaign closes them, so none prints a
+    # KeyboardInterrupt traceback.
     proc = _campaign_process(out, *argv, sigint_ignored=True)
     try:
         _wait_for(lambda: len(cp.read_journal(out)) >= 2, 180, "two rows")
@@ -378,7 +378,7 @@ def test_a_campaign_run_takes_one_thread_unless_the_scenario_says(sets, threads,
     ],
 )
 def test_a_campaigns_refusals_say_what_the_command_line_set(sets, vary, ending):
-    # From a trial: simulate, verify and codegen said so, campaign did not.
+    # as simulate, verify and codegen say it.
     source = cp.Source.load("paper-circle", sets)
     with pytest.raises(ScenarioError) as info:
         source.scenario(vary)
@@ -387,7 +387,7 @@ def test_a_campaigns_refusals_say_what_the_command_line_set(sets, vary, ending):
 
 @pytest.mark.parametrize(("vary", "said"), [("seed=0,x", "got 'x'"), ("robots.seed=0,-1", "got -1"), ("seed=0,1.5", "got 1.5")])
 def test_given_seeds_are_validated_before_any_run(vary, said):
-    # From a trial: seeds were left out of the grid's validation, so --vary seed=0,x ran and
-    # recorded a failed row, where any other bad value is refused up front.
+    # Seeds are part of the grid's validation: --vary seed=0,x is refused up front, as any
+    # other bad value is, and records no failed row.
     with pytest.raises(cp.CampaignError, match=rf"--vary: paper-circle: robots.seed: expected an integer.*{said}"):
         cp.load_campaign("paper-circle", [], 1, [vary], False, 10)

@@ -159,8 +159,8 @@ def test_version_and_the_top_level_error_name_the_program_once():
 
 
 def test_a_shorthand_and_a_set_of_the_same_key_must_agree(tmp_path, capsys):
-    """From a trial: ``--robots 3 --set robots.count=0`` ran 3 robots, the shorthand winning
-    silently over the --set it contradicts.  Two different values are refused; the same one twice is not."""
+    """``--robots 3 --set robots.count=0`` contradict each other: neither wins silently.  Two
+    different values are refused; the same one twice is not."""
     out = tmp_path / "o"
     for given, said in (
         (
@@ -169,7 +169,7 @@ def test_a_shorthand_and_a_set_of_the_same_key_must_agree(tmp_path, capsys):
         ),
         (["--duration", "2", "--set", "simulation.duration = 1"], "got --duration 2 and --set simulation.duration = 1"),
         (["--seed", "4", "--set", "robots.seed=5"], "robots.seed: expected one value, got --seed 4 and --set robots.seed=5"),
-        # two --set of one key (from a trial: the last won silently)
+        # two --set of one key (the last does not win silently)
         (
             ["--set", "robots.count=5", "--set", "robots.count=6"],
             "robots.count: expected one value, got --set robots.count=6 and --set robots.count=5",
@@ -187,8 +187,8 @@ def test_a_shorthand_and_a_set_of_the_same_key_must_agree(tmp_path, capsys):
 
 
 def test_a_swarm_over_the_regions_capacity_is_said_before_the_run(tmp_path, capsys):
-    # From a trial: 3,000 robots in a region that holds about 53 ran for minutes without a
-    # word; the capacity warning came only after the run.  The paper's circle holds ~109 at
+    # 3,000 robots in a region that holds about 53 run for minutes: the capacity warning comes
+    # before the run, not only after it.  The paper's circle holds ~109 at
     # r = 0.3 m (sim.diagnose.region_capacity: pi 1.65^2 / (sqrt(3)/2 0.09) = 110 by hand).
     argv = ["simulate", "paper-circle", "--robots", "200", "--duration", "0.01", "--out", str(tmp_path / "o")]
     assert main(argv) == 0
@@ -201,7 +201,7 @@ def test_a_swarm_over_the_regions_capacity_is_said_before_the_run(tmp_path, caps
 
 
 def test_rosenbrock_from_an_outside_start_is_warned_about_before_the_run(tmp_path, capsys):
-    # From a trial: 25 robots outside, method rosenbrock: 170 s for 1.4e-4 s, silent off a terminal.
+    # 25 robots outside, method rosenbrock: 170 s for 1.4e-4 s, so it is said, off a terminal too.
     # paper-circle-outside places every robot outside; 1e-5 s keeps the run itself short.
     argv = ["simulate", "paper-circle-outside", "--robots", "3", "--duration", "1e-5", "--out", str(tmp_path / "o")]
     assert main([*argv, "--set", 'simulation.method="rosenbrock"']) == 0
@@ -214,8 +214,8 @@ def test_rosenbrock_from_an_outside_start_is_warned_about_before_the_run(tmp_pat
 
 
 def test_set_and_the_shorthands_are_validated_together(tmp_path):
-    """From a trial: ``--set`` was validated against the scenario's own robot count and
-    duration before ``--robots`` and ``--duration`` were applied, so valid pairs were refused."""
+    """``--set`` is validated with ``--robots`` and ``--duration`` applied, not against the
+    scenario's own robot count and duration, which would refuse valid pairs."""
     out = tmp_path / "a"
     argv = ["simulate", "paper-circle", "--robots", "3", "--duration", "0.05", "--out", str(out)]
     assert main([*argv, "--set", "controller.alpha=[70, 70, 70]"]) == 0  # 3 gains for 3 robots, not 100

@@ -1,4 +1,4 @@
-"""verify on designs written with non-smooth atoms (issue 13): the C¹ stadium in its Max and
+"""verify on designs written with non-smooth atoms: the C¹ stadium in its Max and
 Abs forms, a rotating stadium fed forward, and a 3D cylinder (tube ∩ slab).
 
 Every premise of the paper's argument holds for them (f_l C¹, radially unbounded summed
@@ -74,10 +74,10 @@ def test_no_check_fails_on_a_sound_kinked_design(name):
 
 
 def test_the_symbolic_identity_of_a_rounded_square_in_max_and_abs_is_proved():
-    """From a trial: Max(|x1| − a, 0)² + Max(|x2| − a, 0)² − R² (a C¹ rounded square, f < 0 at
-    its kinks x1 = 0, x2 = 0) took 2.5 minutes in symbolic_vdot_identity, inconclusive at the
-    default budget: the steps H(u) of its Max and Abs, squared in the expansion, are now lowered
-    (H² = H) on every product as it is formed (``verify.remainder._to_ring``), the same normal form."""
+    """Max(|x1| − a, 0)² + Max(|x2| − a, 0)² − R² (a C¹ rounded square, f < 0 at its kinks
+    x1 = 0, x2 = 0) is proved within symbolic_vdot_identity's default budget (without the
+    lowering below it takes 2.5 minutes and is inconclusive): the steps H(u) of its Max and
+    Abs, squared in the expansion, are lowered (H² = H) on every product as it is formed (``verify.remainder._to_ring``), the same normal form."""
     x1, x2 = S.body_symbols(2)
     a, R = sp.Rational(4, 5), sp.Rational(1, 2)
     f = sp.Max(sp.Abs(x1) - a, 0) ** 2 + sp.Max(sp.Abs(x2) - a, 0) ** 2 - R**2

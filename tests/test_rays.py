@@ -117,8 +117,8 @@ def test_half_plane_alone_is_not_radially_unbounded():
 
 
 def test_an_infinite_3d_tube_is_refused_and_its_potential_is_proved_bounded():
-    # From a trial: x1² + x2² − 1 in 3D was read as bounded within 263 and its potential as
-    # radially unbounded (sampled): rays at angle θ from the x3 axis exit at 1/sin θ and see
+    # x1² + x2² − 1 in 3D is not bounded, though sampling alone reads it as bounded within 263
+    # and its potential as radially unbounded: rays at angle θ from the x3 axis exit at 1/sin θ and see
     # P_G grow like ρ⁴ sin⁴θ, so no sampled ray shows the axis, along which f = −1 for ever.
     x1, x2, x3 = S.body_symbols(3)
     tube = S.Region((S.Objective(x1**2 + x2**2 - 1, 3),), "tube")
@@ -138,9 +138,9 @@ def test_an_infinite_3d_tube_is_refused_and_its_potential_is_proved_bounded():
 
 
 def test_an_objective_with_no_real_value_far_out_is_said_so_not_bounded():
-    # From a trial: x1² + x2² − log(x1 + 1) − 1 has no real value for x1 < −1, and the
-    # rays there were reported as ones along which f and P_G "stay bounded"; SymPy's limit
-    # of log(1 − ρ) along −x1 is oo (of a complex value) and counted as |f| -> inf.
+    # x1² + x2² − log(x1 + 1) − 1 has no real value for x1 < −1, and the rays there are not
+    # ones along which f and P_G "stay bounded"; SymPy's limit of log(1 − ρ) along −x1 is oo
+    # (of a complex value), not |f| -> inf.
     region = S.Region((S.Objective(X1**2 + X2**2 - sp.log(X1 + 1) - 1, 2),), "logwell")
     (g,), pot = radial_growth(region, centre=(0.366, 0.0))
     assert g.undefined and not g.unbounded and pot.undefined and not pot.unbounded
@@ -238,9 +238,9 @@ def test_objective_conditions_fails_when_the_potential_is_bounded_and_passes_on_
 
 
 def test_a_decimal_constant_made_exact_is_reported_as_a_decimal():
-    # From a trial: c = 0.8660254037844386 (√3/2 as a float) became exact, and the report said the
-    # leading term "43749999999999997975071387929249*x1**2/100000000000000000000000000000000"; shown
-    # to 6 digits it is 0.4375, as the user's decimals give it. Short rationals stay exact.
+    # c = 0.8660254037844386 (√3/2 as a float) made exact gives the leading term
+    # "43749999999999997975071387929249*x1**2/100000000000000000000000000000000"; the report
+    # shows it to 6 digits, 0.4375, as the user's decimals give it. Short rationals stay exact.
     q = sp.Rational(43749999999999997975071387929249, 10**32)
     assert expression_text(q * X1**2 + X2**2) == "0.4375*x1**2 + x2**2"
     assert expression_text(sp.Rational(1, 3) * X1**2 - 2 * X2) == str(sp.Rational(1, 3) * X1**2 - 2 * X2)

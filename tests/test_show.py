@@ -1,4 +1,4 @@
-"""Rough edges of `swarmshape show`, `shapes` and the expression parser (issue 15 item 6)."""
+"""Rough edges of `swarmshape show`, `shapes` and the expression parser."""
 
 from __future__ import annotations
 

@@ -79,7 +79,7 @@ def test_one_robot_always_fits():
 
 
 def test_sixty_robots_in_a_millimetre_disk_are_over_capacity_and_near_each_other():
-    """The issue's case: ``ok`` with 60 robots in a 1 mm disk now says why it is not fine."""
+    """``ok`` with 60 robots in a 1 mm disk says why it is not fine."""
     setup = _setup(
         "paper-circle", "robots.count=60", "region.radius=0.001", "simulation.duration=0.002", "simulation.output_step=0.001"
     )
@@ -87,7 +87,7 @@ def test_sixty_robots_in_a_millimetre_disk_are_over_capacity_and_near_each_other
     w = _by_kind(res)
     assert res.status == "ok"
     assert w[WarningKind.OVER_CAPACITY].startswith("60 robots in a region that holds about 1 at spacing r = 0.3 m")
-    # and how close the start put them (from a trial: said only in result.json's initial_spacing)
+    # and how close the start put them (the warning says it, not only result.json's initial_spacing)
     spacing = res.metrics()["initial_spacing"]
     assert spacing < 1e-3 and w[WarningKind.OVER_CAPACITY].endswith(
         f"; the start placed them {spacing:.3g} m apart at the closest"
@@ -205,9 +205,9 @@ def test_a_rise_of_v_beyond_a_thousandth_is_warned_about_and_rounding_is_not():
 
 
 def test_a_rise_of_v_in_a_design_that_allows_one_says_why_not_a_guess():
-    # From a trial: a shrinking circle (scale 1 - 0.2 t, fed forward) warned "which V̇ ≤ 0 (29)
-    # rules out ...: an integration error or a premise that fails", where the design's
-    # scaling term is known to let V rise (its certificate said so).
+    # A shrinking circle (scale 1 - 0.2 t, fed forward): the design's scaling term is known to
+    # let V rise (its certificate says so), so the warning says the design allows the rise, not
+    # "which V̇ ≤ 0 (29) rules out ...: an integration error or a premise that fails".
     ctrl = S.derive(S.circle(1.5), motion=S.Motion(2, scale=1 - S.TIME / 5, feedforward=True))
     setup = sim.Setup(
         name="shrink", controller=ctrl, gains=S.Gains(), count=40, estimate=(0.5, 0.0), initial="inside",
@@ -221,9 +221,9 @@ def test_a_rise_of_v_in_a_design_that_allows_one_says_why_not_a_guess():
 
 
 def test_v_rising_through_an_explosive_outside_start_is_warned_about(tmp_path):
-    # From a new user's trial: 12 robots outside a rounded square x⁴/a⁴ + y⁴/a⁴ ≤ 1
-    # (a = 1.4): V goes from 1.232e10 to 1.240e10 over the first 0.05 s (+0.66 %), through
-    # an explosive, ill-conditioned start; the summary said nothing of it (+0.657 % here).
+    # 12 robots outside a rounded square x⁴/a⁴ + y⁴/a⁴ ≤ 1 (a = 1.4): V goes from 1.232e10
+    # to 1.240e10 over the first 0.05 s (+0.66 %), through an explosive, ill-conditioned
+    # start, and the summary says so (+0.657 % here).
     scen = tmp_path / "rsq.toml"
     scen.write_text(
         'dimension = 2\n[path]\nx = ["t", "2*sin(t)"]\n[constants]\na = 1.4\n'
@@ -257,7 +257,7 @@ def test_a_floor_above_the_needed_step_is_named_as_the_cause(method):
 
 
 def test_a_raised_floor_is_named_even_where_the_rate_would_allow_it():
-    """From a new user's trial: 12 robots outside the superellipse with α = 1000 and a floor
+    """12 robots outside the superellipse with α = 1000 and a floor
     of 1e-11 s.  The fastest robot's rate says steps of ~4e-13 s are needed, below any floor
     worth having, yet at the default floor 1e-12 s the run completes (the rate is a stability
     estimate, pessimistic here): a floor raised above the default that held the steps is
@@ -278,8 +278,8 @@ def test_the_outside_start_that_diverges_says_which_robot_and_what_to_change(tmp
     α k|∇f|² ≈ 10⁸ and the adaptive terms multiply it), so DOPRI5's stable step 3.3/ρ is
     ~10⁻¹⁵ s and it stays below the floor 1e-12 s: a collapse, held for 100 attempts.
 
-    (Sessions up to 13 used the example at rtol 1e-10, whose step crossed 1e-12 s once, at
-    a jump at 8.5 µs; that is now passed, test_a_step_that_dips_below_the_floor_...)"""
+    (At rtol 1e-10 the example's step crosses 1e-12 s only briefly, at a jump at 8.5 µs, and
+    the run goes on: test_a_step_that_dips_below_the_floor_...)"""
     out = tmp_path / "o"
     argv = ["simulate", str(EXAMPLES / "superellipse-outside.toml"), "--duration", "0.01", "--out", str(out)]
     code = main([*argv, "--set", "controller.alpha=1e5", "--set", "simulation.method=dopri5"])
@@ -291,7 +291,7 @@ def test_the_outside_start_that_diverges_says_which_robot_and_what_to_change(tmp
     rate = float(re.search(r"local rate (\S+) 1/s", reason).group(1))
     assert rate > 3.3 / 1e-12  # the rate the floor cannot resolve: why this is a collapse
     assert 'robots.initial = "inside"' in reason and "controller.alpha" in reason and "controller.L" in reason
-    # from outside, the design's own remedies too (a trial's quartic: 1.2 µs diverged, 0.33 s with the first)
+    # from outside, the design's own remedies too (for a quartic, 1.2 µs diverges, 0.33 s with the first)
     assert 'potential = "bounded"' in reason and "[robots] bounds" in reason
     # The summary's metrics are those of the last saved sample, and it says so.
     assert "at the last saved sample, t = 0 s;" in capsys.readouterr().out
@@ -328,8 +328,9 @@ def test_an_explosive_start_through_a_run_and_a_bounded_potential_that_removes_i
 
 
 def test_a_step_budget_spent_in_tiny_steps_says_which_robot_and_what_to_change():
-    """From a trial: a rounded rectangle with α = 1e5 spent its budget by t = 3.6e-7 s and the
-    reason named nobody.  The same account as a collapse, and the budget as one more remedy:
+    """A run that spends its step budget in tiny steps (a rounded rectangle with α = 1e5 spends
+    it by t = 3.6e-7 s) names the robot: the same account as a collapse, and the budget as one
+    more remedy:
     superellipse-outside (12 robots 0.8 m outside a quartic), α = 1e3, 300 steps."""
     sets = ["simulation.duration=1e-3", "controller.alpha=1e3", "simulation.max_steps=300", "simulation.method=dopri5"]
     res = sim.simulate(load_scenario(str(EXAMPLES / "superellipse-outside.toml"), sets).setup())
@@ -347,8 +348,8 @@ def test_a_step_budget_spent_in_tiny_steps_says_which_robot_and_what_to_change()
 def test_a_step_that_dips_below_the_floor_to_pass_a_jump_goes_on(method):
     """The superellipse example at rtol 1e-10: at t = 8.5 µs a robot's step must pass a jump of
     the right-hand side and dips below the floor 1e-12 s for a few attempts (19 in all here,
-    at most 21 in a row over the whole 3 s run); before session 14 one such attempt ended
-    the run ``diverged``.  The floor only decides whether a run stops, never which steps it
+    at most 21 in a row over the whole 3 s run); no such attempt ends the run ``diverged``.
+    The floor only decides whether a run stops, never which steps it
     takes: the run equals, bit for bit, the one whose floor (1e-20 s) it never reaches."""
     sets = ["simulation.rtol=1e-10", "simulation.duration=1e-5", "simulation.output_step=5e-6", f"simulation.method={method}"]
     scen = load_scenario(str(EXAMPLES / "superellipse-outside.toml"), sets)
@@ -385,7 +386,7 @@ def test_a_step_that_plunges_to_the_rounding_of_t_is_a_collapse_with_the_designs
 
 
 def test_a_raised_floor_below_which_no_floor_helps_comes_with_the_designs_remedies():
-    """From the second trial: α = 10⁵ and a floor of 1e-11 s.  Lowering the floor to the default
+    """α = 10⁵ and a floor of 1e-11 s.  Lowering the floor to the default
     does not save this run (its rate asks for steps of ~5e-16 s, and at 1e-12 s it collapses at
     the same t), so the floor's remedy comes with the design's."""
     res = sim.simulate(
@@ -408,9 +409,9 @@ def test_a_collapse_under_rkc_points_to_auto():
 
 
 def test_a_step_that_collapses_at_the_edge_of_an_objectives_domain_names_the_robot_there(recwarn):
-    # From a trial: sqrt(x1) + x2² − 1 is not defined for x1 < 0 (body frame); the region moves
-    # along x1 at 1 m/s, so a robot started 7.7 mm inside that edge reaches it at about 7.6 ms,
-    # where the step collapsed and the reason named the fastest robot and α, L as remedies.
+    # sqrt(x1) + x2² − 1 is not defined for x1 < 0 (body frame); the region moves along x1 at
+    # 1 m/s, so a robot started 7.7 mm inside that edge reaches it at about 7.6 ms, where the
+    # step collapses: the reason names the robot at that edge, and α is not among its remedies.
     x1, x2 = S.body_symbols(2)
     region = S.Region((S.Objective(sp.sqrt(x1) + x2**2 - 1, 2),), "sqrt")
     setup = sim.Setup(
@@ -429,7 +430,7 @@ def test_a_step_that_collapses_at_the_edge_of_an_objectives_domain_names_the_rob
 
 
 def test_the_distance_outside_is_the_distance_where_the_gradient_vanishes_on_the_boundary():
-    # From a trial: f = (‖x‖² − 1)³ has ∇f = 0 on its boundary, and f/|∇f| = (r² − 1)/(6r) read
+    # f = (‖x‖² − 1)³ has ∇f = 0 on its boundary, and f/|∇f| = (r² − 1)/(6r) would read
     # a robot 40.9 mm out (r = 1.0409) as 13.4 mm. The distance along −∇f to the region is
     # r − 1 by hand; for the paper's circle f = ‖x‖² − R² the first-order value
     # (r² − R²)/(2r) = 0.05 · 3.05/3.1 = 0.04919 for r = 1.55, R = 1.5 becomes r − R = 0.05.
@@ -444,9 +445,9 @@ def test_the_distance_outside_is_the_distance_where_the_gradient_vanishes_on_the
 
 
 def test_the_distance_outside_where_the_descent_line_misses_the_region():
-    # From a trial: in the upper half of the annulus 1 ≤ ‖x‖ ≤ 2.2, a robot in the hole below the
-    # x1 axis walks along −∇(1 − ‖x‖²), radially outwards in the lower half-plane, which never
-    # reaches the region; the first-order f/|∇f| was then reported (6.68 m where 0.93 m is right).
+    # In the upper half of the annulus 1 ≤ ‖x‖ ≤ 2.2, a robot in the hole below the x1 axis
+    # walks along −∇(1 − ‖x‖²), radially outwards in the lower half-plane, which never reaches
+    # the region; the first-order f/|∇f| there says 6.68 m where 0.93 m is right.
     # By hand, the nearest point of the region is a corner of the sector for a robot below the
     # axis and inside the hole: from (0.2, −0.3) the corner (1, 0) at √(0.8² + 0.3²) = 0.8544; from
     # (−0.074, −0.002) the corner (−1, 0) at √(0.926² + 0.002²) = 0.92600; from the centre, where
