@@ -1,7 +1,7 @@
 """Bounded work for any input, and the potential's and the start's conditions proved or refused.
 
-Each case is an input that made a definition-time step hang, eat gigabytes or end in a
-traceback: it now ends in one line naming the field, in bounded time and memory.  The slow
+Each case is an input that can make a definition-time step hang, eat gigabytes or end in a
+traceback: it ends in one line naming the field, in bounded time and memory.  The slow
 and the memory-hungry ones run in a child process (a hang there is a failed test, not a
 stuck suite), measured with ``RUSAGE_CHILDREN``.
 """
@@ -78,8 +78,8 @@ BOMBS = [
 
 @pytest.mark.parametrize(("case", "data", "fragment"), BOMBS, ids=[c[0] for c in BOMBS])
 def test_a_bomb_is_refused_in_bounded_time_and_memory(tmp_path, case, data, fragment):
-    """Measured before: the degree 1e8 reached 5.3 GB in 60 s in the radial test, the potential
-    ran past 120 s in mpmath (exp at a precision growing with the argument)."""
+    """Unbounded, the degree 1e8 reaches 5.3 GB in 60 s in the radial test, the potential runs
+    past 120 s in mpmath (exp at a precision growing with the argument)."""
     (tmp_path / "s.toml").write_text(toml_text(data), encoding="utf-8")
     proc, elapsed, peak = _child(LOAD, tmp_path)
     assert proc.returncode == 2, proc.stdout + proc.stderr
@@ -95,9 +95,9 @@ def test_a_bomb_is_refused_in_bounded_time_and_memory(tmp_path, case, data, frag
     ids=["symbolic-exponent", "degree-1000-in-two-variables"],
 )
 def test_an_objective_sympy_is_slow_on_is_decided_in_bounded_time(tmp_path, text):
-    """x1**(x2**100): SymPy's subs of ρ = 10**6 computed an exact power with a 600-digit exponent
-    (more than 120 s); ((x1 + x2)**100)**10, within the degree limit, expanded for minutes in the
-    leading-form test.  Now ρ is evaluated, and each SymPy step has a limit past which sampling decides."""
+    """x1**(x2**100): SymPy's subs of ρ = 10**6 computes an exact power with a 600-digit exponent
+    (more than 120 s); ((x1 + x2)**100)**10, within the degree limit, expands for minutes in the
+    leading-form test.  So ρ is evaluated, and each SymPy step has a limit past which sampling decides."""
     (tmp_path / "s.toml").write_text(toml_text(set_in(BASE, "objective.0.expr", text)), encoding="utf-8")
     proc, elapsed, peak = _child(LOAD, tmp_path)
     assert proc.returncode in (0, 2) and len(proc.stdout.strip().splitlines()) == 1, proc.stdout + proc.stderr
@@ -115,7 +115,7 @@ OVERFLOWS = [
 
 @pytest.mark.parametrize(("case", "text", "given"), OVERFLOWS, ids=[c[0] for c in OVERFLOWS])
 def test_a_constant_beyond_a_float_is_refused_where_it_is_read(tmp_path, monkeypatch, capsys, case, text, given):
-    """An OverflowError from lambdify in the interior-point search before."""
+    """Refused where it is read, not as an OverflowError from lambdify in the interior-point search."""
     monkeypatch.chdir(tmp_path)
     (tmp_path / "s.toml").write_text(toml_text(set_in(BASE, "objective.0.expr", text)), encoding="utf-8")
     assert main(["simulate", "s.toml", "--out", "out"]) == 2
@@ -165,7 +165,7 @@ def sp_degree(e):
 
 def test_a_pole_of_the_pair_potential_inside_0_r_fails_the_load(tmp_path):
     """kij*(r - d)**2/(d - r/2) has Q(r) = Q′(r) = 0 and Q′ ≤ 0, and a pole at d = r/2 = 0.1:
-    accepted before, its run diverged with remedies that blamed the gains."""
+    refused, where a run would diverge with remedies that blame the gains."""
     (tmp_path / "s.toml").write_text(toml_text(set_in(BASE, "pair", {"potential": "kij*(r-d)**2/(d-r/2)"})), encoding="utf-8")
     with pytest.raises(
         ValueError, match=r"pair\.potential: .*C¹ on \(0, r\] FAILS: the potential is not continuous .* at d = 1/10"
@@ -263,8 +263,8 @@ def _special(tmp_path, kind: str) -> str:
     [("fifo", "a FIFO (named pipe)"), ("dev-zero", "a character device"), ("socket", "a socket")],
 )
 def test_a_start_file_must_be_a_regular_file(tmp_path, kind, said):
-    """A FIFO hung the open for ever; /dev/zero (size 0 to stat, so the 50 MB check passed)
-    read until MemoryError at 2.75 GB."""
+    """A FIFO can hang the open for ever; /dev/zero (size 0 to stat, so it passes the 50 MB
+    check) reads on to a MemoryError at 2.75 GB."""
     where = _special(tmp_path, kind)
     named = where
     if not where.endswith(".csv"):  # robots.initial names a .csv file

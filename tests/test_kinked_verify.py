@@ -77,7 +77,8 @@ def test_the_symbolic_identity_of_a_rounded_square_in_max_and_abs_is_proved():
     """Max(|x1| − a, 0)² + Max(|x2| − a, 0)² − R² (a C¹ rounded square, f < 0 at its kinks
     x1 = 0, x2 = 0) is proved within symbolic_vdot_identity's default budget (without the
     lowering below it takes 2.5 minutes and is inconclusive): the steps H(u) of its Max and
-    Abs, squared in the expansion, are lowered (H² = H) on every product as it is formed (``verify.remainder._to_ring``), the same normal form."""
+    Abs, squared in the expansion, are lowered (H² = H) on every product as it is formed
+    (``verify.remainder._to_ring``), the same normal form."""
     x1, x2 = S.body_symbols(2)
     a, R = sp.Rational(4, 5), sp.Rational(1, 2)
     f = sp.Max(sp.Abs(x1) - a, 0) ** 2 + sp.Max(sp.Abs(x2) - a, 0) ** 2 - R**2

@@ -46,7 +46,7 @@ def test_an_underflow_or_overflow_is_read_as_the_true_value():
 
 
 def test_the_stable_soft_union_is_a_bounded_region():
-    """Read as −inf along −x2 (an overflow), it was refused as "inside again at 1e+06"."""
+    """Its value along −x2 overflows to −inf, which is not read as "inside again at 1e+06"."""
     g = S.geometry(S.Region((S.Objective(STABLE, 2, label="union"),), "union"))
     # the farthest point of the two discs from the interior point: the top or the bottom one
     far = max(np.linalg.norm(g.interior_point - (0.0, 2.0)), np.linalg.norm(g.interior_point - (0.0, -2.0)))

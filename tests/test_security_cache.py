@@ -245,7 +245,7 @@ def test_a_file_the_attackers_group_can_write_is_refused(attacker, shared, prime
 
 
 def test_tampered_pickles_in_ones_own_cache_are_not_unpickled(primed, markers, tmp_path):
-    """Valid names, the user's own files: plain pickles, then sealed files whose pickle was swapped (the MAC no longer fits)."""
+    """Valid names, the user's own files: plain pickles, then sealed files whose pickle is swapped (the MAC does not fit)."""
     cache = _own_copy(primed, tmp_path / "cache")
     pickles = sorted((cache / store.STORE_DIR).glob("*.pickle"))
     sealed = {p: p.read_bytes() for p in pickles}

@@ -171,7 +171,7 @@ def test_trajectory_integral_of_vdot_matches_v_and_catches_a_flip():
     ctrl = S.derive(S.circle(1.5))
     good = _trajectory_check(ctrl)
     assert good.status == "passed" and good.value < 1e-4, good.detail
-    # With the adaptation law's sign flipped, (29) no longer is dV/dt: the integral of the
+    # With the adaptation law's sign flipped, (29) is not dV/dt: the integral of the
     # closed form drifts from V by about the whole change of V (measured 1.98).
     bad = _trajectory_check(_flipped_adaptation(ctrl))
     assert bad.status == "failed" and bad.value > 100 * bad.tolerance, bad.detail
@@ -180,8 +180,8 @@ def test_trajectory_integral_of_vdot_matches_v_and_catches_a_flip():
 
 
 def test_the_report_draws_the_gap_the_trajectory_check_judges():
-    # From a trial: the report drew V(t) − V(0) and ∫ V̇ from t = 0 on one symlog axis, where a
-    # failing 48 % gap after t_s could not be seen. Its difference panel is the checked quantity:
+    # V(t) − V(0) and ∫ V̇ from t = 0 on one symlog axis hide a failing 48 % gap after t_s.
+    # The report's difference panel is the checked quantity:
     # its largest |value| is the check's value (the flipped law's ~2), with the tolerance drawn.
     from swarmshape.verify.report import trajectory_figure
 
@@ -223,19 +223,19 @@ def test_moving_region_gets_a_computed_verdict(motion, tmp_path):
     md = (tmp_path / "report.md").read_text().splitlines()
     assert md[2] == f"**Note.** {note}" and sum(note in line for line in md) == 1  # once, at the top
     page = (tmp_path / "report.html").read_text()
-    # the note's Markdown code spans are <code> in the HTML, not literal backticks (from a trial)
+    # the note's Markdown code spans are <code> in the HTML, not literal backticks
     assert "<p class='note'><b>Note.</b> <code>vdot_identity</code>, <code>moving_region_identity</code> fail" in page
     assert "`" not in page.split("<p class='note'>")[1].split("</p>")[0]
 
 
 @pytest.mark.parametrize("states", [10, 200])
 def test_a_steep_rotating_region_without_feedforward_fails_at_any_state_count(states):
-    """From a trial: a rotating Cassini oval (x1² + x2²)² − 2c²(x1² − x2²) − (a⁴ − c⁴) without
-    feedforward passed moving_region_identity ("(29) still holds") and vdot_identity at 10 states.
-    It is not rotationally symmetric, so ∂f/∂t + ∇f·ẋ_o ≠ 0 and (29) leaves
-    Σ α_i k_p k max(0, f)(∂f/∂t + ∇f·ẋ_o). Only its robots far out were sampled, where this
-    quartic's α k_p |Δξ|² (~1e15..1e18) diluted that term to 1e-10 of (29): every other state
-    now puts the swarm at the region. With the rotation fed forward both pass."""
+    """A rotating Cassini oval (x1² + x2²)² − 2c²(x1² − x2²) − (a⁴ − c⁴) without feedforward
+    fails moving_region_identity and vdot_identity, at 10 states too. It is not rotationally
+    symmetric, so ∂f/∂t + ∇f·ẋ_o ≠ 0 and (29) leaves Σ α_i k_p k max(0, f)(∂f/∂t + ∇f·ẋ_o).
+    With robots far out only, this quartic's α k_p |Δξ|² (~1e15..1e18) dilutes that term to
+    1e-10 of (29) and both would read "(29) still holds": every other state puts the swarm at
+    the region. With the rotation fed forward both pass."""
     x1, x2 = S.body_symbols(2)
     a, c = sp.Rational(11, 10), sp.Integer(1)
     peanut = S.Region((S.Objective((x1**2 + x2**2) ** 2 - 2 * c**2 * (x1**2 - x2**2) - (a**4 - c**4), 2, 0.5),), "peanut")
@@ -254,10 +254,10 @@ def test_a_steep_rotating_region_without_feedforward_fails_at_any_state_count(st
 
 
 def test_an_order_one_left_over_beside_large_terms_fails_vdot_identity():
-    """From a trial: a scaling Cassini oval with feedforward leaves the pair term
+    """A scaling Cassini oval with feedforward leaves the pair term
     L = γ k_p (ṡ/s) Σ_pairs Q′(d) d in V̇ − (29): of order 1 (γ = 150, overlaps ~0.1 m,
-    ṡ/s ~ 0.2) at states whose quartic terms reach 1e9. Against max(|V̇|, |(29)|) it read
-    2.75e-10 at 10 states and passed the 1e-9 tolerance.  Now V̇ = (29) + L is the identity
+    ṡ/s ~ 0.2) at states whose quartic terms reach 1e9. Against max(|V̇|, |(29)|) it reads
+    2.75e-10 at 10 states, within the 1e-9 tolerance.  So V̇ = (29) + L is the identity
     checked (to rounding, 1e-16), and L itself must be ≤ 0: the oval's scale 1 + sin(t)/5
     shrinks on (π/2, 3π/2), so L > 0 there and the check fails; the sound rotating oval's
     1e-16 passes."""
@@ -276,7 +276,7 @@ def test_an_order_one_left_over_beside_large_terms_fails_vdot_identity():
             assert vdot.status == "passed", vdot.detail
         else:
             assert vdot.status == "failed" and vdot.reason.startswith("L > 0 at "), vdot.detail
-            assert float(np.max(vdot.data["scaling"])) > 0.1  # of order 1, as the trial's
+            assert float(np.max(vdot.data["scaling"])) > 0.1  # of order 1
 
 
 def test_a_growing_region_fed_forward_leaves_a_pair_term_never_positive_and_a_shrinking_one_fails():
@@ -323,9 +323,9 @@ def test_the_scaling_term_is_proved_symbolically_with_the_designs_own_pair_poten
 
 
 def test_along_a_run_a_growing_region_fed_forward_passes_and_a_shrinking_one_fails():
-    """From a trial: a circle growing 2x in 4 s failed vdot_nonpositive_trajectory at 1.6e-3
-    (tolerance 1e-3) while V never rose: V(t) − V(t_s) = ∫ (29) + L dt with L ≤ 0 is one-sided,
-    as with projection.  Shrinking 2x, L > 0 where pairs overlap and the one-sided check fails."""
+    """A circle growing 2x in 4 s, whose V never rises, passes vdot_nonpositive_trajectory
+    (a two-sided check would read 1.6e-3, tolerance 1e-3): V(t) − V(t_s) = ∫ (29) + L dt
+    with L ≤ 0 is one-sided, as with projection.  Shrinking 2x, L > 0 where pairs overlap and the one-sided check fails."""
     out = {}
     for name, scale in [("grow", 1 + S.TIME / 4), ("shrink", 1 - S.TIME / 8)]:
         ctrl = S.derive(S.circle(1.5), motion=S.Motion(2, scale=scale, feedforward=True))
@@ -416,8 +416,8 @@ def test_capacity_numbers():
     ctx.count = 150
     assert statuses(ctx, ["capacity"])["capacity"].detail.startswith("infeasible")
     # A circle shrinking as s(t) = 1 − 0.3 t over a 2 s run is smallest at t = 2 s, s = 0.4: its area
-    # π (0.4 · 1.5)² = 1.131 holds 1.131 / (√3/2 · 0.09) = 14.5 (from a trial: verify judged the
-    # area at s = 1 and passed, where simulate said over capacity at the end).
+    # π (0.4 · 1.5)² = 1.131 holds 1.131 / (√3/2 · 0.09) = 14.5 (judged at s = 1, the
+    # area would pass, where simulate says over capacity at the end).
     shrink = ctx_for(S.derive(S.circle(1.5), motion=S.Motion(2, scale=1 - 3 * S.TIME / 10, feedforward=True)), duration=2.0)
     c = statuses(shrink, ["capacity"])["capacity"]
     assert "at its smallest over the run (t = 2 s, scaled by 0.4)" in c.detail, c.detail
@@ -453,9 +453,9 @@ def test_region_checks_fail_on_a_kink_and_on_an_unbounded_region():
 
 
 def test_model_structure_samples_the_path_over_the_whole_run(tmp_path):
-    # From a trial: D11 = b - c max(0, x1 - 13)^2 is negative for x1 > 13 + sqrt(b/c) = 13.5,
-    # which the path x = (t, 0) reaches at t = 13.5 s of a 20 s run; model_structure sampled
-    # t in [0, 10] s whatever the duration and passed.  It samples [0, max(10 s, duration)].
+    # D11 = b - c max(0, x1 - 13)^2 is negative for x1 > 13 + sqrt(b/c) = 13.5, which the
+    # path x = (t, 0) reaches at t = 13.5 s of a 20 s run, past t = 10 s: model_structure
+    # samples t in [0, max(10 s, duration)].
     (tmp_path / "sled.toml").write_text(
         'name = "sled"\ndimension = 2\n[path]\nx = ["t", "0"]\n[[objective]]\nexpr = "x1**2 + x2**2 - 2.25"\n'
         '[robots]\ncount = 6\nmodel = "custom"\nestimate = [0.5, 0.5, 0.5]\n[model]\n'
@@ -473,9 +473,9 @@ def test_model_structure_samples_the_path_over_the_whole_run(tmp_path):
 
 
 def test_vdot_identity_is_judged_where_the_objectives_are_defined(recwarn):
-    # From a trial: a disk cut by log(x1 + 1/2) - 1 <= 0 (x1 <= e - 1/2; f2 is not defined
-    # for x1 <= -1/2) failed vdot_identity with a NaN residual: random robots were placed
-    # where log has no value, a state no run reaches.
+    # A disk cut by log(x1 + 1/2) - 1 <= 0 (x1 <= e - 1/2; f2 is not defined for
+    # x1 <= -1/2): random robots are not placed where log has no value, a state no run
+    # reaches and a NaN residual.
     x1, _ = S.body_symbols(2)
     cut = S.circle() & S.Region((S.Objective(sp.log(x1 + sp.Rational(1, 2)) - 1, 2),), "cut")
     ctx = ctx_for(S.derive(cut), states=40)
@@ -488,7 +488,7 @@ def test_vdot_identity_is_judged_where_the_objectives_are_defined(recwarn):
     c = statuses(ctx, ["vdot_identity"])["vdot_identity"]
     assert c.status == "passed" and c.value < 1e-12, c.detail
     assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
-    # a design defined everywhere draws the same states as before the redraw existed
+    # a design defined everywhere draws the same states as a plain draw of the generator
     plain = ctx_for(S.derive(S.circle()))
     a = random_state(plain, np.random.default_rng(5), 12)
     x = np.random.default_rng(5)
@@ -511,8 +511,8 @@ def test_vdot_identity_is_judged_where_the_objectives_are_defined(recwarn):
     ],
 )
 def test_an_edge_of_an_objectives_domain_is_judged_by_what_f_does_there(cut, trend, status):
-    # From a trial: every domain edge read "(masked: f < 0 there)" and a warning, also where f
-    # rises to +inf there (it is outside) and where robots in the region can reach it.
+    # Not every domain edge reads "(masked: f < 0 there)" and a warning: not where f rises to
+    # +inf there (it is outside), nor where robots in the region can reach it.
     x1, _ = S.body_symbols(2)
     region = S.circle(2.0) & S.Region((S.Objective(cut(x1), 2),), "cut")
     (issue,) = smoothness_issues(region.objectives[1])
@@ -546,7 +546,7 @@ def test_distance_outside_is_the_distance_to_the_circle_along_the_path():
     t = 0.7
     xo = ctrl.path.at(t)[0]
     # Robots at distance d from the moving centre: the distance to the circle is d − R = 0.01
-    # for d = 1.51 (the first-order f/|∇f| = (d² − R²)/(2d) = 0.0099669 was reported before),
+    # for d = 1.51 (not the first-order f/|∇f| = (d² − R²)/(2d) = 0.0099669),
     # and 0 inside (d = 1.0).
     X = xo + np.array([[1.51, 0.0], [0.0, 1.0]])
     fmax, got = distance_outside(ctrl, t, X)
@@ -585,9 +585,9 @@ def test_cli_verify_judges_the_trajectory_of_from_setup(tmp_path, monkeypatch):
 
 
 def test_the_trajectory_checks_of_a_run_that_stopped_are_inconclusive_where_they_held():
-    # From the last session's list: a run that ran out of its step budget at t = 0.12 s was
-    # judged "passed" by the checks of the whole run (steady_state at its last sample, V̇
-    # and the certified bounds over its first 0.12 s).  The same run to its end passes them.
+    # A run that runs out of its step budget at t = 0.12 s is not judged "passed" by the
+    # checks of the whole run (steady_state at its last sample, V̇ and the certified bounds
+    # over its first 0.12 s).  The same run to its end passes them.
     names = ["vdot_nonpositive_trajectory", "certified_bounds", "steady_state", "cancellation_certificate"]
     sets = ["robots.count=12", "simulation.duration=1"]
     verdicts = {}
@@ -613,8 +613,8 @@ def test_the_trajectory_checks_of_a_run_that_stopped_are_inconclusive_where_they
 
 
 def test_a_run_that_stopped_before_its_samples_is_not_called_no_trajectory():
-    # From a trial: max_steps = 2 stops the run before its first 2 ms sample, and
-    # vdot_nonpositive_trajectory said "not applicable: no trajectory", not why.
+    # max_steps = 2 stops the run before its first 2 ms sample, and
+    # vdot_nonpositive_trajectory says why, not "not applicable: no trajectory".
     setup = load_scenario("paper-circle", ["robots.count=6", "simulation.max_steps=2"]).setup()
     ctx = verify.Context.from_setup(setup, states=10, robots=6)
     (check,) = verify.run_checks(ctx, only=["vdot_nonpositive_trajectory"])
