@@ -1,4 +1,4 @@
-"""User-chosen region potentials P_l(f) (4) and pair potentials Q(d) (11), issue 14 items 1, 2 and 6."""
+"""User-chosen region potentials P_l(f) (4) and pair potentials Q(d) (11)."""
 
 from __future__ import annotations
 
@@ -73,8 +73,8 @@ def test_an_attracting_pair_potential_is_refused():
 def test_a_sampled_failure_is_witnessed_by_its_first_and_its_worst_point():
     # Q = k d² (r − d)²: Q′ = 2k d (r − d)(r − 2d) > 0 on (0, r/2). With r = 0.3, k = 1 its
     # maximum solves 6d² − 1.8d + 0.09 = 0: d = (1.8 − √1.08)/12 = 0.0633975, where
-    # Q′ = 2 · 0.0633975 · 0.2366025 · 0.1732051 = 0.0051962. (From a trial: the witness was
-    # the first sample, Q′ ≈ 1e-10 at d = 3e-10, which reads as rounding.)
+    # Q′ = 2 · 0.0633975 · 0.2366025 · 0.1732051 = 0.0051962. (The witness is not the first
+    # sample, Q′ ≈ 1e-10 at d = 3e-10, which reads as rounding.)
     rep = P.pair_conditions(P.pair_potential("kij*d**2*(r - d)**2")[1], 0.3, 1.0)
     (bad,) = [c for c in rep.conditions if not c.holds]
     value, at = (float(w) for w in bad.detail.split("the worst, ")[1].rstrip(")").split(" at "))
@@ -218,8 +218,8 @@ def test_backends_agree_and_a_short_run_is_ok_everywhere(name, rng):
     if n == 3:
         start = np.column_stack([start, np.linspace(-0.5, 0.5, len(start))])
     # The first contacts, where the barrier is stiffest, are in every run: the ball with the
-    # barrier took 8,150 of its 9,758 evaluations over 0.2 s before 0.05 s, and the numpy
-    # backend's 3,262 evaluations to 0.01 s took 19 s (40 s to 0.2 s, the suite's slowest).
+    # barrier takes 8,150 of its 9,758 evaluations over 0.2 s before 0.05 s, and the numpy
+    # backend's 3,262 evaluations to 0.01 s take 19 s (40 s to 0.2 s, the suite's slowest).
     for b, duration in zip(cg.BACKENDS, (0.2, 0.05, 0.01)):
         setup = sim.Setup(
             name=name, controller=ctrl, gains=gains(), count=6, estimate=(0.5, 0.0), initial=start, initial_velocity="zero",

@@ -73,8 +73,7 @@ def test_bad_shape_parameters(build, kwargs, match):
 
 
 def test_a_gain_may_be_any_real_number_sympy_and_numpy_alike():
-    # From a trial: k = sp.Rational(1, 10) was refused as "expected a finite number > 0, got 1/10".
-    # SymPy's and numpy's real numbers are numbers; a symbol, an imaginary or an infinite one is not.
+    # k = sp.Rational(1, 10) is a finite number > 0, as 1/10 is.  SymPy's and numpy's real numbers are numbers; a symbol, an imaginary or an infinite one is not.
     f = 1 - X1**2 - X2**2
     assert S.Objective(f, 2, k=sp.Rational(1, 10)).k == 0.1 and S.Objective(f, 2, k=sp.sqrt(2)).k == 2**0.5
     assert S.Objective(f, 2, k=np.float32(0.5)).k == 0.5 and S.circle(radius=sp.Rational(3, 2)) == S.circle(1.5)
@@ -192,8 +191,8 @@ def test_every_builtin_shape_is_nonempty_bounded_and_smooth():
 
 
 def test_a_listed_shape_is_called_like_its_function():
-    # From a trial: the README calls the entries of symbolic.SHAPES functions, and
-    # SHAPES["ellipse"](...) raised "'Shape' object is not callable".
+    # The README calls the entries of symbolic.SHAPES functions: SHAPES["ellipse"](...) is a
+    # call, not "'Shape' object is not callable".
     assert S.SHAPES["ellipse"](a=3.0, b=1.0) == S.ellipse(a=3.0, b=1.0)
     assert S.SHAPES["circle"](2.0) == S.circle(2.0)
 
@@ -208,10 +207,10 @@ def test_far_extent_of_thin_and_dipping_regions():
 
 
 def test_a_kink_on_the_boundary_itself_is_said_to_be_there():
-    # From a trial: Max(f, f/2), f = ‖x‖² − 1, kinks where f = 0 exactly (f − f/2 = f/2 = 0).
+    # Max(f, f/2), f = ‖x‖² − 1, kinks where f = 0 exactly (f − f/2 = f/2 = 0).
     # P(max(0, f)) is C¹ there (P′(0) = 0), but symbolic_vdot_identity, taking its step H(f/2)
-    # and max(0, f) as independent, called it failed (8 of 8 cases, in review): still refused,
-    # and the message says the kink is the boundary itself.
+    # and max(0, f) as independent, calls it failed (8 of 8 cases): it is refused, and the
+    # message says the kink is the boundary itself.
     f = X1**2 + X2**2 - 1
     with pytest.raises(S.RegionError, match=r"jumps across the kink of Max\(.*\(f = 0, on the boundary f = 0 itself"):
         S.check_smoothness(S.Region((S.Objective(sp.Max(f, f / 2), 2),)))
@@ -219,10 +218,10 @@ def test_a_kink_on_the_boundary_itself_is_said_to_be_there():
 
 @pytest.mark.parametrize("seed", range(6))
 def test_a_kink_set_that_leaves_the_region_is_refused_whatever_the_sample(seed):
-    # Found in review: a disc cut by a chord, Max(x1 + x2 − 1, ‖x‖² − 1), has its kink set on
+    # A disc cut by a chord, Max(x1 + x2 − 1, ‖x‖² − 1), has its kink set on
     # the circle x1² + x2² = x1 + x2 (where the two pieces are equal), which runs outside the
-    # region: at (1, 1) both pieces are 1 > 0, so Δξ = f∇f jumps there. It was accepted as
-    # "masked" when the first sampled kink point fell inside (seeds 0, 2, 3, 6 of 8).
+    # region: at (1, 1) both pieces are 1 > 0, so Δξ = f∇f jumps there. It is refused even
+    # where the first sampled kink point falls inside (seeds 0, 2, 3, 6 of 8), not "masked".
     from swarmshape.symbolic.checks import smoothness_issues
 
     obj = S.Objective(sp.Max(X1 + X2 - 1, X1**2 + X2**2 - 1), 2)
@@ -235,7 +234,7 @@ def test_a_kink_set_that_leaves_the_region_is_refused_whatever_the_sample(seed):
 
 
 def test_an_unbounded_gradient_is_said_to_be_unbounded():
-    # From a trial: Abs(x1)**0.7 + x2² − 1 was "jumps by 0.985 (relative)", read as a finite jump.
+    # Abs(x1)**0.7 + x2² − 1 is not "jumps by 0.985 (relative)", a finite jump.
     # Its gradient (0.7 |x1|^-0.3 sign(x1), 2 x2) grows without bound towards x1 = 0: at a distance
     # of at most δ from it |∇f| >= 0.7 δ^-0.3 (11.09 at δ = 1e-4), and from 1e-4 to 1e-6 it
     # grows by 100^0.3 = 3.98 where the x1 part dominates (less the x2 part's share).
@@ -252,8 +251,8 @@ def test_an_unbounded_gradient_is_said_to_be_unbounded():
 
 @pytest.mark.parametrize(("c", "p"), [(10, sp.Rational(3, 2)), (1, sp.Rational(3, 2)), (1, sp.Rational(6, 5))])
 def test_a_power_of_abs_above_one_is_c1_and_its_unbounded_hessian_is_found(c, p):
-    # From a trial: 10 |x1|^1.5 + x2² − 1 was refused ("jumps by 0.00456"), |x1|^1.5 + x2² − 1
-    # accepted with two spurious kink warnings. ∂f/∂x1 = c p |x1|^(p−1) sign(x1) is continuous
+    # 10 |x1|^1.5 + x2² − 1 is not refused ("jumps by 0.00456"), nor |x1|^1.5 + x2² − 1
+    # given two spurious kink warnings. ∂f/∂x1 = c p |x1|^(p−1) sign(x1) is continuous
     # (0 at x1 = 0) for p > 1, so f is C¹; but ∂²f/∂x1² = c p (p − 1) |x1|^(p−2) is unbounded
     # on x1 = 0, also where |x2| ≥ 1 and f ≥ 0 (Section 2 wants ∇²f bounded where f is): at
     # δ = 1e-4 and 1e-6 from it c p (p − 1) δ^(p−2), 75 and 750 for c = 1, p = 3/2 (a ratio of 100^(2 − p)).

@@ -282,8 +282,8 @@ def test_auto_hands_over_where_the_stiffness_test_fires_whatever_the_output_time
     # DOPRI5 does not cut its steps at the output times, so up to the first firing of the
     # stiffness test its steps are the same at any output_step, and the C returns after
     # the step that fired it: RKC starts at that step's end (0.3089 s measured), not at
-    # the next output time (0.35 s, 1.5 s), which is where it started before, and where a
-    # run whose output times are far apart spent its whole step budget on DOPRI5.
+    # the next output time (0.35 s, 1.5 s), where a run whose output times are far apart
+    # would spend its whole step budget on DOPRI5.
     sets = ["robots.count=12", "controller.alpha=2000", "simulation.duration=3", "simulation.method=auto"]
     runs = [_run([*sets, f"simulation.output_step={step}"]) for step in (0.05, 1.5)]
     first = runs[0].method_switch_times[0]
@@ -293,9 +293,9 @@ def test_auto_hands_over_where_the_stiffness_test_fires_whatever_the_output_time
 
 @pytest.mark.parametrize(("duration", "output_step"), [(1, 0.05), (2, 1.0)])
 def test_auto_hands_over_nothing_at_the_end_of_a_run(duration, output_step):
-    # From a trial: the choice of the next interval's method was made at the last output
-    # time too, where there is no next interval, and recorded a hand-back to DOPRI5 at
-    # t = 0.999 s (2 s with output_step 1) that integrated nothing.  paper-circle at
+    # No choice of the next interval's method is made at the last output time, where there
+    # is no next interval: no hand-back to DOPRI5 at t = 0.999 s (2 s with output_step 1)
+    # that integrates nothing.  paper-circle at
     # alpha = 7000 is stiff from 0.094 s to its end: one hand-over.
     sets = ["robots.count=12", "controller.alpha=7000", f"simulation.duration={duration}"]
     res = _run([*sets, f"simulation.output_step={output_step}", "simulation.method=auto"])
@@ -321,13 +321,13 @@ def test_rkc_trajectories_do_not_depend_on_the_thread_count():
     [("auto", 1, 442.243832), ("rkc", 1, 442.243832), ("dopri5", 1, 442.243832), ("dopri5", 0, 442.304994)],
 )
 def test_a_robot_reaching_the_boundary_of_a_stiff_3d_ball_is_passed_by_every_method(method, seed, v_ref):
-    # From a new user's trial: 20 robots in examples/ball3d.toml, α = 5000, rtol 1e-4.
-    # With seed 1 robot 10 reaches the boundary near t = 0.96 s, where its region term
-    # (rate α k |∇f|², ~4.5e4 1/s) switches on.  RKC's spectral radius from before did not
-    # see it: the next stages overflowed (an error of ~1e48), the rule h·0.8/err^(1/3) took
-    # the step to 1e-18 s and the run "diverged" (auto too).  With seed 0 DOPRI5's own
-    # stages overflowed at t = 0.58 s ("non-finite error estimate").  A non-finite stage or
-    # error is now a rejected step and an RKC rejection cuts the step at most tenfold, so
+    # 20 robots in examples/ball3d.toml, α = 5000, rtol 1e-4.  With seed 1 robot 10 reaches
+    # the boundary near t = 0.96 s, where its region term (rate α k |∇f|², ~4.5e4 1/s)
+    # switches on.  RKC's spectral radius from the step before does not see it: the next
+    # stages overflow (an error of ~1e48), and the rule h·0.8/err^(1/3) alone would take the
+    # step to 1e-18 s and the run "diverged" (auto too).  With seed 0 DOPRI5's own stages
+    # overflow at t = 0.58 s ("non-finite error estimate").  A non-finite stage or error is
+    # a rejected step and an RKC rejection cuts the step at most tenfold, so
     # every method passes, to the reference's V within the tolerance.
     res = sim.simulate(
         load_scenario(

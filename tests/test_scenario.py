@@ -180,7 +180,7 @@ MALFORMED = [
     ("objective.0.expr", "x1**2 + x3**2 - 1", r"objective\[1\].expr: unknown name 'x3'"),
     ("objective.0.expr", "x1**2 + 1", r"region: expected a non-empty interior"),
     ("objective.0.expr", "x1 - 1", r"region: expected a bounded region"),
-    # leaves at x1 ≈ -1.1 and is inside again from x1 ≈ -5 on: each ray's first exit is not enough (a trial)
+    # leaves at x1 ≈ -1.1 and is inside again from x1 ≈ -5 on: each ray's first exit is not enough
     ("objective.0.expr", "x1**2 + 2*x2**2 + 0.2*x1**3 - 1.5", r"region: expected a bounded region, got one that is inside again"),
     ("objective.0.expr", "Abs(x1) + x2**2 - 1", r"objective\[1\].expr: expected continuous first partials"),
     (
@@ -239,9 +239,9 @@ def test_missing_region():
         ("\n".join(["1,2,3"] * 10), r"expected 2 columns in start.csv line 1 \(robot 1\), got 3"),
         ("\n".join(["1,2"] * 9 + ["1,abc"]), r"expected a number in start.csv line 10 \(robot 10\) column 2, got 'abc'"),
         ("\n".join(["1,2"] * 9 + ["1,nan"]), r"expected a finite number in start.csv line 10 \(robot 10\) column 2"),
-        # From a trial: "row 6" counted robots after the header; the file's line is said, and the robot
+        # the file's line is said, counted with the header, and the robot
         ("x1,x2\n# start\n" + "\n".join(["1,2"] * 9 + ["1,abc"]), r"in start.csv line 12 \(robot 10\) column 2, got 'abc'"),
-        # From a trial: a header of other names, or of too few columns, read as "got 11 rows"
+        # a header of other names, or of too few columns, is said as one, not as "got 11 rows"
         ("y1,y2\n" + "\n".join(["1,2"] * 10), r"expected the header x1,x2 \(or none\) in start.csv for 2D positions, got y1,y2"),
         (
             "x1,x2,x3\n" + "\n".join(["1,2,3"] * 10),
@@ -249,8 +249,8 @@ def test_missing_region():
         ),
         ("\n".join(["1,2,3"] * 11), r"expected 2 columns in start.csv line 1 \(robot 1\), got 3"),  # columns said before rows
         ("x1,x2\n" + "\n".join(f"{k},2" for k in range(10)), None),  # the header is skipped
-        ("\ufeffx1,x2\n" + "\n".join(f"{k},2" for k in range(10)), None),  # behind a byte-order mark too (a trial's Excel CSV)
-        # From a trial: two robots at one point were accepted (their pair force has no direction)
+        ("\ufeffx1,x2\n" + "\n".join(f"{k},2" for k in range(10)), None),  # behind a byte-order mark too (as Excel writes a CSV)
+        # two robots at one point are refused (their pair force has no direction)
         (
             "x1,x2\n" + "\n".join(f"{k % 9},2" for k in range(10)),
             r"expected distinct positions, got start.csv line 2 \(robot 1\) and line 11 \(robot 10\) equal",
@@ -308,7 +308,7 @@ def test_unknown_builtin_name_suggests(tmp_path):
     bad.write_text("dimension = [")
     with pytest.raises(ScenarioError, match="invalid TOML"):
         load_scenario(str(bad))
-    # From a trial: a key given twice said only "Cannot overwrite a value (at line 3, column 6)"
+    # a key given twice is said with its line and as a key given twice, not only "Cannot overwrite a value"
     bad.write_text("dimension = 2\n[controller]\nalpha = 70\nkp = 1\nalpha = 50\n")
     with pytest.raises(
         ScenarioError, match=r"bad.toml: invalid TOML at line 5, 'alpha = 50': Cannot overwrite a value \(a key given twice"
@@ -392,7 +392,7 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
     ],
 )
 def test_a_refused_value_from_the_command_line_is_said_to_come_from_there(sets, said):
-    # the file is not at fault: the error says which --set gave the value (a trial took it for the file's)
+    # the file is not at fault: the error says which --set gave the value (not the file's)
     with pytest.raises(ScenarioError) as info:
         load_scenario(str(EXAMPLES / "egg.toml"), sets)
     assert str(info.value) == f"{EXAMPLES / 'egg.toml'}: {said}"
@@ -407,8 +407,8 @@ def test_a_refused_value_from_the_command_line_is_said_to_come_from_there(sets, 
     ],
 )
 def test_a_refusal_of_how_keys_fit_together_names_the_command_lines_values(sets, said):
-    # From a trial: r raised above the file's r_N, or an objective that leaves the region
-    # empty, was reported as the file's fault, with no word of the command line.
+    # r raised above the file's r_N, or an objective that leaves the region empty, is not the
+    # file's fault alone: the refusal names the command line's values.
     if said is None:
         load_scenario(str(EXAMPLES / "egg.toml"), sets)
         return
@@ -434,13 +434,13 @@ def test_a_refused_value_of_the_file_is_the_files_whatever_else_was_set(tmp_path
         ('["t", "log(t)"]', "got a singularity of log(t) at t = 0 s"),
         ('["t", "sqrt(t - 1)"]', "got a complex value at t = 0 s"),  # sampled: SymPy finds no singularity
         ('["t", "1/(t - 10)"]', "got a singularity of 1/(t - 10) at t = 10 s"),
-        # From a trial: between the sampled times (20 s every 0.2 s: 1.0 and 1.2), found by SymPy
+        # between the sampled times (20 s every 0.2 s: 1.0 and 1.2), found by SymPy
         ('["t", "1/(t - 1.1)"]', "got a singularity of 1/(t - 11/10) at t = 1.1 s"),  # numbers are read as exact rationals
         ('["t", "tan(t)"]', "got a singularity of tan(t) at t = 1.5708 s"),  # π/2
     ],
 )
 def test_a_path_undefined_during_the_run_is_refused_at_load(path, why):
-    # From a trial: path.x = ["t", "1/t"] ended `simulate` and `codegen` in a traceback.
+    # path.x = ["t", "1/t"] is refused at load, not a traceback of `simulate` or `codegen`.
     with pytest.raises(ScenarioError) as info:
         load_scenario("paper-circle", [f"path.x={path}"])
     msg = str(info.value)
@@ -450,8 +450,8 @@ def test_a_path_undefined_during_the_run_is_refused_at_load(path, why):
 
 
 def test_an_outside_start_where_the_objective_is_undefined_is_one_line(tmp_path):
-    # From a trial: log(x1 + 1.2) is undefined behind the region, where robots.initial =
-    # "outside" places them, and the run ended in a ValueError's traceback.
+    # log(x1 + 1.2) is undefined behind the region, where robots.initial = "outside" places
+    # them: one line, not a ValueError's traceback.
     from swarmshape.sim import initial
 
     with pytest.warns(UserWarning, match="not defined beyond x1 \\+ 6/5 = 0"):  # said at load, the run goes on
