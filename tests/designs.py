@@ -79,7 +79,7 @@ def close(a: np.ndarray, b: np.ndarray) -> bool:
     return bool(np.all(np.abs(a - b) <= 1e-12 * np.maximum(np.abs(b), scale)))
 
 
-# C¹ regions written with non-smooth atoms (issue 13): their Hessians carry DiracDelta
+# C¹ regions written with non-smooth atoms: their Hessians carry DiracDelta
 # terms that derive() removes (symbolic.kinks).  a = R = 1: two half-disks of radius 1
 # joined by the square |x1| ≤ 1, |x2| ≤ 1; the kinks are the lines x1 = ±1.
 STADIUM_A, STADIUM_R, STADIUM_K = 1, 1, 2

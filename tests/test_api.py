@@ -26,7 +26,7 @@ def test_alpha_has_one_source_and_a_wrong_length_is_one_line():
     setup = load_scenario("paper-circle", ["robots.count=5"]).setup()
     assert np.array_equal(setup.alphas, np.full(5, 70.0)) and np.array_equal(setup.alpha, setup.alphas)  # controller.alpha = 70
     with pytest.raises(sim.FieldError, match=r"^alpha: expected nothing or gains.alpha's α_i = 70 .*got 1$"):
-        replace(setup, alpha=1.0)  # the old silent winner now disagrees out loud
+        replace(setup, alpha=1.0)  # a value that would win silently disagrees out loud
     with pytest.raises(
         sim.FieldError, match=r"^controller.alpha: expected 1 value or count = 5 values \(one per robot\), got 3 values$"
     ):
@@ -40,8 +40,8 @@ def test_alpha_has_one_source_and_a_wrong_length_is_one_line():
 
 
 def test_a_shorthand_and_a_set_of_the_same_key_must_agree_in_python_too():
-    # From a trial: the CLI refused --robots 3 --set robots.count=5, while
-    # sc.simulate(robots=7, set={"robots.count": 3}) ran 7 robots without a word.
+    # As the CLI refuses --robots 3 --set robots.count=5, sc.simulate(robots=7,
+    # set={"robots.count": 3}) is refused, and does not run 7 robots without a word.
     sc = load_scenario("paper-circle")
     with pytest.raises(ScenarioError, match=r"^robots.count: expected one value, got robots=7 and set robots.count=3$"):
         sc.with_overrides(robots=7, set={"robots.count": 3})
@@ -126,8 +126,8 @@ def test_gains_default_to_the_papers_and_reprs_are_one_line():
 
 
 def test_from_region_refuses_what_a_file_would():
-    """From a trial: from_region said "validated as a TOML file would be" and took a half-plane, a
-    3D tube and a diamond |x1| + |x2| - 1 (kinks where f > 0), which failed only at simulate()."""
+    """from_region is "validated as a TOML file would be": a half-plane, a 3D tube and a diamond
+    |x1| + |x2| - 1 (kinks where f > 0) are refused there, not at simulate()."""
     x1, x2 = S.body_symbols(2)
     z = S.body_symbols(3)
     for region, said in (
@@ -140,8 +140,8 @@ def test_from_region_refuses_what_a_file_would():
 
 
 def test_a_refusal_caused_by_pythons_overrides_says_so_as_the_cli_does():
-    """From a trial: simulate(set={"controller.r": 0.7}) blamed controller.rN (0.6, the scenario's)
-    with nothing saying the override was why; the CLI said "(with the command line's ...)"."""
+    """simulate(set={"controller.r": 0.7}) refuses controller.rN (0.6, the scenario's) and says
+    the override is why, as the CLI says "(with the command line's ...)"."""
     sc = Scenario.from_region(S.circle(1.5), count=6)
     with pytest.raises(ScenarioError) as err:
         sc.simulate(set={"controller.r": 0.7})
@@ -156,8 +156,8 @@ def test_a_refusal_caused_by_pythons_overrides_says_so_as_the_cli_does():
 
 
 def test_a_scale_that_reaches_zero_or_turns_negative_in_the_run_is_refused():
-    """From a trial: Motion(scale=1 − t/2) over 3 s ran in Python, diverged at t = 2 s (A = Rᵀ/s has a
-    pole there) and was told to lower α; the 101 sampled times of [0, 3] s miss t = 2 exactly."""
+    """Motion(scale=1 − t/2) over 3 s is refused: run, it would diverge at t = 2 s (A = Rᵀ/s has a
+    pole there) with α to lower as the remedy; the 101 sampled times of [0, 3] s miss t = 2 exactly."""
     shrink = S.Motion(2, scale=1 - S.TIME / 2, feedforward=True)
     with pytest.raises(
         ScenarioError, match=r"motion\.scale: expected a scale > 0 for t in \[0, 3\] s, got 1 - t/2 = 0 at t = 2 s"
@@ -172,8 +172,8 @@ def test_a_scale_that_reaches_zero_or_turns_negative_in_the_run_is_refused():
 
 
 def test_a_kinked_path_is_refused_inside_the_run_and_runs_outside_it():
-    # From a trial: any Abs/Max/Min in the path ended in "NameError: name 'DiracDelta' is not
-    # defined" (its second derivative). A kink inside the run makes ẋ_o jump: refused, in words;
+    # An Abs/Max/Min in the path has a DiracDelta in its second derivative, which ends in no
+    # "NameError: name 'DiracDelta' is not defined". A kink inside the run makes ẋ_o jump: refused, in words;
     # Abs(t + 5) is smooth on [0, T] (ẍ_o's DiracDelta(t + 5) is 0 there) and runs.
     with pytest.raises(ScenarioError, match=r"got a kink of Abs\(t - 1/2\) at t = 0.5 s \(its velocity jumps there\)"):
         Scenario.from_region(S.circle(), path=S.Path((sp.Abs(S.TIME - sp.Rational(1, 2)), sp.Integer(0))), count=3, duration=1.0)

@@ -83,7 +83,7 @@ def test_a_writer_that_fails_midway_leaves_the_old_file_and_no_temporary(tmp_pat
         atomic_write(target, half)
     assert target.read_text() == '{"old": true}\n'
     assert _leftovers(tmp_path) == []
-    # The temporary file was in the same directory (so os.replace is a rename) and kept the extension last.
+    # The temporary file is in the same directory (so os.replace is a rename) and keeps the extension last.
     assert seen[0].parent == tmp_path and seen[0].name.startswith(".result.json.") and seen[0].suffix == ".json"
 
 

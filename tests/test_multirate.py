@@ -220,8 +220,8 @@ def test_whole_step_in_c_rebuilds_the_list_as_the_python_reference():
     # at the stage's positions, the stage resumed) and by refinements (rebuilt at the step's
     # start, the step redone at H / 2), as in MultirateDopri5.  Measured: 58 steps, 17
     # rejections, 81 rebuilds and 774 refinement steps in both, states 0.04 tolerance units
-    # apart (in an earlier measurement a flagged robot whose estimate was within rounding of
-    # 1 decided differently: 722 and 728 refinement steps, hence the 2 % below).
+    # apart (a flagged robot whose estimate is within rounding of 1 may decide differently:
+    # 722 and 728 refinement steps measured, hence the 2 % below).
     setup = _swarm(100, 0.05)
     cm, cflat = _compiled(setup, 0.003)
     md, flat = _integrator(setup, 0.003)

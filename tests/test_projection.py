@@ -1,4 +1,4 @@
-"""Parameter projection of the adaptation law (21) (issue 14, item 3).
+"""Parameter projection of the adaptation law (21).
 
 ``[robots] bounds`` / ``derive(..., bounds=...)`` project θ̂̇ = τ = −L Yᵀ s onto a box; with
 it V̇ = (29) + Π, Π ≤ 0 when the true θ lies in the box.  The law, Π and the checks are
@@ -50,7 +50,7 @@ def _edge_estimates(N: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def test_without_bounds_the_terms_are_the_papers():
-    """No bounds (None or {}) derives the very same expressions as before, and Π = 0."""
+    """No bounds (None or {}) derives the very same expressions as the paper's, and Π = 0."""
     for same in (S.derive(S.circle(), bounds=None), S.derive(S.circle(), bounds={})):
         assert same.bounds == {}
         assert same.layered.theta_hat_dot == CIRCLE.layered.theta_hat_dot
@@ -244,8 +244,8 @@ def test_simulation_keeps_the_estimates_in_their_box(backend):
 
 
 def test_bounds_that_leave_a_true_parameter_outside_are_said_when_read():
-    # From a trial: robots.bounds = {M = [2, 5]} with the true M = 1 simulated "ok" without a
-    # word (only verify's vdot_identity named it).  Said once, by derive().
+    # robots.bounds = {M = [2, 5]} with the true M = 1 simulates "ok", so the bounds are said
+    # when read, not left to verify's vdot_identity.  Said once, by derive().
     import warnings
 
     from swarmshape import load_scenario

@@ -262,9 +262,8 @@ def test_cli_verify_budget_stops_a_slow_check(registry, monkeypatch, tmp_path, c
 
 
 def test_the_python_verify_has_the_cli_s_budget_by_default(registry):
-    # From a trial: Scenario.verify() had no budget, and a designer's symbolic identity ran 232 s
-    # (the CLI stops a check at 90 s). The default now runs each check in a forked child, as
-    # the CLI does, stopped at DEFAULT_BUDGET; budget=None runs it here, unbounded.
+    # Unbounded, a designer's symbolic identity runs 232 s in Scenario.verify() (the CLI stops
+    # a check at 90 s). The default runs each check in a forked child, as the CLI does, stopped at DEFAULT_BUDGET; budget=None runs it here, unbounded.
     import os
 
     from swarmshape import load_scenario
@@ -283,7 +282,7 @@ def test_the_python_verify_has_the_cli_s_budget_by_default(registry):
 
 @pytest.mark.parametrize(("count", "robots"), [(1, 2), (8, 8), (100, 20)])
 def test_the_random_states_have_the_scenario_s_swarm_up_to_20(count, robots):
-    # From a trial: vdot_identity said "random states of 20 robots" for an 8-robot scenario.
+    # the random states of an 8-robot scenario hold 8 robots, not 20.
     from swarmshape import load_scenario
 
     setup = load_scenario("paper-circle", [f"robots.count={count}"]).setup()
