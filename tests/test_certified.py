@@ -119,7 +119,7 @@ def test_nothing_is_certified_when_a_true_parameter_is_outside_its_bounds():
     V(t) ≤ V(0) is not guaranteed, so no bound is certified (found by a new user)."""
     with pytest.warns(S.BoundsWarning, match="the true M = 1 is outside") as got:
         outside = S.derive(S.circle(1.5), bounds={"M": (2.0, 5.0)})
-    assert got[0].filename == __file__  # said at the caller's line, not derive()'s (from a trial)
+    assert got[0].filename == __file__  # said at the caller's line, not derive()'s
     res = _run(outside, duration=0.2)
     assert not res.certified.applies and "true M = 1 is outside its bounds [2, 5]" in res.certified.reason
     inside = _run(S.derive(S.circle(1.5), bounds={"M": (0.2, 5.0)}), duration=0.2)
@@ -133,8 +133,8 @@ def test_looseness_is_none_unless_both_are_positive():
 
 
 def test_a_circle_turning_about_its_centre_is_certified_without_feedforward():
-    # From a trial: the certificate was withheld for any rotation without feedforward, while
-    # verify's identities passed. For f = ‖z‖² − R², z = Rᵀ(x − x_o): ∂f/∂t + ∇f·ẋ_o =
+    # The certificate is not withheld for every rotation without feedforward: here verify's
+    # identities pass. For f = ‖z‖² − R², z = Rᵀ(x − x_o): ∂f/∂t + ∇f·ẋ_o =
     # 2(x − x_o)ᵀ R Ṙᵀ (x − x_o) = 0 (R Ṙᵀ is skew), so the left-over term of (29) vanishes.
     ctrl = S.derive(S.circle(1.5), motion=S.Motion(2, angle=S.TIME / 5))
     assert ctrl.rotation_leaves_nothing and all(sp.simplify(r) == 0 for r in ctrl.rates_along_the_path())
@@ -145,8 +145,8 @@ def test_a_circle_turning_about_its_centre_is_certified_without_feedforward():
 
 
 def test_a_run_whose_v_rose_past_v0_breaks_the_bound_every_other_rests_on():
-    # From a trial: an explosive outside start rose 1.9 % above V(0) by integration error, and its
-    # certificate still listed no broken bound.  V(t) ≤ V(0) is itself a bound: with V(0) = 90 by
+    # An explosive outside start can rise 1.9 % above V(0) by integration error, and its
+    # certificate then lists a broken bound: V(t) ≤ V(0) is itself a bound: with V(0) = 90 by
     # hand (above), a V(t) of 1.02 V(0) at one sample breaks it, and only it.
     res = _run(S.derive(S.circle(1.5)), duration=0.5)
     assert _bounds(res)["V(t)"].observed <= V0 * (1 + 1e-9) and not res.certified.broken

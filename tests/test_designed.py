@@ -1,4 +1,4 @@
-"""paper-circle-outside-designed (issue 14, item 5): the paper's failing start, fixed by design.
+"""paper-circle-outside-designed: the paper's failing start, fixed by design.
 
 The start and the gains are Fig. 5's (paper-circle-outside); only the region potential
 (bounded slope), the pair potential (barrier) and the projection of (21) differ.  At

@@ -1,4 +1,4 @@
-"""The simulator's method-independent properties under every method (issue 16: every existing
+"""The simulator's method-independent properties under every method (every
 simulator test passes under each method).
 
 test_sim.py checks them under the default ``auto`` (DOPRI5 in C below 1,000 robots); here the
@@ -37,7 +37,7 @@ def _tight_v_final(name: str) -> float:
 
 
 #: Relative difference of V(T) from the tight reference allowed at the default rtol 1e-6 (the
-#: issue's target for the paper scenarios).  Measured (session 19), paper-circle: dopri5 1.6e-5,
+#: target for the paper scenarios).  Measured, paper-circle: dopri5 1.6e-5,
 #: dopri5-scipy 2.1e-5, rkc 1.5e-5, multirate 9e-6, rosenbrock 1.5e-4; paper-ring: dopri5 3.5e-5,
 #: rosenbrock 1e-6.  ROS34PW2 is third order and holds each robot's local error, not the
 #: global one: on paper-circle its V(T) misses 1e-4, so it is held to 2e-4 (README, Benchmarks).

@@ -48,8 +48,8 @@ def test_cmake_builds_the_library_and_the_example_as_make_does(tmp_path):
 
 
 def test_the_makefile_uses_gcc_unless_told_and_prints_no_negative_zero(tmp_path, monkeypatch):
-    # From a trial: "CC ?= gcc" never applied (make's built-in CC is cc), and the example
-    # printed "xi: -0 -0" (the region term of a robot inside the circle is -0.0 * gradient).
+    # "CC ?= gcc" alone never applies (make's built-in CC is cc), and the example prints no
+    # "xi: -0 -0" (the region term of a robot inside the circle is -0.0 * gradient).
     out = tmp_path / "ctrl"
     assert main(["codegen", "paper-circle", "--out", str(out)]) == 0
     monkeypatch.delenv("CC", raising=False)

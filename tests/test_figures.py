@@ -1,4 +1,4 @@
-"""Figures a person reads (issue 15, item 6): 3D snapshots show two projections, and a
+"""Figures a person reads: 3D snapshots show two projections, and a
 campaign's summary never joins one seed to the next with a line."""
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ def test_3d_snapshots_show_the_x1_x2_and_x1_x3_projections():
 
 
 def test_a_3d_outline_is_the_region_s_projection_not_a_section():
-    # From a trial: outlines were sections through the swarm's median x3 while the robots are
-    # projections, so robots inside a tilted torus were drawn far outside every outline. The
+    # The robots are projections, so the outlines are too: sections through the swarm's median
+    # x3 would draw robots inside a tilted torus far outside every outline. The
     # ball ‖x‖ ≤ 1.5 at the origin: its section at x3 = 1.2 is the disc of radius
     # sqrt(1.5² − 1.2²) = 0.9, its projection on x1–x2 the disc of radius 1.5; (1.4, 0) is in
     # the second only.
@@ -108,7 +108,7 @@ def test_seeds_are_points_with_their_mean_not_a_joined_line():
     # a varied parameter is still drawn as a line through its means
     fig = summary_figure(_rows("controller.alpha"), ["controller.alpha"], name="egg.toml")
     assert any(line.get_label() == "mean" and line.get_linestyle() == "-" for ax in fig.axes for line in ax.get_lines())
-    # one legend says what the marks and lines are (a trial found the mean's line unexplained),
+    # one legend says what the marks and lines are (the mean's line too),
     # the title names the scenario and a metric its unit
     (legend,) = fig.legends
     assert [t.get_text() for t in legend.get_texts()] == ["run", "mean"]
@@ -117,8 +117,8 @@ def test_seeds_are_points_with_their_mean_not_a_joined_line():
 
 
 def test_a_metric_equal_up_to_rounding_is_drawn_flat_without_an_offset():
-    # From a trial: a metric that differed across runs only by rounding was drawn as a spread
-    # with an offset label ("1e-12 + 3e-1"); the panel shows one value, 0.3, in plain ticks.
+    # A metric that differs across runs only by rounding is not drawn as a spread with an
+    # offset label ("1e-12 + 3e-1"); the panel shows one value, 0.3, in plain ticks.
     # (Spreads below ~1e-15 relative matplotlib itself treats as one value.)
     rows = _rows("controller.alpha")
     for k, r in enumerate(rows):
@@ -132,8 +132,8 @@ def test_a_metric_equal_up_to_rounding_is_drawn_flat_without_an_offset():
     # a real spread is left to matplotlib (lyapunov_final 100..104)
     (lv,) = [a for a in fig.axes if a.get_ylabel() == "lyapunov_final"]
     assert 99 < lv.get_ylim()[0] < 100 and 104 < lv.get_ylim()[1] < 105
-    # From a trial: a spread of 1e-7 m/s (here 4e-8 m/s, 4e-7 relative, below the default rtol 1e-6: the
-    # runs' integration error) was drawn as a spread; 4e-5 relative is drawn as a spread.
+    # A spread of 1e-7 m/s (here 4e-8 m/s, 4e-7 relative, below the default rtol 1e-6: the
+    # runs' integration error) is drawn flat; 4e-5 relative is drawn as a spread.
     for step, flat in ((1e-8, True), (1e-6, False)):
         for k, r in enumerate(rows):
             r["max_velocity_error"] = 0.1 + k * step
@@ -145,7 +145,7 @@ def test_a_metric_equal_up_to_rounding_is_drawn_flat_without_an_offset():
 
 
 def test_v_within_a_decade_is_drawn_on_a_linear_axis_and_otherwise_on_a_log_one():
-    # From a trial: V from 30.7 to 30.6 on a log axis labelled each tick 3.07×10¹, 3.06×10¹, ...
+    # V from 30.7 to 30.6 on a log axis would label each tick 3.07×10¹, 3.06×10¹, ...
     short = _short_circle_run()
     assert short.lyapunov.max() < 10 * short.lyapunov.min()  # the premise: V barely moves in 0.1 s
     fig = lyapunov_figure(short)
@@ -158,12 +158,12 @@ def test_v_within_a_decade_is_drawn_on_a_linear_axis_and_otherwise_on_a_log_one(
 
 
 def test_the_lyapunov_figure_says_when_29_is_not_v_dot():
-    # From a trial: a rotating region without feedforward drew "closed-form V̇ (29)" with no word
-    # that (29) leaves a term there (verify's moving_region_identity names it).
+    # A rotating region without feedforward: the panel of "closed-form V̇ (29)" says in its
+    # title that (29) leaves a term there (verify's moving_region_identity names it).
     run = _short_circle_run()
     assert lyapunov_figure(run).axes[1].get_title() == ""
     # its symmetric log axis says where it is linear (only 0 is ticked there), and has minor
-    # ticks at 2..9 of each decade (a trial's plateau at −0.3 read between −10⁰ and −10⁻¹)
+    # ticks at 2..9 of each decade (so a plateau at −0.3 reads at a tick, not between −10⁰ and −10⁻¹)
     vdot_axis = lyapunov_figure(run).axes[1]
     assert vdot_axis.get_ylabel().endswith("log scale, linear within ±0.001")
     lo, hi = vdot_axis.get_ylim()
@@ -172,7 +172,7 @@ def test_the_lyapunov_figure_says_when_29_is_not_v_dot():
     unfed = dataclasses.replace(run, controller=S.derive(S.ellipse(2.0, 1.0), motion=S.Motion(2, angle=S.TIME / 5)))
     title = lyapunov_figure(unfed).axes[1].get_title()
     assert title == "(29) is not dV/dt for this design: the region rotates without its motion fed forward", title
-    # From a trial: a circle turning about its centre leaves no term (∂f/∂t + ∇f·ẋ_o =
+    # A circle turning about its centre leaves no term (∂f/∂t + ∇f·ẋ_o =
     # 2(x − x_o)ᵀ R Ṙᵀ (x − x_o) = 0, R Ṙᵀ skew), as moving_region_identity computes: no title there
     turning = dataclasses.replace(run, controller=S.derive(S.circle(1.5), motion=S.Motion(2, angle=S.TIME / 5)))
     assert lyapunov_figure(turning).axes[1].get_title() == ""
@@ -186,7 +186,7 @@ def test_the_lyapunov_figure_says_when_29_is_not_v_dot():
 
 
 def test_a_3d_animation_shows_both_projections(tmp_path):
-    # From a trial: the 3D GIF drew only x1–x2 (a rotation about x1 was invisible) with no axis labels.
+    # The 3D GIF draws both projections (a rotation about x1 is invisible in x1–x2), with axis labels.
     from PIL import Image
     from swarmshape.sim.output import animation_gif
 

@@ -1,4 +1,4 @@
-"""C¹ objectives written with Max, Min, Abs: derivatives taken almost everywhere (issue 13).
+"""C¹ objectives written with Max, Min, Abs: derivatives taken almost everywhere.
 
 The stadium, its Abs form, a rotating stadium and a 3D cylinder have Hessians with
 DiracDelta terms; derive() removes them (symbolic.kinks), every backend and the C export

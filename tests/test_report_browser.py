@@ -132,7 +132,7 @@ def test_exact_zeros_on_a_log_panel_are_stated_not_drawn_at_1e_300():
     assert log_plot(ax, t, np.zeros(5), "‖Σ Δρ_i‖") == 5
     assert ax.get_yscale() == "linear" and list(ax.get_lines()[0].get_ydata()) == [0.0] * 5
     assert any("= 0 exactly at every sample" in txt.get_text() for txt in ax.texts)
-    # Positive within a decade (a trial's V from 96 to 79): linear, plain numbers; over more, log.
+    # Positive within a decade (V from 96 to 79): linear, plain numbers; over more, log.
     ax = Figure().subplots()
     assert log_plot(ax, t, np.array([96.0, 85, 80, 79.5, 79]), "V (23)") == 0
     assert ax.get_yscale() == "linear"
@@ -157,9 +157,9 @@ def test_the_summary_says_what_holds_what_fails_and_why():
 
 
 def test_the_summary_quotes_what_decided_the_verdict_with_its_brackets_whole():
-    # From a trial: vdot_nonpositive_trajectory's summary quoted "largest relative increase
-    # of V 0.00e+00", the part that held, and vdot_identity's was cut inside a parenthesis
-    # at its "; " ("200 random states of 20 robots (t random").
+    # vdot_nonpositive_trajectory's summary quotes what decided it, not "largest relative
+    # increase of V 0.00e+00", the part that held, and vdot_identity's is not cut inside a
+    # parenthesis at its "; " ("200 random states of 20 robots (t random").
     checks = [
         verify.Check(
             "vdot_nonpositive_trajectory", "failed", 0.81, 1e-3,

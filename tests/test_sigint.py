@@ -95,7 +95,7 @@ sys.exit(main(["verify", "paper-circle", "--only", "capacity", "--budget", "600"
 @pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGKILL])
 def test_a_verify_check_dies_with_its_parent(tmp_path, signum):
-    # From a trial: verify killed by SIGTERM left its check's child at 100 % CPU, reparented to init.
+    # verify killed by SIGTERM leaves no check's child at 100 % CPU, reparented to init.
     pidfile, out = tmp_path / "child.pid", tmp_path / "v"
     proc = subprocess.Popen(
         [sys.executable, "-c", _SPINNING_VERIFY, str(pidfile), str(out)],

@@ -402,9 +402,9 @@ def test_sigint_keeps_partial_results(tmp_path):
 
 
 def test_sigint_while_the_outputs_are_written_leaves_one_run_whole(tmp_path, monkeypatch, capsys):
-    # From a trial: Ctrl-C during the figures left the new run's trajectory.npz beside the
-    # previous run's result.json (status ok, the other seed).  SIGINT is now held back
-    # until the last file is written, and the exit status is still 130.
+    # Ctrl-C during the figures leaves no new run's trajectory.npz beside the previous run's
+    # result.json (status ok, the other seed): SIGINT is held back until the last file is
+    # written, and the exit status is still 130.
     from swarmshape.sim import output
 
     out = tmp_path / "o"
@@ -421,7 +421,7 @@ def test_sigint_while_the_outputs_are_written_leaves_one_run_whole(tmp_path, mon
     assert main([*argv, "--seed", "7"]) == 130
     said = capsys.readouterr()
     assert "outputs (ok) were all written to" in said.err
-    assert said.out.startswith("paper-circle: ok (completed); 5 robots")  # the run's summary is still said (a trial)
+    assert said.out.startswith("paper-circle: ok (completed); 5 robots")  # the run's summary is still said
     m = json.loads((out / "result.json").read_text())
     with np.load(out / "trajectory.npz") as d:
         assert m["lyapunov_final"] == float(d["lyapunov"][-1])  # the same run's files
@@ -430,9 +430,8 @@ def test_sigint_while_the_outputs_are_written_leaves_one_run_whole(tmp_path, mon
 
 
 def test_sigint_after_the_last_step_keeps_the_finished_run(tmp_path, monkeypatch, capsys):
-    # From a trial: a SIGINT in the ~0.2 s between the integration's end and the writing
-    # (the metrics, the certificate) discarded the finished run, and nothing was written.
-    # It is held from the integration's start to simulate's return: the run is kept with
+    # A SIGINT in the ~0.2 s between the integration's end and the writing (the metrics, the
+    # certificate) does not discard the finished run: it is held from the integration's start to simulate's return: the run is kept with
     # its status (ok), written, and the exit status is still 130.
     simulate_module = importlib.import_module("swarmshape.sim.simulate")  # sim.simulate is the function
     certify = simulate_module.certify_or_say_why
@@ -470,10 +469,10 @@ def test_sigint_after_the_last_step_keeps_the_finished_run(tmp_path, monkeypatch
 
 
 def test_a_start_where_an_objective_is_undefined_has_no_lyapunov_value_and_no_certificate(tmp_path):
-    # From a trial: two of six robots placed at x1 = -2.5, where log(x1 + 2) has no value.
-    # The run stopped at t = 0 as it should, but V(0) read 45 = 6 x 7.5 (max(0, NaN) is 0
-    # in C's fmax, so those robots' region terms were 0) and the certificate applied, with
-    # "distance outside <= 1.3 m, observed 0" for robots 1.5 m outside.
+    # Two of six robots placed at x1 = -2.5, where log(x1 + 2) has no value.  The run stops
+    # at t = 0, with no V(0): not 45 = 6 x 7.5 (max(0, NaN) is 0 in C's fmax, so those robots'
+    # region terms would be 0), and no certificate, which would say "distance outside
+    # <= 1.3 m, observed 0" for robots 1.5 m outside.
     (tmp_path / "logtip.toml").write_text(
         'name = "logtip"\ndimension = 2\n[[objective]]\nexpr = "x2**2 - log(x1 + 2)"\n[[objective]]\n'
         'expr = "x1 - 1"\n[robots]\ncount = 6\nmodel = "mass-damper"\nmass = 1.0\ndamping = 0.5\n'
