@@ -62,3 +62,20 @@ def test_every_built_in_shape_and_model_is_listed(ext):
     page = _page(ext, "shapes.md")
     for name in [*S.SHAPES, *S.MODELS]:
         assert f"| `{name}` |" in page, name
+
+
+def test_every_test_the_docs_cite_exists():
+    """The faults table and the guides name their tests as ``test_file.py::test_name``."""
+    import ast
+
+    pages = [p for p in (ROOT / "docs").rglob("*.md") if "_build" not in p.parts]
+    cited = {m for p in pages for m in re.findall(r"(test_\w+\.py)::(\w+)", p.read_text(encoding="utf-8"))}
+    assert len(cited) > 20
+    missing = []
+    for file, name in sorted(cited):
+        path = ROOT / "tests" / file
+        tree = ast.parse(path.read_text(encoding="utf-8")) if path.exists() else ast.Module(body=[], type_ignores=[])
+        names = {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)}
+        if name not in names:
+            missing.append(f"{file}::{name}")
+    assert missing == []
