@@ -303,7 +303,7 @@ def _verify(args: argparse.Namespace) -> int:
         if bar:
             bar.close()
     report.save(out)
-    print(report.markdown())
+    print(report.markdown(terminal=True))
     if report.note:
         print(f"note: {report.note}")
     print(f"{sc.name}: {report.headline}; wrote report.json, report.md, report.html to {out}")

@@ -78,7 +78,10 @@ class Kink(NamedTuple):
                 "write union(a, b, ..., sharpness=c) (a C^inf soft minimum, within log(n)/c below Min) in place of Min(a, b, ...)"
             )
         elif isinstance(self.node, sp.Max):
-            remedy = "write smooth_max(a, b, ..., sharpness=c) (a C^inf soft maximum, within log(n)/c above Max) in place of Max(a, b, ...)"
+            remedy = (
+                "write smooth_max(a, b, ..., sharpness=c) (a C^inf soft maximum, within log(n)/c above Max) in place of Max(a, b, ...), "
+                'and union(...) in place of a Min around it; a shape of straight edges is one polygon (shape = "polygon")'
+            )
         else:
             u = _short(sp.sstr(self.node.args[0]), 40)
             remedy = f"write smooth_max({u}, -({u}), sharpness=c) or sqrt(({u})**2 + e**2) in place of Abs({u})"

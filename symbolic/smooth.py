@@ -316,7 +316,8 @@ def gap_lines(exprs: list[sp.Expr]) -> list[str]:
                 continue
             gap = max(e.gap for e in these)
             parts.append(
-                f"{len(these)} {kind} ({bound}; log(n)/c <= {gap:.3g}, so the set {grows} by at most {gap:.3g}/|grad f| there)"
+                f"{len(these)} {kind} ({bound}; log(n)/c <= {gap:.3g}: the set {grows} by about {gap:.3g}/|grad f| where "
+                "|grad f| is well away from 0, and further where it is not, as where two pieces' boundaries meet)"
             )
         out.append(f"f_{l + 1} holds " + " and ".join(parts))
     return out

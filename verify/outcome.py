@@ -67,9 +67,9 @@ class Report:
                 return c
         raise KeyError(f"check {name!r}: expected one of {', '.join(c.name for c in self.checks)}")
 
-    def markdown(self) -> str:
-        """The table ``swarmshape verify`` prints (:func:`markdown_table`)."""
-        return markdown_table(self.checks)
+    def markdown(self, *, terminal: bool = False) -> str:
+        """The checks' table (:func:`markdown_table`): as in ``report.md``, or as ``swarmshape verify`` prints it."""
+        return markdown_table(self.checks, terminal=terminal)
 
     def save(self, out_dir: str | Path) -> list[Path]:
         """Write ``report.json``, ``report.md`` and ``report.html`` (and the checks' files) into ``out_dir``,

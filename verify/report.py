@@ -76,12 +76,20 @@ def moving_region_note(checks: list[Check]) -> str | None:
     )
 
 
-def markdown_table(checks: list[Check]) -> str:
+def _cell_for_a_terminal(text: str) -> str:
+    """A table cell read on a terminal: one line, and no ``|`` that would end the cell."""
+    return " ".join(text.split()).replace("|", "\\|")
+
+
+def markdown_table(checks: list[Check], *, terminal: bool = False) -> str:
+    """The checks as a Markdown table: each detail escaped for Markdown (``report.md``), or,
+    with ``terminal``, kept as written except for what would break the row (``swarmshape verify``'s print)."""
+    cell = _cell_for_a_terminal if terminal else markdown_text
     rows = ["| check | status | value | tolerance | detail |", "|---|---|---|---|---|"]
     for c in checks:
         v = "" if c.value is None or not math.isfinite(c.value) else f"{c.value:.3g}"
         tol = "" if c.tolerance is None else f"{c.tolerance:g}"
-        rows.append(f"| `{c.name}` | {c.status} | {v} | {tol} | {markdown_text(c.detail)} |")
+        rows.append(f"| `{c.name}` | {c.status} | {v} | {tol} | {cell(c.detail)} |")
     return "\n".join(rows)
 
 
