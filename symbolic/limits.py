@@ -93,3 +93,26 @@ def within(seconds: float, fn, *args, default=None, **kwargs):
 def remaining() -> float:
     """Processor seconds left of the innermost limit (inf when there is none)."""
     return _deadlines[-1] - time.process_time() if _deadlines else math.inf
+
+
+class Budget:
+    """Processor seconds that a repeated step (one evaluation in mpmath after another) may
+    spend over its life; each use runs under :func:`time_limit` with what is left."""
+
+    def __init__(self, seconds: float) -> None:
+        self.left = seconds
+
+    def run(self, fn, *args, default=None):
+        """``fn(*args)``, or ``default`` once the budget is spent (by this call or earlier ones)."""
+        if self.left <= 0:
+            return default
+        start = time.process_time()
+        try:
+            with time_limit(self.left):
+                return fn(*args)
+        except TimeLimitReached:
+            if remaining() <= 0:  # an enclosing step's limit: that step stops
+                raise
+            return default
+        finally:
+            self.left -= time.process_time() - start

@@ -29,10 +29,14 @@ import mpmath
 import numpy as np
 import sympy as sp
 
+from .limits import Budget
 from .smooth import stable_log_sum_exp
 
 #: Digits of the mpmath evaluation at the points numpy does not evaluate finitely.
 DIGITS = 30
+#: Processor seconds one function may spend in mpmath over its life: a value such as
+#: x1**(x2**100) far out takes mpmath minutes a point, and the points left past it are unknown.
+MP_SECONDS = 2.0
 
 
 def can_overflow(expr: sp.Expr) -> bool:
@@ -53,6 +57,7 @@ class RobustFunction:
         self._stable = stable_log_sum_exp(self.expr)
         self._fast = sp.lambdify(self.symbols, self._stable, modules="numpy")
         self._slow = None
+        self._mp_budget = Budget(MP_SECONDS)
         # NaN is also numpy's value where f has none (log(x1) at x1 < 0): evaluated again only
         # when f can overflow on the way to a finite value (inf − inf, 0 · inf), not for every
         # point of a domain's far side
@@ -86,7 +91,7 @@ class RobustFunction:
         bad = np.isinf(v) | (np.isnan(v) if self._nan_again else False)
         if bad.any():
             pts = np.stack([np.broadcast_to(a, shape)[bad] for a in arrays], axis=-1) if arrays else np.zeros((1, 0))
-            again = [self._mp(p) for p in pts]
+            again = [self._mp_budget.run(self._mp, p, default=(math.nan, True)) for p in pts]
             v[bad] = [val for val, _ in again]
             unknown[bad] = [u for _, u in again]
         return v, unknown

@@ -62,7 +62,8 @@ from .growth import (
     polynomial_growth,
     sphere_directions,
 )
-from .limits import STEP_SECONDS, TimeLimitReached, time_limit, within
+from .limits import STEP_SECONDS, Budget, TimeLimitReached, time_limit, within
+from .numeric import MP_SECONDS
 from .region import Objective, Region
 
 #: Radii, in units of the region's reach, at which rays are sampled.
@@ -223,6 +224,7 @@ class LogValues:
         z = self.objectives[0].symbols
         self.fast = [sp.lambdify(z, o.expr, modules="numpy") for o in self.objectives]
         self.slow = [sp.lambdify(z, o.expr, modules="mpmath") for o in self.objectives]
+        self.budget = Budget(MP_SECONDS)  # x1**(x2**100) far out takes mpmath minutes a point
 
     def __call__(self, pts: np.ndarray, offsets: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """(log|f|, sign f), each of shape ``pts.shape[:-1] + (M,)``; ``offsets``: f_l(z − c_l) at body points z."""
@@ -234,7 +236,8 @@ class LogValues:
                 v = np.broadcast_to(np.asarray(fast(*np.moveaxis(p, -1, 0)), dtype=float), p.shape[:-1]).copy()
                 logs[..., l], signs[..., l] = np.log(np.abs(v)), np.sign(v)
             for idx in zip(*np.nonzero(~np.isfinite(v))):  # ±inf too: exp's overflow in log(1 + exp(·)) reads −inf
-                logs[(*idx, l)], signs[(*idx, l)] = _mp_log_abs(slow, p[idx], v[idx])
+                spent = _float_verdict(float(v[idx]))
+                logs[(*idx, l)], signs[(*idx, l)] = self.budget.run(_mp_log_abs, slow, p[idx], v[idx], default=spent)
         return logs, signs
 
 
@@ -248,7 +251,12 @@ def _mp_log_abs(fn, point: np.ndarray, float_value: float) -> tuple[float, float
             return math.nan, math.nan
         return (float(mpmath.log(abs(v))) if v != 0 else -math.inf), float(mpmath.sign(v))
     except (ValueError, TypeError, ZeroDivisionError, OverflowError):
-        return (math.inf, math.copysign(1, float_value)) if math.isinf(float_value) else (math.nan, math.nan)
+        return _float_verdict(float_value)
+
+
+def _float_verdict(float_value: float) -> tuple[float, float]:
+    """(log|f|, sign f) from a value that is not finite: ±inf grows, NaN says nothing."""
+    return (math.inf, math.copysign(1, float_value)) if math.isinf(float_value) else (math.nan, math.nan)
 
 
 def growing(logs: np.ndarray) -> np.ndarray:

@@ -67,7 +67,7 @@ def _scaled(shape: S.Shape, factor: float) -> S.Region:
     """A built-in shape with every length scaled (weights, angles and exponents kept)."""
     params = {}
     for key, value in shape.parameters.items():
-        if key in ("k", "angle", "p", "normal"):
+        if key in ("k", "angle", "p", "normal") or isinstance(value, str):  # a polygon's sharpness "auto" follows its size
             params[key] = value
         elif isinstance(value, list):
             params[key] = np.round(factor * np.asarray(value, dtype=float), 6).tolist()

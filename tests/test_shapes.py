@@ -173,7 +173,8 @@ def test_polygon_vertices_show_as_decimals(tmp_path, capsys):
     assert "0.866025*x1" in out and "8660253861716607" not in out
 
 
-def test_show_states_the_gaps(tmp_path, capsys):
+def test_show_states_the_gaps(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "1000")  # show wraps to COLUMNS: one line per statement here
     spec = _toml(tmp_path, '[region]\nshape = "polygon"\nvertices = [[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]]\n')
     assert main(["show", spec, "--summary"]) == 0
     out = capsys.readouterr().out
