@@ -18,6 +18,7 @@ from swarmshape.symbolic import Controller, Gains, SwarmshapeError
 from .collapse import DEFAULT_MIN_STEP
 from .dopri5 import PARALLEL_FROM
 from .initial import Placement, inside, outside
+from .loop import Loop
 from .neighbours import min_pair_distance
 
 # From about this many robots the multirate scheme is faster than DOPRI5 (benchmarks/
@@ -52,6 +53,9 @@ class Settings:
     # Radius of the neighbour list (m), > r: only its cost depends on it, not the forces (sim.neighbours);
     # None: see list_radius.
     list_radius: float | None = None
+    # "continuous": the closed loop (1), (13)-(21) integrated as one ODE; "sampled": the controller every
+    # 1/rate with u held (sim.sampled); "auto": sampled when the scenario gives controller.rate.
+    control: str = "auto"
 
 
 #: The default list radius in units of r (``Settings.list_radius``): pairs beyond r add nothing, so a
@@ -110,6 +114,7 @@ class Setup:
     seed: int
     alpha: np.ndarray | float | None = None
     settings: Settings = field(default_factory=Settings)
+    loop: Loop = field(default_factory=Loop)
 
     def __post_init__(self) -> None:
         from_gains = alpha_values(self.gains.alpha, self.count)
@@ -120,6 +125,13 @@ class Setup:
             given = f"{shape[0]} values" if len(shape) == 1 else f"shape {shape}"
             raise FieldError(f"alpha: expected a scalar or count = {self.count} values (one per robot), got {given}")
         check_same_alpha(self.alpha, from_gains, "alpha")
+
+    @property
+    def control(self) -> str:
+        """ "continuous" or "sampled": ``settings.control``, with "auto" sampled when ``loop.rate`` is given."""
+        if self.settings.control == "auto":
+            return "sampled" if self.loop.rate is not None else "continuous"
+        return self.settings.control
 
     @property
     def alphas(self) -> np.ndarray:

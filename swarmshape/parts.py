@@ -19,6 +19,7 @@ from sympy.calculus.util import singularities
 from swarmshape import symbolic
 from swarmshape.codegen import BACKENDS
 from swarmshape.sim import Settings
+from swarmshape.sim.loop import MAX_RATE, MAX_SLOTS, Loop
 from swarmshape.symbolic import (
     Gains,
     Motion,
@@ -146,13 +147,42 @@ def run_part(rd: Reader, raw: dict[str, Any], robots: dict[str, Any], n: int, mo
     if isinstance(initial, np.ndarray):
         _refuse_coincident(rd, initial, gains.r)
     settings = _settings(rd, raw)
+    loop = _loop(rd, ctl, robots, n, settings)
     if settings.list_radius is not None and not settings.list_radius > gains.r:
         raise rd.fail("simulation.list_radius", f"a number > controller.r = {gains.r:g}", settings.list_radius)
     return {
         "count": count, "estimate": estimate, "initial": initial, "initial_velocity": initial_velocity, "seed": seed,
-        "gains": gains, "settings": settings,
+        "gains": gains, "settings": settings, "loop": loop,
     }  # fmt: skip
 
+
+def _loop(rd: Reader, ctl: dict[str, Any], robots: dict[str, Any], n: int, settings: Settings) -> Loop:
+    """The robot's loop: ``controller.rate``, ``.neighbours``, ``.neighbour_delay``, ``robots.max_force``."""
+    rate = rd.number(ctl["rate"], "controller.rate", positive=True) if "rate" in ctl else None
+    if rate is not None and rate > MAX_RATE:
+        raise rd.fail("controller.rate", f"a loop rate in Hz, at most {MAX_RATE:g}", rate)
+    if settings.control == "sampled" and rate is None:
+        raise rd.fail(
+            "simulation.control", "'continuous' or 'auto' without controller.rate (sampled control needs a rate)", "sampled"
+        )
+    neighbours = rd.integer(ctl["neighbours"], "controller.neighbours", 1, MAX_SLOTS) if "neighbours" in ctl else None
+    delay = 0.0
+    if "neighbour_delay" in ctl:
+        delay = rd.number(ctl["neighbour_delay"], "controller.neighbour_delay")
+        if not 0.0 <= delay < settings.duration:
+            raise rd.fail(
+                "controller.neighbour_delay", f"a number of seconds >= 0 and < simulation.duration = {settings.duration:g}", delay
+            )
+    max_force = None
+    if "max_force" in robots:
+        max_force = rd.vector(robots["max_force"], "robots.max_force", n, positive=True, scalar_ok=True)
+    return Loop(rate=rate, max_force=max_force, neighbours=neighbours, neighbour_delay=delay)
+
+
+#: The values of ``simulation.control`` (sim.setup.Settings.control).
+CONTROL_MODES = ("auto", "continuous", "sampled")
+#: The keys of ``[controller]`` that are gains (:class:`symbolic.Gains` fields); the others describe the robot's loop.
+GAIN_KEYS = ("Ks", "kp", "kij", "gamma", "alpha", "L", "r", "rN")
 
 #: The values of ``simulation.method`` (sim.simulate.Settings.method).
 METHODS = ("auto", "dopri5", "rkc", "multirate", "rosenbrock", "dopri5-scipy")
@@ -186,6 +216,7 @@ def _settings(rd: Reader, raw: dict[str, Any]) -> Settings:
         threads=rd.integer(sim["threads"], "simulation.threads", 1, 1024) if "threads" in sim else None,
         parallel_from=rd.integer(sim.get("parallel_from", defaults.parallel_from), "simulation.parallel_from", 1, 1024),
         list_radius=rd.number(sim["list_radius"], "simulation.list_radius", positive=True) if "list_radius" in sim else None,
+        control=rd.string(sim.get("control", defaults.control), "simulation.control", CONTROL_MODES),
     )
 
 

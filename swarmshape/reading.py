@@ -68,9 +68,21 @@ TABLE_KEYS = {
     "objective": {"expr", "k", "offset", "label", "potential"},
     "pair": {"potential"},
     "motion": {"angle", "scale", "axis", "feedforward"},
-    "robots": {"count", "model", "mass", "damping", "parameters", "estimate", "initial", "initial_velocity", "seed", "bounds"},
+    "robots": {
+        "count",
+        "model",
+        "mass",
+        "damping",
+        "parameters",
+        "estimate",
+        "initial",
+        "initial_velocity",
+        "seed",
+        "bounds",
+        "max_force",
+    },
     "model": {"name", "parameters", "M", "C", "D", "g"},
-    "controller": {"Ks", "kp", "kij", "gamma", "alpha", "L", "r", "rN"},
+    "controller": {"Ks", "kp", "kij", "gamma", "alpha", "L", "r", "rN", "rate", "neighbours", "neighbour_delay"},
     "simulation": {
         "duration",
         "output_step",
@@ -83,6 +95,7 @@ TABLE_KEYS = {
         "threads",
         "parallel_from",
         "list_radius",
+        "control",
     },
 }
 

@@ -27,6 +27,7 @@ import sympy as sp
 
 from swarmshape import symbolic
 from swarmshape.sim import Settings, Setup, alpha_values
+from swarmshape.sim.loop import Loop
 from swarmshape.symbolic import Controller, Gains, Motion, Path, Region, RobotModel, SwarmshapeError
 from swarmshape.symbolic.display import readable
 from swarmshape.symbolic.escape import as_label, latex_text
@@ -36,6 +37,7 @@ from .parts import (
     DEFAULT_CONTROLLER,
     DEFAULT_DURATION,
     DEFAULT_ROBOTS,
+    GAIN_KEYS,
     METHODS,
     PATH_CHECK_TIMES,
     constants_part,
@@ -139,6 +141,7 @@ class Scenario:
     settings: Settings
     source: str
     raw: Mapping[str, Any] = field(compare=False, repr=False)
+    loop: Loop = field(default_factory=Loop)  # controller.rate, .neighbours, .neighbour_delay, robots.max_force
     bounds: tuple[tuple[str, float, float], ...] = ()  # robots.bounds: (name, lo, hi) of the projection (21)
     pair_potential: str | sp.Expr = "paper"
     base_dir: FsPath | None = field(default=None, compare=False, repr=False)  # where relative paths in raw are read from
@@ -176,6 +179,7 @@ class Scenario:
             seed=self.seed,
             alpha=self.alpha,  # gains.alpha per robot (a checked copy)
             settings=self.settings,
+            loop=self.loop,
         )
 
     @property
@@ -222,9 +226,10 @@ class Scenario:
         pair_potential, bounds
             As for :func:`symbolic.derive`: Q(d) of (11) and the projection box of (21).
         **settings
-            ``name``, ``description``, ``initial_velocity`` and the other ``[simulation]``
-            keys (``output_step``, ``rtol``, ``atol``, ``max_steps``, ``min_step``,
-            ``backend``, ``method``).
+            ``name``, ``description``, ``initial_velocity``, the robot's loop (``rate``,
+            ``neighbours``, ``neighbour_delay``: ``[controller]``'s keys; ``max_force``:
+            ``robots.max_force``) and the other ``[simulation]`` keys (``output_step``,
+            ``rtol``, ``atol``, ``max_steps``, ``min_step``, ``backend``, ``method``, ``control``).
 
         Raises
         ------
@@ -313,7 +318,7 @@ def scenario_latex(sc: Scenario) -> str:
 
 #: The keys of a scenario built in Python (:meth:`Scenario.from_region`): its run's, not its design's.
 BUILT_KEYS = {"name", "description", "dimension", "robots", "controller", "simulation"}
-BUILT_ROBOT_KEYS = {"count", "estimate", "initial", "initial_velocity", "seed"}
+BUILT_ROBOT_KEYS = {"count", "estimate", "initial", "initial_velocity", "seed", "max_force"}
 SOURCE_PYTHON = "Scenario.from_region"
 
 
@@ -345,12 +350,30 @@ def built_raw(
     if gains is not None:
         raw["controller"] = {
             k: (v[0] if len(v) == 1 else list(v)) if isinstance(v, tuple) else v
-            for k, v in ((k, getattr(gains, k)) for k in TABLE_KEYS["controller"])
+            for k, v in ((k, getattr(gains, k)) for k in GAIN_KEYS)
         }
+    for k in ("rate", "neighbours", "neighbour_delay"):
+        if k in extra:
+            raw.setdefault("controller", {})[k] = extra.pop(k)
+    if "max_force" in extra:
+        mf = extra.pop("max_force")
+        robots["max_force"] = list(mf) if isinstance(mf, (tuple, list, np.ndarray)) else mf
     raw["simulation"] = {"duration": duration}
     for k, v in extra.items():
         if k not in TABLE_KEYS["simulation"]:
-            allowed = sorted({"name", "description", "initial_velocity", *TABLE_KEYS["simulation"]} - {"duration"})
+            allowed = sorted(
+                {
+                    "name",
+                    "description",
+                    "initial_velocity",
+                    "rate",
+                    "neighbours",
+                    "neighbour_delay",
+                    "max_force",
+                    *TABLE_KEYS["simulation"],
+                }
+                - {"duration"}
+            )
             raise ScenarioError(
                 f"{SOURCE_PYTHON}: unknown setting {k!r}{suggest(k, allowed)}; expected one of {', '.join(allowed)}"
             )

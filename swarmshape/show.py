@@ -8,12 +8,16 @@ import os
 import shutil
 import sys
 import textwrap
+from typing import TYPE_CHECKING
 
 import sympy as sp
 
 from swarmshape import symbolic
 from swarmshape.symbolic.display import display_terms, readable
 from swarmshape.symbolic.smooth import gap_lines
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
 from .scenario import BUILTIN_SCENARIOS, load_scenario
 
@@ -87,6 +91,7 @@ def show_command(args: argparse.Namespace) -> int:
         + (" (per robot)" if len(sc.gains.alpha) > 1 else "")
         + f", r_N = {sc.gains.rN:g}"
     )
+    lines.append(loop_line(sc))
     lines.append(
         f"Robots: {sc.count}, initial {sc.initial if isinstance(sc.initial, str) else 'from CSV'}, "
         f"initial velocity {sc.initial_velocity}, seed {sc.seed}; duration {sc.duration:g} s"
@@ -110,6 +115,23 @@ def show_command(args: argparse.Namespace) -> int:
     except BrokenPipeError:  # show | head: the reader left; not an error
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return 0
+
+
+def loop_line(sc: Scenario) -> str:
+    """The robot's loop: rate, force limit, neighbour slots and data age, and which control a run uses."""
+    lp, g = sc.loop, sc.gains
+    rate = f"rate {lp.rate:g} Hz" if lp.rate is not None else "no rate (continuous control)"
+    if lp.max_force is None:
+        force = "no force limit"
+    elif len(lp.max_force) == 1:
+        force = f"max_force |u| <= {lp.max_force[0]:g} N"
+    else:
+        force = "max_force |u_k| <= [" + ", ".join(f"{v:g}" for v in lp.max_force) + "] N"
+    K = lp.slots(g.r, g.rN, sc.dimension)
+    slots = f"{K} neighbour slots" + ("" if lp.neighbours is not None else " (the packing's count within r_N)")
+    delay = f", neighbour data {lp.neighbour_delay:g} s old" if lp.neighbour_delay else ""
+    mode = sc.settings.control if sc.settings.control != "auto" else "sampled" if lp.rate is not None else "continuous"
+    return f"Robot loop: {rate}, {force}, {slots}{delay}; simulation.control = {mode}"
 
 
 def _wrap(line: str, width: int) -> list[str]:
