@@ -9,6 +9,7 @@ from collections.abc import Callable
 import numpy as np
 import sympy as sp
 
+from ..every_n import structure
 from ..remainder import identity_normal_form, judge_remainder, screen_cases, shorten_expression
 from ..verdict import Verdict
 from .registry import ROUNDING_TOL, VDOT_TOL, Check, Context, check, identity_horizon, seeded_rng, stopped
@@ -311,9 +312,13 @@ SYMBOLIC_POINTS = 3
 
 @check("symbolic_vdot_identity")
 def symbolic_vdot_identity(ctx: Context) -> Check:
-    """For N = 2 and 3 robots, V̇ − (29) − Π is identically zero in every activation case.
+    """For N = 2 and 3 robots, V̇ − (29) − Π is identically zero in every activation case, and so for every N.
 
     Π is the projection's share (:func:`symbolic_difference`; 0 for the paper's law (21)).
+    "Proved for every N" is said only when N = 3 is proved and the design's terms have the
+    structure that makes N = 3 enough (:func:`~swarmshape.verify.every_n.structure`: robot i's
+    remainder of degree ≤ 2 in Δρ_i, Δρ̇_i, every term in its robot's or its pair's symbols);
+    otherwise the detail says which sizes are proved and why the structure does not hold.
 
     Each case is first evaluated at random rational points at 50 digits: the first one shown
     non-zero fails the check at once, without any expansion, the remaining cases and swarm
@@ -329,11 +334,13 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
     c = ctx.controller
     rng = seeded_rng(ctx, 13)
     lines, shown, undecided, total, files = [], 0, 0, 0, {}
+    shape = structure(c)  # a second or two: before the cases, whose reductions may take the budget
 
     def note(text: str) -> None:  # what is established so far: kept by a time budget that stops the check
         if ctx.progress:
             ctx.progress(text)
 
+    proved = []
     for N in (2, 3):
         if shown:
             lines.append(f"N = {N}: not run (a smaller swarm already shows V̇ − (29) non-zero)")
@@ -344,6 +351,7 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
             continue
         line, bad, left, written = _symbolic_for(ctx, N, rng, lambda text: note("; ".join([*lines, text])))
         lines.append(line)
+        proved += [N] if not bad and not left else []
         shown, undecided, total, files = shown + bad, undecided + left, total + 1, {**files, **written}
         if written and ctx.keep_files:
             ctx.keep_files(written)
@@ -357,9 +365,22 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
         if undecided
         else Verdict.PASSED
     )
-    detail = "; ".join(lines)
+    detail = "; ".join(lines) + every_n_line(shape, proved)
     if c.bounds:
         detail += " (here V̇ − (29) less Π, the projection's share, with its steps in θ̂ and τ)"
     if c.motion.leaves_pair_term:
         detail += f" (here V̇ − (29) less L = {SCALING_TERM}, the scaling region's pair term, each pair with its activation)"
-    return Check("symbolic_vdot_identity", status, float(shown), 0.0, detail, {"files": files})
+    every = shape.holds and 3 in proved
+    return Check("symbolic_vdot_identity", status, float(shown), 0.0, detail, {"files": files, "every_n": every})
+
+
+def every_n_line(shape, proved: list[int]) -> str:
+    """What the swarm sizes proved say of every N (docs/theory.md §6, Every N), as the detail's last clause."""
+    if not proved:
+        return ""
+    sizes = ", ".join(map(str, proved))
+    if shape.holds and 3 in proved:
+        return f"; proved for every N: {shape.describe()}, so N = 3 in every activation case is every N"
+    if shape.holds:
+        return f"; proved for N = {sizes} only: the design's terms are sums over at most three robots, so N = 3 proved would be every N"
+    return f"; proved for N = {sizes} only, not for every N: {shape.reason}"
