@@ -79,7 +79,9 @@ class Structure:
         """The structure in words, for a check's detail."""
         if self.holds:
             steps = (
-                f", its {len(self.steps)} steps in Δρ̇_i taken as robot i's 0/1 symbols, as the prover's atoms" if self.steps else ""
+                f", its {len(self.steps)} steps in Δρ̇_i taken as robot i's 0/1 symbols, as the prover's atoms"
+                if self.steps
+                else ""
             )
             return (
                 f"robot i's V̇ − (29) is of degree {int(self.degree)} in Δρ_i, Δρ̇_i{steps} (its third derivative is 0) "
