@@ -85,8 +85,8 @@ class Structure:
             )
             return (
                 f"robot i's V̇ − (29) is of degree {int(self.degree)} in Δρ_i, Δρ̇_i{steps} (its third derivative is 0) "
-                "and every term is in one robot's or one pair's symbols, so V̇ − (29) is a sum of terms over at most "
-                "three robots (docs/theory.md §6)"
+                "and every term is in one robot's or one pair's symbols: V̇ − (29) is a sum of terms over at most "
+                "three robots, each of which the N = 3 proof shows zero in every activation case (docs/theory.md §6)"
             )
         return self.reason
 

@@ -9,7 +9,7 @@ from collections.abc import Callable
 import numpy as np
 import sympy as sp
 
-from ..every_n import structure
+from ..every_n import Structure, structure
 from ..remainder import identity_normal_form, judge_remainder, screen_cases, shorten_expression
 from ..verdict import Verdict
 from .registry import ROUNDING_TOL, VDOT_TOL, Check, Context, check, identity_horizon, seeded_rng, stopped
@@ -365,7 +365,7 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
         if undecided
         else Verdict.PASSED
     )
-    detail = "; ".join(lines) + every_n_line(shape, proved)
+    detail = "; ".join(lines) + ("" if shown else every_n_line(shape, proved))
     if c.bounds:
         detail += " (here V̇ − (29) less Π, the projection's share, with its steps in θ̂ and τ)"
     if c.motion.leaves_pair_term:
@@ -374,13 +374,21 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
     return Check("symbolic_vdot_identity", status, float(shown), 0.0, detail, {"files": files, "every_n": every})
 
 
-def every_n_line(shape, proved: list[int]) -> str:
-    """What the swarm sizes proved say of every N (docs/theory.md §6, Every N), as the detail's last clause."""
+def every_n_line(shape: Structure, proved: list[int]) -> str:
+    """What the swarm sizes proved say of every N (docs/theory.md §6, Every N), as the detail's last clause.
+
+    Parameters
+    ----------
+    shape
+        The design's structure (:func:`~swarmshape.verify.every_n.structure`).
+    proved
+        The swarm sizes whose every activation case reduced to 0.
+    """
     if not proved:
         return ""
     sizes = ", ".join(map(str, proved))
     if shape.holds and 3 in proved:
-        return f"; proved for every N: {shape.describe()}, so N = 3 in every activation case is every N"
+        return f"; proved for every N: {shape.describe()}"
     if shape.holds:
         return f"; proved for N = {sizes} only: the design's terms are sums over at most three robots, so N = 3 proved would be every N"
     return f"; proved for N = {sizes} only, not for every N: {shape.reason}"
