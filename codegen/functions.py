@@ -225,3 +225,19 @@ def controller_functions(design: Design) -> tuple[ca.Function, ca.Function]:
     )
     region = ca.Function("ss_region", ins[:2], [named["f"], named["xi"]], ["t", "x"], ["f", "xi"])
     return control, region
+
+
+def plant_function(design: Design) -> ca.Function:
+    """``ss_plant(x, v, u, theta) -> acc``: robot i's true dynamics (1) under a given force u.
+
+    ``acc`` solves M(x; θ) ẍ = u − C(x, ẋ; θ) ẋ − D(θ) ẋ − g(x; θ) with the true θ, as the
+    robot function's ``acc`` does with u the law (20); sampled control holds u between
+    samples and integrates this (:mod:`sim.sampled`).
+    """
+    ctrl = design.controller
+    ins, tr = _robot_translator(ctrl, design.gains)
+    u = _sx("u", design.n)
+    rest = ctrl.plant.force - ctrl.layered.u  # −C ẋ − D ẋ − g
+    acc = ca.solve(ca.sparsify(tr(ctrl.plant.M)), u + tr(rest))
+    x, v, theta = ins[1], ins[2], ins[7]
+    return ca.Function("ss_plant", [x, v, u, theta], [acc], ["x", "v", "u", "theta"], ["acc"])

@@ -48,6 +48,9 @@ class WarningKind(StrEnum):
     LYAPUNOV_INCREASE = "lyapunov_increase"  #: V rose between samples by more than LYAPUNOV_RISE
     EXPLOSIVE_START = "explosive_start"  #: most of the run's evaluations went to its first moments
     CERTIFICATE_BROKEN = "certificate_broken"  #: the run went past a bound V(t) ≤ V(0) certifies
+    SATURATED = "saturated"  #: sampled control: u saturated to max_force at some samples
+    SLOTS_OVERFLOW = "slots_overflow"  #: sampled control: more neighbours within r_N than slots K
+    SAMPLED_RISE = "sampled_rise"  #: sampled control: V rose over the control samples
 
 
 class SwarmshapeWarning(UserWarning):
@@ -99,6 +102,24 @@ class CertificateBrokenWarning(SwarmshapeWarning):
     kind = "certificate_broken"
 
 
+class SaturatedWarning(SwarmshapeWarning):
+    """Sampled control saturated u to ``max_force`` (``saturated``)."""
+
+    kind = "saturated"
+
+
+class SlotsOverflowWarning(SwarmshapeWarning):
+    """Sampled control found more neighbours within r_N than slots (``slots_overflow``)."""
+
+    kind = "slots_overflow"
+
+
+class SampledRiseWarning(SwarmshapeWarning):
+    """V rose over the control samples of a sampled run (``sampled_rise``)."""
+
+    kind = "sampled_rise"
+
+
 class CheckWarning(SwarmshapeWarning):
     """A verification check whose status is ``warning`` (``Scenario.verify``)."""
 
@@ -110,7 +131,8 @@ WARNING_CLASSES: dict[WarningKind, type[SwarmshapeWarning]] = {
     WarningKind(cls.kind): cls
     for cls in (
         OverCapacityWarning, NearCollisionWarning, EstimateDriftWarning, OutsideAtEndWarning,
-        LyapunovIncreaseWarning, ExplosiveStartWarning, CertificateBrokenWarning,
+        LyapunovIncreaseWarning, ExplosiveStartWarning, CertificateBrokenWarning, SaturatedWarning,
+        SlotsOverflowWarning, SampledRiseWarning,
     )
 }  # fmt: skip
 

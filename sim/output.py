@@ -372,6 +372,8 @@ def write_outputs(result: Result, out_dir: Path, animate: bool = False, scenario
 
     def save_npz(p: Path) -> None:
         cost = {} if result.sample_evaluations is None else {"rhs_evaluations": result.sample_evaluations}
+        if result.sampled is not None:
+            cost.update(result.sampled.arrays())
         with open(p, "wb") as fh:
             np.savez_compressed(
                 fh, times=result.times, positions=result.X, velocities=result.V, estimates=result.H,

@@ -87,6 +87,7 @@ class Result:
     interrupted_at_end: bool = field(default=False, repr=False, compare=False)
     # the signal that interrupted the run (status interrupted) or came after its last step: SIGINT 2, SIGTERM 15
     interrupt_signal: int | None = field(default=None, repr=False, compare=False)
+    sampled: SampledRecord | None = field(default=None, repr=False)  # sampled control's record (sim.sampled); None: continuous
 
     def __post_init__(self) -> None:
         try:
@@ -118,8 +119,15 @@ class Result:
         return f"Result(name={self.name!r}, status={str(self.status)!r}, robots={robots}, samples={S}, t_end={self.t_end:g})"
 
     def metrics(self) -> dict[str, object]:
-        """The keys of ``result.json`` (see the README); a non-finite value is None."""
-        return finite_or_none(self._metrics())
+        """The keys of ``result.json`` (see the README); a non-finite value is None.
+
+        A sampled run (:mod:`sim.sampled`) adds ``control`` ("sampled"), ``saturated_share`` and
+        ``sampled`` (:meth:`SampledRecord.as_dict`); a continuous run's keys are those it always had.
+        """
+        m = self._metrics()
+        if self.sampled is not None:
+            m.update(control="sampled", saturated_share=self.sampled.saturated_share, sampled=self.sampled.as_dict())
+        return finite_or_none(m)
 
     def _metrics(self) -> dict[str, object]:
         S = len(self.times)
@@ -162,6 +170,98 @@ class Result:
             "warnings": [w.as_dict() for w in self.warnings],
             "certified": self.certified.as_dict() if self.certified is not None else None,
         }
+
+
+@dataclass(kw_only=True)
+class SampledRecord:
+    """What a sampled run (:mod:`sim.sampled`) saw at each control sample, and per robot.
+
+    S control samples, N robots, p parameters; ``times`` are the samples t_k = k / rate.
+    """
+
+    rate: float  # Hz
+    slots: int  # K, the neighbour slots
+    delay: float  # the neighbours' data age, s
+    max_force: float | tuple[float, ...] | None
+    parameters: tuple[str, ...]
+    times: np.ndarray  # (S,)
+    u_requested: np.ndarray  # (S,) max_i ‖u_i‖ the controller asked for, N
+    u_applied: np.ndarray  # (S,) max_i ‖u_i‖ after the saturation, N
+    saturated: np.ndarray  # (S,) robots saturated
+    overflowed: np.ndarray  # (S,) robots with more candidates within r_N than slots
+    candidates: np.ndarray  # (S,) the most candidates one robot had
+    theta_min: np.ndarray  # (S, p) min over robots of the updated θ̂
+    theta_max: np.ndarray  # (S, p)
+    lyapunov: np.ndarray  # (S,) V (23) at the sample, over the pairs the controller used
+    robot_saturated: np.ndarray  # (N,) samples each robot was saturated at
+
+    @classmethod
+    def empty(cls, *, samples: int, robots: int, parameters: tuple[str, ...], **given) -> SampledRecord:
+        """A record with room for ``samples`` samples (:meth:`trim` keeps those noted)."""
+        S, p = samples, len(parameters)
+        counts = {k: np.zeros(S, dtype=np.int64) for k in ("saturated", "overflowed", "candidates")}
+        return cls(
+            **given, parameters=parameters, times=np.zeros(S), u_requested=np.zeros(S), u_applied=np.zeros(S), **counts,
+            theta_min=np.zeros((S, p)), theta_max=np.zeros((S, p)), lyapunov=np.zeros(S),
+            robot_saturated=np.zeros(robots, dtype=np.int64),
+        )  # fmt: skip
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate
+
+    def note(self, k: int, t: float, c: dict) -> None:
+        """Sample k at time t from the controller's outputs ``c`` (:meth:`sim.sampled._SampledLoop.control`)."""
+        if k >= self.times.size:  # a sample the rounding of the duration added
+            self.trim(self.times.size, grow=k + 1)
+        self.times[k] = t
+        self.u_requested[k] = np.max(np.linalg.norm(c["u_req"], axis=1))
+        self.u_applied[k] = np.max(np.linalg.norm(c["u"], axis=1))
+        self.saturated[k] = np.count_nonzero(c["saturated"])
+        self.robot_saturated += c["saturated"]
+        self.overflowed[k], self.candidates[k] = c["over"], c["most"]
+        self.theta_min[k], self.theta_max[k] = np.min(c["H"], axis=0), np.max(c["H"], axis=0)
+        self.lyapunov[k] = c["V"]
+
+    def trim(self, count: int, grow: int | None = None) -> None:
+        """Keep the first ``count`` samples (or make room for ``grow``)."""
+        for name in ("times", "u_requested", "u_applied", "saturated", "overflowed", "candidates", "theta_min",
+                     "theta_max", "lyapunov"):  # fmt: skip
+            a = getattr(self, name)
+            if grow is None:
+                setattr(self, name, a[:count])
+            else:
+                setattr(self, name, np.concatenate([a, np.zeros((grow - a.shape[0], *a.shape[1:]), dtype=a.dtype)]))
+
+    @property
+    def saturated_share(self) -> float:
+        """The share of robot-time u was saturated (samples × robots)."""
+        total = self.times.size * self.robot_saturated.size
+        return float(np.sum(self.saturated) / total) if total else 0.0
+
+    def as_dict(self) -> dict[str, object]:
+        """The record's summary, as ``result.json`` holds it (the per-sample series: :meth:`arrays`)."""
+        hit = np.flatnonzero(self.saturated > 0)
+        force = None if self.max_force is None else np.atleast_1d(np.asarray(self.max_force, dtype=float)).tolist()
+        S = self.times.size
+        return {
+            "rate": self.rate, "period": self.period, "slots": self.slots, "neighbour_delay": self.delay,
+            "max_force": force, "samples": S, "saturated_share": self.saturated_share,
+            "saturated_samples": int(hit.size), "saturated_until": float(self.times[hit[-1]] + self.period) if hit.size else None,
+            "max_u_requested": float(np.max(self.u_requested)) if S else None,
+            "max_u_applied": float(np.max(self.u_applied)) if S else None,
+            "overflowed_samples": int(np.count_nonzero(self.overflowed)), "most_candidates": int(np.max(self.candidates)) if S else 0,
+            "theta_hat_min": dict(zip(self.parameters, np.min(self.theta_min, axis=0).tolist())) if S else {},
+            "theta_hat_max": dict(zip(self.parameters, np.max(self.theta_max, axis=0).tolist())) if S else {},
+            "lyapunov_first": float(self.lyapunov[0]) if S else None, "lyapunov_last": float(self.lyapunov[-1]) if S else None,
+            "robot_saturated_samples": self.robot_saturated.tolist(),
+        }  # fmt: skip
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The per-sample series, as ``trajectory.npz`` holds them (``sampled_`` before each name)."""
+        names = ("times", "u_requested", "u_applied", "saturated", "overflowed", "candidates", "theta_min", "theta_max",
+                 "lyapunov", "robot_saturated")  # fmt: skip
+        return {f"sampled_{k}": getattr(self, k) for k in names}
 
 
 def _expect_shape(name: str, value: object, expected: str, ndim: int, *leading: int) -> tuple[int, ...]:

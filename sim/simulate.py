@@ -36,6 +36,7 @@ from .neighbours import NeighbourList, spatial_order
 from .result import Result, sample_metrics, sample_series
 from .rhs import FlatRHS, failure_message, robot_number
 from .rkc import AutoStepper, CompiledRKC
+from .sampled import simulate_sampled
 from .setup import AUTO_MULTIRATE, FieldError, Settings, Setup, initial_state, list_radius
 from .sigint import HeldSigint
 from .state import FLOOR_ATTEMPTS, StateLayout, Status
@@ -62,6 +63,12 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
     Result
         Saved samples and metrics; ``status`` says whether the run completed.
     """
+    if setup.control == "sampled":
+        if vdot_integral:
+            raise FieldError(
+                "vdot_integral: the V̇ quadrature integrates the continuous loop (29), got simulation.control = 'sampled'"
+            )
+        return simulate_sampled(setup, progress)
     wall0 = time.perf_counter()
     st = setup.settings
     if st.method == "rkc" and st.backend != "compiled":

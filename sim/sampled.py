@@ -1,0 +1,407 @@
+"""Sampled control: the controller of a robot evaluated every 1/rate, u held between samples.
+
+``simulation.control = "sampled"`` (or "auto" with ``[controller] rate``) runs the contract the
+exported ``NAME_step`` runs on a robot, for every robot at once.  At each sample t_k = k dt,
+dt = 1/rate:
+
+1. each robot's neighbours are the K nearest others (``Loop.slots``) within r_N, by the distance
+   from its own current position to their data, which are ``neighbour_delay`` old: the latest
+   control sample at or before t_k − delay (the initial state before t = 0);
+2. (u, θ̂̇) is the controller (20)–(21) (the projected law with ``[robots] bounds``) from the
+   robot's own x, ẋ, θ̂ and those neighbours (the backend's batched pair and robot calls over
+   the ordered pairs: K-nearest lists are not symmetric);
+3. u is saturated by :meth:`sim.loop.Loop.saturate`, then θ̂ ← clamp(θ̂ + dt θ̂̇, lo, hi);
+4. u is held until t_{k+1} while every robot's plant M(x; θ) ẍ = u − C ẋ − D ẋ − g (true θ)
+   is integrated.
+
+The robots are decoupled while u is held, so the plant is one mapped CasADi function of all
+robots: classical RK4, compiled when a C compiler is there, with substeps h chosen so that
+h · λ_plant ≤ :data:`PLANT_STEP` (λ_plant: the largest |eigenvalue| of ∂(ẋ, ẍ)/∂(x, ẋ) at u
+held, measured at every saved time; one substep at least).  An error-controlled DOPRI5 restarted
+at every sample would choose its first step anew each time, and the compiled one
+(:mod:`sim.dopri5`) integrates the closed loop, not a plant under a held force.
+
+States are saved on the output grid (a sample interval is split at a grid time); the saved θ̂
+is the one held up to that time.  The run stops, status ``diverged``, when u or the state is
+not finite or ‖u‖ leaves :data:`SANITY_FACTOR` times max(1 N, max_force, the start's largest
+‖u‖), naming the time, the rate and the rate the design's fastest local rate λ needs
+(:func:`~swarmshape.codegen.rate.control_rate`, λ dt < 2).  Per sample it records what
+:class:`~sim.result.SampledRecord` holds.  V(t) ≤ V(0) (29) is proved for the continuous loop
+only: a sampled run's certificate says so and does not apply.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from scipy.spatial import cKDTree
+
+from swarmshape import codegen
+from swarmshape.codegen.functions import plant_function
+from swarmshape.codegen.rate import control_rate
+
+from .certified import Certificate
+from .csource import make_backend
+from .diagnose import RunWarning, WarningKind, run_warnings
+from .result import Result, SampledRecord, sample_series
+from .setup import FieldError, Setup, initial_state
+from .sigint import HeldSigint
+from .state import Status
+
+#: h · λ_plant of one RK4 substep at most (RK4's error per step is about (h λ)⁵ / 120).
+PLANT_STEP = 0.05
+#: ‖u‖ beyond this many times max(1 N, max_force, the start's largest ‖u‖) stops the run.
+SANITY_FACTOR = 1e9
+#: Relative rise of V over the control samples (from its lowest value so far) that is warned of.
+SAMPLED_RISE = 1e-3
+
+
+def simulate_sampled(setup: Setup, progress=None) -> Result:
+    """Run ``setup`` under sampled control (module docstring); the :class:`Result` of :func:`sim.simulate`.
+
+    Raises
+    ------
+    FieldError
+        No rate, or one sample longer than the duration.
+    """
+    wall0 = time.perf_counter()
+    st, lp = setup.settings, setup.loop
+    if lp.rate is None:
+        raise FieldError("controller.rate: expected a rate (Hz) for simulation.control = 'sampled', got none")
+    if lp.period > st.duration * (1 + 1e-12):
+        raise FieldError(
+            f"controller.rate: expected at least 1/simulation.duration = {1 / st.duration:g} Hz (one sample within "
+            f"the run's {st.duration:g} s), got {lp.rate:g} Hz"
+        )
+    design = codegen.build(setup.controller, setup.gains)
+    backend = make_backend(design, st.backend)
+    X, V, H, spacing = initial_state(setup)
+    loop = _SampledLoop(setup, design, backend, X, V)
+    interrupt = HeldSigint(second_passes=False)
+    with interrupt:
+        run = loop.run(X, V, H, _output_grid(st.duration, st.output_step), interrupt, progress)
+    interrupt.second_passes = True
+    result = _collect(setup, backend, loop, run, spacing, wall0)
+    result.interrupted_at_end = interrupt.hit and result.status != Status.INTERRUPTED
+    result.interrupt_signal = interrupt.signum if interrupt.hit else None
+    return result
+
+
+def _output_grid(duration: float, step: float) -> list[float]:
+    """The saved times: 0, every ``step``, and the duration itself (as :func:`sim.simulate` saves)."""
+    count = math.floor(duration / step + 1e-9)
+    grid = [k * step for k in range(count + 1)]
+    if grid[-1] < duration - 1e-12:
+        grid.append(duration)
+    return grid
+
+
+class Plant:
+    """The swarm's plant under a held u: one RK4 substep of every robot, one mapped CasADi call.
+
+    ``step(X, V, U, theta, h)`` advances positions and velocities (N × n each) by h;
+    ``substeps(X, V, U, theta, dt)`` is how many substeps an interval dt needs (:data:`PLANT_STEP`).
+    """
+
+    def __init__(self, design: codegen.Design, count: int, compiled: bool) -> None:
+        plant = plant_function(design)
+        x, v, u, th = plant.sx_in()
+        h = ca.SX.sym("h")
+
+        def f(xx: ca.SX, vv: ca.SX) -> tuple[ca.SX, ca.SX]:
+            return vv, plant(xx, vv, u, th)
+
+        k1 = f(x, v)
+        k2 = f(x + h / 2 * k1[0], v + h / 2 * k1[1])
+        k3 = f(x + h / 2 * k2[0], v + h / 2 * k2[1])
+        k4 = f(x + h * k3[0], v + h * k3[1])
+        x1 = x + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        v1 = v + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        one = ca.Function("ss_plant_rk4", [x, v, u, th, h], [x1, v1])
+        name = f"ss_plant_rk4_{count}"
+        mapped = one.map(name, "serial", count, [4], [])  # h: one value for every robot
+        self.step_fn = _compiled(mapped, name, design.key) if compiled else mapped
+        z = ca.vertcat(x, v)
+        jac = ca.jacobian(ca.vertcat(v, plant(x, v, u, th)), z)
+        self.jac_fn = ca.Function("ss_plant_jac", [x, v, u, th], [jac]).map(count, "serial")
+        self.n, self.count = design.n, count
+
+    def step(self, X, V, U, theta, h: float) -> tuple[np.ndarray, np.ndarray]:
+        x1, v1 = self.step_fn(X.T, V.T, U.T, theta.T, h)
+        return np.asarray(x1).T, np.asarray(v1).T
+
+    def rate(self, X, V, U, theta) -> float:
+        """λ_plant: the largest |eigenvalue| of ∂(ẋ, ẍ)/∂(x, ẋ) over the robots, 1/s."""
+        m = 2 * self.n
+        J = np.asarray(self.jac_fn(X.T, V.T, U.T, theta.T)).reshape(m, self.count, m).transpose(1, 0, 2)
+        eig = np.abs(np.linalg.eigvals(J))
+        return float(np.max(eig)) if np.all(np.isfinite(eig)) else math.inf
+
+    def substeps(self, X, V, U, theta, dt: float) -> int:
+        lam = self.rate(X, V, U, theta)
+        return 1 if not math.isfinite(lam) else max(1, math.ceil(dt * lam / PLANT_STEP - 1e-12))
+
+
+def _compiled(fn: ca.Function, name: str, key: str) -> ca.Function:
+    """``fn`` generated as C and compiled into the cache (:func:`codegen.cache.compile_shared`), or
+    ``fn`` itself without a compiler."""
+    from swarmshape.codegen.cache import compile_shared, find_compiler
+
+    if find_compiler() is None:
+        return fn
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    gen.add(fn)
+    lib = compile_shared(gen.dump(), f"{name}_{key}")
+    return ca.external(name, lib.loadable)
+
+
+@dataclass
+class _Run:
+    """What the sample loop saved and how it ended."""
+
+    times: list[float]
+    states: list[tuple[np.ndarray, np.ndarray, np.ndarray]]
+    status: Status = Status.OK
+    reason: str = "completed"
+    t_end: float = 0.0
+    wall_s: float = 0.0
+    samples: int = 0
+    substeps: int = 0
+
+
+class _SampledLoop:
+    """The controller of every robot at each sample, and the plant between samples (module docstring)."""
+
+    def __init__(self, setup: Setup, design: codegen.Design, backend: codegen.Backend, X0, V0) -> None:
+        ctrl, gains, lp = setup.controller, setup.gains, setup.loop
+        self.setup, self.design, self.backend = setup, design, backend
+        self.N, self.n = X0.shape
+        self.dt, self.rN = float(lp.period), float(gains.rN)
+        self.K = int(lp.slots(gains.r, gains.rN, self.n))
+        self.swarm = codegen.Swarm(np.asarray(setup.alphas), np.tile(ctrl.model.true_values, (self.N, 1)))
+        names = [str(p) for p in ctrl.model.parameters]
+        self.lo = np.array([ctrl.bounds.get(k, (-math.inf, math.inf))[0] for k in names])
+        self.hi = np.array([ctrl.bounds.get(k, (-math.inf, math.inf))[1] for k in names])
+        self.half = 0.5 * gains.gamma * gains.kp
+        # the neighbours' data: the sample `lag` samples back, the initial state before t = 0
+        self.lag = math.ceil(lp.neighbour_delay / self.dt - 1e-9) if lp.neighbour_delay > 0 else 0
+        self.history = [(X0.copy(), V0.copy())] * (self.lag + 1)
+        self.plant = Plant(design, self.N, isinstance(backend, codegen.CompiledBackend))
+        total = max(1, math.ceil(setup.settings.duration / self.dt - 1e-9))
+        self.record = SampledRecord.empty(
+            rate=float(lp.rate), slots=self.K, delay=float(lp.neighbour_delay), max_force=lp.max_force,
+            parameters=tuple(names), samples=total, robots=self.N,
+        )  # fmt: skip
+        self.limit: float | None = None  # the sanity range of ‖u‖, set at the first sample
+
+    def neighbours(self, X: np.ndarray, Xd: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
+        """Ordered pairs (i, j): the K nearest others within r_N of each x_i among the data Xd; the robots with
+        more candidates than slots, and the most candidates one robot had."""
+        N, K = self.N, self.K
+        d, idx = cKDTree(Xd).query(X, k=min(K + 2, N + 1), distance_upper_bound=self.rN)
+        idx = idx.reshape(N, -1)
+        valid = (idx < N) & (idx != np.arange(N)[:, None]) & (d.reshape(N, -1) < self.rN)
+        count = valid.sum(axis=1)
+        keep = valid & (np.cumsum(valid, axis=1) <= K)
+        rows = np.broadcast_to(np.arange(N)[:, None], idx.shape)
+        over = np.flatnonzero(count > K)
+        most = int(count.max()) if N else 0
+        if over.size:  # how many there were, beyond the K + 1 asked for
+            inside = cKDTree(Xd).query_ball_point(X[over], self.rN * (1 - 1e-15), return_length=True)
+            own = np.linalg.norm(X[over] - Xd[over], axis=1) < self.rN
+            most = int(np.max(np.asarray(inside) - own))
+        return rows[keep].astype(np.int64), idx[keep].astype(np.int64), int(over.size), most
+
+    def control(self, t: float, X, V, H) -> dict[str, np.ndarray | float | int]:
+        """The controller of every robot at t (module docstring, steps 1–3)."""
+        Xd, Vd = self.history[0]
+        pi, pj, over, most = self.neighbours(X, Xd)
+        if self.lag:  # neighbours' data from the stacked rows N.. (robot i's own state is current)
+            pt = self.backend.pair_terms(np.vstack([X, Xd]), np.vstack([V, Vd]), pi, pj + self.N)
+        else:
+            pt = self.backend.pair_terms(X, V, pi, pj)
+        rho, rhod = _scatter(pi, pt["force"], self.N), _scatter(pi, pt["force_dot"], self.N)
+        out = self.backend.robot_terms(t, X, V, H, rho, rhod, self.swarm)
+        u_req = out["u"]
+        u, saturated = self.setup.loop.saturate(u_req)
+        H_new = np.clip(H + self.dt * out["thetahat_dot"], self.lo, self.hi)
+        lyap = float(np.sum(out["V"]) + self.half * np.sum(pt["Q"]))
+        return {"u_req": u_req, "u": u, "saturated": saturated, "H": H_new, "over": over, "most": most, "V": lyap}
+
+    def run(self, X, V, H, grid: list[float], interrupt: HeldSigint, progress) -> _Run:
+        """Samples from t = 0 to the duration, saving on ``grid``, until the end or a stop."""
+        out = _Run(times=[0.0], states=[(X.copy(), V.copy(), H.copy())])
+        T_end, dt, rec = grid[-1], self.dt, self.record
+        g, k, t = 1, 0, 0.0
+        t0 = time.perf_counter()
+        substeps, recheck = 1, True
+        while t < T_end - 1e-12 * max(1.0, T_end):
+            c = self.control(t, X, V, H)
+            stop = self.check(t, X, V, c)
+            rec.note(k, t, c)
+            if stop:
+                out.status, out.reason, out.t_end = Status.DIVERGED, stop, t
+                break
+            if recheck:  # the plant's rate, measured at the start and after each saved time
+                substeps, recheck = self.plant.substeps(X, V, c["u"], self.swarm.theta, dt), False
+            t_next = min((k + 1) * dt, T_end)
+            while g < len(grid) and grid[g] <= t_next + 1e-12 * max(1.0, t_next):
+                X, V = self.advance(X, V, c["u"], grid[g] - t, substeps, out)
+                t, recheck = grid[g], True
+                out.times.append(t)
+                out.states.append((X.copy(), V.copy(), c["H"].copy()))  # the θ̂ held up to t
+                g += 1
+                if progress is not None:
+                    progress(t)
+            X, V = self.advance(X, V, c["u"], t_next - t, substeps, out)
+            H, t, k = c["H"], t_next, k + 1
+            self.history = [*self.history[1:], (X, V)]
+            if interrupt.hit:
+                out.status, out.reason = Status.INTERRUPTED, f"interrupted ({interrupt.name}) at t = {t:.6g} s"
+                break
+        out.t_end = out.t_end if out.status == Status.DIVERGED else out.times[-1]
+        out.wall_s, out.samples = time.perf_counter() - t0, k + (out.status == Status.DIVERGED)
+        rec.trim(out.samples)
+        return out
+
+    def advance(self, X, V, U, span: float, substeps: int, out: _Run) -> tuple[np.ndarray, np.ndarray]:
+        """X, V after ``span`` s of the plant under the held U (nothing for a span of rounding)."""
+        if span <= 1e-12 * self.dt:
+            return X, V
+        m = max(1, math.ceil(substeps * span / self.dt - 1e-9))
+        for _ in range(m):
+            X, V = self.plant.step(X, V, U, self.swarm.theta, span / m)
+        out.substeps += m
+        return X, V
+
+    def check(self, t: float, X, V, c: dict) -> str:
+        """Why the run must stop at this sample ('' when it goes on): a non-finite u or state, or ‖u‖ beyond the range."""
+        norm = np.linalg.norm(c["u_req"], axis=1)
+        if self.limit is None:
+            mf = self.setup.loop.max_force
+            force = 0.0 if mf is None else float(np.max(np.atleast_1d(np.asarray(mf, dtype=float))))
+            start = float(np.max(norm[np.isfinite(norm)])) if np.any(np.isfinite(norm)) else 0.0
+            self.limit = SANITY_FACTOR * max(1.0, force, start)
+        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(V))):
+            return self.diverged(t, "the state is not finite")
+        if not np.all(np.isfinite(norm)):
+            return self.diverged(t, f"u of robot {int(np.flatnonzero(~np.isfinite(norm))[0]) + 1} is not finite")
+        worst = float(np.max(norm))
+        if worst > self.limit:
+            return self.diverged(t, f"|u| = {worst:.3g} N, beyond the sanity range {self.limit:.3g} N")
+        return ""
+
+    def diverged(self, t: float, what: str) -> str:
+        """The stop's reason: what happened, at which rate, and the rate the design's λ needs."""
+        rate = float(self.setup.loop.rate)
+        said = f"diverged at t = {t:.3g} s: {what} at {rate:g} Hz"
+        try:
+            lam = control_rate(self.design, self.K).fastest
+        except (RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError):
+            return said
+        need = lam / 2
+        if rate < need:
+            return f"{said}; the loop's fastest local rate λ ≈ {lam:.3g} 1/s needs ≥ {need:.3g} Hz (λ dt < 2)"
+        return (
+            f"{said}, above the {need:.3g} Hz that the loop's fastest local rate λ ≈ {lam:.3g} 1/s needs (λ dt < 2): "
+            "estimates far from θ and starts outside make the loop faster (docs/theory.md §9)"
+        )
+
+
+def _scatter(index: np.ndarray, values: np.ndarray, N: int) -> np.ndarray:
+    """Σ over pairs of ``values`` grouped by ``index``: (P, n) -> (N, n)."""
+    out = np.zeros((N, values.shape[1]))
+    for d in range(values.shape[1]):
+        out[:, d] = np.bincount(index, weights=values[:, d], minlength=N)
+    return out
+
+
+def _collect(setup: Setup, backend: codegen.Backend, loop: _SampledLoop, run: _Run, spacing: float, wall0: float) -> Result:
+    """The saved samples, their metrics (as :func:`sim.simulate` computes them) and the sampled record."""
+    times = np.array(run.times)
+    X, V, H = (np.stack([s[q] for s in run.states]) for q in range(3))
+    series = sample_series(backend, loop.swarm, setup.gains, times, X, V, H)
+    series.pop("max_s")
+    V0 = float(series["lyapunov"][0])
+    certified = Certificate(
+        lyapunov_initial=V0, applies=False,
+        reason="sampled control: V(t) ≤ V(0) (29) is proved for the continuous loop, not with u held between samples",
+    )  # fmt: skip
+    found = run_warnings(
+        controller=setup.controller, gains=setup.gains, times=times, X=X, H=H, min_distance=series["min_distance"],
+        completed=run.status == Status.OK, spacing=spacing,
+    )  # fmt: skip
+    rec = loop.record
+    sampled = [saturation_warning(rec, setup.count), slots_warning(rec), sampled_rise_warning(rec)]
+    return Result(
+        name=setup.name, status=run.status, reason=run.reason, t_end=run.t_end, times=times, X=X, V=V, H=H, **series,
+        placement_spacing=spacing, rhs_evaluations=run.samples, steps=run.substeps, rebuilds=run.samples,
+        list_radius=loop.rN, integration_wall_s=run.wall_s, total_wall_s=time.perf_counter() - wall0,
+        controller=setup.controller, gains=setup.gains, method="rk4",
+        warnings=found + tuple(w for w in sampled if w is not None), certified=certified, sampled=rec,
+    )  # fmt: skip
+
+
+def saturation_warning(rec: SampledRecord, robots: int) -> RunWarning | None:
+    """The share of robot-time u was saturated, how many robots, and from when until when."""
+    hit = np.flatnonzero(rec.saturated > 0)
+    if not hit.size:
+        return None
+    dt, most = rec.period, int(np.argmax(rec.robot_saturated))
+    return RunWarning(
+        kind=WarningKind.SATURATED,
+        message=(
+            f"u was saturated to max_force = {_force_text(rec.max_force)} N in {100 * rec.saturated_share:.3g} % of "
+            f"robot-time: {int(np.count_nonzero(rec.robot_saturated))} of {robots} robots, from t = {rec.times[hit[0]]:g} s "
+            f"until t = {rec.times[hit[-1]] + dt:.4g} s (robot {most + 1} the longest, "
+            f"{rec.robot_saturated[most] * dt:.4g} s; at most {int(rec.saturated.max())} robots at once); "
+            "(29) is not claimed while u is saturated"
+        ),
+    )
+
+
+def _force_text(max_force) -> str:
+    return ", ".join(f"{f:g}" for f in np.atleast_1d(np.asarray(max_force, dtype=float)))
+
+
+def slots_warning(rec: SampledRecord) -> RunWarning | None:
+    """Samples at which some robot had more neighbours within r_N than slots K (the K nearest were used)."""
+    hit = np.flatnonzero(rec.overflowed > 0)
+    if not hit.size:
+        return None
+    k = int(np.argmax(rec.candidates))
+    return RunWarning(
+        kind=WarningKind.SLOTS_OVERFLOW,
+        message=(
+            f"robots had more neighbours within r_N than the K = {rec.slots} slots at {hit.size} of {rec.times.size} "
+            f"samples (t = {rec.times[hit[0]]:g} to {rec.times[hit[-1]]:g} s, up to {int(rec.overflowed.max())} robots "
+            f"at once), the most {int(rec.candidates[k])} (t = {rec.times[k]:g} s): the K nearest were used "
+            "(controller.neighbours)"
+        ),
+    )
+
+
+def sampled_rise_warning(rec: SampledRecord) -> RunWarning | None:
+    """V rising over the control samples: its largest rise above its lowest value so far."""
+    V = rec.lyapunov
+    if V.size < 2 or not np.all(np.isfinite(V)):
+        return None
+    low = np.minimum.accumulate(V)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rise = np.where(np.abs(low) > 0, (V - low) / np.abs(low), 0.0)
+    k = int(np.argmax(rise))
+    if not rise[k] > SAMPLED_RISE:
+        return None
+    j = int(np.flatnonzero(V[: k + 1] == low[k])[-1])
+    return RunWarning(
+        kind=WarningKind.SAMPLED_RISE,
+        message=(
+            f"V rose by {100 * rise[k]:.3g} % from t = {rec.times[j]:g} to {rec.times[k]:g} s (from {V[j]:.4g} to "
+            f"{V[k]:.4g}) at the control samples, {rec.rate:g} Hz: V̇ ≤ 0 (29) holds for the continuous loop, not with "
+            "u held between samples or saturated (a higher controller.rate, or slower gains)"
+        ),
+    )
