@@ -371,3 +371,12 @@ def run_rate(
         times=times,
         fastest=lam.reshape(S, N).max(axis=1),
     )
+
+
+def masses(design: Design, X: np.ndarray, H: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """M(x_i; θ_i) and M(x_i; θ̂_i) at the rows of ``X`` (K × n), ``H`` (K × p), ``theta`` (K × p or p): (K, n, n) each."""
+    X = np.asarray(X, dtype=float).reshape(-1, design.n)
+    H = np.asarray(H, dtype=float).reshape(-1, design.p)
+    theta = np.broadcast_to(np.asarray(theta, dtype=float).reshape(-1, design.p), H.shape)
+    M, M_hat = _mapped(_rate_functions(design)[2], X.T, H.T, np.ascontiguousarray(theta).T)
+    return M, M_hat

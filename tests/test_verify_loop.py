@@ -81,3 +81,84 @@ def test_run_rate_counts_only_the_slots_nearest_neighbours(paper):
     along = [GAMMA * (6 * d**2 - 2 * r**2) for d in (0.29, 0.25)]
     assert (both.pair_max, both.pair_contacts) == (pytest.approx(sum(along), rel=1e-9), 2)
     assert (one.pair_max, one.pair_contacts) == (pytest.approx(along[0], rel=1e-9), 1)
+
+
+def _context(sets, run=None):
+    from swarmshape.verify.checks import Context
+
+    return Context.from_setup(load_scenario("paper-circle", sets).setup(), run=run)
+
+
+# A small swarm's first 0.2 s under continuous control: the run control_rate judges at every rate below.
+SMALL = ["robots.count=10", "simulation.duration=0.2", "simulation.control=continuous"]
+
+
+@pytest.fixture(scope="module")
+def small_lambda():
+    from swarmshape.verify.checks import control_rate
+
+    ctx = _context([*SMALL, "controller.rate=1000"])
+    first = control_rate(ctx)
+    return first.data["rate"].rate, ctx.trajectory
+
+
+@pytest.mark.parametrize(("share", "verdict"), [(0.4, "failed"), (0.75, "warning"), (1.5, "passed")])
+def test_control_rate_fails_below_half_lambda_warns_below_lambda_and_passes_above(small_lambda, share, verdict):
+    # λ dt = λ / rate: 1/0.4 = 2.5 ≥ 2 (the held loop diverges), 1/0.75 = 1.33 (stable, oscillating), 1/1.5 < 1.
+    from swarmshape.verify.checks import control_rate
+
+    lam, run = small_lambda
+    out = control_rate(_context([*SMALL, f"controller.rate={share * lam}"], run=run))
+    assert (out.status, out.value) == (verdict, pytest.approx(1 / share, rel=1e-9))
+    if verdict != "passed":
+        assert f"λ = {lam:.4g} Hz to pass" in out.reason and f"λ/2 = {lam / 2:.4g} Hz" in out.reason
+
+
+def test_control_rate_without_a_rate_is_not_applicable():
+    from swarmshape.verify.checks import control_rate
+
+    out = control_rate(_context(["robots.count=2", "simulation.duration=0.01"]))
+    assert out.status == "not applicable" and "no [controller] rate" in out.detail
+
+
+def test_control_rate_fails_when_the_sampled_run_diverges(small_lambda):
+    # At a third of λ (λ dt = 3 > 2) the sampled loop diverges: failed, naming the rate λ the
+    # continuous run's states need.
+    from swarmshape.verify.checks import control_rate
+
+    lam, run = small_lambda
+    ctx = _context(["robots.count=10", "simulation.duration=0.2", f"controller.rate={lam / 3}"], run=run)
+    out = control_rate(ctx)
+    assert out.status == "failed" and "diverged" in out.reason and f"λ = {lam:.4g} Hz to pass" in out.reason
+
+
+# One robot alone, at rest inside the paper's circle (Δξ = 0, no pair): s(0) = ẋ − ẋ_r = −ẋ_o(0) = −(1, 2)
+# for x_o = (t, 2 sin t), ẍ_r(0) = ẍ_o(0) = 0, and θ̂(0) = (M̂, β̂) = (0.5, 0), so Y θ̂ = M̂ ẍ_r + β̂ ẋ_r = 0 and
+# u(0) = −K_s s(0) = 30 (1, 2): ‖u(0)‖ = 30 √5 = 67.08 N.  V(0) = ½ sᵀ M s + ½ (θ − θ̂)ᵀ L⁻¹ (θ − θ̂)
+# = ½ · 5 + ½ (0.5² + 0.5²) / 0.05 = 7.5, so the bound K_s √(2 V(0) / M) + ‖Y θ̂‖ = 30 √15 = 116.2 N.
+ALONE = ["robots.count=1", "simulation.duration=0.1"]
+START = 30 * np.sqrt(5)
+
+
+def test_force_limit_without_max_force_reports_the_start_force_and_its_bound():
+    from swarmshape.verify.checks import force_limit
+
+    out = force_limit(_context(ALONE))
+    assert out.status == "not applicable"
+    assert (out.data["start_force"], out.data["start_bound"]) == (
+        pytest.approx(START, rel=1e-9),
+        pytest.approx(30 * np.sqrt(15), rel=1e-9),
+    )
+
+
+def test_force_limit_passes_above_the_largest_force_and_reports_saturation_below():
+    from swarmshape.verify.checks import force_limit
+
+    ctx = _context([*ALONE, "robots.max_force=50"])
+    low = force_limit(ctx)
+    largest = low.data["largest"]
+    assert largest >= START * (1 - 1e-9)  # the start's force is one of the run's
+    assert low.status == "warning" and "from the start to t = " in low.reason and low.data["robots"] == [0]
+    assert 0 < low.data["share"] < 1 and 0 < low.data["saturated_until"] <= 0.1
+    high = force_limit(_context([*ALONE, f"robots.max_force={1.01 * largest}"], run=ctx.trajectory))
+    assert high.status == "passed" and high.data["share"] == 0.0

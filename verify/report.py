@@ -76,6 +76,35 @@ def moving_region_note(checks: list[Check]) -> str | None:
     )
 
 
+def loop_note(ctx: Context, checks: list[Check]) -> str | None:
+    """What the report says of the robot's loop when the scenario gives a rate or a force limit, else None.
+
+    Plainly: the decrease (29) is the continuous, unsaturated loop's, not claimed while u is
+    saturated or between samples; with a sampled run, by how much its V departs from the
+    continuous run's (``control_rate``'s measurement).
+    """
+    loop = ctx.setup.loop if ctx.setup is not None else None
+    if loop is None or (loop.rate is None and loop.max_force is None):
+        return None
+    parts = [
+        "The decrease (29), V̇ ≤ 0, and every bound V(t) ≤ V(0) certifies are proved for the continuous loop with u "
+        "as (20) asks: they are not claimed while u is saturated to `max_force`, nor between the samples of a sampled loop"
+    ]
+    by = {c.name: c for c in checks}
+    rate = by.get("control_rate")
+    if rate is not None and "v_departure" in rate.data:
+        dv, at = rate.data["v_departure"], rate.data["v_departure_time"]
+        parts.append(
+            f"the sampled run's V departs from the continuous run's by {dv:.3g} of it at most (|V_sampled − V_cont| / V_cont, "
+            f"at t = {at:.3g} s over the saved times)"
+        )
+    elif rate is not None and "diverged" in rate.data:
+        parts.append(f"the sampled run diverged ({rate.data['diverged']}), so no V of it is compared")
+    elif ctx.control == "sampled":
+        parts.append("the sampled run's V was not compared (`control_rate` did not run to its end)")
+    return "; ".join(parts) + "."
+
+
 def _cell_for_a_terminal(text: str) -> str:
     """A table cell read on a terminal: one line, and no ``|`` that would end the cell."""
     return " ".join(text.split()).replace("|", "\\|")
@@ -317,6 +346,7 @@ def html_page(ctx: Context, checks: list[Check], figs: list[tuple[str, str]]) ->
     (:func:`equation_mathml`).
     """
     note = moving_region_note(checks)
+    loop = loop_note(ctx, checks)
     rows = "".join(
         f"<tr class='{html.escape(c.status.replace(' ', '-'))}'><td><code>{html.escape(c.name)}</code></td><td>{html.escape(c.status)}</td>"
         f"<td>{'' if c.value is None or not math.isfinite(c.value) else f'{c.value:.3g}'}</td>"
@@ -331,6 +361,7 @@ def html_page(ctx: Context, checks: list[Check], figs: list[tuple[str, str]]) ->
 </head><body><h1>Verification of {html.escape(ctx.name)}: {html.escape(headline(checks))}</h1>
 <p class='summary'><b>Summary.</b> {html.escape(summary(checks))}</p>
 {f"<p class='note'><b>Note.</b> {_code_spans(note)}</p>" if note else ""}
+{f"<p class='loop'><b>The robot's loop.</b> {_code_spans(loop)}</p>" if loop else ""}
 <table><tr><th>check</th><th>status</th><th>value</th><th>tolerance</th><th>detail</th></tr>{rows}</table>
 {images}<h2>Derived equations (robot i)</h2>{eqs}</body></html>
 """
@@ -354,11 +385,13 @@ def write_report(ctx: Context, checks: list[Check], out_dir: Path) -> list[Path]
     out_dir = prepare_directory(Path(out_dir))
     ok = passed(checks)
     note = moving_region_note(checks)
+    loop = loop_note(ctx, checks)
     payload = {
         "scenario": ctx.name,
         "passed": ok,
         "summary": summary(checks),
         "note": note,
+        "loop": loop,
         "run_stopped": run_stopped(checks),
         "checks": [c.as_json() for c in checks],
     }
@@ -366,6 +399,7 @@ def write_report(ctx: Context, checks: list[Check], out_dir: Path) -> list[Path]
     md = (
         f"# Verification of {markdown_text(ctx.name)}: {headline(checks)}\n\n"
         + (f"**Note.** {note}\n\n" if note else "")
+        + (f"**The robot's loop.** {loop}\n\n" if loop else "")
         + f"**Summary.** {markdown_text(payload['summary'])}\n\n{table}\n"
     )
     page = html_page(ctx, checks, report_figures(ctx, checks))

@@ -127,19 +127,20 @@ def _child(ctx: Context, name: str, fn: Callable[[Context], Check], send, parent
     # handler the parent had (the command's raises KeyboardInterrupt).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    had_run = ctx.run is not None
+    had_run, had_sampled = ctx.run is not None, ctx.sampled_run is not None
     ctx.progress = lambda note: send.send((_NOTE, note))  # the parent keeps the last note, for a budget stop
     ctx.keep_files = lambda files: send.send((_FILES, dict(files)))  # and the files a note names
     check = _guarded(ctx, name, fn)
     run = None if had_run else ctx.run
-    for message in ((check, _portable(run)), (check, None)):
+    sampled = None if had_sampled else ctx.sampled_run
+    for message in ((check, _portable(run), _portable(sampled)), (check, _portable(run), None), (check, None, None)):
         try:
             send.send(message)
             break
         except Exception:  # noqa: BLE001 - the trajectory does not pickle: send the check alone
             continue
     else:
-        send.send((error_check(name, TypeError("its result cannot be sent back (does not pickle)")), None))
+        send.send((error_check(name, TypeError("its result cannot be sent back (does not pickle)")), None, None))
     send.close()
 
 
@@ -210,9 +211,11 @@ def _run_budgeted(ctx: Context, name: str, fn: Callable[[Context], Check], budge
                 f"time budget: {budget:g} s ran out; stopped (raise it with --budget or budget=, or skip {name}){so_far}",
                 {"files": files} if files else {},
             )
-        check, run = message
+        check, run, sampled = message
         if run is not None and ctx.run is None:
             ctx.run = _restored(ctx, run)
+        if sampled is not None and ctx.sampled_run is None:
+            ctx.sampled_run = _restored(ctx, sampled)
         return check
     finally:
         recv.close()

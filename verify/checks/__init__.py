@@ -12,7 +12,8 @@ shared :mod:`.registry` (``Check``, ``Context``, ``@check`` and :data:`REGISTRY`
 - :mod:`.trajectory`: ``vdot_nonpositive_trajectory``;
 - :mod:`.certificate`: ``certified_bounds``, ``cancellation_certificate``;
 - :mod:`.steady`: ``steady_state``;
-- :mod:`.moving`: ``moving_region_identity``.
+- :mod:`.moving`: ``moving_region_identity``;
+- :mod:`.loop`: ``control_rate``, ``force_limit``.
 
 ``@check`` appends to :data:`REGISTRY` as a module is imported, so the order of the imports
 below is the order the checks run and are reported in.
@@ -66,6 +67,7 @@ from .trajectory import vdot_nonpositive_trajectory
 from .certificate import cancellation_certificate, certified_bounds
 from .steady import INSIDE_TOL, steady_state
 from .moving import grows_fed_forward, moving_region_identity
+from .loop import control_rate, force_limit
 
 # isort: on
 
@@ -92,7 +94,9 @@ __all__ = [
     "capacity",
     "certified_bounds",
     "check",
+    "control_rate",
     "force_cancellation",
+    "force_limit",
     "grows_fed_forward",
     "identity_horizon",
     "model_structure",

@@ -83,12 +83,16 @@ TRAJECTORY_OUTPUT_STEP = 0.002
 def trajectory_setup(setup: sim.Setup) -> sim.Setup:
     """The run the trajectory checks judge: ``setup`` for at most :data:`TRAJECTORY_DURATION`
     seconds, saved every :data:`TRAJECTORY_OUTPUT_STEP` seconds or finer (a shorter or finer
-    scenario is kept as it is)."""
+    scenario is kept as it is), under continuous control: (29) is the continuous loop's, and a
+    sampled scenario's sampled run is the loop checks' (``verify/checks/loop.py``)."""
     st = setup.settings
     return replace(
         setup,
         settings=replace(
-            st, duration=min(st.duration, TRAJECTORY_DURATION), output_step=min(st.output_step, TRAJECTORY_OUTPUT_STEP)
+            st,
+            duration=min(st.duration, TRAJECTORY_DURATION),
+            output_step=min(st.output_step, TRAJECTORY_OUTPUT_STEP),
+            control="continuous",
         ),
     )
 
@@ -146,6 +150,8 @@ class Context:
     symbolic_robots: tuple[int, ...] = (2, 3)
     run: sim.Result | None = None  # a finished ``simulate(setup, vdot_integral=True)``, else simulated on demand
     duration: float | None = None  # the scenario's whole run (from_setup; ``setup`` is its first 5 s at most)
+    sampled_run: sim.Result | None = None  # the sampled run of ``setup`` (the loop checks), simulated on demand
+    control: str = "continuous"  # the scenario's control (from_setup: Setup.control); "sampled": the loop checks' run
 
     @classmethod
     def from_setup(
@@ -195,6 +201,7 @@ class Context:
             symbolic_robots=tuple(symbolic_robots),
             run=run,
             duration=float(setup.settings.duration),
+            control=setup.control,
         )
 
     def __post_init__(self) -> None:
