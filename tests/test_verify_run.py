@@ -89,6 +89,8 @@ REGISTRY_ORDER = [
     "cancellation_certificate",
     "steady_state",
     "moving_region_identity",
+    "control_rate",
+    "force_limit",
 ]
 
 
