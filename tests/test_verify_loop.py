@@ -162,3 +162,35 @@ def test_force_limit_passes_above_the_largest_force_and_reports_saturation_below
     assert 0 < low.data["share"] < 1 and 0 < low.data["saturated_until"] <= 0.1
     high = force_limit(_context([*ALONE, f"robots.max_force={1.01 * largest}"], run=ctx.trajectory))
     assert high.status == "passed" and high.data["share"] == 0.0
+
+
+def test_v_departure_is_the_largest_relative_gap_over_the_common_times():
+    # V_cont = (2, 4, 8), V_sampled = (2, 5, 7): gaps 0, 1/4, 1/8 of V_cont, the largest 0.25 at t = 0.1.
+    from types import SimpleNamespace
+
+    from swarmshape.verify.checks.loop import v_departure
+
+    cont = SimpleNamespace(times=np.array([0.0, 0.1, 0.2]), lyapunov=np.array([2.0, 4.0, 8.0]))
+    samp = SimpleNamespace(times=np.array([0.0, 0.1, 0.2]), lyapunov=np.array([2.0, 5.0, 7.0]))
+    assert v_departure(cont, samp) == (pytest.approx(0.25), pytest.approx(0.1))
+
+
+def test_the_report_says_what_29_does_not_claim_and_the_sampled_departure(small_lambda, tmp_path):
+    import json
+
+    from swarmshape.verify.checks import control_rate
+    from swarmshape.verify.checks.loop import v_departure
+    from swarmshape.verify.report import write_report
+
+    lam, run = small_lambda
+    ctx = _context(["robots.count=10", "simulation.duration=0.2", f"controller.rate={1.5 * lam}"], run=run)
+    out = control_rate(ctx)
+    assert out.status == "passed" and ctx.sampled_run is not None
+    dv, _ = v_departure(ctx.trajectory, ctx.sampled_run)
+    write_report(ctx, [out], tmp_path)
+    loop = json.loads((tmp_path / "report.json").read_text())["loop"]
+    assert "not claimed while u is saturated" in loop and "between the samples" in loop and f"by {dv:.3g} of it" in loop
+    assert "**The robot's loop.**" in (tmp_path / "report.md").read_text()
+    plain = _context(["robots.count=2", "simulation.duration=0.01"])
+    write_report(plain, [control_rate(plain)], tmp_path / "plain")
+    assert json.loads((tmp_path / "plain" / "report.json").read_text())["loop"] is None
