@@ -194,3 +194,11 @@ def test_the_report_says_what_29_does_not_claim_and_the_sampled_departure(small_
     plain = _context(["robots.count=2", "simulation.duration=0.01"])
     write_report(plain, [control_rate(plain)], tmp_path / "plain")
     assert json.loads((tmp_path / "plain" / "report.json").read_text())["loop"] is None
+
+
+def test_force_limit_per_axis_clips_the_axis_over_its_limit():
+    # u(0) = 30 (1, 2) = (30, 60) N (above): within 70 N on the first axis, over 50 N on the second.
+    from swarmshape.verify.checks import force_limit
+
+    out = force_limit(_context([*ALONE, "robots.max_force=[70, 50]"]))
+    assert out.status == "warning" and "(per axis) from the start to t = " in out.reason
