@@ -74,6 +74,15 @@ def _gains_named(ctx: Context, rr: RunRate) -> str:
     return f"the s-loop's K_s = {max(g.Ks):g} (K_s/M = {rr.s_loop:.4g} 1/s there)"
 
 
+def _gains_short(ctx: Context, rr: RunRate) -> str:
+    g = ctx.gains
+    if rr.term == "region":
+        return f"α = {max(g.alpha):g} and k_l"
+    if rr.term == "pair":
+        return f"γ = {g.gamma:g} and k_ij = {g.kij:g}"
+    return f"K_s = {max(g.Ks):g}"
+
+
 def v_departure(cont: sim.Result, samp: sim.Result) -> tuple[float, float]:
     """The largest |V_sampled − V_cont| / V_cont over the saved times both runs reached, and where (s)."""
     k = min(len(cont.times), len(samp.times))
@@ -115,7 +124,11 @@ def control_rate(ctx: Context) -> Check:
         f"max |eig(M⁻¹M̂)| = {rr.factor:.3g} there ({rr.factor_max:.3g} at most), the s-loop's K_s/M = {rr.s_loop:.3g} 1/s; "
         f"over the run λ_region ≤ {rr.region_max:.4g} and λ_pair ≤ {rr.pair_max:.4g} 1/s ({rr.pair_contacts} contacts)"
     )
-    needed = f"the rate needed is λ = {rr.hertz:.4g} Hz to pass (λ dt < 1) and λ/2 = {rr.stable_hertz:.4g} Hz for the linearised stability (λ dt < 2)"
+    drift = f", times {rr.factor:.3g} from the estimates (M̂ far from M)" if rr.factor > 1.5 else ""
+    needed = (
+        f"the rate needed is λ = {rr.hertz:.4g} Hz to pass (λ dt < 1) and λ/2 = {rr.stable_hertz:.4g} Hz for the "
+        f"linearised stability (λ dt < 2), λ set by {_gains_short(ctx, rr)}{drift}"
+    )
     if samp is not None and not diverged:
         dv, at = v_departure(cont, samp) if cont is not None else (float("nan"), float("nan"))
         data.update(v_departure=dv, v_departure_time=at)
