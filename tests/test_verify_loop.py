@@ -202,3 +202,14 @@ def test_force_limit_per_axis_clips_the_axis_over_its_limit():
 
     out = force_limit(_context([*ALONE, "robots.max_force=[70, 50]"]))
     assert out.status == "warning" and "(per axis) from the start to t = " in out.reason
+
+
+def test_the_trajectory_checks_judge_the_continuous_run_of_a_sampled_scenario():
+    # (29) is the continuous loop's: a sampled scenario's trajectory run is continuous; one without a
+    # rate keeps its settings as they are (a campaign's run is then verify's).
+    from swarmshape.verify import trajectory_setup
+
+    sampled = load_scenario("paper-circle", ["controller.rate=500", "simulation.duration=1"]).setup()
+    assert sampled.control == "sampled" and trajectory_setup(sampled).control == "continuous"
+    plain = load_scenario("paper-circle", ["simulation.duration=1", "simulation.output_step=0.002"]).setup()
+    assert trajectory_setup(plain).settings == plain.settings

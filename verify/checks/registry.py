@@ -92,7 +92,7 @@ def trajectory_setup(setup: sim.Setup) -> sim.Setup:
             st,
             duration=min(st.duration, TRAJECTORY_DURATION),
             output_step=min(st.output_step, TRAJECTORY_OUTPUT_STEP),
-            control="continuous",
+            control="continuous" if setup.control == "sampled" else st.control,
         ),
     )
 
