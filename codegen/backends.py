@@ -282,9 +282,29 @@ class CompiledBackend(CasadiBackend):
         return signature.bind(self._lib)
 
 
+#: Each function's outputs (name, rows, nonzero rows or None when dense), by id: asking CasADi for
+#: them costs more than the batched C call itself (0.3 ms of 0.5 ms for 100 robots of paper-ring).
+_LAYOUTS: dict[int, tuple[ca.Function, list[tuple[str, int, np.ndarray | None]]]] = {}
+
+
+def _layout(fn: ca.Function) -> list[tuple[str, int, np.ndarray | None]]:
+    got = _LAYOUTS.get(id(fn))
+    if got is None or got[0] is not fn:
+        outs = []
+        for q in range(fn.n_out()):
+            sp = fn.sparsity_out(q)
+            if sp.size2() != 1:
+                raise CodegenError(
+                    f"{fn.name()}: output {fn.name_out(q)}: expected a column vector, got {sp.size1()} x {sp.size2()}"
+                )
+            outs.append((fn.name_out(q), sp.size1(), None if sp.nnz() == sp.size1() else np.asarray(sp.row())))
+        got = _LAYOUTS[id(fn)] = (fn, outs)
+    return got[1]
+
+
 def _batch_outputs(fn: ca.Function, count: int) -> list[np.ndarray]:
     """One (count, nonzeros) array per output of ``fn``: where a batched C call writes it."""
-    return [np.zeros((count, fn.sparsity_out(q).nnz())) for q in range(fn.n_out())]
+    return [np.zeros((count, rows if nz is None else nz.size)) for _, rows, nz in _layout(fn)]
 
 
 def _addresses(arrays: list[np.ndarray]) -> ctypes.Array:
@@ -294,16 +314,13 @@ def _addresses(arrays: list[np.ndarray]) -> ctypes.Array:
 def dense_outputs(fn: ca.Function, outs: list[np.ndarray], count: int) -> dict[str, np.ndarray]:
     """``fn``'s outputs by name, each (count, rows) dense: the column vectors' nonzeros put in their rows."""
     dense = {}
-    for q, a in enumerate(outs):
-        sp = fn.sparsity_out(q)
-        if sp.size2() != 1:
-            raise CodegenError(f"{fn.name()}: output {fn.name_out(q)}: expected a column vector, got {sp.size1()} x {sp.size2()}")
-        if sp.nnz() == sp.size1():
-            dense[fn.name_out(q)] = a
+    for (name, rows, nz), a in zip(_layout(fn), outs):
+        if nz is None:
+            dense[name] = a
         else:
-            d = np.zeros((count, sp.size1()))
-            d[:, sp.row()] = a
-            dense[fn.name_out(q)] = d
+            d = np.zeros((count, rows))
+            d[:, nz] = a
+            dense[name] = d
     return dense
 
 

@@ -2,7 +2,9 @@
 
 Sits on ``symbolic`` and ``codegen``.  :func:`simulate` integrates a :class:`Setup`
 (``Scenario.setup()`` builds one) and returns a :class:`Result`; :func:`write_outputs`
-writes ``result.json``, ``trajectory.npz`` and the figures atomically.
+writes ``result.json``, ``trajectory.npz`` and the figures atomically.  With
+``simulation.control = "sampled"`` :func:`simulate` runs the robot's loop instead
+(:mod:`sim.sampled`: the controller every 1/rate, u held between samples).
 :class:`FlatRHS` is the whole-swarm right-hand side the integrators call, on a backend
 from :func:`make_backend` (codegen's, with the simulator's multirate C compiled in).
 :mod:`sim.reference` is a hand-written numpy baseline of the paper's circle.
@@ -21,13 +23,16 @@ from .diagnose import (
     OutsideAtEndWarning,
     OverCapacityWarning,
     RunWarning,
+    SampledRiseWarning,
+    SaturatedWarning,
+    SlotsOverflowWarning,
     SwarmshapeWarning,
     WarningKind,
     issue_warnings,
     run_warnings,
 )
 from .neighbours import NeighbourList, min_pair_distance, pairs_within
-from .result import Result, sample_metrics
+from .result import Result, SampledRecord, sample_metrics
 from .rhs import FlatRHS, SubsetRHS, closed_loop
 from .setup import AUTO_MULTIRATE, FieldError, Settings, Setup, alpha_values, check_same_alpha, initial_state
 from .simulate import simulate, swarm_rhs
@@ -51,8 +56,12 @@ __all__ = [
     "OverCapacityWarning",
     "Result",
     "RunWarning",
+    "SampledRecord",
+    "SampledRiseWarning",
+    "SaturatedWarning",
     "Settings",
     "Setup",
+    "SlotsOverflowWarning",
     "StateLayout",
     "Status",
     "SubsetRHS",

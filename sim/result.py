@@ -215,8 +215,7 @@ class SampledRecord:
         if k >= self.times.size:  # a sample the rounding of the duration added
             self.trim(self.times.size, grow=k + 1)
         self.times[k] = t
-        self.u_requested[k] = np.max(np.linalg.norm(c["u_req"], axis=1))
-        self.u_applied[k] = np.max(np.linalg.norm(c["u"], axis=1))
+        self.u_requested[k], self.u_applied[k] = np.max(c["norms"][0]), np.max(c["norms"][1])
         self.saturated[k] = np.count_nonzero(c["saturated"])
         self.robot_saturated += c["saturated"]
         self.overflowed[k], self.candidates[k] = c["over"], c["most"]

@@ -32,6 +32,7 @@ only: a sampled run's certificate says so and does not apply.
 
 from __future__ import annotations
 
+import ctypes
 import math
 import time
 from dataclasses import dataclass
@@ -39,10 +40,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 from scipy.spatial import cKDTree
-
-from swarmshape import codegen
 from swarmshape.codegen.functions import plant_function
 from swarmshape.codegen.rate import control_rate
+
+from swarmshape import codegen
 
 from .certified import Certificate
 from .csource import make_backend
@@ -124,15 +125,21 @@ class Plant:
         one = ca.Function("ss_plant_rk4", [x, v, u, th, h], [x1, v1])
         name = f"ss_plant_rk4_{count}"
         mapped = one.map(name, "serial", count, [4], [])  # h: one value for every robot
-        self.step_fn = _compiled(mapped, name, design.key) if compiled else mapped
+        self.step_c = _compiled(mapped, name, design.key) if compiled else None
+        self.step_fn = mapped
         z = ca.vertcat(x, v)
         jac = ca.jacobian(ca.vertcat(v, plant(x, v, u, th)), z)
         self.jac_fn = ca.Function("ss_plant_jac", [x, v, u, th], [jac]).map(count, "serial")
         self.n, self.count = design.n, count
 
     def step(self, X, V, U, theta, h: float) -> tuple[np.ndarray, np.ndarray]:
-        x1, v1 = self.step_fn(X.T, V.T, U.T, theta.T, h)
-        return np.asarray(x1).T, np.asarray(v1).T
+        if self.step_c is None:
+            x1, v1 = self.step_fn(X.T, V.T, U.T, theta.T, h)
+            return np.asarray(x1).T, np.asarray(v1).T
+        # (N, n) rows in C order are CasADi's n × N columns: no copies, no transposes
+        x1, v1 = np.empty(X.shape), np.empty(V.shape)  # C order, whatever the order of X
+        self.step_c([np.ascontiguousarray(a, dtype=float) for a in (X, V, U, theta)] + [np.array([h])], [x1, v1])
+        return x1, v1
 
     def rate(self, X, V, U, theta) -> float:
         """λ_plant: the largest |eigenvalue| of ∂(ẋ, ẍ)/∂(x, ẋ) over the robots, 1/s."""
@@ -146,17 +153,41 @@ class Plant:
         return 1 if not math.isfinite(lam) else max(1, math.ceil(dt * lam / PLANT_STEP - 1e-12))
 
 
-def _compiled(fn: ca.Function, name: str, key: str) -> ca.Function:
-    """``fn`` generated as C and compiled into the cache (:func:`codegen.cache.compile_shared`), or
-    ``fn`` itself without a compiler."""
+class _CFunction:
+    """A CasADi function generated as C, compiled into the cache (:func:`codegen.cache.compile_shared`) and
+    called through ctypes with its work arrays kept: ``call(inputs, outputs)`` on contiguous float arrays.
+
+    ``casadi.external`` costs about 0.2 ms a call in conversions; this, a few µs.
+    """
+
+    def __init__(self, fn: ca.Function, lib: str, name: str) -> None:
+        self.fn = ctypes.CDLL(lib)[name]
+        self.fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
+        self.fn.restype = ctypes.c_int
+        self.arg = (ctypes.c_void_p * max(1, fn.sz_arg()))()
+        self.res = (ctypes.c_void_p * max(1, fn.sz_res()))()
+        self.iw = np.zeros(max(1, fn.sz_iw()), dtype=np.int64)
+        self.w = np.zeros(max(1, fn.sz_w()))
+        self.name = name
+
+    def __call__(self, inputs: list[np.ndarray], outputs: list[np.ndarray]) -> None:
+        for k, a in enumerate(inputs):
+            self.arg[k] = a.ctypes.data
+        for k, a in enumerate(outputs):
+            self.res[k] = a.ctypes.data
+        if self.fn(self.arg, self.res, self.iw.ctypes.data, self.w.ctypes.data, 0):
+            raise codegen.CodegenError(f"{self.name}: the compiled plant step failed")
+
+
+def _compiled(fn: ca.Function, name: str, key: str) -> _CFunction | None:
+    """``fn`` generated as C and compiled into the cache, or None without a compiler."""
     from swarmshape.codegen.cache import compile_shared, find_compiler
 
     if find_compiler() is None:
-        return fn
+        return None
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     gen.add(fn)
-    lib = compile_shared(gen.dump(), f"{name}_{key}")
-    return ca.external(name, lib.loadable)
+    return _CFunction(fn, compile_shared(gen.dump(), f"{name}_{key}").loadable, name)
 
 
 @dataclass
@@ -199,19 +230,42 @@ class _SampledLoop:
         self.limit: float | None = None  # the sanity range of ‖u‖, set at the first sample
 
     def neighbours(self, X: np.ndarray, Xd: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
-        """Ordered pairs (i, j): the K nearest others within r_N of each x_i among the data Xd; the robots with
-        more candidates than slots, and the most candidates one robot had."""
+        """Ordered pairs (i, j), grouped by i: the K nearest others within r_N of each x_i among the data Xd;
+        the robots with more candidates than slots, and the most candidates one robot had.
+
+        Current data: every pair within r_N from one KD-tree pass (symmetric), sorted by distance only
+        where some robot has more than K (paper-ring, 100 robots: 0.15 ms against 0.54 ms for each
+        robot's K + 2 nearest).  Delayed data: each robot's K + 2 nearest data points within r_N (itself
+        among them, possibly: its delayed data are not where it is) and a count where they overflow.
+        """
+        if self.lag:
+            return self._nearest_data(X, Xd)
+        pairs = cKDTree(X).query_pairs(self.rN, output_type="ndarray")
+        pi = np.concatenate([pairs[:, 0], pairs[:, 1]]).astype(np.int64)
+        pj = np.concatenate([pairs[:, 1], pairs[:, 0]]).astype(np.int64)
+        count = np.bincount(pi, minlength=self.N)
+        most = int(count.max()) if count.size else 0
+        if most <= self.K:
+            return pi, pj, 0, most
+        order = np.lexsort((np.linalg.norm(X[pi] - X[pj], axis=1), pi))  # by robot, nearest first
+        pi, pj = pi[order], pj[order]
+        rank = np.arange(pi.size) - np.repeat(np.cumsum(count) - count, count)
+        keep = rank < self.K
+        return pi[keep], pj[keep], int(np.count_nonzero(count > self.K)), most
+
+    def _nearest_data(self, X: np.ndarray, Xd: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
         N, K = self.N, self.K
-        d, idx = cKDTree(Xd).query(X, k=min(K + 2, N + 1), distance_upper_bound=self.rN)
-        idx = idx.reshape(N, -1)
-        valid = (idx < N) & (idx != np.arange(N)[:, None]) & (d.reshape(N, -1) < self.rN)
+        tree = cKDTree(Xd)
+        d, idx = tree.query(X, k=min(K + 2, N + 1), distance_upper_bound=self.rN)
+        idx, d = idx.reshape(N, -1), d.reshape(N, -1)
+        valid = (idx < N) & (idx != np.arange(N)[:, None]) & (d < self.rN)
         count = valid.sum(axis=1)
         keep = valid & (np.cumsum(valid, axis=1) <= K)
         rows = np.broadcast_to(np.arange(N)[:, None], idx.shape)
         over = np.flatnonzero(count > K)
         most = int(count.max()) if N else 0
-        if over.size:  # how many there were, beyond the K + 1 asked for
-            inside = cKDTree(Xd).query_ball_point(X[over], self.rN * (1 - 1e-15), return_length=True)
+        if over.size:  # how many there were, beyond the K + 2 asked for
+            inside = tree.query_ball_point(X[over], self.rN * (1 - 1e-15), return_length=True)
             own = np.linalg.norm(X[over] - Xd[over], axis=1) < self.rN
             most = int(np.max(np.asarray(inside) - own))
         return rows[keep].astype(np.int64), idx[keep].astype(np.int64), int(over.size), most
@@ -228,9 +282,13 @@ class _SampledLoop:
         out = self.backend.robot_terms(t, X, V, H, rho, rhod, self.swarm)
         u_req = out["u"]
         u, saturated = self.setup.loop.saturate(u_req)
+        norms = (np.sqrt(np.einsum("ij,ij->i", u_req, u_req)), np.sqrt(np.einsum("ij,ij->i", u, u)))
         H_new = np.clip(H + self.dt * out["thetahat_dot"], self.lo, self.hi)
         lyap = float(np.sum(out["V"]) + self.half * np.sum(pt["Q"]))
-        return {"u_req": u_req, "u": u, "saturated": saturated, "H": H_new, "over": over, "most": most, "V": lyap}
+        return {
+            "u_req": u_req, "u": u, "norms": norms, "saturated": saturated, "H": H_new, "over": over, "most": most,
+            "V": lyap,
+        }  # fmt: skip
 
     def run(self, X, V, H, grid: list[float], interrupt: HeldSigint, progress) -> _Run:
         """Samples from t = 0 to the duration, saving on ``grid``, until the end or a stop."""
@@ -280,7 +338,7 @@ class _SampledLoop:
 
     def check(self, t: float, X, V, c: dict) -> str:
         """Why the run must stop at this sample ('' when it goes on): a non-finite u or state, or ‖u‖ beyond the range."""
-        norm = np.linalg.norm(c["u_req"], axis=1)
+        norm = c["norms"][0]
         if self.limit is None:
             mf = self.setup.loop.max_force
             force = 0.0 if mf is None else float(np.max(np.atleast_1d(np.asarray(mf, dtype=float))))

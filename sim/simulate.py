@@ -11,6 +11,8 @@ neighbour list is rebuilt whenever it could stop being exact (:mod:`sim.neighbou
 States are saved on a fixed output grid.  A run that cannot go on stops and says why:
 a non-finite right-hand side or a collapsed step is ``diverged``, an exhausted step
 budget is ``failed``, a SIGINT or SIGTERM is ``interrupted``; the samples saved up to the stop are kept.
+With ``simulation.control = "sampled"`` (:attr:`Setup.control`) :func:`simulate` hands the run to
+:func:`sim.sampled.simulate_sampled`: the controller every 1/rate with u held between samples.
 """
 
 from __future__ import annotations

@@ -12,12 +12,13 @@ import swarmshape.codegen as cg
 import swarmshape.symbolic as S
 from designs import gains
 from swarmshape.codegen.rate import control_rate
-from swarmshape.scenario import load_scenario
 from swarmshape.sim import simulate
 from swarmshape.sim.loop import Loop
 from swarmshape.sim.sampled import Plant
 from swarmshape.sim.setup import FieldError, Settings, Setup
 from swarmshape.sim.state import Status
+
+from swarmshape.scenario import load_scenario
 
 # The paper's circle (36), R = 1.5 m, path x_o = (t, 2 sin t), mass–damper (34) with M = 1 kg,
 # β = 0.5, gains of docs/theory.md §9.
@@ -128,8 +129,15 @@ def test_the_plant_step_is_the_exact_mass_damper_solution_with_u_held():
         X, V = plant.step(X, V, U, theta, 0.001)
     Xe, Ve = _held(X0, V0, U, 0.01)
     assert np.max(np.abs(X - Xe)) < 1e-12 and np.max(np.abs(V - Ve)) < 1e-10
+    # rows of a transposed array (as the initial placement gives) step the same
+    Xf, _ = plant.step(np.asfortranarray(X0), np.asfortranarray(V0), np.asfortranarray(U), theta, 0.001)
+    assert np.array_equal(Xf, _first_step(plant, X0, V0, U, theta)[0])
     assert plant.substeps(X, V, U, theta, 0.01) == 1  # β/M = 0.5 1/s: h λ = 0.005
     assert plant.substeps(X, V, U, theta, 1.0) == 10  # h λ ≤ 0.05
+
+
+def _first_step(plant, X0, V0, U, theta):
+    return plant.step(np.ascontiguousarray(X0), np.ascontiguousarray(V0), np.ascontiguousarray(U), theta, 0.001)
 
 
 def test_k_slots_take_the_k_nearest_neighbours():
@@ -213,7 +221,9 @@ def test_paper_circle_at_1_khz_holds():
 
 
 def test_paper_circle_with_a_force_limit_saturates_at_the_start_and_says_how_long():
-    res = simulate(_paper("paper-circle", "duration=0.5", "output_step=0.05", "controller.rate=1000", "robots.max_force=50").setup())
+    res = simulate(
+        _paper("paper-circle", "duration=0.5", "output_step=0.05", "controller.rate=1000", "robots.max_force=50").setup()
+    )
     rec = res.sampled
     assert res.status == Status.OK and rec.saturated[0] > 0
     assert np.all(rec.u_applied <= 50 * (1 + 1e-12)) and rec.u_requested[0] > 50
@@ -228,7 +238,9 @@ def test_the_designed_outside_start_keeps_every_estimate_inside_its_bounds():
     sc = _paper("paper-circle-outside-designed", "duration=0.5", "output_step=0.1")
     setup = sc.setup()
     hz = control_rate(cg.build(setup.controller, setup.gains), 12).hertz
-    res = simulate(_paper("paper-circle-outside-designed", "duration=0.5", "output_step=0.1", f"controller.rate={hz:.6g}").setup())
+    res = simulate(
+        _paper("paper-circle-outside-designed", "duration=0.5", "output_step=0.1", f"controller.rate={hz:.6g}").setup()
+    )
     rec, bounds = res.sampled, setup.controller.bounds
     assert bounds and rec.times.size > 10
     for j, name in enumerate(rec.parameters):
