@@ -278,7 +278,8 @@ class _SampledLoop:
             pt = self.backend.pair_terms(np.vstack([X, Xd]), np.vstack([V, Vd]), pi, pj + self.N)
         else:
             pt = self.backend.pair_terms(X, V, pi, pj)
-        rho, rhod = _scatter(pi, pt["force"], self.N), _scatter(pi, pt["force_dot"], self.N)
+        both = _scatter(pi, np.hstack([pt["force"], pt["force_dot"]]), self.N)
+        rho, rhod = both[:, : self.n], both[:, self.n :]
         out = self.backend.robot_terms(t, X, V, H, rho, rhod, self.swarm)
         u_req = out["u"]
         u, saturated = self.setup.loop.saturate(u_req)
@@ -371,11 +372,10 @@ class _SampledLoop:
 
 
 def _scatter(index: np.ndarray, values: np.ndarray, N: int) -> np.ndarray:
-    """Σ over pairs of ``values`` grouped by ``index``: (P, n) -> (N, n)."""
-    out = np.zeros((N, values.shape[1]))
-    for d in range(values.shape[1]):
-        out[:, d] = np.bincount(index, weights=values[:, d], minlength=N)
-    return out
+    """Σ over pairs of ``values`` grouped by ``index``: (P, m) -> (N, m), in one ``bincount`` (each sum in pair order)."""
+    m = values.shape[1]
+    flat = (index[:, None] * m + np.arange(m)).ravel()
+    return np.bincount(flat, weights=values.ravel(), minlength=N * m).reshape(N, m)
 
 
 def _collect(setup: Setup, backend: codegen.Backend, loop: _SampledLoop, run: _Run, spacing: float, wall0: float) -> Result:
