@@ -242,7 +242,7 @@ def test_the_designed_outside_start_keeps_every_estimate_inside_its_bounds():
         _paper("paper-circle-outside-designed", "duration=0.5", "output_step=0.1", f"controller.rate={hz:.6g}").setup()
     )
     rec, bounds = res.sampled, setup.controller.bounds
-    assert bounds and rec.times.size > 10
+    assert res.status == Status.OK and bounds and rec.times.size == round(0.5 * hz)
     for j, name in enumerate(rec.parameters):
         if name in bounds:
             lo, hi = bounds[name]
