@@ -200,7 +200,7 @@ def _summary(sc: Scenario, result) -> None:
         f"inside {num('fraction_inside', '.0%')}, max violation {num('max_region_violation')}, "
         f"min distance {num('min_pair_distance', unit=' m')}, velocity error {num('max_velocity_error', unit=' m/s')}; "
         f"V {num('lyapunov_initial', '.4g')} -> {num('lyapunov_final', '.4g')}; "
-        f"{m['rhs_evaluations']} RHS evaluations ({'auto: ' if sc.settings.method == 'auto' else ''}{_method_said(m)}, "
+        f"{m['rhs_evaluations']} RHS evaluations ({'auto: ' if sc.settings.method == 'auto' and 'sampled' not in m else ''}{_method_said(m)}, "
         f"neighbour list {num('neighbour_list_radius', 'g', ' m')}), integration {num('integration_wall_s', '.3g', ' s')}"
     )
     for w in result.warnings:
@@ -209,6 +209,8 @@ def _summary(sc: Scenario, result) -> None:
 
 def _method_said(m: dict) -> str:
     """The integrator of a run for its summary line: "dopri5", "dopri5+rkc, 2 hand-overs at t = 0.1, 1 s"."""
+    if "sampled" in m:  # sim.sampled: the controller evaluations are the samples
+        return f"sampled control at {m['sampled']['rate']:g} Hz, plant {m['method']}"
     times = m.get("method_switch_times") or []
     if not times:
         return str(m["method"])

@@ -212,6 +212,8 @@ def test_paper_circle_at_250_hz_stops_and_names_the_rate_it_needs():
     assert "needs ≥ " in res.reason and "(λ dt < 2)" in res.reason
     need = float(res.reason.split("needs ≥ ")[1].split(" Hz")[0])
     assert 250 < need < 1000
+    rise = [w for w in res.warnings if w.kind == "sampled_rise"]
+    assert rise and rise[0].message.startswith("V rose by ") and "samples, 250 Hz" in rise[0].message
 
 
 def test_paper_circle_at_1_khz_holds():
