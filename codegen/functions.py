@@ -225,3 +225,29 @@ def controller_functions(design: Design) -> tuple[ca.Function, ca.Function]:
     )
     region = ca.Function("ss_region", ins[:2], [named["f"], named["xi"]], ["t", "x"], ["f", "xi"])
     return control, region
+
+
+def monitor_functions(design: Design) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """What a robot can compute of s_i (16) and of its share of V (23), for monitoring.
+
+    Returns ``(ss_sliding, ss_share, ss_pair_share)``:
+
+    * ``ss_sliding(t, x, v, rho, rhodot, alpha) -> s``: the robot function's s (16);
+    * ``ss_share(t, x, v, thetahat, rho, rhodot, alpha) -> V``: the robot function's V (23)
+      with the true θ replaced by θ̂, ½ sᵀ M(x; θ̂) s + α k_p Σ_l P_l: the term
+      ½ (θ − θ̂)ᵀ L⁻¹ (θ − θ̂) vanishes, as a robot that does not know θ must leave it out;
+    * ``ss_pair_share(xi, xj) -> q``: ½ γ k_p Q_ij, robot i's half of the pair potential (11)
+      in V (23), which sums γ k_p Q over the unordered pairs.
+
+    CasADi refuses a free input, so none of them can depend on the true θ.
+    """
+    ins = design.robot.sx_in()
+    t, x, v, th, rho, rhod, alpha, _ = ins
+    named = dict(zip(ROBOT_OUTPUTS, design.robot.call([t, x, v, th, rho, rhod, alpha, th])))
+    sliding = ca.Function("ss_sliding", [t, x, v, rho, rhod, alpha], [named["s"]], ["t", "x", "v", "rho", "rhodot", "alpha"], ["s"])
+    share = ca.Function("ss_share", ins[:7], [named["V"]], list(ROBOT_INPUTS[:7]), ["V"])
+    xi, xj, vi, vj = design.pair.sx_in()
+    gains = design.gains
+    q = 0.5 * gains.gamma * gains.kp * design.pair.call([xi, xj, vi, vj])[2]
+    pair_share = ca.Function("ss_pair_share", [xi, xj], [q], ["xi", "xj"], ["q"])
+    return sliding, share, pair_share

@@ -21,6 +21,7 @@ from swarmshape import sim
 from swarmshape.symbolic import Controller, Gains
 
 if TYPE_CHECKING:  # the verifier is imported by verify() only
+    from swarmshape.sim.loop import Loop
     from swarmshape.verify.outcome import Report
 
 from .reading import ScenarioError
@@ -32,6 +33,9 @@ class ScenarioLike(Protocol):
     name: str
     raw: Mapping[str, Any]
     gains: Gains
+    dimension: int
+    estimate: tuple[float, ...]
+    loop: Loop
 
     @property
     def controller(self) -> Controller: ...
@@ -105,11 +109,22 @@ def verify(
     return report
 
 
-def export(sc: ScenarioLike, out_dir: Path, neighbours: int = 12, prefix: str = "swarmshape") -> list[Path]:
+def export(sc: ScenarioLike, out_dir: Path, neighbours: int | None = None, prefix: str = "swarmshape") -> list[Path]:
     """Write the C99 controller of ``sc`` for one robot, its example and build files into ``out_dir``
-    (every exported symbol and macro named after ``prefix``)."""
+    (every exported symbol and macro named after ``prefix``), with the scenario's loop: K =
+    ``neighbours`` when given, else ``sc.loop.slots(r, rN, n)``; ``max_force``, the rate, α_i and θ̂(0)."""
     from swarmshape import codegen
     from swarmshape.codegen.export import export_controller
 
     design = codegen.build(sc.controller, sc.gains)
-    return export_controller(design, Path(out_dir), neighbours, sc.name, prefix=prefix)
+    g, lp = sc.gains, sc.loop
+    if neighbours is not None:
+        K, slots = neighbours, "--neighbours"
+    elif lp.neighbours is not None:
+        K, slots = lp.neighbours, "[controller] neighbours"
+    else:
+        K = lp.slots(g.r, g.rN, sc.dimension)
+        slots = f"the design's packing: the most robots within r_N = {g.rN:g} m when none is closer than r = {g.r:g} m"
+    return export_controller(
+        design, Path(out_dir), K, sc.name, prefix=prefix, estimate=sc.estimate, max_force=lp.max_force, rate=lp.rate, slots=slots
+    )

@@ -392,7 +392,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("codegen", help="write a C99 controller for one robot, with an example and a Makefile")
     p.add_argument("scenario", help="built-in scenario name or path to a .toml file")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created or updated)")
-    p.add_argument("--neighbours", type=int, default=12, metavar="K", help="largest number of neighbours per call (default 12)")
+    p.add_argument(
+        "--neighbours", type=int, default=None, metavar="K",
+        help="neighbour slots per call (default: controller.neighbours, else the design's packing: 18 in 2D, 54 in 3D at rN = 2r)",
+    )  # fmt: skip
     p.add_argument(
         "--prefix", default="swarmshape", metavar="NAME",
         help="names the files, functions NAME_control... and macros NAME_DIM... (default swarmshape: macros SS_*)",
