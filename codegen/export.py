@@ -1,13 +1,18 @@
 """Export a self-contained C99 controller for one robot (``swarmshape codegen``).
 
-The files: ``PREFIX_controller.h`` (the calling convention, units, control rate, θ̂
-integration, clock and neighbour data), ``PREFIX_controller.c`` (CasADi-generated terms,
-file-local, and the controller), ``main.c`` (one controller step on numbers it prints), a
-``Makefile`` and a ``CMakeLists.txt`` (static library ``PREFIX_controller`` and the
-program ``PREFIX_example``).  ``--prefix`` names the files, the functions
-``PREFIX_control``, ``PREFIX_region``, ``PREFIX_pair`` and the macros ``PREFIX_DIM``... (upper
-case); the default ``swarmshape`` gives functions ``swarmshape_*`` and macros
-``SS_*``.  Everything is generated in memory first, then the files
+The files: ``PREFIX_controller.h`` (the calling convention, the design it was generated for,
+the limits, the control rate, θ̂, clock and neighbour data), ``PREFIX_controller.c``
+(CasADi-generated terms, file-local, and the wrappers), ``main.c`` (one controller
+evaluation and one sample on numbers it prints), a ``Makefile`` and a ``CMakeLists.txt``
+(static library ``PREFIX_controller``, shared library ``PREFIX_controller_shared`` built as
+``libPREFIX_controller.so`` (``make`` builds it too) and the program ``PREFIX_example``).
+The functions: ``PREFIX_step`` (one sample of the robot's loop: the K nearest neighbours,
+control (20)–(21), saturation to ``max_force``, the θ̂ update clamped to the parameter
+bounds), ``PREFIX_sliding`` and ``PREFIX_lyapunov_share`` (monitoring,
+:func:`~.functions.monitor_functions`), ``PREFIX_control``, ``PREFIX_region`` and
+``PREFIX_pair``.  ``--prefix`` names the files, the functions and the macros
+``PREFIX_DIM``... (upper case); the default ``swarmshape`` gives functions ``swarmshape_*``
+and macros ``SS_*``.  Everything is generated in memory first, then the files
 are written as one set (:func:`~swarmshape.symbolic.files.write_set`): an existing DIR holds
 the previous export or the new one, never a mix; its other files (a build's objects, a
 user's own) are kept.
@@ -108,7 +113,7 @@ def _gravity(model) -> str:
     """What the controller's g(x; θ̂) cancels: the axes along which the model's g pulls."""
     g = sp.Matrix(model.g)
     if all(sp.simplify(e) == 0 for e in g):
-        return "g = 0, so the controller cancels no gravity (a robot under gravity needs a model with g)."
+        return "g = 0: it cancels no gravity (a robot under gravity needs a model with g, or gravity cancelled below it)."
     true = dict(zip(model.parameters, model.true_values))
     pulls = []
     for k, e in enumerate(g):
@@ -119,10 +124,10 @@ def _gravity(model) -> str:
             pulls.append(f"{'-' if value > 0 else '+'}x{k + 1}" if value else f"x{k + 1} (0 at the true parameters)")
         else:
             pulls.append(f"x{k + 1} (depending on x)")
+    along = ", ".join(pulls)
     return (
-        "the controller cancels the model's g, a force pulling along "
-        + ", ".join(pulls)
-        + " at the model's true parameters, with its estimate theta_hat (exactly once theta_hat = theta)."
+        f"it cancels gravity along {along}: the model's g pulls along {along} at its true parameters, and u holds"
+        " g(x; theta_hat), exact once theta_hat = theta."
     )
 
 
@@ -170,7 +175,9 @@ def _header(
     boundary = control_rate(design, neighbours)
     params = [str(s) for s in c.model.parameters]
     alpha = design.gains.alpha
-    alphas = f"alpha_i = {alpha[0]:g} for every robot" if len(set(alpha)) == 1 else "alpha_1.. = " + ", ".join(f"{a:g}" for a in alpha)
+    alphas = (
+        f"alpha_i = {alpha[0]:g} for every robot" if len(set(alpha)) == 1 else "alpha_1.. = " + ", ".join(f"{a:g}" for a in alpha)
+    )
     theta0 = tuple(float(v) for v in estimate) if estimate is not None else (0.0,) * design.p
     if len(theta0) != design.p:
         raise CodegenError(f"robots.estimate: expected {design.p} numbers ({', '.join(params)}), got {list(theta0)!r}")
@@ -191,7 +198,9 @@ def _header(
         for l, (o, P) in enumerate(zip(c.region.objectives, c.regional.objective_potentials))
     )
     pair = c.pair
-    pair_text = f"{pair.potential_name}, Q(d) = {sp.sstr(pair.distance_potential, full_prec=False)} for d = |x_i - x_j| < r (0 beyond)"
+    pair_text = (
+        f"{pair.potential_name}, Q(d) = {sp.sstr(pair.distance_potential, full_prec=False)} for d = |x_i - x_j| < r (0 beyond)"
+    )
     projected = ", projected onto the parameter bounds" if c.bounds else ""
     return _template(
         "export_controller.h", name=c_comment(name), n=design.n, p=design.p, m=design.m, K=neighbours,

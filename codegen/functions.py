@@ -244,7 +244,9 @@ def monitor_functions(design: Design) -> tuple[ca.Function, ca.Function, ca.Func
     ins = design.robot.sx_in()
     t, x, v, th, rho, rhod, alpha, _ = ins
     named = dict(zip(ROBOT_OUTPUTS, design.robot.call([t, x, v, th, rho, rhod, alpha, th])))
-    sliding = ca.Function("ss_sliding", [t, x, v, rho, rhod, alpha], [named["s"]], ["t", "x", "v", "rho", "rhodot", "alpha"], ["s"])
+    sliding = ca.Function(
+        "ss_sliding", [t, x, v, rho, rhod, alpha], [named["s"]], ["t", "x", "v", "rho", "rhodot", "alpha"], ["s"]
+    )
     share = ca.Function("ss_share", ins[:7], [named["V"]], list(ROBOT_INPUTS[:7]), ["V"])
     xi, xj, vi, vj = design.pair.sx_in()
     gains = design.gains

@@ -74,7 +74,7 @@ def test_default_prefix_keeps_todays_names_and_a_prefix_renames_every_symbol(tmp
         text = (named / fname).read_text()
         assert not re.findall(r"\b(?:swarmshape_\w+|SS_\w+|SWARMSHAPE_\w+)", text), fname
     head = (named / "fleet_a_controller.h").read_text()
-    assert "int fleet_a_control(" in head and "#define FLEET_A_DIM 2" in head and "#define FLEET_A_MAX_NEIGHBOURS 12" in head
+    assert "int fleet_a_control(" in head and "#define FLEET_A_DIM 2" in head and "#define FLEET_A_MAX_NEIGHBOURS 18" in head
     proc = _run(["make", "-C", str(named), "-s", "run"])
     assert "u:" in proc.stdout
     # only the prefixed wrappers and CasADi's helpers under <prefix>_controller_ are global

@@ -275,7 +275,9 @@ def test_a_comment_ender_in_names_and_expressions_stays_inside_the_header_commen
     head = export_sources(design, 4, "evil")["swarmshape_controller.h"]
     assert "a * / int injected = 1; / * b" in head and "o * / x" in head
     (tmp_path / "h.c").write_text(head + "\nint main(void) { return SS_DIM - 2; }\n")
-    proc = subprocess.run(["gcc", *CFLAGS.split(), "-o", str(tmp_path / "h"), str(tmp_path / "h.c")], capture_output=True, text=True)
+    proc = subprocess.run(
+        ["gcc", *CFLAGS.split(), "-o", str(tmp_path / "h"), str(tmp_path / "h.c")], capture_output=True, text=True
+    )
     assert proc.returncode == 0, proc.stderr
     assert "injected" not in subprocess.run(["gcc", "-E", "-P", str(tmp_path / "h.c")], capture_output=True, text=True).stdout
 
@@ -304,7 +306,7 @@ def test_the_header_states_the_design_the_loop_and_the_limits(tmp_path):
     assert main(["codegen", str(HERE.parent / "examples" / "ball3d.toml"), "--out", str(out)]) == 0
     head = (out / "swarmshape_controller.h").read_text()
     assert "#define SS_MAX_NEIGHBOURS 54" in head
-    assert "pulling along -x3" in head and "#define SS_THETA_HAT_0 {0.5, 0.0, 0.0, 0.0}" in head
+    assert "it cancels gravity along -x3: the model's g pulls along -x3" in head and "#define SS_THETA_HAT_0 {0.5, 0.0, 0.0, 0.0}" in head
     assert "m = 0.5, b1 = 0, b2 = 0, b3 = 0" in head
 
 

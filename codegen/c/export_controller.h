@@ -83,7 +83,7 @@
  *   C = @C@
  *   D = @D@
  *   g = @g@
- *   u contains Y theta_hat (19)-(20), the model's M, C, D and g at the estimate: @gravity@
+ *   u contains Y theta_hat (19)-(20), these terms at the estimate theta_hat; @gravity@
  *
  * Units: the models' SI units (lengths m, time s, mass kg): t in s, x in m, v in m/s, and u is a
  * force in N (the input of M(x) xddot + C xdot + D xdot + g = u (1)); theta_hat in its parameters' units.

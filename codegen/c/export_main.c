@@ -1,4 +1,5 @@
-/* One controller step of robot i on fixed numbers, printed as "name: values". */
+/* One controller evaluation of robot i on fixed numbers, and one sample of @prefix@_step (dt = 1 ms)
+ * from the same state, printed as "name: values". */
 #include <stdio.h>
 #include "@prefix@_controller.h"
 
@@ -19,9 +20,16 @@ int main(void) {
   const double neighbour_x[@kk@][@MACRO@_DIM] = {@nx@};
   const double neighbour_v[@kk@][@MACRO@_DIM] = {@nv@};
   double u[@MACRO@_DIM], theta_hat_dot[@MACRO@_NPARAM], f[@MACRO@_NOBJ], xi[@MACRO@_DIM];
-  int flag = @prefix@_control(t, x, v, theta_hat, alpha, count, neighbour_x, neighbour_v, u, theta_hat_dot);
+  double state[@MACRO@_NPARAM], applied[@MACRO@_DIM];
+  int k, saturated, code, flag = @prefix@_control(t, x, v, theta_hat, alpha, count, neighbour_x, neighbour_v, u, theta_hat_dot);
   if (flag) {
     printf("error: %d\n", flag);
+    return 1;
+  }
+  for (k = 0; k < @MACRO@_NPARAM; ++k) state[k] = theta_hat[k]; /* the robot's estimate, kept between samples */
+  code = @prefix@_step(t, 1e-3, x, v, state, alpha, count, neighbour_x, neighbour_v, applied, &saturated);
+  if (code < 0) {
+    printf("error: %d\n", code);
     return 1;
   }
   @prefix@_region(t, x, f, xi);
@@ -36,5 +44,8 @@ int main(void) {
   print_vec("xi", xi, @MACRO@_DIM);
   print_vec("u", u, @MACRO@_DIM);
   print_vec("theta_hat_dot", theta_hat_dot, @MACRO@_NPARAM);
+  printf("step_code: %d\nstep_saturated: %d\n", code, saturated);
+  print_vec("step_u", applied, @MACRO@_DIM);
+  print_vec("step_theta_hat", state, @MACRO@_NPARAM);
   return 0;
 }
