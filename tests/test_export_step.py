@@ -156,14 +156,13 @@ def test_step_clamps_the_bounded_parameters_to_their_box(tmp_path, rng):
 
 
 def test_more_neighbours_than_slots_uses_the_k_nearest_ties_by_index(tmp_path, circle):
-    """K = 3 and six neighbours of robot x at distances 0.1, 0.25, 0.2, 0.2, 0.5, 0.15 (all but the
-    0.5 within r = 0.3, in different directions): the nearest are #0 (0.1), #5 (0.15) and #2 (0.2,
-    before #3 at the same distance).  The code is 1 and u, θ̂ are those of #0, #2, #5 passed."""
+    """K = 3 and six neighbours of robot x at distances 0.125, 0.28125, 0.1875, 0.1875, 0.5, 0.15625
+    (exact in binary, along ±x1 and ±x2; all but the 0.5 within r = 0.3): the nearest are #0, #5
+    and #2 (before #3 at the same distance).  The code is 1 and u, θ̂ are those of #0, #2, #5 passed."""
     so = _build(tmp_path, circle, 3)
     x, v = np.array([1.0, 0.5]), np.array([0.2, -0.1])
-    dist = [0.1, 0.25, 0.2, 0.2, 0.5, 0.15]
-    angle = np.linspace(0, 2 * np.pi, 6, endpoint=False) + 0.3
-    nx = x + np.array(dist)[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+    offsets = [(0.125, 0), (0, 0.28125), (-0.1875, 0), (0, -0.1875), (0, 0.5), (0, 0.15625)]
+    nx = x + np.array(offsets, dtype=float)
     nv = np.array([[0.1 * k, -0.05 * k] for k in range(6)])
     th = np.array([0.8, 0.3])
     code, u, th_all, _ = _step(so, 0.7, 1e-3, x, v, th, 70.0, nx, nv)
@@ -293,7 +292,7 @@ def test_the_header_states_the_design_the_loop_and_the_limits(tmp_path):
     for text in (
         "#define SS_MAX_NEIGHBOURS 18", "#define SS_FORCE_LIMIT 1", "#define SS_MAX_FORCE {50.0}",
         "#define SS_RATE_HZ 250.0", "lambda dt = 3.82", "UNSTABLE", "alpha_i = 70 for every robot",
-        "#define SS_ALPHA 70.0", "the design's packing", "|u| <= 50 N", "Path x_o(t): x_o(t) = (t, 2*sin(t))",
+        "#define SS_ALPHA 70.0", "the design's packing", "|u| <= 50 N", "Path: x_o(t) = (t, 2*sin(t))",
         "#define SS_THETA_BOUNDED {0, 0}", "#define SS_U_SANE 1000000000000.0",
     ):  # fmt: skip
         assert text in head, text
@@ -306,7 +305,10 @@ def test_the_header_states_the_design_the_loop_and_the_limits(tmp_path):
     assert main(["codegen", str(HERE.parent / "examples" / "ball3d.toml"), "--out", str(out)]) == 0
     head = (out / "swarmshape_controller.h").read_text()
     assert "#define SS_MAX_NEIGHBOURS 54" in head
-    assert "it cancels gravity along -x3: the model's g pulls along -x3" in head and "#define SS_THETA_HAT_0 {0.5, 0.0, 0.0, 0.0}" in head
+    assert (
+        "it cancels gravity along -x3: the model's g pulls along -x3" in head
+        and "#define SS_THETA_HAT_0 {0.5, 0.0, 0.0, 0.0}" in head
+    )
     assert "m = 0.5, b1 = 0, b2 = 0, b3 = 0" in head
 
 

@@ -72,7 +72,7 @@
  * Gains are built in: @gains@.@bounds@
  * alpha_i of the scenario: @alpha@.
  * theta_hat(0), the scenario's estimate: @estimate@.
- * Path x_o(t): @path@.@motion@
+ * Path: @path@.@motion@
  * Region: @region@.
  * Region potentials (4): @region_potentials@.
  * Pair potential (11): @pair_potential@.
