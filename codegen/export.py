@@ -131,22 +131,30 @@ def _gravity(model) -> str:
     )
 
 
-def _rate_text(rate, run_rate: float | None, run_duration: float | None, scenario_rate: float | None) -> dict[str, str]:
-    """The header's control-rate values: the rate asked for (10 λ, from the run's λ when given)."""
-    lam = rate.fastest if run_rate is None else float(run_rate)
-    hz = STEPS_PER_TIME_CONSTANT * lam
+def _rate_text(
+    rate, run_rate: float | None, run_duration: float | None, run_detail: str, scenario_rate: float | None
+) -> dict[str, str]:
+    """The header's control-rate values: 10 λ of the boundary estimate, or λ over the design's run when given."""
     if run_rate is None:
+        lam = rate.fastest
+        hz = STEPS_PER_TIME_CONSTANT * lam
         basis = " (10 times the boundary estimate below)"
         run = (
-            "\n *   lambda over a run of the design is not measured in this export: the rate stands on the boundary"
-            " estimate alone."
+            "\n *   lambda over a run of the design is not measured in this export (swarmshape codegen --rate-run T):"
+            " the rate stands on the boundary estimate alone."
         )
     else:
-        basis = " (10 times lambda over the design's run)"
+        lam = hz = float(run_rate)
+        basis = (
+            f" (lambda dt < 1 with lambda over the design's run; lambda dt < 2, {lam / 2:.0f} Hz, is the stability"
+            f" limit; {STEPS_PER_TIME_CONSTANT * lam:.0f} Hz, 10 lambda, keeps the sampled loop close to the continuous one)"
+        )
         during = f"a continuous run of {run_duration:g} s" if run_duration is not None else "a continuous run"
+        detail = f", {c_comment(run_detail)}" if run_detail else ""
         run = (
-            f"\n *   lambda over the design's run ({during}, the states it reached): {run_rate:.3g} 1/s;"
-            f" the boundary estimate: {rate.fastest:.3g} 1/s."
+            f"\n *   lambda over the design's run ({during}: the largest |eigenvalue| of M^-1 (K_s + M_hat A) over its"
+            f"\n *   saved states, A the region and pair Jacobians above, codegen.rate.run_rate): {lam:.3g} 1/s{detail};"
+            f"\n *   the boundary estimate: {rate.fastest:.3g} 1/s."
         )
     if scenario_rate is None:
         given = "The scenario's rate: none given ([controller] rate)."
@@ -163,7 +171,7 @@ def _rate_text(rate, run_rate: float | None, run_duration: float | None, scenari
 def _header(
     design: Design, neighbours: int, name: str, names: dict[str, str], *, estimate: Sequence[float] | None,
     max_force: float | tuple[float, ...] | None, rate: float | None, run_rate: float | None, run_duration: float | None,
-    slots: str, u_sane: float, theta_sane: float,
+    run_detail: str, slots: str, u_sane: float, theta_sane: float,
 ) -> str:  # fmt: skip
     """The header: calling convention, the design, limits, control rate (:mod:`.rate`), θ̂, clock, neighbours.
 
@@ -208,7 +216,7 @@ def _header(
         params=c_comment(", ".join(params)), gains=gains, bounds=_bounds_note(c.bounds),
         region_rate="not estimated (no interior point at t = 0)" if np.isnan(boundary.region) else f"{boundary.region:.3g}",
         pair_rate=f"{boundary.pair:.3g}", contacts=boundary.contacts, fastest=f"{boundary.fastest:.3g}",
-        **_rate_text(boundary, run_rate, run_duration, rate),
+        **_rate_text(boundary, run_rate, run_duration, run_detail, rate),
         alpha=c_comment(alphas), alpha_value=repr(alpha[0]), estimate=c_comment(estimate_text), theta_hat_0=_c_list(theta0),
         path=c_comment("x_o(t) = (" + ", ".join(sp.sstr(e, full_prec=False) for e in c.path.coordinates) + ")"),
         motion=motion_text, region=c_comment(f"{c.region.name}: {region}"), region_potentials=c_comment(region_potentials),
@@ -225,7 +233,7 @@ def _header(
 def export_sources(
     design: Design, neighbours: int, name: str, seed: int = 0, *, prefix: str = DEFAULT_PREFIX,
     estimate: Sequence[float] | None = None, max_force: float | tuple[float, ...] | None = None,
-    rate: float | None = None, run_rate: float | None = None, run_duration: float | None = None,
+    rate: float | None = None, run_rate: float | None = None, run_duration: float | None = None, run_detail: str = "",
     slots: str = "--neighbours", u_sane: float = U_SANE, theta_sane: float = THETA_SANE,
 ) -> dict[str, str]:  # fmt: skip
     """The exported files' contents, by file name (nothing is written).
@@ -249,11 +257,11 @@ def export_sources(
     rate
         The scenario's control rate, Hz, or None.
     run_rate
-        λ over a simulated run of the design, 1/s: when given, the header asks for 10 λ from
-        it and states the boundary estimate next to it; otherwise it asks for 10 times the
-        boundary estimate (:func:`~.rate.control_rate`).
-    run_duration
-        That run's duration, s (stated in the header).
+        λ over a simulated run of the design, 1/s (:func:`~.rate.run_rate`): when given, the
+        header asks for λ Hz (λ dt < 1) and states the boundary estimate next to it; otherwise
+        it asks for 10 times the boundary estimate (:func:`~.rate.control_rate`).
+    run_duration, run_detail
+        That run's duration, s, and where λ was reached, in words (stated in the header).
     slots
         Where K comes from, in words (stated in the header).
     u_sane, theta_sane
@@ -294,7 +302,7 @@ def export_sources(
     )  # fmt: skip
     header = _header(
         design, neighbours, name, names, estimate=estimate, max_force=max_force, rate=rate, run_rate=run_rate,
-        run_duration=run_duration, slots=slots, u_sane=u_sane, theta_sane=theta_sane,
+        run_duration=run_duration, run_detail=run_detail, slots=slots, u_sane=u_sane, theta_sane=theta_sane,
     )  # fmt: skip
     return {
         f"{prefix}_controller.h": header,

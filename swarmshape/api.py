@@ -109,10 +109,17 @@ def verify(
     return report
 
 
-def export(sc: ScenarioLike, out_dir: Path, neighbours: int | None = None, prefix: str = "swarmshape") -> list[Path]:
+def export(
+    sc: ScenarioLike, out_dir: Path, neighbours: int | None = None, prefix: str = "swarmshape", rate_run: float | None = None
+) -> list[Path]:
     """Write the C99 controller of ``sc`` for one robot, its example and build files into ``out_dir``
     (every exported symbol and macro named after ``prefix``), with the scenario's loop: K =
-    ``neighbours`` when given, else ``sc.loop.slots(r, rN, n)``; ``max_force``, the rate, α_i and θ̂(0)."""
+    ``neighbours`` when given, else ``sc.loop.slots(r, rN, n)``; ``max_force``, the rate, α_i and θ̂(0).
+
+    ``rate_run`` (s): simulate that long of the design, continuous control, and state the
+    control rate from λ over the run (:func:`~swarmshape.codegen.rate.run_rate`) beside the
+    boundary estimate; None: the boundary estimate alone.
+    """
     from swarmshape import codegen
     from swarmshape.codegen.export import export_controller
 
@@ -125,6 +132,30 @@ def export(sc: ScenarioLike, out_dir: Path, neighbours: int | None = None, prefi
     else:
         K = lp.slots(g.r, g.rN, sc.dimension)
         slots = f"the design's packing: the most robots within r_N = {g.rN:g} m when none is closer than r = {g.r:g} m"
+    run: dict[str, Any] = {}
+    if rate_run is not None:
+        run = _run_rate(sc, design, rate_run, K)
     return export_controller(
-        design, Path(out_dir), K, sc.name, prefix=prefix, estimate=sc.estimate, max_force=lp.max_force, rate=lp.rate, slots=slots
-    )
+        design, Path(out_dir), K, sc.name, prefix=prefix, estimate=sc.estimate, max_force=lp.max_force, rate=lp.rate,
+        slots=slots, **run,
+    )  # fmt: skip
+
+
+def _run_rate(sc: ScenarioLike, design: Any, duration: float, slots: int) -> dict[str, Any]:
+    """λ over a continuous run of ``duration`` s of ``sc`` (:func:`~swarmshape.codegen.rate.run_rate`), as
+    :func:`~swarmshape.codegen.export.export_sources`' ``run_rate``, ``run_duration`` and ``run_detail``."""
+    from swarmshape.codegen import CodegenError
+    from swarmshape.codegen.rate import run_rate
+
+    if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not np.isfinite(duration) or duration <= 0:
+        raise CodegenError(f"--rate-run: expected a duration in s > 0, got {duration!r}")
+    setup = sc.with_overrides(duration=float(duration), set=["simulation.control=continuous"]).setup()
+    result = sim.simulate(setup)
+    theta = np.asarray(setup.controller.model.true_values, dtype=float)
+    rr = run_rate(design, result.times, result.X, result.V, result.H, setup.alphas, theta, slots=slots)
+    detail = f"reached at t = {rr.time:g} s by robot {rr.robot}, set by the {rr.term} term"
+    if rr.time >= float(result.times[-1]) and len(result.times) > 1:
+        detail += " (the run's last saved state: a longer run may reach a faster one)"
+    if result.status != "ok":
+        detail += f"; the run stopped at {result.t_end:g} s: {result.reason}"
+    return {"run_rate": rr.rate, "run_duration": float(result.times[-1]), "run_detail": detail}

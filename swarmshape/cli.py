@@ -54,7 +54,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _codegen(args: argparse.Namespace) -> int:
-    written = load_scenario(args.scenario, args.set).codegen(Path(args.out), args.neighbours, prefix=args.prefix)
+    sc = load_scenario(args.scenario, args.set)
+    written = sc.codegen(Path(args.out), args.neighbours, prefix=args.prefix, rate_run=args.rate_run)
     print(f"wrote {len(written)} files to {args.out}: " + ", ".join(p.name for p in written))
     print(f"build and run the example with: make -C {args.out}")
     return 0
@@ -395,6 +396,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--neighbours", type=int, default=None, metavar="K",
         help="neighbour slots per call (default: controller.neighbours, else the design's packing: 18 in 2D, 54 in 3D at rN = 2r)",
+    )  # fmt: skip
+    p.add_argument(
+        "--rate-run", type=float, default=None, metavar="T",
+        help="simulate T s of the design (continuous) and state the control rate from lambda over that run",
     )  # fmt: skip
     p.add_argument(
         "--prefix", default="swarmshape", metavar="NAME",

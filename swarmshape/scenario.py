@@ -281,13 +281,17 @@ class Scenario:
         """
         return api.verify(self, states=states, **options)
 
-    def codegen(self, out_dir: str | FsPath, neighbours: int | None = None, prefix: str = "swarmshape") -> list[FsPath]:
+    def codegen(
+        self, out_dir: str | FsPath, neighbours: int | None = None, prefix: str = "swarmshape", rate_run: float | None = None
+    ) -> list[FsPath]:
         """Write the C99 controller of one robot, its example and build files into ``out_dir``
         (what ``swarmshape codegen`` writes), every exported symbol and macro named after
         ``prefix``; returns the files written.  The scenario's loop is built in: K =
         ``neighbours`` when given, else :meth:`Loop.slots <swarmshape.sim.loop.Loop.slots>`
-        (``[controller] neighbours`` or the design's packing), ``max_force`` and the rate."""
-        return api.export(self, FsPath(out_dir), neighbours, prefix)
+        (``[controller] neighbours`` or the design's packing), ``max_force`` and the rate;
+        ``rate_run`` (s): the control rate from λ over a continuous run that long
+        (:func:`api.export <swarmshape.api.export>`)."""
+        return api.export(self, FsPath(out_dir), neighbours, prefix, rate_run)
 
     def _repr_latex_(self) -> str:
         return scenario_latex(self)

@@ -314,9 +314,34 @@ def test_the_header_states_the_design_the_loop_and_the_limits(tmp_path):
 
 def test_the_run_rate_sets_the_rate_asked_for_with_the_boundary_estimate_beside_it(circle):
     head = export_sources(circle, 12, "c", run_rate=123.4, run_duration=2.0)["swarmshape_controller.h"]
-    assert "at least 1234 Hz" in head and "#define SS_NEEDED_RATE_HZ 1234" in head
-    assert "lambda over the design's run (a continuous run of 2 s, the states it reached): 123 1/s" in head
-    assert "the boundary estimate: 954 1/s" in head
+    assert "at least 123 Hz" in head and "#define SS_NEEDED_RATE_HZ 123" in head and "lambda dt < 2, 62 Hz" in head
+    assert "lambda over the design's run (a continuous run of 2 s: the largest |eigenvalue|" in head
+    assert "run_rate): 123 1/s;" in head and "the boundary estimate: 954 1/s" in head
+
+
+def test_codegen_rate_run_measures_lambda_over_a_continuous_run(tmp_path, capsys):
+    """``--rate-run 0.2`` on 10 robots: the header's rate is codegen.rate.run_rate's λ over the same
+    continuous run of 0.2 s (the simulator is deterministic), with its duration; 0 s is refused."""
+    from swarmshape.codegen.rate import run_rate
+
+    from swarmshape import sim
+
+    out = tmp_path / "c"
+    sets = ["--set", "robots.count=10"]
+    assert main(["codegen", "paper-circle", "--out", str(out), "--rate-run", "0.2", *sets]) == 0
+    head = (out / "swarmshape_controller.h").read_text()
+    sc = load_scenario("paper-circle").with_overrides(duration=0.2, set=["robots.count=10", "simulation.control=continuous"])
+    result = sim.simulate(sc.setup())
+    design = cg.build(sc.controller, sc.gains)
+    lam = run_rate(
+        design, result.times, result.X, result.V, result.H, sc.setup().alphas, np.array(sc.model.true_values), slots=18
+    )
+    assert f"#define SS_NEEDED_RATE_HZ {lam.rate:.0f}" in head and "a continuous run of 0.2 s" in head
+    assert f"run_rate): {lam.rate:.3g} 1/s, reached at t = {lam.time:g} s" in head
+    capsys.readouterr()
+    assert main(["codegen", "paper-circle", "--out", str(out), "--rate-run", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--rate-run: expected a duration in s > 0, got 0.0" in err[0]
 
 
 def test_the_shared_library_from_make_and_cmake_loads_with_ctypes(tmp_path):
