@@ -370,3 +370,38 @@ def test_the_shared_library_from_make_and_cmake_loads_with_ctypes(tmp_path):
         np.testing.assert_allclose(th_next, th + 1e-3 * thd, rtol=1e-15)
         results.append(u)
     np.testing.assert_allclose(results[0], results[1], rtol=1e-14)
+
+
+def test_step_replays_the_simulators_first_sample_of_a_bounded_saturated_run(tmp_path):
+    """paper-circle-outside-designed, 10 robots sampled at 1 kHz with max_force = 50 N: NAME_step of
+    every robot at t = 0 (its neighbours the others within r_N) gives the sampled run's record of
+    that sample: the largest |u| asked for (NAME_control), the robots saturated and the range of the
+    updated, clamped θ̂ over the robots."""
+    from swarmshape import sim
+
+    sets = ["robots.count=10", "controller.rate=1000", "robots.max_force=50"]
+    sc = load_scenario("paper-circle-outside-designed").with_overrides(duration=0.002, set=sets)
+    result = sim.simulate(sc.setup())
+    rec = result.sampled
+    assert rec is not None and rec.times[0] == 0.0
+    design = cg.build(sc.controller, sc.gains)
+    so = _build(tmp_path, design, sc.loop.slots(sc.gains.r, sc.gains.rN, 2), max_force=(50.0,))
+    X, V, H = result.X[0], result.V[0], result.H[0]
+    alpha = float(sc.gains.alpha[0])
+    asked, saturated, updated = [], 0, []
+    for i in range(len(X)):
+        near = [j for j in range(len(X)) if j != i and np.linalg.norm(X[j] - X[i]) < sc.gains.rN]
+        nx, nv = np.ascontiguousarray(X[near]), np.ascontiguousarray(V[near])
+        code, u, th, sat = _step(so, 0.0, 1e-3, X[i], V[i], H[i], alpha, nx, nv)
+        assert code == 0 and np.linalg.norm(u) <= 50 * (1 + 1e-12)
+        raw, thd = np.zeros(2), np.zeros(2)
+        xi, vi, hi = (np.ascontiguousarray(a) for a in (X[i], V[i], H[i]))
+        args = (_ptr(xi), _ptr(vi), _ptr(hi), alpha, len(near), _ptr(nx), _ptr(nv), _ptr(raw), _ptr(thd))
+        assert so.swarmshape_control(0.0, *args) == 0
+        asked.append(np.linalg.norm(raw))
+        saturated += sat
+        updated.append(th)
+    assert max(asked) == pytest.approx(rec.u_requested[0], rel=1e-9)
+    assert saturated == rec.saturated[0]
+    np.testing.assert_allclose(np.min(updated, axis=0), rec.theta_min[0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(np.max(updated, axis=0), rec.theta_max[0], rtol=1e-9, atol=1e-12)
