@@ -1,0 +1,381 @@
+"""The exported C controller driving a swarm in MuJoCo (module docstring of the package).
+
+:func:`build_controller` exports a scenario's controller, compiles it with the swarm loop
+``swarm_step.c`` into one shared library and loads it; :func:`mjcf` writes the MuJoCo model
+of the swarm; :func:`run` samples the controller every 1/rate and steps the physics between
+samples with u held.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import re
+import shutil
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import sympy as sp
+from scipy.spatial import cKDTree
+from swarmshape.scenario import Scenario
+from swarmshape.sim.setup import initial_state
+
+HERE = Path(__file__).resolve().parent
+#: The largest physics step, s: the sampling period is split into equal steps no longer than this.
+MAX_PHYSICS_STEP = 1e-4
+_RATE = re.compile(r"at least (\d+) Hz")
+_DOUBLE = ctypes.POINTER(ctypes.c_double)
+_INT = ctypes.POINTER(ctypes.c_int)
+_LONG = ctypes.POINTER(ctypes.c_longlong)
+
+
+class HarnessError(ValueError):
+    """A scenario or option the harness cannot run; the message names the field."""
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The robot model (1) at the true parameters, as MuJoCo builds it: a point mass on slide joints.
+
+    Attributes
+    ----------
+    mass
+        M = mass · I, kg.
+    damping
+        D = diag(damping), N s/m: each slide joint's damping.
+    gravity
+        MuJoCo's gravity, m/s² (3 components), from g = −mass · gravity on the robot's axes.
+    """
+
+    mass: float
+    damping: tuple[float, ...]
+    gravity: tuple[float, float, float]
+
+
+def plant(sc: Scenario) -> Plant:
+    """The scenario's model at its true parameters as a :class:`Plant`.
+
+    Raises
+    ------
+    HarnessError
+        The model is not M = m I, C = 0, D constant diagonal, g constant: a point mass on slide joints
+        cannot be it (``robots.model``).
+    """
+    model, n = sc.model, sc.dimension
+    true = dict(zip(model.parameters, model.true_values))
+    M, C, D, g = (sp.Matrix(getattr(model, k)).xreplace(true) for k in ("M", "C", "D", "g"))
+    constant = all(not m.free_symbols for m in (M, C, D, g))
+    if constant:
+        M, C, D, g = (np.array(m.tolist(), dtype=float) for m in (M, C, D, g))
+        mass = float(M[0, 0])
+    if not constant or not np.array_equal(M, mass * np.eye(n)) or np.any(C) or np.any(D - np.diag(np.diag(D))) or mass <= 0:
+        raise HarnessError(
+            f"robots.model: expected M = m I, C = 0, D diagonal and g constant at the true parameters "
+            f"(a point mass on slide joints), got the model {model.name!r}"
+        )
+    gravity = np.zeros(3)
+    gravity[:n] = -g[:, 0] / mass
+    return Plant(mass, tuple(float(b) for b in np.diag(D)), (float(gravity[0]), float(gravity[1]), float(gravity[2])))
+
+
+def mjcf(sc: Scenario, count: int, timestep: float, radius: float | None = None) -> str:
+    """The MuJoCo model (MJCF) of ``count`` robots of ``sc``.
+
+    Each robot is a sphere of radius ``radius`` (default r/4: two touch only closer than r/2,
+    in a real collision) on n slide joints along the world axes, with the true mass and each
+    axis's damping, a ``motor`` actuator per joint (gear 1; ctrlrange ±max_force when the
+    scenario gives one) and contacts on.  Gravity is MuJoCo's own, from the model's g.
+    """
+    p, n = plant(sc), sc.dimension
+    radius = sc.gains.r / 4 if radius is None else radius
+    limit = sc.loop.max_force
+    limits = None if limit is None else (tuple(limit) * n if len(limit) == 1 else tuple(limit))
+    bodies, motors = [], []
+    for i in range(count):
+        joints = "".join(
+            f'<joint name="r{i}x{k}" type="slide" axis="{" ".join("1" if a == k else "0" for a in range(3))}" '
+            f'damping="{p.damping[k]!r}"/>'
+            for k in range(n)
+        )
+        bodies.append(f'<body name="r{i}">{joints}<geom type="sphere" size="{radius!r}" mass="{p.mass!r}"/></body>')
+        for k in range(n):
+            rng = "" if limits is None else f' ctrllimited="true" ctrlrange="{-limits[k]!r} {limits[k]!r}"'
+            motors.append(f'<motor joint="r{i}x{k}" gear="1"{rng}/>')
+    gravity = " ".join(repr(c) for c in p.gravity)
+    return (
+        f'<mujoco model="swarm"><option timestep="{timestep!r}" gravity="{gravity}"/>'
+        f"<worldbody>{''.join(bodies)}</worldbody><actuator>{''.join(motors)}</actuator></mujoco>"
+    )
+
+
+@dataclass
+class Controller:
+    """The exported controller built as a shared library with the swarm loop.
+
+    Attributes
+    ----------
+    library
+        The loaded library (``swarm_step``, ``swarmshape_step`` and the export's functions).
+    rate
+        The rate the exported header asks for, Hz.
+    slots
+        K, the neighbour slots of the export.
+    own_step
+        True when the export has its own ``swarmshape_step``; False when ``step_fallback.c``
+        supplies it on ``swarmshape_control``.
+    directory
+        Where the export and the library are.
+    """
+
+    library: ctypes.CDLL
+    rate: float
+    slots: int
+    own_step: bool
+    directory: Path
+
+    def sampler(self, X, V, H, alpha, U, codes, saturated):
+        """A function ``(t, dt, start, index) -> failures`` running ``swarm_step`` on these arrays
+        (updated in place: H, U, codes, saturated); ``failures`` counts the negative codes.  The
+        arrays are C-contiguous and kept by the caller; their pointers are taken once."""
+        lib, N, n = self.library, X.shape[0], X.shape[1]
+        fixed = [a.ctypes.data_as(_DOUBLE) for a in (X, V, H, alpha)]
+        outs = [U.ctypes.data_as(_DOUBLE), codes.ctypes.data_as(_INT), saturated.ctypes.data_as(_INT)]
+        scratch = np.empty((2, N, n))  # a robot has at most N - 1 neighbours
+        rows = [scratch[0].ctypes.data_as(_DOUBLE), scratch[1].ctypes.data_as(_DOUBLE)]
+
+        def sample(t: float, dt: float, start: np.ndarray, index: np.ndarray) -> int:
+            return lib.swarm_step(N, t, dt, *fixed, start.ctypes.data_as(_LONG), index.ctypes.data_as(_LONG), *rows, *outs)
+
+        return sample
+
+
+def _c_array(values) -> str:
+    return "{" + ", ".join("HUGE_VAL" if v == math.inf else "-HUGE_VAL" if v == -math.inf else repr(float(v)) for v in values) + "}"
+
+
+def _fallback_macros(sc: Scenario) -> list[str]:
+    """The limits ``step_fallback.c`` is compiled with: force kind and limits, parameter bounds."""
+    n, params = sc.dimension, [str(s) for s in sc.model.parameters]
+    limit = sc.loop.max_force
+    kind = 0 if limit is None else 1 if len(limit) == 1 else 2
+    force = [0.0] * n if limit is None else (list(limit) * n)[:n] if kind == 1 else list(limit)
+    box = {name: (lo, hi) for name, lo, hi in sc.bounds}
+    lo = [box.get(p, (-math.inf, math.inf))[0] for p in params]
+    hi = [box.get(p, (-math.inf, math.inf))[1] for p in params]
+    return [f"-DMJ_FORCE_KIND={kind}", f"-DMJ_FORCE={_c_array(force)}", f"-DMJ_LO={_c_array(lo)}", f"-DMJ_HI={_c_array(hi)}"]
+
+
+def build_controller(sc: Scenario, directory: Path, compiler: str | None = None) -> Controller:
+    """Export ``sc``'s controller into ``directory`` (``Scenario.codegen``) with K slots from the
+    scenario's loop, compile it with ``swarm_step.c`` as a shared library and load it.
+
+    Raises
+    ------
+    HarnessError
+        No C compiler, or the build failed (its first error line).
+    """
+    directory = Path(directory)
+    slots = sc.loop.slots(sc.gains.r, sc.gains.rN, sc.dimension)
+    sc.codegen(directory, neighbours=slots)
+    header = (directory / "swarmshape_controller.h").read_text(encoding="utf-8")
+    rate = float(_RATE.search(header).group(1))
+    own_step = "int swarmshape_step(" in header
+    cc = compiler or os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    if cc is None:
+        raise HarnessError("compiler: expected gcc or cc on PATH (or CC), got none")
+    sources = [directory / "swarmshape_controller.c", HERE / "swarm_step.c"]
+    macros = [] if own_step else _fallback_macros(sc)
+    if not own_step:
+        sources.append(HERE / "step_fallback.c")
+    lib = directory / "libswarm.so"
+    cmd = [cc, "-std=c99", "-O2", "-shared", "-fPIC", f"-I{directory}", *macros, "-o", str(lib), *map(str, sources), "-lm"]
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        first = (done.stderr.strip().splitlines() or ["(no message)"])[0]
+        raise HarnessError(f"compiler: building {lib.name} failed: {first}")
+    library = ctypes.CDLL(os.fspath(lib))
+    library.swarm_step.restype = ctypes.c_int
+    library.swarm_step.argtypes = [ctypes.c_int, ctypes.c_double, ctypes.c_double, *[_DOUBLE] * 4, _LONG, _LONG, _DOUBLE, _DOUBLE, _DOUBLE, _INT, _INT]  # fmt: skip
+    return Controller(library, rate, slots, own_step, directory)
+
+
+def neighbour_csr(X: np.ndarray, rN: float) -> tuple[np.ndarray, np.ndarray]:
+    """Every robot's neighbours within r_N as a CSR list (start of each row, neighbour indices)."""
+    pairs = cKDTree(X).query_pairs(rN, output_type="ndarray")
+    rows = np.concatenate([pairs[:, 0], pairs[:, 1]])
+    cols = np.concatenate([pairs[:, 1], pairs[:, 0]])
+    order = np.argsort(rows)
+    start = np.zeros(X.shape[0] + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=X.shape[0]), out=start[1:])
+    return start, cols[order].astype(np.int64)
+
+
+@dataclass
+class MujocoRun:
+    """A MuJoCo run: the swarm at the output times and what the controller returned at every sample.
+
+    Attributes
+    ----------
+    times, X, V, H
+        Output times (s) and positions, velocities and estimates there: (S,), (S, N, n), (S, N, n), (S, N, p).
+    rate, physics_step, samples
+        The control rate (Hz), the physics step (s) and the control samples taken.
+    codes
+        How many robot-samples returned each code (``{code: count}``: 0, 1 = more neighbours
+        than slots, the K nearest used; < 0 = no u).
+    saturated
+        Robot-samples with u saturated to max_force; ``saturated_robots``: robots saturated at least once.
+    estimate_low, estimate_high
+        The smallest and largest θ̂_k over the robots after every sample, (samples, p).
+    u_finite, max_force_seen
+        Every robot's u finite at every sample; the largest ‖u‖ applied, N.
+    most_neighbours
+        The most robots within r_N of one robot at a sample.
+    status, reason
+        ``"ok"``, or ``"diverged"`` when the state left the finite numbers (and where).
+    """
+
+    times: np.ndarray
+    X: np.ndarray
+    V: np.ndarray
+    H: np.ndarray
+    rate: float
+    physics_step: float
+    samples: int
+    codes: dict[int, int]
+    saturated: int
+    saturated_robots: int
+    estimate_low: np.ndarray
+    estimate_high: np.ndarray
+    u_finite: bool
+    max_force_seen: float
+    most_neighbours: int
+    own_step: bool
+    wall_s: float
+    status: str = "ok"
+    reason: str = ""
+    parameters: tuple[str, ...] = field(default=())
+
+    def summary(self) -> str:
+        """One line: status, samples at the rate, codes, saturation, neighbours, wall time."""
+        codes = ", ".join(f"{k}: {v}" for k, v in sorted(self.codes.items()))
+        return (
+            f"{self.status}: {self.samples} samples at {self.rate:g} Hz (physics step {self.physics_step:.3g} s) to "
+            f"t = {self.times[-1]:g} s; codes {{{codes}}}; saturated {self.saturated} robot-samples "
+            f"({self.saturated_robots} robots), max |u| {self.max_force_seen:.4g} N; at most {self.most_neighbours} "
+            f"neighbours within r_N; wall {self.wall_s:.1f} s{'; ' + self.reason if self.reason else ''}"
+        )
+
+
+class _Tally:
+    """What the controller returned, sample by sample (:class:`MujocoRun`'s counters)."""
+
+    def __init__(self, samples: int, N: int, p: int) -> None:
+        self.codes: dict[int, int] = {}
+        self.saturated, self.ever = 0, np.zeros(N, dtype=bool)
+        self.low, self.high = np.full((samples, p), np.nan), np.full((samples, p), np.nan)
+        self.finite, self.max_u, self.most = True, 0.0, 0
+
+    def add(self, k: int, H, U, codes, saturated, start) -> None:
+        if codes.min() == codes.max():
+            self.codes[int(codes[0])] = self.codes.get(int(codes[0]), 0) + codes.size
+        else:
+            for c, m in zip(*np.unique(codes, return_counts=True)):
+                self.codes[int(c)] = self.codes.get(int(c), 0) + int(m)
+        self.saturated += int(np.count_nonzero(saturated))
+        self.ever |= saturated != 0
+        self.low[k], self.high[k] = H.min(axis=0), H.max(axis=0)
+        largest = float(np.sqrt(np.max(np.einsum("ij,ij->i", U, U))))
+        self.finite &= math.isfinite(largest)
+        self.max_u = max(self.max_u, largest)
+        self.most = max(self.most, int(np.max(start[1:] - start[:-1])))
+
+
+def run(
+    sc: Scenario,
+    build_dir: Path,
+    *,
+    duration: float | None = None,
+    rate: float | None = None,
+    output_step: float | None = None,
+    max_physics_step: float = MAX_PHYSICS_STEP,
+) -> MujocoRun:
+    """Run ``sc``'s swarm in MuJoCo with its exported controller sampled at ``rate``.
+
+    Parameters
+    ----------
+    sc
+        The scenario (its robots, start, model, gains, [controller] loop and [robots] bounds).
+    build_dir
+        Where the controller is exported and built.
+    duration
+        Simulated time, s (default the scenario's).
+    rate
+        The control rate, Hz: default ``[controller] rate``, else the exported header's.
+    output_step
+        Time between saved states, s (default the scenario's ``simulation.output_step``).
+    max_physics_step
+        The longest physics step, s: each sampling period is split into equal steps no longer.
+
+    Returns
+    -------
+    MujocoRun
+        The saved states and the controller's codes, saturation and θ̂ range at every sample.
+
+    Raises
+    ------
+    HarnessError
+        A model a point mass cannot be (:func:`plant`), ``neighbour_delay`` other than 0, a
+        rate or duration that is not a positive finite number, a failed build.
+    """
+    if sc.loop.neighbour_delay:
+        raise HarnessError(f"controller.neighbour_delay: expected 0 (the harness passes current data), got {sc.loop.neighbour_delay!r}")
+    ctrl = build_controller(sc, build_dir)
+    rate = float(rate or sc.loop.rate or ctrl.rate)
+    duration = float(sc.duration if duration is None else duration)
+    for key, value in (("--rate", rate), ("--duration", duration)):
+        if not (math.isfinite(value) and value > 0):
+            raise HarnessError(f"{key}: expected a positive finite number, got {value!r}")
+    period = 1.0 / rate
+    substeps = math.ceil(period / max_physics_step * (1 - 1e-12))
+    samples = max(1, round(duration * rate))
+    every = max(1, round((output_step or sc.settings.output_step) * rate))
+    X0, V0, H, _ = initial_state(sc.setup())
+    N, n, p = X0.shape[0], X0.shape[1], H.shape[1]
+    model = mujoco.MjModel.from_xml_string(mjcf(sc, N, period / substeps))
+    data = mujoco.MjData(model)
+    data.qpos[:], data.qvel[:] = X0.ravel(), V0.ravel()
+    X, V, H = np.empty((N, n)), np.empty((N, n)), np.ascontiguousarray(H, dtype=float)
+    alpha = np.ascontiguousarray(sc.alpha, dtype=float)
+    U, codes, sat = np.zeros((N, n)), np.zeros(N, dtype=np.intc), np.zeros(N, dtype=np.intc)
+    sample = ctrl.sampler(X, V, H, alpha, U, codes, sat)
+    tally, saved = _Tally(samples, N, p), []
+    status, reason, wall0 = "ok", "", time.perf_counter()
+    for k in range(samples + 1):
+        X[:], V[:] = data.qpos.reshape(N, n), data.qvel.reshape(N, n)
+        if k % every == 0 or k == samples:
+            saved.append((k * period, X.copy(), V.copy(), H.copy()))
+        if k == samples:
+            break
+        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(V))):
+            status, reason = "diverged", f"the state left the finite numbers at t = {k * period:.6g} s"
+            break
+        start, index = neighbour_csr(X, sc.gains.rN)
+        sample(k * period, period, start, index)
+        U[codes < 0] = 0.0  # a robot without u pushes nothing until its next sample
+        tally.add(k, H, U, codes, sat, start)
+        data.ctrl[:] = U.ravel()
+        mujoco.mj_step(model, data, nstep=substeps)
+    times, Xs, Vs, Hs = (np.array(a) for a in zip(*saved))
+    return MujocoRun(
+        times=times, X=Xs, V=Vs, H=Hs, rate=rate, physics_step=period / substeps, samples=k,
+        codes=tally.codes, saturated=tally.saturated, saturated_robots=int(np.count_nonzero(tally.ever)),
+        estimate_low=tally.low[:k], estimate_high=tally.high[:k], u_finite=tally.finite, max_force_seen=tally.max_u,
+        most_neighbours=tally.most, own_step=ctrl.own_step, wall_s=time.perf_counter() - wall0, status=status,
+        reason=reason, parameters=tuple(str(s) for s in sc.model.parameters),
+    )  # fmt: skip
