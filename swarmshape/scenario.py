@@ -532,7 +532,10 @@ def with_overrides(
     if isinstance(duration, int):
         duration = float(duration)
     if initial is not None:
-        initial = initial.tolist() if isinstance(initial, np.ndarray) else str(Path(initial).resolve())
+        if isinstance(initial, np.ndarray):
+            initial = initial.tolist()
+        elif initial not in ("inside", "outside"):  # a start file, read from where the call is made
+            initial = str(FsPath(initial).resolve())
     given = {"robots": robots, "duration": duration, "seed": seed, "initial": initial}
     for name, key in SHORTHANDS.items():
         if (value := given[name]) is not None:  # as the CLI: a shorthand must not silently win over set=

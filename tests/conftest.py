@@ -3,6 +3,7 @@ code goes to a per-session cache directory, never to the working tree or ~/.cach
 
 from __future__ import annotations
 
+import importlib
 import os
 import shutil
 import tempfile
@@ -49,3 +50,17 @@ def require_program(name: str, *, package: str) -> str:
     if os.environ.get("CI", "").strip().lower() in ("true", "1"):
         pytest.fail(f"{name} is not on PATH under CI=true: .ci/run installs it (apt-get install {package})", pytrace=False)
     pytest.skip(f"{name} is not on PATH (Debian package: {package}; .ci/run installs it)")
+
+
+def require_module(name: str, *, package: str):
+    """The module ``name`` imported; without it, skip the test, or fail it under ``CI=true``.
+
+    As :func:`require_program` for a Python package that is an extra, not a dependency:
+    the skip names the PyPI package, and ``.ci/run`` installs it.
+    """
+    try:
+        return importlib.import_module(name)
+    except ImportError:
+        if os.environ.get("CI", "").strip().lower() in ("true", "1"):
+            pytest.fail(f"{name} is not importable under CI=true: .ci/run installs it (pip install {package})", pytrace=False)
+        pytest.skip(f"{name} is not importable (PyPI package: {package}; .ci/run installs it)")

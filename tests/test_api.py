@@ -50,6 +50,14 @@ def test_a_shorthand_and_a_set_of_the_same_key_must_agree_in_python_too():
     assert sc.with_overrides(robots=3, set={"robots.count": 3}).count == 3
 
 
+def test_the_initial_shorthand_takes_a_start_file_or_a_placement_in_python_too(tmp_path):
+    start = tmp_path / "start.csv"
+    start.write_text("x1,x2\n0.0,0.0\n0.5,0.0\n", encoding="utf-8")
+    sc = load_scenario("paper-circle")
+    np.testing.assert_array_equal(sc.with_overrides(robots=2, initial=str(start)).initial, [[0.0, 0.0], [0.5, 0.0]])
+    assert sc.with_overrides(initial="outside").initial == "outside"
+
+
 def test_overrides_are_the_clis_and_give_the_same_scenario_as_set():
     base = load_scenario("paper-circle")
     a = base.with_overrides(robots=7, duration=2.5, seed=3, set={"controller.alpha": 50})

@@ -18,23 +18,25 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import mujoco
 import numpy as np
 import sympy as sp
 from scipy.spatial import cKDTree
-from swarmshape.scenario import Scenario
 from swarmshape.sim.setup import initial_state
+from swarmshape.symbolic.errors import SwarmshapeError
+
+import mujoco
+from swarmshape.scenario import Scenario
 
 HERE = Path(__file__).resolve().parent
 #: The largest physics step, s: the sampling period is split into equal steps no longer than this.
 MAX_PHYSICS_STEP = 1e-4
-_RATE = re.compile(r"at least (\d+) Hz")
+_RATE = re.compile(r"#define SS_NEEDED_RATE_HZ (\S+)")
 _DOUBLE = ctypes.POINTER(ctypes.c_double)
 _INT = ctypes.POINTER(ctypes.c_int)
 _LONG = ctypes.POINTER(ctypes.c_longlong)
 
 
-class HarnessError(ValueError):
+class HarnessError(SwarmshapeError, ValueError):
     """A scenario or option the harness cannot run; the message names the field."""
 
 
@@ -115,27 +117,24 @@ def mjcf(sc: Scenario, count: int, timestep: float, radius: float | None = None)
 
 @dataclass
 class Controller:
-    """The exported controller built as a shared library with the swarm loop.
+    """The exported controller's shared library and the swarm loop built on it.
 
     Attributes
     ----------
     library
-        The loaded library (``swarm_step``, ``swarmshape_step`` and the export's functions).
+        ``libswarm_loop.so`` loaded (``swarm_step``), linked to the export's
+        ``libswarmshape_controller.so`` (``swarmshape_step``).
     rate
         The rate the exported header asks for, Hz.
     slots
         K, the neighbour slots of the export.
-    own_step
-        True when the export has its own ``swarmshape_step``; False when ``step_fallback.c``
-        supplies it on ``swarmshape_control``.
     directory
-        Where the export and the library are.
+        Where the export and the libraries are.
     """
 
     library: ctypes.CDLL
     rate: float
     slots: int
-    own_step: bool
     directory: Path
 
     def sampler(self, X, V, H, alpha, U, codes, saturated):
@@ -154,54 +153,43 @@ class Controller:
         return sample
 
 
-def _c_array(values) -> str:
-    return "{" + ", ".join("HUGE_VAL" if v == math.inf else "-HUGE_VAL" if v == -math.inf else repr(float(v)) for v in values) + "}"
-
-
-def _fallback_macros(sc: Scenario) -> list[str]:
-    """The limits ``step_fallback.c`` is compiled with: force kind and limits, parameter bounds."""
-    n, params = sc.dimension, [str(s) for s in sc.model.parameters]
-    limit = sc.loop.max_force
-    kind = 0 if limit is None else 1 if len(limit) == 1 else 2
-    force = [0.0] * n if limit is None else (list(limit) * n)[:n] if kind == 1 else list(limit)
-    box = {name: (lo, hi) for name, lo, hi in sc.bounds}
-    lo = [box.get(p, (-math.inf, math.inf))[0] for p in params]
-    hi = [box.get(p, (-math.inf, math.inf))[1] for p in params]
-    return [f"-DMJ_FORCE_KIND={kind}", f"-DMJ_FORCE={_c_array(force)}", f"-DMJ_LO={_c_array(lo)}", f"-DMJ_HI={_c_array(hi)}"]
+def _built(cmd: list[str], what: str) -> None:
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        lines = (done.stderr or done.stdout).strip().splitlines() or ["(no message)"]
+        raise HarnessError(f"build: {what} failed: {lines[0]}")
 
 
 def build_controller(sc: Scenario, directory: Path, compiler: str | None = None) -> Controller:
-    """Export ``sc``'s controller into ``directory`` (``Scenario.codegen``) with K slots from the
-    scenario's loop, compile it with ``swarm_step.c`` as a shared library and load it.
+    """Export ``sc``'s controller into ``directory`` (``Scenario.codegen``, K and the limits from the
+    scenario's loop), build the export's shared library with its Makefile (``make
+    libswarmshape_controller.so``), link ``swarm_step.c`` to it and load the result.
 
     Raises
     ------
     HarnessError
-        No C compiler, or the build failed (its first error line).
+        No ``make`` or no C compiler, or a build failed (its first error line).
     """
-    directory = Path(directory)
-    slots = sc.loop.slots(sc.gains.r, sc.gains.rN, sc.dimension)
-    sc.codegen(directory, neighbours=slots)
+    directory = Path(directory).resolve()
+    sc.codegen(directory)
     header = (directory / "swarmshape_controller.h").read_text(encoding="utf-8")
     rate = float(_RATE.search(header).group(1))
-    own_step = "int swarmshape_step(" in header
+    slots = int(re.search(r"#define SS_MAX_NEIGHBOURS (\d+)", header).group(1))
     cc = compiler or os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
-    if cc is None:
-        raise HarnessError("compiler: expected gcc or cc on PATH (or CC), got none")
-    sources = [directory / "swarmshape_controller.c", HERE / "swarm_step.c"]
-    macros = [] if own_step else _fallback_macros(sc)
-    if not own_step:
-        sources.append(HERE / "step_fallback.c")
-    lib = directory / "libswarm.so"
-    cmd = [cc, "-std=c99", "-O2", "-shared", "-fPIC", f"-I{directory}", *macros, "-o", str(lib), *map(str, sources), "-lm"]
-    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if done.returncode != 0:
-        first = (done.stderr.strip().splitlines() or ["(no message)"])[0]
-        raise HarnessError(f"compiler: building {lib.name} failed: {first}")
-    library = ctypes.CDLL(os.fspath(lib))
+    make = shutil.which("make")
+    if cc is None or make is None:
+        raise HarnessError(f"build: expected make and a C compiler (gcc, cc or CC) on PATH, got make {make}, compiler {cc}")
+    _built([make, "-s", "-C", str(directory), f"CC={cc}", "libswarmshape_controller.so"], "make libswarmshape_controller.so")
+    loop = directory / "libswarm_loop.so"
+    _built(
+        [cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-shared", "-fPIC", f"-I{directory}", "-o", str(loop),
+         str(HERE / "swarm_step.c"), f"-L{directory}", "-lswarmshape_controller", f"-Wl,-rpath,{directory}", "-lm"],
+        "compiling swarm_step.c",
+    )  # fmt: skip
+    library = ctypes.CDLL(os.fspath(loop))
     library.swarm_step.restype = ctypes.c_int
     library.swarm_step.argtypes = [ctypes.c_int, ctypes.c_double, ctypes.c_double, *[_DOUBLE] * 4, _LONG, _LONG, _DOUBLE, _DOUBLE, _DOUBLE, _INT, _INT]  # fmt: skip
-    return Controller(library, rate, slots, own_step, directory)
+    return Controller(library, rate, slots, directory)
 
 
 def neighbour_csr(X: np.ndarray, rN: float) -> tuple[np.ndarray, np.ndarray]:
@@ -255,7 +243,6 @@ class MujocoRun:
     u_finite: bool
     max_force_seen: float
     most_neighbours: int
-    own_step: bool
     wall_s: float
     status: str = "ok"
     reason: str = ""
@@ -334,13 +321,15 @@ def run(
         rate or duration that is not a positive finite number, a failed build.
     """
     if sc.loop.neighbour_delay:
-        raise HarnessError(f"controller.neighbour_delay: expected 0 (the harness passes current data), got {sc.loop.neighbour_delay!r}")
-    ctrl = build_controller(sc, build_dir)
-    rate = float(rate or sc.loop.rate or ctrl.rate)
+        raise HarnessError(
+            f"controller.neighbour_delay: expected 0 (the harness passes current data), got {sc.loop.neighbour_delay!r}"
+        )
     duration = float(sc.duration if duration is None else duration)
-    for key, value in (("--rate", rate), ("--duration", duration)):
-        if not (math.isfinite(value) and value > 0):
+    for key, value in (("--rate", rate), ("--duration", duration), ("--output-step", output_step)):
+        if value is not None and not (math.isfinite(value) and value > 0):
             raise HarnessError(f"{key}: expected a positive finite number, got {value!r}")
+    ctrl = build_controller(sc, build_dir)
+    rate = float(rate if rate is not None else sc.loop.rate or ctrl.rate)
     period = 1.0 / rate
     substeps = math.ceil(period / max_physics_step * (1 - 1e-12))
     samples = max(1, round(duration * rate))
@@ -376,6 +365,6 @@ def run(
         times=times, X=Xs, V=Vs, H=Hs, rate=rate, physics_step=period / substeps, samples=k,
         codes=tally.codes, saturated=tally.saturated, saturated_robots=int(np.count_nonzero(tally.ever)),
         estimate_low=tally.low[:k], estimate_high=tally.high[:k], u_finite=tally.finite, max_force_seen=tally.max_u,
-        most_neighbours=tally.most, own_step=ctrl.own_step, wall_s=time.perf_counter() - wall0, status=status,
+        most_neighbours=tally.most, wall_s=time.perf_counter() - wall0, status=status,
         reason=reason, parameters=tuple(str(s) for s in sc.model.parameters),
     )  # fmt: skip
