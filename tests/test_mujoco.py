@@ -81,6 +81,23 @@ def test_the_neighbour_list_holds_every_robot_within_rN(example, rng):
         np.testing.assert_array_equal(np.sort(index[start[i] : start[i + 1]]), expected)
 
 
+def test_two_exports_in_one_process_keep_their_own_controllers(example, tmp_path):
+    """K = 18 (paper-ring's packing) and K = 12 (paper-circle with controller.neighbours = 12): 14
+    neighbours within r_N are 'more than K' for the second only, each library loaded by its path."""
+    harness, _ = example
+    ring = harness.build_controller(load_scenario("paper-ring"), tmp_path / "ring")
+    circle = harness.build_controller(load_scenario("paper-circle", ["controller.neighbours=12"]), tmp_path / "circle")
+    assert (ring.slots, circle.slots) == (18, 12)
+    X = np.vstack([[0.0, 0.0], 0.45 * np.column_stack([np.cos(np.arange(14) / 2.3), np.sin(np.arange(14) / 2.3)])])
+    start, index = harness.neighbour_csr(X, 0.6)
+    assert start[1] == 14
+    for ctrl, code in ((ring, 0), (circle, 1)):
+        V, H, U = np.zeros_like(X), np.tile([0.5, 0.0], (15, 1)), np.zeros_like(X)
+        codes, sat = np.zeros(15, dtype=np.intc), np.zeros(15, dtype=np.intc)
+        assert ctrl.sampler(X, V, H, np.full(15, 70.0), U, codes, sat)(0.0, 1e-3, start, index) == 0
+        assert codes[0] == code and np.all(np.isfinite(U))
+
+
 @pytest.mark.slow
 def test_paper_ring_in_mujoco_matches_the_sampled_simulation_to_a_millimetre(example, tmp_path):
     """2 s at the header's rate (about 4 kHz: 3 physics steps per sample) on 50 robots: every

@@ -1,7 +1,7 @@
 """The exported C controller driving a swarm in MuJoCo (module docstring of the package).
 
-:func:`build_controller` exports a scenario's controller, compiles it with the swarm loop
-``swarm_step.c`` into one shared library and loads it; :func:`mjcf` writes the MuJoCo model
+:func:`build_controller` exports a scenario's controller, builds it as the export's shared
+library and the swarm loop ``swarm_step.c`` beside it, and loads both; :func:`mjcf` writes the MuJoCo model
 of the swarm; :func:`run` samples the controller every 1/rate and steps the physics between
 samples with u held.
 """
@@ -122,8 +122,9 @@ class Controller:
     Attributes
     ----------
     library
-        ``libswarm_loop.so`` loaded (``swarm_step``), linked to the export's
-        ``libswarmshape_controller.so`` (``swarmshape_step``).
+        ``libswarm_loop.so`` loaded (``swarm_step``).
+    export
+        The export's ``libswarmshape_controller.so`` loaded by its path (``swarmshape_step``).
     rate
         The rate the exported header asks for, Hz.
     slots
@@ -133,6 +134,7 @@ class Controller:
     """
 
     library: ctypes.CDLL
+    export: ctypes.CDLL
     rate: float
     slots: int
     directory: Path
@@ -142,13 +144,14 @@ class Controller:
         (updated in place: H, U, codes, saturated); ``failures`` counts the negative codes.  The
         arrays are C-contiguous and kept by the caller; their pointers are taken once."""
         lib, N, n = self.library, X.shape[0], X.shape[1]
+        step = ctypes.cast(self.export.swarmshape_step, ctypes.c_void_p)
         fixed = [a.ctypes.data_as(_DOUBLE) for a in (X, V, H, alpha)]
         outs = [U.ctypes.data_as(_DOUBLE), codes.ctypes.data_as(_INT), saturated.ctypes.data_as(_INT)]
         scratch = np.empty((2, N, n))  # a robot has at most N - 1 neighbours
         rows = [scratch[0].ctypes.data_as(_DOUBLE), scratch[1].ctypes.data_as(_DOUBLE)]
 
         def sample(t: float, dt: float, start: np.ndarray, index: np.ndarray) -> int:
-            return lib.swarm_step(N, t, dt, *fixed, start.ctypes.data_as(_LONG), index.ctypes.data_as(_LONG), *rows, *outs)
+            return lib.swarm_step(step, N, t, dt, *fixed, start.ctypes.data_as(_LONG), index.ctypes.data_as(_LONG), *rows, *outs)
 
         return sample
 
@@ -163,7 +166,8 @@ def _built(cmd: list[str], what: str) -> None:
 def build_controller(sc: Scenario, directory: Path, compiler: str | None = None) -> Controller:
     """Export ``sc``'s controller into ``directory`` (``Scenario.codegen``, K and the limits from the
     scenario's loop), build the export's shared library with its Makefile (``make
-    libswarmshape_controller.so``), link ``swarm_step.c`` to it and load the result.
+    libswarmshape_controller.so``) and ``swarm_step.c``, and load both (each by its path: two
+    exports in one process stay apart).
 
     Raises
     ------
@@ -183,13 +187,14 @@ def build_controller(sc: Scenario, directory: Path, compiler: str | None = None)
     loop = directory / "libswarm_loop.so"
     _built(
         [cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-shared", "-fPIC", f"-I{directory}", "-o", str(loop),
-         str(HERE / "swarm_step.c"), f"-L{directory}", "-lswarmshape_controller", f"-Wl,-rpath,{directory}", "-lm"],
+         str(HERE / "swarm_step.c")],
         "compiling swarm_step.c",
     )  # fmt: skip
+    export = ctypes.CDLL(os.fspath(directory / "libswarmshape_controller.so"))
     library = ctypes.CDLL(os.fspath(loop))
     library.swarm_step.restype = ctypes.c_int
-    library.swarm_step.argtypes = [ctypes.c_int, ctypes.c_double, ctypes.c_double, *[_DOUBLE] * 4, _LONG, _LONG, _DOUBLE, _DOUBLE, _DOUBLE, _INT, _INT]  # fmt: skip
-    return Controller(library, rate, slots, directory)
+    library.swarm_step.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_double, ctypes.c_double, *[_DOUBLE] * 4, _LONG, _LONG, _DOUBLE, _DOUBLE, _DOUBLE, _INT, _INT]  # fmt: skip
+    return Controller(library, export, rate, slots, directory)
 
 
 def neighbour_csr(X: np.ndarray, rN: float) -> tuple[np.ndarray, np.ndarray]:

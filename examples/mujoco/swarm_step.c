@@ -1,13 +1,19 @@
 /* One control sample of the whole swarm: swarmshape_step for every robot, from a CSR neighbour list.
  *
- * Compiled with the exported controller (swarmshape_controller.c) into one shared library that the
- * MuJoCo harness (examples/mujoco/harness.py) loads with ctypes.  Robot i's neighbours are
+ * Compiled against the exported header (swarmshape_controller.h) into a shared library that the
+ * MuJoCo harness (examples/mujoco/harness.py) loads with ctypes.  The step is passed as a pointer:
+ * the harness loads the export's libswarmshape_controller.so by its path, so exports of two scenarios
+ * in one process never share a library by name.  Robot i's neighbours are
  * index[start[i]] .. index[start[i + 1] - 1] (every robot within r_N, any order): swarmshape_step
  * itself keeps the K nearest when there are more.  Nothing is allocated: the caller passes
  * scratch rows for the largest neighbour count. */
 #include "swarmshape_controller.h"
 
-int swarm_step(int robots, double t, double dt, const double *X, const double *V, double *H, const double *alpha,
+typedef int (*step_fn)(double t, double dt, const double x[SS_DIM], const double v[SS_DIM], double theta_hat[SS_NPARAM],
+                       double alpha, int count, const double neighbour_x[][SS_DIM], const double neighbour_v[][SS_DIM],
+                       double u[SS_DIM], int *saturated);
+
+int swarm_step(step_fn step, int robots, double t, double dt, const double *X, const double *V, double *H, const double *alpha,
                const long long *start, const long long *index, double (*scratch_x)[SS_DIM], double (*scratch_v)[SS_DIM],
                double *U, int *codes, int *saturated) {
   int i, d, failed = 0;
@@ -21,7 +27,7 @@ int swarm_step(int robots, double t, double dt, const double *X, const double *V
         scratch_v[k][d] = V[j * SS_DIM + d];
       }
     }
-    codes[i] = swarmshape_step(t, dt, &X[i * SS_DIM], &V[i * SS_DIM], &H[i * SS_NPARAM], alpha[i], (int)count,
+    codes[i] = step(t, dt, &X[i * SS_DIM], &V[i * SS_DIM], &H[i * SS_NPARAM], alpha[i], (int)count,
                                (const double (*)[SS_DIM])scratch_x, (const double (*)[SS_DIM])scratch_v, &U[i * SS_DIM],
                                &saturated[i]);
     if (codes[i] < 0) ++failed;
