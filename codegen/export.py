@@ -1,13 +1,18 @@
 """Export a self-contained C99 controller for one robot (``swarmshape codegen``).
 
-The files: ``PREFIX_controller.h`` (the calling convention, units, control rate, θ̂
-integration, clock and neighbour data), ``PREFIX_controller.c`` (CasADi-generated terms,
-file-local, and the controller), ``main.c`` (one controller step on numbers it prints), a
-``Makefile`` and a ``CMakeLists.txt`` (static library ``PREFIX_controller`` and the
-program ``PREFIX_example``).  ``--prefix`` names the files, the functions
-``PREFIX_control``, ``PREFIX_region``, ``PREFIX_pair`` and the macros ``PREFIX_DIM``... (upper
-case); the default ``swarmshape`` gives functions ``swarmshape_*`` and macros
-``SS_*``.  Everything is generated in memory first, then the files
+The files: ``PREFIX_controller.h`` (the calling convention, the design it was generated for,
+the limits, the control rate, θ̂, clock and neighbour data), ``PREFIX_controller.c``
+(CasADi-generated terms, file-local, and the wrappers), ``main.c`` (one controller
+evaluation and one sample on numbers it prints), a ``Makefile`` and a ``CMakeLists.txt``
+(static library ``PREFIX_controller``, shared library ``PREFIX_controller_shared`` built as
+``libPREFIX_controller.so`` (``make`` builds it too) and the program ``PREFIX_example``).
+The functions: ``PREFIX_step`` (one sample of the robot's loop: the K nearest neighbours,
+control (20)–(21), saturation to ``max_force``, the θ̂ update clamped to the parameter
+bounds), ``PREFIX_sliding`` and ``PREFIX_lyapunov_share`` (monitoring,
+:func:`~.functions.monitor_functions`), ``PREFIX_control``, ``PREFIX_region`` and
+``PREFIX_pair``.  ``--prefix`` names the files, the functions and the macros
+``PREFIX_DIM``... (upper case); the default ``swarmshape`` gives functions ``swarmshape_*``
+and macros ``SS_*``.  Everything is generated in memory first, then the files
 are written as one set (:func:`~swarmshape.symbolic.files.write_set`): an existing DIR holds
 the previous export or the new one, never a mix; its other files (a build's objects, a
 user's own) are kept.
@@ -108,7 +113,7 @@ def _gravity(model) -> str:
     """What the controller's g(x; θ̂) cancels: the axes along which the model's g pulls."""
     g = sp.Matrix(model.g)
     if all(sp.simplify(e) == 0 for e in g):
-        return "g = 0, so the controller cancels no gravity (a robot under gravity needs a model with g)."
+        return "g = 0: it cancels no gravity (a robot under gravity needs a model with g, or gravity cancelled below it)."
     true = dict(zip(model.parameters, model.true_values))
     pulls = []
     for k, e in enumerate(g):
@@ -119,29 +124,37 @@ def _gravity(model) -> str:
             pulls.append(f"{'-' if value > 0 else '+'}x{k + 1}" if value else f"x{k + 1} (0 at the true parameters)")
         else:
             pulls.append(f"x{k + 1} (depending on x)")
+    along = ", ".join(pulls)
     return (
-        "the controller cancels the model's g, a force pulling along "
-        + ", ".join(pulls)
-        + " at the model's true parameters, with its estimate theta_hat (exactly once theta_hat = theta)."
+        f"it cancels gravity along {along}: the model's g pulls along {along} at its true parameters, and u holds"
+        " g(x; theta_hat), exact once theta_hat = theta."
     )
 
 
-def _rate_text(rate, run_rate: float | None, run_duration: float | None, scenario_rate: float | None) -> dict[str, str]:
-    """The header's control-rate values: the rate asked for (10 λ, from the run's λ when given)."""
-    lam = rate.fastest if run_rate is None else float(run_rate)
-    hz = STEPS_PER_TIME_CONSTANT * lam
+def _rate_text(
+    rate, run_rate: float | None, run_duration: float | None, run_detail: str, scenario_rate: float | None
+) -> dict[str, str]:
+    """The header's control-rate values: 10 λ of the boundary estimate, or λ over the design's run when given."""
     if run_rate is None:
+        lam = rate.fastest
+        hz = STEPS_PER_TIME_CONSTANT * lam
         basis = " (10 times the boundary estimate below)"
         run = (
-            "\n *   lambda over a run of the design is not measured in this export: the rate stands on the boundary"
-            " estimate alone."
+            "\n *   lambda over a run of the design is not measured in this export (swarmshape codegen --rate-run T):"
+            " the rate stands on the boundary estimate alone."
         )
     else:
-        basis = " (10 times lambda over the design's run)"
+        lam = hz = float(run_rate)
+        basis = (
+            f" (lambda dt < 1 with lambda over the design's run; lambda dt < 2, {lam / 2:.0f} Hz, is the stability"
+            f" limit; {STEPS_PER_TIME_CONSTANT * lam:.0f} Hz, 10 lambda, keeps the sampled loop close to the continuous one)"
+        )
         during = f"a continuous run of {run_duration:g} s" if run_duration is not None else "a continuous run"
+        detail = f", {c_comment(run_detail)}" if run_detail else ""
         run = (
-            f"\n *   lambda over the design's run ({during}, the states it reached): {run_rate:.3g} 1/s;"
-            f" the boundary estimate: {rate.fastest:.3g} 1/s."
+            f"\n *   lambda over the design's run ({during}: the largest |eigenvalue| of M^-1 (K_s + M_hat A) over its"
+            f"\n *   saved states, A the region and pair Jacobians above, codegen.rate.run_rate): {lam:.3g} 1/s{detail};"
+            f"\n *   the boundary estimate: {rate.fastest:.3g} 1/s."
         )
     if scenario_rate is None:
         given = "The scenario's rate: none given ([controller] rate)."
@@ -158,7 +171,7 @@ def _rate_text(rate, run_rate: float | None, run_duration: float | None, scenari
 def _header(
     design: Design, neighbours: int, name: str, names: dict[str, str], *, estimate: Sequence[float] | None,
     max_force: float | tuple[float, ...] | None, rate: float | None, run_rate: float | None, run_duration: float | None,
-    slots: str, u_sane: float, theta_sane: float,
+    run_detail: str, slots: str, u_sane: float, theta_sane: float,
 ) -> str:  # fmt: skip
     """The header: calling convention, the design, limits, control rate (:mod:`.rate`), θ̂, clock, neighbours.
 
@@ -170,7 +183,9 @@ def _header(
     boundary = control_rate(design, neighbours)
     params = [str(s) for s in c.model.parameters]
     alpha = design.gains.alpha
-    alphas = f"alpha_i = {alpha[0]:g} for every robot" if len(set(alpha)) == 1 else "alpha_1.. = " + ", ".join(f"{a:g}" for a in alpha)
+    alphas = (
+        f"alpha_i = {alpha[0]:g} for every robot" if len(set(alpha)) == 1 else "alpha_1.. = " + ", ".join(f"{a:g}" for a in alpha)
+    )
     theta0 = tuple(float(v) for v in estimate) if estimate is not None else (0.0,) * design.p
     if len(theta0) != design.p:
         raise CodegenError(f"robots.estimate: expected {design.p} numbers ({', '.join(params)}), got {list(theta0)!r}")
@@ -191,7 +206,9 @@ def _header(
         for l, (o, P) in enumerate(zip(c.region.objectives, c.regional.objective_potentials))
     )
     pair = c.pair
-    pair_text = f"{pair.potential_name}, Q(d) = {sp.sstr(pair.distance_potential, full_prec=False)} for d = |x_i - x_j| < r (0 beyond)"
+    pair_text = (
+        f"{pair.potential_name}, Q(d) = {sp.sstr(pair.distance_potential, full_prec=False)} for d = |x_i - x_j| < r (0 beyond)"
+    )
     projected = ", projected onto the parameter bounds" if c.bounds else ""
     return _template(
         "export_controller.h", name=c_comment(name), n=design.n, p=design.p, m=design.m, K=neighbours,
@@ -199,7 +216,7 @@ def _header(
         params=c_comment(", ".join(params)), gains=gains, bounds=_bounds_note(c.bounds),
         region_rate="not estimated (no interior point at t = 0)" if np.isnan(boundary.region) else f"{boundary.region:.3g}",
         pair_rate=f"{boundary.pair:.3g}", contacts=boundary.contacts, fastest=f"{boundary.fastest:.3g}",
-        **_rate_text(boundary, run_rate, run_duration, rate),
+        **_rate_text(boundary, run_rate, run_duration, run_detail, rate),
         alpha=c_comment(alphas), alpha_value=repr(alpha[0]), estimate=c_comment(estimate_text), theta_hat_0=_c_list(theta0),
         path=c_comment("x_o(t) = (" + ", ".join(sp.sstr(e, full_prec=False) for e in c.path.coordinates) + ")"),
         motion=motion_text, region=c_comment(f"{c.region.name}: {region}"), region_potentials=c_comment(region_potentials),
@@ -216,7 +233,7 @@ def _header(
 def export_sources(
     design: Design, neighbours: int, name: str, seed: int = 0, *, prefix: str = DEFAULT_PREFIX,
     estimate: Sequence[float] | None = None, max_force: float | tuple[float, ...] | None = None,
-    rate: float | None = None, run_rate: float | None = None, run_duration: float | None = None,
+    rate: float | None = None, run_rate: float | None = None, run_duration: float | None = None, run_detail: str = "",
     slots: str = "--neighbours", u_sane: float = U_SANE, theta_sane: float = THETA_SANE,
 ) -> dict[str, str]:  # fmt: skip
     """The exported files' contents, by file name (nothing is written).
@@ -240,11 +257,11 @@ def export_sources(
     rate
         The scenario's control rate, Hz, or None.
     run_rate
-        λ over a simulated run of the design, 1/s: when given, the header asks for 10 λ from
-        it and states the boundary estimate next to it; otherwise it asks for 10 times the
-        boundary estimate (:func:`~.rate.control_rate`).
-    run_duration
-        That run's duration, s (stated in the header).
+        λ over a simulated run of the design, 1/s (:func:`~.rate.run_rate`): when given, the
+        header asks for λ Hz (λ dt < 1) and states the boundary estimate next to it; otherwise
+        it asks for 10 times the boundary estimate (:func:`~.rate.control_rate`).
+    run_duration, run_detail
+        That run's duration, s, and where λ was reached, in words (stated in the header).
     slots
         Where K comes from, in words (stated in the header).
     u_sane, theta_sane
@@ -285,7 +302,7 @@ def export_sources(
     )  # fmt: skip
     header = _header(
         design, neighbours, name, names, estimate=estimate, max_force=max_force, rate=rate, run_rate=run_rate,
-        run_duration=run_duration, slots=slots, u_sane=u_sane, theta_sane=theta_sane,
+        run_duration=run_duration, run_detail=run_detail, slots=slots, u_sane=u_sane, theta_sane=theta_sane,
     )  # fmt: skip
     return {
         f"{prefix}_controller.h": header,

@@ -156,14 +156,13 @@ def test_step_clamps_the_bounded_parameters_to_their_box(tmp_path, rng):
 
 
 def test_more_neighbours_than_slots_uses_the_k_nearest_ties_by_index(tmp_path, circle):
-    """K = 3 and six neighbours of robot x at distances 0.1, 0.25, 0.2, 0.2, 0.5, 0.15 (all but the
-    0.5 within r = 0.3, in different directions): the nearest are #0 (0.1), #5 (0.15) and #2 (0.2,
-    before #3 at the same distance).  The code is 1 and u, θ̂ are those of #0, #2, #5 passed."""
+    """K = 3 and six neighbours of robot x at distances 0.125, 0.28125, 0.1875, 0.1875, 0.5, 0.15625
+    (exact in binary, along ±x1 and ±x2; all but the 0.5 within r = 0.3): the nearest are #0, #5
+    and #2 (before #3 at the same distance).  The code is 1 and u, θ̂ are those of #0, #2, #5 passed."""
     so = _build(tmp_path, circle, 3)
     x, v = np.array([1.0, 0.5]), np.array([0.2, -0.1])
-    dist = [0.1, 0.25, 0.2, 0.2, 0.5, 0.15]
-    angle = np.linspace(0, 2 * np.pi, 6, endpoint=False) + 0.3
-    nx = x + np.array(dist)[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+    offsets = [(0.125, 0), (0, 0.28125), (-0.1875, 0), (0, -0.1875), (0, 0.5), (0, 0.15625)]
+    nx = x + np.array(offsets, dtype=float)
     nv = np.array([[0.1 * k, -0.05 * k] for k in range(6)])
     th = np.array([0.8, 0.3])
     code, u, th_all, _ = _step(so, 0.7, 1e-3, x, v, th, 70.0, nx, nv)
@@ -275,7 +274,9 @@ def test_a_comment_ender_in_names_and_expressions_stays_inside_the_header_commen
     head = export_sources(design, 4, "evil")["swarmshape_controller.h"]
     assert "a * / int injected = 1; / * b" in head and "o * / x" in head
     (tmp_path / "h.c").write_text(head + "\nint main(void) { return SS_DIM - 2; }\n")
-    proc = subprocess.run(["gcc", *CFLAGS.split(), "-o", str(tmp_path / "h"), str(tmp_path / "h.c")], capture_output=True, text=True)
+    proc = subprocess.run(
+        ["gcc", *CFLAGS.split(), "-o", str(tmp_path / "h"), str(tmp_path / "h.c")], capture_output=True, text=True
+    )
     assert proc.returncode == 0, proc.stderr
     assert "injected" not in subprocess.run(["gcc", "-E", "-P", str(tmp_path / "h.c")], capture_output=True, text=True).stdout
 
@@ -291,7 +292,7 @@ def test_the_header_states_the_design_the_loop_and_the_limits(tmp_path):
     for text in (
         "#define SS_MAX_NEIGHBOURS 18", "#define SS_FORCE_LIMIT 1", "#define SS_MAX_FORCE {50.0}",
         "#define SS_RATE_HZ 250.0", "lambda dt = 3.82", "UNSTABLE", "alpha_i = 70 for every robot",
-        "#define SS_ALPHA 70.0", "the design's packing", "|u| <= 50 N", "Path x_o(t): x_o(t) = (t, 2*sin(t))",
+        "#define SS_ALPHA 70.0", "the design's packing", "|u| <= 50 N", "Path: x_o(t) = (t, 2*sin(t))",
         "#define SS_THETA_BOUNDED {0, 0}", "#define SS_U_SANE 1000000000000.0",
     ):  # fmt: skip
         assert text in head, text
@@ -304,15 +305,43 @@ def test_the_header_states_the_design_the_loop_and_the_limits(tmp_path):
     assert main(["codegen", str(HERE.parent / "examples" / "ball3d.toml"), "--out", str(out)]) == 0
     head = (out / "swarmshape_controller.h").read_text()
     assert "#define SS_MAX_NEIGHBOURS 54" in head
-    assert "pulling along -x3" in head and "#define SS_THETA_HAT_0 {0.5, 0.0, 0.0, 0.0}" in head
+    assert (
+        "it cancels gravity along -x3: the model's g pulls along -x3" in head
+        and "#define SS_THETA_HAT_0 {0.5, 0.0, 0.0, 0.0}" in head
+    )
     assert "m = 0.5, b1 = 0, b2 = 0, b3 = 0" in head
 
 
 def test_the_run_rate_sets_the_rate_asked_for_with_the_boundary_estimate_beside_it(circle):
     head = export_sources(circle, 12, "c", run_rate=123.4, run_duration=2.0)["swarmshape_controller.h"]
-    assert "at least 1234 Hz" in head and "#define SS_NEEDED_RATE_HZ 1234" in head
-    assert "lambda over the design's run (a continuous run of 2 s, the states it reached): 123 1/s" in head
-    assert "the boundary estimate: 954 1/s" in head
+    assert "at least 123 Hz" in head and "#define SS_NEEDED_RATE_HZ 123" in head and "lambda dt < 2, 62 Hz" in head
+    assert "lambda over the design's run (a continuous run of 2 s: the largest |eigenvalue|" in head
+    assert "run_rate): 123 1/s;" in head and "the boundary estimate: 954 1/s" in head
+
+
+def test_codegen_rate_run_measures_lambda_over_a_continuous_run(tmp_path, capsys):
+    """``--rate-run 0.2`` on 10 robots: the header's rate is codegen.rate.run_rate's λ over the same
+    continuous run of 0.2 s (the simulator is deterministic), with its duration; 0 s is refused."""
+    from swarmshape.codegen.rate import run_rate
+
+    from swarmshape import sim
+
+    out = tmp_path / "c"
+    sets = ["--set", "robots.count=10"]
+    assert main(["codegen", "paper-circle", "--out", str(out), "--rate-run", "0.2", *sets]) == 0
+    head = (out / "swarmshape_controller.h").read_text()
+    sc = load_scenario("paper-circle").with_overrides(duration=0.2, set=["robots.count=10", "simulation.control=continuous"])
+    result = sim.simulate(sc.setup())
+    design = cg.build(sc.controller, sc.gains)
+    lam = run_rate(
+        design, result.times, result.X, result.V, result.H, sc.setup().alphas, np.array(sc.model.true_values), slots=18
+    )
+    assert f"#define SS_NEEDED_RATE_HZ {lam.rate:.0f}" in head and "a continuous run of 0.2 s" in head
+    assert f"run_rate): {lam.rate:.3g} 1/s, reached at t = {lam.time:g} s" in head
+    capsys.readouterr()
+    assert main(["codegen", "paper-circle", "--out", str(out), "--rate-run", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--rate-run: expected a duration in s > 0, got 0.0" in err[0]
 
 
 def test_the_shared_library_from_make_and_cmake_loads_with_ctypes(tmp_path):
