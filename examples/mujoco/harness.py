@@ -349,7 +349,30 @@ def run(
     U, codes, sat = np.zeros((N, n)), np.zeros(N, dtype=np.intc), np.zeros(N, dtype=np.intc)
     sample = ctrl.sampler(X, V, H, alpha, U, codes, sat)
     tally, saved = _Tally(samples, N, p), []
-    status, reason, wall0 = "ok", "", time.perf_counter()
+    wall0 = time.perf_counter()
+    said: list[str] = []  # MuJoCo's warnings (a huge ctrl, a bad state it resets), instead of MUJOCO_LOG.TXT
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(said.append)
+    try:
+        k, status, reason = _loop(
+            model, data, sample, tally, saved, said, X, V, H, U, codes, sat, samples, substeps, period, every, sc.gains.rN
+        )
+    finally:
+        mujoco.set_mju_user_warning(previous)
+    times, Xs, Vs, Hs = (np.array(a) for a in zip(*saved))
+    return MujocoRun(
+        times=times, X=Xs, V=Vs, H=Hs, rate=rate, physics_step=period / substeps, samples=k,
+        codes=tally.codes, saturated=tally.saturated, saturated_robots=int(np.count_nonzero(tally.ever)),
+        estimate_low=tally.low[:k], estimate_high=tally.high[:k], u_finite=tally.finite, max_force_seen=tally.max_u,
+        most_neighbours=tally.most, wall_s=time.perf_counter() - wall0, status=status,
+        reason=reason, parameters=tuple(str(s) for s in sc.model.parameters),
+    )  # fmt: skip
+
+
+def _loop(model, data, sample, tally, saved, said, X, V, H, U, codes, sat, samples, substeps, period, every, rN):
+    """The sample loop of :func:`run`: (samples taken, status, reason)."""
+    N, n = X.shape
+    status, reason = "ok", ""
     for k in range(samples + 1):
         X[:], V[:] = data.qpos.reshape(N, n), data.qvel.reshape(N, n)
         if k % every == 0 or k == samples:
@@ -359,17 +382,14 @@ def run(
         if not (np.all(np.isfinite(X)) and np.all(np.isfinite(V))):
             status, reason = "diverged", f"the state left the finite numbers at t = {k * period:.6g} s"
             break
-        start, index = neighbour_csr(X, sc.gains.rN)
+        start, index = neighbour_csr(X, rN)
         sample(k * period, period, start, index)
         U[codes < 0] = 0.0  # a robot without u pushes nothing until its next sample
         tally.add(k, H, U, codes, sat, start)
         data.ctrl[:] = U.ravel()
         mujoco.mj_step(model, data, nstep=substeps)
-    times, Xs, Vs, Hs = (np.array(a) for a in zip(*saved))
-    return MujocoRun(
-        times=times, X=Xs, V=Vs, H=Hs, rate=rate, physics_step=period / substeps, samples=k,
-        codes=tally.codes, saturated=tally.saturated, saturated_robots=int(np.count_nonzero(tally.ever)),
-        estimate_low=tally.low[:k], estimate_high=tally.high[:k], u_finite=tally.finite, max_force_seen=tally.max_u,
-        most_neighbours=tally.most, wall_s=time.perf_counter() - wall0, status=status,
-        reason=reason, parameters=tuple(str(s) for s in sc.model.parameters),
-    )  # fmt: skip
+        if said:
+            status, reason = "diverged", f"MuJoCo at t = {(k + 1) * period:.6g} s: {said[0]}"
+            k += 1
+            break
+    return k, status, reason

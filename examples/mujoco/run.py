@@ -2,8 +2,9 @@
 
 Run from the clone's root.  Writes ``DIR/result.json`` (the run's settings, the positions at
 the output times, the codes ``swarmshape_step`` returned, saturation and the θ̂ range) and
-the build in ``DIR/controller``, and prints one summary line.  A bad argument or scenario is
-one line on stderr and exit status 2.
+the build in ``DIR/controller``, and prints one summary line.  Exit status 1: the run
+diverged or a robot got no u at a sample; a bad argument or scenario is one line on stderr
+and exit status 2.
 """
 
 from __future__ import annotations
@@ -64,7 +65,8 @@ def result_table(sc_name: str, res: MujocoRun) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status (0, 1 when the run diverged, 2 on a bad input)."""
+    """Run the command line; returns the exit status: 0, 1 when the run diverged or a robot was left
+    without u at a sample (a negative code), 2 on a bad input."""
     args = parser().parse_args(argv)
     try:
         with warnings.catch_warnings():
@@ -79,7 +81,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f"mujoco: error: {exc}\n")
         return 2
     sys.stdout.write(f"{sc.name}: {res.summary()}; {out / 'result.json'}\n")
-    return 0 if res.status == "ok" else 1
+    return 0 if res.status == "ok" and min(res.codes, default=0) >= 0 else 1
 
 
 if __name__ == "__main__":
