@@ -122,6 +122,24 @@ def test_paper_ring_in_mujoco_matches_the_sampled_simulation_to_a_millimetre(exa
 
 
 @pytest.mark.slow
+def test_ball3d_under_mujocos_gravity_matches_the_sampled_simulation(example, tmp_path):
+    """examples/ball3d.toml: MuJoCo's own gravity along -x3, cancelled by the controller's model g;
+    10 robots, 0.2 s at the header's rate, every robot within 1 mm of sampled ``simulate``."""
+    harness, _ = example
+    sc = load_scenario(str(ROOT / "examples" / "ball3d.toml")).with_overrides(robots=10, duration=0.2)
+    res = harness.run(sc, tmp_path / "ctrl")
+    assert res.status == "ok" and res.codes.keys() == {0}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", OutsideAtEndWarning)
+        ref = sc.with_overrides(set={"controller.rate": res.rate, "simulation.control": "sampled"}).simulate()
+    assert ref.times[-1] == pytest.approx(res.times[-1], abs=1e-12)
+    fell = 0.5 * 9.81 * res.times[-1] ** 2  # what gravity alone would do in that time: 0.2 m
+    deviation = np.linalg.norm(res.X[-1] - ref.X[-1], axis=1)
+    assert deviation.max() <= 1e-3 < fell, deviation.max()
+    print(f"ball3d at {res.rate:g} Hz: largest deviation {1e3 * deviation.max():.3f} mm")
+
+
+@pytest.mark.slow
 def test_designed_outside_start_keeps_every_estimate_in_its_bounds_in_mujoco(example, tmp_path):
     """paper-circle-outside-designed, 0.5 s at the header's rate: θ̂ clamped by ``swarmshape_step``
     stays in M ∈ [0.2, 5], β ∈ [0, 2] at every sample, and the start drives it to the bounds."""
