@@ -106,6 +106,8 @@ class Plant:
 
     ``step(X, V, U, theta, h)`` advances positions and velocities (N × n each) by h;
     ``substeps(X, V, U, theta, dt)`` is how many substeps an interval dt needs (:data:`PLANT_STEP`).
+    ``compiled``: the mapped function as C called through ctypes (:class:`_CFunction`), 100 µs a
+    substep of 100 robots against 1,250 µs on CasADi's virtual machine (this machine, shared).
     """
 
     def __init__(self, design: codegen.Design, count: int, compiled: bool) -> None:
@@ -278,7 +280,8 @@ class _SampledLoop:
             pt = self.backend.pair_terms(np.vstack([X, Xd]), np.vstack([V, Vd]), pi, pj + self.N)
         else:
             pt = self.backend.pair_terms(X, V, pi, pj)
-        rho, rhod = _scatter(pi, pt["force"], self.N), _scatter(pi, pt["force_dot"], self.N)
+        both = _scatter(pi, np.hstack([pt["force"], pt["force_dot"]]), self.N)
+        rho, rhod = both[:, : self.n], both[:, self.n :]
         out = self.backend.robot_terms(t, X, V, H, rho, rhod, self.swarm)
         u_req = out["u"]
         u, saturated = self.setup.loop.saturate(u_req)
@@ -371,11 +374,10 @@ class _SampledLoop:
 
 
 def _scatter(index: np.ndarray, values: np.ndarray, N: int) -> np.ndarray:
-    """Σ over pairs of ``values`` grouped by ``index``: (P, n) -> (N, n)."""
-    out = np.zeros((N, values.shape[1]))
-    for d in range(values.shape[1]):
-        out[:, d] = np.bincount(index, weights=values[:, d], minlength=N)
-    return out
+    """Σ over pairs of ``values`` grouped by ``index``: (P, m) -> (N, m), in one ``bincount`` (each sum in pair order)."""
+    m = values.shape[1]
+    flat = (index[:, None] * m + np.arange(m)).ravel()
+    return np.bincount(flat, weights=values.ravel(), minlength=N * m).reshape(N, m)
 
 
 def _collect(setup: Setup, backend: codegen.Backend, loop: _SampledLoop, run: _Run, spacing: float, wall0: float) -> Result:

@@ -212,6 +212,8 @@ def test_paper_circle_at_250_hz_stops_and_names_the_rate_it_needs():
     assert "needs ≥ " in res.reason and "(λ dt < 2)" in res.reason
     need = float(res.reason.split("needs ≥ ")[1].split(" Hz")[0])
     assert 250 < need < 1000
+    rise = [w for w in res.warnings if w.kind == "sampled_rise"]
+    assert rise and rise[0].message.startswith("V rose by ") and "samples, 250 Hz" in rise[0].message
 
 
 def test_paper_circle_at_1_khz_holds():
@@ -242,7 +244,7 @@ def test_the_designed_outside_start_keeps_every_estimate_inside_its_bounds():
         _paper("paper-circle-outside-designed", "duration=0.5", "output_step=0.1", f"controller.rate={hz:.6g}").setup()
     )
     rec, bounds = res.sampled, setup.controller.bounds
-    assert bounds and rec.times.size > 10
+    assert res.status == Status.OK and bounds and rec.times.size == round(0.5 * hz)
     for j, name in enumerate(rec.parameters):
         if name in bounds:
             lo, hi = bounds[name]
