@@ -96,6 +96,7 @@ def mjcf(sc: Scenario, count: int, timestep: float, radius: float | None = None)
     p, n = plant(sc), sc.dimension
     radius = sc.gains.r / 4 if radius is None else radius
     limit = sc.loop.max_force
+    limit = (limit,) if isinstance(limit, (int, float)) else limit  # one number: the norm's limit, each axis within it
     limits = None if limit is None else (tuple(limit) * n if len(limit) == 1 else tuple(limit))
     bodies, motors = [], []
     for i in range(count):
