@@ -118,6 +118,8 @@ def test_paper_ring_in_mujoco_matches_the_sampled_simulation_to_a_millimetre(exa
     assert moved.min() > 1.0  # the swarm travels along x_o(t): the comparison is not of a standing start
     deviation = np.linalg.norm(res.X[-1] - ref.X[-1], axis=1)
     assert deviation.max() <= 1e-3, (deviation.max(), np.argmax(deviation))
+    # the monitored V: at t = 0 each robot at rest, inside and r apart has 1/2 M_hat |xdot_o(0)|^2 = 1/2 0.5 (1 + 4)
+    assert res.lyapunov[0] == pytest.approx(50 * 1.25, rel=1e-12) and res.lyapunov[-1] < 1e-2 * res.lyapunov[0]
     print(f"MuJoCo run {wall:.1f} s wall, {res.samples} samples; largest deviation {1e3 * deviation.max():.3f} mm")
 
 

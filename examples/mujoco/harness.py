@@ -156,6 +156,20 @@ class Controller:
 
         return sample
 
+    def shares(self, t: float, X, V, H, alpha, start, index) -> tuple[np.ndarray, np.ndarray]:
+        """Every robot's ``swarmshape_lyapunov_share`` at ``t`` (the part of its share of V (23)
+        it can compute) and the codes, from the same neighbour list as the step."""
+        N, n = X.shape
+        share = ctypes.cast(self.export.swarmshape_lyapunov_share, ctypes.c_void_p)
+        scratch, out, codes = np.empty((2, N, n)), np.zeros(N), np.zeros(N, dtype=np.intc)
+        arrays = [np.ascontiguousarray(a, dtype=float) for a in (X, V, H, alpha)]
+        self.library.swarm_share(
+            share, N, t, *(a.ctypes.data_as(_DOUBLE) for a in arrays), start.ctypes.data_as(_LONG),
+            index.ctypes.data_as(_LONG), scratch[0].ctypes.data_as(_DOUBLE), scratch[1].ctypes.data_as(_DOUBLE),
+            out.ctypes.data_as(_DOUBLE), codes.ctypes.data_as(_INT),
+        )  # fmt: skip
+        return out, codes
+
 
 def _built(cmd: list[str], what: str) -> None:
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
@@ -194,6 +208,8 @@ def build_controller(sc: Scenario, directory: Path, compiler: str | None = None)
     export = ctypes.CDLL(os.fspath(directory / "libswarmshape_controller.so"))
     library = ctypes.CDLL(os.fspath(loop))
     library.swarm_step.restype = ctypes.c_int
+    library.swarm_share.restype = ctypes.c_int
+    library.swarm_share.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_double, *[_DOUBLE] * 4, _LONG, _LONG, _DOUBLE, _DOUBLE, _DOUBLE, _INT]  # fmt: skip
     library.swarm_step.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_double, ctypes.c_double, *[_DOUBLE] * 4, _LONG, _LONG, _DOUBLE, _DOUBLE, _DOUBLE, _INT, _INT]  # fmt: skip
     return Controller(library, export, rate, slots, directory)
 
@@ -217,6 +233,9 @@ class MujocoRun:
     ----------
     times, X, V, H
         Output times (s) and positions, velocities and estimates there: (S,), (S, N, n), (S, N, n), (S, N, p).
+    lyapunov
+        At the output times, the robots' ``swarmshape_lyapunov_share`` summed: what the swarm can
+        monitor of V (23) (without the estimation errors' terms), (S,).
     rate, physics_step, samples
         The control rate (Hz), the physics step (s) and the control samples taken.
     codes
@@ -238,6 +257,7 @@ class MujocoRun:
     X: np.ndarray
     V: np.ndarray
     H: np.ndarray
+    lyapunov: np.ndarray
     rate: float
     physics_step: float
     samples: int
@@ -361,8 +381,11 @@ def run(
     finally:
         mujoco.set_mju_user_warning(previous)
     times, Xs, Vs, Hs = (np.array(a) for a in zip(*saved))
+    lyapunov = np.array(
+        [float(np.sum(ctrl.shares(t, x, v, h, alpha, *neighbour_csr(x, sc.gains.rN))[0])) for t, x, v, h in saved]
+    )
     return MujocoRun(
-        times=times, X=Xs, V=Vs, H=Hs, rate=rate, physics_step=period / substeps, samples=k,
+        times=times, X=Xs, V=Vs, H=Hs, lyapunov=lyapunov, rate=rate, physics_step=period / substeps, samples=k,
         codes=tally.codes, saturated=tally.saturated, saturated_robots=int(np.count_nonzero(tally.ever)),
         estimate_low=tally.low[:k], estimate_high=tally.high[:k], u_finite=tally.finite, max_force_seen=tally.max_u,
         most_neighbours=tally.most, wall_s=time.perf_counter() - wall0, status=status,

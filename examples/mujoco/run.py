@@ -1,7 +1,8 @@
 """``python -m examples.mujoco.run SCENARIO``: the exported controller drives the swarm in MuJoCo.
 
 Run from the clone's root.  Writes ``DIR/result.json`` (the run's settings, the positions at
-the output times, the codes ``swarmshape_step`` returned, saturation and the θ̂ range) and
+the output times, the robots' Lyapunov shares summed there, the codes ``swarmshape_step``
+returned, saturation and the θ̂ range) and
 the build in ``DIR/controller``, and prints one summary line.  Exit status 1: the run
 diverged or a robot got no u at a sample; a bad argument or scenario is one line on stderr
 and exit status 2.
@@ -60,6 +61,7 @@ def result_table(sc_name: str, res: MujocoRun) -> dict:
         },
         "wall_s": res.wall_s,
         "times": res.times.tolist(),
+        "lyapunov_shares": res.lyapunov.tolist(),
         "positions": res.X.tolist(),
     }
 

@@ -1,4 +1,5 @@
-/* One control sample of the whole swarm: swarmshape_step for every robot, from a CSR neighbour list.
+/* One control sample of the whole swarm: swarmshape_step for every robot, from a CSR neighbour list
+ * (swarm_step), and every robot's swarmshape_lyapunov_share for monitoring (swarm_share).
  *
  * Compiled against the exported header (swarmshape_controller.h) into a shared library that the
  * MuJoCo harness (examples/mujoco/harness.py) loads with ctypes.  The step is passed as a pointer:
@@ -30,6 +31,32 @@ int swarm_step(step_fn step, int robots, double t, double dt, const double *X, c
     codes[i] = step(t, dt, &X[i * SS_DIM], &V[i * SS_DIM], &H[i * SS_NPARAM], alpha[i], (int)count,
                                (const double (*)[SS_DIM])scratch_x, (const double (*)[SS_DIM])scratch_v, &U[i * SS_DIM],
                                &saturated[i]);
+    if (codes[i] < 0) ++failed;
+  }
+  return failed;
+}
+
+typedef int (*share_fn)(double t, const double x[SS_DIM], const double v[SS_DIM], const double theta_hat[SS_NPARAM],
+                        double alpha, int count, const double neighbour_x[][SS_DIM], const double neighbour_v[][SS_DIM],
+                        double *share);
+
+/* Every robot's swarmshape_lyapunov_share at time t, from the same CSR list; returns the negative codes' count. */
+int swarm_share(share_fn share, int robots, double t, const double *X, const double *V, const double *H,
+                const double *alpha, const long long *start, const long long *index, double (*scratch_x)[SS_DIM],
+                double (*scratch_v)[SS_DIM], double *shares, int *codes) {
+  int i, d, failed = 0;
+  long long k;
+  for (i = 0; i < robots; ++i) {
+    const long long first = start[i], count = start[i + 1] - start[i];
+    for (k = 0; k < count; ++k) {
+      const long long j = index[first + k];
+      for (d = 0; d < SS_DIM; ++d) {
+        scratch_x[k][d] = X[j * SS_DIM + d];
+        scratch_v[k][d] = V[j * SS_DIM + d];
+      }
+    }
+    codes[i] = share(t, &X[i * SS_DIM], &V[i * SS_DIM], &H[i * SS_NPARAM], alpha[i], (int)count,
+                     (const double (*)[SS_DIM])scratch_x, (const double (*)[SS_DIM])scratch_v, &shares[i]);
     if (codes[i] < 0) ++failed;
   }
   return failed;
