@@ -326,6 +326,32 @@ def run_rate(
     RunRate
     """
     times = np.asarray(times, dtype=float)
+    S, N = np.shape(X)[:2]
+    lam, lam_region, lam_pair, factor, s_loop, contacts = _robot_rates(design, times, X, V, H, alphas, theta, slots)
+    w = int(np.argmax(np.where(np.isfinite(lam), lam, -np.inf)))
+    terms = {"region": factor[w] * lam_region[w], "pair": factor[w] * lam_pair[w], "s-loop": s_loop[w]}
+    wp = int(np.argmax(lam_pair))
+    return RunRate(
+        rate=float(lam[w]),
+        time=float(times[w // N]),
+        robot=int(w % N),
+        term=max(terms, key=terms.__getitem__),
+        contacts=int(contacts[w]),
+        region=float(lam_region[w]),
+        pair=float(lam_pair[w]),
+        factor=float(factor[w]),
+        s_loop=float(s_loop[w]),
+        region_max=float(np.max(lam_region)),
+        pair_max=float(lam_pair[wp]),
+        pair_contacts=int(contacts[wp]),
+        factor_max=float(np.max(factor)),
+        times=times,
+        fastest=lam.reshape(S, N).max(axis=1),
+    )
+
+
+def _robot_rates(design: Design, times, X, V, H, alphas, theta, slots) -> tuple[np.ndarray, ...]:
+    """λ_i and its parts (region, pair, the estimates' factor, the s-loop) and the contacts, per sample and robot, flat (S·N,)."""
     X, V, H = (np.asarray(a, dtype=float) for a in (X, V, H))
     S, N, n = X.shape
     p = design.p
@@ -351,26 +377,7 @@ def run_rate(
     lam_pair = np.max(np.abs(np.linalg.eigvals(J_pair)), axis=1)
     factor = np.max(np.abs(np.linalg.eigvals(Minv @ M_hat)), axis=1)
     s_loop = np.max(np.abs(np.linalg.eigvals(Minv @ Ks[None])), axis=1)
-    w = int(np.argmax(np.where(np.isfinite(lam), lam, -np.inf)))
-    terms = {"region": factor[w] * lam_region[w], "pair": factor[w] * lam_pair[w], "s-loop": s_loop[w]}
-    wp = int(np.argmax(lam_pair))
-    return RunRate(
-        rate=float(lam[w]),
-        time=float(times[w // N]),
-        robot=int(w % N),
-        term=max(terms, key=terms.__getitem__),
-        contacts=int(contacts[w]),
-        region=float(lam_region[w]),
-        pair=float(lam_pair[w]),
-        factor=float(factor[w]),
-        s_loop=float(s_loop[w]),
-        region_max=float(np.max(lam_region)),
-        pair_max=float(lam_pair[wp]),
-        pair_contacts=int(contacts[wp]),
-        factor_max=float(np.max(factor)),
-        times=times,
-        fastest=lam.reshape(S, N).max(axis=1),
-    )
+    return lam, lam_region, lam_pair, factor, s_loop, contacts
 
 
 def masses(design: Design, X: np.ndarray, H: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
