@@ -232,12 +232,12 @@ class _SampledLoop:
         self.limit: float | None = None  # the sanity range of ‖u‖, set at the first sample
 
     def neighbours(self, X: np.ndarray, Xd: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
-        """Ordered pairs (i, j), grouped by i: the K nearest others within r_N of each x_i among the data Xd;
+        """Ordered pairs (i, j): the K nearest others within r_N of each x_i among the data Xd;
         the robots with more candidates than slots, and the most candidates one robot had.
 
         Current data: every pair within r_N from one KD-tree pass (symmetric), sorted by distance only
-        where some robot has more than K (paper-ring, 100 robots: 0.15 ms against 0.54 ms for each
-        robot's K + 2 nearest).  Delayed data: each robot's K + 2 nearest data points within r_N (itself
+        where some robot has more than K (paper-ring, 100 robots: 0.25 ms against 1.0 ms for each
+        robot's K + 2 nearest, back to back on this shared machine).  Delayed data: each robot's K + 2 nearest data points within r_N (itself
         among them, possibly: its delayed data are not where it is) and a count where they overflow.
         """
         if self.lag:
@@ -305,7 +305,7 @@ class _SampledLoop:
             stop = self.check(t, X, V, c)
             rec.note(k, t, c)
             if stop:
-                out.status, out.reason, out.t_end = Status.DIVERGED, stop, t
+                out.status, out.reason, out.t_end, k = Status.DIVERGED, stop, t, k + 1  # this sample is noted
                 break
             if recheck:  # the plant's rate, measured at the start and after each saved time
                 substeps, recheck = self.plant.substeps(X, V, c["u"], self.swarm.theta, dt), False
@@ -321,11 +321,14 @@ class _SampledLoop:
             X, V = self.advance(X, V, c["u"], t_next - t, substeps, out)
             H, t, k = c["H"], t_next, k + 1
             self.history = [*self.history[1:], (X, V)]
+            if not (np.all(np.isfinite(X)) and np.all(np.isfinite(V))):  # the last interval has no next sample
+                out.status, out.reason, out.t_end = Status.DIVERGED, self.diverged(t, "the state is not finite"), t
+                break
             if interrupt.hit:
                 out.status, out.reason = Status.INTERRUPTED, f"interrupted ({interrupt.name}) at t = {t:.6g} s"
                 break
         out.t_end = out.t_end if out.status == Status.DIVERGED else out.times[-1]
-        out.wall_s, out.samples = time.perf_counter() - t0, k + (out.status == Status.DIVERGED)
+        out.wall_s, out.samples = time.perf_counter() - t0, k
         rec.trim(out.samples)
         return out
 

@@ -184,9 +184,9 @@ def test_a_sampled_run_saves_its_record(tmp_path):
     saved = json.loads((tmp_path / "result.json").read_text())
     assert saved["control"] == "sampled" and saved["sampled"]["rate"] == 200.0 and saved["sampled"]["samples"] == 10
     assert saved["saturated_share"] == pytest.approx(res.sampled.saturated_share) and saved["saturated_share"] > 0
-    npz = np.load(tmp_path / "trajectory.npz")
-    assert npz["sampled_u_requested"].shape == (10,) and np.all(npz["sampled_u_applied"] <= 20.0 + 1e-9)
-    assert npz["sampled_theta_min"].shape == (10, 2) and npz["sampled_robot_saturated"].shape == (6,)
+    with np.load(tmp_path / "trajectory.npz") as npz:
+        assert npz["sampled_u_requested"].shape == (10,) and np.all(npz["sampled_u_applied"] <= 20.0 + 1e-9)
+        assert npz["sampled_theta_min"].shape == (10, 2) and npz["sampled_robot_saturated"].shape == (6,)
 
 
 def _paper(name, *sets):
