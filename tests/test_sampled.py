@@ -249,3 +249,14 @@ def test_the_designed_outside_start_keeps_every_estimate_inside_its_bounds():
         if name in bounds:
             lo, hi = bounds[name]
             assert np.all(rec.theta_min[:, j] >= lo) and np.all(rec.theta_max[:, j] <= hi), name
+
+
+def test_the_command_refuses_a_rate_slower_than_the_run_in_one_line(tmp_path, capsys):
+    from swarmshape.cli import main
+
+    args = ["simulate", "paper-circle", "--robots", "3", "--duration", "0.2", "--out", str(tmp_path / "o")]
+    assert main([*args, "--set", "controller.rate=4"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("swarmshape: error: controller.rate: expected at least 1/simulation.duration")
+    assert main([*args, "--set", "controller.rate=500"]) == 0
+    assert "(sampled control at 500 Hz, plant rk4, " in capsys.readouterr().out.splitlines()[0]
