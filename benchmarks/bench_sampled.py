@@ -4,8 +4,8 @@ Run:  python benchmarks/bench_sampled.py [duration]
 
 paper-ring, 100 robots, 2 s (or ``duration``): once continuous (the default integrator) and
 once sampled at the rate its export header gives (``control_rate(design, 12).hertz``),
-both after a warm-up that compiles the libraries.  Prints the rate, the wall time of each
-run and their ratio, the time per control sample and where it goes (neighbour search,
+both after a warm-up that compiles the libraries, and sampled at 500 Hz, a rate robots run
+at.  Prints the rate, the wall time of each run and their ratio, the time per control sample and where it goes (neighbour search,
 controller, plant), and the largest distance of a robot between the two runs at the end
 (one run each, same machine: the machine is shared, so compare ratios).
 """
@@ -21,6 +21,9 @@ from swarmshape.codegen.rate import control_rate
 from swarmshape.sim import simulate
 
 from swarmshape.scenario import load_scenario
+
+#: A loop rate robots run at (the header's rate is 10 λ).
+ROBOT_RATE = 500.0
 
 
 def _setup(duration: float, rate: float | None = None):
@@ -47,6 +50,10 @@ def main(duration: float = 2.0) -> None:
     )
     print(f"  sampled / continuous: {t_samp / t_cont:.2f}")
     print(f"  largest distance between the runs at {duration:g} s: {worst * 1e3:.3g} mm")
+    t0 = time.perf_counter()
+    slow = simulate(_setup(duration, ROBOT_RATE))
+    t_slow = time.perf_counter() - t0
+    print(f"  sampled at {ROBOT_RATE:g} Hz ({slow.status}): {t_slow:.3f} s wall, {t_slow / t_cont:.2f} x continuous")
 
 
 if __name__ == "__main__":
