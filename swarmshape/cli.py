@@ -54,7 +54,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _codegen(args: argparse.Namespace) -> int:
-    written = load_scenario(args.scenario, args.set).codegen(Path(args.out), args.neighbours, prefix=args.prefix)
+    sc = load_scenario(args.scenario, args.set)
+    written = sc.codegen(Path(args.out), args.neighbours, prefix=args.prefix, rate_run=args.rate_run)
     print(f"wrote {len(written)} files to {args.out}: " + ", ".join(p.name for p in written))
     print(f"build and run the example with: make -C {args.out}")
     return 0
@@ -394,7 +395,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("codegen", help="write a C99 controller for one robot, with an example and a Makefile")
     p.add_argument("scenario", help="built-in scenario name or path to a .toml file")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created or updated)")
-    p.add_argument("--neighbours", type=int, default=12, metavar="K", help="largest number of neighbours per call (default 12)")
+    p.add_argument(
+        "--neighbours", type=int, default=None, metavar="K",
+        help="neighbour slots per call (default: controller.neighbours, else the design's packing: 18 in 2D, 54 in 3D at rN = 2r)",
+    )  # fmt: skip
+    p.add_argument(
+        "--rate-run", type=float, default=None, metavar="T",
+        help="simulate T s of the design (continuous) and state the control rate from lambda over that run",
+    )  # fmt: skip
     p.add_argument(
         "--prefix", default="swarmshape", metavar="NAME",
         help="names the files, functions NAME_control... and macros NAME_DIM... (default swarmshape: macros SS_*)",

@@ -281,11 +281,17 @@ class Scenario:
         """
         return api.verify(self, states=states, **options)
 
-    def codegen(self, out_dir: str | FsPath, neighbours: int = 12, prefix: str = "swarmshape") -> list[FsPath]:
+    def codegen(
+        self, out_dir: str | FsPath, neighbours: int | None = None, prefix: str = "swarmshape", rate_run: float | None = None
+    ) -> list[FsPath]:
         """Write the C99 controller of one robot, its example and build files into ``out_dir``
         (what ``swarmshape codegen`` writes), every exported symbol and macro named after
-        ``prefix``; returns the files written."""
-        return api.export(self, FsPath(out_dir), neighbours, prefix)
+        ``prefix``; returns the files written.  The scenario's loop is built in: K =
+        ``neighbours`` when given, else :meth:`Loop.slots <swarmshape.sim.loop.Loop.slots>`
+        (``[controller] neighbours`` or the design's packing), ``max_force`` and the rate;
+        ``rate_run`` (s): the control rate from λ over a continuous run that long
+        (:func:`api.export <swarmshape.api.export>`)."""
+        return api.export(self, FsPath(out_dir), neighbours, prefix, rate_run)
 
     def _repr_latex_(self) -> str:
         return scenario_latex(self)
@@ -530,7 +536,10 @@ def with_overrides(
     if isinstance(duration, int):
         duration = float(duration)
     if initial is not None:
-        initial = initial.tolist() if isinstance(initial, np.ndarray) else str(Path(initial).resolve())
+        if isinstance(initial, np.ndarray):
+            initial = initial.tolist()
+        elif initial not in ("inside", "outside"):  # a start file, read from where the call is made
+            initial = str(FsPath(initial).resolve())
     given = {"robots": robots, "duration": duration, "seed": seed, "initial": initial}
     for name, key in SHORTHANDS.items():
         if (value := given[name]) is not None:  # as the CLI: a shorthand must not silently win over set=
