@@ -184,9 +184,9 @@ def test_a_sampled_run_saves_its_record(tmp_path):
     saved = json.loads((tmp_path / "result.json").read_text())
     assert saved["control"] == "sampled" and saved["sampled"]["rate"] == 200.0 and saved["sampled"]["samples"] == 10
     assert saved["saturated_share"] == pytest.approx(res.sampled.saturated_share) and saved["saturated_share"] > 0
-    npz = np.load(tmp_path / "trajectory.npz")
-    assert npz["sampled_u_requested"].shape == (10,) and np.all(npz["sampled_u_applied"] <= 20.0 + 1e-9)
-    assert npz["sampled_theta_min"].shape == (10, 2) and npz["sampled_robot_saturated"].shape == (6,)
+    with np.load(tmp_path / "trajectory.npz") as npz:
+        assert npz["sampled_u_requested"].shape == (10,) and np.all(npz["sampled_u_applied"] <= 20.0 + 1e-9)
+        assert npz["sampled_theta_min"].shape == (10, 2) and npz["sampled_robot_saturated"].shape == (6,)
 
 
 def _paper(name, *sets):
@@ -249,3 +249,14 @@ def test_the_designed_outside_start_keeps_every_estimate_inside_its_bounds():
         if name in bounds:
             lo, hi = bounds[name]
             assert np.all(rec.theta_min[:, j] >= lo) and np.all(rec.theta_max[:, j] <= hi), name
+
+
+def test_the_command_refuses_a_rate_slower_than_the_run_in_one_line(tmp_path, capsys):
+    from swarmshape.cli import main
+
+    args = ["simulate", "paper-circle", "--robots", "3", "--duration", "0.2", "--out", str(tmp_path / "o")]
+    assert main([*args, "--set", "controller.rate=4"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("swarmshape: error: controller.rate: expected at least 1/simulation.duration")
+    assert main([*args, "--set", "controller.rate=500"]) == 0
+    assert "(sampled control at 500 Hz, plant rk4, " in capsys.readouterr().out.splitlines()[0]
