@@ -201,7 +201,8 @@ def _summary(sc: Scenario, result) -> None:
         f"inside {num('fraction_inside', '.0%')}, max violation {num('max_region_violation')}, "
         f"min distance {num('min_pair_distance', unit=' m')}, velocity error {num('max_velocity_error', unit=' m/s')}; "
         f"V {num('lyapunov_initial', '.4g')} -> {num('lyapunov_final', '.4g')}; "
-        f"{m['rhs_evaluations']} RHS evaluations ({'auto: ' if sc.settings.method == 'auto' and 'sampled' not in m else ''}{_method_said(m)}, "
+        + (f"{m['rhs_evaluations']} control samples (" if "sampled" in m else f"{m['rhs_evaluations']} RHS evaluations (")
+        + f"{'auto: ' if sc.settings.method == 'auto' and 'sampled' not in m else ''}{_method_said(m)}, "
         f"neighbour list {num('neighbour_list_radius', 'g', ' m')}), integration {num('integration_wall_s', '.3g', ' s')}"
     )
     for w in result.warnings:
