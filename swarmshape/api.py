@@ -153,7 +153,7 @@ def _run_rate(sc: ScenarioLike, design: Any, duration: float, slots: int) -> dic
     result = sim.simulate(setup)
     theta = np.asarray(setup.controller.model.true_values, dtype=float)
     rr = run_rate(design, result.times, result.X, result.V, result.H, setup.alphas, theta, slots=slots)
-    detail = f"reached at t = {rr.time:g} s by robot {rr.robot}, set by the {rr.term} term"
+    detail = f"reached at t = {rr.time:g} s by robot {rr.robot + 1}, set by the {rr.term} term"
     if rr.time >= float(result.times[-1]) and len(result.times) > 1:
         detail += " (the run's last saved state: a longer run may reach a faster one)"
     if result.status != "ok":

@@ -120,7 +120,7 @@ def control_rate(ctx: Context) -> Check:
     which = "the continuous run's" if judged is cont else f"the sampled run's ({rate:g} Hz)"
     where = (
         f"λ = {rr.rate:.4g} 1/s over {which} {len(judged.times)} saved states to t = {judged.times[-1]:.3g} s, "
-        f"at t = {rr.time:.3g} s on robot {rr.robot}, set by {_gains_named(ctx, rr)}; the estimates' factor "
+        f"at t = {rr.time:.3g} s on robot {rr.robot + 1}, set by {_gains_named(ctx, rr)}; the estimates' factor "
         f"max |eig(M⁻¹M̂)| = {rr.factor:.3g} there ({rr.factor_max:.3g} at most), the s-loop's K_s/M = {rr.s_loop:.3g} 1/s; "
         f"over the run λ_region ≤ {rr.region_max:.4g} and λ_pair ≤ {rr.pair_max:.4g} 1/s ({rr.pair_contacts} contacts)"
     )
@@ -240,7 +240,7 @@ def force_limit(ctx: Context) -> Check:
         if over[0]
         else "not at the start"
     )
-    listed = ", ".join(str(r) for r in robots[:10]) + (f" and {len(robots) - 10} more" if len(robots) > 10 else "")
+    listed = ", ".join(str(r + 1) for r in robots[:10]) + (f" and {len(robots) - 10} more" if len(robots) > 10 else "")
     reason = (
         f"u saturated at max_force = {shown} N ({kind}) {from_start}, {share:.1%} of the run's time with some robot "
         f"saturated, {len(robots)} robots ({listed}); the largest requested force is {largest:.4g} N (t = {at:.3g} s)"
