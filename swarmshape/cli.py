@@ -60,6 +60,32 @@ def _codegen(args: argparse.Namespace) -> int:
     return 0
 
 
+def _design(args: argparse.Namespace) -> int:
+    from .design import Infeasible, Spec
+
+    sc = _scenario(args)
+    rate = sc.loop.rate if args.rate is None else args.rate
+    if rate is None:
+        raise UsageError("design: --rate: required (Hz; or [controller] rate in the scenario), got none")
+    spec = Spec(rate=rate, max_force=args.max_force, separation=args.separation, outside=args.outside, settle=args.settle)
+    out = Path(args.out) if args.out else default_out(sc.name, "-design")
+    from .design_check import check
+
+    try:
+        outcome = check(sc, spec, out)
+    except Infeasible as exc:  # no gains meet it, or the solver failed: said in one line
+        print(f"swarmshape: {exc}", file=sys.stderr)
+        return 1
+    for r in outcome.rows:
+        print(
+            f"{r.spec.replace('_', '-')}: requested {r.requested:g}, certified "
+            f"{'n/a' if r.certified is None else format(r.certified, '.4g')}, measured "
+            f"{'n/a' if r.measured is None else format(r.measured, '.4g')}: {'holds' if r.ok else 'does not hold'}"
+        )
+    print(f"wrote {', '.join(p.name for p in outcome.files)} to {out}")
+    return 0 if outcome.passed else 1
+
+
 def _assigned(assignment: str) -> tuple[str, object, str] | None:
     """``--set KEY=VALUE`` as (KEY, VALUE, ``--set KEY=VALUE``); None for a malformed one,
     which load_scenario refuses in its own words."""
@@ -435,6 +461,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     p.set_defaults(run=_verify)
+    p = sub.add_parser("design", help="choose the gains for a loop rate, a force limit and spacing; run and verify them")
+    p.add_argument("scenario", help="built-in scenario name or path to a .toml file")
+    p.add_argument("--rate", type=float, metavar="HZ", help="the robot's loop rate (default [controller] rate)")
+    p.add_argument("--max-force", type=float, metavar="N", help="largest |u| at the start")
+    p.add_argument("--separation", type=float, metavar="M", help="certified closest pair, at least")
+    p.add_argument("--outside", type=float, metavar="M", help="certified distance outside the region, at most")
+    p.add_argument("--settle", type=float, metavar="S", help="time to settle to 5 %%, at most")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
+    p.add_argument("--out", metavar="DIR", help="output directory (default out/<scenario name>-design)")
+    p.set_defaults(run=_design)
     p = sub.add_parser("campaign", help="run many simulations (and verifications) of a scenario on Dask")
     p.add_argument("scenario", help="built-in scenario name or path to a .toml file")
     p.add_argument("--runs", type=int, default=1, metavar="N", help="runs per point of the --vary grid (default 1)")

@@ -281,6 +281,50 @@ class Scenario:
         """
         return api.verify(self, states=states, **options)
 
+    def design(
+        self,
+        *,
+        rate: float | None = None,
+        max_force: float | None = None,
+        separation: float | None = None,
+        outside: float | None = None,
+        settle: float | None = None,
+        out: str | FsPath,
+        verify: bool = True,
+        checks: Sequence[str] | None = None,
+    ):
+        """Choose the gains that meet the specification, then simulate and verify them: what ``swarmshape design`` runs.
+
+        Parameters
+        ----------
+        rate, max_force, separation, outside, settle
+            The loop rate (Hz; default ``[controller] rate``), the start's force limit (N), the
+            certified closest pair (m), the certified distance outside the region (m) and the
+            time to settle (s); each left out is not asked (docs/guide/design-spec.md).
+        out
+            Folder of ``design.toml``, ``design.md`` and ``design.json``.
+        verify, checks
+            Run ``verify`` on the designed scenario (only ``checks``, when given).
+
+        Returns
+        -------
+        swarmshape.design_check.Outcome
+            ``passed``, ``rows`` (requested, certified, measured per specification), ``gains``.
+
+        Raises
+        ------
+        swarmshape.design.DesignError
+            A malformed specification, or one no gains meet (one line naming the binding ones).
+        """
+        from .design import DesignError, Spec
+        from .design_check import check
+
+        rate = self.loop.rate if rate is None else rate
+        if rate is None:
+            raise DesignError("design: rate: required (Hz; or [controller] rate in the scenario), got none")
+        spec = Spec(rate=rate, max_force=max_force, separation=separation, outside=outside, settle=settle)
+        return check(self, spec, out, verify=verify, checks=tuple(checks) if checks else None)
+
     def codegen(self, out_dir: str | FsPath, neighbours: int = 12, prefix: str = "swarmshape") -> list[FsPath]:
         """Write the C99 controller of one robot, its example and build files into ``out_dir``
         (what ``swarmshape codegen`` writes), every exported symbol and macro named after

@@ -1,0 +1,513 @@
+"""Gains from specifications: a geometric program over the design's gains (docs/guide/design-spec.md).
+
+The program's variables are positive multipliers of the scenario's own gains: ``a`` of α
+(every α_i), ``b`` of γ, ``K`` of K_s (every coordinate) and ``p`` of k_p.  α and k_l enter
+every term of (13), (23) and of the certified bounds only as the product α k_l, and γ and
+k_ij only as γ k_ij, so k_l and k_ij are kept and α, γ carry the change; L is kept (its
+rate is not in λ, and a smaller L only raises V(0)).  At the scenario's start (X(0), ẋ(0),
+θ̂(0) as the simulator places them) every quantity is a polynomial in the multipliers,
+found exactly by evaluating the design's robot function at a few of them:
+
+- s_i = w_i + a S_i + b R_i (16), Δ_i = a S_i + b R_i (13);
+- Y_i θ̂_i = y_i + a Y_i^a + b Y_i^b (for a model affine in ẋ_r, ẍ_r: checked);
+- V(0) = Σ_i [c₀ + c₁ a + c₂ b + c₃ a² + c₄ b² + c₅ a b]_i + p a C_P + p b C_Q (23).
+
+Upper bounds with positive coefficients (a negative cross term dropped, the triangle
+inequality for |u|) make them posynomials, and the program is a geometric program:
+
+- maximise t, the slowest rate: t ≤ a λ_region,min (α k_l |∇f|² at the flattest boundary
+  point), t ≤ n_c b λ_pair (a robot held by its n_c contacts), t ≤ K K_s,min / M_max;
+- λ = a λ_region + n_c b λ_pair ≤ margin · rate (codegen/rate.py's λ, exactly linear in a, b),
+  (K K_s,max + p k_p) / M_min ≤ margin · rate (the sampled s-loop);
+- |u_i(0)| ≤ K |K_s w_i| + K a |K_s S_i| + K b |K_s R_i| + p a k_p |S_i| + p b k_p |R_i|
+  + |y_i| + a |Y_i^a| + b |Y_i^b| ≤ max_force for every robot;
+- separation: V(0) ≤ γ k_p Q(d) at d = separation (sim/certified.py: d_ij ≥ Q⁻¹(V(0)/(γ k_p)));
+- outside: V(0) / (α_min k_p) ≤ the level whose set E reaches ``outside`` beyond the region
+  (found by bisection on sim/certified.py's own bound);
+- settle: t ≥ 3 / settle (e⁻³ ≈ 5 % left);
+- k_p ≤ K_s: the damping on s stays ahead of the direct pull k_p Δ (the paper's 1 ≤ 30).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import casadi as ca
+import numpy as np
+import sympy as sp
+
+from swarmshape import codegen
+from swarmshape.codegen.functions import controller_functions
+from swarmshape.codegen.rate import control_rate
+from swarmshape.sim import initial_state
+from swarmshape.sim.certified import certify
+from swarmshape.sim.neighbours import both_orders, pairs_within
+from swarmshape.symbolic import SwarmshapeError, geometry
+from swarmshape.symbolic.potentials import D, F
+from swarmshape.symbolic.rays import sphere_directions
+
+#: λ dt at most this: e_{k+1} = (1 − λ dt) e_k is then monotone with room (codegen/rate.py).
+RATE_MARGIN = 0.8
+#: The slowest rate must leave e⁻³ ≈ 5 % of a deviation after ``settle`` seconds.
+SETTLE_FACTOR = 3.0
+#: The gains are solved for with every specification tightened by this fraction (a solver's tolerance, not a margin).
+TIGHTEN = 1e-3
+#: The multipliers (a, b) at which the robot function is evaluated; the last one checks the fit.
+POINTS = ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0), (2.0, 0.0), (0.0, 2.0), (2.0, 1.5))
+REGION_POTENTIALS = ("paper", "bounded")
+PAIR_POTENTIALS = ("paper", "barrier")
+SPECS = ("rate", "max_force", "separation", "outside", "settle")
+UNITS = {"rate": "Hz", "max_force": "N", "separation": "m", "outside": "m", "settle": "s"}
+
+
+class DesignError(SwarmshapeError, ValueError):
+    """A specification that is malformed, or that no gains meet (one line)."""
+
+
+class Infeasible(DesignError):
+    """No gains meet the specification, or the solver failed: said in one line."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Spec:
+    """What the design must meet; None: not asked (``rate`` is always needed)."""
+
+    rate: float
+    max_force: float | None = None
+    separation: float | None = None
+    outside: float | None = None
+    settle: float | None = None
+    margin: float = RATE_MARGIN
+
+    def __post_init__(self) -> None:
+        for name in (*SPECS, "margin"):
+            v = getattr(self, name)
+            if v is None and name != "rate":
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise DesignError(f"design: {name.replace('_', '-')}: expected a positive number, got {v!r}")
+
+    def asked(self) -> dict[str, float]:
+        return {k: getattr(self, k) for k in SPECS if getattr(self, k) is not None}
+
+
+@dataclass(frozen=True, kw_only=True)
+class Constants:
+    """The start's and the region's numbers for one choice of potentials, at the scenario's gains."""
+
+    region: str
+    pair: str
+    region_rate: float  # λ_region (codegen.rate) at the scenario's α
+    region_rate_min: float  # α k_l |∇f|² at the flattest boundary point
+    pair_rate: float  # λ_pair at the scenario's γ
+    contacts: int
+    mass: tuple[float, float]  # λ_min(M), λ_max(M)
+    Ks: tuple[float, float]  # min, max of K_s
+    kp: float
+    path_speed: float  # |ẋ_o(0)|
+    V0: dict[str, float]  # coefficient per monomial of V(0) in (a, b, p), negative ones kept here
+    force: np.ndarray  # (N, 8): |vector| per monomial of u_i(0) (FORCE_TERMS)
+    V0_measured: float  # V(0) at the scenario's gains, as the simulator computes it
+    separation_level: float | None = None  # γ k_p Q(separation) at the scenario's gains
+    outside_level: float | None = None  # the largest V(0) at the scenario's α, k_p with E within ``outside``
+    why: str = ""  # why a specification cannot be certified with these potentials
+    separation_at: Callable[[float], float] | None = field(default=None, repr=False)  # d with γ k_p Q(d) = level
+    outside_at: Callable[[float], float | None] | None = field(default=None, repr=False)  # the certified distance at a level
+
+    def listed(self) -> dict[str, object]:
+        return {
+            "region_potential": self.region,
+            "pair_potential": self.pair,
+            "lambda_region_per_alpha": self.region_rate,
+            "lambda_region_min": self.region_rate_min,
+            "lambda_pair": self.pair_rate,
+            "contacts": self.contacts,
+            "mass_min_max": list(self.mass),
+            "path_speed_at_start": self.path_speed,
+            "V0_terms": self.V0,
+            "V0_at_scenario_gains": self.V0_measured,
+            "largest_start_force_bound_at_scenario_gains": float(np.max(self.force.sum(axis=1))),
+        }
+
+
+V0_TERMS = ("1", "a", "b", "a2", "b2", "ab", "pa", "pb")
+FORCE_TERMS = ("K", "Ka", "Kb", "pa", "pb", "1", "a", "b")
+
+
+def _monomial(name: str, a, b, K, p):
+    return {
+        "1": 1.0, "a": a, "b": b, "a2": a**2, "b2": b**2, "ab": a * b, "pa": p * a, "pb": p * b,
+        "K": K, "Ka": K * a, "Kb": K * b,
+    }[name]  # fmt: skip
+
+
+def v0_bound(c: Constants, a: float, b: float, p: float) -> float:
+    """The posynomial upper bound of V(0) at the multipliers (negative terms dropped)."""
+    return sum(max(v, 0.0) * _monomial(k, a, b, 1.0, p) for k, v in c.V0.items())
+
+
+def force_bound(c: Constants, a: float, b: float, K: float, p: float) -> np.ndarray:
+    """The posynomial upper bound of |u_i(0)| at the multipliers, per robot."""
+    mono = np.array([_monomial(k, a, b, K, p) for k in FORCE_TERMS])
+    return c.force @ mono
+
+
+def lam(c: Constants, a: float, b: float) -> float:
+    """codegen/rate.py's λ at the multipliers: a λ_region + n_c b λ_pair."""
+    return a * c.region_rate + c.contacts * b * c.pair_rate
+
+
+def _with_potentials(sc, region: str, pair: str):
+    """The scenario with the region potential on every objective and the pair potential ``pair``."""
+    raw = sc.raw
+    keys = {"pair.potential": pair}
+    reg = raw.get("region")
+    if isinstance(reg, dict):
+        keys["region.potential"] = region
+    elif isinstance(reg, list):
+        keys.update({f"region.{i + 1}.potential": region for i in range(len(reg))})
+    for i in range(len(raw.get("objective", []))):
+        keys[f"objective.{i + 1}.potential"] = region
+    return sc.with_overrides(set=keys)
+
+
+def _robot_at(backend, X, V, H, rho, rhod, swarm, a: float, b: float) -> dict[str, np.ndarray]:
+    scaled = codegen.Swarm(swarm.alpha * a, swarm.theta)
+    return backend.robot_terms(0.0, X, V, H, rho * b, rhod * b, scaled)
+
+
+def _region_potential_sum(ctrl, gains, f: np.ndarray) -> np.ndarray:
+    """Σ_l P_l(max(0, f_l)) per robot."""
+    values = ctrl.values(gains)
+    total = np.zeros(f.shape[0])
+    for l, P in enumerate(ctrl.regional.objective_potentials):
+        fn = sp.lambdify(F, P.xreplace(values), modules="numpy")
+        total += np.broadcast_to(np.asarray(fn(np.maximum(f[:, l], 0.0)), dtype=float), total.shape)
+    return total
+
+
+def _boundary_rates(design: codegen.Design, rays: int = 360) -> tuple[float, float]:
+    """(min, max) over the boundary at t = 0 of α_max · |eigenvalue| of ∂Δξ/∂x, just outside (codegen/rate.py)."""
+    n = design.n
+    _, region = controller_functions(design)
+    ctrl = design.controller
+    origin = np.asarray(ctrl.path.at(0.0)[0], dtype=float).ravel()
+    geo = geometry(ctrl.region)
+    centre = origin + geo.interior_point
+    x = ca.SX.sym("x", n)
+    f, xi = region(0.0, x)
+    worst = ca.Function("worst", [x], [ca.mmax(f)])
+    dirs = sphere_directions(n, rays if n <= 2 else 2000)
+    lo, hi = np.zeros(len(dirs)), np.full(len(dirs), 1.05 * geo.bounding_radius)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        out = np.asarray(worst.map(len(dirs))((centre + mid[:, None] * dirs).T)).ravel() >= 0
+        lo, hi = np.where(out, lo, mid), np.where(out, mid, hi)
+    pts = centre + (hi + 1e-7 * max(geo.bounding_radius, 1.0))[:, None] * dirs
+    jac = ca.Function("jxi", [x], [ca.jacobian(xi, x)])
+    mats = np.asarray(jac.map(len(pts))(pts.T)).reshape(n, len(pts), n).transpose(1, 0, 2)
+    rates = max(design.gains.alpha) * np.max(np.abs(np.linalg.eigvals(mats)), axis=1)
+    return float(np.min(rates)), float(np.max(rates))
+
+
+def _mass(ctrl, theta: np.ndarray) -> tuple[float, float]:
+    lo, hi = math.inf, 0.0
+    for row in np.unique(theta, axis=0):
+        M = ctrl.plant.M.xreplace(dict(zip(ctrl.theta, (sp.Float(v) for v in row))))
+        if M.free_symbols:
+            raise DesignError("design: the robot model's M depends on the state: K_s / M has no single value")
+        eig = np.linalg.eigvalsh(np.array(M, dtype=float))
+        lo, hi = min(lo, float(eig.min())), max(hi, float(eig.max()))
+    return lo, hi
+
+
+def constants(sc, region: str, pair: str, spec: Spec) -> Constants:
+    """The numbers of the program for ``sc`` with the potentials ``region`` and ``pair``."""
+    sc = _with_potentials(sc, region, pair)
+    setup = sc.setup()
+    ctrl, gains = setup.controller, setup.gains
+    design = codegen.build(ctrl, gains)
+    backend = codegen.CasadiBackend(design)
+    X, V, H, _ = initial_state(setup)
+    N, n = X.shape
+    swarm = codegen.Swarm(np.asarray(setup.alphas, dtype=float), np.tile(ctrl.model.true_values, (N, 1)))
+    pi, pj = both_orders(pairs_within(X, gains.r))
+    terms = backend.all_terms(0.0, X, V, H, pi, pj, swarm)
+    rho, rhod, Q = terms["rho"], terms["rhodot"], terms["pair_Q"]
+    Ks = np.broadcast_to(np.asarray(gains.Ks, dtype=float), (n,))
+    PS = _region_potential_sum(ctrl, gains, terms["f"]) * swarm.alpha * gains.kp  # k_p α_i P_i at a = 1
+    s, y, vq = [], [], []
+    for a, b in POINTS:
+        out = _robot_at(backend, X, V, H, rho, rhod, swarm, a, b)
+        s.append(out["s"])
+        y.append(out["u"] + Ks * out["s"] + gains.kp * out["Delta"])  # Y θ̂ (20)
+        vq.append(out["V"] - a * PS)
+    s, y, vq = np.array(s), np.array(y), np.array(vq)
+    w, Sa, Sb = s[0], s[1] - s[0], s[2] - s[0]
+    ya, yb = y[1] - y[0], y[2] - y[0]
+    for k, (a, b) in enumerate(POINTS):
+        scale = 1.0 + np.abs(s[k]).max() + np.abs(y[k]).max()
+        if not (
+            np.allclose(s[k], w + a * Sa + b * Sb, atol=1e-9 * scale)
+            and np.allclose(y[k], y[0] + a * ya + b * yb, atol=1e-7 * scale)
+        ):
+            raise DesignError(
+                "design: the robot model is not affine in the reference velocity and acceleration: its force has no posynomial bound here"
+            )
+    basis = np.array([[1.0, a, b, a * a, b * b, a * b] for a, b in POINTS])
+    coef, *_ = np.linalg.lstsq(basis, vq, rcond=None)  # (6, N)
+    if not np.allclose(basis @ coef, vq, rtol=1e-8, atol=1e-9 * (1.0 + np.abs(vq).max())):
+        raise DesignError("design: V(0) is not quadratic in α and γ for this model: no posynomial bound here")
+    total = coef.sum(axis=1)
+    cQ = 0.5 * gains.gamma * gains.kp * float(np.sum(Q))
+    V0 = dict(zip(V0_TERMS, [*map(float, total), float(np.sum(PS)), cQ]))
+    force = np.stack(
+        [np.linalg.norm(v, axis=1) for v in (Ks * w, Ks * Sa, Ks * Sb, gains.kp * Sa, gains.kp * Sb, y[0], ya, yb)], axis=1
+    )
+    rate = control_rate(design, sc.loop.slots(gains.r, gains.rN, n))
+    if math.isnan(rate.region):
+        raise DesignError("design: no interior point of the region at t = 0: the boundary rate λ_region is not known")
+    rmin, _ = _boundary_rates(design)
+    measured = float(np.sum(terms["V"]) + cQ)
+    c = Constants(
+        region=region, pair=pair, region_rate=rate.region, region_rate_min=rmin, pair_rate=rate.pair, contacts=rate.contacts,
+        mass=_mass(ctrl, swarm.theta), Ks=(float(Ks.min()), float(Ks.max())), kp=gains.kp,
+        path_speed=float(np.linalg.norm(ctrl.path.at(0.0)[1])), V0=V0, force=force, V0_measured=measured,
+    )  # fmt: skip
+    return _certified_levels(c, sc, setup, backend, swarm, (X, V, H), spec)
+
+
+def certificate_at(sc, backend, swarm, start, V0: float):
+    """sim/certified.py's bounds for a run that starts at ``start`` with V(0) = ``V0`` (its single sample)."""
+    X, V, H = start
+    setup = sc.setup()
+    return certify(
+        controller=setup.controller, gains=setup.gains, backend=backend, swarm=swarm, times=np.array([0.0]),
+        X=X[None], V=V[None], H=H[None], lyapunov=np.array([V0]), min_distance=np.array([np.inf]), max_s=np.array([0.0]),
+    )  # fmt: skip
+
+
+def _bound(cert, quantity: str) -> float | None:
+    for b in cert.bounds:
+        if b.quantity == quantity:
+            return b.bound
+    return None
+
+
+def _certified_levels(c: Constants, sc, setup, backend, swarm, start, spec: Spec) -> Constants:
+    ctrl, gains = setup.controller, setup.gains
+    why, sep_level, out_level = [], None, None
+    if spec.separation is not None:
+        if not ctrl.pair.unbounded_at_zero:
+            why.append(f"the {c.pair} pair potential stays bounded as d → 0: V(0) certifies no separation")
+        elif spec.separation >= gains.r:
+            why.append(f"separation {spec.separation:g} m is not below r = {gains.r:g} m")
+        else:
+            Qf = sp.lambdify(D, ctrl.pair.distance_potential.xreplace(ctrl.values(gains)), modules="math")
+            sep_level = gains.gamma * gains.kp * float(Qf(spec.separation))
+
+            def separation_at(level: float) -> float:
+                lo, hi = 0.0, gains.r
+                for _ in range(200):
+                    mid = 0.5 * (lo + hi)
+                    lo, hi = (lo, mid) if gains.gamma * gains.kp * float(Qf(mid)) < level else (mid, hi)
+                return lo
+
+    if spec.outside is not None:
+        probe = certificate_at(sc, backend, swarm, start, c.V0_measured)
+        if not probe.applies:
+            why.append(f"nothing is certified for this design: {probe.reason}")
+        else:
+            out_level = _outside_level(sc, backend, swarm, start, spec.outside, c.V0_measured)
+            if out_level is None:
+                why.append(f"no V(0) keeps E within {spec.outside:g} m of the region")
+
+    def outside_at(level: float) -> float | None:
+        return _bound(certificate_at(sc, backend, swarm, start, level), "distance outside the region")
+
+    return replace(
+        c, separation_level=sep_level, outside_level=out_level, why="; ".join(why),
+        separation_at=separation_at if sep_level is not None else None, outside_at=outside_at if out_level is not None else None,
+    )  # fmt: skip
+
+
+def _outside_level(sc, backend, swarm, start, outside: float, V0: float) -> float | None:
+    """The largest V(0) (at the scenario's α, k_p) whose certified distance outside is ≤ ``outside``, by bisection in log V."""
+
+    def fits(v: float) -> bool:
+        d = _bound(certificate_at(sc, backend, swarm, start, v), "distance outside the region")
+        return d is not None and d <= outside
+
+    lo, hi = V0, V0
+    while not fits(lo):
+        lo /= 10.0
+        if lo < 1e-12 * V0:
+            return None
+    while fits(hi) and hi < 1e12 * V0:
+        lo, hi = hi, hi * 10.0
+    for _ in range(14):
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if fits(mid) else (lo, mid)
+    return lo
+
+
+@dataclass(frozen=True, kw_only=True)
+class Choice:
+    """The solution for one choice of potentials: multipliers, the slowest rate, each spec's value."""
+
+    constants: Constants
+    a: float
+    b: float
+    K: float
+    p: float
+    slowest: float
+    values: dict[str, float] = field(default_factory=dict)  # each spec's certified value at the solution
+
+
+def spec_values(c: Constants, spec: Spec, a: float, b: float, K: float, p: float) -> dict[str, float]:
+    """What the program certifies at the multipliers, per specification asked (the rate as the loop rate λ needs)."""
+    out: dict[str, float] = {}
+    M_lo, M_hi = c.mass
+    out["rate"] = max(lam(c, a, b), (K * c.Ks[1] + p * c.kp) / M_lo) / spec.margin
+    if spec.max_force is not None:
+        out["max_force"] = float(np.max(force_bound(c, a, b, K, p)))
+    out["settle"] = SETTLE_FACTOR / min(a * c.region_rate_min, c.contacts * b * c.pair_rate, K * c.Ks[0] / M_hi)
+    return out
+
+
+def _program(c: Constants, spec: Spec, relax: frozenset[str] = frozenset(), bounds_of: dict | None = None):
+    """The geometric program: (variables, spec constraints by name as g ≤ 1 expressions, t ≤ ... constraints)."""
+    import cvxpy as cp
+
+    a, b, K, p, t = (cp.Variable(pos=True, name=n) for n in ("a", "b", "K", "p", "t"))
+    mono = {
+        "1": 1.0,
+        "a": a,
+        "b": b,
+        "a2": a**2,
+        "b2": b**2,
+        "ab": a * b,
+        "pa": p * a,
+        "pb": p * b,
+        "K": K,
+        "Ka": K * a,
+        "Kb": K * b,
+    }
+    V0 = sum(v * mono[k] for k, v in c.V0.items() if v > 0)
+    M_lo, M_hi = c.mass
+    mr = spec.margin * spec.rate
+    g: dict[str, list] = {
+        "rate": [(a * c.region_rate + c.contacts * c.pair_rate * b) / mr, (K * c.Ks[1] + p * c.kp) / (M_lo * mr)]
+    }
+    if spec.max_force is not None:
+        keep = sorted({int(i) for col in c.force.T for i in np.argsort(col)[-8:]})
+        g["max_force"] = [
+            sum(c.force[i, j] * mono[name] for j, name in enumerate(FORCE_TERMS) if c.force[i, j] > 0) / spec.max_force
+            for i in keep
+        ]
+    if spec.separation is not None:
+        g["separation"] = [V0 / (b * p * c.separation_level)]
+    if spec.outside is not None:
+        g["outside"] = [V0 / (a * p * c.outside_level)]
+    if spec.settle is not None:
+        g["settle"] = [SETTLE_FACTOR / (spec.settle * t)]
+    rates = [t <= a * c.region_rate_min, t <= c.contacts * c.pair_rate * b, t <= K * c.Ks[0] / M_hi]
+    rates.append(p * c.kp <= K * c.Ks[0])  # k_p ≤ K_s: the damping on s stays ahead of the pull k_p Δ (the paper's 1 ≤ 30)
+    rates += [v >= 1e-6 for v in (a, b, K, p)] + [v <= 1e6 for v in (a, b, K, p)]  # keeps the logs finite
+    return (a, b, K, p, t), g, rates
+
+
+def _solve(problem) -> str:
+    import cvxpy as cp
+
+    said = ""
+    for solver in (None, "SCS"):  # Clarabel (cvxpy's default), then SCS where Clarabel gives up
+        try:
+            with warnings.catch_warnings():  # "Solution may be inaccurate": the status says it, and it is checked
+                warnings.simplefilter("ignore")
+                problem.solve(gp=True, solver=solver)
+        except (cp.error.SolverError, ArithmeticError, ValueError) as exc:
+            said = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+            continue
+        if problem.status in ("optimal", "optimal_inaccurate", "infeasible", "unbounded"):
+            return problem.status
+        said = f"status {problem.status}"
+    raise Infeasible(f"design: the solver failed ({said})")
+
+
+def least_slack(c: Constants, spec: Spec, only: str | None = None) -> tuple[float, dict[str, float]]:
+    """min σ with every asked specification's g ≤ σ (``only``: that one relaxed, the others ≤ 1); σ and each g there."""
+    import cvxpy as cp
+
+    _, g, rates = _program(c, spec)
+    sigma = cp.Variable(pos=True, name="sigma")
+    cons = list(rates)
+    for name, exprs in g.items():
+        cons += [e <= (sigma if only in (None, name) else 1.0) for e in exprs]
+    status = _solve(cp.Problem(cp.Minimize(sigma), cons))
+    if status not in ("optimal", "optimal_inaccurate"):
+        return math.inf, {}
+    return float(sigma.value), {name: max(float(e.value) for e in exprs) for name, exprs in g.items()}
+
+
+def solve(c: Constants, spec: Spec) -> Choice:
+    """The gains for ``c`` that meet ``spec`` with the fastest slowest rate (then the largest a b K p), or DesignError."""
+    import cvxpy as cp
+
+    if c.why:
+        raise Infeasible(f"design: {c.why}")
+    sigma, _ = least_slack(c, spec)
+    if not sigma <= 1 - TIGHTEN:
+        raise Infeasible(explain(c, spec))
+    (a, b, K, p, t), g, rates = _program(c, spec)
+    cons = rates + [e <= 1 - TIGHTEN for exprs in g.values() for e in exprs]
+    status = _solve(cp.Problem(cp.Maximize(t), cons))
+    if status not in ("optimal", "optimal_inaccurate"):
+        raise Infeasible(f"design: the solver did not find the fastest gains (status {status})")
+    best = float(t.value)
+    first = [float(v.value) for v in (a, b, K, p)]
+    try:  # then the largest a b K p among the fastest: each gain as large as the others leave room for
+        status = _solve(cp.Problem(cp.Maximize(a * b * K * p), [*cons, t >= best * (1 - 1e-3)]))
+    except Infeasible:
+        status = "failed"
+    ok = status in ("optimal", "optimal_inaccurate") and all(v.value is not None for v in (a, b, K, p))
+    va, vb, vK, vp = (float(v.value) for v in (a, b, K, p)) if ok else first
+    slowest = min(va * c.region_rate_min, c.contacts * c.pair_rate * vb, vK * c.Ks[0] / c.mass[1])
+    return Choice(constants=c, a=va, b=vb, K=vK, p=vp, slowest=slowest, values=spec_values(c, spec, va, vb, vK, vp))
+
+
+def nearest(c: Constants, spec: Spec, name: str, sigma: float) -> str:
+    """The value of specification ``name`` that the others leave feasible, σ being its least slack."""
+    v = getattr(spec, name)
+    if name == "rate":
+        return f"at least {v * sigma:.4g} Hz"
+    if name == "max_force":
+        return f"at least {v * sigma:.4g} N"
+    if name == "settle":
+        return f"at least {v * sigma:.4g} s"
+    if name == "separation":
+        return f"at most {c.separation_at(c.separation_level * sigma):.4g} m" if c.separation_at else "a smaller separation"
+    return f"at least {c.outside_at(c.outside_level * sigma):.4g} m" if c.outside_at else "a larger distance"
+
+
+def explain(c: Constants, spec: Spec) -> str:
+    """One line: which specifications bind and the nearest value of each that the others leave feasible."""
+    sigma, g = least_slack(c, spec)
+    if not math.isfinite(sigma):
+        return "design: the solver found no gains even with every specification relaxed (a solver failure)"
+    binding = [k for k, v in g.items() if v >= sigma * (1 - 1e-3)]
+    asked = spec.asked()
+    said = " and ".join(f"{k.replace('_', '-')} {asked[k]:g} {UNITS[k]}" for k in binding)
+    alone = []
+    for k in binding:
+        s_k, _ = least_slack(c, spec, only=k)
+        if math.isfinite(s_k):
+            alone.append(f"{k.replace('_', '-')} {nearest(c, spec, k, s_k)}")
+    fix = "; ".join(alone) if alone else f"relax them together by a factor {sigma:.3g}"
+    return (
+        f"design: {said} cannot be met together (region potential {c.region}, pair potential {c.pair}; "
+        f"the least common relaxation is ×{sigma:.3g}): the nearest feasible value with the other specifications kept: {fix}"
+    )

@@ -1,0 +1,338 @@
+"""``swarmshape design``: choose the gains (:mod:`swarmshape.design`), then run and verify the designed scenario.
+
+Writes ``DIR/design.toml`` (the scenario with the chosen gains, ``[controller] rate``,
+``[robots] max_force`` and a comment block of the specification), then ``design.md`` and
+``design.json`` as one set: per specification the requested value, the certified value,
+the measured value and the margin, and the chosen gains beside the scenario's.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarmshape import codegen
+from swarmshape.codegen.rate import control_rate
+from swarmshape.sim import initial_state
+from swarmshape.sim.neighbours import both_orders, pairs_within
+from swarmshape.symbolic.escape import markdown_text
+from swarmshape.symbolic.files import write_set
+
+from .design import (
+    PAIR_POTENTIALS,
+    REGION_POTENTIALS,
+    SETTLE_FACTOR,
+    UNITS,
+    Choice,
+    DesignError,
+    Infeasible,
+    Spec,
+    _with_potentials,
+    constants,
+    solve,
+)
+
+#: Whether the sampled simulator (sim/sampled.py) is there: without it the check runs continuous control.
+SAMPLED = importlib.util.find_spec("swarmshape.sim.sampled") is not None
+
+
+def choose(sc, spec: Spec) -> tuple[Choice, list[str]]:
+    """The best feasible choice over the offered potentials, and a line per choice that failed (DesignError if none)."""
+    tried, failed = [], []
+    for region in REGION_POTENTIALS:
+        for pair in PAIR_POTENTIALS:
+            try:
+                tried.append(solve(constants(sc, region, pair, spec), spec))
+            except DesignError as exc:
+                failed.append(f"region {region}, pair {pair}: {str(exc).removeprefix('design: ')}")
+    if not tried:
+        raise Infeasible("design: " + " | ".join(failed) if len(failed) > 1 else "design: " + failed[0].split(": ", 1)[1])
+    # equal slowest rates (the potentials do not change λ): the barrier first, which certifies a closest
+    # pair and keeps soft-gained pairs apart (docs/theory.md, "Pairs that close"); then the region's own
+    best = max(ch.slowest for ch in tried)
+    near = [ch for ch in tried if ch.slowest >= best * (1 - 1e-3)]
+    own = _potential_name(sc)
+    return max(near, key=lambda ch: (ch.constants.pair == "barrier", ch.constants.region == own)), failed
+
+
+def designed_scenario(sc, ch: Choice, spec: Spec):
+    """``sc`` with the chosen potentials and gains, the rate and the force limit."""
+    g = sc.gains
+    keys: dict[str, Any] = {
+        "controller.alpha": [float(v) * ch.a for v in g.alpha] if len(g.alpha) > 1 else float(g.alpha[0]) * ch.a,
+        "controller.gamma": g.gamma * ch.b,
+        "controller.Ks": [float(v) * ch.K for v in g.Ks] if len(g.Ks) > 1 else float(g.Ks[0]) * ch.K,
+        "controller.kp": g.kp * ch.p,
+        "controller.rate": float(spec.rate),
+    }
+    if spec.max_force is not None:
+        keys["robots.max_force"] = float(spec.max_force)
+    return _with_potentials(sc, ch.constants.region, ch.constants.pair).with_overrides(set=keys)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+    if isinstance(v, str):
+        return json.dumps(v)  # a TOML basic string: \\ \" \n \uXXXX, nothing a name could break out of
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, np.ndarray):
+        return _toml_value(v.tolist())
+    raise DesignError(f"design: a scenario value of type {type(v).__name__} cannot be written as TOML")
+
+
+def _key(k: str) -> str:
+    return k if k.replace("_", "").replace("-", "").isalnum() and k.isascii() else json.dumps(k)
+
+
+def toml_text(raw: dict[str, Any], comment: list[str]) -> str:
+    """``raw`` as TOML, after a comment block (each line escaped as a JSON string's content, on one line)."""
+    head = [f"# {json.dumps(line)[1:-1]}" for line in comment]
+    top, tables = [], []
+    for k, v in raw.items():
+        if isinstance(v, dict):
+            tables.append(f"\n[{_key(k)}]")
+            tables += [f"{_key(kk)} = {_toml_value(vv)}" for kk, vv in v.items()]
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            for entry in v:
+                tables.append(f"\n[[{_key(k)}]]")
+                tables += [f"{_key(kk)} = {_toml_value(vv)}" for kk, vv in entry.items()]
+        else:
+            top.append(f"{_key(k)} = {_toml_value(v)}")
+    return "\n".join([*head, "", *top, *tables]) + "\n"
+
+
+@dataclass(frozen=True, kw_only=True)
+class Row:
+    spec: str
+    requested: float
+    certified: float | None
+    measured: float | None
+    kind: str  # "max": the value must be at most the requested; "min": at least
+
+    def holds(self, value: float | None) -> bool:
+        if value is None or not math.isfinite(value):
+            return False
+        return value <= self.requested * (1 + 1e-6) if self.kind == "max" else value >= self.requested * (1 - 1e-6)
+
+    @property
+    def margin(self) -> float | None:
+        m = self.measured
+        if m is None or not m > 0:
+            return None
+        return self.requested / m if self.kind == "max" else m / self.requested
+
+    @property
+    def ok(self) -> bool:
+        return self.holds(self.certified) and self.holds(self.measured)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Outcome:
+    """What ``design`` chose, certified and measured."""
+
+    spec: Spec
+    choice: Choice
+    scenario: Any
+    rows: tuple[Row, ...]
+    gains: dict[str, tuple[object, object]]  # name: (scenario's, chosen)
+    failed: tuple[str, ...] = ()
+    run: dict[str, object] = field(default_factory=dict)
+    verify_passed: bool | None = None
+    files: tuple[Path, ...] = ()
+
+    @property
+    def passed(self) -> bool:
+        return all(r.ok for r in self.rows) and self.verify_passed is not False and self.run.get("status") == "ok"
+
+
+def start_force(sc) -> float:
+    """max_i |u_i(0)| at the scenario's start, by its own robot function."""
+    setup = sc.setup()
+    ctrl, gains = setup.controller, setup.gains
+    X, V, H, _ = initial_state(setup)
+    backend = codegen.CasadiBackend(codegen.build(ctrl, gains))
+    swarm = codegen.Swarm(np.asarray(setup.alphas, dtype=float), np.tile(ctrl.model.true_values, (len(X), 1)))
+    pi, pj = both_orders(pairs_within(X, gains.r))
+    u = backend.all_terms(0.0, X, V, H, pi, pj, swarm)["u"]
+    return float(np.max(np.linalg.norm(u, axis=1)))
+
+
+def settle_time(times: np.ndarray, lyapunov: np.ndarray) -> float:
+    """The first sample after which V(t) − V(T) stays below 5 % of V(0) − V(T)."""
+    drop = lyapunov - lyapunov[-1]
+    above = np.nonzero(drop > 0.05 * max(drop[0], 1e-300))[0]
+    return float(times[min(above[-1] + 1, len(times) - 1)]) if len(above) else float(times[0])
+
+
+def _bound(cert, quantity: str):
+    if cert is None or not cert.applies:
+        return None, None
+    for b in cert.bounds:
+        if b.quantity == quantity:
+            return b.bound, b.observed
+    return None, None
+
+
+def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple[str, ...] | None = None) -> Outcome:
+    """Design, write ``design.toml``, simulate and verify it, and write ``design.md`` / ``design.json``."""
+    ch, failed = choose(sc, spec)
+    designed = designed_scenario(sc, ch, spec)
+    out = Path(out)
+    comment = [
+        f"Designed by swarmshape design from the scenario {sc.name}",
+        "Specification: " + ", ".join(f"{k.replace('_', '-')} {v:g} {UNITS[k]}" for k, v in spec.asked().items()),
+        f"lambda dt <= {spec.margin:g} at the rate; region potential {ch.constants.region}, pair potential {ch.constants.pair}",
+        f"slowest rate {ch.slowest:.4g} 1/s (docs/guide/design-spec.md)",
+    ]
+    toml = toml_text(dict(designed.raw), comment)
+    run_sc = designed if SAMPLED else designed.with_overrides(set={"simulation.control": "continuous"})
+    result = run_sc.simulate()
+    m = result.metrics()
+    cert = result.certified
+    rate = control_rate(
+        codegen.build(designed.controller, designed.gains),
+        designed.loop.slots(designed.gains.r, designed.gains.rN, designed.dimension),
+    )
+    rows = [Row(spec="rate", requested=spec.rate, certified=ch.values["rate"], measured=rate.fastest / spec.margin, kind="max")]
+    if spec.max_force is not None:
+        rows.append(
+            Row(
+                spec="max_force",
+                requested=spec.max_force,
+                certified=ch.values["max_force"],
+                measured=start_force(designed),
+                kind="max",
+            )
+        )
+    if spec.separation is not None:
+        bound, _ = _bound(cert, "pair distance")
+        rows.append(
+            Row(
+                spec="separation",
+                requested=spec.separation,
+                certified=bound,
+                measured=float(np.min(result.min_distance)),
+                kind="min",
+            )
+        )
+    if spec.outside is not None:
+        bound, observed = _bound(cert, "distance outside the region")
+        rows.append(Row(spec="outside", requested=spec.outside, certified=bound, measured=observed, kind="max"))
+    if spec.settle is not None:
+        rows.append(
+            Row(
+                spec="settle",
+                requested=spec.settle,
+                certified=ch.values["settle"],
+                measured=settle_time(result.times, result.lyapunov),
+                kind="max",
+            )
+        )
+    passed = None
+    if verify:
+        report = designed.verify(**({"only": list(checks)} if checks else {}))
+        passed = bool(report.passed)
+    g0, g1 = sc.gains, designed.gains
+    gains = {k: (_plain(getattr(g0, k)), _plain(getattr(g1, k))) for k in ("Ks", "kp", "kij", "gamma", "alpha", "L", "r", "rN")}
+    gains["region potential"] = (_potential_name(sc), ch.constants.region)
+    gains["pair potential"] = (str(sc.pair_potential), ch.constants.pair)
+    run = {
+        "control": "sampled" if SAMPLED else "continuous (the sampled simulator is not in this build)",
+        "status": str(m["status"]), "duration": m["duration"], "fraction_inside": m["fraction_inside"],
+        "max_region_violation": m["max_region_violation"], "min_pair_distance_over_time": m["min_pair_distance_over_time"],
+        "lambda": rate.fastest, "certificate": cert.as_dict() if cert is not None else None,
+    }  # fmt: skip
+    outcome = Outcome(
+        spec=spec,
+        choice=ch,
+        scenario=designed,
+        rows=tuple(rows),
+        gains=gains,
+        failed=tuple(failed),
+        run=run,
+        verify_passed=passed,
+    )
+    files = write_set(
+        out,
+        {
+            "design.toml": toml,
+            "design.md": markdown(outcome, sc.name),
+            "design.json": json.dumps(as_dict(outcome, sc.name), indent=2) + "\n",
+        },
+    )
+    return Outcome(**{**outcome.__dict__, "files": tuple(files)})
+
+
+def _plain(v):
+    return [float(x) for x in v] if isinstance(v, (tuple, list)) else float(v)
+
+
+def _potential_name(sc) -> str:
+    names = {str(o.potential) for o in sc.region.objectives}
+    return names.pop() if len(names) == 1 else ", ".join(sorted(names))
+
+
+def _num(v) -> str:
+    return "—" if v is None else f"{v:.4g}"
+
+
+def as_dict(o: Outcome, name: str) -> dict[str, object]:
+    c = o.choice.constants
+    return {
+        "scenario": name,
+        "passed": o.passed,
+        "specification": o.spec.asked() | {"margin": o.spec.margin},
+        "rows": [
+            {"spec": r.spec, "unit": UNITS[r.spec], "requested": r.requested, "certified": r.certified, "measured": r.measured,
+             "margin": r.margin, "holds": r.ok}
+            for r in o.rows
+        ],
+        "slowest_rate": o.choice.slowest,
+        "multipliers": {"alpha": o.choice.a, "gamma": o.choice.b, "Ks": o.choice.K, "kp": o.choice.p},
+        "gains": {k: {"scenario": v[0], "designed": v[1]} for k, v in o.gains.items()},
+        "constants": c.listed(),
+        "not_chosen": list(o.failed),
+        "run": o.run,
+        "verify_passed": o.verify_passed,
+    }  # fmt: skip
+
+
+def markdown(o: Outcome, name: str) -> str:
+    c = o.choice.constants
+    lines = [
+        f"# Design of {markdown_text(name)}",
+        "",
+        f"{'Every specification holds' if o.passed else 'Not every specification holds'}, as certified and as measured "
+        f"({o.run['control']} control, {o.run['duration']} s; verify: "
+        f"{'passed' if o.verify_passed else 'not run' if o.verify_passed is None else 'failed'}).",
+        "",
+        "| specification | requested | certified | measured | margin | holds |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in o.rows:
+        word = "at most" if r.kind == "max" else "at least"
+        lines.append(
+            f"| {r.spec.replace('_', '-')} ({UNITS[r.spec]}) | {word} {r.requested:g} | {_num(r.certified)} | {_num(r.measured)} | "
+            f"{_num(r.margin)} | {'yes' if r.ok else 'no'} |"
+        )
+    lines += ["", "| gain | scenario | designed |", "| --- | --- | --- |"]
+    lines += [f"| {k} | {markdown_text(str(v[0]))} | {markdown_text(str(v[1]))} |" for k, v in o.gains.items()]
+    lines += ["", f"Slowest rate {o.choice.slowest:.4g} 1/s (docs/guide/design-spec.md); the constants the program used:", ""]
+    lines += [f"- {k}: {markdown_text(json.dumps(v))}" for k, v in c.listed().items()]
+    if o.failed:
+        lines += ["", "Potentials not chosen:", ""] + [f"- {markdown_text(f)}" for f in o.failed]
+    lines += [
+        "",
+        f"The rate row's measured value is λ / margin by codegen.rate on the designed scenario; settle is measured on V(t) (SETTLE_FACTOR {SETTLE_FACTOR:g}).",
+    ]
+    return "\n".join(lines) + "\n"
