@@ -11,6 +11,8 @@ neighbour list is rebuilt whenever it could stop being exact (:mod:`sim.neighbou
 States are saved on a fixed output grid.  A run that cannot go on stops and says why:
 a non-finite right-hand side or a collapsed step is ``diverged``, an exhausted step
 budget is ``failed``, a SIGINT or SIGTERM is ``interrupted``; the samples saved up to the stop are kept.
+With ``simulation.control = "sampled"`` (:attr:`Setup.control`) :func:`simulate` hands the run to
+:func:`sim.sampled.simulate_sampled`: the controller every 1/rate with u held between samples.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from .neighbours import NeighbourList, spatial_order
 from .result import Result, sample_metrics, sample_series
 from .rhs import FlatRHS, failure_message, robot_number
 from .rkc import AutoStepper, CompiledRKC
+from .sampled import simulate_sampled
 from .setup import AUTO_MULTIRATE, FieldError, Settings, Setup, initial_state, list_radius
 from .sigint import HeldSigint
 from .state import FLOOR_ATTEMPTS, StateLayout, Status
@@ -62,6 +65,12 @@ def simulate(setup: Setup, progress: Callable[[float], None] | None = None, vdot
     Result
         Saved samples and metrics; ``status`` says whether the run completed.
     """
+    if setup.control == "sampled":
+        if vdot_integral:
+            raise FieldError(
+                "vdot_integral: the V̇ quadrature integrates the continuous loop (29), got simulation.control = 'sampled'"
+            )
+        return simulate_sampled(setup, progress)
     wall0 = time.perf_counter()
     st = setup.settings
     if st.method == "rkc" and st.backend != "compiled":
