@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,8 @@ import numpy as np
 from swarmshape import codegen
 from swarmshape.codegen.rate import control_rate
 from swarmshape.sim import initial_state
+from swarmshape.sim.certified import certify_or_say_why
+from swarmshape.sim.diagnose import SwarmshapeWarning
 from swarmshape.sim.neighbours import both_orders, pairs_within
 from swarmshape.symbolic.escape import markdown_text
 from swarmshape.symbolic.files import write_set
@@ -167,6 +170,18 @@ def start_force(sc) -> float:
     return float(np.max(np.linalg.norm(u, axis=1)))
 
 
+def _start_certificate(sc, result):
+    """sim/certified.py's bounds from the run's V(0), each beside what the run's samples reached."""
+    setup = sc.setup()
+    ctrl, gains = setup.controller, setup.gains
+    backend = codegen.CasadiBackend(codegen.build(ctrl, gains))
+    swarm = codegen.Swarm(np.asarray(setup.alphas, dtype=float), np.tile(ctrl.model.true_values, (setup.count, 1)))
+    return certify_or_say_why(
+        controller=ctrl, gains=gains, backend=backend, swarm=swarm, times=result.times, X=result.X, V=result.V,
+        H=result.H, lyapunov=result.lyapunov, min_distance=result.min_distance,
+    )  # fmt: skip
+
+
 def settle_time(times: np.ndarray, lyapunov: np.ndarray) -> float:
     """The first sample after which V(t) − V(T) stays below 5 % of V(0) − V(T)."""
     drop = lyapunov - lyapunov[-1]
@@ -196,9 +211,13 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
     ]
     toml = toml_text(dict(designed.raw), comment)
     run_sc = designed if SAMPLED else designed.with_overrides(set={"simulation.control": "continuous"})
-    result = run_sc.simulate()
+    with warnings.catch_warnings():  # the run's warnings are in its metrics, and in design.md
+        warnings.simplefilter("ignore", SwarmshapeWarning)
+        result = run_sc.simulate()
     m = result.metrics()
-    cert = result.certified
+    # the continuous loop's certificate from the designed start (a sampled run's own does not apply: (29) is
+    # not claimed with u held between samples), the run's V(0) as the simulator computed it
+    cert = result.certified if result.certified is not None and result.certified.applies else _start_certificate(designed, result)
     rate = control_rate(
         codegen.build(designed.controller, designed.gains),
         designed.loop.slots(designed.gains.r, designed.gains.rN, designed.dimension),
@@ -240,7 +259,9 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
         )
     passed = None
     if verify:
-        report = designed.verify(**({"only": list(checks)} if checks else {}))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", SwarmshapeWarning)
+            report = designed.verify(**({"only": list(checks)} if checks else {}))
         passed = bool(report.passed)
     g0, g1 = sc.gains, designed.gains
     gains = {k: (_plain(getattr(g0, k)), _plain(getattr(g1, k))) for k in ("Ks", "kp", "kij", "gamma", "alpha", "L", "r", "rN")}
@@ -250,7 +271,7 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
         "control": "sampled" if SAMPLED else "continuous (the sampled simulator is not in this build)",
         "status": str(m["status"]), "duration": m["duration"], "fraction_inside": m["fraction_inside"],
         "max_region_violation": m["max_region_violation"], "min_pair_distance_over_time": m["min_pair_distance_over_time"],
-        "lambda": rate.fastest, "certificate": cert.as_dict() if cert is not None else None,
+        "lambda": rate.fastest, "warnings": m.get("warnings", []), "certificate": cert.as_dict() if cert is not None else None,
     }  # fmt: skip
     outcome = Outcome(
         spec=spec,
@@ -329,6 +350,9 @@ def markdown(o: Outcome, name: str) -> str:
     lines += [f"| {k} | {markdown_text(str(v[0]))} | {markdown_text(str(v[1]))} |" for k, v in o.gains.items()]
     lines += ["", f"Slowest rate {o.choice.slowest:.4g} 1/s (docs/guide/design-spec.md); the constants the program used:", ""]
     lines += [f"- {k}: {markdown_text(json.dumps(v))}" for k, v in c.listed().items()]
+    said = [w.get("message", str(w)) if isinstance(w, dict) else str(w) for w in o.run.get("warnings") or []]
+    if said:
+        lines += ["", "The run's warnings:", ""] + [f"- {markdown_text(w)}" for w in said]
     if o.failed:
         lines += ["", "Potentials not chosen:", ""] + [f"- {markdown_text(f)}" for f in o.failed]
     lines += [
