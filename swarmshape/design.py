@@ -460,10 +460,11 @@ def solve(c: Constants, spec: Spec) -> Choice:
     if c.why:
         raise Infeasible(f"design: {c.why}")
     sigma, _ = least_slack(c, spec)
-    if not sigma <= 1 - TIGHTEN:
+    if not sigma <= 1 + 1e-6:
         raise Infeasible(explain(c, spec))
     (a, b, K, p, t), g, rates = _program(c, spec)
-    cons = rates + [e <= 1 - TIGHTEN for exprs in g.values() for e in exprs]
+    room = 1 - TIGHTEN if sigma <= 1 - 2 * TIGHTEN else 1.0  # tightened, where that leaves room
+    cons = rates + [e <= room for exprs in g.values() for e in exprs]
     status = _solve(cp.Problem(cp.Maximize(t), cons))
     if status not in ("optimal", "optimal_inaccurate"):
         raise Infeasible(f"design: the solver did not find the fastest gains (status {status})")

@@ -41,6 +41,8 @@ from .design import (
     solve,
 )
 
+#: A choice with the barrier pair potential is kept over a faster one with the paper's down to this fraction of its slowest rate.
+PREFER_BARRIER = 0.75
 #: Whether the sampled simulator (sim/sampled.py) is there: without it the check runs continuous control.
 SAMPLED = importlib.util.find_spec("swarmshape.sim.sampled") is not None
 
@@ -56,10 +58,11 @@ def choose(sc, spec: Spec) -> tuple[Choice, list[str]]:
                 failed.append(f"region {region}, pair {pair}: {str(exc).removeprefix('design: ')}")
     if not tried:
         raise Infeasible("design: " + " | ".join(failed) if len(failed) > 1 else "design: " + failed[0].split(": ", 1)[1])
-    # equal slowest rates (the potentials do not change λ): the barrier first, which certifies a closest
-    # pair and keeps soft-gained pairs apart (docs/theory.md, "Pairs that close"); then the region's own
+    # the barrier first while its slowest rate is within PREFER_BARRIER of the best: it certifies a closest
+    # pair and keeps soft-gained pairs apart, where the paper's Q lets them close (docs/theory.md,
+    # "Pairs that close"; measured: 2.5e-6 m on paper-circle); then the region's own potential
     best = max(ch.slowest for ch in tried)
-    near = [ch for ch in tried if ch.slowest >= best * (1 - 1e-3)]
+    near = [ch for ch in tried if ch.slowest >= best * PREFER_BARRIER]
     own = _potential_name(sc)
     return max(near, key=lambda ch: (ch.constants.pair == "barrier", ch.constants.region == own)), failed
 
@@ -270,7 +273,8 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
     run = {
         "control": "sampled" if SAMPLED else "continuous (the sampled simulator is not in this build)",
         "status": str(m["status"]), "duration": m["duration"], "fraction_inside": m["fraction_inside"],
-        "max_region_violation": m["max_region_violation"], "min_pair_distance_over_time": m["min_pair_distance_over_time"],
+        "max_region_violation": m["max_region_violation"], "min_pair_distance": m["min_pair_distance"],
+        "min_pair_distance_over_time": m["min_pair_distance_over_time"], "max_velocity_error": m["max_velocity_error"],
         "lambda": rate.fastest, "warnings": m.get("warnings", []), "certificate": cert.as_dict() if cert is not None else None,
     }  # fmt: skip
     outcome = Outcome(
