@@ -212,7 +212,13 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
         f"lambda dt <= {spec.margin:g} at the rate; region potential {ch.constants.region}, pair potential {ch.constants.pair}",
         f"slowest rate {ch.slowest:.4g} 1/s (docs/guide/design-spec.md)",
     ]
-    toml = toml_text(dict(designed.raw), comment)
+    raw = dict(designed.raw)
+    robots = dict(raw.get("robots", {}))
+    start = robots.get("initial")
+    if isinstance(start, str) and start not in ("inside", "outside") and designed.base_dir is not None:
+        robots["initial"] = str((Path(designed.base_dir) / start).resolve())  # read from DIR, the file stays where it is
+        raw["robots"] = robots
+    toml = toml_text(raw, comment)
     run_sc = designed if SAMPLED else designed.with_overrides(set={"simulation.control": "continuous"})
     with warnings.catch_warnings():  # the run's warnings are in its metrics, and in design.md
         warnings.simplefilter("ignore", SwarmshapeWarning)
