@@ -201,36 +201,8 @@ def _bound(cert, quantity: str):
     return None, None
 
 
-def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple[str, ...] | None = None) -> Outcome:
-    """Design, write ``design.toml``, simulate and verify it, and write ``design.md`` / ``design.json``."""
-    ch, failed = choose(sc, spec)
-    designed = designed_scenario(sc, ch, spec)
-    out = Path(out)
-    comment = [
-        f"Designed by swarmshape design from the scenario {sc.name}",
-        "Specification: " + ", ".join(f"{k.replace('_', '-')} {v:g} {UNITS[k]}" for k, v in spec.asked().items()),
-        f"lambda dt <= {spec.margin:g} at the rate; region potential {ch.constants.region}, pair potential {ch.constants.pair}",
-        f"slowest rate {ch.slowest:.4g} 1/s (docs/guide/design-spec.md)",
-    ]
-    raw = dict(designed.raw)
-    robots = dict(raw.get("robots", {}))
-    start = robots.get("initial")
-    if isinstance(start, str) and start not in ("inside", "outside") and designed.base_dir is not None:
-        robots["initial"] = str((Path(designed.base_dir) / start).resolve())  # read from DIR, the file stays where it is
-        raw["robots"] = robots
-    toml = toml_text(raw, comment)
-    run_sc = designed if SAMPLED else designed.with_overrides(set={"simulation.control": "continuous"})
-    with warnings.catch_warnings():  # the run's warnings are in its metrics, and in design.md
-        warnings.simplefilter("ignore", SwarmshapeWarning)
-        result = run_sc.simulate()
-    m = result.metrics()
-    # the continuous loop's certificate from the designed start (a sampled run's own does not apply: (29) is
-    # not claimed with u held between samples), the run's V(0) as the simulator computed it
-    cert = result.certified if result.certified is not None and result.certified.applies else _start_certificate(designed, result)
-    rate = control_rate(
-        codegen.build(designed.controller, designed.gains),
-        designed.loop.slots(designed.gains.r, designed.gains.rN, designed.dimension),
-    )
+def _rows(spec: Spec, ch: Choice, designed, result, cert, rate) -> list[Row]:
+    """Per specification asked: requested, certified (the program's, or sim/certified.py's on the run) and measured."""
     rows = [Row(spec="rate", requested=spec.rate, certified=ch.values["rate"], measured=rate.fastest / spec.margin, kind="max")]
     if spec.max_force is not None:
         rows.append(
@@ -266,6 +238,40 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
                 kind="max",
             )
         )
+    return rows
+
+
+def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple[str, ...] | None = None) -> Outcome:
+    """Design, write ``design.toml``, simulate and verify it, and write ``design.md`` / ``design.json``."""
+    ch, failed = choose(sc, spec)
+    designed = designed_scenario(sc, ch, spec)
+    out = Path(out)
+    comment = [
+        f"Designed by swarmshape design from the scenario {sc.name}",
+        "Specification: " + ", ".join(f"{k.replace('_', '-')} {v:g} {UNITS[k]}" for k, v in spec.asked().items()),
+        f"lambda dt <= {spec.margin:g} at the rate; region potential {ch.constants.region}, pair potential {ch.constants.pair}",
+        f"slowest rate {ch.slowest:.4g} 1/s (docs/guide/design-spec.md)",
+    ]
+    raw = dict(designed.raw)
+    robots = dict(raw.get("robots", {}))
+    start = robots.get("initial")
+    if isinstance(start, str) and start not in ("inside", "outside") and designed.base_dir is not None:
+        robots["initial"] = str((Path(designed.base_dir) / start).resolve())  # read from DIR, the file stays where it is
+        raw["robots"] = robots
+    toml = toml_text(raw, comment)
+    run_sc = designed if SAMPLED else designed.with_overrides(set={"simulation.control": "continuous"})
+    with warnings.catch_warnings():  # the run's warnings are in its metrics, and in design.md
+        warnings.simplefilter("ignore", SwarmshapeWarning)
+        result = run_sc.simulate()
+    m = result.metrics()
+    # the continuous loop's certificate from the designed start (a sampled run's own does not apply: (29) is
+    # not claimed with u held between samples), the run's V(0) as the simulator computed it
+    cert = result.certified if result.certified is not None and result.certified.applies else _start_certificate(designed, result)
+    rate = control_rate(
+        codegen.build(designed.controller, designed.gains),
+        designed.loop.slots(designed.gains.r, designed.gains.rN, designed.dimension),
+    )
+    rows = _rows(spec, ch, designed, result, cert, rate)
     passed = None
     if verify:
         with warnings.catch_warnings():

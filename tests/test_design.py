@@ -120,3 +120,12 @@ def test_design_toml_keeps_a_hostile_name_as_data():
     text = toml_text({"name": name, "controller": {"alpha": 2.0}}, [f"from the scenario {name}"])
     assert tomllib.loads(text) == {"name": name, "controller": {"alpha": 2.0}}
     assert all(line.startswith("#") for line in text.splitlines()[:1])
+
+
+def test_scenario_design_needs_a_rate(tmp_path):
+    from swarmshape.design import DesignError
+
+    with pytest.raises(DesignError, match=r"rate: required"):
+        load_scenario("paper-circle").design(out=tmp_path / "o")
+    with pytest.raises(DesignError, match=r"max-force: expected a positive number, got -1"):
+        load_scenario("paper-circle").design(rate=100, max_force=-1, out=tmp_path / "o")
