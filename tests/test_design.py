@@ -14,7 +14,7 @@ from swarmshape.sim.result import sample_metrics
 
 from swarmshape import codegen
 from swarmshape.cli import main
-from swarmshape.design import Infeasible, Spec, constants, force_bound, lam, solve, v0_bound
+from swarmshape.design import Infeasible, Spec, certificate_at, constants, force_bound, lam, solve, v0_bound
 from swarmshape.design_check import check, designed_scenario, start_force, toml_text
 from swarmshape.scenario import load_scenario
 
@@ -65,7 +65,8 @@ def test_the_programs_V0_and_start_force_bound_the_designed_start(egg, egg_desig
 
 def test_the_designed_run_meets_its_certified_and_measured_specification(egg, tmp_path):
     spec = Spec(rate=60.0, max_force=15.0, separation=0.02, settle=4.0)
-    out = check(egg, spec, tmp_path / "d", verify=False)
+    out = check(egg, spec, tmp_path / "d", checks=("vdot_identity", "pair_antisymmetry"))
+    assert out.verify_passed is True
     rows = {r.spec: r for r in out.rows}
     assert set(rows) == {"rate", "max_force", "separation", "settle"}
     assert out.choice.constants.pair == "barrier"  # the paper's pair potential certifies no separation
@@ -129,3 +130,19 @@ def test_scenario_design_needs_a_rate(tmp_path):
         load_scenario("paper-circle").design(out=tmp_path / "o")
     with pytest.raises(DesignError, match=r"max-force: expected a positive number, got -1"):
         load_scenario("paper-circle").design(rate=100, max_force=-1, out=tmp_path / "o")
+
+
+def test_the_outside_constraint_holds_as_sim_certified_bounds_the_designed_start():
+    sc = load_scenario("paper-circle").with_overrides(robots=12, duration=1.0)
+    spec = Spec(rate=60.0, max_force=15.0, outside=0.7)
+    c = constants(sc, "paper", "barrier", spec)
+    ch = solve(c, spec)
+    designed = designed_scenario(sc, ch, spec)
+    setup = designed.setup()
+    ctrl, gains = setup.controller, setup.gains
+    X, V, H, _ = initial_state(setup)
+    backend = codegen.CasadiBackend(codegen.build(ctrl, gains))
+    swarm = codegen.Swarm(np.asarray(setup.alphas, dtype=float), np.tile(ctrl.model.true_values, (len(X), 1)))
+    cert = certificate_at(designed, backend, swarm, (X, V, H), _start_V(designed))
+    (bound,) = [b.bound for b in cert.bounds if b.quantity == "distance outside the region"]
+    assert 0.0 < bound <= 0.7 * (1 + 1e-6)
