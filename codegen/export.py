@@ -134,7 +134,7 @@ def _gravity(model) -> str:
 def _rate_text(
     rate, run_rate: float | None, run_duration: float | None, run_detail: str, scenario_rate: float | None
 ) -> dict[str, str]:
-    """The header's control-rate values: 10 λ of the boundary estimate, or λ over the design's run when given."""
+    """The header's control-rate values: 10 λ, λ the boundary estimate or, when given, λ over the design's run."""
     if run_rate is None:
         lam = rate.fastest
         hz = STEPS_PER_TIME_CONSTANT * lam
@@ -144,10 +144,11 @@ def _rate_text(
             " the rate stands on the boundary estimate alone."
         )
     else:
-        lam = hz = float(run_rate)
+        lam = float(run_rate)
+        hz = STEPS_PER_TIME_CONSTANT * lam
         basis = (
-            f" (lambda dt < 1 with lambda over the design's run; lambda dt < 2, {lam / 2:.0f} Hz, is the stability"
-            f" limit; {STEPS_PER_TIME_CONSTANT * lam:.0f} Hz, 10 lambda, keeps the sampled loop close to the continuous one)"
+            f" (10 times lambda over the design's run: it keeps the sampled loop close to the continuous one; {lam:.0f} Hz"
+            f" keeps lambda dt < 1, no oscillation, and {lam / 2:.0f} Hz, lambda dt < 2, is the stability limit)"
         )
         during = f"a continuous run of {run_duration:g} s" if run_duration is not None else "a continuous run"
         detail = f", {c_comment(run_detail)}" if run_detail else ""
@@ -298,7 +299,8 @@ def export_sources(
     main = _template(
         "export_main.c", t=repr(t), x=_c_list(x), v=_c_list(rng.normal(size=design.n)), th=_c_list(rng.uniform(0, 1, size=design.p)),
         alpha=repr(float(design.gains.alpha[0])), count=count, kk=count, nx=_c_list(nx), nv=_c_list(nv),
-        prefix=prefix, MACRO=names["MACRO"],
+        prefix=prefix, MACRO=names["MACRO"], dt=repr(1.0 / rate if rate else 1e-3),
+        dt_said="1/rate, [controller] rate" if rate else "1 ms: no [controller] rate given",
     )  # fmt: skip
     header = _header(
         design, neighbours, name, names, estimate=estimate, max_force=max_force, rate=rate, run_rate=run_rate,

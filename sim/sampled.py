@@ -23,8 +23,8 @@ at every sample would choose its first step anew each time, and the compiled one
 
 States are saved on the output grid (a sample interval is split at a grid time); the saved θ̂
 is the one held up to that time.  The run stops, status ``diverged``, when u or the state is
-not finite or ‖u‖ leaves :data:`SANITY_FACTOR` times max(1 N, max_force, the start's largest
-‖u‖), naming the time, the rate and the rate the design's fastest local rate λ needs
+not finite, or ‖u‖ (before saturation) or an estimate leaves the exported step's sanity range
+(``U_SANE``, ``THETA_SANE`` of :mod:`swarmshape.codegen.export`: where ``NAME_step`` returns −2), naming the time, the rate and the rate the design's fastest local rate λ needs
 (:func:`~swarmshape.codegen.rate.control_rate`, λ dt < 2).  Per sample it records what
 :class:`~sim.result.SampledRecord` holds.  V(t) ≤ V(0) (29) is proved for the continuous loop
 only: a sampled run's certificate says so and does not apply.
@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 from scipy.spatial import cKDTree
+from swarmshape.codegen.export import THETA_SANE, U_SANE
 from swarmshape.codegen.functions import plant_function
 from swarmshape.codegen.rate import control_rate
 
@@ -55,8 +56,6 @@ from .state import Status
 
 #: h · λ_plant of one RK4 substep at most (RK4's error per step is about (h λ)⁵ / 120).
 PLANT_STEP = 0.05
-#: ‖u‖ beyond this many times max(1 N, max_force, the start's largest ‖u‖) stops the run.
-SANITY_FACTOR = 1e9
 #: Relative rise of V over the control samples (from its lowest value so far) that is warned of.
 SAMPLED_RISE = 1e-3
 
@@ -229,7 +228,7 @@ class _SampledLoop:
             rate=float(lp.rate), slots=self.K, delay=float(lp.neighbour_delay), max_force=lp.max_force,
             parameters=tuple(names), samples=total, robots=self.N,
         )  # fmt: skip
-        self.limit: float | None = None  # the sanity range of ‖u‖, set at the first sample
+        self.names = tuple(str(k) for k in names)
 
     def neighbours(self, X: np.ndarray, Xd: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
         """Ordered pairs (i, j): the K nearest others within r_N of each x_i among the data Xd;
@@ -343,20 +342,24 @@ class _SampledLoop:
         return X, V
 
     def check(self, t: float, X, V, c: dict) -> str:
-        """Why the run must stop at this sample ('' when it goes on): a non-finite u or state, or ‖u‖ beyond the range."""
+        """Why the run must stop at this sample ('' when it goes on): what makes the exported ``NAME_step``
+        return −2 — u or θ̂ not finite, ‖u‖ before saturation beyond ``U_SANE`` or an updated |θ̂_k| beyond
+        ``THETA_SANE`` (:mod:`swarmshape.codegen.export`'s defaults) — or a state that is not finite."""
         norm = c["norms"][0]
-        if self.limit is None:
-            mf = self.setup.loop.max_force
-            force = 0.0 if mf is None else float(np.max(np.atleast_1d(np.asarray(mf, dtype=float))))
-            start = float(np.max(norm[np.isfinite(norm)])) if np.any(np.isfinite(norm)) else 0.0
-            self.limit = SANITY_FACTOR * max(1.0, force, start)
         if not (np.all(np.isfinite(X)) and np.all(np.isfinite(V))):
             return self.diverged(t, "the state is not finite")
         if not np.all(np.isfinite(norm)):
             return self.diverged(t, f"u of robot {int(np.flatnonzero(~np.isfinite(norm))[0]) + 1} is not finite")
-        worst = float(np.max(norm))
-        if worst > self.limit:
-            return self.diverged(t, f"|u| = {worst:.3g} N, beyond the sanity range {self.limit:.3g} N")
+        worst = int(np.argmax(norm))
+        if norm[worst] > U_SANE:
+            return self.diverged(t, f"|u| = {norm[worst]:.3g} N on robot {worst + 1}, beyond the sanity range {U_SANE:g} N")
+        H = c["H"]
+        bad = ~np.isfinite(H) | (np.abs(H) > THETA_SANE)
+        if np.any(bad):
+            i, k = np.argwhere(bad)[0]
+            return self.diverged(
+                t, f"the estimate {self.names[k]} of robot {i + 1} = {H[i, k]:.3g}, beyond the sanity range {THETA_SANE:g}"
+            )
         return ""
 
     def diverged(self, t: float, what: str) -> str:
@@ -368,11 +371,15 @@ class _SampledLoop:
         except (RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError):
             return said
         need = lam / 2
+        where = "the boundary estimate of the loop's fastest local rate (the export header's)"
         if rate < need:
-            return f"{said}; the loop's fastest local rate λ ≈ {lam:.3g} 1/s needs ≥ {need:.3g} Hz (λ dt < 2)"
+            return (
+                f"{said}; {where} λ ≈ {lam:.3g} 1/s needs ≥ {need:.3g} Hz (λ dt < 2); verify's control_rate "
+                "measures λ over the run"
+            )
         return (
-            f"{said}, above the {need:.3g} Hz that the loop's fastest local rate λ ≈ {lam:.3g} 1/s needs (λ dt < 2): "
-            "estimates far from θ and starts outside make the loop faster (docs/theory.md §9)"
+            f"{said}, above the {need:.3g} Hz that {where} λ ≈ {lam:.3g} 1/s needs (λ dt < 2): estimates far from θ "
+            "and starts outside make the loop faster (docs/theory.md §9); verify's control_rate measures λ over the run"
         )
 
 

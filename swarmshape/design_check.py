@@ -376,3 +376,12 @@ def markdown(o: Outcome, name: str) -> str:
         f"The rate row's measured value is λ / margin by codegen.rate on the designed scenario; settle is measured on V(t) (SETTLE_FACTOR {SETTLE_FACTOR:g}).",
     ]
     return "\n".join(lines) + "\n"
+
+
+def design_scenario(sc, rate, max_force, separation, outside, settle, out, verify: bool = True, checks=None) -> Outcome:
+    """:meth:`Scenario.design <swarmshape.scenario.Scenario.design>`: the specification checked, designed and checked."""
+    rate = sc.loop.rate if rate is None else rate
+    if rate is None:
+        raise DesignError("design: rate: required (Hz; or [controller] rate in the scenario), got none")
+    spec = Spec(rate=rate, max_force=max_force, separation=separation, outside=outside, settle=settle)
+    return check(sc, spec, out, verify=verify, checks=tuple(checks) if checks else None)

@@ -316,14 +316,9 @@ class Scenario:
         swarmshape.design.DesignError
             A malformed specification, or one no gains meet (one line naming the binding ones).
         """
-        from .design import DesignError, Spec
-        from .design_check import check
+        from .design_check import design_scenario
 
-        rate = self.loop.rate if rate is None else rate
-        if rate is None:
-            raise DesignError("design: rate: required (Hz; or [controller] rate in the scenario), got none")
-        spec = Spec(rate=rate, max_force=max_force, separation=separation, outside=outside, settle=settle)
-        return check(self, spec, out, verify=verify, checks=tuple(checks) if checks else None)
+        return design_scenario(self, rate, max_force, separation, outside, settle, out, verify, checks)
 
     def codegen(
         self, out_dir: str | FsPath, neighbours: int | None = None, prefix: str = "swarmshape", rate_run: float | None = None

@@ -314,7 +314,9 @@ def test_the_header_states_the_design_the_loop_and_the_limits(tmp_path):
 
 def test_the_run_rate_sets_the_rate_asked_for_with_the_boundary_estimate_beside_it(circle):
     head = export_sources(circle, 12, "c", run_rate=123.4, run_duration=2.0)["swarmshape_controller.h"]
-    assert "at least 123 Hz" in head and "#define SS_NEEDED_RATE_HZ 123" in head and "lambda dt < 2, 62 Hz" in head
+    # 10 λ in both modes (λ = 123.4 1/s: 1234 Hz), λ itself for λ dt < 1 and λ/2 for λ dt < 2
+    assert "at least 1234 Hz" in head and "#define SS_NEEDED_RATE_HZ 1234" in head
+    assert "123 Hz keeps lambda dt < 1" in head and "62 Hz, lambda dt < 2" in head
     assert "lambda over the design's run (a continuous run of 2 s: the largest |eigenvalue|" in head
     assert "run_rate): 123 1/s;" in head and "the boundary estimate: 954 1/s" in head
 
@@ -336,7 +338,7 @@ def test_codegen_rate_run_measures_lambda_over_a_continuous_run(tmp_path, capsys
     lam = run_rate(
         design, result.times, result.X, result.V, result.H, sc.setup().alphas, np.array(sc.model.true_values), slots=18
     )
-    assert f"#define SS_NEEDED_RATE_HZ {lam.rate:.0f}" in head and "a continuous run of 0.2 s" in head
+    assert f"#define SS_NEEDED_RATE_HZ {10 * lam.rate:.0f}" in head and "a continuous run of 0.2 s" in head
     assert f"run_rate): {lam.rate:.3g} 1/s, reached at t = {lam.time:g} s" in head
     capsys.readouterr()
     assert main(["codegen", "paper-circle", "--out", str(out), "--rate-run", "0"]) == 2
@@ -405,3 +407,16 @@ def test_step_replays_the_simulators_first_sample_of_a_bounded_saturated_run(tmp
     assert saturated == rec.saturated[0]
     np.testing.assert_allclose(np.min(updated, axis=0), rec.theta_min[0], rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(np.max(updated, axis=0), rec.theta_max[0], rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("slots", [1, 2])
+def test_one_or_two_slots_build_with_warnings_as_errors(tmp_path, slots):
+    """At K = 1 gcc 12's -Wmaybe-uninitialized looks at the K-nearest selection's array (initialised
+    for it): the Makefile's flags (``-Wall -Wextra -Werror -O2``) build the example and the shared library."""
+    out = tmp_path / "c"
+    assert main(["codegen", "paper-circle", "--out", str(out), "--neighbours", str(slots)]) == 0
+    proc = subprocess.run(
+        ["make", "-C", str(out), "-s", "all", "libswarmshape_controller.so"], capture_output=True, text=True, check=False
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "libswarmshape_controller.so").is_file()

@@ -1,4 +1,4 @@
-/* One controller evaluation of robot i on fixed numbers, and one sample of @prefix@_step (dt = 1 ms)
+/* One controller evaluation of robot i on fixed numbers, and one sample of @prefix@_step (dt = @dt@ s: @dt_said@)
  * from the same state, printed as "name: values". */
 #include <stdio.h>
 #include "@prefix@_controller.h"
@@ -27,7 +27,7 @@ int main(void) {
     return 1;
   }
   for (k = 0; k < @MACRO@_NPARAM; ++k) state[k] = theta_hat[k]; /* the robot's estimate, kept between samples */
-  code = @prefix@_step(t, 1e-3, x, v, state, alpha, count, neighbour_x, neighbour_v, applied, &saturated);
+  code = @prefix@_step(t, @dt@, x, v, state, alpha, count, neighbour_x, neighbour_v, applied, &saturated);
   if (code < 0) {
     printf("error: %d\n", code);
     return 1;

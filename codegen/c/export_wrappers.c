@@ -101,7 +101,7 @@ static int @prefix@_neighbours(const double x[@MACRO@_DIM], const double v[@MACR
   casadi_real* res[@MACRO@_SZ_RES];
   casadi_int iw[@MACRO@_SZ_IW];
   casadi_real w[@MACRO@_SZ_W];
-  int chosen[@MACRO@_MAX_NEIGHBOURS];
+  int chosen[@MACRO@_MAX_NEIGHBOURS] = {0}; /* filled by the selection; initialised for gcc's -Wmaybe-uninitialized at K = 1 */
   double f[@MACRO@_DIM], fd[@MACRO@_DIM], q;
   const int more = count > @MACRO@_MAX_NEIGHBOURS;
   const int used = more ? @MACRO@_MAX_NEIGHBOURS : count;

@@ -1,6 +1,7 @@
-"""``python -m examples.mujoco.run SCENARIO``: the exported controller drives the swarm in MuJoCo.
+"""``python examples/mujoco/run.py SCENARIO``: the exported controller drives the swarm in MuJoCo.
 
-Run from the clone's root.  Writes ``DIR/result.json`` (the run's settings, the positions at
+Run from the clone's root with any install of swarmshape (``python -m examples.mujoco.run``
+works too, with an editable install).  Writes ``DIR/result.json`` (the run's settings, the positions at
 the output times, the robots' Lyapunov shares summed there, the codes ``swarmshape_step``
 returned, saturation and the θ̂ range) and
 the build in ``DIR/controller``, and prints one summary line.  Exit status 1: the run
@@ -22,11 +23,14 @@ from swarmshape.symbolic.files import prepare_output_dir, write_set
 
 from swarmshape.scenario import load_scenario
 
-from .harness import HarnessError, MujocoRun, run
+try:
+    from .harness import HarnessError, MujocoRun, run
+except ImportError:  # python examples/mujoco/run.py: this folder is on sys.path, the clone's root is not
+    from harness import HarnessError, MujocoRun, run
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m examples.mujoco.run", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python examples/mujoco/run.py", description=__doc__.splitlines()[0])
     p.add_argument("scenario", help="a built-in scenario's name or a TOML file")
     p.add_argument("--duration", type=float, help="simulated time, s (default the scenario's)")
     p.add_argument("--rate", type=float, help="control rate, Hz (default [controller] rate, else the exported header's)")

@@ -124,7 +124,12 @@ def control_rate(ctx: Context) -> Check:
         f"max |eig(M⁻¹M̂)| = {rr.factor:.3g} there ({rr.factor_max:.3g} at most), the s-loop's K_s/M = {rr.s_loop:.3g} 1/s; "
         f"over the run λ_region ≤ {rr.region_max:.4g} and λ_pair ≤ {rr.pair_max:.4g} 1/s ({rr.pair_contacts} contacts)"
     )
-    drift = f", times {rr.factor:.3g} from the estimates (M̂ far from M)" if rr.factor > 1.5 else ""
+    drift = ""
+    if rr.factor > 1.5:
+        bounded = bool(ctx.setup.controller.bounds)
+        drift = f", times {rr.factor:.3g} from the estimates (M̂ far from M: " + (
+            "tighter [robots] bounds on M keep it nearer)" if bounded else "[robots] bounds on M stop the estimates winding up)"
+        )
     needed = (
         f"the rate needed is λ = {rr.hertz:.4g} Hz to pass (λ dt < 1) and λ/2 = {rr.stable_hertz:.4g} Hz for the "
         f"linearised stability (λ dt < 2), λ set by {_gains_short(ctx, rr)}{drift}"
@@ -146,6 +151,8 @@ def control_rate(ctx: Context) -> Check:
             Verdict.FAILED: "2 or more: the linearised held loop diverges",
         }[status]
         reason = f"λ dt = {ratio:.3g} at {rate:g} Hz, {verdict}; {needed}"
+        if status == Verdict.FAILED and samp is not None:
+            reason += f"; the sampled run itself completed (its V within {data['v_departure']:.3g} of the continuous one's)"
         detail = f"{reason} ({where})"
         if (why := stopped(judged)) and status == Verdict.PASSED:
             status, detail = Verdict.INCONCLUSIVE, f"{why}: {detail}"
@@ -235,16 +242,26 @@ def force_limit(ctx: Context) -> Check:
         detail = f"no force above max_force = {shown} N ({kind}): the largest requested is {largest:.4g} N (t = {at:.3g} s) over {source}; {start_text}"
         return Check(name, Verdict.PASSED, largest, None, detail, data)
     first_free = int(np.argmin(over)) if not np.all(over) else len(over)
-    from_start = (
-        (f"from the start to t = {t[first_free]:.3g} s" if first_free < len(over) else "for the whole run")
-        if over[0]
-        else "not at the start"
-    )
+    hits = np.flatnonzero(over)
+    stretches = 1 + int(np.count_nonzero(np.diff(hits) > 1))
+    last = f"t = {t[hits[-1]]:.3g} s" if hits[-1] < len(over) - 1 else "the end"
+    if over[0]:
+        from_start = f"from the start to t = {t[first_free]:.3g} s" if first_free < len(over) else "for the whole run"
+        if stretches > 1:
+            from_start += f", then again until {last} ({stretches} stretches)"
+    else:
+        from_start = (
+            f"not at the start: from t = {t[hits[0]]:.3g} s until {last} ({stretches} stretch{'es' if stretches > 1 else ''})"
+        )
     listed = ", ".join(str(r + 1) for r in robots[:10]) + (f" and {len(robots) - 10} more" if len(robots) > 10 else "")
     reason = (
         f"u saturated at max_force = {shown} N ({kind}) {from_start}, {share:.1%} of the run's time with some robot "
         f"saturated, {len(robots)} robots ({listed}); the largest requested force is {largest:.4g} N (t = {at:.3g} s)"
     )
-    data.update(saturated_until=float(t[first_free]) if over[0] and first_free < len(over) else None)
+    data.update(
+        saturated_until=float(t[first_free]) if over[0] and first_free < len(over) else None,
+        saturated_last=float(t[hits[-1]]),
+        stretches=stretches,
+    )
     detail = f"{reason}, over {source}; (29) is not claimed while u is saturated; {start_text}"
     return Check(name, Verdict.WARNING, largest, None, detail, data, reason=reason)
