@@ -260,3 +260,19 @@ def test_the_command_refuses_a_rate_slower_than_the_run_in_one_line(tmp_path, ca
     assert len(err) == 1 and err[0].startswith("swarmshape: error: controller.rate: expected at least 1/simulation.duration")
     assert main([*args, "--set", "controller.rate=500"]) == 0
     assert "(sampled control at 500 Hz, plant rk4, " in capsys.readouterr().out.splitlines()[0]
+
+
+def test_an_estimate_beyond_the_exported_steps_sanity_range_stops_the_run_naming_it():
+    """L = 1e15 on 6 robots at rest, apart and inside: s(0) = −ẋ_r(0) = −ẋ_o(0) = −(1, 2), and the damping
+    column of the mass–damper's regressor (34) is ẋ_r, so the first update of β̂ is dt L |ẋ_o(0)|² =
+    1e-3 · 1e15 · 5 = 5e12, past THETA_SANE = 1e12, where the exported NAME_step returns −2."""
+    from swarmshape.codegen.export import THETA_SANE
+
+    sc = _paper(
+        "paper-circle", "duration=0.05", "output_step=0.01", "controller.rate=1000", "robots.count=6", "controller.L=1e15"
+    )
+    res = simulate(sc.setup())
+    assert res.status == Status.DIVERGED
+    assert "the estimate " in res.reason and f"beyond the sanity range {THETA_SANE:g}" in res.reason
+    assert "the estimate beta of robot " in res.reason and "= 5e+12" in res.reason and "at 1000 Hz" in res.reason
+    assert res.t_end == 0.0

@@ -213,3 +213,21 @@ def test_the_trajectory_checks_judge_the_continuous_run_of_a_sampled_scenario():
     assert sampled.control == "sampled" and trajectory_setup(sampled).control == "continuous"
     plain = load_scenario("paper-circle", ["simulation.duration=1", "simulation.output_step=0.002"]).setup()
     assert trajectory_setup(plain).settings == plain.settings
+
+
+def test_the_saturation_span_names_every_stretch():
+    """Saturated at samples 0–2 and 5–6 of 10 (t = 0.1 k): from the start to the first free time,
+    0.3 s, then again until the last saturated one, 0.6 s, two stretches; a run saturated only
+    later says so; one saturated to its end says "the end"."""
+    from swarmshape.verify.checks.loop import saturation_span
+
+    t = 0.1 * np.arange(10)
+    over = np.zeros(10, dtype=bool)
+    over[[0, 1, 2, 5, 6]] = True
+    said, first_free, hits, stretches = saturation_span(t, over)
+    assert said == "from the start to t = 0.3 s, then again until t = 0.6 s (2 stretches)"
+    assert (first_free, stretches) == (3, 2) and hits.tolist() == [0, 1, 2, 5, 6]
+    later = np.zeros(10, dtype=bool)
+    later[4:] = True
+    assert saturation_span(t, later)[0] == "not at the start: from t = 0.4 s until the end (1 stretch)"
+    assert saturation_span(t, np.ones(10, dtype=bool))[0] == "for the whole run"

@@ -241,18 +241,7 @@ def force_limit(ctx: Context) -> Check:
     if not np.any(over):
         detail = f"no force above max_force = {shown} N ({kind}): the largest requested is {largest:.4g} N (t = {at:.3g} s) over {source}; {start_text}"
         return Check(name, Verdict.PASSED, largest, None, detail, data)
-    first_free = int(np.argmin(over)) if not np.all(over) else len(over)
-    hits = np.flatnonzero(over)
-    stretches = 1 + int(np.count_nonzero(np.diff(hits) > 1))
-    last = f"t = {t[hits[-1]]:.3g} s" if hits[-1] < len(over) - 1 else "the end"
-    if over[0]:
-        from_start = f"from the start to t = {t[first_free]:.3g} s" if first_free < len(over) else "for the whole run"
-        if stretches > 1:
-            from_start += f", then again until {last} ({stretches} stretches)"
-    else:
-        from_start = (
-            f"not at the start: from t = {t[hits[0]]:.3g} s until {last} ({stretches} stretch{'es' if stretches > 1 else ''})"
-        )
+    from_start, first_free, hits, stretches = saturation_span(t, over)
     listed = ", ".join(str(r + 1) for r in robots[:10]) + (f" and {len(robots) - 10} more" if len(robots) > 10 else "")
     reason = (
         f"u saturated at max_force = {shown} N ({kind}) {from_start}, {share:.1%} of the run's time with some robot "
@@ -265,3 +254,20 @@ def force_limit(ctx: Context) -> Check:
     )
     detail = f"{reason}, over {source}; (29) is not claimed while u is saturated; {start_text}"
     return Check(name, Verdict.WARNING, largest, None, detail, data, reason=reason)
+
+
+def saturation_span(t: np.ndarray, over: np.ndarray) -> tuple[str, int, np.ndarray, int]:
+    """When u was saturated (``over``: some robot saturated at each time of ``t``), in words: from the
+    start or not, until when, and how many separate stretches; with the first free index, the saturated
+    indices and the stretch count."""
+    first_free = int(np.argmin(over)) if not np.all(over) else len(over)
+    hits = np.flatnonzero(over)
+    stretches = 1 + int(np.count_nonzero(np.diff(hits) > 1))
+    last = f"t = {t[hits[-1]]:.3g} s" if hits[-1] < len(over) - 1 else "the end"
+    if over[0]:
+        said = f"from the start to t = {t[first_free]:.3g} s" if first_free < len(over) else "for the whole run"
+        if stretches > 1:
+            said += f", then again until {last} ({stretches} stretches)"
+    else:
+        said = f"not at the start: from t = {t[hits[0]]:.3g} s until {last} ({stretches} stretch{'es' if stretches > 1 else ''})"
+    return said, first_free, hits, stretches
