@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from swarmshape import codegen
-from swarmshape.codegen.rate import control_rate
+from swarmshape.codegen.rate import control_rate, run_rate
 from swarmshape.sim import initial_state
 from swarmshape.sim.certified import certify_or_say_why
 from swarmshape.sim.diagnose import SwarmshapeWarning
@@ -203,7 +203,7 @@ def _bound(cert, quantity: str):
 
 def _rows(spec: Spec, ch: Choice, designed, result, cert, rate) -> list[Row]:
     """Per specification asked: requested, certified (the program's, or sim/certified.py's on the run) and measured."""
-    rows = [Row(spec="rate", requested=spec.rate, certified=ch.values["rate"], measured=rate.fastest / spec.margin, kind="max")]
+    rows = [Row(spec="rate", requested=spec.rate, certified=ch.values["rate"], measured=rate / spec.margin, kind="max")]
     if spec.max_force is not None:
         rows.append(
             Row(
@@ -267,11 +267,14 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
     # the continuous loop's certificate from the designed start (a sampled run's own does not apply: (29) is
     # not claimed with u held between samples), the run's V(0) as the simulator computed it
     cert = result.certified if result.certified is not None and result.certified.applies else _start_certificate(designed, result)
-    rate = control_rate(
-        codegen.build(designed.controller, designed.gains),
-        designed.loop.slots(designed.gains.r, designed.gains.rN, designed.dimension),
+    design = codegen.build(designed.controller, designed.gains)
+    slots = designed.loop.slots(designed.gains.r, designed.gains.rN, designed.dimension)
+    boundary = control_rate(design, slots)
+    # measured: λ over the run's own saved states (verify's control_rate), the estimates' drift included
+    rate = run_rate(
+        design, result.times, result.X, result.V, result.H, designed.alpha, np.asarray(designed.model.true_values), slots=slots
     )
-    rows = _rows(spec, ch, designed, result, cert, rate)
+    rows = _rows(spec, ch, designed, result, cert, rate.rate)
     passed = None
     if verify:
         with warnings.catch_warnings():
@@ -287,7 +290,7 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
         "status": str(m["status"]), "duration": m["duration"], "fraction_inside": m["fraction_inside"],
         "max_region_violation": m["max_region_violation"], "min_pair_distance": m["min_pair_distance"],
         "min_pair_distance_over_time": m["min_pair_distance_over_time"], "max_velocity_error": m["max_velocity_error"],
-        "lambda": rate.fastest, "warnings": m.get("warnings", []), "certificate": cert.as_dict() if cert is not None else None,
+        "lambda": rate.rate, "lambda_boundary": boundary.fastest, "warnings": m.get("warnings", []), "certificate": cert.as_dict() if cert is not None else None,
     }  # fmt: skip
     outcome = Outcome(
         spec=spec,
@@ -373,7 +376,7 @@ def markdown(o: Outcome, name: str) -> str:
         lines += ["", "Potentials not chosen:", ""] + [f"- {markdown_text(f)}" for f in o.failed]
     lines += [
         "",
-        f"The rate row's measured value is λ / margin by codegen.rate on the designed scenario; settle is measured on V(t) (SETTLE_FACTOR {SETTLE_FACTOR:g}).",
+        f"The rate row's measured value is λ / margin, λ over the designed run's saved states (codegen.rate.run_rate, as verify's control_rate); settle is measured on V(t) (SETTLE_FACTOR {SETTLE_FACTOR:g}).",
     ]
     return "\n".join(lines) + "\n"
 
