@@ -215,6 +215,7 @@ def _header(
         "export_controller.h", name=c_comment(name), n=design.n, p=design.p, m=design.m, K=neighbours,
         rN=f"{design.gains.rN:g}", r=f"{design.gains.r:g}",
         params=c_comment(", ".join(params)), gains=gains, bounds=_bounds_note(c.bounds),
+        clamp=", clamped to the bounds of the bounded parameters" if c.bounds else "",
         region_rate="not estimated (no interior point at t = 0)" if np.isnan(boundary.region) else f"{boundary.region:.3g}",
         pair_rate=f"{boundary.pair:.3g}", contacts=boundary.contacts, fastest=f"{boundary.fastest:.3g}",
         **_rate_text(boundary, run_rate, run_duration, run_detail, rate),

@@ -160,7 +160,7 @@ def lam(c: Constants, a: float, b: float) -> float:
     return a * c.region_rate + c.contacts * b * c.pair_rate
 
 
-def _with_potentials(sc, region: str, pair: str):
+def with_potentials(sc, region: str, pair: str):
     """The scenario with the region potential on every objective and the pair potential ``pair``."""
     raw = sc.raw
     keys = {"pair.potential": pair}
@@ -226,7 +226,7 @@ def _mass(ctrl, theta: np.ndarray) -> tuple[float, float]:
 
 def constants(sc, region: str, pair: str, spec: Spec) -> Constants:
     """The numbers of the program for ``sc`` with the potentials ``region`` and ``pair``."""
-    sc = _with_potentials(sc, region, pair)
+    sc = with_potentials(sc, region, pair)
     setup = sc.setup()
     ctrl, gains = setup.controller, setup.gains
     design = codegen.build(ctrl, gains)

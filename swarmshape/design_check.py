@@ -36,9 +36,9 @@ from .design import (
     DesignError,
     Infeasible,
     Spec,
-    _with_potentials,
     constants,
     solve,
+    with_potentials,
 )
 
 #: A choice with the barrier pair potential is kept over a faster one with the paper's down to this fraction of its slowest rate.
@@ -79,7 +79,7 @@ def designed_scenario(sc, ch: Choice, spec: Spec):
     }
     if spec.max_force is not None:
         keys["robots.max_force"] = float(spec.max_force)
-    return _with_potentials(sc, ch.constants.region, ch.constants.pair).with_overrides(set=keys)
+    return with_potentials(sc, ch.constants.region, ch.constants.pair).with_overrides(set=keys)
 
 
 def _toml_value(v: Any) -> str:

@@ -30,6 +30,8 @@ DESIGNS = {
 }
 #: The verdict of every check but the symbolic identity and the moving region's on each design.
 EXPECTED = {
+    "control_rate": "not applicable",  # no [controller] rate
+    "force_limit": "not applicable",  # no [robots] max_force
     "regressor_identity": "passed",
     "skew_symmetry": "passed",
     "model_structure": "passed",

@@ -23,8 +23,8 @@ def test_render_refuses_a_missing_or_an_unused_value():
 
 @pytest.mark.parametrize("name", TEMPLATES)
 def test_templates_are_plain_c_with_named_placeholders(name):
-    """No Python format braces left over from the string era: every '{' is C's."""
+    """No Python format braces: every '{' is C's (or a CMake variable's, ``${name}``)."""
     text = package_c("swarmshape.codegen", name)
     assert "{{" not in text and "}}" not in text
-    assert not re.search(r"\{[a-z_]+(![rs])?(:[a-z]+)?\}", text)
+    assert not re.search(r"(?<!\$)\{[a-z_]+(![rs])?(:[a-z]+)?\}", text)
     assert re.findall(r"@([A-Za-z_]\w*)@", text)

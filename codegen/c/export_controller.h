@@ -109,8 +109,8 @@
  *   Estimates theta_hat far from theta make the loop faster still (about M_hat/M times).
  *
  * Adaptation: theta_hat is this robot's state, kept between calls, starting from the scenario's estimate(0).
- *   @prefix@_step updates it: theta_hat[k] += theta_hat_dot[k] * dt (explicit Euler on (21)), clamped to the
- *   bounds of the bounded parameters.  With @prefix@_control the caller integrates theta_hat_dot the same way.
+ *   @prefix@_step updates it: theta_hat[k] += theta_hat_dot[k] * dt (explicit Euler on (21))@clamp@.
+ *   With @prefix@_control the caller integrates theta_hat_dot the same way.
  *
  * Common clock: every robot passes the same t: the path x_o(t) (and any motion A(t)) is built in, so a robot
  *   whose clock is off by dt_c steers to a region displaced by about xdot_o dt_c.  Synchronise the clocks.
