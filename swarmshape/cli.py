@@ -69,6 +69,11 @@ def _design(args: argparse.Namespace) -> int:
     if rate is None:
         raise UsageError("design: --rate: required (Hz; or [controller] rate in the scenario), got none")
     spec = Spec(rate=rate, max_force=args.max_force, separation=args.separation, outside=args.outside, settle=args.settle)
+    if spec.separation is not None and not spec.separation < sc.gains.r:
+        raise UsageError(
+            f"design: --separation: expected a distance below controller.r = {sc.gains.r:g} m (pairs farther apart "
+            f"than r do not interact), got {spec.separation:g}"
+        )
     out = Path(args.out) if args.out else default_out(sc.name, "-design")
     from .design_check import check
 
@@ -79,10 +84,12 @@ def _design(args: argparse.Namespace) -> int:
         return 1
     for r in outcome.rows:
         print(
-            f"{r.spec.replace('_', '-')}: requested {r.requested:g}, certified "
+            f"{r.spec.replace('_', '-')}{' (at the start)' if r.spec == 'max_force' else ''}: requested {r.requested:g}, certified "
             f"{'n/a' if r.certified is None else format(r.certified, '.4g')}, measured "
             f"{'n/a' if r.measured is None else format(r.measured, '.4g')}: {'holds' if r.ok else 'does not hold'}"
         )
+    if outcome.verify_passed is False:
+        print(f"verify: failed on the designed scenario (swarmshape verify {out / 'design.toml'} says which check)")
     print(f"wrote {', '.join(p.name for p in outcome.files)} to {out}")
     return 0 if outcome.passed else 1
 

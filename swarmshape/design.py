@@ -480,18 +480,28 @@ def solve(c: Constants, spec: Spec) -> Choice:
     return Choice(constants=c, a=va, b=vb, K=vK, p=vp, slowest=slowest, values=spec_values(c, spec, va, vb, vK, vp))
 
 
+def _safe(value: float, up: bool) -> str:
+    """``value`` to 4 significant digits rounded the feasible way (up for "at least", down for "at most"),
+    so that the value said is one the program accepts when asked for."""
+    if not (math.isfinite(value) and value > 0):
+        return f"{value:.4g}"
+    scale = 10.0 ** (math.floor(math.log10(value)) - 3)
+    return f"{(math.ceil if up else math.floor)(value / scale * (1 + (1e-9 if up else -1e-9))) * scale:.4g}"
+
+
 def nearest(c: Constants, spec: Spec, name: str, sigma: float) -> str:
-    """The value of specification ``name`` that the others leave feasible, σ being its least slack."""
+    """The value of specification ``name`` that the others leave feasible, σ being its least slack
+    (rounded so that asking for it is feasible: :func:`_safe`)."""
     v = getattr(spec, name)
-    if name == "rate":
-        return f"at least {v * sigma:.4g} Hz"
-    if name == "max_force":
-        return f"at least {v * sigma:.4g} N"
-    if name == "settle":
-        return f"at least {v * sigma:.4g} s"
+    if name in ("rate", "max_force", "settle"):
+        return f"at least {_safe(v * sigma, up=True)} {UNITS[name]}"
     if name == "separation":
-        return f"at most {c.separation_at(c.separation_level * sigma):.4g} m" if c.separation_at else "a smaller separation"
-    return f"at least {c.outside_at(c.outside_level * sigma):.4g} m" if c.outside_at else "a larger distance"
+        return (
+            f"at most {_safe(c.separation_at(c.separation_level * sigma), up=False)} m"
+            if c.separation_at
+            else "a smaller separation"
+        )
+    return f"at least {_safe(c.outside_at(c.outside_level * sigma), up=True)} m" if c.outside_at else "a larger distance"
 
 
 def explain(c: Constants, spec: Spec) -> str:

@@ -234,7 +234,8 @@ def _rows(spec: Spec, ch: Choice, designed, result, cert, rate) -> list[Row]:
                 spec="settle",
                 requested=spec.settle,
                 certified=ch.values["settle"],
-                measured=settle_time(result.times, result.lyapunov),
+                # V(T) stands for the settled value only when the run outlasts the settle time
+                measured=settle_time(result.times, result.lyapunov) if result.times[-1] > spec.settle else None,
                 kind="max",
             )
         )
@@ -290,7 +291,10 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
         "status": str(m["status"]), "duration": m["duration"], "fraction_inside": m["fraction_inside"],
         "max_region_violation": m["max_region_violation"], "min_pair_distance": m["min_pair_distance"],
         "min_pair_distance_over_time": m["min_pair_distance_over_time"], "max_velocity_error": m["max_velocity_error"],
+        "largest_requested_force": float(result.sampled.u_requested.max()) if result.sampled is not None else None,
+        "saturated_share": m.get("saturated_share"),
         "lambda": rate.rate, "lambda_boundary": boundary.fastest, "warnings": m.get("warnings", []), "certificate": cert.as_dict() if cert is not None else None,
+        "certificate_of": "the continuous loop (29) from the designed start and its V(0): the bounds the separation and outside rows read; the sampled run's own certificate does not apply",
     }  # fmt: skip
     outcome = Outcome(
         spec=spec,
@@ -376,7 +380,13 @@ def markdown(o: Outcome, name: str) -> str:
         lines += ["", "Potentials not chosen:", ""] + [f"- {markdown_text(f)}" for f in o.failed]
     lines += [
         "",
-        f"The rate row's measured value is λ / margin, λ over the designed run's saved states (codegen.rate.run_rate, as verify's control_rate); settle is measured on V(t) (SETTLE_FACTOR {SETTLE_FACTOR:g}).",
+        f"The rate row's measured value is λ / margin, λ over the designed run's saved states (codegen.rate.run_rate, as verify's control_rate); settle is measured on V(t) (SETTLE_FACTOR {SETTLE_FACTOR:g}), and not at all when the run is shorter than it.",
+        "The max-force row is the start's force, max_i ‖u_i(0)‖ (what the program bounds); "
+        + (
+            f"along the run u asked for up to {o.run['largest_requested_force']:.4g} N, saturated {o.run['saturated_share']:.1%} of the robot-time."
+            if o.run.get("largest_requested_force") is not None
+            else "the run's later forces are not bounded by the program."
+        ),
     ]
     return "\n".join(lines) + "\n"
 
@@ -387,4 +397,8 @@ def design_scenario(sc, rate, max_force, separation, outside, settle, out, verif
     if rate is None:
         raise DesignError("design: rate: required (Hz; or [controller] rate in the scenario), got none")
     spec = Spec(rate=rate, max_force=max_force, separation=separation, outside=outside, settle=settle)
+    if spec.separation is not None and not spec.separation < sc.gains.r:
+        raise DesignError(
+            f"design: separation: expected a distance below controller.r = {sc.gains.r:g} m, got {spec.separation:g}"
+        )
     return check(sc, spec, out, verify=verify, checks=tuple(checks) if checks else None)

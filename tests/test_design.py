@@ -90,7 +90,7 @@ def test_an_impossible_separation_names_itself_and_a_nearest_value_that_is_feasi
     assert "\n" not in message and "separation 0.25 m" in message
     nearest = float(message.split("separation at most ")[1].split(" m")[0])
     assert 0.0 < nearest < 0.25
-    relaxed = Spec(rate=60.0, max_force=15.0, separation=nearest * 0.999)
+    relaxed = Spec(rate=60.0, max_force=15.0, separation=nearest)  # the value as said (rounded the feasible way)
     ch = solve(constants(egg, "paper", "barrier", relaxed), relaxed)
     assert ch.slowest > 0
 
@@ -108,6 +108,7 @@ def test_a_rate_too_low_for_the_start_force_names_the_force(egg):
         (["--rate", "-5"], "rate: expected a positive number, got -5.0"),
         (["--rate", "100", "--separation", "0"], "separation: expected a positive number, got 0.0"),
         ([], "--rate: required"),
+        (["--rate", "100", "--separation", "0.3"], "--separation: expected a distance below controller.r = 0.3 m"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(argv, said, capsys, tmp_path):
