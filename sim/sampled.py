@@ -4,9 +4,10 @@
 exported ``NAME_step`` runs on a robot, for every robot at once.  At each sample t_k = k dt,
 dt = 1/rate:
 
-1. each robot's neighbours are the K nearest others (``Loop.slots``) within r_N, by the distance
-   from its own current position to their data, which are ``neighbour_delay`` old: the latest
-   control sample at or before t_k − delay (the initial state before t = 0);
+1. each robot's neighbours are the K nearest others (``Loop.slots``) within r_N (equal distances
+   by index), by the distance from its own current position to their data, which are
+   ``neighbour_delay`` old: the latest control sample at or before t_k − delay (the initial
+   state before t = 0);
 2. (u, θ̂̇) is the controller (20)–(21) (the projected law with ``[robots] bounds``) from the
    robot's own x, ẋ, θ̂ and those neighbours (the backend's batched pair and robot calls over
    the ordered pairs: K-nearest lists are not symmetric);
@@ -20,6 +21,11 @@ h · λ_plant ≤ :data:`PLANT_STEP` (λ_plant: the largest |eigenvalue| of ∂(
 held, measured at every saved time; one substep at least).  An error-controlled DOPRI5 restarted
 at every sample would choose its first step anew each time, and the compiled one
 (:mod:`sim.dopri5`) integrates the closed loop, not a plant under a held force.
+
+With the ``compiled`` backend and current data (``neighbour_delay = 0``) the samples and the
+plant between two saved times are one call of C (:mod:`sim.sampled_c`: 16 µs a sample of
+paper-ring's 100 robots against 590 µs here); the loop here is the reference, and the path of
+the other backends and of delayed data.
 
 States are saved on the output grid (a sample interval is split at a grid time); the saved θ̂
 is the one held up to that time.  The run stops, status ``diverged``, when u or the state is
@@ -49,6 +55,7 @@ from .certified import Certificate
 from .csource import make_backend
 from .diagnose import RunWarning, WarningKind, run_warnings
 from .result import Result, SampledRecord, sample_series
+from .sampled_c import CRun, make_sampled_backend, rk4_function
 from .setup import FieldError, Setup, initial_state
 from .sigint import HeldSigint
 from .state import Status
@@ -61,8 +68,11 @@ SANITY_FACTOR = 1e9
 SAMPLED_RISE = 1e-3
 
 
-def simulate_sampled(setup: Setup, progress=None) -> Result:
+def simulate_sampled(setup: Setup, progress=None, *, whole_step: bool = True) -> Result:
     """Run ``setup`` under sampled control (module docstring); the :class:`Result` of :func:`sim.simulate`.
+
+    ``whole_step``: with the ``compiled`` backend and ``neighbour_delay = 0``, the samples run in C
+    (:mod:`sim.sampled_c`), one call per saved time; False: the loop here, call by call (the reference).
 
     Raises
     ------
@@ -79,9 +89,10 @@ def simulate_sampled(setup: Setup, progress=None) -> Result:
             f"the run's {st.duration:g} s), got {lp.rate:g} Hz"
         )
     design = codegen.build(setup.controller, setup.gains)
-    backend = make_backend(design, st.backend)
+    in_c = whole_step and st.backend == "compiled" and lp.neighbour_delay == 0
+    backend = make_sampled_backend(design) if in_c else make_backend(design, st.backend)
     X, V, H, spacing = initial_state(setup)
-    loop = _SampledLoop(setup, design, backend, X, V)
+    loop = _SampledLoop(setup, design, backend, X, V, in_c=in_c)
     interrupt = HeldSigint(second_passes=False)
     with interrupt:
         run = loop.run(X, V, H, _output_grid(st.duration, st.output_step), interrupt, progress)
@@ -113,20 +124,8 @@ class Plant:
     def __init__(self, design: codegen.Design, count: int, compiled: bool) -> None:
         plant = plant_function(design)
         x, v, u, th = plant.sx_in()
-        h = ca.SX.sym("h")
-
-        def f(xx: ca.SX, vv: ca.SX) -> tuple[ca.SX, ca.SX]:
-            return vv, plant(xx, vv, u, th)
-
-        k1 = f(x, v)
-        k2 = f(x + h / 2 * k1[0], v + h / 2 * k1[1])
-        k3 = f(x + h / 2 * k2[0], v + h / 2 * k2[1])
-        k4 = f(x + h * k3[0], v + h * k3[1])
-        x1 = x + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-        v1 = v + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-        one = ca.Function("ss_plant_rk4", [x, v, u, th, h], [x1, v1])
         name = f"ss_plant_rk4_{count}"
-        mapped = one.map(name, "serial", count, [4], [])  # h: one value for every robot
+        mapped = rk4_function(design).map(name, "serial", count, [4], [])  # h: one value for every robot
         self.step_c = _compiled(mapped, name, design.key) if compiled else None
         self.step_fn = mapped
         z = ca.vertcat(x, v)
@@ -209,7 +208,7 @@ class _Run:
 class _SampledLoop:
     """The controller of every robot at each sample, and the plant between samples (module docstring)."""
 
-    def __init__(self, setup: Setup, design: codegen.Design, backend: codegen.Backend, X0, V0) -> None:
+    def __init__(self, setup: Setup, design: codegen.Design, backend: codegen.Backend, X0, V0, in_c: bool = False) -> None:
         ctrl, gains, lp = setup.controller, setup.gains, setup.loop
         self.setup, self.design, self.backend = setup, design, backend
         self.N, self.n = X0.shape
@@ -223,13 +222,20 @@ class _SampledLoop:
         # the neighbours' data: the sample `lag` samples back, the initial state before t = 0
         self.lag = math.ceil(lp.neighbour_delay / self.dt - 1e-9) if lp.neighbour_delay > 0 else 0
         self.history = [(X0.copy(), V0.copy())] * (self.lag + 1)
-        self.plant = Plant(design, self.N, isinstance(backend, codegen.CompiledBackend))
+        in_c = in_c and isinstance(backend, codegen.CompiledBackend)
+        self.plant = Plant(design, self.N, isinstance(backend, codegen.CompiledBackend) and not in_c)
         total = max(1, math.ceil(setup.settings.duration / self.dt - 1e-9))
         self.record = SampledRecord.empty(
             rate=float(lp.rate), slots=self.K, delay=float(lp.neighbour_delay), max_force=lp.max_force,
             parameters=tuple(names), samples=total, robots=self.N,
         )  # fmt: skip
         self.limit: float | None = None  # the sanity range of ‖u‖, set at the first sample
+        self.c_run = CRun(self, backend, max(1.0, self._force()), SANITY_FACTOR) if in_c else None
+
+    def _force(self) -> float:
+        """The largest max_force, N (0 without one)."""
+        mf = self.setup.loop.max_force
+        return 0.0 if mf is None else float(np.max(np.atleast_1d(np.asarray(mf, dtype=float))))
 
     def neighbours(self, X: np.ndarray, Xd: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
         """Ordered pairs (i, j): the K nearest others within r_N of each x_i among the data Xd;
@@ -249,7 +255,7 @@ class _SampledLoop:
         most = int(count.max()) if count.size else 0
         if most <= self.K:
             return pi, pj, 0, most
-        order = np.lexsort((np.linalg.norm(X[pi] - X[pj], axis=1), pi))  # by robot, nearest first
+        order = np.lexsort((pj, np.linalg.norm(X[pi] - X[pj], axis=1), pi))  # by robot, nearest first, ties by index
         pi, pj = pi[order], pj[order]
         rank = np.arange(pi.size) - np.repeat(np.cumsum(count) - count, count)
         keep = rank < self.K
@@ -260,6 +266,8 @@ class _SampledLoop:
         tree = cKDTree(Xd)
         d, idx = tree.query(X, k=min(K + 2, N + 1), distance_upper_bound=self.rN)
         idx, d = idx.reshape(N, -1), d.reshape(N, -1)
+        order = np.lexsort((idx, d), axis=1)  # nearest first, ties by index
+        idx, d = np.take_along_axis(idx, order, axis=1), np.take_along_axis(d, order, axis=1)
         valid = (idx < N) & (idx != np.arange(N)[:, None]) & (d < self.rN)
         count = valid.sum(axis=1)
         keep = valid & (np.cumsum(valid, axis=1) <= K)
@@ -296,9 +304,15 @@ class _SampledLoop:
     def run(self, X, V, H, grid: list[float], interrupt: HeldSigint, progress) -> _Run:
         """Samples from t = 0 to the duration, saving on ``grid``, until the end or a stop."""
         out = _Run(times=[0.0], states=[(X.copy(), V.copy(), H.copy())])
+        t0 = time.perf_counter()
+        if self.c_run is not None:
+            samples = self.c_run.run(X, V, H, grid, interrupt, progress, out)
+            out.t_end = out.t_end if out.status == Status.DIVERGED else out.times[-1]
+            out.wall_s, out.samples = time.perf_counter() - t0, samples
+            self.record.trim(samples)
+            return out
         T_end, dt, rec = grid[-1], self.dt, self.record
         g, k, t = 1, 0, 0.0
-        t0 = time.perf_counter()
         substeps, recheck = 1, True
         while t < T_end - 1e-12 * max(1.0, T_end):
             c = self.control(t, X, V, H)
@@ -346,10 +360,8 @@ class _SampledLoop:
         """Why the run must stop at this sample ('' when it goes on): a non-finite u or state, or ‖u‖ beyond the range."""
         norm = c["norms"][0]
         if self.limit is None:
-            mf = self.setup.loop.max_force
-            force = 0.0 if mf is None else float(np.max(np.atleast_1d(np.asarray(mf, dtype=float))))
             start = float(np.max(norm[np.isfinite(norm)])) if np.any(np.isfinite(norm)) else 0.0
-            self.limit = SANITY_FACTOR * max(1.0, force, start)
+            self.limit = SANITY_FACTOR * max(1.0, self._force(), start)
         if not (np.all(np.isfinite(X)) and np.all(np.isfinite(V))):
             return self.diverged(t, "the state is not finite")
         if not np.all(np.isfinite(norm)):
