@@ -23,9 +23,9 @@ at every sample would choose its first step anew each time, and the compiled one
 (:mod:`sim.dopri5`) integrates the closed loop, not a plant under a held force.
 
 With the ``compiled`` backend and current data (``neighbour_delay = 0``) the samples and the
-plant between two saved times are one call of C (:mod:`sim.sampled_c`: 16 µs a sample of
-paper-ring's 100 robots against 590 µs here); the loop here is the reference, and the path of
-the other backends and of delayed data.
+plant between two saved times are one call of C (:mod:`sim.sampled_c`: 31 µs a sample of
+paper-ring's 100 robots at 4,049 Hz against 516 µs here); the loop here is the reference, and
+the path of the other backends and of delayed data.
 
 States are saved on the output grid (a sample interval is split at a grid time); the saved θ̂
 is the one held up to that time.  The run stops, status ``diverged``, when u or the state is
