@@ -283,10 +283,10 @@ static int ss_sampled_check(const ss_run* r, const double* row, const double* cl
   return row[1] > clock[1] ? SS_SAMPLED_RANGE : SS_OK;
 }
 
-/* Samples and the held plant from clock[0] until the saved time par[3] is reached (SAVED,
-   the state there), the first control after a saved time is computed (CONTROLLED: the caller
-   measures the plant's substeps for the held u and calls again), the duration is reached
-   (SS_OK), the record is full (FULL), or a stop.
+/* Samples and the held plant from clock[0]; returns at the saved time par[3] (SAVED, the
+   state there), after the first control that follows a saved time (CONTROLLED: the caller
+   measures the plant's substeps for the held u and calls again), at the end of the duration
+   (SS_OK), when the record is full (FULL), or at a stop.
    state = [X, V (N x n), H (N x p), U (N x n, held), Hn (N x p, theta_hat after the sample)];
    par = [dt, r_N, T_end, t_save, gamma k_p / 2, max(1, max_force), SANITY_FACTOR, lo (p),
    hi (p), max_force (nforce: 0 none, 1 the norm, n each axis)];
