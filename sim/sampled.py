@@ -22,10 +22,9 @@ held, measured at every saved time; one substep at least).  An error-controlled 
 at every sample would choose its first step anew each time, and the compiled one
 (:mod:`sim.dopri5`) integrates the closed loop, not a plant under a held force.
 
-With the ``compiled`` backend and current data (``neighbour_delay = 0``) the samples and the
-plant between two saved times are one call of C (:mod:`sim.sampled_c`: 31 µs a sample of
-paper-ring's 100 robots at 4,049 Hz against 516 µs here); the loop here is the reference, and
-the path of the other backends and of delayed data.
+With the ``compiled`` backend the samples and the plant between two saved times are one call
+of C (:mod:`sim.sampled_c`: 31 µs a sample of paper-ring's 100 robots at 4,049 Hz against
+516 µs here); the loop here is the reference, and the path of the other backends.
 
 States are saved on the output grid (a sample interval is split at a grid time); the saved θ̂
 is the one held up to that time.  The run stops, status ``diverged``, when u or the state is
@@ -71,7 +70,7 @@ SAMPLED_RISE = 1e-3
 def simulate_sampled(setup: Setup, progress=None, *, whole_step: bool = True) -> Result:
     """Run ``setup`` under sampled control (module docstring); the :class:`Result` of :func:`sim.simulate`.
 
-    ``whole_step``: with the ``compiled`` backend and ``neighbour_delay = 0``, the samples run in C
+    ``whole_step``: with the ``compiled`` backend the samples run in C
     (:mod:`sim.sampled_c`), one call per saved time; False: the loop here, call by call (the reference).
 
     Raises
@@ -89,7 +88,7 @@ def simulate_sampled(setup: Setup, progress=None, *, whole_step: bool = True) ->
             f"the run's {st.duration:g} s), got {lp.rate:g} Hz"
         )
     design = codegen.build(setup.controller, setup.gains)
-    in_c = whole_step and st.backend == "compiled" and lp.neighbour_delay == 0
+    in_c = whole_step and st.backend == "compiled"
     backend = make_sampled_backend(design) if in_c else make_backend(design, st.backend)
     X, V, H, spacing = initial_state(setup)
     loop = _SampledLoop(setup, design, backend, X, V, in_c=in_c)

@@ -1,11 +1,11 @@
 """Sampled control in C: the samples and the held plant between two saved times in one call.
 
-:mod:`sim.sampled` is the reference; with the ``compiled`` backend and current neighbour data
-(``neighbour_delay = 0``) its loop runs ``ss_sampled_run`` (``sim/c/ss_sampled.c``), compiled
-into the design's library with the plant's RK4 step: for each control sample the neighbour
-candidates from a cell list, the K nearest within r_N (ties by index), the pair and robot
-terms, the saturation, θ̂ ← clamp(θ̂ + dt θ̂̇), the sample's record, then the RK4 substeps with
-u held.  It returns at each saved time and after the first control that follows one (where
+:mod:`sim.sampled` is the reference; with the ``compiled`` backend its loop runs
+``ss_sampled_run`` (``sim/c/ss_sampled.c``), compiled into the design's library with the
+plant's RK4 step: for each control sample the neighbour candidates from a cell list of their
+data (current, or ``neighbour_delay`` old: a ring of the latest samples' states), the K nearest
+within r_N (ties by index), the pair and robot terms, the saturation, θ̂ ← clamp(θ̂ + dt θ̂̇),
+the sample's record, then the RK4 substeps with u held.  It returns at each saved time and after the first control that follows one (where
 the plant's substeps are measured, as the reference does); the same trajectory and record
 as the reference up to the order in which a robot's pair terms are summed.
 """
@@ -52,7 +52,8 @@ SAMPLED_RUN = codegen.CSignature(
         ("const double*", "par"),
         ("long long", "nforce"),
         ("double*", "clock"),  # t, the sanity range
-        ("long long*", "count"),  # k, phase, substeps, recheck, substeps taken, capacity
+        ("long long*", "count"),  # k, phase, substeps, recheck, substeps taken, capacity, lag, head
+        ("double*", "hist"),  # lag + 1 slots of X, V
         ("double*", "rec"),
         ("long long*", "reci"),
         ("long long*", "iwork"),
@@ -142,7 +143,7 @@ class CRun:
         self.par[3] = t_save
         count[5] = self.rec.shape[0]
         ptrs = (state, self.alpha, self.theta, self.par)
-        rest = (clock, count, self.rec, self.reci, self.iwork, self.dwork, self.where, self.worst)
+        rest = (clock, count, self.hist, self.rec, self.reci, self.iwork, self.dwork, self.where, self.worst)
         N, K = self.shape[0], self.loop.K
         return int(self.fn(N, K, *(a.ctypes.data for a in ptrs), self.nforce, *(a.ctypes.data for a in rest)))
 
@@ -155,7 +156,9 @@ class CRun:
         views = [state[a:b].reshape(N, -1) for a, b in _bounds(N, n, p)]
         clock = np.array([0.0, -1.0])
         self.par[2] = grid[-1]
-        count = np.array([0, 0, 1, 1, 0, 0], dtype=np.int64)  # k, phase, substeps, recheck, substeps taken, capacity
+        # k, phase, substeps, recheck, substeps taken, capacity, lag, head; the data before t = 0: the initial state
+        count = np.array([0, 0, 1, 1, 0, 0, loop.lag, 0], dtype=np.int64)
+        self.hist = np.tile(state[: 2 * N * n], loop.lag + 1)
         g = 1
         while True:
             code = self.call(state, clock, count, grid[g] if g < len(grid) else math.inf)

@@ -67,11 +67,20 @@ def test_fewer_slots_than_neighbours_in_c_is_the_python_loop():
 
 @pytest.mark.parametrize(
     "loop",
-    [{"max_force": 20.0}, {"max_force": (20.0, 5.0)}, {"neighbours": 1}],
-    ids=["norm-limit", "axis-limits", "one-slot"],
+    [{"max_force": 20.0}, {"max_force": (20.0, 5.0)}, {"neighbours": 1}, {"neighbour_delay": 0.0075}],
+    ids=["norm-limit", "axis-limits", "one-slot", "data-two-samples-old"],
 )
 def test_six_robots_in_c_are_the_python_loop(loop):
     _both(_setup(SIX, rate=200.0, duration=0.05, output_step=0.0125, **loop))
+
+
+def test_delayed_data_in_c_are_the_python_loop():
+    # Data 1.5 samples old (the sample two back), K = 2 slots for more candidates within r_N.
+    sets = ("duration=0.1", "output_step=0.05", "robots.count=40", "controller.rate=2000", "controller.neighbours=2")
+    ref, _ = _both(_paper("paper-circle", *sets, "controller.neighbour_delay=0.00075").setup())
+    assert ref.status == Status.OK and ref.sampled.delay == 0.00075 and ref.sampled.overflowed.max() > 0
+    current = simulate_sampled(_paper("paper-circle", *sets).setup())
+    assert np.max(np.abs(current.X[-1] - ref.X[-1])) > 1e-9
 
 
 def test_equal_distances_take_the_lower_index_in_both_loops():

@@ -29,11 +29,28 @@ typedef struct {
   double lo[SS_N], cell;
   long long dims[SS_N], ncell;
   long long *of, *start, *order;
+  int single;
 } ss_cells;
+
+/* The cell of the point x (its coordinates into home): the nearest cell of the list when x
+   lies outside it, whose 3^n neighbourhood still holds every robot within r_N of x (cells are
+   at least r_N wide). */
+static long long ss_cell_of(const ss_cells* c, const double* x, long long* home) {
+  double k;
+  long long lin = 0;
+  int d;
+  for (d = 0; d < SS_N; ++d) {
+    k = c->single ? 0.0 : floor((x[d] - c->lo[d]) / c->cell);
+    k = k < 0.0 ? 0.0 : (k > (double)(c->dims[d] - 1) ? (double)(c->dims[d] - 1) : k); /* a NaN: cell 0 */
+    home[d] = (long long)k;
+    lin = lin * c->dims[d] + home[d];
+  }
+  return lin;
+}
 
 static void ss_cells_build(ss_cells* c, const double* X, long long N, double rN, long long cap) {
   double hi[SS_N], cells;
-  long long i, k, lin;
+  long long i, k, lin, home[SS_N];
   int d, single;
   for (d = 0; d < SS_N; ++d) {
     c->lo[d] = N ? X[d] : 0.0;
@@ -58,14 +75,10 @@ static void ss_cells_build(ss_cells* c, const double* X, long long N, double rN,
     c->dims[d] = single ? 1 : (long long)(floor((hi[d] - c->lo[d]) / c->cell) + 1.0);
     c->ncell *= c->dims[d];
   }
+  c->single = single;
   for (k = 0; k <= c->ncell; ++k) c->start[k] = 0;
   for (i = 0; i < N; ++i) {
-    lin = 0;
-    for (d = 0; d < SS_N; ++d) {
-      k = single ? 0 : (long long)floor((X[i * SS_N + d] - c->lo[d]) / c->cell);
-      k = k < 0 ? 0 : (k >= c->dims[d] ? c->dims[d] - 1 : k);
-      lin = lin * c->dims[d] + k;
-    }
+    lin = ss_cell_of(c, X + i * SS_N, home);
     c->of[i] = lin;
     c->start[lin + 1]++;
   }
@@ -75,19 +88,15 @@ static void ss_cells_build(ss_cells* c, const double* X, long long N, double rN,
   c->start[0] = 0;
 }
 
-/* Robot i's candidates: every j != i with |x_i - x_j| <= r_N, into cand (indices) and dist;
-   returns how many. */
-static long long ss_candidates(const ss_cells* c, const double* X, long long i, double rN2, long long* cand,
-                               double* dist) {
+/* Robot i's candidates at x (its own position) among the data Xd of the list: every j != i
+   with |x - xd_j| <= r_N (strict: < r_N), into cand (indices) and dist; returns how many. */
+static long long ss_candidates(const ss_cells* c, const double* Xd, const double* x, long long i, double rN2,
+                               int strict, long long* cand, double* dist) {
   long long home[SS_N], off[SS_N], lin, q, j, count = 0;
   double d2, dd;
   int d, e, total = 1, done;
-  lin = c->of[i];
-  for (d = SS_N - 1; d >= 0; --d) {
-    home[d] = lin % c->dims[d];
-    lin /= c->dims[d];
-    total *= 3;
-  }
+  ss_cell_of(c, x, home);
+  for (d = 0; d < SS_N; ++d) total *= 3;
   for (e = 0; e < total; ++e) {
     int code = e;
     lin = 0;
@@ -104,10 +113,10 @@ static long long ss_candidates(const ss_cells* c, const double* X, long long i, 
       if (j == i) continue;
       d2 = 0.0;
       for (d = 0; d < SS_N; ++d) {
-        dd = X[i * SS_N + d] - X[j * SS_N + d];
+        dd = x[d] - Xd[j * SS_N + d];
         d2 += dd * dd;
       }
-      if (d2 <= rN2) {
+      if (strict ? d2 < rN2 : d2 <= rN2) {
         cand[count] = j;
         dist[count++] = sqrt(d2);
       }
@@ -138,6 +147,8 @@ typedef struct {
   const double *alpha, *theta, *lo, *hi, *force;
   double dt, rN, T_end, t_save, half;
   double *X, *V, *H, *U, *Hn;
+  const double *Xd, *Vd; /* the neighbours' data: X and V, or the state lag samples back */
+  int strict;            /* delayed data: candidates closer than r_N (sim.sampled's KD-tree query) */
   long long* cand;
   double* dist;
   ss_cells cells;
@@ -160,9 +171,9 @@ static SS_FLATTEN int ss_sampled_control(ss_run* r, long long k, double t, doubl
   int d, o, clipped, bad_req = 0, bad_app = 0;
   double* row = rec + k * (4 + 2 * SS_P);
   r->bad = -1, r->ufin = 0.0;
-  ss_cells_build(&r->cells, r->X, N, r->rN, 2 * N + 64);
+  ss_cells_build(&r->cells, r->Xd, N, r->rN, 2 * N + 64);
   for (i = 0; i < N; ++i) {
-    count = ss_candidates(&r->cells, r->X, i, r->rN * r->rN, r->cand, r->dist);
+    count = ss_candidates(&r->cells, r->Xd, r->X + i * SS_N, i, r->rN * r->rN, r->strict, r->cand, r->dist);
     most = count > most ? count : most;
     if (count > r->K) {
       ++over;
@@ -172,7 +183,7 @@ static SS_FLATTEN int ss_sampled_control(ss_run* r, long long k, double t, doubl
     for (d = 0; d < SS_N; ++d) rho[d] = rhod[d] = 0.0;
     for (a = 0; a < count; ++a) {
       j = r->cand[a];
-      arg[0] = r->X + i * SS_N; arg[1] = r->X + j * SS_N; arg[2] = r->V + i * SS_N; arg[3] = r->V + j * SS_N;
+      arg[0] = r->X + i * SS_N; arg[1] = r->Xd + j * SS_N; arg[2] = r->V + i * SS_N; arg[3] = r->Vd + j * SS_N;
       res[0] = f; res[1] = fd; res[2] = &q;
       if (ss_pair(arg, res, iw, w, 0)) {
         ss_blame(where, i, j);
@@ -292,17 +303,19 @@ static int ss_sampled_check(const ss_run* r, const double* row, const double* cl
    hi (p), max_force (nforce: 0 none, 1 the norm, n each axis)];
    clock = [t, the sanity range of |u| (< 0: set at the next control sample)];
    count = [k (the sample held), phase (0: sample k's control is due, 1: held), substeps,
-   recheck (pause after the next control), substeps taken, the record's capacity];
+   recheck (pause after the next control), substeps taken, the record's capacity, lag (the
+   neighbours' data are the state lag samples back), head];
+   hist = lag + 1 slots [X, V] of the latest sample times, the oldest at slot head (lag 0: unused);
    rec = capacity rows [t, max |u| requested, max |u| applied, V, theta_hat min (p), max (p)];
    reci = [samples saturated of each robot (N), then capacity rows [saturated, over K, most
    candidates]]; iwork: 5 N + 65, dwork: N. */
 CASADI_SYMBOL_EXPORT int ss_sampled_run(long long N, long long K, double* state, const double* alpha,
                                         const double* theta, const double* par, long long nforce, double* clock,
-                                        long long* count, double* rec, long long* reci, long long* iwork,
-                                        double* dwork, long long* where, double* worst) {
+                                        long long* count, double* hist, double* rec, long long* reci,
+                                        long long* iwork, double* dwork, long long* where, double* worst) {
   ss_run r;
   double t = clock[0], t_next;
-  long long k = count[0];
+  long long k = count[0], lag, slot;
   int code;
   r.N = N, r.K = K, r.nforce = nforce, r.alpha = alpha, r.theta = theta;
   r.dt = par[0], r.rN = par[1], r.T_end = par[2], r.t_save = par[3], r.half = par[4];
@@ -311,7 +324,11 @@ CASADI_SYMBOL_EXPORT int ss_sampled_run(long long N, long long K, double* state,
   r.U = r.H + N * SS_P, r.Hn = r.U + N * SS_N;
   r.cells.of = iwork, r.cells.order = iwork + N, r.cand = iwork + 2 * N, r.cells.start = iwork + 3 * N;
   r.dist = dwork;
+  lag = count[6], slot = 2 * N * SS_N;
+  r.strict = lag > 0;
   for (;;) {
+    r.Xd = lag ? hist + count[7] * slot : r.X;
+    r.Vd = lag ? hist + count[7] * slot + N * SS_N : r.V;
     if (count[1] == 0) {
       if (!(t < r.T_end - 1e-12 * fmax(1.0, r.T_end))) return SS_OK;
       if (k >= count[5]) return SS_SAMPLED_FULL;
@@ -333,6 +350,11 @@ CASADI_SYMBOL_EXPORT int ss_sampled_run(long long N, long long K, double* state,
     memcpy(r.H, r.Hn, (size_t)(N * SS_P) * sizeof(double));
     t = t_next, k = k + 1;
     clock[0] = t, count[0] = k, count[1] = 0;
+    if (lag) { /* the oldest slot takes the newest state */
+      memcpy(hist + count[7] * slot, r.X, (size_t)(N * SS_N) * sizeof(double));
+      memcpy(hist + count[7] * slot + N * SS_N, r.V, (size_t)(N * SS_N) * sizeof(double));
+      count[7] = (count[7] + 1) % (lag + 1);
+    }
     if (ss_nonfinite(r.X, (int)(N * SS_N)) || ss_nonfinite(r.V, (int)(N * SS_N))) return SS_SAMPLED_LOST;
   }
 }
