@@ -129,6 +129,7 @@ class CRun:
         self.shape = (N, n, p)
         self.rec, self.reci = np.zeros((0, 4 + 2 * p)), np.zeros(N, dtype=np.int64)
         self.grow(loop.record.times.size + 1)
+        self.hist = np.zeros(2 * N * n * (loop.lag + 1))  # the neighbours' data of the latest samples (:meth:`run`)
 
     def grow(self, capacity: int) -> None:
         """Room for ``capacity`` samples in the record's buffers (kept samples copied)."""
@@ -158,7 +159,7 @@ class CRun:
         self.par[2] = grid[-1]
         # k, phase, substeps, recheck, substeps taken, capacity, lag, head; the data before t = 0: the initial state
         count = np.array([0, 0, 1, 1, 0, 0, loop.lag, 0], dtype=np.int64)
-        self.hist = np.tile(state[: 2 * N * n], loop.lag + 1)
+        self.hist[:] = np.tile(state[: 2 * N * n], loop.lag + 1)
         g = 1
         while True:
             code = self.call(state, clock, count, grid[g] if g < len(grid) else math.inf)
