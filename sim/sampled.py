@@ -23,8 +23,8 @@ at every sample would choose its first step anew each time, and the compiled one
 (:mod:`sim.dopri5`) integrates the closed loop, not a plant under a held force.
 
 With the ``compiled`` backend the samples and the plant between two saved times are one call
-of C (:mod:`sim.sampled_c`: 31 µs a sample of paper-ring's 100 robots at 4,049 Hz against
-516 µs here); the loop here is the reference, and the path of the other backends.
+of C (:mod:`sim.sampled_c`: 30–50 µs a sample of paper-ring's 100 robots at 4,049 Hz against
+0.5–0.9 ms here); the loop here is the reference, and the path of the other backends.
 
 States are saved on the output grid (a sample interval is split at a grid time); the saved θ̂
 is the one held up to that time.  The run stops, status ``diverged``, when u or the state is
