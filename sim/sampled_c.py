@@ -35,8 +35,9 @@ class Stop(IntEnum):
     FULL = 22  #: the record has no room for the next sample
     STATE = 23  #: the state is not finite at a control sample
     U = 24  #: robot where[0]'s u is not finite
-    RANGE = 25  #: the largest ‖u‖ is beyond the sanity range
+    RANGE = 25  #: robot where[0]'s ‖u‖ requested, the largest, is beyond ``U_SANE``
     LOST = 26  #: the state is not finite after a sample interval
+    THETA = 27  #: robot where[0]'s estimate where[1] is not finite or beyond ``THETA_SANE``
 
 
 #: ``ss_sampled_run`` of ``sim/c/ss_sampled.c`` (its comment gives the layouts).
@@ -51,7 +52,7 @@ SAMPLED_RUN = codegen.CSignature(
         ("const double*", "theta"),
         ("const double*", "par"),
         ("long long", "nforce"),
-        ("double*", "clock"),  # t, the sanity range
+        ("double*", "clock"),  # t
         ("long long*", "count"),  # k, phase, substeps, recheck, substeps taken, capacity, lag, head
         ("double*", "hist"),  # lag + 1 slots of X, V
         ("double*", "rec"),
@@ -115,13 +116,14 @@ def make_sampled_backend(design: codegen.Design) -> codegen.Backend:
 class CRun:
     """``ss_sampled_run`` bound to one loop (:class:`sim.sampled._SampledLoop`): :meth:`run` is its ``run``."""
 
-    def __init__(self, loop, backend: codegen.CompiledBackend, limit_base: float, factor: float) -> None:
+    def __init__(self, loop, backend: codegen.CompiledBackend, u_sane: float, theta_sane: float) -> None:
         self.loop, self.fn = loop, backend.c_function(SAMPLED_RUN)
         N, n, p = loop.N, loop.n, loop.swarm.theta.shape[1]
         mf = loop.setup.loop.max_force
         force = np.zeros(0) if mf is None else np.atleast_1d(np.asarray(mf, dtype=float))
         self.nforce = int(force.size)
-        self.par = np.concatenate([[loop.dt, loop.rN, 0.0, 0.0, loop.half, limit_base, factor], loop.lo, loop.hi, force])
+        self.par = np.concatenate([[loop.dt, loop.rN, 0.0, 0.0, loop.half, u_sane, theta_sane], loop.lo, loop.hi, force])
+        self.sane = (u_sane, theta_sane)
         self.alpha = np.ascontiguousarray(loop.swarm.alpha, dtype=float)
         self.theta = np.ascontiguousarray(loop.swarm.theta, dtype=float)
         self.iwork, self.dwork = np.zeros(5 * N + 65, dtype=np.int64), np.zeros(max(1, N))
@@ -155,7 +157,7 @@ class CRun:
         N, n, p = self.shape
         state = np.concatenate([a.ravel() for a in (X, V, H, np.zeros((N, n)), H)]).astype(float)
         views = [state[a:b].reshape(N, -1) for a, b in _bounds(N, n, p)]
-        clock = np.array([0.0, -1.0])
+        clock = np.zeros(1)
         self.par[2] = grid[-1]
         # k, phase, substeps, recheck, substeps taken, capacity, lag, head; the data before t = 0: the initial state
         count = np.array([0, 0, 1, 1, 0, 0, loop.lag, 0], dtype=np.int64)
@@ -180,7 +182,6 @@ class CRun:
             else:
                 self.stop(code, clock, out)
                 break
-        loop.limit = float(clock[1]) if clock[1] >= 0 else None
         out.substeps = int(count[4])
         samples = int(count[0] + count[1])  # phase 1: sample k's control is noted
         self.note(samples)
@@ -190,11 +191,12 @@ class CRun:
         """The run's end at t = clock[0]: completed, or diverged (the reason as the reference words it)."""
         if code == codegen.CStatus.OK:
             return
-        t, limit = float(clock[0]), float(clock[1])
+        t, (i, k), worst = float(clock[0]), (int(w) for w in self.where), float(self.worst[0])
         what = {
             Stop.STATE: "the state is not finite", Stop.LOST: "the state is not finite",
-            Stop.U: f"u of robot {int(self.where[0]) + 1} is not finite",
-            Stop.RANGE: f"|u| = {float(self.worst[0]):.3g} N, beyond the sanity range {limit:.3g} N",
+            Stop.U: f"u of robot {i + 1} is not finite",
+            Stop.RANGE: f"|u| = {worst:.3g} N on robot {i + 1}, beyond the sanity range {self.sane[0]:g} N",
+            Stop.THETA: f"the estimate {self.loop.names[k]} of robot {i + 1} = {worst:.3g}, beyond the sanity range {self.sane[1]:g}",
         }.get(code)  # fmt: skip
         if what is None:
             raise codegen.CodegenError(f"ss_sampled_run: the compiled sample loop failed ({codegen.CStatus(code).name})")

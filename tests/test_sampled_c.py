@@ -99,6 +99,12 @@ def test_a_diverging_run_in_c_stops_where_the_python_loop_does():
     assert ref.status == Status.DIVERGED and "beyond the sanity range" in ref.reason
 
 
+def test_an_estimate_beyond_its_sanity_range_stops_the_c_loop_where_the_python_loop_stops():
+    sets = ("duration=0.05", "output_step=0.01", "controller.rate=1000", "robots.count=6", "controller.L=1e15")
+    ref, _ = _both(_paper("paper-circle", *sets).setup())
+    assert ref.status == Status.DIVERGED and "the estimate beta of robot " in ref.reason and ref.t_end == 0.0
+
+
 def test_a_record_longer_than_its_room_grows(monkeypatch):
     empty = SampledRecord.empty.__func__
     monkeypatch.setattr(SampledRecord, "empty", classmethod(lambda cls, **kw: empty(cls, **{**kw, "samples": 1})))

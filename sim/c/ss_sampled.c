@@ -152,8 +152,10 @@ typedef struct {
   long long* cand;
   double* dist;
   ss_cells cells;
-  long long bad; /* the first robot whose |u| requested is not finite, or -1 */
-  double ufin;   /* the largest finite |u| requested */
+  long long bad;          /* the first robot whose |u| requested is not finite, or -1 */
+  long long worst;        /* the first robot with the largest |u| requested */
+  long long bad_i, bad_k; /* the first estimate (row-major) not finite or beyond THETA_SANE, or -1 */
+  double bad_value, u_sane, theta_sane;
 } ss_run;
 
 /* The controller of every robot at sample k, time t (sim.sampled._SampledLoop.control):
@@ -170,7 +172,7 @@ static SS_FLATTEN int ss_sampled_control(ss_run* r, long long k, double t, doubl
   long long i, a, count, most = 0, over = 0, sat = 0, j;
   int d, o, clipped, bad_req = 0, bad_app = 0;
   double* row = rec + k * (4 + 2 * SS_P);
-  r->bad = -1, r->ufin = 0.0;
+  r->bad = -1, r->worst = 0, r->bad_i = r->bad_k = -1;
   ss_cells_build(&r->cells, r->Xd, N, r->rN, 2 * N + 64);
   for (i = 0; i < N; ++i) {
     count = ss_candidates(&r->cells, r->Xd, r->X + i * SS_N, i, r->rN * r->rN, r->strict, r->cand, r->dist);
@@ -230,14 +232,14 @@ static SS_FLATTEN int ss_sampled_control(ss_run* r, long long k, double t, doubl
     robot_sat[i] += clipped;
     bad_req |= nreq != nreq, bad_app |= napp != napp;
     if (!isfinite(nreq) && r->bad < 0) r->bad = i;
-    if (isfinite(nreq) && nreq > r->ufin) r->ufin = nreq;
-    ureq = nreq > ureq || i == 0 ? nreq : ureq;
+    if (nreq > ureq || i == 0) ureq = nreq, r->worst = i;
     uapp = napp > uapp || i == 0 ? napp : uapp;
     hn = r->Hn + i * SS_P;
     for (d = 0; d < SS_P; ++d) { /* np.clip(H + dt thetahat_dot, lo, hi), a NaN kept */
       hn[d] = r->H[i * SS_P + d] + r->dt * th[d];
       hn[d] = hn[d] < r->lo[d] ? r->lo[d] : hn[d];
       hn[d] = hn[d] > r->hi[d] ? r->hi[d] : hn[d];
+      if (r->bad_i < 0 && !(fabs(hn[d]) <= r->theta_sane)) r->bad_i = i, r->bad_k = d, r->bad_value = hn[d];
       row[4 + d] = i == 0 || hn[d] < row[4 + d] || hn[d] != hn[d] ? hn[d] : row[4 + d];
       row[4 + SS_P + d] = i == 0 || hn[d] > row[4 + SS_P + d] || hn[d] != hn[d] ? hn[d] : row[4 + SS_P + d];
     }
@@ -281,17 +283,27 @@ static SS_FLATTEN void ss_sampled_advance(ss_run* r, double span, long long subs
   *done += m;
 }
 
-/* The check of a control sample (sim.sampled._SampledLoop.check): the state finite, every
-   |u| requested finite (where[0]: the first robot whose is not), the largest (*worst) within
-   the sanity range clock[1]. */
-static int ss_sampled_check(const ss_run* r, const double* row, const double* clock, long long* where, double* worst) {
+/* The check of a control sample (sim.sampled._SampledLoop.check, where the exported NAME_step
+   returns -2): the state finite, every |u| requested finite (where[0]: the first robot whose
+   is not), the largest (*worst, robot where[0]) within U_SANE, every updated estimate finite
+   and within THETA_SANE (the first beyond: robot where[0], parameter where[1], *worst). */
+static int ss_sampled_check(const ss_run* r, const double* row, long long* where, double* worst) {
   if (ss_nonfinite(r->X, (int)(r->N * SS_N)) || ss_nonfinite(r->V, (int)(r->N * SS_N))) return SS_SAMPLED_STATE;
   if (r->bad >= 0) {
     ss_blame(where, r->bad, -1);
     return SS_SAMPLED_U;
   }
-  *worst = row[1];
-  return row[1] > clock[1] ? SS_SAMPLED_RANGE : SS_OK;
+  if (row[1] > r->u_sane) {
+    ss_blame(where, r->worst, -1);
+    *worst = row[1];
+    return SS_SAMPLED_RANGE;
+  }
+  if (r->bad_i >= 0) {
+    ss_blame(where, r->bad_i, r->bad_k);
+    *worst = r->bad_value;
+    return SS_SAMPLED_THETA;
+  }
+  return SS_OK;
 }
 
 /* Samples and the held plant from clock[0]; returns at the saved time par[3] (SAVED, the
@@ -299,9 +311,9 @@ static int ss_sampled_check(const ss_run* r, const double* row, const double* cl
    measures the plant's substeps for the held u and calls again), at the end of the duration
    (SS_OK), when the record is full (FULL), or at a stop.
    state = [X, V (N x n), H (N x p), U (N x n, held), Hn (N x p, theta_hat after the sample)];
-   par = [dt, r_N, T_end, t_save, gamma k_p / 2, max(1, max_force), SANITY_FACTOR, lo (p),
-   hi (p), max_force (nforce: 0 none, 1 the norm, n each axis)];
-   clock = [t, the sanity range of |u| (< 0: set at the next control sample)];
+   par = [dt, r_N, T_end, t_save, gamma k_p / 2, U_SANE, THETA_SANE, lo (p), hi (p),
+   max_force (nforce: 0 none, 1 the norm, n each axis)];
+   clock = [t];
    count = [k (the sample held), phase (0: sample k's control is due, 1: held), substeps,
    recheck (pause after the next control), substeps taken, the record's capacity, lag (the
    neighbours' data are the state lag samples back), head];
@@ -319,6 +331,7 @@ CASADI_SYMBOL_EXPORT int ss_sampled_run(long long N, long long K, double* state,
   int code;
   r.N = N, r.K = K, r.nforce = nforce, r.alpha = alpha, r.theta = theta;
   r.dt = par[0], r.rN = par[1], r.T_end = par[2], r.t_save = par[3], r.half = par[4];
+  r.u_sane = par[5], r.theta_sane = par[6];
   r.lo = par + 7, r.hi = par + 7 + SS_P, r.force = par + 7 + 2 * SS_P;
   r.X = state, r.V = state + N * SS_N, r.H = state + 2 * N * SS_N;
   r.U = r.H + N * SS_P, r.Hn = r.U + N * SS_N;
@@ -334,9 +347,8 @@ CASADI_SYMBOL_EXPORT int ss_sampled_run(long long N, long long K, double* state,
       if (k >= count[5]) return SS_SAMPLED_FULL;
       code = ss_sampled_control(&r, k, t, rec, reci + N + 3 * k, reci, where);
       if (code) return code;
-      if (clock[1] < 0) clock[1] = par[6] * fmax(par[5], r.ufin);
       count[1] = 1;
-      code = ss_sampled_check(&r, rec + k * (4 + 2 * SS_P), clock, where, worst);
+      code = ss_sampled_check(&r, rec + k * (4 + 2 * SS_P), where, worst);
       if (code) return code;
       if (count[3]) return SS_SAMPLED_CONTROLLED;
     }

@@ -120,11 +120,16 @@ def control_rate(ctx: Context) -> Check:
     which = "the continuous run's" if judged is cont else f"the sampled run's ({rate:g} Hz)"
     where = (
         f"λ = {rr.rate:.4g} 1/s over {which} {len(judged.times)} saved states to t = {judged.times[-1]:.3g} s, "
-        f"at t = {rr.time:.3g} s on robot {rr.robot}, set by {_gains_named(ctx, rr)}; the estimates' factor "
+        f"at t = {rr.time:.3g} s on robot {rr.robot + 1}, set by {_gains_named(ctx, rr)}; the estimates' factor "
         f"max |eig(M⁻¹M̂)| = {rr.factor:.3g} there ({rr.factor_max:.3g} at most), the s-loop's K_s/M = {rr.s_loop:.3g} 1/s; "
         f"over the run λ_region ≤ {rr.region_max:.4g} and λ_pair ≤ {rr.pair_max:.4g} 1/s ({rr.pair_contacts} contacts)"
     )
-    drift = f", times {rr.factor:.3g} from the estimates (M̂ far from M)" if rr.factor > 1.5 else ""
+    drift = ""
+    if rr.factor > 1.5:
+        bounded = bool(ctx.setup.controller.bounds)
+        drift = f", times {rr.factor:.3g} from the estimates (M̂ far from M: " + (
+            "tighter [robots] bounds on M keep it nearer)" if bounded else "[robots] bounds on M stop the estimates winding up)"
+        )
     needed = (
         f"the rate needed is λ = {rr.hertz:.4g} Hz to pass (λ dt < 1) and λ/2 = {rr.stable_hertz:.4g} Hz for the "
         f"linearised stability (λ dt < 2), λ set by {_gains_short(ctx, rr)}{drift}"
@@ -146,6 +151,8 @@ def control_rate(ctx: Context) -> Check:
             Verdict.FAILED: "2 or more: the linearised held loop diverges",
         }[status]
         reason = f"λ dt = {ratio:.3g} at {rate:g} Hz, {verdict}; {needed}"
+        if status == Verdict.FAILED and samp is not None:
+            reason += f"; the sampled run itself completed (its V within {data['v_departure']:.3g} of the continuous one's)"
         detail = f"{reason} ({where})"
         if (why := stopped(judged)) and status == Verdict.PASSED:
             status, detail = Verdict.INCONCLUSIVE, f"{why}: {detail}"
@@ -234,17 +241,33 @@ def force_limit(ctx: Context) -> Check:
     if not np.any(over):
         detail = f"no force above max_force = {shown} N ({kind}): the largest requested is {largest:.4g} N (t = {at:.3g} s) over {source}; {start_text}"
         return Check(name, Verdict.PASSED, largest, None, detail, data)
-    first_free = int(np.argmin(over)) if not np.all(over) else len(over)
-    from_start = (
-        (f"from the start to t = {t[first_free]:.3g} s" if first_free < len(over) else "for the whole run")
-        if over[0]
-        else "not at the start"
-    )
-    listed = ", ".join(str(r) for r in robots[:10]) + (f" and {len(robots) - 10} more" if len(robots) > 10 else "")
+    from_start, first_free, hits, stretches = saturation_span(t, over)
+    listed = ", ".join(str(r + 1) for r in robots[:10]) + (f" and {len(robots) - 10} more" if len(robots) > 10 else "")
     reason = (
         f"u saturated at max_force = {shown} N ({kind}) {from_start}, {share:.1%} of the run's time with some robot "
         f"saturated, {len(robots)} robots ({listed}); the largest requested force is {largest:.4g} N (t = {at:.3g} s)"
     )
-    data.update(saturated_until=float(t[first_free]) if over[0] and first_free < len(over) else None)
+    data.update(
+        saturated_until=float(t[first_free]) if over[0] and first_free < len(over) else None,
+        saturated_last=float(t[hits[-1]]),
+        stretches=stretches,
+    )
     detail = f"{reason}, over {source}; (29) is not claimed while u is saturated; {start_text}"
     return Check(name, Verdict.WARNING, largest, None, detail, data, reason=reason)
+
+
+def saturation_span(t: np.ndarray, over: np.ndarray) -> tuple[str, int, np.ndarray, int]:
+    """When u was saturated (``over``: some robot saturated at each time of ``t``), in words: from the
+    start or not, until when, and how many separate stretches; with the first free index, the saturated
+    indices and the stretch count."""
+    first_free = int(np.argmin(over)) if not np.all(over) else len(over)
+    hits = np.flatnonzero(over)
+    stretches = 1 + int(np.count_nonzero(np.diff(hits) > 1))
+    last = f"t = {t[hits[-1]]:.3g} s" if hits[-1] < len(over) - 1 else "the end"
+    if over[0]:
+        said = f"from the start to t = {t[first_free]:.3g} s" if first_free < len(over) else "for the whole run"
+        if stretches > 1:
+            said += f", then again until {last} ({stretches} stretches)"
+    else:
+        said = f"not at the start: from t = {t[hits[0]]:.3g} s until {last} ({stretches} stretch{'es' if stretches > 1 else ''})"
+    return said, first_free, hits, stretches
