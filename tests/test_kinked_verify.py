@@ -122,11 +122,12 @@ def _toml(name: str, tmp_path: Path) -> Path:
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["stadium", "stadium-abs", "stadium-rotating", "cylinder"])
 def test_user_designs_simulate_export_and_verify_from_the_cli(name, tmp_path):
-    """From TOML and the CLI alone: each backend simulates, the C controller exports, and
+    """From TOML and the CLI alone: the compiled and CasADi backends simulate, the C controller exports, and
     ``verify`` finds no failed check (the symbolic identity, ~15 s each, is proved in Python above)."""
     toml = str(_toml(name, tmp_path))
     short = ["--robots", "8", "--duration", "0.5"]
-    for backend in ("compiled", "casadi", "numpy"):
+    # numpy's backend simulates these designs alike in test_kinks.py::test_kinked_designs_simulate_alike_on_every_backend
+    for backend in ("compiled", "casadi"):
         out = tmp_path / backend
         assert main(["simulate", toml, *short, "--set", f"simulation.backend={backend}", "--out", str(out)]) == 0, backend
         assert json.loads((out / "result.json").read_text())["status"] == "ok"

@@ -226,7 +226,8 @@ UNIONS = {
 @pytest.mark.parametrize("name", list(UNIONS))
 def test_smooth_unions_load_simulate_on_every_backend_and_verify(tmp_path, name):
     sc = load_scenario(_toml(tmp_path, UNIONS[name]))
-    for backend in cg.BACKENDS if name in ("three-shapes", "L-polygon") else ("compiled",):
+    # numpy's backend agrees with both on random states (the test above); simulating on it takes 80 s here
+    for backend in ("compiled", "casadi") if name in ("three-shapes", "L-polygon") else ("compiled",):
         result = sc.with_overrides(set={"simulation.backend": backend}).simulate()
         assert result.status == "ok", (backend, result.status)
     report = sc.verify(only=IDENTITIES, states=40, symbolic_robots=[2], budget=None)
