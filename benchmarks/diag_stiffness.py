@@ -12,7 +12,7 @@ Run:  python benchmarks/diag_stiffness.py [--part spectra|windows|runs|all]   (a
    on x_i, ẋ_i), and of the block with Δρ_i held fixed (the region and adaptation terms
    only); ρ(J − block diagonal), what a per-robot block method leaves explicit (the full
    sparse J leaves nothing); the pairs closer than r and the estimates' range.  Beside
-   them the issue's estimates: α k_p k |∇f|² on the circle's boundary (630 1/s) and
+   them the boundary estimates (codegen.rate): α k_p k |∇f|² on the circle's boundary (630 1/s) and
    γ 4 k_ij r² per overlapping neighbour (54 1/s).  And at each state the step size
    DOPRI5's stability allows (3.3/ρ(J)) against the largest single step the Rosenbrock
    method accepts from it at rtol 1e-6 (block and full Jacobian).

@@ -274,7 +274,7 @@ def test_auto_hands_the_stiff_stretches_to_rkc_and_takes_them_back():
     assert auto.method == "dopri5+rkc" and auto.method_switches >= 3  # to RKC, back, and to RKC again
     assert auto.rhs_evaluations < 0.8 * dopri5.rhs_evaluations  # 0.65x measured
     v = tight.lyapunov
-    assert np.max(np.abs(auto.lyapunov - v) / v) < 1e-4  # the bound on V, at every sample
+    assert np.max(np.abs(auto.lyapunov - v) / v) < 1e-4  # the bound on V the docs state, at every sample
     assert np.max(np.abs(auto.X - tight.X)) < 1e-4  # metres
 
 
