@@ -65,7 +65,8 @@ def test_the_programs_V0_and_start_force_bound_the_designed_start(egg, egg_desig
 
 def test_the_designed_run_meets_its_certified_and_measured_specification(egg, tmp_path):
     spec = Spec(rate=60.0, max_force=15.0, separation=0.02, settle=4.0)
-    out = check(egg, spec, tmp_path / "d", checks=("vdot_identity", "pair_antisymmetry"))
+    # settle is measured on V(t) of a run that outlasts it (4 s), not at all on a shorter one
+    out = check(egg.with_overrides(duration=5.0), spec, tmp_path / "d", checks=("vdot_identity", "pair_antisymmetry"))
     assert out.verify_passed is True
     rows = {r.spec: r for r in out.rows}
     assert set(rows) == {"rate", "max_force", "separation", "settle"}

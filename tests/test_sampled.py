@@ -62,7 +62,7 @@ def _held(x0, v0, u, t):
     return x0 + u / BETA * t + (v0 - u / BETA) * (M / BETA) * (1 - e), u / BETA + (v0 - u / BETA) * e
 
 
-def _hand_loop(X, V, H, rate, steps, K=None, lag=0):
+def hand_loop(X, V, H, rate, steps, K=None, lag=0):
     """The discrete loop: every 1/rate the K nearest within r_N (by ‖x_i − x_j^data‖, data ``lag`` samples
     old, the initial state before t = 0), u and θ̂̇ by hand, θ̂ += dt θ̂̇, the plant exactly with u held.
     The states after each sample."""
@@ -84,7 +84,7 @@ def _hand_loop(X, V, H, rate, steps, K=None, lag=0):
     return out
 
 
-def _setup(X0, rate, duration, output_step, **loop):
+def loop_setup(X0, rate, duration, output_step, **loop):
     return Setup(
         name="hand", controller=S.derive(S.circle(R)), gains=gains(), count=len(X0), estimate=(0.5, 0.0),
         initial=np.asarray(X0, dtype=float), initial_velocity="zero", seed=0,
@@ -97,9 +97,9 @@ SIX = [[0.0, 0.0], [0.2, 0.05], [1.0, 0.3], [1.1, 0.45], [1.5, 0.1], [-0.4, -1.0
 
 
 def test_a_sampled_run_equals_the_hand_written_discrete_loop():
-    res = simulate(_setup(SIX, rate=200.0, duration=0.1, output_step=0.02))
+    res = simulate(loop_setup(SIX, rate=200.0, duration=0.1, output_step=0.02))
     assert res.status == Status.OK and res.sampled is not None
-    ref = _hand_loop(np.array(SIX), np.zeros((6, 2)), np.tile([0.5, 0.0], (6, 1)), 200.0, 20)
+    ref = hand_loop(np.array(SIX), np.zeros((6, 2)), np.tile([0.5, 0.0], (6, 1)), 200.0, 20)
     for q, t in enumerate(res.times[1:], start=1):
         X, V, H = ref[round(t * 200) - 1]
         scale = max(1.0, np.max(np.abs(V)))
@@ -111,7 +111,7 @@ def test_a_sampled_run_equals_the_hand_written_discrete_loop():
 
 def test_an_output_grid_finer_than_the_samples_splits_the_intervals():
     # Output every 2 ms at 200 Hz (5 ms): t = 0.002 lies inside the first interval, where u(0) is held.
-    res = simulate(_setup(SIX, rate=200.0, duration=0.01, output_step=0.002))
+    res = simulate(loop_setup(SIX, rate=200.0, duration=0.01, output_step=0.002))
     ref_u, _ = _hand_control(0.0, np.array(SIX), np.zeros((6, 2)), np.tile([0.5, 0.0], (6, 1)), np.array(SIX), np.zeros((6, 2)),
                              [(i, j) for i in range(6) for j in range(6) if i != j and np.linalg.norm(np.subtract(SIX[i], SIX[j])) < R_N])  # fmt: skip
     X, V = _held(np.array(SIX), np.zeros((6, 2)), ref_u, 0.002)
@@ -146,7 +146,7 @@ def test_k_slots_take_the_k_nearest_neighbours():
     # does not see robot 3 although it is within r: pairs (1, 2), (2, 1), (3, 2).  Every robot has two
     # candidates within r_N, one more than its slot.
     X0 = np.array([[0.0, 0.0], [0.1, 0.0], [0.25, 0.0]])
-    res = simulate(_setup(X0, rate=100.0, duration=0.01, output_step=0.01, neighbours=1))
+    res = simulate(loop_setup(X0, rate=100.0, duration=0.01, output_step=0.01, neighbours=1))
     u, _ = _hand_control(0.0, X0, np.zeros((3, 2)), np.tile([0.5, 0.0], (3, 1)), X0, np.zeros((3, 2)), [(0, 1), (1, 0), (2, 1)])
     X, V = _held(X0, np.zeros((3, 2)), u, 0.01)
     assert np.max(np.abs(res.X[-1] - X)) < 1e-10 and np.max(np.abs(res.V[-1] - V)) < 1e-8
@@ -159,27 +159,27 @@ def test_neighbour_delay_uses_the_data_of_earlier_samples():
     # 7.5 ms at 200 Hz (5 ms): the latest sample at or before t_k − 7.5 ms is t_{k−2}; before t = 0, the
     # initial state.  The hand loop with data two samples old matches; with current data it does not.
     X0 = np.array(SIX)
-    res = simulate(_setup(X0, rate=200.0, duration=0.05, output_step=0.05, neighbour_delay=0.0075))
+    res = simulate(loop_setup(X0, rate=200.0, duration=0.05, output_step=0.05, neighbour_delay=0.0075))
     H0 = np.tile([0.5, 0.0], (6, 1))
-    X, V, _ = _hand_loop(X0, np.zeros((6, 2)), H0, 200.0, 10, lag=2)[-1]
+    X, V, _ = hand_loop(X0, np.zeros((6, 2)), H0, 200.0, 10, lag=2)[-1]
     assert np.max(np.abs(res.X[-1] - X)) < 1e-8 * max(1.0, np.max(np.abs(V)))
-    X_now, _, _ = _hand_loop(X0, np.zeros((6, 2)), H0, 200.0, 10)[-1]
+    X_now, _, _ = hand_loop(X0, np.zeros((6, 2)), H0, 200.0, 10)[-1]
     assert np.max(np.abs(X_now - X)) > 1e-4
     assert res.metrics()["sampled"]["neighbour_delay"] == 0.0075
 
 
 def test_a_rate_with_one_sample_longer_than_the_run_is_refused():
     with pytest.raises(FieldError, match=r"controller.rate: expected at least 1/simulation.duration = 10 Hz .* got 5 Hz"):
-        simulate(_setup(SIX, rate=5.0, duration=0.1, output_step=0.05))
+        simulate(loop_setup(SIX, rate=5.0, duration=0.1, output_step=0.05))
 
 
 def test_the_vdot_quadrature_is_refused_in_sampled_control():
     with pytest.raises(FieldError, match="vdot_integral.*'sampled'"):
-        simulate(_setup(SIX, rate=200.0, duration=0.1, output_step=0.05), vdot_integral=True)
+        simulate(loop_setup(SIX, rate=200.0, duration=0.1, output_step=0.05), vdot_integral=True)
 
 
 def test_a_sampled_run_saves_its_record(tmp_path):
-    res = simulate(_setup(SIX, rate=200.0, duration=0.05, output_step=0.05, max_force=20.0))
+    res = simulate(loop_setup(SIX, rate=200.0, duration=0.05, output_step=0.05, max_force=20.0))
     res.save(tmp_path)
     saved = json.loads((tmp_path / "result.json").read_text())
     assert saved["control"] == "sampled" and saved["sampled"]["rate"] == 200.0 and saved["sampled"]["samples"] == 10
@@ -189,24 +189,24 @@ def test_a_sampled_run_saves_its_record(tmp_path):
         assert npz["sampled_theta_min"].shape == (10, 2) and npz["sampled_robot_saturated"].shape == (6,)
 
 
-def _paper(name, *sets):
+def paper_scenario(name, *sets):
     return load_scenario(name, [f"simulation.{k}" if not k.startswith(("controller.", "robots.")) else k for k in sets])
 
 
 @pytest.mark.slow
 def test_paper_ring_sampled_at_its_header_rate_matches_continuous_to_a_millimetre():
-    sc = _paper("paper-ring", "duration=2", "output_step=0.5")
+    sc = paper_scenario("paper-ring", "duration=2", "output_step=0.5")
     design = cg.build(sc.setup().controller, sc.setup().gains)
     hz = control_rate(design, 12).hertz
     cont = simulate(sc.setup())
-    samp = simulate(_paper("paper-ring", "duration=2", "output_step=0.5", f"controller.rate={hz:.6g}").setup())
+    samp = simulate(paper_scenario("paper-ring", "duration=2", "output_step=0.5", f"controller.rate={hz:.6g}").setup())
     assert cont.status == samp.status == Status.OK and samp.sampled is not None
     worst = float(np.max(np.linalg.norm(samp.X[-1] - cont.X[-1], axis=1)))
     assert worst <= 1e-3, worst
 
 
 def test_paper_circle_at_250_hz_stops_and_names_the_rate_it_needs():
-    res = simulate(_paper("paper-circle", "duration=0.3", "output_step=0.05", "controller.rate=250").setup())
+    res = simulate(paper_scenario("paper-circle", "duration=0.3", "output_step=0.05", "controller.rate=250").setup())
     assert res.status == Status.DIVERGED
     assert res.reason.startswith("diverged at t = ") and "at 250 Hz" in res.reason
     assert "needs ≥ " in res.reason and "(λ dt < 2)" in res.reason
@@ -217,14 +217,14 @@ def test_paper_circle_at_250_hz_stops_and_names_the_rate_it_needs():
 
 
 def test_paper_circle_at_1_khz_holds():
-    res = simulate(_paper("paper-circle", "duration=0.3", "output_step=0.05", "controller.rate=1000").setup())
+    res = simulate(paper_scenario("paper-circle", "duration=0.3", "output_step=0.05", "controller.rate=1000").setup())
     assert res.status == Status.OK and np.all(np.isfinite(res.X))
     assert res.sampled.u_requested.max() < 1e4
 
 
 def test_paper_circle_with_a_force_limit_saturates_at_the_start_and_says_how_long():
     res = simulate(
-        _paper("paper-circle", "duration=0.5", "output_step=0.05", "controller.rate=1000", "robots.max_force=50").setup()
+        paper_scenario("paper-circle", "duration=0.5", "output_step=0.05", "controller.rate=1000", "robots.max_force=50").setup()
     )
     rec = res.sampled
     assert res.status == Status.OK and rec.saturated[0] > 0
@@ -237,11 +237,11 @@ def test_paper_circle_with_a_force_limit_saturates_at_the_start_and_says_how_lon
 
 @pytest.mark.slow
 def test_the_designed_outside_start_keeps_every_estimate_inside_its_bounds():
-    sc = _paper("paper-circle-outside-designed", "duration=0.5", "output_step=0.1")
+    sc = paper_scenario("paper-circle-outside-designed", "duration=0.5", "output_step=0.1")
     setup = sc.setup()
     hz = control_rate(cg.build(setup.controller, setup.gains), 12).hertz
     res = simulate(
-        _paper("paper-circle-outside-designed", "duration=0.5", "output_step=0.1", f"controller.rate={hz:.6g}").setup()
+        paper_scenario("paper-circle-outside-designed", "duration=0.5", "output_step=0.1", f"controller.rate={hz:.6g}").setup()
     )
     rec, bounds = res.sampled, setup.controller.bounds
     assert res.status == Status.OK and bounds and rec.times.size == round(0.5 * hz)
@@ -268,7 +268,7 @@ def test_an_estimate_beyond_the_exported_steps_sanity_range_stops_the_run_naming
     1e-3 · 1e15 · 5 = 5e12, past THETA_SANE = 1e12, where the exported NAME_step returns −2."""
     from swarmshape.codegen.export import THETA_SANE
 
-    sc = _paper(
+    sc = paper_scenario(
         "paper-circle", "duration=0.05", "output_step=0.01", "controller.rate=1000", "robots.count=6", "controller.L=1e15"
     )
     res = simulate(sc.setup())

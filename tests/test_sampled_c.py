@@ -10,7 +10,7 @@ from swarmshape.codegen.rate import control_rate
 from swarmshape.sim.result import SampledRecord
 from swarmshape.sim.sampled import simulate_sampled
 from swarmshape.sim.state import Status
-from test_sampled import SIX, _hand_loop, _paper, _setup
+from test_sampled import SIX, hand_loop, loop_setup, paper_scenario
 
 RECORD = ("times", "u_requested", "u_applied", "saturated", "overflowed", "candidates", "theta_min", "theta_max",
           "lyapunov", "robot_saturated")  # fmt: skip
@@ -37,14 +37,14 @@ def _both(setup):
 
 
 def _header(name, *sets):
-    setup = _paper(name, *sets).setup()
+    setup = paper_scenario(name, *sets).setup()
     return control_rate(cg.build(setup.controller, setup.gains), 12).hertz
 
 
 def test_paper_ring_in_c_is_the_python_loop():
     hz = _header("paper-ring")
     sets = ("duration=0.2", "output_step=0.05", "robots.count=20", f"controller.rate={hz:.6g}")
-    ref, _ = _both(_paper("paper-ring", *sets).setup())
+    ref, _ = _both(paper_scenario("paper-ring", *sets).setup())
     assert ref.status == Status.OK and ref.sampled.times.size == round(0.2 * hz)
 
 
@@ -52,7 +52,7 @@ def test_a_bounded_saturated_design_in_c_is_the_python_loop():
     name = "paper-circle-outside-designed"
     hz = _header(name)
     sets = ("duration=0.1", "output_step=0.02", "robots.count=20", "robots.max_force=50", f"controller.rate={hz:.6g}")
-    ref, _ = _both(_paper(name, *sets).setup())
+    ref, _ = _both(paper_scenario(name, *sets).setup())
     rec = ref.sampled
     assert ref.status == Status.OK and rec.saturated.sum() > 0 and np.all(rec.u_applied <= 50 * (1 + 1e-12))
     bounded = [j for j, k in enumerate(rec.parameters) if k in ref.controller.bounds]
@@ -61,7 +61,7 @@ def test_a_bounded_saturated_design_in_c_is_the_python_loop():
 
 def test_fewer_slots_than_neighbours_in_c_is_the_python_loop():
     sets = ("duration=0.2", "output_step=0.05", "robots.count=20", "controller.rate=4000", "controller.neighbours=2")
-    ref, _ = _both(_paper("paper-ring", *sets).setup())
+    ref, _ = _both(paper_scenario("paper-ring", *sets).setup())
     assert ref.sampled.overflowed.max() > 0 and ref.sampled.candidates.max() > 2
 
 
@@ -71,15 +71,15 @@ def test_fewer_slots_than_neighbours_in_c_is_the_python_loop():
     ids=["norm-limit", "axis-limits", "one-slot", "data-two-samples-old"],
 )
 def test_six_robots_in_c_are_the_python_loop(loop):
-    _both(_setup(SIX, rate=200.0, duration=0.05, output_step=0.0125, **loop))
+    _both(loop_setup(SIX, rate=200.0, duration=0.05, output_step=0.0125, **loop))
 
 
 def test_delayed_data_in_c_are_the_python_loop():
     # Data 1.5 samples old (the sample two back), K = 2 slots for more candidates within r_N.
     sets = ("duration=0.1", "output_step=0.05", "robots.count=40", "controller.rate=2000", "controller.neighbours=2")
-    ref, _ = _both(_paper("paper-circle", *sets, "controller.neighbour_delay=0.00075").setup())
+    ref, _ = _both(paper_scenario("paper-circle", *sets, "controller.neighbour_delay=0.00075").setup())
     assert ref.status == Status.OK and ref.sampled.delay == 0.00075 and ref.sampled.overflowed.max() > 0
-    current = simulate_sampled(_paper("paper-circle", *sets).setup())
+    current = simulate_sampled(paper_scenario("paper-circle", *sets).setup())
     assert np.max(np.abs(current.X[-1] - ref.X[-1])) > 1e-9
 
 
@@ -88,25 +88,27 @@ def test_equal_distances_take_the_lower_index_in_both_loops():
     # √0.02 m, and robot 4 at 0.2 m.  With K = 2 it takes 1 and 2; the hand loop (a stable sort of
     # the distances) does too.
     X0 = np.array([[0.0, 0.0], [0.0, 0.1], [0.1, 0.0], [-0.1, 0.0], [0.0, -0.1]])
-    ref, fast = _both(_setup(X0, rate=200.0, duration=0.01, output_step=0.01, neighbours=2))
-    X, V, _ = _hand_loop(X0, np.zeros((5, 2)), np.tile([0.5, 0.0], (5, 1)), 200.0, 2, K=2)[-1]
+    ref, fast = _both(loop_setup(X0, rate=200.0, duration=0.01, output_step=0.01, neighbours=2))
+    X, V, _ = hand_loop(X0, np.zeros((5, 2)), np.tile([0.5, 0.0], (5, 1)), 200.0, 2, K=2)[-1]
     for res in (ref, fast):
         assert np.max(np.abs(res.X[-1] - X)) < 1e-10 and np.max(np.abs(res.V[-1] - V)) < 1e-8
 
 
 def test_a_diverging_run_in_c_stops_where_the_python_loop_does():
-    ref, _ = _both(_paper("paper-circle", "duration=0.1", "output_step=0.05", "robots.count=20", "controller.rate=250").setup())
+    ref, _ = _both(
+        paper_scenario("paper-circle", "duration=0.1", "output_step=0.05", "robots.count=20", "controller.rate=250").setup()
+    )
     assert ref.status == Status.DIVERGED and "beyond the sanity range" in ref.reason
 
 
 def test_an_estimate_beyond_its_sanity_range_stops_the_c_loop_where_the_python_loop_stops():
     sets = ("duration=0.05", "output_step=0.01", "controller.rate=1000", "robots.count=6", "controller.L=1e15")
-    ref, _ = _both(_paper("paper-circle", *sets).setup())
+    ref, _ = _both(paper_scenario("paper-circle", *sets).setup())
     assert ref.status == Status.DIVERGED and "the estimate beta of robot " in ref.reason and ref.t_end == 0.0
 
 
 def test_a_record_longer_than_its_room_grows(monkeypatch):
     empty = SampledRecord.empty.__func__
     monkeypatch.setattr(SampledRecord, "empty", classmethod(lambda cls, **kw: empty(cls, **{**kw, "samples": 1})))
-    ref, _ = _both(_setup(SIX, rate=200.0, duration=0.05, output_step=0.05))
+    ref, _ = _both(loop_setup(SIX, rate=200.0, duration=0.05, output_step=0.05))
     assert ref.sampled.times.size == 10

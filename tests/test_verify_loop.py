@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from swarmshape.codegen.rate import run_rate
+from swarmshape.sim.diagnose import SwarmshapeWarning
 from swarmshape.symbolic import geometry
 
 from swarmshape import codegen, load_scenario
@@ -231,3 +234,44 @@ def test_the_saturation_span_names_every_stretch():
     later[4:] = True
     assert saturation_span(t, later)[0] == "not at the start: from t = 0.4 s until the end (1 stretch)"
     assert saturation_span(t, np.ones(10, dtype=bool))[0] == "for the whole run"
+
+
+@pytest.mark.slow
+def test_the_paper_circle_fails_control_rate_at_250_hz_and_passes_at_1_khz():
+    """paper-circle (100 robots): at 250 Hz the sampled run diverges and control_rate fails, naming
+    λ over the continuous run's states — the region term α k |∇f|² = 630 1/s just outside the
+    boundary times the estimates' factor M̂/M (M̂(0) = 0.5, adapting) plus K_s/M = 30 — between
+    the factor-1/2 value 345 and the θ̂ = θ value 660 1/s; at 1 kHz λ dt < 1 and it passes."""
+    from swarmshape.verify import Verdict
+
+    def judged(rate):
+        sc = load_scenario("paper-circle", [f"controller.rate={rate}", "simulation.duration=1"])
+        with warnings.catch_warnings():  # the run's and the check's own warnings, asserted on below
+            warnings.simplefilter("ignore", SwarmshapeWarning)
+            (check,) = sc.verify(only=["control_rate"], states=10).checks
+        return check
+
+    slow = judged(250)
+    assert slow.status == Verdict.FAILED and "diverged" in slow.detail
+    lam = slow.data["rate"].rate
+    assert 30 + 0.5 * 630 < lam < 30 + 630
+    assert f"λ = {lam:.4g} Hz to pass" in slow.detail and f"λ/2 = {lam / 2:.4g} Hz" in slow.detail
+    fast = judged(1000)
+    assert fast.status == Verdict.PASSED and fast.value < 1
+
+
+@pytest.mark.slow
+def test_the_paper_circle_with_a_50_n_limit_saturates_at_the_start_and_force_limit_says_for_how_long():
+    """paper-circle at 1 kHz with max_force = 50 N: a robot at rest with no neighbour within r at t = 0
+    has s = −ẋ_r = −ẋ_o(0) = −(1, 2) and Y θ̂ = M̂ ẍ_o(0) + β̂ ẋ_o(0) = 0 (ẍ_o(0) = 0, β̂(0) = 0), so
+    u(0) = K_s (1, 2), ‖u(0)‖ = 30 √5 = 67.1 N > 50 N: saturated from the start, and the check names
+    until when."""
+    from swarmshape.verify import Verdict
+
+    sc = load_scenario("paper-circle", ["controller.rate=1000", "robots.max_force=50", "simulation.duration=1"])
+    with warnings.catch_warnings():  # the run's warnings and the check's own, asserted on below
+        warnings.simplefilter("ignore", SwarmshapeWarning)
+        (check,) = sc.verify(only=["force_limit"], states=10).checks
+    assert check.status == Verdict.WARNING
+    assert "u saturated at max_force = 50 N (on ‖u‖) from the start to t = " in check.detail
+    assert check.data["saturated_until"] > 0 and check.data["largest"] > 50
