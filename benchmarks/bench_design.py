@@ -40,7 +40,7 @@ def _row(label: str, sc) -> str:
     )
     return (
         f"| {label} | {m['status']} | {m['max_region_violation']:.3g} | {float(res.min_distance[-1]):.3g} m "
-        f"({m['min_pair_distance']:.3g} m) | {m['max_velocity_error']:.3g} m/s | {m['fraction_inside']:.0%} | "
+        f"({m['min_pair_distance_over_time']:.3g} m) | {m['max_velocity_error']:.3g} m/s | {m['fraction_inside']:.0%} | "
         f"{rr.rate:.4g} 1/s (λ dt {rr.rate / sc.loop.rate:.2f}) | {m.get('saturated_share', 0.0):.2%} |"
     )
 
