@@ -53,11 +53,14 @@ class ControlRate:
         λ_pair, s⁻¹: largest |eigenvalue| of γ ∂Δρ_ij/∂x_i (12), (13) just inside contact.
     contacts
         Neighbours counted at once, min(K, kissing number).
+    region_min
+        The smallest of the boundary's region rates, s⁻¹ (the flattest crossing; ``nan`` as ``region``).
     """
 
     region: float
     pair: float
     contacts: int
+    region_min: float = float("nan")  # the smallest of those boundary rates: the flattest crossing
 
     @property
     def fastest(self) -> float:
@@ -77,8 +80,9 @@ def _largest_eigenvalues(jac: ca.Function, points: np.ndarray) -> np.ndarray:
     return np.max(np.abs(np.linalg.eigvals(mats)), axis=1)
 
 
-def _region_rate(design: Design, rays: int) -> float:
-    """λ_region: α max_i along rays just outside where each first leaves the region, t = 0."""
+def _region_rates(design: Design, rays: int) -> tuple[float, float]:
+    """(λ_region, its smallest over the rays): α times |eigenvalue| of ∂Δξ/∂x just outside where each
+    ray first leaves the region at t = 0, the largest and the smallest ((nan, nan) without an interior point)."""
     n = design.n
     _, region = controller_functions(design)
     ctrl = design.controller
@@ -90,7 +94,7 @@ def _region_rate(design: Design, rays: int) -> float:
     f, xi = region(0.0, x)
     worst = ca.Function("worst", [x], [ca.mmax(f)])
     if float(worst(centre)) >= 0:
-        return float("nan")
+        return float("nan"), float("nan")
     dirs = sphere_directions(n, rays)
     radii = np.linspace(0.0, 1.05 * geo.bounding_radius, 400)[1:]
     pts = centre[None, None, :] + radii[None, :, None] * dirs[:, None, :]
@@ -105,8 +109,8 @@ def _region_rate(design: Design, rays: int) -> float:
         lo, hi = np.where(out, lo, mid), np.where(out, mid, hi)
     step = 1e-7 * max(geo.bounding_radius, 1.0)
     jac = ca.Function("jxi", [x], [ca.jacobian(xi, x)])
-    rates = _largest_eigenvalues(jac, centre + (hi + step)[:, None] * d)
-    return max(design.gains.alpha) * float(np.max(rates))
+    rates = max(design.gains.alpha) * _largest_eigenvalues(jac, centre + (hi + step)[:, None] * d)
+    return float(np.max(rates)), float(np.min(rates))
 
 
 def _pair_rate(design: Design) -> float:
@@ -135,8 +139,10 @@ def control_rate(design: Design, neighbours: int, rays: int | None = None) -> Co
     """
     n = design.n
     rays = rays or (360 if n <= 2 else 2000)
+    region, region_min = _region_rates(design, rays)
     return ControlRate(
-        region=_region_rate(design, rays),
+        region=region,
+        region_min=region_min,
         pair=_pair_rate(design),
         contacts=min(neighbours, CONTACTS.get(n, 2 * n)),
     )

@@ -35,19 +35,16 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
-import casadi as ca
 import numpy as np
 import sympy as sp
 
 from swarmshape import codegen
-from swarmshape.codegen.functions import controller_functions
 from swarmshape.codegen.rate import control_rate
 from swarmshape.sim import initial_state
 from swarmshape.sim.certified import certify
 from swarmshape.sim.neighbours import both_orders, pairs_within
-from swarmshape.symbolic import SwarmshapeError, geometry
+from swarmshape.symbolic import SwarmshapeError
 from swarmshape.symbolic.potentials import D, F
-from swarmshape.symbolic.rays import sphere_directions
 
 #: λ dt at most this: e_{k+1} = (1 − λ dt) e_k is then monotone with room (codegen/rate.py).
 RATE_MARGIN = 0.8
@@ -189,30 +186,6 @@ def _region_potential_sum(ctrl, gains, f: np.ndarray) -> np.ndarray:
     return total
 
 
-def _boundary_rates(design: codegen.Design, rays: int = 360) -> tuple[float, float]:
-    """(min, max) over the boundary at t = 0 of α_max · |eigenvalue| of ∂Δξ/∂x, just outside (codegen/rate.py)."""
-    n = design.n
-    _, region = controller_functions(design)
-    ctrl = design.controller
-    origin = np.asarray(ctrl.path.at(0.0)[0], dtype=float).ravel()
-    geo = geometry(ctrl.region)
-    centre = origin + geo.interior_point
-    x = ca.SX.sym("x", n)
-    f, xi = region(0.0, x)
-    worst = ca.Function("worst", [x], [ca.mmax(f)])
-    dirs = sphere_directions(n, rays if n <= 2 else 2000)
-    lo, hi = np.zeros(len(dirs)), np.full(len(dirs), 1.05 * geo.bounding_radius)
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        out = np.asarray(worst.map(len(dirs))((centre + mid[:, None] * dirs).T)).ravel() >= 0
-        lo, hi = np.where(out, lo, mid), np.where(out, mid, hi)
-    pts = centre + (hi + 1e-7 * max(geo.bounding_radius, 1.0))[:, None] * dirs
-    jac = ca.Function("jxi", [x], [ca.jacobian(xi, x)])
-    mats = np.asarray(jac.map(len(pts))(pts.T)).reshape(n, len(pts), n).transpose(1, 0, 2)
-    rates = max(design.gains.alpha) * np.max(np.abs(np.linalg.eigvals(mats)), axis=1)
-    return float(np.min(rates)), float(np.max(rates))
-
-
 def _mass(ctrl, theta: np.ndarray) -> tuple[float, float]:
     lo, hi = math.inf, 0.0
     for row in np.unique(theta, axis=0):
@@ -270,10 +243,9 @@ def constants(sc, region: str, pair: str, spec: Spec) -> Constants:
     rate = control_rate(design, sc.loop.slots(gains.r, gains.rN, n))
     if math.isnan(rate.region):
         raise DesignError("design: no interior point of the region at t = 0: the boundary rate λ_region is not known")
-    rmin, _ = _boundary_rates(design)
     measured = float(np.sum(terms["V"]) + cQ)
     c = Constants(
-        region=region, pair=pair, region_rate=rate.region, region_rate_min=rmin, pair_rate=rate.pair, contacts=rate.contacts,
+        region=region, pair=pair, region_rate=rate.region, region_rate_min=rate.region_min, pair_rate=rate.pair, contacts=rate.contacts,
         mass=_mass(ctrl, swarm.theta), Ks=(float(Ks.min()), float(Ks.max())), kp=gains.kp,
         path_speed=float(np.linalg.norm(ctrl.path.at(0.0)[1])), V0=V0, force=force, V0_measured=measured,
     )  # fmt: skip

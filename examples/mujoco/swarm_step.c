@@ -14,20 +14,28 @@ typedef int (*step_fn)(double t, double dt, const double x[SS_DIM], const double
                        double alpha, int count, const double neighbour_x[][SS_DIM], const double neighbour_v[][SS_DIM],
                        double u[SS_DIM], int *saturated);
 
+/* Robot i's neighbours (CSR rows start[i] .. start[i + 1] of index) copied into the scratch rows; their count. */
+static long long gather(int i, const double *X, const double *V, const long long *start, const long long *index,
+                        double (*scratch_x)[SS_DIM], double (*scratch_v)[SS_DIM]) {
+  const long long first = start[i], count = start[i + 1] - start[i];
+  long long k;
+  int d;
+  for (k = 0; k < count; ++k) {
+    const long long j = index[first + k];
+    for (d = 0; d < SS_DIM; ++d) {
+      scratch_x[k][d] = X[j * SS_DIM + d];
+      scratch_v[k][d] = V[j * SS_DIM + d];
+    }
+  }
+  return count;
+}
+
 int swarm_step(step_fn step, int robots, double t, double dt, const double *X, const double *V, double *H, const double *alpha,
                const long long *start, const long long *index, double (*scratch_x)[SS_DIM], double (*scratch_v)[SS_DIM],
                double *U, int *codes, int *saturated) {
-  int i, d, failed = 0;
-  long long k;
+  int i, failed = 0;
   for (i = 0; i < robots; ++i) {
-    const long long first = start[i], count = start[i + 1] - start[i];
-    for (k = 0; k < count; ++k) {
-      const long long j = index[first + k];
-      for (d = 0; d < SS_DIM; ++d) {
-        scratch_x[k][d] = X[j * SS_DIM + d];
-        scratch_v[k][d] = V[j * SS_DIM + d];
-      }
-    }
+    const long long count = gather(i, X, V, start, index, scratch_x, scratch_v);
     codes[i] = step(t, dt, &X[i * SS_DIM], &V[i * SS_DIM], &H[i * SS_NPARAM], alpha[i], (int)count,
                                (const double (*)[SS_DIM])scratch_x, (const double (*)[SS_DIM])scratch_v, &U[i * SS_DIM],
                                &saturated[i]);
@@ -44,17 +52,9 @@ typedef int (*share_fn)(double t, const double x[SS_DIM], const double v[SS_DIM]
 int swarm_share(share_fn share, int robots, double t, const double *X, const double *V, const double *H,
                 const double *alpha, const long long *start, const long long *index, double (*scratch_x)[SS_DIM],
                 double (*scratch_v)[SS_DIM], double *shares, int *codes) {
-  int i, d, failed = 0;
-  long long k;
+  int i, failed = 0;
   for (i = 0; i < robots; ++i) {
-    const long long first = start[i], count = start[i + 1] - start[i];
-    for (k = 0; k < count; ++k) {
-      const long long j = index[first + k];
-      for (d = 0; d < SS_DIM; ++d) {
-        scratch_x[k][d] = X[j * SS_DIM + d];
-        scratch_v[k][d] = V[j * SS_DIM + d];
-      }
-    }
+    const long long count = gather(i, X, V, start, index, scratch_x, scratch_v);
     codes[i] = share(t, &X[i * SS_DIM], &V[i * SS_DIM], &H[i * SS_NPARAM], alpha[i], (int)count,
                      (const double (*)[SS_DIM])scratch_x, (const double (*)[SS_DIM])scratch_v, &shares[i]);
     if (codes[i] < 0) ++failed;

@@ -66,15 +66,17 @@ def _rate_of(ctx: Context, run: sim.Result) -> RunRate:
 
 
 def _gains_named(ctx: Context, rr: RunRate) -> str:
-    g = ctx.gains
+    """:func:`_gains_short` with the term it belongs to and that term's rate where λ is reached."""
+    g, short = ctx.gains, _gains_short(ctx, rr)
     if rr.term == "region":
-        return f"the region term's α = {max(g.alpha):g} and k_l (k_p = {g.kp:g}; λ_region = {rr.region:.4g} 1/s there)"
+        return f"the region term's {short} (k_p = {g.kp:g}; λ_region = {rr.region:.4g} 1/s there)"
     if rr.term == "pair":
-        return f"the pair term's γ = {g.gamma:g} and k_ij = {g.kij:g} ({rr.contacts} contacts; λ_pair = {rr.pair:.4g} 1/s there)"
-    return f"the s-loop's K_s = {max(g.Ks):g} (K_s/M = {rr.s_loop:.4g} 1/s there)"
+        return f"the pair term's {short} ({rr.contacts} contacts; λ_pair = {rr.pair:.4g} 1/s there)"
+    return f"the s-loop's {short} (K_s/M = {rr.s_loop:.4g} 1/s there)"
 
 
 def _gains_short(ctx: Context, rr: RunRate) -> str:
+    """The gains that set the term of λ: α and k_l, γ and k_ij, or K_s."""
     g = ctx.gains
     if rr.term == "region":
         return f"α = {max(g.alpha):g} and k_l"
