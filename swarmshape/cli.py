@@ -82,6 +82,7 @@ def _design(args: argparse.Namespace) -> int:
     except Infeasible as exc:  # no gains meet it, or the solver failed: said in one line
         print(f"swarmshape: {exc}", file=sys.stderr)
         return 1
+    print(f"chose {outcome.choice.constants.option} ({outcome.bounds_said}); {len(outcome.run['rounds'])} run(s)")
     for r in outcome.rows:
         print(
             f"{r.spec.replace('_', '-')}{' (at the start)' if r.spec == 'max_force' else ''}: requested {r.requested:g}, certified "
@@ -89,7 +90,8 @@ def _design(args: argparse.Namespace) -> int:
             f"{'n/a' if r.measured is None else format(r.measured, '.4g')}: {'holds' if r.ok else 'does not hold'}"
         )
     if outcome.verify_passed is False:
-        print(f"verify: failed on the designed scenario (swarmshape verify {out / 'design.toml'} says which check)")
+        bad = [k for k, v in outcome.run.get("verify", {}).items() if v == "failed"]
+        print(f"verify: failed on the designed scenario: {', '.join(bad)} (swarmshape verify {out / 'design.toml'} says why)")
     print(f"wrote {', '.join(p.name for p in outcome.files)} to {out}")
     return 0 if outcome.passed else 1
 

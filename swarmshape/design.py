@@ -17,7 +17,10 @@ inequality for |u|) make them posynomials, and the program is a geometric progra
 
 - maximise t, the slowest rate: t ≤ a λ_region,min (α k_l |∇f|² at the flattest boundary
   point), t ≤ n_c b λ_pair (a robot held by its n_c contacts), t ≤ K K_s,min / M_max;
-- λ = a λ_region + n_c b λ_pair ≤ margin · rate (codegen/rate.py's λ, exactly linear in a, b),
+- λ = F ρ (a λ_region + n_c b λ_pair) + K K_s,max / M_min ≤ margin · rate: codegen/rate.py's
+  boundary λ (exactly linear in a, b) times the estimates' factor F (max |eig M⁻¹M̂|: hi/M with
+  bounds on M̂, :func:`offered_bounds`; 1 without) and ρ, the correction measured on the designed
+  run (1 until a run says more: design_check.py), plus the s-loop, as ``run_rate`` measures it;
   (K K_s,max + p k_p) / M_min ≤ margin · rate (the sampled s-loop);
 - |u_i(0)| ≤ K |K_s w_i| + K a |K_s S_i| + K b |K_s R_i| + p a k_p |S_i| + p b k_p |R_i|
   + |y_i| + a |Y_i^a| + b |Y_i^b| ≤ max_force for every robot;
@@ -52,10 +55,15 @@ RATE_MARGIN = 0.8
 SETTLE_FACTOR = 3.0
 #: The gains are solved for with every specification tightened by this fraction (a solver's tolerance, not a margin).
 TIGHTEN = 1e-3
+#: The weight of a b K p against the slowest rate t in the program's tie-break, t (a b K p)^TIE_BREAK.
+TIE_BREAK = 1e-3
 #: The multipliers (a, b) at which the robot function is evaluated; the last one checks the fit.
 POINTS = ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0), (2.0, 0.0), (0.0, 2.0), (2.0, 1.5))
 REGION_POTENTIALS = ("paper", "bounded")
 PAIR_POTENTIALS = ("paper", "barrier")
+#: Without ``[robots] bounds`` the design offers a box on the parameters of M(x; θ): the scenario's
+#: own value (the plant it simulates) times 1 ∓ BOUNDS_SPREAD, widened to hold θ̂(0).
+BOUNDS_SPREAD = 0.5
 SPECS = ("rate", "max_force", "separation", "outside", "settle")
 UNITS = {"rate": "Hz", "max_force": "N", "separation": "m", "outside": "m", "settle": "s"}
 
@@ -65,7 +73,14 @@ class DesignError(SwarmshapeError, ValueError):
 
 
 class Infeasible(DesignError):
-    """No gains meet the specification, or the solver failed: said in one line."""
+    """No gains meet the specification, or the solver failed: said in one line.
+
+    ``sigma`` is the least common relaxation of the specifications (∞ when none was found).
+    """
+
+    def __init__(self, message: str, sigma: float = math.inf) -> None:
+        super().__init__(message)
+        self.sigma = sigma
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -113,6 +128,15 @@ class Constants:
     why: str = ""  # why a specification cannot be certified with these potentials
     separation_at: Callable[[float], float] | None = field(default=None, repr=False)  # d with γ k_p Q(d) = level
     outside_at: Callable[[float], float | None] | None = field(default=None, repr=False)  # the certified distance at a level
+    bounds: tuple[tuple[str, float, float], ...] = ()  # the projection's box (21) of this option; () without
+    factor: float = 1.0  # F: the estimates' factor the program charges, max |eig M⁻¹ M̂| (hi/M with bounds)
+    correction: float = 1.0  # ρ: λ over the designed run against the program's (design_check.py), ≥ 1
+
+    @property
+    def option(self) -> str:
+        """This choice of potentials and bounds, in words."""
+        box = ", ".join(f"{n} in [{lo:.3g}, {hi:.3g}]" for n, lo, hi in self.bounds)
+        return f"region {self.region}, pair {self.pair}, " + (f"bounds {box}" if box else "no bounds")
 
     def listed(self) -> dict[str, object]:
         return {
@@ -127,6 +151,9 @@ class Constants:
             "V0_terms": self.V0,
             "V0_at_scenario_gains": self.V0_measured,
             "largest_start_force_bound_at_scenario_gains": float(np.max(self.force.sum(axis=1))),
+            "bounds": {n: [lo, hi] for n, lo, hi in self.bounds},
+            "estimates_factor": self.factor,
+            "measured_correction": self.correction,
         }
 
 
@@ -153,8 +180,56 @@ def force_bound(c: Constants, a: float, b: float, K: float, p: float) -> np.ndar
 
 
 def lam(c: Constants, a: float, b: float) -> float:
-    """codegen/rate.py's λ at the multipliers: a λ_region + n_c b λ_pair."""
+    """codegen/rate.py's boundary λ at the multipliers: a λ_region + n_c b λ_pair."""
     return a * c.region_rate + c.contacts * b * c.pair_rate
+
+
+def loop_lambda(c: Constants, a: float, b: float, K: float) -> float:
+    """The program's λ of the sampled loop: F ρ (a λ_region + n_c b λ_pair) + K K_s,max / M_min (``run_rate``'s form)."""
+    return c.factor * c.correction * lam(c, a, b) + K * c.Ks[1] / c.mass[0]
+
+
+def offered_bounds(sc) -> tuple[tuple[str, float, float], ...]:
+    """The box of the "with bounds" option: the scenario's ``[robots] bounds``, or else one on the
+    parameters of M(x; θ), each the scenario's value × (1 ∓ :data:`BOUNDS_SPREAD`) widened to hold
+    θ̂(0) (the design's assumption, said in design.md); () when M has no parameter."""
+    if sc.bounds:
+        return tuple(sc.bounds)
+    setup = sc.setup()
+    ctrl = setup.controller
+    _, _, H, _ = initial_state(setup)
+    inertia = ctrl.plant.M.free_symbols
+    box = []
+    for k, (sym, true) in enumerate(zip(ctrl.theta, ctrl.model.true_values)):
+        if sym in inertia:
+            lo = min(float(H[:, k].min()), (1 - BOUNDS_SPREAD) * float(true))
+            hi = max(float(H[:, k].max()), (1 + BOUNDS_SPREAD) * float(true))
+            box.append((str(sym), lo, hi))
+    return tuple(box)
+
+
+def with_bounds(c: Constants, sc, box: tuple[tuple[str, float, float], ...]) -> Constants | None:
+    """``c`` for the option with the projection onto ``box``: F = max |eig M(θ)⁻¹ M(θ̂)| over the box's
+    corners (M̂ cannot leave it); None when a parameter of M is left unbounded (F has no bound then)."""
+    setup = sc.setup()
+    ctrl = setup.controller
+    inertia = ctrl.plant.M.free_symbols
+    names = {n: (lo, hi) for n, lo, hi in box}
+    theta = np.asarray(ctrl.model.true_values, dtype=float)
+    corners = [theta]
+    for k, sym in enumerate(ctrl.theta):
+        if sym not in inertia:
+            continue
+        if str(sym) not in names:
+            return None
+        corners = [np.where(np.arange(len(theta)) == k, v, row) for row in corners for v in names[str(sym)]]
+    F = 0.0
+    for row in corners:
+        values = dict(zip(ctrl.theta, (sp.Float(v) for v in theta)))
+        hat = dict(zip(ctrl.theta, (sp.Float(v) for v in row)))
+        M, Mh = (np.array(ctrl.plant.M.xreplace(v), dtype=float) for v in (values, hat))
+        F = max(F, float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, Mh))))))
+    return replace(c, bounds=tuple(box), factor=F)
 
 
 def with_potentials(sc, region: str, pair: str):
@@ -343,7 +418,7 @@ def spec_values(c: Constants, spec: Spec, a: float, b: float, K: float, p: float
     """What the program certifies at the multipliers, per specification asked (the rate as the loop rate λ needs)."""
     out: dict[str, float] = {}
     M_lo, M_hi = c.mass
-    out["rate"] = max(lam(c, a, b), (K * c.Ks[1] + p * c.kp) / M_lo) / spec.margin
+    out["rate"] = max(loop_lambda(c, a, b, K), (K * c.Ks[1] + p * c.kp) / M_lo) / spec.margin
     if spec.max_force is not None:
         out["max_force"] = float(np.max(force_bound(c, a, b, K, p)))
     out["settle"] = SETTLE_FACTOR / min(a * c.region_rate_min, c.contacts * b * c.pair_rate, K * c.Ks[0] / M_hi)
@@ -372,7 +447,10 @@ def _program(c: Constants, spec: Spec, relax: frozenset[str] = frozenset(), boun
     M_lo, M_hi = c.mass
     mr = spec.margin * spec.rate
     g: dict[str, list] = {
-        "rate": [(a * c.region_rate + c.contacts * c.pair_rate * b) / mr, (K * c.Ks[1] + p * c.kp) / (M_lo * mr)]
+        "rate": [
+            (c.factor * c.correction * (a * c.region_rate + c.contacts * c.pair_rate * b) + K * c.Ks[1] / M_lo) / mr,
+            (K * c.Ks[1] + p * c.kp) / (M_lo * mr),
+        ]
     }
     if spec.max_force is not None:
         keep = sorted({int(i) for col in c.force.T for i in np.argsort(col)[-8:]})
@@ -392,11 +470,12 @@ def _program(c: Constants, spec: Spec, relax: frozenset[str] = frozenset(), boun
     return (a, b, K, p, t), g, rates
 
 
-def _solve(problem) -> str:
+def _solve(problem, fallback: bool = True) -> str:
     import cvxpy as cp
 
     said = ""
-    for solver in (None, "SCS"):  # Clarabel (cvxpy's default), then SCS where Clarabel gives up
+    # Clarabel (cvxpy's default), then SCS where Clarabel gives up (``fallback``: SCS takes ~20 s here)
+    for solver in (None, "SCS") if fallback else (None,):
         try:
             with warnings.catch_warnings():  # "Solution may be inaccurate": the status says it, and it is checked
                 warnings.simplefilter("ignore")
@@ -433,7 +512,7 @@ def solve(c: Constants, spec: Spec) -> Choice:
         raise Infeasible(f"design: {c.why}")
     sigma, _ = least_slack(c, spec)
     if not sigma <= 1 + 1e-6:
-        raise Infeasible(explain(c, spec))
+        raise Infeasible(explain(c, spec), sigma)
     (a, b, K, p, t), g, rates = _program(c, spec)
     room = 1 - TIGHTEN if sigma <= 1 - 2 * TIGHTEN else 1.0  # tightened, where that leaves room
     cons = rates + [e <= room for exprs in g.values() for e in exprs]
@@ -442,8 +521,10 @@ def solve(c: Constants, spec: Spec) -> Choice:
         raise Infeasible(f"design: the solver did not find the fastest gains (status {status})")
     best = float(t.value)
     first = [float(v.value) for v in (a, b, K, p)]
-    try:  # then the largest a b K p among the fastest: each gain as large as the others leave room for
-        status = _solve(cp.Problem(cp.Maximize(a * b * K * p), [*cons, t >= best * (1 - 1e-3)]))
+    try:  # then, among the (nearly) fastest, each gain as large as the others leave room for: t (a b K p)^ε,
+        # one problem (the two-stage form, max a b K p with t ≥ (1 − 10⁻³) t*, stalls Clarabel here)
+        status = _solve(cp.Problem(cp.Maximize(t * (a * b * K * p) ** TIE_BREAK), cons), fallback=False)
+        status = status if t.value is not None and float(t.value) >= best * (1 - 1e-2) else "slower"
     except Infeasible:
         status = "failed"
     ok = status in ("optimal", "optimal_inaccurate") and all(v.value is not None for v in (a, b, K, p))
@@ -491,6 +572,6 @@ def explain(c: Constants, spec: Spec) -> str:
             alone.append(f"{k.replace('_', '-')} {nearest(c, spec, k, s_k)}")
     fix = "; ".join(alone) if alone else f"relax them together by a factor {sigma:.3g}"
     return (
-        f"design: {said} cannot be met together (region potential {c.region}, pair potential {c.pair}; "
-        f"the least common relaxation is ×{sigma:.3g}): the nearest feasible value with the other specifications kept: {fix}"
+        f"design: {said} cannot be met together ({c.option}; the least common relaxation is ×{sigma:.3g}): "
+        f"the nearest feasible value with the other specifications kept: {fix}"
     )

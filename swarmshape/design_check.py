@@ -12,7 +12,7 @@ import importlib.util
 import json
 import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,43 +28,78 @@ from swarmshape.symbolic.escape import markdown_text
 from swarmshape.symbolic.files import write_set
 
 from .design import (
+    BOUNDS_SPREAD,
     PAIR_POTENTIALS,
     REGION_POTENTIALS,
     SETTLE_FACTOR,
     UNITS,
     Choice,
+    Constants,
     DesignError,
     Infeasible,
     Spec,
     constants,
+    lam,
+    loop_lambda,
+    offered_bounds,
     solve,
+    with_bounds,
     with_potentials,
 )
 
 #: A choice with the barrier pair potential is kept over a faster one with the paper's down to this fraction of its slowest rate.
 PREFER_BARRIER = 0.75
+#: Runs of the designed scenario at most, each correcting the program's λ by what the last one measured.
+ROUNDS = 3
+#: The measured correction is charged with this much room (the run's λ moves with the gains).
+CORRECTION_ROOM = 0.05
 #: Whether the sampled simulator (sim/sampled.py) is there: without it the check runs continuous control.
 SAMPLED = importlib.util.find_spec("swarmshape.sim.sampled") is not None
 
 
-def choose(sc, spec: Spec) -> tuple[Choice, list[str]]:
-    """The best feasible choice over the offered potentials, and a line per choice that failed (DesignError if none)."""
-    tried, failed = [], []
+def options(sc, spec: Spec) -> tuple[list[Constants], list[str]]:
+    """The program's numbers for every offered option: the potentials, each without and with bounds
+    (:func:`~swarmshape.design.offered_bounds`), and a line per option whose numbers cannot be had."""
+    box = offered_bounds(sc)
+    found, failed = [], []
     for region in REGION_POTENTIALS:
         for pair in PAIR_POTENTIALS:
             try:
-                tried.append(solve(constants(sc, region, pair, spec), spec))
+                c = constants(sc, region, pair, spec)
             except DesignError as exc:
                 failed.append(f"region {region}, pair {pair}: {str(exc).removeprefix('design: ')}")
+                continue
+            found.append(c)
+            bounded = with_bounds(c, sc, box) if box else None
+            if bounded is not None:
+                found.append(bounded)
+    return found, failed
+
+
+def choose(
+    cands: list[Constants], spec: Spec, failed: list[str] | None = None, own: str | None = None
+) -> tuple[Choice, list[str]]:
+    """The best feasible choice among ``cands``, and a line per choice that failed (Infeasible if none:
+    the line of the option that needs the least relaxation, the others counted)."""
+    tried, failed, refused = [], list(failed or []), []
+    for c in cands:
+        try:
+            tried.append(solve(c, spec))
+        except Infeasible as exc:
+            refused.append(exc)
+            failed.append(f"{c.option}: {str(exc).removeprefix('design: ')}")
     if not tried:
-        raise Infeasible("design: " + " | ".join(failed) if len(failed) > 1 else "design: " + failed[0].split(": ", 1)[1])
+        if not refused:
+            raise Infeasible("design: " + "; ".join(failed))
+        best = min(refused, key=lambda e: e.sigma)
+        others = f" ({len(refused) - 1} other options of potentials and bounds need more)" if len(refused) > 1 else ""
+        raise Infeasible(str(best) + others, best.sigma)
     # the barrier first while its slowest rate is within PREFER_BARRIER of the best: it certifies a closest
     # pair and keeps soft-gained pairs apart, where the paper's Q lets them close (docs/theory.md,
     # "Pairs that close"; measured: 2.5e-6 m on paper-circle); then the region's own potential
     best = max(ch.slowest for ch in tried)
     near = [ch for ch in tried if ch.slowest >= best * PREFER_BARRIER]
-    own = _potential_name(sc)
-    return max(near, key=lambda ch: (ch.constants.pair == "barrier", ch.constants.region == own)), failed
+    return max(near, key=lambda ch: (ch.constants.pair == "barrier", ch.constants.region == own, ch.slowest)), failed
 
 
 def designed_scenario(sc, ch: Choice, spec: Spec):
@@ -79,6 +114,9 @@ def designed_scenario(sc, ch: Choice, spec: Spec):
     }
     if spec.max_force is not None:
         keys["robots.max_force"] = float(spec.max_force)
+    box = ch.constants.bounds
+    if box or sc.bounds:  # {}: the projection off (the "no bounds" option on a scenario that has bounds)
+        keys["robots.bounds"] = {n: [lo, hi] for n, lo, hi in box}
     return with_potentials(sc, ch.constants.region, ch.constants.pair).with_overrides(set=keys)
 
 
@@ -93,6 +131,8 @@ def _toml_value(v: Any) -> str:
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if isinstance(v, np.ndarray):
         return _toml_value(v.tolist())
+    if isinstance(v, dict):  # an inline table, e.g. robots.bounds = { M = [0.5, 1.5] }
+        return "{ " + ", ".join(f"{_key(str(k))} = {_toml_value(x)}" for k, x in v.items()) + " }"
     raise DesignError(f"design: a scenario value of type {type(v).__name__} cannot be written as TOML")
 
 
@@ -155,10 +195,23 @@ class Outcome:
     run: dict[str, object] = field(default_factory=dict)
     verify_passed: bool | None = None
     files: tuple[Path, ...] = ()
+    scenario_bounds: tuple[tuple[str, float, float], ...] = ()  # the scenario's own [robots] bounds
 
     @property
     def passed(self) -> bool:
         return all(r.ok for r in self.rows) and self.verify_passed is not False and self.run.get("status") == "ok"
+
+    @property
+    def bounds_said(self) -> str:
+        """Where the chosen option's bounds come from, in words."""
+        if not self.choice.constants.bounds:
+            return "the adaptation law unprojected"
+        if tuple(self.scenario_bounds) == tuple(self.choice.constants.bounds):
+            return "the scenario's [robots] bounds"
+        return (
+            f"bounds assumed: the scenario's parameters of M × (1 ∓ {BOUNDS_SPREAD:g}), widened to hold θ̂(0); "
+            "give [robots] bounds to state the robot's own"
+        )
 
 
 def start_force(sc) -> float:
@@ -242,16 +295,110 @@ def _rows(spec: Spec, ch: Choice, designed, result, cert, rate) -> list[Row]:
     return rows
 
 
-def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple[str, ...] | None = None) -> Outcome:
-    """Design, write ``design.toml``, simulate and verify it, and write ``design.md`` / ``design.json``."""
-    ch, failed = choose(sc, spec)
+@dataclass(frozen=True, kw_only=True)
+class Trial:
+    """One designed scenario simulated: the choice, the scenario, its run and λ over the run."""
+
+    choice: Choice
+    scenario: Any
+    result: Any
+    rate: Any  # codegen.rate.RunRate
+    boundary: float  # codegen.rate.control_rate's λ on the designed scenario
+
+    def holds(self, spec: Spec) -> bool:
+        return self.rate.rate <= spec.margin * spec.rate * (1 + 1e-6) and self.result.metrics()["status"] == "ok"
+
+
+def trial(sc, ch: Choice, spec: Spec) -> Trial:
+    """Simulate the designed scenario (sampled, at the rate, with the force limit) and measure λ over its run."""
     designed = designed_scenario(sc, ch, spec)
+    run_sc = designed if SAMPLED else designed.with_overrides(set={"simulation.control": "continuous"})
+    with warnings.catch_warnings():  # the run's warnings are in its metrics, and in design.md
+        warnings.simplefilter("ignore", SwarmshapeWarning)
+        result = run_sc.simulate()
+    design = codegen.build(designed.controller, designed.gains)
+    slots = designed.loop.slots(designed.gains.r, designed.gains.rN, designed.dimension)
+    # measured: λ over the run's own saved states (verify's control_rate), the estimates' drift included
+    rate = run_rate(
+        design, result.times, result.X, result.V, result.H, designed.alpha, np.asarray(designed.model.true_values), slots=slots
+    )
+    return Trial(choice=ch, scenario=designed, result=result, rate=rate, boundary=control_rate(design, slots).fastest)
+
+
+def corrected(sc, ch: Choice, spec: Spec) -> tuple[Trial, list[dict[str, float]], str]:
+    """Design, run, and where λ over the run exceeds the program's, charge the program that much more
+    (ρ, :attr:`Constants.correction`) and design again, at most :data:`ROUNDS` runs.
+
+    The program's λ is a linearisation at the boundary and at contact with M̂ at its bound (or M̂ = M);
+    the run's states are where pairs are pressed closer than r and where the estimates wind up while u
+    is saturated.  ρ is the measured over the charged region and pair part, λ_run − K_s/M against
+    F ρ (a λ_region + n_c b λ_pair); it only grows.  Returns the last trial, a row per round and, when a
+    round's program was infeasible, why.
+    """
+    rounds: list[dict[str, float]] = []
+    why = ""
+    for k in range(ROUNDS):
+        t = trial(sc, ch, spec)
+        c = ch.constants
+        charged = c.factor * c.correction * lam(c, ch.a, ch.b)
+        s_loop = ch.K * c.Ks[1] / c.mass[0]
+        rounds.append(
+            {"round": k + 1, "correction": c.correction, "lambda_program": loop_lambda(c, ch.a, ch.b, ch.K),
+             "lambda_run": t.rate.rate, "factor_run": t.rate.factor_max, "slowest": ch.slowest}
+        )  # fmt: skip
+        if t.holds(spec) or k == ROUNDS - 1 or not charged > 0:
+            return t, rounds, why
+        rho = max((t.rate.rate - s_loop) / charged, 1.0) * (1 + CORRECTION_ROOM)
+        try:
+            ch = solve(replace(c, correction=c.correction * rho), spec)
+        except Infeasible as exc:
+            why = f"round {k + 2}: {str(exc).removeprefix('design: ')}"
+            return t, rounds, why
+    raise AssertionError("unreachable")
+
+
+def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple[str, ...] | None = None) -> Outcome:
+    """Design, write ``design.toml``, simulate and verify it, and write ``design.md`` / ``design.json``.
+
+    The best choice without bounds and the best with them (when offered) are each run and corrected
+    (:func:`corrected`); the one whose measured rate holds with the faster slowest rate is kept.
+    """
+    cands, failed = options(sc, spec)
+    own = _potential_name(sc)
+    best, failed = choose(cands, spec, failed, own)
+    picks = [best]
+    other = [c for c in cands if bool(c.bounds) != bool(best.constants.bounds)]
+    if other:
+        try:
+            picks.append(choose(other, spec, own=own)[0])
+        except Infeasible:
+            pass
+    runs = [corrected(sc, ch, spec) for ch in picks]
+    top = max(r[0].choice.slowest for r in runs)
+
+    def rank(r):  # the measured rate holding, then the slowest rate (ties within 0.1 %), then the largest a b K p
+        ch = r[0].choice
+        return (
+            r[0].holds(spec),
+            ch.slowest >= top * (1 - 1e-3),
+            ch.slowest if ch.slowest < top * (1 - 1e-3) else 0.0,
+            ch.a * ch.b * ch.K * ch.p,
+        )
+
+    t, rounds, why = max(runs, key=rank)
+    for r in runs:
+        if r[0] is not t:
+            failed.append(
+                f"{r[0].choice.constants.option}: slowest rate {r[0].choice.slowest:.4g} 1/s after {len(r[1])} run(s), "
+                f"λ over the run {r[0].rate.rate:.4g} 1/s against {spec.margin * spec.rate:.4g} 1/s at the margin"
+            )
+    ch, designed, result, rate = t.choice, t.scenario, t.result, t.rate
     out = Path(out)
     comment = [
         f"Designed by swarmshape design from the scenario {sc.name}",
         "Specification: " + ", ".join(f"{k.replace('_', '-')} {v:g} {UNITS[k]}" for k, v in spec.asked().items()),
-        f"lambda dt <= {spec.margin:g} at the rate; region potential {ch.constants.region}, pair potential {ch.constants.pair}",
-        f"slowest rate {ch.slowest:.4g} 1/s (docs/guide/design-spec.md)",
+        f"lambda dt <= {spec.margin:g} at the rate; {ch.constants.option}",
+        f"slowest rate {ch.slowest:.4g} 1/s after {len(rounds)} run(s) (docs/guide/design-spec.md)",
     ]
     raw = dict(designed.raw)
     robots = dict(raw.get("robots", {}))
@@ -260,28 +407,18 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
         robots["initial"] = str((Path(designed.base_dir) / start).resolve())  # read from DIR, the file stays where it is
         raw["robots"] = robots
     toml = toml_text(raw, comment)
-    run_sc = designed if SAMPLED else designed.with_overrides(set={"simulation.control": "continuous"})
-    with warnings.catch_warnings():  # the run's warnings are in its metrics, and in design.md
-        warnings.simplefilter("ignore", SwarmshapeWarning)
-        result = run_sc.simulate()
     m = result.metrics()
     # the continuous loop's certificate from the designed start (a sampled run's own does not apply: (29) is
     # not claimed with u held between samples), the run's V(0) as the simulator computed it
     cert = result.certified if result.certified is not None and result.certified.applies else _start_certificate(designed, result)
-    design = codegen.build(designed.controller, designed.gains)
-    slots = designed.loop.slots(designed.gains.r, designed.gains.rN, designed.dimension)
-    boundary = control_rate(design, slots)
-    # measured: λ over the run's own saved states (verify's control_rate), the estimates' drift included
-    rate = run_rate(
-        design, result.times, result.X, result.V, result.H, designed.alpha, np.asarray(designed.model.true_values), slots=slots
-    )
     rows = _rows(spec, ch, designed, result, cert, rate.rate)
-    passed = None
+    passed, verdicts = None, {}
     if verify:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", SwarmshapeWarning)
             report = designed.verify(**({"only": list(checks)} if checks else {}))
         passed = bool(report.passed)
+        verdicts = {c.name: str(c.status.value) for c in report.checks}
     g0, g1 = sc.gains, designed.gains
     gains = {k: (_plain(getattr(g0, k)), _plain(getattr(g1, k))) for k in ("Ks", "kp", "kij", "gamma", "alpha", "L", "r", "rN")}
     gains["region potential"] = (_potential_name(sc), ch.constants.region)
@@ -293,7 +430,8 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
         "min_pair_distance_over_time": m["min_pair_distance_over_time"], "max_velocity_error": m["max_velocity_error"],
         "largest_requested_force": float(result.sampled.u_requested.max()) if result.sampled is not None else None,
         "saturated_share": m.get("saturated_share"),
-        "lambda": rate.rate, "lambda_boundary": boundary.fastest, "warnings": m.get("warnings", []), "certificate": cert.as_dict() if cert is not None else None,
+        "lambda": rate.rate, "lambda_boundary": t.boundary, "rounds": rounds, "rounds_stopped": why,
+        "verify": verdicts, "warnings": m.get("warnings", []), "certificate": cert.as_dict() if cert is not None else None,
         "certificate_of": "the continuous loop (29) from the designed start and its V(0): the bounds the separation and outside rows read; the sampled run's own certificate does not apply",
     }  # fmt: skip
     outcome = Outcome(
@@ -305,6 +443,7 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
         failed=tuple(failed),
         run=run,
         verify_passed=passed,
+        scenario_bounds=tuple(sc.bounds),
     )
     files = write_set(
         out,
@@ -371,13 +510,32 @@ def markdown(o: Outcome, name: str) -> str:
         )
     lines += ["", "| gain | scenario | designed |", "| --- | --- | --- |"]
     lines += [f"| {k} | {markdown_text(str(v[0]))} | {markdown_text(str(v[1]))} |" for k, v in o.gains.items()]
+    lines += ["", f"Chosen: {markdown_text(c.option)} ({markdown_text(o.bounds_said)})."]
+    rounds = o.run.get("rounds") or []
+    if rounds:
+        lines += [
+            "",
+            "Runs of the designed scenario (λ over the run against the program's; ρ, the correction charged, "
+            "grows by what a run measured beyond the program):",
+            "",
+            "| run | ρ | program's λ (1/s) | λ over the run (1/s) | M̂/M over the run | slowest rate (1/s) |",
+            "| --- | --- | --- | --- | --- | --- |",
+        ]
+        lines += [
+            f"| {r['round']} | {r['correction']:.4g} | {r['lambda_program']:.4g} | {r['lambda_run']:.4g} | {r['factor_run']:.3g} | {r['slowest']:.4g} |"
+            for r in rounds
+        ]
+        if o.run.get("rounds_stopped"):
+            lines += ["", f"The runs stopped: {markdown_text(str(o.run['rounds_stopped']))}"]
+    if o.run.get("verify"):
+        lines += ["", "verify: " + ", ".join(f"{markdown_text(k)} {v}" for k, v in o.run["verify"].items())]
     lines += ["", f"Slowest rate {o.choice.slowest:.4g} 1/s (docs/guide/design-spec.md); the constants the program used:", ""]
     lines += [f"- {k}: {markdown_text(json.dumps(v))}" for k, v in c.listed().items()]
     said = [w.get("message", str(w)) if isinstance(w, dict) else str(w) for w in o.run.get("warnings") or []]
     if said:
         lines += ["", "The run's warnings:", ""] + [f"- {markdown_text(w)}" for w in said]
     if o.failed:
-        lines += ["", "Potentials not chosen:", ""] + [f"- {markdown_text(f)}" for f in o.failed]
+        lines += ["", "Options not chosen:", ""] + [f"- {markdown_text(f)}" for f in o.failed]
     lines += [
         "",
         f"The rate row's measured value is λ / margin, λ over the designed run's saved states (codegen.rate.run_rate, as verify's control_rate); settle is measured on V(t) (SETTLE_FACTOR {SETTLE_FACTOR:g}), and not at all when the run is shorter than it.",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import tomllib
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 from swarmshape.codegen.rate import control_rate
 from swarmshape.sim import initial_state
+from swarmshape.sim.diagnose import SwarmshapeWarning
 from swarmshape.sim.result import sample_metrics
 
 from swarmshape import codegen
@@ -148,3 +150,74 @@ def test_the_outside_constraint_holds_as_sim_certified_bounds_the_designed_start
     cert = certificate_at(designed, backend, swarm, (X, V, H), _start_V(designed))
     (bound,) = [b.bound for b in cert.bounds if b.quantity == "distance outside the region"]
     assert 0.0 < bound <= 0.7 * (1 + 1e-6)
+
+
+def test_the_offered_bounds_are_the_scenarios_own_or_its_mass_widened_to_the_estimate():
+    from swarmshape.design import BOUNDS_SPREAD, offered_bounds
+
+    # paper-circle: true M = 1, θ̂(0) = (0.5, 0): M within [min(0.5, 1 − 0.5), max(0.5, 1 + 0.5)] = [0.5, 1.5];
+    # β does not enter M(x; θ) = M I, so it is left unbounded
+    assert BOUNDS_SPREAD == 0.5
+    assert offered_bounds(load_scenario("paper-circle")) == (("M", 0.5, 1.5),)
+    own = load_scenario("paper-circle-outside-designed")
+    assert offered_bounds(own) == (("M", 0.2, 5.0), ("beta", 0.0, 2.0))
+
+
+def test_the_estimates_factor_is_the_bound_over_the_true_mass_and_holds_on_the_run():
+    from swarmshape.codegen.rate import run_rate
+
+    from swarmshape.design import loop_lambda, with_bounds
+
+    # L = 5 (the paper's 0.05 × 100) so that 20 robots' mass estimates wind up within 1 s
+    sc = load_scenario("paper-circle").with_overrides(robots=20, duration=1.0, set={"controller.L": 5.0})
+    spec = Spec(rate=100.0, max_force=20.0)
+    c = constants(sc, "paper", "barrier", spec)
+    assert c.factor == 1.0 and c.bounds == ()
+    # M̂ ≤ 1.5 and M = 1: max |eig M⁻¹ M̂| = 1.5 / 1
+    bounded = with_bounds(c, sc, (("M", 0.5, 1.5),))
+    assert bounded.factor == pytest.approx(1.5, rel=1e-12)
+    assert with_bounds(c, sc, (("beta", 0.0, 2.0),)) is None  # M left unbounded: F has no bound
+    ch = solve(bounded, spec)
+    # the program's λ: F (a λ_region + n_c b λ_pair) + K K_s / M
+    assert loop_lambda(bounded, ch.a, ch.b, ch.K) == pytest.approx(
+        1.5 * lam(bounded, ch.a, ch.b) + ch.K * bounded.Ks[1] / 1.0, rel=1e-12
+    )
+    designed = designed_scenario(sc, ch, spec)
+    assert designed.bounds == (("M", 0.5, 1.5),)
+    with pytest.warns(SwarmshapeWarning):  # a 1 s run ends with robots still outside
+        res = designed.simulate()
+    g = designed.gains
+    rr = run_rate(
+        codegen.build(designed.controller, g), res.times, res.X, res.V, res.H, designed.alpha,
+        np.asarray(designed.model.true_values), slots=designed.loop.slots(g.r, g.rN, designed.dimension),
+    )  # fmt: skip
+    assert rr.factor_max == pytest.approx(1.5, rel=1e-9)  # the estimates wind up, and the projection holds them at the bound
+
+
+def test_a_run_beyond_the_programs_rate_charges_the_program_and_the_next_run_holds():
+    from swarmshape.design_check import corrected
+
+    # 20 robots, 1 s, L = 5: without bounds the mass estimates wind up at the start, so λ over the first
+    # run exceeds the program's, which charged F = 1 (with the paper's L it takes 100 robots: M̂/M 3.4)
+    sc = load_scenario("paper-circle").with_overrides(robots=20, duration=1.0, set={"controller.L": 5.0})
+    spec = Spec(rate=100.0, max_force=20.0)
+    ch = solve(constants(sc, "paper", "barrier", spec), spec)
+    trial, rounds, why = corrected(sc, ch, spec)
+    assert why == ""
+    assert rounds[0]["lambda_run"] > spec.margin * spec.rate and rounds[0]["correction"] == 1.0
+    assert len(rounds) >= 2 and rounds[1]["correction"] > 1.0
+    assert trial.rate.rate <= spec.margin * spec.rate and trial.holds(spec)
+    assert trial.choice.a < ch.a  # the charged program gives a softer region gain
+
+
+def test_an_impossible_specification_over_every_option_is_one_line_of_the_nearest_one(egg):
+    from swarmshape.design_check import choose, options
+
+    spec = Spec(rate=60.0, max_force=15.0, separation=0.25)
+    cands, failed = options(egg, spec)
+    assert {c.option.split(", bounds")[0].split(", no bounds")[0] for c in cands} >= {"region paper, pair barrier"}
+    with pytest.raises(Infeasible) as err:
+        choose(cands, spec, failed)
+    message = str(err.value)
+    assert "\n" not in message and "separation 0.25 m" in message and "other options" in message
+    assert math.isfinite(err.value.sigma) and err.value.sigma > 1
