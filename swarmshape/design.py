@@ -47,6 +47,7 @@ from swarmshape.sim import initial_state
 from swarmshape.sim.certified import certify
 from swarmshape.sim.neighbours import both_orders, pairs_within
 from swarmshape.symbolic import SwarmshapeError
+from swarmshape.symbolic.model import reference_symbols
 from swarmshape.symbolic.potentials import D, F
 
 #: λ dt at most this: e_{k+1} = (1 − λ dt) e_k is then monotone with room (codegen/rate.py).
@@ -128,6 +129,7 @@ class Constants:
     why: str = ""  # why a specification cannot be certified with these potentials
     separation_at: Callable[[float], float] | None = field(default=None, repr=False)  # d with γ k_p Q(d) = level
     outside_at: Callable[[float], float | None] | None = field(default=None, repr=False)  # the certified distance at a level
+    excitation: tuple[float, float] = (0.0, 0.0)  # λ_min of the mean, λ_max of the largest L^½ YᵀY L^½ along the path
     bounds: tuple[tuple[str, float, float], ...] = ()  # the projection's box (21) of this option; () without
     factor: float = 1.0  # F: the estimates' factor the program charges, max |eig M⁻¹ M̂| (hi/M with bounds)
     correction: float = 1.0  # ρ: λ over the designed run against the program's (design_check.py), ≥ 1
@@ -151,26 +153,27 @@ class Constants:
             "V0_terms": self.V0,
             "V0_at_scenario_gains": self.V0_measured,
             "largest_start_force_bound_at_scenario_gains": float(np.max(self.force.sum(axis=1))),
+            "excitation_mean_min_and_largest": list(self.excitation),
             "bounds": {n: [lo, hi] for n, lo, hi in self.bounds},
             "estimates_factor": self.factor,
             "measured_correction": self.correction,
         }
 
 
-V0_TERMS = ("1", "a", "b", "a2", "b2", "ab", "pa", "pb")
+V0_TERMS = ("1", "a", "b", "a2", "b2", "ab", "pa", "pb", "il")
 FORCE_TERMS = ("K", "Ka", "Kb", "pa", "pb", "1", "a", "b")
 
 
-def _monomial(name: str, a, b, K, p):
+def _monomial(name: str, a, b, K, p, l=1.0):
     return {
         "1": 1.0, "a": a, "b": b, "a2": a**2, "b2": b**2, "ab": a * b, "pa": p * a, "pb": p * b,
-        "K": K, "Ka": K * a, "Kb": K * b,
+        "K": K, "Ka": K * a, "Kb": K * b, "il": l**-1,
     }[name]  # fmt: skip
 
 
-def v0_bound(c: Constants, a: float, b: float, p: float) -> float:
+def v0_bound(c: Constants, a: float, b: float, p: float, l: float = 1.0) -> float:
     """The posynomial upper bound of V(0) at the multipliers (negative terms dropped)."""
-    return sum(max(v, 0.0) * _monomial(k, a, b, 1.0, p) for k, v in c.V0.items())
+    return sum(max(v, 0.0) * _monomial(k, a, b, 1.0, p, l) for k, v in c.V0.items())
 
 
 def force_bound(c: Constants, a: float, b: float, K: float, p: float) -> np.ndarray:
@@ -311,7 +314,11 @@ def constants(sc, region: str, pair: str, spec: Spec) -> Constants:
         raise DesignError("design: V(0) is not quadratic in α and γ for this model: no posynomial bound here")
     total = coef.sum(axis=1)
     cQ = 0.5 * gains.gamma * gains.kp * float(np.sum(Q))
-    V0 = dict(zip(V0_TERMS, [*map(float, total), float(np.sum(PS)), cQ]))
+    L0 = np.broadcast_to(np.asarray(gains.L, dtype=float), (H.shape[1],))
+    dtheta = swarm.theta - H
+    c_theta = 0.5 * float(np.sum(dtheta**2 / L0))  # ½ Σ_i Δθ_iᵀ L⁻¹ Δθ_i (23), ∝ 1/l
+    total[0] -= c_theta
+    V0 = dict(zip(V0_TERMS, [*map(float, total), float(np.sum(PS)), cQ, c_theta]))
     force = np.stack(
         [np.linalg.norm(v, axis=1) for v in (Ks * w, Ks * Sa, Ks * Sb, gains.kp * Sa, gains.kp * Sb, y[0], ya, yb)], axis=1
     )
@@ -323,8 +330,27 @@ def constants(sc, region: str, pair: str, spec: Spec) -> Constants:
         region=region, pair=pair, region_rate=rate.region, region_rate_min=rate.region_min, pair_rate=rate.pair, contacts=rate.contacts,
         mass=_mass(ctrl, swarm.theta), Ks=(float(Ks.min()), float(Ks.max())), kp=gains.kp,
         path_speed=float(np.linalg.norm(ctrl.path.at(0.0)[1])), V0=V0, force=force, V0_measured=measured,
+        excitation=excitation(ctrl, L0, sc.duration),
     )  # fmt: skip
     return _certified_levels(c, sc, setup, backend, swarm, (X, V, H), spec)
+
+
+def excitation(ctrl, L0: np.ndarray, duration: float, samples: int = 400) -> tuple[float, float]:
+    """Along the path at the steady state (x = x_o, ẋ = ẋ_r = ẋ_o, ẍ_r = ẍ_o: s = 0, Δ = 0 in a region that
+    translates): λ_min of the mean of L^½ YᵀY L^½ (19) over [0, T], the persistent excitation that sets the
+    estimates' convergence rate, and the largest λ_max of it (the adaptation's stiffest moment)."""
+    model = ctrl.model
+    x, v = model.state_symbols
+    w, acc = reference_symbols(len(x))
+    Y = sp.lambdify([*x, *v, *w, *acc], model.regressor, modules="numpy")
+    half = np.sqrt(L0)
+    mats = []
+    for t in np.linspace(0.0, duration, samples):
+        xo, vo, ao = ctrl.path.at(float(t))
+        Yt = np.asarray(Y(*xo, *vo, *vo, *ao), dtype=float) * half[None, :]
+        mats.append(Yt.T @ Yt)
+    mats = np.array(mats)
+    return float(np.linalg.eigvalsh(mats.mean(axis=0)).min()), float(np.linalg.eigvalsh(mats).max())
 
 
 def certificate_at(sc, backend, swarm, start, V0: float):
@@ -412,6 +438,18 @@ class Choice:
     p: float
     slowest: float
     values: dict[str, float] = field(default_factory=dict)  # each spec's certified value at the solution
+    l: float = 1.0
+
+    @property
+    def adaptation(self) -> float:
+        """The estimates' convergence rate at the steady state, l λ_min(L^½ Ḡ L^½) / (K K_s,max), 1/s (:func:`adaptation_rate`)."""
+        return adaptation_rate(self.constants, self.K, self.l)
+
+
+def adaptation_rate(c: Constants, K: float, l: float) -> float:
+    """The s–θ̂ loop (16), (21) with s fast: Δθ̇ ≈ −L Yᵀ K_s⁻¹ Y Δθ, so the estimates converge at
+    l λ_min(L^½ Ḡ L^½) / (K K_s,max), Ḡ the mean of YᵀY along the path (persistent excitation)."""
+    return l * c.excitation[0] / (K * c.Ks[1])
 
 
 def spec_values(c: Constants, spec: Spec, a: float, b: float, K: float, p: float) -> dict[str, float]:
@@ -429,7 +467,7 @@ def _program(c: Constants, spec: Spec, relax: frozenset[str] = frozenset(), boun
     """The geometric program: (variables, spec constraints by name as g ≤ 1 expressions, t ≤ ... constraints)."""
     import cvxpy as cp
 
-    a, b, K, p, t = (cp.Variable(pos=True, name=n) for n in ("a", "b", "K", "p", "t"))
+    a, b, K, p, t, l = (cp.Variable(pos=True, name=n) for n in ("a", "b", "K", "p", "t", "l"))
     mono = {
         "1": 1.0,
         "a": a,
@@ -442,6 +480,7 @@ def _program(c: Constants, spec: Spec, relax: frozenset[str] = frozenset(), boun
         "K": K,
         "Ka": K * a,
         "Kb": K * b,
+        "il": l**-1,
     }
     V0 = sum(v * mono[k] for k, v in c.V0.items() if v > 0)
     M_lo, M_hi = c.mass
@@ -466,8 +505,14 @@ def _program(c: Constants, spec: Spec, relax: frozenset[str] = frozenset(), boun
         g["settle"] = [SETTLE_FACTOR / (spec.settle * t)]
     rates = [t <= a * c.region_rate_min, t <= c.contacts * c.pair_rate * b, t <= K * c.Ks[0] / M_hi]
     rates.append(p * c.kp <= K * c.Ks[0])  # k_p ≤ K_s: the damping on s stays ahead of the pull k_p Δ (the paper's 1 ≤ 30)
-    rates += [v >= 1e-6 for v in (a, b, K, p)] + [v <= 1e6 for v in (a, b, K, p)]  # keeps the logs finite
-    return (a, b, K, p, t), g, rates
+    if c.excitation[1] > 0:
+        # the s–θ̂ loop M ṡ = −K_s s + Y Δθ, Δθ̇ = −L Yᵀ s (16), (21) has the modes M λ² + K_s λ + σ = 0,
+        # σ an eigenvalue of L^½ YᵀY L^½: not oscillating while K_s² ≥ 4 M σ, at the path's stiffest moment
+        rates.append(4 * M_hi * c.excitation[1] * l <= (K * c.Ks[0]) ** 2)
+    else:  # nothing excites the estimates along the path: L stays the scenario's
+        rates += [l <= 1.0, l >= 1.0]
+    rates += [v >= 1e-6 for v in (a, b, K, p, l)] + [v <= 1e6 for v in (a, b, K, p, l)]  # keeps the logs finite
+    return (a, b, K, p, t, l), g, rates
 
 
 def _solve(problem, fallback: bool = True) -> str:
@@ -513,24 +558,24 @@ def solve(c: Constants, spec: Spec) -> Choice:
     sigma, _ = least_slack(c, spec)
     if not sigma <= 1 + 1e-6:
         raise Infeasible(explain(c, spec), sigma)
-    (a, b, K, p, t), g, rates = _program(c, spec)
+    (a, b, K, p, t, l), g, rates = _program(c, spec)
     room = 1 - TIGHTEN if sigma <= 1 - 2 * TIGHTEN else 1.0  # tightened, where that leaves room
     cons = rates + [e <= room for exprs in g.values() for e in exprs]
     status = _solve(cp.Problem(cp.Maximize(t), cons))
     if status not in ("optimal", "optimal_inaccurate"):
         raise Infeasible(f"design: the solver did not find the fastest gains (status {status})")
     best = float(t.value)
-    first = [float(v.value) for v in (a, b, K, p)]
+    first = [float(v.value) for v in (a, b, K, p, l)]
     try:  # then, among the (nearly) fastest, each gain as large as the others leave room for: t (a b K p)^ε,
         # one problem (the two-stage form, max a b K p with t ≥ (1 − 10⁻³) t*, stalls Clarabel here)
-        status = _solve(cp.Problem(cp.Maximize(t * (a * b * K * p) ** TIE_BREAK), cons), fallback=False)
+        status = _solve(cp.Problem(cp.Maximize(t * (a * b * K * p * l) ** TIE_BREAK), cons), fallback=False)
         status = status if t.value is not None and float(t.value) >= best * (1 - 1e-2) else "slower"
     except Infeasible:
         status = "failed"
-    ok = status in ("optimal", "optimal_inaccurate") and all(v.value is not None for v in (a, b, K, p))
-    va, vb, vK, vp = (float(v.value) for v in (a, b, K, p)) if ok else first
+    ok = status in ("optimal", "optimal_inaccurate") and all(v.value is not None for v in (a, b, K, p, l))
+    va, vb, vK, vp, vl = (float(v.value) for v in (a, b, K, p, l)) if ok else first
     slowest = min(va * c.region_rate_min, c.contacts * c.pair_rate * vb, vK * c.Ks[0] / c.mass[1])
-    return Choice(constants=c, a=va, b=vb, K=vK, p=vp, slowest=slowest, values=spec_values(c, spec, va, vb, vK, vp))
+    return Choice(constants=c, a=va, b=vb, K=vK, p=vp, l=vl, slowest=slowest, values=spec_values(c, spec, va, vb, vK, vp))
 
 
 def _safe(value: float, up: bool) -> str:

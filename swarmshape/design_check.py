@@ -110,6 +110,7 @@ def designed_scenario(sc, ch: Choice, spec: Spec):
         "controller.gamma": g.gamma * ch.b,
         "controller.Ks": [float(v) * ch.K for v in g.Ks] if len(g.Ks) > 1 else float(g.Ks[0]) * ch.K,
         "controller.kp": g.kp * ch.p,
+        "controller.L": [float(v) * ch.l for v in g.L] if len(g.L) > 1 else float(g.L[0]) * ch.l,
         "controller.rate": float(spec.rate),
     }
     if spec.max_force is not None:
@@ -481,7 +482,8 @@ def as_dict(o: Outcome, name: str) -> dict[str, object]:
             for r in o.rows
         ],
         "slowest_rate": o.choice.slowest,
-        "multipliers": {"alpha": o.choice.a, "gamma": o.choice.b, "Ks": o.choice.K, "kp": o.choice.p},
+        "multipliers": {"alpha": o.choice.a, "gamma": o.choice.b, "Ks": o.choice.K, "kp": o.choice.p, "L": o.choice.l},
+        "adaptation_rate": o.choice.adaptation,
         "gains": {k: {"scenario": v[0], "designed": v[1]} for k, v in o.gains.items()},
         "constants": c.listed(),
         "not_chosen": list(o.failed),

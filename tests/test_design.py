@@ -57,7 +57,7 @@ def test_the_programs_V0_and_start_force_bound_the_designed_start(egg, egg_desig
     spec, c, ch = egg_design
     designed = designed_scenario(egg, ch, spec)
     measured = _start_V(designed)
-    bound = v0_bound(c, ch.a, ch.b, ch.p)
+    bound = v0_bound(c, ch.a, ch.b, ch.p, ch.l)
     assert measured <= bound * (1 + 1e-9)
     assert bound <= measured * 1.01  # the dropped cross terms are small at the egg's start
     force = start_force(designed)
@@ -221,3 +221,27 @@ def test_an_impossible_specification_over_every_option_is_one_line_of_the_neares
     message = str(err.value)
     assert "\n" not in message and "separation 0.25 m" in message and "other options" in message
     assert math.isfinite(err.value.sigma) and err.value.sigma > 1
+
+
+def test_the_excitation_along_the_path_is_the_hand_derived_one_and_bounds_L():
+    from swarmshape.design import adaptation_rate, excitation
+
+    # paper-circle: x_o = (t, 2 sin t), mass-damper Y = [ẍ_r, ẋ_r] per axis (19), at s = 0: ẋ_r = (1, 2 cos t),
+    # ẍ_r = (0, −2 sin t), so YᵀY = [[4 sin²t, −4 sin t cos t], [−4 sin t cos t, 1 + 4 cos²t]]: trace 5, det
+    # 4 sin²t, λ_max = (5 + √(25 − 16 sin²t))/2, largest 5 at t = 0; its mean over [0, T] has the entries
+    # 4 (½ − sin 2T / 4T), −sin²T / (2T) ... (∫ sin t cos t = sin²T / 2) and 1 + 4 (½ + sin 2T / 4T). × L = 0.05.
+    sc = load_scenario("paper-circle")
+    T, L0 = 20.0, 0.05
+    s2 = 0.5 - math.sin(2 * T) / (4 * T)
+    sc_ = 4 * math.sin(T) ** 2 / (2 * T)
+    mean = np.array([[4 * s2, -sc_], [-sc_, 1 + 4 * (1 - s2)]]) * L0
+    lo, hi = excitation(sc.setup().controller, np.array([L0, L0]), T)
+    assert hi == pytest.approx(5 * L0, rel=1e-12)
+    assert lo == pytest.approx(float(np.linalg.eigvalsh(mean).min()), rel=2e-2)  # 400 samples against the integral
+    spec = Spec(rate=100.0, max_force=20.0)
+    c = constants(sc.with_overrides(robots=20), "paper", "barrier", spec)
+    ch = solve(c, spec)
+    # the s–θ̂ loop stays overdamped at the stiffest moment: 4 M σ_max l ≤ (K K_s)² (M = 1)
+    assert 4 * 1.0 * c.excitation[1] * ch.l <= (ch.K * c.Ks[0]) ** 2 * (1 + 1e-6)
+    assert ch.l > 1.0  # the tie-break takes L as large as that leaves room for
+    assert ch.adaptation == pytest.approx(adaptation_rate(c, ch.K, ch.l)) == pytest.approx(ch.l * lo / (ch.K * 30.0))
