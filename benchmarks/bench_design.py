@@ -3,12 +3,13 @@
 Run:  python benchmarks/bench_design.py [rate_hz] [max_force_n]
 
 paper-circle, 100 robots, 20 s.  ``swarmshape design paper-circle --rate 100 --max-force 20``
-(``Scenario.design``, without its verify step) chooses the gains; then the paper's gains, the
+(``Scenario.design``, without its verify step, with its runs) chooses the gains; then the paper's gains, the
 hand-picked soft gains (K_s 8, α 8, γ 15, the barrier pair potential, the other gains the
 paper's) and the designed ones are each simulated sampled at the rate with the force limit.
 Prints per design: max f, the closest pair at the end and over the run, the velocity error at the
 end, the fraction inside, λ over the run (``codegen.rate.run_rate``: λ dt against the rate), the
-share of robot-time saturated and the wall time of the design step (one run each, same machine).
+share of robot-time saturated, the wall time of the design step and of the optimisation alone (one run
+each, same machine).
 The numbers are docs/guide/design-spec.md's table.
 """
 
@@ -24,6 +25,8 @@ from swarmshape.codegen import build
 from swarmshape.codegen.rate import run_rate
 from swarmshape.sim.diagnose import SwarmshapeWarning
 
+from swarmshape.design import Spec
+from swarmshape.design_check import choose, options
 from swarmshape.scenario import load_scenario
 
 SOFT = ["controller.Ks=8", "controller.alpha=8", "controller.gamma=15", "pair.potential=barrier"]
@@ -62,8 +65,14 @@ def main(rate: float = 100.0, max_force: float = 20.0) -> None:
     print(_row("designed", outcome.scenario))
     g = outcome.scenario.gains
     print(
-        f"designed gains: K_s {g.Ks[0]:.3g}, k_p {g.kp:.3g}, α {g.alpha[0]:.3g}, γ {g.gamma:.3g}, pair {outcome.scenario.pair_potential}"
+        f"designed gains: K_s {g.Ks[0]:.3g}, k_p {g.kp:.3g}, α {g.alpha[0]:.3g}, γ {g.gamma:.3g}, L {g.L[0]:.3g}, "
+        f"pair {outcome.scenario.pair_potential}, bounds {outcome.scenario.bounds}; runs {len(outcome.run['rounds'])} per option"
     )
+    t0 = time.perf_counter()
+    spec = Spec(rate=rate, max_force=max_force)
+    cands, failed = options(paper, spec)
+    choose(cands, spec, failed)
+    print(f"the optimisation alone (every option's constants and program, no run): {time.perf_counter() - t0:.1f} s")
 
 
 if __name__ == "__main__":

@@ -82,7 +82,7 @@ def _design(args: argparse.Namespace) -> int:
     except Infeasible as exc:  # no gains meet it, or the solver failed: said in one line
         print(f"swarmshape: {exc}", file=sys.stderr)
         return 1
-    print(f"chose {outcome.choice.constants.option} ({outcome.bounds_said}); {len(outcome.run['rounds'])} run(s)")
+    print(f"chose {outcome.choice.constants.option} ({outcome.bounds_said}); {len(outcome.run['rounds'])} run(s) of the design")
     for r in outcome.rows:
         print(
             f"{r.spec.replace('_', '-')}{' (at the start)' if r.spec == 'max_force' else ''}: requested {r.requested:g}, certified "

@@ -42,7 +42,7 @@ import numpy as np
 import sympy as sp
 
 from swarmshape import codegen
-from swarmshape.codegen.rate import control_rate
+from swarmshape.codegen.rate import control_rate, run_rate
 from swarmshape.sim import initial_state
 from swarmshape.sim.certified import certify
 from swarmshape.sim.neighbours import both_orders, pairs_within
@@ -62,8 +62,8 @@ TIE_BREAK = 1e-3
 POINTS = ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0), (2.0, 0.0), (0.0, 2.0), (2.0, 1.5))
 REGION_POTENTIALS = ("paper", "bounded")
 PAIR_POTENTIALS = ("paper", "barrier")
-#: Without ``[robots] bounds`` the design offers a box on the parameters of M(x; θ): the scenario's
-#: own value (the plant it simulates) times 1 ∓ BOUNDS_SPREAD, widened to hold θ̂(0).
+#: Without ``[robots] bounds`` the design offers a box on the parameters: the scenario's own value
+#: (the plant it simulates) times 1 ∓ BOUNDS_SPREAD, widened to hold θ̂(0).
 BOUNDS_SPREAD = 0.5
 SPECS = ("rate", "max_force", "separation", "outside", "settle")
 UNITS = {"rate": "Hz", "max_force": "N", "separation": "m", "outside": "m", "settle": "s"}
@@ -129,6 +129,7 @@ class Constants:
     why: str = ""  # why a specification cannot be certified with these potentials
     separation_at: Callable[[float], float] | None = field(default=None, repr=False)  # d with γ k_p Q(d) = level
     outside_at: Callable[[float], float | None] | None = field(default=None, repr=False)  # the certified distance at a level
+    start_rates: tuple[float, float] = (0.0, 0.0)  # the start's largest α ∂Δξ/∂x and γ Σ_j ∂Δρ_ij/∂x |eig|, scenario's gains
     excitation: tuple[float, float] = (0.0, 0.0)  # λ_min of the mean, λ_max of the largest L^½ YᵀY L^½ along the path
     bounds: tuple[tuple[str, float, float], ...] = ()  # the projection's box (21) of this option; () without
     factor: float = 1.0  # F: the estimates' factor the program charges, max |eig M⁻¹ M̂| (hi/M with bounds)
@@ -153,6 +154,7 @@ class Constants:
             "V0_terms": self.V0,
             "V0_at_scenario_gains": self.V0_measured,
             "largest_start_force_bound_at_scenario_gains": float(np.max(self.force.sum(axis=1))),
+            "lambda_region_and_pair_at_start": list(self.start_rates),
             "excitation_mean_min_and_largest": list(self.excitation),
             "bounds": {n: [lo, hi] for n, lo, hi in self.bounds},
             "estimates_factor": self.factor,
@@ -187,27 +189,34 @@ def lam(c: Constants, a: float, b: float) -> float:
     return a * c.region_rate + c.contacts * b * c.pair_rate
 
 
+def start_lam(c: Constants, a: float, b: float) -> float:
+    """λ's region and pair parts at the start's own states (robots outside, pairs closer than r): a λ_region,0 + b λ_pair,0."""
+    return a * c.start_rates[0] + b * c.start_rates[1]
+
+
 def loop_lambda(c: Constants, a: float, b: float, K: float) -> float:
-    """The program's λ of the sampled loop: F ρ (a λ_region + n_c b λ_pair) + K K_s,max / M_min (``run_rate``'s form)."""
-    return c.factor * c.correction * lam(c, a, b) + K * c.Ks[1] / c.mass[0]
+    """The program's λ of the sampled loop, ``run_rate``'s form: F ρ max(boundary λ, the start's) + K K_s,max / M_min."""
+    return c.factor * c.correction * max(lam(c, a, b), start_lam(c, a, b)) + K * c.Ks[1] / c.mass[0]
 
 
 def offered_bounds(sc) -> tuple[tuple[str, float, float], ...]:
-    """The box of the "with bounds" option: the scenario's ``[robots] bounds``, or else one on the
-    parameters of M(x; θ), each the scenario's value × (1 ∓ :data:`BOUNDS_SPREAD`) widened to hold
-    θ̂(0) (the design's assumption, said in design.md); () when M has no parameter."""
+    """The box of the "with bounds" option: the scenario's ``[robots] bounds``, or else one on every
+    parameter, the scenario's value × (1 ∓ :data:`BOUNDS_SPREAD`) widened to hold θ̂(0) (the design's
+    assumption, said in design.md; a parameter whose box would be empty, θ = θ̂(0) = 0, is left out).
+
+    The box on the parameters of M(x; θ) caps the estimates' factor F (:func:`with_bounds`); the others
+    cap what wound-up estimates add to u (20) while it is saturated at the start.
+    """
     if sc.bounds:
         return tuple(sc.bounds)
     setup = sc.setup()
     ctrl = setup.controller
     _, _, H, _ = initial_state(setup)
-    inertia = ctrl.plant.M.free_symbols
     box = []
     for k, (sym, true) in enumerate(zip(ctrl.theta, ctrl.model.true_values)):
-        if sym in inertia:
-            lo = min(float(H[:, k].min()), (1 - BOUNDS_SPREAD) * float(true))
-            hi = max(float(H[:, k].max()), (1 + BOUNDS_SPREAD) * float(true))
-            box.append((str(sym), lo, hi))
+        ends = ((1 - BOUNDS_SPREAD) * float(true), (1 + BOUNDS_SPREAD) * float(true), float(H[:, k].min()), float(H[:, k].max()))
+        if max(ends) > min(ends):
+            box.append((str(sym), min(ends), max(ends)))
     return tuple(box)
 
 
@@ -326,11 +335,15 @@ def constants(sc, region: str, pair: str, spec: Spec) -> Constants:
     if math.isnan(rate.region):
         raise DesignError("design: no interior point of the region at t = 0: the boundary rate λ_region is not known")
     measured = float(np.sum(terms["V"]) + cQ)
+    at_start = run_rate(
+        design, np.array([0.0]), X[None], V[None], H[None], swarm.alpha, ctrl.model.true_values,
+        slots=sc.loop.slots(gains.r, gains.rN, n),
+    )  # fmt: skip
     c = Constants(
         region=region, pair=pair, region_rate=rate.region, region_rate_min=rate.region_min, pair_rate=rate.pair, contacts=rate.contacts,
         mass=_mass(ctrl, swarm.theta), Ks=(float(Ks.min()), float(Ks.max())), kp=gains.kp,
         path_speed=float(np.linalg.norm(ctrl.path.at(0.0)[1])), V0=V0, force=force, V0_measured=measured,
-        excitation=excitation(ctrl, L0, sc.duration),
+        excitation=excitation(ctrl, L0, sc.duration), start_rates=(at_start.region_max, at_start.pair_max),
     )  # fmt: skip
     return _certified_levels(c, sc, setup, backend, swarm, (X, V, H), spec)
 
@@ -491,6 +504,9 @@ def _program(c: Constants, spec: Spec, relax: frozenset[str] = frozenset(), boun
             (K * c.Ks[1] + p * c.kp) / (M_lo * mr),
         ]
     }
+    start = [r * v for r, v in zip(c.start_rates, (a, b)) if r > 0]  # DGP takes positive terms only
+    if start:
+        g["rate"].append((c.factor * c.correction * sum(start) + K * c.Ks[1] / M_lo) / mr)
     if spec.max_force is not None:
         keep = sorted({int(i) for col in c.force.T for i in np.argsort(col)[-8:]})
         g["max_force"] = [

@@ -43,6 +43,7 @@ from .design import (
     loop_lambda,
     offered_bounds,
     solve,
+    start_lam,
     with_bounds,
     with_potentials,
 )
@@ -53,6 +54,11 @@ PREFER_BARRIER = 0.75
 ROUNDS = 3
 #: The measured correction is charged with this much room (the run's λ moves with the gains).
 CORRECTION_ROOM = 0.05
+#: One run charges the program at most this much more: λ over a run can come from one moment (a pair
+#: pressed together between samples) that softer gains do not reach, and the next run measures again.
+MAX_CHARGE = 4.0
+#: A run that diverged charges the program this much more (λ dt ≥ 2 diverges: half the budget).
+DIVERGED_CHARGE = 2.0
 #: Whether the sampled simulator (sim/sampled.py) is there: without it the check runs continuous control.
 SAMPLED = importlib.util.find_spec("swarmshape.sim.sampled") is not None
 
@@ -337,25 +343,34 @@ def corrected(sc, ch: Choice, spec: Spec) -> tuple[Trial, list[dict[str, float]]
     round's program was infeasible, why.
     """
     rounds: list[dict[str, float]] = []
+    trials: list[Trial] = []
     why = ""
     for k in range(ROUNDS):
         t = trial(sc, ch, spec)
+        trials.append(t)
         c = ch.constants
-        charged = c.factor * c.correction * lam(c, ch.a, ch.b)
+        charged = c.factor * c.correction * max(lam(c, ch.a, ch.b), start_lam(c, ch.a, ch.b))
         s_loop = ch.K * c.Ks[1] / c.mass[0]
+        status = str(t.result.metrics()["status"])
         rounds.append(
             {"round": k + 1, "correction": c.correction, "lambda_program": loop_lambda(c, ch.a, ch.b, ch.K),
-             "lambda_run": t.rate.rate, "factor_run": t.rate.factor_max, "slowest": ch.slowest}
+             "lambda_run": t.rate.rate, "factor_run": t.rate.factor_max, "slowest": ch.slowest, "status": status}
         )  # fmt: skip
         if t.holds(spec) or k == ROUNDS - 1 or not charged > 0:
-            return t, rounds, why
-        rho = max((t.rate.rate - s_loop) / charged, 1.0) * (1 + CORRECTION_ROOM)
+            break
+        if status == "ok":
+            rho = min(max((t.rate.rate - s_loop) / charged, 1.0) * (1 + CORRECTION_ROOM), MAX_CHARGE)
+        else:  # a run that diverged measures nothing of use beyond it: halve the budget (λ dt ≥ 2 diverges)
+            rho = DIVERGED_CHARGE
         try:
             ch = solve(replace(c, correction=c.correction * rho), spec)
         except Infeasible as exc:
             why = f"round {k + 2}: {str(exc).removeprefix('design: ')}"
-            return t, rounds, why
-    raise AssertionError("unreachable")
+            break
+    best = max(range(len(trials)), key=lambda k: (trials[k].holds(spec), rounds[k]["status"] == "ok", -rounds[k]["lambda_run"]))
+    for k, r in enumerate(rounds):
+        r["kept"] = k == best
+    return trials[best], rounds, why
 
 
 def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple[str, ...] | None = None) -> Outcome:
@@ -399,7 +414,7 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
         f"Designed by swarmshape design from the scenario {sc.name}",
         "Specification: " + ", ".join(f"{k.replace('_', '-')} {v:g} {UNITS[k]}" for k, v in spec.asked().items()),
         f"lambda dt <= {spec.margin:g} at the rate; {ch.constants.option}",
-        f"slowest rate {ch.slowest:.4g} 1/s after {len(rounds)} run(s) (docs/guide/design-spec.md)",
+        f"slowest rate {ch.slowest:.4g} 1/s, run {next(r['round'] for r in rounds if r.get('kept'))} of {len(rounds)} (docs/guide/design-spec.md)",
     ]
     raw = dict(designed.raw)
     robots = dict(raw.get("robots", {}))
@@ -520,11 +535,12 @@ def markdown(o: Outcome, name: str) -> str:
             "Runs of the designed scenario (λ over the run against the program's; ρ, the correction charged, "
             "grows by what a run measured beyond the program):",
             "",
-            "| run | ρ | program's λ (1/s) | λ over the run (1/s) | M̂/M over the run | slowest rate (1/s) |",
-            "| --- | --- | --- | --- | --- | --- |",
+            "| run | ρ | program's λ (1/s) | λ over the run (1/s) | M̂/M over the run | slowest rate (1/s) | status | kept |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |",
         ]
         lines += [
-            f"| {r['round']} | {r['correction']:.4g} | {r['lambda_program']:.4g} | {r['lambda_run']:.4g} | {r['factor_run']:.3g} | {r['slowest']:.4g} |"
+            f"| {r['round']} | {r['correction']:.4g} | {r['lambda_program']:.4g} | {r['lambda_run']:.4g} | {r['factor_run']:.3g} | "
+            f"{r['slowest']:.4g} | {markdown_text(str(r['status']))} | {'yes' if r.get('kept') else ''} |"
             for r in rounds
         ]
         if o.run.get("rounds_stopped"):

@@ -155,10 +155,10 @@ def test_the_outside_constraint_holds_as_sim_certified_bounds_the_designed_start
 def test_the_offered_bounds_are_the_scenarios_own_or_its_mass_widened_to_the_estimate():
     from swarmshape.design import BOUNDS_SPREAD, offered_bounds
 
-    # paper-circle: true M = 1, θ̂(0) = (0.5, 0): M within [min(0.5, 1 − 0.5), max(0.5, 1 + 0.5)] = [0.5, 1.5];
-    # β does not enter M(x; θ) = M I, so it is left unbounded
+    # paper-circle: true (M, β) = (1, 0.5), θ̂(0) = (0.5, 0): M within [min(0.5, 1 − 0.5), max(0.5, 1 + 0.5)]
+    # = [0.5, 1.5], β within [min(0, 0.25), max(0, 0.75)] = [0, 0.75]
     assert BOUNDS_SPREAD == 0.5
-    assert offered_bounds(load_scenario("paper-circle")) == (("M", 0.5, 1.5),)
+    assert offered_bounds(load_scenario("paper-circle")) == (("M", 0.5, 1.5), ("beta", 0.0, 0.75))
     own = load_scenario("paper-circle-outside-designed")
     assert offered_bounds(own) == (("M", 0.2, 5.0), ("beta", 0.0, 2.0))
 
