@@ -245,3 +245,33 @@ def test_the_excitation_along_the_path_is_the_hand_derived_one_and_bounds_L():
     assert 4 * 1.0 * c.excitation[1] * ch.l <= (ch.K * c.Ks[0]) ** 2 * (1 + 1e-6)
     assert ch.l > 1.0  # the tie-break takes L as large as that leaves room for
     assert ch.adaptation == pytest.approx(adaptation_rate(c, ch.K, ch.l)) == pytest.approx(ch.l * lo / (ch.K * 30.0))
+
+
+@pytest.mark.parametrize(
+    "name, robots, acting",
+    [("paper-circle-outside", 20, 0), ("paper-circle", 100, 1)],  # robots start outside; 100 start closer than r
+)
+def test_the_programs_start_rates_are_run_rates_at_the_designed_start(name, robots, acting):
+    from swarmshape.codegen.rate import run_rate
+
+    from swarmshape.design import loop_lambda, start_lam
+
+    # both parts of λ at the start are linear in α and γ, so at the designed gains they are a and b times
+    # the scenario's
+    sc = load_scenario(name).with_overrides(robots=robots, duration=1.0)
+    spec = Spec(rate=100.0, max_force=20.0)
+    c = constants(sc, "bounded", "barrier", spec)
+    assert c.start_rates[acting] > 0
+    ch = solve(c, spec)
+    designed = designed_scenario(sc, ch, spec)
+    setup = designed.setup()
+    X, V, H, _ = initial_state(setup)
+    g = designed.gains
+    rr = run_rate(
+        codegen.build(designed.controller, g), np.array([0.0]), X[None], V[None], H[None], designed.alpha,
+        np.asarray(designed.model.true_values), slots=designed.loop.slots(g.r, g.rN, designed.dimension),
+    )  # fmt: skip
+    assert rr.region_max == pytest.approx(ch.a * c.start_rates[0], rel=1e-9)
+    assert rr.pair_max == pytest.approx(ch.b * c.start_rates[1], rel=1e-9)
+    assert start_lam(c, ch.a, ch.b) <= spec.margin * spec.rate
+    assert rr.rate <= loop_lambda(c, ch.a, ch.b, ch.K) * (1 + 1e-9)  # M̂(0) = 0.5 M: the start is within F = 1
