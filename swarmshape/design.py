@@ -1,16 +1,16 @@
 """Gains from specifications: a geometric program over the design's gains (docs/guide/design-spec.md).
 
 The program's variables are positive multipliers of the scenario's own gains: ``a`` of α
-(every α_i), ``b`` of γ, ``K`` of K_s (every coordinate) and ``p`` of k_p.  α and k_l enter
-every term of (13), (23) and of the certified bounds only as the product α k_l, and γ and
-k_ij only as γ k_ij, so k_l and k_ij are kept and α, γ carry the change; L is kept (its
-rate is not in λ, and a smaller L only raises V(0)).  At the scenario's start (X(0), ẋ(0),
-θ̂(0) as the simulator places them) every quantity is a polynomial in the multipliers,
-found exactly by evaluating the design's robot function at a few of them:
+(every α_i), ``b`` of γ, ``K`` of K_s (every coordinate), ``p`` of k_p and ``l`` of L (every
+component).  α and k_l enter every term of (13), (23) and of the certified bounds only as the
+product α k_l, and γ and k_ij only as γ k_ij, so k_l and k_ij are kept and α, γ carry the
+change.  At the scenario's start (X(0), ẋ(0), θ̂(0) as the simulator places them) every quantity
+is a polynomial in the multipliers, found exactly by evaluating the design's robot function at a
+few of them:
 
 - s_i = w_i + a S_i + b R_i (16), Δ_i = a S_i + b R_i (13);
 - Y_i θ̂_i = y_i + a Y_i^a + b Y_i^b (for a model affine in ẋ_r, ẍ_r: checked);
-- V(0) = Σ_i [c₀ + c₁ a + c₂ b + c₃ a² + c₄ b² + c₅ a b]_i + p a C_P + p b C_Q (23).
+- V(0) = Σ_i [c₀ + c₁ a + c₂ b + c₃ a² + c₄ b² + c₅ a b]_i + p a C_P + p b C_Q + C_θ / l (23).
 
 Upper bounds with positive coefficients (a negative cross term dropped, the triangle
 inequality for |u|) make them posynomials, and the program is a geometric program:
@@ -18,10 +18,12 @@ inequality for |u|) make them posynomials, and the program is a geometric progra
 - maximise t, the slowest rate: t ≤ a λ_region,min (α k_l |∇f|² at the flattest boundary
   point), t ≤ n_c b λ_pair (a robot held by its n_c contacts), t ≤ K K_s,min / M_max;
 - λ = F ρ (a λ_region + n_c b λ_pair) + K K_s,max / M_min ≤ margin · rate: codegen/rate.py's
-  boundary λ (exactly linear in a, b) times the estimates' factor F (max |eig M⁻¹M̂|: hi/M with
-  bounds on M̂, :func:`offered_bounds`; 1 without) and ρ, the correction measured on the designed
-  run (1 until a run says more: design_check.py), plus the s-loop, as ``run_rate`` measures it;
+  boundary λ (exactly linear in a, b) times the estimates' factor F (max |eig M⁻¹M̂|: the
+  bound's over M with bounds, :func:`with_bounds`; 1 without) and ρ, the correction measured on
+  the designed run (1 until a run says more: design_check.py), plus the s-loop, as ``run_rate``
+  measures it; the same with the start's own λ (robots outside, pairs closer than r);
   (K K_s,max + p k_p) / M_min ≤ margin · rate (the sampled s-loop);
+- the s–θ̂ loop (16), (21) overdamped at the path's stiffest excitation: 4 M l σ_max ≤ (K K_s)²;
 - |u_i(0)| ≤ K |K_s w_i| + K a |K_s S_i| + K b |K_s R_i| + p a k_p |S_i| + p b k_p |R_i|
   + |y_i| + a |Y_i^a| + b |Y_i^b| ≤ max_force for every robot;
 - separation: V(0) ≤ γ k_p Q(d) at d = separation (sim/certified.py: d_ij ≥ Q⁻¹(V(0)/(γ k_p)));
@@ -29,6 +31,8 @@ inequality for |u|) make them posynomials, and the program is a geometric progra
   (found by bisection on sim/certified.py's own bound);
 - settle: t ≥ 3 / settle (e⁻³ ≈ 5 % left);
 - k_p ≤ K_s: the damping on s stays ahead of the direct pull k_p Δ (the paper's 1 ≤ 30).
+
+Among the nearly fastest, t (a b K p l)^TIE_BREAK takes each gain as large as the others allow.
 """
 
 from __future__ import annotations
