@@ -575,25 +575,31 @@ def solve(c: Constants, spec: Spec) -> Choice:
 
     if c.why:
         raise Infeasible(f"design: {c.why}")
-    sigma, _ = least_slack(c, spec)
-    if not sigma <= 1 + 1e-6:
-        raise Infeasible(explain(c, spec), sigma)
     (a, b, K, p, t, l), g, rates = _program(c, spec)
-    room = 1 - TIGHTEN if sigma <= 1 - 2 * TIGHTEN else 1.0  # tightened, where that leaves room
-    cons = rates + [e <= room for exprs in g.values() for e in exprs]
-    status = _solve(cp.Problem(cp.Maximize(t), cons))
-    if status not in ("optimal", "optimal_inaccurate"):
-        raise Infeasible(f"design: the solver did not find the fastest gains (status {status})")
-    best = float(t.value)
-    first = [float(v.value) for v in (a, b, K, p, l)]
-    try:  # then, among the (nearly) fastest, each gain as large as the others leave room for: t (a b K p)^ε,
-        # one problem (the two-stage form, max a b K p with t ≥ (1 − 10⁻³) t*, stalls Clarabel here)
-        status = _solve(cp.Problem(cp.Maximize(t * (a * b * K * p * l) ** TIE_BREAK), cons), fallback=False)
-        status = status if t.value is not None and float(t.value) >= best * (1 - 1e-2) else "slower"
-    except Infeasible:
-        status = "failed"
-    ok = status in ("optimal", "optimal_inaccurate") and all(v.value is not None for v in (a, b, K, p, l))
-    va, vb, vK, vp, vl = (float(v.value) for v in (a, b, K, p, l)) if ok else first
+    variables = (a, b, K, p, l)
+
+    def attempt(room: float, objective, fallback: bool) -> list[float] | None:
+        cons = rates + [e <= room for exprs in g.values() for e in exprs]
+        try:
+            status = _solve(cp.Problem(cp.Maximize(objective), cons), fallback=fallback)
+        except Infeasible:
+            return None
+        if status in ("optimal", "optimal_inaccurate") and all(v.value is not None for v in variables):
+            return [float(v.value) for v in variables]
+        return None
+
+    # one problem: the fastest slowest rate t, and among the nearly fastest each gain as large as the
+    # others leave room for, t (a b K p l)^ε (the two-stage form, max a b K p l with t ≥ (1 − 10⁻³) t*,
+    # stalls Clarabel here); every specification tightened by TIGHTEN (a solver's tolerance)
+    found = attempt(1 - TIGHTEN, t * (a * b * K * p * l) ** TIE_BREAK, fallback=False)
+    if found is None:  # infeasible, or at the edge of feasibility: the least relaxation decides which
+        sigma, _ = least_slack(c, spec)
+        if not sigma <= 1 + 1e-6:
+            raise Infeasible(explain(c, spec), sigma)
+        found = attempt(1 - TIGHTEN if sigma <= 1 - 2 * TIGHTEN else 1.0, t, fallback=True)
+        if found is None:
+            raise Infeasible("design: the solver did not find the fastest gains (a solver failure)")
+    va, vb, vK, vp, vl = found
     slowest = min(va * c.region_rate_min, c.contacts * c.pair_rate * vb, vK * c.Ks[0] / c.mass[1])
     return Choice(constants=c, a=va, b=vb, K=vK, p=vp, l=vl, slowest=slowest, values=spec_values(c, spec, va, vb, vK, vp))
 
