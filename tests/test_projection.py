@@ -11,6 +11,7 @@ import os
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -258,3 +259,15 @@ def test_bounds_that_leave_a_true_parameter_outside_are_said_when_read():
     with warnings.catch_warnings():
         warnings.simplefilter("error", S.BoundsWarning)
         load_scenario("paper-circle", ["robots.bounds={M=[0.5, 5.5]}", *sets]).setup()  # M = 1 inside: no warning
+
+
+def test_moving_region_identity_counts_the_projections_share_on_a_rotating_region():
+    # the egg rotates (its motion (33) leaves (29) exact) and is fed forward; with bounds the random states'
+    # estimates lie beyond the box, where V̇ = (29) + Π, Π ≠ 0: without Π the check saw a residual of 0.4
+    egg = str(Path(__file__).resolve().parents[1] / "examples" / "egg.toml")
+    sets = ["robots.bounds.M=[0.5,1.5]", "robots.bounds.beta=[0,0.75]"]
+    sc = load_scenario(egg, sets).with_overrides(robots=12)
+    report = sc.verify(only=["moving_region_identity", "vdot_identity"], states=40)
+    checks = {c.name: c for c in report.checks}
+    assert checks["vdot_identity"].status == "passed", checks["vdot_identity"].detail
+    assert checks["moving_region_identity"].status == "passed", checks["moving_region_identity"].detail

@@ -50,10 +50,11 @@ def moving_region_identity(ctx: Context) -> Check:
     for k in range(max(20, ctx.states // 10)):
         t, X, V, H, alpha, theta, pi, pj = random_state(ctx, rng, ctx.robots, spread_of_state(k))
         dV, closed, _ = ev(t, X, V, H, alpha, theta, pi, pj)
+        Pi = float(np.sum(ev.projection()))  # the projected law's share (0 without bounds), as in vdot_identity
         L = left_over(t, X, alpha)
         scale = max(ev.magnitude, 1.0)  # as vdot_identity's
-        resid.append(abs(dV - closed) / scale)
-        unexplained.append(abs(dV - closed - L) / scale)
+        resid.append(abs(dV - closed - Pi) / scale)
+        unexplained.append(abs(dV - closed - Pi - L) / scale)
         sizes.append(abs(L))
     r, u = float(np.max(resid)), float(np.max(unexplained))
     if r <= VDOT_TOL:
