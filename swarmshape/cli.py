@@ -62,7 +62,7 @@ def _codegen(args: argparse.Namespace) -> int:
 
 
 def _design(args: argparse.Namespace) -> int:
-    from .design import Infeasible, Spec
+    from .design import UNITS, Infeasible, Spec
 
     sc = _scenario(args)
     rate = sc.loop.rate if args.rate is None else args.rate
@@ -84,10 +84,17 @@ def _design(args: argparse.Namespace) -> int:
         return 1
     print(f"chose {outcome.choice.constants.option} ({outcome.bounds_said}); {len(outcome.run['rounds'])} run(s) of the design")
     for r in outcome.rows:
+        what = {"rate": " (the loop rate λ/0.8 needs, Hz)", "max_force": " (at the start, N)"}.get(r.spec, f" ({UNITS[r.spec]})")
         print(
-            f"{r.spec.replace('_', '-')}{' (at the start)' if r.spec == 'max_force' else ''}: requested {r.requested:g}, certified "
+            f"{r.spec.replace('_', '-')}{what}: requested {r.requested:g}, certified "
             f"{'n/a' if r.certified is None else format(r.certified, '.4g')}, measured "
             f"{'n/a' if r.measured is None else format(r.measured, '.4g')}: {'holds' if r.ok else 'does not hold'}"
+        )
+    if outcome.run.get("certificate_broken"):
+        print(
+            "the run left the continuous loop's certificate from its start: "
+            + "; ".join(outcome.run["certificate_broken"])
+            + " (u saturated or held between samples: (29) is not claimed there)"
         )
     if outcome.verify_passed is False:
         bad = [k for k, v in outcome.run.get("verify", {}).items() if v == "failed"]

@@ -641,6 +641,8 @@ def explain(c: Constants, spec: Spec) -> str:
         s_k, _ = least_slack(c, spec, only=k)
         if math.isfinite(s_k):
             alone.append(f"{k.replace('_', '-')} {nearest(c, spec, k, s_k)}")
+        else:
+            alone.append(f"{k.replace('_', '-')}: no value alone")
     fix = "; ".join(alone) if alone else f"relax them together by a factor {sigma:.3g}"
     return (
         f"design: {said} cannot be met together ({c.option}; the least common relaxation is ×{sigma:.3g}): "

@@ -206,7 +206,13 @@ class Outcome:
 
     @property
     def passed(self) -> bool:
-        return all(r.ok for r in self.rows) and self.verify_passed is not False and self.run.get("status") == "ok"
+        """Every row holds, no check failed, the run completed and stayed within its certificate."""
+        return (
+            all(r.ok for r in self.rows)
+            and self.verify_passed is not False
+            and self.run.get("status") == "ok"
+            and not self.run.get("certificate_broken")
+        )
 
     @property
     def bounds_said(self) -> str:
@@ -449,6 +455,9 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
         "lambda": rate.rate, "lambda_boundary": t.boundary, "rounds": rounds, "rounds_stopped": why,
         "verify": verdicts, "warnings": m.get("warnings", []), "certificate": cert.as_dict() if cert is not None else None,
         "certificate_of": "the continuous loop (29) from the designed start and its V(0): the bounds the separation and outside rows read; the sampled run's own certificate does not apply",
+        "certificate_broken": [
+            f"{b.quantity} reached {b.observed:.4g} against its bound {b.bound:.4g}" for b in (cert.bounds if cert is not None and cert.applies else ()) if b.broken
+        ],
     }  # fmt: skip
     outcome = Outcome(
         spec=spec,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import tomllib
@@ -76,6 +77,10 @@ def test_the_designed_run_meets_its_certified_and_measured_specification(egg, tm
     sep = rows["separation"]
     assert sep.certified >= 0.02 * (1 - 1e-6) and sep.measured >= sep.certified  # the bound holds on the run
     assert all(r.ok for r in out.rows), out.rows
+    # the run stays within the continuous loop's certificate from its start; one that leaves it does not pass
+    assert out.run["certificate_broken"] == [] and out.passed
+    left = dataclasses.replace(out, run={**out.run, "certificate_broken": ["V(t) reached 5966 against its bound 3081"]})
+    assert not left.passed
     data = json.loads((tmp_path / "d" / "design.json").read_text())
     assert data["rows"][2]["spec"] == "separation" and data["rows"][2]["holds"] is True
     written = tomllib.loads((tmp_path / "d" / "design.toml").read_text())
