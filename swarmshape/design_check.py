@@ -194,8 +194,8 @@ class Outcome:
     """What ``design`` chose, certified and measured."""
 
     spec: Spec
-    choice: Choice
-    scenario: Any
+    choice: Choice = field(repr=False)
+    scenario: Any = field(repr=False)
     rows: tuple[Row, ...]
     gains: dict[str, tuple[object, object]]  # name: (scenario's, chosen)
     failed: tuple[str, ...] = ()
@@ -481,6 +481,15 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
     return Outcome(**{**outcome.__dict__, "files": tuple(files)})
 
 
+def _short(v) -> str:
+    """A gain for design.md: floats to 5 significant digits (design.toml and design.json keep them whole)."""
+    if isinstance(v, float):
+        return f"{v:.5g}"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_short(x) for x in v) + "]"
+    return str(v)
+
+
 def _plain(v):
     return [float(x) for x in v] if isinstance(v, (tuple, list)) else float(v)
 
@@ -535,7 +544,7 @@ def markdown(o: Outcome, name: str) -> str:
             f"{_num(r.margin)} | {'yes' if r.ok else 'no'} |"
         )
     lines += ["", "| gain | scenario | designed |", "| --- | --- | --- |"]
-    lines += [f"| {k} | {markdown_text(str(v[0]))} | {markdown_text(str(v[1]))} |" for k, v in o.gains.items()]
+    lines += [f"| {k} | {markdown_text(_short(v[0]))} | {markdown_text(_short(v[1]))} |" for k, v in o.gains.items()]
     lines += ["", f"Chosen: {markdown_text(c.option)} ({markdown_text(o.bounds_said)})."]
     rounds = o.run.get("rounds") or []
     if rounds:
@@ -568,7 +577,7 @@ def markdown(o: Outcome, name: str) -> str:
         f"The rate row's measured value is λ / margin, λ over the designed run's saved states (codegen.rate.run_rate, as verify's control_rate); settle is measured on V(t) (SETTLE_FACTOR {SETTLE_FACTOR:g}), and not at all when the run is shorter than it.",
         "The max-force row is the start's force, max_i ‖u_i(0)‖ (what the program bounds); "
         + (
-            f"along the run u asked for up to {o.run['largest_requested_force']:.4g} N, saturated {o.run['saturated_share']:.1%} of the robot-time."
+            f"along the run u asked for up to {o.run['largest_requested_force']:.4g} N, saturated {100 * o.run['saturated_share']:.3g} % of the robot-time."
             if o.run.get("largest_requested_force") is not None
             else "the run's later forces are not bounded by the program."
         ),
