@@ -222,7 +222,7 @@ class Outcome:
         if tuple(self.scenario_bounds) == tuple(self.choice.constants.bounds):
             return "the scenario's [robots] bounds"
         return (
-            f"bounds assumed: the scenario's parameters of M × (1 ∓ {BOUNDS_SPREAD:g}), widened to hold θ̂(0); "
+            f"bounds assumed: the scenario's parameters × (1 ∓ {BOUNDS_SPREAD:g}), widened to hold θ̂(0); "
             "give [robots] bounds to state the robot's own"
         )
 
@@ -345,8 +345,10 @@ def corrected(sc, ch: Choice, spec: Spec) -> tuple[Trial, list[dict[str, float]]
     The program's λ is a linearisation at the boundary and at contact with M̂ at its bound (or M̂ = M);
     the run's states are where pairs are pressed closer than r and where the estimates wind up while u
     is saturated.  ρ is the measured over the charged region and pair part, λ_run − K_s/M against
-    F ρ (a λ_region + n_c b λ_pair); it only grows.  Returns the last trial, a row per round and, when a
-    round's program was infeasible, why.
+    F ρ max(boundary, start) part; it only grows, by at most :data:`MAX_CHARGE` a run (a run that
+    diverged: :data:`DIVERGED_CHARGE`).  Returns the kept trial (the first that holds the rate, else
+    the one that did not diverge with the least λ), a row per run and, when a run's program was
+    infeasible, why.
     """
     rounds: list[dict[str, float]] = []
     trials: list[Trial] = []
