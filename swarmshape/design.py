@@ -51,8 +51,9 @@ from swarmshape.sim import initial_state
 from swarmshape.sim.certified import certify
 from swarmshape.sim.neighbours import both_orders, pairs_within
 from swarmshape.symbolic import SwarmshapeError
-from swarmshape.symbolic.model import reference_symbols
 from swarmshape.symbolic.potentials import D, F
+
+from .design_estimates import estimates_factor, excitation
 
 #: λ dt at most this: e_{k+1} = (1 − λ dt) e_k is then monotone with room (codegen/rate.py).
 RATE_MARGIN = 0.8
@@ -66,9 +67,6 @@ TIE_BREAK = 1e-3
 POINTS = ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0), (2.0, 0.0), (0.0, 2.0), (2.0, 1.5))
 REGION_POTENTIALS = ("paper", "bounded")
 PAIR_POTENTIALS = ("paper", "barrier")
-#: Without ``[robots] bounds`` the design offers a box on the parameters: the scenario's own value
-#: (the plant it simulates) times 1 ∓ BOUNDS_SPREAD, widened to hold θ̂(0).
-BOUNDS_SPREAD = 0.5
 SPECS = ("rate", "max_force", "separation", "outside", "settle")
 UNITS = {"rate": "Hz", "max_force": "N", "separation": "m", "outside": "m", "settle": "s"}
 
@@ -203,49 +201,11 @@ def loop_lambda(c: Constants, a: float, b: float, K: float) -> float:
     return c.factor * c.correction * max(lam(c, a, b), start_lam(c, a, b)) + K * c.Ks[1] / c.mass[0]
 
 
-def offered_bounds(sc) -> tuple[tuple[str, float, float], ...]:
-    """The box of the "with bounds" option: the scenario's ``[robots] bounds``, or else one on every
-    parameter, the scenario's value × (1 ∓ :data:`BOUNDS_SPREAD`) widened to hold θ̂(0) (the design's
-    assumption, said in design.md; a parameter whose box would be empty, θ = θ̂(0) = 0, is left out).
-
-    The box on the parameters of M(x; θ) caps the estimates' factor F (:func:`with_bounds`); the others
-    cap what wound-up estimates add to u (20) while it is saturated at the start.
-    """
-    if sc.bounds:
-        return tuple(sc.bounds)
-    setup = sc.setup()
-    ctrl = setup.controller
-    _, _, H, _ = initial_state(setup)
-    box = []
-    for k, (sym, true) in enumerate(zip(ctrl.theta, ctrl.model.true_values)):
-        ends = ((1 - BOUNDS_SPREAD) * float(true), (1 + BOUNDS_SPREAD) * float(true), float(H[:, k].min()), float(H[:, k].max()))
-        if max(ends) > min(ends):
-            box.append((str(sym), min(ends), max(ends)))
-    return tuple(box)
-
-
 def with_bounds(c: Constants, sc, box: tuple[tuple[str, float, float], ...]) -> Constants | None:
-    """``c`` for the option with the projection onto ``box``: F = max |eig M(θ)⁻¹ M(θ̂)| over the box's
-    corners (M̂ cannot leave it); None when a parameter of M is left unbounded (F has no bound then)."""
-    setup = sc.setup()
-    ctrl = setup.controller
-    inertia = ctrl.plant.M.free_symbols
-    names = {n: (lo, hi) for n, lo, hi in box}
-    theta = np.asarray(ctrl.model.true_values, dtype=float)
-    corners = [theta]
-    for k, sym in enumerate(ctrl.theta):
-        if sym not in inertia:
-            continue
-        if str(sym) not in names:
-            return None
-        corners = [np.where(np.arange(len(theta)) == k, v, row) for row in corners for v in names[str(sym)]]
-    F = 0.0
-    for row in corners:
-        values = dict(zip(ctrl.theta, (sp.Float(v) for v in theta)))
-        hat = dict(zip(ctrl.theta, (sp.Float(v) for v in row)))
-        M, Mh = (np.array(ctrl.plant.M.xreplace(v), dtype=float) for v in (values, hat))
-        F = max(F, float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, Mh))))))
-    return replace(c, bounds=tuple(box), factor=F)
+    """``c`` for the option with the projection onto ``box``: F from :func:`estimates_factor`, None when
+    a parameter of M is left unbounded."""
+    F = estimates_factor(sc, box)
+    return None if F is None else replace(c, bounds=tuple(box), factor=F)
 
 
 def with_potentials(sc, region: str, pair: str):
@@ -350,24 +310,6 @@ def constants(sc, region: str, pair: str, spec: Spec) -> Constants:
         excitation=excitation(ctrl, L0, sc.duration), start_rates=(at_start.region_max, at_start.pair_max),
     )  # fmt: skip
     return _certified_levels(c, sc, setup, backend, swarm, (X, V, H), spec)
-
-
-def excitation(ctrl, L0: np.ndarray, duration: float, samples: int = 400) -> tuple[float, float]:
-    """Along the path at the steady state (x = x_o, ẋ = ẋ_r = ẋ_o, ẍ_r = ẍ_o: s = 0, Δ = 0 in a region that
-    translates): λ_min of the mean of L^½ YᵀY L^½ (19) over [0, T], the persistent excitation that sets the
-    estimates' convergence rate, and the largest λ_max of it (the adaptation's stiffest moment)."""
-    model = ctrl.model
-    x, v = model.state_symbols
-    w, acc = reference_symbols(len(x))
-    Y = sp.lambdify([*x, *v, *w, *acc], model.regressor, modules="numpy")
-    half = np.sqrt(L0)
-    mats = []
-    for t in np.linspace(0.0, duration, samples):
-        xo, vo, ao = ctrl.path.at(float(t))
-        Yt = np.asarray(Y(*xo, *vo, *vo, *ao), dtype=float) * half[None, :]
-        mats.append(Yt.T @ Yt)
-    mats = np.array(mats)
-    return float(np.linalg.eigvalsh(mats.mean(axis=0)).min()), float(np.linalg.eigvalsh(mats).max())
 
 
 def certificate_at(sc, backend, swarm, start, V0: float):

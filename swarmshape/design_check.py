@@ -28,7 +28,6 @@ from swarmshape.symbolic.escape import markdown_text
 from swarmshape.symbolic.files import write_set
 
 from .design import (
-    BOUNDS_SPREAD,
     PAIR_POTENTIALS,
     REGION_POTENTIALS,
     SETTLE_FACTOR,
@@ -41,12 +40,12 @@ from .design import (
     constants,
     lam,
     loop_lambda,
-    offered_bounds,
     solve,
     start_lam,
     with_bounds,
     with_potentials,
 )
+from .design_estimates import BOUNDS_SPREAD, offered_bounds
 
 #: A choice with the barrier pair potential is kept over a faster one with the paper's down to this fraction of its slowest rate.
 PREFER_BARRIER = 0.75
@@ -309,7 +308,7 @@ def _rows(spec: Spec, ch: Choice, designed, result, cert, rate) -> list[Row]:
 
 
 @dataclass(frozen=True, kw_only=True)
-class Trial:
+class DesignRun:
     """One designed scenario simulated: the choice, the scenario, its run and λ over the run."""
 
     choice: Choice
@@ -322,7 +321,7 @@ class Trial:
         return self.rate.rate <= spec.margin * spec.rate * (1 + 1e-6) and self.result.metrics()["status"] == "ok"
 
 
-def trial(sc, ch: Choice, spec: Spec) -> Trial:
+def design_run(sc, ch: Choice, spec: Spec) -> DesignRun:
     """Simulate the designed scenario (sampled, at the rate, with the force limit) and measure λ over its run."""
     designed = designed_scenario(sc, ch, spec)
     run_sc = designed if SAMPLED else designed.with_overrides(set={"simulation.control": "continuous"})
@@ -335,10 +334,10 @@ def trial(sc, ch: Choice, spec: Spec) -> Trial:
     rate = run_rate(
         design, result.times, result.X, result.V, result.H, designed.alpha, np.asarray(designed.model.true_values), slots=slots
     )
-    return Trial(choice=ch, scenario=designed, result=result, rate=rate, boundary=control_rate(design, slots).fastest)
+    return DesignRun(choice=ch, scenario=designed, result=result, rate=rate, boundary=control_rate(design, slots).fastest)
 
 
-def corrected(sc, ch: Choice, spec: Spec) -> tuple[Trial, list[dict[str, float]], str]:
+def corrected(sc, ch: Choice, spec: Spec) -> tuple[DesignRun, list[dict[str, float]], str]:
     """Design, run, and where λ over the run exceeds the program's, charge the program that much more
     (ρ, :attr:`Constants.correction`) and design again, at most :data:`ROUNDS` runs.
 
@@ -346,16 +345,16 @@ def corrected(sc, ch: Choice, spec: Spec) -> tuple[Trial, list[dict[str, float]]
     the run's states are where pairs are pressed closer than r and where the estimates wind up while u
     is saturated.  ρ is the measured over the charged region and pair part, λ_run − K_s/M against
     F ρ max(boundary, start) part; it only grows, by at most :data:`MAX_CHARGE` a run (a run that
-    diverged: :data:`DIVERGED_CHARGE`).  Returns the kept trial (the first that holds the rate, else
+    diverged: :data:`DIVERGED_CHARGE`).  Returns the kept run (the first that holds the rate, else
     the one that did not diverge with the least λ), a row per run and, when a run's program was
     infeasible, why.
     """
     rounds: list[dict[str, float]] = []
-    trials: list[Trial] = []
+    done: list[DesignRun] = []
     why = ""
     for k in range(ROUNDS):
-        t = trial(sc, ch, spec)
-        trials.append(t)
+        t = design_run(sc, ch, spec)
+        done.append(t)
         c = ch.constants
         charged = c.factor * c.correction * max(lam(c, ch.a, ch.b), start_lam(c, ch.a, ch.b))
         s_loop = ch.K * c.Ks[1] / c.mass[0]
@@ -375,10 +374,10 @@ def corrected(sc, ch: Choice, spec: Spec) -> tuple[Trial, list[dict[str, float]]
         except Infeasible as exc:
             why = f"round {k + 2}: {str(exc).removeprefix('design: ')}"
             break
-    best = max(range(len(trials)), key=lambda k: (trials[k].holds(spec), rounds[k]["status"] == "ok", -rounds[k]["lambda_run"]))
+    best = max(range(len(done)), key=lambda k: (done[k].holds(spec), rounds[k]["status"] == "ok", -rounds[k]["lambda_run"]))
     for k, r in enumerate(rounds):
         r["kept"] = k == best
-    return trials[best], rounds, why
+    return done[best], rounds, why
 
 
 def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple[str, ...] | None = None) -> Outcome:

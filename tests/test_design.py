@@ -158,7 +158,7 @@ def test_the_outside_constraint_holds_as_sim_certified_bounds_the_designed_start
 
 
 def test_the_offered_bounds_are_the_scenarios_own_or_its_mass_widened_to_the_estimate():
-    from swarmshape.design import BOUNDS_SPREAD, offered_bounds
+    from swarmshape.design_estimates import BOUNDS_SPREAD, offered_bounds
 
     # paper-circle: true (M, β) = (1, 0.5), θ̂(0) = (0.5, 0): M within [min(0.5, 1 − 0.5), max(0.5, 1 + 0.5)]
     # = [0.5, 1.5], β within [min(0, 0.25), max(0, 0.75)] = [0, 0.75]
@@ -207,12 +207,12 @@ def test_a_run_beyond_the_programs_rate_charges_the_program_and_the_next_run_hol
     sc = load_scenario("paper-circle").with_overrides(robots=20, duration=1.0, set={"controller.L": 5.0})
     spec = Spec(rate=100.0, max_force=20.0)
     ch = solve(constants(sc, "paper", "barrier", spec), spec)
-    trial, rounds, why = corrected(sc, ch, spec)
+    kept, rounds, why = corrected(sc, ch, spec)
     assert why == ""
     assert rounds[0]["lambda_run"] > spec.margin * spec.rate and rounds[0]["correction"] == 1.0
     assert len(rounds) >= 2 and rounds[1]["correction"] > 1.0
-    assert trial.rate.rate <= spec.margin * spec.rate and trial.holds(spec)
-    assert trial.choice.a < ch.a  # the charged program gives a softer region gain
+    assert kept.rate.rate <= spec.margin * spec.rate and kept.holds(spec)
+    assert kept.choice.a < ch.a  # the charged program gives a softer region gain
 
 
 def test_an_impossible_specification_over_every_option_is_one_line_of_the_nearest_one(egg):
@@ -229,7 +229,8 @@ def test_an_impossible_specification_over_every_option_is_one_line_of_the_neares
 
 
 def test_the_excitation_along_the_path_is_the_hand_derived_one_and_bounds_L():
-    from swarmshape.design import adaptation_rate, excitation
+    from swarmshape.design import adaptation_rate
+    from swarmshape.design_estimates import excitation
 
     # paper-circle: x_o = (t, 2 sin t), mass-damper Y = [ẍ_r, ẋ_r] per axis (19), at s = 0: ẋ_r = (1, 2 cos t),
     # ẍ_r = (0, −2 sin t), so YᵀY = [[4 sin²t, −4 sin t cos t], [−4 sin t cos t, 1 + 4 cos²t]]: trace 5, det
