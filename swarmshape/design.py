@@ -61,7 +61,7 @@ RATE_MARGIN = 0.8
 SETTLE_FACTOR = 3.0
 #: The gains are solved for with every specification tightened by this fraction (a solver's tolerance, not a margin).
 TIGHTEN = 1e-3
-#: The weight of a b K p against the slowest rate t in the program's tie-break, t (a b K p)^TIE_BREAK.
+#: The weight of a b K p l against the slowest rate t in the program's tie-break, t (a b K p l)^TIE_BREAK.
 TIE_BREAK = 1e-3
 #: The multipliers (a, b) at which the robot function is evaluated; the last one checks the fit.
 POINTS = ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0), (2.0, 0.0), (0.0, 2.0), (2.0, 1.5))
