@@ -399,13 +399,20 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
     runs = [corrected(sc, ch, spec) for ch in picks]
     top = max(r[0].choice.slowest for r in runs)
 
-    def rank(r):  # the measured rate holding, then the slowest rate (ties within 0.1 %), then the largest a b K p
+    def rank(r):
+        # the measured rate holding, a run that did not diverge, the slowest rate (ties within 0.1 %), then
+        # bounds (their F is a bound, where without them the program's F = 1 is only what a run measured
+        # below), then the largest a b K p l
         ch = r[0].choice
+        near = ch.slowest >= top * (1 - 1e-3)
+        ok = str(r[0].result.metrics()["status"]) == "ok"
         return (
             r[0].holds(spec),
-            ch.slowest >= top * (1 - 1e-3),
-            ch.slowest if ch.slowest < top * (1 - 1e-3) else 0.0,
-            ch.a * ch.b * ch.K * ch.p,
+            ok,
+            near,
+            0.0 if near else ch.slowest,
+            bool(ch.constants.bounds),
+            ch.a * ch.b * ch.K * ch.p * ch.l,
         )
 
     t, rounds, why = max(runs, key=rank)
