@@ -341,13 +341,10 @@ def corrected(sc, ch: Choice, spec: Spec) -> tuple[DesignRun, list[dict[str, flo
     """Design, run, and where λ over the run exceeds the program's, charge the program that much more
     (ρ, :attr:`Constants.correction`) and design again, at most :data:`ROUNDS` runs.
 
-    The program's λ is a linearisation at the boundary and at contact with M̂ at its bound (or M̂ = M);
-    the run's states are where pairs are pressed closer than r and where the estimates wind up while u
-    is saturated.  ρ is the measured over the charged region and pair part, λ_run − K_s/M against
-    F ρ max(boundary, start) part; it only grows, by at most :data:`MAX_CHARGE` a run (a run that
-    diverged: :data:`DIVERGED_CHARGE`).  Returns the kept run (the first that holds the rate, else
-    the one that did not diverge with the least λ), a row per run and, when a run's program was
-    infeasible, why.
+    The program's λ linearises at the boundary, at contact and at the start; a run reaches pairs pressed
+    closer than r and estimates wound up while u is saturated.  ρ = (λ_run − K_s/M) / the charged part,
+    at most :data:`MAX_CHARGE` a run (:data:`DIVERGED_CHARGE` after a divergence).  Returns the kept run
+    (the first that holds, else the least λ that did not diverge), a row per run, and why a program failed.
     """
     rounds: list[dict[str, float]] = []
     done: list[DesignRun] = []
@@ -380,6 +377,14 @@ def corrected(sc, ch: Choice, spec: Spec) -> tuple[DesignRun, list[dict[str, flo
     return done[best], rounds, why
 
 
+def _rank(r: DesignRun, spec: Spec, top: float) -> tuple:
+    """The measured rate holding, a run that did not diverge, the slowest rate (ties within 0.1 % of ``top``),
+    bounds (their F is a bound; without, the program's F = 1 is what a run did not exceed), the largest a b K p l."""
+    ch, near = r.choice, r.choice.slowest >= top * (1 - 1e-3)
+    ok = str(r.result.metrics()["status"]) == "ok"
+    return (r.holds(spec), ok, near, 0.0 if near else ch.slowest, bool(ch.constants.bounds), ch.a * ch.b * ch.K * ch.p * ch.l)
+
+
 def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple[str, ...] | None = None) -> Outcome:
     """Design, write ``design.toml``, simulate and verify it, and write ``design.md`` / ``design.json``.
 
@@ -399,23 +404,7 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
     runs = [corrected(sc, ch, spec) for ch in picks]
     top = max(r[0].choice.slowest for r in runs)
 
-    def rank(r):
-        # the measured rate holding, a run that did not diverge, the slowest rate (ties within 0.1 %), then
-        # bounds (their F is a bound, where without them the program's F = 1 is only what a run measured
-        # below), then the largest a b K p l
-        ch = r[0].choice
-        near = ch.slowest >= top * (1 - 1e-3)
-        ok = str(r[0].result.metrics()["status"]) == "ok"
-        return (
-            r[0].holds(spec),
-            ok,
-            near,
-            0.0 if near else ch.slowest,
-            bool(ch.constants.bounds),
-            ch.a * ch.b * ch.K * ch.p * ch.l,
-        )
-
-    t, rounds, why = max(runs, key=rank)
+    t, rounds, why = max(runs, key=lambda r: _rank(r[0], spec, top))
     for r in runs:
         if r[0] is not t:
             failed.append(
