@@ -20,7 +20,7 @@ inequality for |u|) make them posynomials, and the program is a geometric progra
 - λ = F ρ (a λ_region + n_c b λ_pair) + K K_s,max / M_min ≤ margin · rate: codegen/rate.py's
   boundary λ (exactly linear in a, b) times the estimates' factor F (max |eig M⁻¹M̂|: the
   bound's over M with bounds, :func:`with_bounds`; 1 without) and ρ, the correction measured on
-  the designed run (1 until a run says more: design_check.py), plus the s-loop, as ``run_rate``
+  the designed run (1 until a run says more: design_runs.py), plus the s-loop, as ``run_rate``
   measures it; the same with the start's own λ (robots outside, pairs closer than r);
   (K K_s,max + p k_p) / M_min ≤ margin · rate (the sampled s-loop);
 - the s–θ̂ loop (16), (21) overdamped at the path's stiffest excitation: 4 M l σ_max ≤ (K K_s)²;
@@ -135,7 +135,7 @@ class Constants:
     excitation: tuple[float, float] = (0.0, 0.0)  # λ_min of the mean, λ_max of the largest L^½ YᵀY L^½ along the path
     bounds: tuple[tuple[str, float, float], ...] = ()  # the projection's box (21) of this option; () without
     factor: float = 1.0  # F: the estimates' factor the program charges, max |eig M⁻¹ M̂| (hi/M with bounds)
-    correction: float = 1.0  # ρ: λ over the designed run against the program's (design_check.py), ≥ 1
+    correction: float = 1.0  # ρ: λ over the designed run against the program's (design_runs.py), ≥ 1
 
     @property
     def option(self) -> str:

@@ -8,18 +8,16 @@ the measured value and the margin, and the chosen gains beside the scenario's.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from swarmshape import codegen
-from swarmshape.codegen.rate import control_rate, run_rate
 from swarmshape.sim import initial_state
 from swarmshape.sim.certified import certify_or_say_why
 from swarmshape.sim.diagnose import SwarmshapeWarning
@@ -38,28 +36,14 @@ from .design import (
     Infeasible,
     Spec,
     constants,
-    lam,
-    loop_lambda,
     solve,
-    start_lam,
     with_bounds,
-    with_potentials,
 )
 from .design_estimates import BOUNDS_SPREAD, offered_bounds
+from .design_runs import SAMPLED, boundary_lambda, corrected, rank
 
 #: A choice with the barrier pair potential is kept over a faster one with the paper's down to this fraction of its slowest rate.
 PREFER_BARRIER = 0.75
-#: Runs of the designed scenario at most, each correcting the program's λ by what the last one measured.
-ROUNDS = 3
-#: The measured correction is charged with this much room (the run's λ moves with the gains).
-CORRECTION_ROOM = 0.05
-#: One run charges the program at most this much more: λ over a run can come from one moment (a pair
-#: pressed together between samples) that softer gains do not reach, and the next run measures again.
-MAX_CHARGE = 4.0
-#: A run that diverged charges the program this much more (λ dt ≥ 2 diverges: half the budget).
-DIVERGED_CHARGE = 2.0
-#: Whether the sampled simulator (sim/sampled.py) is there: without it the check runs continuous control.
-SAMPLED = importlib.util.find_spec("swarmshape.sim.sampled") is not None
 
 
 def options(sc, spec: Spec) -> tuple[list[Constants], list[str]]:
@@ -86,6 +70,25 @@ def choose(
 ) -> tuple[Choice, list[str]]:
     """The best feasible choice among ``cands``, and a line per choice that failed (Infeasible if none:
     the line of the option that needs the least relaxation, the others counted)."""
+    tried, failed, refused = solved(cands, spec, failed)
+    if not tried:
+        raise refusal(failed, refused)
+    return pick(tried, own), failed
+
+
+def refusal(failed: list[str], refused: list[Infeasible]) -> Infeasible:
+    """No option met the specification: the line of the one that needs the least relaxation, the others counted."""
+    if not refused:
+        return Infeasible("design: " + "; ".join(failed))
+    best = min(refused, key=lambda e: e.sigma)
+    others = f" ({len(refused) - 1} other options of potentials and bounds need more)" if len(refused) > 1 else ""
+    return Infeasible(str(best) + others, best.sigma)
+
+
+def solved(
+    cands: list[Constants], spec: Spec, failed: list[str] | None = None
+) -> tuple[list[Choice], list[str], list[Infeasible]]:
+    """Each option's program solved once: the choices, a line per option that failed, and their refusals."""
     tried, failed, refused = [], list(failed or []), []
     for c in cands:
         try:
@@ -93,37 +96,17 @@ def choose(
         except Infeasible as exc:
             refused.append(exc)
             failed.append(f"{c.option}: {str(exc).removeprefix('design: ')}")
-    if not tried:
-        if not refused:
-            raise Infeasible("design: " + "; ".join(failed))
-        best = min(refused, key=lambda e: e.sigma)
-        others = f" ({len(refused) - 1} other options of potentials and bounds need more)" if len(refused) > 1 else ""
-        raise Infeasible(str(best) + others, best.sigma)
+    return tried, failed, refused
+
+
+def pick(tried: list[Choice], own: str | None = None) -> Choice:
+    """The best of the solved choices ``tried`` (not empty)."""
     # the barrier first while its slowest rate is within PREFER_BARRIER of the best: it certifies a closest
     # pair and keeps soft-gained pairs apart, where the paper's Q lets them close (docs/theory.md,
     # "Pairs that close"; measured: 2.5e-6 m on paper-circle); then the region's own potential
     best = max(ch.slowest for ch in tried)
     near = [ch for ch in tried if ch.slowest >= best * PREFER_BARRIER]
-    return max(near, key=lambda ch: (ch.constants.pair == "barrier", ch.constants.region == own, ch.slowest)), failed
-
-
-def designed_scenario(sc, ch: Choice, spec: Spec):
-    """``sc`` with the chosen potentials and gains, the rate and the force limit."""
-    g = sc.gains
-    keys: dict[str, Any] = {
-        "controller.alpha": [float(v) * ch.a for v in g.alpha] if len(g.alpha) > 1 else float(g.alpha[0]) * ch.a,
-        "controller.gamma": g.gamma * ch.b,
-        "controller.Ks": [float(v) * ch.K for v in g.Ks] if len(g.Ks) > 1 else float(g.Ks[0]) * ch.K,
-        "controller.kp": g.kp * ch.p,
-        "controller.L": [float(v) * ch.l for v in g.L] if len(g.L) > 1 else float(g.L[0]) * ch.l,
-        "controller.rate": float(spec.rate),
-    }
-    if spec.max_force is not None:
-        keys["robots.max_force"] = float(spec.max_force)
-    box = ch.constants.bounds
-    if box or sc.bounds:  # {}: the projection off (the "no bounds" option on a scenario that has bounds)
-        keys["robots.bounds"] = {n: [lo, hi] for n, lo, hi in box}
-    return with_potentials(sc, ch.constants.region, ch.constants.pair).with_overrides(set=keys)
+    return max(near, key=lambda ch: (ch.constants.pair == "barrier", ch.constants.region == own, ch.slowest))
 
 
 def _toml_value(v: Any) -> str:
@@ -307,84 +290,6 @@ def _rows(spec: Spec, ch: Choice, designed, result, cert, rate) -> list[Row]:
     return rows
 
 
-@dataclass(frozen=True, kw_only=True)
-class DesignRun:
-    """One designed scenario simulated: the choice, the scenario, its run and λ over the run."""
-
-    choice: Choice
-    scenario: Any
-    result: Any
-    rate: Any  # codegen.rate.RunRate
-    boundary: float  # codegen.rate.control_rate's λ on the designed scenario
-
-    def holds(self, spec: Spec) -> bool:
-        return self.rate.rate <= spec.margin * spec.rate * (1 + 1e-6) and self.result.metrics()["status"] == "ok"
-
-
-def design_run(sc, ch: Choice, spec: Spec) -> DesignRun:
-    """Simulate the designed scenario (sampled, at the rate, with the force limit) and measure λ over its run."""
-    designed = designed_scenario(sc, ch, spec)
-    run_sc = designed if SAMPLED else designed.with_overrides(set={"simulation.control": "continuous"})
-    with warnings.catch_warnings():  # the run's warnings are in its metrics, and in design.md
-        warnings.simplefilter("ignore", SwarmshapeWarning)
-        result = run_sc.simulate()
-    design = codegen.build(designed.controller, designed.gains)
-    slots = designed.loop.slots(designed.gains.r, designed.gains.rN, designed.dimension)
-    # measured: λ over the run's own saved states (verify's control_rate), the estimates' drift included
-    rate = run_rate(
-        design, result.times, result.X, result.V, result.H, designed.alpha, np.asarray(designed.model.true_values), slots=slots
-    )
-    return DesignRun(choice=ch, scenario=designed, result=result, rate=rate, boundary=control_rate(design, slots).fastest)
-
-
-def corrected(sc, ch: Choice, spec: Spec) -> tuple[DesignRun, list[dict[str, float]], str]:
-    """Design, run, and where λ over the run exceeds the program's, charge the program that much more
-    (ρ, :attr:`Constants.correction`) and design again, at most :data:`ROUNDS` runs.
-
-    The program's λ linearises at the boundary, at contact and at the start; a run reaches pairs pressed
-    closer than r and estimates wound up while u is saturated.  ρ = (λ_run − K_s/M) / the charged part,
-    at most :data:`MAX_CHARGE` a run (:data:`DIVERGED_CHARGE` after a divergence).  Returns the kept run
-    (the first that holds, else the least λ that did not diverge), a row per run, and why a program failed.
-    """
-    rounds: list[dict[str, float]] = []
-    done: list[DesignRun] = []
-    why = ""
-    for k in range(ROUNDS):
-        t = design_run(sc, ch, spec)
-        done.append(t)
-        c = ch.constants
-        charged = c.factor * c.correction * max(lam(c, ch.a, ch.b), start_lam(c, ch.a, ch.b))
-        s_loop = ch.K * c.Ks[1] / c.mass[0]
-        status = str(t.result.metrics()["status"])
-        rounds.append(
-            {"round": k + 1, "correction": c.correction, "lambda_program": loop_lambda(c, ch.a, ch.b, ch.K),
-             "lambda_run": t.rate.rate, "factor_run": t.rate.factor_max, "slowest": ch.slowest, "status": status}
-        )  # fmt: skip
-        if t.holds(spec) or k == ROUNDS - 1 or not charged > 0:
-            break
-        if status == "ok":
-            rho = min(max((t.rate.rate - s_loop) / charged, 1.0) * (1 + CORRECTION_ROOM), MAX_CHARGE)
-        else:  # a run that diverged measures nothing of use beyond it: halve the budget (λ dt ≥ 2 diverges)
-            rho = DIVERGED_CHARGE
-        try:
-            ch = solve(replace(c, correction=c.correction * rho), spec)
-        except Infeasible as exc:
-            why = f"round {k + 2}: {str(exc).removeprefix('design: ')}"
-            break
-    best = max(range(len(done)), key=lambda k: (done[k].holds(spec), rounds[k]["status"] == "ok", -rounds[k]["lambda_run"]))
-    for k, r in enumerate(rounds):
-        r["kept"] = k == best
-    return done[best], rounds, why
-
-
-def _rank(r: DesignRun, spec: Spec, top: float) -> tuple:
-    """The measured rate holding, a run that did not diverge, the slowest rate (ties within 0.1 % of ``top``),
-    bounds (their F is a bound; without, the program's F = 1 is what a run did not exceed), the largest a b K p l."""
-    ch, near = r.choice, r.choice.slowest >= top * (1 - 1e-3)
-    ok = str(r.result.metrics()["status"]) == "ok"
-    return (r.holds(spec), ok, near, 0.0 if near else ch.slowest, bool(ch.constants.bounds), ch.a * ch.b * ch.K * ch.p * ch.l)
-
-
 def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple[str, ...] | None = None) -> Outcome:
     """Design, write ``design.toml``, simulate and verify it, and write ``design.md`` / ``design.json``.
 
@@ -393,18 +298,17 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
     """
     cands, failed = options(sc, spec)
     own = _potential_name(sc)
-    best, failed = choose(cands, spec, failed, own)
-    picks = [best]
-    other = [c for c in cands if bool(c.bounds) != bool(best.constants.bounds)]
+    tried, failed, refused = solved(cands, spec, failed)  # each option's program once
+    if not tried:
+        raise refusal(failed, refused)
+    picks = [pick(tried, own)]  # the best, and the best of the other kind (with bounds or without)
+    other = [ch for ch in tried if bool(ch.constants.bounds) != bool(picks[0].constants.bounds)]
     if other:
-        try:
-            picks.append(choose(other, spec, own=own)[0])
-        except Infeasible:
-            pass
+        picks.append(pick(other, own))
     runs = [corrected(sc, ch, spec) for ch in picks]
     top = max(r[0].choice.slowest for r in runs)
 
-    t, rounds, why = max(runs, key=lambda r: _rank(r[0], spec, top))
+    t, rounds, why = max(runs, key=lambda r: rank(r[0], spec, top))
     for r in runs:
         if r[0] is not t:
             failed.append(
@@ -449,7 +353,7 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
         "min_pair_distance_over_time": m["min_pair_distance_over_time"], "max_velocity_error": m["max_velocity_error"],
         "largest_requested_force": float(result.sampled.u_requested.max()) if result.sampled is not None else None,
         "saturated_share": m.get("saturated_share"),
-        "lambda": rate.rate, "lambda_boundary": t.boundary, "rounds": rounds, "rounds_stopped": why,
+        "lambda": rate.rate, "lambda_boundary": boundary_lambda(designed), "rounds": rounds, "rounds_stopped": why,
         "verify": verdicts, "warnings": m.get("warnings", []), "certificate": cert.as_dict() if cert is not None else None,
         "certificate_of": "the continuous loop (29) from the designed start and its V(0): the bounds the separation and outside rows read; the sampled run's own certificate does not apply",
         "certificate_broken": [

@@ -18,7 +18,8 @@ from swarmshape.sim.result import sample_metrics
 from swarmshape import codegen
 from swarmshape.cli import main
 from swarmshape.design import Infeasible, Spec, certificate_at, constants, force_bound, lam, solve, v0_bound
-from swarmshape.design_check import check, designed_scenario, start_force, toml_text
+from swarmshape.design_check import check, start_force, toml_text
+from swarmshape.design_runs import designed_scenario
 from swarmshape.scenario import load_scenario
 
 EGG = str(Path(__file__).resolve().parents[1] / "examples" / "egg.toml")
@@ -200,7 +201,7 @@ def test_the_estimates_factor_is_the_bound_over_the_true_mass_and_holds_on_the_r
 
 
 def test_a_run_beyond_the_programs_rate_charges_the_program_and_the_next_run_holds():
-    from swarmshape.design_check import corrected
+    from swarmshape.design_runs import corrected
 
     # 20 robots, 1 s, L = 5: without bounds the mass estimates wind up at the start, so λ over the first
     # run exceeds the program's, which charged F = 1 (with the paper's L it takes 100 robots: M̂/M 3.4)
