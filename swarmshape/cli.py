@@ -75,12 +75,15 @@ def _design(args: argparse.Namespace) -> int:
             f"than r do not interact), got {spec.separation:g}"
         )
     out = Path(args.out) if args.out else default_out(sc.name, "-design")
-    from .design_check import check
+    from .design_check import check, rate_refusal
 
     try:
         outcome = check(sc, spec, out)
     except Infeasible as exc:  # no gains meet it, or the solver failed: said in one line
         print(f"swarmshape: {exc}", file=sys.stderr)
+        return 1
+    if not outcome.passed and (line := rate_refusal(sc, spec, outcome, out)):
+        print(f"swarmshape: {line}; {out / 'design.md'} lists the runs", file=sys.stderr)
         return 1
     print(f"chose {outcome.choice.constants.option} ({outcome.bounds_said}); {len(outcome.run['rounds'])} run(s) of the design")
     for r in outcome.rows:

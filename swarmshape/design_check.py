@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -378,6 +378,7 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
             "design.md": markdown(outcome, sc.name),
             "design.json": json.dumps(as_dict(outcome, sc.name), indent=2) + "\n",
         },
+        owned=("rate-*",),  # a refusal's designs at higher rates (:func:`rate_refusal`) belong to the set before
     )
     return Outcome(**{**outcome.__dict__, "files": tuple(files)})
 
@@ -497,3 +498,41 @@ def design_scenario(sc, rate, max_force, separation, outside, settle, out, verif
             f"design: separation: expected a distance below controller.r = {sc.gains.r:g} m, got {spec.separation:g}"
         )
     return check(sc, spec, out, verify=verify, checks=tuple(checks) if checks else None)
+
+
+#: When the runs measure the asked rate as not met, the design is made again at twice the rate, at most this many times.
+RATE_DOUBLINGS = 3
+
+
+def rate_refusal(sc, spec: Spec, outcome: Outcome, out: str | Path) -> str | None:
+    """One line when the design's runs measure the asked rate as not met (λ over the run beyond margin · rate,
+    or a run that diverged), with the lowest of rate · 2, 4, 8 whose design holds, measured; None otherwise.
+
+    The program bounds λ at the boundary, at contact and at the start only; a slow loop lets robots lag
+    the region and press together where the region and the barrier are stiffer, so the refusal is measured.
+    Each rate is designed again without verify, its files written under ``out/rate-<Hz>``.
+    """
+    row = next((r for r in outcome.rows if r.spec == "rate"), None)
+    if row is None or (row.holds(row.measured) and outcome.run.get("status") == "ok"):
+        return None
+    rounds = outcome.run.get("rounds", [])
+    diverged = sum(r["status"] != "ok" for r in rounds)
+    how = f"λ over the kept run {outcome.run['lambda']:.4g} 1/s against {spec.margin * spec.rate:.4g} 1/s at the margin"
+    if diverged:
+        how = f"{diverged} of {len(rounds)} sampled run(s) of the designed gains diverged, {how}"
+    tried = []
+    for k in range(1, RATE_DOUBLINGS + 1):
+        rate = spec.rate * 2**k
+        try:
+            o = check(sc, replace(spec, rate=rate), Path(out) / f"rate-{rate:g}", verify=False)
+        except Infeasible:
+            tried.append(f"{rate:g} Hz has no gains")
+            continue
+        if o.passed:
+            tried.append(f"{rate:g} Hz holds ({o.choice.constants.option})")
+            break
+        tried.append(f"{rate:g} Hz does not hold either")
+    return (
+        f"design: rate {spec.rate:g} Hz cannot be met, measured: {how} (the program bounds λ at the boundary, "
+        f"at contact and at the start only); designed again: {', '.join(tried)}"
+    )

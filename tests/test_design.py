@@ -282,3 +282,36 @@ def test_the_programs_start_rates_are_run_rates_at_the_designed_start(name, robo
     assert rr.pair_max == pytest.approx(ch.b * c.start_rates[1], rel=1e-9)
     assert start_lam(c, ch.a, ch.b) <= spec.margin * spec.rate
     assert rr.rate <= loop_lambda(c, ch.a, ch.b, ch.K) * (1 + 1e-9)  # M̂(0) = 0.5 M: the start is within F = 1
+
+
+def test_a_rate_the_runs_measure_as_not_met_is_refused_with_the_lowest_doubled_rate_that_holds(monkeypatch, tmp_path):
+    from types import SimpleNamespace
+
+    import swarmshape.design_check as dc
+    from swarmshape.design_check import Outcome, Row, rate_refusal
+
+    spec = Spec(rate=5.0, max_force=20.0)
+    rounds = [{"status": "diverged"}, {"status": "ok"}]
+
+    def outcome(rate_measured: float, status: str = "ok") -> Outcome:
+        rows = (Row(spec="rate", requested=5.0, certified=4.99, measured=rate_measured, kind="max"),)
+        return Outcome(
+            spec=spec, choice=None, scenario=None, rows=rows, gains={}, run={"status": status, "rounds": rounds, "lambda": 3e9}
+        )
+
+    assert rate_refusal(None, spec, outcome(4.9), tmp_path) is None  # the rate holds as measured: nothing to refuse
+    asked = []
+
+    def fake_check(sc, sp, out, verify=True):  # 10 Hz: no gains; 20 Hz: runs but does not hold; 40 Hz holds
+        asked.append((sp.rate, Path(out).relative_to(tmp_path), verify))
+        if sp.rate == 10:
+            raise Infeasible("design: none")
+        option = SimpleNamespace(constants=SimpleNamespace(option="region paper, pair barrier, no bounds"))
+        return SimpleNamespace(passed=sp.rate == 40, choice=option)
+
+    monkeypatch.setattr(dc, "check", fake_check)
+    line = rate_refusal(None, spec, outcome(3.5e9), tmp_path)
+    assert asked == [(10.0, Path("rate-10"), False), (20.0, Path("rate-20"), False), (40.0, Path("rate-40"), False)]
+    assert "\n" not in line and line.startswith("design: rate 5 Hz cannot be met, measured: 1 of 2 sampled run(s)")
+    assert "3e+09 1/s against 4 1/s" in line
+    assert line.endswith("10 Hz has no gains, 20 Hz does not hold either, 40 Hz holds (region paper, pair barrier, no bounds)")
