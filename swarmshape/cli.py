@@ -47,6 +47,10 @@ class UsageError(SwarmshapeError, ValueError):
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs) -> None:
+        # no abbreviations: "--max-forc 20" is a typo, not --max-force (every subcommand's parser is one of these)
+        super().__init__(*args, **{"allow_abbrev": False, **kwargs})
+
     def error(self, message: str) -> NoReturn:
         # a subcommand's errors name it ("swarmshape verify: ..."); the top level's are printed
         # after "swarmshape: error: " already

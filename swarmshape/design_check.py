@@ -336,7 +336,9 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
     cert = result.certified if result.certified is not None and result.certified.applies else _start_certificate(designed, result)
     rows = _rows(spec, ch, designed, result, cert, rate.rate)
     passed, verdicts = None, {}
-    if verify:
+    rate_row = next(r for r in rows if r.spec == "rate")
+    unmet = not (rate_row.holds(rate_row.measured) and m["status"] == "ok")
+    if verify and not unmet:  # a rate the run measures as not met is refused (:func:`rate_refusal`): verify would not change it
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", SwarmshapeWarning)
             report = designed.verify(**({"only": list(checks)} if checks else {}))
@@ -354,7 +356,8 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
         "largest_requested_force": float(result.sampled.u_requested.max()) if result.sampled is not None else None,
         "saturated_share": m.get("saturated_share"),
         "lambda": rate.rate, "lambda_boundary": boundary_lambda(designed), "rounds": rounds, "rounds_stopped": why,
-        "verify": verdicts, "warnings": m.get("warnings", []), "certificate": cert.as_dict() if cert is not None else None,
+        "verify": verdicts, "verify_not_run": "not run (the rate is not met as measured)" if verify and unmet else "not run",
+        "warnings": m.get("warnings", []), "certificate": cert.as_dict() if cert is not None else None,
         "certificate_of": "the continuous loop (29) from the designed start and its V(0): the bounds the separation and outside rows read; the sampled run's own certificate does not apply",
         "certificate_broken": [
             f"{b.quantity} reached {b.observed:.4g} against its bound {b.bound:.4g}" for b in (cert.bounds if cert is not None and cert.applies else ()) if b.broken
@@ -434,7 +437,7 @@ def markdown(o: Outcome, name: str) -> str:
         "",
         f"{'Every specification holds' if o.passed else 'Not every specification holds'}, as certified and as measured "
         f"({o.run['control']} control, {o.run['duration']} s; verify: "
-        f"{'passed' if o.verify_passed else 'not run' if o.verify_passed is None else 'failed'}).",
+        f"{'passed' if o.verify_passed else o.run.get('verify_not_run', 'not run') if o.verify_passed is None else 'failed'}).",
         "",
         "| specification | requested | certified | measured | margin | holds |",
         "| --- | --- | --- | --- | --- | --- |",

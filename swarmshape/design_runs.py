@@ -66,13 +66,17 @@ class DesignRun:
 def design_run(sc, ch: Choice, spec: Spec) -> DesignRun:
     """Simulate the designed scenario (sampled, at the rate, with the force limit) and measure λ over its run."""
     designed = designed_scenario(sc, ch, spec)
-    run_sc = designed if SAMPLED else designed.with_overrides(set={"simulation.control": "continuous"})
+    # saved at every control sample at least: the held loop's e_{k+1} = (1 − λ dt) e_k is judged at the samples
+    keys: dict[str, Any] = {"simulation.output_step": min(float(designed.settings.output_step), 1.0 / spec.rate)}
+    if not SAMPLED:
+        keys["simulation.control"] = "continuous"
+    run_sc = designed.with_overrides(set=keys)
     with warnings.catch_warnings():  # the run's warnings are in its metrics, and in design.md
         warnings.simplefilter("ignore", SwarmshapeWarning)
         result = run_sc.simulate()
     design = codegen.build(designed.controller, designed.gains)
     slots = designed.loop.slots(designed.gains.r, designed.gains.rN, designed.dimension)
-    # measured: λ over the run's own saved states (verify's control_rate), the estimates' drift included
+    # measured: λ over the run's saved states (as verify's control_rate does), the estimates' drift included
     rate = run_rate(
         design, result.times, result.X, result.V, result.H, designed.alpha, np.asarray(designed.model.true_values), slots=slots
     )

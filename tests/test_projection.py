@@ -184,12 +184,31 @@ def test_forgetting_pi_fails_both_identities():
     assert c.status == "failed" and c.value > 1e-6, c.detail
     c = _check(bad, "symbolic_vdot_identity", symbolic_robots=(2,))
     assert c.status == "failed", c.detail
+    # robot i's share ∂V_i/∂θ̂_i (θ̂̇_i − τ_i) − Π_i is what Π was for: there it fails, on one robot
+    assert "projection: robot i's" in c.detail and "is shown non-zero in case" in c.detail, c.detail
 
 
-def test_symbolic_vdot_identity_proves_the_projected_circle():
-    c = _check(BOUNDED, "symbolic_vdot_identity", symbolic_robots=(2,))
+def test_symbolic_vdot_identity_proves_the_projected_circle_for_every_n():
+    c = _check(BOUNDED, "symbolic_vdot_identity", symbolic_robots=(2, 3))
     assert c.status == "passed", c.detail
-    assert "N = 2: all 8 activation cases proved" in c.detail
+    assert "reduces to 0 in all" in c.detail and "N = 3: all 64 activation cases proved" in c.detail
+    assert "proved for every N" in c.detail and c.data["every_n"] is True
+
+
+def test_a_force_holding_a_step_of_the_projection_is_not_split_and_fails_directly():
+    from swarmshape.verify.projection import split_applies
+
+    # u_i holds H(lo_M − θ̂_M) ẋ_i: the force then depends on where the law switches, so the chain rule's
+    # split does not apply; proved directly, the extra force leaves V̇ − (29) − Π non-zero (at random
+    # points in [−3, 3], below lo = 0.2 for most)
+    th = BOUNDED.theta_hat[0]
+    step = sp.Heaviside(sp.Rational(repr(BOX["M"][0])) - th, sp.Integer(1))
+    force = BOUNDED.plant.force + step * sp.Matrix(BOUNDED.v)
+    bad = replace(BOUNDED, plant=replace(BOUNDED.plant, force=force))
+    assert split_applies(bad) == "the robot's force holds a step of the projected law"
+    assert split_applies(BOUNDED) == ""
+    c = _check(bad, "symbolic_vdot_identity", symbolic_robots=(2,))
+    assert c.status == "failed" and "not split, the robot's force holds a step" in c.detail, c.detail
 
 
 @pytest.mark.parametrize(

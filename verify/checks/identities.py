@@ -5,11 +5,13 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 import sympy as sp
 
 from ..every_n import Structure, structure
+from ..projection import prove_projection_share, split_applies, unprojected
 from ..remainder import identity_normal_form, judge_remainder, screen_cases, shorten_expression
 from ..verdict import Verdict
 from .registry import ROUNDING_TOL, VDOT_TOL, Check, Context, check, identity_horizon, seeded_rng, stopped
@@ -334,13 +336,23 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
     c = ctx.controller
     rng = seeded_rng(ctx, 13)
     lines, shown, undecided, total, files = [], 0, 0, 0, {}
-    shape = structure(c)  # a second or two: before the cases, whose reductions may take the budget
+    # with bounds: robot i's share of the projection on its own, then the unprojected law's identity
+    why_not = split_applies(c) if c.bounds else "no bounds"
+    split = not why_not
+    proving = replace(ctx, controller=unprojected(c)) if split else ctx
+    shape = structure(proving.controller)  # a second or two: before the cases, whose reductions may take the budget
 
     def note(text: str) -> None:  # what is established so far: kept by a time budget that stops the check
         if ctx.progress:
             ctx.progress(text)
 
     proved = []
+    if split:
+        values = {k: sp.Rational(repr(float(v))) for k, v in c.values(ctx.gains).items()}
+        line, held = prove_projection_share(c, values, rng, SYMBOLIC_POINTS)
+        lines.append(line + "; the rest is the unprojected law's V̇ − (29)")
+        shown, total = shown + (0 if held else 1), total + 1
+        note("; ".join(lines))
     for N in (2, 3):
         if shown:
             lines.append(f"N = {N}: not run (a smaller swarm already shows V̇ − (29) non-zero)")
@@ -349,7 +361,7 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
             terms = len(c.k) * N + N * (N - 1) // 2
             lines.append(f"N = {N}: not run ({2**terms} activation cases; ask with --symbolic-robots 2 3)")
             continue
-        line, bad, left, written = _symbolic_for(ctx, N, rng, lambda text: note("; ".join([*lines, text])))
+        line, bad, left, written = _symbolic_for(proving, N, rng, lambda text: note("; ".join([*lines, text])))
         lines.append(line)
         proved += [N] if not bad and not left else []
         shown, undecided, total, files = shown + bad, undecided + left, total + 1, {**files, **written}
@@ -366,8 +378,13 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
         else Verdict.PASSED
     )
     detail = "; ".join(lines) + ("" if shown else every_n_line(shape, proved))
-    if c.bounds:
-        detail += " (here V̇ − (29) less Π, the projection's share, with its steps in θ̂ and τ)"
+    if split:
+        detail += (
+            " (the projected law changes the field in θ̂_i alone and V holds θ̂_i in robot i's share alone, so "
+            "V̇ − (29) − Π is the unprojected law's V̇ − (29) plus robot i's projection share: docs/theory.md, \"The projection\")"
+        )
+    elif c.bounds:
+        detail += f" (here V̇ − (29) less Π, the projection's share, with its steps in θ̂ and τ: not split, {why_not})"
     if c.motion.leaves_pair_term:
         detail += f" (here V̇ − (29) less L = {SCALING_TERM}, the scaling region's pair term, each pair with its activation)"
     every = shape.holds and 3 in proved
