@@ -103,7 +103,8 @@ class Spec:
             if v is None and name != "rate":
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise DesignError(f"design: {name.replace('_', '-')}: expected a positive number, got {v!r}")
+                said = f"{v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else repr(v)
+                raise DesignError(f"design: {name.replace('_', '-')}: expected a positive number, got {said}")
 
     def asked(self) -> dict[str, float]:
         return {k: getattr(self, k) for k in SPECS if getattr(self, k) is not None}

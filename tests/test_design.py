@@ -114,8 +114,8 @@ def test_a_rate_too_low_for_the_start_force_names_the_force(egg):
 @pytest.mark.parametrize(
     "argv, said",
     [
-        (["--rate", "-5"], "rate: expected a positive number, got -5.0"),
-        (["--rate", "100", "--separation", "0"], "separation: expected a positive number, got 0.0"),
+        (["--rate", "-5"], "rate: expected a positive number, got -5\n"),  # as typed, not -5.0
+        (["--rate", "100", "--separation", "0"], "separation: expected a positive number, got 0\n"),
         ([], "--rate: required"),
         (["--rate", "100", "--separation", "0.3"], "--separation: expected a distance below controller.r = 0.3 m"),
     ],

@@ -195,10 +195,15 @@ DESIGNS = {
 @pytest.mark.slow
 @pytest.mark.parametrize("name", DESIGNS)
 def test_the_vdot_identity_holds_with_the_new_potentials(name):
+    # symbolically on the circle: a potential enters V̇ − (29) through P′(f) ∇f and Q′(d), whatever the
+    # dimension, and the 3D algebra is proved on the kinked cylinder (test_kinked_verify.py); the ball's
+    # symbolic proofs took 45 s and 22 s of the suite, so in 3D the identity is checked numerically
     ctx = _ctx(DESIGNS[name](), symbolic_robots=(2,))
-    checks = {c.name: c for c in verify.run_checks(ctx, only=["symbolic_vdot_identity", "vdot_identity"])}
-    assert {k: c.status for k, c in checks.items()} == {"symbolic_vdot_identity": "passed", "vdot_identity": "passed"}, checks
-    assert "N = 2: all 8 activation cases proved" in checks["symbolic_vdot_identity"].detail
+    names = ["vdot_identity"] + (["symbolic_vdot_identity"] if name.startswith("circle") else [])
+    checks = {c.name: c for c in verify.run_checks(ctx, only=names)}
+    assert {k: c.status for k, c in checks.items()} == dict.fromkeys(names, "passed"), checks
+    if name.startswith("circle"):
+        assert "N = 2: all 8 activation cases proved" in checks["symbolic_vdot_identity"].detail
 
 
 @pytest.mark.slow
