@@ -64,8 +64,9 @@ def projection_share(c, values: dict) -> tuple[sp.Expr, list[sp.Symbol]]:
     return share.xreplace(dict(zip(steps, acts))).xreplace(values), acts
 
 
-def prove_projection_share(c, values: dict, rng, points: int) -> tuple[str, bool]:
-    """(the line said, proved) for robot i's share of the projection (module docstring)."""
+def prove_projection_share(c, values: dict, rng, points: int) -> tuple[str, str]:
+    """(the line said, the verdict: "proved", "non-zero" or "undecided") for robot i's share of the
+    projection (module docstring)."""
     share, acts = projection_share(c, values)
     total = 2 ** len(acts)
     screened = screen_cases(share, acts, rng, points, first_nonzero=True)
@@ -74,10 +75,11 @@ def prove_projection_share(c, values: dict, rng, points: int) -> tuple[str, bool
     if shown:
         case, j = shown[0]
         label = ",".join(f"{a}={v}" for a, v in zip(acts, case))
-        return f"projection: {what} is shown non-zero in case [{label}] of its {len(acts)} steps: {j.describe()}", False
+        return f"projection: {what} is shown non-zero in case [{label}] of its {len(acts)} steps: {j.describe()}", "non-zero"
     rem = identity_normal_form(share, acts)
     if rem == 0:
-        return f"projection: {what} reduces to 0 in all {total} cases of its {len(acts)} steps", True
+        return f"projection: {what} reduces to 0 in all {total} cases of its {len(acts)} steps", "proved"
     j = judge_remainder(rem, rng, points)
-    said = "shown non-zero" if j.nonzero else "left undecided by the reduction"
-    return f"projection: {what} is {said}: {j.describe()}", False
+    if j.nonzero:
+        return f"projection: {what} is shown non-zero: {j.describe()}", "non-zero"
+    return f"projection: {what} leaves a remainder the reduction cannot decide: {j.describe()}", "undecided"

@@ -346,12 +346,12 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
         if ctx.progress:
             ctx.progress(text)
 
-    proved = []
+    proved, verdict = [], "proved"
     if split:
         values = {k: sp.Rational(repr(float(v))) for k, v in c.values(ctx.gains).items()}
-        line, held = prove_projection_share(c, values, rng, SYMBOLIC_POINTS)
+        line, verdict = prove_projection_share(c, values, rng, SYMBOLIC_POINTS)
         lines.append(line + "; the rest is the unprojected law's V̇ − (29)")
-        shown, total = shown + (0 if held else 1), total + 1
+        shown, undecided, total = shown + (verdict == "non-zero"), undecided + (verdict == "undecided"), total + 1
         note("; ".join(lines))
     for N in (2, 3):
         if shown:
@@ -368,6 +368,8 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
         if written and ctx.keep_files:
             ctx.keep_files(written)
         note("; ".join(lines))
+    if verdict != "proved":  # the unprojected law's proof says nothing of the projected one without its share
+        proved = []
     status = (
         Verdict.NOT_APPLICABLE
         if not total
