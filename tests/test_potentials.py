@@ -224,8 +224,10 @@ def test_backends_agree_and_a_short_run_is_ok_everywhere(name, rng):
         start = np.column_stack([start, np.linspace(-0.5, 0.5, len(start))])
     # The first contacts, where the barrier is stiffest, are in every run: the ball with the
     # barrier takes 8,150 of its 9,758 evaluations over 0.2 s before 0.05 s, and the numpy
-    # backend's 3,262 evaluations to 0.01 s take 19 s (40 s to 0.2 s, the suite's slowest).
-    for b, duration in zip(cg.BACKENDS, (0.2, 0.05, 0.01)):
+    # backend's 3,262 evaluations to 0.01 s take 19 s (40 s to 0.2 s, the suite's slowest), so in 3D
+    # the numpy backend is held to the others' terms at the random states above, and runs on the circle
+    runs = [(b, d) for b, d in zip(cg.BACKENDS, (0.2, 0.05, 0.01)) if not (n == 3 and b == "numpy")]
+    for b, duration in runs:
         setup = sim.Setup(
             name=name, controller=ctrl, gains=gains(), count=6, estimate=(0.5, 0.0), initial=start, initial_velocity="zero",
             seed=0, alpha=np.full(6, 70.0), settings=sim.Settings(duration=duration, output_step=duration / 4, backend=b),
