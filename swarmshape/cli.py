@@ -66,20 +66,12 @@ def _codegen(args: argparse.Namespace) -> int:
 
 
 def _design(args: argparse.Namespace) -> int:
-    from .design import UNITS, Infeasible, Spec
+    from .design import UNITS, Infeasible
+    from .design_check import check, rate_refusal, spec_for
 
     sc = _scenario(args)
-    rate = sc.loop.rate if args.rate is None else args.rate
-    if rate is None:
-        raise UsageError("design: --rate: required (Hz; or [controller] rate in the scenario), got none")
-    spec = Spec(rate=rate, max_force=args.max_force, separation=args.separation, outside=args.outside, settle=args.settle)
-    if spec.separation is not None and not spec.separation < sc.gains.r:
-        raise UsageError(
-            f"design: --separation: expected a distance below controller.r = {sc.gains.r:g} m (pairs farther apart "
-            f"than r do not interact), got {spec.separation:g}"
-        )
+    spec = spec_for(sc, args.rate, args.max_force, args.separation, args.outside, args.settle, flags=True)
     out = Path(args.out) if args.out else default_out(sc.name, "-design")
-    from .design_check import check, rate_refusal
 
     try:
         outcome = check(sc, spec, out)

@@ -490,16 +490,24 @@ def markdown(o: Outcome, name: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def design_scenario(sc, rate, max_force, separation, outside, settle, out, verify: bool = True, checks=None) -> Outcome:
-    """:meth:`Scenario.design <swarmshape.scenario.Scenario.design>`: the specification checked, designed and checked."""
+def spec_for(sc, rate, max_force, separation, outside, settle, *, flags: bool = False) -> Spec:
+    """The specification for ``sc``, checked (DesignError naming the field, or the option with ``flags``)."""
+    name = (lambda k: f"--{k}") if flags else (lambda k: k)
     rate = sc.loop.rate if rate is None else rate
     if rate is None:
-        raise DesignError("design: rate: required (Hz; or [controller] rate in the scenario), got none")
+        raise DesignError(f"design: {name('rate')}: required (Hz; or [controller] rate in the scenario), got none")
     spec = Spec(rate=rate, max_force=max_force, separation=separation, outside=outside, settle=settle)
     if spec.separation is not None and not spec.separation < sc.gains.r:
         raise DesignError(
-            f"design: separation: expected a distance below controller.r = {sc.gains.r:g} m, got {spec.separation:g}"
+            f"design: {name('separation')}: expected a distance below controller.r = {sc.gains.r:g} m (pairs farther "
+            f"apart than r do not interact), got {spec.separation:g}"
         )
+    return spec
+
+
+def design_scenario(sc, rate, max_force, separation, outside, settle, out, verify: bool = True, checks=None) -> Outcome:
+    """:meth:`Scenario.design <swarmshape.scenario.Scenario.design>`: the specification checked, designed and checked."""
+    spec = spec_for(sc, rate, max_force, separation, outside, settle)
     return check(sc, spec, out, verify=verify, checks=tuple(checks) if checks else None)
 
 
