@@ -542,7 +542,11 @@ def rate_refusal(sc, spec: Spec, outcome: Outcome, out: str | Path) -> str | Non
         if o.passed:
             tried.append(f"{rate:g} Hz holds ({o.choice.constants.option})")
             break
-        tried.append(f"{rate:g} Hz does not hold either")
+        failing = [r.spec.replace("_", "-") for r in o.rows if not r.ok]
+        if o.run.get("status") != "ok":
+            failing.append(f"the run {o.run.get('status')}")
+        failing = failing or ["the run left its certificate"]
+        tried.append(f"{rate:g} Hz does not hold either ({', '.join(failing)})")
     return (
         f"design: rate {spec.rate:g} Hz cannot be met, measured: {how} (the program bounds λ at the boundary, "
         f"at contact and at the start only); designed again: {', '.join(tried)}"

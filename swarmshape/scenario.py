@@ -142,7 +142,7 @@ class Scenario:
     source: str
     raw: Mapping[str, Any] = field(compare=False, repr=False)
     loop: Loop = field(default_factory=Loop)  # controller.rate, .neighbours, .neighbour_delay, robots.max_force
-    bounds: tuple[tuple[str, float, float], ...] = ()  # robots.bounds: (name, lo, hi) of the projection (21)
+    bounds: tuple[tuple[str, float, float], ...] = ()  # robots.bounds: (name, lo, hi) of the projected law (21)
     pair_potential: str | sp.Expr = "paper"
     base_dir: FsPath | None = field(default=None, compare=False, repr=False)  # where relative paths in raw are read from
     built: bool = field(default=False, compare=False, repr=False)  # by from_region: only the run's keys can be overridden

@@ -75,7 +75,7 @@ def parameter_bounds(
             # a design one may want to study (verify's vdot_identity fails it, named), but a
             # run of it must not read as a sound one: said when derive() takes the bounds
             warnings.warn(
-                f"{field}.{name}: the true {name} = {true:g} is outside [{lo:g}, {hi:g}]: the projection (21) keeps θ̂ "
+                f"{field}.{name}: the true {name} = {true:g} is outside [{lo:g}, {hi:g}]: the projection of the law (21) keeps θ̂ "
                 "from θ there, and V̇ ≤ 0 (29) is not guaranteed",
                 BoundsWarning,
                 stacklevel=3,  # the line that called derive(), not derive's own
@@ -84,4 +84,4 @@ def parameter_bounds(
 
 
 class BoundsWarning(UserWarning):
-    """Parameter bounds of the projection (21) that leave a true parameter outside."""
+    """Parameter bounds of the projected law (21) that leave a true parameter outside."""

@@ -307,11 +307,22 @@ def test_a_rate_the_runs_measure_as_not_met_is_refused_with_the_lowest_doubled_r
         if sp.rate == 10:
             raise Infeasible("design: none")
         option = SimpleNamespace(constants=SimpleNamespace(option="region paper, pair barrier, no bounds"))
-        return SimpleNamespace(passed=sp.rate == 40, choice=option)
+        rows = (
+            Row(
+                spec="rate",
+                requested=sp.rate,
+                certified=0.9 * sp.rate,
+                measured=sp.rate * (0.9 if sp.rate == 40 else 2),
+                kind="max",
+            ),
+        )
+        return SimpleNamespace(passed=sp.rate == 40, choice=option, rows=rows, run={"status": "ok"})
 
     monkeypatch.setattr(dc, "check", fake_check)
     line = rate_refusal(None, spec, outcome(3.5e9), tmp_path)
     assert asked == [(10.0, Path("rate-10"), False), (20.0, Path("rate-20"), False), (40.0, Path("rate-40"), False)]
     assert "\n" not in line and line.startswith("design: rate 5 Hz cannot be met, measured: 1 of 2 sampled run(s)")
     assert "3e+09 1/s against 4 1/s" in line
-    assert line.endswith("10 Hz has no gains, 20 Hz does not hold either, 40 Hz holds (region paper, pair barrier, no bounds)")
+    assert line.endswith(
+        "10 Hz has no gains, 20 Hz does not hold either (rate), 40 Hz holds (region paper, pair barrier, no bounds)"
+    )

@@ -171,6 +171,10 @@ def test_vdot_identity_fails_naming_a_true_parameter_outside_its_bounds():
     assert c.status == "failed"
     assert "true parameter M = 1 outside [0.2, 0.5]" in c.detail
     assert np.max(c.data["projection"]) > 0  # and Π > 0 is seen
+    # the identity V̇ = (29) + Π holds whatever θ is, so the symbolic check proves it and says what it leaves out
+    c = _check(outside, "symbolic_vdot_identity", symbolic_robots=(2,))
+    assert c.status == "passed", c.detail
+    assert "needs every true θ_k inside its bounds, and M = 1 outside [0.2, 0.5]: vdot_identity fails on it" in c.detail
 
 
 def _without_projection(ctrl: S.Controller) -> S.Controller:

@@ -12,9 +12,10 @@ and when θ̂_i enters V (23) only through robot i's share V_i (the pair potenti
 
 The first bracket is the unprojected law's identity (N = 2, 3 and the every-N structure); the
 second is robot i's alone, an identity in its own symbols and the placeholders ρ_i, ρ̇_i of its
-neighbours' terms, proved here in every case of its steps (each step an activation, H² = H).  The
-identity at N = 3 with the steps as activations multiplies the cases by 2⁸ per robot for two
-bounded parameters; this split proves the same for every N at the cost of the unprojected one.
+neighbours' terms, proved here in every case of its steps (each step an activation, H² = H; the
+region's own step H(f) in τ among them).  The identity at N = 3 with the steps as activations
+multiplies the cases by 2⁴ per bounded parameter per robot; this split proves the same for every N
+at the cost of the unprojected one.
 """
 
 from __future__ import annotations
