@@ -67,7 +67,7 @@ def _codegen(args: argparse.Namespace) -> int:
 
 def _design(args: argparse.Namespace) -> int:
     from .design import UNITS, Infeasible
-    from .design_check import check, rate_refusal, spec_for
+    from .design_check import check, rate_refusal, saturation_line, spec_for
 
     sc = _scenario(args)
     spec = spec_for(sc, args.rate, args.max_force, args.separation, args.outside, args.settle, flags=True)
@@ -89,6 +89,8 @@ def _design(args: argparse.Namespace) -> int:
             f"{'n/a' if r.certified is None else format(r.certified, '.4g')}, measured "
             f"{'n/a' if r.measured is None else format(r.measured, '.4g')}: {'holds' if r.ok else 'does not hold'}"
         )
+    if along := saturation_line(outcome):
+        print(along)
     if outcome.run.get("certificate_broken"):
         print(
             "the run left the continuous loop's certificate from its start: "

@@ -395,6 +395,25 @@ def _short(v) -> str:
     return str(v)
 
 
+def saturation_line(o: Outcome) -> str | None:
+    """What the run's force did beyond the start's bound, when it was clipped (None otherwise)."""
+    share, largest = o.run.get("saturated_share"), o.run.get("largest_requested_force")
+    if not share or o.spec.max_force is None or largest is None:
+        return None
+    return (
+        f"along the run u asked up to {largest:.4g} N against max-force {o.spec.max_force:g} N, clipped in {100 * share:.3g} % "
+        "of robot-time (the specification bounds the start's force; verify's force_limit warns on any clipping)"
+    )
+
+
+def _cell(v) -> str:
+    """A gain's table cell: our own numbers as they are, anything else (a potential's name, the user's) escaped."""
+    numbers = v if isinstance(v, (list, tuple)) else [v]
+    if all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in numbers):
+        return _short(v)
+    return markdown_text(_short(v))
+
+
 def _plain(v):
     return [float(x) for x in v] if isinstance(v, (tuple, list)) else float(v)
 
@@ -448,8 +467,10 @@ def markdown(o: Outcome, name: str) -> str:
             f"| {r.spec.replace('_', '-')} ({UNITS[r.spec]}) | {word} {r.requested:g} | {_num(r.certified)} | {_num(r.measured)} | "
             f"{_num(r.margin)} | {'yes' if r.ok else 'no'} |"
         )
+    if (along := saturation_line(o)) is not None:
+        lines += ["", along[0].upper() + along[1:] + "."]
     lines += ["", "| gain | scenario | designed |", "| --- | --- | --- |"]
-    lines += [f"| {k} | {markdown_text(_short(v[0]))} | {markdown_text(_short(v[1]))} |" for k, v in o.gains.items()]
+    lines += [f"| {k} | {_cell(v[0])} | {_cell(v[1])} |" for k, v in o.gains.items()]
     lines += ["", f"Chosen: {markdown_text(c.option)} ({markdown_text(o.bounds_said)})."]
     rounds = o.run.get("rounds") or []
     if rounds:

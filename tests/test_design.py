@@ -326,3 +326,16 @@ def test_a_rate_the_runs_measure_as_not_met_is_refused_with_the_lowest_doubled_r
     assert line.endswith(
         "10 Hz has no gains, 20 Hz does not hold either (rate), 40 Hz holds (region paper, pair barrier, no bounds)"
     )
+
+
+def test_a_run_clipped_beyond_the_starts_bound_is_said_with_its_largest_force():
+    from swarmshape.design_check import Outcome, saturation_line
+
+    spec = Spec(rate=100.0, max_force=20.0)
+
+    def line(run):
+        return saturation_line(Outcome(spec=spec, choice=None, scenario=None, rows=(), gains={}, run=run))
+
+    assert line({"saturated_share": 0.0, "largest_requested_force": 19.0}) is None  # never clipped: nothing to say
+    said = line({"saturated_share": 0.00046, "largest_requested_force": 116.81})
+    assert said.startswith("along the run u asked up to 116.8 N against max-force 20 N, clipped in 0.046 % of robot-time")
