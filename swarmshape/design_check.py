@@ -336,8 +336,7 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
     cert = result.certified if result.certified is not None and result.certified.applies else _start_certificate(designed, result)
     rows = _rows(spec, ch, designed, result, cert, rate.rate)
     passed, verdicts = None, {}
-    rate_row = next(r for r in rows if r.spec == "rate")
-    unmet = not (rate_row.holds(rate_row.measured) and m["status"] == "ok")
+    unmet = rate_unmet(rows, m["status"])
     if verify and not unmet:  # a rate the run measures as not met is refused (:func:`rate_refusal`): verify would not change it
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", SwarmshapeWarning)
@@ -393,6 +392,12 @@ def _short(v) -> str:
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_short(x) for x in v) + "]"
     return str(v)
+
+
+def rate_unmet(rows, status) -> bool:
+    """Whether the run measures the asked rate as not met: beyond its row's requested value, or a run not ``ok``."""
+    row = next((r for r in rows if r.spec == "rate"), None)
+    return row is not None and not (row.holds(row.measured) and status == "ok")
 
 
 def saturation_line(o: Outcome) -> str | None:
@@ -544,8 +549,7 @@ def rate_refusal(sc, spec: Spec, outcome: Outcome, out: str | Path) -> str | Non
     the region and press together where the region and the barrier are stiffer, so the refusal is measured.
     Each rate is designed again without verify, its files written under ``out/rate-<Hz>``.
     """
-    row = next((r for r in outcome.rows if r.spec == "rate"), None)
-    if row is None or (row.holds(row.measured) and outcome.run.get("status") == "ok"):
+    if not rate_unmet(outcome.rows, outcome.run.get("status")):
         return None
     rounds = outcome.run.get("rounds", [])
     diverged = sum(r["status"] != "ok" for r in rounds)

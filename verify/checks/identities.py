@@ -162,6 +162,11 @@ def pair_antisymmetry(ctx: Context) -> Check:
     )
 
 
+def exact_gains(ctx: Context) -> dict[sp.Symbol, sp.Rational]:
+    """The gains as exact rationals: a float would leave rounding remainders that are not zero symbolically."""
+    return {k: sp.Rational(repr(float(v))) for k, v in ctx.controller.values(ctx.gains).items()}
+
+
 def symbolic_difference(ctx: Context, N: int) -> tuple[sp.Expr, list[sp.Symbol]]:
     """V̇ − (29) − Π (Section 3) for N robots, unexpanded, and its activation symbols.
 
@@ -174,8 +179,7 @@ def symbolic_difference(ctx: Context, N: int) -> tuple[sp.Expr, list[sp.Symbol]]
     """
     c = ctx.controller
     n = c.dimension
-    # Exact gains: a float would leave rounding remainders that are not zero symbolically.
-    values = {k: sp.Rational(repr(float(v))) for k, v in c.values(ctx.gains).items()}
+    values = exact_gains(ctx)
     p = c.pair
     robots = []
     for i in range(N):
@@ -348,8 +352,7 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
 
     proved, verdict = [], "proved"
     if split:
-        values = {k: sp.Rational(repr(float(v))) for k, v in c.values(ctx.gains).items()}
-        line, verdict = prove_projection_share(c, values, rng, SYMBOLIC_POINTS)
+        line, verdict = prove_projection_share(c, exact_gains(ctx), rng, SYMBOLIC_POINTS)
         lines.append(line + "; the rest is the unprojected law's V̇ − (29)")
         shown, undecided, total = shown + (verdict == "non-zero"), undecided + (verdict == "undecided"), total + 1
         note("; ".join(lines))
