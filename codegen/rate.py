@@ -333,7 +333,7 @@ def run_rate(
     """
     times = np.asarray(times, dtype=float)
     S, N = np.shape(X)[:2]
-    lam, lam_region, lam_pair, factor, s_loop, contacts = _robot_rates(design, times, X, V, H, alphas, theta, slots)
+    lam, lam_region, lam_pair, factor, s_loop, contacts = robot_rates(design, times, X, V, H, alphas, theta, slots)
     w = int(np.argmax(np.where(np.isfinite(lam), lam, -np.inf)))
     terms = {"region": factor[w] * lam_region[w], "pair": factor[w] * lam_pair[w], "s-loop": s_loop[w]}
     wp = int(np.argmax(lam_pair))
@@ -356,8 +356,11 @@ def run_rate(
     )
 
 
-def _robot_rates(design: Design, times, X, V, H, alphas, theta, slots) -> tuple[np.ndarray, ...]:
-    """λ_i and its parts (region, pair, the estimates' factor, the s-loop) and the contacts, per sample and robot, flat (S·N,)."""
+def robot_rates(design: Design, times, X, V, H, alphas, theta, slots) -> tuple[np.ndarray, ...]:
+    """λ_i and its parts (region, pair, the estimates' factor, the s-loop) and the contacts, per sample and robot, flat (S·N,).
+
+    The per-robot values :func:`run_rate` takes the largest of; the arguments are its own.
+    """
     X, V, H = (np.asarray(a, dtype=float) for a in (X, V, H))
     S, N, n = X.shape
     p = design.p
