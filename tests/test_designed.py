@@ -10,12 +10,17 @@ bound, velocity error ≤ 0.1 m/s, V non-increasing.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 from designs import exported_control, exported_library
 from scipy.integrate import solve_ivp
+from swarmshape.codegen import build
+from swarmshape.codegen.rate import run_rate
+from swarmshape.sim.diagnose import SwarmshapeWarning
 
 from swarmshape import load_scenario, sim
 from swarmshape.cli import main
@@ -80,3 +85,42 @@ def test_the_exported_controller_in_a_closed_loop_matches_the_simulator(tmp_path
     np.testing.assert_allclose(Y[:, 2 * N * n :].reshape(-1, N, p), ref.H, rtol=0, atol=1e-6)
     beta_hat = ref.H[:, :, 1]
     assert beta_hat.min() >= -1e-6  # β̂ started on its lower bound 0 and the projection kept it there or above
+
+
+@pytest.mark.slow
+def test_the_spring_example_reaches_fig_5_on_a_100_hz_20_n_loop():
+    """examples/outside-spring.toml: Fig. 5's start, sampled at 100 Hz with u ≤ 20 N, meets the design
+    issue's targets at 20 s (every robot within f ≤ 0.05, pairs ≥ 0.2 m apart) with the start's force
+    within the limit and λ dt < 1 over the run.  Measured: max f 0.041, 0.272 m, 19.7 N, λ dt 0.94."""
+    sc = load_scenario(str(Path(__file__).resolve().parents[1] / "examples" / "outside-spring.toml"))
+    sc = sc.with_overrides(set={"simulation.output_step": 1.0 / sc.loop.rate})  # λ judged at every sample
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SwarmshapeWarning)  # u is saturated on arrival: said in the metrics
+        res = sc.simulate()
+    m = res.metrics()
+    assert m["status"] == "ok"
+    assert m["max_region_violation"] <= 0.05
+    assert float(res.min_distance[-1]) >= 0.2
+    assert float(res.sampled.u_requested[0]) <= 20.0
+    slots = sc.loop.slots(sc.gains.r, sc.gains.rN, sc.dimension)
+    rr = run_rate(
+        build(sc.controller, sc.gains), res.times, res.X, res.V, res.H, sc.alpha, np.asarray(sc.model.true_values), slots=slots
+    )
+    assert rr.rate / sc.loop.rate < 1.0, rr.rate
+    # what the spring is for: with the barrier and the same gains, the robots arriving at about 1 s
+    # press pairs together where Q″ grows like 1/d⁴, and λ is far above the rate (measured 838 1/s)
+    barrier = sc.with_overrides(set={"pair.potential": "barrier"})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SwarmshapeWarning)
+        rb = barrier.simulate()
+    rr_b = run_rate(
+        build(barrier.controller, barrier.gains),
+        rb.times,
+        rb.X,
+        rb.V,
+        rb.H,
+        barrier.alpha,
+        np.asarray(barrier.model.true_values),
+        slots=slots,
+    )
+    assert rr_b.rate / barrier.loop.rate > 2.0, rr_b.rate
