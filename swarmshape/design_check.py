@@ -419,6 +419,18 @@ def _cell(v) -> str:
     return markdown_text(_short(v))
 
 
+def _numeric(v) -> bool:
+    if isinstance(v, (list, tuple)):
+        return all(_numeric(x) for x in v)
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _listed(v) -> str:
+    """A program constant as JSON: numbers as they are, anything holding a string (a potential's name,
+    the user's parameter names) escaped."""
+    return json.dumps(v) if _numeric(v) else markdown_text(json.dumps(v))
+
+
 def _plain(v):
     return [float(x) for x in v] if isinstance(v, (tuple, list)) else float(v)
 
@@ -497,7 +509,7 @@ def markdown(o: Outcome, name: str) -> str:
     if o.run.get("verify"):
         lines += ["", "verify: " + ", ".join(f"{markdown_text(k)} {v}" for k, v in o.run["verify"].items())]
     lines += ["", f"Slowest rate {o.choice.slowest:.4g} 1/s (docs/guide/design-spec.md); the constants the program used:", ""]
-    lines += [f"- {k}: {markdown_text(json.dumps(v))}" for k, v in c.listed().items()]
+    lines += [f"- {k}: {_listed(v)}" for k, v in c.listed().items()]
     said = [w.get("message", str(w)) if isinstance(w, dict) else str(w) for w in o.run.get("warnings") or []]
     if said:
         lines += ["", "The run's warnings:", ""] + [f"- {markdown_text(w)}" for w in said]

@@ -84,6 +84,15 @@ def test_the_designed_run_meets_its_certified_and_measured_specification(egg, tm
     assert not left.passed
     data = json.loads((tmp_path / "d" / "design.json").read_text())
     assert data["rows"][2]["spec"] == "separation" and data["rows"][2]["holds"] is True
+    # design.md lists the program's constants: our own numbers read back as written, unescaped
+    listed = out.choice.constants.listed()
+    md = dict(
+        line[2:].split(": ", 1)
+        for line in (tmp_path / "d" / "design.md").read_text().splitlines()
+        if line.startswith("- ") and ": " in line
+    )
+    numbers = {k: v for k, v in listed.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    assert numbers and all(json.loads(md[k]) == v for k, v in numbers.items())
     written = tomllib.loads((tmp_path / "d" / "design.toml").read_text())
     assert written["controller"]["rate"] == 60.0 and written["robots"]["max_force"] == 15.0
     assert written["pair"]["potential"] == "barrier"
