@@ -1,4 +1,4 @@
-"""Diagnostic: what paper-circle-outside's targets ask of the gains, on a grid around the designed ones.
+"""Diagnostic: what paper-circle-outside's aims ask of the gains, on a grid around the designed ones.
 
 Run:  python benchmarks/diag_outside_grid.py
 
@@ -6,8 +6,8 @@ Run:  python benchmarks/diag_outside_grid.py
 pair ``barrier``, bounds M ∈ [0.5, 1.5], β ∈ [0, 0.75], K_s 3.14, k_p 0.00828, α 0.35, γ 1.46,
 L 0.494.  Each row keeps those and sets the pair potential (the design's ``barrier``, or a linear
 spring, :data:`SPRING`), α, γ and K_s, simulates 20 s sampled at 100 Hz with the
-20 N limit (saved at every sample), and prints max f and the closest pair at the end (the issue's
-targets: f ≤ 0.05, ≥ 0.2 m), λ over the run (``codegen.rate.run_rate``) with where and which term
+20 N limit (saved at every sample), and prints max f and the closest pair at the end (the aims,
+docs/guide/design-spec.md: f ≤ 0.05, ≥ 0.2 m), λ over the run (``codegen.rate.run_rate``) with where and which term
 sets it, λ of the clipped law (λ_i · max_force/‖u_i‖ where u_i is clipped: the Jacobian of
 max_force u/‖u‖ is max_force/‖u‖ times a projection) and the start's largest requested ‖u_i(0)‖.
 The numbers are docs/guide/design-spec.md's table under "What is not met".

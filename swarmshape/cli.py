@@ -100,6 +100,8 @@ def _design(args: argparse.Namespace) -> int:
     if outcome.verify_passed is False:
         bad = [k for k, v in outcome.run.get("verify", {}).items() if v == "failed"]
         print(f"verify: failed on the designed scenario: {', '.join(bad)} (swarmshape verify {out / 'design.toml'} says why)")
+    for name, why in outcome.run.get("verify_inconclusive", {}).items():  # neither passed nor failed: said, not hidden
+        print(f"verify: {name} inconclusive on the designed scenario: {why}")
     print(f"wrote {', '.join(p.name for p in outcome.files)} to {out}")
     return 0 if outcome.passed else 1
 
@@ -496,6 +498,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--separation", type=float, metavar="M", help="certified closest pair, at least")
     p.add_argument("--outside", type=float, metavar="M", help="certified distance outside the region, at most")
     p.add_argument("--settle", type=float, metavar="S", help="time to settle to 5 %%, at most")
+    p.add_argument("--robots", type=int, metavar="N", help="number of robots (robots.count)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     p.add_argument("--out", metavar="DIR", help="output directory (default out/<scenario name>-design)")
     p.set_defaults(run=_design)
@@ -555,8 +558,8 @@ def _main(argv: Sequence[str] | None) -> int:
             warnings.simplefilter("always")
             warnings.showwarning = _one_line_warning  # type: ignore[assignment]
             return int(args.run(args))
-    except SwarmshapeError as exc:
-        print(f"swarmshape: error: {exc}", file=sys.stderr)
+    except SwarmshapeError as exc:  # "swarmshape: error: verify: --skip: ...", the program named once
+        print(f"swarmshape: error: {str(exc).removeprefix('swarmshape ')}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
         said = "" if exit_status(exc) == exit_status(signal.SIGINT) else f" ({exc})"

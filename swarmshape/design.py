@@ -86,6 +86,13 @@ class Infeasible(DesignError):
         self.sigma = sigma
 
 
+def not_positive(v) -> str | None:
+    """``v`` as said when it is not a finite positive number (a typed −5 as −5), else None."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+        return f"{v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else repr(v)
+    return None
+
+
 @dataclass(frozen=True, kw_only=True)
 class Spec:
     """What the design must meet; None: not asked (``rate`` is always needed)."""
@@ -100,11 +107,8 @@ class Spec:
     def __post_init__(self) -> None:
         for name in (*SPECS, "margin"):
             v = getattr(self, name)
-            if v is None and name != "rate":
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                said = f"{v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else repr(v)
-                raise DesignError(f"design: {name.replace('_', '-')}: expected a positive number, got {said}")
+            if (v is not None or name == "rate") and (said := not_positive(v)) is not None:
+                raise DesignError(f"design: {name.replace('_', '-')}: expected a finite positive number, got {said}")
 
     def asked(self) -> dict[str, float]:
         return {k: getattr(self, k) for k in SPECS if getattr(self, k) is not None}

@@ -36,6 +36,7 @@ from .design import (
     Infeasible,
     Spec,
     constants,
+    not_positive,
     solve,
     with_bounds,
 )
@@ -335,7 +336,7 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
     # not claimed with u held between samples), the run's V(0) as the simulator computed it
     cert = result.certified if result.certified is not None and result.certified.applies else _start_certificate(designed, result)
     rows = _rows(spec, ch, designed, result, cert, rate.rate)
-    passed, verdicts = None, {}
+    passed, verdicts, undecided = None, {}, {}
     unmet = rate_unmet(rows, m["status"])
     if verify and not unmet:  # a rate the run measures as not met is refused (:func:`rate_refusal`): verify would not change it
         with warnings.catch_warnings():
@@ -343,6 +344,7 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
             report = designed.verify(**({"only": list(checks)} if checks else {}))
         passed = bool(report.passed)
         verdicts = {c.name: str(c.status.value) for c in report.checks}
+        undecided = {c.name: (c.reason or c.detail)[:300] for c in report.checks if c.status.value == "inconclusive"}
     g0, g1 = sc.gains, designed.gains
     gains = {k: (_plain(getattr(g0, k)), _plain(getattr(g1, k))) for k in ("Ks", "kp", "kij", "gamma", "alpha", "L", "r", "rN")}
     gains["region potential"] = (_potential_name(sc), ch.constants.region)
@@ -355,7 +357,7 @@ def check(sc, spec: Spec, out: str | Path, *, verify: bool = True, checks: tuple
         "largest_requested_force": float(result.sampled.u_requested.max()) if result.sampled is not None else None,
         "saturated_share": m.get("saturated_share"),
         "lambda": rate.rate, "lambda_boundary": boundary_lambda(designed), "rounds": rounds, "rounds_stopped": why,
-        "verify": verdicts, "verify_not_run": "not run (the rate is not met as measured)" if verify and unmet else "not run",
+        "verify": verdicts, "verify_inconclusive": undecided, "verify_not_run": "not run (the rate is not met as measured)" if verify and unmet else "not run",
         "warnings": m.get("warnings", []), "certificate": cert.as_dict() if cert is not None else None,
         "certificate_of": "the continuous loop (29) from the designed start and its V(0): the bounds the separation and outside rows read; the sampled run's own certificate does not apply",
         "certificate_broken": [
@@ -473,7 +475,8 @@ def markdown(o: Outcome, name: str) -> str:
         "",
         f"{'Every specification holds' if o.passed else 'Not every specification holds'}, as certified and as measured "
         f"({o.run['control']} control, {o.run['duration']} s; verify: "
-        f"{'passed' if o.verify_passed else o.run.get('verify_not_run', 'not run') if o.verify_passed is None else 'failed'}).",
+        f"{'passed' if o.verify_passed else o.run.get('verify_not_run', 'not run') if o.verify_passed is None else 'failed'}"
+        f"{''.join(f'; {markdown_text(k)} inconclusive: {markdown_text(v)}' for k, v in o.run.get('verify_inconclusive', {}).items())}).",
         "",
         "| specification | requested | certified | measured | margin | holds |",
         "| --- | --- | --- | --- | --- | --- |",
@@ -534,6 +537,10 @@ def spec_for(sc, rate, max_force, separation, outside, settle, *, flags: bool = 
     rate = sc.loop.rate if rate is None else rate
     if rate is None:
         raise DesignError(f"design: {name('rate')}: required (Hz; or [controller] rate in the scenario), got none")
+    given = {"rate": rate, "max-force": max_force, "separation": separation, "outside": outside, "settle": settle}
+    for k, v in given.items():
+        if v is not None and (said := not_positive(v)) is not None:
+            raise DesignError(f"design: {name(k)}: expected a finite positive number, got {said}")
     spec = Spec(rate=rate, max_force=max_force, separation=separation, outside=outside, settle=settle)
     if spec.separation is not None and not spec.separation < sc.gains.r:
         raise DesignError(

@@ -18,7 +18,7 @@ from swarmshape.sim.result import sample_metrics
 from swarmshape import codegen
 from swarmshape.cli import main
 from swarmshape.design import Infeasible, Spec, certificate_at, constants, force_bound, lam, solve, v0_bound
-from swarmshape.design_check import check, start_force, toml_text
+from swarmshape.design_check import check, markdown, start_force, toml_text
 from swarmshape.design_runs import designed_scenario
 from swarmshape.scenario import load_scenario
 
@@ -82,6 +82,15 @@ def test_the_designed_run_meets_its_certified_and_measured_specification(egg, tm
     assert out.run["certificate_broken"] == [] and out.passed
     left = dataclasses.replace(out, run={**out.run, "certificate_broken": ["V(t) reached 5966 against its bound 3081"]})
     assert not left.passed
+    # a check verify could not decide is said in design.md's first line, not hidden under "passed"
+    assert out.run["verify_inconclusive"] == {}
+    budget = dataclasses.replace(
+        out, run={**out.run, "verify_inconclusive": {"symbolic_vdot_identity": "stopped at the 90 s budget"}}
+    )
+    assert (
+        "verify: passed; symbolic_vdot_identity inconclusive: stopped at the 90 s budget)"
+        in markdown(budget, "egg").splitlines()[2]
+    )
     data = json.loads((tmp_path / "d" / "design.json").read_text())
     assert data["rows"][2]["spec"] == "separation" and data["rows"][2]["holds"] is True
     # design.md lists the program's constants: our own numbers read back as written, unescaped
@@ -123,8 +132,10 @@ def test_a_rate_too_low_for_the_start_force_names_the_force(egg):
 @pytest.mark.parametrize(
     "argv, said",
     [
-        (["--rate", "-5"], "rate: expected a positive number, got -5\n"),  # as typed, not -5.0
-        (["--rate", "100", "--separation", "0"], "separation: expected a positive number, got 0\n"),
+        (["--rate", "-5"], "--rate: expected a finite positive number, got -5\n"),  # as typed, not -5.0
+        (["--rate", "100", "--separation", "0"], "--separation: expected a finite positive number, got 0\n"),
+        (["--rate", "inf"], "error: design: --rate: expected a finite positive number, got inf\n"),
+        (["--rate", "abc"], "error: design: argument --rate: invalid float value: 'abc'\n"),  # the program named once
         ([], "--rate: required"),
         (["--rate", "100", "--separation", "0.3"], "--separation: expected a distance below controller.r = 0.3 m"),
     ],
@@ -147,7 +158,7 @@ def test_scenario_design_needs_a_rate(tmp_path):
 
     with pytest.raises(DesignError, match=r"rate: required"):
         load_scenario("paper-circle").design(out=tmp_path / "o")
-    with pytest.raises(DesignError, match=r"max-force: expected a positive number, got -1"):
+    with pytest.raises(DesignError, match=r"design: max-force: expected a finite positive number, got -1"):
         load_scenario("paper-circle").design(rate=100, max_force=-1, out=tmp_path / "o")
 
 

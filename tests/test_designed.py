@@ -89,8 +89,8 @@ def test_the_exported_controller_in_a_closed_loop_matches_the_simulator(tmp_path
 
 @pytest.mark.slow
 def test_the_spring_example_reaches_fig_5_on_a_100_hz_20_n_loop():
-    """examples/outside-spring.toml: Fig. 5's start, sampled at 100 Hz with u ≤ 20 N, meets the design
-    issue's targets at 20 s (every robot within f ≤ 0.05, pairs ≥ 0.2 m apart) with the start's force
+    """examples/outside-spring.toml: Fig. 5's start, sampled at 100 Hz with u ≤ 20 N, meets the aims of
+    docs/guide/design-spec.md at 20 s (every robot within f ≤ 0.05, pairs ≥ 0.2 m apart) with the start's force
     within the limit and λ dt < 1 over the run.  Measured: max f 0.041, 0.272 m, 19.7 N, λ dt 0.94."""
     sc = load_scenario(str(Path(__file__).resolve().parents[1] / "examples" / "outside-spring.toml"))
     sc = sc.with_overrides(set={"simulation.output_step": 1.0 / sc.loop.rate})  # λ judged at every sample

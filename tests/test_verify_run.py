@@ -229,7 +229,7 @@ def test_cli_verify_exits_4_when_a_check_raised_and_writes_the_report(registry, 
 def test_cli_verify_names_the_valid_checks_for_an_unknown_one(tmp_path, capsys):
     assert main(["verify", "paper-circle", "--skip", "capacity", "nope", "--out", str(tmp_path / "v")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"swarmshape: error: swarmshape verify: --skip: unknown check 'nope'; expected one of: {', '.join(NAMES)}"]
+    assert err == [f"swarmshape: error: verify: --skip: unknown check 'nope'; expected one of: {', '.join(NAMES)}"]
     assert not (tmp_path / "v").exists()
 
 
@@ -238,7 +238,7 @@ def test_a_misspelt_check_name_gets_the_close_ones(tmp_path, capsys):
     assert main(["verify", "paper-circle", "--only", "capacty", "--out", str(tmp_path / "v")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [
-        f"swarmshape: error: swarmshape verify: --only: unknown check 'capacty' (did you mean 'capacity'?); "
+        f"swarmshape: error: verify: --only: unknown check 'capacty' (did you mean 'capacity'?); "
         f"expected one of: {', '.join(NAMES)}"
     ]
     with pytest.raises(verify.CheckNameError, match=r"only: unknown check 'capacty' \(did you mean 'capacity'\?\)"):
@@ -251,8 +251,7 @@ def test_a_selection_that_leaves_no_check_names_the_flags(tmp_path, capsys):
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [
-        "swarmshape: error: swarmshape verify: --skip: expected to leave at least one check, "
-        "got --only capacity and --skip capacity"
+        "swarmshape: error: verify: --skip: expected to leave at least one check, got --only capacity and --skip capacity"
     ]
     assert not (tmp_path / "v").exists()
 
