@@ -197,6 +197,11 @@ def test_the_report_says_what_29_does_not_claim_and_the_sampled_departure(small_
     plain = _context(["robots.count=2", "simulation.duration=0.01"])
     write_report(plain, [control_rate(plain)], tmp_path / "plain")
     assert json.loads((tmp_path / "plain" / "report.json").read_text())["loop"] is None
+    # the certified bounds are the continuous loop's, and say which run they judge
+    from swarmshape.verify.checks import certified_bounds
+
+    assert "(verify's continuous run" in certified_bounds(ctx).detail
+    assert "continuous run" not in certified_bounds(plain).detail
 
 
 def test_force_limit_per_axis_clips_the_axis_over_its_limit():

@@ -35,7 +35,10 @@ def certified_bounds(ctx: Context) -> Check:
             parts.append(f"{b.quantity} {sign} {b.bound:.3g} (reached {b.observed:.3g}{loose})")
     broken = cert.broken
     whole = run_duration(ctx)
-    part = f" (verify's run, of the scenario's {whole:g} s)" if whole > float(traj.times[-1]) + 1e-9 else ""
+    # a sampled scenario's bounds are judged on the continuous run: (29) and its certificate are the continuous loop's
+    where = "verify's continuous run" if ctx.control == "sampled" else "verify's run"
+    part = f" ({where}, of the scenario's {whole:g} s)" if whole > float(traj.times[-1]) + 1e-9 else ""
+    part = part or (f" ({where}: the bounds are the continuous loop's)" if ctx.control == "sampled" else "")
     head = f"V(0) = {cert.lyapunov_initial:.4g} over {traj.times[-1]:.3g} s{part}: "
     if broken:
         names = ", ".join(f"{b.quantity} reached {b.observed:.6g} past {b.bound:.6g}" for b in broken)
