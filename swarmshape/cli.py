@@ -52,9 +52,8 @@ class _Parser(argparse.ArgumentParser):
         super().__init__(*args, **{"allow_abbrev": False, **kwargs})
 
     def error(self, message: str) -> NoReturn:
-        # a subcommand's errors name it ("swarmshape verify: ..."); the top level's are printed
-        # after "swarmshape: error: " already
-        raise UsageError(message if self.prog == "swarmshape" else f"{self.prog}: {message}")
+        # a subcommand's errors name it ("verify: ..."), after the "swarmshape: error: " they are printed with
+        raise UsageError(message if self.prog == "swarmshape" else f"{self.prog.removeprefix('swarmshape ')}: {message}")
 
 
 def _codegen(args: argparse.Namespace) -> int:
@@ -307,16 +306,16 @@ def _check_selection(args: argparse.Namespace, names: list[str]) -> None:
         for name in given or ():
             if name not in names:
                 raise UsageError(
-                    f"swarmshape verify: {flag}: unknown check {name!r}{suggest(name, names)}; expected one of: {', '.join(names)}"
+                    f"verify: {flag}: unknown check {name!r}{suggest(name, names)}; expected one of: {', '.join(names)}"
                 )
     left = [n for n in names if (not args.only or n in args.only) and n not in (args.skip or ())]
     if not left:
         raise UsageError(
-            f"swarmshape verify: --skip: expected to leave at least one check, got --only {' '.join(args.only or ['(all)'])} "
+            f"verify: --skip: expected to leave at least one check, got --only {' '.join(args.only or ['(all)'])} "
             f"and --skip {' '.join(args.skip)}"
         )
     if args.budget < 0:
-        raise UsageError(f"swarmshape verify: --budget: expected seconds >= 0 (0: no budget), got {args.budget:g}")
+        raise UsageError(f"verify: --budget: expected seconds >= 0 (0: no budget), got {args.budget:g}")
 
 
 def _verify(args: argparse.Namespace) -> int:
@@ -328,7 +327,7 @@ def _verify(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else default_out(sc.name, "-verify")
     config = read_positions_csv(Path(args.configuration), sc.dimension, None, "--configuration") if args.configuration else None
     if args.states < 1:
-        raise UsageError(f"swarmshape verify: --states: expected an integer >= 1, got {args.states}")
+        raise UsageError(f"verify: --states: expected an integer >= 1, got {args.states}")
     _check_selection(args, verify.check_names())
     prepare_directory(out)  # only once every input is known good: nothing written otherwise
     count = len(verify.select_checks(args.only, args.skip))
@@ -364,7 +363,7 @@ def _campaign(args: argparse.Namespace) -> int:
 
     overrides = _overrides(args)
     if args.workers is not None and (args.workers < 1 or args.scheduler):
-        raise UsageError(f"swarmshape campaign: --workers: expected an integer >= 1 and no --scheduler, got {args.workers}")
+        raise UsageError(f"campaign: --workers: expected an integer >= 1 and no --scheduler, got {args.workers}")
     if args.scheduler:
         cp.check_scheduler(args.scheduler)
     c = cp.load_campaign(args.scenario, overrides, args.runs, args.vary, args.verify, args.states)
@@ -558,8 +557,8 @@ def _main(argv: Sequence[str] | None) -> int:
             warnings.simplefilter("always")
             warnings.showwarning = _one_line_warning  # type: ignore[assignment]
             return int(args.run(args))
-    except SwarmshapeError as exc:  # "swarmshape: error: verify: --skip: ...", the program named once
-        print(f"swarmshape: error: {str(exc).removeprefix('swarmshape ')}", file=sys.stderr)
+    except SwarmshapeError as exc:
+        print(f"swarmshape: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
         said = "" if exit_status(exc) == exit_status(signal.SIGINT) else f" ({exc})"
