@@ -100,7 +100,9 @@ def _design(args: argparse.Namespace) -> int:
         bad = [k for k, v in outcome.run.get("verify", {}).items() if v == "failed"]
         print(f"verify: failed on the designed scenario: {', '.join(bad)} (swarmshape verify {out / 'design.toml'} says why)")
     for name, why in outcome.run.get("verify_inconclusive", {}).items():  # neither passed nor failed: said, not hidden
-        print(f"verify: {name} inconclusive on the designed scenario: {why}")
+        print(
+            f"verify: {name} inconclusive on the designed scenario: {why} (swarmshape verify {out / 'design.toml'} --budget SECONDS gives it longer)"
+        )
     print(f"wrote {', '.join(p.name for p in outcome.files)} to {out}")
     return 0 if outcome.passed else 1
 
