@@ -67,6 +67,7 @@ def _codegen(args: argparse.Namespace) -> int:
 def _design(args: argparse.Namespace) -> int:
     from .design import UNITS, Infeasible
     from .design_check import check, rate_refusal, saturation_line, spec_for
+    from .design_runs import end_line
 
     sc = _scenario(args)
     spec = spec_for(sc, args.rate, args.max_force, args.separation, args.outside, args.settle, flags=True)
@@ -88,6 +89,7 @@ def _design(args: argparse.Namespace) -> int:
             f"{'n/a' if r.certified is None else format(r.certified, '.4g')}, measured "
             f"{'n/a' if r.measured is None else format(r.measured, '.4g')}: {'holds' if r.ok else 'does not hold'}"
         )
+    print(end_line(outcome.run))
     if along := saturation_line(outcome):
         print(along)
     if outcome.run.get("certificate_broken"):

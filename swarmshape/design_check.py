@@ -41,7 +41,7 @@ from .design import (
     with_bounds,
 )
 from .design_estimates import BOUNDS_SPREAD, offered_bounds
-from .design_runs import SAMPLED, boundary_lambda, corrected, rank
+from .design_runs import SAMPLED, boundary_lambda, corrected, end_line, rank
 
 #: A choice with the barrier pair potential is kept over a faster one with the paper's down to this fraction of its slowest rate.
 PREFER_BARRIER = 0.75
@@ -487,6 +487,7 @@ def markdown(o: Outcome, name: str) -> str:
             f"| {r.spec.replace('_', '-')} ({UNITS[r.spec]}) | {word} {r.requested:g} | {_num(r.certified)} | {_num(r.measured)} | "
             f"{_num(r.margin)} | {'yes' if r.ok else 'no'} |"
         )
+    lines += ["", end_line(o.run)[0].upper() + end_line(o.run)[1:] + "."]
     if (along := saturation_line(o)) is not None:
         lines += ["", along[0].upper() + along[1:] + "."]
     lines += ["", "| gain | scenario | designed |", "| --- | --- | --- |"]

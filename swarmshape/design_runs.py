@@ -135,3 +135,13 @@ def rank(r: DesignRun, spec: Spec, top: float) -> tuple:
     ch, near = r.choice, r.choice.slowest >= top * (1 - 1e-3)
     ok = r.status == "ok"
     return (r.holds(spec), ok, near, 0.0 if near else ch.slowest, bool(ch.constants.bounds), ch.a * ch.b * ch.K * ch.p * ch.l)
+
+
+def end_line(run: dict[str, Any]) -> str:
+    """Where the designed run ends, from its metrics in ``run`` (the specifications bound the loop, the
+    start and the certificate; the end is what a designer also looks at)."""
+    return (
+        f"at the end of the designed run (t = {run['duration']:g} s): max f {run['max_region_violation']:.3g}, "
+        f"{100 * run['fraction_inside']:.0f} % inside, closest pair {run['min_pair_distance']:.3g} m "
+        f"({run['min_pair_distance_over_time']:.3g} m over the run), velocity error {run['max_velocity_error']:.3g} m/s"
+    )

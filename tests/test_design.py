@@ -93,6 +93,14 @@ def test_the_designed_run_meets_its_certified_and_measured_specification(egg, tm
     )
     data = json.loads((tmp_path / "d" / "design.json").read_text())
     assert data["rows"][2]["spec"] == "separation" and data["rows"][2]["holds"] is True
+    # design.md says where the run ends (what the specifications do not bound), from the run's own metrics
+    text = (tmp_path / "d" / "design.md").read_text()
+    assert (
+        f"At the end of the designed run (t = {out.run['duration']:g} s): max f {out.run['max_region_violation']:.3g}, " in text
+    )
+    assert (
+        f"closest pair {out.run['min_pair_distance']:.3g} m ({out.run['min_pair_distance_over_time']:.3g} m over the run)" in text
+    )
     # design.md lists the program's constants: our own numbers read back as written, unescaped
     listed = out.choice.constants.listed()
     md = dict(
