@@ -197,6 +197,7 @@ def test_symbolic_vdot_identity_proves_the_projected_circle_for_every_n():
     assert c.status == "passed", c.detail
     assert "reduces to 0 in all" in c.detail and "N = 3: all 64 activation cases proved" in c.detail
     assert "proved for every N" in c.detail and c.data["every_n"] is True
+    assert "not split" not in c.detail  # split: the detail says so, not the other case's words
 
 
 def test_a_force_holding_a_step_of_the_projection_is_not_split_and_fails_directly():

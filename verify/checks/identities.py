@@ -388,13 +388,13 @@ def symbolic_vdot_identity(ctx: Context) -> Check:
             " (the projected law changes the field in θ̂_i alone and V holds θ̂_i in robot i's share alone, so "
             "V̇ − (29) − Π is the unprojected law's V̇ − (29) plus robot i's projection share: docs/theory.md, \"The projection\")"
         )
+    elif c.bounds:
+        detail += f" (here V̇ − (29) less Π, the projection's share, with its steps in θ̂ and τ: not split, {why_not})"
     if c.bounds and (outside := bounds_violations(ctx)):
         detail += (
             f" (an identity whatever θ is; V̇ ≤ (29) needs Π ≤ 0, which needs every true θ_k inside its bounds, and "
             f"{', '.join(outside)}: vdot_identity fails on it)"
         )
-    elif c.bounds:
-        detail += f" (here V̇ − (29) less Π, the projection's share, with its steps in θ̂ and τ: not split, {why_not})"
     if c.motion.leaves_pair_term:
         detail += f" (here V̇ − (29) less L = {SCALING_TERM}, the scaling region's pair term, each pair with its activation)"
     every = shape.holds and 3 in proved
