@@ -415,10 +415,7 @@ def saturation_line(o: Outcome) -> str | None:
 
 def _cell(v) -> str:
     """A gain's table cell: our own numbers as they are, anything else (a potential's name, the user's) escaped."""
-    numbers = v if isinstance(v, (list, tuple)) else [v]
-    if all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in numbers):
-        return _short(v)
-    return markdown_text(_short(v))
+    return _short(v) if _numeric(v) else markdown_text(_short(v))
 
 
 def _numeric(v) -> bool:
@@ -487,9 +484,9 @@ def markdown(o: Outcome, name: str) -> str:
             f"| {r.spec.replace('_', '-')} ({UNITS[r.spec]}) | {word} {r.requested:g} | {_num(r.certified)} | {_num(r.measured)} | "
             f"{_num(r.margin)} | {'yes' if r.ok else 'no'} |"
         )
-    lines += ["", end_line(o.run)[0].upper() + end_line(o.run)[1:] + "."]
-    if (along := saturation_line(o)) is not None:
-        lines += ["", along[0].upper() + along[1:] + "."]
+    for said in (end_line(o.run), saturation_line(o)):  # the command's lines, as sentences
+        if said is not None:
+            lines += ["", said[0].upper() + said[1:] + "."]
     lines += ["", "| gain | scenario | designed |", "| --- | --- | --- |"]
     lines += [f"| {k} | {_cell(v[0])} | {_cell(v[1])} |" for k, v in o.gains.items()]
     lines += ["", f"Chosen: {markdown_text(c.option)} ({markdown_text(o.bounds_said)})."]
